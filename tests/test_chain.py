@@ -164,3 +164,27 @@ def test_no_false_exclusions_on_a_fault_free_hour():
     rows = _fly(sim, chain, until=3600.0, block_s=60.0)
     print(f"1 h fault-free: {len(chain.events)} exclusions; final horizontal error {rows[-1, 5]:.1f} m")
     assert chain.events == []
+
+
+def test_attitude_reference_without_gnss_on_the_paper_flight():
+    """No GNSS (the paper-ahrs aids): accelerometer levelling with the pitot's centripetal
+    term, magnetic heading, baro altitude. Roll and pitch stay within tenths of a degree
+    and the heading within the magnetometer's hard-iron/soft-iron budget (1 µT of hard
+    iron over a 21 µT horizontal field ≈ 3°) through an hour of take-off, climb and turns."""
+    sim = Simulator("paper", seed=5, fast=True)
+    chain = NavChain(sim.h_gyro, sim.h_accel, sim.mount, _init(sim),
+                     ChainConfig(aids=("baro", "mag", "airspeed", "level")))
+    t_prev, rows = 0.0, []
+    for b in sim.blocks(60.0, with_adc=False, until=3600.0):
+        blk = _epoch_block(sim, b, t_prev)
+        t_prev = float(blk.t[-1])
+        res = chain.process(blk)
+        e = nav_errors(nav_columns(res.t, res.nav, res.extra), truth_columns(b.truth))
+        rows.append(np.column_stack([e["t"], e["roll"], e["pitch"], e["heading"]]))
+    e = np.concatenate(rows)
+    rms = np.sqrt(np.mean(e[e[:, 0] > 120.0, 1:] ** 2, axis=0))
+    upd, rej = chain.ekf.counts["level"]
+    print(f"\nAHRS 1 h: roll RMS {rms[0]:.3f}°, pitch RMS {rms[1]:.3f}°, heading RMS {rms[2]:.2f}°; "
+          f"levelling {upd} updates, {rej} skipped/rejected")
+    assert rms[0] < 0.75 and rms[1] < 0.75 and rms[2] < 5.0
+    assert upd > 3000

@@ -600,3 +600,74 @@ def test_fused_imu_figures_match_monte_carlo_least_squares():
     assert cfg.baro_sigma == 0.2
     ortho = EKFConfig.for_fused_imu(Sensor, Sensor, np.eye(3), np.eye(3))
     assert np.allclose(ortho.accel_vrw, Sensor.white_density)
+
+
+# =====================================================================================
+# accelerometer levelling (aid "level"): attitude reference without GNSS
+# =====================================================================================
+
+
+def _levelling_run(flight_truth, aids, with_tas, **cfg_kw):
+    """30 min of the 1 h flight (20° bank turns, speed changes, 4 m/s wind), no GNSS:
+    roll/pitch errors (deg, after the first 2 min) and their 1σ."""
+    s0, tr = flight_truth
+    m = int(1800 * RATE)
+    trs = tr.slice(0, m)
+    rng = np.random.default_rng(23)
+    cfg = EKFConfig(aids=aids, **cfg_kw)
+    dth = trs.dtheta + np.asarray(cfg.gyro_arw) * math.sqrt(DT) * rng.standard_normal((m, 3))
+    dv = trs.dv + np.asarray(cfg.accel_vrw) * math.sqrt(DT) * rng.standard_normal((m, 3))
+    aids_in = {}
+    if with_tas:  # pitot at 20 Hz: truth TAS + white noise
+        tas = np.full(m, np.nan)
+        k = np.arange(4, m, 5)
+        tas[k] = trs.airspeed[k] + 0.5 * rng.standard_normal(k.size)
+        aids_in["airspeed"] = tas
+    nf = NavFilter(_perturbed_init(rng, 0.0, s0.lat, s0.lon, s0.alt, s0.vel_ned, s0.q, cfg), cfg)
+    out = nf.process(np.full(m, DT), dth, dv, aids_in)
+    s = trs.t > 120.0
+    err = np.degrees(_euler_error(out.nav[:, 6:10], trs.q))[s, :2]
+    sig = np.degrees(out.sigma[:, 6:8])[s]
+    return err, sig, nf.counts["level"]
+
+
+@pytest.mark.parametrize("aids, with_tas", [(("level", "airspeed"), True), (("level",), False)])
+def test_levelling_holds_roll_and_pitch_through_coordinated_turns(flight_truth, aids, with_tas):
+    """With the centripetal term from the pitot airspeed, or without airspeed by skipping
+    the turning intervals, levelling keeps roll and pitch within a few tenths of a degree
+    from a 1° initial error, and the errors stay inside their 3σ."""
+    err, sig, (n_upd, n_rej) = _levelling_run(flight_truth, aids, with_tas)
+    rms = np.sqrt(np.mean(err**2, axis=0))
+    out3 = np.mean(np.abs(err) > 3.0 * sig, axis=0)
+    print(f"\nlevelling {aids}: roll RMS {rms[0]:.3f}° max {np.abs(err[:, 0]).max():.3f}°, pitch RMS "
+          f"{rms[1]:.3f}° max {np.abs(err[:, 1]).max():.3f}°; beyond 3σ {out3}; {n_upd} updates, {n_rej} skipped/rejected")
+    assert np.all(rms < 0.3) and np.abs(err).max() < 1.0
+    assert np.all(out3 < 0.01)
+    assert n_upd > 1500
+    if not with_tas:
+        assert n_rej > 60  # the turns (≈ 10 % of the time) were skipped
+
+
+def test_levelling_without_centripetal_term_is_pulled_by_turns(flight_truth):
+    """The control: no airspeed, no manoeuvre skip, no gate — in a coordinated turn the
+    specific force is tilted by the bank angle and levelling pulls the roll towards it,
+    by degrees (what the two mechanisms above prevent)."""
+    err, _, _ = _levelling_run(flight_truth, ("level",), False, level_max_rate=100.0, level_max_dev=100.0,
+                               gate_prob=1.0)
+    print(f"\nuncompensated levelling: roll max error {np.abs(err[:, 0]).max():.2f}°")
+    assert np.abs(err[:, 0]).max() > 3.0
+
+
+def test_declination_gauss_markov_stays_bounded():
+    """declination_tau > 0: the declination error is a first-order Gauss-Markov process,
+    whose variance stays at its steady state σ² (a random walk would grow as q·t)."""
+    m = int(600 * RATE)
+    sig0 = 0.7 * D2R
+    lat = LAT0
+    dth = np.tile(earth.earth_rate_ned(lat) * DT, (m, 1))  # level, heading north: body = NED
+    dv = np.tile([0.0, 0.0, -earth.gravity(lat, 100.0) * DT], (m, 1))
+    for tau, expect in ((60.0, sig0**2), (0.0, sig0**2 + (0.1 * D2R) ** 2 * 600.0)):
+        cfg = EKFConfig(aids=(), declination_sigma0=sig0, declination_tau=tau, declination_rw=0.1 * D2R)
+        nf = NavFilter(InitialState(0.0, lat, LON0, 100.0, np.zeros(3), np.array([1.0, 0, 0, 0])), cfg)
+        nf.process(np.full(m, DT), dth, dv, {})
+        assert nf.covariance()[19, 19] == pytest.approx(expect, rel=1e-6)

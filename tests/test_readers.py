@@ -202,13 +202,19 @@ def test_px4_sample_counts_rates_units(sample):
 
 def test_load_any_log_passes_the_user_position_to_the_reader():
     """The entry point of `redins nav`: the sidecar/override position reaches the reader
-    (initial state and the stationary pseudo-fixes are built there)."""
+    (initial state and, when asked for, the stationary pseudo-fixes are built there); a
+    log without GNSS runs as an attitude and heading reference (levelling + magnetometer)."""
     need(PX4_SAMPLE)
-    sl, ref = load_any_log(PX4_SAMPLE, overrides={"initial": {"lat": 47.38, "lon": 8.54, "alt": 410.0}})
-    assert sl.sidecar.initial.lat == 47.38 and sl.sidecar.nav.model_dump()["preset"] == "consumer"
+    user = {"initial": {"lat": 47.38, "lon": 8.54, "alt": 410.0}}
+    sl, ref = load_any_log(PX4_SAMPLE, overrides=user)
+    nav = sl.sidecar.nav.model_dump()
+    assert sl.sidecar.initial.lat == 47.38 and nav["preset"] == "consumer"
+    assert "gnss_lat" not in sl.aux and set(nav["aids"]) == {"mag", "level"}
+    assert ref is not None and {"roll", "pitch", "heading", "qw"} <= set(ref.columns)
+    sl, _ = load_any_log(PX4_SAMPLE, overrides=user, stationary_aid=True)
     fix = sl.aux["gnss_lat"][np.isfinite(sl.aux["gnss_lat"])]
     assert fix.size > 300 and np.all(fix == 47.38)
-    assert ref is not None and {"roll", "pitch", "heading", "qw"} <= set(ref.columns)
+    assert "aids" not in sl.sidecar.nav.model_dump()
 
 
 def test_px4_sample_ahrs_against_vehicle_attitude(sample, tmp_path):

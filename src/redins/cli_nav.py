@@ -54,7 +54,9 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     opts = {**log.sidecar.nav.model_dump(), **{k: v for k, v in (nav_options or {}).items() if v is not None}}
     from .config import validate
 
-    cfg = validate(ChainConfig, {**opts, "aids": aids}, f"{log.path.with_suffix('.toml')} [nav] / options")
+    if aids is not None:  # --aid replaces the sidecar's [nav] aids
+        opts["aids"] = aids
+    cfg = validate(ChainConfig, opts, f"{log.path.with_suffix('.toml')} [nav] / options")
     chain = NavChain(log.h_gyro, log.h_accel, log.mount, init, cfg)
 
     dt_all = np.diff(log.t)
@@ -79,7 +81,9 @@ def _parse_aids(aid: str | None) -> tuple[str, ...] | None:
     items = tuple(a.strip().lower() for a in aid.split(",") if a.strip())
     if items == ("none",):
         return ()
-    known = {"baro", "mag", "gnss", "airspeed"}
+    from .chain.chain import CHAIN_AIDS
+
+    known = set(CHAIN_AIDS)
     unknown = [a for a in items if a not in known]
     if unknown:
         from .errors import ConfigError
@@ -109,7 +113,7 @@ def register(app: typer.Typer) -> None:
         pitch: Optional[float] = typer.Option(None, help="initial pitch, deg"),
         heading: Optional[float] = typer.Option(None, help="initial heading, deg"),
         align: bool = typer.Option(False, help="align attitude from the first seconds of data"),
-        aid: Optional[str] = typer.Option(None, help="aids to use: comma list of baro,mag,gnss,airspeed or 'none' (default: all present)"),
+        aid: Optional[str] = typer.Option(None, help="aids to use: comma list of baro,mag,gnss,airspeed,level (accelerometer levelling) or 'none' (default: all present; levelling when there is no GNSS)"),
         fdi: Optional[bool] = typer.Option(None, "--fdi/--no-fdi", help="fault detection, isolation and "
                                            "reconfiguration (default: on, or the sidecar's [nav] fdi)"),
         fusion: Optional[str] = typer.Option(None, help="Block 1 fusion: ls, wls or kalman"),

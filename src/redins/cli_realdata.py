@@ -163,13 +163,14 @@ def register(app: typer.Typer) -> None:
         initial: Optional[str] = typer.Option(None, help="initial attitude: level (static levelling + magnetic "
                                               "heading, default) or reference (the log's first sample)"),
         stationary_aid: Optional[bool] = typer.Option(None, "--stationary-aid/--no-stationary-aid",
-                                                      help="without GNSS: pseudo-position fixes at the start point "
-                                                      "(default on when the log has no GNSS)"),
+                                                      help="without GNSS: pseudo-position fixes at the start point, "
+                                                      "for a log known to be static (default off: attitude and "
+                                                      "heading reference with accelerometer levelling)"),
         rate: Optional[float] = typer.Option(None, help="epoch rate of the resampled log, Hz"),
         preset: Optional[str] = typer.Option(None, help="sensor preset tuning the filter (default consumer)"),
         px4_calibration: Optional[bool] = typer.Option(None, "--px4-cal/--no-px4-cal",
                                                        help="apply PX4's CAL_* to raw instances (default on)"),
-        aid: Optional[str] = typer.Option(None, help="aids: comma list of baro,mag,gnss,airspeed or 'none'"),
+        aid: Optional[str] = typer.Option(None, help="aids: comma list of baro,mag,gnss,airspeed,level or 'none'"),
         t_from: Optional[float] = typer.Option(None, help="compare from this time on, s"),
         sidecar: Optional[Path] = typer.Option(None, help="sidecar TOML overriding the derived one"),
     ) -> None:

@@ -72,9 +72,10 @@ STATE_NAMES = (
     "egnss_n", "egnss_e", "egnss_d",
 )
 
-AIDS = ("gnss_pos", "gnss_vel", "baro", "mag", "airspeed")
-AID_GPOS, AID_GVEL, AID_BARO, AID_MAG, AID_TAS = 0, 1, 2, 3, 4
-N_AIDS = 5
+AIDS = ("gnss_pos", "gnss_vel", "baro", "mag", "airspeed", "level")
+AID_GPOS, AID_GVEL, AID_BARO, AID_MAG, AID_TAS, AID_LVL = 0, 1, 2, 3, 4, 5
+N_AIDS = 6
+DEFAULT_AIDS = AIDS[:5]  # levelling is for attitude references without GNSS: asked for by name
 
 # ---- accumulator layout (per covariance interval) ------------------------------------
 A_T = 0        # time accumulated since the last propagation, s
@@ -92,7 +93,15 @@ A_TIME = 27    # filter time, s
 A_LGV = 28     # time of the last GNSS velocity sample, s
 A_MT = 29      # time accumulated since the last magnetometer update, s
 A_BAGE = 30    # age of the latest baro sample, s
-N_ACC = 31
+A_LF = 31      # 31..33 Σ C·Δv over the levelling interval (∫ f^n dt), m/s
+A_LC = 34      # 34..39 Σ C·dt, rows north and east, s
+A_LA = 40      # 40..42 Σ C·(ω × v_air)·dt: the turn's centripetal acceleration, m/s
+A_LT = 43      # time accumulated since the last levelling update, s
+A_LW = 44      # Σ |Δθ| over that interval (mean rotation rate × T), rad
+A_LNE = 45     # epochs in that interval
+A_LCMP = 46    # of which with the centripetal term known (an airspeed sample)
+A_LVA = 47     # latest true airspeed, m/s (NaN: none yet)
+N_ACC = 48
 
 # ---- parameter layout -------------------------------------------------------------------
 K_TCOV = 0
@@ -119,14 +128,21 @@ K_TASMIN = 36  # minimum airspeed for an update, m/s
 K_GATE3 = 37   # χ²(3) gate
 K_GATE1 = 38   # χ²(1) gate
 K_MAXREJ = 39  # consecutive rejects after which an aid is accepted anyway
-K_USE = 40     # 40..44 aid enabled flags
-N_PAR = 45
+K_USE = 40     # 40..45 aid enabled flags
+K_LVLINT = 46  # levelling update interval, s
+K_LVLSIG = 47  # unmodelled acceleration 1σ per horizontal axis, m/s²
+K_LVLDEV = 48  # skip levelling when |mean specific force| − g exceeds this, m/s²
+K_LVLRATE = 49  # ... or, without airspeed, when the mean rotation rate exceeds this, rad/s
+K_GATE2 = 50   # χ²(2) gate
+K_DD_TAU = 51  # declination error GM correlation time, s (≤ 0: random walk K_QDD)
+K_DD_SIG = 52  # its steady-state σ, rad
+N_PAR = 53
 
 # ---- counters --------------------------------------------------------------------------
-C_UPD = 0      # 0..4 updates per aid
-C_REJ = 5      # 5..9 rejects per aid
-C_CONS = 10    # 10..14 consecutive rejects per aid
-N_CNT = 15
+C_UPD = 0      # 0..5 updates per aid
+C_REJ = 6      # 6..11 rejects per aid (levelling: also the intervals skipped as manoeuvring)
+C_CONS = 12    # 12..17 consecutive rejects per aid
+N_CNT = 18
 
 # ---- sigma vector: σ_n, σ_e, σ_d, σ_vn, σ_ve, σ_vd, σ_roll, σ_pitch, σ_heading, bias σ (6)
 N_SIG = 15
@@ -290,6 +306,10 @@ def _propagate(P, x, est, acc, par, model, A, Phi, M, dg):
     for a in range(3):
         dg[IGP + a] = eg
         est[IGP + a] *= eg  # the mean of a Gauss-Markov process decays
+    if par[K_DD_TAU] > 0.0:
+        ed = math.exp(-T / par[K_DD_TAU])
+        dg[IDD] = ed
+        est[IDD] *= ed
     # --- process noise: half before the transition
     _add_q(P, acc, par, T, eg, 0.5)
     # --- P ← Φ P Φᵀ
@@ -345,9 +365,15 @@ def _add_q(P, acc, par, T, eg, frac):
         P[IBG + a, IBG + a] += frac * par[K_QBG + a] * T
         P[IBA + a, IBA + a] += frac * par[K_QBA + a] * T
         P[IHI + a, IHI + a] += frac * par[K_QHI] * T
-        P[IGP + a, IGP + a] += frac * par[K_GP_SIG + a] ** 2 * (1.0 - eg * eg)
+        # Gauss-Markov: half of Q before the transition e and half after add up to
+        # e²q + q = σ²(1 − e²), the exact discrete variance (the steady state stays σ²)
+        P[IGP + a, IGP + a] += frac * par[K_GP_SIG + a] ** 2 * 2.0 * (1.0 - eg * eg) / (1.0 + eg * eg)
     P[IBB, IBB] += frac * par[K_QBB] * T
-    P[IDD, IDD] += frac * par[K_QDD] * T
+    if par[K_DD_TAU] > 0.0:
+        ed = math.exp(-T / par[K_DD_TAU])
+        P[IDD, IDD] += frac * par[K_DD_SIG] ** 2 * 2.0 * (1.0 - ed * ed) / (1.0 + ed * ed)
+    else:
+        P[IDD, IDD] += frac * par[K_QDD] * T
     P[IW, IW] += frac * par[K_QW] * T
     P[IW + 1, IW + 1] += frac * par[K_QW] * T
 
@@ -466,7 +492,7 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
     dt (m,) s; dth, dv (m,3) body increments (rad, m/s); baro (m,) m; mag (m,3) any unit
     (par[K_MAGSC] nT per unit); gpos (m,3) lat rad, lon rad, alt m; gvel (m,3) NED m/s;
     tas (m,) m/s; NaN = no sample. bn (3,) the field in NED, nT. Outputs per epoch:
-    out_nav (m,10), out_sig (m,9), out_bias (m,6), out_bsig (m,6), out_nis (m,5).
+    out_nav (m,10), out_sig (m,9), out_bias (m,6), out_bsig (m,6), out_nis (m,6).
     """
     m = dt.shape[0]
     C = np.empty((3, 3))
@@ -476,8 +502,11 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
     dg = np.ones(NX)
     dx = np.zeros(NX)
     ph = np.empty(NX)
+    ph2 = np.empty(NX)
     idx = np.zeros(8, dtype=np.int64)
     h = np.zeros(8)
+    idx2 = np.zeros(8, dtype=np.int64)
+    h2 = np.zeros(8)
     S = np.empty((3, 3))
     nu3 = np.empty(3)
     z3 = np.empty(3)
@@ -489,6 +518,7 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
     use_b = par[K_USE + AID_BARO] > 0.0
     use_m = par[K_USE + AID_MAG] > 0.0
     use_a = par[K_USE + AID_TAS] > 0.0
+    use_l = par[K_USE + AID_LVL] > 0.0
     bN, bE, bD = bn[0], bn[1], bn[2]
     bH2 = bN * bN + bE * bE
     decl0 = math.atan2(bE, bN)
@@ -516,6 +546,25 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
                 acc[A_C + 3 * r + c] += C[r, c] * dtk
         for a in range(N_AIDS):
             out_nis[k, a] = np.nan
+        if use_l:
+            # levelling: the mean specific force in NED over the interval, and the
+            # centripetal acceleration of the air-relative velocity (body x, no sideslip)
+            # that a turn adds to it, ω × (V, 0, 0) = (0, ω_z V, −ω_y V)
+            if not math.isnan(tas[k]):
+                acc[A_LVA] = tas[k]
+            va = acc[A_LVA]
+            for r in range(3):
+                acc[A_LF + r] += C[r, 0] * ax + C[r, 1] * ay + C[r, 2] * az
+            for r in range(2):
+                for c in range(3):
+                    acc[A_LC + 3 * r + c] += C[r, c] * dtk
+            if va > par[K_TASMIN]:
+                for r in range(3):
+                    acc[A_LA + r] += (C[r, 1] * gz - C[r, 2] * gy) * va
+                acc[A_LCMP] += 1.0
+            acc[A_LT] += dtk
+            acc[A_LW] += math.sqrt(gx * gx + gy * gy + gz * gz)
+            acc[A_LNE] += 1.0
         # ---- slow aids: residuals averaged over the covariance interval
         acc[A_BAGE] += dtk
         if use_b:
@@ -656,6 +705,19 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
             for i in range(A_AS, A_AN + 1):
                 acc[i] = 0.0
 
+        if use_l and acc[A_LT] >= par[K_LVLINT] - 1e-9:
+            _level(P, dx, x, acc, cnt, par, model, k, out_nis, idx, h, ph, idx2, h2, ph2)
+        elif use_l and acc[A_LNE] > 0.0:
+            # the sums still being accumulated were formed with the estimate before this
+            # correction: remove its effect (z − H·dx), as for the magnetometer below
+            fN, fE, fD = acc[A_LF], acc[A_LF + 1], acc[A_LF + 2]
+            cN = -fD * dx[IA + 1] + fE * dx[IA + 2]
+            cE = fD * dx[IA] - fN * dx[IA + 2]
+            for c in range(3):
+                cN += acc[A_LC + c] * dx[IBA + c]
+                cE += acc[A_LC + 3 + c] * dx[IBA + c]
+            acc[A_LF] -= cN
+            acc[A_LF + 1] -= cE
         # magnetometer residuals still being averaged were formed before this correction:
         # remove its effect from them (z_i − H_i·dx) so that the later mean stays consistent
         nm = acc[A_MN]
@@ -667,6 +729,60 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
         _feedback(x, est, dx, model)
         _sigmas(P, x, sig, J)
         _emit(k, x, est, sig, out_nav, out_sig, out_bias, out_bsig)
+
+
+@njit(cache=True)
+def _level(P, dx, x, acc, cnt, par, model, k, out_nis, idx, h, ph, idx2, h2, ph2):
+    """Accelerometer levelling: the horizontal mean specific force in NED, less the
+    turn's centripetal acceleration, is zero for an unaccelerated vehicle. With
+    f̂ⁿ = fⁿ + [fⁿ×]φ + C·δb_a (the velocity error equation) the rows are
+    z_N = −f_D φ_E + f_E φ_D + C_N·δb_a and z_E = f_D φ_N − f_N φ_D + C_E·δb_a (means over
+    the interval). Intervals with a large specific-force deviation from g, or (without
+    airspeed for the centripetal term) a high rotation rate, are manoeuvres: skipped and
+    counted as rejects. χ²(2) gate on the pair."""
+    T = acc[A_LT]
+    inv = 1.0 / T
+    fN, fE, fD = acc[A_LF] * inv, acc[A_LF + 1] * inv, acc[A_LF + 2] * inv
+    comp = acc[A_LCMP] >= acc[A_LNE] - 0.5
+    aN = aE = aD = 0.0
+    if comp:
+        aN, aE, aD = acc[A_LA] * inv, acc[A_LA + 1] * inv, acc[A_LA + 2] * inv
+    zN = fN - aN
+    zE = fE - aE
+    g = earth.gravity(x[0], x[2], model)
+    dev = abs(math.sqrt(zN * zN + zE * zE + (fD - aD) ** 2) - g)
+    rate = acc[A_LW] * inv
+    idx[0], h[0] = IA + 1, -fD
+    idx[1], h[1] = IA + 2, fE
+    idx2[0], h2[0] = IA, fD
+    idx2[1], h2[1] = IA + 2, -fN
+    for c in range(3):
+        idx[2 + c], h[2 + c] = IBA + c, acc[A_LC + c] * inv
+        idx2[2 + c], h2[2 + c] = IBA + c, acc[A_LC + 3 + c] * inv
+    for i in range(A_LF, A_LCMP + 1):
+        acc[i] = 0.0
+    if dev > par[K_LVLDEV] or (not comp and rate > par[K_LVLRATE]):
+        cnt[C_REJ + AID_LVL] += 1
+        return
+    # white accelerometer noise of the mean, the unmodelled acceleration, and the
+    # deviation itself as a measure of the manoeuvre in progress
+    vrw2 = (par[K_VRW] ** 2 + par[K_VRW + 1] ** 2 + par[K_VRW + 2] ** 2) / 3.0
+    r = par[K_LVLSIG] ** 2 + vrw2 * inv + dev * dev
+    s11, nu1 = _innov(P, dx, idx, h, 5, zN, ph)
+    s22, nu2 = _innov(P, dx, idx2, h2, 5, zE, ph2)
+    s12 = 0.0
+    for j in range(5):
+        s12 += h2[j] * ph[idx2[j]]
+    s11 += r
+    s22 += r
+    det = s11 * s22 - s12 * s12
+    nis = (s22 * nu1 * nu1 - 2.0 * s12 * nu1 * nu2 + s11 * nu2 * nu2) / det if det > 0.0 else np.inf
+    out_nis[k, AID_LVL] = nis
+    if _gate(cnt, AID_LVL, nis, par[K_GATE2], par):
+        cnt[C_UPD + AID_LVL] += 1
+        _apply(P, dx, ph, nu1, s11)
+        hph, nu = _innov(P, dx, idx2, h2, 5, zE, ph2)
+        _apply(P, dx, ph2, nu, hph + r)
 
 
 @njit(cache=True)
@@ -713,7 +829,7 @@ class EKFConfig(BaseModel):
 
     earth: str = "wgs84"
     coning: bool = True
-    aids: tuple[str, ...] = AIDS
+    aids: tuple[str, ...] = DEFAULT_AIDS
     cov_rate_hz: Annotated[float, Field(gt=0.0, le=1000.0)] = 10.0
     """Covariance propagation rate (≤ the epoch rate); GNSS epochs add propagations."""
 
@@ -781,7 +897,11 @@ class EKFConfig(BaseModel):
     declination_sigma0: NonNegF = 0.5 * _D2R
     """Error of the WMM declination, 1σ, rad."""
     declination_rw: NonNegF = 0.0
-    """rad/√s."""
+    """rad/√s (used when ``declination_tau`` is 0)."""
+    declination_tau: NonNegF = 0.0
+    """s: > 0 makes the declination error a first-order Gauss-Markov process of
+    steady-state σ ``declination_sigma0`` (a bounded, heading-dependent deviation such as
+    residual soft iron leaves); 0: a random walk of ``declination_rw``."""
     decimal_year: float = 2026.0
     """Date of t = 0 for the WMM."""
     mag_field_ned: Vec3 | None = None
@@ -798,6 +918,20 @@ class EKFConfig(BaseModel):
     """Initial wind 1σ per horizontal axis, m/s."""
     wind_rw: NonNegF = 0.05
     """m/s/√s."""
+
+    # --- accelerometer levelling (aid "level": attitude reference without GNSS)
+    level_interval: PosF = 1.0
+    """s: the specific force is averaged over this interval into one levelling update."""
+    level_sigma: PosF = 0.3
+    """Unmodelled horizontal acceleration 1σ, m/s²: speed changes (≈ 0.1 m/s² rms, peaks
+    0.6 in the simulated flights), angle of attack and sideslip, gusts; correlated over
+    tens of seconds, hence larger than its rms per 1 s update."""
+    level_max_dev: PosF = 0.5
+    """m/s²: an interval whose mean specific force (less the centripetal term) differs
+    from g by more than this is a manoeuvre: no update."""
+    level_max_rate: PosF = 3.0 * _D2R
+    """rad/s: without airspeed (no centripetal term) intervals turning faster than this
+    are skipped: a coordinated turn tilts the specific force by the bank angle."""
 
     # --- gating
     gate_prob: Annotated[float, Field(gt=0.0, le=1.0)] = 0.9999
@@ -866,8 +1000,8 @@ class FilterBlock:
     nav (m,10) [lat rad, lon rad, alt m, vn, ve, vd m/s, qw, qx, qy, qz] after feedback;
     sigma (m,9) 1σ [n, e, d m, vn, ve, vd m/s, roll, pitch, heading rad]; bias (m,6)
     fused gyro (rad/s) then accelerometer (m/s²) bias estimates, body; bias_sigma (m,6);
-    nis (m,5) normalised innovation squared per aid (columns :data:`AIDS`; NaN where that
-    aid had no update this epoch; gated samples included); n_updates, n_rejects (5,)
+    nis (m,6) normalised innovation squared per aid (columns :data:`AIDS`; NaN where that
+    aid had no update this epoch; gated samples included); n_updates, n_rejects (6,)
     counts in this block.
     """
 
@@ -954,6 +1088,7 @@ class NavFilter:
         self.acc = np.zeros(N_ACC)
         self.acc[A_TIME] = float(init.t)
         self.acc[A_LGV] = -np.inf
+        self.acc[A_LVA] = np.nan
         self.cnt = np.zeros(N_CNT, dtype=np.int64)
         self.par = self._params()
         self.P = self._initial_covariance(cfg.init_att_sigma if att_sigma is None else att_sigma)
@@ -978,6 +1113,8 @@ class NavFilter:
         p[K_QBB] = cfg.baro_bias_rw**2
         p[K_QHI] = (cfg.hard_iron_rw * 1e9) ** 2
         p[K_QDD] = cfg.declination_rw**2
+        p[K_DD_TAU] = cfg.declination_tau
+        p[K_DD_SIG] = cfg.declination_sigma0
         p[K_QW] = cfg.wind_rw**2
         gm = np.asarray(cfg.gnss_pos_gm_sigma, float)
         p[K_GP_TAU] = cfg.gnss_pos_gm_tau if np.any(gm > 0) else 0.0
@@ -994,7 +1131,12 @@ class NavFilter:
         p[K_TASMIN] = cfg.airspeed_min
         p[K_GATE3] = np.inf if cfg.gate_prob >= 1.0 else float(chi2.ppf(cfg.gate_prob, 3))
         p[K_GATE1] = np.inf if cfg.gate_prob >= 1.0 else float(chi2.ppf(cfg.gate_prob, 1))
+        p[K_GATE2] = np.inf if cfg.gate_prob >= 1.0 else float(chi2.ppf(cfg.gate_prob, 2))
         p[K_MAXREJ] = cfg.max_rejects
+        p[K_LVLINT] = cfg.level_interval
+        p[K_LVLSIG] = cfg.level_sigma
+        p[K_LVLDEV] = cfg.level_max_dev
+        p[K_LVLRATE] = cfg.level_max_rate
         for i, a in enumerate(AIDS):
             p[K_USE + i] = 1.0 if a in cfg.aids else 0.0
         return p

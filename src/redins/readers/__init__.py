@@ -323,7 +323,7 @@ def _initial_state(t, gyro, accel, h_g, h_a, aux, ref, meta, *, initial_attitude
 def build_log(path: Path, streams: list[dict], aux_streams: dict, reference, meta: dict, notes: list[str], *,
               rate_hz: float | None = None, initial_attitude: str = "level", lat: float | None = None,
               lon: float | None = None, alt: float | None = None, still_rate: float = 0.02,
-              stationary_aid: bool | str = "auto", stationary_rate_hz: float = 5.0,
+              stationary_aid: bool | str = False, stationary_rate_hz: float = 5.0,
               t_start: float | None = None, t_end: float | None = None, preset: str = "consumer",
               min_coverage: float = 0.5) -> RealLog:
     """Assemble a :class:`RealLog` from reader streams.
@@ -335,10 +335,12 @@ def build_log(path: Path, streams: list[dict], aux_streams: dict, reference, met
 
     Grid: from the latest stream start to the earliest stream end (optionally cut to
     [t_start, t_end]) at ``rate_hz`` (default: the slowest IMU stream's median rate,
-    rounded to 0.1 Hz). ``stationary_aid``: with no GNSS in the log ("auto") the vehicle is
-    taken as staying at its initial position — pseudo-position fixes at
-    ``stationary_rate_hz`` are put in the gnss_* columns (PX4's and ArduPilot's EKFs do the
-    same without aiding: "fake position"), which keeps roll and pitch observable; it is
+    rounded to 0.1 Hz). With no GNSS in the log the chain runs as an attitude and heading
+    reference: ``[nav] aids`` = the aids present plus ``level`` (accelerometer levelling),
+    position dead-reckoned. ``stationary_aid`` (True, or "auto": only when there is no
+    GNSS) instead takes the vehicle as staying at its initial position — pseudo-position
+    fixes at ``stationary_rate_hz`` in the gnss_* columns (PX4's and ArduPilot's EKFs do
+    the same without aiding: "fake position"), for logs known to be static; it is
     reported in ``meta``. ``preset``: the sensor preset the chain's filter is tuned with
     (``[nav] preset``)."""
     if initial_attitude not in ("level", "reference"):
@@ -432,8 +434,15 @@ def build_log(path: Path, streams: list[dict], aux_streams: dict, reference, met
                                   f"{step / rate_hz:.2f} s in the gnss_* columns (vehicle assumed to stay in place, "
                                   f"as PX4/ArduPilot 'fake position' fusion)")
         notes.append(meta["stationary_aid"])
-    meta["notes"] = notes
     nav = {"preset": preset}
+    if not has_gnss and not use_fake:
+        present = [a for a, c in (("baro", "baro_p"), ("mag", "mag_x"), ("airspeed", "airspeed")) if c in aux]
+        nav["aids"] = present + ["level"]
+        meta["ahrs"] = ("no GNSS in the log: attitude and heading reference — accelerometer levelling"
+                        + ", magnetic heading" * ("mag" in present) + ", baro altitude" * ("baro" in present)
+                        + "; position dead-reckoned")
+        notes.append(meta["ahrs"])
+    meta["notes"] = notes
     return RealLog(Path(path), edges, gyro, accel, h_g, h_a, aux, extra, instances, reference, ini, meta, nav)
 
 
