@@ -52,6 +52,38 @@ def test_adc_path_perfect_sensors_match_truth(tmp_path):
     assert {"gyro_1", "accel_4", "status_gyro", "temp_gyro_1"} <= set(adc.columns)
 
 
+def test_adc_epochs_are_the_decimators_means():
+    """The ADC path's epoch values are, bit for bit, what the navigation computer's
+    decimation (chain.preprocess.Decimator) makes of the raw ADC samples; the epoch truth
+    is the ADC-rate truth at every n-th sample with the increments summed over the epoch."""
+    from redins.chain.preprocess import Decimator
+    from redins.sim.run import _epoch_truth
+    from redins.sim.trajectory import TruthChunk
+
+    sim = Simulator("short", seed=5)
+    n, ng, na = sim.n_avg, sim.h_gyro.shape[0], sim.h_accel.shape[0]
+    dec = Decimator(n, sim.imu_rate, 2 * (ng + na))
+    blocks = list(sim.blocks(7.0, until=20.0))
+    assert sum(len(b.log["t"]) for b in blocks) == 20 * int(sim.nav_rate)
+    for blk in blocks:
+        a = blk.adc
+        raw = np.column_stack([a["gyro_counts"] * sim.gyros.adc_scale, a["accel_counts"] * sim.accels.adc_scale,
+                               a["temp_gyro"], a["temp_accel"]])
+        ep = dec.push(raw, a["t"])
+        np.testing.assert_array_equal(ep.t, blk.log["t"])
+        cols = ([f"gyro_{k + 1}" for k in range(ng)] + [f"accel_{k + 1}" for k in range(na)]
+                + [f"temp_gyro_{k + 1}" for k in range(ng)] + [f"temp_accel_{k + 1}" for k in range(na)])
+        np.testing.assert_array_equal(ep.mean, np.column_stack([blk.log[c] for c in cols]))
+    # the epoch truth of the ADC path = the full 1 kHz truth decimated
+    full = TruthChunk.concatenate(list(sim.traj.chunks(sim.imu_rate, 7.0)))
+    ref = _epoch_truth(full.slice(0, 20_000), n, TruthChunk)
+    got = TruthChunk.concatenate([b.truth for b in blocks])
+    for f in ("t", "lat", "lon", "alt", "vel_ned", "q", "euler", "omega_b", "f_b", "dtheta", "dv", "airspeed",
+              "wind_ned"):
+        x, y = getattr(got, f), getattr(ref, f)
+        assert np.abs(x - y).max() <= 1e-15 * max(1.0, np.abs(y).max()), f
+
+
 def _log(sim, until):
     cols = {}
     for blk in sim.blocks(30.0, with_adc=False, until=until):

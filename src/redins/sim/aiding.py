@@ -360,6 +360,33 @@ def _empty(columns) -> dict[str, np.ndarray]:
 # --------------------------------------------------------------------------------------
 
 
+@numba.njit(cache=True, nogil=True)
+def _mag_body(q, b_ned, soft, hard, noise, sig, out):
+    """m = S·(C_n→b·B_ned) + b_hard + σ·n per sample, C_b→n from the normalised q_b→n
+    (the arithmetic of rotations.quat_to_dcm_array, without the (k, 3, 3) array)."""
+    for i in range(q.shape[0]):
+        nq = math.sqrt(q[i, 0] * q[i, 0] + q[i, 1] * q[i, 1] + q[i, 2] * q[i, 2] + q[i, 3] * q[i, 3])
+        w = q[i, 0] / nq
+        x = q[i, 1] / nq
+        y = q[i, 2] / nq
+        z = q[i, 3] / nq
+        c00 = 1 - 2 * (y * y + z * z)
+        c01 = 2 * (x * y - w * z)
+        c02 = 2 * (x * z + w * y)
+        c10 = 2 * (x * y + w * z)
+        c11 = 1 - 2 * (x * x + z * z)
+        c12 = 2 * (y * z - w * x)
+        c20 = 2 * (x * z - w * y)
+        c21 = 2 * (y * z + w * x)
+        c22 = 1 - 2 * (x * x + y * y)
+        bn, be, bd = b_ned[i, 0], b_ned[i, 1], b_ned[i, 2]
+        b0 = c00 * bn + c10 * be + c20 * bd
+        b1 = c01 * bn + c11 * be + c21 * bd
+        b2 = c02 * bn + c12 * be + c22 * bd
+        for r in range(3):
+            out[i, r] = soft[r, 0] * b0 + soft[r, 1] * b1 + soft[r, 2] * b2 + hard[r] + noise[i, r] * sig[r]
+
+
 class Magnetometer:
     """3-axis magnetometer in body FRD.
 
@@ -396,10 +423,10 @@ class Magnetometer:
         noise = self._noise_rng.standard_normal((idx.size, 3))
         if idx.size == 0:
             return _empty(self.columns)
-        b_ned = self.field_ned(truth, idx)
-        c_bn = quat_to_dcm(truth.q_bn[idx])
-        b_body = np.einsum("kji,kj->ki", c_bn, b_ned)  # C_n→b = C_b→nᵀ
-        m = b_body @ self.soft_iron.T + self.hard_iron_t + noise * self.noise_t
+        b_ned = np.ascontiguousarray(self.field_ned(truth, idx))
+        m = np.empty((idx.size, 3))
+        _mag_body(np.ascontiguousarray(truth.q_bn[idx]), b_ned, self.soft_iron, self.hard_iron_t, noise,
+                  self.noise_t, m)  # C_n→b = C_b→nᵀ
         if self.range_t is not None:
             m = np.clip(m, -self.range_t, self.range_t)
         m = _quantise(m, self.lsb_t) / _UT

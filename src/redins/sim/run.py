@@ -140,13 +140,9 @@ class Simulator:
                                                          ground_temp_c=ground, ground_alt_m=alt0, rng=r_ta)
         from concurrent.futures import ThreadPoolExecutor
 
-        from ..chain.preprocess import Decimator
-
         self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="redins-sim")
-
-        n_ch = 2 * (self.h_gyro.shape[0] + self.h_accel.shape[0])
-        self._decimator = Decimator(self.n_avg, self.imu_rate, n_ch)
-        self._dec_buf = None
+        # instrument = body frame: the frame change is skipped (x @ I is x, bit for bit)
+        self._mount_identity = bool(np.array_equal(self.mount, np.eye(3)))
         aid_name = aiding or (sc.aux.get("preset", "default") if isinstance(sc.aux, dict) else "default")
         self.aiding_cfg = load_aux_config(aid_name)
         self.aiding = AuxSensors(self.aiding_cfg, np.random.default_rng(s_aid),
@@ -186,75 +182,94 @@ class Simulator:
 
     # ---- streaming -------------------------------------------------------------------
 
-    def _inertial_adc(self, tr):
-        """ADC-rate truth chunk → (epoch means of gyros, accels, temps; raw ADC dict)."""
-        dt = 1.0 / self.imu_rate
-        m_t = self.mount.T
-        w_i = (tr.dtheta / dt) @ m_t.T
-        f_i = (tr.dv / dt) @ m_t.T
-        f_inst_now = tr.f_b @ m_t.T
-        tg = self.temp_gyro(tr.t, tr.alt)
-        ta = self.temp_accel(tr.t, tr.alt)
-        fg = self._pool.submit(self.gyros.step, w_i, tg, tr.t, aux_f=f_inst_now)
-        oa = self.accels.step(f_i, ta, tr.t)
-        og = fg.result()
-        adc = {"t": tr.t, "gyro_counts": og.counts, "accel_counts": oa.counts,
-               "status_gyro": og.status_word(), "status_accel": oa.status_word(),
-               "temp_gyro": og.temp_meas, "temp_accel": oa.temp_meas}
-        # the navigation computer's decimation and averaging (one implementation)
-        ng, na = self.h_gyro.shape[0], self.h_accel.shape[0]
-        m = tr.t.shape[0]
-        if self._dec_buf is None or self._dec_buf.shape[0] != m:
-            self._dec_buf = np.empty((m, 2 * (ng + na)))
-        buf = self._dec_buf  # reused chunk to chunk: no fresh pages per chunk
-        buf[:, :ng] = og.value
-        buf[:, ng:ng + na] = oa.value
-        buf[:, ng + na:2 * ng + na] = og.temp_meas
-        buf[:, 2 * ng + na:] = oa.temp_meas
-        ep = self._decimator.push(buf, tr.t)
-        cut = np.cumsum([ng, na, ng])
-        g, a, tg, ta = np.split(ep.mean, cut, axis=1)
-        return g, a, tg, ta, adc
+    def _to_instrument(self, x):
+        return x if self._mount_identity else x @ self.mount
 
-    def _inertial_fast(self, tr):
-        dt = 1.0 / self.nav_rate
-        m_t = self.mount.T
-        w_i = (tr.dtheta / dt) @ m_t.T
-        f_i = (tr.dv / dt) @ m_t.T
+    def _bank_adc(self, bank, x, temp, t, aux_f=None):
+        """One bank on the ADC path: its ADC samples, then the navigation computer's
+        averaging of each epoch of n consecutive samples (``chain.preprocess.Decimator``
+        on a gap-free stream: the plain sum of the n values over n, in sample order)."""
+        o = bank.step(x, temp, t, aux_f=aux_f)
+        n = self.n_avg
+        me = o.value.shape[0] // n
+        val = o.value.reshape(me, n, -1).sum(axis=1) / n
+        tmp = o.temp_meas.reshape(me, n, -1).sum(axis=1) / n
+        return o, val, tmp, o.status_word()
+
+    def _inertial_adc(self, tr):
+        """ADC-rate truth (t, alt, f_b, dtheta, dv) → (epoch means of gyros, accels,
+        temps; raw ADC dict)."""
+        dt = 1.0 / self.imu_rate
+        w_i = self._to_instrument(tr.dtheta / dt)
+        f_i = self._to_instrument(tr.dv / dt)
+        f_inst_now = self._to_instrument(tr.f_b)
         tg = self.temp_gyro(tr.t, tr.alt)
         ta = self.temp_accel(tr.t, tr.alt)
         # the two banks are independent: their (nogil) kernels run on two threads
-        fg = self._pool.submit(self.gyros.step_averaged, w_i, tg, tr.t, aux_f=tr.f_b @ m_t.T, n=self.n_avg)
+        fg = self._pool.submit(self._bank_adc, self.gyros, w_i, tg, tr.t, f_inst_now)
+        oa, a, ta_m, sa = self._bank_adc(self.accels, f_i, ta, tr.t)
+        og, g, tg_m, sg = fg.result()
+        adc = {"t": tr.t, "gyro_counts": og.counts, "accel_counts": oa.counts,
+               "status_gyro": sg, "status_accel": sa,
+               "temp_gyro": og.temp_meas, "temp_accel": oa.temp_meas}
+        return g, a, tg_m, ta_m, adc
+
+    def _inertial_fast(self, tr):
+        dt = 1.0 / self.nav_rate
+        w_i = self._to_instrument(tr.dtheta / dt)
+        f_i = self._to_instrument(tr.dv / dt)
+        tg = self.temp_gyro(tr.t, tr.alt)
+        ta = self.temp_accel(tr.t, tr.alt)
+        # the two banks are independent: their (nogil) kernels run on two threads
+        fg = self._pool.submit(self.gyros.step_averaged, w_i, tg, tr.t, aux_f=self._to_instrument(tr.f_b),
+                               n=self.n_avg)
         oa = self.accels.step_averaged(f_i, ta, tr.t, n=self.n_avg)
         og = fg.result()
         return og.value, oa.value, og.temp_meas, oa.temp_meas
 
-    def blocks(self, chunk_s: float = 60.0, with_adc: bool = True, until: float | None = None) -> Iterator[SimBlock]:
-        """Stream the flight in chunks of ``chunk_s`` seconds (a multiple of the epoch),
-        up to the end of the flight or to ``until`` seconds."""
+    def _adc_truth(self, chunk_s: float):
+        """(ADC-rate truth, epoch truth) per chunk; each chunk a whole number of epochs."""
         from .trajectory import TruthChunk
 
         n = self.n_avg
+        if hasattr(self.traj, "epoch_chunks"):
+            yield from self.traj.epoch_chunks(self.imu_rate, n, chunk_s)
+            return
+        for tr in self.traj.chunks(self.imu_rate, chunk_s):
+            m = (len(tr) // n) * n
+            if m == 0:
+                continue
+            tr = tr.slice(0, m) if m != len(tr) else tr
+            yield tr, _epoch_truth(tr, n, TruthChunk)
+
+    def blocks(self, chunk_s: float = 60.0, with_adc: bool = True, until: float | None = None) -> Iterator[SimBlock]:
+        """Stream the flight in chunks of ``chunk_s`` seconds (a multiple of the epoch),
+        up to the end of the flight or to ``until`` seconds."""
+        n = self.n_avg
         chunk_s = max(1.0 / self.nav_rate, round(chunk_s * self.nav_rate) / self.nav_rate)
-        rate = self.nav_rate if self.fast else self.imu_rate
-        for tr in _prefetch(self.traj.chunks(rate, chunk_s), stop_after=until):
+        if self.fast:
+            src = _prefetch(self.traj.chunks(self.nav_rate, chunk_s), stop_after=until)
+        else:
+            src = _prefetch(self._adc_truth(chunk_s), stop_after=until, time_of=lambda c: c[0].t[-1])
+        for item in src:
+            tr, ep = (item, item) if self.fast else item
             if until is not None:
                 if tr.t[0] > until:
                     break
                 keep = int(np.searchsorted(tr.t, until, side="right"))
                 if keep < len(tr):
-                    tr = tr.slice(0, keep)
+                    if self.fast:
+                        tr = ep = tr.slice(0, keep)
+                    else:
+                        m = (keep // n) * n
+                        if m == 0:
+                            continue
+                        tr, ep = tr.slice(0, m), ep.slice(0, m // n)
             if self.fast:
                 aid = self._pool.submit(self._aiding_columns, tr)
                 g, a, tg, ta = self._inertial_fast(tr)
-                ep = tr
                 adc = None
             else:
-                m = (len(tr) // n) * n
-                if m == 0:
-                    continue
-                tr = tr.slice(0, m) if m != len(tr) else tr
-                ep = _epoch_truth(tr, n, TruthChunk)
                 aid = self._pool.submit(self._aiding_columns, ep)
                 g, a, tg, ta, adc = self._inertial_adc(tr)
                 if not with_adc:
@@ -303,7 +318,7 @@ class TruthCache:
         return iter(self._store[key])
 
 
-def _prefetch(chunks, depth: int = 2, stop_after: float | None = None):
+def _prefetch(chunks, depth: int = 2, stop_after: float | None = None, time_of=lambda c: c.t[-1]):
     """Iterate ``chunks`` with the next ones computed on a background thread.
 
     The truth kernels release the GIL (numba ``nogil``), so on a multi-core machine the
@@ -322,7 +337,7 @@ def _prefetch(chunks, depth: int = 2, stop_after: float | None = None):
                 if stop.is_set():
                     break
                 q.put(c)
-                if stop_after is not None and c.t[-1] >= stop_after:
+                if stop_after is not None and time_of(c) >= stop_after:
                     break
             q.put(done)
         except BaseException as exc:  # handed to the consumer, re-raised there

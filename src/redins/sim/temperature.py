@@ -20,6 +20,8 @@ Temperatures are in °C (the conventions allow °C for sensor temperatures), tim
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -59,6 +61,19 @@ def _lag(t, x, y0, t0, tau, out):
         tp = t[i]
         xp = x[i]
     return y, tp, xp
+
+
+@numba.njit(cache=True, nogil=True)
+def _profile(t, alt, alt_scalar, ground_c, ground_alt, lapse, trop, rise, t_on, tau, off, out):
+    """out[i, k] = ambient(alt_i) + warm-up(t_i) + off_k (no housing lag): the arithmetic
+    of :func:`isa_ambient_c` and :meth:`TemperatureProfile.warmup` in one pass."""
+    for i in range(t.shape[0]):
+        h = min(alt[0] if alt_scalar else alt[i], trop)
+        amb = ground_c - lapse * (h - ground_alt)
+        w = rise * -math.expm1(-max(t[i] - t_on, 0.0) / tau)
+        base = amb + w
+        for k in range(off.shape[0]):
+            out[i, k] = base + off[k]
 
 
 class TemperatureProfile:
@@ -148,6 +163,14 @@ class TemperatureProfile:
         """(m, N) module temperatures (°C) at times ``t`` (m,) s and altitudes ``alt_m``
         ((m,) or scalar, m). Successive calls must continue in time (lag state)."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
+        if self.lag_tau_s <= 0.0 and t.ndim == 1:
+            a = np.ascontiguousarray(np.asarray(alt_m, dtype=float).reshape(-1))
+            if a.shape[0] in (1, t.shape[0]):
+                out = np.empty((t.shape[0], self.n))
+                _profile(np.ascontiguousarray(t), a, a.shape[0] == 1 and t.shape[0] != 1, self.ground_temp_c,
+                         self.ground_alt_m, self.lapse, TROPOPAUSE_M, self.warmup_rise_k, self.t_on,
+                         self.warmup_tau_s, self.offsets_k, out)
+                return out
         amb = np.broadcast_to(self.ambient(alt_m), t.shape).astype(float)
         if self.lag_tau_s > 0.0 and t.size:
             if self._lag_state is None:

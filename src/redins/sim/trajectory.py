@@ -55,6 +55,7 @@ __all__ = [
     "QUAD_MAX_STEP",
     "GUST_KNOT_STEP",
     "TruthChunk",
+    "AdcTruth",
     "TruthState",
     "Phase",
     "TrajectoryGenerator",
@@ -185,6 +186,146 @@ def _cmd_many(ts, segV, segG, segR, chiR, segW, init):
     return out
 
 
+# ---- planner quadrature: composite Gauss-Legendre on 5 s panels, split at transitions --
+
+
+@njit(cache=True)
+def _gl_nodes(t0, t1, brk, extra, glx, glw):
+    """Nodes and weights of the planner's composite Gauss-Legendre rule on [t0, t1]: the
+    interval split at every breakpoint (sorted ``brk``, and ``extra``) strictly inside,
+    each piece into ⌈len/5 s⌉ equal panels of len(glx) nodes."""
+    i_lo = np.searchsorted(brk, t0, side="right")
+    i_hi = np.searchsorted(brk, t1, side="left")
+    ne = 0
+    for x in extra:
+        if t0 < x < t1:
+            ne += 1
+    pts = np.empty(2 + (i_hi - i_lo) + ne)
+    pts[0] = t0
+    pts[1] = t1
+    c = 2
+    for i in range(i_lo, i_hi):
+        pts[c] = brk[i]
+        c += 1
+    for x in extra:
+        if t0 < x < t1:
+            pts[c] = x
+            c += 1
+    pts = np.sort(pts)
+    # unique
+    u = np.empty_like(pts)
+    nu = 0
+    for i in range(pts.shape[0]):
+        if nu == 0 or pts[i] != u[nu - 1]:
+            u[nu] = pts[i]
+            nu += 1
+    ng = glx.shape[0]
+    npan = 0
+    for i in range(nu - 1):
+        npan += max(1, int(math.ceil((u[i + 1] - u[i]) / 5.0)))
+    ts = np.empty(npan * ng)
+    ws = np.empty(npan * ng)
+    k = 0
+    for i in range(nu - 1):
+        a = u[i]
+        b = u[i + 1]
+        n = max(1, int(math.ceil((b - a) / 5.0)))
+        step = (b - a) / n
+        for p in range(n):
+            cc = p * step + a
+            d = b if p == n - 1 else (p + 1) * step + a  # the edges of np.linspace(a, b, n + 1)
+            hm = 0.5 * (cc + d)
+            hh = 0.5 * (d - cc)
+            for q in range(ng):
+                ts[k] = hm + hh * glx[q]
+                ws[k] = hh * glw[q]
+                k += 1
+    return ts, ws
+
+
+@njit(cache=True)
+def _gl_dist_climb(t0, t1, brk, glx, glw, segV, segG, initV, initG):
+    """(∫V cosγ dt, ∫V sinγ dt) over [t0, t1] by the planner's quadrature."""
+    ts, ws = _gl_nodes(t0, t1, brk, np.empty(0), glx, glw)
+    hv = -1
+    hg = -1
+    sd = 0.0
+    sc = 0.0
+    for i in range(ts.shape[0]):
+        V, _, hv = _chan(segV, initV, ts[i], hv)
+        g, _, hg = _chan(segG, initG, ts[i], hg)
+        wv = ws[i] * V
+        sd += wv * math.cos(g)
+        sc += wv * math.sin(g)
+    return sd, sc
+
+
+@njit(cache=True)
+def _gl_climb_with(t0, t_end, brk, glx, glw, segV, initV, rows):
+    """∫V sinγ dt over [t0, t_end] with γ from the tentative rows (ts, T, from, to)."""
+    nr = rows.shape[0]
+    extra = np.empty(2 * nr)
+    for r in range(nr):
+        extra[r] = rows[r, 0]
+        extra[nr + r] = rows[r, 0] + rows[r, 1]
+    ts, ws = _gl_nodes(t0, t_end, brk, extra, glx, glw)
+    hv = -1
+    acc = 0.0
+    for i in range(ts.shape[0]):
+        t = ts[i]
+        V, _, hv = _chan(segV, initV, t, hv)
+        g = rows[0, 2]
+        for r in range(nr):
+            u = (t - rows[r, 0]) / rows[r, 1]
+            if u >= 1.0:
+                g = rows[r, 3]
+            elif u > 0.0:
+                s, _ = _smooth(u)
+                g = rows[r, 2] + (rows[r, 3] - rows[r, 2]) * s
+        acc += ws[i] * V * math.sin(g)
+    return acc
+
+
+@njit(cache=True)
+def _gl_speed_int(t0, t1, brk, glx, glw, segV, initV):
+    """∫V dt over [t0, t1] by the planner's quadrature."""
+    ts, ws = _gl_nodes(t0, t1, brk, np.empty(0), glx, glw)
+    hv = -1
+    acc = 0.0
+    for i in range(ts.shape[0]):
+        V, _, hv = _chan(segV, initV, ts[i], hv)
+        acc += ws[i] * V
+    return acc
+
+
+@njit(cache=True)
+def _gl_turn(ts0, rc, tr, th, brk, glx, glw, segV, segG, initV, initG):
+    """(along, right) displacement of a turn (rate rc, roll-in/out tr, hold th) from ts0."""
+    extra = np.array([ts0 + tr, ts0 + tr + th])
+    ts, ws = _gl_nodes(ts0, ts0 + 2.0 * tr + th, brk, extra, glx, glw)
+    hv = -1
+    hg = -1
+    sx = 0.0
+    sy = 0.0
+    for i in range(ts.shape[0]):
+        t = ts[i]
+        tau = t - ts0
+        if tau <= tr:
+            u1 = min(max(tau / tr, 0.0), 1.0)
+            chi = rc * tr * _smooth_int(u1)
+        elif tau <= tr + th:
+            chi = rc * (0.5 * tr + (tau - tr))
+        else:
+            u3 = min(max((tau - tr - th) / tr, 0.0), 1.0)
+            chi = rc * (0.5 * tr + th + tr * (u3 - _smooth_int(u3)))
+        V, _, hv = _chan(segV, initV, t, hv)
+        g, _, hg = _chan(segG, initG, t, hg)
+        vh = V * math.cos(g)
+        sx += ws[i] * vh * math.cos(chi)
+        sy += ws[i] * vh * math.sin(chi)
+    return sx, sy
+
+
 @njit(cache=True, inline="always")
 def _pos_rates(lat, alt, vn, ve, vd):
     return earth.position_rates(lat, alt, vn, ve, vd)
@@ -245,6 +386,36 @@ def _rk4_partial(grid, i, tau, H, segV, segG, segR, chiR, init):
     return (lat + tau / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a),
             lon + tau / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b),
             alt + tau / 6.0 * (k1c + 2.0 * k2c + 2.0 * k3c + k4c))
+
+
+@njit(cache=True, inline="always")
+def _earth_terms(lat, alt, vn, ve):
+    """ω_ie^n (north, down; east is 0), ω_en^n and normal gravity at (lat, alt): the
+    arithmetic of earth.earth_rate_ned, earth.transport_rate_ned and earth.gravity (WGS84)
+    with scalars instead of small arrays (no allocation per call)."""
+    wie0 = earth.OMEGA_E * math.cos(lat)
+    wie2 = -earth.OMEGA_E * math.sin(lat)
+    s2 = math.sin(lat) ** 2
+    d = 1.0 - earth.E2 * s2
+    rn = earth.A / math.sqrt(d)
+    rm = rn * (1.0 - earth.E2) / d
+    wen0 = ve / (rn + alt)
+    wen1 = -vn / (rm + alt)
+    wen2 = -ve * math.tan(lat) / (rn + alt)
+    g0 = earth.GAMMA_E * (1.0 + earth.K_SOMIGLIANA * s2) / math.sqrt(1.0 - earth.E2 * s2)
+    g = g0 * (1.0 - 2.0 / earth.A * (1.0 + earth.F + earth.M_GRAV - 2.0 * earth.F * s2) * alt
+              + 3.0 / (earth.A * earth.A) * alt * alt)
+    return wie0, wie2, wen0, wen1, wen2, g
+
+
+@njit(cache=True, inline="always")
+def _quat(roll, pitch, heading):
+    """q_b→n from ZYX Euler angles: rotations.euler_to_quat as a tuple."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    ch, sh = math.cos(0.5 * heading), math.sin(0.5 * heading)
+    return (ch * cp * cr + sh * sp * sr, ch * cp * sr - sh * sp * cr,
+            ch * sp * cr + sh * cp * sr, sh * cp * cr - ch * sp * sr)
 
 
 @njit(cache=True, inline="always")
@@ -414,15 +585,14 @@ def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
     c22 = cr * cp
 
     # Earth rate, transport rate and normal gravity of the WGS84 model (earth.py)
-    wie = earth.earth_rate_ned(lat)
-    wen = earth.transport_rate_ned(lat, alt, vn, ve)
-    g = earth.gravity(lat, alt)
-    win0 = wie[0] + wen[0]
-    win1 = wie[1] + wen[1]
-    win2 = wie[2] + wen[2]
-    wx_ = 2.0 * wie[0] + wen[0]
-    wy_ = 2.0 * wie[1] + wen[1]
-    wz_ = 2.0 * wie[2] + wen[2]
+    wie0, wie2, wen0, wen1, wen2, g = _earth_terms(lat, alt, vn, ve)
+    wie1 = 0.0
+    win0 = wie0 + wen0
+    win1 = wie1 + wen1
+    win2 = wie2 + wen2
+    wx_ = 2.0 * wie0 + wen0
+    wy_ = 2.0 * wie1 + wen1
+    wz_ = 2.0 * wie2 + wen2
     sfn = an + (wy_ * vd - wz_ * ve)
     sfe = ae + (wz_ * vn - wx_ * vd)
     sfd = ad + (wx_ * ve - wy_ * vn) - g
@@ -436,19 +606,45 @@ def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
     return lat, alt, vn, ve, vd, roll, pitch, yaw, wbx, wby, wbz, fbx, fby, fbz
 
 
-@njit(cache=True, nogil=True)
-def _air(t, vn, ve, vd, chi, par, gco, bm):
-    """Total wind (steady + gust, NED) and true airspeed at t."""
+@njit(cache=True, inline="always")
+def _spline3(gco, bm, hs, t):
+    """Values of the three coefficient columns of gco (the quintic B-spline of _spline)."""
+    x = t / hs
+    j = int(x)
+    if j < 0:
+        j = 0
+    if j > gco.shape[0] - 6:
+        j = gco.shape[0] - 6
+    u = x - j
+    v0 = v1 = v2 = 0.0
+    for i in range(6):
+        b = bm[i, 5]
+        for d in range(4, -1, -1):
+            b = b * u + bm[i, d]
+        v0 += gco[j + i, 0] * b
+        v1 += gco[j + i, 1] * b
+        v2 += gco[j + i, 2] * b
+    return v0, v1, v2
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _air(t, vn, ve, vd, heading, par, gco, bm):
+    """Total wind (steady + gust, NED) and true airspeed at t. The gust's along/cross-track
+    axes follow the track angle χ (cos χ, sin χ = vn/v_h, ve/v_h; the heading at rest)."""
     wn = par[P_WN]
     we = par[P_WE]
     wd = par[P_WD]
     if par[P_GUST] > 0.0:
         hs = par[P_HS]
-        su, _, sv, _ = _spline(gco, bm, hs, t, 0, 1)
-        sw, _, _, _ = _spline(gco, bm, hs, t, 2, 2)
+        su, sv, sw = _spline3(gco, bm, hs, t)
         s = par[P_SGUST]
-        cc = math.cos(chi)
-        sc = math.sin(chi)
+        if vn != 0.0 or ve != 0.0:
+            vh = math.sqrt(vn * vn + ve * ve)
+            cc = vn / vh
+            sc = ve / vh
+        else:
+            cc = math.cos(heading)
+            sc = math.sin(heading)
         wn += s * (su * cc - sv * sc)
         we += s * (su * sc + sv * cc)
         wd += s * sw
@@ -532,8 +728,7 @@ def _simpson_kernel(k0, k1, rate, nsub, segV, segG, segR, chiR, segW, init, grid
         o_dv[i, 0] = u0
         o_dv[i, 1] = u1
         o_dv[i, 2] = u2
-        chi = math.atan2(res[3], res[2]) if res[2] != 0.0 or res[3] != 0.0 else res[7]
-        wn, we, wd, va = _air(t, res[2], res[3], res[4], chi, par, gco, bm)
+        wn, we, wd, va = _air(t, res[2], res[3], res[4], res[7], par, gco, bm)
         o_wind[i, 0] = wn
         o_wind[i, 1] = we
         o_wind[i, 2] = wd
@@ -556,8 +751,7 @@ def _states_kernel(ts, segV, segG, segR, chiR, segW, init, grid, par, gco, bm,
             o_eul[i, j] = res[5 + j]
             o_w[i, j] = res[8 + j]
             o_f[i, j] = res[11 + j]
-        chi = math.atan2(res[3], res[2]) if res[2] != 0.0 or res[3] != 0.0 else res[7]
-        wn, we, wd, va = _air(t, res[2], res[3], res[4], chi, par, gco, bm)
+        wn, we, wd, va = _air(t, res[2], res[3], res[4], res[7], par, gco, bm)
         o_wind[i, 0] = wn
         o_wind[i, 1] = we
         o_wind[i, 2] = wd
@@ -566,20 +760,27 @@ def _states_kernel(ts, segV, segG, segR, chiR, segW, init, grid, par, gco, bm,
 
 # ---- Chebyshev windows (the fast path) ----------------------------------------------
 # Sample values and increments come from Chebyshev series of the exact kinematics on
-# short windows: the grid intervals (GRID_STEP) split at every command breakpoint, so
-# that inside a window every quantity is an analytic function of t (polynomial commands,
-# one Hermite cubic, one spline span). With CHEB_N nodes on ≤ 50 ms the series reproduce
-# the functions to ~1e-15 relative; the increments are the exact integrals of the series
+# short windows: CHEB_WINDOW (two grid steps, one turbulence-spline knot span) split at
+# every command breakpoint, so that inside a window every quantity is an analytic
+# function of t (polynomial commands, one spline span; the position's Hermite cubic
+# changes at the grid node inside, which leaves the derivative continuous and enters the
+# kinematics only through gravity and the Earth and transport rates, far below 1e-15
+# relative). Position (lat, lon, alt) is the Hermite interpolation itself, evaluated at
+# every sample. With CHEB_N nodes on ≤ 100 ms the series reproduce the functions to
+# ~1e-15 relative; the increments are the exact integrals of the series
 # (antiderivative series, taken from the window start so nothing large is differenced).
 
-CHEB_N = 8
+CHEB_N = 10
 """Chebyshev nodes per window."""
+CHEB_WINDOW = 2
+"""Window length in grid steps (2 × GRID_STEP = GUST_KNOT_STEP: windows never straddle a
+knot of the turbulence spline, which is only C⁴ there)."""
 
-# series components: 0 lat, 1 lon, 2 alt, 3-5 v_ned, 6-8 roll, pitch, heading (unwrapped),
-# 9-11 ω_ib^b, 12-14 f^b, 15-18 q (w, x, y, z), 19 airspeed, 20-22 wind NED,
-# 23-25 ∫ω dt, 26-28 ∫f dt (from the window start)
-_NV = 23
-_NC = 29
+# series components (the first _LITE are all the ADC-rate samples need):
+# 0-2 f^b, 3-5 ∫ω dt, 6-8 ∫f dt (from the window start), 9-11 ω_ib^b, 12-14 v_ned,
+# 15-17 roll, pitch, heading (unwrapped), 18-21 q (w, x, y, z), 22 airspeed, 23-25 wind NED
+_NC = 26
+_LITE = 9
 
 
 def _cheb_matrices(n: int):
@@ -595,47 +796,52 @@ _CX, _CM = _cheb_matrices(CHEB_N)
 
 
 @njit(cache=True, nogil=True)
-def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, coef, off):
+def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, coef, off,
+                  hints):
     """Chebyshev coefficients (rows k = 0..N) of all components on the window [a, b], of
     the values minus an offset (the first node's value: constants stay exact)."""
     n = xs.shape[0]
     half = 0.5 * (b - a)
     mid = 0.5 * (a + b)
-    hints = np.full(4, -1, dtype=np.int64)
-    H = par[P_GRIDH]
     for j in range(n):
         t = mid + half * xs[j]
         res = _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints)
-        vals[j, 0] = res[0]
-        vals[j, 1] = _hermite(grid, H, t, 1)
-        for c in range(1, 14):
-            vals[j, c + 1] = res[c]
-        q = rot.euler_to_quat(res[5], res[6], res[7])
-        for c in range(4):
-            vals[j, 15 + c] = q[c]
-        chi = math.atan2(res[3], res[2]) if res[2] != 0.0 or res[3] != 0.0 else res[7]
-        wn, we, wd, va = _air(t, res[2], res[3], res[4], chi, par, gco, bm)
-        vals[j, 19] = va
-        vals[j, 20] = wn
-        vals[j, 21] = we
-        vals[j, 22] = wd
-    for c in range(_NV):
+        for c in range(3):
+            vals[j, c] = res[11 + c]  # f
+            vals[j, 9 + c] = res[8 + c]  # ω
+            vals[j, 12 + c] = res[2 + c]  # v
+            vals[j, 15 + c] = res[5 + c]  # Euler angles
+        q0, q1, q2, q3 = _quat(res[5], res[6], res[7])
+        vals[j, 18] = q0
+        vals[j, 19] = q1
+        vals[j, 20] = q2
+        vals[j, 21] = q3
+        wn, we, wd, va = _air(t, res[2], res[3], res[4], res[7], par, gco, bm)
+        vals[j, 22] = va
+        vals[j, 23] = wn
+        vals[j, 24] = we
+        vals[j, 25] = wd
+    for c in range(_NC):
         off[c] = vals[0, c]
+    for c in range(3, 9):
+        off[c] = 0.0
     for j in range(n - 1, -1, -1):
-        for c in range(_NV):
+        for c in range(_NC):
             vals[j, c] -= off[c]
+        for c in range(3, 9):
+            vals[j, c] = 0.0
     for k in range(n + 1):
         for c in range(_NC):
             coef[k, c] = 0.0
     for k in range(n):
         for j in range(n):
             w = cm[k, j]
-            for c in range(_NV):
+            for c in range(_NC):
                 coef[k, c] += w * vals[j, c]
-    # antiderivatives of ω (9-11) and f (12-14), zero at the window start, in seconds
+    # antiderivatives of ω (9-11) → 3-5 and of f (0-2) → 6-8, zero at the window start, in s
     for c in range(6):
-        src = 9 + c
-        dst = 23 + c
+        src = 9 + c if c < 3 else c - 3
+        dst = 3 + c
         for k in range(1, n + 1):
             am = coef[k - 1, src] * (2.0 if k == 1 else 1.0)
             ap = coef[k + 1, src] if k + 1 < n else 0.0
@@ -649,38 +855,47 @@ def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, g
 
 
 @njit(cache=True, inline="always")
-def _cheb_eval(coef, off, x, tau, tk, ev):
-    """All components at x ∈ [−1, 1] (tau = t − window start, exact): values, and the
+def _cheb_eval(coef, off, x, tau, tk, ev, nc):
+    """Components 0..nc−1 at x ∈ [−1, 1] (tau = t − window start, exact): values, and the
     integrals of ω, f from the window start."""
     n1 = coef.shape[0]
     tk[0] = 1.0
     tk[1] = x
     for k in range(2, n1):
         tk[k] = 2.0 * x * tk[k - 1] - tk[k - 2]
-    for c in range(_NC):
+    for c in range(nc):
         ev[c] = 0.0
     for k in range(n1):
         w = tk[k]
-        for c in range(_NC):
+        for c in range(nc):
             ev[c] += w * coef[k, c]
-    for c in range(_NV):
+    for c in range(nc):
         ev[c] += off[c]
-    for c in range(6):
-        ev[23 + c] += off[9 + c] * tau
+    for c in range(3):
+        ev[3 + c] += off[9 + c] * tau
+        ev[6 + c] += off[c] * tau
 
 
 @njit(cache=True, nogil=True)
-def _cheb_kernel(k0, k1, rate, wb, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm,
+def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm,
+                 s_t, s_alt, s_f, s_dth, s_dv,
                  o_t, o_lat, o_lon, o_alt, o_vel, o_eul, o_q, o_w, o_f, o_dth, o_dv, o_air, o_wind):
-    """Samples k0 ≤ k < k1 (t_k = k/rate) with the increments over (t_{k−1}, t_k]."""
+    """Samples k0 ≤ k < k1 (t_k = k/rate) with the increments over (t_{k−1}, t_k].
+
+    n_ep = 1: every sample in full into the o_* arrays (s_* unused). n_ep > 1 (the ADC
+    path): every sample's t, alt, f^b, Δθ, Δv into s_*, and the samples k ≡ 0 (mod n_ep),
+    the epoch ends, in full into o_* with Δθ, Δv summed over the epoch's n_ep samples."""
     n = xs.shape[0]
     coef = np.empty((n + 1, _NC))
-    vals = np.empty((n, _NV))
+    vals = np.empty((n, _NC))
     tk = np.empty(n + 1)
     ev = np.empty(_NC)
     acc = np.empty(6)
+    eacc = np.zeros(6)
     fprev = np.empty(6)
     off = np.empty(_NC)
+    hints = np.full(4, -1, dtype=np.int64)
+    H = par[P_GRIDH]
     nw = wb.shape[0] - 1
     t_prev = (k0 - 1) / rate
     iw = np.searchsorted(wb, t_prev) - 1  # wb[iw] < t_prev ≤ wb[iw+1]
@@ -690,46 +905,65 @@ def _cheb_kernel(k0, k1, rate, wb, xs, cm, segV, segG, segR, chiR, segW, init, g
         iw = nw - 1
     a = wb[iw]
     b = wb[iw + 1]
-    _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, coef, off)
-    _cheb_eval(coef, off, ((t_prev - a) - (b - t_prev)) / (b - a), t_prev - a, tk, ev)
+    _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, coef, off, hints)
+    _cheb_eval(coef, off, ((t_prev - a) - (b - t_prev)) / (b - a), t_prev - a, tk, ev, _LITE)
     for c in range(6):
-        fprev[c] = ev[23 + c]
+        fprev[c] = ev[3 + c]
+    j = 0  # next epoch row
     for k in range(k0, k1):
         tb = k / rate
         for c in range(6):
             acc[c] = -fprev[c]
         while tb > b and iw < nw - 1:
-            _cheb_eval(coef, off, 1.0, b - a, tk, ev)
+            _cheb_eval(coef, off, 1.0, b - a, tk, ev, _LITE)
             for c in range(6):
-                acc[c] += ev[23 + c]
+                acc[c] += ev[3 + c]
             iw += 1
             a = wb[iw]
             b = wb[iw + 1]
-            _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, coef, off)
-        _cheb_eval(coef, off, ((tb - a) - (b - tb)) / (b - a), tb - a, tk, ev)  # exact differences
-        i = k - k0
-        o_t[i] = tb
-        o_lat[i] = ev[0]
-        o_lon[i] = ev[1]
-        o_alt[i] = ev[2]
+            _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, coef, off,
+                          hints)
+        full = n_ep == 1 or k % n_ep == 0
+        _cheb_eval(coef, off, ((tb - a) - (b - tb)) / (b - a), tb - a, tk, ev, _NC if full else _LITE)
+        for c in range(6):
+            fprev[c] = ev[3 + c]
+            acc[c] += ev[3 + c]
+        if n_ep > 1:
+            i = k - k0
+            s_t[i] = tb
+            s_alt[i] = _hermite(grid, H, tb, 2)
+            for c in range(3):
+                s_f[i, c] = ev[c]
+                s_dth[i, c] = acc[c]
+                s_dv[i, c] = acc[3 + c]
+            for c in range(6):
+                eacc[c] += acc[c]
+        else:
+            for c in range(6):
+                eacc[c] = acc[c]
+        if not full:
+            continue
+        o_t[j] = tb
+        o_lat[j] = _hermite(grid, H, tb, 0)
+        o_lon[j] = _hermite(grid, H, tb, 1)
+        o_alt[j] = _hermite(grid, H, tb, 2)
         for c in range(3):
-            o_vel[i, c] = ev[3 + c]
-            o_eul[i, c] = ev[6 + c]
-            o_w[i, c] = ev[9 + c]
-            o_f[i, c] = ev[12 + c]
-            o_wind[i, c] = ev[20 + c]
-        o_air[i] = ev[19]
-        qn = math.sqrt(ev[15] * ev[15] + ev[16] * ev[16] + ev[17] * ev[17] + ev[18] * ev[18])
-        if ev[15] < 0.0:
+            o_f[j, c] = ev[c]
+            o_w[j, c] = ev[9 + c]
+            o_vel[j, c] = ev[12 + c]
+            o_eul[j, c] = ev[15 + c]
+            o_wind[j, c] = ev[23 + c]
+            o_dth[j, c] = eacc[c]
+            o_dv[j, c] = eacc[3 + c]
+        o_air[j] = ev[22]
+        qn = math.sqrt(ev[18] * ev[18] + ev[19] * ev[19] + ev[20] * ev[20] + ev[21] * ev[21])
+        if ev[18] < 0.0:
             qn = -qn
         for c in range(4):
-            o_q[i, c] = ev[15 + c] / qn
+            o_q[j, c] = ev[18 + c] / qn
         for c in range(6):
-            fprev[c] = ev[23 + c]
-            acc[c] += ev[23 + c]
-        for c in range(3):
-            o_dth[i, c] = acc[c]
-            o_dv[i, c] = acc[3 + c]
+            eacc[c] = 0.0
+        j += 1
 
 
 @njit(cache=True, nogil=True)
@@ -863,6 +1097,24 @@ class TruthChunk:
         })
 
 
+@dataclass
+class AdcTruth:
+    """What the inertial modules need at every ADC sample: t (m,) s, alt (m,) m, f_b
+    (m,3) m/s² at t, dtheta (m,3) rad and dv (m,3) m/s over (t − 1/rate, t]."""
+
+    t: np.ndarray
+    alt: np.ndarray
+    f_b: np.ndarray
+    dtheta: np.ndarray
+    dv: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    def slice(self, a: int, b: int) -> "AdcTruth":
+        return AdcTruth(self.t[a:b], self.alt[a:b], self.f_b[a:b], self.dtheta[a:b], self.dv[a:b])
+
+
 @dataclass(frozen=True)
 class TruthState:
     """The state at one time (the CONVENTIONS sidecar's ``[initial]`` at t = 0)."""
@@ -993,10 +1245,12 @@ class _Planner:
         self.touchdown = None
         self.stop = None
         self._packed = None
+        self._brk = None
         self.duration = scn.duration
         # position grid, filled progressively (node i at t = i·GRID_STEP)
         self.H = GRID_STEP
-        self.grid = np.zeros((4096, 6))
+        n0 = 4096 if scn.duration is None else int(math.ceil(scn.duration / GRID_STEP)) + 8
+        self.grid = np.zeros((n0, 6))
         self.grid[0, :3] = (self.lat0, self.lon0, self.h0)
         self.n_done = 0  # nodes 0..n_done have positions
 
@@ -1020,58 +1274,47 @@ class _Planner:
 
     def _add(self, ch: _Channel, ts: float, T: float, y1: float) -> float:
         self._packed = None
+        self._brk = None
         return ch.add(ts, T, y1)
+
+    def _brk_array(self) -> np.ndarray:
+        """Sorted start and end times of the V and γ transitions (quadrature breakpoints)."""
+        if self._brk is None:
+            self._brk = np.sort(np.array([x for ch in (self.V, self.G) for row in ch.rows for x in row[:2]],
+                                         dtype=float))
+        return self._brk
 
     def cmd(self, t) -> np.ndarray:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         segV, segG, segR, chiR, segW, init = self.packed()
         return _cmd_many(t, segV, segG, segR, chiR, segW, init)
 
-    def _breaks(self, t0: float, t1: float) -> np.ndarray:
-        pts = [t0, t1]
-        for ch in (self.V, self.G):
-            for row in ch.rows:
-                for x in row[:2]:
-                    if t0 < x < t1:
-                        pts.append(x)
-        return np.unique(np.array(pts))
-
     def _nodes(self, t0: float, t1: float, extra=()):
-        """Composite Gauss-Legendre nodes/weights on [t0, t1], split at the transitions."""
-        br = self._breaks(t0, t1)
-        if extra:
-            br = np.unique(np.concatenate([br, [x for x in extra if t0 < x < t1]]))
-        ts, ws = [], []
-        for a, b in zip(br[:-1], br[1:]):
-            n = max(1, int(math.ceil((b - a) / 5.0)))
-            edges = np.linspace(a, b, n + 1)
-            for c, d in zip(edges[:-1], edges[1:]):
-                ts.append(0.5 * (c + d) + 0.5 * (d - c) * _GLX)
-                ws.append(0.5 * (d - c) * _GLW)
-        if not ts:
+        """Composite Gauss-Legendre nodes/weights on [t0, t1], split at the transitions
+        (and at ``extra``), ⌈length/5 s⌉ panels of 8 nodes per piece."""
+        if not t1 > t0:
             return np.zeros(0), np.zeros(0)
-        return np.concatenate(ts), np.concatenate(ws)
+        return _gl_nodes(float(t0), float(t1), self._brk_array(), np.asarray(extra, dtype=float), _GLX, _GLW)
+
+    def _dist_climb(self, t0: float, t1: float) -> tuple[float, float]:
+        if t1 <= t0:
+            return 0.0, 0.0
+        segV, segG, segR, chiR, segW, init = self.packed()
+        return _gl_dist_climb(float(t0), float(t1), self._brk_array(), _GLX, _GLW, segV, segG, init[0], init[1])
 
     def dist(self, t0: float, t1: float) -> float:
         """Horizontal distance flown in [t0, t1] (∫V cosγ dt)."""
-        if t1 <= t0:
-            return 0.0
-        t, w = self._nodes(t0, t1)
-        c = self.cmd(t)
-        return float(np.sum(w * c[:, 0] * np.cos(c[:, 2])))
+        return self._dist_climb(t0, t1)[0]
 
     def climb(self, t0: float, t1: float) -> float:
         """Altitude gained in [t0, t1] (∫V sinγ dt, exact: ḣ = V sinγ)."""
-        if t1 <= t0:
-            return 0.0
-        t, w = self._nodes(t0, t1)
-        c = self.cmd(t)
-        return float(np.sum(w * c[:, 0] * np.sin(c[:, 2])))
+        return self._dist_climb(t0, t1)[1]
 
     def time_for_distance(self, t0: float, s: float) -> float:
         if s <= 0.0:
             return t0
-        vh = max(float(self.cmd(t0)[0, 0] * math.cos(self.cmd(t0)[0, 2])), 1.0)
+        c0 = self.cmd(t0)[0]
+        vh = max(float(c0[0] * math.cos(c0[2])), 1.0)
         hi = t0 + 1.2 * s / vh + 10.0
         while self.dist(t0, hi) < s:
             hi = t0 + 2.0 * (hi - t0)
@@ -1125,14 +1368,11 @@ class _Planner:
     def _climb_with(self, t0, rows, t_end):
         """Altitude change over [t0, t_end] with γ given by tentative rows (γ before the
         first row = its 'from' value)."""
-        extra = [r[0] for r in rows] + [r[0] + r[1] for r in rows]
-        t, w = self._nodes(t0, t_end, extra)
-        V = self.cmd(t)[:, 0]
-        g = np.full_like(t, rows[0][2])
-        for ts, T, y0, y1 in rows:
-            u = (t - ts) / T
-            g = np.where(u >= 1.0, y1, np.where(u > 0.0, y0 + (y1 - y0) * smoothstep(u), g))
-        return float(np.sum(w * V * np.sin(g)))
+        if not t_end > t0:
+            return 0.0
+        segV, segG, segR, chiR, segW, init = self.packed()
+        return _gl_climb_with(float(t0), float(t_end), self._brk_array(), _GLX, _GLW, segV, init[0],
+                              np.array(rows, dtype=float).reshape(-1, 4))
 
     def plan_altitude(self, t_ref: float, h_ref: float, h_target: float) -> float:
         """Schedule γ so that the altitude (h_ref at t_ref) reaches h_target; returns the
@@ -1189,19 +1429,9 @@ class _Planner:
 
     def turn_displacement(self, ts: float, rc: float, tr: float, th: float):
         """(along, right) displacement (m) of a turn starting at ts, in its inbound frame."""
-        T = 2.0 * tr + th
-        t, w = self._nodes(ts, ts + T, (ts + tr, ts + tr + th))
-        tau = t - ts
-        u1 = np.clip(tau / tr, 0.0, 1.0)
-        u3 = np.clip((tau - tr - th) / tr, 0.0, 1.0)
-        x1 = u1**5 * (7.0 - 14.0 * u1 + 10.0 * u1**2 - 2.5 * u1**3)
-        x3 = u3**5 * (7.0 - 14.0 * u3 + 10.0 * u3**2 - 2.5 * u3**3)
-        chi = np.where(tau <= tr, rc * tr * x1,
-                       np.where(tau <= tr + th, rc * (0.5 * tr + (tau - tr)),
-                                rc * (0.5 * tr + th + tr * (u3 - x3))))
-        c = self.cmd(t)
-        vh = c[:, 0] * np.cos(c[:, 2])
-        return float(np.sum(w * vh * np.cos(chi))), float(np.sum(w * vh * np.sin(chi)))
+        segV, segG, segR, chiR, segW, init = self.packed()
+        return _gl_turn(float(ts), float(rc), float(tr), float(th), self._brk_array(), _GLX, _GLW,
+                        segV, segG, init[0], init[1])
 
     def plan_turn(self, tL: float, PL, chi_in: float, W, N, key: str, key_next: str) -> float:
         """Turn from the leg (start tL at PL, track chi_in) onto the rhumb line towards N:
@@ -1452,9 +1682,9 @@ class _Planner:
 
         def miss(t_f):
             rows = [(t_f, tf, -gs, 0.0)]
-            t, w = self._nodes(t_hold, t_f)
-            V = self.cmd(t)[:, 0] if t.size else np.zeros(0)
-            loss = float(np.sum(w * V * math.sin(-gs)))
+            segV, init = self.packed()[0], self.packed()[5]
+            loss = _gl_speed_int(t_hold, t_f, self._brk_array(), _GLX, _GLW, segV, init[0]) * math.sin(-gs) \
+                if t_f > t_hold else 0.0
             return h_hold + loss + self._climb_with(t_f, rows, t_f + tf) - h_thr
 
         hi = t_hold + 2.0 * (h_hold - h_thr) / (vapp * math.sin(gs)) + 60.0
@@ -1540,9 +1770,12 @@ class TrajectoryGenerator:
         self._wb = self._windows(pl)
 
     def _windows(self, pl: "_Planner") -> np.ndarray:
-        """Window boundaries: the grid nodes and every command breakpoint (s)."""
-        t_max = (self._grid.shape[0] - 1) * GRID_STEP
-        base = np.arange(self._grid.shape[0]) * GRID_STEP
+        """Window boundaries: every CHEB_WINDOW-th grid node, the last node and every
+        command breakpoint (s)."""
+        n = self._grid.shape[0]
+        t_max = (n - 1) * GRID_STEP
+        idx = np.arange(n)
+        base = idx[(idx % CHEB_WINDOW == 0) | (idx == n - 1)] * GRID_STEP
         brk = [x for ch in (pl.V, pl.G, pl.R, pl.W) for row in ch.rows for x in row[:2] if 0.0 < x < t_max]
         wb = np.unique(np.concatenate([base, np.array(brk, dtype=float)]))
         keep = np.concatenate([[True], np.diff(wb) > 1e-7])
@@ -1569,6 +1802,26 @@ class TrajectoryGenerator:
         while k <= n:
             k1 = min(n + 1, k + m)
             yield self._run(k, k1, float(rate_hz), method)
+            k = k1
+
+    def epoch_chunks(self, rate_hz: float, n: int, chunk_s: float = 60.0) -> Iterator[tuple["AdcTruth", TruthChunk]]:
+        """The ADC path's truth: per chunk of chunk_s seconds (a whole number of epochs of
+        n samples), the samples at rate_hz that the sensor models need (:class:`AdcTruth`)
+        and the full truth at the epoch ends (every n-th sample) with the increments over
+        each epoch — the same values as :meth:`chunks` at those samples, without
+        computing the rest at every sample."""
+        if not rate_hz > 0:
+            raise ValueError("rate_hz must be positive")
+        n = int(n)
+        if n < 1:
+            raise ValueError("n must be >= 1")
+        total = self.n_samples(rate_hz)
+        total -= total % n
+        m = max(1, int(round(chunk_s * rate_hz / n))) * n
+        k = 1
+        while k <= total:
+            k1 = min(total + 1, k + m)
+            yield self._run_epochs(k, k1, float(rate_hz), n)
             k = k1
 
     def generate(self, rate_hz: float, method: str = "chebyshev") -> TruthChunk:
@@ -1632,11 +1885,30 @@ class TrajectoryGenerator:
                             o["wind_ned"])
         else:
             o["q"] = np.empty((m, 4))
-            _cheb_kernel(k0, k1, rate, self._wb, _CX, _CM, segV, segG, segR, chiR, segW, init, self._grid,
-                         self._par, self._gco, self._bm, o["t"], o["lat"], o["lon"], o["alt"], o["vel_ned"],
+            e1, e2 = np.empty(0), np.empty((0, 3))
+            _cheb_kernel(k0, k1, rate, 1, self._wb, _CX, _CM, segV, segG, segR, chiR, segW, init, self._grid,
+                         self._par, self._gco, self._bm, e1, e1, e2, e2, e2,
+                         o["t"], o["lat"], o["lon"], o["alt"], o["vel_ned"],
                          o["euler"], o["q"], o["omega_b"], o["f_b"], o["dtheta"], o["dv"], o["airspeed"],
                          o["wind_ned"])
         return self._finish(o)
+
+    def _run_epochs(self, k0: int, k1: int, rate: float, n: int):
+        """ADC-rate samples k0 ≤ k < k1 for the sensor models (t, alt, f_b, Δθ, Δv) and
+        the truth at the epoch ends among them (k ≡ 0 mod n) with the increments summed
+        over each epoch's n samples."""
+        m = k1 - k0
+        me = (k1 - 1) // n - (k0 - 1) // n
+        s = AdcTruth(np.empty(m), np.empty(m), np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3)))
+        o = self._alloc(me)
+        o["q"] = np.empty((me, 4))
+        segV, segG, segR, chiR, segW, init = self._cmds
+        _cheb_kernel(k0, k1, rate, n, self._wb, _CX, _CM, segV, segG, segR, chiR, segW, init, self._grid,
+                     self._par, self._gco, self._bm, s.t, s.alt, s.f_b, s.dtheta, s.dv,
+                     o["t"], o["lat"], o["lon"], o["alt"], o["vel_ned"],
+                     o["euler"], o["q"], o["omega_b"], o["f_b"], o["dtheta"], o["dv"], o["airspeed"],
+                     o["wind_ned"])
+        return s, self._finish(o)
 
 
 def generate(scenario: Scenario | str | Path, rate_hz: float) -> TruthChunk:
