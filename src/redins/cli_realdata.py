@@ -25,26 +25,10 @@ _READER_HELP = "IMU source of a ULog: auto, combined, instances (raw multi-insta
 
 
 def _reader_opts(source, lat, lon, alt, initial, stationary_aid, rate, preset, px4_cal):
-    opts = {}
-    if source is not None:
-        opts["source"] = source
-    if lat is not None:
-        opts["lat"] = lat
-    if lon is not None:
-        opts["lon"] = lon
-    if alt is not None:
-        opts["alt"] = alt
-    if initial is not None:
-        opts["initial_attitude"] = initial
-    if stationary_aid is not None:
-        opts["stationary_aid"] = stationary_aid
-    if rate is not None:
-        opts["rate_hz"] = rate
-    if preset is not None:
-        opts["preset"] = preset
-    if px4_cal is not None:
-        opts["px4_calibration"] = px4_cal
-    return opts
+    """The reader options the user set (None = the reader's default)."""
+    given = {"source": source, "lat": lat, "lon": lon, "alt": alt, "initial_attitude": initial,
+             "stationary_aid": stationary_aid, "rate_hz": rate, "preset": preset, "px4_calibration": px4_cal}
+    return {k: v for k, v in given.items() if v is not None}
 
 
 def _read(log: Path, opts: dict):

@@ -447,6 +447,18 @@ def _gate(cnt, aid, nis, gate, par):
 
 
 @njit(cache=True)
+def _scalar_update(P, dx, cnt, par, k, out_nis, aid, idx, h, nnz, z, r, gate, ph):
+    """One gated scalar measurement (sparse row idx/h, value z, variance r) of an aid:
+    NIS recorded for epoch k, counted, applied when it passes."""
+    hph, nu = _innov(P, dx, idx, h, nnz, z, ph)
+    nis = nu * nu / (hph + r)
+    out_nis[k, aid] = nis
+    if _gate(cnt, aid, nis, gate, par):
+        cnt[C_UPD + aid] += 1
+        _apply(P, dx, ph, nu, hph + r)
+
+
+@njit(cache=True)
 def _feedback(x, est, dx, model):
     """Inject the error estimate into the strapdown state and the estimates; reset dx."""
     lat, alt = x[0], x[2]
@@ -662,12 +674,7 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
             idx[0], h[0] = IR + 2, -1.0
             idx[1], h[1] = IBB, -1.0
             r = par[K_BARO] ** 2 + par[K_QBB] * acc[A_BAGE]
-            hph, nu = _innov(P, dx, idx, h, 2, acc[A_BS], ph)
-            nis = nu * nu / (hph + r)
-            out_nis[k, AID_BARO] = nis
-            if _gate(cnt, AID_BARO, nis, gate1, par):
-                cnt[C_UPD + AID_BARO] += 1
-                _apply(P, dx, ph, nu, hph + r)
+            _scalar_update(P, dx, cnt, par, k, out_nis, AID_BARO, idx, h, 2, acc[A_BS], r, gate1, ph)
             acc[A_BS] = 0.0
             acc[A_BN] = 0.0
         nm = acc[A_MN]
@@ -679,12 +686,7 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
                 idx[3 + c], h[3 + c] = IHI + c, acc[A_MH + c] / nm
             idx[6], h[6] = IDD, 1.0
             r = par[K_MAG] ** 2 / bH2 / nm
-            hph, nu = _innov(P, dx, idx, h, 7, acc[A_MS] / nm, ph)
-            nis = nu * nu / (hph + r)
-            out_nis[k, AID_MAG] = nis
-            if _gate(cnt, AID_MAG, nis, gate1, par):
-                cnt[C_UPD + AID_MAG] += 1
-                _apply(P, dx, ph, nu, hph + r)
+            _scalar_update(P, dx, cnt, par, k, out_nis, AID_MAG, idx, h, 7, acc[A_MS] / nm, r, gate1, ph)
             acc[A_MS] = 0.0
             acc[A_MN] = 0.0
             for c in range(3):
@@ -695,13 +697,7 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
                 idx[c], h[c] = IV + c, acc[A_AU + c]
             idx[3], h[3] = IW, acc[A_AU + 3]
             idx[4], h[4] = IW + 1, acc[A_AU + 4]
-            r = par[K_TAS] ** 2
-            hph, nu = _innov(P, dx, idx, h, 5, acc[A_AS], ph)
-            nis = nu * nu / (hph + r)
-            out_nis[k, AID_TAS] = nis
-            if _gate(cnt, AID_TAS, nis, gate1, par):
-                cnt[C_UPD + AID_TAS] += 1
-                _apply(P, dx, ph, nu, hph + r)
+            _scalar_update(P, dx, cnt, par, k, out_nis, AID_TAS, idx, h, 5, acc[A_AS], par[K_TAS] ** 2, gate1, ph)
             for i in range(A_AS, A_AN + 1):
                 acc[i] = 0.0
 
