@@ -147,6 +147,66 @@ def test_outage_pattern_and_evaluation_epochs():
         OutageSpec(every=100.0, length=200.0)
 
 
+def test_run_evaluator_equals_errors_of_every_epoch_picked_afterwards():
+    """The per-run evaluator (stored epochs picked per block, errors computed once per run)
+    gives exactly the errors of evaluate.nav_errors over every epoch of the flight picked at
+    the series grid and the evaluation epochs afterwards; the barometric altitude is the
+    last sample at or before each epoch (carried across blocks); maxima and fdi counts are
+    those of the whole flight."""
+    from redins.campaign import METRICS, SERIES_COLUMNS, _Evaluator
+    from redins.chain.chain import NavBlock
+    from redins.evaluate import nav_errors
+    from redins.logio import nav_columns
+    from redins.rotations import euler_to_quat_array, quat_mul_array
+    from redins.sim.run import truth_columns
+    from redins.sim.trajectory import TruthChunk
+
+    rng = np.random.default_rng(5)
+    rate, m = 100.0, 2500
+    k = np.arange(1, m + 1)
+    t = k / rate
+    lat, lon = np.radians(45.0) + 1e-6 * np.sin(t), np.radians(7.0) + 1e-6 * t
+    alt = 300.0 + 10.0 * np.sin(0.1 * t)
+    vel = rng.normal(0, 20, (m, 3))
+    eul = np.column_stack([0.1 * np.sin(t), 0.05 * np.cos(t), np.mod(t, 2 * np.pi) - np.pi])
+    q = euler_to_quat_array(eul[:, 0], eul[:, 1], eul[:, 2])
+    z3 = np.zeros((m, 3))
+    tr = TruthChunk(t, lat, lon, alt, vel, q, eul, z3, z3, z3, z3, np.full(m, 30.0), z3)
+    d = rng.normal(0, 0.01, (m, 3))
+    qe = quat_mul_array(q, euler_to_quat_array(d[:, 0], d[:, 1], d[:, 2]))
+    nav = np.column_stack([lat + rng.normal(0, 1e-6, m), lon + rng.normal(0, 1e-6, m), alt + rng.normal(0, 5, m),
+                           vel + rng.normal(0, 0.5, (m, 3)), qe])
+    baro = np.where(rng.random(m) < 0.5, alt + rng.normal(0, 3, m), np.nan)
+    baro[:7] = np.nan
+    fdi = np.where(rng.random(m) < 0.01, 1 << 2, 0).astype(np.int64)
+    sig = {s: rng.random(m) for s in ("sigma_n", "sigma_e", "sigma_d", "sigma_roll", "sigma_pitch", "sigma_heading")}
+    step, eval_k = 100, np.array([250, 1337, 2400, 2500, 9999])
+    ev = _Evaluator(step, eval_k, 300.0, rate)
+    for a in range(0, m, 700):
+        s = slice(a, a + 700)
+        ev.add(tr.slice(a, min(a + 700, m)), NavBlock(t[s], nav[s], {"alt_baro": baro[s], "fdi": fdi[s],
+                                                                      **{c: v[s] for c, v in sig.items()}}))
+    r = ev.result()
+    e = nav_errors(nav_columns(t, nav), truth_columns(tr))
+    last = np.full(m, np.nan)
+    for i in range(m):
+        last[i] = baro[i] if np.isfinite(baro[i]) else (last[i - 1] if i else np.nan)
+    e["pos3d"] = np.sqrt(e["horizontal"] ** 2 + e["down"] ** 2)
+    e["alt_baro"] = last - alt
+    e["height"] = alt - 300.0
+    e.update(sig)
+    grid, at = k % step == 0, np.isin(k, eval_k)
+    for c in SERIES_COLUMNS:
+        assert np.array_equal(r["series"][c], e[c][grid], equal_nan=True), c
+        assert np.array_equal(r["eval"][c], e[c][at], equal_nan=True), c
+    assert r["eval"]["t"].tolist() == [2.5, 13.37, 24.0, 25.0]
+    for c in METRICS:
+        v = np.abs(e[c][grid])
+        assert r["maxabs"][c] == v[np.isfinite(v)].max()
+    assert r["fdi"]["epochs"] == m and r["fdi"]["epochs_flagged"] == int((fdi != 0).sum())
+    assert r["fdi"]["bits_or"] == 4 and r["fdi"]["bit_counts"][2] == int((fdi != 0).sum())
+
+
 def test_shipped_campaigns_validate_and_refuse_typos(tmp_path):
     from redins.campaign import campaign_names
     from redins.errors import ConfigError

@@ -586,3 +586,34 @@ def test_realistic_modules_no_false_alarms_and_slow_sigma_needed():
     print(f"realistic gyros, 300 s: (χ² alarms, CUSUM alarm epochs, exclusions, ν) = {res}")
     assert res[0.1][:3] == (0, 0, 0)
     assert res[0.0][1] > 0
+
+
+def test_block1_ls_output_is_the_wls_of_the_masked_readings():
+    """Block1 (fusion "ls") in blocks with faults, NaN and status flags: per block, the
+    fused outputs are bit for bit the WLS (configured σ) of FdiBlock.masked readings, the
+    masked readings are NaN exactly where FdiBlock.mask says, and the noise estimates are
+    those of an OnlineNoise fed the masked readings of each sensor set in force."""
+    from redins.chain.fusion import wls_fuse
+
+    H = geo.axes("cone:6")
+    rng = np.random.default_rng(31)
+    m = 4000
+    w = np.cumsum(rng.normal(0, 1e-3, (m, 3)), axis=0)
+    zg = w @ H.T + rng.normal(0, SIG, (m, 6))
+    za = zg[:, ::-1] * 10.0
+    zg[2500:, 4] += 0.02
+    zg[100:130, 1] = np.nan
+    st = np.zeros((m, 6), bool)
+    st[3000:3050, 0] = True
+    b1 = fdi.Block1(H, H, SIG, 10 * SIG, DT, FdiConfig(), FdiConfig())
+    n_ev = 0
+    for a in range(0, m, 1000):
+        s = slice(a, a + 1000)
+        out = b1.process(zg[s], za[s], np.arange(a, a + 1000) * DT, status_gyro=st[s])
+        for z, o, f, fm in ((zg[s], out.gyro, out.w, b1.fm_g), (za[s], out.accel, out.f, b1.fm_a)):
+            zm = o.masked(z)
+            assert np.array_equal(np.isnan(zm), o.mask(6) | np.isnan(z))
+            assert np.array_equal(zm[~np.isnan(zm)], z[~np.isnan(zm)])
+            assert np.array_equal(f, wls_fuse(zm, H, fm.sig2)[0], equal_nan=True)
+            n_ev += len(o.events)
+    assert n_ev >= 1 and b1.fm_g.latched[4]

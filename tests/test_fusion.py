@@ -12,7 +12,8 @@ from scipy.linalg import solve_discrete_are
 from scipy.stats import chi2
 
 from redins import geometry as geo
-from redins.chain.fusion import KalmanConfig, KalmanFusion, OnlineNoise, ls_fuse, parity_embedded, wls_fuse
+from redins.chain.fusion import (KalmanConfig, KalmanFusion, OnlineNoise, ls_fuse, parity_embedded, wls_fuse,
+                                 wls_fuse_static)
 from redins.errors import LogFormatError
 
 DT = 0.01
@@ -288,3 +289,49 @@ def test_kalman_config_refuses_unknown_keys():
     with pytest.raises(ConfigError, match=r"f.toml: key 'rate_pds'"):
         validate(KalmanConfig, {"rate_pds": 1.0}, "f.toml")
     assert KalmanConfig.rate_psd_for(2.0, 0.01) == pytest.approx(0.04)
+
+
+def test_static_wls_with_exclusion_bits_equals_wls_on_masked_copy():
+    """wls_fuse_static (fixed variances, exclusions as per-epoch bit masks) returns bit for bit
+    what wls_fuse gives on a copy of the readings with the excluded ones set to NaN — also
+    with NaN readings, unusable variances and epochs left with too few / degenerate axes;
+    and the exact truth on noise-free readings wherever ≥ 3 spanning sensors remain."""
+    rng = np.random.default_rng(77)
+    for n in (4, 5, 6):
+        H = _random_H(rng, n)
+        if n > 4:
+            H[-1] = H[0]  # a duplicate axis: some 3-subsets do not span 3-D
+        m = 3000
+        x = rng.normal(size=(m, 3))
+        z = x @ H.T
+        z[rng.random((m, n)) < 0.05] = np.nan
+        excl = rng.integers(0, 1 << n, m) * (rng.random(m) < 0.3)
+        excl[:500] = 0  # long runs of the same sensor set
+        excl[500:900] = 0b10
+        zm = z.copy()
+        zm[((excl[:, None] >> np.arange(n)[None, :]) & 1).astype(bool)] = np.nan
+        for var in (rng.uniform(0.5, 2.0, n) * 1e-6, np.r_[1e-6, 0.0, np.full(n - 2, 2e-6)]):
+            xs, us = wls_fuse_static(z, H, var, excl)
+            xw, uw = wls_fuse(zm, H, var)
+            assert np.array_equal(xs, xw, equal_nan=True) and np.array_equal(us, uw)
+            ok = np.isfinite(xs[:, 0])
+            assert ok.sum() > m // 2 and np.allclose(xs[ok], x[ok], atol=1e-9)
+        assert np.array_equal(wls_fuse_static(zm, H, var)[0], wls_fuse(zm, H, var)[0], equal_nan=True)
+
+
+def test_online_noise_with_exclusion_bits_equals_masked_copy():
+    """OnlineNoise.update(z, excluded) is the update on a copy with the excluded readings
+    set to NaN (bit for bit), estimates and carried state alike."""
+    rng = np.random.default_rng(78)
+    for n in (4, 6):
+        H = _random_H(rng, n)
+        var0 = rng.uniform(0.5, 2.0, n) * 1e-6
+        z = rng.normal(size=(4000, 3)) @ H.T + rng.normal(size=(4000, n)) * np.sqrt(var0)
+        z[rng.random(z.shape) < 0.01] = np.nan
+        excl = np.where(rng.random(4000) < 0.1, rng.integers(1, 1 << n, 4000), 0)
+        zm = z.copy()
+        zm[((excl[:, None] >> np.arange(n)[None, :]) & 1).astype(bool)] = np.nan
+        a, b = OnlineNoise(H, var0, DT, tau=1.0), OnlineNoise(H, var0, DT, tau=1.0)
+        for s in (slice(0, 1500), slice(1500, 4000)):
+            assert np.array_equal(a.update(z[s], excl[s]), b.update(zm[s]))
+        assert np.array_equal(a.variances, b.variances) and np.array_equal(a.S, b.S)

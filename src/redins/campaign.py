@@ -62,7 +62,7 @@ __all__ = [
     "METRICS",
 ]
 
-AIDS = ("baro", "mag", "gnss", "airspeed")
+AIDS = ("baro", "mag", "gnss", "airspeed", "level")
 MANIFEST = "campaign.json"
 FORMAT_VERSION = 1
 
@@ -148,7 +148,7 @@ class CampaignSpec(_Strict):
     """Inertial sensor preset (name or path); None: the scenario's [sensors] preset."""
     aiding: str | None = None
     """Aiding-sensor preset (presets/aiding); None: the scenario's or ``default``."""
-    aids: list[Literal["baro", "mag", "gnss", "airspeed"]] = Field(default_factory=lambda: ["gnss", "baro", "mag"])
+    aids: list[Literal["baro", "mag", "gnss", "airspeed", "level"]] = Field(default_factory=lambda: ["gnss", "baro", "mag"])
     """Aids the navigation chain uses (the others are simulated but ignored)."""
     filter: Literal["ekf", "strapdown", "auto"] = "ekf"
     """``ekf``: the aided error-state filter; ``strapdown``: free inertial (+ baro loop)."""
@@ -555,24 +555,22 @@ def _chain_for(spec, sim, init, att_sigma):
     return NavChain(sim.h_gyro, sim.h_accel, sim.mount, init, cfg, att_sigma=att_sigma)
 
 
-def _ffill(x: np.ndarray, last: float) -> tuple[np.ndarray, float]:
-    ok = np.isfinite(x)
-    idx = np.where(ok, np.arange(x.size), -1)
-    np.maximum.accumulate(idx, out=idx)
-    out = np.where(idx >= 0, x[np.maximum(idx, 0)], last)
-    return out, (float(out[-1]) if out.size else last)
-
-
 class _Evaluator:
-    """Accumulates one configuration's errors at the stored epochs of each block."""
+    """Accumulates one configuration's errors at the stored epochs.
+
+    Per block (:meth:`add`) only the stored epochs are picked out — every ``series_step``
+    and the evaluation epochs — with the barometric altitude forward-filled to them, plus
+    the fdi counts over every epoch; the errors against the truth are computed once, over
+    all the picked epochs of the run, in :meth:`result` (the same element-wise formulas
+    as block by block, without their per-block overhead)."""
 
     def __init__(self, series_step: int, eval_k: np.ndarray, alt0: float, nav_rate: float):
         self.step = series_step
-        self.eval_k = eval_k
+        self.eval_k = np.asarray(eval_k, dtype=np.int64)
+        self._eval_sorted = np.unique(self.eval_k)
         self.alt0 = alt0
         self.rate = nav_rate
-        self.series: list[dict[str, np.ndarray]] = []
-        self.evals: list[dict[str, np.ndarray]] = []
+        self.parts: list[dict[str, Any]] = []
         self.maxabs = {m: 0.0 for m in METRICS}
         self.bits_or = 0
         self.flagged = 0
@@ -580,63 +578,107 @@ class _Evaluator:
         self.epochs = 0
         self._baro_last = math.nan
 
+    def _selected(self, k: np.ndarray) -> np.ndarray:
+        """Indices of the stored epochs of a block: on the series grid or evaluation epochs."""
+        on = k % self.step == 0
+        ev = self._eval_sorted
+        if ev.size and k.size and ev[-1] >= k[0] and ev[0] <= k[-1]:
+            if k.size > 1 and np.all(k[1:] > k[:-1]):
+                j = np.searchsorted(k, ev)
+                j = j[j < k.size]
+                j = j[np.isin(k[j], ev)]
+                on[j] = True
+            else:
+                on |= np.isin(k, ev)
+        return np.flatnonzero(on)
+
+    def _baro_at(self, hb: np.ndarray, sel: np.ndarray) -> np.ndarray:
+        """hb forward-filled (last finite sample, carried across blocks) at the indices sel."""
+        fin = np.flatnonzero(np.isfinite(hb))
+        j = np.searchsorted(fin, sel, side="right") - 1
+        out = np.where(j >= 0, hb[fin[np.maximum(j, 0)]] if fin.size else self._baro_last, self._baro_last)
+        if fin.size:
+            self._baro_last = float(hb[fin[-1]])
+        return out
+
     def add(self, tr, nb):
+        t = nb.t
+        k = np.rint(t * self.rate).astype(np.int64)
+        sel = self._selected(k)
+        fdi = nb.extra.get("fdi")
+        self.epochs += t.size
+        if fdi is not None:
+            fdi = np.asarray(fdi, dtype=np.int64)
+            nz = fdi[fdi != 0]
+            if nz.size:
+                self.flagged += nz.size
+                self.bits_or |= int(np.bitwise_or.reduce(nz))
+                self.bit_counts += ((nz[:, None] >> np.arange(32)[None, :]) & 1).sum(axis=0)
+        hb = nb.extra.get("alt_baro")
+        hb_sel = None
+        if hb is not None:
+            hb_sel = self._baro_at(np.asarray(hb, float), sel)
+        if sel.size == 0:
+            return
+        self.parts.append({
+            "k": k[sel], "t": t[sel], "nav": nb.nav[sel],
+            "sigma": {kk: np.asarray(v)[sel] for kk, v in nb.extra.items() if kk.startswith("sigma_")},
+            "truth": {f: getattr(tr, f)[sel] for f in tr.__dataclass_fields__},
+            "alt_baro": hb_sel,
+        })
+
+    def _rows(self) -> tuple[dict[str, np.ndarray], np.ndarray] | None:
         from .evaluate import nav_errors
         from .logio import nav_columns
         from .sim.run import truth_columns
         from .sim.trajectory import TruthChunk
 
-        t = nb.t
-        k = np.rint(t * self.rate).astype(np.int64)
-        is_eval = np.isin(k, self.eval_k)
-        sel = np.flatnonzero((k % self.step == 0) | is_eval)
-        fdi = np.asarray(nb.extra.get("fdi", np.zeros(t.size, np.int64)), dtype=np.int64)
-        self.epochs += t.size
-        nz = fdi[fdi != 0]
-        if nz.size:
-            self.flagged += nz.size
-            self.bits_or |= int(np.bitwise_or.reduce(nz))
-            self.bit_counts += ((nz[:, None] >> np.arange(32)[None, :]) & 1).sum(axis=0)
-        hb = nb.extra.get("alt_baro")
-        if hb is not None:
-            hb, self._baro_last = _ffill(np.asarray(hb, float), self._baro_last)
-        if sel.size == 0:
-            return
-        extra = {kk: np.asarray(v)[sel] for kk, v in nb.extra.items() if kk.startswith("sigma_")}
-        est = nav_columns(t[sel], nb.nav[sel], extra)
-        sub = TruthChunk(**{f: getattr(tr, f)[sel] for f in tr.__dataclass_fields__})
+        parts = self.parts
+        if not parts:
+            return None
+        cat = np.concatenate
+        n_sel = sum(p["t"].size for p in parts)
+        ks = cat([p["k"] for p in parts])
+        t = cat([p["t"] for p in parts])
+        nav = cat([p["nav"] for p in parts])
+        names = [kk for kk in parts[0]["sigma"] if all(kk in p["sigma"] for p in parts)]
+        extra = {kk: cat([p["sigma"][kk] for p in parts]) for kk in names}
+        sig = {s: cat([p["sigma"][s] if s in p["sigma"] else np.full(p["t"].size, np.nan) for p in parts])
+               for s in SIGMA_COLUMNS}
+        sub = TruthChunk(**{f: cat([p["truth"][f] for p in parts]) for f in parts[0]["truth"]})
+        est = nav_columns(t, nav, extra)
         tru = truth_columns(sub)
         e = nav_errors(est, tru)
-        if e["t"].size != sel.size:
+        if e["t"].size != n_sel:
             raise RuntimeError("navigation and truth epochs do not match")
         row = {"t": e["t"], "height": sub.alt - self.alt0}
         for m in METRICS:
             if m in e:
                 row[m] = e[m]
         row["pos3d"] = np.sqrt(e["horizontal"] ** 2 + e["down"] ** 2)
-        row["alt_baro"] = (hb[sel] - sub.alt) if hb is not None else np.full(sel.size, np.nan)
-        for s in SIGMA_COLUMNS:
-            row[s] = extra.get(s, np.full(sel.size, np.nan))
-        ks = k[sel]
-        on_grid = ks % self.step == 0
-        ev = np.isin(ks, self.eval_k)
-        for m in METRICS:
-            v = np.abs(row[m][on_grid])
-            v = v[np.isfinite(v)]
-            if v.size:
-                self.maxabs[m] = max(self.maxabs[m], float(v.max()))
-        if on_grid.any():
-            self.series.append({c: np.asarray(row[c])[on_grid] for c in SERIES_COLUMNS})
-        if ev.any():
-            self.evals.append({c: np.asarray(row[c])[ev] for c in SERIES_COLUMNS})
+        hb = [p["alt_baro"] if p["alt_baro"] is not None else np.full(p["t"].size, np.nan) for p in parts]
+        row["alt_baro"] = cat(hb) - sub.alt
+        row.update(sig)
+        return row, ks
 
     def result(self) -> dict[str, Any]:
-        def cat(parts):
-            if not parts:
-                return {c: np.zeros(0) for c in SERIES_COLUMNS}
-            return {c: np.concatenate([p[c] for p in parts]) for c in SERIES_COLUMNS}
+        def empty():
+            return {c: np.zeros(0) for c in SERIES_COLUMNS}
 
-        return {"series": cat(self.series), "eval": cat(self.evals), "maxabs": dict(self.maxabs),
+        series, evals = empty(), empty()
+        got = self._rows()
+        if got is not None:
+            row, ks = got
+            on_grid = ks % self.step == 0
+            ev = np.isin(ks, self.eval_k)
+            for m in METRICS:
+                v = np.abs(row[m][on_grid])
+                v = v[np.isfinite(v)]
+                if v.size:
+                    self.maxabs[m] = max(self.maxabs[m], float(v.max()))
+            series = {c: np.asarray(row[c])[on_grid] for c in SERIES_COLUMNS}
+            evals = {c: np.asarray(row[c])[ev] for c in SERIES_COLUMNS}
+        return {"series": series, "eval": evals, "maxabs": dict(self.maxabs),
                 "fdi": {"bits_or": int(self.bits_or), "epochs_flagged": int(self.flagged),
                         "epochs": int(self.epochs), "bit_counts": self.bit_counts.tolist()}}
 
@@ -652,9 +694,13 @@ def run_seed(spec_json: str, run_index: int, configs: list[str]) -> dict[str, An
     from .chain.chain import EpochBlock
 
     t_all = time.perf_counter()
+    c_all = time.process_time()
     spec = CampaignSpec.model_validate_json(spec_json)
     seed = spec.first_seed + int(run_index)
-    timing = {"truth": 0.0, "sim": 0.0, "chain": 0.0, "eval": 0.0}
+    # wall time per stage, and the process CPU time per stage (cpu_*: robust to other load
+    # on the machine; includes the simulator's helper threads)
+    timing = {"truth": 0.0, "sim": 0.0, "chain": 0.0, "eval": 0.0,
+              "cpu_sim": 0.0, "cpu_chain": 0.0, "cpu_eval": 0.0}
     tq = time.perf_counter()
     truth = shared_truth(spec)
     timing["truth"] = time.perf_counter() - tq
@@ -678,12 +724,13 @@ def run_seed(spec_json: str, run_index: int, configs: list[str]) -> dict[str, An
     prev_t = [0.0] * len(configs)
     gens = [s.blocks(spec.chunk_s, with_adc=False, until=until) for s in sims]
     while True:
-        ts = time.perf_counter()
+        ts, cs = time.perf_counter(), time.process_time()
         blocks = []
         for g in gens:
             b = next(g, None)
             blocks.append(b)
         timing["sim"] += time.perf_counter() - ts
+        timing["cpu_sim"] += time.process_time() - cs
         if blocks[0] is None:
             break
         aid_cols = {c: v for c, v in blocks[0].log.items()
@@ -691,21 +738,22 @@ def run_seed(spec_json: str, run_index: int, configs: list[str]) -> dict[str, An
         for j, (sim, blk) in enumerate(zip(sims, blocks)):
             lg = blk.log
             t = lg["t"]
-            k = np.rint(t * rate).astype(np.int64)
             a = 0
             if chains[j] is None:
+                k = np.rint(t * rate).astype(np.int64)
                 if k[-1] <= k_start:
                     continue
                 i0 = int(np.searchsorted(k, k_start))
                 if spec.init == "align" and (i0 >= k.size or k[i0] != k_start):
                     raise ConfigError(f"campaign '{spec.name}': the alignment window must end inside the "
                                       f"first block (chunk_s ≥ align_s)")
-                tc = time.perf_counter()
+                tc, cc = time.perf_counter(), time.process_time()
                 init, sig = _initial(spec, sim, aid_cols, blk, i0)
                 chains[j] = _chain_for(spec, sim, init, sig)
                 prev_t[j] = float(init.t)
                 a = i0 + 1 if spec.init == "align" else 0
                 timing["chain"] += time.perf_counter() - tc
+                timing["cpu_chain"] += time.process_time() - cc
             if a >= t.size:
                 continue
             sl = slice(a, None)
@@ -715,17 +763,23 @@ def run_seed(spec_json: str, run_index: int, configs: list[str]) -> dict[str, An
             g = np.column_stack([lg[f"gyro_{i + 1}"][sl] for i in range(sim.h_gyro.shape[0])])
             acc = np.column_stack([lg[f"accel_{i + 1}"][sl] for i in range(sim.h_accel.shape[0])])
             aux = {c: v[sl] for c, v in aid_cols.items()}
-            tc = time.perf_counter()
+            tc, cc = time.perf_counter(), time.process_time()
             nb = chains[j].process(EpochBlock(tt, dt, g, acc, aux))
-            te = time.perf_counter()
+            te, ce = time.perf_counter(), time.process_time()
             timing["chain"] += te - tc
+            timing["cpu_chain"] += ce - cc
             trs = blk.truth if a == 0 else blk.truth.slice(a, len(blk.truth))
             evals[j].add(trs, nb)
             timing["eval"] += time.perf_counter() - te
+            timing["cpu_eval"] += time.process_time() - ce
+    te, ce = time.perf_counter(), time.process_time()
+    results = [ev.result() for ev in evals]
+    timing["eval"] += time.perf_counter() - te
+    timing["cpu_eval"] += time.process_time() - ce
     timing["total"] = time.perf_counter() - t_all
+    timing["cpu_total"] = time.process_time() - c_all
     out = {"run": int(run_index), "seed": int(seed), "timing": timing, "configs": {}}
-    for c, ev, ch in zip(configs, evals, chains):
-        r = ev.result()
+    for c, r, ch in zip(configs, results, chains):
         r["mode"] = ch.mode if ch is not None else None
         out["configs"][c] = r
     return out

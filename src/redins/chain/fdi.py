@@ -229,6 +229,34 @@ def _bits(mask):
 
 
 @njit(cache=True)
+def _masked_copy(z, excl, out):
+    """out = z with the readings whose bit is set in excl[i] replaced by NaN."""
+    m, n = z.shape
+    for i in range(m):
+        e = excl[i]
+        for k in range(n):
+            out[i, k] = np.nan if ((e >> k) & 1) != 0 else z[i, k]
+
+
+@njit(cache=True)
+def _noise_runs(var, sig2, ratio_max, latched, run, k_noise, alarm):
+    """Run lengths of out-of-family noise (var/σ² > ratio_max, sensor not latched), carried
+    across blocks in ``run`` (N,); sets ALARM_NOISE in alarm[i] where a run reaches k_noise."""
+    m, n = var.shape
+    for i in range(m):
+        hit = False
+        for k in range(n):
+            if var[i, k] / sig2[k] > ratio_max and not latched[k]:
+                run[k] += 1
+            else:
+                run[k] = 0
+            if run[k] >= k_noise:
+                hit = True
+        if hit:
+            alarm[i] |= 16
+
+
+@njit(cache=True)
 def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
                 leak, ksf2, kmis2, quiet_leak, thr, thr_c, detect, iso, margin, confirm,
                 k_stuck, k_dead, k_status, k_missing, k_sat, k_clear, accum_min,
@@ -253,6 +281,15 @@ def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
     ninv = np.empty((3, 3))
     mkk = np.empty(n)
     sbit = np.empty(n, np.bool_)
+    # static-weight solve: its normal matrix depends only on the set of sensors used, so
+    # (HᵀW0H)⁻¹ is kept while the set repeats; the right-hand side uses the same products
+    # w0·h as normal_solve, so x0 is bit-identical to a fresh solve
+    w0h = np.empty((n, 3))
+    for k in range(n):
+        for a in range(3):
+            w0h[k, a] = w0[k] * h[k, a]
+    last_use = np.int64(-1)
+    last_ok = False
     for i in range(i0, m):
         ist[_I_EPOCH] += 1
         al = 0
@@ -342,10 +379,12 @@ def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
             return i + 1, 1
         # ---------------- parity test
         n_use = 0
+        use_bits = np.int64(0)
         for k in range(n):
             use[k] = act[k] and not soft[k]
             if use[k]:
                 n_use += 1
+                use_bits |= np.int64(1) << k
                 zc[k] = z[i, k] - (rbase[k] if use_base else 0.0)
             else:
                 zc[k] = 0.0
@@ -356,11 +395,28 @@ def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
         dof = 0
         chi = False
         cus = False
+        solved = False
+        if n_use >= 4:
+            if use_bits != last_use:
+                last_ok = normal_solve(zc, h, w0, use, x0, ninv0)
+                last_use = use_bits
+            elif last_ok:
+                b0 = b1 = b2 = 0.0
+                for k in range(n):
+                    if use[k]:
+                        zk = zc[k]
+                        b0 += w0h[k, 0] * zk
+                        b1 += w0h[k, 1] * zk
+                        b2 += w0h[k, 2] * zk
+                x0[0] = ninv0[0, 0] * b0 + ninv0[0, 1] * b1 + ninv0[0, 2] * b2
+                x0[1] = ninv0[1, 0] * b0 + ninv0[1, 1] * b1 + ninv0[1, 2] * b2
+                x0[2] = ninv0[2, 0] * b0 + ninv0[2, 1] * b1 + ninv0[2, 2] * b2
+            solved = last_ok
         if n_use < 4:
             al |= 32
             if n_use < 3:
                 al |= 128
-        elif not normal_solve(zc, h, w0, use, x0, ninv0):
+        elif not solved:
             al |= 32 | 128
         else:
             for k in range(n):
@@ -629,9 +685,12 @@ class FdiBlock:
 
     def masked(self, z) -> np.ndarray:
         """Copy of z (m, N) with the excluded readings set to NaN (input of ls_fuse/wls_fuse)."""
-        z = np.array(z, dtype=float, copy=True)
-        z[self.mask(z.shape[1])] = np.nan
-        return z
+        z = np.asarray(z, dtype=float)
+        if z.ndim != 2 or z.shape[0] != self.excluded.shape[0]:
+            raise ValueError(f"z must be ({self.excluded.shape[0]}, N), got {z.shape}")
+        out = np.empty(z.shape)
+        _masked_copy(z, np.ascontiguousarray(self.excluded, dtype=np.int64), out)
+        return out
 
 
 def fdi_word(excluded, kind: str) -> np.ndarray:
@@ -960,7 +1019,7 @@ class FaultManager:
             if self.pending and on >= 0:
                 self._onset_t = float(tt[on]) if tt is not None else math.nan
             # noise estimates with the configuration in force over [i, i_next)
-            var[i:i_next] = self.noise.update(self._noise_input(z[i:i_next], excl[i:i_next]))
+            var[i:i_next] = self.noise.update(z[i:i_next], excl[i:i_next])
             latched_out[i:i_next] = old_mask
             if ev:
                 j = i_next - 1
@@ -980,38 +1039,16 @@ class FaultManager:
         self.events.extend(events)
         return FdiBlock(self.kind, excl, latched_out, alarm, stat, dof, thr, cand, var, events)
 
-    def _noise_input(self, z, excl):
-        zz = z.copy()
-        if zz.size:
-            msk = ((excl[:, None] >> np.arange(self.n)[None, :]) & 1).astype(bool)
-            zz[msk] = np.nan
-        return zz
-
     def _noise_check(self, var, alarm, events, tt, excl, latched_out) -> None:
         """Out-of-family noise: ratio var/σ² > noise_ratio_max for noise_persist_s."""
         m = var.shape[0]
         if m == 0:
             return
         c = self.cfg
-        bad = var / self.sig2[None, :] > c.noise_ratio_max
-        bad &= ~self.latched[None, :]
-        # run lengths carried across blocks
-        run = np.empty((m, self.n), np.int64)
-        prev = self.noise_run.copy()
-        for k in range(self.n):
-            b = bad[:, k]
-            if not b.any():
-                run[:, k] = 0
-                continue
-            # consecutive count: reset where not bad
-            idx = np.arange(1, m + 1)
-            last_good = np.maximum.accumulate(np.where(~b, idx, 0))
-            r = idx - last_good
-            r[last_good == 0] += prev[k]
-            run[:, k] = np.where(b, r, 0)
-        self.noise_run = run[-1].copy()
-        flag = (run >= self.k_noise).any(axis=1)
-        alarm[flag] |= ALARM_NOISE
+        # run lengths carried across blocks (in self.noise_run); ALARM_NOISE where one is long
+        run = self.noise_run.copy()
+        _noise_runs(var, self.sig2, float(c.noise_ratio_max), self.latched, run, int(self.k_noise), alarm)
+        self.noise_run = run
         if c.noise_exclude and self.noise.identifiable and self.n_active >= 5:
             worst = np.flatnonzero(self.noise_run >= self.k_noise)
             if worst.size:
@@ -1208,11 +1245,12 @@ class Block1:
             self.kf_a = KalmanFusion(self.fm_a.h, self.fm_a.sig2, kalman_accel)
 
     def _fuse(self, fm, out, z, kf):
-        from .fusion import wls_fuse
+        from .fusion import wls_fuse, wls_fuse_static
 
-        zm = out.masked(z)
         if self.fusion == "ls":
-            return wls_fuse(zm, fm.h, fm.sig2)[0]
+            # the same as wls_fuse(out.masked(z), fm.h, fm.sig2), without the masked copy
+            return wls_fuse_static(z, fm.h, fm.sig2, out.excluded)[0]
+        zm = out.masked(z)
         if self.fusion == "wls":
             return wls_fuse(zm, fm.h, out.var)[0]
         return kf.step_block(zm, self.dt)[0]

@@ -31,7 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ..errors import LogFormatError
 
-__all__ = ["ls_fuse", "wls_fuse", "OnlineNoise", "KalmanConfig", "KalmanFusion"]
+__all__ = ["ls_fuse", "wls_fuse", "wls_fuse_static", "OnlineNoise", "KalmanConfig", "KalmanFusion"]
 
 # a subset whose normal matrix has det/trace³ below this is treated as rank-deficient
 _MIN_CONDITION = 1e-9
@@ -190,6 +190,91 @@ def _wls_kernel(z, h, var, min_sensors, x, used):
         x[i, 2] = xi[2]
 
 
+@njit(cache=True)
+def _wls_static_kernel(z, excl, h, w, ok_w, min_sensors, x, used):
+    """``_wls_kernel`` for fixed weights w = 1/var (ok_w: var usable) with the sensors whose
+    bit is set in ``excl[i]`` removed, as if they were NaN — without a masked copy of z.
+
+    Bit-identical to ``_wls_kernel`` on the masked readings: the same sums in the same
+    order; the normal matrix, its determinant test and inverse depend only on the set of
+    sensors used, so they are computed once per set (cached while the set repeats)."""
+    m, n = z.shape
+    whx = np.empty(n)
+    why = np.empty(n)
+    whz = np.empty(n)
+    for k in range(n):
+        whx[k] = w[k] * h[k, 0]
+        why[k] = w[k] * h[k, 1]
+        whz[k] = w[k] * h[k, 2]
+    use = np.empty(n, dtype=np.bool_)
+    zi = np.zeros(n)
+    ninv = np.empty((3, 3))
+    xi = np.empty(3)
+    last = np.int64(-1)
+    last_ok = False
+    n00 = n01 = n02 = n11 = n12 = n22 = 0.0
+    for i in range(m):
+        e = excl[i]
+        cnt = 0
+        bits = np.int64(0)
+        for k in range(n):
+            ok = ok_w[k] and ((e >> k) & 1) == 0 and not np.isnan(z[i, k])
+            use[k] = ok
+            if ok:
+                cnt += 1
+                bits |= np.int64(1) << k
+        used[i] = cnt
+        if cnt < min_sensors:
+            x[i, 0] = x[i, 1] = x[i, 2] = np.nan
+            continue
+        if bits != last:
+            for k in range(n):
+                zi[k] = 0.0
+            last_ok = normal_solve(zi, h, w, use, xi, ninv)
+            last = bits
+            n00, n01, n02 = ninv[0, 0], ninv[0, 1], ninv[0, 2]
+            n11, n12, n22 = ninv[1, 1], ninv[1, 2], ninv[2, 2]
+        if not last_ok:
+            x[i, 0] = x[i, 1] = x[i, 2] = np.nan
+            continue
+        b0 = b1 = b2 = 0.0
+        for k in range(n):
+            if not use[k]:
+                continue
+            zk = z[i, k]
+            b0 += whx[k] * zk
+            b1 += why[k] * zk
+            b2 += whz[k] * zk
+        x[i, 0] = n00 * b0 + n01 * b1 + n02 * b2
+        x[i, 1] = n01 * b0 + n11 * b1 + n12 * b2
+        x[i, 2] = n02 * b0 + n12 * b1 + n22 * b2
+
+
+def wls_fuse_static(z: np.ndarray, h: np.ndarray, var: np.ndarray, excluded: np.ndarray | None = None,
+                    min_sensors: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """``wls_fuse(z, h, var)`` for fixed (N,) variances, with the sensors excluded per epoch
+    given as a bit mask ``excluded`` (m,) (bit k = sensor k, e.g. ``FdiBlock.excluded``)
+    instead of NaN in a masked copy of z. Same result, bit for bit."""
+    z = np.ascontiguousarray(z, dtype=float)
+    h = np.ascontiguousarray(h, dtype=float)
+    m, n = z.shape
+    if h.shape != (n, 3):
+        raise LogFormatError(f"readings have {n} sensors but the geometry has {h.shape[0]} axes")
+    v = np.asarray(var, dtype=float).reshape(-1)
+    if v.shape != (n,):
+        raise ValueError(f"var must be ({n},), got {np.shape(var)}")
+    ok_w = (v > 0.0) & np.isfinite(v)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.where(ok_w, 1.0 / np.where(ok_w, v, 1.0), 0.0)
+    ex = np.zeros(m, np.int64) if excluded is None else np.ascontiguousarray(excluded, dtype=np.int64)
+    if ex.shape != (m,):
+        raise ValueError(f"excluded must be ({m},), got {ex.shape}")
+    x = np.empty((m, 3))
+    used = np.empty(m, dtype=np.int64)
+    _wls_static_kernel(z, ex, h, w, ok_w, int(min_sensors), x, used)
+    return x, used
+
+
 def wls_fuse(z: np.ndarray, h: np.ndarray, var: np.ndarray | None = None, *,
              noise: "OnlineNoise | None" = None, min_sensors: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """Weighted LS with per-sensor, optionally per-epoch, noise variances.
@@ -232,11 +317,11 @@ def wls_fuse(z: np.ndarray, h: np.ndarray, var: np.ndarray | None = None, *,
 # --------------------------------------------------------------------------------------
 
 @njit(cache=True)
-def _noise_kernel(z, V, act, pm, S, G, c, d0, floor, lam, corr, d_cur, out):
+def _noise_kernel(z, excl, V, act, pm, S, G, c, d0, floor, lam, corr, d_cur, out):
     """EW estimate of the parity covariance and its inversion into sensor variances.
 
     Per epoch i: out[i] = d_cur (the estimate before the epoch); if every active reading
-    is finite: p = V z, δ = p − p̄, p̄ += λ δ, S = (1 − λ) S + λ·corr·δδᵀ, then
+    is finite and not excluded (bit k of excl[i]: treated as NaN): p = V z, δ = p − p̄, p̄ += λ δ, S = (1 − λ) S + λ·corr·δδᵀ, then
     d = d0 ∘ max(G·vech(S) + c, floor) for the active sensors."""
     m, n = z.shape
     q = V.shape[0]
@@ -251,8 +336,9 @@ def _noise_kernel(z, V, act, pm, S, G, c, d0, floor, lam, corr, d_cur, out):
         if q == 0:
             continue
         ok = True
+        e = excl[i]
         for k in range(n):
-            if act[k] and np.isnan(z[i, k]):
+            if act[k] and (np.isnan(z[i, k]) or ((e >> k) & 1) != 0):
                 ok = False
                 break
         if not ok:
@@ -396,15 +482,20 @@ class OnlineNoise:
         u = np.maximum(self.G @ sv + self.c, self.floor)
         self.d[self.active] = (self.var0 * u)[self.active]
 
-    def update(self, z) -> np.ndarray:
+    def update(self, z, excluded=None) -> np.ndarray:
         """Feed a block of readings z (m, N); returns (m, N) the variance estimates in
         force *before* each epoch. Epochs where an active reading is NaN are skipped
-        (the parity of a different subset is not the one estimated)."""
+        (the parity of a different subset is not the one estimated). ``excluded``:
+        optional (m,) bit masks (bit k = sensor k) of readings to treat as NaN."""
         z = np.ascontiguousarray(z, dtype=float)
         if z.ndim != 2 or z.shape[1] != self.h.shape[0]:
             raise ValueError(f"z must be (m, {self.h.shape[0]})")
+        m = z.shape[0]
+        ex = np.zeros(m, np.int64) if excluded is None else np.ascontiguousarray(excluded, dtype=np.int64)
+        if ex.shape != (m,):
+            raise ValueError(f"excluded must be ({m},), got {ex.shape}")
         out = np.empty_like(z)
-        _noise_kernel(z, np.ascontiguousarray(self.V), self.active, self.pm, self.S, self.G, self.c,
+        _noise_kernel(z, ex, np.ascontiguousarray(self.V), self.active, self.pm, self.S, self.G, self.c,
                       self.var0, self.floor, self.lam, (2.0 - self.lam) / 2.0, self.d, out)
         return out
 
