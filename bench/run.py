@@ -288,10 +288,15 @@ run_campaign(load_campaign(spec, duration=30.0), w, runs=1, jobs=1)
 shutil.rmtree(w)
 out = tempfile.mkdtemp()
 t0 = time.perf_counter()
+r0 = resource.getrusage(resource.RUSAGE_SELF)
 res = run_campaign(spec, out, runs={runs}, jobs=os.cpu_count())
 ELAPSED = time.perf_counter() - t0
+r1, rc = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
 agg = aggregate(out)
-T = {{k: sum(t.get(k, 0.0) for t in agg.timing) for k in ('sim', 'chain', 'eval', 'total')}}
+T = {{k: sum(t.get(k, 0.0) for t in agg.timing) for k in ('sim', 'chain', 'eval', 'total', 'cpu_sim', 'cpu_chain',
+                                                         'cpu_eval', 'cpu_total')}}
+T['cpu_workers'] = rc.ru_utime + rc.ru_stime
+T['cpu_parent'] = (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
 T['truth'] = max([t.get('truth', 0.0) for t in agg.timing] + [agg.manifest.get('truth_s', 0.0)])
 print('STAGES', json.dumps(T))
 shutil.rmtree(out)
@@ -315,12 +320,16 @@ def bench_campaign_paper():
     lines = out.stdout.strip().splitlines()
     res = json.loads(lines[-1])
     st = json.loads(next(ln for ln in lines if ln.startswith("STAGES")).split(" ", 1)[1])
-    cpu = st["sim"] + st["chain"] + st["eval"]
-    note = (f"{runs} runs × 2 configurations × 5 h on {os.cpu_count()} cores; CPU by stage summed over the runs: "
-            f"simulation {st['sim']:.0f} s ({100 * st['sim'] / cpu:.0f} %), chain {st['chain']:.0f} s "
-            f"({100 * st['chain'] / cpu:.0f} %), evaluation {st['eval']:.0f} s ({100 * st['eval'] / cpu:.0f} %), "
-            f"truth {st['truth']:.1f} s once; {st['total'] / runs:.2f} s per run (both configurations); "
-            f"peak RSS parent {res['rss']:.0f} MB, worker {res['rss_children']:.0f} MB")
+    cpu = st["cpu_sim"] + st["cpu_chain"] + st["cpu_eval"]
+    busy = (st["cpu_workers"] + st["cpu_parent"]) / res["s"]
+    note = (f"{runs} runs × 2 configurations × 5 h on {os.cpu_count()} cores; process CPU by stage summed over "
+            f"the runs: simulation {st['cpu_sim']:.0f} s ({100 * st['cpu_sim'] / cpu:.0f} %), chain "
+            f"{st['cpu_chain']:.0f} s ({100 * st['cpu_chain'] / cpu:.0f} %), evaluation {st['cpu_eval']:.0f} s "
+            f"({100 * st['cpu_eval'] / cpu:.0f} %), truth {st['truth']:.1f} s once; {st['cpu_total'] / runs:.2f} s "
+            f"CPU per run (both configurations; wall per run in a worker {st['total'] / runs:.2f} s); workers "
+            f"{st['cpu_workers']:.0f} s + parent {st['cpu_parent']:.0f} s CPU = {busy:.2f} cores busy on average "
+            f"(the rest: other load on the shared machine); peak RSS parent {res['rss']:.0f} MB, worker "
+            f"{res['rss_children']:.0f} MB")
     record("campaign paper-size: 2 configs × 100 runs × 5 h, fast sensors, 100 Hz aided filter", res["s"], "s",
            "≤ 60 s", res["s"] <= 60.0, note)
 
@@ -381,9 +390,10 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
         path = Path(d) / "serve.toml"
         path.write_bytes(tomli_w.dumps(cfg).encode())
         stats_path = Path(d) / "stats.json"
+        err_path = Path(d) / "serve.err"
         proc = subprocess.Popen([str(Path(sys.executable).parent / "redins"), "serve", "-c", str(path), "--quiet",
                                  "--idle-exit", "3", "--stats-json", str(stats_path)],
-                                stdout=subprocess.DEVNULL, stderr=open(Path(d) / "serve.err", "wb"))
+                                stdout=subprocess.DEVNULL, stderr=open(err_path, "wb"))
         th = threading.Thread(target=receive, daemon=True)
         th.start()
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -408,7 +418,14 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
 
         best, notes = 0.0, []
         try:
-            time.sleep(4.0)  # interpreter start, imports, numba cache
+            # interpreter start, imports, the warm-up that loads (or compiles: after an edit of a
+            # kernel, minutes) the numba kernels: wait for the server's "listening" line
+            t_wait = time.monotonic() + 600.0
+            while b"serve: listening on" not in err_path.read_bytes():
+                if proc.poll() is not None or time.monotonic() > t_wait:
+                    raise RuntimeError("the server did not start: " + err_path.read_text(errors="replace")[-2000:])
+                time.sleep(0.1)
+            time.sleep(0.5)
             i_w = int(np.searchsorted(due, due[0] + warm_s))
             send(0, i_w, 1.0)
             i_c = int(np.searchsorted(due, due[0] + warm_s + cpu_s))

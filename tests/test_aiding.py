@@ -579,3 +579,28 @@ def test_unparsable_or_missing_preset(tmp_path):
         aux.load_aux_config(p)
     with pytest.raises(ConfigError, match="unknown aiding preset"):
         aux.load_aux_config("no-such-preset")
+
+
+def test_schedule_and_log_positions_match_numpy():
+    """The merge kernels of _Schedule.select and to_log_columns against np.searchsorted /
+    np.unique on jittered grids (independent truth: NumPy)."""
+    from redins.sim.aiding import _log_positions, _schedule_kernel
+
+    rng = np.random.default_rng(5)
+    t = np.cumsum(rng.uniform(0.002, 0.03, 5000))
+    for period, n0 in ((0.02, 0), (0.2, 3), (0.013, 10), (0.5, 0)):
+        t0 = float(t[0])
+        k_max = int(np.floor((t[-1] - t0) / period + 1e-6))
+        ks = np.arange(n0, k_max + 1, dtype=np.int64)
+        ref = np.searchsorted(t, t0 + ks * period - 1e-6 * period, side="left")
+        ref_u, first = np.unique(ref, return_index=True)
+        idx, kk = _schedule_kernel(t, t0, period, n0, k_max, 1e-6 * period)
+        np.testing.assert_array_equal(idx, ref_u)
+        np.testing.assert_array_equal(kk, ks[first])
+    sub = np.sort(rng.choice(t, 700, replace=False))
+    pos, ok = _log_positions(t, sub)
+    assert ok
+    np.testing.assert_array_equal(pos, np.searchsorted(t, sub))
+    assert not _log_positions(t, np.array([t[3] + 1e-4]))[1]
+    assert not _log_positions(t, np.array([np.nan]))[1]
+    assert not _log_positions(t, np.array([t[-1] + 1.0]))[1]

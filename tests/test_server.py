@@ -715,3 +715,31 @@ def test_config_errors_name_the_key(tmp_path):
     out = subprocess.run([REDINS, "serve", "--lat", "48", "--lon", "47.9", "--nav", "tcp:127.0.0.1:1"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "only udp" in out.stderr
+
+
+def test_coalescing_expects_the_schedule_not_a_late_datagram(tmp_path):
+    """The coalescing wait aims at the sender's schedule: one epoch-closing datagram 3 ms
+    late must not make the server expect the next one 3 ms late (it would sleep through
+    that one's arrival and add the oversleep to its latency); an early one moves the
+    expectation at once (waking early costs a wake-up, never latency)."""
+    emu = SensorUnitEmulator(quick_scenario(tmp_path), seed=2, until=1.0, speed=0, batch=10)
+    srv = NavServer(load_serve_config(None, emu.server_config()), sinks=[("nav", lambda b: None)])
+    t0, per = 10**15, 10_000_000  # ns; one datagram closes each 10 ms epoch
+    shift = {(0.50, 0.51): 3_000_000, (0.80, 0.81): -1_000_000}
+    err = {}  # due time of the trigger → expected next arrival − the next on-time arrival
+    for t, dg in emu.datagrams():
+        on_time = t0 + round(t * 1e9)
+        d = sum(v for (a, b), v in shift.items() if a < t <= b + 1e-9)
+        calls = srv.stats.chain_calls
+        srv.handle_datagram(dg, arrival_ns=on_time + d)
+        if srv.stats.chain_calls > calls and srv._next_trig_ns is not None:
+            err[round(t, 3)] = (srv._next_trig_ns - (on_time + per)) * 1e-6
+    assert srv.stats.chain_errors == 0 and srv.stats.handler_errors == 0
+    steady = [v for k, v in err.items() if 0.2 < k < 0.5]
+    assert steady and max(abs(v) for v in steady) < 0.05, steady
+    after_late = [v for k, v in err.items() if 0.50 < k <= 0.53]
+    print("expected − on-time arrival after a 3 ms late trigger, ms:", [round(v, 2) for v in after_late])
+    # the old rule (last arrival + period) expected the next one ≥ 3 ms late
+    assert after_late and max(after_late) < 1.5
+    after_early = [v for k, v in err.items() if 0.80 < k <= 0.81]
+    assert after_early and max(after_early) <= -0.5  # followed at once: woken earlier, not later

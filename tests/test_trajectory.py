@@ -463,3 +463,27 @@ def test_generate_convenience_and_bank_constant():
     assert G_BANK == G0
     c = generate("short", 10.0)
     assert len(c) == 6000 and c.t[-1] == 600.0
+
+
+def test_half_angle_helper_matches_direct_trigonometry():
+    """cos(a/2), sin(a/2) from cos a, sin a (the quaternion of the fast path) against
+    math.cos/sin of a/2, for angles over several turns (unwrapped headings) and at the
+    branch points (a = ±π/2 + kπ, a = π + 2kπ)."""
+    from redins.sim.trajectory import _half
+
+    a = np.concatenate([np.linspace(-20.0, 20.0, 4001),
+                        np.array([k * math.pi / 2 for k in range(-12, 13)]),
+                        np.array([k * math.pi / 2 for k in range(-12, 13)]) + 1e-9])
+    for x in a:
+        ch, sh = _half.py_func(x, math.cos(x), math.sin(x))
+        assert abs(ch - math.cos(0.5 * x)) <= 2e-15 and abs(sh - math.sin(0.5 * x)) <= 2e-15, x
+
+
+def test_quaternion_of_unwrapped_heading_continuous(paper):
+    """The quaternion series is fitted in unwrapped heading: across the headings through
+    ±180° of the circuits it stays a unit quaternion equal to the Euler angles'."""
+    c = paper._run(300_001, 900_001, 100.0)  # 1.7 h of circuits at 100 Hz
+    qd = np.array([rot.euler_to_quat(*e) for e in c.euler[::7]])
+    qd *= np.where(qd[:, :1] < 0.0, -1.0, 1.0)
+    np.testing.assert_allclose(c.q[::7], qd, atol=2e-12)
+    assert np.ptp(np.unwrap(c.euler[:, 2])) > 4 * math.pi  # several full turns covered

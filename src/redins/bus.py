@@ -913,6 +913,19 @@ def _columns(ptype: int, rec: np.ndarray) -> dict:
 
 
 _EMPTY_COLUMNS: dict[tuple[int, int, int], dict] = {}
+_TYPE_NAMES = ((PT_IMU, "imu"), (PT_BARO, "baro"), (PT_MAG, "mag"), (PT_GNSS, "gnss"), (PT_AIRSPEED, "airspeed"))
+_ARANGE: dict[int, np.ndarray] = {}
+
+
+def _arange(k: int) -> np.ndarray:
+    """0 … k−1 as int64 (cached for small k; read-only: the arrays are shared)."""
+    a = _ARANGE.get(k)
+    if a is None:
+        a = np.arange(k, dtype=np.int64)
+        if k <= 64:
+            a.setflags(write=False)
+            _ARANGE[k] = a
+    return a
 
 
 def _empty(ptype: int, n_g: int, n_a: int):
@@ -928,7 +941,11 @@ def _empty(ptype: int, n_g: int, n_a: int):
             rec = np.zeros(0, dtype=_FIXED_DT[ptype])
             cols.update(seq=np.zeros(0, np.uint32), t_us=np.zeros(0, np.uint64), **_columns(ptype, rec))
         _EMPTY_COLUMNS[key] = cols
-    return _CLASSES[ptype](**cols)
+    # the dataclass without its __init__ (it only assigns the fields): cheaper per datagram
+    cls = _CLASSES[ptype]
+    obj = cls.__new__(cls)
+    obj.__dict__.update(cols)
+    return obj
 
 
 @dataclass
@@ -1054,12 +1071,15 @@ class BusDecoder:
         )
         n_g, n_a = int(self._layout[0]), int(self._layout[1])
         typ = typ[:k]
+        # packets per type: the types a datagram does not hold (most, at 1 kHz) cost no search
+        per_type = np.bincount(typ, minlength=_N_TYPES).tolist() if k else [0] * _N_TYPES
         parts = {}
-        for ptype, name in ((PT_IMU, "imu"), (PT_BARO, "baro"), (PT_MAG, "mag"), (PT_GNSS, "gnss"), (PT_AIRSPEED, "airspeed")):
-            idx = np.flatnonzero(typ == ptype)
-            if idx.shape[0] == 0:
+        for ptype, name in _TYPE_NAMES:
+            kt = per_type[ptype]
+            if kt == 0:
                 parts[name] = _empty(ptype, n_g, n_a)
                 continue
+            idx = _arange(k) if kt == k else np.flatnonzero(typ == ptype)
             common = dict(gap_before=gap[idx], restart=rst[idx], arrival=self._delivered + idx.astype(np.int64))
             if ptype == PT_IMU:
                 parts[name] = ImuPackets(**common, **_imu_columns(buf, off[idx], n_g, n_a))

@@ -94,6 +94,8 @@ def register(app: typer.Typer) -> None:
         aid: Optional[str] = typer.Option(None, help="aids: comma list of baro,mag,gnss,airspeed or 'none' "
                                           "(default all)"),
         simulated: bool = typer.Option(False, help="set the SIMULATED status bit"),
+        nice: Optional[int] = typer.Option(None, help="nice value of the service (lower = higher CPU "
+                                           "priority; negative needs CAP_SYS_NICE)"),
         exit_after: Optional[float] = typer.Option(None, help="stop after this many seconds"),
         idle_exit: Optional[float] = typer.Option(None, help="stop after this many seconds without input "
                                                   "(once input has started)"),
@@ -119,7 +121,7 @@ def register(app: typer.Typer) -> None:
         if aids is not None:
             nav_over["aids"] = list(aids)
         overrides = {
-            "server": {"listen": listen, "simulated": True if simulated else None},
+            "server": {"listen": listen, "simulated": True if simulated else None, "nice": nice},
             "outputs": outs,
             "geometry": {"gyro": geometry, "accel": geometry, "alpha_deg": alpha, "beta_deg": beta,
                          "mounting": mounting},

@@ -202,6 +202,27 @@ def _select_knots(lat, lon, alt, k_lat, k_lon, k_alt, has_knot, spacing_m):
     return mask
 
 
+@numba.njit(cache=True, nogil=True)
+def _expand(lat, lon, alt, yr, mask, owner0, k_arr, b_arr, j_arr, out):
+    """out[i] = (B_k + J_k·d_i)·NT for every valid sample i, k its knot (the running count
+    of knots selected up to i, + owner0), d_i = (lat, lon wrapped to ±180°, alt, year)
+    − knot's; samples with a NaN coordinate or without a knot are left as they are."""
+    k = owner0
+    for i in range(lat.shape[0]):
+        if mask[i]:
+            k += 1
+        if k < 0 or np.isnan(lat[i]) or np.isnan(lon[i]) or np.isnan(alt[i]) or np.isnan(yr[i]):
+            continue
+        d0 = lat[i] - k_arr[k, 0]
+        d1 = lon[i] - k_arr[k, 1]
+        d1 = (d1 + 180.0) % 360.0 - 180.0
+        d2 = alt[i] - k_arr[k, 2]
+        d3 = yr[i] - k_arr[k, 3]
+        for r in range(3):
+            out[i, r] = (b_arr[k, r] + (((j_arr[k, r, 0] * d0 + j_arr[k, r, 1] * d1) + j_arr[k, r, 2] * d2)
+                                        + j_arr[k, r, 3] * d3)) * NT
+
+
 class TrackField:
     """Causal along-track WMM evaluator (tesla, NED) for long series; see module doc.
 
@@ -290,14 +311,9 @@ class TrackField:
             self._anchor = (float(lat[i]), float(lon[i]), float(alt[i]))
         if not knots:  # all NaN and no previous knot
             return out
-        owner = np.cumsum(mask) - (0 if self._knot is not None else 1)
         k_arr = np.array([k[:4] for k in knots])  # (K, 4): lat, lon, alt, year
         b_arr = np.array([k[4] for k in knots])  # (K, 3)
         j_arr = np.array([k[5] for k in knots])  # (K, 3, 4)
-        valid = ~(np.isnan(lat) | np.isnan(lon) | np.isnan(alt) | np.isnan(yr)) & (owner >= 0)
-        o = owner[valid]
-        d = np.stack([lat[valid], lon[valid], alt[valid], yr[valid]], axis=1) - k_arr[o]
-        d[:, 1] = (d[:, 1] + 180.0) % 360.0 - 180.0
-        out[valid] = (b_arr[o] + np.einsum("kij,kj->ki", j_arr[o], d)) * NT
+        _expand(lat, lon, alt, yr, mask, 0 if self._knot is not None else -1, k_arr, b_arr, j_arr, out)
         self._knot = knots[-1]
         return out

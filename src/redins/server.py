@@ -27,9 +27,11 @@ preprocessor produced: the latest sample with t_prev < t ≤ t_epoch, NaN otherw
 from __future__ import annotations
 
 import errno
+import gc
 import json
 import logging
 import math
+import os
 import resource
 import select
 import socket
@@ -77,6 +79,8 @@ _AID_OF_TYPE = {bus.PT_BARO: "baro", bus.PT_MAG: "mag", bus.PT_GNSS: "gnss", bus
 _U32 = 1 << 32
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
 """kernel receive timestamps (CLOCK_REALTIME, ns) of each datagram: the arrival time"""
+_TIMESPEC = struct.Struct("qq")  # struct timespec of SO_TIMESTAMPNS (64-bit Linux)
+_MSG_TRUNC = getattr(socket, "MSG_TRUNC", 0)
 _FUTURE_S = 10.0  # a slow sample this far ahead of the newest epoch is from another clock
 _MAX_WAITING = 1024  # slow samples waiting per stream, at most
 _RESYNC_AFTER = 50  # samples of an older restart generation in a row → re-synchronise
@@ -146,8 +150,8 @@ class ServerSection(BaseModel):
     hold_ms: float = Field(20.0, gt=0.0, description="longest wait of a decoded IMU packet for the chain, ms")
     coalesce: bool = Field(True, description="sleep until shortly before the next epoch is due instead "
                            "of waking up for every datagram (saves CPU at 1 kHz)")
-    coalesce_guard_ms: float = Field(2.0, ge=0.0, description="wake up this long before the next epoch-"
-                                     "closing datagram is expected, ms")
+    coalesce_guard_ms: float = Field(1.0, ge=0.0, description="wake up this long before the next epoch-"
+                                     "closing datagram is expected (on the sender's schedule), ms")
     batch_packets: int = Field(0, ge=0, description="step the chain at the latest after this many IMU "
                                "packets (0 = the samples of one epoch, n)")
     log_interval_s: float = Field(1.0, gt=0.0, description="health log line period, s")
@@ -161,6 +165,13 @@ class ServerSection(BaseModel):
                                    "(about 10 years) are dropped as implausible, s")
     utc: Literal["host"] | float = Field("host", description="UTC of the NMEA sentences: 'host' = the "
                                          "host clock at the first epoch, or POSIX seconds of t = 0")
+    gc_freeze: bool = Field(True, description="freeze the objects that exist when serving starts "
+                            "(gc.freeze): full garbage collections then skip them instead of "
+                            "stalling the loop for ~100 ms every few seconds")
+    nice: int | None = Field(None, ge=-20, le=19, description="nice value the service sets for itself "
+                             "when it starts serving (lower = higher CPU priority against other work on "
+                             "the host; below the current value needs CAP_SYS_NICE: refused → logged, "
+                             "not fatal); None = unchanged")
 
 
 class ServeConfig(BaseModel):
@@ -331,8 +342,9 @@ class _Destination:
 
             self.enc = NmeaOutput(cfg.talker, cfg.heading_talker, rates=cfg.rates, nsats=cfg.nsats, hdop=cfg.hdop)
 
-    def datagrams(self, ep, encode_nav) -> list[bytes]:
-        """The datagrams this destination sends for epoch ``ep`` (may be empty)."""
+    def datagrams(self, ep, encode_nav, f32_ok: bool = False) -> list[bytes]:
+        """The datagrams this destination sends for epoch ``ep`` (may be empty).
+        ``f32_ok``: every value of ``ep`` is known to be within the float32 range."""
         if self.kind == "nav":
             if not self.sched.due(ep.t):
                 return []
@@ -340,7 +352,8 @@ class _Destination:
             self.seq = (self.seq + 1) & 0xFFFFFFFF
             return [pk]
         if self.kind == "mavlink":
-            ep = _float32_safe(ep)
+            if not f32_ok:
+                ep = _float32_safe(ep)
             if self.cfg.per_frame:
                 return [f for _, f in self.enc.frames(ep)]
             b = self.enc.update(ep)
@@ -457,6 +470,7 @@ class NavServer:
         self._trigger_arrival: int | None = None
         self._last_trig_ns: int | None = None
         self._trig_period_ns = 0
+        self._next_trig_ns: int | None = None  # expected arrival of the next epoch-closing datagram
         self._anchor: int | None = None  # (unwrapped) ADC counter of the epoch grid's origin
         self._c_raw: int | None = None  # last IMU counter seen (raw uint32) and unwrapped
         self._c_unw = 0
@@ -563,10 +577,11 @@ class NavServer:
             if k == 0:
                 st.empty_datagrams += 1
                 return 0
-            if len(blk.baro) or len(blk.mag) or len(blk.gnss) or len(blk.airspeed):
-                self._buffer_slow(blk)
             imu = blk.imu
-            if len(imu) and int(imu.t_us.max()) > self._max_us:
+            n_imu = imu.seq.shape[0]
+            if k > n_imu:  # slow-sensor packets too
+                self._buffer_slow(blk)
+            if n_imu and int(imu.t_us[0] if n_imu == 1 else imu.t_us.max()) > self._max_us:
                 ok = imu.t_us <= np.uint64(self._max_us)
                 st.bad_time += int(len(imu) - np.count_nonzero(ok))
                 imu = _select_imu(imu, ok)
@@ -598,22 +613,30 @@ class NavServer:
         preprocessor re-anchored on a long gap) costs at most ``batch_packets`` samples
         of latency, never a different result."""
         n = self.n_avg
-        if len(imu) == 1 and self._c_raw is not None and not imu.restart[0]:
-            # one packet per datagram (1 kHz): the same arithmetic on Python ints
-            raw1 = int(imu.counter[0])
-            d1 = (raw1 - self._c_raw) % _U32
-            if d1 >= _U32 // 2:
-                d1 -= _U32
-            c1 = self._c_unw + d1
-            self._c_raw, self._c_unw = raw1, c1
-            rel1 = c1 - self._anchor
-            idx1, closer1 = rel1 // n, rel1 % n == n - 1
-            if closer1 or (idx1 > self._last_idx and not self._last_closer):
+        k = len(imu)
+        if k <= 32 and self._c_raw is not None and not imu.restart.any():
+            # a few packets (1 kHz: one per datagram; or one epoch's): the same arithmetic
+            # on Python ints, cheaper than the array version below at this size
+            c_raw, c_unw, anchor = self._c_raw, self._c_unw, self._anchor
+            last_idx, last_closer = self._last_idx, self._last_closer
+            due = False
+            for raw1 in imu.counter.tolist():
+                d1 = (raw1 - c_raw) % _U32
+                if d1 >= _U32 // 2:
+                    d1 -= _U32
+                c_raw, c_unw = raw1, c_unw + d1
+                rel1 = c_unw - anchor
+                idx1, closer1 = rel1 // n, rel1 % n == n - 1
+                if closer1 or (idx1 > last_idx and not last_closer):
+                    due = True
+                last_idx, last_closer = idx1, closer1
+            self._c_raw, self._c_unw = c_raw, c_unw
+            self._last_idx, self._last_closer = last_idx, last_closer
+            if due:
                 self._due = True
                 self._trigger_arrival = now
-            self._last_idx, self._last_closer = idx1, closer1
             self._pending.append(imu)
-            self._pending_n += 1
+            self._pending_n += k
             if self._pending_since is None:
                 self._pending_since = now
             return
@@ -706,7 +729,15 @@ class NavServer:
                 if 0 < d < 1_000_000_000:
                     self._trig_period_ns = d if not self._trig_period_ns else int(
                         0.8 * self._trig_period_ns + 0.2 * d)
-            self._last_trig_ns = self._trigger_arrival
+            self._last_trig_ns = a = self._trigger_arrival
+            per = self._trig_period_ns
+            if per:
+                # expected arrival of the next one: the sender's schedule, whose datagrams
+                # come on time or late. An early arrival moves the phase at once, a late one
+                # only by 1/8 (one late datagram must not delay the wake-up of the next)
+                pred = self._next_trig_ns
+                ph = a if pred is None or a <= pred or a - pred > per else pred + (a - pred) // 8
+                self._next_trig_ns = ph + per
         parts, self._pending = self._pending, []
         self._pending_n, self._pending_since, self._due, self._trigger_arrival = 0, None, False, None
         imu = parts[0] if len(parts) == 1 else _concat_imu(parts)
@@ -766,6 +797,19 @@ class NavServer:
             if not len(buf):
                 continue
             buf.consolidate()
+            if buf.t.shape[0] == 1:
+                # one sample waiting (the normal case): the rules below on scalars
+                ts0 = float(buf.t[0])
+                if int(buf.gen[0]) - self._gen_off[aid] == gen and t_prev < ts0 <= t_ep[-1] + _FUTURE_S:
+                    k0 = int(np.searchsorted(t_ep, ts0, side="left"))
+                    if k0 < m:
+                        vals = buf.vals.copy()
+                        for j, col in enumerate(AUX_COLUMNS[aid]):
+                            out[col][k0] = vals[0, j]
+                        self._placed[aid] = (np.array([k0], np.int64), vals)
+                        self._mismatch[aid] = 0
+                        buf.keep(np.zeros(1, bool))
+                    continue  # else: ahead of these epochs, it waits
             g = buf.gen - self._gen_off[aid]
             ts = buf.t
             older, newer = g < gen, g > gen
@@ -929,6 +973,12 @@ class NavServer:
         health = self.health()
         first_ns = None
         st = self.stats
+        # epochs with a value beyond the float32 range (a diverged solution): only those
+        # go through _float32_safe before the MAVLink encoder (NaN and inf as there)
+        with np.errstate(invalid="ignore"):
+            vals = np.column_stack((nav[:, 2:10], w_b, f_b, s_pos, s_vel, s_att, alt_b, baro_p, baro_t))
+            f32_ok = ~(np.abs(vals) > _F32_MAX).any(axis=1)
+        f32_ok = f32_ok.tolist()
         for i in range(m):
             e = NavEpoch(t=max(0.0, float(t[i])), lat=nav[i, 0], lon=nav[i, 1], alt=nav[i, 2],
                          vel_ned=nav[i, 3:6], q=nav[i, 6:10], omega_b=w_b[i], f_b=f_b[i],
@@ -937,7 +987,7 @@ class NavServer:
                          baro_t=baro_t[i])
             for d in self.destinations:
                 try:
-                    dgs = d.datagrams(e, encode_nav)
+                    dgs = d.datagrams(e, encode_nav, f32_ok[i])
                 except Exception as exc:
                     st.chain_errors += 1
                     self._log_error(f"{d.kind} encoder", exc)
@@ -988,6 +1038,16 @@ class NavServer:
         self.address = s.getsockname()[:2]
         return self.address
 
+    def _set_nice(self) -> None:
+        if self.sv.nice is None:
+            return
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, int(self.sv.nice))
+        except (OSError, AttributeError) as exc:
+            log.warning("serve: cannot set nice %d (%s); running at nice %d", self.sv.nice,
+                        getattr(exc, "strerror", None) or exc, os.getpriority(os.PRIO_PROCESS, 0)
+                        if hasattr(os, "getpriority") else 0)
+
     def stop(self) -> None:
         """Ask :meth:`serve_forever` to return (safe from a signal handler or a thread)."""
         self._stop = True
@@ -1011,7 +1071,7 @@ class NavServer:
                     arr = None
                     for lvl, typ, data in anc:
                         if lvl == socket.SOL_SOCKET and len(data) >= 16:
-                            sec, nsec = struct.unpack("qq", data[:16])
+                            sec, nsec = _TIMESPEC.unpack_from(data)
                             arr = sec * 1_000_000_000 + nsec
                     if arr is None:
                         arr = self.clock_ns()
@@ -1027,7 +1087,7 @@ class NavServer:
                 self._log_error("recv", exc)
                 break
             k += 1
-            if flags & getattr(socket, "MSG_TRUNC", 0) or nbytes > self.sv.max_datagram:
+            if flags & _MSG_TRUNC or nbytes > self.sv.max_datagram:
                 # refused unread: count it as the handler would
                 self.stats.datagrams += 1
                 self.stats.bytes += nbytes
@@ -1052,6 +1112,16 @@ class NavServer:
         next_log = t_start + self.sv.log_interval_s
         last_rx = None
         self._log_state = self._log_marks()
+        self._set_nice()
+        frozen = False
+        if self.sv.gc_freeze and gc.isenabled():
+            # the interpreter, numba, pymavlink, the warmed-up chain: hundreds of thousands
+            # of long-lived objects that a full collection (every few seconds) would scan
+            # in one go, stalling the loop ~100 ms. Frozen, they are left out of it; what
+            # the service creates while it runs is still collected.
+            gc.collect()
+            gc.freeze()
+            frozen = True
         log.info("serve: listening on udp:%s:%d, %d+%d modules, n=%d samples/epoch, aids %s, outputs %s",
                  self.address[0], self.address[1], self.ng, self.na, self.n_avg, ",".join(self.aids) or "none",
                  ", ".join(f"{d.kind}→{d.cfg.to}" for d in self.destinations) or "none")
@@ -1064,11 +1134,11 @@ class NavServer:
                 if self._pending_n:
                     wait_ns = self._pending_since + self.hold_ns - self.clock_ns()
                     timeout = min(timeout, max(0.0, wait_ns * 1e-9))
-                if self.sv.coalesce and self._drained and self._trig_period_ns and self._last_trig_ns:
+                if self.sv.coalesce and self._drained and self._trig_period_ns and self._next_trig_ns:
                     # interrupt coalescing: no epoch can close before the next one is due,
                     # so let the datagrams until shortly before then queue up and read
                     # them in one go instead of waking up for every one
-                    nap = (self._last_trig_ns + self._trig_period_ns - guard_ns - self.clock_ns()) * 1e-9
+                    nap = (self._next_trig_ns - guard_ns - self.clock_ns()) * 1e-9
                     if nap > 2e-4:
                         self.stats.naps += 1
                         time.sleep(min(nap, timeout))
@@ -1101,6 +1171,8 @@ class NavServer:
             if stats_path is not None:
                 Path(stats_path).write_text(json.dumps(snap, indent=1, default=float))
             self.close()
+            if frozen:
+                gc.unfreeze()
         return snap
 
     # ---- the health log line -------------------------------------------------------------
@@ -1192,18 +1264,6 @@ def _realtime_chain_class():
                     return NavBlock(block.t, np.zeros((0, 10)), {})
                 if self.aux_for is not None:
                     block.aux.update(self.aux_for(block.t))
-                mx = block.aux.get("mag_x")
-                if mx is not None and not np.isfinite(mx).any():
-                    # Work-around (chain/ekf.py): NavFilter.process looks the reference
-                    # field up only in a block with a magnetometer sample (column x
-                    # finite), but applies a pending magnetometer average at the end of
-                    # the covariance interval in any block: with one-epoch blocks that
-                    # divides by a zero field. A row with x finite and y, z NaN makes
-                    # the filter look the field up, and the kernel takes it for no sample
-                    # (it needs all three), so the result is unchanged.
-                    mx = mx.copy()
-                    mx[-1] = 0.0
-                    block.aux["mag_x"] = mx
                 return super().process(block, flags)
 
         _RealTimeChain = _RealTimeChainCls
@@ -1213,17 +1273,17 @@ def _realtime_chain_class():
 _RealTimeChain = None
 
 
-def _imu_fields():
-    return [f.name for f in fields(bus.ImuPackets)]
+_IMU_FIELDS = tuple(f.name for f in fields(bus.ImuPackets))
 
 
 def _slice_imu(imu, a: int, b: int):
-    return bus.ImuPackets(**{name: getattr(imu, name)[a:b] for name in _imu_fields()})
+    return bus.ImuPackets(**{name: getattr(imu, name)[a:b] for name in _IMU_FIELDS})
 
 
 def _select_imu(imu, mask):
-    return bus.ImuPackets(**{name: getattr(imu, name)[mask] for name in _imu_fields()})
+    return bus.ImuPackets(**{name: getattr(imu, name)[mask] for name in _IMU_FIELDS})
 
 
 def _concat_imu(parts):
-    return bus.ImuPackets(**{name: np.concatenate([getattr(p, name) for p in parts]) for name in _imu_fields()})
+    ds = [p.__dict__ for p in parts]
+    return bus.ImuPackets(**{name: np.concatenate([d[name] for d in ds]) for name in _IMU_FIELDS})

@@ -12,6 +12,7 @@ this same object block by block. Stages, in order:
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -19,7 +20,7 @@ import numpy as np
 from numba import njit
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from .. import earth
 from ..strapdown import Strapdown
@@ -89,7 +90,8 @@ class ChainConfig(BaseModel):
     coning: bool = True
     baro_tau: float | None = Field(30.0, description="baro-inertial loop time constant, s (strapdown "
                                    "mode only); None = free vertical channel")
-    aids: tuple[str, ...] | None = Field(None, description="aids to use; None = every aid present")
+    aids: tuple[str, ...] | None = Field(None, description="aids to use (baro, mag, gnss, airspeed, level); "
+                                         "None = every aid present, plus levelling when there is no GNSS")
     filter: Literal["auto", "ekf", "strapdown"] = Field(
         "auto", description="ekf: aided error-state filter; strapdown: free inertial (+ baro loop); "
         "auto: the filter when an aid is present, else strapdown")
@@ -103,7 +105,8 @@ class ChainConfig(BaseModel):
     calibration: str | None = Field(None, description="calibration TOML (chain.preprocess schema)")
     mag_deviation_deg: float = Field(0.5, ge=0.0, description="1σ heading deviation a residual soft "
                                      "iron leaves (heading-dependent, so not a constant): the filter "
-                                     "tracks it as a slowly varying declination error, deg")
+                                     "tracks it as a Gauss-Markov declination error (bounded: a random "
+                                     "walk would let the heading drift without GNSS), deg")
     mag_deviation_time_s: float = Field(60.0, gt=0.0, description="time over which that deviation can "
                                         "change (about a turn), s")
     thermal_rate_k_s: float | None = Field(None, ge=0.0, description="largest module temperature rate "
@@ -123,6 +126,15 @@ class ChainConfig(BaseModel):
     separation_margin: float = Field(25.0, gt=0.0, description="−2 log-likelihood (Σ GNSS NIS) by which "
                                      "the best hypothesis must beat the next to isolate")
     separation_min_updates: int = Field(6, ge=1, description="GNSS innovations needed per hypothesis")
+
+    @field_validator("aids")
+    @classmethod
+    def _known_aids(cls, v):
+        if v is not None:
+            bad = [a for a in v if a not in CHAIN_AIDS]
+            if bad:
+                raise ValueError(f"unknown aid(s) {bad}; known: {list(CHAIN_AIDS)}")
+        return v
 
 
 @dataclass
@@ -207,9 +219,12 @@ class NavChain:
         self.block1 = None
         self.pre = None  # Preprocessor, created by the first process_packets
         self.mode: str | None = None  # "ekf" | "strapdown", decided at the first block
+        self._level = False  # accelerometer levelling in the filter
         self.events: list = []  # every FDI reconfiguration event, in order
         self._snaps: list = []  # (t, filter copy) for solution separation
         self._window: list = []  # inputs since the oldest snapshot
+        self._window_end: list[float] = []  # end time of each window entry
+        self._window_sorted = True  # the end times do not decrease (no restart of the time base)
 
     # ---- set-up ----------------------------------------------------------------------
 
@@ -218,7 +233,13 @@ class NavChain:
 
     def _aids_present(self, block: EpochBlock) -> list[str]:
         cols = {"baro": "baro_p", "mag": "mag_x", "gnss": "gnss_lat", "airspeed": "airspeed"}
-        return [a for a, c in cols.items() if c in block.aux and self._aid_enabled(a)]
+        present = [a for a, c in cols.items() if c in block.aux and self._aid_enabled(a)]
+        # accelerometer levelling needs no other sensor: named, or by default the attitude
+        # reference of a log that has aids but no GNSS
+        if (self.cfg.aids is not None and "level" in self.cfg.aids) or (
+                self.cfg.aids is None and present and "gnss" not in present):
+            present.append("level")
+        return present
 
     def _epoch_sigma(self, params, dt: float, n_avg: int) -> float:
         """1σ of one sensor's epoch mean: white noise plus quantisation of the n samples."""
@@ -232,6 +253,7 @@ class NavChain:
         if mode == "auto":
             mode = "ekf" if present else "strapdown"
         self.mode = mode
+        self._level = mode == "ekf" and "level" in present
         dt = float(np.median(block.dt)) if len(block) else 0.01
         pg, pa = self.preset.params("gyro"), self.preset.params("accel")
         n_avg = max(1, int(round(pg.adc_rate_hz * dt)))
@@ -256,7 +278,8 @@ class NavChain:
             return
         from .ekf import AIDS, EKFConfig, NavFilter
 
-        use = {"baro": ("baro",), "mag": ("mag",), "gnss": ("gnss_pos", "gnss_vel"), "airspeed": ("airspeed",)}
+        use = {"baro": ("baro",), "mag": ("mag",), "gnss": ("gnss_pos", "gnss_vel"), "airspeed": ("airspeed",),
+               "level": ("level",)}
         aids = tuple(a for name in present for a in use[name] if a in AIDS)
         dev = math.radians(self.cfg.mag_deviation_deg)
         base = EKFConfig()
@@ -264,7 +287,7 @@ class NavChain:
         cfg = EKFConfig.for_fused_imu(pg, pa, self.h_gyro, self.h_accel, self.mount,
                                       earth=self.cfg.earth, coning=self.cfg.coning, aids=aids,
                                       declination_sigma0=math.hypot(base.declination_sigma0, dev),
-                                      declination_rw=dev / math.sqrt(self.cfg.mag_deviation_time_s))
+                                      declination_tau=self.cfg.mag_deviation_time_s if dev > 0 else 0.0)
         self.ekf = NavFilter(self.init, cfg, att_sigma=self.att_sigma)
 
     def _with_unmodelled(self, params, kind: str):
@@ -290,10 +313,13 @@ class NavChain:
             return None
         from ..baro import altitude_from_pressure
 
+        fin = np.isfinite(p)
+        if not fin.any():  # no sample in this block (most blocks of a real-time run)
+            return None if self._baro_offset is None else np.full(len(block), np.nan)
         h_isa = np.full(len(block), np.nan)
         # a pressure outside the modelled atmosphere (−5 … 32 km) is a bad sample: dropped
-        ok = np.isfinite(p) & (p <= _P_MAX) & (p >= _P_MIN)
-        self.baro_rejected += int((np.isfinite(p) & ~ok).sum())
+        ok = fin & (p <= _P_MAX) & (p >= _P_MIN)
+        self.baro_rejected += int((fin & ~ok).sum())
         h_isa[ok] = altitude_from_pressure(p[ok])
         if self._baro_offset is None and ok.any():
             # the barometer knows pressure altitude, not the ellipsoidal height: tie them
@@ -319,8 +345,8 @@ class NavChain:
                                                aux["gnss_alt"]])
             if all(c in aux for c in ("gnss_vn", "gnss_ve", "gnss_vd")):
                 out["gnss_vel"] = np.column_stack([aux["gnss_vn"], aux["gnss_ve"], aux["gnss_vd"]])
-        if self._aid_enabled("airspeed") and "airspeed" in aux:
-            out["airspeed"] = aux["airspeed"]
+        if "airspeed" in aux and (self._aid_enabled("airspeed") or self._level):
+            out["airspeed"] = aux["airspeed"]  # levelling uses it for the centripetal term
         return out
 
     # ---- Block 1 ---------------------------------------------------------------------
@@ -390,7 +416,18 @@ class NavChain:
         while len(self._snaps) > 1 and self._snaps[1][0] < t0 - self.cfg.ref_window_s:
             self._snaps.pop(0)
         t_old = self._snaps[0][0]
-        self._window = [w for w in self._window if w[0][-1] > t_old]
+        # keep the entries ending after t_old; in time order (the normal case) they are a
+        # suffix, found without looking at each of the ref_window_s · rate entries
+        ends = self._window_end
+        if self._window_sorted:
+            cut = bisect.bisect_right(ends, t_old)
+            if cut:
+                del self._window[:cut], ends[:cut]
+        else:
+            keep = [i for i, e in enumerate(ends) if e > t_old]
+            self._window = [self._window[i] for i in keep]
+            self._window_end = ends = [ends[i] for i in keep]
+            self._window_sorted = all(a <= b for a, b in zip(ends, ends[1:]))
 
     def _rerun(self, ekf, t_from: float, kind: str, k: int) -> tuple[float, int]:
         """Run ``ekf`` over the stored inputs after ``t_from`` with sensor k of ``kind``
@@ -450,7 +487,7 @@ class NavChain:
             ev = fm.exclude(k0, "solution separation")
             self.events.append((kind, ev))
             self.ekf = ekf0  # the hypothesis filter has navigated the window without the fault
-            self._snaps, self._window = [], []
+            self._snaps, self._window, self._window_end, self._window_sorted = [], [], [], True
 
     # ---- the chain -------------------------------------------------------------------
 
@@ -480,6 +517,10 @@ class NavChain:
             res = self.ekf.process(block.dt, dth, dv, aids)
             if separation:
                 self._window.append((block.t, np.asarray(block.dt, dtype=float), zg, za, aids))
+                end = float(block.t[-1])
+                if self._window_end and end < self._window_end[-1]:
+                    self._window_sorted = False
+                self._window_end.append(end)
             nav = res.nav
             sig = res.sigma
             for j, name in enumerate(("sigma_n", "sigma_e", "sigma_d", "sigma_vn", "sigma_ve", "sigma_vd")):
@@ -510,6 +551,11 @@ class NavChain:
         if aux:
             blk.aux.update(aux)
         return self.process(blk, flags=ep)
+
+
+CHAIN_AIDS = ("baro", "mag", "gnss", "airspeed", "level")
+"""Aid names of the chain (``ChainConfig.aids``, ``redins nav --aid``); ``level`` is the
+accelerometer levelling of an attitude reference without GNSS."""
 
 
 def ekf_aids() -> tuple[str, ...]:

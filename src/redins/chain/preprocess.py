@@ -426,6 +426,15 @@ class ChannelCalibration:
     def apply(self, z, temp_c) -> np.ndarray:
         """z_corrected = (z − b(T)) / (1 + s(T)) for z (m, N), temperatures (m, N) °C
         (NaN temperatures must be filled by the caller; see Preprocessor)."""
+        if not (self.bias.any() or self.scale_factor.any() or self.bias_tc.any() or self.sf_tc.any()):
+            # no calibration: z − 0 and / (1 + 0) change no value; only a temperature
+            # whose polynomial powers overflow (0·inf = NaN) or a NaN could, so those take
+            # the general path
+            tc = np.asarray(temp_c, dtype=float)
+            if (np.abs(tc) < 1e60).all():
+                out = np.array(z, dtype=float)
+                if out.shape == tc.shape:
+                    return out
         dT = np.asarray(temp_c, dtype=float) - self.temp_ref_c[None, :]
         b = np.broadcast_to(self.bias, dT.shape).copy()
         s = np.broadcast_to(self.scale_factor, dT.shape).copy()
@@ -663,6 +672,7 @@ class Preprocessor:
         C = 2 * (self.ng + self.na)
         self.dec = Decimator(self.n, rate, C, max_gap_epochs=max_gap_epochs, align=align)
         self._t_hold = np.concatenate([self.cal_g.temp_ref_c, self.cal_a.temp_ref_c])
+        self._kernel_args = None  # (sources, derived constant arguments of _prepare_kernel)
 
     @property
     def h_gyro(self) -> np.ndarray:
@@ -701,14 +711,20 @@ class Preprocessor:
             flags = np.empty((m, C), np.uint8)
             tg = np.full((m, self.ng), np.nan) if temp_gyro is None else np.asarray(temp_gyro, float)
             ta = np.full((m, self.na), np.nan) if temp_accel is None else np.asarray(temp_accel, float)
-            lo_g, hi_g = -(2 ** (self.bits_g - 1)), 2 ** (self.bits_g - 1) - 1
-            lo_a, hi_a = -(2 ** (self.bits_a - 1)), 2 ** (self.bits_a - 1) - 1
+            src = (self.scale_g, self.cal_g.adc_offset, self.scale_a, self.cal_a.adc_offset,
+                   self.bits_g, self.bits_a)
+            ka = self._kernel_args
+            if ka is None or any(x is not y for x, y in zip(ka[0], src)):
+                # the kernel's constant arguments, derived once (again if one is replaced)
+                ka = self._kernel_args = (src, (
+                    np.ascontiguousarray(np.broadcast_to(self.scale_g, (self.ng,)), float),
+                    np.ascontiguousarray(np.broadcast_to(self.cal_g.adc_offset, (self.ng,)), float),
+                    np.ascontiguousarray(np.broadcast_to(self.scale_a, (self.na,)), float),
+                    np.ascontiguousarray(np.broadcast_to(self.cal_a.adc_offset, (self.na,)), float),
+                    -(2 ** (self.bits_g - 1)), 2 ** (self.bits_g - 1) - 1,
+                    -(2 ** (self.bits_a - 1)), 2 ** (self.bits_a - 1) - 1))
             _prepare_kernel(np.ascontiguousarray(g, np.int64), np.ascontiguousarray(a, np.int64),
-                            np.ascontiguousarray(np.broadcast_to(self.scale_g, (self.ng,)), float),
-                            np.ascontiguousarray(np.broadcast_to(self.cal_g.adc_offset, (self.ng,)), float),
-                            np.ascontiguousarray(np.broadcast_to(self.scale_a, (self.na,)), float),
-                            np.ascontiguousarray(np.broadcast_to(self.cal_a.adc_offset, (self.na,)), float),
-                            lo_g, hi_g, lo_a, hi_a, np.asarray(status_gyro, np.int64),
+                            *ka[1], np.asarray(status_gyro, np.int64),
                             np.asarray(status_accel, np.int64), np.ascontiguousarray(tg),
                             np.ascontiguousarray(ta), vals, flags)
             return self._finish(self.dec.push(vals, t, counter, flags))
@@ -745,7 +761,10 @@ class Preprocessor:
         temps = d.mean[:, ng + na:]
         held = np.isnan(temps)
         # hold the last valid temperature per module (forward fill, carried across blocks)
-        if m:
+        if m and not held.any():  # every module read its temperature: nothing to hold
+            filled = temps
+            self._t_hold = temps[-1].copy()
+        elif m:
             idx = np.where(~held, np.arange(m)[:, None], -1)
             last = np.maximum.accumulate(idx, axis=0)
             filled = np.where(last >= 0, temps[np.maximum(last, 0), np.arange(temps.shape[1])[None, :]],

@@ -91,10 +91,12 @@ class _Sink:
         self.frames.append(bytes(data))
 
 
+_TRIU6 = np.triu_indices(6)  # row-major: (0,0), (0,1) … (0,5), (1,1) … (5,5)
+
+
 def covariance_upper_triangle(p: np.ndarray) -> list[float]:
     """Row-major upper-right triangle (21 values) of a 6×6 matrix, MAVLink's layout."""
-    p = np.asarray(p, dtype=np.float64)
-    return [float(p[i, j]) for i in range(6) for j in range(i, 6)]
+    return np.asarray(p, dtype=np.float64)[:6, :6][_TRIU6].tolist()
 
 
 def _int32(v: int) -> int:
@@ -429,9 +431,9 @@ class MavlinkOutput:
             qn, v_b = np.full(4, np.nan), np.full(3, np.nan)
         pose, vel = self.odometry_covariances(ep)
         pc, vc = covariance_upper_triangle(pose), covariance_upper_triangle(vel)
-        if not _finite(pc):
+        if not all(map(math.isfinite, pc)):
             pc = [math.nan] + [0.0] * 20
-        if not _finite(vc):
+        if not all(map(math.isfinite, vc)):
             vc = [math.nan] + [0.0] * 20
         w = ep.omega_b
         return [self.mav.odometry_encode(

@@ -277,12 +277,53 @@ class _Schedule:
         k_max = math.floor((t[-1] - self.t0) / self.period + eps)
         if k_max < self.n:
             return np.empty(0, np.int64), np.empty(0, np.int64)
-        ks = np.arange(self.n, k_max + 1, dtype=np.int64)
-        due = self.t0 + ks * self.period
-        idx = np.searchsorted(t, due - eps * self.period, side="left")
+        idx, ks = _schedule_kernel(t, float(self.t0), self.period, self.n, k_max, eps * self.period)
         self.n = k_max + 1
-        idx, first = np.unique(idx, return_index=True)
-        return idx.astype(np.int64), ks[first]
+        return idx, ks
+
+
+@numba.njit(cache=True, nogil=True)
+def _schedule_kernel(t, t0, period, n0, k_max, tol):
+    """_Schedule.select in one merge pass: for k = n0..k_max the first index i with
+    t[i] ≥ t0 + k·period − tol (np.searchsorted, side="left", of the sorted due times),
+    keeping the first k of every distinct index (np.unique, return_index)."""
+    m = t.shape[0]
+    nk = k_max + 1 - n0
+    idx = np.empty(nk, np.int64)
+    ks = np.empty(nk, np.int64)
+    i = 0
+    c = 0
+    for k in range(n0, k_max + 1):
+        key = (t0 + k * period) - tol
+        while i < m and t[i] < key:
+            i += 1
+        if c == 0 or idx[c - 1] != i:
+            idx[c] = i
+            ks[c] = k
+            c += 1
+    return idx[:c], ks[:c]
+
+
+@numba.njit(cache=True, nogil=True)
+def _log_positions(t_log, ts):
+    """np.searchsorted(t_log, ts) (side="left") for sorted ts in one merge pass, and
+    whether every ts is a log epoch (within 1e-9·max(1, |ts|))."""
+    m = t_log.shape[0]
+    pos = np.empty(ts.shape[0], np.int64)
+    ok = True
+    i = 0
+    for j in range(ts.shape[0]):
+        x = ts[j]
+        if j > 0 and x < ts[j - 1]:
+            i = 0  # not sorted: restart the search (never with sensor samples)
+        while i < m and t_log[i] < x:
+            i += 1
+        pos[j] = i
+        if i >= m:
+            ok = False
+        elif not abs(t_log[i] - x) <= 1e-9 * max(1.0, abs(x)):  # NaN: not on the grid
+            ok = False
+    return pos, ok
 
 
 @numba.njit(cache=True)
@@ -635,11 +676,10 @@ def to_log_columns(t_log: np.ndarray, samples: dict[str, np.ndarray]) -> dict[st
 
     Sample times must be log epochs (they are, when the truth grid is the log grid).
     """
-    t_log = np.asarray(t_log, dtype=float)
-    ts = samples["t"]
-    pos = np.searchsorted(t_log, ts)
-    ok = (pos < t_log.size) & (np.abs(t_log[np.minimum(pos, t_log.size - 1)] - ts) <= 1e-9 * np.maximum(1.0, np.abs(ts)))
-    if not np.all(ok):
+    t_log = np.ascontiguousarray(t_log, dtype=float)
+    ts = np.ascontiguousarray(samples["t"], dtype=float)
+    pos, ok = _log_positions(t_log, ts)
+    if not ok:
         raise ValueError("sample times are not on the log epoch grid")
     out = {}
     for k, v in samples.items():

@@ -767,6 +767,7 @@ class ModuleBank:
         kk = np.arange(3)
         self.group_delay_samples = float(np.sum(kk * bb) / np.sum(bb) - np.sum(kk * aa) / np.sum(aa))
         self._avg_cache: dict[int, tuple] = {}
+        self._zbuf: np.ndarray | None = None  # scratch for the fast path's draws
 
         # ---- slow processes, temperature sensor noise, faults ------------------------------
         sig, taus = P.bias_components()
@@ -1062,7 +1063,13 @@ class ModuleBank:
             ts = tt[a:e]
             nodes, nj0 = self._slow.ensure(ts[0] - span, ts[-1])
             tn, tj0 = self._tgrid.ensure(ts[0], ts[-1])
-            z = self._rng_avg.standard_normal((e - a, N, nz))
+            # the draws go into a buffer kept across calls (the same numbers as a fresh
+            # array of that shape: Generator fills ``out`` in C order)
+            zb = self._zbuf
+            if zb is None or zb.shape[0] < e - a or zb.shape[1:] != (N, nz):
+                zb = self._zbuf = np.empty((min(_SUB, max(m, e - a)), N, nz))
+            z = zb[: e - a]
+            self._rng_avg.standard_normal(out=z)
             ev_i, ev_m, ev_a = self._events(ts, n * self.dt)
             _avg_kernel(x[a:e], tc[a:e] if tc.shape[0] > 1 else tc, aux[a:e] if aux.shape[0] > 1 else aux,
                         has_aux, ts, z, n, self.dt, axes, sf, k2, b0, btc, stc, tref, gs,

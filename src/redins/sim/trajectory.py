@@ -341,9 +341,11 @@ def _grid_fill(grid, i0, i1, H, segV, segG, segR, chiR, init):
     lat = grid[i0, 0]
     lon = grid[i0, 1]
     alt = grid[i0, 2]
+    # the velocity at the end of step i is the one at the start of step i + 1 (the same
+    # time (i + 1)·H): evaluated once
+    vn, ve, vd = _velocity(i0 * H, segV, segG, segR, chiR, init, hints)
     for i in range(i0, i1):
         t = i * H
-        vn, ve, vd = _velocity(t, segV, segG, segR, chiR, init, hints)
         k1a, k1b, k1c = _pos_rates(lat, alt, vn, ve, vd)
         grid[i, 3] = k1a
         grid[i, 4] = k1b
@@ -359,7 +361,7 @@ def _grid_fill(grid, i0, i1, H, segV, segG, segR, chiR, init):
         grid[i + 1, 0] = lat
         grid[i + 1, 1] = lon
         grid[i + 1, 2] = alt
-    vn, ve, vd = _velocity(i1 * H, segV, segG, segR, chiR, init, hints)
+        vn, ve, vd = vn4, ve4, vd4
     a, b, c = _pos_rates(lat, alt, vn, ve, vd)
     grid[i1, 3] = a
     grid[i1, 4] = b
@@ -409,13 +411,22 @@ def _earth_terms(lat, alt, vn, ve):
 
 
 @njit(cache=True, inline="always")
-def _quat(roll, pitch, heading):
-    """q_b→n from ZYX Euler angles: rotations.euler_to_quat as a tuple."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    ch, sh = math.cos(0.5 * heading), math.sin(0.5 * heading)
-    return (ch * cp * cr + sh * sp * sr, ch * cp * sr - sh * sp * cr,
-            ch * sp * cr + sh * cp * sr, sh * cp * cr - ch * sp * sr)
+def _half(a, c, s):
+    """cos(a/2), sin(a/2) from c = cos a, s = sin a (a only for the signs): the larger of
+    the two by the half-angle formula (argument ≥ 1/2: no cancellation), the other from
+    sin a = 2·sin(a/2)·cos(a/2). Valid for any a (an unwrapped heading included)."""
+    if c >= 0.0:  # a/2 within π/4 of m·π: |cos| ≥ |sin|, sign of cos = (−1)^m
+        ch = math.sqrt(0.5 * (1.0 + c))
+        m = math.floor(a * (0.5 / math.pi) + 0.5)
+        if m - 2.0 * math.floor(0.5 * m) != 0.0:
+            ch = -ch
+        return ch, 0.5 * s / ch
+    # a/2 within π/4 of π/2 + m·π: |sin| > |cos|, sign of sin = (−1)^m
+    sh = math.sqrt(0.5 * (1.0 - c))
+    m = math.floor((a - math.pi) * (0.5 / math.pi) + 0.5)
+    if m - 2.0 * math.floor(0.5 * m) != 0.0:
+        sh = -sh
+    return 0.5 * s / sh, sh
 
 
 @njit(cache=True, inline="always")
@@ -439,9 +450,31 @@ def _hermite(grid, H, t, col):
 
 
 @njit(cache=True, inline="always")
-def _spline(gco, bm, hs, t, a0, a1):
-    """Quintic uniform B-spline (knot step hs) of the coefficient columns a0, a1 of gco:
-    values and rates. The basis B_i(u) = Σ_d bm[i, d]·u^d is evaluated once for both."""
+def _hermite3(grid, H, t):
+    """_hermite of columns 0, 1, 2 (lat, lon, alt) at t, the basis evaluated once."""
+    n = grid.shape[0]
+    i = int(t / H)
+    if i > n - 2:
+        i = n - 2
+    if i < 0:
+        i = 0
+    s = (t - i * H) / H
+    s2 = s * s
+    s3 = s2 * s
+    h00 = 2.0 * s3 - 3.0 * s2 + 1.0
+    h10 = s3 - 2.0 * s2 + s
+    h01 = -2.0 * s3 + 3.0 * s2
+    h11 = s3 - s2
+    return ((h00 * grid[i, 0] + h10 * H * grid[i, 3] + h01 * grid[i + 1, 0] + h11 * H * grid[i + 1, 3]),
+            (h00 * grid[i, 1] + h10 * H * grid[i, 4] + h01 * grid[i + 1, 1] + h11 * H * grid[i + 1, 4]),
+            (h00 * grid[i, 2] + h10 * H * grid[i, 5] + h01 * grid[i + 1, 2] + h11 * H * grid[i + 1, 5]))
+
+
+@njit(cache=True, inline="always")
+def _gust(gco, bm, hs, t):
+    """Quintic uniform B-spline (knot step hs) of the three coefficient columns of gco:
+    values of all three, rates of columns 1 and 2. The basis B_i(u) = Σ_d bm[i, d]·u^d and
+    its derivative are evaluated once for all columns."""
     x = t / hs
     j = int(x)
     if j < 0:
@@ -449,7 +482,7 @@ def _spline(gco, bm, hs, t, a0, a1):
     if j > gco.shape[0] - 6:
         j = gco.shape[0] - 6
     u = x - j
-    v0 = v1 = d0 = d1 = 0.0
+    v0 = v1 = v2 = d1 = d2 = 0.0
     for i in range(6):
         b = bm[i, 5]
         db = 5.0 * bm[i, 5]
@@ -457,18 +490,21 @@ def _spline(gco, bm, hs, t, a0, a1):
             b = b * u + bm[i, d]
         for d in range(4, 0, -1):
             db = db * u + d * bm[i, d]
-        c0 = gco[j + i, a0]
-        c1 = gco[j + i, a1]
+        c0 = gco[j + i, 0]
+        c1 = gco[j + i, 1]
+        c2 = gco[j + i, 2]
         v0 += c0 * b
         v1 += c1 * b
-        d0 += c0 * db
+        v2 += c2 * b
         d1 += c1 * db
-    return v0, d0 / hs, v1, d1 / hs
+        d2 += c2 * db
+    return v0, v1, v2, d1 / hs, d2 / hs
 
 
 @njit(cache=True, inline="always")
 def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
-    """Full kinematics at t: lat, alt, vn, ve, vd, roll, pitch, heading, ω_ib^b (3), f^b (3)."""
+    """Full kinematics at t: lat, alt, vn, ve, vd, roll, pitch, heading, ω_ib^b (3), f^b (3),
+    q_b→n (4, of the unwrapped Euler angles: continuous in t), gust spline values (3)."""
     V, Vd, hints[0] = _chan(segV, init[0], t, hints[0])
     gam, gamd, hints[1] = _chan(segG, init[1], t, hints[1])
     r, rd, chi, hints[2] = _chan_r(segR, chiR, init[2], init[3], t, hints[2])
@@ -488,8 +524,7 @@ def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
     ad = -(Vd * sg + V * cg * gamd)
 
     H = par[P_GRIDH]
-    lat = _hermite(grid, H, t, 0)
-    alt = _hermite(grid, H, t, 2)
+    lat, _lon, alt = _hermite3(grid, H, t)
 
     # coordinated bank
     gb = par[P_GBANK]
@@ -508,6 +543,9 @@ def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
     dthd = 0.0
     dpsi = 0.0
     dpsid = 0.0
+    su = sv = sw = svd = swd = 0.0
+    if par[P_GUST] > 0.0:
+        su, sv, sw, svd, swd = _gust(gco, bm, par[P_HS], t)
     if w > 0.0 or wd != 0.0:
         wn = par[P_WN]
         we = par[P_WE]
@@ -533,8 +571,6 @@ def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
             crab = math.atan2(num, den)
             crabd = (r * wa * den + wx * (vhd - r * wx)) / (num * num + den * den)
         if par[P_GUST] > 0.0:
-            hs = par[P_HS]
-            sv, svd, sw, swd = _spline(gco, bm, hs, t, 1, 2)
             dphi = par[P_SROLL] * sv
             dphid = par[P_SROLL] * svd
             dth = par[P_SPITCH] * sw
@@ -603,40 +639,28 @@ def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
     fbx = c00 * sfn + c10 * sfe + c20 * sfd
     fby = c01 * sfn + c11 * sfe + c21 * sfd
     fbz = c02 * sfn + c12 * sfe + c22 * sfd
-    return lat, alt, vn, ve, vd, roll, pitch, yaw, wbx, wby, wbz, fbx, fby, fbz
-
-
-@njit(cache=True, inline="always")
-def _spline3(gco, bm, hs, t):
-    """Values of the three coefficient columns of gco (the quintic B-spline of _spline)."""
-    x = t / hs
-    j = int(x)
-    if j < 0:
-        j = 0
-    if j > gco.shape[0] - 6:
-        j = gco.shape[0] - 6
-    u = x - j
-    v0 = v1 = v2 = 0.0
-    for i in range(6):
-        b = bm[i, 5]
-        for d in range(4, -1, -1):
-            b = b * u + bm[i, d]
-        v0 += gco[j + i, 0] * b
-        v1 += gco[j + i, 1] * b
-        v2 += gco[j + i, 2] * b
-    return v0, v1, v2
+    # q_b→n (rotations.euler_to_quat) with the half-angle cosines and sines from the
+    # full-angle ones above (no further trigonometric calls)
+    chr_, shr = _half(roll, cr, sr)
+    chp, shp = _half(pitch, cp, sp)
+    chy, shy = _half(yaw, cy, sy)
+    q0 = chy * chp * chr_ + shy * shp * shr
+    q1 = chy * chp * shr - shy * shp * chr_
+    q2 = chy * shp * chr_ + shy * chp * shr
+    q3 = shy * chp * chr_ - chy * shp * shr
+    return (lat, alt, vn, ve, vd, roll, pitch, yaw, wbx, wby, wbz, fbx, fby, fbz, q0, q1, q2, q3,
+            su, sv, sw)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _air(t, vn, ve, vd, heading, par, gco, bm):
-    """Total wind (steady + gust, NED) and true airspeed at t. The gust's along/cross-track
-    axes follow the track angle χ (cos χ, sin χ = vn/v_h, ve/v_h; the heading at rest)."""
+def _air(vn, ve, vd, heading, par, su, sv, sw):
+    """Total wind (steady + gust, NED) and true airspeed; su, sv, sw: the gust spline
+    values at the time (_node). The gust's along/cross-track axes follow the track angle
+    χ (cos χ, sin χ = vn/v_h, ve/v_h; the heading at rest)."""
     wn = par[P_WN]
     we = par[P_WE]
     wd = par[P_WD]
     if par[P_GUST] > 0.0:
-        hs = par[P_HS]
-        su, sv, sw = _spline3(gco, bm, hs, t)
         s = par[P_SGUST]
         if vn != 0.0 or ve != 0.0:
             vh = math.sqrt(vn * vn + ve * ve)
@@ -728,7 +752,7 @@ def _simpson_kernel(k0, k1, rate, nsub, segV, segG, segR, chiR, segW, init, grid
         o_dv[i, 0] = u0
         o_dv[i, 1] = u1
         o_dv[i, 2] = u2
-        wn, we, wd, va = _air(t, res[2], res[3], res[4], res[7], par, gco, bm)
+        wn, we, wd, va = _air(res[2], res[3], res[4], res[7], par, res[18], res[19], res[20])
         o_wind[i, 0] = wn
         o_wind[i, 1] = we
         o_wind[i, 2] = wd
@@ -751,7 +775,7 @@ def _states_kernel(ts, segV, segG, segR, chiR, segW, init, grid, par, gco, bm,
             o_eul[i, j] = res[5 + j]
             o_w[i, j] = res[8 + j]
             o_f[i, j] = res[11 + j]
-        wn, we, wd, va = _air(t, res[2], res[3], res[4], res[7], par, gco, bm)
+        wn, we, wd, va = _air(res[2], res[3], res[4], res[7], par, res[18], res[19], res[20])
         o_wind[i, 0] = wn
         o_wind[i, 1] = we
         o_wind[i, 2] = wd
@@ -811,12 +835,11 @@ def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, g
             vals[j, 9 + c] = res[8 + c]  # ω
             vals[j, 12 + c] = res[2 + c]  # v
             vals[j, 15 + c] = res[5 + c]  # Euler angles
-        q0, q1, q2, q3 = _quat(res[5], res[6], res[7])
-        vals[j, 18] = q0
-        vals[j, 19] = q1
-        vals[j, 20] = q2
-        vals[j, 21] = q3
-        wn, we, wd, va = _air(t, res[2], res[3], res[4], res[7], par, gco, bm)
+        vals[j, 18] = res[14]
+        vals[j, 19] = res[15]
+        vals[j, 20] = res[16]
+        vals[j, 21] = res[17]
+        wn, we, wd, va = _air(res[2], res[3], res[4], res[7], par, res[18], res[19], res[20])
         vals[j, 22] = va
         vals[j, 23] = wn
         vals[j, 24] = we
@@ -830,13 +853,19 @@ def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, g
             vals[j, c] -= off[c]
         for c in range(3, 9):
             vals[j, c] = 0.0
+    # components 3-8 (the integrals) have no node values: their coefficients are all
+    # written by the antiderivatives below
     for k in range(n + 1):
-        for c in range(_NC):
+        for c in range(3):
+            coef[k, c] = 0.0
+        for c in range(9, _NC):
             coef[k, c] = 0.0
     for k in range(n):
         for j in range(n):
             w = cm[k, j]
-            for c in range(_NC):
+            for c in range(3):
+                coef[k, c] += w * vals[j, c]
+            for c in range(9, _NC):
                 coef[k, c] += w * vals[j, c]
     # antiderivatives of ω (9-11) → 3-5 and of f (0-2) → 6-8, zero at the window start, in s
     for c in range(6):
@@ -944,9 +973,7 @@ def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, i
         if not full:
             continue
         o_t[j] = tb
-        o_lat[j] = _hermite(grid, H, tb, 0)
-        o_lon[j] = _hermite(grid, H, tb, 1)
-        o_alt[j] = _hermite(grid, H, tb, 2)
+        o_lat[j], o_lon[j], o_alt[j] = _hermite3(grid, H, tb)
         for c in range(3):
             o_f[j, c] = ev[c]
             o_w[j, c] = ev[9 + c]
