@@ -39,6 +39,8 @@ with r0 = 6 356 766 m (U.S. Standard Atmosphere 1976).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -181,9 +183,7 @@ def altitude_from_pressure(
     p = np.asarray(p_pa, dtype=float)
     if np.any(p <= 0.0):
         raise ValueError("pressure must be positive (Pa)")
-    Tb, pb = _layer_bases(p0, T0)
-    p_top = float(_p_in_layer(H_MAX - _H_BASE[-1], Tb[-1], pb[-1], _DTDH[-1]))
-    p_bot = float(_p_in_layer(H_MIN, Tb[0], pb[0], _DTDH[0]))
+    Tb, pb, p_top, p_bot = _inverse_constants(float(p0), float(T0))
     bad = (p < p_top * (1 - 1e-12)) | (p > p_bot * (1 + 1e-12))
     if np.any(bad):
         v = p[bad].flat[0]
@@ -204,6 +204,18 @@ def altitude_from_pressure(
     if geopotential:
         return _out(H)
     return _out(R0_GEOPOTENTIAL * H / (R0_GEOPOTENTIAL - H))
+
+
+@functools.lru_cache(maxsize=64)
+def _inverse_constants(p0: float, T0: float) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Layer bases and the pressures at the top and bottom of the modelled range for
+    (p0, T0), computed once (the real-time chain inverts single samples at 50 Hz)."""
+    Tb, pb = _layer_bases(p0, T0)
+    Tb.setflags(write=False)
+    pb.setflags(write=False)
+    p_top = float(_p_in_layer(H_MAX - _H_BASE[-1], Tb[-1], pb[-1], _DTDH[-1]))
+    p_bot = float(_p_in_layer(H_MIN, Tb[0], pb[0], _DTDH[0]))
+    return Tb, pb, p_top, p_bot
 
 
 def air_density(p_pa: ArrayLike, T_k: ArrayLike) -> np.ndarray | float:
