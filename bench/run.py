@@ -106,7 +106,7 @@ def bench_nav_end_to_end():
         plain = {"fdi": False}
         run_nav(path, out, nav_options=plain)  # warm-up: numba cache load
         run_nav(path, out)
-        s = best_of(lambda: run_nav(path, out, nav_options=plain), 3)
+        s = best_of(lambda: run_nav(path, out, nav_options=plain), 5)  # 0.2 s: disk jitter of ±20 %
         rate = m / s / 1e6
         record("redins nav end to end, 1 h @ 100 Hz (in process)", rate, "M epochs/s", "≥ 2 M epochs/s",
                rate >= 2.0, f"({s:.3f} s: read Parquet + LS fusion + strapdown + write Parquet; "

@@ -106,7 +106,8 @@ def read_table(path: str | Path) -> pd.DataFrame:
         if suffix == ".parquet":
             import pyarrow.parquet as pq
 
-            return pq.read_table(p).to_pandas()
+            # one block per column: no consolidation copy (every column is read separately)
+            return pq.read_table(p).to_pandas(split_blocks=True, self_destruct=True)
         if suffix == ".csv":
             return pd.read_csv(p)
     except Exception as exc:  # the parsers raise many types; the message names the file
