@@ -430,8 +430,8 @@ def _half(a, c, s):
 
 
 @njit(cache=True, inline="always")
-def _hermite(grid, H, t, col):
-    """Cubic Hermite interpolation of grid column col (value col, derivative col+3)."""
+def _hermite_basis(grid, H, t):
+    """Grid interval i of t and the cubic Hermite basis (h00, h10, h01, h11) there."""
     n = grid.shape[0]
     i = int(t / H)
     if i > n - 2:
@@ -441,10 +441,13 @@ def _hermite(grid, H, t, col):
     s = (t - i * H) / H
     s2 = s * s
     s3 = s2 * s
-    h00 = 2.0 * s3 - 3.0 * s2 + 1.0
-    h10 = s3 - 2.0 * s2 + s
-    h01 = -2.0 * s3 + 3.0 * s2
-    h11 = s3 - s2
+    return i, 2.0 * s3 - 3.0 * s2 + 1.0, s3 - 2.0 * s2 + s, -2.0 * s3 + 3.0 * s2, s3 - s2
+
+
+@njit(cache=True, inline="always")
+def _hermite(grid, H, t, col):
+    """Cubic Hermite interpolation of grid column col (value col, derivative col+3)."""
+    i, h00, h10, h01, h11 = _hermite_basis(grid, H, t)
     return (h00 * grid[i, col] + h10 * H * grid[i, col + 3]
             + h01 * grid[i + 1, col] + h11 * H * grid[i + 1, col + 3])
 
@@ -452,19 +455,7 @@ def _hermite(grid, H, t, col):
 @njit(cache=True, inline="always")
 def _hermite3(grid, H, t):
     """_hermite of columns 0, 1, 2 (lat, lon, alt) at t, the basis evaluated once."""
-    n = grid.shape[0]
-    i = int(t / H)
-    if i > n - 2:
-        i = n - 2
-    if i < 0:
-        i = 0
-    s = (t - i * H) / H
-    s2 = s * s
-    s3 = s2 * s
-    h00 = 2.0 * s3 - 3.0 * s2 + 1.0
-    h10 = s3 - 2.0 * s2 + s
-    h01 = -2.0 * s3 + 3.0 * s2
-    h11 = s3 - s2
+    i, h00, h10, h01, h11 = _hermite_basis(grid, H, t)
     return ((h00 * grid[i, 0] + h10 * H * grid[i, 3] + h01 * grid[i + 1, 0] + h11 * H * grid[i + 1, 3]),
             (h00 * grid[i, 1] + h10 * H * grid[i, 4] + h01 * grid[i + 1, 1] + h11 * H * grid[i + 1, 4]),
             (h00 * grid[i, 2] + h10 * H * grid[i, 5] + h01 * grid[i + 1, 2] + h11 * H * grid[i + 1, 5]))
