@@ -1223,6 +1223,7 @@ def _warm_up(h_gyro, h_accel, mount, init, ccfg) -> None:
     import copy
 
     from .chain.chain import EpochBlock, NavChain
+    from .strapdown import Strapdown
 
     ch = NavChain(h_gyro, h_accel, mount, init, copy.deepcopy(ccfg))
     n_adc, rate = 2000, float(ch.preset.params("gyro").adc_rate_hz)
@@ -1230,6 +1231,12 @@ def _warm_up(h_gyro, h_accel, mount, init, ccfg) -> None:
     pk = bus.encode_imu_block(0, t_us, np.ones((n_adc, h_gyro.shape[0]), np.int16),
                               np.ones((n_adc, h_accel.shape[0]), np.int16))
     imu = bus.BusDecoder().feed(pk.tobytes()).imu
+    # a datagram with a slow-sensor packet, and the outputs' attitude conversions
+    bus.BusDecoder().feed_datagram(bus.encode_baro_block(0, t_us[:1], [95000.0], [20.0]).tobytes())
+    from .rotations import quat_to_dcm, quat_to_euler
+
+    quat_to_euler(np.array([1.0, 0.0, 0.0, 0.0]))
+    quat_to_dcm(np.array([1.0, 0.0, 0.0, 0.0]))
     m = n_adc // 10
     t = np.arange(1, m + 1) / 100.0
     g = np.zeros((m, h_gyro.shape[0]))
@@ -1241,6 +1248,12 @@ def _warm_up(h_gyro, h_accel, mount, init, ccfg) -> None:
            "gnss_alt": init.alt * every, "gnss_vn": 0.0 * every, "gnss_ve": 0.0 * every, "gnss_vd": 0.0 * every,
            "airspeed": nan}
     ch.process(EpochBlock(t, np.full(m, 0.01), g, a, aux))
+    # one-epoch blocks, as the server steps them (their arrays can type differently)
+    for k in range(m - 2, m):
+        ch.process(EpochBlock(t[k:k + 1] + 1.0, np.full(1, 0.01), g[k:k + 1], a[k:k + 1],
+                              {c: v[k:k + 1] for c, v in aux.items()}))
+    Strapdown(init.lat, init.lon, init.alt, init.vel, init.q).run(np.full(1, 0.01), np.zeros((1, 3)),
+                                                                  np.zeros((1, 3)))
     ch2 = NavChain(h_gyro, h_accel, mount, init, copy.deepcopy(ccfg))
     ch2.process_packets(imu)
 

@@ -1211,11 +1211,14 @@ class NavFilter:
             # always (cached, cheap): a magnetometer average pending from an earlier block
             # may be applied in a block that has no sample of its own
             bn = self._field()
-        nav = np.empty((NAV_LEN, m)).T
-        sig = np.empty((9, m)).T
-        bias = np.empty((6, m)).T
-        bsig = np.empty((6, m)).T
-        nis = np.empty((N_AIDS, m)).T
+        # C order whatever m: a (1, k) array is both C and F contiguous and numba would type
+        # a one-epoch block (the real-time server's) differently from a longer one, compiling
+        # the kernel a second time mid-stream
+        nav = np.empty((m, NAV_LEN))
+        sig = np.empty((m, 9))
+        bias = np.empty((m, 6))
+        bsig = np.empty((m, 6))
+        nis = np.empty((m, N_AIDS))
         c0 = self.cnt.copy()
         _run(self.x, self.prev, self.est, self.P, self.acc, self.cnt, self.sig, self.par, bn,
              self.model, self.coning, dt, dth, dvv, baro, mag, gpos, gvel, tas,
