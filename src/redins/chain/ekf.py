@@ -18,7 +18,7 @@ idx   name             meaning                                                 u
 12-14 b_a              fused accelerometer bias, body (random walk)            m/s²
 15    b_baro           barometric-altitude bias (random walk)                  m
 16-18 b_mag            magnetometer hard iron, body (random walk)              nT
-19    d_decl           error of the WMM declination (random walk)              rad
+19    d_decl           error of the WMM declination (Gauss-Markov or RW)       rad
 20-21 w                wind, north and east (random walk)                      m/s
 22-24 e_gnss           GNSS position error, NED (first-order Gauss-Markov)     m
 ====  ===============  ======================================================  =========
@@ -31,7 +31,10 @@ updates, no matrix inverse): GNSS position and velocity (applied at their own ep
 which adds a propagation; χ²(3) gate on the vector innovation); at the covariance epochs
 the latest barometric altitude and the latest true airspeed of the interval, and the
 magnetometer — the declination of the measured field rotated to NED with the full
-attitude, averaged over ``mag_interval`` (χ²(1) gates). Units: SI inside (m, m/s, rad,
+attitude, averaged over ``mag_interval`` (χ²(1) gates); and, asked for by name, the
+accelerometer levelling of an attitude reference without GNSS — the horizontal mean
+specific force over ``level_interval``, less the centripetal term of the pitot airspeed,
+is zero (χ²(2) gate, manoeuvring intervals skipped). Units: SI inside (m, m/s, rad,
 rad/s, m/s², nT for the field); the chain converts to degrees at its edge.
 
 Everything that runs per epoch is one numba kernel (:func:`_run`) over plain arrays.
