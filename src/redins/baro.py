@@ -57,6 +57,7 @@ __all__ = [
     "temperature_from_altitude",
     "pressure_from_altitude",
     "altitude_from_pressure",
+    "pressure_range",
     "air_density",
     "msl_from_ellipsoidal",
     "ellipsoidal_from_msl",
@@ -216,6 +217,12 @@ def _inverse_constants(p0: float, T0: float) -> tuple[np.ndarray, np.ndarray, fl
     p_top = float(_p_in_layer(H_MAX - _H_BASE[-1], Tb[-1], pb[-1], _DTDH[-1]))
     p_bot = float(_p_in_layer(H_MIN, Tb[0], pb[0], _DTDH[0]))
     return Tb, pb, p_top, p_bot
+
+
+def pressure_range(p0: float = P0_STD, T0: float = T0_STD) -> tuple[float, float]:
+    """(lowest, highest) static pressure, Pa, the model covers for (p0, T0): the ISA
+    pressures at H_MAX and H_MIN (geopotential). Outside them a reading is invalid."""
+    return _inverse_constants(float(p0), float(T0))[2:]
 
 
 def air_density(p_pa: ArrayLike, T_k: ArrayLike) -> np.ndarray | float:

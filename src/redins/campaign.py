@@ -44,6 +44,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from . import geometry
+from .chain.chain import CHAIN_AIDS as AIDS
 from .errors import ConfigError
 
 __all__ = [
@@ -62,7 +63,6 @@ __all__ = [
     "METRICS",
 ]
 
-AIDS = ("baro", "mag", "gnss", "airspeed", "level")
 MANIFEST = "campaign.json"
 FORMAT_VERSION = 1
 
@@ -148,7 +148,7 @@ class CampaignSpec(_Strict):
     """Inertial sensor preset (name or path); None: the scenario's [sensors] preset."""
     aiding: str | None = None
     """Aiding-sensor preset (presets/aiding); None: the scenario's or ``default``."""
-    aids: list[Literal["baro", "mag", "gnss", "airspeed", "level"]] = Field(default_factory=lambda: ["gnss", "baro", "mag"])
+    aids: list[Literal[AIDS]] = Field(default_factory=lambda: ["gnss", "baro", "mag"])
     """Aids the navigation chain uses (the others are simulated but ignored)."""
     filter: Literal["ekf", "strapdown", "auto"] = "ekf"
     """``ekf``: the aided error-state filter; ``strapdown``: free inertial (+ baro loop)."""

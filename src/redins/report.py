@@ -386,6 +386,14 @@ def _plt():
     return plt
 
 
+def _save(fig, out: Path) -> Path:
+    """Lay out, write and close a figure; returns its path."""
+    fig.tight_layout()
+    fig.savefig(out)
+    _plt().close(fig)
+    return out
+
+
 COLORS = ("tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange", "tab:brown", "tab:pink", "tab:olive")
 
 
@@ -430,10 +438,7 @@ def _family_png(agg: Aggregate, metrics, out: Path, title: str) -> Path:
     axs[-1, 0].set_xlabel(xl)
     fig.suptitle(title + f"\n(grey: {min(len(agg.runs), FAMILY_MAX)} runs of {agg.configs[-1]['label']}; "
                  "envelope: ±2·RMS over runs)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def _geometry_png(agg: Aggregate, out: Path) -> Path:
@@ -511,10 +516,7 @@ def _geometry_png(agg: Aggregate, out: Path) -> Path:
         ax.set_ylim(-lim, lim)
         ax.set_zlim(0, 1.8)
     fig.suptitle("Sensitivity axes in the instrument frame OXYZ (axes normal to the faces)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def _fdi_summary(agg: Aggregate) -> list[dict[str, Any]]:
@@ -553,10 +555,7 @@ def _fdi_png(agg: Aggregate, summ, out: Path) -> Path:
     ax.set_ylabel("runs with the sensor excluded")
     ax.set_ylim(0, max([len(agg.runs)] + vals) * 1.05)
     ax.set_title("Fault management: fdi bits seen per run", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def _ratio_png(agg: Aggregate, rows, out: Path) -> Path:
@@ -583,10 +582,7 @@ def _ratio_png(agg: Aggregate, rows, out: Path) -> Path:
     ax.legend(fontsize=8)
     ax.grid(True, axis="y", lw=0.3)
     ax.set_title("Orthogonal / redundant: measured (95 % bootstrap interval), geometry, paper", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def _eval_times_png(agg: Aggregate, out: Path) -> Path | None:
@@ -604,10 +600,7 @@ def _eval_times_png(agg: Aggregate, out: Path) -> Path | None:
         ax.grid(True, lw=0.3)
         ax.legend(fontsize=8)
     fig.suptitle("2σ at each evaluation epoch", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def _track_png(agg: Aggregate, out: Path) -> Path | None:
@@ -826,11 +819,7 @@ def render_sweep(root: str | Path, presets: list[str], alphas: list[float], ns: 
             ax.grid(True, lw=0.3)
         axs[0, 0].set_ylabel("gain = 2σ orthogonal / 2σ configuration")
         axs[0, 0].legend(fontsize=7)
-        fig.tight_layout()
-        out = root / f"{name}.png"
-        fig.savefig(out)
-        plt.close(fig)
-        paths[name] = out
+        paths[name] = _save(fig, root / f"{name}.png")
     # by grade: the paper's pyramid and the isotropic cone
     fig, ax = plt.subplots(figsize=(8, 3.6), dpi=100)
     sel = [canonical_config("pyramid"), canonical_config("cone:4")]
@@ -854,11 +843,7 @@ def render_sweep(root: str | Path, presets: list[str], alphas: list[float], ns: 
     ax.set_ylabel("gain over the orthogonal triad")
     ax.legend(fontsize=7, ncol=2)
     ax.set_title("Gain by sensor grade", fontsize=10)
-    fig.tight_layout()
-    out = root / "sweep_grade.png"
-    fig.savefig(out)
-    plt.close(fig)
-    paths["sweep_grade"] = out
+    paths["sweep_grade"] = _save(fig, root / "sweep_grade.png")
     # tables
     md = ["# Design sweep", "", f"Campaign '{res[presets[0]][0].manifest['spec'].get('name')}', "
           f"{len(res[presets[0]][0].runs)} runs per grade; gain = 2σ(orthogonal) / 2σ(configuration) at the "

@@ -446,11 +446,11 @@ class NavServer:
         self.clock_ns = clock_ns
         self.batch = sv.batch_packets or self.n_avg
         self._max_us = int(sv.max_unit_time_s * 1e6)
-        from .baro import H_MAX, H_MIN, pressure_from_altitude
+        from .baro import pressure_range
 
         # pressures the barometric altitude model covers (outside: the sample is invalid)
-        p_top, p_bot = pressure_from_altitude(np.array([H_MAX, H_MIN]), geopotential=True)
-        self._p_range = (float(p_top) * (1 + 1e-9), float(p_bot) * (1 - 1e-9))
+        p_top, p_bot = pressure_range()
+        self._p_range = (p_top * (1 + 1e-9), p_bot * (1 - 1e-9))
         self.hold_ns = int(sv.hold_ms * 1e6)
         # outputs
         self._out_sock: socket.socket | None = None

@@ -23,6 +23,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from .. import earth
+from ..baro import pressure_range
 from ..strapdown import Strapdown
 from .fusion import ls_fuse
 
@@ -69,17 +70,14 @@ def missing_bits(gyro, accel):
     return out
 
 
-AID_NAMES = ("baro", "mag", "gnss", "airspeed")
+CHAIN_AIDS = ("baro", "mag", "gnss", "airspeed", "level")
+"""Aid names of the chain (``ChainConfig.aids``, ``redins nav --aid``, a campaign's
+``aids``); ``level`` is the accelerometer levelling of an attitude reference without GNSS."""
+AID_COLUMNS = {"baro": "baro_p", "mag": "mag_x", "gnss": "gnss_lat", "airspeed": "airspeed"}
+"""The log column whose presence makes an aid available (``level`` needs none)."""
 
 
-def _isa_bounds() -> tuple[float, float]:
-    from ..baro import pressure_from_altitude
-
-    return (float(pressure_from_altitude(32000.0, geopotential=True)),
-            float(pressure_from_altitude(-5000.0, geopotential=True)))
-
-
-_P_MIN, _P_MAX = _isa_bounds()  # Pa: the pressures the ISA model covers
+_P_MIN, _P_MAX = pressure_range()  # Pa: the pressures the ISA model covers
 
 
 class ChainConfig(BaseModel):
@@ -232,8 +230,7 @@ class NavChain:
         return self.cfg.aids is None or name in self.cfg.aids
 
     def _aids_present(self, block: EpochBlock) -> list[str]:
-        cols = {"baro": "baro_p", "mag": "mag_x", "gnss": "gnss_lat", "airspeed": "airspeed"}
-        present = [a for a, c in cols.items() if c in block.aux and self._aid_enabled(a)]
+        present = [a for a, c in AID_COLUMNS.items() if c in block.aux and self._aid_enabled(a)]
         # accelerometer levelling needs no other sensor: named, or by default the attitude
         # reference of a log that has aids but no GNSS
         if (self.cfg.aids is not None and "level" in self.cfg.aids) or (
@@ -551,11 +548,6 @@ class NavChain:
         if aux:
             blk.aux.update(aux)
         return self.process(blk, flags=ep)
-
-
-CHAIN_AIDS = ("baro", "mag", "gnss", "airspeed", "level")
-"""Aid names of the chain (``ChainConfig.aids``, ``redins nav --aid``); ``level`` is the
-accelerometer levelling of an attitude reference without GNSS."""
 
 
 def ekf_aids() -> tuple[str, ...]:

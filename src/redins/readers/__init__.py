@@ -436,7 +436,9 @@ def build_log(path: Path, streams: list[dict], aux_streams: dict, reference, met
         notes.append(meta["stationary_aid"])
     nav = {"preset": preset}
     if not has_gnss and not use_fake:
-        present = [a for a, c in (("baro", "baro_p"), ("mag", "mag_x"), ("airspeed", "airspeed")) if c in aux]
+        from ..chain.chain import AID_COLUMNS
+
+        present = [a for a, c in AID_COLUMNS.items() if c in aux and a != "gnss"]
         nav["aids"] = present + ["level"]
         meta["ahrs"] = ("no GNSS in the log: attitude and heading reference — accelerometer levelling"
                         + ", magnetic heading" * ("mag" in present) + ", baro altitude" * ("baro" in present)
