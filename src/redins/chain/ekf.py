@@ -708,13 +708,13 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
             _level(P, dx, x, acc, cnt, par, model, k, out_nis, idx, h, ph, idx2, h2, ph2)
         elif use_l and acc[A_LNE] > 0.0:
             # the sums still being accumulated were formed with the estimate before this
-            # correction: remove its effect (z − H·dx), as for the magnetometer below
-            fN, fE, fD = acc[A_LF], acc[A_LF + 1], acc[A_LF + 2]
-            cN = -fD * dx[IA + 1] + fE * dx[IA + 2]
-            cE = fD * dx[IA] - fN * dx[IA + 2]
-            for c in range(3):
-                cN += acc[A_LC + c] * dx[IBA + c]
-                cE += acc[A_LC + 3 + c] * dx[IBA + c]
+            # correction: remove its effect (z − H·dx, H of the sums), as for the magnetometer
+            _level_rows(acc, 1.0, idx, h, idx2, h2)
+            cN = 0.0
+            cE = 0.0
+            for j in range(5):
+                cN += h[j] * dx[idx[j]]
+                cE += h2[j] * dx[idx2[j]]
             acc[A_LF] -= cN
             acc[A_LF + 1] -= cE
         # magnetometer residuals still being averaged were formed before this correction:
@@ -728,6 +728,20 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
         _feedback(x, est, dx, model)
         _sigmas(P, x, sig, J)
         _emit(k, x, est, sig, out_nav, out_sig, out_bias, out_bsig)
+
+
+@njit(cache=True)
+def _level_rows(acc, s, idx, h, idx2, h2):
+    """The north and east levelling rows (5 non-zeros each) from the interval sums times
+    s: s = 1/T gives the rows of the means, s = 1 those of the sums."""
+    fN, fE, fD = acc[A_LF] * s, acc[A_LF + 1] * s, acc[A_LF + 2] * s
+    idx[0], h[0] = IA + 1, -fD
+    idx[1], h[1] = IA + 2, fE
+    idx2[0], h2[0] = IA, fD
+    idx2[1], h2[1] = IA + 2, -fN
+    for c in range(3):
+        idx[2 + c], h[2 + c] = IBA + c, acc[A_LC + c] * s
+        idx2[2 + c], h2[2 + c] = IBA + c, acc[A_LC + 3 + c] * s
 
 
 @njit(cache=True)
@@ -751,13 +765,7 @@ def _level(P, dx, x, acc, cnt, par, model, k, out_nis, idx, h, ph, idx2, h2, ph2
     g = earth.gravity(x[0], x[2], model)
     dev = abs(math.sqrt(zN * zN + zE * zE + (fD - aD) ** 2) - g)
     rate = acc[A_LW] * inv
-    idx[0], h[0] = IA + 1, -fD
-    idx[1], h[1] = IA + 2, fE
-    idx2[0], h2[0] = IA, fD
-    idx2[1], h2[1] = IA + 2, -fN
-    for c in range(3):
-        idx[2 + c], h[2 + c] = IBA + c, acc[A_LC + c] * inv
-        idx2[2 + c], h2[2 + c] = IBA + c, acc[A_LC + 3 + c] * inv
+    _level_rows(acc, inv, idx, h, idx2, h2)
     for i in range(A_LF, A_LCMP + 1):
         acc[i] = 0.0
     if dev > par[K_LVLDEV] or (not comp and rate > par[K_LVLRATE]):
