@@ -22,6 +22,7 @@ nT; latitude/longitude deg; altitude m (WGS84 ellipsoidal); velocity m/s NED; ti
 from __future__ import annotations
 
 import struct
+import zlib
 from dataclasses import dataclass, fields
 
 import numba
@@ -185,9 +186,12 @@ def _crc_rows(table, rows):
 
 
 def crc32(data: bytes | bytearray | memoryview | np.ndarray) -> int:
-    """CRC-32/ISO-HDLC of a byte string (same value as ``zlib.crc32``)."""
-    buf = np.frombuffer(bytes(data), dtype=np.uint8)
-    return int(_crc32_range(_CRC_TABLE, buf, 0, buf.shape[0]))
+    """CRC-32/ISO-HDLC of a byte string: the same CRC as ``zlib.crc32`` (same polynomial,
+    reflection, init and xorout), so zlib computes it; the kernels use the tables above."""
+    try:
+        return zlib.crc32(data)
+    except (TypeError, BufferError, ValueError):  # e.g. a non-contiguous array
+        return zlib.crc32(bytes(data))
 
 
 # --------------------------------------------------------------------------------------
@@ -675,6 +679,25 @@ def _scan(buf, final, table, seq_state, ring_seq, ring_crc, layout, stats, out_o
 
 
 @numba.njit(cache=True)
+def _scan_datagrams(buf, starts, stops, table, seq_state, ring_seq, ring_crc, layout, stats, out_off, out_type,
+                    out_gap, out_restart, out_count):
+    """:func:`_scan` over several datagrams held back to back in ``buf`` (datagram d is
+    ``buf[starts[d]:stops[d]]``), each as a whole (``final``): the same counters and
+    packets as one scan per datagram in that order. Offsets are into ``buf``;
+    ``out_count[d]`` = packets datagram d delivered. Returns the number of packets."""
+    k = 0
+    for d in range(starts.shape[0]):
+        s, e = starts[d], stops[d]
+        kd, _used = _scan(buf[s:e], True, table, seq_state, ring_seq, ring_crc, layout, stats, out_off[k:],
+                          out_type[k:], out_gap[k:], out_restart[k:])
+        for j in range(k, k + kd):
+            out_off[j] += s
+        out_count[d] = kd
+        k += kd
+    return k
+
+
+@numba.njit(cache=True)
 def _gather(buf, offs, L):
     out = np.empty((offs.shape[0], L), dtype=np.uint8)
     for j in range(offs.shape[0]):
@@ -1012,6 +1035,7 @@ class BusDecoder:
         self._bytes_in = 0
         self._delivered = 0
         self._pending = np.zeros(0, dtype=np.uint8)
+        self._scan_out = None
 
     @property
     def n_gyro(self) -> int | None:
@@ -1032,6 +1056,15 @@ class BusDecoder:
         s = BusStats(**{name: int(self._stats[slot]) for name, slot in _STAT_SLOTS.items()})
         s.bytes_in = self._bytes_in
         return s
+
+    def health_counts(self) -> dict[str, int]:
+        """The outputs' health counters (``redins.outputs.HEALTH_KEYS``, as
+        ``outputs.health_from_bus_stats(self.stats)``) from the counters directly."""
+        s = self._stats.tolist()
+        return {"packets_ok": s[_ST_OK], "gaps": s[_ST_GAPS], "bad_crc": s[_ST_BAD_CRC],
+                "bad_length": s[_ST_BAD_LENGTH],
+                "bad_other": s[_ST_BAD_VERSION] + s[_ST_UNKNOWN_TYPE] + s[_ST_OVERSIZE] + s[_ST_BAD_LAYOUT],
+                "duplicates": s[_ST_DUP], "reordered": s[_ST_REORDER], "restarts": s[_ST_RESTART]}
 
     @staticmethod
     def _as_bytes(data) -> np.ndarray:
@@ -1059,16 +1092,45 @@ class BusDecoder:
         buf, self._pending = self._pending, np.zeros(0, dtype=np.uint8)
         return self._run(buf, True)[0]
 
+    def feed_datagrams(self, buf, starts, stops) -> tuple[DecodedBlock, np.ndarray]:
+        """Decode several datagrams at once: datagram d is ``buf[starts[d]:stops[d]]``.
+
+        The same as ``feed_datagram`` on each in order (the same packets, counters and
+        sequence decisions), in one kernel call and one :class:`DecodedBlock`; also
+        returns the number of packets each datagram delivered. For a receiver that
+        reads a burst of small datagrams (one IMU packet each at 1 kHz)."""
+        arr = self._as_bytes(buf)
+        starts = np.asarray(starts, dtype=np.int64)
+        stops = np.asarray(stops, dtype=np.int64)
+        nd = starts.shape[0]
+        self._bytes_in += int((stops - starts).sum()) if nd else 0
+        cap = int(stops[-1]) // _MIN_FRAME + nd + 1 if nd else 1
+        off, typ, gap, rst = self._scan_buffers(cap)
+        count = np.zeros(nd, dtype=np.int64)
+        k = _scan_datagrams(arr, starts, stops, _CRC_TABLE, self._seq_state, self._ring_seq, self._ring_crc,
+                            self._layout, self._stats, off, typ, gap, rst, count)
+        return self._block(arr, k, off, typ, gap, rst), count
+
+    def _scan_buffers(self, cap: int):
+        """Output arrays of the scanner (kept between calls: the block copies what it uses)."""
+        b = self._scan_out
+        if b is None or b[0].shape[0] < cap:
+            cap = max(cap, 256)
+            b = self._scan_out = (np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.uint8),
+                                  np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.bool_))
+        return b
+
     def _run(self, buf: np.ndarray, final: bool) -> tuple[DecodedBlock, int]:
         cap = buf.shape[0] // _MIN_FRAME + 1
-        off = np.empty(cap, dtype=np.int64)
-        typ = np.empty(cap, dtype=np.uint8)
-        gap = np.empty(cap, dtype=np.int64)
-        rst = np.empty(cap, dtype=np.bool_)
+        off, typ, gap, rst = self._scan_buffers(cap)
         k, used = _scan(
             buf, final, _CRC_TABLE, self._seq_state, self._ring_seq, self._ring_crc, self._layout,
             self._stats, off, typ, gap, rst,
         )
+        return self._block(buf, k, off, typ, gap, rst), used
+
+    def _block(self, buf, k, off, typ, gap, rst) -> DecodedBlock:
+        """The DecodedBlock of the k packets a scan delivered (offsets ``off`` into ``buf``)."""
         n_g, n_a = int(self._layout[0]), int(self._layout[1])
         typ = typ[:k]
         # packets per type: the types a datagram does not hold (most, at 1 kHz) cost no search
@@ -1080,7 +1142,7 @@ class BusDecoder:
                 parts[name] = _empty(ptype, n_g, n_a)
                 continue
             idx = _arange(k) if kt == k else np.flatnonzero(typ == ptype)
-            common = dict(gap_before=gap[idx], restart=rst[idx], arrival=self._delivered + idx.astype(np.int64))
+            common = dict(gap_before=gap[idx], restart=rst[idx], arrival=self._delivered + idx)
             if ptype == PT_IMU:
                 parts[name] = ImuPackets(**common, **_imu_columns(buf, off[idx], n_g, n_a))
                 continue
@@ -1090,4 +1152,4 @@ class BusDecoder:
                 seq=rec["seq"].astype(np.uint32), t_us=rec["t_us"].astype(np.uint64), **common, **_columns(ptype, rec)
             )
         self._delivered += k
-        return DecodedBlock(**parts), used
+        return DecodedBlock(**parts)

@@ -46,7 +46,10 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from . import bus
+from .chain.preprocess import EP_EMPTY, EP_PARTIAL, EP_RESTART
 from .errors import ConfigError
+from .outputs import NavEpoch, NavStatus, euler_from_q
+from .outputs.navpacket import _t_us, health_bytes, nav_frame
 
 __all__ = [
     "DEFAULT_LISTEN_PORT",
@@ -363,6 +366,19 @@ class _Destination:
 
 
 _F32_MAX = float(np.finfo(np.float32).max)
+_ALIGNED, _DEGRADED, _INPUT_GAP, _RESET = (int(NavStatus.ALIGNED), int(NavStatus.DEGRADED),
+                                           int(NavStatus.INPUT_GAP), int(NavStatus.RESET))
+_SIMULATED, _FDI_ALARM = int(NavStatus.SIMULATED), int(NavStatus.FDI_ALARM)
+_AIDED_BITS = (("gnss", int(NavStatus.GNSS_AIDED)), ("baro", int(NavStatus.BARO_AIDED)),
+               ("mag", int(NavStatus.MAG_AIDED)), ("airspeed", int(NavStatus.AIRSPEED_AIDED)))
+_SIGMA_NAMES = ("sigma_n", "sigma_e", "sigma_d", "sigma_vn", "sigma_ve", "sigma_vd", "sigma_roll", "sigma_pitch",
+                "sigma_heading")
+# one epoch's values as a row (NavServer._publish): lat lon alt, vel 3, q 4 (0-9), euler 10-12, omega_b
+# 13-15, f_b 16-18, sigma_pos 19-21, sigma_vel 22-24, sigma_att 25-27, alt_baro 28, baro_p 29, baro_t 30
+_V_SATT = slice(25, 28)
+_V_F32 = np.array([28, *range(3, 28), 29, 30])  # the binary packet's float32 fields, in its order
+_V_F32CHECK = np.array([*range(2, 10), *range(13, 31)])  # what MAVLink packs as float32
+
 _F32_FIELDS = ("vel_ned", "q", "euler", "omega_b", "f_b", "sigma_pos", "sigma_vel", "sigma_att")
 
 
@@ -464,7 +480,20 @@ class NavServer:
         self.destinations.sort(key=lambda d: d.kind != "nav")
         # stepping state
         self._pending: list = []  # ImuPackets chunks not yet given to the chain
-        self._pending_n = 0
+        self._pending_n = 0  # IMU packets pending (decoded, plus the deferred datagrams)
+        # datagrams of one IMU packet that cannot close an epoch, read into the receive
+        # buffer back to back and decoded together when an epoch can close (_recv_all)
+        self._dfr_starts: list[int] = []
+        self._dfr_stops: list[int] = []
+        self._dfr_end = 0  # receive-buffer bytes they occupy
+        self._dfr_last: int | None = None  # arrival (ns) of the newest
+        self._dfr_seq = 0  # sequence number and ADC counter of the newest (raw uint32)
+        self._dfr_cnt = 0
+        self._rx_np: np.ndarray | None = None  # the receive buffer as a uint8 array
+        self._imu_frame = bus.frame_size(bus.PT_IMU, self.ng, self.na)
+        self._imu_head = bytes([bus.SYNC[0], bus.SYNC[1], bus.VERSION, bus.PT_IMU]) + struct.pack(
+            "<H", bus.imu_payload_size(self.ng, self.na))
+        self._last_seq: int | None = None  # sequence number of the last IMU packet decoded
         self._pending_since: int | None = None  # arrival (ns) of the oldest pending packet
         self._due = False  # an epoch-closing sample is pending
         self._trigger_arrival: int | None = None
@@ -529,9 +558,7 @@ class NavServer:
     def health(self) -> dict[str, int]:
         """Published health counters: the bus decoder's, with refused oversize datagrams
         added to ``bad_other``."""
-        from .outputs import health_from_bus_stats
-
-        h = health_from_bus_stats(self.decoder.stats)
+        h = self.decoder.health_counts()
         h["bad_other"] += self.stats.oversize_datagrams
         return h
 
@@ -565,6 +592,8 @@ class NavServer:
         delivered."""
         st = self.stats
         try:
+            if self._dfr_starts:  # datagrams read before this one come first
+                self._flush_deferred()
             n = len(data)
             st.datagrams += 1
             st.bytes += n
@@ -573,21 +602,10 @@ class NavServer:
                 return 0
             now = self.clock_ns() if arrival_ns is None else int(arrival_ns)
             blk = self.decoder.feed_datagram(data)
-            k = len(blk)
+            k = self._take_block(blk, now)
             if k == 0:
                 st.empty_datagrams += 1
                 return 0
-            imu = blk.imu
-            n_imu = imu.seq.shape[0]
-            if k > n_imu:  # slow-sensor packets too
-                self._buffer_slow(blk)
-            if n_imu and int(imu.t_us[0] if n_imu == 1 else imu.t_us.max()) > self._max_us:
-                ok = imu.t_us <= np.uint64(self._max_us)
-                st.bad_time += int(len(imu) - np.count_nonzero(ok))
-                imu = _select_imu(imu, ok)
-            if len(imu):
-                st.imu_packets += len(imu)
-                self._add_imu(imu, now)
             if process and self._step_due(now):
                 self.step(now)
             return k
@@ -596,8 +614,80 @@ class NavServer:
             self._log_error("datagram handler", exc)
             return 0
 
-    def _step_due(self, now: int) -> bool:
+    def _take_block(self, blk, now: int) -> int:
+        """Buffer the packets of a decoded block (slow samples converted, IMU packets
+        pending for the chain); returns the number of packets."""
+        imu = blk.imu
+        n_imu = imu.seq.shape[0]
+        slow = len(blk.baro) + len(blk.mag) + len(blk.gnss) + len(blk.airspeed)
+        if slow:
+            self._buffer_slow(blk)
+        if n_imu:
+            if int(imu.t_us[0] if n_imu == 1 else imu.t_us.max()) > self._max_us:
+                ok = imu.t_us <= np.uint64(self._max_us)
+                self.stats.bad_time += int(n_imu - np.count_nonzero(ok))
+                imu = _select_imu(imu, ok)
+            if len(imu):
+                self.stats.imu_packets += len(imu)
+                self._last_seq = int(imu.seq[-1])
+                self._add_imu(imu, now)
+        return n_imu + slow
+
+    def _deferrable(self, view, nbytes: int) -> bool:
+        """Can this datagram wait, undecoded, for the next one? Only a datagram of exactly
+        one IMU frame whose sequence number and ADC counter follow the last IMU packet's
+        by one and whose counter is not the last of an epoch: if it is intact, it is
+        delivered (no gap, duplicate or restart) and does not close an epoch, so decoding
+        it later, together with the datagram that does, gives the same packets, counters
+        and steps. Anything else (a damaged frame included) is decoded at once."""
+        if nbytes != self._imu_frame or self._c_raw is None or self._last_seq is None:
+            return False
+        if view[:6] != self._imu_head:
+            return False
+        seq = int.from_bytes(view[6:10], "little")
+        cnt = int.from_bytes(view[20:24], "little")
+        if self._dfr_starts:
+            pseq, pcnt = self._dfr_seq, self._dfr_cnt
+        else:
+            pseq, pcnt = self._last_seq, self._c_raw
+        if seq != (pseq + 1) & 0xFFFFFFFF or cnt != (pcnt + 1) & 0xFFFFFFFF:
+            return False
+        rel = self._c_unw + len(self._dfr_starts) + 1 - self._anchor
+        if rel % self.n_avg == self.n_avg - 1:
+            return False
+        self._dfr_seq, self._dfr_cnt = seq, cnt
+        return True
+
+    def _flush_deferred(self, stop: int | None = None, arrival: int | None = None) -> int:
+        """Decode the deferred datagrams (and the one read after them, ending at byte
+        ``stop`` of the receive buffer, arrived at ``arrival``) in one call and buffer
+        their packets. Returns the packets of the last datagram."""
+        starts, stops = self._dfr_starts, self._dfr_stops
+        nd0 = len(starts)
+        if stop is not None:
+            starts.append(self._dfr_end)
+            stops.append(stop)
+        now = arrival if arrival is not None else self._dfr_last
+        self._dfr_starts, self._dfr_stops, self._dfr_end, self._dfr_last = [], [], 0, None
+        self._pending_n -= nd0  # counted as pending while deferred; decoded below
+        st = self.stats
+        nd = len(starts)
+        st.datagrams += nd
+        st.bytes += stops[-1] - starts[0]  # back to back in the buffer
+        if nd == 1:
+            blk = self.decoder.feed_datagram(self._rx_np[starts[0]:stops[0]])
+            counts = [len(blk)]
+        else:
+            blk, counts = self.decoder.feed_datagrams(self._rx_np, starts, stops)
+            counts = counts.tolist()
+        st.empty_datagrams += counts.count(0)
+        self._take_block(blk, now)
         if not self._pending_n:
+            self._pending_since = None
+        return counts[-1]
+
+    def _step_due(self, now: int) -> bool:
+        if not self._pending_n:  # (deferred datagrams included)
             return False
         if self._due or self._pending_n >= self.batch:
             return True
@@ -718,6 +808,12 @@ class NavServer:
     def step(self, now: int | None = None) -> int:
         """Run the chain on the pending IMU packets and publish the epochs produced.
         Returns the number of epochs. Never raises (errors are counted and logged)."""
+        if self._dfr_starts:
+            try:
+                self._flush_deferred()
+            except Exception as exc:
+                self.stats.handler_errors += 1
+                self._log_error("datagram handler", exc)
         if not self._pending_n:
             return 0
         now = self.clock_ns() if now is None else now
@@ -762,8 +858,6 @@ class NavServer:
         return n_ep
 
     def _run_chain(self, imu, trig_ns: int | None) -> int:
-        from .chain.preprocess import EP_EMPTY, EP_PARTIAL, EP_RESTART
-
         res = self.chain.process_packets(imu)
         self.stats.chain_calls += 1
         m = int(res.t.shape[0])
@@ -785,7 +879,8 @@ class NavServer:
         first epoch if at most ``aux_max_age_s`` old, else it is dropped (stale); so is a
         sample from before a sensor-unit restart. Samples ahead of the epochs wait."""
         m = t_ep.shape[0]
-        out = {c: np.full(m, np.nan) for c in self.aux_cols}
+        # one NaN block, a row per column (the rows are written below, each on its own)
+        out = dict(zip(self.aux_cols, np.full((len(self.aux_cols), m), np.nan)))
         self._placed = {}
         if not m:
             return out
@@ -855,8 +950,6 @@ class NavServer:
     def _aided_bits(self, t_end: float) -> int:
         """*_AIDED bits: an update of the aid accepted by the filter (its update counters)
         within ``aided_timeout_s``; in strapdown mode the baro loop counts as baro aiding."""
-        from .outputs import NavStatus
-
         chain = self.chain
         bits = 0
         if chain.ekf is not None:
@@ -877,17 +970,16 @@ class NavServer:
         elif "baro" in self._placed and chain.cfg.baro_tau is not None:
             self._last_update_t["baro"] = t_end  # strapdown: the baro loop holds the vertical
         to = self.sv.aided_timeout_s
-        for aid, bit in (("gnss", NavStatus.GNSS_AIDED), ("baro", NavStatus.BARO_AIDED),
-                         ("mag", NavStatus.MAG_AIDED), ("airspeed", NavStatus.AIRSPEED_AIDED)):
+        for aid, bit in _AIDED_BITS:
             if 0.0 <= t_end - self._last_update_t[aid] <= to:
-                bits |= int(bit)
+                bits |= bit
         return bits
 
     def _alarm(self) -> bool:
         b1 = self.chain.block1
         if b1 is None:
             return False
-        return any(bool(getattr(getattr(b1, fm, None), "pending", False)) for fm in ("fm_g", "fm_a"))
+        return bool(b1.fm_g.pending or b1.fm_a.pending)
 
     def _fused_body(self, z, bits, h, key) -> np.ndarray:
         """Body-frame (FRD) LS fusion of epoch means z (m, N) without the excluded
@@ -906,12 +998,11 @@ class NavServer:
         return self._ls_fuse(np.ascontiguousarray(zm), h)[0] @ self.mount.T
 
     def _publish(self, res, ep, gap, reset, trig_ns) -> None:
-        """Epochs → NavEpoch → every destination due (binary packets first: they are the
-        latency-critical output). Latency is taken from the arrival of the datagram that
-        completed the last epoch to its first output datagram (and to the last one)."""
-        from .outputs import NavEpoch, NavStatus
-        from .outputs.navpacket import encode_nav
-
+        """Epochs → every destination due: per epoch the binary packets first (encoded
+        from the epoch's values: they are the latency-critical output), then the
+        NavEpoch that MAVLink and NMEA encode. Latency is taken from the arrival of the
+        datagram that completed the last epoch to its first output datagram (and to the
+        last one)."""
         m = int(res.t.shape[0])
         t = res.t
         t_end = float(t[-1])
@@ -925,16 +1016,30 @@ class NavServer:
             self._utc_set = True
         base = self._aided_bits(t_end)
         if self.sv.simulated:
-            base |= int(NavStatus.SIMULATED)
+            base |= _SIMULATED
         if self._alarm():
-            base |= int(NavStatus.FDI_ALARM)
+            base |= _FDI_ALARM
         nav, ex = res.nav, res.extra
         fdi = np.asarray(ex.get("fdi", np.zeros(m, np.int64)), dtype=np.int64)
-        status = np.full(m, base, dtype=np.int64)
-        status |= np.where(np.isfinite(nav[:, 0]) & np.isfinite(nav[:, 6]), int(NavStatus.ALIGNED), 0)
-        status |= np.where(fdi != 0, int(NavStatus.DEGRADED), 0)
-        status |= np.where(gap, int(NavStatus.INPUT_GAP), 0)
-        status |= np.where(reset, int(NavStatus.RESET), 0)
+        if m == 1:  # the usual step: one epoch, the same bits on Python ints
+            n0 = nav[0]
+            st0 = base
+            if math.isfinite(n0[0]) and math.isfinite(n0[6]):
+                st0 |= _ALIGNED
+            if fdi[0] != 0:
+                st0 |= _DEGRADED
+            if gap[0]:
+                st0 |= _INPUT_GAP
+            if reset[0]:
+                st0 |= _RESET
+            status = [st0]
+        else:
+            stat = np.full(m, base, dtype=np.int64)
+            stat |= np.where(np.isfinite(nav[:, 0]) & np.isfinite(nav[:, 6]), _ALIGNED, 0)
+            stat |= np.where(fdi != 0, _DEGRADED, 0)
+            stat |= np.where(gap, _INPUT_GAP, 0)
+            stat |= np.where(reset, _RESET, 0)
+            status = stat.tolist()
         self._status_bits = int(status[-1])
         if not self.destinations:
             return
@@ -942,18 +1047,9 @@ class NavServer:
         # sensors not excluded (bit set in fdi), mounted into body FRD (not bias-corrected)
         w_b = self._fused_body(ep.gyro, fdi & 0xFFFF, self.chain.h_gyro, "g")
         f_b = self._fused_body(ep.accel, fdi >> 16, self.chain.h_accel, "a")
-        nan3 = np.full((m, 3), np.nan)
-
-        def cols(names, scale=1.0):
-            if all(nm in ex for nm in names):
-                return np.column_stack([ex[nm] for nm in names]) * scale
-            return nan3
-
-        s_pos = cols(("sigma_n", "sigma_e", "sigma_d"))
-        s_vel = cols(("sigma_vn", "sigma_ve", "sigma_vd"))
-        s_att = cols(("sigma_roll", "sigma_pitch", "sigma_heading"), math.pi / 180.0)
-        alt_b = np.asarray(ex.get("alt_baro", np.full(m, np.nan)), dtype=float).copy()
         # barometer values for the outputs (held a little: the baro runs slower than epochs)
+        alt_b = ex.get("alt_baro")
+        alt_b = np.full(m, np.nan) if alt_b is None else np.array(alt_b, dtype=float)
         baro_p = np.full(m, np.nan)
         baro_t = np.full(m, np.nan)
         pl = self._placed.get("baro")
@@ -970,24 +1066,68 @@ class NavServer:
                 self._alt_baro_hold = (alt_b[i], ti)
             elif 0.0 <= ti - self._alt_baro_hold[1] <= hold:
                 alt_b[i] = self._alt_baro_hold[0]
+        # every value of an epoch in one row (layout _V_*): nav, euler, body rate, specific
+        # force, σ position/velocity/attitude, alt_baro, baro_p, baro_t
+        v = np.empty((m, 31))
+        v[:, :10] = nav[:, :10]
+        for i in range(m):
+            v[i, 10:13] = euler_from_q(nav[i, 6:10])
+        v[:, 13:16] = w_b
+        v[:, 16:19] = f_b
+        if all(nm in ex for nm in _SIGMA_NAMES):
+            for j, nm in enumerate(_SIGMA_NAMES):
+                v[:, 19 + j] = ex[nm]
+            v[:, _V_SATT] *= math.pi / 180.0
+        else:
+            v[:, 19:28] = np.nan
+        v[:, 28] = alt_b
+        v[:, 29] = baro_p
+        v[:, 30] = baro_t
+        with np.errstate(invalid="ignore", over="ignore"):
+            # epochs with a value beyond the float32 range (a diverged solution): only those
+            # go through _float32_safe before the MAVLink encoder (NaN and inf as there)
+            f32_ok = (~(np.abs(v[:, _V_F32CHECK]) > _F32_MAX).any(axis=1)).tolist()
+            f32 = v[:, _V_F32].astype("<f4")  # the binary packet's float32 fields
         health = self.health()
+        hb = health_bytes(health)
         first_ns = None
         st = self.stats
-        # epochs with a value beyond the float32 range (a diverged solution): only those
-        # go through _float32_safe before the MAVLink encoder (NaN and inf as there)
-        with np.errstate(invalid="ignore"):
-            vals = np.column_stack((nav[:, 2:10], w_b, f_b, s_pos, s_vel, s_att, alt_b, baro_p, baro_t))
-            f32_ok = ~(np.abs(vals) > _F32_MAX).any(axis=1)
-        f32_ok = f32_ok.tolist()
+        dest = self.destinations
+        e = None
         for i in range(m):
-            e = NavEpoch(t=max(0.0, float(t[i])), lat=nav[i, 0], lon=nav[i, 1], alt=nav[i, 2],
-                         vel_ned=nav[i, 3:6], q=nav[i, 6:10], omega_b=w_b[i], f_b=f_b[i],
-                         sigma_pos=s_pos[i], sigma_vel=s_vel[i], sigma_att=s_att[i], fdi=int(fdi[i]),
-                         status=int(status[i]), health=health, alt_baro=alt_b[i], baro_p=baro_p[i],
-                         baro_t=baro_t[i])
-            for d in self.destinations:
+            vi = v[i]
+            ti = max(0.0, float(t[i]))
+            fdi_i = int(fdi[i]) & 0xFFFFFFFF
+            st_i = status[i] & 0xFFFF
+            lat, lon, alt = float(vi[0]), float(vi[1]), float(vi[2])
+            last = i == m - 1
+            # binary packets first, straight from the values
+            for d in dest:
+                if d.kind != "nav":
+                    continue
                 try:
-                    dgs = d.datagrams(e, encode_nav, f32_ok[i])
+                    if not d.sched.due(ti):
+                        continue
+                    pk = nav_frame(d.seq, _t_us(ti), math.nan, lat, lon, alt, st_i, fdi_i, f32[i].tobytes(), hb)
+                except Exception as exc:
+                    st.chain_errors += 1
+                    self._log_error("nav encoder", exc)
+                    continue
+                d.seq = (d.seq + 1) & 0xFFFFFFFF
+                d._send(pk, d.addr)
+                d.sent += 1
+                d.bytes += len(pk)
+                st.nav_sent += 1
+                if last and first_ns is None:
+                    first_ns = self.clock_ns()
+            e = NavEpoch.trusted(ti, lat, lon, alt, vi[3:6], vi[6:10], vi[10:13], vi[13:16], vi[16:19],
+                                 vi[19:22], vi[22:25], vi[25:28], fdi_i, st_i, health, float(vi[28]),
+                                 float(vi[29]), float(vi[30]))
+            for d in dest:
+                if d.kind == "nav":
+                    continue
+                try:
+                    dgs = d.datagrams(e, None, f32_ok[i])
                 except Exception as exc:
                     st.chain_errors += 1
                     self._log_error(f"{d.kind} encoder", exc)
@@ -997,15 +1137,13 @@ class NavServer:
                     d.sent += 1
                     d.bytes += len(dg)
                 if dgs:
-                    if i == m - 1 and first_ns is None:
+                    if last and first_ns is None:
                         first_ns = self.clock_ns()
-                    if d.kind == "nav":
-                        st.nav_sent += len(dgs)
-                    elif d.kind == "mavlink":
+                    if d.kind == "mavlink":
                         st.mavlink_sent += len(dgs)
                     else:
                         st.nmea_sent += len(dgs)
-            self.last_epoch = e
+        self.last_epoch = e
         if trig_ns is not None and first_ns is not None:
             self.latency.add((first_ns - trig_ns) * 1e-3)
             self.latency_all.add((self.clock_ns() - trig_ns) * 1e-3)
@@ -1059,15 +1197,29 @@ class NavServer:
         self._sock = self._out_sock = None
 
     def _recv_all(self, buf: bytearray, view: memoryview, limit: int = 256) -> int:
-        """Drain the input socket (at most ``limit`` datagrams); returns datagrams read."""
+        """Drain the input socket (at most ``limit`` datagrams); returns datagrams read.
+
+        Datagrams that cannot close an epoch (:meth:`_deferrable`) are read back to back
+        into ``buf`` and decoded together with the next one that can (or by
+        :meth:`step`): one decoder call per epoch instead of one per datagram at 1 kHz.
+        ``buf`` holds ``limit`` datagrams of ``max_datagram`` + 1 bytes."""
         s = self._sock
         k = 0
         self._drained = False
         cmsg = socket.CMSG_SPACE(16) if self._ts else 0
+        size = self.sv.max_datagram + 1
+        if self._rx_np is None or self._rx_np.shape[0] != len(buf):
+            self._rx_np = np.frombuffer(buf, dtype=np.uint8)
+        limit = min(limit, len(buf) // size)
         while k < limit:
+            at = self._dfr_end
+            if at + size > len(buf):
+                self._flush_deferred()
+                at = 0
+            into = view[at:at + size]
             try:
                 if self._ts:
-                    nbytes, anc, flags, _addr = s.recvmsg_into([buf], cmsg)
+                    nbytes, anc, flags, _addr = s.recvmsg_into([into], cmsg)
                     arr = None
                     for lvl, typ, data in anc:
                         if lvl == socket.SOL_SOCKET and len(data) >= 16:
@@ -1076,7 +1228,7 @@ class NavServer:
                     if arr is None:
                         arr = self.clock_ns()
                 else:
-                    nbytes, _addr = s.recvfrom_into(buf)
+                    nbytes, _addr = s.recvfrom_into(into)
                     flags = 0
                     arr = self.clock_ns()
             except (BlockingIOError, InterruptedError):
@@ -1093,7 +1245,20 @@ class NavServer:
                 self.stats.bytes += nbytes
                 self.stats.oversize_datagrams += 1
                 continue
-            self.handle_datagram(view[:nbytes], arr, process=False)
+            if self._deferrable(into, nbytes):
+                self._dfr_starts.append(at)
+                self._dfr_stops.append(at + nbytes)
+                self._dfr_end = at + nbytes
+                self._dfr_last = arr
+                self._pending_n += 1
+                if self._pending_since is None:
+                    self._pending_since = arr
+                continue
+            try:
+                self._flush_deferred(at + nbytes, arr)
+            except Exception as exc:  # never stop the service on input
+                self.stats.handler_errors += 1
+                self._log_error("datagram handler", exc)
             if self._due:  # an epoch is complete: publish it before reading further
                 break
         return k
@@ -1106,7 +1271,7 @@ class NavServer:
         if self._sock is None:
             self.bind()
         size = self.sv.max_datagram + 1
-        buf = bytearray(size)
+        buf = bytearray(size * 256)  # _recv_all: up to 256 datagrams back to back
         view = memoryview(buf)
         t_start = time.monotonic()
         next_log = t_start + self.sv.log_interval_s
@@ -1232,7 +1397,18 @@ def _warm_up(h_gyro, h_accel, mount, init, ccfg) -> None:
                               np.ones((n_adc, h_accel.shape[0]), np.int16))
     imu = bus.BusDecoder().feed(pk.tobytes()).imu
     # a datagram with a slow-sensor packet, and the outputs' attitude conversions
-    bus.BusDecoder().feed_datagram(bus.encode_baro_block(0, t_us[:1], [95000.0], [20.0]).tobytes())
+    baro = bus.encode_baro_block(0, t_us[:1], [95000.0], [20.0]).tobytes()
+    bus.BusDecoder().feed_datagram(baro)
+    # the socket loop's decoding: datagrams in a writable receive buffer (numba types a
+    # writable array apart from the read-only one of bytes), one at a time and several at once
+    fr = bus.frame_size(bus.PT_IMU, h_gyro.shape[0], h_accel.shape[0])
+    rx = bytearray(pk[:4 * fr].tobytes() + baro)
+    rx_np = np.frombuffer(rx, dtype=np.uint8)
+    dec = bus.BusDecoder(h_gyro.shape[0], h_accel.shape[0])
+    dec.feed_datagram(rx_np[:fr])
+    dec.feed_datagram(memoryview(rx)[fr:2 * fr])
+    dec.feed_datagrams(rx_np, [2 * fr, 3 * fr, 4 * fr], [3 * fr, 4 * fr, len(rx)])
+    dec.feed_datagram(rx_np[4 * fr:])
     from .rotations import quat_to_dcm, quat_to_euler
 
     quat_to_euler(np.array([1.0, 0.0, 0.0, 0.0]))

@@ -23,7 +23,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from .. import earth
-from ..baro import pressure_range
+from ..baro import altitude_from_pressure, pressure_range
 from ..strapdown import Strapdown
 from .fusion import ls_fuse
 
@@ -67,6 +67,17 @@ def missing_bits(gyro, accel):
             if np.isnan(accel[i, k]):
                 b |= 1 << (16 + k)
         out[i] = b
+    return out
+
+
+def _columns3(x, y, z) -> np.ndarray:
+    """(m, 3) float64 of three (m,) columns: ``np.column_stack`` for the one case the
+    chain needs, in three copies (it runs once per aid and block)."""
+    x = np.asarray(x, dtype=float)
+    out = np.empty((x.shape[0], 3))
+    out[:, 0] = x
+    out[:, 1] = y
+    out[:, 2] = z
     return out
 
 
@@ -308,8 +319,8 @@ class NavChain:
         p = block.aux.get("baro_p")
         if p is None or not self._aid_enabled("baro"):
             return None
-        from ..baro import altitude_from_pressure
-
+        if isinstance(p, np.ndarray) and p.shape == (1,) and not math.isfinite(p[0]):  # one epoch, no sample
+            return None if self._baro_offset is None else np.full(1, np.nan)
         fin = np.isfinite(p)
         if not fin.any():  # no sample in this block (most blocks of a real-time run)
             return None if self._baro_offset is None else np.full(len(block), np.nan)
@@ -336,12 +347,11 @@ class NavChain:
         if h_baro is not None:
             out["baro_alt"] = h_baro
         if self._aid_enabled("mag") and all(c in aux for c in ("mag_x", "mag_y", "mag_z")):
-            out["mag"] = np.column_stack([aux["mag_x"], aux["mag_y"], aux["mag_z"]])
+            out["mag"] = _columns3(aux["mag_x"], aux["mag_y"], aux["mag_z"])
         if self._aid_enabled("gnss") and all(c in aux for c in ("gnss_lat", "gnss_lon", "gnss_alt")):
-            out["gnss_pos"] = np.column_stack([np.radians(aux["gnss_lat"]), np.radians(aux["gnss_lon"]),
-                                               aux["gnss_alt"]])
+            out["gnss_pos"] = _columns3(np.radians(aux["gnss_lat"]), np.radians(aux["gnss_lon"]), aux["gnss_alt"])
             if all(c in aux for c in ("gnss_vn", "gnss_ve", "gnss_vd")):
-                out["gnss_vel"] = np.column_stack([aux["gnss_vn"], aux["gnss_ve"], aux["gnss_vd"]])
+                out["gnss_vel"] = _columns3(aux["gnss_vn"], aux["gnss_ve"], aux["gnss_vd"])
         if "airspeed" in aux and (self._aid_enabled("airspeed") or self._level):
             out["airspeed"] = aux["airspeed"]  # levelling uses it for the centripetal term
         return out
@@ -522,8 +532,9 @@ class NavChain:
             sig = res.sigma
             for j, name in enumerate(("sigma_n", "sigma_e", "sigma_d", "sigma_vn", "sigma_ve", "sigma_vd")):
                 extra[name] = sig[:, j]
+            deg = np.degrees(sig[:, 6:9])
             for j, name in enumerate(("sigma_roll", "sigma_pitch", "sigma_heading")):
-                extra[name] = np.degrees(sig[:, 6 + j])
+                extra[name] = deg[:, j]
         self._reconfigure(events)
         self._separate()
         if h_baro is not None:

@@ -46,7 +46,7 @@ from numba import njit
 from pydantic import BaseModel, ConfigDict, Field
 
 from .. import geometry as geo
-from .fusion import OnlineNoise, normal_solve
+from .fusion import OnlineNoise, normal_solve, wls_fuse, wls_fuse_static
 
 __all__ = [
     "FdiConfig",
@@ -1245,8 +1245,6 @@ class Block1:
             self.kf_a = KalmanFusion(self.fm_a.h, self.fm_a.sig2, kalman_accel)
 
     def _fuse(self, fm, out, z, kf):
-        from .fusion import wls_fuse, wls_fuse_static
-
         if self.fusion == "ls":
             # the same as wls_fuse(out.masked(z), fm.h, fm.sig2), without the masked copy
             return wls_fuse_static(z, fm.h, fm.sig2, out.excluded)[0]

@@ -191,6 +191,74 @@ def _decimate_kernel(vals, flags, cnt64, t, n, adc_dt, max_gap, restart_back,
     return j
 
 
+@njit(cache=True, nogil=True)
+def _unwrap_kernel(raw, ust, out):
+    """Counter (m,) integers, reduced modulo 2**32, → unwrapped int64 in ``out``: steps
+    modulo 2**32, those of 2**31 or more taken as steps back. ust = [has_last, raw_last,
+    unwrapped_last] (the first counter ever starts at its own value)."""
+    m = raw.shape[0]
+    if m == 0:
+        return
+    if ust[0] != 0:
+        prev = ust[1]
+        acc = ust[2]
+    else:
+        prev = np.int64(raw[0]) % _U32
+        acc = prev
+    for i in range(m):
+        r = np.int64(raw[i]) % _U32
+        d = (r - prev) % _U32
+        if d >= _U32 // 2:
+            d -= _U32
+        acc += d
+        out[i] = acc
+        prev = r
+    ust[0] = 1
+    ust[1] = prev
+    ust[2] = acc
+
+
+@njit(cache=True, nogil=True)
+def _decimate_capacity(c64, ist, n, max_gap):
+    """Epochs m samples can produce at most: each closes at most one epoch, plus the
+    empty epochs of the gaps before it (max_gap at most), plus 2."""
+    prev = ist[3] if ist[0] != 0 else c64[0] - 1
+    cap = 2
+    for i in range(c64.shape[0]):
+        q = (c64[i] - prev) // n + 1
+        cap += min(max(q, 1), max_gap + 1)
+        prev = c64[i]
+    return cap
+
+
+@njit(cache=True, nogil=True)
+def _alloc_epochs(cap, C):
+    return (np.empty(cap), np.empty(cap), np.empty((cap, C)), np.empty((cap, C), np.int64),
+            np.empty((cap, C), np.int64), np.empty((cap, C), np.int64), np.empty((cap, C), np.int64),
+            np.empty(cap, np.uint8))
+
+
+@njit(cache=True, nogil=True)
+def _bus_push_kernel(g, a, scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_a, st_g, st_a, tg, ta,
+                     counter, t, n, adc_dt, max_gap, restart_back, ust, ist, fst, sums, cnt, nsat, nstat, nzero):
+    """The sensor-bus path of :meth:`Preprocessor.push` in one call: the same kernels as
+    the step-by-step path (counts → values and flags, counter unwrapping, capacity,
+    decimation). Returns (epochs written, the eight output arrays)."""
+    m, ng = g.shape
+    na = a.shape[1]
+    C = 2 * (ng + na)
+    vals = np.empty((m, C))
+    flags = np.empty((m, C), np.uint8)
+    _prepare_kernel(g, a, scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_a, st_g, st_a, tg, ta, vals, flags)
+    c64 = np.empty(m, np.int64)
+    _unwrap_kernel(counter, ust, c64)
+    cap = _decimate_capacity(c64, ist, n, max_gap) if m else 1
+    o = _alloc_epochs(cap, C)
+    k = _decimate_kernel(vals, flags, c64, t, n, adc_dt, max_gap, restart_back, ist, fst, sums, cnt, nsat, nstat,
+                         nzero, o[0], o[1], o[2], o[3], o[4], o[5], o[6], o[7])
+    return k, o
+
+
 @dataclass
 class DecimatedBlock:
     """Epochs out of :class:`Decimator`: t (m,) end time of each epoch (s); dt (m,) epoch
@@ -247,8 +315,7 @@ class Decimator:
         self.nsat = np.zeros(self.C, np.int64)
         self.nstat = np.zeros(self.C, np.int64)
         self.nzero = np.zeros(self.C, np.int64)
-        self._raw_last: int | None = None
-        self._unwrapped_last = 0
+        self._ust = np.zeros(3, np.int64)  # counter unwrapping: [has_last, raw_last, unwrapped_last]
         self._next_index = 0
 
     @property
@@ -261,18 +328,14 @@ class Decimator:
             c = self._next_index + np.arange(m, dtype=np.int64)
             self._next_index += m
             return c
-        raw = np.asarray(counter).astype(np.int64) % _U32
+        raw = np.asarray(counter)
         if raw.shape != (m,):
             raise ValueError(f"counter must be ({m},)")
-        prev = self._raw_last if self._raw_last is not None else int(raw[0]) if m else 0
-        base = self._unwrapped_last if self._raw_last is not None else int(raw[0]) if m else 0
-        d = np.diff(np.concatenate(([prev], raw))) % _U32
-        d = np.where(d >= _U32 // 2, d - _U32, d)  # steps back are negative
-        out = base + np.cumsum(d)
-        if m:
-            self._raw_last = int(raw[-1])
-            self._unwrapped_last = int(out[-1])
-        return out.astype(np.int64)
+        if raw.dtype.kind not in "iu":
+            raw = raw.astype(np.int64)
+        out = np.empty(m, np.int64)
+        _unwrap_kernel(raw, self._ust, out)  # steps back are negative
+        return out
 
     def push(self, values, t, counter=None, flags=None) -> DecimatedBlock:
         """Feed m ADC samples: values (m, C) (NaN = no sample), t (m,) sample times (s),
@@ -297,15 +360,8 @@ class Decimator:
             self.ist[3] = c0 - 1
             self.fst[0] = tt[0] - self.adc_dt
         # capacity: every sample closes at most one epoch, plus the empty epochs of gaps
-        if m:
-            prev = self.ist[3] if self.ist[0] else c64[0] - 1
-            steps = np.diff(np.concatenate(([prev], c64)))
-            cap = 2 + int(np.sum(np.clip(steps // self.n + 1, 1, self.max_gap + 1)))
-        else:
-            cap = 1
-        out = (np.empty(cap), np.empty(cap), np.empty((cap, self.C)), np.empty((cap, self.C), np.int64),
-               np.empty((cap, self.C), np.int64), np.empty((cap, self.C), np.int64),
-               np.empty((cap, self.C), np.int64), np.empty(cap, np.uint8))
+        cap = _decimate_capacity(c64, self.ist, self.n, self.max_gap) if m else 1
+        out = _alloc_epochs(cap, self.C)
         k = _decimate_kernel(v, f, c64, tt, self.n, self.adc_dt, self.max_gap, self.restart_back,
                              self.ist, self.fst, self.sums, self.cnt, self.nsat, self.nstat, self.nzero, *out)
         return DecimatedBlock(*(a[:k] for a in out))
@@ -578,14 +634,25 @@ class Epochs:
 
     def epoch_block(self):
         """The chain's EpochBlock (t, dt, gyro, accel; temperatures in aux)."""
-        from .chain import EpochBlock
-
+        EpochBlock = _epoch_block_class()
         aux = {}
         for k in range(self.temp_gyro.shape[1]):
             aux[f"temp_gyro_{k + 1}"] = self.temp_gyro[:, k]
         for k in range(self.temp_accel.shape[1]):
             aux[f"temp_accel_{k + 1}"] = self.temp_accel[:, k]
         return EpochBlock(self.t, self.dt, self.gyro, self.accel, aux)
+
+
+_EPOCH_BLOCK = None
+
+
+def _epoch_block_class():
+    global _EPOCH_BLOCK
+    if _EPOCH_BLOCK is None:
+        from .chain import EpochBlock  # (chain imports this module)
+
+        _EPOCH_BLOCK = EpochBlock
+    return _EPOCH_BLOCK
 
 
 @njit(cache=True, nogil=True)
@@ -707,8 +774,6 @@ class Preprocessor:
         if g.dtype.kind == "i" and a.dtype.kind == "i" and words:
             # the sensor-bus path: integer codes and per-packet status words, one pass
             C = 2 * (self.ng + self.na)
-            vals = np.empty((m, C))
-            flags = np.empty((m, C), np.uint8)
             tg = np.full((m, self.ng), np.nan) if temp_gyro is None else np.asarray(temp_gyro, float)
             ta = np.full((m, self.na), np.nan) if temp_accel is None else np.asarray(temp_accel, float)
             src = (self.scale_g, self.cal_g.adc_offset, self.scale_a, self.cal_a.adc_offset,
@@ -723,11 +788,26 @@ class Preprocessor:
                     np.ascontiguousarray(np.broadcast_to(self.cal_a.adc_offset, (self.na,)), float),
                     -(2 ** (self.bits_g - 1)), 2 ** (self.bits_g - 1) - 1,
                     -(2 ** (self.bits_a - 1)), 2 ** (self.bits_a - 1) - 1))
+            dec = self.dec
+            tt = np.ascontiguousarray(t, dtype=float).reshape(-1)
+            cn = None if counter is None else np.asarray(counter)
+            sg, sa = np.asarray(status_gyro), np.asarray(status_accel)
+            if (cn is not None and cn.shape == (m,) and cn.dtype.kind in "iu" and tt.shape == (m,)
+                    and sg.dtype.kind in "iu" and sa.dtype.kind in "iu" and (dec.ist[0] or not dec.align)):
+                # the whole bus path in one kernel call (the same kernels as below)
+                k, out = _bus_push_kernel(
+                    np.ascontiguousarray(g), np.ascontiguousarray(a), *ka[1], np.ascontiguousarray(sg),
+                    np.ascontiguousarray(sa), np.ascontiguousarray(tg), np.ascontiguousarray(ta),
+                    np.ascontiguousarray(cn), tt, dec.n, dec.adc_dt, dec.max_gap, dec.restart_back, dec._ust,
+                    dec.ist, dec.fst, dec.sums, dec.cnt, dec.nsat, dec.nstat, dec.nzero)
+                return self._finish(DecimatedBlock(*(x[:k] for x in out)))
+            vals = np.empty((m, C))
+            flags = np.empty((m, C), np.uint8)
             _prepare_kernel(np.ascontiguousarray(g, np.int64), np.ascontiguousarray(a, np.int64),
                             *ka[1], np.asarray(status_gyro, np.int64),
                             np.asarray(status_accel, np.int64), np.ascontiguousarray(tg),
                             np.ascontiguousarray(ta), vals, flags)
-            return self._finish(self.dec.push(vals, t, counter, flags))
+            return self._finish(dec.push(vals, t, counter, flags))
         vg, fg = counts_to_units(np.nan_to_num(g.astype(float), nan=0.0), self.scale_g, self.cal_g.adc_offset,
                                  self.bits_g)
         va, fa = counts_to_units(np.nan_to_num(a.astype(float), nan=0.0), self.scale_a, self.cal_a.adc_offset,

@@ -42,6 +42,7 @@ __all__ = [
     "FDI_ACCEL_SHIFT",
     "fdi_excluded",
     "geoid_height",
+    "euler_from_q",
 ]
 
 
@@ -68,6 +69,9 @@ class NavStatus(enum.IntFlag):
     """the solution was re-initialised at this epoch (estimate jump, time-base restart)"""
     SIMULATED = 1 << 9
     """the input is simulated or replayed data, not live sensors"""
+
+
+assert (NavStatus.ALIGNED, NavStatus.GNSS_AIDED, NavStatus.DEGRADED) == (1, 2, 32)  # NavEpoch's properties
 
 
 HEALTH_KEYS = (
@@ -132,6 +136,22 @@ def _euler_from_q(q: np.ndarray) -> np.ndarray:
         return np.full(3, np.nan)
     r, p, h = quat_to_euler(np.ascontiguousarray(q, dtype=np.float64))
     return np.array([r, p, h % (2.0 * math.pi)])
+
+
+_TWO_PI = 2.0 * math.pi
+
+
+def euler_from_q(q) -> tuple[float, float, float]:
+    """(roll, pitch, heading) rad of a q_b→n as :class:`NavEpoch` holds them (heading in
+    [0, 2π); NaN for a non-finite q) — the values an epoch built with only ``q`` gets."""
+    from ..rotations import quat_to_euler
+
+    q0, q1, q2, q3 = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    if not (math.isfinite(q0) and math.isfinite(q1) and math.isfinite(q2) and math.isfinite(q3)):
+        return math.nan, math.nan, math.nan
+    r, p, h = quat_to_euler(np.ascontiguousarray(q, dtype=np.float64))
+    h = h % _TWO_PI  # as _euler_from_q, then __post_init__ once more
+    return r, p, h % _TWO_PI
 
 
 def _q_from_euler(e: np.ndarray) -> np.ndarray:
@@ -211,18 +231,33 @@ class NavEpoch:
         for name in ("time_unix", "alt_baro", "baro_p", "baro_t"):
             setattr(self, name, _nan_float(getattr(self, name)))
 
+    @classmethod
+    def trusted(cls, t: float, lat: float, lon: float, alt: float, vel_ned, q, euler, omega_b, f_b, sigma_pos,
+                sigma_vel, sigma_att, fdi: int, status: int, health: dict, alt_baro: float = math.nan,
+                baro_p: float = math.nan, baro_t: float = math.nan, time_unix: float = math.nan) -> "NavEpoch":
+        """An epoch from values already in the normalised form ``__post_init__`` gives
+        (Python floats; float64 arrays of shape (3,), q (4,), owned by the epoch; euler as
+        :func:`euler_from_q` of q; fdi, status within their bit widths; a health dict of
+        its own), without the checks and copies: for a server that builds them per epoch."""
+        ep = cls.__new__(cls)
+        ep.__dict__.update(t=t, lat=lat, lon=lon, alt=alt, vel_ned=vel_ned, q=q, euler=euler, omega_b=omega_b,
+                           f_b=f_b, sigma_pos=sigma_pos, sigma_vel=sigma_vel, sigma_att=sigma_att, fdi=fdi,
+                           status=status, health=health, time_unix=time_unix, alt_baro=alt_baro, baro_p=baro_p,
+                           baro_t=baro_t)
+        return ep
+
     # ---- status shortcuts ---------------------------------------------------------
     @property
     def aligned(self) -> bool:
-        return bool(self.status & NavStatus.ALIGNED)
+        return bool(self.status & 1)  # NavStatus.ALIGNED
 
     @property
     def gnss_aided(self) -> bool:
-        return bool(self.status & NavStatus.GNSS_AIDED)
+        return bool(self.status & 2)  # NavStatus.GNSS_AIDED
 
     @property
     def degraded(self) -> bool:
-        return bool(self.status & NavStatus.DEGRADED)
+        return bool(self.status & 32)  # NavStatus.DEGRADED
 
     @property
     def position_valid(self) -> bool:

@@ -20,6 +20,7 @@ never opens a socket — the caller sends the bytes.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Mapping
 
 import numpy as np
@@ -69,6 +70,21 @@ NAMED_VALUE_NAMES: dict[str, str] = {
 assert all(len(v) <= 10 for v in NAMED_VALUE_NAMES.values())
 assert set(HEALTH_KEYS) <= set(NAMED_VALUE_NAMES)
 
+
+class _B:
+    """:class:`NavStatus` bits as plain ints (an IntFlag operation builds a flag object)."""
+
+    ALIGNED = int(NavStatus.ALIGNED)
+    GNSS_AIDED = int(NavStatus.GNSS_AIDED)
+    BARO_AIDED = int(NavStatus.BARO_AIDED)
+    MAG_AIDED = int(NavStatus.MAG_AIDED)
+    AIRSPEED_AIDED = int(NavStatus.AIRSPEED_AIDED)
+    DEGRADED = int(NavStatus.DEGRADED)
+    FDI_ALARM = int(NavStatus.FDI_ALARM)
+    INPUT_GAP = int(NavStatus.INPUT_GAP)
+    RESET = int(NavStatus.RESET)
+    SIMULATED = int(NavStatus.SIMULATED)
+
 _FRAMES = {"LOCAL_NED": mavlink2.MAV_FRAME_LOCAL_NED, "LOCAL_FRD": mavlink2.MAV_FRAME_LOCAL_FRD}
 _UINT16_MAX = 0xFFFF
 _S = mavlink2  # short alias for the enums
@@ -79,6 +95,80 @@ _SENSOR_MAG = _S.MAV_SYS_STATUS_SENSOR_3D_MAG
 _SENSOR_BARO = _S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
 _SENSOR_GPS = _S.MAV_SYS_STATUS_SENSOR_GPS
 _SENSOR_AHRS = _S.MAV_SYS_STATUS_AHRS
+
+
+class _Spec:
+    """A MAVLink message as (pymavlink class, constructor arguments): what the builders
+    return; :meth:`MavlinkOutput._send` packs it into the bytes pymavlink would send,
+    without building the message object."""
+
+    __slots__ = ("cls", "args")
+
+    def __init__(self, cls, args: tuple):
+        self.cls, self.args = cls, args
+
+    def get_type(self) -> str:
+        return self.cls.msgname
+
+    def message(self):
+        """The pymavlink message object."""
+        return self.cls(*self.args)
+
+
+class _SpecFactory:
+    """``mav.NAME_encode(...)`` lookalike returning a :class:`_Spec`."""
+
+    def __getattr__(self, name: str):
+        if not name.endswith("_encode"):
+            raise AttributeError(name)
+        import inspect
+
+        cls = getattr(mavlink2, f"MAVLink_{name[:-len('_encode')]}_message")
+        # the arguments pymavlink's MAVLink.NAME_encode passes to the class (its defaults too)
+        params = list(inspect.signature(getattr(mavlink2.MAVLink, name)).parameters.values())[1:]
+        assert [p.name for p in params] == list(cls.fieldnames), cls
+        defaults = tuple(p.default for p in params)
+        n = len(params)
+
+        def encode(*args, _cls=cls):
+            if len(args) < n:
+                args = args + defaults[len(args):]
+            return _Spec(_cls, args)
+
+        setattr(self, name, encode)
+        return encode
+
+
+_HDR2 = struct.Struct("<BBBBBBBHB")
+_CRC16 = struct.Struct("<H")
+_PACKERS: dict = {}
+
+
+def _packer(cls):
+    """(arguments in constructor order → payload values in wire order) for a message class,
+    from pymavlink's own description of it (field order, array lengths, defaults)."""
+    fn = _PACKERS.get(cls)
+    if fn is not None:
+        return fn
+    names = list(cls.fieldnames)
+    plan = []
+    for name, alen in zip(cls.ordered_fieldnames, cls.array_lengths):
+        j = names.index(name)
+        plan.append((j, alen if alen and cls.fieldtypes[j] != "char" else 0))
+    def fn(args):
+        out = []
+        for j, alen in plan:
+            if alen:
+                v = args[j]
+                if len(v) != alen:
+                    raise ValueError(f"{cls.msgname}.{names[j]}: {alen} values expected")
+                out.extend(v)
+            else:
+                out.append(args[j])
+        return out
+
+    _PACKERS[cls] = fn
+    return fn
 
 
 class _Sink:
@@ -172,6 +262,8 @@ class MavlinkOutput:
         self.scheduler = RateScheduler(r)
         self._sink = _Sink()
         self.mav = mavlink2.MAVLink(self._sink, srcSystem=system_id, srcComponent=component_id)
+        self._enc = _SpecFactory()
+        self._builders: dict = {}
         self.system_id, self.component_id = system_id, component_id
         self.odometry_frame = odometry_frame
         self.frame_yaw = frame_yaw
@@ -235,18 +327,34 @@ class MavlinkOutput:
             events = [m for m in events if m.get_type() != "NAMED_VALUE_INT"]
         out = []
         for name in due:
-            out += [(name, self._send(m)) for m in self.messages(name, ep)]
+            out += [(name, self._send(m)) for m in self._specs(name, ep)]
         out += [(m.get_type(), self._send(m)) for m in events]
         return out
 
     def encode(self, name: str, ep: NavEpoch) -> bytes:
         """Frames of message ``name`` for ``ep`` now, regardless of the schedule."""
         self._take_origin(ep)
-        return b"".join(self._send(m) for m in self.messages(name, ep))
+        return b"".join(self._send(m) for m in self._specs(name, ep))
 
     def _send(self, msg) -> bytes:
-        self.mav.send(msg)
-        return self._sink.frames.pop()
+        """One MAVLink 2 frame of ``msg`` (a :class:`_Spec` or a pymavlink message), with
+        the next sequence number: the bytes of pymavlink's ``MAVLink.send`` (payload packed
+        by the message's own struct, trailing zeros cut, X.25 CRC with CRC_EXTRA)."""
+        mav = self.mav
+        if not isinstance(msg, _Spec) or mav.signing.sign_outgoing:
+            mav.send(msg if not isinstance(msg, _Spec) else msg.message())
+            return self._sink.frames.pop()
+        cls = msg.cls
+        payload = cls.unpacker.pack(*_packer(cls)(msg.args))
+        body = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2: at least one byte
+        mid = cls.id
+        head = _HDR2.pack(253, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
+        crc = mavlink2.x25crc(head[1:] + body + bytes((cls.crc_extra,))).crc
+        frame = head + body + _CRC16.pack(crc)
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(frame)
+        return frame
 
     # ---- change events --------------------------------------------------------------
     def _observe(self, ep: NavEpoch) -> list:
@@ -257,7 +365,7 @@ class MavlinkOutput:
         prev = self._prev
         cur = (ep.status, ep.fdi)
         self._prev = cur
-        if ep.status & NavStatus.RESET or (prev is not None and ep.aligned and not prev[0] & NavStatus.ALIGNED):
+        if ep.status & _B.RESET or (prev is not None and ep.aligned and not prev[0] & _B.ALIGNED):
             self.reset_counter = (self.reset_counter + 1) & 0xFF
         if not self.status_text or prev == cur:
             return []
@@ -265,11 +373,11 @@ class MavlinkOutput:
         out = []
         pst, pfdi = prev if prev is not None else (0, 0)
         texts = self._change_texts(pst, ep.status, pfdi, ep.fdi, first=prev is None)
-        out += [self.mav.statustext_encode(sev, txt.encode("ascii")[:50]) for sev, txt in texts]
+        out += [self._enc.statustext_encode(sev, txt.encode("ascii")[:50]) for sev, txt in texts]
         if prev is None or pfdi != ep.fdi:
-            out.append(self.mav.named_value_int_encode(ms, NAMED_VALUE_NAMES["fdi"].encode(), _int32(ep.fdi)))
+            out.append(self._enc.named_value_int_encode(ms, NAMED_VALUE_NAMES["fdi"].encode(), _int32(ep.fdi)))
         if prev is None or pst != ep.status:
-            out.append(self.mav.named_value_int_encode(ms, NAMED_VALUE_NAMES["status"].encode(), ep.status))
+            out.append(self._enc.named_value_int_encode(ms, NAMED_VALUE_NAMES["status"].encode(), ep.status))
         return out
 
     @staticmethod
@@ -280,17 +388,17 @@ class MavlinkOutput:
         if first:
             out.append((_S.MAV_SEVERITY_INFO, f"redins nav: status 0x{st:04x} fdi 0x{fdi:08x}"))
         else:
-            if rise & NavStatus.ALIGNED:
+            if rise & _B.ALIGNED:
                 out.append((_S.MAV_SEVERITY_INFO, "redins nav: aligned"))
-            if fall & NavStatus.ALIGNED:
+            if fall & _B.ALIGNED:
                 out.append((_S.MAV_SEVERITY_CRITICAL, "redins nav: alignment lost"))
-            if rise & NavStatus.GNSS_AIDED:
+            if rise & _B.GNSS_AIDED:
                 out.append((_S.MAV_SEVERITY_INFO, "redins nav: GNSS aiding on"))
-            if fall & NavStatus.GNSS_AIDED:
+            if fall & _B.GNSS_AIDED:
                 out.append((_S.MAV_SEVERITY_WARNING, "redins nav: GNSS aiding lost, dead reckoning"))
-            if rise & NavStatus.FDI_ALARM:
+            if rise & _B.FDI_ALARM:
                 out.append((_S.MAV_SEVERITY_WARNING, "redins FDI: alarm, fault not isolated"))
-            if rise & NavStatus.RESET:
+            if rise & _B.RESET:
                 out.append((_S.MAV_SEVERITY_NOTICE, "redins nav: solution reset"))
         for bits, sev, word in ((fdi & ~pfdi, _S.MAV_SEVERITY_WARNING, "excluded"),
                                 (pfdi & ~fdi, _S.MAV_SEVERITY_NOTICE, "restored")):
@@ -316,30 +424,37 @@ class MavlinkOutput:
     def messages(self, name: str, ep: NavEpoch) -> list:
         """pymavlink message objects of ``name`` for ``ep`` (empty if nothing to send,
         e.g. GLOBAL_POSITION_INT without a valid position, SCALED_PRESSURE without baro)."""
-        build = getattr(self, "_msg_" + name.lower(), None)
+        return [s.message() for s in self._specs(name, ep)]
+
+    def _specs(self, name: str, ep: NavEpoch) -> list:
+        """The messages of ``name`` for ``ep`` as :class:`_Spec` (what :meth:`_send` packs)."""
+        build = self._builders.get(name)
         if build is None:
-            raise ValueError(f"unknown MAVLink output message {name!r}")
+            build = getattr(self, "_msg_" + name.lower(), None)
+            if build is None:
+                raise ValueError(f"unknown MAVLink output message {name!r}")
+            self._builders[name] = build
         return build(ep)
 
     def _msg_heartbeat(self, ep: NavEpoch) -> list:
         if not ep.aligned:
             state = _S.MAV_STATE_CALIBRATING
-        elif ep.degraded or ep.status & NavStatus.FDI_ALARM:
+        elif ep.degraded or ep.status & _B.FDI_ALARM:
             state = _S.MAV_STATE_CRITICAL
         else:
             state = _S.MAV_STATE_ACTIVE
-        return [self.mav.heartbeat_encode(_S.MAV_TYPE_ONBOARD_CONTROLLER, _S.MAV_AUTOPILOT_INVALID, 0,
+        return [self._enc.heartbeat_encode(_S.MAV_TYPE_ONBOARD_CONTROLLER, _S.MAV_AUTOPILOT_INVALID, 0,
                                           ep.status & 0xFFFF, state)]
 
     def _msg_attitude(self, ep: NavEpoch) -> list:
         r, p, h = (float(v) for v in ep.euler)
         w = ep.omega_b
-        return [self.mav.attitude_encode(self._ms(ep), r, p, _wrap_pi(h) if math.isfinite(h) else h,
+        return [self._enc.attitude_encode(self._ms(ep), r, p, _wrap_pi(h) if math.isfinite(h) else h,
                                          float(w[0]), float(w[1]), float(w[2]))]
 
     def _msg_attitude_quaternion(self, ep: NavEpoch) -> list:
         q, w = ep.q, ep.omega_b
-        return [self.mav.attitude_quaternion_encode(self._ms(ep), float(q[0]), float(q[1]), float(q[2]), float(q[3]),
+        return [self._enc.attitude_quaternion_encode(self._ms(ep), float(q[0]), float(q[1]), float(q[2]), float(q[3]),
                                                     float(w[0]), float(w[1]), float(w[2]), [1.0, 0.0, 0.0, 0.0])]
 
     def _msg_global_position_int(self, ep: NavEpoch) -> list:
@@ -350,7 +465,7 @@ class MavlinkOutput:
         v = np.where(np.isfinite(ep.vel_ned), ep.vel_ned, 0.0) * 100.0
         h = ep.euler[2]
         hdg = round(math.degrees(h) * 100.0) % 36000 if math.isfinite(h) else _UINT16_MAX
-        return [self.mav.global_position_int_encode(
+        return [self._enc.global_position_int_encode(
             self._ms(ep),
             _clip(math.degrees(ep.lat) * 1e7, -900000000, 900000000),
             _clip(math.degrees(_wrap_pi(ep.lon)) * 1e7, -1800000000, 1800000000),
@@ -374,7 +489,7 @@ class MavlinkOutput:
         if math.isfinite(ep.baro_t):
             bits |= _S.HIGHRES_IMU_UPDATED_TEMPERATURE
         nan = math.nan
-        return [self.mav.highres_imu_encode(
+        return [self._enc.highres_imu_encode(
             self._us(ep), float(f[0]), float(f[1]), float(f[2]), float(w[0]), float(w[1]), float(w[2]),
             nan, nan, nan, ep.baro_p / 100.0, nan, ep.alt_baro, ep.baro_t, bits, 0)]
 
@@ -382,7 +497,7 @@ class MavlinkOutput:
         if not math.isfinite(ep.baro_p):
             return []
         temp = _clip(ep.baro_t * 100.0, -32767, 32767) if math.isfinite(ep.baro_t) else 0
-        return [self.mav.scaled_pressure_encode(self._ms(ep), ep.baro_p / 100.0, 0.0, temp, 0)]
+        return [self._enc.scaled_pressure_encode(self._ms(ep), ep.baro_p / 100.0, 0.0, temp, 0)]
 
     def odometry_quality(self, ep: NavEpoch) -> int:
         """ODOMETRY quality: −1 not aligned; 0 unknown σ; else 100·σ_ref/(σ_ref+σ_h) in
@@ -393,7 +508,7 @@ class MavlinkOutput:
         if not math.isfinite(sh):
             return 0
         q = _clip(100.0 * self.quality_sigma_ref / (self.quality_sigma_ref + sh), 1, 100)
-        if ep.status & (NavStatus.DEGRADED | NavStatus.FDI_ALARM):
+        if ep.status & (_B.DEGRADED | _B.FDI_ALARM):
             q = min(q, 50)
         return q
 
@@ -436,7 +551,7 @@ class MavlinkOutput:
         if not all(map(math.isfinite, vc)):
             vc = [math.nan] + [0.0] * 20
         w = ep.omega_b
-        return [self.mav.odometry_encode(
+        return [self._enc.odometry_encode(
             self._us(ep), _FRAMES[self.odometry_frame], _S.MAV_FRAME_BODY_FRD,
             float(p[0]), float(p[1]), float(p[2]), [float(x) for x in qn],
             float(v_b[0]), float(v_b[1]), float(v_b[2]), float(w[0]), float(w[1]), float(w[2]),
@@ -444,24 +559,24 @@ class MavlinkOutput:
 
     def _sensor_bits(self, ep: NavEpoch) -> tuple[int, int, int]:
         present = _SENSOR_GYRO | _SENSOR_ACCEL | _SENSOR_AHRS
-        if self._baro_seen or math.isfinite(ep.baro_p) or ep.status & NavStatus.BARO_AIDED:
+        if self._baro_seen or math.isfinite(ep.baro_p) or ep.status & _B.BARO_AIDED:
             present |= _SENSOR_BARO
-        if self.gnss_present or ep.status & NavStatus.GNSS_AIDED:
+        if self.gnss_present or ep.status & _B.GNSS_AIDED:
             present |= _SENSOR_GPS
-        if ep.status & NavStatus.MAG_AIDED:
+        if ep.status & _B.MAG_AIDED:
             present |= _SENSOR_MAG
         health = 0
         if ep.fdi & 0xFFFF == 0:
             health |= _SENSOR_GYRO
         if ep.fdi >> 16 == 0:
             health |= _SENSOR_ACCEL
-        if ep.aligned and not ep.status & NavStatus.FDI_ALARM:
+        if ep.aligned and not ep.status & _B.FDI_ALARM:
             health |= _SENSOR_AHRS
         if math.isfinite(ep.baro_p):
             health |= _SENSOR_BARO
-        if ep.status & NavStatus.GNSS_AIDED:
+        if ep.status & _B.GNSS_AIDED:
             health |= _SENSOR_GPS
-        if ep.status & NavStatus.MAG_AIDED:
+        if ep.status & _B.MAG_AIDED:
             health |= _SENSOR_MAG
         return present, present, health & present
 
@@ -471,11 +586,11 @@ class MavlinkOutput:
         ok, lost = hv("packets_ok"), hv("gaps")
         bad = hv("bad_crc") + hv("bad_length") + hv("bad_other")
         drop = _clip(10000.0 * (lost + bad) / (ok + lost + bad), 0, 10000) if ok + lost + bad else 0
-        return [self.mav.sys_status_encode(
+        return [self._enc.sys_status_encode(
             present, enabled, health, 0, _UINT16_MAX, -1, -1, drop, _sat16(bad),
             _sat16(lost), _sat16(hv("restarts")), ep.fdi & 0xFFFF, ep.fdi >> 16)]
 
     def _msg_named_value_int(self, ep: NavEpoch) -> list:
         ms = self._ms(ep)
         vals = [("fdi", ep.fdi), ("status", ep.status)] + [(k, ep.health_value(k)) for k in HEALTH_KEYS]
-        return [self.mav.named_value_int_encode(ms, NAMED_VALUE_NAMES[k].encode(), _int32(v)) for k, v in vals]
+        return [self._enc.named_value_int_encode(ms, NAMED_VALUE_NAMES[k].encode(), _int32(v)) for k, v in vals]

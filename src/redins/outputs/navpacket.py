@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import struct
+import zlib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 
@@ -41,6 +42,8 @@ __all__ = [
     "NavStats",
     "encode_nav",
     "encode_nav_block",
+    "nav_frame",
+    "health_bytes",
     "decode_nav",
     "nav_reject_reason",
     "NavDecoder",
@@ -58,6 +61,7 @@ _HEADER = struct.Struct("<2sBBHIQ")
 _PAYLOAD = struct.Struct("<dddd HI f 3f 4f 3f 3f 3f 3f 3f 3f f f 8I")
 _P_HEAD = struct.Struct("<ddddHI")  # encoder: float64s and bit fields, then 28 float32, then health
 _P_HEALTH = struct.Struct("<8I")
+_CRC = struct.Struct("<I")
 _N_F32 = 28
 assert _P_HEAD.size + 4 * _N_F32 + _P_HEALTH.size == _PAYLOAD.size
 PAYLOAD_SIZE = _PAYLOAD.size
@@ -157,13 +161,27 @@ def encode_nav(epoch: NavEpoch, seq: int) -> bytes:
     fields are rounded to nearest (beyond the float32 range: ±inf). Raises ValueError
     only for a negative or non-finite t."""
     e = epoch
-    head = _HEADER.pack(SYNC, VERSION, PT_NAV, PAYLOAD_SIZE, int(seq) & _M32, _t_us(e.t))
     with np.errstate(over="ignore"):  # |x| > float32 max → ±inf, as numpy casts
         f32 = np.array([e.alt_baro, *e.vel_ned, *e.q, *e.euler, *e.omega_b, *e.f_b,
                         *e.sigma_pos, *e.sigma_vel, *e.sigma_att, e.baro_p, e.baro_t], dtype="<f4")
-    body = (head + _P_HEAD.pack(e.time_unix, e.lat, e.lon, e.alt, e.status & 0xFFFF, e.fdi & _M32)
-            + f32.tobytes() + _P_HEALTH.pack(*_health_list(e.health)))
-    return body + struct.pack("<I", crc32(body))
+    return nav_frame(seq, _t_us(e.t), e.time_unix, e.lat, e.lon, e.alt, e.status, e.fdi, f32.tobytes(),
+                     health_bytes(e.health))
+
+
+def health_bytes(health: Mapping) -> bytes:
+    """The packet's eight health counters (:data:`HEALTH_KEYS` order) as bytes."""
+    return _P_HEALTH.pack(*_health_list(health))
+
+
+def nav_frame(seq: int, t_us: int, time_unix: float, lat: float, lon: float, alt: float, status: int, fdi: int,
+              f32: bytes, health: bytes) -> bytes:
+    """One packet from its fields: ``f32`` the 28 float32 values (112 bytes: alt_baro,
+    vel_ned, q, euler, omega_b, f_b, sigma_pos, sigma_vel, sigma_att, baro_p, baro_t),
+    ``health`` :func:`health_bytes`. What :func:`encode_nav` writes; for encoders that
+    hold an epoch's values as arrays rather than a :class:`NavEpoch`."""
+    body = b"".join((_HEADER.pack(SYNC, VERSION, PT_NAV, PAYLOAD_SIZE, int(seq) & _M32, t_us),
+                     _P_HEAD.pack(time_unix, lat, lon, alt, status & 0xFFFF, fdi & _M32), f32, health))
+    return body + _CRC.pack(zlib.crc32(body))
 
 
 def encode_nav_block(arrays: Mapping, seq0: int = 0, health: Mapping | None = None) -> bytes:

@@ -27,6 +27,21 @@ from collections.abc import Mapping
 
 from . import NavEpoch, NavStatus, RateScheduler, geoid_height
 
+class _B:
+    """:class:`NavStatus` bits as plain ints (an IntFlag operation builds a flag object)."""
+
+    ALIGNED = int(NavStatus.ALIGNED)
+    GNSS_AIDED = int(NavStatus.GNSS_AIDED)
+    BARO_AIDED = int(NavStatus.BARO_AIDED)
+    MAG_AIDED = int(NavStatus.MAG_AIDED)
+    AIRSPEED_AIDED = int(NavStatus.AIRSPEED_AIDED)
+    DEGRADED = int(NavStatus.DEGRADED)
+    FDI_ALARM = int(NavStatus.FDI_ALARM)
+    INPUT_GAP = int(NavStatus.INPUT_GAP)
+    RESET = int(NavStatus.RESET)
+    SIMULATED = int(NavStatus.SIMULATED)
+
+
 __all__ = [
     "KNOT",
     "DEFAULT_EPOCH_UNIX",
@@ -269,7 +284,7 @@ class NmeaOutput:
     def ths(self, ep: NavEpoch) -> str:
         """THS mode: A autonomous, S simulator (SIMULATED status), V not valid."""
         h = _deg360(ep.euler[2], 2) if ep.aligned else ""
-        mode = "V" if not (ep.aligned and h) else ("S" if ep.status & NavStatus.SIMULATED else "A")
+        mode = "V" if not (ep.aligned and h) else ("S" if ep.status & _B.SIMULATED else "A")
         return nmea_sentence(f"{self.heading_talker}THS,{h},{mode}")
 
     def pashr(self, ep: NavEpoch) -> str:
@@ -283,7 +298,7 @@ class NmeaOutput:
         gq = 0 if not a else (1 if ep.gnss_aided else 6)
         if not a:
             ia = 1
-        elif ep.status & (NavStatus.DEGRADED | NavStatus.FDI_ALARM):
+        elif ep.status & (_B.DEGRADED | _B.FDI_ALARM):
             ia = 2
         else:
             ia = 4 if ep.gnss_aided else 3
