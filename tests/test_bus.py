@@ -565,3 +565,39 @@ def test_fuzz_counters_account_for_each_injected_defect(seed, n_imu, n_slow, def
     dropped_bytes = len(pkts[k]) if defect in ("duplicate", "swap") else 0
     check_byte_accounting(dec, delivered_bytes + dropped_bytes)
     assert s.bad_sync_bytes == (len(pkts[k]) if defect == "flip" else 0)
+
+
+def test_feed_datagrams_equals_one_at_a_time():
+    """BusDecoder.feed_datagrams over datagrams laid back to back in one buffer gives the
+    packets, the per-datagram counts and every counter of feed_datagram called on each
+    in order — through lost, duplicated, reordered and corrupted frames."""
+    rng = np.random.default_rng(11)
+    ng, na = 4, 4
+    frames = [imu_frame(s) for s in range(400)]
+    order = []
+    for i, f in enumerate(frames):
+        r = rng.random()
+        if r < 0.05:
+            continue  # lost
+        if r < 0.10:
+            f = bytearray(f)
+            f[int(rng.integers(6, len(f)))] ^= 0xFF  # corrupted
+            f = bytes(f)
+        order.append(f)
+        if r > 0.95:
+            order.append(f)  # duplicated
+    for i in range(0, len(order) - 1, 37):
+        order[i], order[i + 1] = order[i + 1], order[i]  # reordered
+    one = BusDecoder(ng, na)
+    blocks = [one.feed_datagram(d) for d in order]
+    many = BusDecoder(ng, na)
+    buf = np.frombuffer(b"".join(order), dtype=np.uint8)
+    stops = np.cumsum([len(d) for d in order])
+    starts = np.concatenate([[0], stops[:-1]])
+    blk, counts = many.feed_datagrams(buf, starts, stops)
+    assert counts.tolist() == [len(b) for b in blocks]
+    seq_one = np.concatenate([b.imu.seq for b in blocks])
+    assert np.array_equal(blk.imu.seq, seq_one)
+    assert np.array_equal(blk.imu.gyro, np.concatenate([b.imu.gyro for b in blocks]))
+    assert vars(many.stats) == vars(one.stats)
+    assert one.stats.bad_crc > 0 and one.stats.duplicates > 0 and one.stats.gaps > 0

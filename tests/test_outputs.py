@@ -322,6 +322,20 @@ def test_health_from_bus_stats():
 # =======================================================================================
 # Rate scheduler
 # =======================================================================================
+def test_scheduler_look_ahead_agrees_with_due():
+    """any_due_by(t) answers, without changing anything, whether due(t) will return a
+    message: on irregular epochs, with a restart (time going back) in the middle."""
+    rng = np.random.default_rng(2)
+    for rates in ({"a": 1, "b": 50, "c": 30}, {"x": 7.0}, {"e": math.inf}, {"z": 0}):
+        sch = RateScheduler(rates)
+        t = 0.0
+        for i in range(600):
+            t = t + float(rng.choice([0.01, 0.02, 0.005])) if i != 300 else 0.5
+            peek = sch.any_due_by(t)
+            assert sch.any_due_by(t) == peek  # the look-ahead changed nothing
+            assert peek == bool(sch.due(t)), (rates, i, t)
+
+
 def test_scheduler_rates():
     sch = RateScheduler({"a": 1, "b": 50, "c": 30, "d": 0, "e": math.inf, "f": 100})
     counts = {k: 0 for k in "abcdef"}

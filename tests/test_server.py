@@ -743,3 +743,37 @@ def test_coalescing_expects_the_schedule_not_a_late_datagram(tmp_path):
     assert after_late and max(after_late) < 1.5
     after_early = [v for k, v in err.items() if 0.80 < k <= 0.81]
     assert after_early and max(after_early) <= -0.5  # followed at once: woken earlier, not later
+
+
+def test_stepping_with_outputs_same_solution_one_call_per_output_epoch(tmp_path):
+    """step_with_outputs: an epoch for which no destination sends anything waits for the
+    next step. The binary packets (50 Hz) and NMEA (10 Hz) are byte-identical to stepping
+    at every epoch, and the chain is called once per output epoch instead of once per
+    epoch. With a destination due at every epoch nothing waits."""
+    from redins.server import DestinationConfig
+
+    scen = quick_scenario(tmp_path, hold=2.0)
+    emu = SensorUnitEmulator(scen, seed=4, until=8.0, speed=0)
+    dgs = [d for _, d in emu.datagrams()]
+    runs = {}
+    for swo, nav_rate in ((False, 50.0), (True, 50.0), (True, None)):
+        cfg = emu.server_config()
+        cfg["server"] = {"step_with_outputs": swo, "utc": 1.7e9}
+        nav, nmea = [], []
+        srv = NavServer(load_serve_config(None, cfg), sinks=[
+            (DestinationConfig(kind="nav", to="udp:127.0.0.1:0", rate_hz=nav_rate), nav.append),
+            (DestinationConfig(kind="nmea", to="udp:127.0.0.1:0"), nmea.append)])
+        for dg in dgs:
+            srv.handle_datagram(dg)
+        srv.step()
+        runs[(swo, nav_rate)] = (srv.stats, nav, nmea)
+    every, _, _ = runs[(False, 50.0)]
+    out, nav_o, nmea_o = runs[(True, 50.0)]
+    assert every.epochs == out.epochs == round(8.0 * 100)
+    assert every.chain_calls == every.epochs
+    assert nav_o == runs[(False, 50.0)][1] and nmea_o == runs[(False, 50.0)][2]
+    assert len(nav_o) == every.epochs // 2
+    # one call per binary packet, plus the final flush of an epoch that was waiting
+    assert len(nav_o) <= out.chain_calls <= len(nav_o) + 1
+    per_epoch, nav_e, _ = runs[(True, None)]
+    assert per_epoch.chain_calls == per_epoch.epochs == len(nav_e)

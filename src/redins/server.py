@@ -157,6 +157,11 @@ class ServerSection(BaseModel):
                                      "closing datagram is expected (on the sender's schedule), ms")
     batch_packets: int = Field(0, ge=0, description="step the chain at the latest after this many IMU "
                                "packets (0 = the samples of one epoch, n)")
+    step_with_outputs: bool = Field(True, description="step the chain at the epochs an output is due: an "
+                                    "epoch for which no destination sends anything waits for the next one "
+                                    "(at most max_defer_epochs); the solution is the same, fewer chain calls")
+    max_defer_epochs: int = Field(9, ge=0, description="most epochs that wait for the next step (0 = step "
+                                  "at every epoch)")
     log_interval_s: float = Field(1.0, gt=0.0, description="health log line period, s")
     aux_max_age_s: float = Field(1.0, ge=0.0, description="a slow-sensor sample arriving after its epoch "
                                  "was processed is put on the next epoch if at most this old, else dropped")
@@ -345,6 +350,12 @@ class _Destination:
 
             self.enc = NmeaOutput(cfg.talker, cfg.heading_talker, rates=cfg.rates, nsats=cfg.nsats, hdop=cfg.hdop)
 
+    def due_by(self, t: float) -> bool:
+        """Would this destination send anything for an epoch at time ≤ t (s)? (A look
+        ahead: nothing changes.)"""
+        sched = self.sched if self.kind == "nav" else self.enc.scheduler
+        return sched.any_due_by(t)
+
     def datagrams(self, ep, encode_nav, f32_ok: bool = False) -> list[bytes]:
         """The datagrams this destination sends for epoch ``ep`` (may be empty).
         ``f32_ok``: every value of ``ep`` is known to be within the float32 range."""
@@ -468,6 +479,10 @@ class NavServer:
         p_top, p_bot = pressure_range()
         self._p_range = (p_top * (1 + 1e-9), p_bot * (1 - 1e-9))
         self.hold_ns = int(sv.hold_ms * 1e6)
+        # output-driven stepping: half an epoch of tolerance on the predicted epoch time
+        self._half_epoch_s = 0.5 * self.n_avg / self.adc_rate
+        self._max_defer = sv.max_defer_epochs if sv.step_with_outputs else 0
+        self._n_deferred = 0  # closed epochs waiting for the next step
         # outputs
         self._out_sock: socket.socket | None = None
         self.destinations: list[_Destination] = []
@@ -487,6 +502,7 @@ class NavServer:
         self._dfr_stops: list[int] = []
         self._dfr_end = 0  # receive-buffer bytes they occupy
         self._dfr_last: int | None = None  # arrival (ns) of the newest
+        self._dfr_closers = 0  # of which close an epoch that may wait (step_with_outputs)
         self._dfr_seq = 0  # sequence number and ADC counter of the newest (raw uint32)
         self._dfr_cnt = 0
         self._rx_np: np.ndarray | None = None  # the receive buffer as a uint8 array
@@ -653,8 +669,11 @@ class NavServer:
         if seq != (pseq + 1) & 0xFFFFFFFF or cnt != (pcnt + 1) & 0xFFFFFFFF:
             return False
         rel = self._c_unw + len(self._dfr_starts) + 1 - self._anchor
-        if rel % self.n_avg == self.n_avg - 1:
+        closer = rel % self.n_avg == self.n_avg - 1
+        if closer and not self._may_wait(int.from_bytes(view[10:18], "little"), self._dfr_closers):
             return False
+        if closer:
+            self._dfr_closers += 1
         self._dfr_seq, self._dfr_cnt = seq, cnt
         return True
 
@@ -669,6 +688,7 @@ class NavServer:
             stops.append(stop)
         now = arrival if arrival is not None else self._dfr_last
         self._dfr_starts, self._dfr_stops, self._dfr_end, self._dfr_last = [], [], 0, None
+        self._dfr_closers = 0
         self._pending_n -= nd0  # counted as pending while deferred; decoded below
         st = self.stats
         nd = len(starts)
@@ -689,9 +709,23 @@ class NavServer:
     def _step_due(self, now: int) -> bool:
         if not self._pending_n:  # (deferred datagrams included)
             return False
-        if self._due or self._pending_n >= self.batch:
+        if self._due or self._pending_n >= self.batch * (1 + self._n_deferred + self._dfr_closers):
             return True
         return self._pending_since is not None and now - self._pending_since >= self.hold_ns
+
+    def _may_wait(self, t_us: int, ahead: int = 0) -> bool:
+        """May the epoch closed by the sample at unit time t_us wait for the next one? Only
+        if no destination would send anything for it (its time, the time of its last
+        sample, with half an epoch of tolerance) and fewer than ``max_defer_epochs`` wait
+        already (``ahead``: closers read but not decoded yet). Decides only when the chain
+        is called, never what it computes."""
+        if self._n_deferred + ahead >= self._max_defer:
+            return False
+        t = t_us * 1e-6 + self._half_epoch_s
+        for d in self.destinations:
+            if d.due_by(t):
+                return False
+        return True
 
     def _add_imu(self, imu, now: int) -> None:
         """Buffer decoded IMU packets; mark a step as due when they close an epoch.
@@ -710,15 +744,22 @@ class NavServer:
             c_raw, c_unw, anchor = self._c_raw, self._c_unw, self._anchor
             last_idx, last_closer = self._last_idx, self._last_closer
             due = False
-            for raw1 in imu.counter.tolist():
+            waited = False
+            for j, raw1 in enumerate(imu.counter.tolist()):
                 d1 = (raw1 - c_raw) % _U32
                 if d1 >= _U32 // 2:
                     d1 -= _U32
                 c_raw, c_unw = raw1, c_unw + d1
                 rel1 = c_unw - anchor
                 idx1, closer1 = rel1 // n, rel1 % n == n - 1
-                if closer1 or (idx1 > last_idx and not last_closer):
-                    due = True
+                if idx1 > last_idx and not last_closer:
+                    due = True  # the last sample of an epoch was lost: step now
+                elif closer1 and not due:
+                    if self._may_wait(int(imu.t_us[j])):
+                        self._n_deferred += 1
+                        waited = True
+                    else:
+                        due = True
                 last_idx, last_closer = idx1, closer1
             self._c_raw, self._c_unw = c_raw, c_unw
             self._last_idx, self._last_closer = last_idx, last_closer
@@ -727,7 +768,9 @@ class NavServer:
                 self._trigger_arrival = now
             self._pending.append(imu)
             self._pending_n += k
-            if self._pending_since is None:
+            if self._pending_since is None or (waited and not due):
+                # an epoch that waits restarts the hold: it is the next epoch's packets
+                # that are waited for
                 self._pending_since = now
             return
         raw = imu.counter.astype(np.int64)
@@ -836,6 +879,7 @@ class NavServer:
                 self._next_trig_ns = ph + per
         parts, self._pending = self._pending, []
         self._pending_n, self._pending_since, self._due, self._trigger_arrival = 0, None, False, None
+        self._n_deferred = 0
         imu = parts[0] if len(parts) == 1 else _concat_imu(parts)
         n_ep = 0
         try:
@@ -992,7 +1036,14 @@ class NavServer:
             cache = (h, self.mount @ ls_pinv(h))
             self._pinv[key] = cache
         if not np.any(bits) and np.isfinite(z).all():
-            return z @ cache[1].T
+            # column by column in a fixed order (not a matmul, whose BLAS kernel and so
+            # its rounding depend on the number of rows): the same bits however many
+            # epochs a step holds
+            pt = cache[1].T
+            out = z[:, :1] * pt[0]
+            for j in range(1, z.shape[1]):
+                out += z[:, j:j + 1] * pt[j]
+            return out
         n = z.shape[1]
         zm = np.where(((np.asarray(bits)[:, None] >> np.arange(n)[None, :]) & 1) != 0, np.nan, z)
         return self._ls_fuse(np.ascontiguousarray(zm), h)[0] @ self.mount.T
@@ -1245,14 +1296,15 @@ class NavServer:
                 self.stats.bytes += nbytes
                 self.stats.oversize_datagrams += 1
                 continue
+            closers = self._dfr_closers
             if self._deferrable(into, nbytes):
                 self._dfr_starts.append(at)
                 self._dfr_stops.append(at + nbytes)
                 self._dfr_end = at + nbytes
                 self._dfr_last = arr
                 self._pending_n += 1
-                if self._pending_since is None:
-                    self._pending_since = arr
+                if self._pending_since is None or self._dfr_closers > closers:
+                    self._pending_since = arr  # (an epoch that waits restarts the hold)
                 continue
             try:
                 self._flush_deferred(at + nbytes, arr)

@@ -421,6 +421,21 @@ class RateScheduler:
     def reset(self) -> None:
         self._anchor, self._last, self._next = None, None, {}
 
+    def any_due_by(self, t: float) -> bool:
+        """Would a message be due at some time ≤ t (s)? A look ahead that changes nothing
+        (:meth:`due` decides): True before the first call, after a time going backwards,
+        and for a message due at every call."""
+        if not self._period:
+            return False
+        tu = round(float(t) * 1e6)
+        if self._anchor is None or (self._last is not None and tu < self._last):
+            return True
+        nxt = self._next
+        for name, per in self._period.items():
+            if per == 0 or tu >= nxt[name]:
+                return True
+        return False
+
     def due(self, t: float) -> list[str]:
         """Names of the messages due at time t (s), in configuration order."""
         tu = round(float(t) * 1e6)

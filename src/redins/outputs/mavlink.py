@@ -47,7 +47,7 @@ DEFAULT_RATES: dict[str, float] = {
     "ATTITUDE": 50.0,
     "ATTITUDE_QUATERNION": 50.0,
     "HIGHRES_IMU": 50.0,
-    "ODOMETRY": 30.0,
+    "ODOMETRY": 50.0,
     "GLOBAL_POSITION_INT": 10.0,
     "SCALED_PRESSURE": 10.0,
 }
