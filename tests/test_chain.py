@@ -83,6 +83,38 @@ def test_n4_isolation_by_solution_separation_with_gnss():
     assert inside / total >= 0.99
 
 
+def test_prepare_between_blocks_changes_nothing():
+    """NavChain.prepare() (the real-time server's: the next block's solution-separation
+    snapshot taken between blocks) gives the same solution, the same FDI events and the
+    same snapshots as the snapshot taken at the start of the next block — through a
+    bias step that parity detects and solution separation isolates."""
+    fault = {"kind": "gyro", "index": 2, "type": "bias_step", "t_start": 60.0, "magnitude": 5.0 * _mdb("gyro")}
+    out = []
+    for prep in (False, True):
+        sim = Simulator("short", seed=101, fast=True, faults=[fault])
+        chain = NavChain(sim.h_gyro, sim.h_accel, sim.mount, _init(sim), ChainConfig())
+        t_prev, navs, snaps = 0.0, [], []
+        for b in sim.blocks(0.5, with_adc=False, until=100.0):
+            blk = _epoch_block(sim, b, t_prev)
+            t_prev = float(blk.t[-1])
+            navs.append(chain.process(blk).nav)
+            if prep:
+                chain.prepare()
+            snaps.append([t for t, _ in chain._snaps])
+        evs = [(k, ev.sensor, ev.t, ev.reason) for k, ev in chain.events]
+        out.append((np.concatenate(navs), evs, snaps))
+    (n0, e0, s0), (n1, e1, s1) = out
+    assert len(e0) == 1 and e0[0][0] == "gyro" and e0[0][1] == 1  # the test exercises separation
+    assert e1 == e0
+    assert np.array_equal(n0, n1)
+    # the same snapshots, taken one call earlier (keyed by the state's time, to round-off);
+    # prepare() also shows the one the isolation discards within the next call, and the
+    # one after the last block
+    all0 = {round(t, 6) for lst in s0 for t in lst}
+    all1 = {round(t, 6) for lst in s1 for t in lst}
+    assert len(all0) > 50 and all0 <= all1 and len(all1 - all0) <= len(e0) + 1
+
+
 def _packet_stream(sim, until):
     """The simulator's raw ADC samples as sensor-bus datagrams (1 kHz IMU packets)."""
     seq = 0

@@ -914,6 +914,9 @@ class NavServer:
         gap = (flags & (EP_PARTIAL | EP_EMPTY)) != 0
         self.stats.input_gap_epochs += int(np.count_nonzero(gap))
         self._publish(res, ep, gap, (flags & EP_RESTART) != 0, trig_ns)
+        # the next block's start-of-block work (the 1 Hz filter snapshot of solution
+        # separation) now, after the outputs, rather than before the next block's
+        self.chain.prepare()
         return m
 
     def _place_aux(self, t_ep: np.ndarray) -> dict[str, np.ndarray]:
@@ -1372,6 +1375,8 @@ class NavServer:
                 now = self.clock_ns()
                 if self._step_due(now):
                     self.step(now)
+                    if frozen:
+                        _collect_between_steps()
                 now_m = time.monotonic()
                 if now_m >= next_log:
                     self._log_line(now_m - (next_log - self.sv.log_interval_s))
@@ -1484,6 +1489,19 @@ def _warm_up(h_gyro, h_accel, mount, init, ccfg) -> None:
                                                                   np.zeros((1, 3)))
     ch2 = NavChain(h_gyro, h_accel, mount, init, copy.deepcopy(ccfg))
     ch2.process_packets(imu)
+
+
+def _collect_between_steps() -> None:
+    """The garbage collector's due work now, between steps, instead of inside the next
+    one: once generation 0 is half-way to its threshold, collect the generation the
+    automatic collector would pick (its thresholds and counts), so that a collection
+    rarely lands on the path from a datagram to its outputs. The automatic collector
+    stays on as the backstop."""
+    c0, c1, c2 = gc.get_count()
+    t0, t1, t2 = gc.get_threshold()
+    if c0 * 2 < t0:
+        return
+    gc.collect(2 if c2 >= t2 else 1 if c1 >= t1 else 0)
 
 
 def _realtime_chain_class():

@@ -498,6 +498,19 @@ class NavChain:
 
     # ---- the chain -------------------------------------------------------------------
 
+    def _separating(self) -> bool:
+        return self.block1 is not None and min(self.h_gyro.shape[0], self.h_accel.shape[0]) <= 4
+
+    def prepare(self) -> None:
+        """Do now the work due at the start of the next block — the solution-separation
+        snapshot of the filter, one per ``snapshot_s``, of the state the next block starts
+        from — so that a real-time caller can run it between blocks, after publishing,
+        instead of on the path from a packet to its output. :meth:`process` does it
+        itself when this was not called; the state copied is the same."""
+        t_end = getattr(self, "_t_end", None)
+        if self.mode == "ekf" and self._separating() and self.ekf is not None and t_end is not None:
+            self._snapshot(t_end)
+
     def process(self, block: EpochBlock, flags=None) -> NavBlock:
         """Run one block of engineering-unit epochs through Block 1 and Block 2.
 
@@ -516,15 +529,14 @@ class NavChain:
         if self.mode == "strapdown":
             nav = self.sd.run(block.dt, dth, dv, baro_alt=h_baro)
         else:
-            separation = self.block1 is not None and min(self.h_gyro.shape[0], self.h_accel.shape[0]) <= 4 \
-                and len(block) > 0
+            separation = self._separating() and len(block) > 0
             if separation:
                 self._snapshot(float(block.t[0] - block.dt[0]))
             aids = self._filter_aids(block, h_baro)
             res = self.ekf.process(block.dt, dth, dv, aids)
             if separation:
                 self._window.append((block.t, np.asarray(block.dt, dtype=float), zg, za, aids))
-                end = float(block.t[-1])
+                end = self._t_end = float(block.t[-1])
                 if self._window_end and end < self._window_end[-1]:
                     self._window_sorted = False
                 self._window_end.append(end)
