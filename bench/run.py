@@ -122,30 +122,36 @@ def bench_nav_end_to_end():
                "process start, imports and numba cache load included")
 
 
-def _peak_rss_mb_of(code: str) -> tuple[float, float]:
-    """Run ``code`` in a fresh interpreter; return (wall time it reports, peak RSS MB)."""
+def _peak_rss_mb_of(code: str) -> tuple[float, float, float]:
+    """Run ``code`` in a fresh interpreter; return (wall time it reports, peak RSS MB,
+    process CPU time it reports (0 if none): on this shared machine the CPU time is the
+    steadier figure)."""
     import json
 
     wrapper = (
         "import json, resource, time\n"
         f"{code}\n"
-        "print(json.dumps({'s': ELAPSED, 'rss': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))\n"
+        "print(json.dumps({'s': ELAPSED, 'cpu': globals().get('CPU', 0.0),"
+        " 'rss': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))\n"
     )
     out = subprocess.run([sys.executable, "-c", wrapper], check=True, capture_output=True, text=True)
     res = json.loads(out.stdout.strip().splitlines()[-1])
-    return res["s"], res["rss"]
+    return res["s"], res["rss"], res["cpu"]
 
 
 _SIM_CODE = """
 from redins.sim.run import Simulator
 for b in Simulator('short', seed=0, fast={fast}).blocks(60.0, until=5.0):
     pass  # warm-up: load the numba cache
+_r0 = resource.getrusage(resource.RUSAGE_SELF)
 t0 = time.perf_counter()
 sim = Simulator('paper', seed=1, fast={fast})
 n = 0
 for b in sim.blocks({chunk}):
     n += len(b.log['t'])
 ELAPSED = time.perf_counter() - t0
+_r1 = resource.getrusage(resource.RUSAGE_SELF)
+CPU = (_r1.ru_utime - _r0.ru_utime) + (_r1.ru_stime - _r0.ru_stime)
 assert n == 5 * 3600 * 100 or n > 1_700_000, n
 """
 
@@ -154,17 +160,19 @@ assert n == 5 * 3600 * 100 or n > 1_700_000, n
 def bench_simulate_paper_adc():
     """5 h `paper` flight, 4 + 4 modules at the 1 kHz ADC rate, plus magnetometer,
     barometer, GNSS, airspeed, averaged to 100 Hz epochs — streamed in memory."""
-    s, rss = _peak_rss_mb_of(_SIM_CODE.format(fast=False, chunk=60.0))
+    s, rss, cpu = _peak_rss_mb_of(_SIM_CODE.format(fast=False, chunk=60.0))
     record("simulate paper 5 h, ADC path (1 kHz, 4+4 modules + aiding), in memory", s, "s", "≤ 10 s",
-           s <= 10.0, f"peak RSS {rss:.0f} MB (goal ≤ 1 GB): {'met' if rss <= 1024 else 'NOT met'}")
+           s <= 10.0, f"peak RSS {rss:.0f} MB (goal ≤ 1 GB): {'met' if rss <= 1024 else 'NOT met'}; "
+           f"process CPU {cpu:.2f} s")
 
 
 @bench
 def bench_simulate_paper_fast():
     """Same flight, averaged fast path (100 Hz epochs directly)."""
-    s, rss = _peak_rss_mb_of(_SIM_CODE.format(fast=True, chunk=300.0))
+    s, rss, cpu = _peak_rss_mb_of(_SIM_CODE.format(fast=True, chunk=300.0))
     record("simulate paper 5 h, averaged fast path (100 Hz), in memory", s, "s", "≤ 1 s", s <= 1.0,
-           f"peak RSS {rss:.0f} MB")
+           f"peak RSS {rss:.0f} MB; process CPU {cpu:.2f} s (the 2 cores: truth split over threads, "
+           "sensor models and aiding in parallel)")
 
 
 @bench
@@ -178,13 +186,18 @@ def bench_simulate_paper_fast_cached_truth():
     for _ in Simulator("paper", seed=0, fast=True, truth_generator=cache).blocks(300.0):
         pass  # fills the cache and loads the numba cache
 
+    cpus = []
+
     def go():
+        c0 = time.process_time()
         for _ in Simulator("paper", seed=1, fast=True, truth_generator=cache).blocks(300.0):
             pass
+        cpus.append(time.process_time() - c0)
 
     s = best_of(go, 3)
     record("simulate paper 5 h, averaged fast path, truth cached (sensor models + aiding only)", s, "s",
-           "≤ 1 s", s <= 1.0, "the campaign figure: the truth of the flight is shared by all runs")
+           "≤ 1 s", s <= 1.0, f"the campaign figure: the truth of the flight is shared by all runs; "
+           f"process CPU {min(cpus):.2f} s")
 
 
 @bench

@@ -487,3 +487,17 @@ def test_quaternion_of_unwrapped_heading_continuous(paper):
     qd *= np.where(qd[:, :1] < 0.0, -1.0, 1.0)
     np.testing.assert_allclose(c.q[::7], qd, atol=2e-12)
     assert np.ptp(np.unwrap(c.euler[:, 2])) > 4 * math.pi  # several full turns covered
+
+
+def test_same_bits_for_any_number_of_threads():
+    """The truth of a chunk is split over threads at epoch boundaries: 1, 2 and 3 threads
+    give the same bits (each sample is evaluated by the same arithmetic, wherever)."""
+    outs = []
+    for w in (1, 2, 3):
+        gen = TrajectoryGenerator("short", workers=w)
+        # 20 000 samples per chunk: split into parts of ≥ _MIN_PART_SAMPLES by 2 or 3 threads
+        chunks = [c for _, c in zip(range(2), gen.chunks(1000.0, 20.0))]
+        outs.append([np.concatenate([getattr(c, f) for c in chunks]) for f in chunks[0].__dataclass_fields__])
+    for o in outs[1:]:
+        for a, b in zip(outs[0], o):
+            assert a.shape == b.shape and np.array_equal(a, b)

@@ -325,6 +325,39 @@ def _fault_window(t0, t1, ts, dt, n, eps):
 
 
 @numba.njit(cache=True, nogil=True)
+def _avg_setup(tau_s, n, tc, aux, code_lo, code_hi, q):
+    """Constants of an averaged-path kernel call: the filter's delay in epochs, whether
+    temperatures vary by epoch / by module and the g-sensitivity input by epoch, and the
+    values of the end codes."""
+    return tau_s / n, tc.shape[0] > 1, tc.shape[1] > 1, aux.shape[0] > 1, code_lo * q, code_hi * q
+
+
+@numba.njit(cache=True, nogil=True)
+def _saturate(v, lo, hi):
+    """An epoch mean held at the ADC's end codes (values lo, hi): (value, 1 if saturated
+    else 0)."""
+    if v > hi:
+        return hi, 1
+    if v < lo:
+        return lo, 1
+    return v, 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _slow_node(ts, tj, node_dt, node_j0):
+    """The slow bias over an epoch [ts, tj] (s) inside one node interval of the grid
+    (node_dt s, first row node_j0) is linear: its mean is the value at the mid-time, row r
+    plus fraction fr. Returns (True, r, fr), or (False, 0, 0.0) when the epoch spans a
+    node (the piecewise-linear mean :func:`_pl_mean` is needed)."""
+    sb = tj / node_dt
+    if math.floor(ts / node_dt) != math.floor(sb):
+        return False, 0, 0.0
+    sm = 0.5 * (ts / node_dt + sb)
+    r = int(math.floor(sm))
+    return True, r - node_j0, sm - r
+
+
+@numba.njit(cache=True, nogil=True)
 def _avg_kernel(x, tc, aux, has_aux, t, z, n, dt, axes, sf, k2, b0v, btc, stc, t_ref, gs,
                 sig_w, has_slow, nodes, node_j0, node_dt,
                 has_tn, tnoise, tn_j0, tn_dt, temp_off, temp_sig, temp_res,
@@ -338,12 +371,7 @@ def _avg_kernel(x, tc, aux, has_aux, t, z, n, dt, axes, sf, k2, b0v, btc, stc, t
     F = ftype.shape[0]
     E = ev_idx.shape[0]
     p1 = d + 1
-    dly = tau_s / n
-    tcr = tc.shape[0] > 1
-    tcc = tc.shape[1] > 1
-    ar = aux.shape[0] > 1
-    lo_v = code_lo * q
-    hi_v = code_hi * q
+    dly, tcr, tcc, ar, lo_v, hi_v = _avg_setup(tau_s, n, tc, aux, code_lo, code_hi, q)
     w = np.zeros(p1)
     Qe = np.zeros((p1, p1))
     Le = np.zeros((p1, p1))
@@ -360,16 +388,7 @@ def _avg_kernel(x, tc, aux, has_aux, t, z, n, dt, axes, sf, k2, b0v, btc, stc, t
             rt = int(math.floor(tj / tn_dt)) - tn_j0
         single = True
         if has_slow:
-            ja = math.floor(ts / node_dt)
-            sb = tj / node_dt
-            jb = math.floor(sb)
-            if ja == jb:
-                sm = 0.5 * (ts / node_dt + sb)
-                r = int(math.floor(sm))
-                fr = sm - r
-                r -= node_j0
-            else:
-                single = False
+            single, r, fr = _slow_node(ts, tj, node_dt, node_j0)
         for k in range(N):
             p = axes[k, 0] * x[j, 0] + axes[k, 1] * x[j, 1] + axes[k, 2] * x[j, 2]
             T = tc[j if tcr else 0, k if tcc else 0]
@@ -460,14 +479,7 @@ def _avg_kernel(x, tc, aux, has_aux, t, z, n, dt, axes, sf, k2, b0v, btc, stc, t
                     sn[a] = acc
                 for a in range(d):
                     sst[k, a] = sn[a]
-            v = yc + mn
-            st = 0
-            if v > hi_v:
-                v = hi_v
-                st = 1
-            elif v < lo_v:
-                v = lo_v
-                st = 1
+            v, st = _saturate(yc + mn, lo_v, hi_v)
             # digital faults
             while ep < E and ev_idx[ep] == j and ev_mod[ep] == k:
                 v += np.rint(ev_amp[ep] / q) * q / n
@@ -503,6 +515,97 @@ def _avg_kernel(x, tc, aux, has_aux, t, z, n, dt, axes, sf, k2, b0v, btc, stc, t
             if temp_res > 0.0:
                 tm = np.rint(tm * inv_res) * temp_res
             tmeas[j, k] = tm
+
+
+@numba.njit(cache=True, nogil=True)
+def _avg_kernel_ma1(x, tc, aux, has_aux, t, z, n, dt, axes, sf, k2, b0v, btc, stc, t_ref, gs,
+                    has_slow, nodes, node_j0, node_dt,
+                    has_tn, tnoise, tn_j0, tn_dt, temp_off, temp_sig, temp_res,
+                    bma, tau_s, sst, prev, have_prev,
+                    q, code_lo, code_hi,
+                    value, tmeas, status):
+    """_avg_kernel for its common case, a bank without faults or spike events whose
+    epoch noise is MA(1) (``ma1``): the same arithmetic for every module and epoch (so the
+    same bits), arranged for SIMD across the modules: the per-epoch terms (slow bias,
+    temperature noise, temperatures) gathered first, the module constants and states held
+    in contiguous per-module arrays, no fault branches in the module loop."""
+    m = x.shape[0]
+    N = axes.shape[0]
+    dly, tcr, tcc, ar, lo_v, hi_v = _avg_setup(tau_s, n, tc, aux, code_lo, code_hi, q)
+    inv_res = 1.0 / temp_res if temp_res > 0.0 else 0.0
+    c0 = bma[:, 0].copy()
+    c1 = bma[:, 1].copy()
+    zp = sst[:, 0].copy()
+    pv = prev.copy()
+    hp = np.zeros(N)
+    for k in range(N):
+        hp[k] = 1.0 if have_prev[k] else 0.0
+    a0 = axes[:, 0].copy()
+    a1 = axes[:, 1].copy()
+    a2 = axes[:, 2].copy()
+    g0 = gs[:, 0].copy()
+    g1 = gs[:, 1].copy()
+    g2 = gs[:, 2].copy()
+    slow = np.zeros(N)
+    tnv = np.zeros(N)
+    Tk = np.empty(N)
+    for j in range(m):
+        tj = t[j]
+        ts = tj - (n - 1) * dt  # first ADC sample of the epoch
+        if has_tn:
+            rt = int(math.floor(tj / tn_dt)) - tn_j0
+            for k in range(N):
+                tnv[k] = temp_sig * tnoise[rt, k]
+        if has_slow:
+            single, r, fr = _slow_node(ts, tj, node_dt, node_j0)
+            if single:
+                for k in range(N):
+                    slow[k] = nodes[r, k] + (nodes[r + 1, k] - nodes[r, k]) * fr
+            else:
+                for k in range(N):
+                    slow[k] = _pl_mean(nodes, node_j0, node_dt, ts, tj, k)
+        jt = j if tcr else 0
+        for k in range(N):
+            Tk[k] = tc[jt, k if tcc else 0]
+        ia = j if ar else 0
+        xa = x[j, 0]
+        xb = x[j, 1]
+        xc = x[j, 2]
+        fa = aux[ia, 0]
+        fb = aux[ia, 1]
+        fc = aux[ia, 2]
+        zj = z[j]
+        for k in range(N):
+            p = a0[k] * xa + a1[k] * xb + a2[k] * xc
+            T = Tk[k]
+            dT = T - t_ref
+            sfe = 1.0 + sf[k] + stc[k] * dT
+            y = sfe * p + k2[k] * p * p + b0v[k] + btc[k] * dT + 0.0  # + 0.0: no fault term
+            if has_aux:
+                y += g0[k] * fa + g1[k] * fb + g2[k] * fc
+            if has_slow:
+                y += slow[k]
+            # the filter delays a ramp by tau_s samples: shift the epoch mean accordingly
+            yc = y - dly * (y - pv[k]) if hp[k] != 0.0 else y
+            pv[k] = y
+            hp[k] = 1.0
+            # MA(1) epoch noise e_j = b0·u_j + b1·u_(j−1)
+            zz = zj[k, 0]
+            mn = c0[k] * zz + c1[k] * zp[k]
+            zp[k] = zz
+            v, st = _saturate(yc + mn, lo_v, hi_v)
+            value[j, k] = v
+            status[j, k] = st
+            tm = T + temp_off[k]
+            if has_tn:
+                tm += tnv[k]
+            if temp_res > 0.0:
+                tm = np.rint(tm * inv_res) * temp_res
+            tmeas[j, k] = tm
+    for k in range(N):
+        sst[k, 0] = zp[k]
+        prev[k] = pv[k]
+        have_prev[k] = hp[k] != 0.0
 
 
 # --------------------------------------------------------------------------------------
@@ -1071,6 +1174,16 @@ class ModuleBank:
             z = zb[: e - a]
             self._rng_avg.standard_normal(out=z)
             ev_i, ev_m, ev_a = self._events(ts, n * self.dt)
+            if ma1 and ftype.shape[0] == 0 and ev_i.shape[0] == 0:
+                _avg_kernel_ma1(x[a:e], tc[a:e] if tc.shape[0] > 1 else tc, aux[a:e] if aux.shape[0] > 1 else aux,
+                                has_aux, ts, z, n, self.dt, axes, sf, k2, b0, btc, stc, tref, gs,
+                                self._slow.active, nodes, nj0, self._slow.dtn,
+                                self._tgrid.active, tn, tj0, self._tgrid.dtg, self.temp_offset, self._temp_sig,
+                                self._temp_res, bma, self.group_delay_samples, self._sst, self._prev,
+                                self._have_prev, self.lsb, float(self.code_min), float(self.code_max),
+                                value[a:e], tmeas[a:e], status[a:e])
+                self._t_last_avg = float(ts[-1])
+                continue
             _avg_kernel(x[a:e], tc[a:e] if tc.shape[0] > 1 else tc, aux[a:e] if aux.shape[0] > 1 else aux,
                         has_aux, ts, z, n, self.dt, axes, sf, k2, b0, btc, stc, tref, gs,
                         self.sigma_white, self._slow.active, nodes, nj0, self._slow.dtn,

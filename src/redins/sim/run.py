@@ -214,15 +214,17 @@ class Simulator:
                "temp_gyro": og.temp_meas, "temp_accel": oa.temp_meas}
         return g, a, tg_m, ta_m, adc
 
-    def _inertial_fast(self, tr):
-        dt = 1.0 / self.nav_rate
-        w_i = self._to_instrument(tr.dtheta / dt)
-        f_i = self._to_instrument(tr.dv / dt)
+    def _gyros_fast(self, tr):
+        w_i = self._to_instrument(tr.dtheta / (1.0 / self.nav_rate))
         tg = self.temp_gyro(tr.t, tr.alt)
+        return self.gyros.step_averaged(w_i, tg, tr.t, aux_f=self._to_instrument(tr.f_b), n=self.n_avg)
+
+    def _inertial_fast(self, tr):
+        # the two banks are independent: each on its own thread, inputs included (the
+        # kernels release the GIL)
+        fg = self._pool.submit(self._gyros_fast, tr)
+        f_i = self._to_instrument(tr.dv / (1.0 / self.nav_rate))
         ta = self.temp_accel(tr.t, tr.alt)
-        # the two banks are independent: their (nogil) kernels run on two threads
-        fg = self._pool.submit(self.gyros.step_averaged, w_i, tg, tr.t, aux_f=self._to_instrument(tr.f_b),
-                               n=self.n_avg)
         oa = self.accels.step_averaged(f_i, ta, tr.t, n=self.n_avg)
         og = fg.result()
         return og.value, oa.value, og.temp_meas, oa.temp_meas

@@ -36,13 +36,15 @@ Units: SI inside (s, m, m/s, rad, rad/s); lat/lon in rad, altitude WGS84 ellipso
 from __future__ import annotations
 
 import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
 import numpy as np
 from numba import njit
-from scipy.optimize import brentq
 
 from .. import earth
 from .. import rotations as rot
@@ -150,16 +152,42 @@ def _chan_r(seg, chis, r_init, chi_init, t, j):
     return y0 + (y1 - y0) * s, (y1 - y0) * sd / T, chi, j
 
 
+# ---- the position grid's trigonometry cache ------------------------------------------
+# Consecutive velocity evaluations of the RK4 position grid (_velocity) mostly see the
+# same flight-path and track angles (level flight, straight legs): a small array ``cch``
+# keeps (angle, cos, sin) and recomputes only when the angle changed, so the values are
+# those of the direct calls, bit for bit. The keys start as NaN (never equal).
+_C_GAM, _C_CHI = 0, 3
+_C_SIZE = 6
+
+
 @njit(cache=True, inline="always")
-def _velocity(t, segV, segG, segR, chiR, init, hints):
+def _new_cache():
+    return np.full(_C_SIZE, np.nan)
+
+
+@njit(cache=True, inline="always")
+def _cos_sin(x, cch, o):
+    """(cos x, sin x), cached in slots o (key), o+1, o+2."""
+    if x != cch[o]:
+        cch[o] = x
+        cch[o + 1] = math.cos(x)
+        cch[o + 2] = math.sin(x)
+    return cch[o + 1], cch[o + 2]
+
+
+@njit(cache=True, inline="always")
+def _velocity(t, segV, segG, segR, chiR, init, hints, cch):
     V, _, j = _chan(segV, init[0], t, hints[0])
     hints[0] = j
     g, _, j = _chan(segG, init[1], t, hints[1])
     hints[1] = j
     _, _, chi, j = _chan_r(segR, chiR, init[2], init[3], t, hints[2])
     hints[2] = j
-    vh = V * math.cos(g)
-    return vh * math.cos(chi), vh * math.sin(chi), -V * math.sin(g)
+    cg, sg = _cos_sin(g, cch, _C_GAM)
+    cc, sc = _cos_sin(chi, cch, _C_CHI)
+    vh = V * cg
+    return vh * cc, vh * sc, -V * sg
 
 
 @njit(cache=True, nogil=True)
@@ -338,22 +366,23 @@ def _grid_fill(grid, i0, i1, H, segV, segG, segR, chiR, init):
     Row i: lat, lon, alt, dlat/dt, dlon/dt, dalt/dt. The derivatives of node i are
     written when it is left (or for i1 at the end)."""
     hints = np.full(4, -1, dtype=np.int64)
+    cch = _new_cache()
     lat = grid[i0, 0]
     lon = grid[i0, 1]
     alt = grid[i0, 2]
     # the velocity at the end of step i is the one at the start of step i + 1 (the same
     # time (i + 1)·H): evaluated once
-    vn, ve, vd = _velocity(i0 * H, segV, segG, segR, chiR, init, hints)
+    vn, ve, vd = _velocity(i0 * H, segV, segG, segR, chiR, init, hints, cch)
     for i in range(i0, i1):
         t = i * H
         k1a, k1b, k1c = _pos_rates(lat, alt, vn, ve, vd)
         grid[i, 3] = k1a
         grid[i, 4] = k1b
         grid[i, 5] = k1c
-        vn2, ve2, vd2 = _velocity(t + 0.5 * H, segV, segG, segR, chiR, init, hints)
+        vn2, ve2, vd2 = _velocity(t + 0.5 * H, segV, segG, segR, chiR, init, hints, cch)
         k2a, k2b, k2c = _pos_rates(lat + 0.5 * H * k1a, alt + 0.5 * H * k1c, vn2, ve2, vd2)
         k3a, k3b, k3c = _pos_rates(lat + 0.5 * H * k2a, alt + 0.5 * H * k2c, vn2, ve2, vd2)
-        vn4, ve4, vd4 = _velocity((i + 1) * H, segV, segG, segR, chiR, init, hints)
+        vn4, ve4, vd4 = _velocity((i + 1) * H, segV, segG, segR, chiR, init, hints, cch)
         k4a, k4b, k4c = _pos_rates(lat + H * k3a, alt + H * k3c, vn4, ve4, vd4)
         lat += H / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
         lon += H / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
@@ -372,18 +401,19 @@ def _grid_fill(grid, i0, i1, H, segV, segG, segR, chiR, init):
 def _rk4_partial(grid, i, tau, H, segV, segG, segR, chiR, init):
     """State at t = i·H + tau (0 ≤ tau ≤ H) by one RK4 step from node i (planner use)."""
     hints = np.full(4, -1, dtype=np.int64)
+    cch = _new_cache()
     lat = grid[i, 0]
     lon = grid[i, 1]
     alt = grid[i, 2]
     if tau <= 0.0:
         return lat, lon, alt
     t = i * H
-    vn, ve, vd = _velocity(t, segV, segG, segR, chiR, init, hints)
+    vn, ve, vd = _velocity(t, segV, segG, segR, chiR, init, hints, cch)
     k1a, k1b, k1c = _pos_rates(lat, alt, vn, ve, vd)
-    vn2, ve2, vd2 = _velocity(t + 0.5 * tau, segV, segG, segR, chiR, init, hints)
+    vn2, ve2, vd2 = _velocity(t + 0.5 * tau, segV, segG, segR, chiR, init, hints, cch)
     k2a, k2b, k2c = _pos_rates(lat + 0.5 * tau * k1a, alt + 0.5 * tau * k1c, vn2, ve2, vd2)
     k3a, k3b, k3c = _pos_rates(lat + 0.5 * tau * k2a, alt + 0.5 * tau * k2c, vn2, ve2, vd2)
-    vn4, ve4, vd4 = _velocity(t + tau, segV, segG, segR, chiR, init, hints)
+    vn4, ve4, vd4 = _velocity(t + tau, segV, segG, segR, chiR, init, hints, cch)
     k4a, k4b, k4c = _pos_rates(lat + tau * k3a, alt + tau * k3c, vn4, ve4, vd4)
     return (lat + tau / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a),
             lon + tau / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b),
@@ -474,13 +504,15 @@ def _gust(gco, bm, hs, t):
         j = gco.shape[0] - 6
     u = x - j
     v0 = v1 = v2 = d1 = d2 = 0.0
+    # the basis polynomials are the compile-time constants _BM (= bm) and their
+    # derivative coefficients _DBM[i, d] = d·_BM[i, d] (the same products as d * bm[i, d])
     for i in range(6):
-        b = bm[i, 5]
-        db = 5.0 * bm[i, 5]
+        b = _BM[i, 5]
+        db = _DBM[i, 5]
         for d in range(4, -1, -1):
-            b = b * u + bm[i, d]
+            b = b * u + _BM[i, d]
         for d in range(4, 0, -1):
-            db = db * u + d * bm[i, d]
+            db = db * u + _DBM[i, d]
         c0 = gco[j + i, 0]
         c1 = gco[j + i, 1]
         c2 = gco[j + i, 2]
@@ -493,9 +525,11 @@ def _gust(gco, bm, hs, t):
 
 
 @njit(cache=True, inline="always")
-def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
-    """Full kinematics at t: lat, alt, vn, ve, vd, roll, pitch, heading, ω_ib^b (3), f^b (3),
-    q_b→n (4, of the unwrapped Euler angles: continuous in t), gust spline values (3)."""
+def _cmd_state(t, segV, segG, segR, chiR, segW, init, par, hints):
+    """The part of the kinematics at t that depends on t only through the command
+    channels (V, γ, r, χ, w and their rates): velocity, acceleration, coordinated bank,
+    angle of attack, crab angle. In a window where every channel holds and the track is
+    straight it is the same at every node (see _window_coefs)."""
     V, Vd, hints[0] = _chan(segV, init[0], t, hints[0])
     gam, gamd, hints[1] = _chan(segG, init[1], t, hints[1])
     r, rd, chi, hints[2] = _chan_r(segR, chiR, init[2], init[3], t, hints[2])
@@ -514,9 +548,6 @@ def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
     ae = vhd * sc + vn * r
     ad = -(Vd * sg + V * cg * gamd)
 
-    H = par[P_GRIDH]
-    lat, _lon, alt = _hermite3(grid, H, t)
-
     # coordinated bank
     gb = par[P_GBANK]
     tb = vh * r / gb
@@ -528,15 +559,6 @@ def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
     alphad = 0.0
     crab = 0.0
     crabd = 0.0
-    dphi = 0.0
-    dphid = 0.0
-    dth = 0.0
-    dthd = 0.0
-    dpsi = 0.0
-    dpsid = 0.0
-    su = sv = sw = svd = swd = 0.0
-    if par[P_GUST] > 0.0:
-        su, sv, sw, svd, swd = _gust(gco, bm, par[P_HS], t)
     if w > 0.0 or wd != 0.0:
         wn = par[P_WN]
         we = par[P_WE]
@@ -561,6 +583,28 @@ def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
             den = vh - wa
             crab = math.atan2(num, den)
             crabd = (r * wa * den + wx * (vhd - r * wx)) / (num * num + den * den)
+    return (gam, gamd, r, chi, w, wd, cc, sc, vn, ve, vd, an, ae, ad, tb, phic, phicd, alpha, alphad, crab,
+            crabd)
+
+
+@njit(cache=True, inline="always")
+def _node_rest(t, cs, grid, par, gco, bm):
+    """_node from the command state cs = _cmd_state(t, ...)."""
+    (gam, gamd, r, chi, w, wd, cc, sc, vn, ve, vd, an, ae, ad, tb, phic, phicd, alpha, alphad, crab,
+     crabd) = cs
+    H = par[P_GRIDH]
+    lat, _lon, alt = _hermite3(grid, H, t)
+
+    dphi = 0.0
+    dphid = 0.0
+    dth = 0.0
+    dthd = 0.0
+    dpsi = 0.0
+    dpsid = 0.0
+    su = sv = sw = svd = swd = 0.0
+    if par[P_GUST] > 0.0:
+        su, sv, sw, svd, swd = _gust(gco, bm, par[P_HS], t)
+    if w > 0.0 or wd != 0.0:
         if par[P_GUST] > 0.0:
             dphi = par[P_SROLL] * sv
             dphid = par[P_SROLL] * svd
@@ -641,6 +685,13 @@ def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
     q3 = shy * chp * chr_ - chy * shp * shr
     return (lat, alt, vn, ve, vd, roll, pitch, yaw, wbx, wby, wbz, fbx, fby, fbz, q0, q1, q2, q3,
             su, sv, sw)
+
+
+@njit(cache=True, inline="always")
+def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
+    """Full kinematics at t: lat, alt, vn, ve, vd, roll, pitch, heading, ω_ib^b (3), f^b (3),
+    q_b→n (4, of the unwrapped Euler angles: continuous in t), gust spline values (3)."""
+    return _node_rest(t, _cmd_state(t, segV, segG, segR, chiR, segW, init, par, hints), grid, par, gco, bm)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -791,11 +842,16 @@ CHEB_WINDOW = 2
 """Window length in grid steps (2 × GRID_STEP = GUST_KNOT_STEP: windows never straddle a
 knot of the turbulence spline, which is only C⁴ there)."""
 
-# series components (the first _LITE are all the ADC-rate samples need):
-# 0-2 f^b, 3-5 ∫ω dt, 6-8 ∫f dt (from the window start), 9-11 ω_ib^b, 12-14 v_ned,
-# 15-17 roll, pitch, heading (unwrapped), 18-21 q (w, x, y, z), 22 airspeed, 23-25 wind NED
-_NC = 26
-_LITE = 9
+# series components, in two arrays laid out for SIMD over the component axis:
+# values (_NVP columns, _NV used): 0-2 f^b, 3-5 ω_ib^b, 6-8 v_ned, 9-11 roll, pitch,
+# heading (unwrapped), 12-15 q (w, x, y, z), 16 airspeed, 17-19 wind NED;
+# integrals (_NIP columns, _NI used): 0-2 ∫ω dt, 3-5 ∫f dt (from the window start).
+# Every component is computed with its own sequence of operations (the same for any
+# layout): the padding columns only round the loops up to whole vectors.
+_NV = 20
+_NVP = 24
+_NI = 6
+_NIP = 8
 
 
 def _cheb_matrices(n: int):
@@ -810,90 +866,118 @@ def _cheb_matrices(n: int):
 _CX, _CM = _cheb_matrices(CHEB_N)
 
 
+@njit(cache=True, inline="always")
+def _held(seg, j, t):
+    """The channel is holding at t with segment j (the _seek result at t): before its
+    first transition (j < 0) or past the end of transition j."""
+    return j < 0 or t >= seg[j, 1]
+
+
 @njit(cache=True, nogil=True)
-def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, coef, off,
+def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, cv, ci, off,
                   hints):
-    """Chebyshev coefficients (rows k = 0..N) of all components on the window [a, b], of
-    the values minus an offset (the first node's value: constants stay exact)."""
+    """Chebyshev coefficients (rows k = 0..N) on the window [a, b] of the value
+    components (cv, of the values minus an offset, the first node's value: constants stay
+    exact) and of the integrals of ω and f (ci, antiderivative series, zero at a, in s)."""
     n = xs.shape[0]
+    if n != CHEB_N:  # the series loops below unroll over the constant CHEB_N
+        raise ValueError("_window_coefs: xs must have CHEB_N nodes")
     half = 0.5 * (b - a)
     mid = 0.5 * (a + b)
+    # the command state at the first and last nodes; if every channel is in the same
+    # hold at both (no transition inside the window) and the track is straight (r = 0:
+    # χ constant), the command state is the same at every node: computed once
+    t_first = mid + half * xs[0]
+    t_last = mid + half * xs[n - 1]
+    cs_first = _cmd_state(t_first, segV, segG, segR, chiR, segW, init, par, hints)
+    h0, h1, h2, h3 = hints[0], hints[1], hints[2], hints[3]
+    cs_last = _cmd_state(t_last, segV, segG, segR, chiR, segW, init, par, hints)
+    steady = (h0 == hints[0] and h1 == hints[1] and h2 == hints[2] and h3 == hints[3]
+              and _held(segV, h0, t_last) and _held(segG, h1, t_last) and _held(segR, h2, t_last)
+              and _held(segW, h3, t_last) and cs_first[2] == 0.0)
     for j in range(n):
         t = mid + half * xs[j]
-        res = _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints)
+        if j == 0 or steady:
+            cs = cs_first
+        elif j == n - 1:
+            cs = cs_last
+        else:
+            cs = _cmd_state(t, segV, segG, segR, chiR, segW, init, par, hints)
+        res = _node_rest(t, cs, grid, par, gco, bm)
         for c in range(3):
             vals[j, c] = res[11 + c]  # f
-            vals[j, 9 + c] = res[8 + c]  # ω
-            vals[j, 12 + c] = res[2 + c]  # v
-            vals[j, 15 + c] = res[5 + c]  # Euler angles
-        vals[j, 18] = res[14]
-        vals[j, 19] = res[15]
-        vals[j, 20] = res[16]
-        vals[j, 21] = res[17]
+            vals[j, 3 + c] = res[8 + c]  # ω
+            vals[j, 6 + c] = res[2 + c]  # v
+            vals[j, 9 + c] = res[5 + c]  # Euler angles
+        vals[j, 12] = res[14]
+        vals[j, 13] = res[15]
+        vals[j, 14] = res[16]
+        vals[j, 15] = res[17]
         wn, we, wd, va = _air(res[2], res[3], res[4], res[7], par, res[18], res[19], res[20])
-        vals[j, 22] = va
-        vals[j, 23] = wn
-        vals[j, 24] = we
-        vals[j, 25] = wd
-    for c in range(_NC):
+        vals[j, 16] = va
+        vals[j, 17] = wn
+        vals[j, 18] = we
+        vals[j, 19] = wd
+    for c in range(_NVP):
         off[c] = vals[0, c]
-    for c in range(3, 9):
-        off[c] = 0.0
-    for j in range(n - 1, -1, -1):
-        for c in range(_NC):
+    for j in range(n):
+        for c in range(_NVP):
             vals[j, c] -= off[c]
-        for c in range(3, 9):
-            vals[j, c] = 0.0
-    # components 3-8 (the integrals) have no node values: their coefficients are all
-    # written by the antiderivatives below
-    for k in range(n + 1):
-        for c in range(3):
-            coef[k, c] = 0.0
-        for c in range(9, _NC):
-            coef[k, c] = 0.0
-    for k in range(n):
-        for j in range(n):
-            w = cm[k, j]
-            for c in range(3):
-                coef[k, c] += w * vals[j, c]
-            for c in range(9, _NC):
-                coef[k, c] += w * vals[j, c]
-    # antiderivatives of ω (9-11) → 3-5 and of f (0-2) → 6-8, zero at the window start, in s
-    for c in range(6):
-        src = 9 + c if c < 3 else c - 3
-        dst = 3 + c
+    # coef[k, c] = Σ_j cm[k, j]·vals[j, c], summed over j in order (the k and j loops have
+    # the constant trip count CHEB_N and unroll, the component loop vectorises)
+    nc = _NV  # the padding columns stay 0
+    for k in range(CHEB_N):
+        for c in range(nc):
+            acc = 0.0
+            for j in range(CHEB_N):
+                acc += cm[k, j] * vals[j, c]
+            cv[k, c] = acc
+    for c in range(nc):
+        cv[CHEB_N, c] = 0.0
+    # antiderivatives of ω (3-5) → 0-2 and of f (0-2) → 3-5, zero at the window start, in s
+    for c in range(_NI):
+        src = 3 + c if c < 3 else c - 3
         for k in range(1, n + 1):
-            am = coef[k - 1, src] * (2.0 if k == 1 else 1.0)
-            ap = coef[k + 1, src] if k + 1 < n else 0.0
-            coef[k, dst] = (am - ap) / (2.0 * k) * half
+            am = cv[k - 1, src] * (2.0 if k == 1 else 1.0)
+            ap = cv[k + 1, src] if k + 1 < n else 0.0
+            ci[k, c] = (am - ap) / (2.0 * k) * half
         c0 = 0.0
         sgn = -1.0
         for k in range(1, n + 1):
-            c0 -= sgn * coef[k, dst]
+            c0 -= sgn * ci[k, c]
             sgn = -sgn
-        coef[0, dst] = c0
+        ci[0, c] = c0
 
 
 @njit(cache=True, inline="always")
-def _cheb_eval(coef, off, x, tau, tk, ev, nc):
-    """Components 0..nc−1 at x ∈ [−1, 1] (tau = t − window start, exact): values, and the
-    integrals of ω, f from the window start."""
-    n1 = coef.shape[0]
+def _cheb_basis(x, tk):
     tk[0] = 1.0
     tk[1] = x
-    for k in range(2, n1):
+    for k in range(2, CHEB_N + 1):
         tk[k] = 2.0 * x * tk[k - 1] - tk[k - 2]
-    for c in range(nc):
-        ev[c] = 0.0
-    for k in range(n1):
-        w = tk[k]
-        for c in range(nc):
-            ev[c] += w * coef[k, c]
-    for c in range(nc):
-        ev[c] += off[c]
+
+
+@njit(cache=True, inline="always")
+def _cheb_ints(ci, off, tk, tau, ei):
+    """Integrals of ω, f from the window start to the point of basis tk (tau = t − start)."""
+    for c in range(ei.shape[0]):
+        acc = 0.0
+        for k in range(CHEB_N + 1):
+            acc += tk[k] * ci[k, c]
+        ei[c] = acc
     for c in range(3):
-        ev[3 + c] += off[9 + c] * tau
-        ev[6 + c] += off[c] * tau
+        ei[c] = (ei[c] + 0.0) + off[3 + c] * tau
+        ei[3 + c] = (ei[3 + c] + 0.0) + off[c] * tau
+
+
+@njit(cache=True, inline="always")
+def _cheb_vals(cv, off, tk, ev, nc):
+    """Value components 0..nc−1 (nc ≤ _NVP) at the point of basis tk."""
+    for c in range(nc):
+        acc = 0.0
+        for k in range(CHEB_N + 1):
+            acc += tk[k] * cv[k, c]
+        ev[c] = acc + off[c]
 
 
 @njit(cache=True, nogil=True)
@@ -906,14 +990,16 @@ def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, i
     path): every sample's t, alt, f^b, Δθ, Δv into s_*, and the samples k ≡ 0 (mod n_ep),
     the epoch ends, in full into o_* with Δθ, Δv summed over the epoch's n_ep samples."""
     n = xs.shape[0]
-    coef = np.empty((n + 1, _NC))
-    vals = np.empty((n, _NC))
+    cv = np.zeros((n + 1, _NVP))
+    ci = np.zeros((n + 1, _NIP))
+    vals = np.zeros((n, _NVP))
     tk = np.empty(n + 1)
-    ev = np.empty(_NC)
+    ev = np.zeros(_NVP)
+    ei = np.zeros(_NIP)
     acc = np.empty(6)
     eacc = np.zeros(6)
     fprev = np.empty(6)
-    off = np.empty(_NC)
+    off = np.zeros(_NVP)
     hints = np.full(4, -1, dtype=np.int64)
     H = par[P_GRIDH]
     nw = wb.shape[0] - 1
@@ -925,29 +1011,36 @@ def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, i
         iw = nw - 1
     a = wb[iw]
     b = wb[iw + 1]
-    _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, coef, off, hints)
-    _cheb_eval(coef, off, ((t_prev - a) - (b - t_prev)) / (b - a), t_prev - a, tk, ev, _LITE)
+    _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, cv, ci, off, hints)
+    _cheb_basis(((t_prev - a) - (b - t_prev)) / (b - a), tk)
+    _cheb_ints(ci, off, tk, t_prev - a, ei)
     for c in range(6):
-        fprev[c] = ev[3 + c]
+        fprev[c] = ei[c]
     j = 0  # next epoch row
     for k in range(k0, k1):
         tb = k / rate
         for c in range(6):
             acc[c] = -fprev[c]
         while tb > b and iw < nw - 1:
-            _cheb_eval(coef, off, 1.0, b - a, tk, ev, _LITE)
+            _cheb_basis(1.0, tk)
+            _cheb_ints(ci, off, tk, b - a, ei)
             for c in range(6):
-                acc[c] += ev[3 + c]
+                acc[c] += ei[c]
             iw += 1
             a = wb[iw]
             b = wb[iw + 1]
-            _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, coef, off,
+            _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, cv, ci, off,
                           hints)
         full = n_ep == 1 or k % n_ep == 0
-        _cheb_eval(coef, off, ((tb - a) - (b - tb)) / (b - a), tb - a, tk, ev, _NC if full else _LITE)
+        _cheb_basis(((tb - a) - (b - tb)) / (b - a), tk)
+        _cheb_ints(ci, off, tk, tb - a, ei)
         for c in range(6):
-            fprev[c] = ev[3 + c]
-            acc[c] += ev[3 + c]
+            fprev[c] = ei[c]
+            acc[c] += ei[c]
+        if full:
+            _cheb_vals(cv, off, tk, ev, _NV)
+        else:
+            _cheb_vals(cv, off, tk, ev, 8)  # f^b (0-2) is all the ADC-rate samples need
         if n_ep > 1:
             i = k - k0
             s_t[i] = tb
@@ -967,18 +1060,18 @@ def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, i
         o_lat[j], o_lon[j], o_alt[j] = _hermite3(grid, H, tb)
         for c in range(3):
             o_f[j, c] = ev[c]
-            o_w[j, c] = ev[9 + c]
-            o_vel[j, c] = ev[12 + c]
-            o_eul[j, c] = ev[15 + c]
-            o_wind[j, c] = ev[23 + c]
+            o_w[j, c] = ev[3 + c]
+            o_vel[j, c] = ev[6 + c]
+            o_eul[j, c] = ev[9 + c]
+            o_wind[j, c] = ev[17 + c]
             o_dth[j, c] = eacc[c]
             o_dv[j, c] = eacc[3 + c]
-        o_air[j] = ev[22]
-        qn = math.sqrt(ev[18] * ev[18] + ev[19] * ev[19] + ev[20] * ev[20] + ev[21] * ev[21])
-        if ev[18] < 0.0:
+        o_air[j] = ev[16]
+        qn = math.sqrt(ev[12] * ev[12] + ev[13] * ev[13] + ev[14] * ev[14] + ev[15] * ev[15])
+        if ev[12] < 0.0:
             qn = -qn
         for c in range(4):
-            o_q[j, c] = ev[18 + c] / qn
+            o_q[j, c] = ev[12 + c] / qn
         for c in range(6):
             eacc[c] = 0.0
         j += 1
@@ -1026,6 +1119,7 @@ def _bspline5_matrix() -> np.ndarray:
 
 
 _BM = _bspline5_matrix()
+_DBM = np.ascontiguousarray(np.arange(6.0)[None, :] * _BM)  # d·bm[i, d] (float(d)·bm: the kernel's products)
 
 
 def smoothstep(u):
@@ -1241,6 +1335,76 @@ def _offset(lat, lon, h, chi, x, y):
 _GLX, _GLW = np.polynomial.legendre.leggauss(8)
 
 
+_BRENT_RTOL = 4.0 * float(np.finfo(float).eps)
+
+
+def _brentq(f, xa: float, xb: float, xtol: float = 2e-12, rtol: float = _BRENT_RTOL, maxiter: int = 100) -> float:
+    """Root of f in [xa, xb]: Brent's method, step for step the arithmetic of
+    ``scipy.optimize.brentq`` (its C ``brentq``, so the plan is the same to the bit),
+    written out here because SciPy's wrapper leaves a reference cycle per call (a
+    self-referencing closure): the ~500 calls of a long plan fed the cyclic garbage
+    collector enough to trigger a full collection (~0.1 s) inside every simulation."""
+
+    def ev(x):
+        fx = float(f(x))
+        if math.isnan(fx):
+            raise ValueError(f"The function value at x={x:.6f} is NaN; solver cannot continue.")
+        return fx
+
+    xpre, xcur = float(xa), float(xb)
+    xblk = fblk = spre = scur = 0.0
+    fpre = ev(xpre)
+    fcur = ev(xcur)
+    if fpre * fcur > 0:
+        raise ValueError("f(a) and f(b) must have different signs")
+    if fpre == 0:
+        return xpre
+    if fcur == 0:
+        return xcur
+    for _ in range(maxiter):
+        if fpre * fcur < 0:
+            xblk = xpre
+            fblk = fpre
+            spre = scur = xcur - xpre
+        if abs(fblk) < abs(fcur):
+            xpre = xcur
+            xcur = xblk
+            xblk = xpre
+            fpre = fcur
+            fcur = fblk
+            fblk = fpre
+        delta = (xtol + rtol * abs(xcur)) / 2
+        sbis = (xblk - xcur) / 2
+        if fcur == 0 or abs(sbis) < delta:
+            return xcur
+        if abs(spre) > delta and abs(fcur) < abs(fpre):
+            if xpre == xblk:  # interpolate
+                stry = -fcur * (xcur - xpre) / (fcur - fpre)
+            else:  # extrapolate
+                dpre = (fpre - fcur) / (xpre - xcur)
+                dblk = (fblk - fcur) / (xblk - xcur)
+                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre))
+            lim_a = abs(spre)
+            lim_b = 3 * abs(sbis) - delta
+            if 2 * abs(stry) < (lim_a if lim_a < lim_b else lim_b):  # good short step
+                spre = scur
+                scur = stry
+            else:  # bisect
+                spre = sbis
+                scur = sbis
+        else:  # bisect
+            spre = sbis
+            scur = sbis
+        xpre = xcur
+        fpre = fcur
+        if abs(scur) > delta:
+            xcur += scur
+        else:
+            xcur += delta if sbis > 0 else -delta
+        fcur = ev(xcur)
+    raise RuntimeError(f"Failed to converge after {maxiter} iterations, value is {xcur:f}.")
+
+
 class _Planner:
     """Turns the scenario's flight plan into command channels and the position grid."""
 
@@ -1336,7 +1500,7 @@ class _Planner:
         hi = t0 + 1.2 * s / vh + 10.0
         while self.dist(t0, hi) < s:
             hi = t0 + 2.0 * (hi - t0)
-        return brentq(lambda t: self.dist(t0, t) - s, t0, hi, xtol=1e-7, rtol=1e-14)
+        return _brentq(lambda t: self.dist(t0, t) - s, t0, hi, xtol=1e-7, rtol=1e-14)
 
     # ---- position grid -----------------------------------------------------------------
 
@@ -1415,7 +1579,7 @@ class _Planner:
         if (f0 > 0) == (dh > 0) or abs(f0) < 1e-9:
             # even the shortest manoeuvre at gc overshoots: lower the peak angle
             if g_cur == 0.0:
-                gpk = brentq(lambda g: f(0.0, g), 1e-9 * math.copysign(1, gc), gc, xtol=1e-13)
+                gpk = _brentq(lambda g: f(0.0, g), 1e-9 * math.copysign(1, gc), gc, xtol=1e-13)
                 th = 0.0
             else:
                 gpk, th = g_cur, 0.0  # level off now (accept the small overshoot)
@@ -1428,7 +1592,7 @@ class _Planner:
                 th_hi *= 2.0
             else:
                 raise RuntimeError("altitude plan: no bracket")
-            th = brentq(lambda x: f(x, gc), 0.0, th_hi, xtol=1e-8)
+            th = _brentq(lambda x: f(x, gc), 0.0, th_hi, xtol=1e-8)
         rows, te = self._gamma_prof(t0, g_cur, gpk, th, tp)
         for ts, T, _, y1 in rows:
             self._add(self.G, ts, T, y1)
@@ -1709,7 +1873,7 @@ class _Planner:
         if miss(t_hold) < 0:
             raise ConfigError(f"{self.src}: key 'landing': the glide path starts too low for "
                               "the flare; raise approach_height or lower flare_height")
-        t_f = brentq(miss, t_hold, hi, xtol=1e-9)
+        t_f = _brentq(miss, t_hold, hi, xtol=1e-9)
         t_td = self._add(self.G, t_f, tf, 0.0)
         self.phases.append(Phase(t_gs, t_f, "glide path", "landing"))
         self.phases.append(Phase(t_f, t_td, "flare", "landing"))
@@ -1730,6 +1894,28 @@ class _Planner:
 # =====================================================================================
 
 
+_MIN_PART_SAMPLES = 4096  # a chunk is split over threads in parts of at least this many samples
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def default_workers() -> int:
+    """Threads for the truth evaluation: the CPUs this process may run on, at most 2."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(1, min(2, n))
+
+
+def _truth_pool() -> ThreadPoolExecutor:
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(max_workers=3, thread_name_prefix="redins-truth-part")
+        return _POOL
+
+
 class TrajectoryGenerator:
     """Truth of one scenario: ``chunks(rate_hz)`` streams samples with exact increments.
 
@@ -1737,9 +1923,11 @@ class TrajectoryGenerator:
     >>> for chunk in gen.chunks(1000.0): ...
     """
 
-    def __init__(self, scenario: Scenario | str | Path):
+    def __init__(self, scenario: Scenario | str | Path, workers: int | None = None):
         scn = load_scenario(scenario)
         self.scenario = scn
+        self.workers = default_workers() if workers is None else max(1, int(workers))
+        """Threads that share the evaluation of each chunk (any number gives the same bits)."""
         pl = _Planner(scn)
         pl.run()
         self.phases: list[Phase] = sorted(pl.phases, key=lambda p: (p.t0, p.t1))
@@ -1904,12 +2092,40 @@ class TrajectoryGenerator:
         else:
             o["q"] = np.empty((m, 4))
             e1, e2 = np.empty(0), np.empty((0, 3))
-            _cheb_kernel(k0, k1, rate, 1, self._wb, _CX, _CM, segV, segG, segR, chiR, segW, init, self._grid,
-                         self._par, self._gco, self._bm, e1, e1, e2, e2, e2,
-                         o["t"], o["lat"], o["lon"], o["alt"], o["vel_ned"],
-                         o["euler"], o["q"], o["omega_b"], o["f_b"], o["dtheta"], o["dv"], o["airspeed"],
-                         o["wind_ned"])
+            self._cheb(k0, k1, rate, 1, (e1, e1, e2, e2, e2), o)
         return self._finish(o)
+
+    _O_KEYS = ("t", "lat", "lon", "alt", "vel_ned", "euler", "q", "omega_b", "f_b", "dtheta", "dv", "airspeed",
+               "wind_ned")
+
+    def _cheb(self, k0: int, k1: int, rate: float, n: int, s_arr, o) -> None:
+        """_cheb_kernel over samples k0 ≤ k < k1, split into up to ``self.workers``
+        contiguous parts run on threads (the kernel releases the GIL). Parts start at an
+        epoch start (k ≡ 1 mod n), and every sample is a pure function of its time, so any
+        split gives the one-call result bit for bit (see test_chunked_equals_unchunked)."""
+        segV, segG, segR, chiR, segW, init = self._cmds
+        args = (self._wb, _CX, _CM, segV, segG, segR, chiR, segW, init, self._grid, self._par, self._gco, self._bm)
+        m = k1 - k0
+        parts = max(1, min(int(self.workers), m // _MIN_PART_SAMPLES))
+        bounds = [k0]
+        for p in range(1, parts):
+            kb = k0 + (m * p) // parts
+            kb -= (kb - 1) % n
+            if bounds[-1] < kb < k1:
+                bounds.append(kb)
+        bounds.append(k1)
+
+        def part(ka, kb):
+            ia, ib = ka - k0, kb - k0
+            ja = (ka - 1) // n - (k0 - 1) // n
+            jb = (kb - 1) // n - (k0 - 1) // n
+            ss = tuple(x[ia:ib] for x in s_arr) if n > 1 else s_arr
+            _cheb_kernel(ka, kb, rate, n, *args, *ss, *(o[k][ja:jb] for k in self._O_KEYS))
+
+        futs = [_truth_pool().submit(part, ka, kb) for ka, kb in zip(bounds[1:-1], bounds[2:])]
+        part(bounds[0], bounds[1])
+        for f in futs:
+            f.result()
 
     def _run_epochs(self, k0: int, k1: int, rate: float, n: int):
         """ADC-rate samples k0 ≤ k < k1 for the sensor models (t, alt, f_b, Δθ, Δv) and
@@ -1920,12 +2136,7 @@ class TrajectoryGenerator:
         s = AdcTruth(np.empty(m), np.empty(m), np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3)))
         o = self._alloc(me)
         o["q"] = np.empty((me, 4))
-        segV, segG, segR, chiR, segW, init = self._cmds
-        _cheb_kernel(k0, k1, rate, n, self._wb, _CX, _CM, segV, segG, segR, chiR, segW, init, self._grid,
-                     self._par, self._gco, self._bm, s.t, s.alt, s.f_b, s.dtheta, s.dv,
-                     o["t"], o["lat"], o["lon"], o["alt"], o["vel_ned"],
-                     o["euler"], o["q"], o["omega_b"], o["f_b"], o["dtheta"], o["dv"], o["airspeed"],
-                     o["wind_ned"])
+        self._cheb(k0, k1, rate, n, (s.t, s.alt, s.f_b, s.dtheta, s.dv), o)
         return s, self._finish(o)
 
 
