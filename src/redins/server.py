@@ -1377,6 +1377,11 @@ class NavServer:
                     self.step(now)
                     if frozen:
                         _collect_between_steps()
+                elif self._drained and (self._n_deferred or self._dfr_closers):
+                    # epochs waiting for the next output epoch, and nothing else to do: run
+                    # them now, while its datagrams are awaited, so that its step holds
+                    # only its own epoch and finds the caches warm
+                    self.step(now)
                 now_m = time.monotonic()
                 if now_m >= next_log:
                     self._log_line(now_m - (next_log - self.sv.log_interval_s))
