@@ -131,8 +131,14 @@ def _peak_rss_mb_of(code: str) -> tuple[float, float, float]:
     wrapper = (
         "import json, resource, time\n"
         f"{code}\n"
-        "print(json.dumps({'s': ELAPSED, 'cpu': globals().get('CPU', 0.0),"
-        " 'rss': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))\n"
+        # peak RSS: VmHWM of this process image (ru_maxrss also counts the pages of the
+        # benchmark process this child was forked from, before its exec)
+        "import re\n"
+        "try:\n"
+        "    _hwm = float(re.search(r'VmHWM:\\s*(\\d+)', open('/proc/self/status').read()).group(1)) / 1024\n"
+        "except (OSError, AttributeError):\n"
+        "    _hwm = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024\n"
+        "print(json.dumps({'s': ELAPSED, 'cpu': globals().get('CPU', 0.0), 'rss': _hwm}))\n"
     )
     out = subprocess.run([sys.executable, "-c", wrapper], check=True, capture_output=True, text=True)
     res = json.loads(out.stdout.strip().splitlines()[-1])
