@@ -40,12 +40,15 @@ class SimBlock:
     log: generic-log columns at those epochs (t, gyro_k rad/s, accel_k m/s², temps °C,
     mag µT, baro Pa/°C, gnss deg/m/m·s⁻¹, airspeed m/s; NaN where no sample);
     adc: raw samples at the ADC rate (t, counter, gyro_counts, accel_counts, status,
-    temps) on the ADC path, else None.
+    temps) on the ADC path, else None;
+    imu: (gyros (m, N_g), accels (m, N_a)), the arrays the log's gyro_k / accel_k columns
+    are views of (for a consumer that wants the matrix, without stacking the columns).
     """
 
     truth: Any
     log: dict[str, np.ndarray]
     adc: dict[str, np.ndarray] | None = None
+    imu: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def _geometry_section(scenario, config: str | None) -> dict[str, Any]:
@@ -286,7 +289,7 @@ class Simulator:
             for k in range(ta.shape[1]):
                 log[f"temp_accel_{k + 1}"] = ta[:, k]
             log.update(aid.result())
-            yield SimBlock(ep, log, adc)
+            yield SimBlock(ep, log, adc, (g, a))
 
     def _aiding_columns(self, ep) -> dict[str, np.ndarray]:
         from .aiding import TruthChunk as AidTruth, to_log_columns
