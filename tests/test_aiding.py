@@ -604,3 +604,25 @@ def test_schedule_and_log_positions_match_numpy():
     assert not _log_positions(t, np.array([t[3] + 1e-4]))[1]
     assert not _log_positions(t, np.array([np.nan]))[1]
     assert not _log_positions(t, np.array([t[-1] + 1.0]))[1]
+
+
+def test_isa_inverse_of_one_sample_equals_the_array_path():
+    """altitude_from_pressure on one or two samples (the real-time chain's float path)
+    equals the array path to round-off in every layer, geometric and geopotential, and
+    refuses the same inputs; and it inverts pressure_from_altitude."""
+    from redins import baro
+
+    lo, hi = baro.pressure_range()
+    p = np.random.default_rng(5).uniform(lo, hi, 3000)
+    for geo in (False, True):
+        vec = baro.altitude_from_pressure(p, geopotential=geo)
+        one = np.array([baro.altitude_from_pressure(float(x), geopotential=geo) for x in p])
+        two = baro.altitude_from_pressure(p[:2], geopotential=geo)
+        assert np.max(np.abs(one - vec)) < 1e-9 and np.max(np.abs(two - vec[:2])) < 1e-9
+    h = np.array([-300.0, 5000.0, 15000.0, 30000.0])
+    back = [baro.altitude_from_pressure(float(baro.pressure_from_altitude(x))) for x in h]
+    assert np.allclose(back, h, atol=1e-6)
+    assert math.isnan(baro.altitude_from_pressure(math.nan))
+    for bad in (0.0, -5.0, lo * 0.5, hi * 1.5):
+        with pytest.raises(ValueError):
+            baro.altitude_from_pressure(bad)

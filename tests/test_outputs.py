@@ -538,6 +538,24 @@ def test_mavlink_odometry_local_ned():
     assert o2.quality == -1
 
 
+def test_odometry_covariances_element_by_element_equal_the_matrices():
+    """The LOCAL_NED ODOMETRY covariances formed element by element equal the upper
+    triangles of odometry_covariances' 6×6 matrices (Cᵀ diag(σ²) C), random attitudes."""
+    from redins.rotations import quat_to_dcm
+
+    rng = np.random.default_rng(7)
+    out = mavlink.MavlinkOutput()
+    for _ in range(50):
+        ep = epoch(euler=list(rng.uniform(-1.5, 1.5, 3)), sigma_pos=list(rng.uniform(0.1, 9, 3)),
+                   sigma_vel=list(rng.uniform(0.01, 1, 3)), sigma_att=list(rng.uniform(1e-3, 0.1, 3)))
+        pose, vel = out.odometry_covariances(ep)
+        c = quat_to_dcm(np.ascontiguousarray(ep.q / np.linalg.norm(ep.q)))
+        pc, vc = out._odometry_cov_ned(ep, c)
+        assert np.allclose(pc, mavlink.covariance_upper_triangle(pose), rtol=1e-12, atol=1e-15)
+        assert np.allclose(vc, mavlink.covariance_upper_triangle(vel), rtol=1e-12, atol=1e-15)
+        assert np.abs(vc).max() > 0 and np.count_nonzero(pc) == 6
+
+
 @needs_pymavlink
 def test_mavlink_odometry_local_frd_and_reset_counter():
     lat0, lon0, h0 = 10.0 * D2R, 20.0 * D2R, 0.0

@@ -40,6 +40,7 @@ with r0 = 6 356 766 m (U.S. Standard Atmosphere 1976).
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -182,6 +183,9 @@ def altitude_from_pressure(
     modelled range raises ValueError; NaN propagates.
     """
     p = np.asarray(p_pa, dtype=float)
+    if p.size <= 2:  # a sample or two (the real-time chain, at 50 Hz): the same formulas on floats
+        out = [_altitude_one(float(v), float(p0), float(T0), geopotential) for v in p.flat]
+        return out[0] if p.ndim == 0 else np.array(out, dtype=float).reshape(p.shape)
     if np.any(p <= 0.0):
         raise ValueError("pressure must be positive (Pa)")
     Tb, pb, p_top, p_bot = _inverse_constants(float(p0), float(T0))
@@ -205,6 +209,29 @@ def altitude_from_pressure(
     if geopotential:
         return _out(H)
     return _out(R0_GEOPOTENTIAL * H / (R0_GEOPOTENTIAL - H))
+
+
+def _altitude_one(p: float, p0: float, T0: float, geopotential: bool) -> float:
+    """:func:`altitude_from_pressure` of one pressure, with the same checks and formulas."""
+    if p <= 0.0:
+        raise ValueError("pressure must be positive (Pa)")
+    Tb, pb, p_top, p_bot = _inverse_constants(p0, T0)
+    if p < p_top * (1 - 1e-12) or p > p_bot * (1 + 1e-12):
+        raise ValueError(
+            f"pressure {p:.2f} Pa outside the modelled ISA range [{p_top:.1f}, {p_bot:.1f}] Pa "
+            f"for p0={p0} Pa, T0={T0} K"
+        )
+    if math.isnan(p):
+        return math.nan
+    i = max(0, min(len(pb) - 1, sum(1 for b in pb.tolist() if b > p) - 1))
+    a = float(_DTDH[i])
+    ratio = p / float(pb[i])
+    if a == 0.0:
+        dH = -R_AIR * float(Tb[i]) / G0 * math.log(ratio)
+    else:
+        dH = float(Tb[i]) / a * (ratio ** (-a * R_AIR / G0) - 1.0)
+    H = float(_H_BASE[i]) + dH
+    return H if geopotential else R0_GEOPOTENTIAL * H / (R0_GEOPOTENTIAL - H)
 
 
 @functools.lru_cache(maxsize=64)

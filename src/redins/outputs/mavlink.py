@@ -184,6 +184,10 @@ class _Sink:
 _TRIU6 = np.triu_indices(6)  # row-major: (0,0), (0,1) … (0,5), (1,1) … (5,5)
 
 
+_DIAG6 = (0, 6, 11, 15, 18, 20)  # positions of the diagonal in the 21-value upper triangle
+_VEL_TRIU = ((0, 0, 0), (0, 1, 1), (0, 2, 2), (1, 1, 6), (1, 2, 7), (2, 2, 11))  # (i, j, position)
+
+
 def covariance_upper_triangle(p: np.ndarray) -> list[float]:
     """Row-major upper-right triangle (21 values) of a 6×6 matrix, MAVLink's layout."""
     return np.asarray(p, dtype=np.float64)[:6, :6][_TRIU6].tolist()
@@ -531,21 +535,47 @@ class MavlinkOutput:
         vel[3:, 3:] = np.eye(3) * self.rate_sigma**2
         return pose, vel
 
+    def _odometry_cov_ned(self, ep: NavEpoch, c) -> tuple[list[float], list[float]]:
+        """The two 21-value upper triangles of :meth:`odometry_covariances` for the
+        LOCAL_NED frame, formed element by element (the ODOMETRY of every 50 Hz epoch:
+        no 6×6 arrays); ``c`` C_b→n, or None without a valid attitude."""
+        pc = [0.0] * 21
+        for d, v in zip(_DIAG6[:3], ep.sigma_pos):
+            pc[d] = float(v) * float(v)
+        for d, v in zip(_DIAG6[3:], ep.sigma_att):
+            pc[d] = float(v) * float(v)
+        vc = [0.0] * 21
+        if c is None:
+            vc[0] = math.nan
+        else:
+            s2 = [float(v) * float(v) for v in ep.sigma_vel]
+            cl = c.tolist()
+            for i, j, d in _VEL_TRIU:  # (Cᵀ diag(σ²) C)_ij
+                vc[d] = sum(cl[k][i] * s2[k] * cl[k][j] for k in range(3))
+        r2 = self.rate_sigma**2
+        for d in _DIAG6[3:]:
+            vc[d] = r2
+        return pc, vc
+
     def _msg_odometry(self, ep: NavEpoch) -> list:
         p = self.local_position(ep)
         q = ep.q
+        c = None
         if _finite(q):
-            qn = q / np.linalg.norm(q)
+            qn = q / math.sqrt(float(q[0]) ** 2 + float(q[1]) ** 2 + float(q[2]) ** 2 + float(q[3]) ** 2)
+            c = quat_to_dcm(np.ascontiguousarray(qn))
+            v_b = c.T @ ep.vel_ned
             if self.odometry_frame == "LOCAL_FRD":
                 y = self.frame_yaw or 0.0
                 q_fn = np.array([math.cos(y / 2), 0.0, 0.0, math.sin(y / 2)])  # q_f→n
                 qn = quat_mul(quat_conj(q_fn), qn)  # q_b→f
-            c = quat_to_dcm(np.ascontiguousarray(q / np.linalg.norm(q)))
-            v_b = c.T @ ep.vel_ned
         else:
             qn, v_b = np.full(4, np.nan), np.full(3, np.nan)
-        pose, vel = self.odometry_covariances(ep)
-        pc, vc = covariance_upper_triangle(pose), covariance_upper_triangle(vel)
+        if self.odometry_frame == "LOCAL_NED":
+            pc, vc = self._odometry_cov_ned(ep, c)
+        else:
+            pose, vel = self.odometry_covariances(ep)
+            pc, vc = covariance_upper_triangle(pose), covariance_upper_triangle(vel)
         if not all(map(math.isfinite, pc)):
             pc = [math.nan] + [0.0] * 20
         if not all(map(math.isfinite, vc)):
