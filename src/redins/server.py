@@ -48,7 +48,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from . import bus
 from .chain.preprocess import EP_EMPTY, EP_PARTIAL, EP_RESTART
 from .errors import ConfigError
-from .outputs import NavEpoch, NavStatus, euler_from_q
+from .outputs import NavEpoch, NavStatus, StatusBits as _B, euler_from_q
 from .outputs.navpacket import _t_us, health_bytes, nav_frame
 
 __all__ = [
@@ -377,11 +377,8 @@ class _Destination:
 
 
 _F32_MAX = float(np.finfo(np.float32).max)
-_ALIGNED, _DEGRADED, _INPUT_GAP, _RESET = (int(NavStatus.ALIGNED), int(NavStatus.DEGRADED),
-                                           int(NavStatus.INPUT_GAP), int(NavStatus.RESET))
-_SIMULATED, _FDI_ALARM = int(NavStatus.SIMULATED), int(NavStatus.FDI_ALARM)
-_AIDED_BITS = (("gnss", int(NavStatus.GNSS_AIDED)), ("baro", int(NavStatus.BARO_AIDED)),
-               ("mag", int(NavStatus.MAG_AIDED)), ("airspeed", int(NavStatus.AIRSPEED_AIDED)))
+_AIDED_BITS = (("gnss", _B.GNSS_AIDED), ("baro", _B.BARO_AIDED), ("mag", _B.MAG_AIDED),
+               ("airspeed", _B.AIRSPEED_AIDED))
 _SIGMA_NAMES = ("sigma_n", "sigma_e", "sigma_d", "sigma_vn", "sigma_ve", "sigma_vd", "sigma_roll", "sigma_pitch",
                 "sigma_heading")
 # one epoch's values as a row (NavServer._publish): lat lon alt, vel 3, q 4 (0-9), euler 10-12, omega_b
@@ -1070,29 +1067,29 @@ class NavServer:
             self._utc_set = True
         base = self._aided_bits(t_end)
         if self.sv.simulated:
-            base |= _SIMULATED
+            base |= _B.SIMULATED
         if self._alarm():
-            base |= _FDI_ALARM
+            base |= _B.FDI_ALARM
         nav, ex = res.nav, res.extra
         fdi = np.asarray(ex.get("fdi", np.zeros(m, np.int64)), dtype=np.int64)
         if m == 1:  # the usual step: one epoch, the same bits on Python ints
             n0 = nav[0]
             st0 = base
             if math.isfinite(n0[0]) and math.isfinite(n0[6]):
-                st0 |= _ALIGNED
+                st0 |= _B.ALIGNED
             if fdi[0] != 0:
-                st0 |= _DEGRADED
+                st0 |= _B.DEGRADED
             if gap[0]:
-                st0 |= _INPUT_GAP
+                st0 |= _B.INPUT_GAP
             if reset[0]:
-                st0 |= _RESET
+                st0 |= _B.RESET
             status = [st0]
         else:
             stat = np.full(m, base, dtype=np.int64)
-            stat |= np.where(np.isfinite(nav[:, 0]) & np.isfinite(nav[:, 6]), _ALIGNED, 0)
-            stat |= np.where(fdi != 0, _DEGRADED, 0)
-            stat |= np.where(gap, _INPUT_GAP, 0)
-            stat |= np.where(reset, _RESET, 0)
+            stat |= np.where(np.isfinite(nav[:, 0]) & np.isfinite(nav[:, 6]), _B.ALIGNED, 0)
+            stat |= np.where(fdi != 0, _B.DEGRADED, 0)
+            stat |= np.where(gap, _B.INPUT_GAP, 0)
+            stat |= np.where(reset, _B.RESET, 0)
             status = stat.tolist()
         self._status_bits = int(status[-1])
         if not self.destinations:
@@ -1411,8 +1408,6 @@ class NavServer:
     def _log_line(self, span: float) -> str:
         """One line per interval: input rates, loss, health counters, epochs, outputs,
         latency, CPU, status. Also returned (for tests)."""
-        from .outputs import NavStatus
-
         cur = self._log_marks()
         prev = self._log_state
         self._log_state = cur

@@ -34,6 +34,7 @@ __all__ = [
     "HEALTH_KEYS",
     "NavEpoch",
     "RateScheduler",
+    "StatusBits",
     "epoch_from_row",
     "epochs_from_columns",
     "nav_arrays_from_columns",
@@ -72,6 +73,17 @@ class NavStatus(enum.IntFlag):
 
 
 assert (NavStatus.ALIGNED, NavStatus.GNSS_AIDED, NavStatus.DEGRADED) == (1, 2, 32)  # NavEpoch's properties
+
+
+class StatusBits:
+    """:class:`NavStatus` bits as plain ints, for the per-epoch encoders (an IntFlag
+    operation builds a flag object each time). Derived from NavStatus, one attribute per
+    member."""
+
+
+for _m in NavStatus:
+    setattr(StatusBits, _m.name, int(_m))
+del _m
 
 
 HEALTH_KEYS = (

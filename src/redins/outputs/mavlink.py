@@ -27,7 +27,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from ..rotations import quat_conj, quat_mul, quat_to_dcm
-from . import HEALTH_KEYS, NavEpoch, NavStatus, RateScheduler, fdi_excluded, geoid_height
+from . import HEALTH_KEYS, NavEpoch, RateScheduler, StatusBits as _B, fdi_excluded, geoid_height
 
 __all__ = [
     "mavlink2",
@@ -71,19 +71,6 @@ assert all(len(v) <= 10 for v in NAMED_VALUE_NAMES.values())
 assert set(HEALTH_KEYS) <= set(NAMED_VALUE_NAMES)
 
 
-class _B:
-    """:class:`NavStatus` bits as plain ints (an IntFlag operation builds a flag object)."""
-
-    ALIGNED = int(NavStatus.ALIGNED)
-    GNSS_AIDED = int(NavStatus.GNSS_AIDED)
-    BARO_AIDED = int(NavStatus.BARO_AIDED)
-    MAG_AIDED = int(NavStatus.MAG_AIDED)
-    AIRSPEED_AIDED = int(NavStatus.AIRSPEED_AIDED)
-    DEGRADED = int(NavStatus.DEGRADED)
-    FDI_ALARM = int(NavStatus.FDI_ALARM)
-    INPUT_GAP = int(NavStatus.INPUT_GAP)
-    RESET = int(NavStatus.RESET)
-    SIMULATED = int(NavStatus.SIMULATED)
 
 _FRAMES = {"LOCAL_NED": mavlink2.MAV_FRAME_LOCAL_NED, "LOCAL_FRD": mavlink2.MAV_FRAME_LOCAL_FRD}
 _UINT16_MAX = 0xFFFF

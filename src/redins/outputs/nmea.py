@@ -25,22 +25,7 @@ import datetime as _dt
 import math
 from collections.abc import Mapping
 
-from . import NavEpoch, NavStatus, RateScheduler, geoid_height
-
-class _B:
-    """:class:`NavStatus` bits as plain ints (an IntFlag operation builds a flag object)."""
-
-    ALIGNED = int(NavStatus.ALIGNED)
-    GNSS_AIDED = int(NavStatus.GNSS_AIDED)
-    BARO_AIDED = int(NavStatus.BARO_AIDED)
-    MAG_AIDED = int(NavStatus.MAG_AIDED)
-    AIRSPEED_AIDED = int(NavStatus.AIRSPEED_AIDED)
-    DEGRADED = int(NavStatus.DEGRADED)
-    FDI_ALARM = int(NavStatus.FDI_ALARM)
-    INPUT_GAP = int(NavStatus.INPUT_GAP)
-    RESET = int(NavStatus.RESET)
-    SIMULATED = int(NavStatus.SIMULATED)
-
+from . import NavEpoch, RateScheduler, StatusBits as _B, geoid_height
 
 __all__ = [
     "KNOT",
