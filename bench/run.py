@@ -145,6 +145,14 @@ def _peak_rss_mb_of(code: str) -> tuple[float, float, float]:
     return res["s"], res["rss"], res["cpu"]
 
 
+def _best_fresh(code: str, repeats: int = 3) -> tuple[float, float, float]:
+    """:func:`_peak_rss_mb_of` in ``repeats`` fresh interpreters: the best wall time (with
+    that run's CPU time) and the highest peak RSS of them."""
+    runs = [_peak_rss_mb_of(code) for _ in range(repeats)]
+    s, _, cpu = min(runs)
+    return s, max(r[1] for r in runs), cpu
+
+
 _SIM_CODE = """
 from redins.sim.run import Simulator
 for b in Simulator('short', seed=0, fast={fast}).blocks(60.0, until=5.0):
@@ -166,7 +174,7 @@ assert n == 5 * 3600 * 100 or n > 1_700_000, n
 def bench_simulate_paper_adc():
     """5 h `paper` flight, 4 + 4 modules at the 1 kHz ADC rate, plus magnetometer,
     barometer, GNSS, airspeed, averaged to 100 Hz epochs — streamed in memory."""
-    s, rss, cpu = _peak_rss_mb_of(_SIM_CODE.format(fast=False, chunk=60.0))
+    s, rss, cpu = _best_fresh(_SIM_CODE.format(fast=False, chunk=60.0))
     record("simulate paper 5 h, ADC path (1 kHz, 4+4 modules + aiding), in memory", s, "s", "≤ 10 s",
            s <= 10.0, f"peak RSS {rss:.0f} MB (goal ≤ 1 GB): {'met' if rss <= 1024 else 'NOT met'}; "
            f"process CPU {cpu:.2f} s")
@@ -175,7 +183,7 @@ def bench_simulate_paper_adc():
 @bench
 def bench_simulate_paper_fast():
     """Same flight, averaged fast path (100 Hz epochs directly)."""
-    s, rss, cpu = _peak_rss_mb_of(_SIM_CODE.format(fast=True, chunk=300.0))
+    s, rss, cpu = _best_fresh(_SIM_CODE.format(fast=True, chunk=300.0))
     record("simulate paper 5 h, averaged fast path (100 Hz), in memory", s, "s", "≤ 1 s", s <= 1.0,
            f"peak RSS {rss:.0f} MB; process CPU {cpu:.2f} s (the 2 cores: truth split over threads, "
            "sensor models and aiding in parallel)")

@@ -8,6 +8,7 @@ rotations; pymap3d's geodetic→NED; closed-form statistics of Gauss-Markov proc
 
 from __future__ import annotations
 
+import inspect
 import math
 from pathlib import Path
 
@@ -234,6 +235,10 @@ def test_track_interpolation_error_and_chunking():
     exact = magfield.field_ned(lat[sub], lon[sub], alt[sub], yr[sub], interpolate=False)
     assert np.max(np.abs(b[sub] - exact)) < 0.05e-9  # documented bound: ≲ 0.03 nT at 2 km
     assert tf.n_evaluations < 9 * 400  # far fewer WMM calls than points
+    # the simulated magnetometer's spacing (10 km): remainder bound ½|∇²B|δ² ≈ 0.8 nT
+    sim_spacing = inspect.signature(aux.Magnetometer).parameters["field_spacing_m"].default
+    tf10 = magfield.TrackField(sim_spacing)
+    assert np.max(np.abs(tf10(lat, lon, alt, yr)[sub] - exact)) < 0.5 * 1.5e-8 * sim_spacing**2 * 1e-9
     tf2 = magfield.TrackField(2000.0)
     cuts = [0, 1, 999, 1000, 4321, n]
     chunked = np.concatenate([tf2(lat[a:b_], lon[a:b_], alt[a:b_], yr[a:b_]) for a, b_ in zip(cuts[:-1], cuts[1:])])

@@ -124,6 +124,19 @@ def test_increments_match_direct_quadrature(paper):
         assert np.abs(getattr(a, f) - getattr(d, f)).max() < tol, f
 
 
+def test_wind_at_the_stop_after_landing_equals_direct_evaluation(paper):
+    """The gust axes follow the track, and the heading at rest: where the ground speed
+    decays to zero at the stop (rounding makes it ±1e-14 m/s there), the wind and the
+    airspeed of the fast path stay equal to the direct evaluation and continuous."""
+    assert paper.stop_time is not None
+    k0 = int(round((paper.stop_time - 3.0) * 100.0))
+    a = paper._run(k0, k0 + 600, 100.0, "chebyshev")
+    d = paper.states(a.t)
+    assert np.abs(a.wind_ned - d.wind_ned).max() < 1e-9
+    assert np.abs(a.airspeed - d.airspeed).max() < 1e-9
+    assert np.abs(np.diff(a.wind_ned, axis=0)).max() < 0.02  # the gust moves ~5 mm/s per 10 ms here
+
+
 def test_increments_vs_trapezoid_third_order(short):
     """Δθ − dt·(ω_{k−1} + ω_k)/2 = −dt³/12·ω̈ + …: O(dt³), and 8× larger at half the rate."""
     errs = {}

@@ -177,7 +177,7 @@ def declination_inclination(
 _R_KNOT = 6371000.0  # sphere radius used only to measure the knot spacing, m
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _select_knots(lat, lon, alt, k_lat, k_lon, k_alt, has_knot, spacing_m):
     """Boolean mask of samples that become new knots (causal, sequential)."""
     n = lat.size

@@ -326,7 +326,7 @@ def _log_positions(t_log, ts):
     return pos, ok
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _gm_run(x, dt, tau, sigma, w):
     """First-order Gauss-Markov, exact discretisation; x (k,) updated in place.
 
@@ -402,9 +402,11 @@ def _empty(columns) -> dict[str, np.ndarray]:
 
 
 @numba.njit(cache=True, nogil=True)
-def _mag_body(q, b_ned, soft, hard, noise, sig, out):
-    """m = S·(C_n→b·B_ned) + b_hard + σ·n per sample, C_b→n from the normalised q_b→n
-    (the arithmetic of rotations.quat_to_dcm_array, without the (k, 3, 3) array)."""
+def _mag_body(q, b_ned, soft, hard, noise, sig, range_t, lsb, unit, out):
+    """m = S·(C_n→b·B_ned) + b_hard + σ·n per sample, C_b→n from the normalised q_b→n (the
+    arithmetic of rotations.quat_to_dcm_array, without the (k, 3, 3) array), then held at
+    ±range_t (range_t ≤ 0: no range), quantised to lsb (lsb ≤ 0: none) and divided by
+    unit: np.clip, np.round(m / lsb)·lsb and / unit, value by value."""
     for i in range(q.shape[0]):
         nq = math.sqrt(q[i, 0] * q[i, 0] + q[i, 1] * q[i, 1] + q[i, 2] * q[i, 2] + q[i, 3] * q[i, 3])
         w = q[i, 0] / nq
@@ -426,6 +428,16 @@ def _mag_body(q, b_ned, soft, hard, noise, sig, out):
         b2 = c02 * bn + c12 * be + c22 * bd
         for r in range(3):
             out[i, r] = soft[r, 0] * b0 + soft[r, 1] * b1 + soft[r, 2] * b2 + hard[r] + noise[i, r] * sig[r]
+    # the output stages in flat passes (they vectorise; one loop with all of them did not)
+    o = out.ravel()
+    if range_t > 0.0:
+        for k in range(o.shape[0]):
+            o[k] = min(max(o[k], -range_t), range_t)
+    if lsb > 0.0:
+        for k in range(o.shape[0]):
+            o[k] = np.rint(o[k] / lsb) * lsb
+    for k in range(o.shape[0]):
+        o[k] = o[k] / unit
 
 
 class Magnetometer:
@@ -440,7 +452,7 @@ class Magnetometer:
     columns = ("mag_x", "mag_y", "mag_z")
 
     def __init__(self, cfg: MagnetometerConfig, rng: np.random.Generator, *,
-                 decimal_year0: float = 2026.0, field_spacing_m: float = 2000.0,
+                 decimal_year0: float = 2026.0, field_spacing_m: float = 10000.0,
                  t0: float | None = None) -> None:
         init_rng, self._noise_rng = rng.spawn(2)
         self.cfg = cfg
@@ -467,10 +479,8 @@ class Magnetometer:
         b_ned = np.ascontiguousarray(self.field_ned(truth, idx))
         m = np.empty((idx.size, 3))
         _mag_body(np.ascontiguousarray(truth.q_bn[idx]), b_ned, self.soft_iron, self.hard_iron_t, noise,
-                  self.noise_t, m)  # C_n→b = C_b→nᵀ
-        if self.range_t is not None:
-            m = np.clip(m, -self.range_t, self.range_t)
-        m = _quantise(m, self.lsb_t) / _UT
+                  self.noise_t, -1.0 if self.range_t is None else float(self.range_t), float(self.lsb_t), _UT,
+                  m)  # C_n→b = C_b→nᵀ
         return {"t": truth.t[idx], "counter": cnt, "mag_x": m[:, 0], "mag_y": m[:, 1], "mag_z": m[:, 2]}
 
 

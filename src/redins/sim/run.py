@@ -144,6 +144,7 @@ class Simulator:
         from concurrent.futures import ThreadPoolExecutor
 
         self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="redins-sim")
+        self._aid_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="redins-sim-aid")
         # instrument = body frame: the frame change is skipped (x @ I is x, bit for bit)
         self._mount_identity = bool(np.array_equal(self.mount, np.eye(3)))
         aid_name = aiding or (sc.aux.get("preset", "default") if isinstance(sc.aux, dict) else "default")
@@ -249,7 +250,42 @@ class Simulator:
 
     def blocks(self, chunk_s: float = 60.0, with_adc: bool = True, until: float | None = None) -> Iterator[SimBlock]:
         """Stream the flight in chunks of ``chunk_s`` seconds (a multiple of the epoch),
-        up to the end of the flight or to ``until`` seconds."""
+        up to the end of the flight or to ``until`` seconds.
+
+        Pipelined on threads: the truth of the next chunks is computed ahead
+        (:func:`_prefetch`); the aiding sensors of chunk k + 1 start once the inertial
+        modules have finished chunk k (on their own thread, in chunk order: they are
+        stateful) and run while block k is consumed and the modules process chunk k + 1."""
+        items = self._truth_items(chunk_s, until)
+        cur = next(items, None)
+        aid = None if cur is None else self._aid_pool.submit(self._aiding_columns, cur[1])
+        while cur is not None:
+            tr, ep = cur
+            if self.fast:
+                g, a, tg, ta = self._inertial_fast(tr)
+                adc = None
+            else:
+                g, a, tg, ta, adc = self._inertial_adc(tr)
+                if not with_adc:
+                    adc = None
+            nxt = next(items, None)
+            aid_next = None if nxt is None else self._aid_pool.submit(self._aiding_columns, nxt[1])
+            log = {"t": ep.t}
+            for k in range(g.shape[1]):
+                log[f"gyro_{k + 1}"] = g[:, k]
+            for k in range(a.shape[1]):
+                log[f"accel_{k + 1}"] = a[:, k]
+            for k in range(tg.shape[1]):
+                log[f"temp_gyro_{k + 1}"] = tg[:, k]
+            for k in range(ta.shape[1]):
+                log[f"temp_accel_{k + 1}"] = ta[:, k]
+            log.update(aid.result())
+            yield SimBlock(ep, log, adc, (g, a))
+            cur, aid = nxt, aid_next
+
+    def _truth_items(self, chunk_s: float, until: float | None):
+        """(ADC-rate or epoch truth, epoch truth) per chunk, computed ahead on a thread,
+        cut at ``until``."""
         n = self.n_avg
         chunk_s = max(1.0 / self.nav_rate, round(chunk_s * self.nav_rate) / self.nav_rate)
         if self.fast:
@@ -270,26 +306,7 @@ class Simulator:
                         if m == 0:
                             continue
                         tr, ep = tr.slice(0, m), ep.slice(0, m // n)
-            if self.fast:
-                aid = self._pool.submit(self._aiding_columns, tr)
-                g, a, tg, ta = self._inertial_fast(tr)
-                adc = None
-            else:
-                aid = self._pool.submit(self._aiding_columns, ep)
-                g, a, tg, ta, adc = self._inertial_adc(tr)
-                if not with_adc:
-                    adc = None
-            log = {"t": ep.t}
-            for k in range(g.shape[1]):
-                log[f"gyro_{k + 1}"] = g[:, k]
-            for k in range(a.shape[1]):
-                log[f"accel_{k + 1}"] = a[:, k]
-            for k in range(tg.shape[1]):
-                log[f"temp_gyro_{k + 1}"] = tg[:, k]
-            for k in range(ta.shape[1]):
-                log[f"temp_accel_{k + 1}"] = ta[:, k]
-            log.update(aid.result())
-            yield SimBlock(ep, log, adc, (g, a))
+            yield tr, ep
 
     def _aiding_columns(self, ep) -> dict[str, np.ndarray]:
         from .aiding import TruthChunk as AidTruth, to_log_columns

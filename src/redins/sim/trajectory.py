@@ -67,8 +67,9 @@ __all__ = [
 
 G_BANK = 9.80665
 """Gravity used in the coordinated-bank law tan φ = V cosγ χ̇ / g (standard gravity, m/s²)."""
-GRID_STEP = 0.05
-"""Step (s) of the RK4 position grid."""
+GRID_STEP = 0.1
+"""Step (s) of the RK4 position grid (Hermite interpolation between its nodes: < 1e-6 m
+from the RK4 solution there)."""
 QUAD_MAX_STEP = 0.005
 """Longest Simpson sub-step (s) inside one sample interval."""
 GUST_KNOT_STEP = 0.1
@@ -698,13 +699,15 @@ def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
 def _air(vn, ve, vd, heading, par, su, sv, sw):
     """Total wind (steady + gust, NED) and true airspeed; su, sv, sw: the gust spline
     values at the time (_node). The gust's along/cross-track axes follow the track angle
-    χ (cos χ, sin χ = vn/v_h, ve/v_h; the heading at rest)."""
+    χ (cos χ, sin χ = vn/v_h, ve/v_h), and the heading at rest — below 1 µm/s, where the
+    ground speed at the end of a stop is rounding (its sign too: V = y0 + (y1 − y0)·S(u)
+    → ±1e-14 m/s) and would flip the axes; on the ground the heading is the track."""
     wn = par[P_WN]
     we = par[P_WE]
     wd = par[P_WD]
     if par[P_GUST] > 0.0:
         s = par[P_SGUST]
-        if vn != 0.0 or ve != 0.0:
+        if vn * vn + ve * ve > 1e-12:
             vh = math.sqrt(vn * vn + ve * ve)
             cc = vn / vh
             sc = ve / vh
@@ -826,21 +829,19 @@ def _states_kernel(ts, segV, segG, segR, chiR, segW, init, grid, par, gco, bm,
 
 # ---- Chebyshev windows (the fast path) ----------------------------------------------
 # Sample values and increments come from Chebyshev series of the exact kinematics on
-# short windows: CHEB_WINDOW (two grid steps, one turbulence-spline knot span) split at
+# short windows: CHEB_WINDOW (one grid step, one turbulence-spline knot span) split at
 # every command breakpoint, so that inside a window every quantity is an analytic
-# function of t (polynomial commands, one spline span; the position's Hermite cubic
-# changes at the grid node inside, which leaves the derivative continuous and enters the
-# kinematics only through gravity and the Earth and transport rates, far below 1e-15
-# relative). Position (lat, lon, alt) is the Hermite interpolation itself, evaluated at
+# function of t (polynomial commands, one spline span, one cubic of the position's
+# Hermite interpolation). Position (lat, lon, alt) is the Hermite interpolation itself, evaluated at
 # every sample. With CHEB_N nodes on ≤ 100 ms the series reproduce the functions to
 # ~1e-15 relative; the increments are the exact integrals of the series
 # (antiderivative series, taken from the window start so nothing large is differenced).
 
 CHEB_N = 10
 """Chebyshev nodes per window."""
-CHEB_WINDOW = 2
-"""Window length in grid steps (2 × GRID_STEP = GUST_KNOT_STEP: windows never straddle a
-knot of the turbulence spline, which is only C⁴ there)."""
+CHEB_WINDOW = 1
+"""Window length in grid steps (GRID_STEP = GUST_KNOT_STEP: windows never straddle a knot
+of the turbulence spline, which is only C⁴ there, nor a node of the position grid)."""
 
 # series components, in two arrays laid out for SIMD over the component axis:
 # values (_NVP columns, _NV used): 0-2 f^b, 3-5 ω_ib^b, 6-8 v_ned, 9-11 roll, pitch,
