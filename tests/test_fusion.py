@@ -319,6 +319,26 @@ def test_static_wls_with_exclusion_bits_equals_wls_on_masked_copy():
         assert np.array_equal(wls_fuse_static(zm, H, var)[0], wls_fuse(zm, H, var)[0], equal_nan=True)
 
 
+def test_static_wls_weights_cache_follows_the_variances():
+    """wls_fuse_static derives the weights of a variance vector once (keyed by its
+    values): a variance changed in place, or a new vector, gets its own weights — the
+    same result as wls_fuse every time."""
+    rng = np.random.default_rng(79)
+    H = _random_H(rng, 5)
+    z = rng.normal(size=(50, 3)) @ H.T + rng.normal(size=(50, 5)) * 1e-3
+    var = np.full(5, 1e-6)
+    for step in range(4):
+        if step == 1:
+            var[2] = 4e-6  # in place: the cache must not return the old weights
+        elif step == 2:
+            var[3] = 0.0  # unusable: that sensor drops out
+        elif step == 3:
+            var = np.array([1e-6, 2e-6, np.inf, 1e-6, 3e-6])
+        xs, us = wls_fuse_static(z, H, var)
+        xw, uw = wls_fuse(z, H, var)
+        assert np.array_equal(xs, xw, equal_nan=True) and np.array_equal(us, uw)
+
+
 def test_online_noise_with_exclusion_bits_equals_masked_copy():
     """OnlineNoise.update(z, excluded) is the update on a copy with the excluded readings
     set to NaN (bit for bit), estimates and carried state alike."""

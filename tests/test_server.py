@@ -777,3 +777,94 @@ def test_stepping_with_outputs_same_solution_one_call_per_output_epoch(tmp_path)
     assert len(nav_o) <= out.chain_calls <= len(nav_o) + 1
     per_epoch, nav_e, _ = runs[(True, None)]
     assert per_epoch.chain_calls == per_epoch.epochs == len(nav_e)
+
+
+def test_one_epoch_values_are_the_array_path_bits(tmp_path, monkeypatch):
+    """A one-epoch step builds its output values as Python floats (``_values_one``): the
+    binary packet's float32 fields, every value the other encoders get and the float32
+    range check are bit for bit those of the array path (``_values``), with and without
+    the barometer hold, for healthy epochs, epochs with a sensor excluded (bits set) and
+    a non-finite reading (the LS fallback of ``_fused_body``)."""
+    from redins.server import DestinationConfig
+
+    emu = SensorUnitEmulator(quick_scenario(tmp_path, hold=2.0), seed=3, until=4.0, speed=0)
+    cfg = emu.server_config()
+    cfg["server"] = {"step_with_outputs": False, "utc": 1.7e9}
+    srv = NavServer(load_serve_config(None, cfg), sinks=[
+        (DestinationConfig(kind="nav", to="udp:127.0.0.1:0"), lambda b: None),
+        (DestinationConfig(kind="mavlink", to="udp:127.0.0.1:0"), lambda b: None)])
+    one = NavServer._values_one
+    seen = {"n": 0, "baro": 0}
+
+    def both(self, t, nav, ep, ex, fdi0):
+        hold = (self._baro_hold, self._alt_baro_hold)
+        v, f32, ok = self._values(t, nav, ep, ex, np.array([fdi0], np.int64))
+        after = (self._baro_hold, self._alt_baro_hold)
+        self._baro_hold, self._alt_baro_hold = hold
+        row, f32_one, ok_one = one(self, t, nav, ep, ex, fdi0)
+        assert len(row) == 31 and np.array(row).tobytes() == v[0].tobytes()
+        assert f32_one == f32[0].tobytes() and ok_one == ok
+        assert [float(x) for x in after[0]] == [float(x) for x in self._baro_hold]
+        seen["n"] += 1
+        seen["baro"] += math.isfinite(row[29])
+        # a sensor excluded and a missing reading: the other branches of the fused body rate
+        for bits, k_nan in ((0, None), (1, None), (4, 2), (0, 3)):
+            z = ep.gyro.copy()
+            if k_nan is not None:
+                z[0, k_nan] = np.nan
+            a = self._fused_body(z, np.array([bits], np.int64), self.chain.h_gyro, "g")
+            b = self._fused_body_one(z, bits, self.chain.h_gyro, "g")
+            assert np.array(b).tobytes() == a[0].tobytes()
+        return row, f32_one, ok_one
+
+    monkeypatch.setattr(NavServer, "_values_one", both)
+    for _, dg in emu.datagrams():
+        srv.handle_datagram(dg)
+    assert srv.stats.chain_errors == 0 and srv.stats.handler_errors == 0
+    assert seen["n"] == srv.stats.epochs > 300 and seen["baro"] > 0
+
+
+def test_fdi_kernel_direct_call_equals_the_dispatcher():
+    """FaultManager.process calls _fdi_kernel through the compiled overload of its
+    argument types (chain.jitcall.Direct): the same outputs and state updates as calls
+    through the numba dispatcher; anything that is not a compiled dispatcher is called as
+    it is."""
+    import copy
+
+    from redins.chain import fdi as F
+    from redins.chain.jitcall import Direct, entry
+    from redins.geometry import from_sidecar
+
+    h, _, _ = from_sidecar({"gyro": "pyramid", "accel": "pyramid", "mounting": "upright"}, "test")
+    fm = F.FaultManager(h, "gyro", 1e-3, 0.01)
+    rng = np.random.default_rng(1)
+    z = rng.normal(0.0, 1e-3, (400, h.shape[0]))
+    z[200:, 1] += 0.05  # a fault: detection, pending alarm
+    z[50, 2] = np.nan
+    fm.process(z[:10])  # through the dispatcher at least once: compiled or loaded
+    direct = F._FDI_KERNEL.fn
+    assert direct is not None and direct is not F._fdi_kernel  # the entry point
+    a, b = copy.deepcopy(fm), copy.deepcopy(fm)
+    outs = []
+    old = F._FDI_KERNEL
+    for mgr, kern in ((a, F._fdi_kernel), (b, direct)):
+        k = Direct(F._fdi_kernel)
+        k.fn = kern
+        F._FDI_KERNEL = k
+        try:
+            outs.append([mgr.process(z[i:i + 7], t=np.arange(i, i + 7) * 0.01) for i in range(10, 400, 7)])
+        finally:
+            F._FDI_KERNEL = old
+    for x, y in zip(*outs):
+        for f in ("excluded", "latched", "alarm", "stat", "dof", "threshold", "candidate", "var"):
+            assert np.array_equal(getattr(x, f), getattr(y, f), equal_nan=True), f
+    for f in ("latched", "zprev", "run_same", "sp", "sm", "ist", "fst", "sum_r", "rbase", "r_last"):
+        assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
+    assert any(o.alarm.any() for o in outs[0])
+    # the first call resolves the overload of its own argument types
+    k = Direct(F._noise_runs)
+    args = (np.ones((2, 4)), np.ones(4), 5.0, np.zeros(4, bool), np.zeros(4, np.int64), 3, np.zeros(2, np.int64))
+    k.first(args)
+    assert k.fn is entry(F._noise_runs, args) is not None and k.fn is not F._noise_runs
+    k2 = Direct(len)  # not a dispatcher: kept as it is
+    assert k2.first(([1, 2],)) == 2 and k2.fn is len

@@ -153,7 +153,7 @@ class ServerSection(BaseModel):
     hold_ms: float = Field(20.0, gt=0.0, description="longest wait of a decoded IMU packet for the chain, ms")
     coalesce: bool = Field(True, description="sleep until shortly before the next epoch is due instead "
                            "of waking up for every datagram (saves CPU at 1 kHz)")
-    coalesce_guard_ms: float = Field(1.0, ge=0.0, description="wake up this long before the next epoch-"
+    coalesce_guard_ms: float = Field(3.0, ge=0.0, description="wake up this long before the next epoch-"
                                      "closing datagram is expected (on the sender's schedule), ms")
     batch_packets: int = Field(0, ge=0, description="step the chain at the latest after this many IMU "
                                "packets (0 = the samples of one epoch, n)")
@@ -319,7 +319,10 @@ class _SlowBuffer:
         self.t, self.gen, self.vals = self.t[mask], self.gen[mask], self.vals[mask]
 
     def __len__(self) -> int:
-        return int(self.t.shape[0]) + sum(p[0].shape[0] for p in self._parts)
+        n = int(self.t.shape[0])
+        if self._parts:
+            n += sum(p[0].shape[0] for p in self._parts)
+        return n
 
 
 # --------------------------------------------------------------------------------------
@@ -386,6 +389,8 @@ _SIGMA_NAMES = ("sigma_n", "sigma_e", "sigma_d", "sigma_vn", "sigma_ve", "sigma_
 _V_SATT = slice(25, 28)
 _V_F32 = np.array([28, *range(3, 28), 29, 30])  # the binary packet's float32 fields, in its order
 _V_F32CHECK = np.array([*range(2, 10), *range(13, 31)])  # what MAVLink packs as float32
+_V_F32_L = _V_F32.tolist()
+_V_F32CHECK_L = _V_F32CHECK.tolist()
 
 _F32_FIELDS = ("vel_ned", "q", "euler", "omega_b", "f_b", "sigma_pos", "sigma_vel", "sigma_att")
 
@@ -882,6 +887,8 @@ class NavServer:
         try:
             # a sensor-unit restart inside the batch: the part before it belongs to the old
             # time base (and its slow samples), the rest to the new one
+            if not np.count_nonzero(imu.restart):  # (the usual case: no restart)
+                return self._run_chain(imu, trig)
             cuts = [int(c) for c in np.flatnonzero(imu.restart)]
             bounds = sorted(set([0] + cuts + [len(imu)]))
             for a, b in zip(bounds[:-1], bounds[1:]):
@@ -908,9 +915,15 @@ class NavServer:
         self.stats.epochs += m
         self._t_last = float(res.t[-1])
         flags = ep.flags
-        gap = (flags & (EP_PARTIAL | EP_EMPTY)) != 0
-        self.stats.input_gap_epochs += int(np.count_nonzero(gap))
-        self._publish(res, ep, gap, (flags & EP_RESTART) != 0, trig_ns)
+        if m == 1:
+            f0 = int(flags[0])
+            gap, reset = [f0 & (EP_PARTIAL | EP_EMPTY) != 0], [f0 & EP_RESTART != 0]
+            self.stats.input_gap_epochs += gap[0]
+        else:
+            gap = (flags & (EP_PARTIAL | EP_EMPTY)) != 0
+            reset = (flags & EP_RESTART) != 0
+            self.stats.input_gap_epochs += int(np.count_nonzero(gap))
+        self._publish(res, ep, gap, reset, trig_ns)
         # the next block's start-of-block work (the 1 Hz filter snapshot of solution
         # separation) now, after the outputs, rather than before the next block's
         self.chain.prepare()
@@ -1048,6 +1061,132 @@ class NavServer:
         zm = np.where(((np.asarray(bits)[:, None] >> np.arange(n)[None, :]) & 1) != 0, np.nan, z)
         return self._ls_fuse(np.ascontiguousarray(zm), h)[0] @ self.mount.T
 
+    def _values(self, t, nav, ep, ex, fdi):
+        """(v (m, 31) every value of each epoch (layout _V_*), the binary packets' float32
+        fields (m, 28), per epoch whether every value is within the float32 range)."""
+        m = int(t.shape[0])
+        # body rate and specific force of the outputs: LS fusion of the epoch means of the
+        # sensors not excluded (bit set in fdi), mounted into body FRD (not bias-corrected)
+        w_b = self._fused_body(ep.gyro, fdi & 0xFFFF, self.chain.h_gyro, "g")
+        f_b = self._fused_body(ep.accel, fdi >> 16, self.chain.h_accel, "a")
+        # barometer values for the outputs (held a little: the baro runs slower than epochs)
+        alt_b = ex.get("alt_baro")
+        alt_b = np.full(m, np.nan) if alt_b is None else np.array(alt_b, dtype=float)
+        baro_p = np.full(m, np.nan)
+        baro_t = np.full(m, np.nan)
+        pl = self._placed.get("baro")
+        if pl is not None:
+            baro_p[pl[0]], baro_t[pl[0]] = pl[1][:, 0], pl[1][:, 1]
+        hold = self.sv.display_hold_s
+        for i in range(m):
+            ti = float(t[i])
+            if math.isfinite(baro_p[i]):
+                self._baro_hold = (baro_p[i], baro_t[i], ti)
+            elif 0.0 <= ti - self._baro_hold[2] <= hold:
+                baro_p[i], baro_t[i] = self._baro_hold[0], self._baro_hold[1]
+            if math.isfinite(alt_b[i]):
+                self._alt_baro_hold = (alt_b[i], ti)
+            elif 0.0 <= ti - self._alt_baro_hold[1] <= hold:
+                alt_b[i] = self._alt_baro_hold[0]
+        # every value of an epoch in one row (layout _V_*): nav, euler, body rate, specific
+        # force, σ position/velocity/attitude, alt_baro, baro_p, baro_t
+        v = np.empty((m, 31))
+        v[:, :10] = nav[:, :10]
+        for i in range(m):
+            v[i, 10:13] = euler_from_q(nav[i, 6:10])
+        v[:, 13:16] = w_b
+        v[:, 16:19] = f_b
+        if all(nm in ex for nm in _SIGMA_NAMES):
+            for j, nm in enumerate(_SIGMA_NAMES):
+                v[:, 19 + j] = ex[nm]
+            v[:, _V_SATT] *= math.pi / 180.0
+        else:
+            v[:, 19:28] = np.nan
+        v[:, 28] = alt_b
+        v[:, 29] = baro_p
+        v[:, 30] = baro_t
+        with np.errstate(invalid="ignore", over="ignore"):
+            # epochs with a value beyond the float32 range (a diverged solution): only those
+            # go through _float32_safe before the MAVLink encoder (NaN and inf as there)
+            f32_ok = (~(np.abs(v[:, _V_F32CHECK]) > _F32_MAX).any(axis=1)).tolist()
+            f32 = v[:, _V_F32].astype("<f4")  # the binary packet's float32 fields
+        return v, f32, f32_ok
+
+    def _values_one(self, t, nav, ep, ex, fdi0: int):
+        """:meth:`_values` of a one-epoch step as Python floats: (the 31 values as a list,
+        the binary packet's float32 fields as bytes, [within the float32 range]). The same
+        operations in the same order on the same doubles, so the same bits."""
+        row = nav[0, :10].tolist()
+        row.extend(euler_from_q(nav[0, 6:10]))
+        row.extend(self._fused_body_one(ep.gyro, fdi0 & 0xFFFF, self.chain.h_gyro, "g"))
+        row.extend(self._fused_body_one(ep.accel, fdi0 >> 16, self.chain.h_accel, "a"))
+        if all(nm in ex for nm in _SIGMA_NAMES):
+            sg = [float(ex[nm][0]) for nm in _SIGMA_NAMES]
+            k = math.pi / 180.0
+            sg[6], sg[7], sg[8] = sg[6] * k, sg[7] * k, sg[8] * k
+            row.extend(sg)
+        else:
+            row.extend([math.nan] * 9)
+        # barometer values for the outputs (held a little: the baro runs slower than epochs)
+        alt_b = ex.get("alt_baro")
+        alt_b = math.nan if alt_b is None else float(alt_b[0])
+        bp = bt = math.nan
+        pl = self._placed.get("baro")
+        if pl is not None and pl[0].shape[0]:
+            bp, bt = float(pl[1][-1, 0]), float(pl[1][-1, 1])
+        hold = self.sv.display_hold_s
+        ti = float(t[0])
+        if math.isfinite(bp):
+            self._baro_hold = (bp, bt, ti)
+        elif 0.0 <= ti - self._baro_hold[2] <= hold:
+            bp, bt = float(self._baro_hold[0]), float(self._baro_hold[1])
+        if math.isfinite(alt_b):
+            self._alt_baro_hold = (alt_b, ti)
+        elif 0.0 <= ti - self._alt_baro_hold[1] <= hold:
+            alt_b = float(self._alt_baro_hold[0])
+        row.append(alt_b)
+        row.append(bp)
+        row.append(bt)
+        ok = True
+        for j in _V_F32CHECK_L:
+            if abs(row[j]) > _F32_MAX:
+                ok = False
+                break
+        vals = np.array([row[j] for j in _V_F32_L])
+        if ok and not any(abs(x) > _F32_MAX for x in row[10:13]):
+            f32 = vals.astype("<f4").tobytes()
+        else:
+            with np.errstate(invalid="ignore", over="ignore"):
+                f32 = vals.astype("<f4").tobytes()
+        return row, f32, [ok]
+
+    def _fused_body_one(self, z, bits: int, h, key) -> list[float]:
+        """:meth:`_fused_body` of one epoch (z (1, N)) as three Python floats: the same
+        products and sums in the same order as its column loop."""
+        if bits:
+            return self._fused_body(z, np.array([bits]), h, key)[0].tolist()
+        cache = self._pinv.get(key)
+        if cache is None or cache[0] is not h:
+            self._fused_body(z, np.zeros(1, np.int64), h, key)  # fills the cache
+            cache = self._pinv[key]
+        zl = z[0].tolist()
+        for x in zl:
+            if not math.isfinite(x):
+                return self._fused_body(z, np.zeros(1, np.int64), h, key)[0].tolist()
+        pt = cache[2] if len(cache) > 2 else None
+        if pt is None:
+            pt = cache[1].T.tolist()
+            self._pinv[key] = cache = (cache[0], cache[1], pt)
+        p0 = pt[0]
+        z0 = zl[0]
+        o0, o1, o2 = z0 * p0[0], z0 * p0[1], z0 * p0[2]
+        for j in range(1, len(zl)):
+            zj, pj = zl[j], pt[j]
+            o0 += zj * pj[0]
+            o1 += zj * pj[1]
+            o2 += zj * pj[2]
+        return [o0, o1, o2]
+
     def _publish(self, res, ep, gap, reset, trig_ns) -> None:
         """Epochs → every destination due: per epoch the binary packets first (encoded
         from the epoch's values: they are the latency-critical output), then the
@@ -1094,51 +1233,13 @@ class NavServer:
         self._status_bits = int(status[-1])
         if not self.destinations:
             return
-        # body rate and specific force of the outputs: LS fusion of the epoch means of the
-        # sensors not excluded (bit set in fdi), mounted into body FRD (not bias-corrected)
-        w_b = self._fused_body(ep.gyro, fdi & 0xFFFF, self.chain.h_gyro, "g")
-        f_b = self._fused_body(ep.accel, fdi >> 16, self.chain.h_accel, "a")
-        # barometer values for the outputs (held a little: the baro runs slower than epochs)
-        alt_b = ex.get("alt_baro")
-        alt_b = np.full(m, np.nan) if alt_b is None else np.array(alt_b, dtype=float)
-        baro_p = np.full(m, np.nan)
-        baro_t = np.full(m, np.nan)
-        pl = self._placed.get("baro")
-        if pl is not None:
-            baro_p[pl[0]], baro_t[pl[0]] = pl[1][:, 0], pl[1][:, 1]
-        hold = self.sv.display_hold_s
-        for i in range(m):
-            ti = float(t[i])
-            if math.isfinite(baro_p[i]):
-                self._baro_hold = (baro_p[i], baro_t[i], ti)
-            elif 0.0 <= ti - self._baro_hold[2] <= hold:
-                baro_p[i], baro_t[i] = self._baro_hold[0], self._baro_hold[1]
-            if math.isfinite(alt_b[i]):
-                self._alt_baro_hold = (alt_b[i], ti)
-            elif 0.0 <= ti - self._alt_baro_hold[1] <= hold:
-                alt_b[i] = self._alt_baro_hold[0]
-        # every value of an epoch in one row (layout _V_*): nav, euler, body rate, specific
-        # force, σ position/velocity/attitude, alt_baro, baro_p, baro_t
-        v = np.empty((m, 31))
-        v[:, :10] = nav[:, :10]
-        for i in range(m):
-            v[i, 10:13] = euler_from_q(nav[i, 6:10])
-        v[:, 13:16] = w_b
-        v[:, 16:19] = f_b
-        if all(nm in ex for nm in _SIGMA_NAMES):
-            for j, nm in enumerate(_SIGMA_NAMES):
-                v[:, 19 + j] = ex[nm]
-            v[:, _V_SATT] *= math.pi / 180.0
+        if m == 1:
+            # the usual step: one epoch's values as Python floats, in the order and with the
+            # operations of the array version below (the same bits), no per-field arrays
+            row, f32_one, f32_ok = self._values_one(t, nav, ep, ex, int(fdi[0]))
+            v = f32 = None
         else:
-            v[:, 19:28] = np.nan
-        v[:, 28] = alt_b
-        v[:, 29] = baro_p
-        v[:, 30] = baro_t
-        with np.errstate(invalid="ignore", over="ignore"):
-            # epochs with a value beyond the float32 range (a diverged solution): only those
-            # go through _float32_safe before the MAVLink encoder (NaN and inf as there)
-            f32_ok = (~(np.abs(v[:, _V_F32CHECK]) > _F32_MAX).any(axis=1)).tolist()
-            f32 = v[:, _V_F32].astype("<f4")  # the binary packet's float32 fields
+            v, f32, f32_ok = self._values(t, nav, ep, ex, fdi)
         health = self.health()
         hb = health_bytes(health)
         first_ns = None
@@ -1146,11 +1247,17 @@ class NavServer:
         dest = self.destinations
         e = None
         for i in range(m):
-            vi = v[i]
-            ti = max(0.0, float(t[i]))
+            if v is None:
+                ti = max(0.0, float(t[0]))
+                lat, lon, alt = row[0], row[1], row[2]
+                f32_i = f32_one
+            else:
+                vi = v[i]
+                ti = max(0.0, float(t[i]))
+                lat, lon, alt = float(vi[0]), float(vi[1]), float(vi[2])
+                f32_i = f32[i].tobytes()
             fdi_i = int(fdi[i]) & 0xFFFFFFFF
             st_i = status[i] & 0xFFFF
-            lat, lon, alt = float(vi[0]), float(vi[1]), float(vi[2])
             last = i == m - 1
             # binary packets first, straight from the values
             for d in dest:
@@ -1159,7 +1266,7 @@ class NavServer:
                 try:
                     if not d.sched.due(ti):
                         continue
-                    pk = nav_frame(d.seq, _t_us(ti), math.nan, lat, lon, alt, st_i, fdi_i, f32[i].tobytes(), hb)
+                    pk = nav_frame(d.seq, _t_us(ti), math.nan, lat, lon, alt, st_i, fdi_i, f32_i, hb)
                 except Exception as exc:
                     st.chain_errors += 1
                     self._log_error("nav encoder", exc)
@@ -1171,6 +1278,8 @@ class NavServer:
                 st.nav_sent += 1
                 if last and first_ns is None:
                     first_ns = self.clock_ns()
+            if v is None:  # after the binary packets: the epoch's arrays for the other encoders
+                vi = np.array(row)
             e = NavEpoch.trusted(ti, lat, lon, alt, vi[3:6], vi[6:10], vi[10:13], vi[13:16], vi[16:19],
                                  vi[19:22], vi[22:25], vi[25:28], fdi_i, st_i, health, float(vi[28]),
                                  float(vi[29]), float(vi[30]))

@@ -47,6 +47,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from .. import geometry as geo
 from .fusion import OnlineNoise, normal_solve, wls_fuse, wls_fuse_static
+from .jitcall import Direct
 
 __all__ = [
     "FdiConfig",
@@ -728,6 +729,20 @@ class RefIsolation:
 # the manager
 # --------------------------------------------------------------------------------------
 
+def _mask_of(latched) -> int:
+    """Bit k set for each True latched[k] (a Python int)."""
+    b = 0
+    for k, v in enumerate(latched.tolist()):
+        if v:
+            b |= 1 << k
+    return b
+
+
+_FDI_KERNEL = Direct(_fdi_kernel)
+"""_fdi_kernel called through its compiled entry point once loaded (FaultManager.process
+passes the same argument types on every call)."""
+
+
 def _static_mats(h, sig2, active):
     """Static WLS (W0 = 1/σ²) on the active set: A0 (3, N) estimator, M0 (N, N)
     residual weight W0 − W0 H (HᵀW0H)⁻¹ Hᵀ W0, zero outside the active set."""
@@ -853,7 +868,7 @@ class FaultManager:
     @property
     def mask_bits(self) -> int:
         """Latched exclusions, bit k = sensor k (0-based)."""
-        return int(sum(1 << int(k) for k in np.flatnonzero(self.latched)))
+        return _mask_of(self.latched)
 
     @property
     def pinv(self) -> np.ndarray:
@@ -984,15 +999,16 @@ class FaultManager:
                 a = np.asarray(arr)
                 if a.shape != (m, n):
                     raise ValueError(f"flags must be (m, N) = {(m, n)}, got {a.shape}")
-                flags |= (a != 0).astype(np.uint8) * np.uint8(bit)
+                if np.count_nonzero(a):  # (usually none set: nothing to add)
+                    # flags |= bit where a != 0 (one ufunc call: the same bits)
+                    np.bitwise_or(flags, np.uint8(bit), out=flags, where=a if a.dtype == np.bool_ else a != 0)
         tt = None if t is None else np.asarray(t, dtype=float)
-        excl = np.zeros(m, np.int64)
-        latched_out = np.zeros(m, np.int64)
-        alarm = np.zeros(m, np.int64)
-        stat = np.full(m, np.nan)
-        dof = np.zeros(m, np.int64)
-        cand = np.full(m, -1, np.int64)
-        var = np.empty((m, n))
+        # every epoch's excluded/alarm/stat/dof/candidate is written by the kernel
+        excl = np.empty(m, np.int64)
+        alarm = np.empty(m, np.int64)
+        stat = np.empty(m)
+        dof = np.empty(m, np.int64)
+        cand = np.empty(m, np.int64)
         ev_mask = np.zeros(n, np.bool_)
         ev_reason = np.zeros(n, np.int64)
         events: list[FdiEvent] = []
@@ -1002,10 +1018,11 @@ class FaultManager:
         kmis2 = (c.leak_sigmas * c.misalignment_sigma) ** 2
         i = 0
         e0 = int(self.ist[_I_EPOCH])  # absolute epoch number of z[0]
+        var = latched_out = None
         while i < m:
             old_latched = self.latched.copy()
-            old_mask = self.mask_bits
-            i_next, ev = _fdi_kernel(
+            old_mask = _mask_of(old_latched)
+            args = (
                 i, z, flags, self.h, self.sig2, self.w0, self.M0,
                 leak, ksf2, kmis2, c.quiet_leak, self.thr, self.thr_c, True, c.isolate,
                 c.iso_margin, c.confirm_epochs,
@@ -1015,12 +1032,29 @@ class FaultManager:
                 self.latched, self.zprev, self.have_prev, self.run_same, self.run_zero, self.run_status,
                 self.run_missing, self.run_sat, self.sp, self.sm, self.ist, self.fst, self.sum_r,
                 self.rbase, self.r_last, excl, alarm, stat, dof, cand, ev_mask, ev_reason)
+            # every argument has a fixed type: after the first call, the compiled overload
+            # is called directly (chain.jitcall)
+            kernel = _FDI_KERNEL.fn
+            if kernel is None:
+                i_next, ev = _FDI_KERNEL.first(args)
+            else:
+                try:
+                    i_next, ev = kernel(*args)
+                except TypeError:  # a scalar of another type (not unboxed): the dispatcher
+                    i_next, ev = _fdi_kernel(*args)
             on = int(self.ist[_I_ONSET]) - e0
-            if self.pending and on >= 0:
+            if on >= 0 and self.ist[_I_PEND]:
                 self._onset_t = float(tt[on]) if tt is not None else math.nan
             # noise estimates with the configuration in force over [i, i_next)
-            var[i:i_next] = self.noise.update(z[i:i_next], excl[i:i_next])
-            latched_out[i:i_next] = old_mask
+            if i == 0 and i_next == m:  # the whole block in one go (the usual case)
+                var = self.noise.update(z, excl)
+                latched_out = np.full(m, old_mask, np.int64)
+            else:
+                if var is None:
+                    var = np.empty((m, n))
+                    latched_out = np.zeros(m, np.int64)
+                var[i:i_next] = self.noise.update(z[i:i_next], excl[i:i_next])
+                latched_out[i:i_next] = old_mask
             if ev:
                 j = i_next - 1
                 latched_out[j] = self.mask_bits
@@ -1032,11 +1066,19 @@ class FaultManager:
                     old_latched[k] = True
                 self._reconfigure()
             i = i_next
+        if var is None:  # no epoch
+            var = np.empty((m, n))
+            latched_out = np.zeros(m, np.int64)
         if tt is not None and m:
             self._t_last = float(tt[-1])
         self._noise_check(var, alarm, events, tt, excl, latched_out)
-        thr = np.where(dof > 0, self.thr[np.minimum(dof, self.n)], np.nan)
-        self.events.extend(events)
+        if m == 1:
+            d0 = int(dof[0])
+            thr = np.array([self.thr[min(d0, self.n)] if d0 > 0 else np.nan])
+        else:
+            thr = np.where(dof > 0, self.thr[np.minimum(dof, self.n)], np.nan)
+        if events:
+            self.events.extend(events)
         return FdiBlock(self.kind, excl, latched_out, alarm, stat, dof, thr, cand, var, events)
 
     def _noise_check(self, var, alarm, events, tt, excl, latched_out) -> None:

@@ -250,6 +250,10 @@ def _wls_static_kernel(z, excl, h, w, ok_w, min_sensors, x, used):
         x[i, 2] = n02 * b0 + n12 * b1 + n22 * b2
 
 
+_STATIC_W: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+"""wls_fuse_static: weights and usable flags per variance vector (its bytes)"""
+
+
 def wls_fuse_static(z: np.ndarray, h: np.ndarray, var: np.ndarray, excluded: np.ndarray | None = None,
                     min_sensors: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """``wls_fuse(z, h, var)`` for fixed (N,) variances, with the sensors excluded per epoch
@@ -263,9 +267,17 @@ def wls_fuse_static(z: np.ndarray, h: np.ndarray, var: np.ndarray, excluded: np.
     v = np.asarray(var, dtype=float).reshape(-1)
     if v.shape != (n,):
         raise ValueError(f"var must be ({n},), got {np.shape(var)}")
-    ok_w = (v > 0.0) & np.isfinite(v)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        w = np.where(ok_w, 1.0 / np.where(ok_w, v, 1.0), 0.0)
+    key = v.tobytes()
+    cached = _STATIC_W.get(key)
+    if cached is None:
+        ok_w = (v > 0.0) & np.isfinite(v)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = np.where(ok_w, 1.0 / np.where(ok_w, v, 1.0), 0.0)
+        # the weights of a fixed variance vector, derived once (only read by the kernel)
+        if len(_STATIC_W) >= 64:
+            _STATIC_W.clear()
+        cached = _STATIC_W[key] = (w, ok_w)
+    w, ok_w = cached
     ex = np.zeros(m, np.int64) if excluded is None else np.ascontiguousarray(excluded, dtype=np.int64)
     if ex.shape != (m,):
         raise ValueError(f"excluded must be ({m},), got {ex.shape}")

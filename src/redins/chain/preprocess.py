@@ -482,12 +482,13 @@ class ChannelCalibration:
     def apply(self, z, temp_c) -> np.ndarray:
         """z_corrected = (z − b(T)) / (1 + s(T)) for z (m, N), temperatures (m, N) °C
         (NaN temperatures must be filled by the caller; see Preprocessor)."""
-        if not (self.bias.any() or self.scale_factor.any() or self.bias_tc.any() or self.sf_tc.any()):
+        cnz = np.count_nonzero  # (C-level: cheaper than .any() on these few values)
+        if not (cnz(self.bias) or cnz(self.scale_factor) or cnz(self.bias_tc) or cnz(self.sf_tc)):
             # no calibration: z − 0 and / (1 + 0) change no value; only a temperature
             # whose polynomial powers overflow (0·inf = NaN) or a NaN could, so those take
             # the general path
             tc = np.asarray(temp_c, dtype=float)
-            if (np.abs(tc) < 1e60).all():
+            if cnz(np.abs(tc) < 1e60) == tc.size:
                 out = np.array(z, dtype=float)
                 if out.shape == tc.shape:
                     return out
@@ -636,11 +637,20 @@ class Epochs:
         """The chain's EpochBlock (t, dt, gyro, accel; temperatures in aux)."""
         EpochBlock = _epoch_block_class()
         aux = {}
-        for k in range(self.temp_gyro.shape[1]):
-            aux[f"temp_gyro_{k + 1}"] = self.temp_gyro[:, k]
-        for k in range(self.temp_accel.shape[1]):
-            aux[f"temp_accel_{k + 1}"] = self.temp_accel[:, k]
+        ng, na = self.temp_gyro.shape[1], self.temp_accel.shape[1]
+        names = _TEMP_NAMES.get((ng, na))
+        if names is None:
+            names = _TEMP_NAMES[(ng, na)] = ([f"temp_gyro_{k + 1}" for k in range(ng)],
+                                             [f"temp_accel_{k + 1}" for k in range(na)])
+        for k, name in enumerate(names[0]):
+            aux[name] = self.temp_gyro[:, k]
+        for k, name in enumerate(names[1]):
+            aux[name] = self.temp_accel[:, k]
         return EpochBlock(self.t, self.dt, self.gyro, self.accel, aux)
+
+
+_TEMP_NAMES: dict[tuple[int, int], tuple[list[str], list[str]]] = {}
+"""aux column names of the module temperatures, per (N_g, N_a)"""
 
 
 _EPOCH_BLOCK = None
@@ -770,7 +780,8 @@ class Preprocessor:
         m = g.shape[0]
         if g.shape != (m, self.ng) or a.shape != (m, self.na):
             raise ValueError(f"counts must be (m, {self.ng}) and (m, {self.na})")
-        words = all(st is not None and np.ndim(st) == 1 for st in (status_gyro, status_accel))
+        words = (status_gyro is not None and status_accel is not None and np.ndim(status_gyro) == 1
+                 and np.ndim(status_accel) == 1)
         if g.dtype.kind == "i" and a.dtype.kind == "i" and words:
             # the sensor-bus path: integer codes and per-packet status words, one pass
             C = 2 * (self.ng + self.na)
@@ -779,7 +790,9 @@ class Preprocessor:
             src = (self.scale_g, self.cal_g.adc_offset, self.scale_a, self.cal_a.adc_offset,
                    self.bits_g, self.bits_a)
             ka = self._kernel_args
-            if ka is None or any(x is not y for x, y in zip(ka[0], src)):
+            k0 = None if ka is None else ka[0]
+            if (k0 is None or k0[0] is not src[0] or k0[1] is not src[1] or k0[2] is not src[2]
+                    or k0[3] is not src[3] or k0[4] is not src[4] or k0[5] is not src[5]):
                 # the kernel's constant arguments, derived once (again if one is replaced)
                 ka = self._kernel_args = (src, (
                     np.ascontiguousarray(np.broadcast_to(self.scale_g, (self.ng,)), float),
@@ -800,7 +813,8 @@ class Preprocessor:
                     np.ascontiguousarray(sa), np.ascontiguousarray(tg), np.ascontiguousarray(ta),
                     np.ascontiguousarray(cn), tt, dec.n, dec.adc_dt, dec.max_gap, dec.restart_back, dec._ust,
                     dec.ist, dec.fst, dec.sums, dec.cnt, dec.nsat, dec.nstat, dec.nzero)
-                return self._finish(DecimatedBlock(*(x[:k] for x in out)))
+                return self._finish(DecimatedBlock(out[0][:k], out[1][:k], out[2][:k], out[3][:k], out[4][:k],
+                                                   out[5][:k], out[6][:k], out[7][:k]))
             vals = np.empty((m, C))
             flags = np.empty((m, C), np.uint8)
             _prepare_kernel(np.ascontiguousarray(g, np.int64), np.ascontiguousarray(a, np.int64),
@@ -841,7 +855,7 @@ class Preprocessor:
         temps = d.mean[:, ng + na:]
         held = np.isnan(temps)
         # hold the last valid temperature per module (forward fill, carried across blocks)
-        if m and not held.any():  # every module read its temperature: nothing to hold
+        if m and not np.count_nonzero(held):  # every module read its temperature: nothing to hold
             filled = temps
             self._t_hold = temps[-1].copy()
         elif m:
