@@ -154,9 +154,11 @@ def _best_fresh(code: str, repeats: int = 3) -> tuple[float, float, float]:
 
 
 _SIM_CODE = """
+from redins.magfield import TrackField
 from redins.sim.run import Simulator
-for b in Simulator('short', seed=0, fast={fast}).blocks(60.0, until=5.0):
-    pass  # warm-up: load the numba cache
+for b in Simulator('paper', seed=0, fast={fast}).blocks(60.0, until=5.0):
+    pass  # warm-up: load the numba cache (the paper flight's planner and turbulence included)
+TrackField._CACHE.clear()  # (and no WMM knots of the flight ahead)
 _r0 = resource.getrusage(resource.RUSAGE_SELF)
 t0 = time.perf_counter()
 sim = Simulator('paper', seed=1, fast={fast})

@@ -114,7 +114,7 @@ def _broadcast(lat_deg, lon_deg, alt_m, year):
     scalar = arrs[0].ndim == 0
     if arrs[0].ndim > 1:
         raise ValueError("field_ned expects scalars or 1-D arrays")
-    return [np.atleast_1d(a).astype(float) for a in arrs], scalar
+    return [np.ascontiguousarray(np.atleast_1d(a), dtype=float) for a in arrs], scalar
 
 
 def field_ned(
@@ -184,6 +184,7 @@ def _select_knots(lat, lon, alt, k_lat, k_lon, k_alt, has_knot, spacing_m):
     mask = np.zeros(n, dtype=np.bool_)
     d2max = spacing_m * spacing_m
     deg = math.pi / 180.0
+    ck = math.cos(k_lat * deg)  # of the current knot (recomputed when it changes)
     for i in range(n):
         if np.isnan(lat[i]) or np.isnan(lon[i]) or np.isnan(alt[i]):
             continue
@@ -192,13 +193,14 @@ def _select_knots(lat, lon, alt, k_lat, k_lon, k_alt, has_knot, spacing_m):
             dn = (lat[i] - k_lat) * deg * _R_KNOT
             dl = lon[i] - k_lon
             dl = (dl + 180.0) % 360.0 - 180.0
-            de = dl * deg * _R_KNOT * math.cos(k_lat * deg)
+            de = dl * deg * _R_KNOT * ck
             dd = alt[i] - k_alt
             new = dn * dn + de * de + dd * dd > d2max
         if new:
             mask[i] = True
             has_knot = True
             k_lat, k_lon, k_alt = lat[i], lon[i], alt[i]
+            ck = math.cos(k_lat * deg)
     return mask
 
 

@@ -125,7 +125,7 @@ class Simulator:
         self.imu_rate = float(sc.rates.imu)
         self.nav_rate = float(sc.rates.nav)
         self.n_avg = int(round(self.imu_rate / self.nav_rate))
-        self.traj = truth_generator or TrajectoryGenerator(sc)
+        self.traj = truth_generator or TrajectoryGenerator(sc, workers=1)
         self.faults = _faults(sc, faults)
 
         # independent streams: gyros+accels, temperature, aiding (fixed order: adding a
