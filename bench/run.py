@@ -187,8 +187,8 @@ def bench_simulate_paper_fast():
     """Same flight, averaged fast path (100 Hz epochs directly)."""
     s, rss, cpu = _best_fresh(_SIM_CODE.format(fast=True, chunk=300.0))
     record("simulate paper 5 h, averaged fast path (100 Hz), in memory", s, "s", "≤ 1 s", s <= 1.0,
-           f"peak RSS {rss:.0f} MB; process CPU {cpu:.2f} s (the 2 cores: truth split over threads, "
-           "sensor models and aiding in parallel)")
+           f"peak RSS {rss:.0f} MB; process CPU {cpu:.2f} s (best of 3 fresh processes; the 2 cores: the "
+           "truth, the two banks and the aiding sensors on threads of their own, pipelined)")
 
 
 @bench

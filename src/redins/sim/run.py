@@ -125,6 +125,9 @@ class Simulator:
         self.imu_rate = float(sc.rates.imu)
         self.nav_rate = float(sc.rates.nav)
         self.n_avg = int(round(self.imu_rate / self.nav_rate))
+        # one truth thread: the banks and the aiding run beside it on threads of their own,
+        # and splitting the chunks too only oversubscribed the 2 cores (measured: best of
+        # 4-5 alternating runs of the 5 h fast path 1.05-1.07 s against 1.14-1.18 s)
         self.traj = truth_generator or TrajectoryGenerator(sc, workers=1)
         self.faults = _faults(sc, faults)
 
