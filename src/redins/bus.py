@@ -29,8 +29,6 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .chain.jitcall import Direct
-
 __all__ = [
     "SYNC",
     "VERSION",
@@ -680,10 +678,6 @@ def _scan(buf, final, table, seq_state, ring_seq, ring_crc, layout, stats, out_o
     return k, i
 
 
-_SCAN = Direct(_scan)
-"""_scan through its compiled entry point (BusDecoder._run)"""
-
-
 @numba.njit(cache=True)
 def _scan_datagrams(buf, starts, stops, table, seq_state, ring_seq, ring_crc, layout, stats, out_off, out_type,
                     out_gap, out_restart, out_count):
@@ -701,10 +695,6 @@ def _scan_datagrams(buf, starts, stops, table, seq_state, ring_seq, ring_crc, la
         out_count[d] = kd
         k += kd
     return k
-
-
-_SCAN_DATAGRAMS = Direct(_scan_datagrams)
-"""_scan_datagrams through its compiled entry point (BusDecoder.feed_datagrams)"""
 
 
 @numba.njit(cache=True)
@@ -751,10 +741,6 @@ def _extract_imu(buf, offs, n_g, n_a, seq, t_us, counter, status_g, status_a, gy
             p += 2
 
 
-_EXTRACT_IMU = Direct(_extract_imu)
-"""_extract_imu through its compiled entry point (_imu_columns)"""
-
-
 def _imu_columns(buf: np.ndarray, offs: np.ndarray, n_g: int, n_a: int) -> dict:
     k = offs.shape[0]
     cols = dict(
@@ -768,15 +754,8 @@ def _imu_columns(buf: np.ndarray, offs: np.ndarray, n_g: int, n_a: int) -> dict:
         temp_gyro=np.empty((k, n_g), np.float64),
         temp_accel=np.empty((k, n_a), np.float64),
     )
-    args = (buf, offs, int(n_g), int(n_a), cols["seq"], cols["t_us"], cols["counter"], cols["status_gyro"],
-            cols["status_accel"], cols["gyro"], cols["accel"], cols["temp_gyro"], cols["temp_accel"])
-    # fixed types (the decoder's C uint8 buffer, int64 offsets, new columns): the compiled
-    # overload is called directly after the first call (chain.jitcall)
-    kernel = _EXTRACT_IMU.fn
-    if kernel is None:
-        _EXTRACT_IMU.first(args)
-    else:
-        kernel(*args)
+    _extract_imu(buf, offs, n_g, n_a, cols["seq"], cols["t_us"], cols["counter"], cols["status_gyro"],
+                 cols["status_accel"], cols["gyro"], cols["accel"], cols["temp_gyro"], cols["temp_accel"])
     return cols
 
 
@@ -1121,24 +1100,15 @@ class BusDecoder:
         returns the number of packets each datagram delivered. For a receiver that
         reads a burst of small datagrams (one IMU packet each at 1 kHz)."""
         arr = self._as_bytes(buf)
-        starts = np.ascontiguousarray(starts, dtype=np.int64)
-        stops = np.ascontiguousarray(stops, dtype=np.int64)
+        starts = np.asarray(starts, dtype=np.int64)
+        stops = np.asarray(stops, dtype=np.int64)
         nd = starts.shape[0]
         self._bytes_in += int((stops - starts).sum()) if nd else 0
         cap = int(stops[-1]) // _MIN_FRAME + nd + 1 if nd else 1
         off, typ, gap, rst = self._scan_buffers(cap)
         count = np.zeros(nd, dtype=np.int64)
-        args = (arr, starts, stops, _CRC_TABLE, self._seq_state, self._ring_seq, self._ring_crc,
-                self._layout, self._stats, off, typ, gap, rst, count)
-        # fixed types (a C uint8 buffer, C int64 vectors, the decoder's own arrays): after
-        # the first call, the compiled overload is called directly (chain.jitcall)
-        kernel = _SCAN_DATAGRAMS.fn
-        if starts.ndim != 1 or stops.ndim != 1:  # (not the server's): the dispatcher
-            k = _scan_datagrams(*args)
-        elif kernel is None:
-            k = _SCAN_DATAGRAMS.first(args)
-        else:
-            k = kernel(*args)
+        k = _scan_datagrams(arr, starts, stops, _CRC_TABLE, self._seq_state, self._ring_seq, self._ring_crc,
+                            self._layout, self._stats, off, typ, gap, rst, count)
         return self._block(arr, k, off, typ, gap, rst), count
 
     def _scan_buffers(self, cap: int):
@@ -1153,12 +1123,10 @@ class BusDecoder:
     def _run(self, buf: np.ndarray, final: bool) -> tuple[DecodedBlock, int]:
         cap = buf.shape[0] // _MIN_FRAME + 1
         off, typ, gap, rst = self._scan_buffers(cap)
-        args = (buf, bool(final), _CRC_TABLE, self._seq_state, self._ring_seq, self._ring_crc, self._layout,
-                self._stats, off, typ, gap, rst)
-        # fixed types (a C uint8 buffer, the decoder's own arrays): after the first call,
-        # the compiled overload is called directly (chain.jitcall)
-        kernel = _SCAN.fn
-        k, used = _SCAN.first(args) if kernel is None else kernel(*args)
+        k, used = _scan(
+            buf, final, _CRC_TABLE, self._seq_state, self._ring_seq, self._ring_crc, self._layout,
+            self._stats, off, typ, gap, rst,
+        )
         return self._block(buf, k, off, typ, gap, rst), used
 
     def _block(self, buf, k, off, typ, gap, rst) -> DecodedBlock:

@@ -29,10 +29,15 @@ from .fusion import ls_fuse
 
 
 @njit(cache=True)
-def body_increments_into(w_i, f_i, mount, dt, dth, dv):
-    """:func:`body_increments` into given (m, 3) arrays dth, dv (no array returned: boxing
-    one costs more than allocating it outside)."""
+def body_increments(w_i, f_i, mount, dt):
+    """Mean rate / specific force (instrument frame) → body increments over each epoch.
+
+    An epoch whose fusion failed (too few sensors: NaN) contributes no increment rather
+    than a NaN that would poison the state; it shows in the ``fdi`` field.
+    """
     m = dt.shape[0]
+    dth = np.empty((m, 3))
+    dv = np.empty((m, 3))
     for i in range(m):
         ok = True
         for a in range(3):
@@ -45,26 +50,14 @@ def body_increments_into(w_i, f_i, mount, dt, dth, dv):
             else:
                 dth[i, a] = 0.0
                 dv[i, a] = 0.0
-
-
-@njit(cache=True)
-def body_increments(w_i, f_i, mount, dt):
-    """Mean rate / specific force (instrument frame) → body increments over each epoch.
-
-    An epoch whose fusion failed (too few sensors: NaN) contributes no increment rather
-    than a NaN that would poison the state; it shows in the ``fdi`` field.
-    """
-    m = dt.shape[0]
-    dth = np.empty((m, 3))
-    dv = np.empty((m, 3))
-    body_increments_into(w_i, f_i, mount, dt, dth, dv)
     return dth, dv
 
 
 @njit(cache=True)
-def missing_bits_into(gyro, accel, out):
-    """:func:`missing_bits` into a given (m,) int64 array."""
+def missing_bits(gyro, accel):
+    """``fdi`` bits of sensors without a reading: gyro k → bit k−1, accel k → bit 15+k."""
     m = gyro.shape[0]
+    out = np.zeros(m, dtype=np.int64)
     for i in range(m):
         b = 0
         for k in range(gyro.shape[1]):
@@ -74,30 +67,7 @@ def missing_bits_into(gyro, accel, out):
             if np.isnan(accel[i, k]):
                 b |= 1 << (16 + k)
         out[i] = b
-
-
-@njit(cache=True)
-def missing_bits(gyro, accel):
-    """``fdi`` bits of sensors without a reading: gyro k → bit k−1, accel k → bit 15+k."""
-    out = np.zeros(gyro.shape[0], dtype=np.int64)
-    missing_bits_into(gyro, accel, out)
     return out
-
-
-def _missing(gyro, accel) -> np.ndarray:
-    """:func:`missing_bits` with the output allocated here (the chain's per-block call)."""
-    out = np.empty(gyro.shape[0], dtype=np.int64)
-    missing_bits_into(gyro, accel, out)
-    return out
-
-
-def _increments(w_i, f_i, mount, dt) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`body_increments` with the outputs allocated here (the chain's per-block call)."""
-    m = dt.shape[0]
-    dth = np.empty((m, 3))
-    dv = np.empty((m, 3))
-    body_increments_into(w_i, f_i, mount, dt, dth, dv)
-    return dth, dv
 
 
 def _columns3(x, y, z) -> np.ndarray:
@@ -411,13 +381,13 @@ class NavChain:
         if self.block1 is None:
             w_i, _ = ls_fuse(gyro, self.h_gyro)
             f_i, _ = ls_fuse(accel, self.h_accel)
-            return w_i, f_i, _missing(gyro, accel), [], gyro, accel
+            return w_i, f_i, missing_bits(gyro, accel), [], gyro, accel
         if flags is not None:
             out = self.block1.process_epochs(flags)
         else:
             out = self.block1.process(gyro, accel, block.t)
         events = [("gyro", ev) for ev in out.gyro.events] + [("accel", ev) for ev in out.accel.events]
-        return (out.w, out.f, out.fdi | _missing(gyro, accel), events,
+        return (out.w, out.f, out.fdi | missing_bits(gyro, accel), events,
                 out.gyro.masked(gyro), out.accel.masked(accel))
 
     def _reconfigure(self, events, ekf=None) -> None:
@@ -480,7 +450,7 @@ class NavChain:
             (zg if kind == "gyro" else za)[:, k] = np.nan
             w_i, _ = ls_fuse(zg, self.h_gyro)
             f_i, _ = ls_fuse(za, self.h_accel)
-            dth, dv = _increments(w_i, f_i, self.mount, np.ascontiguousarray(dt[sel]))
+            dth, dv = body_increments(w_i, f_i, self.mount, np.ascontiguousarray(dt[sel]))
             res = ekf.process(dt[sel], dth, dv, {a: v[sel] for a, v in aids.items()})
             nis = res.nis[:, cols]
             ok = np.isfinite(nis)
@@ -554,7 +524,7 @@ class NavChain:
         else:
             gyro, accel = block.gyro, block.accel
         w_i, f_i, fdi, events, zg, za = self._block1(block, gyro, accel, flags)
-        dth, dv = _increments(w_i, f_i, self.mount, np.ascontiguousarray(block.dt, dtype=float))
+        dth, dv = body_increments(w_i, f_i, self.mount, np.ascontiguousarray(block.dt, dtype=float))
         h_baro = self._baro_altitude(block)
         extra: dict[str, np.ndarray] = {}
         if self.mode == "strapdown":

@@ -53,7 +53,6 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from .. import earth
 from ..rotations import quat_to_dcm_into
 from ..strapdown import NAV_LEN, initial_state, step
-from .jitcall import Direct
 
 __all__ = [
     "AIDS",
@@ -731,10 +730,6 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
         _emit(k, x, est, sig, out_nav, out_sig, out_bias, out_bsig)
 
 
-_RUN = Direct(_run)
-"""_run through its compiled entry point (NavFilter.process)"""
-
-
 @njit(cache=True)
 def _level_rows(acc, s, idx, h, idx2, h2):
     """The north and east levelling rows (5 non-zeros each) from the interval sums times
@@ -1176,7 +1171,7 @@ class NavFilter:
         track moved more than ``wmm_spacing_m``)."""
         cfg = self.cfg
         if cfg.mag_field_ned is not None:
-            return np.ascontiguousarray(cfg.mag_field_ned, dtype=float).reshape(3) * 1e9
+            return np.asarray(cfg.mag_field_ned, float) * 1e9
         lat, lon, alt = float(self.x[0]), float(self.x[1]), float(self.x[2])
         year = cfg.decimal_year + self.acc[A_TIME] / (365.25 * 86400.0)
         if self._bn_pos is not None:
@@ -1236,17 +1231,9 @@ class NavFilter:
         bsig = np.empty((m, 6))
         nis = np.empty((m, N_AIDS))
         c0 = self.cnt.copy()
-        args = (self.x, self.prev, self.est, self.P, self.acc, self.cnt, self.sig, self.par, bn,
-                self.model, self.coning, dt, dth, dvv, baro, mag, gpos, gvel, tas,
-                nav, sig, bias, bsig, nis)
-        # every argument has a fixed type (the filter's own float/int64 state, C-contiguous
-        # float inputs of fixed dimensions, int model, bool coning): after the first call,
-        # the compiled overload is called directly (chain.jitcall)
-        kernel = _RUN.fn
-        if kernel is None:
-            _RUN.first(args)
-        else:
-            kernel(*args)
+        _run(self.x, self.prev, self.est, self.P, self.acc, self.cnt, self.sig, self.par, bn,
+             self.model, self.coning, dt, dth, dvv, baro, mag, gpos, gvel, tas,
+             nav, sig, bias, bsig, nis)
         d = self.cnt - c0
         return FilterBlock(nav, sig, bias, bsig, nis, d[C_UPD:C_UPD + N_AIDS].copy(),
                            d[C_REJ:C_REJ + N_AIDS].copy())

@@ -257,10 +257,6 @@ def _noise_runs(var, sig2, ratio_max, latched, run, k_noise, alarm):
             alarm[i] |= 16
 
 
-_NOISE_RUNS = Direct(_noise_runs)
-"""_noise_runs through its compiled entry point (FaultManager._noise_check)"""
-
-
 @njit(cache=True)
 def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
                 leak, ksf2, kmis2, quiet_leak, thr, thr_c, detect, iso, margin, confirm,
@@ -1093,14 +1089,7 @@ class FaultManager:
         c = self.cfg
         # run lengths carried across blocks (in self.noise_run); ALARM_NOISE where one is long
         run = self.noise_run.copy()
-        args = (var, self.sig2, float(c.noise_ratio_max), self.latched, run, int(self.k_noise), alarm)
-        # fixed types (C float var from the noise estimator, the manager's own float/bool/
-        # int64 arrays): the compiled overload is called directly (chain.jitcall)
-        kernel = _NOISE_RUNS.fn
-        if kernel is None:
-            _NOISE_RUNS.first(args)
-        else:
-            kernel(*args)
+        _noise_runs(var, self.sig2, float(c.noise_ratio_max), self.latched, run, int(self.k_noise), alarm)
         self.noise_run = run
         if c.noise_exclude and self.noise.identifiable and self.n_active >= 5:
             worst = np.flatnonzero(self.noise_run >= self.k_noise)

@@ -30,7 +30,6 @@ from numba import njit
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..errors import LogFormatError
-from .jitcall import Direct
 
 __all__ = ["ls_fuse", "wls_fuse", "wls_fuse_static", "OnlineNoise", "KalmanConfig", "KalmanFusion"]
 
@@ -251,10 +250,6 @@ def _wls_static_kernel(z, excl, h, w, ok_w, min_sensors, x, used):
         x[i, 2] = n02 * b0 + n12 * b1 + n22 * b2
 
 
-_WLS_STATIC = Direct(_wls_static_kernel)
-"""_wls_static_kernel through its compiled entry point (wls_fuse_static)"""
-
-
 _STATIC_W: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 """wls_fuse_static: weights and usable flags per variance vector (its bytes)"""
 
@@ -288,14 +283,7 @@ def wls_fuse_static(z: np.ndarray, h: np.ndarray, var: np.ndarray, excluded: np.
         raise ValueError(f"excluded must be ({m},), got {ex.shape}")
     x = np.empty((m, 3))
     used = np.empty(m, dtype=np.int64)
-    args = (z, ex, h, w, ok_w, int(min_sensors), x, used)
-    # fixed types (C-contiguous float z, h, w; int64 ex; bool ok_w; int): the compiled
-    # overload is called directly after the first call (chain.jitcall)
-    kernel = _WLS_STATIC.fn
-    if kernel is None:
-        _WLS_STATIC.first(args)
-    else:
-        kernel(*args)
+    _wls_static_kernel(z, ex, h, w, ok_w, int(min_sensors), x, used)
     return x, used
 
 
@@ -392,10 +380,6 @@ def _noise_kernel(z, excl, V, act, pm, S, G, c, d0, floor, lam, corr, d_cur, out
             if u < floor:
                 u = floor
             d_cur[k] = d0[k] * u
-
-
-_NOISE = Direct(_noise_kernel)
-"""_noise_kernel through its compiled entry point (OnlineNoise.update)"""
 
 
 class OnlineNoise:
@@ -523,17 +507,8 @@ class OnlineNoise:
         if ex.shape != (m,):
             raise ValueError(f"excluded must be ({m},), got {ex.shape}")
         out = np.empty_like(z)
-        lam = float(self.lam)
-        args = (z, ex, np.ascontiguousarray(self.V, dtype=float), self.active, self.pm, self.S, self.G,
-                self.c, self.var0, float(self.floor), lam, (2.0 - lam) / 2.0, self.d, out)
-        # fixed types (the estimator's own state: C-contiguous float arrays, bool active, as
-        # made by __init__/reconfigure; float scalars): the compiled overload is called
-        # directly after the first call (chain.jitcall)
-        kernel = _NOISE.fn
-        if kernel is None:
-            _NOISE.first(args)
-        else:
-            kernel(*args)
+        _noise_kernel(z, ex, np.ascontiguousarray(self.V), self.active, self.pm, self.S, self.G, self.c,
+                      self.var0, self.floor, self.lam, (2.0 - self.lam) / 2.0, self.d, out)
         return out
 
     @property

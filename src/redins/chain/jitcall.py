@@ -10,15 +10,6 @@ code, the same results, without the look-up.
 or loads it from the cache, as usual), then looks up the overload compiled for exactly
 the types of that call's arguments and keeps its entry point for the next calls. No
 such overload (or no numba): the dispatcher is kept.
-
-The entry point does not check the types of its arguments (an array of another dtype or
-number of dimensions would be read as the compiled one): each call site passes arrays it
-made or owns with fixed dtypes, dimensions and C order, and scalars converted to the
-compiled type (``int(...)``, ``float(...)``, ``bool(...)``). Used by: ``fdi``
-(``_fdi_kernel``, ``_noise_runs``), ``fusion`` (``_wls_static_kernel``, ``_noise_kernel``),
-``ekf`` (``_run``), ``bus`` (``_scan``, ``_scan_datagrams``, ``_extract_imu``); the
-preprocessor's bus kernel keeps the entry point of its last argument dtypes instead
-(``preprocess._BUS_PUSH``). ``tests/test_jitcall.py`` checks each against the dispatcher.
 """
 
 from __future__ import annotations

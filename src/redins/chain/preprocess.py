@@ -37,7 +37,6 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from ..config import load_toml, validate
 from ..errors import ConfigError
-from .jitcall import entry
 
 __all__ = [
     "EP_PARTIAL",
@@ -241,14 +240,10 @@ def _alloc_epochs(cap, C):
 
 @njit(cache=True, nogil=True)
 def _bus_push_kernel(g, a, scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_a, st_g, st_a, tg, ta,
-                     counter, t, n, adc_dt, max_gap, restart_back, ust, ist, fst, sums, cnt, nsat, nstat, nzero,
-                     o_t, o_dt, o_mean, o_cnt, o_sat, o_stat, o_zero, o_flag):
+                     counter, t, n, adc_dt, max_gap, restart_back, ust, ist, fst, sums, cnt, nsat, nstat, nzero):
     """The sensor-bus path of :meth:`Preprocessor.push` in one call: the same kernels as
     the step-by-step path (counts → values and flags, counter unwrapping, capacity,
-    decimation), the epochs written into the eight output arrays o_* (the layout of
-    :func:`_alloc_epochs`, capacity ``o_t.shape[0]``; no array is returned: boxing one
-    costs more than allocating it). Returns the epochs written, or −(the capacity
-    needed) if the outputs are too small: then no state has changed."""
+    decimation). Returns (epochs written, the eight output arrays)."""
     m, ng = g.shape
     na = a.shape[1]
     C = 2 * (ng + na)
@@ -256,29 +251,12 @@ def _bus_push_kernel(g, a, scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_
     flags = np.empty((m, C), np.uint8)
     _prepare_kernel(g, a, scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_a, st_g, st_a, tg, ta, vals, flags)
     c64 = np.empty(m, np.int64)
-    u0, u1, u2 = ust[0], ust[1], ust[2]
     _unwrap_kernel(counter, ust, c64)
     cap = _decimate_capacity(c64, ist, n, max_gap) if m else 1
-    if cap > o_t.shape[0]:
-        ust[0] = u0
-        ust[1] = u1
-        ust[2] = u2
-        return -cap
-    return _decimate_kernel(vals, flags, c64, t, n, adc_dt, max_gap, restart_back, ist, fst, sums, cnt, nsat, nstat,
-                            nzero, o_t, o_dt, o_mean, o_cnt, o_sat, o_stat, o_zero, o_flag)
-
-
-def _epoch_outputs(cap: int, C: int) -> tuple:
-    """The eight output arrays of :func:`_alloc_epochs`, allocated here (for
-    :func:`_bus_push_kernel`)."""
-    return (np.empty(cap), np.empty(cap), np.empty((cap, C)), np.empty((cap, C), np.int64),
-            np.empty((cap, C), np.int64), np.empty((cap, C), np.int64), np.empty((cap, C), np.int64),
-            np.empty(cap, np.uint8))
-
-
-_BUS_PUSH: list = [None]
-"""[(argument key, entry point)] of the last _bus_push_kernel call (Preprocessor.push: the
-dtypes of the codes, status words and counter, the dimensions of the temperatures)"""
+    o = _alloc_epochs(cap, C)
+    k = _decimate_kernel(vals, flags, c64, t, n, adc_dt, max_gap, restart_back, ist, fst, sums, cnt, nsat, nstat,
+                         nzero, o[0], o[1], o[2], o[3], o[4], o[5], o[6], o[7])
+    return k, o
 
 
 @dataclass
@@ -830,29 +808,11 @@ class Preprocessor:
             if (cn is not None and cn.shape == (m,) and cn.dtype.kind in "iu" and tt.shape == (m,)
                     and sg.dtype.kind in "iu" and sa.dtype.kind in "iu" and (dec.ist[0] or not dec.align)):
                 # the whole bus path in one kernel call (the same kernels as below)
-                args = (np.ascontiguousarray(g), np.ascontiguousarray(a), *ka[1], np.ascontiguousarray(sg),
-                        np.ascontiguousarray(sa), np.ascontiguousarray(tg), np.ascontiguousarray(ta),
-                        np.ascontiguousarray(cn), tt, dec.n, dec.adc_dt, dec.max_gap, dec.restart_back, dec._ust,
-                        dec.ist, dec.fst, dec.sums, dec.cnt, dec.nsat, dec.nstat, dec.nzero)
-                # every argument's type is fixed but for the dtypes of the codes, status
-                # words and counter and the dimensions of the temperatures: with the same
-                # ones as the last call, its compiled overload is called directly
-                # (chain.jitcall; a bus decoder's are always the same)
-                key = (args[0].dtype, args[1].dtype, args[10].dtype, args[11].dtype, args[14].dtype,
-                       tg.ndim, ta.ndim)
-                slot = _BUS_PUSH[0]  # (key, entry point): one read (another thread may replace it)
-                kernel = slot[1] if slot is not None and key == slot[0] else None
-                # outputs for what m samples without a gap need (_decimate_capacity)
-                out = _epoch_outputs((2 * m if dec.n == 1 else m) + 2, C)
-                if kernel is not None:
-                    k = kernel(*args, *out)
-                else:
-                    k = _bus_push_kernel(*args, *out)
-                    fn = entry(_bus_push_kernel, args + out)
-                    _BUS_PUSH[0] = None if fn is None else (key, fn)
-                if k < 0:  # a gap: more epochs (nothing was changed; again with room for them)
-                    out = _epoch_outputs(-k, C)
-                    k = _bus_push_kernel(*args, *out)
+                k, out = _bus_push_kernel(
+                    np.ascontiguousarray(g), np.ascontiguousarray(a), *ka[1], np.ascontiguousarray(sg),
+                    np.ascontiguousarray(sa), np.ascontiguousarray(tg), np.ascontiguousarray(ta),
+                    np.ascontiguousarray(cn), tt, dec.n, dec.adc_dt, dec.max_gap, dec.restart_back, dec._ust,
+                    dec.ist, dec.fst, dec.sums, dec.cnt, dec.nsat, dec.nstat, dec.nzero)
                 return self._finish(DecimatedBlock(out[0][:k], out[1][:k], out[2][:k], out[3][:k], out[4][:k],
                                                    out[5][:k], out[6][:k], out[7][:k]))
             vals = np.empty((m, C))
