@@ -1038,16 +1038,22 @@ class NavServer:
             return False
         return bool(b1.fm_g.pending or b1.fm_a.pending)
 
-    def _fused_body(self, z, bits, h, key) -> np.ndarray:
-        """Body-frame (FRD) LS fusion of epoch means z (m, N) without the excluded
-        sensors (bit k−1 of ``bits``): the precomputed pseudo-inverse when every sensor
-        is in and finite, else :func:`redins.chain.fusion.ls_fuse`."""
+    def _pinv_of(self, h, key) -> tuple:
+        """(h, the mounted LS pseudo-inverse (3, N), its transpose as rows of Python floats)
+        of the sensor set ``key`` ('g' or 'a'), derived again when h is replaced."""
         cache = self._pinv.get(key)
         if cache is None or cache[0] is not h:
             from .geometry import ls_pinv
 
-            cache = (h, self.mount @ ls_pinv(h))
-            self._pinv[key] = cache
+            pinv = self.mount @ ls_pinv(h)
+            cache = self._pinv[key] = (h, pinv, pinv.T.tolist())
+        return cache
+
+    def _fused_body(self, z, bits, h, key) -> np.ndarray:
+        """Body-frame (FRD) LS fusion of epoch means z (m, N) without the excluded
+        sensors (bit k−1 of ``bits``): the precomputed pseudo-inverse when every sensor
+        is in and finite, else :func:`redins.chain.fusion.ls_fuse`."""
+        cache = self._pinv_of(h, key)
         if not np.any(bits) and np.isfinite(z).all():
             # column by column in a fixed order (not a matmul, whose BLAS kernel and so
             # its rounding depend on the number of rows): the same bits however many
@@ -1165,18 +1171,11 @@ class NavServer:
         products and sums in the same order as its column loop."""
         if bits:
             return self._fused_body(z, np.array([bits]), h, key)[0].tolist()
-        cache = self._pinv.get(key)
-        if cache is None or cache[0] is not h:
-            self._fused_body(z, np.zeros(1, np.int64), h, key)  # fills the cache
-            cache = self._pinv[key]
         zl = z[0].tolist()
         for x in zl:
             if not math.isfinite(x):
                 return self._fused_body(z, np.zeros(1, np.int64), h, key)[0].tolist()
-        pt = cache[2] if len(cache) > 2 else None
-        if pt is None:
-            pt = cache[1].T.tolist()
-            self._pinv[key] = cache = (cache[0], cache[1], pt)
+        pt = self._pinv_of(h, key)[2]
         p0 = pt[0]
         z0 = zl[0]
         o0, o1, o2 = z0 * p0[0], z0 * p0[1], z0 * p0[2]
