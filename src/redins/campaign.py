@@ -760,11 +760,7 @@ def run_seed(spec_json: str, run_index: int, configs: list[str]) -> dict[str, An
             tt = t[sl]
             dt = np.diff(np.concatenate([[prev_t[j]], tt]))
             prev_t[j] = float(tt[-1])
-            if blk.imu is not None:  # the simulator's module matrices, of which the columns are views
-                g, acc = blk.imu[0][sl], blk.imu[1][sl]
-            else:
-                g = np.column_stack([lg[f"gyro_{i + 1}"][sl] for i in range(sim.h_gyro.shape[0])])
-                acc = np.column_stack([lg[f"accel_{i + 1}"][sl] for i in range(sim.h_accel.shape[0])])
+            g, acc = blk.imu[0][sl], blk.imu[1][sl]  # the simulator's module matrices (the log's columns are views)
             aux = {c: v[sl] for c, v in aid_cols.items()}
             tc, cc = time.perf_counter(), time.process_time()
             nb = chains[j].process(EpochBlock(tt, dt, g, acc, aux))

@@ -70,8 +70,6 @@ NAMED_VALUE_NAMES: dict[str, str] = {
 assert all(len(v) <= 10 for v in NAMED_VALUE_NAMES.values())
 assert set(HEALTH_KEYS) <= set(NAMED_VALUE_NAMES)
 
-
-
 _FRAMES = {"LOCAL_NED": mavlink2.MAV_FRAME_LOCAL_NED, "LOCAL_FRD": mavlink2.MAV_FRAME_LOCAL_FRD}
 _UINT16_MAX = 0xFFFF
 _S = mavlink2  # short alias for the enums

@@ -493,9 +493,9 @@ def _hermite3(grid, H, t):
 
 
 @njit(cache=True, inline="always")
-def _gust(gco, bm, hs, t):
+def _gust(gco, hs, t):
     """Quintic uniform B-spline (knot step hs) of the three coefficient columns of gco:
-    values of all three, rates of columns 1 and 2. The basis B_i(u) = Σ_d bm[i, d]·u^d and
+    values of all three, rates of columns 1 and 2. The basis B_i(u) = Σ_d _BM[i, d]·u^d and
     its derivative are evaluated once for all columns."""
     x = t / hs
     j = int(x)
@@ -505,8 +505,8 @@ def _gust(gco, bm, hs, t):
         j = gco.shape[0] - 6
     u = x - j
     v0 = v1 = v2 = d1 = d2 = 0.0
-    # the basis polynomials are the compile-time constants _BM (= bm) and their
-    # derivative coefficients _DBM[i, d] = d·_BM[i, d] (the same products as d * bm[i, d])
+    # the basis polynomials are the compile-time constants _BM and their derivative
+    # coefficients _DBM[i, d] = d·_BM[i, d]
     for i in range(6):
         b = _BM[i, 5]
         db = _DBM[i, 5]
@@ -589,7 +589,7 @@ def _cmd_state(t, segV, segG, segR, chiR, segW, init, par, hints):
 
 
 @njit(cache=True, inline="always")
-def _node_rest(t, cs, grid, par, gco, bm):
+def _node_rest(t, cs, grid, par, gco):
     """_node from the command state cs = _cmd_state(t, ...)."""
     (gam, gamd, r, chi, w, wd, cc, sc, vn, ve, vd, an, ae, ad, tb, phic, phicd, alpha, alphad, crab,
      crabd) = cs
@@ -604,7 +604,7 @@ def _node_rest(t, cs, grid, par, gco, bm):
     dpsid = 0.0
     su = sv = sw = svd = swd = 0.0
     if par[P_GUST] > 0.0:
-        su, sv, sw, svd, swd = _gust(gco, bm, par[P_HS], t)
+        su, sv, sw, svd, swd = _gust(gco, par[P_HS], t)
     if w > 0.0 or wd != 0.0:
         if par[P_GUST] > 0.0:
             dphi = par[P_SROLL] * sv
@@ -689,10 +689,10 @@ def _node_rest(t, cs, grid, par, gco, bm):
 
 
 @njit(cache=True, inline="always")
-def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints):
+def _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, hints):
     """Full kinematics at t: lat, alt, vn, ve, vd, roll, pitch, heading, ω_ib^b (3), f^b (3),
     q_b→n (4, of the unwrapped Euler angles: continuous in t), gust spline values (3)."""
-    return _node_rest(t, _cmd_state(t, segV, segG, segR, chiR, segW, init, par, hints), grid, par, gco, bm)
+    return _node_rest(t, _cmd_state(t, segV, segG, segR, chiR, segW, init, par, hints), grid, par, gco)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -724,7 +724,7 @@ def _air(vn, ve, vd, heading, par, su, sv, sw):
 
 
 @njit(cache=True, nogil=True)
-def _simpson_kernel(k0, k1, rate, nsub, segV, segG, segR, chiR, segW, init, grid, par, gco, bm,
+def _simpson_kernel(k0, k1, rate, nsub, segV, segG, segR, chiR, segW, init, grid, par, gco,
                   o_t, o_lat, o_lon, o_alt, o_vel, o_eul, o_w, o_f, o_dth, o_dv, o_air, o_wind):
     """Reference path (method="simpson"): samples k0 ≤ k < k1 (t_k = k/rate) with the
     increments over (t_{k−1}, t_k] by composite Simpson quadrature of the exact rates.
@@ -754,7 +754,7 @@ def _simpson_kernel(k0, k1, rate, nsub, segV, segG, segR, chiR, segW, init, grid
             t_lo = ta + sub * hsub
             t_hi = k / rate if sub == nsub - 1 else ta + (sub + 1) * hsub
             t = 0.5 * (t_lo + t_hi) if jj % 2 == 0 else t_hi
-        res = _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints)
+        res = _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, hints)
         if j == 0:
             lw0, lw1, lw2 = res[8], res[9], res[10]
             lf0, lf1, lf2 = res[11], res[12], res[13]
@@ -805,13 +805,13 @@ def _simpson_kernel(k0, k1, rate, nsub, segV, segG, segR, chiR, segW, init, grid
 
 
 @njit(cache=True, nogil=True)
-def _states_kernel(ts, segV, segG, segR, chiR, segW, init, grid, par, gco, bm,
+def _states_kernel(ts, segV, segG, segR, chiR, segW, init, grid, par, gco,
                    o_lat, o_lon, o_alt, o_vel, o_eul, o_w, o_f, o_air, o_wind):
     hints = np.full(4, -1, dtype=np.int64)
     H = par[P_GRIDH]
     for i in range(ts.shape[0]):
         t = ts[i]
-        res = _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, hints)
+        res = _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, hints)
         o_lat[i] = res[0]
         o_lon[i] = _hermite(grid, H, t, 1)
         o_alt[i] = res[1]
@@ -832,8 +832,8 @@ def _states_kernel(ts, segV, segG, segR, chiR, segW, init, grid, par, gco, bm,
 # short windows: CHEB_WINDOW (one grid step, one turbulence-spline knot span) split at
 # every command breakpoint, so that inside a window every quantity is an analytic
 # function of t (polynomial commands, one spline span, one cubic of the position's
-# Hermite interpolation). Position (lat, lon, alt) is the Hermite interpolation itself, evaluated at
-# every sample. With CHEB_N nodes on ≤ 100 ms the series reproduce the functions to
+# Hermite interpolation). Position (lat, lon, alt) is the Hermite interpolation itself,
+# evaluated at every sample. With CHEB_N nodes on ≤ 100 ms the series reproduce the functions to
 # ~1e-15 relative; the increments are the exact integrals of the series
 # (antiderivative series, taken from the window start so nothing large is differenced).
 
@@ -875,7 +875,7 @@ def _held(seg, j, t):
 
 
 @njit(cache=True, nogil=True)
-def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, cv, ci, off,
+def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, vals, cv, ci, off,
                   hints):
     """Chebyshev coefficients (rows k = 0..N) on the window [a, b] of the value
     components (cv, of the values minus an offset, the first node's value: constants stay
@@ -904,7 +904,7 @@ def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, g
             cs = cs_last
         else:
             cs = _cmd_state(t, segV, segG, segR, chiR, segW, init, par, hints)
-        res = _node_rest(t, cs, grid, par, gco, bm)
+        res = _node_rest(t, cs, grid, par, gco)
         for c in range(3):
             vals[j, c] = res[11 + c]  # f
             vals[j, 3 + c] = res[8 + c]  # ω
@@ -982,7 +982,7 @@ def _cheb_vals(cv, off, tk, ev, nc):
 
 
 @njit(cache=True, nogil=True)
-def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm,
+def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco,
                  s_t, s_alt, s_f, s_dth, s_dv,
                  o_t, o_lat, o_lon, o_alt, o_vel, o_eul, o_q, o_w, o_f, o_dth, o_dv, o_air, o_wind):
     """Samples k0 ≤ k < k1 (t_k = k/rate) with the increments over (t_{k−1}, t_k].
@@ -1012,7 +1012,7 @@ def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, i
         iw = nw - 1
     a = wb[iw]
     b = wb[iw + 1]
-    _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, cv, ci, off, hints)
+    _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, vals, cv, ci, off, hints)
     _cheb_basis(((t_prev - a) - (b - t_prev)) / (b - a), tk)
     _cheb_ints(ci, off, tk, t_prev - a, ei)
     for c in range(6):
@@ -1030,7 +1030,7 @@ def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, i
             iw += 1
             a = wb[iw]
             b = wb[iw + 1]
-            _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, bm, vals, cv, ci, off,
+            _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, vals, cv, ci, off,
                           hints)
         full = n_ep == 1 or k % n_ep == 0
         _cheb_basis(((tb - a) - (b - tb)) / (b - a), tk)
@@ -1973,7 +1973,6 @@ class TrajectoryGenerator:
         else:
             self._gco = np.zeros((8, 3))
         self._par = par
-        self._bm = np.ascontiguousarray(_BM)
         self._wb = self._windows(pl)
 
     def _windows(self, pl: "_Planner") -> np.ndarray:
@@ -2041,7 +2040,7 @@ class TrajectoryGenerator:
         m = ts.shape[0]
         o = self._alloc(m)
         segV, segG, segR, chiR, segW, init = self._cmds
-        _states_kernel(ts, segV, segG, segR, chiR, segW, init, self._grid, self._par, self._gco, self._bm,
+        _states_kernel(ts, segV, segG, segR, chiR, segW, init, self._grid, self._par, self._gco,
                        o["lat"], o["lon"], o["alt"], o["vel_ned"], o["euler"], o["omega_b"], o["f_b"],
                        o["airspeed"], o["wind_ned"])
         o["t"][:] = ts
@@ -2087,7 +2086,7 @@ class TrajectoryGenerator:
         if method == "simpson":
             nsub = max(1, int(math.ceil(1.0 / (rate * QUAD_MAX_STEP) - 1e-9)))
             _simpson_kernel(k0, k1, rate, nsub, segV, segG, segR, chiR, segW, init, self._grid, self._par,
-                            self._gco, self._bm, o["t"], o["lat"], o["lon"], o["alt"], o["vel_ned"],
+                            self._gco, o["t"], o["lat"], o["lon"], o["alt"], o["vel_ned"],
                             o["euler"], o["omega_b"], o["f_b"], o["dtheta"], o["dv"], o["airspeed"],
                             o["wind_ned"])
         else:
@@ -2105,7 +2104,7 @@ class TrajectoryGenerator:
         epoch start (k ≡ 1 mod n), and every sample is a pure function of its time, so any
         split gives the one-call result bit for bit (see test_chunked_equals_unchunked)."""
         segV, segG, segR, chiR, segW, init = self._cmds
-        args = (self._wb, _CX, _CM, segV, segG, segR, chiR, segW, init, self._grid, self._par, self._gco, self._bm)
+        args = (self._wb, _CX, _CM, segV, segG, segR, chiR, segW, init, self._grid, self._par, self._gco)
         m = k1 - k0
         parts = max(1, min(int(self.workers), m // _MIN_PART_SAMPLES))
         bounds = [k0]
