@@ -673,3 +673,30 @@ def test_temperature_sensor_output():
     noise = tm - tm.mean(axis=0)
     var_expected = 0.1**2 + 0.0625**2 / 12
     assert noise[::100].var() * 100 / 99 == pytest.approx(var_expected, rel=0.05)
+
+
+@pytest.mark.parametrize("kind", ["gyro", "accel"])
+def test_fault_free_averaged_kernel_equals_the_general_one(kind):
+    """The fast path's kernel for fault-free MA(1) banks (``_avg_kernel_ma1``) gives the
+    bits of the general kernel: the same bank with a fault scheduled after the data (the
+    general kernel runs, the fault never acts) produces identical epoch means, flags and
+    temperatures, through dynamics, a temperature ramp and g-sensitivity, in two calls."""
+    p = PAPER.params(kind)
+    n, m = 10, 6000
+    t = _times(m * n, start=0)[n - 1::n]
+    x = np.zeros((m, 3))
+    x[:, 0] = 0.3 * np.sin(2 * np.pi * 0.5 * t)
+    x[:, 2] = -G0 if kind == "accel" else 0.1 * np.cos(2 * np.pi * 0.2 * t)
+    f = np.zeros((m, 3))
+    f[:, 2] = -G0
+    temp = 20.0 + 0.01 * t
+    late = [Fault(kind=kind, index=2, type="bias_step", t_start=1e6, magnitude=1.0)]
+    plain = ModuleBank(kind, p, PYR, seed=41)
+    faulted = ModuleBank(kind, p, PYR, seed=41, faults=late)
+    assert faulted.faults.ftype.shape[0] == 1 and plain.faults.ftype.shape[0] == 0  # the two kernels
+    for a, b in ((0, m // 3), (m // 3, m)):
+        o1 = plain.step_averaged(x[a:b], temp[a:b], t[a:b], aux_f=f[a:b], n=n)
+        o2 = faulted.step_averaged(x[a:b], temp[a:b], t[a:b], aux_f=f[a:b], n=n)
+        np.testing.assert_array_equal(o1.value, o2.value)
+        np.testing.assert_array_equal(o1.status, o2.status)
+        np.testing.assert_array_equal(o1.temp_meas, o2.temp_meas)
