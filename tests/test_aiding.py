@@ -599,9 +599,19 @@ def test_schedule_and_log_positions_match_numpy():
         ks = np.arange(n0, k_max + 1, dtype=np.int64)
         ref = np.searchsorted(t, t0 + ks * period - 1e-6 * period, side="left")
         ref_u, first = np.unique(ref, return_index=True)
-        idx, kk = _schedule_kernel(t, t0, period, n0, k_max, 1e-6 * period)
+        idx, kk, step = _schedule_kernel(t, t0, period, n0, k_max, 1e-6 * period)
         np.testing.assert_array_equal(idx, ref_u)
         np.testing.assert_array_equal(kk, ks[first])
+        d = np.unique(np.diff(ref_u))
+        assert step == (d[0] if d.size == 1 else -1)
+    # an even grid: the step the selection's rows are sliced with
+    te = np.arange(1, 3001) * 0.01
+    for period, want in ((0.02, 2), (0.01, 1), (0.05, 5), (0.03, 3), (0.025, -1)):
+        k_max = int(np.floor((te[-1] - te[0]) / period + 1e-6))
+        idx, _, step = _schedule_kernel(te, float(te[0]), period, 0, k_max, 1e-6 * period)
+        assert step == want, period
+        if step > 0:
+            np.testing.assert_array_equal(np.arange(te.size)[slice(idx[0], idx[-1] + 1, step)], idx)
     sub = np.sort(rng.choice(t, 700, replace=False))
     pos, ok = _log_positions(t, sub)
     assert ok
@@ -609,6 +619,47 @@ def test_schedule_and_log_positions_match_numpy():
     assert not _log_positions(t, np.array([t[3] + 1e-4]))[1]
     assert not _log_positions(t, np.array([np.nan]))[1]
     assert not _log_positions(t, np.array([t[-1] + 1.0]))[1]
+
+
+def test_isa_single_layer_path_equals_the_per_sample_layer_formula():
+    """pressure/temperature_from_altitude take a shortcut when every altitude is in one
+    layer: it must give the general formula's values bit for bit, in every layer, across
+    a boundary (general path), with NaN and for non-standard p0, T0."""
+    from redins import baro
+
+    rng = np.random.default_rng(11)
+
+    def reference(h, p0, T0):  # the layer formulas, sample by sample, on Python floats
+        out_p, out_t = [], []
+        Tb, pb = baro._layer_bases(p0, T0)
+        for x in h:
+            H = baro.R0_GEOPOTENTIAL * x / (baro.R0_GEOPOTENTIAL + x)
+            i = int(np.clip(np.searchsorted(baro._H_BASE, H, side="right") - 1, 0, 2))
+            a = baro._DTDH[i]
+            dH = H - baro._H_BASE[i]
+            if a == 0.0:
+                out_p.append(pb[i] * np.exp(-baro.G0 * dH / (baro.R_AIR * Tb[i])))
+            else:
+                out_p.append(pb[i] * np.power((Tb[i] + a * dH) / Tb[i], -baro.G0 / (a * baro.R_AIR)))
+            out_t.append(Tb[i] + a * dH)
+        return np.array(out_p), np.array(out_t)
+
+    for lo, hi in ((-4000.0, 10990.0), (11100.0, 19900.0), (20100.0, 31000.0), (500.0, 15000.0),
+                   (10999.0, 11001.0)):
+        for p0, T0 in ((101325.0, 288.15), (99000.0, 300.0)):
+            h = rng.uniform(lo, hi, 400)
+            rp, rt = reference(h, p0, T0)
+            np.testing.assert_allclose(baro.pressure_from_altitude(h, p0, T0), rp, rtol=2e-16, atol=0)
+            np.testing.assert_allclose(baro.temperature_from_altitude(h, T0), rt, rtol=2e-16, atol=0)
+            # bit for bit the general path's values: forced by one altitude in another layer
+            other = 25000.0 if hi < 20000.0 else 0.0
+            both = baro.pressure_from_altitude(np.append(h, other), p0, T0)
+            np.testing.assert_array_equal(baro.pressure_from_altitude(h, p0, T0), both[:-1])
+            both_t = baro.temperature_from_altitude(np.append(h, other), T0)
+            np.testing.assert_array_equal(baro.temperature_from_altitude(h, T0), both_t[:-1])
+    h = np.array([100.0, np.nan, 12000.0])
+    p = baro.pressure_from_altitude(h)
+    assert np.isnan(p[1]) and p[0] == baro.pressure_from_altitude(100.0) and p[2] == baro.pressure_from_altitude(12000.0)
 
 
 def test_isa_inverse_of_one_sample_equals_the_array_path():

@@ -138,6 +138,18 @@ def _layer_index(H: np.ndarray) -> np.ndarray:
     return np.clip(np.searchsorted(_H_BASE, H, side="right") - 1, 0, len(_H_BASE) - 1)
 
 
+def _single_layer(H: np.ndarray) -> int:
+    """The layer of every altitude in H (a 1-D array of two or more, no NaN) if it is the
+    same for all, else −1."""
+    if H.ndim != 1 or H.size < 2:
+        return -1
+    lo, hi = H.min(), H.max()
+    if np.isnan(lo):
+        return -1
+    j = min(max(int(np.searchsorted(_H_BASE, lo, side="right")) - 1, 0), len(_H_BASE) - 1)  # _layer_index
+    return j if j == len(_H_BASE) - 1 or hi < _H_BASE[j + 1] else -1
+
+
 def temperature_from_altitude(
     h_m: ArrayLike, T0: float = T0_STD, *, geopotential: bool = False
 ) -> np.ndarray | float:
@@ -145,6 +157,9 @@ def temperature_from_altitude(
     H = _to_geopotential(h_m, geopotential)
     _check_range(H)
     Tb, _ = _layer_bases(P0_STD, T0)
+    j = _single_layer(H)
+    if j >= 0:  # one layer: the layer's scalars (the same values)
+        return Tb[j] + _DTDH[j] * (H - _H_BASE[j])
     i = _layer_index(H)
     return _out(Tb[i] + _DTDH[i] * (H - _H_BASE[i]))
 
@@ -162,6 +177,12 @@ def pressure_from_altitude(
     H = _to_geopotential(h_m, geopotential)
     _check_range(H)
     Tb, pb = _layer_bases(p0, T0)
+    j = _single_layer(H)
+    if j >= 0:  # one layer (a flight below 11 km): that layer's formula with its scalars
+        dH = H - _H_BASE[j]  # (the values of the general path below, bit for bit)
+        if _DTDH[j] == 0.0:
+            return pb[j] * np.exp(-G0 * dH / (R_AIR * Tb[j]))
+        return pb[j] * ((Tb[j] + _DTDH[j] * dH) / Tb[j]) ** (-G0 / (_DTDH[j] * R_AIR))
     i = _layer_index(H)
     dH = H - _H_BASE[i]
     a = _DTDH[i]

@@ -267,8 +267,12 @@ class _Schedule:
         self.period = 1.0 / float(rate_hz)
         self.t0 = t0
         self.n = 0
+        # the last selection as an index for the truth arrays: a slice when the indices
+        # are evenly spaced (a view instead of a gather), else the index array
+        self.rows: slice | np.ndarray = np.empty(0, np.int64)
 
     def select(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.rows = np.empty(0, np.int64)
         if t.size == 0:
             return np.empty(0, np.int64), np.empty(0, np.int64)
         if self.t0 is None:
@@ -277,8 +281,9 @@ class _Schedule:
         k_max = math.floor((t[-1] - self.t0) / self.period + eps)
         if k_max < self.n:
             return np.empty(0, np.int64), np.empty(0, np.int64)
-        idx, ks = _schedule_kernel(t, float(self.t0), self.period, self.n, k_max, eps * self.period)
+        idx, ks, step = _schedule_kernel(t, float(self.t0), self.period, self.n, k_max, eps * self.period)
         self.n = k_max + 1
+        self.rows = slice(int(idx[0]), int(idx[-1]) + 1, int(step)) if step > 0 else idx
         return idx, ks
 
 
@@ -286,7 +291,8 @@ class _Schedule:
 def _schedule_kernel(t, t0, period, n0, k_max, tol):
     """_Schedule.select in one merge pass: for k = n0..k_max the first index i with
     t[i] ≥ t0 + k·period − tol (np.searchsorted, side="left", of the sorted due times),
-    keeping the first k of every distinct index (np.unique, return_index)."""
+    keeping the first k of every distinct index (np.unique, return_index). Also the
+    common step of the indices if they are evenly spaced (1 for a single one), else −1."""
     m = t.shape[0]
     nk = k_max + 1 - n0
     idx = np.empty(nk, np.int64)
@@ -301,7 +307,12 @@ def _schedule_kernel(t, t0, period, n0, k_max, tol):
             idx[c] = i
             ks[c] = k
             c += 1
-    return idx[:c], ks[:c]
+    step = idx[1] - idx[0] if c > 1 else 1
+    for j in range(2, c):
+        if idx[j] - idx[j - 1] != step:
+            step = -1
+            break
+    return idx[:c], ks[:c], step
 
 
 @numba.njit(cache=True, nogil=True)
@@ -334,9 +345,13 @@ def _gm_run(x, dt, tau, sigma, w):
     """
     n, k = w.shape
     out = np.empty((n, k))
+    dt_last = math.nan
+    phi = s = 0.0
     for i in range(n):
-        phi = math.exp(-dt[i] / tau)
-        s = math.sqrt(max(0.0, 1.0 - phi * phi))
+        if dt[i] != dt_last:  # (an even schedule: computed once)
+            dt_last = dt[i]
+            phi = math.exp(-dt[i] / tau)
+            s = math.sqrt(max(0.0, 1.0 - phi * phi))
         for j in range(k):
             x[j] = phi * x[j] + sigma[j] * s * w[i, j]
             out[i, j] = x[j]
@@ -476,12 +491,13 @@ class Magnetometer:
         noise = self._noise_rng.standard_normal((idx.size, 3))
         if idx.size == 0:
             return _empty(self.columns)
-        b_ned = np.ascontiguousarray(self.field_ned(truth, idx))
+        rows = self._sched.rows  # = idx, as a view where it can be
+        b_ned = np.ascontiguousarray(self.field_ned(truth, rows))
         m = np.empty((idx.size, 3))
-        _mag_body(np.ascontiguousarray(truth.q_bn[idx]), b_ned, self.soft_iron, self.hard_iron_t, noise,
+        _mag_body(np.ascontiguousarray(truth.q_bn[rows]), b_ned, self.soft_iron, self.hard_iron_t, noise,
                   self.noise_t, -1.0 if self.range_t is None else float(self.range_t), float(self.lsb_t), _UT,
                   m)  # C_n→b = C_b→nᵀ
-        return {"t": truth.t[idx], "counter": cnt, "mag_x": m[:, 0], "mag_y": m[:, 1], "mag_z": m[:, 2]}
+        return {"t": truth.t[rows], "counter": cnt, "mag_x": m[:, 0], "mag_y": m[:, 1], "mag_z": m[:, 2]}
 
 
 class Barometer:
@@ -526,7 +542,8 @@ class Barometer:
         n = idx.size
         noise = self._noise_rng.standard_normal(n)
         tnoise = self._tnoise_rng.standard_normal(n)
-        t = truth.t[idx]
+        rows = self._sched.rows  # = idx, as a view where it can be
+        t = truth.t[rows]
         if self._weather is None:
             w = np.zeros(n)
         else:
@@ -534,11 +551,11 @@ class Barometer:
         if n == 0:
             return _empty(self.columns)
         cfg = self.cfg
-        h_msl = baro.msl_from_ellipsoidal(truth.alt[idx], self.undulation_m)
+        h_msl = baro.msl_from_ellipsoidal(truth.alt[rows], self.undulation_m)
         p0 = self.p0_pa + w
         p_true = p0 * baro.pressure_from_altitude(h_msl, 1.0, self.T0_k)
         if truth.temp_c is not None:
-            ts = truth.temp_c[idx]
+            ts = truth.temp_c[rows]
         else:
             ts = baro.temperature_from_altitude(h_msl, self.T0_k) - 273.15 + cfg.housing_offset_c
         p = p_true + self.bias_pa + cfg.temp_coeff_pa_per_k * (ts - cfg.t_ref_c) + cfg.noise_pa * noise
@@ -590,15 +607,19 @@ class GnssReceiver:
             cols = {k: np.concatenate([self._buf[k], v]) for k, v in cols.items()}
         tq = truth.t[idx] - self.latency_s
         tt = cols["t"]
+        # kept for the next chunk: the last latency_s and one epoch before
+        ks = max(0, int(np.searchsorted(tt, tt[-1] - self.latency_s - 1e-9, side="left")) - 1)
+        # the interpolation needs the truth from the epoch before the first query on
+        lo = ks if tq.size == 0 else min(ks, max(0, int(np.searchsorted(tt, tq[0], side="right")) - 1))
+        cols = {k: v_[lo:] for k, v_ in cols.items()}
+        tt = cols["t"]
         lon_u = np.unwrap(cols["lon"])
         lat = np.interp(tq, tt, cols["lat"], left=np.nan)
         lon = np.interp(tq, tt, lon_u, left=np.nan)
         alt = np.interp(tq, tt, cols["alt"], left=np.nan)
         v = np.stack([np.interp(tq, tt, cols["v"][:, j], left=np.nan) for j in range(3)], axis=1)
-        keep = tt >= tt[-1] - self.latency_s - 1e-9
-        keep[max(0, np.flatnonzero(keep)[0] - 1)] = True  # one epoch before the window
-        self._buf = {k: v_[keep] for k, v_ in cols.items()}
-        self._buf["lon"] = lon_u[keep]
+        self._buf = {k: v_[ks - lo:].copy() for k, v_ in cols.items()}
+        self._buf["lon"] = lon_u[ks - lo:].copy()
         return lat, lon, alt, v
 
     def step(self, truth: TruthChunk) -> dict[str, np.ndarray]:
@@ -626,6 +647,22 @@ class GnssReceiver:
         return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _airspeed_kernel(v, wind, has_wind, noise, sf1, bias, sig, res, out):
+    """out = |v − wind|·sf1 + bias + sig·noise, quantised to res (res ≤ 0: none): the
+    arithmetic of np.linalg.norm (√ of the squares summed in order) and _quantise."""
+    for i in range(v.shape[0]):
+        a0 = v[i, 0]
+        a1 = v[i, 1]
+        a2 = v[i, 2]
+        if has_wind:
+            a0 -= wind[i, 0]
+            a1 -= wind[i, 1]
+            a2 -= wind[i, 2]
+        a = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2) * sf1 + bias + sig * noise[i]
+        out[i] = np.rint(a / res) * res if res > 0.0 else a
+
+
 class Airspeed:
     """True airspeed: |v_ned − wind|·(1 + s) + b + n (m/s), optional quantisation."""
 
@@ -642,13 +679,13 @@ class Airspeed:
         noise = self._noise_rng.standard_normal(idx.size)
         if idx.size == 0:
             return _empty(self.columns)
-        v_air = truth.v_ned[idx]
-        if truth.wind_ned is not None:
-            v_air = v_air - truth.wind_ned[idx]
-        tas = np.linalg.norm(v_air, axis=1)
+        rows = self._sched.rows  # = idx, as a view where it can be
         cfg = self.cfg
-        a = tas * (1.0 + self.scale_factor) + cfg.bias_mps + cfg.noise_mps * noise
-        return {"t": truth.t[idx], "counter": cnt, "airspeed": _quantise(a, cfg.resolution_mps)}
+        wind = truth.wind_ned[rows] if truth.wind_ned is not None else np.zeros((0, 3))
+        a = np.empty(idx.size)
+        _airspeed_kernel(truth.v_ned[rows], wind, truth.wind_ned is not None, noise, 1.0 + self.scale_factor,
+                         float(cfg.bias_mps), float(cfg.noise_mps), float(cfg.resolution_mps), a)
+        return {"t": truth.t[rows], "counter": cnt, "airspeed": a}
 
 
 class AuxSensors:
