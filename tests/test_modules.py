@@ -753,3 +753,26 @@ def test_simulator_draws_ahead_while_planning_and_changes_no_result(monkeypatch)
     b = log(Simulator("short", seed=9, fast=True))
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_numba_normals_are_the_generators_own_stream():
+    """sim.rng draws inside numba: the numbers of Generator.standard_normal bit for bit,
+    interleaved with numpy's own draws in any order and for spawned generators, and it
+    refuses arrays it cannot fill in place."""
+    from redins.sim.rng import fill_normals, normals
+
+    a, b = np.random.default_rng(3), np.random.default_rng(3)
+    got = np.concatenate([normals(a, 5), a.standard_normal(7), normals(a, (3, 4)).ravel(), a.standard_normal(2),
+                          normals(a, 0), normals(a, 100_001)])
+    np.testing.assert_array_equal(got, b.standard_normal(got.size))
+    (s1,), (s2,) = np.random.default_rng(9).spawn(1), np.random.default_rng(9).spawn(1)
+    out = np.empty((4, 5, 2))
+    np.testing.assert_array_equal(fill_normals(s1, out), s2.standard_normal((4, 5, 2)))
+    # standard normal statistics (independent check of the ziggurat: mean, variance, tails)
+    z = normals(np.random.default_rng(1), 400_000)
+    assert abs(z.mean()) < 5 / np.sqrt(z.size) and abs(z.var() - 1.0) < 5 * np.sqrt(2 / z.size)
+    assert abs(np.mean(np.abs(z) > 1.959964) - 0.05) < 5 * np.sqrt(0.05 * 0.95 / z.size)
+    with pytest.raises(ValueError, match="C-contiguous float64"):
+        fill_normals(np.random.default_rng(0), np.empty((4, 4))[:, ::2])
+    with pytest.raises(ValueError, match="C-contiguous float64"):
+        fill_normals(np.random.default_rng(0), np.empty(4, np.float32))

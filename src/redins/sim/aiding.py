@@ -41,6 +41,7 @@ from ..config import load_model
 from ..earth import radii_array
 from ..rotations import quat_to_dcm_array
 from ..magfield import TrackField
+from .rng import normals
 
 __all__ = [
     "AtmosphereConfig",
@@ -375,7 +376,7 @@ class _GaussMarkov:
 
     def sample(self, t: np.ndarray) -> np.ndarray:
         n = t.size
-        w = self._rng.standard_normal((n, self.sigma.size))
+        w = normals(self._rng, (n, self.sigma.size))
         if n == 0:
             return np.empty((0, self.sigma.size))
         t_prev = t[0] if self._t_last is None else self._t_last
@@ -394,7 +395,7 @@ class _RandomWalk:
         self._t_last: float | None = None
 
     def sample(self, t: np.ndarray) -> np.ndarray:
-        w = self._rng.standard_normal(t.size)
+        w = normals(self._rng, t.size)
         if t.size == 0:
             return np.empty(0)
         t_prev = t[0] if self._t_last is None else self._t_last
@@ -488,7 +489,7 @@ class Magnetometer:
 
     def step(self, truth: TruthChunk) -> dict[str, np.ndarray]:
         idx, cnt = self._sched.select(truth.t)
-        noise = self._noise_rng.standard_normal((idx.size, 3))
+        noise = normals(self._noise_rng, (idx.size, 3))
         if idx.size == 0:
             return _empty(self.columns)
         rows = self._sched.rows  # = idx, as a view where it can be
@@ -540,8 +541,8 @@ class Barometer:
     def step(self, truth: TruthChunk) -> dict[str, np.ndarray]:
         idx, cnt = self._sched.select(truth.t)
         n = idx.size
-        noise = self._noise_rng.standard_normal(n)
-        tnoise = self._tnoise_rng.standard_normal(n)
+        noise = normals(self._noise_rng, n)
+        tnoise = normals(self._tnoise_rng, n)
         rows = self._sched.rows  # = idx, as a view where it can be
         t = truth.t[rows]
         if self._weather is None:
@@ -628,8 +629,8 @@ class GnssReceiver:
         idx, cnt = self._sched.select(truth.t)
         n = idx.size
         t = truth.t[idx]
-        e_pos = self._pos_gm.sample(t) + self._pos_w_rng.standard_normal((n, 3)) * np.array(self.cfg.pos_white_m)
-        e_vel = self._vel_gm.sample(t) + self._vel_w_rng.standard_normal((n, 3)) * np.array(self.cfg.vel_white_mps)
+        e_pos = self._pos_gm.sample(t) + normals(self._pos_w_rng, (n, 3)) * np.array(self.cfg.pos_white_m)
+        e_vel = self._vel_gm.sample(t) + normals(self._vel_w_rng, (n, 3)) * np.array(self.cfg.vel_white_mps)
         lat, lon, alt, v = self._delayed_truth(truth, idx)  # also feeds the latency buffer
         if n == 0:
             return _empty(self.columns)
@@ -676,7 +677,7 @@ class Airspeed:
 
     def step(self, truth: TruthChunk) -> dict[str, np.ndarray]:
         idx, cnt = self._sched.select(truth.t)
-        noise = self._noise_rng.standard_normal(idx.size)
+        noise = normals(self._noise_rng, idx.size)
         if idx.size == 0:
             return _empty(self.columns)
         rows = self._sched.rows  # = idx, as a view where it can be

@@ -49,6 +49,7 @@ from scipy import linalg, signal
 from ..errors import ConfigError
 from .faults import FAULT_CODES, Fault, build_fault_table
 from .presets import SensorParams, SensorPreset, resolve_params
+from .rng import fill_normals, normals
 
 __all__ = [
     "STATUS_SATURATED",
@@ -633,7 +634,7 @@ class _AheadNormals:
         with self._lock:
             while done < count and not (stop is not None and stop.is_set()):
                 k = min(self.PIECE, count - done)
-                self._pieces.append(self.rng.standard_normal(k))
+                self._pieces.append(normals(self.rng, k))
                 done += k
         return done
 
@@ -652,7 +653,7 @@ class _AheadNormals:
                     self._pieces.pop(0)
                     self._pos = 0
         if i < flat.size:
-            self.rng.standard_normal(out=flat[i:])
+            fill_normals(self.rng, flat[i:])
         return out
 
     def take(self, shape) -> np.ndarray:
@@ -716,7 +717,7 @@ class _SlowBias:
 
     def _block(self):
         out = np.empty((self.B, self.N))
-        zz = self.rng.standard_normal((self.N, self.n_draws))
+        zz = normals(self.rng, (self.N, self.n_draws))
         _slow_block(self.state, self.rw, self.phi, self.qd, self.steps, self.rw_step, self.rw_q, zz, out)
         return out
 
@@ -765,7 +766,7 @@ class _IidGrid:
         if self.j0 is None:
             self.j0 = (j_lo // self.B) * self.B
         self.vals, self.j0 = _extend_grid(self.vals, self.j0, j_lo, j_hi, self.B,
-                                          lambda: self.rng.standard_normal((self.B, self.N)),
+                                          lambda: normals(self.rng, (self.B, self.N)),
                                           "temperature noise")
         return self.vals, self.j0
 
@@ -1087,7 +1088,7 @@ class ModuleBank:
                 init_z = self._rng_white.standard_normal((N, max(d, 1)))
             else:
                 init_z = np.zeros((N, max(d, 1)))
-            z = self._rng_white.standard_normal((e - a, N))
+            z = normals(self._rng_white, (e - a, N))
             ev_i, ev_m, ev_a = self._events(ts, self.dt)
             _adc_kernel(x[a:e], tc[a:e] if tc.shape[0] > 1 else tc, aux[a:e] if aux.shape[0] > 1 else aux,
                         has_aux, ts, z, axes, sf, k2, b0, btc, stc, tref, gs, self.sigma_white,

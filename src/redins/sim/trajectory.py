@@ -876,10 +876,12 @@ def _held(seg, j, t):
 
 @njit(cache=True, nogil=True)
 def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, vals, cv, ci, off,
-                  hints):
+                  hints, hold):
     """Chebyshev coefficients (rows k = 0..N) on the window [a, b] of the value
     components (cv, of the values minus an offset, the first node's value: constants stay
-    exact) and of the integrals of ω and f (ci, antiderivative series, zero at a, in s)."""
+    exact) and of the integrals of ω and f (ci, antiderivative series, zero at a, in s).
+    ``hold`` (22 floats) carries the command state of the last steady window to the next
+    call: hold[0] = 1 if valid, hold[1:] the state (a window still in that hold reuses it)."""
     n = xs.shape[0]
     if n != CHEB_N:  # the series loops below unroll over the constant CHEB_N
         raise ValueError("_window_coefs: xs must have CHEB_N nodes")
@@ -890,12 +892,27 @@ def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, g
     # χ constant), the command state is the same at every node: computed once
     t_first = mid + half * xs[0]
     t_last = mid + half * xs[n - 1]
-    cs_first = _cmd_state(t_first, segV, segG, segR, chiR, segW, init, par, hints)
+    if (hold[0] != 0.0 and _seek(segV, t_first, hints[0]) == hints[0] and _seek(segG, t_first, hints[1]) == hints[1]
+            and _seek(segR, t_first, hints[2]) == hints[2] and _seek(segW, t_first, hints[3]) == hints[3]):
+        # still in the hold of the previous (steady) window, whose segments the hints
+        # are: the command state does not depend on t there
+        cs_first = (hold[1], hold[2], hold[3], hold[4], hold[5], hold[6], hold[7], hold[8], hold[9], hold[10],
+                    hold[11], hold[12], hold[13], hold[14], hold[15], hold[16], hold[17], hold[18], hold[19],
+                    hold[20], hold[21])
+    else:
+        cs_first = _cmd_state(t_first, segV, segG, segR, chiR, segW, init, par, hints)
     h0, h1, h2, h3 = hints[0], hints[1], hints[2], hints[3]
-    cs_last = _cmd_state(t_last, segV, segG, segR, chiR, segW, init, par, hints)
-    steady = (h0 == hints[0] and h1 == hints[1] and h2 == hints[2] and h3 == hints[3]
+    # (the segments at t_last from the seeks alone: the state there is only computed
+    # when the window is not steady)
+    steady = (cs_first[2] == 0.0 and _seek(segV, t_last, h0) == h0 and _seek(segG, t_last, h1) == h1
+              and _seek(segR, t_last, h2) == h2 and _seek(segW, t_last, h3) == h3
               and _held(segV, h0, t_last) and _held(segG, h1, t_last) and _held(segR, h2, t_last)
-              and _held(segW, h3, t_last) and cs_first[2] == 0.0)
+              and _held(segW, h3, t_last))
+    cs_last = cs_first if steady else _cmd_state(t_last, segV, segG, segR, chiR, segW, init, par, hints)
+    hold[0] = 1.0 if steady else 0.0
+    if steady:
+        for c in range(21):
+            hold[1 + c] = cs_first[c]
     for j in range(n):
         t = mid + half * xs[j]
         if j == 0 or steady:
@@ -1012,7 +1029,9 @@ def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, i
         iw = nw - 1
     a = wb[iw]
     b = wb[iw + 1]
-    _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, vals, cv, ci, off, hints)
+    hold = np.zeros(22)  # the command state of the last steady window (see _window_coefs)
+    _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, vals, cv, ci, off, hints,
+                  hold)
     _cheb_basis(((t_prev - a) - (b - t_prev)) / (b - a), tk)
     _cheb_ints(ci, off, tk, t_prev - a, ei)
     for c in range(6):
@@ -1031,7 +1050,7 @@ def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, i
             a = wb[iw]
             b = wb[iw + 1]
             _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, vals, cv, ci, off,
-                          hints)
+                          hints, hold)
         full = n_ep == 1 or k % n_ep == 0
         _cheb_basis(((tb - a) - (b - tb)) / (b - a), tk)
         _cheb_ints(ci, off, tk, tb - a, ei)
