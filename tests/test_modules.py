@@ -702,59 +702,6 @@ def test_fault_free_averaged_kernel_equals_the_general_one(kind):
         np.testing.assert_array_equal(o1.temp_meas, o2.temp_meas)
 
 
-@pytest.mark.parametrize("kind", ["gyro", "accel"])
-def test_normals_drawn_ahead_change_no_result(kind):
-    """The fast path's noise drawn ahead (``draw_ahead_averaged``, done on an idle core
-    while the flight is planned) gives the bits of drawing it as the epochs come: for
-    none, part of the first call, a run across calls, and more than the run uses; and
-    after ``reset()`` the run starts over."""
-    p = PAPER.params(kind)
-    n, m = 10, 3000
-    t = _times(m * n, start=0)[n - 1::n]
-    x = np.zeros((m, 3))
-    x[:, 1] = 0.2 * np.sin(2 * np.pi * 0.3 * t)
-    cuts = ((0, 700), (700, 2100), (2100, m))
-
-    def run(bank):
-        return np.concatenate([bank.step_averaged(x[a:b], 25.0, t[a:b], n=n).value for a, b in cuts])
-
-    ref = run(ModuleBank(kind, p, PYR, seed=7))
-    for ahead in (0, 5, 4 * 500 + 3, 4 * 1500, 10**6):
-        bank = ModuleBank(kind, p, PYR, seed=7)
-        drawn = bank.draw_ahead_averaged(n, ahead)
-        assert drawn <= ahead and (ahead < 8 or drawn > 0)
-        np.testing.assert_array_equal(run(bank), ref)
-        bank.reset()
-        np.testing.assert_array_equal(run(bank), ref)
-    # once the run has started nothing is drawn ahead
-    bank = ModuleBank(kind, p, PYR, seed=7)
-    bank.step_averaged(x[:10], 25.0, t[:10], n=n)
-    assert bank.draw_ahead_averaged(n, 1000) == 0
-
-
-def test_simulator_draws_ahead_while_planning_and_changes_no_result(monkeypatch):
-    """Simulator(fast=True) draws the banks' noise while the flight is planned; the log is
-    the one of a simulator that does not."""
-    from redins.sim.run import Simulator
-
-    def log(sim):
-        blocks = list(sim.blocks(20.0, until=90.0))
-        return {k: np.concatenate([b.log[k] for b in blocks]) for k in ("gyro_1", "gyro_4", "accel_2", "accel_3")}
-
-    import threading
-
-    monkeypatch.setattr(Simulator, "AHEAD_NORMALS", 4 * 3000 + 4)  # 30 s of epochs per bank
-    with_ahead = Simulator("short", seed=9, fast=True)
-    with_ahead._draw_ahead(threading.Event())  # (however far it got while planning: now the cap)
-    for bank in (with_ahead.gyros, with_ahead.accels):
-        assert sum(p.size for p in bank._rng_avg._pieces) >= 4 * 3000
-    a = log(with_ahead)
-    monkeypatch.setattr(Simulator, "_draw_ahead", lambda self, stop: None)
-    b = log(Simulator("short", seed=9, fast=True))
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k])
-
-
 def test_numba_normals_are_the_generators_own_stream():
     """sim.rng draws inside numba: the numbers of Generator.standard_normal bit for bit,
     interleaved with numpy's own draws in any order and for spawned generators, and it

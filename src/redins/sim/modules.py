@@ -609,57 +609,6 @@ def _avg_kernel_ma1(x, tc, aux, has_aux, t, z, n, dt, axes, sf, k2, b0v, btc, st
         have_prev[k] = hp[k] != 0.0
 
 
-class _AheadNormals:
-    """A Generator's standard normals, some of which may be drawn ahead of use.
-
-    ``take``/``fill`` hand out the stream's normals in order: first those drawn ahead
-    (``draw_ahead``, meant for an otherwise idle core, e.g. while the flight is being
-    planned), then fresh draws. A Generator's normal stream does not depend on how it is
-    cut into calls, so the numbers are the same as drawing every call fresh."""
-
-    PIECE = 1 << 20  # normals per ahead draw (8 MB; the GIL is taken once per piece)
-
-    def __init__(self, rng: np.random.Generator):
-        import threading
-
-        self.rng = rng
-        self._pieces: list[np.ndarray] = []
-        self._pos = 0  # read position in self._pieces[0]
-        self._lock = threading.Lock()
-
-    def draw_ahead(self, count: int, stop=None) -> int:
-        """Draw up to ``count`` normals ahead, in pieces, until ``stop`` (a
-        threading.Event) is set; returns how many were drawn."""
-        done = 0
-        with self._lock:
-            while done < count and not (stop is not None and stop.is_set()):
-                k = min(self.PIECE, count - done)
-                self._pieces.append(normals(self.rng, k))
-                done += k
-        return done
-
-    def fill(self, out: np.ndarray) -> np.ndarray:
-        """Fill the C-contiguous array ``out`` with the next normals of the stream."""
-        flat = out.reshape(-1)
-        i = 0
-        with self._lock:
-            while i < flat.size and self._pieces:
-                p = self._pieces[0]
-                k = min(p.size - self._pos, flat.size - i)
-                flat[i:i + k] = p[self._pos:self._pos + k]
-                i += k
-                self._pos += k
-                if self._pos == p.size:
-                    self._pieces.pop(0)
-                    self._pos = 0
-        if i < flat.size:
-            fill_normals(self.rng, flat[i:])
-        return out
-
-    def take(self, shape) -> np.ndarray:
-        return self.fill(np.empty(shape))
-
-
 # --------------------------------------------------------------------------------------
 # slow processes on fixed time grids (chunk-independent)
 # --------------------------------------------------------------------------------------
@@ -963,7 +912,7 @@ class ModuleBank:
         """Restart the run: the same constants, all processes and states from the start."""
         N = self.N
         self._rng_white = np.random.default_rng(self._ss_white)
-        self._rng_avg = _AheadNormals(np.random.default_rng(self._ss_avg))
+        self._rng_avg = np.random.default_rng(self._ss_avg)
         self._slow.reset()
         self._tgrid.reset()
         self.faults.reset()
@@ -1167,22 +1116,6 @@ class ModuleBank:
         self._avg_cache[n] = out
         return out
 
-    def draw_ahead_averaged(self, n: int, max_normals: int, stop=None) -> int:
-        """Draw ahead (see :class:`_AheadNormals`) up to ``max_normals`` of the normals the
-        fast path with n ADC samples per epoch will use, in whole epochs: for an idle core
-        before the run starts. Changes no result. Stops early when ``stop``
-        (threading.Event) is set; returns the number of normals drawn."""
-        if self.ideal or self._avg_started:
-            return 0
-        d = self.filter_order
-        ma1 = self._avg_model(int(n))[5]
-        per_epoch = self.N * (1 if ma1 else d + 1)
-        first = self.N * (1 if ma1 else d)  # the start-state draw of the first call
-        if int(max_normals) < first + per_epoch:
-            return 0
-        epochs = (int(max_normals) - first) // per_epoch
-        return self._rng_avg.draw_ahead(first + epochs * per_epoch, stop)
-
     def step_averaged(self, x_inst, temp_c=None, t=None, aux_f=None, *, n: int) -> ModuleOutput:
         """Fast path: m epochs, each the average of n consecutive ADC samples, simulated
         directly with the statistics of the ADC path (see ``docs/sensors.md``).
@@ -1218,9 +1151,9 @@ class ModuleBank:
         Phi, Psi, Q, L, sq2, ma1, bma, gam = self._avg_model(n)
         if not self._avg_started:
             if ma1:
-                self._sst[:, 0] = self._rng_avg.take(N)
+                self._sst[:, 0] = normals(self._rng_avg, N)
             elif d:
-                z0 = self._rng_avg.take((N, d))
+                z0 = normals(self._rng_avg, (N, d))
                 self._sst[:, :d] = self.sigma_white[:, None] * (z0 @ self._Lp.T)
             self._avg_started = True
             self._avg_n = n
@@ -1240,7 +1173,7 @@ class ModuleBank:
             if zb is None or zb.shape[0] < e - a or zb.shape[1:] != (N, nz):
                 zb = self._zbuf = np.empty((min(_SUB, max(m, e - a)), N, nz))
             z = zb[: e - a]
-            self._rng_avg.fill(z)
+            fill_normals(self._rng_avg, z)
             ev_i, ev_m, ev_a = self._events(ts, n * self.dt)
             if ma1 and ftype.shape[0] == 0 and ev_i.shape[0] == 0:
                 _avg_kernel_ma1(x[a:e], tc[a:e] if tc.shape[0] > 1 else tc, aux[a:e] if aux.shape[0] > 1 else aux,

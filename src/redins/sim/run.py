@@ -22,7 +22,6 @@ Used from Python by the Monte Carlo (no files) and by ``redins simulate`` (files
 from __future__ import annotations
 
 import math
-import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -126,6 +125,10 @@ class Simulator:
         self.imu_rate = float(sc.rates.imu)
         self.nav_rate = float(sc.rates.nav)
         self.n_avg = int(round(self.imu_rate / self.nav_rate))
+        # one truth thread: the banks and the aiding run beside it on threads of their own,
+        # and splitting the chunks too only oversubscribed the 2 cores (measured: best of
+        # 4-5 alternating runs of the 5 h fast path 1.05-1.07 s against 1.14-1.18 s)
+        self.traj = truth_generator or TrajectoryGenerator(sc, workers=1)
         self.faults = _faults(sc, faults)
 
         # independent streams: gyros+accels, temperature, aiding (fixed order: adding a
@@ -134,24 +137,6 @@ class Simulator:
         s_imu, s_temp, s_aid = ss.spawn(3)
         self.gyros, self.accels = make_imu(self.preset, self.h_gyro, self.h_accel, s_imu,
                                            adc_rate=self.imu_rate, faults=self.faults, ideal=self.ideal)
-        from concurrent.futures import ThreadPoolExecutor
-
-        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="redins-sim")
-        # one truth thread: the banks and the aiding run beside it on threads of their own,
-        # and splitting the chunks too only oversubscribed the 2 cores (measured: best of
-        # 4-5 alternating runs of the 5 h fast path 1.05-1.07 s against 1.14-1.18 s)
-        if truth_generator is None:
-            # planning the flight is serial Python: meanwhile another core draws the fast
-            # path's noise ahead (the same numbers, see modules._AheadNormals)
-            stop = threading.Event()
-            self._ahead = self._pool.submit(self._draw_ahead, stop) if self.fast else None
-            try:
-                self.traj = TrajectoryGenerator(sc, workers=1)
-            finally:
-                stop.set()  # the piece in hand is finished before the bank's first draw
-        else:
-            self._ahead = None
-            self.traj = truth_generator
         r_tg, r_ta = np.random.default_rng(s_temp).spawn(2)
         ground = float(sc.temperature.get("ground_c", 15.0)) if isinstance(sc.temperature, dict) else 15.0
         alt0 = float(self.traj.initial_state().alt)
@@ -159,6 +144,9 @@ class Simulator:
                                                         ground_temp_c=ground, ground_alt_m=alt0, rng=r_tg)
         self.temp_accel = TemperatureProfile.from_preset(self.preset.thermal, self.h_accel.shape[0],
                                                          ground_temp_c=ground, ground_alt_m=alt0, rng=r_ta)
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="redins-sim")
         self._aid_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="redins-sim-aid")
         # instrument = body frame: the frame change is skipped (x @ I is x, bit for bit)
         self._mount_identity = bool(np.array_equal(self.mount, np.eye(3)))
@@ -166,13 +154,6 @@ class Simulator:
         self.aiding_cfg = load_aux_config(aid_name)
         self.aiding = AuxSensors(self.aiding_cfg, np.random.default_rng(s_aid),
                                  gnss_outages=_outages(sc), t0=0.0)
-
-    # at most this many normals per bank are drawn ahead (8 MB per 2**20)
-    AHEAD_NORMALS = 1 << 23
-
-    def _draw_ahead(self, stop) -> None:
-        for bank in (self.gyros, self.accels):
-            bank.draw_ahead_averaged(self.n_avg, self.AHEAD_NORMALS, stop)
 
     # ---- description of the log --------------------------------------------------------
 
@@ -280,9 +261,6 @@ class Simulator:
         stateful) and run while block k is consumed and the modules process chunk k + 1."""
         items = self._truth_items(chunk_s, until)
         cur = next(items, None)
-        if self._ahead is not None:  # (done by now: it stopped when the planner finished)
-            self._ahead.result()
-            self._ahead = None
         aid = None if cur is None else self._aid_pool.submit(self._aiding_columns, cur[1])
         while cur is not None:
             tr, ep = cur
