@@ -49,6 +49,7 @@ from numba import njit
 from .. import earth
 from .. import rotations as rot
 from ..errors import ConfigError
+from .rng import normals
 from .scenario import Scenario, Waypoint, load_scenario
 
 __all__ = [
@@ -1988,7 +1989,7 @@ class TrajectoryGenerator:
             a = np.exp(-GUST_KNOT_STEP * vk / tb.length)
             seed = tb.seed if tb.seed is not None else scn.seed
             rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x7475726275])
-            self._gco = np.ascontiguousarray(_ar1(rng.standard_normal((nk, 3)), a))
+            self._gco = np.ascontiguousarray(_ar1(normals(rng, (nk, 3)), a))
         else:
             self._gco = np.zeros((8, 3))
         self._par = par
