@@ -460,11 +460,20 @@ def test_gnss_latency_reports_delayed_truth():
     v = np.column_stack([3.0 + 0.1 * t, np.zeros(n), -0.5 * np.ones(n)])
     truth = TruthChunk(t=t, lat=lat, lon=np.full(n, np.radians(LON0)), alt=100.0 + 2.0 * t, v_ned=v,
                        q_bn=np.tile([1.0, 0, 0, 0], (n, 1)))
-    g = aux.GnssReceiver(cfg, np.random.default_rng(0))
-    parts = [g.step(TruthChunk(t=truth.t[a:b], lat=truth.lat[a:b], lon=truth.lon[a:b], alt=truth.alt[a:b],
-                               v_ned=truth.v_ned[a:b], q_bn=truth.q_bn[a:b]))
-             for a, b in [(0, 1234), (1234, 1300), (1300, n)]]
-    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    def run(cuts):
+        g = aux.GnssReceiver(cfg, np.random.default_rng(0))
+        parts = [g.step(TruthChunk(t=truth.t[a:b], lat=truth.lat[a:b], lon=truth.lon[a:b], alt=truth.alt[a:b],
+                                   v_ned=truth.v_ned[a:b], q_bn=truth.q_bn[a:b]))
+                 for a, b in zip(cuts[:-1], cuts[1:])]
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+    out = run([0, 1234, 1300, n])
+    # chunks shorter than the latency (the kept history then spans chunks) and one chunk:
+    # the same fixes bit for bit
+    for cuts in ([0, 1234, 1250, 1262, 1263, 1300, n], [0, n], [0, 7, 20, 21, 900, n]):
+        other = run(cuts)
+        for k in out:
+            np.testing.assert_array_equal(other[k], out[k], err_msg=f"{k} {cuts}")
     ts = out["t"]
     early = ts < 0.35 - 1e-9
     assert early.sum() == 2 and np.all(np.isnan(out["gnss_lat"][early]))
@@ -616,6 +625,11 @@ def test_schedule_and_log_positions_match_numpy():
     pos, ok = _log_positions(t, sub)
     assert ok
     np.testing.assert_array_equal(pos, np.searchsorted(t, sub))
+    # the step to_log_columns slices with: even spacing only
+    from redins.sim.aiding import _even_step
+
+    for p_, want in (([3, 5, 7, 9], 2), ([4], 1), ([1, 2, 4], -1), ([], -1), ([2, 2], -1), ([0, 3, 6, 10], -1)):
+        assert _even_step(np.array(p_, dtype=np.int64)) == want, p_
     assert not _log_positions(t, np.array([t[3] + 1e-4]))[1]
     assert not _log_positions(t, np.array([np.nan]))[1]
     assert not _log_positions(t, np.array([t[-1] + 1.0]))[1]

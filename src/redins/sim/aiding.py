@@ -603,24 +603,39 @@ class GnssReceiver:
     def _delayed_truth(self, truth: TruthChunk, idx: np.ndarray):
         if self.latency_s == 0.0:
             return truth.lat[idx], truth.lon[idx], truth.alt[idx], truth.v_ned[idx]
-        cols = {"t": truth.t, "lat": truth.lat, "lon": truth.lon, "alt": truth.alt, "v": truth.v_ned}
-        if self._buf is not None:
-            cols = {k: np.concatenate([self._buf[k], v]) for k, v in cols.items()}
+        # the truth so far is the kept tail of the last chunk (B) followed by this chunk (C);
+        # only its rows around each query and the tail kept for the next chunk are
+        # gathered (indices into B ++ C: a searchsorted on it is the sum of those on B and C)
+        new = {"t": truth.t, "lat": truth.lat, "lon": truth.lon, "alt": truth.alt, "v": truth.v_ned}
+        old = self._buf
+        nb = 0 if old is None else old["t"].shape[0]
+        tc = truth.t
+
+        def count(x, side):
+            c = np.searchsorted(tc, x, side=side)
+            return c if old is None else c + np.searchsorted(old["t"], x, side=side)
+
+        n_all = nb + tc.shape[0]
         tq = truth.t[idx] - self.latency_s
-        tt = cols["t"]
-        # kept for the next chunk: the last latency_s and one epoch before
-        ks = max(0, int(np.searchsorted(tt, tt[-1] - self.latency_s - 1e-9, side="left")) - 1)
-        # the interpolation needs the truth from the epoch before the first query on
-        lo = ks if tq.size == 0 else min(ks, max(0, int(np.searchsorted(tt, tq[0], side="right")) - 1))
-        cols = {k: v_[lo:] for k, v_ in cols.items()}
+        # kept: the last latency_s and one epoch before
+        ks = max(0, int(count(tc[-1] - self.latency_s - 1e-9, "left")) - 1)
+        j = count(tq, "right")  # the interpolation interval of query i is rows j[i] − 1, j[i]
+        rows = np.unique(np.concatenate([np.clip(j - 1, 0, n_all - 1), np.clip(j, 0, n_all - 1),
+                                         np.arange(ks, n_all)]))
+        in_c = rows >= nb
+        cols = {}
+        for k, v_ in new.items():
+            part = v_[rows[in_c] - nb]
+            cols[k] = part if nb == 0 else np.concatenate([old[k][rows[~in_c]], part])
         tt = cols["t"]
         lon_u = np.unwrap(cols["lon"])
         lat = np.interp(tq, tt, cols["lat"], left=np.nan)
         lon = np.interp(tq, tt, lon_u, left=np.nan)
         alt = np.interp(tq, tt, cols["alt"], left=np.nan)
-        v = np.stack([np.interp(tq, tt, cols["v"][:, j], left=np.nan) for j in range(3)], axis=1)
-        self._buf = {k: v_[ks - lo:].copy() for k, v_ in cols.items()}
-        self._buf["lon"] = lon_u[ks - lo:].copy()
+        v = np.stack([np.interp(tq, tt, cols["v"][:, j_], left=np.nan) for j_ in range(3)], axis=1)
+        tail = int(np.searchsorted(rows, ks))
+        self._buf = {k: v_[tail:] for k, v_ in cols.items()}
+        self._buf["lon"] = lon_u[tail:]
         return lat, lon, alt, v
 
     def step(self, truth: TruthChunk) -> dict[str, np.ndarray]:
@@ -729,11 +744,28 @@ def to_log_columns(t_log: np.ndarray, samples: dict[str, np.ndarray]) -> dict[st
     pos, ok = _log_positions(t_log, ts)
     if not ok:
         raise ValueError("sample times are not on the log epoch grid")
+    step = _even_step(pos)
+    at = slice(int(pos[0]), int(pos[-1]) + 1, step) if step > 0 else pos  # (a strided copy, not a scatter)
     out = {}
     for k, v in samples.items():
         if k in ("t", "counter"):
             continue
         col = np.full(t_log.size, np.nan)
-        col[pos] = v
+        col[at] = v
         out[k] = col
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _even_step(pos):
+    """The common difference of the increasing positions ``pos`` if they are evenly
+    spaced (1 for a single one), else −1 (also for none)."""
+    if pos.shape[0] == 0:
+        return -1
+    step = pos[1] - pos[0] if pos.shape[0] > 1 else 1
+    if step <= 0:
+        return -1
+    for j in range(2, pos.shape[0]):
+        if pos[j] - pos[j - 1] != step:
+            return -1
+    return step

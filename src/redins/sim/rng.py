@@ -16,6 +16,11 @@ import numpy as np
 from numba import njit
 
 
+# passing the Generator into numba costs ~8 µs a call: below this many normals numpy's own
+# fill is quicker (the same numbers either way)
+_NUMBA_FROM = 1024
+
+
 @njit(cache=True, nogil=True)
 def _fill(rng, flat):
     for i in range(flat.shape[0]):
@@ -27,8 +32,10 @@ def fill_normals(rng: np.random.Generator, out: np.ndarray) -> np.ndarray:
     (the numbers ``rng.standard_normal(out=out)`` would give). Returns ``out``."""
     if out.dtype != np.float64 or not out.flags.c_contiguous:
         raise ValueError("fill_normals: out must be a C-contiguous float64 array")
-    if out.size:
+    if out.size >= _NUMBA_FROM:
         _fill(rng, out.reshape(-1))
+    elif out.size:
+        rng.standard_normal(out=out)
     return out
 
 
