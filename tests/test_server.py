@@ -760,9 +760,11 @@ def test_stepping_with_outputs_same_solution_one_call_per_output_epoch(tmp_path)
         cfg = emu.server_config()
         cfg["server"] = {"step_with_outputs": swo, "utc": 1.7e9}
         nav, nmea = [], []
+        # a frozen clock: no IMU packet outlives hold_ms however slowly the host runs the
+        # test (a step forced by the hold is a legitimate extra chain call)
         srv = NavServer(load_serve_config(None, cfg), sinks=[
             (DestinationConfig(kind="nav", to="udp:127.0.0.1:0", rate_hz=nav_rate), nav.append),
-            (DestinationConfig(kind="nmea", to="udp:127.0.0.1:0"), nmea.append)])
+            (DestinationConfig(kind="nmea", to="udp:127.0.0.1:0"), nmea.append)], clock_ns=lambda: 0)
         for dg in dgs:
             srv.handle_datagram(dg)
         srv.step()

@@ -68,13 +68,14 @@ __all__ = [
 
 G_BANK = 9.80665
 """Gravity used in the coordinated-bank law tan φ = V cosγ χ̇ / g (standard gravity, m/s²)."""
-GRID_STEP = 0.1
-"""Step (s) of the RK4 position grid (Hermite interpolation between its nodes: < 1e-6 m
-from the RK4 solution there)."""
+GRID_STEP = 0.2
+"""Step (s) of the RK4 position grid (Hermite interpolation between its nodes: < 1e-5 m
+from the RK4 solution there, 6.6e-6 m measured on ``paper``)."""
 QUAD_MAX_STEP = 0.005
 """Longest Simpson sub-step (s) inside one sample interval."""
-GUST_KNOT_STEP = 0.1
-"""Knot spacing (s) of the quintic B-spline that makes the turbulence processes smooth."""
+GUST_KNOT_STEP = 0.2
+"""Knot spacing (s) of the quintic B-spline that makes the turbulence processes smooth
+(its response sinc⁶(f·step) is −3 dB at ≈ 0.18/step: 0.9 Hz)."""
 
 _SMAX = 35.0 / 16.0  # max of S'(u) (at u = 1/2): peak rate = Δy·_SMAX/T
 
@@ -834,11 +835,11 @@ def _states_kernel(ts, segV, segG, segR, chiR, segW, init, grid, par, gco,
 # every command breakpoint, so that inside a window every quantity is an analytic
 # function of t (polynomial commands, one spline span, one cubic of the position's
 # Hermite interpolation). Position (lat, lon, alt) is the Hermite interpolation itself,
-# evaluated at every sample. With CHEB_N nodes on ≤ 100 ms the series reproduce the functions to
+# evaluated at every sample. With CHEB_N nodes on ≤ 200 ms the series reproduce the functions to
 # ~1e-15 relative; the increments are the exact integrals of the series
 # (antiderivative series, taken from the window start so nothing large is differenced).
 
-CHEB_N = 10
+CHEB_N = 11
 """Chebyshev nodes per window."""
 CHEB_WINDOW = 1
 """Window length in grid steps (GRID_STEP = GUST_KNOT_STEP: windows never straddle a knot
