@@ -658,6 +658,22 @@ def test_temperature_profile_closed_forms():
     lag.reset()
     y2 = np.concatenate([lag(tt[:300], h[:300])[:, 0], lag(tt[300:], h[300:])[:, 0]])
     np.testing.assert_allclose(y2, y, atol=1e-12)
+    # one base for two profiles that differ only by their offsets (the simulator's gyro and
+    # accelerometer banks): the values of each profile's own call, bit for bit
+    a = TemperatureProfile(4, ground_temp_c=20.0, ground_alt_m=100.0, module_offset_k=0.5, rng=1)
+    b = TemperatureProfile(3, ground_temp_c=20.0, ground_alt_m=100.0, module_offset_k=0.5, rng=2)
+    hh = 100.0 + 3.0 * tt
+    assert a.shares_base_with(b) and b.shares_base_with(a)
+    base = a.base(tt, hh)
+    np.testing.assert_array_equal(a.from_base(base), a(tt, hh))
+    np.testing.assert_array_equal(b.from_base(base), b(tt, hh))
+    np.testing.assert_allclose(base, isa_ambient_c(hh, 20.0, 100.0) + 8.0 * (1 - np.exp(-tt / 600.0)), atol=1e-12)
+    assert not a.shares_base_with(TemperatureProfile(4, ground_temp_c=21.0, ground_alt_m=100.0, rng=1))
+    assert not a.shares_base_with(lag) and not lag.shares_base_with(lag)
+    with pytest.raises(ValueError, match="housing lag"):
+        lag.base(tt, hh)
+    with pytest.raises(ValueError, match="do not match"):
+        a.base(tt, hh[:5])
 
 
 def test_temperature_sensor_output():

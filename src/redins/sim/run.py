@@ -203,6 +203,14 @@ class Simulator:
         tmp = o.temp_meas.reshape(me, n, -1).sum(axis=1) / n
         return o, val, tmp, o.status_word()
 
+    def _temps(self, t, alt):
+        """Module temperatures of both banks (m, N_g), (m, N_a): one ambient + self-heating
+        pass when the profiles differ only by their offsets (the same values)."""
+        if self.temp_gyro.shares_base_with(self.temp_accel):
+            base = self.temp_gyro.base(t, alt)
+            return self.temp_gyro.from_base(base), self.temp_accel.from_base(base)
+        return self.temp_gyro(t, alt), self.temp_accel(t, alt)
+
     def _inertial_adc(self, tr):
         """ADC-rate truth (t, alt, f_b, dtheta, dv) → (epoch means of gyros, accels,
         temps; raw ADC dict)."""
@@ -210,8 +218,7 @@ class Simulator:
         w_i = self._to_instrument(tr.dtheta / dt)
         f_i = self._to_instrument(tr.dv / dt)
         f_inst_now = self._to_instrument(tr.f_b)
-        tg = self.temp_gyro(tr.t, tr.alt)
-        ta = self.temp_accel(tr.t, tr.alt)
+        tg, ta = self._temps(tr.t, tr.alt)
         # the two banks are independent: their (nogil) kernels run on two threads
         fg = self._pool.submit(self._bank_adc, self.gyros, w_i, tg, tr.t, f_inst_now)
         oa, a, ta_m, sa = self._bank_adc(self.accels, f_i, ta, tr.t)
@@ -221,17 +228,16 @@ class Simulator:
                "temp_gyro": og.temp_meas, "temp_accel": oa.temp_meas}
         return g, a, tg_m, ta_m, adc
 
-    def _gyros_fast(self, tr):
+    def _gyros_fast(self, tr, tg):
         w_i = self._to_instrument(tr.dtheta / (1.0 / self.nav_rate))
-        tg = self.temp_gyro(tr.t, tr.alt)
         return self.gyros.step_averaged(w_i, tg, tr.t, aux_f=self._to_instrument(tr.f_b), n=self.n_avg)
 
     def _inertial_fast(self, tr):
         # the two banks are independent: each on its own thread, inputs included (the
         # kernels release the GIL)
-        fg = self._pool.submit(self._gyros_fast, tr)
+        tg, ta = self._temps(tr.t, tr.alt)
+        fg = self._pool.submit(self._gyros_fast, tr, tg)
         f_i = self._to_instrument(tr.dv / (1.0 / self.nav_rate))
-        ta = self.temp_accel(tr.t, tr.alt)
         oa = self.accels.step_averaged(f_i, ta, tr.t, n=self.n_avg)
         og = fg.result()
         return og.value, oa.value, og.temp_meas, oa.temp_meas

@@ -64,16 +64,14 @@ def _lag(t, x, y0, t0, tau, out):
 
 
 @numba.njit(cache=True, nogil=True)
-def _profile(t, alt, alt_scalar, ground_c, ground_alt, lapse, trop, rise, t_on, tau, off, out):
-    """out[i, k] = ambient(alt_i) + warm-up(t_i) + off_k (no housing lag): the arithmetic
-    of :func:`isa_ambient_c` and :meth:`TemperatureProfile.warmup` in one pass."""
+def _base(t, alt, alt_scalar, ground_c, ground_alt, lapse, trop, rise, t_on, tau, out):
+    """out[i] = ambient(alt_i) + warm-up(t_i) (no housing lag, no module offset): the
+    arithmetic of :func:`isa_ambient_c` and :meth:`TemperatureProfile.warmup` in one pass."""
     for i in range(t.shape[0]):
         h = min(alt[0] if alt_scalar else alt[i], trop)
         amb = ground_c - lapse * (h - ground_alt)
         w = rise * -math.expm1(-max(t[i] - t_on, 0.0) / tau)
-        base = amb + w
-        for k in range(off.shape[0]):
-            out[i, k] = base + off[k]
+        out[i] = amb + w
 
 
 class TemperatureProfile:
@@ -159,18 +157,40 @@ class TemperatureProfile:
         """Forget the lag state (start a new run)."""
         self._lag_state = None
 
+    def shares_base_with(self, other: "TemperatureProfile") -> bool:
+        """Whether ``other`` differs from this profile only by its module offsets and has
+        no housing lag either: then both are :meth:`from_base` of one :meth:`base`."""
+        key = ("ground_temp_c", "ground_alt_m", "warmup_rise_k", "warmup_tau_s", "t_on", "lapse")
+        return (self.lag_tau_s <= 0.0 and other.lag_tau_s <= 0.0
+                and all(getattr(self, k) == getattr(other, k) for k in key))
+
+    def base(self, t, alt_m=0.0) -> np.ndarray:
+        """(m,) ambient + self-heating (°C), without the module offsets, at times ``t``
+        (m,) and altitudes ``alt_m`` ((m,) or scalar); only without a housing lag."""
+        if self.lag_tau_s > 0.0:
+            raise ValueError("TemperatureProfile.base: not with a housing lag (stateful)")
+        t = np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)))
+        a = np.ascontiguousarray(np.asarray(alt_m, dtype=float).reshape(-1))
+        if t.ndim != 1 or a.shape[0] not in (1, t.shape[0]):
+            raise ValueError(f"TemperatureProfile.base: t {t.shape} and alt_m {a.shape} do not match")
+        out = np.empty(t.shape[0])
+        _base(t, a, a.shape[0] == 1 and t.shape[0] != 1, self.ground_temp_c, self.ground_alt_m, self.lapse,
+              TROPOPAUSE_M, self.warmup_rise_k, self.t_on, self.warmup_tau_s, out)
+        return out
+
+    def from_base(self, base: np.ndarray) -> np.ndarray:
+        """(m, N) module temperatures from :meth:`base` (this profile's, or that of one
+        it :meth:`shares_base_with`)."""
+        return base[:, None] + self.offsets_k[None, :]
+
     def __call__(self, t, alt_m=0.0) -> np.ndarray:
         """(m, N) module temperatures (°C) at times ``t`` (m,) s and altitudes ``alt_m``
         ((m,) or scalar, m). Successive calls must continue in time (lag state)."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
         if self.lag_tau_s <= 0.0 and t.ndim == 1:
-            a = np.ascontiguousarray(np.asarray(alt_m, dtype=float).reshape(-1))
+            a = np.asarray(alt_m, dtype=float).reshape(-1)
             if a.shape[0] in (1, t.shape[0]):
-                out = np.empty((t.shape[0], self.n))
-                _profile(np.ascontiguousarray(t), a, a.shape[0] == 1 and t.shape[0] != 1, self.ground_temp_c,
-                         self.ground_alt_m, self.lapse, TROPOPAUSE_M, self.warmup_rise_k, self.t_on,
-                         self.warmup_tau_s, self.offsets_k, out)
-                return out
+                return self.from_base(self.base(t, a))
         amb = np.broadcast_to(self.ambient(alt_m), t.shape).astype(float)
         if self.lag_tau_s > 0.0 and t.size:
             if self._lag_state is None:
