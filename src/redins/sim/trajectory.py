@@ -1284,7 +1284,8 @@ class _Channel:
 
     def __init__(self, y0: float):
         self.init = float(y0)
-        self.rows: list[tuple[float, float, float, float]] = []
+        self.rows: list[tuple[float, float, float, float]] = []  # appended by add() only
+        self._arr: np.ndarray | None = None
 
     @property
     def end(self) -> float:
@@ -1300,12 +1301,15 @@ class _Channel:
         if duration <= 0.0:
             raise RuntimeError("empty transition")
         self.rows.append((float(ts), float(ts + duration), self.final, float(y1)))
+        self._arr = None
         return ts + duration
 
     def array(self) -> np.ndarray:
-        if not self.rows:
-            return np.zeros((0, 4))
-        return np.ascontiguousarray(np.array(self.rows, dtype=float))
+        """The rows as a (k, 4) array (kept until the next add(); do not modify it)."""
+        if self._arr is None:
+            self._arr = (np.ascontiguousarray(np.array(self.rows, dtype=float)) if self.rows
+                         else np.zeros((0, 4)))
+        return self._arr
 
 
 def _wrap(a: float) -> float:
@@ -1427,6 +1431,27 @@ def _brentq(f, xa: float, xb: float, xtol: float = 2e-12, rtol: float = _BRENT_R
     raise RuntimeError(f"Failed to converge after {maxiter} iterations, value is {xcur:f}.")
 
 
+@njit(cache=True)
+def _track_angles(R, chi0, r_init):
+    """χ at the start of every track-rate transition (rows t_start, t_end, r_from, r_to):
+    χ₀ + ∫r, the holds exactly, each transition by its mean rate."""
+    chis = np.zeros(R.shape[0])
+    chi = chi0
+    t_prev = 0.0
+    r_prev = r_init
+    for j in range(R.shape[0]):
+        ts = R[j, 0]
+        te = R[j, 1]
+        y0 = R[j, 2]
+        y1 = R[j, 3]
+        chi += r_prev * (ts - t_prev)
+        chis[j] = chi
+        chi += y0 * (te - ts) + 0.5 * (y1 - y0) * (te - ts)
+        t_prev = te
+        r_prev = y1
+    return chis
+
+
 class _Planner:
     """Turns the scenario's flight plan into command channels and the position grid."""
 
@@ -1463,15 +1488,7 @@ class _Planner:
     def packed(self):
         if self._packed is None:
             R = self.R.array()
-            chis = np.zeros(R.shape[0])
-            chi = self.chi0
-            t_prev, r_prev = 0.0, self.R.init
-            for j in range(R.shape[0]):
-                ts, te, y0, y1 = R[j]
-                chi += r_prev * (ts - t_prev)
-                chis[j] = chi
-                chi += y0 * (te - ts) + 0.5 * (y1 - y0) * (te - ts)
-                t_prev, r_prev = te, y1
+            chis = _track_angles(R, self.chi0, self.R.init)
             init = np.array([self.V.init, self.G.init, self.R.init, self.chi0, self.W.init])
             self._packed = (self.V.array(), self.G.array(), R, chis, self.W.array(), init)
         return self._packed
