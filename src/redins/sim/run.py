@@ -228,16 +228,19 @@ class Simulator:
                "temp_gyro": og.temp_meas, "temp_accel": oa.temp_meas}
         return g, a, tg_m, ta_m, adc
 
-    def _gyros_fast(self, tr, tg):
+    def _gyros_fast(self, tr, base):
         w_i = self._to_instrument(tr.dtheta / (1.0 / self.nav_rate))
+        tg = self.temp_gyro(tr.t, tr.alt) if base is None else self.temp_gyro.from_base(base)
         return self.gyros.step_averaged(w_i, tg, tr.t, aux_f=self._to_instrument(tr.f_b), n=self.n_avg)
 
     def _inertial_fast(self, tr):
         # the two banks are independent: each on its own thread, inputs included (the
-        # kernels release the GIL)
-        tg, ta = self._temps(tr.t, tr.alt)
-        fg = self._pool.submit(self._gyros_fast, tr, tg)
+        # kernels release the GIL); the temperatures' common part computed once
+        base = (self.temp_gyro.base(tr.t, tr.alt) if self.temp_gyro.shares_base_with(self.temp_accel)
+                else None)
+        fg = self._pool.submit(self._gyros_fast, tr, base)
         f_i = self._to_instrument(tr.dv / (1.0 / self.nav_rate))
+        ta = self.temp_accel(tr.t, tr.alt) if base is None else self.temp_accel.from_base(base)
         oa = self.accels.step_averaged(f_i, ta, tr.t, n=self.n_avg)
         og = fg.result()
         return og.value, oa.value, og.temp_meas, oa.temp_meas

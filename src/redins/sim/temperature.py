@@ -74,6 +74,16 @@ def _base(t, alt, alt_scalar, ground_c, ground_alt, lapse, trop, rise, t_on, tau
         out[i] = amb + w
 
 
+@numba.njit(cache=True, nogil=True)
+def _add_offsets(base, off, out):
+    """out[i, k] = base[i] + off[k] (a numpy broadcast add, without its per-row overhead
+    for a handful of modules)."""
+    for i in range(base.shape[0]):
+        b = base[i]
+        for k in range(off.shape[0]):
+            out[i, k] = b + off[k]
+
+
 class TemperatureProfile:
     """Per-module temperature T (°C) of N modules as a function of time and altitude.
 
@@ -181,7 +191,9 @@ class TemperatureProfile:
     def from_base(self, base: np.ndarray) -> np.ndarray:
         """(m, N) module temperatures from :meth:`base` (this profile's, or that of one
         it :meth:`shares_base_with`)."""
-        return base[:, None] + self.offsets_k[None, :]
+        out = np.empty((base.shape[0], self.n))
+        _add_offsets(np.ascontiguousarray(base, dtype=float), self.offsets_k, out)
+        return out
 
     def __call__(self, t, alt_m=0.0) -> np.ndarray:
         """(m, N) module temperatures (°C) at times ``t`` (m,) s and altitudes ``alt_m``
