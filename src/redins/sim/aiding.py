@@ -41,6 +41,7 @@ from ..config import load_model
 from ..earth import radii_array
 from ..rotations import quat_to_dcm_array
 from ..magfield import TrackField
+from .modules import strictly_increasing
 from .rng import normals
 
 __all__ = [
@@ -238,7 +239,7 @@ class TruthChunk:
             conv["wind_ned"] = np.broadcast_to(w.reshape(-1, 3), (m, 3)) if w.size == 3 else w.reshape(m, 3)
         if self.temp_c is not None:
             conv["temp_c"] = np.asarray(self.temp_c, dtype=float).reshape(m)
-        if m > 1 and not np.all(np.diff(t) > 0):
+        if m > 1 and not strictly_increasing(t):
             raise ValueError("TruthChunk.t must be strictly increasing")
         for k, v in conv.items():
             object.__setattr__(self, k, v)

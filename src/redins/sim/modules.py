@@ -79,6 +79,16 @@ _BLOCK_LOG2 = 10  # slow-process block = 2**10 base nodes
 _SUB = 1 << 15  # rows per kernel call inside step / step_averaged (bounded scratch memory)
 
 
+@numba.njit(cache=True, nogil=True)
+def strictly_increasing(t) -> bool:
+    """Whether every value of the 1-D array t is greater than the one before (NaN: no):
+    np.all(np.diff(t) > 0) without the temporary arrays."""
+    for i in range(1, t.shape[0]):
+        if not t[i] > t[i - 1]:
+            return False
+    return True
+
+
 def status_word(status: np.ndarray) -> np.ndarray:
     """(m, N) per-module status bits → (m,) uint16 word, bit k−1 set if module k has any
     status bit set (the layout of the sensor-bus IMU packet)."""
@@ -937,7 +947,7 @@ class ModuleBank:
         tt = np.ascontiguousarray(np.asarray(t, dtype=float).reshape(-1))
         if tt.shape[0] != m:
             raise ValueError(f"t must have {m} values, got {tt.shape[0]}")
-        if m > 1 and not np.all(np.diff(tt) > 0.0):
+        if m > 1 and not strictly_increasing(tt):
             raise ValueError("t must be strictly increasing")
         if temp_c is None:
             tc = np.full((1, 1), self.params.t_ref_c)
