@@ -1149,9 +1149,10 @@ class ModuleBank:
         if self.ideal:
             return self._ideal_out(x, tc, tt, m, n)
         N = self.N
-        value = np.zeros((m, N))
-        tmeas = np.zeros((m, N))
-        status = np.zeros((m, N), np.uint8)
+        # every element is written by the kernels below (one per module and epoch)
+        value = np.empty((m, N))
+        tmeas = np.empty((m, N))
+        status = np.empty((m, N), np.uint8)
         if m == 0:
             return ModuleOutput(tt, None, value, tmeas, status, n)
         if tt[0] <= self._t_last_avg:
