@@ -309,12 +309,7 @@ def _schedule_kernel(t, t0, period, n0, k_max, tol):
             idx[c] = i
             ks[c] = k
             c += 1
-    step = idx[1] - idx[0] if c > 1 else 1
-    for j in range(2, c):
-        if idx[j] - idx[j - 1] != step:
-            step = -1
-            break
-    return idx[:c], ks[:c], step
+    return idx[:c], ks[:c], _even_step(idx[:c])
 
 
 @numba.njit(cache=True, nogil=True)
@@ -604,39 +599,20 @@ class GnssReceiver:
     def _delayed_truth(self, truth: TruthChunk, idx: np.ndarray):
         if self.latency_s == 0.0:
             return truth.lat[idx], truth.lon[idx], truth.alt[idx], truth.v_ned[idx]
-        # the truth so far is the kept tail of the last chunk (B) followed by this chunk (C);
-        # only its rows around each query and the tail kept for the next chunk are
-        # gathered (indices into B ++ C: a searchsorted on it is the sum of those on B and C)
-        new = {"t": truth.t, "lat": truth.lat, "lon": truth.lon, "alt": truth.alt, "v": truth.v_ned}
-        old = self._buf
-        nb = 0 if old is None else old["t"].shape[0]
-        tc = truth.t
-
-        def count(x, side):
-            c = np.searchsorted(tc, x, side=side)
-            return c if old is None else c + np.searchsorted(old["t"], x, side=side)
-
-        n_all = nb + tc.shape[0]
+        cols = {"t": truth.t, "lat": truth.lat, "lon": truth.lon, "alt": truth.alt, "v": truth.v_ned}
+        if self._buf is not None:
+            cols = {k: np.concatenate([self._buf[k], v]) for k, v in cols.items()}
         tq = truth.t[idx] - self.latency_s
-        # kept: the last latency_s and one epoch before
-        ks = max(0, int(count(tc[-1] - self.latency_s - 1e-9, "left")) - 1)
-        j = count(tq, "right")  # the interpolation interval of query i is rows j[i] − 1, j[i]
-        rows = np.unique(np.concatenate([np.clip(j - 1, 0, n_all - 1), np.clip(j, 0, n_all - 1),
-                                         np.arange(ks, n_all)]))
-        in_c = rows >= nb
-        cols = {}
-        for k, v_ in new.items():
-            part = v_[rows[in_c] - nb]
-            cols[k] = part if nb == 0 else np.concatenate([old[k][rows[~in_c]], part])
         tt = cols["t"]
         lon_u = np.unwrap(cols["lon"])
         lat = np.interp(tq, tt, cols["lat"], left=np.nan)
         lon = np.interp(tq, tt, lon_u, left=np.nan)
         alt = np.interp(tq, tt, cols["alt"], left=np.nan)
-        v = np.stack([np.interp(tq, tt, cols["v"][:, j_], left=np.nan) for j_ in range(3)], axis=1)
-        tail = int(np.searchsorted(rows, ks))
-        self._buf = {k: v_[tail:] for k, v_ in cols.items()}
-        self._buf["lon"] = lon_u[tail:]
+        v = np.stack([np.interp(tq, tt, cols["v"][:, j], left=np.nan) for j in range(3)], axis=1)
+        keep = tt >= tt[-1] - self.latency_s - 1e-9
+        keep[max(0, np.flatnonzero(keep)[0] - 1)] = True  # one epoch before the window
+        self._buf = {k: v_[keep] for k, v_ in cols.items()}
+        self._buf["lon"] = lon_u[keep]
         return lat, lon, alt, v
 
     def step(self, truth: TruthChunk) -> dict[str, np.ndarray]:
