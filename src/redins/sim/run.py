@@ -144,6 +144,7 @@ class Simulator:
                                                         ground_temp_c=ground, ground_alt_m=alt0, rng=r_tg)
         self.temp_accel = TemperatureProfile.from_preset(self.preset.thermal, self.h_accel.shape[0],
                                                          ground_temp_c=ground, ground_alt_m=alt0, rng=r_ta)
+        self._shared_temp = self.temp_gyro.shares_base_with(self.temp_accel)
         from concurrent.futures import ThreadPoolExecutor
 
         self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="redins-sim")
@@ -203,13 +204,15 @@ class Simulator:
         tmp = o.temp_meas.reshape(me, n, -1).sum(axis=1) / n
         return o, val, tmp, o.status_word()
 
-    def _temps(self, t, alt):
-        """Module temperatures of both banks (m, N_g), (m, N_a): one ambient + self-heating
-        pass when the profiles differ only by their offsets (the same values)."""
-        if self.temp_gyro.shares_base_with(self.temp_accel):
-            base = self.temp_gyro.base(t, alt)
-            return self.temp_gyro.from_base(base), self.temp_accel.from_base(base)
-        return self.temp_gyro(t, alt), self.temp_accel(t, alt)
+    def _temp_base(self, tr):
+        """The banks' common temperature part (ambient + self-heating, computed once) when
+        their profiles differ only by the module offsets, else None (see _module_temps)."""
+        return self.temp_gyro.base(tr.t, tr.alt) if self._shared_temp else None
+
+    @staticmethod
+    def _module_temps(profile, tr, base):
+        """(m, N) temperatures of one bank: from the common part, or the profile's own."""
+        return profile(tr.t, tr.alt) if base is None else profile.from_base(base)
 
     def _inertial_adc(self, tr):
         """ADC-rate truth (t, alt, f_b, dtheta, dv) → (epoch means of gyros, accels,
@@ -218,7 +221,8 @@ class Simulator:
         w_i = self._to_instrument(tr.dtheta / dt)
         f_i = self._to_instrument(tr.dv / dt)
         f_inst_now = self._to_instrument(tr.f_b)
-        tg, ta = self._temps(tr.t, tr.alt)
+        base = self._temp_base(tr)
+        tg, ta = self._module_temps(self.temp_gyro, tr, base), self._module_temps(self.temp_accel, tr, base)
         # the two banks are independent: their (nogil) kernels run on two threads
         fg = self._pool.submit(self._bank_adc, self.gyros, w_i, tg, tr.t, f_inst_now)
         oa, a, ta_m, sa = self._bank_adc(self.accels, f_i, ta, tr.t)
@@ -230,17 +234,16 @@ class Simulator:
 
     def _gyros_fast(self, tr, base):
         w_i = self._to_instrument(tr.dtheta / (1.0 / self.nav_rate))
-        tg = self.temp_gyro(tr.t, tr.alt) if base is None else self.temp_gyro.from_base(base)
+        tg = self._module_temps(self.temp_gyro, tr, base)
         return self.gyros.step_averaged(w_i, tg, tr.t, aux_f=self._to_instrument(tr.f_b), n=self.n_avg)
 
     def _inertial_fast(self, tr):
         # the two banks are independent: each on its own thread, inputs included (the
         # kernels release the GIL); the temperatures' common part computed once
-        base = (self.temp_gyro.base(tr.t, tr.alt) if self.temp_gyro.shares_base_with(self.temp_accel)
-                else None)
+        base = self._temp_base(tr)
         fg = self._pool.submit(self._gyros_fast, tr, base)
         f_i = self._to_instrument(tr.dv / (1.0 / self.nav_rate))
-        ta = self.temp_accel(tr.t, tr.alt) if base is None else self.temp_accel.from_base(base)
+        ta = self._module_temps(self.temp_accel, tr, base)
         oa = self.accels.step_averaged(f_i, ta, tr.t, n=self.n_avg)
         og = fg.result()
         return og.value, oa.value, og.temp_meas, oa.temp_meas
