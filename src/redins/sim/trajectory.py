@@ -876,6 +876,15 @@ def _held(seg, j, t):
     return j < 0 or t >= seg[j, 1]
 
 
+@njit(cache=True, inline="always")
+def _in_hold(segV, segG, segR, segW, hints, t):
+    """Every channel at t still in the segment of its hint and holding there."""
+    return (_seek(segV, t, hints[0]) == hints[0] and _seek(segG, t, hints[1]) == hints[1]
+            and _seek(segR, t, hints[2]) == hints[2] and _seek(segW, t, hints[3]) == hints[3]
+            and _held(segV, hints[0], t) and _held(segG, hints[1], t) and _held(segR, hints[2], t)
+            and _held(segW, hints[3], t))
+
+
 @njit(cache=True, nogil=True)
 def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, vals, cv, ci, off,
                   hints, hold):
@@ -894,8 +903,7 @@ def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, g
     # χ constant), the command state is the same at every node: computed once
     t_first = mid + half * xs[0]
     t_last = mid + half * xs[n - 1]
-    if (hold[0] != 0.0 and _seek(segV, t_first, hints[0]) == hints[0] and _seek(segG, t_first, hints[1]) == hints[1]
-            and _seek(segR, t_first, hints[2]) == hints[2] and _seek(segW, t_first, hints[3]) == hints[3]):
+    if hold[0] != 0.0 and _in_hold(segV, segG, segR, segW, hints, t_first):
         # still in the hold of the previous (steady) window, whose segments the hints
         # are: the command state does not depend on t there
         cs_first = (hold[1], hold[2], hold[3], hold[4], hold[5], hold[6], hold[7], hold[8], hold[9], hold[10],
@@ -903,13 +911,9 @@ def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, g
                     hold[20], hold[21])
     else:
         cs_first = _cmd_state(t_first, segV, segG, segR, chiR, segW, init, par, hints)
-    h0, h1, h2, h3 = hints[0], hints[1], hints[2], hints[3]
     # (the segments at t_last from the seeks alone: the state there is only computed
     # when the window is not steady)
-    steady = (cs_first[2] == 0.0 and _seek(segV, t_last, h0) == h0 and _seek(segG, t_last, h1) == h1
-              and _seek(segR, t_last, h2) == h2 and _seek(segW, t_last, h3) == h3
-              and _held(segV, h0, t_last) and _held(segG, h1, t_last) and _held(segR, h2, t_last)
-              and _held(segW, h3, t_last))
+    steady = cs_first[2] == 0.0 and _in_hold(segV, segG, segR, segW, hints, t_last)
     cs_last = cs_first if steady else _cmd_state(t_last, segV, segG, segR, chiR, segW, init, par, hints)
     hold[0] = 1.0 if steady else 0.0
     if steady:
