@@ -344,16 +344,15 @@ class NavChain:
     def _filter_aids(self, block: EpochBlock, h_baro) -> dict[str, np.ndarray]:
         aux = block.aux
         out: dict[str, np.ndarray] = {}
-        en = self.cfg.aids  # (_aid_enabled, inline: this runs once per block)
         if h_baro is not None:
             out["baro_alt"] = h_baro
-        if (en is None or "mag" in en) and "mag_x" in aux and "mag_y" in aux and "mag_z" in aux:
+        if self._aid_enabled("mag") and "mag_x" in aux and "mag_y" in aux and "mag_z" in aux:
             out["mag"] = _columns3(aux["mag_x"], aux["mag_y"], aux["mag_z"])
-        if (en is None or "gnss" in en) and "gnss_lat" in aux and "gnss_lon" in aux and "gnss_alt" in aux:
+        if self._aid_enabled("gnss") and "gnss_lat" in aux and "gnss_lon" in aux and "gnss_alt" in aux:
             out["gnss_pos"] = _columns3(np.radians(aux["gnss_lat"]), np.radians(aux["gnss_lon"]), aux["gnss_alt"])
             if "gnss_vn" in aux and "gnss_ve" in aux and "gnss_vd" in aux:
                 out["gnss_vel"] = _columns3(aux["gnss_vn"], aux["gnss_ve"], aux["gnss_vd"])
-        if "airspeed" in aux and ((en is None or "airspeed" in en) or self._level):
+        if "airspeed" in aux and (self._aid_enabled("airspeed") or self._level):
             out["airspeed"] = aux["airspeed"]  # levelling uses it for the centripetal term
         return out
 
