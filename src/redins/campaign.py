@@ -924,6 +924,22 @@ class CampaignResult:
     wall_s: float = 0.0
 
 
+def _keep_heap() -> None:
+    """Worker start-up: let glibc serve large arrays from the heap and keep freed memory
+    for reuse instead of mapping fresh pages for every block (the 100 Hz blocks are tens
+    of MB: each fresh mapping costs page faults, ~10 % of a run's CPU). No-op elsewhere."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3
+        libc.mallopt(m_mmap_threshold, 1 << 30)
+        libc.mallopt(m_trim_threshold, (1 << 31) - 1)
+    except (OSError, AttributeError):
+        pass
+
+
 def _pool_context():
     import multiprocessing as mp
 
@@ -1007,7 +1023,7 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, configs: list[str] | No
                     shared_truth(spec)  # generated once here, inherited by every worker
                     man["truth_s"] = time.perf_counter() - tq
                     cd.write_manifest(man)
-                with ProcessPoolExecutor(max_workers=n_jobs, mp_context=ctx) as ex:
+                with ProcessPoolExecutor(max_workers=n_jobs, mp_context=ctx, initializer=_keep_heap) as ex:
                     _windowed(lambda r: ex.submit(run_seed, spec_json, r, canon), todo, 2 * n_jobs, finished)
     res.wall_s = time.perf_counter() - t0
     return res

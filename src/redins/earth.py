@@ -63,7 +63,15 @@ def gravity(lat, alt, model=WGS84):
     if model == SPHERE:
         r = R_SPHERE / (R_SPHERE + alt)
         return G0_SPHERE * r * r
-    s2 = math.sin(lat) ** 2
+    return gravity_sin2(math.sin(lat) ** 2, alt, model)
+
+
+@njit(cache=True)
+def gravity_sin2(s2, alt, model=WGS84):
+    """:func:`gravity` from sin²(latitude) (for a caller that has the sine already)."""
+    if model == SPHERE:
+        r = R_SPHERE / (R_SPHERE + alt)
+        return G0_SPHERE * r * r
     g0 = GAMMA_E * (1.0 + K_SOMIGLIANA * s2) / math.sqrt(1.0 - E2 * s2)
     return g0 * (1.0 - 2.0 / A * (1.0 + F + M_GRAV - 2.0 * F * s2) * alt + 3.0 / (A * A) * alt * alt)
 

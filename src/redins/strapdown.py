@@ -115,7 +115,7 @@ def step(x, prev, dtx, dty, dtz, dvx, dvy, dvz, dt, model, coning, baro_alt, bar
     ad2 = ad - 0.5 * (zn * ae - ze * an)
 
     # gravity and Coriolis at the mid-epoch, velocity extrapolated with the sf increment
-    g = earth.gravity(lat, alt - 0.5 * vd * dt, model)
+    g = earth.gravity_sin2(sl * sl, alt - 0.5 * vd * dt, model)
     mvn = vn + 0.5 * an2
     mve = ve + 0.5 * ae2
     mvd = vd + 0.5 * (ad2 + g * dt)
@@ -151,18 +151,26 @@ def step(x, prev, dtx, dty, dtz, dvx, dvy, dvz, dt, model, coning, baro_alt, bar
         alt_new -= baro_k[0] * e * dt
     alt_m = 0.5 * (alt + alt_new)
     lat_new = lat + vn_m / (rm + alt_m) * dt
-    lat_m = 0.5 * (lat + lat_new)
+    # sin, cos of the mid-epoch latitude lat + h from those of lat: |h| ≲ 1e-6 rad, so
+    # the two-term series of cos h and sin h are exact to double precision
+    h = 0.5 * (lat_new - lat)
+    ch = 1.0 - 0.5 * h * h
+    shh = h * (1.0 - h * h / 6.0)
+    sl_m = sl * ch + cl * shh
+    cl_m = cl * ch - sl * shh
     if model == earth.SPHERE:
         rn_m = earth.R_SPHERE
     else:
-        rn_m = earth.A / math.sqrt(1.0 - earth.E2 * math.sin(lat_m) ** 2)
-    lon_new = x[1] + ve_m / ((rn_m + alt_m) * math.cos(lat_m)) * dt
+        rn_m = earth.A / math.sqrt(1.0 - earth.E2 * sl_m * sl_m)
+    lon_new = x[1] + ve_m / ((rn_m + alt_m) * cl_m) * dt
 
     # --- attitude: q_k = q(−ζ) ∘ q_{k−1} ∘ q(φ)
     a2 = px * px + py * py + pz * pz
-    if a2 < 1e-8:
-        bw = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
-        bs = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
+    if a2 < 1e-4:
+        # cos(a/2) and sin(a/2)/a to a⁶: the next terms (a⁸/1.0e7, a⁸/1.9e8) are below
+        # 1e-23 for |a| < 0.01 rad, the rotation of an epoch up to 1 rad/s at 100 Hz
+        bw = 1.0 - a2 / 8.0 * (1.0 - a2 / 48.0 * (1.0 - a2 / 120.0))
+        bs = 0.5 - a2 / 48.0 * (1.0 - a2 / 80.0 * (1.0 - a2 / 168.0))
     else:
         a = math.sqrt(a2)
         bw = math.cos(0.5 * a)

@@ -25,7 +25,7 @@ idx   name             meaning                                                 u
 
 Process model: the phi-angle INS error equations (Earth rate, transport rate, Coriolis,
 gravity gradient in the vertical) with the specific force and the body-to-NED matrix
-integrated over the covariance interval (default 0.1 s), Φ = I + FT + ½(FT)², process
+integrated over the covariance interval (default 0.2 s), Φ = I + FT + ½(FT)², process
 noise split half before and half after the transition. Measurements (sequential scalar
 updates, no matrix inverse): GNSS position and velocity (applied at their own epoch,
 which adds a propagation; χ²(3) gate on the vector innovation); at the covariance epochs
@@ -315,7 +315,8 @@ def _propagate(P, x, est, acc, par, model, A, Phi, M, dg):
         est[IDD] *= ed
     # --- process noise: half before the transition
     _add_q(P, acc, par, T, eg, 0.5)
-    # --- P ← Φ P Φᵀ
+    # --- P ← Φ P Φᵀ (M = Φ P row by row: the inner loop runs along contiguous rows of P,
+    # which vectorises; each M[i, j] is still summed in the order k = 0, 1, …)
     for i in range(9):
         for j in range(NX):
             s = 0.0
@@ -405,12 +406,12 @@ def _apply(P, dx, ph, nu, s):
     inv = 1.0 / s
     for i in range(n):
         dx[i] += ph[i] * inv * nu
+    # every element along contiguous rows (vectorises); (ph_i·ph_j)·inv is the same number
+    # for (i, j) and (j, i), so P stays exactly symmetric
     for i in range(n):
-        pi = ph[i] * inv
-        for j in range(i, n):
-            v = P[i, j] - pi * ph[j]
-            P[i, j] = v
-            P[j, i] = v
+        pi = ph[i]
+        for j in range(n):
+            P[i, j] -= pi * ph[j] * inv
     for i in range(n):
         if P[i, i] < 0.0:
             P[i, i] = 0.0
@@ -837,8 +838,9 @@ class EKFConfig(BaseModel):
     earth: str = "wgs84"
     coning: bool = True
     aids: tuple[str, ...] = DEFAULT_AIDS
-    cov_rate_hz: Annotated[float, Field(gt=0.0, le=1000.0)] = 10.0
-    """Covariance propagation rate (≤ the epoch rate); GNSS epochs add propagations."""
+    cov_rate_hz: Annotated[float, Field(gt=0.0, le=1000.0)] = 5.0
+    """Covariance propagation rate (≤ the epoch rate); GNSS epochs add propagations (the
+    default 5 Hz is the GNSS rate of the aiding presets: one filter epoch per fix)."""
 
     # --- IMU (fused, body axes)
     gyro_arw: Vec3 = (0.3 * _D2R / 60.0,) * 3
