@@ -676,6 +676,34 @@ def test_isa_single_layer_path_equals_the_per_sample_layer_formula():
     assert np.isnan(p[1]) and p[0] == baro.pressure_from_altitude(100.0) and p[2] == baro.pressure_from_altitude(12000.0)
 
 
+def test_isa_inverse_single_layer_path_equals_the_general_path():
+    """altitude_from_pressure takes a shortcut when every pressure is in one layer: bit
+    for bit the general path's values (forced by one pressure in another layer), in every
+    layer, geometric and geopotential, for non-standard p0, T0; NaN takes the general path."""
+    from redins import baro
+
+    rng = np.random.default_rng(12)
+    for p0, T0 in ((101325.0, 288.15), (99000.0, 300.0)):
+        _, pb = baro._layer_bases(p0, T0)
+        lo, hi = baro.pressure_range(p0, T0)
+        edges = [hi, pb[1], pb[2], lo]  # layer 0: (pb[1], hi], layer 1: (pb[2], pb[1]], layer 2
+        for j in range(3):
+            p = rng.uniform(edges[j + 1] * 1.0001, edges[j] * 0.9999, 300)
+            assert baro._single_pressure_layer(p, pb) == j
+            other = edges[3] * 1.01 if j < 2 else edges[0] * 0.99
+            for geo in (False, True):
+                one = baro.altitude_from_pressure(p, p0, T0, geopotential=geo)
+                both = baro.altitude_from_pressure(np.append(p, other), p0, T0, geopotential=geo)
+                np.testing.assert_array_equal(one, both[:-1])
+                # and it inverts the forward model
+                h = baro.pressure_from_altitude(one, p0, T0, geopotential=geo)
+                np.testing.assert_allclose(h, p, rtol=1e-12)
+    p = np.array([90000.0, np.nan, 95000.0])
+    assert baro._single_pressure_layer(p, baro._layer_bases(101325.0, 288.15)[1]) == -1
+    h = baro.altitude_from_pressure(p)
+    assert np.isnan(h[1]) and h[0] == baro.altitude_from_pressure(np.array([90000.0, 80000.0, 70000.0]))[0]
+
+
 def test_isa_inverse_of_one_sample_equals_the_array_path():
     """altitude_from_pressure on one or two samples (the real-time chain's float path)
     equals the array path to round-off in every layer, geometric and geopotential, and

@@ -218,6 +218,14 @@ def altitude_from_pressure(
             f"for p0={p0} Pa, T0={T0} K"
         )
     # layer: the last base whose pressure is >= p (pressure decreases with altitude)
+    j = _single_pressure_layer(p, pb)
+    if j >= 0:  # one layer (a flight below 11 km): its formula with scalars, the same bits
+        ratio = p / pb[j]
+        if _DTDH[j] == 0.0:
+            H = _H_BASE[j] + -R_AIR * Tb[j] / G0 * np.log(ratio)
+        else:
+            H = _H_BASE[j] + Tb[j] / _DTDH[j] * (ratio ** (-_DTDH[j] * R_AIR / G0) - 1.0)
+        return _out(H) if geopotential else _out(R0_GEOPOTENTIAL * H / (R0_GEOPOTENTIAL - H))
     i = np.clip(np.searchsorted(-pb, -p, side="left") - 1, 0, len(pb) - 1)
     a = _DTDH[i]
     iso = a == 0.0
@@ -230,6 +238,19 @@ def altitude_from_pressure(
     if geopotential:
         return _out(H)
     return _out(R0_GEOPOTENTIAL * H / (R0_GEOPOTENTIAL - H))
+
+
+def _single_pressure_layer(p: np.ndarray, pb: np.ndarray) -> int:
+    """The layer of every pressure in p (no NaN) if it is the same for all, else −1."""
+    if p.ndim != 1 or p.size < 2:
+        return -1
+    lo, hi = float(p.min()), float(p.max())
+    if math.isnan(lo):
+        return -1
+    n = len(pb)
+    j_hi = min(max(int(np.searchsorted(-pb, -hi, side="left")) - 1, 0), n - 1)
+    j_lo = min(max(int(np.searchsorted(-pb, -lo, side="left")) - 1, 0), n - 1)
+    return j_hi if j_hi == j_lo else -1
 
 
 def _altitude_one(p: float, p0: float, T0: float, geopotential: bool) -> float:

@@ -321,25 +321,31 @@ class NavChain:
             return None
         if isinstance(p, np.ndarray) and p.shape == (1,) and not math.isfinite(p[0]):  # one epoch, no sample
             return None if self._baro_offset is None else np.full(1, np.nan)
-        fin = np.isfinite(p)
-        if not fin.any():  # no sample in this block (most blocks of a real-time run)
+        # the samples are a few in a block of epochs: work on their indices only
+        idx = np.flatnonzero(np.isfinite(p))
+        if idx.size == 0:  # no sample in this block (most blocks of a real-time run)
             return None if self._baro_offset is None else np.full(len(block), np.nan)
-        h_isa = np.full(len(block), np.nan)
+        pv = p[idx]
         # a pressure outside the modelled atmosphere (−5 … 32 km) is a bad sample: dropped
-        ok = fin & (p <= _P_MAX) & (p >= _P_MIN)
-        self.baro_rejected += int((fin & ~ok).sum())
-        h_isa[ok] = altitude_from_pressure(p[ok])
-        if self._baro_offset is None and ok.any():
+        ok = (pv <= _P_MAX) & (pv >= _P_MIN)
+        n_ok = int(np.count_nonzero(ok))
+        if n_ok < idx.size:
+            self.baro_rejected += idx.size - n_ok
+            idx, pv = idx[ok], pv[ok]
+        h = altitude_from_pressure(pv) if n_ok else pv
+        if self._baro_offset is None and n_ok:
             # the barometer knows pressure altitude, not the ellipsoidal height: tie them
             # together at the first sample with the initial altitude
-            self._baro_offset = self.init.alt - h_isa[np.flatnonzero(ok)[0]]
+            self._baro_offset = self.init.alt - float(h[0])
             if self.sd is not None and self.cfg.baro_tau is not None:
                 from ..strapdown import baro_gains
 
                 self.sd.baro_k = baro_gains(self.cfg.baro_tau)
         if self._baro_offset is None:
             return None
-        return h_isa + self._baro_offset
+        out = np.full(len(block), np.nan)
+        out[idx] = h + self._baro_offset
+        return out
 
     def _filter_aids(self, block: EpochBlock, h_baro) -> dict[str, np.ndarray]:
         aux = block.aux
