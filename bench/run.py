@@ -398,16 +398,32 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
     rx: list[tuple[int, int, int, int, int]] = []  # (recv ns, t_us, packets_ok, gaps, rejected)
     stop = threading.Event()
 
+    # the arrival of each binary packet: the kernel's receive time stamp of the socket
+    # (CLOCK_REALTIME, SO_TIMESTAMPNS) — when the server's output reached the receiver —
+    # and, for context, when this thread got it (adds the thread's own wake-up)
+    so_ts = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
+    try:
+        nav_s.setsockopt(socket.SOL_SOCKET, so_ts, 1)
+    except (OSError, TypeError):
+        so_ts = None
+    rx_kernel: list[int] = []  # realtime ns per rx entry (0: no time stamp)
+
     def receive():
         nav_s.settimeout(0.2)
         while not stop.is_set():
             try:
-                b = nav_s.recv(2048)
+                b, anc, _fl, _ad = nav_s.recvmsg(2048, socket.CMSG_SPACE(16))
             except socket.timeout:
                 continue
             now = time.monotonic_ns()
+            kts = 0
+            for lvl, typ, data in anc:
+                if lvl == socket.SOL_SOCKET and len(data) >= 16:
+                    sec, nsec = struct.unpack_from("qq", data)
+                    kts = sec * 1_000_000_000 + nsec
             if len(b) == 204:
                 h = struct.unpack_from("<8I", b, 168)
+                rx_kernel.append(kts)
                 rx.append((now, struct.unpack_from("<Q", b, 10)[0], h[0], h[1], h[2] + h[3] + h[4]))
 
     with tempfile.TemporaryDirectory() as d:
@@ -429,6 +445,7 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
         tx.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 22)
         dest = ("127.0.0.1", listen_port)
         sent_ns = np.zeros(len(dgs), dtype=np.int64)
+        sent_wall = np.zeros(len(dgs), dtype=np.int64)  # realtime ns, after the sendto
 
         def cpu_ticks():
             f = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -443,6 +460,7 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
                     time.sleep(dl)
                 tx.sendto(dgs[i][1], dest)
                 sent_ns[i] = time.monotonic_ns()
+                sent_wall[i] = time.time_ns()
             return time.perf_counter() - t0
 
         best, notes = 0.0, []
@@ -464,7 +482,13 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
             time.sleep(0.5)
             # latency: the datagram completing an epoch sent → its binary packet received
             sent_by_t = {int(round(due[i] * 1e6)): sent_ns[i] for i in range(i_w, i_c)}
-            lat = np.array([(r[0] - sent_by_t[r[1]]) * 1e-6 for r in list(rx) if r[1] in sent_by_t])
+            lat_thread = np.array([(r[0] - sent_by_t[r[1]]) * 1e-6 for r in list(rx) if r[1] in sent_by_t])
+            wall_by_t = {int(round(due[i] * 1e6)): sent_wall[i] for i in range(i_w, i_c)}
+            lat_kernel = np.array([(k - wall_by_t[r[1]]) * 1e-6 for r, k in zip(list(rx), list(rx_kernel))
+                                   if r[1] in wall_by_t and k > 0])
+            if lat_kernel.size < lat_thread.size:  # no time stamps on this platform
+                lat_kernel = lat_thread
+            lat = (lat_kernel, lat_thread)
             n_pk = int(nfr[i_w:i_c].sum())
             i0 = i_c
             for sp in speeds:
@@ -508,15 +532,17 @@ def bench_server():
     sensor-bus datagrams (the `short` flight through the emulator). Measured at real time
     (1 kHz ADC; outputs: binary 50 Hz, MAVLink defaults — ATTITUDE, ATTITUDE_QUATERNION,
     HIGHRES_IMU 50 Hz —, NMEA 10 Hz): CPU of the server process (/proc) and the latency
-    from sending the datagram that completes an epoch to receiving its binary packet;
+    from sending the datagram that completes an epoch to the arrival of its binary packet
+    (the kernel's receive time stamp at the receiving socket; the receiving thread's own
+    time is reported beside it);
     then the highest speed-up at which every packet still arrives (health counters of the
     received packets: no gap, no rejection) and the server keeps up. Two sensor units:
     one IMU packet per datagram (1000 datagrams/s) and 10 per datagram (one per epoch)."""
     res = {}
     for batch, speeds in ((1, [2, 4, 6, 8, 10, 12, 16]), (10, [4, 8, 12, 16, 24, 32])):
         res[batch] = _serve_session(batch, 20.0, speeds)
-    cpu1, lat1, n1, best1, notes1, st1 = res[1]
-    cpu10, lat10, n10, best10, notes10, st10 = res[10]
+    cpu1, (lat1, lt1), n1, best1, notes1, st1 = res[1]
+    cpu10, (lat10, lt10), n10, best10, notes10, st10 = res[10]
     if len(lat1) == 0 or len(lat10) == 0:
         raise RuntimeError("the server produced no navigation packets; see its log: "
                            + " / ".join(str(x) for x in (notes1 + notes10)))
@@ -526,12 +552,17 @@ def bench_server():
            best1, "packets/s", "≥ 4000 packets/s", best1 >= 4000.0, "; ".join(notes1))
     record("serve: highest sustained sensor-packet rate with zero loss (loopback, 10 IMU packets per datagram)",
            best10, "packets/s", "≥ 4000 packets/s", best10 >= 4000.0, "; ".join(notes10))
-    for batch, p, lat, st in ((1, p1, lat1, st1), (10, p10, lat10, st10)):
+    for batch, p, lat, lt, st in ((1, p1, lat1, lt1, st1), (10, p10, lat10, lt10, st10)):
         il = st.get("latency_us", {})
+        pt = np.percentile(lt, [50, 99])
         record(f"serve: latency datagram sent → binary navigation packet received, 1 kHz input, {batch} packet(s) "
                f"per datagram (p99)", p[1], "ms", "p99 < 2 ms", p[1] < 2.0,
-               f"p50 {p[0]:.2f} ms over {lat.size} epochs; server's own (kernel receive timestamp → first output) "
-               f"p50 {il.get('p50', math.nan) / 1e3:.2f} ms, p99 {il.get('p99', math.nan) / 1e3:.2f} ms over the run")
+               f"p50 {p[0]:.2f} ms over {lat.size} epochs: from the return of the sender's sendto (loopback: the "
+               f"datagram is in the server's socket) to the kernel receive time stamp of the binary packet at the "
+               f"receiver's socket (SO_TIMESTAMPNS); to the receiving Python thread instead (its own wake-up "
+               f"included) p50 {pt[0]:.2f} ms, p99 {pt[1]:.2f} ms; server's own (kernel receive timestamp → first "
+               f"output) p50 {il.get('p50', math.nan) / 1e3:.2f} ms, p99 {il.get('p99', math.nan) / 1e3:.2f} ms "
+               f"over the run including the rate stages")
     for batch, cpu, n in ((1, cpu1, n1), (10, cpu10, n10)):
         record(f"serve: CPU of the server at 1 kHz ADC input, 50 Hz outputs, {batch} packet(s) per datagram", cpu,
                "% of one core", "< 25 %", cpu < 25.0,
