@@ -151,8 +151,10 @@ def step(x, prev, dtx, dty, dtz, dvx, dvy, dvz, dt, model, coning, baro_alt, bar
         alt_new -= baro_k[0] * e * dt
     alt_m = 0.5 * (alt + alt_new)
     lat_new = lat + vn_m / (rm + alt_m) * dt
-    # sin, cos of the mid-epoch latitude lat + h from those of lat: |h| ≲ 1e-6 rad, so
-    # the two-term series of cos h and sin h are exact to double precision
+    # sin, cos of the mid-epoch latitude lat + h from those of lat: h is half the
+    # latitude step of the epoch (≈ 2e-7 rad at 300 m/s and 100 Hz, ≲ 1e-5 rad for any
+    # realistic epoch), where the two-term series of cos h and sin h are exact to double
+    # precision (next terms h⁴/24, h⁵/120)
     h = 0.5 * (lat_new - lat)
     ch = 1.0 - 0.5 * h * h
     shh = h * (1.0 - h * h / 6.0)

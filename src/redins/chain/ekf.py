@@ -315,8 +315,8 @@ def _propagate(P, x, est, acc, par, model, A, Phi, M, dg):
         est[IDD] *= ed
     # --- process noise: half before the transition
     _add_q(P, acc, par, T, eg, 0.5)
-    # --- P ← Φ P Φᵀ (M = Φ P row by row: the inner loop runs along contiguous rows of P,
-    # which vectorises; each M[i, j] is still summed in the order k = 0, 1, …)
+    # --- P ← Φ P Φᵀ (the dot products held in registers: an inner loop along the rows of
+    # P, storing into M at every k, measured slower)
     for i in range(9):
         for j in range(NX):
             s = 0.0
