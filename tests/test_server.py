@@ -717,6 +717,38 @@ def test_config_errors_name_the_key(tmp_path):
     assert out.returncode == 2 and "only udp" in out.stderr
 
 
+def test_realtime_priority_is_applied_or_refused_with_a_warning(caplog):
+    """[server] realtime_priority: outside 1-99 refused naming the key; 1 runs the service
+    under SCHED_FIFO where the host allows it, else logs why and the service runs on under
+    the normal policy (the test process is put back to the normal policy)."""
+    import logging
+
+    from redins.errors import ConfigError
+
+    for bad in (0, 100):
+        with pytest.raises(ConfigError, match="realtime_priority"):
+            load_serve_config(None, {"initial": {"lat": 48.0, "lon": 47.9}, "server": {"realtime_priority": bad}})
+    if not hasattr(os, "sched_setscheduler"):
+        pytest.skip("no sched_setscheduler on this platform")
+    cfg = load_serve_config(None, {"initial": {"lat": 48.0, "lon": 47.9}, "server": {"realtime_priority": 1}})
+    srv = NavServer(cfg)
+    assert srv.realtime is False
+    before = os.sched_getscheduler(0)
+    try:
+        with caplog.at_level(logging.INFO, logger="redins"):
+            srv._set_nice()
+        now = os.sched_getscheduler(0)
+        if srv.realtime:
+            assert now == os.SCHED_FIFO and os.sched_getparam(0).sched_priority == 1
+            assert any("SCHED_FIFO, priority 1" in r.getMessage() for r in caplog.records)
+        else:
+            assert now == before
+            assert any("cannot run under SCHED_FIFO" in r.getMessage() for r in caplog.records)
+    finally:
+        os.sched_setscheduler(0, before, os.sched_param(0))
+    assert os.sched_getscheduler(0) == before
+
+
 def test_coalescing_expects_the_schedule_not_a_late_datagram(tmp_path):
     """The coalescing wait aims at the sender's schedule: one epoch-closing datagram 3 ms
     late must not make the server expect the next one 3 ms late (it would sleep through

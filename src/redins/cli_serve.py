@@ -96,6 +96,8 @@ def register(app: typer.Typer) -> None:
         simulated: bool = typer.Option(False, help="set the SIMULATED status bit"),
         nice: Optional[int] = typer.Option(None, help="nice value of the service (lower = higher CPU "
                                            "priority; negative needs CAP_SYS_NICE)"),
+        realtime: Optional[int] = typer.Option(None, "--realtime", help="run under SCHED_FIFO at this "
+                                               "priority (1-99; needs CAP_SYS_NICE or RLIMIT_RTPRIO)"),
         exit_after: Optional[float] = typer.Option(None, help="stop after this many seconds"),
         idle_exit: Optional[float] = typer.Option(None, help="stop after this many seconds without input "
                                                   "(once input has started)"),
@@ -121,7 +123,8 @@ def register(app: typer.Typer) -> None:
         if aids is not None:
             nav_over["aids"] = list(aids)
         overrides = {
-            "server": {"listen": listen, "simulated": True if simulated else None, "nice": nice},
+            "server": {"listen": listen, "simulated": True if simulated else None, "nice": nice,
+                       "realtime_priority": realtime},
             "outputs": outs,
             "geometry": {"gyro": geometry, "accel": geometry, "alpha_deg": alpha, "beta_deg": beta,
                          "mounting": mounting},

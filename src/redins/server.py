@@ -180,6 +180,12 @@ class ServerSection(BaseModel):
                              "when it starts serving (lower = higher CPU priority against other work on "
                              "the host; below the current value needs CAP_SYS_NICE: refused → logged, "
                              "not fatal); None = unchanged")
+    realtime_priority: int | None = Field(None, ge=1, le=99, description="run the service under the "
+                                          "SCHED_FIFO real-time policy at this priority (1-99) when it "
+                                          "starts serving: it then preempts every normal process of the "
+                                          "host when a datagram arrives (needs CAP_SYS_NICE or an "
+                                          "RLIMIT_RTPRIO allowance: refused → logged, not fatal; Linux "
+                                          "only); None = the normal policy")
 
 
 class ServeConfig(BaseModel):
@@ -442,6 +448,7 @@ class NavServer:
         self.cfg = config or ServeConfig()
         src = getattr(self.cfg, "source", "<serve config>")
         sv = self.cfg.server
+        self.realtime = False  # running under SCHED_FIFO (set when serving starts)
         self.sv = sv
         geo = self.cfg.geometry or {"gyro": "pyramid", "accel": "pyramid", "mounting": "upright"}
         self.h_gyro, self.h_accel, self.mount = geometry.from_sidecar(dict(geo), src)
@@ -1344,14 +1351,23 @@ class NavServer:
         return self.address
 
     def _set_nice(self) -> None:
-        if self.sv.nice is None:
-            return
-        try:
-            os.setpriority(os.PRIO_PROCESS, 0, int(self.sv.nice))
-        except (OSError, AttributeError) as exc:
-            log.warning("serve: cannot set nice %d (%s); running at nice %d", self.sv.nice,
-                        getattr(exc, "strerror", None) or exc, os.getpriority(os.PRIO_PROCESS, 0)
-                        if hasattr(os, "getpriority") else 0)
+        if self.sv.nice is not None:
+            try:
+                os.setpriority(os.PRIO_PROCESS, 0, int(self.sv.nice))
+            except (OSError, AttributeError) as exc:
+                log.warning("serve: cannot set nice %d (%s); running at nice %d", self.sv.nice,
+                            getattr(exc, "strerror", None) or exc, os.getpriority(os.PRIO_PROCESS, 0)
+                            if hasattr(os, "getpriority") else 0)
+        self.realtime = False
+        if self.sv.realtime_priority is not None:
+            prio = int(self.sv.realtime_priority)
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+                self.realtime = True
+                log.info("serve: running under SCHED_FIFO, priority %d", prio)
+            except (OSError, AttributeError) as exc:
+                log.warning("serve: cannot run under SCHED_FIFO priority %d (%s); running under the "
+                            "normal policy", prio, getattr(exc, "strerror", None) or exc)
 
     def stop(self) -> None:
         """Ask :meth:`serve_forever` to return (safe from a signal handler or a thread)."""
