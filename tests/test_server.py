@@ -813,46 +813,6 @@ def test_stepping_with_outputs_same_solution_one_call_per_output_epoch(tmp_path)
     assert per_epoch.chain_calls == per_epoch.epochs == len(nav_e)
 
 
-def test_early_step_before_the_closer_gives_the_same_packets(tmp_path):
-    """serve_forever steps the chain with an epoch's packets before its last one arrives
-    (``_closer_next``): the preprocessor completes no epoch with them, so the binary and
-    NMEA outputs are byte-identical to stepping only when epochs close, with one more chain
-    call per epoch and none that produces an epoch early."""
-    from redins.server import DestinationConfig
-
-    scen = quick_scenario(tmp_path, hold=2.0)
-    emu = SensorUnitEmulator(scen, seed=6, until=6.0, speed=0, batch=1)
-    dgs = [d for _, d in emu.datagrams()]
-    runs = {}
-    for early in (False, True):
-        cfg = emu.server_config()
-        cfg["server"] = {"utc": 1.7e9}
-        nav, nmea = [], []
-        srv = NavServer(load_serve_config(None, cfg), sinks=[
-            (DestinationConfig(kind="nav", to="udp:127.0.0.1:0", rate_hz=50.0), nav.append),
-            (DestinationConfig(kind="nmea", to="udp:127.0.0.1:0"), nmea.append)], clock_ns=lambda: 0)
-        n_early = 0
-        for dg in dgs:
-            srv.handle_datagram(dg, process=False)
-            # the order of serve_forever's loop: due epochs, then epochs waiting for the
-            # next output epoch, then the early step
-            if srv._step_due(0) or srv._n_deferred:
-                srv.step(0)
-            elif early and srv._pending_n and srv._closer_next():
-                e0 = srv.stats.epochs
-                srv.step(0)
-                assert srv.stats.epochs == e0  # no epoch completed without its last sample
-                n_early += 1
-        srv.step()
-        runs[early] = (srv.stats, nav, nmea, n_early)
-    late, early = runs[False], runs[True]
-    assert late[0].epochs == early[0].epochs == round(6.0 * 100)
-    assert early[3] >= late[0].epochs - 2  # (the first epochs, before the counters are known)
-    assert early[0].chain_calls == late[0].chain_calls + early[3]
-    assert early[1] == late[1] and early[2] == late[2] and len(late[1]) == late[0].epochs // 2
-    assert len(early[1]) > 250
-
-
 def test_one_epoch_values_are_the_array_path_bits(tmp_path, monkeypatch):
     """A one-epoch step builds its output values as Python floats (``_values_one``): the
     binary packet's float32 fields, every value the other encoders get and the float32

@@ -715,14 +715,6 @@ class NavServer:
             self._pending_since = None
         return counts[-1]
 
-    def _closer_next(self) -> bool:
-        """Is the next IMU packet, after those read (deferred included), the last sample
-        of an epoch? (Decides only when the chain is called, never what it computes.)"""
-        if self._c_raw is None or self._anchor is None or self._due:
-            return False
-        rel = self._c_unw + len(self._dfr_starts) + 1 - self._anchor
-        return rel % self.n_avg == self.n_avg - 1
-
     def _step_due(self, now: int) -> bool:
         if not self._pending_n:  # (deferred datagrams included)
             return False
@@ -1510,11 +1502,6 @@ class NavServer:
                     # epochs waiting for the next output epoch, and nothing else to do: run
                     # them now, while its datagrams are awaited, so that its step holds
                     # only its own epoch and finds the caches warm
-                    self.step(now)
-                elif self._drained and self._pending_n and self._closer_next():
-                    # every packet of the epoch but its last is here: decode them and hand
-                    # them to the preprocessor now (it completes no epoch with them), so
-                    # that the closer's step decodes and averages one packet, on warm code
                     self.step(now)
                 now_m = time.monotonic()
                 if now_m >= next_log:
