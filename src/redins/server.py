@@ -83,7 +83,8 @@ _U32 = 1 << 32
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
 """kernel receive timestamps (CLOCK_REALTIME, ns) of each datagram: the arrival time"""
 _TIMESPEC = struct.Struct("qq")  # struct timespec of SO_TIMESTAMPNS (64-bit Linux)
-_MSG_TRUNC = getattr(socket, "MSG_TRUNC", 0)
+_MSG_TRUNC = int(getattr(socket, "MSG_TRUNC", 0))  # a plain int: `flags & MsgFlag` runs enum code
+_SOL_SOCKET = int(socket.SOL_SOCKET)
 _FUTURE_S = 10.0  # a slow sample this far ahead of the newest epoch is from another clock
 _MAX_WAITING = 1024  # slow samples waiting per stream, at most
 _RESYNC_AFTER = 50  # samples of an older restart generation in a row → re-synchronise
@@ -1382,7 +1383,8 @@ class NavServer:
         k = 0
         self._drained = False
         cmsg = socket.CMSG_SPACE(16) if self._ts else 0
-        size = self.sv.max_datagram + 1
+        max_dg = self.sv.max_datagram
+        size = max_dg + 1
         if self._rx_np is None or self._rx_np.shape[0] != len(buf):
             self._rx_np = np.frombuffer(buf, dtype=np.uint8)
         limit = min(limit, len(buf) // size)
@@ -1397,7 +1399,7 @@ class NavServer:
                     nbytes, anc, flags, _addr = s.recvmsg_into([into], cmsg)
                     arr = None
                     for lvl, typ, data in anc:
-                        if lvl == socket.SOL_SOCKET and len(data) >= 16:
+                        if lvl == _SOL_SOCKET and len(data) >= 16:
                             sec, nsec = _TIMESPEC.unpack_from(data)
                             arr = sec * 1_000_000_000 + nsec
                     if arr is None:
@@ -1414,7 +1416,7 @@ class NavServer:
                 self._log_error("recv", exc)
                 break
             k += 1
-            if flags & _MSG_TRUNC or nbytes > self.sv.max_datagram:
+            if flags & _MSG_TRUNC or nbytes > max_dg:
                 # refused unread: count it as the handler would
                 self.stats.datagrams += 1
                 self.stats.bytes += nbytes
