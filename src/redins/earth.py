@@ -60,9 +60,6 @@ def gravity(lat, alt, model=WGS84):
     free-air correction in altitude (NIMA TR8350.2, eq. 4-1 and 4-3).
     Sphere: inverse-square law from standard gravity at the mean radius.
     """
-    if model == SPHERE:
-        r = R_SPHERE / (R_SPHERE + alt)
-        return G0_SPHERE * r * r
     return gravity_sin2(math.sin(lat) ** 2, alt, model)
 
 
