@@ -138,16 +138,24 @@ def _layer_index(H: np.ndarray) -> np.ndarray:
     return np.clip(np.searchsorted(_H_BASE, H, side="right") - 1, 0, len(_H_BASE) - 1)
 
 
+def _common_layer(keys: np.ndarray, bases: np.ndarray, side: str) -> int:
+    """The layer clip(searchsorted(bases, key, side) − 1) of every value of ``keys`` (a
+    1-D array of two or more; increasing ``bases``) if it is the same for all, else −1
+    (also with a NaN): found from the smallest and the largest key only."""
+    if keys.ndim != 1 or keys.size < 2:
+        return -1
+    lo, hi = float(keys.min()), float(keys.max())
+    if math.isnan(lo):
+        return -1
+    n = len(bases)
+    j_lo, j_hi = (min(max(int(np.searchsorted(bases, v, side=side)) - 1, 0), n - 1) for v in (lo, hi))
+    return j_lo if j_lo == j_hi else -1
+
+
 def _single_layer(H: np.ndarray) -> int:
-    """The layer of every altitude in H (a 1-D array of two or more, no NaN) if it is the
-    same for all, else −1."""
-    if H.ndim != 1 or H.size < 2:
-        return -1
-    lo, hi = H.min(), H.max()
-    if np.isnan(lo):
-        return -1
-    j = min(max(int(np.searchsorted(_H_BASE, lo, side="right")) - 1, 0), len(_H_BASE) - 1)  # _layer_index
-    return j if j == len(_H_BASE) - 1 or hi < _H_BASE[j + 1] else -1
+    """The layer of every altitude in H (as :func:`_layer_index`) if it is the same for
+    all, else −1."""
+    return _common_layer(H, _H_BASE, "right")
 
 
 def temperature_from_altitude(
@@ -241,16 +249,10 @@ def altitude_from_pressure(
 
 
 def _single_pressure_layer(p: np.ndarray, pb: np.ndarray) -> int:
-    """The layer of every pressure in p (no NaN) if it is the same for all, else −1."""
-    if p.ndim != 1 or p.size < 2:
-        return -1
-    lo, hi = float(p.min()), float(p.max())
-    if math.isnan(lo):
-        return -1
-    n = len(pb)
-    j_hi = min(max(int(np.searchsorted(-pb, -hi, side="left")) - 1, 0), n - 1)
-    j_lo = min(max(int(np.searchsorted(-pb, -lo, side="left")) - 1, 0), n - 1)
-    return j_hi if j_hi == j_lo else -1
+    """The layer of every pressure in p (as the general path of
+    :func:`altitude_from_pressure`: pressure decreases with altitude) if it is the same
+    for all, else −1."""
+    return _common_layer(-p, -pb, "left")
 
 
 def _altitude_one(p: float, p0: float, T0: float, geopotential: bool) -> float:
