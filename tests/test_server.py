@@ -736,7 +736,7 @@ def test_realtime_priority_is_applied_or_refused_with_a_warning(caplog):
     before = os.sched_getscheduler(0)
     try:
         with caplog.at_level(logging.INFO, logger="redins"):
-            srv._set_nice()
+            srv._set_priority()
         now = os.sched_getscheduler(0)
         if srv.realtime:
             assert now == os.SCHED_FIFO and os.sched_getparam(0).sched_priority == 1

@@ -1343,7 +1343,8 @@ class NavServer:
         self.address = s.getsockname()[:2]
         return self.address
 
-    def _set_nice(self) -> None:
+    def _set_priority(self) -> None:
+        """[server] nice and realtime_priority, applied when serving starts (refused: logged)."""
         if self.sv.nice is not None:
             try:
                 os.setpriority(os.PRIO_PROCESS, 0, int(self.sv.nice))
@@ -1351,7 +1352,6 @@ class NavServer:
                 log.warning("serve: cannot set nice %d (%s); running at nice %d", self.sv.nice,
                             getattr(exc, "strerror", None) or exc, os.getpriority(os.PRIO_PROCESS, 0)
                             if hasattr(os, "getpriority") else 0)
-        self.realtime = False
         if self.sv.realtime_priority is not None:
             prio = int(self.sv.realtime_priority)
             try:
@@ -1455,7 +1455,7 @@ class NavServer:
         next_log = t_start + self.sv.log_interval_s
         last_rx = None
         self._log_state = self._log_marks()
-        self._set_nice()
+        self._set_priority()
         frozen = False
         if self.sv.gc_freeze and gc.isenabled():
             # the interpreter, numba, pymavlink, the warmed-up chain: hundreds of thousands
