@@ -401,11 +401,13 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
     # the arrival of each binary packet: the kernel's receive time stamp of the socket
     # (CLOCK_REALTIME, SO_TIMESTAMPNS) — when the server's output reached the receiver —
     # and, for context, when this thread got it (adds the thread's own wake-up)
-    so_ts = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
-    try:
-        nav_s.setsockopt(socket.SOL_SOCKET, so_ts, 1)
-    except (OSError, TypeError):
-        so_ts = None
+    from redins.server import _SO_TIMESTAMPNS, _TIMESPEC  # (the server's own time stamps)
+
+    if _SO_TIMESTAMPNS is not None:
+        try:
+            nav_s.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        except OSError:
+            pass  # no stamps: the receiving thread's time is used (below)
     rx_kernel: list[int] = []  # realtime ns per rx entry (0: no time stamp)
 
     def receive():
@@ -419,7 +421,7 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
             kts = 0
             for lvl, typ, data in anc:
                 if lvl == socket.SOL_SOCKET and len(data) >= 16:
-                    sec, nsec = struct.unpack_from("qq", data)
+                    sec, nsec = _TIMESPEC.unpack_from(data)
                     kts = sec * 1_000_000_000 + nsec
             if len(b) == 204:
                 h = struct.unpack_from("<8I", b, 168)
