@@ -363,7 +363,8 @@ def bench_campaign_paper():
            "≤ 60 s", res["s"] <= 60.0, note)
 
 
-def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float = 4.0, warm_s: float = 3.0):
+def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float = 4.0, warm_s: float = 3.0,
+                   server: dict | None = None):
     """One `redins serve` subprocess on loopback fed by an in-process sender of pre-built
     datagrams (the `short` flight through the emulator, ``batch`` IMU packets per
     datagram). Returns (CPU % of one core and latencies at real time, the highest
@@ -430,7 +431,7 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
 
     with tempfile.TemporaryDirectory() as d:
         cfg = emu.server_config()
-        cfg["server"] = {"listen": f"127.0.0.1:{listen_port}"}
+        cfg["server"] = {"listen": f"127.0.0.1:{listen_port}", **(server or {})}
         cfg["outputs"] = [{"kind": "nav", "to": f"udp:127.0.0.1:{nav_port}", "rate_hz": 50.0},
                           {"kind": "mavlink", "to": f"udp:127.0.0.1:{sinks[0][1]}"},
                           {"kind": "nmea", "to": f"udp:127.0.0.1:{sinks[1][1]}"}]
@@ -478,9 +479,13 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
             i_w = int(np.searchsorted(due, due[0] + warm_s))
             send(0, i_w, 1.0)
             i_c = int(np.searchsorted(due, due[0] + warm_s + cpu_s))
-            c0, w0 = cpu_ticks(), time.perf_counter()
+            c0, w0, p0 = cpu_ticks(), time.perf_counter(), _idle_poll_us()
             send(i_w, i_c, 1.0)
-            cpu = 100.0 * (cpu_ticks() - c0) / hz / (time.perf_counter() - w0)
+            w1 = time.perf_counter()
+            cpu = 100.0 * (cpu_ticks() - c0) / hz / (w1 - w0)
+            p1 = _idle_poll_us()
+            # share of all CPUs' time spent polling in the idle loop (cpu_latency_us = 0)
+            poll = math.nan if p0 is None or p1 is None else 100.0 * (p1 - p0) * 1e-6 / ((w1 - w0) * os.cpu_count())
             time.sleep(0.5)
             # latency: the datagram completing an epoch sent → its binary packet received
             sent_by_t = {int(round(due[i] * 1e6)): sent_ns[i] for i in range(i_w, i_c)}
@@ -525,7 +530,125 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
             for s_, _ in sinks:
                 s_.close()
         st = json.loads(stats_path.read_text()) if stats_path.exists() else {}
+    st["idle_poll_pct"] = poll
     return cpu, lat, n_pk, best, notes, st
+
+
+def _idle_poll_us() -> int | None:
+    """Time all CPUs have spent in the cpuidle POLL state (µs, Linux sysfs), or None."""
+    tot, seen = 0, False
+    for f in Path("/sys/devices/system/cpu").glob("cpu[0-9]*/cpuidle/state0"):
+        try:
+            if (f / "name").read_text().strip() == "POLL":
+                tot += int((f / "time").read_text())
+                seen = True
+        except (OSError, ValueError):
+            pass
+    return tot if seen else None
+
+
+def _host_touch_kernel():
+    from numba import njit
+
+    @njit(cache=False)
+    def touch(a):
+        # one load per 64-byte cache line
+        s = 0.0
+        for i in range(0, a.shape[0], 8):
+            s += a[i]
+        return s
+
+    return touch
+
+
+def _host_wake(seconds: float = 3.0) -> dict:
+    """What this host does to a process that sleeps ~1 ms at a time, as the server does at
+    1 kHz input: (1) the wake-up latency of a reader blocked in ``select`` on a UDP socket,
+    from the kernel's receive time stamp of the datagram (SO_TIMESTAMPNS) to the reader
+    running again, with a sender process writing one datagram per millisecond; (2) the time
+    of one pass over 512 kB (a compiled load per cache line) right after ``time.sleep(0.9
+    ms)`` and right after a 0.9 ms busy-wait (the vCPU kept running): on a shared VM host an
+    idle vCPU's core is given to others, and it comes back with cold caches. Returns ms
+    figures."""
+    import select
+    import socket
+
+    from redins.server import _SO_TIMESTAMPNS, _TIMESPEC
+
+    out = {}
+    if _SO_TIMESTAMPNS is not None:
+        rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        rx.bind(("127.0.0.1", 0))
+        rx.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        port = rx.getsockname()[1]
+        code = (f"import socket, time\ns = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)\n"
+                f"t = time.perf_counter(); end = t + {seconds}\n"
+                f"while t < end:\n    s.sendto(b'x' * 64, ('127.0.0.1', {port}))\n"
+                f"    t += 0.001\n    d = t - time.perf_counter()\n    d > 0 and time.sleep(d)\n"
+                f"s.sendto(b'end', ('127.0.0.1', {port}))\n")
+        child = subprocess.Popen([sys.executable, "-c", code])
+        lat = []
+        try:
+            while True:
+                r, _, _ = select.select([rx], [], [], 5.0)
+                if not r:
+                    break
+                data, anc, _, _ = rx.recvmsg(128, 64)
+                now = time.time_ns()
+                if data == b"end":
+                    break
+                for lvl, typ, val in anc:
+                    if lvl == socket.SOL_SOCKET and typ == _SO_TIMESTAMPNS:
+                        sec, nsec = _TIMESPEC.unpack_from(val)
+                        lat.append((now - (sec * 1_000_000_000 + nsec)) / 1e6)
+        finally:
+            child.wait(timeout=30)
+            rx.close()
+        if lat:
+            out["wake_p50"], out["wake_p99"] = np.percentile(lat[len(lat) // 10:], [50, 99])
+            out["wake_n"] = len(lat)
+    touch = _host_touch_kernel()
+    a = np.linspace(0.0, 1.0, 65536)  # 512 kB: 8192 cache lines, well inside the 2 MB L2
+    touch(a)
+    times = {"sleep": [], "spin": []}
+    for rnd in range(int(seconds * 1000 / 200)):
+        for mode in ("sleep", "spin"):
+            for _ in range(100):
+                if mode == "sleep":
+                    time.sleep(0.0009)
+                else:
+                    te = time.perf_counter() + 0.0009
+                    while time.perf_counter() < te:
+                        pass
+                t0 = time.perf_counter_ns()
+                touch(a)
+                times[mode].append((time.perf_counter_ns() - t0) / 1e6)
+    for mode, v in times.items():
+        out[f"{mode}_p50"], out[f"{mode}_p99"] = np.percentile(v, [50, 99])
+    return out
+
+
+def _record_host(h: dict, when: str) -> None:
+    """The host figures of :func:`_host_wake` as context records (no goal of their own)."""
+    if "wake_p99" in h:
+        record(f"host: wake-up of a UDP reader blocked in select, 1 datagram/ms ({when}) (p99)", h["wake_p99"],
+               "ms", "context for the server's p99 (no goal)", True,
+               f"p50 {h['wake_p50']:.3f} ms over {h['wake_n']} datagrams: from the kernel's receive time stamp "
+               f"(SO_TIMESTAMPNS) to the reader running again. Outside the server's control: a shared VM host "
+               f"decides when an idle vCPU runs again.")
+    record(f"host: one pass over 512 kB after a 0.9 ms sleep vs after a 0.9 ms busy-wait ({when}) (p50 ratio)",
+           h["sleep_p50"] / h["spin_p50"], "×", "context for the server's p99 (no goal)", True,
+           f"after sleep p50 {h['sleep_p50'] * 1e3:.1f} / p99 {h['sleep_p99'] * 1e3:.1f} µs; after busy-wait p50 "
+           f"{h['spin_p50'] * 1e3:.1f} / p99 {h['spin_p99'] * 1e3:.1f} µs (8192 cache lines, one compiled load each). "
+           f"A ratio above 1 is the cost of caches emptied while the vCPU idled: the server sleeps between "
+           f"1 kHz datagrams, so its path from a closing datagram to the output (interpreter included) pays it "
+           f"for every line it touches.")
+
+
+@bench
+def bench_host():
+    """The host's wake-up latency and cold-cache penalty (:func:`_host_wake`)."""
+    _record_host(_host_wake(), "alone")
 
 
 @bench
@@ -539,37 +662,59 @@ def bench_server():
     time is reported beside it);
     then the highest speed-up at which every packet still arrives (health counters of the
     received packets: no gap, no rejection) and the server keeps up. Two sensor units:
-    one IMU packet per datagram (1000 datagrams/s) and 10 per datagram (one per epoch)."""
-    res = {}
+    one IMU packet per datagram (1000 datagrams/s) and 10 per datagram (one per epoch).
+    Each at real time twice: with the default configuration, and with the low-latency
+    setting ``cpu_latency_us = 0`` (idle CPUs poll instead of halting; needs root)."""
+    res, low = {}, {}
+    host = _host_wake()  # the host's state at the time of the run: it sets the default's tail
     for batch, speeds in ((1, [2, 4, 6, 8, 10, 12, 16]), (10, [4, 8, 12, 16, 24, 32])):
         res[batch] = _serve_session(batch, 20.0, speeds)
-    cpu1, (lat1, lt1), n1, best1, notes1, st1 = res[1]
-    cpu10, (lat10, lt10), n10, best10, notes10, st10 = res[10]
-    if len(lat1) == 0 or len(lat10) == 0:
-        raise RuntimeError("the server produced no navigation packets; see its log: "
-                           + " / ".join(str(x) for x in (notes1 + notes10)))
-    p1 = np.percentile(lat1, [50, 99])
-    p10 = np.percentile(lat10, [50, 99])
-    record("serve: highest sustained sensor-packet rate with zero loss (loopback, 1 IMU packet per datagram)",
-           best1, "packets/s", "≥ 4000 packets/s", best1 >= 4000.0, "; ".join(notes1))
-    record("serve: highest sustained sensor-packet rate with zero loss (loopback, 10 IMU packets per datagram)",
-           best10, "packets/s", "≥ 4000 packets/s", best10 >= 4000.0, "; ".join(notes10))
-    for batch, p, lat, lt, st in ((1, p1, lat1, lt1, st1), (10, p10, lat10, lt10, st10)):
-        il = st.get("latency_us", {})
-        pt = np.percentile(lt, [50, 99])
-        record(f"serve: latency datagram sent → binary navigation packet received, 1 kHz input, {batch} packet(s) "
-               f"per datagram (p99)", p[1], "ms", "p99 < 2 ms", p[1] < 2.0,
-               f"p50 {p[0]:.2f} ms over {lat.size} epochs: from the return of the sender's sendto (loopback: the "
-               f"datagram is in the server's socket) to the kernel receive time stamp of the binary packet at the "
-               f"receiver's socket (SO_TIMESTAMPNS); to the receiving Python thread instead (its own wake-up "
-               f"included) p50 {pt[0]:.2f} ms, p99 {pt[1]:.2f} ms; server's own (kernel receive timestamp → first "
-               f"output) p50 {il.get('p50', math.nan) / 1e3:.2f} ms, p99 {il.get('p99', math.nan) / 1e3:.2f} ms "
-               f"over the run including the rate stages")
-    for batch, cpu, n in ((1, cpu1, n1), (10, cpu10, n10)):
-        record(f"serve: CPU of the server at 1 kHz ADC input, 50 Hz outputs, {batch} packet(s) per datagram", cpu,
-               "% of one core", "< 25 %", cpu < 25.0,
-               f"over 20 s of real-time input ({n} packets); binary 50 Hz, MAVLink default rates (ATTITUDE, "
-               f"ATTITUDE_QUATERNION, HIGHRES_IMU 50 Hz), NMEA 10 Hz")
+        low[batch] = _serve_session(batch, 20.0, [], server={"cpu_latency_us": 0})
+    _record_host(host, "just before the server bench")
+    for batch in (1, 10):
+        if len(res[batch][1][0]) == 0 or len(low[batch][1][0]) == 0:
+            raise RuntimeError("the server produced no navigation packets; see its log: "
+                               + " / ".join(str(x) for x in (res[batch][4] + low[batch][4])))
+    for batch in (1, 10):
+        best, notes = res[batch][3], res[batch][4]
+        record(f"serve: highest sustained sensor-packet rate with zero loss (loopback, {batch} IMU packet"
+               f"{'s' if batch > 1 else ''} per datagram)", best, "packets/s", "≥ 4000 packets/s", best >= 4000.0,
+               "; ".join(notes))
+    for batch in (1, 10):
+        for mode, (cpu, (lat, lt), n, _b, _n, st) in (("default", res[batch]), ("low-latency", low[batch])):
+            p = np.percentile(lat, [50, 99])
+            pt = np.percentile(lt, [50, 99])
+            il = st.get("latency_us", {})
+            how = _mode_note(mode, st)
+            record(f"serve: latency datagram sent → binary navigation packet received, 1 kHz input, {batch} packet(s) "
+                   f"per datagram, {mode} (p99)", p[1], "ms", "p99 < 2 ms", p[1] < 2.0,
+                   f"{how} p50 {p[0]:.2f} ms over {lat.size} epochs: from the return of the sender's sendto "
+                   f"(loopback: the datagram is in the server's socket) to the kernel receive time stamp of the "
+                   f"binary packet at the receiver's socket (SO_TIMESTAMPNS); to the receiving Python thread "
+                   f"instead (its own wake-up included) p50 {pt[0]:.2f} ms, p99 {pt[1]:.2f} ms; server's own "
+                   f"(kernel receive timestamp → first output) p50 {il.get('p50', math.nan) / 1e3:.2f} ms, p99 "
+                   f"{il.get('p99', math.nan) / 1e3:.2f} ms over the run"
+                   f"{' including the rate stages' if mode == 'default' else ''}")
+    for batch in (1, 10):
+        for mode, (cpu, _lat, n, _b, _n, st) in (("default", res[batch]), ("low-latency", low[batch])):
+            record(f"serve: CPU of the server at 1 kHz ADC input, 50 Hz outputs, {batch} packet(s) per datagram, "
+                   f"{mode}", cpu, "% of one core", "< 25 %", cpu < 25.0,
+                   f"{_mode_note(mode, st)} Over 20 s of real-time input ({n} packets); binary 50 Hz, MAVLink "
+                   f"default rates (ATTITUDE, ATTITUDE_QUATERNION, HIGHRES_IMU 50 Hz), NMEA 10 Hz")
+
+
+def _mode_note(mode: str, st: dict) -> str:
+    poll = st.get("idle_poll_pct", math.nan)
+    polled = f"; the idle CPUs polled {poll:.0f} % of all CPU time" if math.isfinite(poll) else ""
+    if mode == "default":
+        return f"Default configuration: idle CPUs halt{polled}."
+    held = st.get("cpu_latency_request_us")
+    if held is None:
+        return ("Low-latency setting asked for (cpu_latency_us = 0) but REFUSED by the host (no write access "
+                f"to /dev/cpu_dma_latency): the figures are the default configuration's{polled}.")
+    return (f"Low-latency setting: cpu_latency_us = {held} held (Linux PM QoS), idle CPUs poll instead of "
+            f"halting{polled}: the server's own CPU is as counted, but the polled time is not free for other "
+            f"virtual machines on the host (on bare metal: power).")
 
 
 def _frames_in(dg: bytes) -> int:

@@ -749,6 +749,49 @@ def test_realtime_priority_is_applied_or_refused_with_a_warning(caplog):
     assert os.sched_getscheduler(0) == before
 
 
+def test_cpu_latency_request_is_held_while_serving_and_released(caplog):
+    """[server] cpu_latency_us: a negative value is refused naming the key; 0 opens the
+    PM QoS device and holds the request (the kernel's aggregate target, read back from the
+    device, is then 0) until close() releases it (the target is back to what it was); where
+    the device cannot be written, a warning names it and the service runs on."""
+    import logging
+    import struct
+
+    from redins.errors import ConfigError
+    from redins.server import _PM_QOS_DEVICE
+
+    with pytest.raises(ConfigError, match="cpu_latency_us"):
+        load_serve_config(None, {"initial": {"lat": 48.0, "lon": 47.9}, "server": {"cpu_latency_us": -1}})
+
+    def target():
+        with open(_PM_QOS_DEVICE, "rb") as f:
+            return struct.unpack("=i", f.read(4))[0]
+
+    cfg = load_serve_config(None, {"initial": {"lat": 48.0, "lon": 47.9}, "server": {"cpu_latency_us": 0}})
+    srv = NavServer(cfg)
+    try:
+        before = target()
+    except OSError:
+        before = None
+    with caplog.at_level(logging.INFO, logger="redins"):
+        srv._set_priority()
+    try:
+        if srv.cpu_latency_held_us is None:
+            assert any("cannot request a CPU wake-up latency of 0" in r.getMessage()
+                       and _PM_QOS_DEVICE in r.getMessage() for r in caplog.records)
+            return
+        assert srv.cpu_latency_held_us == 0
+        assert any("latency request 0 µs held" in r.getMessage() for r in caplog.records)
+        if before is not None:
+            assert target() == 0
+    finally:
+        srv.close()
+    assert srv._qos_fd is None
+    assert srv.snapshot()["cpu_latency_request_us"] == 0  # what was held, after the release
+    if before is not None:
+        assert target() == before
+
+
 def test_coalescing_expects_the_schedule_not_a_late_datagram(tmp_path):
     """The coalescing wait aims at the sender's schedule: one epoch-closing datagram 3 ms
     late must not make the server expect the next one 3 ms late (it would sleep through

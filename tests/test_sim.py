@@ -104,6 +104,24 @@ def test_seeded_runs_reproducible(fast):
 
 
 @pytest.mark.parametrize("fast", [True, False])
+def test_without_threads_the_same_log(fast):
+    """Simulator(threads=False) runs the banks, the aiding and the truth in the calling
+    thread (a campaign's workers): each stage draws from its own stream, so the log is the
+    same bits as with the helper threads, ADC samples included."""
+    a = _log(Simulator("short", seed=7, fast=fast), 40.0)
+    b = _log(Simulator("short", seed=7, fast=fast, threads=False), 40.0)
+    assert a.keys() == b.keys() and len(a["t"]) == 4000  # 0.01 … 40 s at 100 Hz
+    for k in a:
+        assert np.array_equal(a[k], b[k], equal_nan=True), k
+    if not fast:
+        ra = [blk.adc for blk in Simulator("short", seed=7).blocks(30.0, until=20.0)]
+        rb = [blk.adc for blk in Simulator("short", seed=7, threads=False).blocks(30.0, until=20.0)]
+        for x, y in zip(ra, rb):
+            for k in x:
+                assert np.array_equal(x[k], y[k], equal_nan=True), k
+
+
+@pytest.mark.parametrize("fast", [True, False])
 def test_fault_in_log_at_scheduled_time_and_size(fast):
     """A bias step of 0.5 °/s on gyro 2 at t = 20 s: the log of the same seed with and
     without the fault differs by exactly that step in gyro 2 after 20 s, nowhere else."""

@@ -490,10 +490,16 @@ def _make_sims(spec: CampaignSpec, seed: int, configs: list[str]):
     truth = shared_truth(spec)
     scn = campaign_scenario(spec)
     sims = []
+    # threads=False: the simulators' helper threads cost a campaign more than they give. The
+    # truth is shared (nothing left to compute ahead), the workers fill the cores, and each
+    # hand-off idles a core, which a virtual machine's host gives away: the run comes back to
+    # cold caches (13 Dec, 5 h runs of both configurations: 3.1 CPU-s and 3.1 s wall per run
+    # in one process against 4.3-4.4 CPU-s and 3.7-3.8 s with the threads; the paper-size
+    # campaign on 2 workers 164 s against 185 s)
     for j, c in enumerate(configs):
         cls = Simulator if j == 0 else _InertialOnly
         s = cls(scn, seed=seed, config=c, preset=spec.preset, fast=True, aiding=spec.aiding,
-                faults=spec.faults or None, truth_generator=truth)
+                faults=spec.faults or None, truth_generator=truth, threads=False)
         h = geometry.axes(c)
         if s.h_gyro.shape != h.shape or not np.allclose(s.h_gyro, h) or not np.allclose(s.h_accel, h):
             raise ConfigError(f"configuration '{c}': the simulator built different axes")

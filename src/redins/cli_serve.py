@@ -98,6 +98,9 @@ def register(app: typer.Typer) -> None:
                                            "priority; negative needs CAP_SYS_NICE)"),
         realtime: Optional[int] = typer.Option(None, "--realtime", help="run under SCHED_FIFO at this "
                                                "priority (1-99; needs CAP_SYS_NICE or RLIMIT_RTPRIO)"),
+        cpu_latency_us: Optional[int] = typer.Option(None, "--cpu-latency-us", help="hold a CPU wake-up "
+                                                     "latency request (µs, Linux PM QoS) while serving; 0 = "
+                                                     "idle CPUs poll instead of halting (needs root)"),
         exit_after: Optional[float] = typer.Option(None, help="stop after this many seconds"),
         idle_exit: Optional[float] = typer.Option(None, help="stop after this many seconds without input "
                                                   "(once input has started)"),
@@ -124,7 +127,7 @@ def register(app: typer.Typer) -> None:
             nav_over["aids"] = list(aids)
         overrides = {
             "server": {"listen": listen, "simulated": True if simulated else None, "nice": nice,
-                       "realtime_priority": realtime},
+                       "realtime_priority": realtime, "cpu_latency_us": cpu_latency_us},
             "outputs": outs,
             "geometry": {"gyro": geometry, "accel": geometry, "alpha_deg": alpha, "beta_deg": beta,
                          "mounting": mounting},

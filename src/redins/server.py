@@ -82,6 +82,7 @@ _AID_OF_TYPE = {bus.PT_BARO: "baro", bus.PT_MAG: "mag", bus.PT_GNSS: "gnss", bus
 _U32 = 1 << 32
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
 """kernel receive timestamps (CLOCK_REALTIME, ns) of each datagram: the arrival time"""
+_PM_QOS_DEVICE = "/dev/cpu_dma_latency"  # Linux PM QoS: a CPU wake-up latency request, µs
 _TIMESPEC = struct.Struct("qq")  # struct timespec of SO_TIMESTAMPNS (64-bit Linux)
 _MSG_TRUNC = int(getattr(socket, "MSG_TRUNC", 0))  # a plain int: `flags & MsgFlag` runs enum code
 _SOL_SOCKET = int(socket.SOL_SOCKET)
@@ -187,6 +188,15 @@ class ServerSection(BaseModel):
                                           "host when a datagram arrives (needs CAP_SYS_NICE or an "
                                           "RLIMIT_RTPRIO allowance: refused → logged, not fatal; Linux "
                                           "only); None = the normal policy")
+    cpu_latency_us: int | None = Field(None, ge=0, le=2_000_000_000, description="CPU wake-up latency "
+                                       "the service requests while it serves (Linux PM QoS, "
+                                       "/dev/cpu_dma_latency): idle CPUs then stay out of sleep states "
+                                       "slower to leave than this, µs. 0 = idle CPUs poll instead of "
+                                       "halting: the lowest latency, but an idle CPU is kept running "
+                                       "(power; on a virtual machine the host's core is not given away). "
+                                       "Needs write access to /dev/cpu_dma_latency (root): refused → "
+                                       "logged, not fatal; released when the service stops. None = no "
+                                       "request")
 
 
 class ServeConfig(BaseModel):
@@ -450,6 +460,8 @@ class NavServer:
         src = getattr(self.cfg, "source", "<serve config>")
         sv = self.cfg.server
         self.realtime = False  # running under SCHED_FIFO (set when serving starts)
+        self._qos_fd: int | None = None  # the PM QoS request held while serving (cpu_latency_us)
+        self.cpu_latency_held_us: int | None = None  # the request obtained (kept after release)
         self.sv = sv
         geo = self.cfg.geometry or {"gyro": "pyramid", "accel": "pyramid", "mounting": "upright"}
         self.h_gyro, self.h_accel, self.mount = geometry.from_sidecar(dict(geo), src)
@@ -597,6 +609,7 @@ class NavServer:
                 "latency_us": {"n": self.latency.n, "p50": p50, "p99": p99, "max": pmax},
                 "latency_all_us": {"n": self.latency_all.n, "p50": a50, "p99": a99, "max": amax},
                 "status": self._status_bits,
+                "cpu_latency_request_us": self.cpu_latency_held_us,
                 "destinations": [{"kind": d.kind, "to": d.cfg.to, "sent": d.sent, "bytes": d.bytes}
                                  for d in self.destinations]}
 
@@ -1344,7 +1357,23 @@ class NavServer:
         return self.address
 
     def _set_priority(self) -> None:
-        """[server] nice and realtime_priority, applied when serving starts (refused: logged)."""
+        """[server] nice, realtime_priority and cpu_latency_us, applied when serving starts
+        (refused: logged)."""
+        if self.sv.cpu_latency_us is not None and self._qos_fd is None:
+            us = int(self.sv.cpu_latency_us)
+            try:
+                fd = os.open(_PM_QOS_DEVICE, os.O_WRONLY)
+                try:
+                    os.write(fd, struct.pack("=i", min(us, 2**31 - 1)))  # held while fd stays open
+                except OSError:
+                    os.close(fd)
+                    raise
+                self._qos_fd = fd
+                self.cpu_latency_held_us = us
+                log.info("serve: CPU wake-up latency request %d µs held (%s)", us, _PM_QOS_DEVICE)
+            except OSError as exc:
+                log.warning("serve: cannot request a CPU wake-up latency of %d µs (%s: %s); idle CPUs "
+                            "sleep as the system decides", us, _PM_QOS_DEVICE, exc.strerror or exc)
         if self.sv.nice is not None:
             try:
                 os.setpriority(os.PRIO_PROCESS, 0, int(self.sv.nice))
@@ -1371,6 +1400,9 @@ class NavServer:
             if s is not None:
                 s.close()
         self._sock = self._out_sock = None
+        if self._qos_fd is not None:  # closing the device releases the latency request
+            os.close(self._qos_fd)
+            self._qos_fd = None
 
     def _recv_all(self, buf: bytearray, view: memoryview, limit: int = 256) -> int:
         """Drain the input socket (at most ``limit`` datagrams); returns datagrams read.

@@ -105,7 +105,7 @@ class Simulator:
 
     def __init__(self, scenario, seed: int = 0, config: str | None = None, preset: str | None = None,
                  fast: bool = False, ideal: bool = False, faults=None, aiding: str | None = None,
-                 truth_generator=None):
+                 truth_generator=None, threads: bool = True):
         from .aiding import AuxSensors, load_aux_config
         from .modules import make_imu
         from .presets import load_sensor_preset
@@ -145,10 +145,18 @@ class Simulator:
         self.temp_accel = TemperatureProfile.from_preset(self.preset.thermal, self.h_accel.shape[0],
                                                          ground_temp_c=ground, ground_alt_m=alt0, rng=r_ta)
         self._shared_temp = self.temp_gyro.shares_base_with(self.temp_accel)
-        from concurrent.futures import ThreadPoolExecutor
+        # threads = False: every stage in the calling thread, in the same order of draws (the
+        # same bits). For callers whose processes already keep every core busy (a campaign's
+        # worker pool): there the helper threads only hand work back and forth, and each
+        # wait lets the core idle — on a virtual machine it then comes back to cold caches
+        self.threads = bool(threads)
+        if self.threads:
+            from concurrent.futures import ThreadPoolExecutor
 
-        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="redins-sim")
-        self._aid_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="redins-sim-aid")
+            self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="redins-sim")
+            self._aid_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="redins-sim-aid")
+        else:
+            self._pool = self._aid_pool = _InlinePool()
         # instrument = body frame: the frame change is skipped (x @ I is x, bit for bit)
         self._mount_identity = bool(np.array_equal(self.mount, np.eye(3)))
         aid_name = aiding or (sc.aux.get("preset", "default") if isinstance(sc.aux, dict) else "default")
@@ -303,10 +311,11 @@ class Simulator:
         cut at ``until``."""
         n = self.n_avg
         chunk_s = max(1.0 / self.nav_rate, round(chunk_s * self.nav_rate) / self.nav_rate)
+        ahead = _prefetch if self.threads else _in_turn
         if self.fast:
-            src = _prefetch(self.traj.chunks(self.nav_rate, chunk_s), stop_after=until)
+            src = ahead(self.traj.chunks(self.nav_rate, chunk_s), stop_after=until)
         else:
-            src = _prefetch(self._adc_truth(chunk_s), stop_after=until, time_of=lambda c: c[0].t[-1])
+            src = ahead(self._adc_truth(chunk_s), stop_after=until, time_of=lambda c: c[0].t[-1])
         for item in src:
             tr, ep = (item, item) if self.fast else item
             if until is not None:
@@ -353,6 +362,28 @@ class TruthCache:
         if key not in self._store:
             self._store[key] = list(self.gen.chunks(rate_hz, chunk_s))
         return iter(self._store[key])
+
+
+class _InlinePool:
+    """``submit`` runs the call at once in the caller's thread (Simulator(threads=False))."""
+
+    class _Done:
+        def __init__(self, fn, args, kwargs):
+            self._v = fn(*args, **kwargs)
+
+        def result(self):
+            return self._v
+
+    def submit(self, fn, *args, **kwargs):
+        return self._Done(fn, args, kwargs)
+
+
+def _in_turn(chunks, stop_after: float | None = None, time_of=lambda c: c.t[-1]):
+    """:func:`_prefetch` without the thread: the chunks computed when asked for."""
+    for c in chunks:
+        yield c
+        if stop_after is not None and time_of(c) >= stop_after:
+            return
 
 
 def _prefetch(chunks, depth: int = 2, stop_after: float | None = None, time_of=lambda c: c.t[-1]):
