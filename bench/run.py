@@ -745,7 +745,9 @@ def write_md(selected):
     old = path.read_text() if path.exists() else ""
     # keep sections of benchmarks that were not re-run
     sections = {}
-    for block in old.split("\n## ")[1:]:
+    # a full run rewrites the file (sections of renamed figures go); a partial one keeps the rest
+    full = set(selected) >= set(BENCHES)
+    for block in ([] if full else old.split("\n## ")[1:]):
         title = block.split("\n", 1)[0].strip()
         sections[title] = "## " + block.rstrip() + "\n"
     for r in RESULTS:
