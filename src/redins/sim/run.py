@@ -100,7 +100,10 @@ class Simulator:
     preset: sensor preset name/path (None: the scenario's); fast: the averaged fast
     path; ideal: perfect inertial sensors (no errors, no quantisation); faults: extra
     Fault objects or dicts on top of the scenario's [faults]; aiding: aiding-sensor
-    preset name/path (None: the scenario's ``aux.preset`` or "default").
+    preset name/path (None: the scenario's ``aux.preset`` or "default"); truth_generator:
+    a shared truth to replay instead of generating it; threads: run the truth ahead, the
+    two banks and the aiding on helper threads (False: all in the caller's thread, the
+    same bits).
     """
 
     def __init__(self, scenario, seed: int = 0, config: str | None = None, preset: str | None = None,
