@@ -363,12 +363,29 @@ def bench_campaign_paper():
            "≤ 60 s", res["s"] <= 60.0, note)
 
 
+def _kernel_stamp_ns(anc) -> int:
+    """The SO_TIMESTAMPNS receive time stamp (CLOCK_REALTIME ns) in a recvmsg's ancillary
+    data, read as the server reads its own; 0 when there is none."""
+    import socket
+
+    from redins.server import _TIMESPEC
+
+    kts = 0
+    for lvl, _typ, data in anc:
+        if lvl == socket.SOL_SOCKET and len(data) >= 16:
+            sec, nsec = _TIMESPEC.unpack_from(data)
+            kts = sec * 1_000_000_000 + nsec
+    return kts
+
+
 def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float = 4.0, warm_s: float = 3.0,
                    server: dict | None = None):
     """One `redins serve` subprocess on loopback fed by an in-process sender of pre-built
     datagrams (the `short` flight through the emulator, ``batch`` IMU packets per
-    datagram). Returns (CPU % of one core and latencies at real time, the highest
-    speed-up stage without loss, notes, the server's final counters)."""
+    datagram); ``server``: extra [server] keys. Returns (CPU % of one core and latencies
+    at real time, the highest speed-up stage without loss, notes, the server's final
+    counters with ``idle_poll_pct`` added: the share of all CPUs' time spent polling in
+    the idle loop during the real-time part)."""
     import json
     import signal
     import socket
@@ -402,7 +419,7 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
     # the arrival of each binary packet: the kernel's receive time stamp of the socket
     # (CLOCK_REALTIME, SO_TIMESTAMPNS) — when the server's output reached the receiver —
     # and, for context, when this thread got it (adds the thread's own wake-up)
-    from redins.server import _SO_TIMESTAMPNS, _TIMESPEC  # (the server's own time stamps)
+    from redins.server import _SO_TIMESTAMPNS  # (the server's own time stamps)
 
     if _SO_TIMESTAMPNS is not None:
         try:
@@ -419,11 +436,7 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
             except socket.timeout:
                 continue
             now = time.monotonic_ns()
-            kts = 0
-            for lvl, typ, data in anc:
-                if lvl == socket.SOL_SOCKET and len(data) >= 16:
-                    sec, nsec = _TIMESPEC.unpack_from(data)
-                    kts = sec * 1_000_000_000 + nsec
+            kts = _kernel_stamp_ns(anc)
             if len(b) == 204:
                 h = struct.unpack_from("<8I", b, 168)
                 rx_kernel.append(kts)
@@ -573,7 +586,7 @@ def _host_wake(seconds: float = 3.0) -> dict:
     import select
     import socket
 
-    from redins.server import _SO_TIMESTAMPNS, _TIMESPEC
+    from redins.server import _SO_TIMESTAMPNS
 
     out = {}
     if _SO_TIMESTAMPNS is not None:
@@ -597,10 +610,9 @@ def _host_wake(seconds: float = 3.0) -> dict:
                 now = time.time_ns()
                 if data == b"end":
                     break
-                for lvl, typ, val in anc:
-                    if lvl == socket.SOL_SOCKET and typ == _SO_TIMESTAMPNS:
-                        sec, nsec = _TIMESPEC.unpack_from(val)
-                        lat.append((now - (sec * 1_000_000_000 + nsec)) / 1e6)
+                kts = _kernel_stamp_ns(anc)
+                if kts:
+                    lat.append((now - kts) / 1e6)
         finally:
             child.wait(timeout=30)
             rx.close()

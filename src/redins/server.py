@@ -1364,7 +1364,7 @@ class NavServer:
             try:
                 fd = os.open(_PM_QOS_DEVICE, os.O_WRONLY)
                 try:
-                    os.write(fd, struct.pack("=i", min(us, 2**31 - 1)))  # held while fd stays open
+                    os.write(fd, struct.pack("=i", us))  # held while fd stays open (us ≤ 2e9: an s32)
                 except OSError:
                     os.close(fd)
                     raise
