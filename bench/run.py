@@ -363,6 +363,68 @@ def bench_campaign_paper():
            "≤ 60 s", res["s"] <= 60.0, note)
 
 
+_RUN_KERNELS_CODE = """
+import cProfile, json, os, pstats, sys, time
+import numba
+from numba.core.registry import CPUDispatcher
+from redins.campaign import load_campaign, run_seed, shared_truth
+configs = ['orthogonal', 'pyramid']
+spec = load_campaign('paper-outage', runs=1, configs=configs)
+run_seed(load_campaign(spec, duration=30.0).model_dump_json(), 0, configs)  # load the kernels
+shared_truth(spec)  # once, as in a campaign (the warm-up's shorter flight replaced it)
+sj = spec.model_dump_json()
+cpu = []
+for i in range(2):
+    c0 = time.process_time()
+    run_seed(sj, i, configs)
+    cpu.append(time.process_time() - c0)
+pr = cProfile.Profile()
+pr.enable()
+run_seed(sj, 2, configs)
+pr.disable()
+by_file = {{os.path.realpath(getattr(m, '__file__', '') or ''): m for m in list(sys.modules.values())
+           if getattr(m, '__name__', '').startswith('redins')}}
+kern = {{}}
+for (fn, _line, name), (_cc, _nc, tt, _ct, _callers) in pstats.Stats(pr).stats.items():
+    if fn == '~' and name.startswith('<built-in method redins.'):
+        # a kernel called through its compiled entry point (chain.jitcall.Direct)
+        key = name[len('<built-in method '):-1]
+    else:
+        mod = by_file.get(os.path.realpath(fn))
+        if mod is None or not isinstance(getattr(mod, name, None), CPUDispatcher):
+            continue
+        key = mod.__name__ + '.' + name
+    kern[key] = kern.get(key, 0.0) + tt
+print('KERNELS', json.dumps({{'cpu': min(cpu), 'kernels': kern}}))
+"""
+
+
+@bench
+def bench_campaign_run_kernels():
+    """Where one run of the paper-size campaign (5 h, both configurations) spends its CPU:
+    the process CPU of a run (best of 2), and the part of it inside numba-compiled
+    kernels (cProfile's own time of every compiled function of redins, one more run).
+    The 60 s goal leaves 60 s × 2 cores / 100 runs = 1.2 CPU-s per run, so the kernels
+    alone, with no interpreter between them, are measured against that budget."""
+    import json
+
+    out = subprocess.run([sys.executable, "-c", _RUN_KERNELS_CODE.format()], check=True, capture_output=True,
+                         text=True)
+    res = json.loads(next(ln for ln in out.stdout.splitlines() if ln.startswith("KERNELS")).split(" ", 1)[1])
+    kern = res["kernels"]
+    total = sum(kern.values())
+    budget = 60.0 * (os.cpu_count() or 1) / 100
+    top = sorted(kern.items(), key=lambda kv: -kv[1])[:8]
+    parts = ", ".join(f"{k.removeprefix('redins.')} {v:.2f}" for k, v in top)
+    note = (f"CPU of one 5 h run (orthogonal + pyramid, `paper-outage`, best of 2 unprofiled runs): "
+            f"{res['cpu']:.2f} s; in a third run, under cProfile, {total:.2f} s were spent inside {len(kern)} "
+            f"compiled kernels (≈ {100 * total / res['cpu']:.0f} % of an unprofiled run; the rest is the "
+            f"interpreter between them); budget per run for the 60 s campaign on {os.cpu_count()} cores: "
+            f"{budget:.2f} s. Largest kernels, s: {parts}")
+    record("campaign run: CPU in compiled kernels per 5 h run (both configurations)", total, "s",
+           f"≤ {budget:.2f} s (the 60 s campaign's CPU per run)", total <= budget, note)
+
+
 def _kernel_stamp_ns(anc) -> int:
     """The SO_TIMESTAMPNS receive time stamp (CLOCK_REALTIME ns) in a recvmsg's ancillary
     data, read as the server reads its own; 0 when there is none."""
