@@ -382,9 +382,9 @@ pr = cProfile.Profile()
 pr.enable()
 run_seed(sj, 2, configs)
 pr.disable()
-by_file = {{os.path.realpath(getattr(m, '__file__', '') or ''): m for m in list(sys.modules.values())
-           if getattr(m, '__name__', '').startswith('redins')}}
-kern = {{}}
+by_file = {os.path.realpath(getattr(m, '__file__', '') or ''): m for m in list(sys.modules.values())
+           if getattr(m, '__name__', '').startswith('redins')}
+kern = {}
 for (fn, _line, name), (_cc, _nc, tt, _ct, _callers) in pstats.Stats(pr).stats.items():
     if fn == '~' and name.startswith('<built-in method redins.'):
         # a kernel called through its compiled entry point (chain.jitcall.Direct)
@@ -395,7 +395,7 @@ for (fn, _line, name), (_cc, _nc, tt, _ct, _callers) in pstats.Stats(pr).stats.i
             continue
         key = mod.__name__ + '.' + name
     kern[key] = kern.get(key, 0.0) + tt
-print('KERNELS', json.dumps({{'cpu': min(cpu), 'kernels': kern}}))
+print('KERNELS', json.dumps({'cpu': min(cpu), 'kernels': kern}))
 """
 
 
@@ -408,7 +408,7 @@ def bench_campaign_run_kernels():
     alone, with no interpreter between them, are measured against that budget."""
     import json
 
-    out = subprocess.run([sys.executable, "-c", _RUN_KERNELS_CODE.format()], check=True, capture_output=True,
+    out = subprocess.run([sys.executable, "-c", _RUN_KERNELS_CODE], check=True, capture_output=True,
                          text=True)
     res = json.loads(next(ln for ln in out.stdout.splitlines() if ln.startswith("KERNELS")).split(" ", 1)[1])
     kern = res["kernels"]
