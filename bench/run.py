@@ -365,7 +365,6 @@ def bench_campaign_paper():
 
 _RUN_KERNELS_CODE = """
 import cProfile, json, os, pstats, sys, time
-import numba
 from numba.core.registry import CPUDispatcher
 from redins.campaign import load_campaign, run_seed, shared_truth
 configs = ['orthogonal', 'pyramid']

@@ -116,7 +116,9 @@ def test_without_threads_the_same_log(fast):
     if not fast:
         ra = [blk.adc for blk in Simulator("short", seed=7).blocks(30.0, until=20.0)]
         rb = [blk.adc for blk in Simulator("short", seed=7, threads=False).blocks(30.0, until=20.0)]
+        assert len(ra) == len(rb) > 0
         for x, y in zip(ra, rb):
+            assert x.keys() == y.keys()
             for k in x:
                 assert np.array_equal(x[k], y[k], equal_nan=True), k
 
