@@ -51,7 +51,8 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
                 heading = math.degrees(mag_heading(mag, r, p, float(decl)))
     init = initial_from_degrees(log.t[0], ini.lat, ini.lon, ini.alt, [ini.vn, ini.ve, ini.vd],
                                 roll, pitch, heading)
-    opts = {**log.sidecar.nav.model_dump(), **{k: v for k, v in (nav_options or {}).items() if v is not None}}
+    opts = {**_source_resolutions(log.sidecar), **log.sidecar.nav.model_dump(),
+            **{k: v for k, v in (nav_options or {}).items() if v is not None}}
     from .config import validate
 
     if aids is not None:  # --aid replaces the sidecar's [nav] aids
@@ -73,6 +74,18 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
             writer.write(cols)
             last = {k: v[-1] for k, v in cols.items()}
     return m, last, log
+
+
+def _source_resolutions(sidecar) -> dict:
+    """Epoch lattice steps from the simulator's ``[source]`` table (ADC scale per count
+    over the samples averaged per epoch), for fault management; {} where not given."""
+    src = (sidecar.model_extra or {}).get("source") or {}
+    try:
+        n = float(src["imu_rate_hz"]) / float(src["nav_rate_hz"])
+        return {"resolution_gyro": float(src["adc_scale_gyro"]) / n,
+                "resolution_accel": float(src["adc_scale_accel"]) / n}
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        return {}
 
 
 def _parse_aids(aid: str | None) -> tuple[str, ...] | None:

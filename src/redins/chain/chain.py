@@ -112,6 +112,10 @@ class ChainConfig(BaseModel):
     fdi_gyro: dict = Field(default_factory=dict, description="FdiConfig overrides for the gyros")
     fdi_accel: dict = Field(default_factory=dict, description="FdiConfig overrides for the accelerometers")
     calibration: str | None = Field(None, description="calibration TOML (chain.preprocess schema)")
+    resolution_gyro: float | None = Field(None, ge=0.0, description="lattice step of one gyro epoch value "
+                                          "(rad/s: ADC LSB / samples averaged); None: from the sensor "
+                                          "bus, else estimated from the data (fault management)")
+    resolution_accel: float | None = Field(None, ge=0.0, description="the same for the accelerometers, m/s²")
     mag_deviation_deg: float = Field(0.5, ge=0.0, description="1σ heading deviation a residual soft "
                                      "iron leaves (heading-dependent, so not a constant): the filter "
                                      "tracks it as a Gauss-Markov declination error (bounded: a random "
@@ -276,10 +280,12 @@ class NavChain:
                 base.update(over)
                 return FdiConfig(**base)
 
+            res_g, res_a = self._resolutions(block)
             self.block1 = Block1(self.h_gyro, self.h_accel, self._epoch_sigma(pg, dt, n_avg),
                                  self._epoch_sigma(pa, dt, n_avg), dt,
                                  fcfg(pg, self.cfg.fdi_gyro), fcfg(pa, self.cfg.fdi_accel),
-                                 fusion=self.cfg.fusion, full_scale_gyro=pg.range, full_scale_accel=pa.range)
+                                 fusion=self.cfg.fusion, full_scale_gyro=pg.range, full_scale_accel=pa.range,
+                                 resolution_gyro=res_g, resolution_accel=res_a)
         if mode == "strapdown":
             self.sd = Strapdown(self.init.lat, self.init.lon, self.init.alt, self.init.vel, self.init.q,
                                 model=self.model, coning=self.cfg.coning, baro_tau=None)
@@ -297,6 +303,25 @@ class NavChain:
                                       declination_sigma0=math.hypot(base.declination_sigma0, dev),
                                       declination_tau=self.cfg.mag_deviation_time_s if dev > 0 else 0.0)
         self.ekf = NavFilter(self.init, cfg, att_sigma=self.att_sigma)
+
+    def _resolutions(self, block: EpochBlock):
+        """Lattice step of each sensor's epoch values (fault management's reading-only
+        checks, docs/fusion-fdi.md §4.5): declared in the configuration (the log's
+        sidecar), else the preprocessor's (packet path: LSB/n), else estimated from the
+        first block's readings. ``self.resolution_source`` says which."""
+        from .fdi import estimate_resolution
+
+        if self.cfg.resolution_gyro is not None and self.cfg.resolution_accel is not None:
+            self.resolution_source = "configured"
+            return self.cfg.resolution_gyro, self.cfg.resolution_accel
+        if self.pre is not None:
+            self.resolution_source = "sensor bus"
+            return self.pre.epoch_resolution_gyro, self.pre.epoch_resolution_accel
+        self.resolution_source = "estimated from the data"
+        rg = self.cfg.resolution_gyro
+        ra = self.cfg.resolution_accel
+        return (estimate_resolution(block.gyro) if rg is None else rg,
+                estimate_resolution(block.accel) if ra is None else ra)
 
     def _with_unmodelled(self, params, kind: str):
         """Sensor figures for the filter with the bias random walk widened to cover what

@@ -56,6 +56,8 @@ __all__ = [
     "FdiEvent",
     "RefIsolation",
     "cusum_design",
+    "estimate_resolution",
+    "signal_run_epochs",
     "siegmund_arl",
     "fdi_word",
     "ALARM_CHI2",
@@ -97,6 +99,82 @@ _I_PEND, _I_ONSET, _I_COUNT, _I_QUIET, _I_CONFK, _I_CONFN, _I_EPOCH, _I_CAUSE, _
 _F_BASEV = 0  # variance factor of the baseline (relative to one epoch's residual)
 
 _SIEGMUND = 1.166  # overshoot correction of the CUSUM threshold (Siegmund 1985)
+#: factor on the lattice probabilities of the reading-only checks: covers a true epoch σ
+#: below the configured one (anti-alias filter, averaging) and the epochs' small
+#: correlation (≈ 0.08 for the paper modules), both of which make repeats more likely
+LATTICE_SAFETY = 1.2
+#: run length that disables a reading-only check (no healthy-safe run exists)
+K_NEVER = np.iinfo(np.int64).max // 4
+
+
+def estimate_resolution(z, max_rows: int = 20000) -> np.ndarray:
+    """Lattice step of each column of epoch readings, from the data (u; 0 = no lattice).
+
+    A quantised sensor averaged over n samples reports multiples of LSB/n: the smallest
+    positive difference between distinct values is that step when (nearly) every value
+    lies on the lattice it spans. Values that are not on one (a float log of a filtered
+    or calibrated signal) give 0, which keeps the reading-only checks at their configured
+    runs. Only the first ``max_rows`` rows are used.
+
+    Args:
+        z: (m, N) readings, u (NaN ignored).
+    Returns:
+        (N,) step, u.
+    """
+    z = np.asarray(z, dtype=float)[:max_rows]
+    out = np.zeros(z.shape[1])
+    for k in range(z.shape[1]):
+        v = np.unique(z[np.isfinite(z[:, k]), k])
+        if v.size < 3:
+            continue
+        d = np.diff(v)
+        scale = max(float(np.max(np.abs(v))), 1e-300)
+        d = d[d > 1e-9 * scale]  # float rounding of equal values
+        if d.size == 0:
+            continue
+        q = float(d.min())
+        u = (v - v[0]) / q
+        on = np.abs(u - np.round(u)) < 1e-3
+        if np.mean(on) >= 0.99:
+            out[k] = q
+    return out
+
+
+def _run_delay(k, dt: float) -> np.ndarray:
+    """Run lengths (epochs) as delays in s; a disabled check (``K_NEVER``) is inf."""
+    k = np.asarray(k)
+    return np.where(k >= K_NEVER, np.inf, k * dt)
+
+
+def signal_run_epochs(k_min: int, p, fa_per_hour: float, dt: float, max_s: float) -> np.ndarray:
+    """Run length (epochs, per sensor) of a reading-only check (dead, stuck).
+
+    A healthy sensor shows a run of K events (exact zero, exact repeat) of per-epoch
+    probability ``p`` with probability ≤ p^K; the run starts at any epoch, so the false
+    alarms per hour are ≤ p^K·3600/dt. K is the smallest run ≥ ``k_min`` keeping that
+    below ``fa_per_hour``; where it would exceed ``max_s`` the check is disabled
+    (``K_NEVER``): the sensor's noise is too far below its lattice for the readings alone
+    to tell, and the parity test catches the fault once its error exceeds the MDB.
+
+    Args:
+        k_min: the configured minimum run, epochs.
+        p: (N,) per-epoch probability of the event for a healthy sensor.
+        fa_per_hour: allowed false alarms per sensor-hour.
+        dt: epoch length, s.
+        max_s: longest allowed run, s.
+    """
+    p = np.atleast_1d(np.asarray(p, dtype=float))
+    budget = fa_per_hour * dt / 3600.0  # per epoch
+    out = np.full(p.shape, k_min, np.int64)
+    for k, pk in enumerate(p):
+        if pk <= 0.0 or pk ** k_min <= budget:
+            continue
+        if pk >= 1.0:
+            out[k] = K_NEVER
+            continue
+        need = int(math.ceil(math.log(budget) / math.log(pk) - 1e-9))
+        out[k] = need if need * dt <= max_s else K_NEVER
+    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -146,6 +224,12 @@ class FdiConfig(BaseModel):
     missing_latch_s: float = Field(0.5, gt=0.0)
     saturation_latch_s: float = Field(2.0, gt=0.0)
     full_scale_fraction: float = Field(0.999, gt=0.0, le=1.0)
+    signal_fa_per_hour: float = Field(1e-3, gt=0.0, description="false alarms per sensor-hour allowed to "
+                                      "each reading-only check (dead, stuck) on a healthy quantised "
+                                      "sensor: sets their run lengths from the epoch lattice (§4.5)")
+    signal_max_s: float = Field(10.0, gt=0.0, description="longest run a reading-only check may need; a "
+                                "sensor whose noise is too far below its lattice for that is left to "
+                                "the parity test (N ≥ 4)")
     # --- online noise (sensor selection)
     noise_tau_s: float = Field(10.0, gt=0.0)
     noise_ratio_max: float = Field(4.0, gt=1.0, description="variance ratio out of family")
@@ -335,9 +419,9 @@ def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
             if not act[k]:
                 continue
             reason = 0
-            if run_zero[k] >= k_dead:
+            if run_zero[k] >= k_dead[k]:
                 reason = 4
-            elif run_same[k] >= k_stuck:
+            elif run_same[k] >= k_stuck[k]:
                 if noise_visible[k]:
                     reason = 5
                 else:
@@ -347,7 +431,7 @@ def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
                         if j == k or not act[j] or np.isnan(z[i, j]):
                             continue
                         n_oth += 1
-                        if run_same[j] < k_stuck:
+                        if run_same[j] < k_stuck[j]:
                             n_mov += 1
                     need = (n_oth + 1) // 2
                     if need < 1:
@@ -770,9 +854,11 @@ class FaultManager:
         dt: epoch length, s (turns the time-based options into epochs, and pfa into a
             false-alarm rate per hour).
         config: :class:`FdiConfig`.
-        resolution: optional (N,) or scalar quantum of an epoch value (u; e.g. LSB/n): a
-            sensor with σ ≥ 2·resolution must show noise, so an unchanged output over
-            ``stuck_s`` is stuck even if the others do not move.
+        resolution: optional (N,) or scalar lattice step of an epoch value (u; LSB/n for
+            a 12-bit module averaged over n samples, 0 = no lattice): the dead and stuck
+            checks take run lengths that a healthy sensor on that lattice does not reach
+            (:func:`signal_run_epochs`). None: the configured runs, and an unchanged
+            output counts as stuck only while most of the others move.
         full_scale: optional (N,) or scalar range (u): |z| ≥ full_scale_fraction·range
             counts as saturated.
 
@@ -807,7 +893,6 @@ class FaultManager:
         self.cfg = config or FdiConfig()
         c = self.cfg
         ep = lambda s: max(1, int(math.ceil(s / self.dt - 1e-9)))  # noqa: E731
-        self.k_stuck, self.k_dead = ep(c.stuck_s), ep(c.dead_s)
         self.k_status, self.k_missing, self.k_sat = ep(c.status_latch_s), ep(c.missing_latch_s), \
             ep(c.saturation_latch_s)
         self.k_clear = ep(c.pending_clear_s)
@@ -818,7 +903,16 @@ class FaultManager:
             self.resolution = None
         else:
             self.resolution = np.broadcast_to(np.asarray(resolution, dtype=float), (n,)).copy()
-            self.noise_visible = self.sigma >= 2.0 * self.resolution
+            if not np.all(np.isfinite(self.resolution)) or np.any(self.resolution < 0):
+                raise ValueError("resolution must be finite and ≥ 0")
+            # the run lengths below are safe on the lattice, so an unchanged output is
+            # stuck whether or not the others move
+            self.noise_visible = np.ones(n, bool)
+        # reading-only checks: run lengths from the lattice (per sensor, §4.5)
+        self.k_dead = signal_run_epochs(ep(c.dead_s), self.p_exact_value(), c.signal_fa_per_hour,
+                                        self.dt, c.signal_max_s)
+        self.k_stuck = signal_run_epochs(ep(c.stuck_s), self.p_repeat(), c.signal_fa_per_hour,
+                                         self.dt, c.signal_max_s)
         if full_scale is None:
             self.full_scale = np.full(n, np.inf)
         else:
@@ -854,6 +948,21 @@ class FaultManager:
         self._t_last = math.nan
         self._onset_t = math.nan
         self._reconfigure()
+
+    # ------------------------------------------------------------------ signal statistics
+    def p_exact_value(self) -> np.ndarray:
+        """(N,) upper bound of the probability that a healthy epoch value equals one given
+        lattice value (e.g. the dead code 0): q/(√(2π)·σ)·LATTICE_SAFETY, q = resolution
+        (0 without a lattice), capped at 1. It is the density peak of N(μ, σ²) times the
+        lattice step, so it holds for any true value μ."""
+        if self.resolution is None:
+            return np.zeros(self.n)
+        return np.minimum(1.0, LATTICE_SAFETY * self.resolution / (math.sqrt(2 * math.pi) * self.sigma))
+
+    def p_repeat(self) -> np.ndarray:
+        """(N,) upper bound of the probability that two consecutive healthy epoch values
+        coincide on the lattice: q/(√(2π)·√2·σ)·LATTICE_SAFETY (their difference has σ√2)."""
+        return self.p_exact_value() / math.sqrt(2.0)
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -960,7 +1069,8 @@ class FaultManager:
              "mdb": self.mdb.copy(), "pmd": c.pmd,
              "cusum_nu": self.nu.copy(), "cusum_h": self.hc.copy(),
              "drift_rate_min": self.drift_rate.copy(), "drift_delay_s": self.drift_delay.copy(),
-             "stuck_delay_s": self.k_stuck * self.dt, "dead_delay_s": self.k_dead * self.dt,
+             "stuck_delay_s": _run_delay(self.k_stuck, self.dt),
+             "dead_delay_s": _run_delay(self.k_dead, self.dt),
              "status_delay_s": self.k_status * self.dt}
         if idx.size >= 3:
             g = geo.figures(self.h[idx] / self.sigma[idx, None])
@@ -968,9 +1078,13 @@ class FaultManager:
         else:
             f["detectable"] = f["isolable"] = False
         if self.resolution is not None:
-            # P(two consecutive healthy epoch values coincide) ≈ q/(√(2π)·√2·σ) (lattice)
-            p = np.minimum(1.0, self.resolution / (math.sqrt(2 * math.pi) * math.sqrt(2) * self.sigma))
-            f["false_stuck_per_hour"] = float(np.sum(p ** self.k_stuck) * 3600.0 / self.dt)
+            # bounds of the healthy false alarms of the reading-only checks (lattice)
+            on_s = self.k_stuck < K_NEVER
+            on_d = self.k_dead < K_NEVER
+            f["false_stuck_per_hour"] = float(np.sum(np.where(on_s, self.p_repeat() ** np.minimum(
+                self.k_stuck, 10**6), 0.0)) * 3600.0 / self.dt)
+            f["false_dead_per_hour"] = float(np.sum(np.where(on_d, self.p_exact_value() ** np.minimum(
+                self.k_dead, 10**6), 0.0)) * 3600.0 / self.dt)
         return f
 
     # ------------------------------------------------------------------ processing
