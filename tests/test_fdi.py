@@ -243,20 +243,16 @@ def test_n4_detects_but_does_not_isolate_without_reference():
     assert np.all(out.alarm[100:] & fdi.ALARM_PENDING)
 
 
-def test_n4_solution_separation_with_reference():
-    """N = 4 pyramid, 5×MDB step on a random sensor, 1 s of pending epochs, then the aided
-    reference: the true fused-bias change plus an error drawn from its covariance (a random
-    correlated covariance with 1σ = 10 % of the shift per axis, a GNSS-aided filter after a
-    few seconds). The right sensor is excluded in ≥ 95 % of 400 trials (binomial bound),
-    a wrong one in < 0.5 %; with an isotropic covariance as large as the signatures'
-    separation, or a reference that sees no change, no decision is taken (the alarm stays
-    pending)."""
+def test_n4_pending_signatures_name_the_step():
+    """N = 4 pyramid, 5×MDB step on a random sensor, 1 s of pending epochs: the faulty
+    sensor's hypothesis recovers the step (b̂_k within 5 %) and its fused-output signature
+    is A[:, k]·step, the error that sensor's fault puts into the LS solution (what the
+    chain widens the filter by while the alarm cannot be isolated)."""
     H = geo.axes("pyramid")
     cfg = FdiConfig(pfa=1e-5, pmd=1e-2, cusum=False)
     rng = np.random.default_rng(9)
     A = geo.ls_pinv(H)
-    trials, right, wrong, undecided = 400, 0, 0, 0
-    for tr in range(trials):
+    for tr in range(50):
         fm = FaultManager(H, "gyro", SIG, DT, cfg)
         k = int(rng.integers(0, 4))
         bstep = rng.choice([-1, 1]) * 5 * fm.figures()["mdb"][k]
@@ -265,31 +261,11 @@ def test_n4_solution_separation_with_reference():
         z[20:, k] += bstep
         fm.process(z, t=t)
         assert fm.pending and fm.pending_onset_t == pytest.approx(t[20])
-        shift = A[:, k] * bstep
-        L = rng.normal(size=(3, 3))
-        C = L @ L.T + 0.3 * np.eye(3)
-        C *= (0.1 * np.linalg.norm(shift)) ** 2 / (np.trace(C) / 3)
-        delta = shift + np.linalg.cholesky(C) @ rng.normal(size=3)
-        if tr < 20:  # ambiguous references keep the alarm pending: the candidates'
-            # signatures are ≈ 1.04·|shift| apart, within 1σ of an isotropic 2|shift| error
-            big = (2 * np.linalg.norm(shift)) ** 2 * np.eye(3)
-            assert not fm.isolate_with_reference(delta, big, exclude=False).decided
-            assert not fm.isolate_with_reference(np.zeros(3), C, exclude=False).decided
-        res = fm.isolate_with_reference(delta, C)
-        if res.decided:
-            right += res.sensor == k
-            wrong += res.sensor != k
-            assert res.event is not None and fm.n_active == 3 and not fm.pending
-            assert res.b_hat[k] == pytest.approx(bstep, rel=0.05)
-        else:
-            undecided += 1
-            assert fm.pending
-    print(f"N=4 reference isolation: right {right}, wrong {wrong}, pending {undecided} of {trials}")
-    assert right >= _lower(trials, 0.95)
-    assert wrong <= _upper(trials, 0.005)
-
-
-# ------------------------------------------------------------------ slow faults
+        bh, sig = fm.pending_signatures()
+        assert bh[k] == pytest.approx(bstep, rel=0.05)
+        np.testing.assert_allclose(sig[k], A[:, k] * bh[k], rtol=1e-9, atol=1e-15)
+    fm = FaultManager(H, "gyro", SIG, DT, cfg)
+    assert np.isnan(fm.pending_signatures()[0]).all()  # nothing pending
 
 def test_drift_ramp_detected_by_cusum_with_designed_delay():
     """A ramp at the designed minimum drift rate (reaching the snapshot MDB in 60 s) is

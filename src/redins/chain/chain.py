@@ -13,6 +13,8 @@ this same object block by block. Stages, in order:
 from __future__ import annotations
 
 import bisect
+import copy
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -25,6 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from .. import earth
 from ..baro import altitude_from_pressure, pressure_range
 from ..strapdown import Strapdown
+from ..geometry import rank as geometry_rank
 from .fusion import ls_fuse
 
 
@@ -139,6 +142,9 @@ class ChainConfig(BaseModel):
     separation_margin: float = Field(25.0, gt=0.0, description="−2 log-likelihood (Σ GNSS NIS) by which "
                                      "the best hypothesis must beat the next to isolate")
     separation_min_updates: int = Field(6, ge=1, description="GNSS innovations needed per hypothesis")
+    unisolated_s: float = Field(5.0, gt=0.0, description="a parity alarm with 4 sensors left that "
+                                "solution separation has not isolated for this long is reported as an "
+                                "unisolated fault (fdi bits 32/33) and the filter widened, s")
 
     @field_validator("aids")
     @classmethod
@@ -238,6 +244,11 @@ class NavChain:
         self._window: list = []  # inputs since the oldest snapshot
         self._window_end: list[float] = []  # end time of each window entry
         self._window_sorted = True  # the end times do not decrease (no restart of the time base)
+        self._alarms = None  # Block 1's alarm words of the last block (gyro, accel)
+        self._pend = {"gyro": (False, math.nan), "accel": (False, math.nan)}  # pending at the end, since
+        self._unisolated = {"gyro": False, "accel": False}  # an unisolated-fault episode is on
+        self.unisolated_epochs = 0  # epochs flagged with an unisolated fault
+        self.unisolated_episodes = 0
 
     # ---- set-up ----------------------------------------------------------------------
 
@@ -298,6 +309,7 @@ class NavChain:
         dev = math.radians(self.cfg.mag_deviation_deg)
         base = EKFConfig()
         pg, pa = self._with_unmodelled(pg, "gyro"), self._with_unmodelled(pa, "accel")
+        self._filter_params = pg, pa
         cfg = EKFConfig.for_fused_imu(pg, pa, self.h_gyro, self.h_accel, self.mount,
                                       earth=self.cfg.earth, coning=self.cfg.coning, aids=aids,
                                       declination_sigma0=math.hypot(base.declination_sigma0, dev),
@@ -405,18 +417,21 @@ class NavChain:
         a = self.cal_a.apply(a, temps("temp_accel", a.shape[1], self.cal_a.temp_ref_c))
         return g, a
 
-    def _block1(self, block: EpochBlock, gyro, accel, flags=None):
+    def _block1(self, block: EpochBlock, gyro, accel, flags=None, out=None):
         """Fusion with fault management: (w_i, f_i, fdi bits, events, masked gyro, masked
         accel) — the masked readings have NaN where a sensor is excluded."""
         if self.block1 is None:
             w_i, _ = ls_fuse(gyro, self.h_gyro)
             f_i, _ = ls_fuse(accel, self.h_accel)
             return w_i, f_i, missing_bits(gyro, accel), [], gyro, accel
-        if flags is not None:
+        if out is not None:
+            pass
+        elif flags is not None:
             out = self.block1.process_epochs(flags)
         else:
             out = self.block1.process(gyro, accel, block.t)
         events = [("gyro", ev) for ev in out.gyro.events] + [("accel", ev) for ev in out.accel.events]
+        self._alarms = out.gyro.alarm, out.accel.alarm
         return (out.w, out.f, out.fdi | missing_bits(gyro, accel), events,
                 out.gyro.masked(gyro), out.accel.masked(accel))
 
@@ -427,6 +442,86 @@ class NavChain:
             if ekf is None:
                 self.events.append((kind, ev))
             self._shift_filter(ekf or self.ekf, kind, ev)
+        if events and self.block1 is not None:
+            self._retune_filter(ekf or self.ekf, self.block1.fm_g.active, self.block1.fm_a.active)
+
+    def _retune_filter(self, ekf, act_g, act_a) -> None:
+        """The filter's IMU error figures for the sensors in use: after an exclusion the
+        fused output's noise factors grow (pyramid, 4 → 3 gyros: 0.806/0.806/1.041 →
+        1.140/1.140/1.4725 of one sensor's figures), and a filter that kept the old
+        ones would claim a precision the remaining sensors do not have."""
+        from .ekf import EKFConfig
+
+        if ekf is None or getattr(self, "_filter_params", None) is None:
+            return
+        act_g, act_a = np.asarray(act_g, bool), np.asarray(act_a, bool)
+        if geometry_rank(self.h_gyro[act_g]) < 3 or geometry_rank(self.h_accel[act_a]) < 3:
+            return  # the floor keeps this from happening; nothing to fuse figures for
+        pg, pa = self._filter_params
+        cfg = EKFConfig.for_fused_imu(pg, pa, self.h_gyro[act_g], self.h_accel[act_a], self.mount)
+        qg, qa = cfg.bias_rw_psd()
+        ekf.set_imu_noise(cfg.gyro_arw, cfg.accel_vrw, qg, qa)
+
+    def _unisolated_bits(self, block: EpochBlock, w_i, f_i) -> np.ndarray:
+        """Per epoch, the fdi bits 32 (gyro) / 33 (accel) of an unisolated fault: the
+        fail-safe floor refused an exclusion (Block 1's ALARM_FLOOR), or a parity alarm
+        with 4 sensors left has been pending for ``unisolated_s`` without a decision. At
+        the start of each episode the filter is widened by what the fault may have put
+        into the solution (docs/fusion-fdi.md §4.7)."""
+        from .fdi import ALARM_FLOOR, ALARM_PENDING, FDI_UNISOLATED_ACCEL, FDI_UNISOLATED_GYRO
+
+        m = len(block)
+        bits = np.zeros(m, np.int64)
+        if self.block1 is None or self._alarms is None or m == 0:
+            return bits
+        t = np.asarray(block.t, dtype=float)
+        for kind, alarm, fm, bit, x in (("gyro", self._alarms[0], self.block1.fm_g, FDI_UNISOLATED_GYRO, w_i),
+                                        ("accel", self._alarms[1], self.block1.fm_a, FDI_UNISOLATED_ACCEL, f_i)):
+            floor = (alarm & ALARM_FLOOR) != 0
+            pend = (alarm & ALARM_PENDING) != 0
+            was, since = self._pend[kind]
+            if fm.n > 4 and fm.n_active > 4:
+                pend = np.zeros(m, bool)  # with 5 or more the parity isolates by itself
+            # start time of each epoch's pending run (carried over from the last block)
+            start = pend & ~np.concatenate(([was], pend[:-1]))
+            idx = np.where(start, np.arange(m), -1)
+            last = np.maximum.accumulate(idx)
+            t0 = np.where(last >= 0, t[np.maximum(last, 0)], since if was else math.nan)
+            age = np.where(pend, t - t0, 0.0)
+            uni = floor | (pend & (age >= self.cfg.unisolated_s))
+            self._pend[kind] = (bool(pend[-1]), float(t0[-1]) if pend[-1] else math.nan)
+            bits |= np.where(uni, bit, 0)
+            n_uni = int(np.count_nonzero(uni))
+            self.unisolated_epochs += n_uni
+            if n_uni and not self._unisolated[kind]:
+                self.unisolated_episodes += 1
+                self._widen(kind, fm, x, float(np.nanmax(age[uni])) if pend[uni].any() else 0.0)
+            self._unisolated[kind] = bool(uni[-1])
+        return bits
+
+    def _widen(self, kind: str, fm, x, age: float) -> None:
+        """Widen the filter at the start of an unisolated-fault episode: the fused bias by
+        Σ_k s_k s_kᵀ and the attitude (gyros) or velocity-driving bias (accels) by what that
+        bias did over the pending time, s_k = each hypothesis's fused-output error
+        (:meth:`FaultManager.pending_signatures`); without a pending alarm (the floor
+        refused a hard-fault exclusion) s_k = A[:, k]·max(|x̂|, MDB_k), x̂ the fused vector
+        (a dead or stuck sensor errs by up to the signal it misses)."""
+        if self.ekf is None:
+            return
+        _, sig = fm.pending_signatures()
+        ok = np.isfinite(sig).all(axis=1)
+        if not ok.any():
+            A = fm.pinv  # (3, N)
+            xm = float(np.sqrt(np.nanmean(np.sum(np.asarray(x, float) ** 2, axis=1)))) if len(x) else 0.0
+            mdb = np.where(np.isfinite(fm.mdb), fm.mdb, 0.0)
+            sig = (A * np.maximum(xm, mdb)[None, :]).T
+            ok = fm.active & np.isfinite(sig).all(axis=1)
+        sb = sig[ok] @ self.mount.T  # instrument → body
+        cov = sb.T @ sb
+        if kind == "gyro":
+            self.ekf.widen(att_var=cov * age ** 2, gyro_bias_var=cov)
+        else:
+            self.ekf.widen(accel_bias_var=cov)
 
     def _shift_filter(self, ekf, kind, ev) -> None:
         if ekf is None:
@@ -506,13 +601,20 @@ class NavChain:
             if not snaps:
                 continue
             t_snap, snap = snaps[-1]
-            cands = [k for k in range(fm.n) if not fm.latched[k]]
+            cands = [k for k in range(fm.n) if fm.can_exclude(k)]
+            if len(cands) < 2:
+                continue
             trials = []
             for k in cands:
                 ekf = copy.deepcopy(snap)
                 # the hypothesis filter starts with its bias states moved to the fused
-                # output of the remaining sensors (what excluding k will change)
-                self._shift_filter(ekf, kind, copy.deepcopy(fm).exclude(k, "hypothesis"))
+                # output of the remaining sensors (what excluding k will change), and
+                # with their noise figures
+                fm_k = copy.deepcopy(fm)
+                self._shift_filter(ekf, kind, fm_k.exclude(k, "hypothesis"))
+                other = self.block1.fm_a if kind == "gyro" else self.block1.fm_g
+                act = (fm_k.active, other.active) if kind == "gyro" else (other.active, fm_k.active)
+                self._retune_filter(ekf, *act)
                 j, n = self._rerun(ekf, t_snap, kind, k)
                 trials.append((j, n, k, ekf))
             if not trials or min(n for _, n, _, _ in trials) < self.cfg.separation_min_updates:
@@ -546,14 +648,76 @@ class NavChain:
         """Run one block of engineering-unit epochs through Block 1 and Block 2.
 
         ``flags``: the preprocessor's Epochs for this block (module status, saturation,
-        dead codes) when the block came from raw ADC samples."""
+        dead codes) when the block came from raw ADC samples.
+
+        Any split of the input into blocks gives the same fault decisions: solution
+        separation (4 sensors left, docs/fusion-fdi.md §4.6) decides between blocks, so a
+        long block in which an unisolated alarm is raised is processed up to the alarm,
+        then in pieces of ``snapshot_s`` while the alarm is pending."""
         if self.mode is None:
             self._start(block)
+        piece = self._piece_epochs(block)
+        if piece == 0 or len(block) <= piece:
+            return self._process_one(block, flags)
+        parts: list[NavBlock] = []
+        i, m = 0, len(block)
+        while i < m:
+            if self._awaiting_separation():
+                j = min(m, i + piece)
+            else:
+                rest = _slice_block(block, i, m), _slice_epochs(flags, i, m)
+                saved = copy.deepcopy(self.block1)
+                onset, out = self._first_unisolated(*rest)
+                if onset is None:  # the usual case: the rest in one go, Block 1 already run
+                    parts.append(self._process_one(*rest, block1_out=out))
+                    break
+                self.block1 = saved
+                # up to the alarm, then its first piece
+                j = i + onset if onset > 0 else min(m, i + piece)
+            parts.append(self._process_one(_slice_block(block, i, j), _slice_epochs(flags, i, j)))
+            i = j
+        return _concat_nav(parts)
+
+    def _piece_epochs(self, block: EpochBlock) -> int:
+        """Epochs per piece while solution separation may be needed (0: never needed)."""
+        if self.mode != "ekf" or not self._separating() or len(block) == 0:
+            return 0
+        dt = float(np.median(block.dt))
+        return max(1, int(round(self.cfg.snapshot_s / dt))) if dt > 0 else 0
+
+    def _awaiting_separation(self) -> bool:
+        b = self.block1
+        return b is not None and any(fm.pending and fm.n_active == 4 for fm in (b.fm_g, b.fm_a))
+
+    def _first_unisolated(self, block: EpochBlock, flags) -> int | None:
+        """Index of the first epoch of the block whose alarm only solution separation can
+        isolate (pending while a manager has 4 active sensors), or None, and Block 1's
+        output, from a run of Block 1 on the block (which advances its state: the caller
+        restores it when the index is not None)."""
+        b = self.block1
+        n_before = b.fm_g.n_active, b.fm_a.n_active
+        if flags is not None:
+            out = b.process_epochs(flags)
+        else:
+            gyro, accel = self._calibrated(block)
+            out = b.process(gyro, accel, block.t)
+        first = None
+        for fb, n0, fm in ((out.gyro, n_before[0], b.fm_g), (out.accel, n_before[1], b.fm_a)):
+            if n0 != 4 and fm.n_active != 4:
+                continue  # with 5 or more the kernel isolates by itself; with 3 no test
+            idx = np.flatnonzero((fb.alarm & 4) != 0)
+            if idx.size:
+                first = int(idx[0]) if first is None else min(first, int(idx[0]))
+        return first, out
+
+    def _process_one(self, block: EpochBlock, flags=None, block1_out=None) -> NavBlock:
+        """One block through Block 1 and Block 2, solution separation after it
+        (``block1_out``: Block 1's output for this block when it has already run)."""
         if flags is None:
             gyro, accel = self._calibrated(block)
         else:
             gyro, accel = block.gyro, block.accel
-        w_i, f_i, fdi, events, zg, za = self._block1(block, gyro, accel, flags)
+        w_i, f_i, fdi, events, zg, za = self._block1(block, gyro, accel, flags, block1_out)
         dth, dv = body_increments(w_i, f_i, self.mount, np.ascontiguousarray(block.dt, dtype=float))
         h_baro = self._baro_altitude(block)
         extra: dict[str, np.ndarray] = {}
@@ -580,6 +744,8 @@ class NavChain:
                 extra[name] = deg[:, j]
         self._reconfigure(events)
         self._separate()
+        if self.block1 is not None:
+            fdi = fdi | self._unisolated_bits(block, w_i, f_i)
         if h_baro is not None:
             extra["alt_baro"] = h_baro
         extra["fdi"] = fdi
@@ -602,6 +768,31 @@ class NavChain:
         if aux:
             blk.aux.update(aux)
         return self.process(blk, flags=ep)
+
+
+def _slice_block(block: EpochBlock, i: int, j: int) -> EpochBlock:
+    """Epochs i..j−1 of a block (views)."""
+    return EpochBlock(block.t[i:j], block.dt[i:j], block.gyro[i:j], block.accel[i:j],
+                      {k: v[i:j] for k, v in block.aux.items()})
+
+
+def _slice_epochs(ep, i: int, j: int):
+    """Epochs i..j−1 of the preprocessor's Epochs (None stays None)."""
+    if ep is None:
+        return None
+    return dataclasses.replace(ep, **{f.name: getattr(ep, f.name)[i:j] for f in dataclasses.fields(ep)})
+
+
+def _concat_nav(parts: list[NavBlock]) -> NavBlock:
+    """One NavBlock from consecutive ones (the same extra columns in each)."""
+    if len(parts) == 1:
+        return parts[0]
+    keys = list(dict.fromkeys(k for p in parts for k in p.extra))  # alt_baro starts late
+    def col(p, k):
+        v = p.extra.get(k)
+        return v if v is not None else np.full(len(p.t), np.nan)
+    return NavBlock(np.concatenate([p.t for p in parts]), np.concatenate([p.nav for p in parts]),
+                    {k: np.concatenate([col(p, k) for p in parts]) for k in keys})
 
 
 def ekf_aids() -> tuple[str, ...]:

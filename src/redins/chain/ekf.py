@@ -1262,13 +1262,36 @@ class NavFilter:
         self.P[IBG:IBA + 3, IBG:IBA + 3] = blk
         self._update_sig()
 
-    def set_imu_noise(self, gyro_arw=None, accel_vrw=None) -> None:
-        """Change the white-noise densities of the fused output (rad/√s, m/s/√s; (3,) or
-        scalar), e.g. after a sensor exclusion changed the noise factors."""
-        if gyro_arw is not None:
-            self.par[K_ARW:K_ARW + 3] = np.broadcast_to(np.asarray(gyro_arw, float), (3,))
-        if accel_vrw is not None:
-            self.par[K_VRW:K_VRW + 3] = np.broadcast_to(np.asarray(accel_vrw, float), (3,))
+    def set_imu_noise(self, gyro_arw=None, accel_vrw=None, gyro_bias_psd=None, accel_bias_psd=None) -> None:
+        """Change the error figures of the fused output, e.g. after a sensor exclusion
+        changed the noise factors: white-noise densities (rad/√s, m/s/√s) and bias
+        random-walk PSDs ((rad/s)²/s, (m/s²)²/s; :meth:`EKFConfig.bias_rw_psd`), each (3,)
+        body axes or a scalar; None keeps a figure."""
+        for val, slot in ((gyro_arw, K_ARW), (accel_vrw, K_VRW), (gyro_bias_psd, K_QBG), (accel_bias_psd, K_QBA)):
+            if val is not None:
+                self.par[slot:slot + 3] = np.broadcast_to(np.asarray(val, float), (3,))
+
+    def imu_noise(self) -> dict[str, np.ndarray]:
+        """The fused output's error figures in force (see :meth:`set_imu_noise`)."""
+        return {"gyro_arw": self.par[K_ARW:K_ARW + 3].copy(), "accel_vrw": self.par[K_VRW:K_VRW + 3].copy(),
+                "gyro_bias_psd": self.par[K_QBG:K_QBG + 3].copy(),
+                "accel_bias_psd": self.par[K_QBA:K_QBA + 3].copy()}
+
+    def widen(self, att_var=None, gyro_bias_var=None, accel_bias_var=None) -> None:
+        """Add (3,3) covariances (body axes) to the attitude error (rad²), the fused gyro
+        bias (rad/s)² and the fused accelerometer bias (m/s²)²: what an unisolated fault
+        may have put into the solution (docs/fusion-fdi.md §4.7)."""
+        c_bn = np.empty((3, 3))
+        q = self.x[6:10]
+        quat_to_dcm_into(q[0], q[1], q[2], q[3], c_bn)  # body → NED: the attitude error is in NED
+        for val, i0 in ((att_var, IA), (gyro_bias_var, IBG), (accel_bias_var, IBA)):
+            if val is not None:
+                v = np.asarray(val, float).reshape(3, 3)
+                v = 0.5 * (v + v.T)
+                if i0 == IA:
+                    v = c_bn @ v @ c_bn.T
+                self.P[i0:i0 + 3, i0:i0 + 3] += v
+        self._update_sig()
 
     def state(self) -> FilterState:
         """Copy of the current navigation state, estimates and covariance."""

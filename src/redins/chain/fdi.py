@@ -22,9 +22,9 @@ per-epoch kernel. The layers (``docs/fusion-fdi.md`` has the formulas and guaran
 * two-sided CUSUM per sensor on the standardised residual w_k = (W r)_k / sqrt(M_kk)
   (slow drifts), designed for a minimum drift rate and a false-alarm ARL;
 * isolation: generalised likelihood test for N ≥ 5 (single-epoch and on the accumulated
-  residual of a pending alarm); for N = 4 the alarm stays pending until
-  :meth:`FaultManager.isolate_with_reference` (solution separation against the aided
-  navigation filter);
+  residual of a pending alarm); for N = 4 the alarm stays pending until the chain decides
+  by solution separation (``chain.NavChain``: the aided filter re-run without each
+  candidate);
 * reconfiguration: latch the exclusion, recompute the estimator for N − 1 sensors, report
   the implied change of the fused output (``FdiEvent.fused_shift``) so that the navigation
   filter's bias states stay consistent; out-of-family noise (online estimate) excludes
@@ -54,7 +54,6 @@ __all__ = [
     "FaultManager",
     "FdiBlock",
     "FdiEvent",
-    "RefIsolation",
     "cusum_design",
     "estimate_resolution",
     "signal_run_epochs",
@@ -68,6 +67,9 @@ __all__ = [
     "ALARM_NOTEST",
     "ALARM_SOFT",
     "ALARM_NOFIX",
+    "ALARM_FLOOR",
+    "FDI_UNISOLATED_GYRO",
+    "FDI_UNISOLATED_ACCEL",
     "REASONS",
     "Block1",
     "Block1Output",
@@ -82,6 +84,14 @@ ALARM_NOISE = 16  #: a sensor's online noise estimate is persistently out of fam
 ALARM_NOTEST = 32  #: fewer than 4 sensors usable: no parity test this epoch
 ALARM_SOFT = 64  #: some sensor masked in this epoch only (NaN, status, saturation)
 ALARM_NOFIX = 128  #: fewer than 3 usable sensors: no 3-axis solution
+ALARM_FLOOR = 256  #: an exclusion was refused: the rest could not determine the 3-axis vector
+
+# bits of the chain's ``fdi`` column above the CONVENTIONS exclusion bits (0..31): a fault
+# is present that the chain cannot exclude (the fail-safe floor refused it, or a parity
+# alarm with 4 sensors left stayed unisolated); the solution is flagged and its
+# covariance widened (docs/fusion-fdi.md §4.7)
+FDI_UNISOLATED_GYRO = 1 << 32
+FDI_UNISOLATED_ACCEL = 1 << 33
 
 # exclusion reasons
 R_MISSING, R_STATUS, R_SATURATED, R_DEAD, R_STUCK = 1, 2, 3, 4, 5
@@ -235,9 +245,6 @@ class FdiConfig(BaseModel):
     noise_ratio_max: float = Field(4.0, gt=1.0, description="variance ratio out of family")
     noise_persist_s: float = Field(5.0, gt=0.0)
     noise_exclude: bool = True
-    # --- isolation against the aided navigation filter
-    ref_gate_pfa: float = Field(1e-3, gt=0.0, lt=1.0)
-    ref_margin: float = Field(9.2, ge=0.0, description="min −2 log-likelihood difference to decide (9.2: 100:1)")
 
 
 # --------------------------------------------------------------------------------------
@@ -342,6 +349,25 @@ def _noise_runs(var, sig2, ratio_max, latched, run, k_noise, alarm):
 
 
 @njit(cache=True)
+def _rank3_without(h, latched, k):
+    """The active sensors other than k still determine the 3-axis vector (HᵀH of the rest
+    well conditioned: det ≥ 1e-6·(trace/3)³, i.e. no axis lost to rounding)."""
+    a = np.zeros((3, 3))
+    for j in range(h.shape[0]):
+        if latched[j] or j == k:
+            continue
+        for r in range(3):
+            for c in range(3):
+                a[r, c] += h[j, r] * h[j, c]
+    tr = a[0, 0] + a[1, 1] + a[2, 2]
+    if tr <= 0.0:
+        return False
+    det = (a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]) - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
+           + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]))
+    return det >= 1e-6 * (tr / 3.0) ** 3
+
+
+@njit(cache=True)
 def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
                 leak, ksf2, kmis2, quiet_leak, thr, thr_c, detect, iso, margin, confirm,
                 k_stuck, k_dead, k_status, k_missing, k_sat, k_clear, accum_min,
@@ -415,6 +441,7 @@ def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
                 zprev[k] = zk
                 have_prev[k] = True
         nev = 0
+        floor = False
         for k in range(n):
             if not act[k]:
                 continue
@@ -446,8 +473,14 @@ def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
                 elif run_sat[k] >= k_sat:
                     reason = 3
             if reason != 0:
+                if not _rank3_without(h, latched, k):
+                    # fail-safe floor: never exclude below a 3-axis solution; the sensor
+                    # stays in (masked this epoch where it has no usable reading)
+                    floor = True
+                    continue
                 ev_mask[k] = True
                 ev_reason[k] = reason
+                latched[k] = True  # so that a second one in this epoch sees the rest
                 nev += 1
         if nev > 0:
             for k in range(n):
@@ -457,7 +490,7 @@ def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
             for k in range(n):
                 sbit[k] = (not latched[k]) and soft[k]
             excl[i] = _bits(latched) | _bits(sbit)
-            alarm[i] = 8 | (4 if ist[_I_PEND] != 0 else 0)
+            alarm[i] = 8 | (4 if ist[_I_PEND] != 0 else 0) | (256 if floor else 0)
             stat[i] = np.nan
             dof_out[i] = 0
             cand_out[i] = -1
@@ -475,6 +508,8 @@ def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
                 zc[k] = 0.0
         if nsoft > 0:
             al |= 64
+        if floor:
+            al |= 256
         full = n_use == n_act
         s = np.nan
         dof = 0
@@ -675,7 +710,9 @@ def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
                     else:
                         ist[_I_CONFK] = cand
                         ist[_I_CONFN] = 1
-                    if ist[_I_CONFN] >= confirm:
+                    if ist[_I_CONFN] >= confirm and not _rank3_without(h, latched, cand):
+                        al |= 256  # the floor: the alarm stays pending, reported
+                    elif ist[_I_CONFN] >= confirm:
                         latched[cand] = True
                         ev_mask[cand] = True
                         ev_reason[cand] = ist[_I_CAUSE]
@@ -788,27 +825,6 @@ def fdi_word(excluded, kind: str) -> np.ndarray:
     raise ValueError(f"kind must be 'gyro' or 'accel', got {kind!r}")
 
 
-@dataclass
-class RefIsolation:
-    """Result of :meth:`FaultManager.isolate_with_reference`.
-
-    ``decided``: a sensor was isolated (and excluded: ``event``). ``sensor`` 0-based or −1.
-    ``d2`` (N,): Mahalanobis distances of each candidate (inf: not a candidate); ``nll``
-    (N,) −2 log-likelihoods; ``nll_none``: of the no-fault hypothesis; ``b_hat`` (N,):
-    each candidate's bias estimate (u); ``predicted`` (N, 3): its predicted fused shift;
-    ``reason``: why no decision was taken (empty if decided)."""
-
-    decided: bool
-    sensor: int
-    d2: np.ndarray
-    nll: np.ndarray
-    nll_none: float
-    b_hat: np.ndarray
-    predicted: np.ndarray
-    reason: str = ""
-    event: FdiEvent | None = None
-
-
 # --------------------------------------------------------------------------------------
 # the manager
 # --------------------------------------------------------------------------------------
@@ -865,9 +881,10 @@ class FaultManager:
     Per block the chain calls :meth:`process`, sets the excluded readings to NaN
     (``FdiBlock.masked``), fuses them (``ls_fuse`` / ``wls_fuse(var=out.var)``), applies
     the ``fused_shift`` of each event to its navigation filter's bias state, and, while
-    :attr:`pending` is set and N_active = 4 (or the parity test could not isolate), calls
-    :meth:`isolate_with_reference` with the filter's estimate of the change of the fused
-    bias since :attr:`pending_onset_t`.
+    :attr:`pending` is set and N_active = 4, isolates by solution separation (re-running
+    its filter from before :attr:`pending_onset_t` without each candidate) and calls
+    :meth:`exclude`; :meth:`pending_signatures` tells it how far each hypothesis has moved
+    the fused output, to widen the filter while no decision is possible.
     """
 
     def __init__(self, h, kind: Literal["gyro", "accel"], sigma, dt: float,
@@ -1207,6 +1224,7 @@ class FaultManager:
         self.noise_run = run
         if c.noise_exclude and self.noise.identifiable and self.n_active >= 5:
             worst = np.flatnonzero(self.noise_run >= self.k_noise)
+            worst = np.array([k for k in worst if self.can_exclude(int(k))], dtype=np.int64)
             if worst.size:
                 k = int(worst[np.argmax(self.noise.ratio[worst])])
                 old = self.latched.copy()
@@ -1247,10 +1265,19 @@ class FaultManager:
                         int(np.count_nonzero(new_act)), int(sum(1 << int(j) for j in np.flatnonzero(~new_act))))
 
     # ------------------------------------------------------------------ operator actions
+    def can_exclude(self, k: int) -> bool:
+        """Excluding sensor k (0-based) leaves a set that determines the 3-axis vector
+        (the fail-safe floor)."""
+        return (not self.latched[k]) and bool(_rank3_without(self.h, self.latched, int(k)))
+
     def exclude(self, k: int, reason: str = "manual") -> FdiEvent:
-        """Exclude sensor k (0-based) now (e.g. by the operator or the chain)."""
+        """Exclude sensor k (0-based) now (e.g. by the operator or the chain). Refused
+        (ValueError) when the rest could not determine the 3-axis vector."""
         if self.latched[k]:
             raise ValueError(f"sensor {k} is already excluded")
+        if not self.can_exclude(k):
+            raise ValueError(f"sensor {k} cannot be excluded: the rest would not determine the "
+                             "3-axis vector (fail-safe floor)")
         old = self.latched.copy()
         self.latched[k] = True
         ev = self._exclusion_event(int(k), reason, 0, self._t_last, old)
@@ -1275,84 +1302,28 @@ class FaultManager:
         self._reconfigure()
 
     # ------------------------------------------------------------------ reference isolation
-    def isolate_with_reference(self, delta_bias, cov, exclude: bool = True) -> RefIsolation:
-        """Isolate a pending alarm by solution separation against an aided reference.
+    def pending_signatures(self) -> tuple[np.ndarray, np.ndarray]:
+        """What each single-sensor hypothesis says the pending alarm has done to the fused
+        output: (b̂ (N,), s (N, 3)), u and instrument frame.
 
-        ``delta_bias`` (3,): the aided navigation filter's estimate of the change of the
-        fused output's error (its fused-bias state now minus its value at
-        :attr:`pending_onset_t`), instrument frame, u; ``cov`` (3, 3) its covariance.
-        (Equivalently: the mean fused output over the pending epochs minus the filter's
-        estimate of the true rate / specific force.)
-
-        Each candidate k predicts a shift s_k = A0[:, k]·b̂_k with b̂_k = (M0 r̄)_k / M0_kk
-        the GLT bias estimate from the mean residual r̄ of the pending epochs (for N = 4:
-        b̂_k = (v_kᵀp̄)/|v_k|² in a parity basis) and Var b̂_k = (1/n + slow_sigma²)/M0_kk. With
-        C_k = cov + A0[:, k]A0[:, k]ᵀ Var b̂_k: d_k² = (Δ − s_k)ᵀ C_k⁻¹ (Δ − s_k),
-        −2 log L_k = d_k² + log det C_k. The best candidate is accepted when d² passes the
-        χ²(3) gate at ``ref_gate_pfa`` and every other hypothesis — other sensors and "no
-        fault" (s = 0) — is worse by at least ``ref_margin``; then it is excluded (unless
-        ``exclude=False``). Otherwise the alarm stays pending.
-        """
+        b̂_k = (M0 r̄)_k / M0_kk is the GLT estimate of a bias on sensor k from the mean
+        residual r̄ of the pending epochs (for N = 4: v_kᵀp̄/|v_k|² in a parity basis), and
+        s_k = A0[:, k]·b̂_k the error it puts into the fused output. NaN where sensor k is
+        not a candidate, or without a pending alarm. The chain uses them to widen the
+        filter's covariance while an alarm cannot be isolated (docs/fusion-fdi.md §4.7)."""
         n = self.n
-        inf = np.full(n, np.inf)
-        nan3 = np.full((n, 3), np.nan)
-        if not self.pending or self.ist[_I_COUNT] < 1:
-            return RefIsolation(False, -1, inf, inf, math.inf, np.full(n, np.nan), nan3,
-                                "no pending alarm with accumulated epochs")
-        dlt = np.asarray(delta_bias, dtype=float).reshape(3)
-        C = np.asarray(cov, dtype=float).reshape(3, 3)
-        C = 0.5 * (C + C.T)
-        cnt = int(self.ist[_I_COUNT])
-        rbar = self.sum_r / cnt
-        act = ~self.latched
-        g = self.M0 @ rbar
-        d2 = inf.copy()
-        nll = inf.copy()
         bh = np.full(n, np.nan)
-        pred = nan3.copy()
-        for k in np.flatnonzero(act):
+        pred = np.full((n, 3), np.nan)
+        cnt = int(self.ist[_I_COUNT])
+        if not self.pending or cnt < 1:
+            return bh, pred
+        g = self.M0 @ (self.sum_r / cnt)
+        for k in np.flatnonzero(~self.latched):
             mkk = self.M0[k, k]
-            if not mkk > 1e-14 * self.w0[k]:
-                continue
-            bh[k] = g[k] / mkk
-            a = self.A0[:, k]
-            pred[k] = a * bh[k]
-            Ck = C + np.outer(a, a) * (1.0 / cnt + self.cfg.slow_sigma ** 2) / mkk
-            e = dlt - pred[k]
-            try:
-                L = np.linalg.cholesky(Ck)
-            except np.linalg.LinAlgError:
-                continue
-            y = np.linalg.solve(L, e)
-            d2[k] = float(y @ y)
-            nll[k] = d2[k] + 2.0 * float(np.sum(np.log(np.diag(L))))
-        try:
-            L0 = np.linalg.cholesky(C)
-            y0 = np.linalg.solve(L0, dlt)
-            nll0 = float(y0 @ y0) + 2.0 * float(np.sum(np.log(np.diag(L0))))
-        except np.linalg.LinAlgError:
-            nll0 = math.inf
-        if not np.any(np.isfinite(nll)):
-            return RefIsolation(False, -1, d2, nll, nll0, bh, pred, "no testable candidate")
-        from scipy.stats import chi2
-
-        k = int(np.argmin(nll))
-        others = np.concatenate([np.delete(nll, k), [nll0]])
-        gate = chi2.isf(self.cfg.ref_gate_pfa, 3)
-        if d2[k] > gate:
-            return RefIsolation(False, -1, d2, nll, nll0, bh, pred,
-                                f"best candidate {k} fails the gate (d² = {d2[k]:.3g} > {gate:.3g})")
-        if np.min(others) - nll[k] < self.cfg.ref_margin:
-            return RefIsolation(False, -1, d2, nll, nll0, bh, pred,
-                                f"ambiguous: margin {np.min(others) - nll[k]:.3g} < {self.cfg.ref_margin}")
-        ev = None
-        if exclude:
-            old = self.latched.copy()
-            self.latched[k] = True
-            ev = self._exclusion_event(k, "reference", 0, self._t_last, old)
-            self.events.append(ev)
-            self._reconfigure()
-        return RefIsolation(True, k, d2, nll, nll0, bh, pred, "", ev)
+            if mkk > 1e-14 * self.w0[k]:
+                bh[k] = g[k] / mkk
+                pred[k] = self.A0[:, k] * bh[k]
+        return bh, pred
 
 
 # --------------------------------------------------------------------------------------
