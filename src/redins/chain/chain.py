@@ -249,6 +249,7 @@ class NavChain:
         self._unisolated = {"gyro": False, "accel": False}  # an unisolated-fault episode is on
         self.unisolated_epochs = 0  # epochs flagged with an unisolated fault
         self.unisolated_episodes = 0
+        self.chi2_alarms = 0  # epochs with a χ² alarm, both managers
 
     # ---- set-up ----------------------------------------------------------------------
 
@@ -432,6 +433,7 @@ class NavChain:
             out = self.block1.process(gyro, accel, block.t)
         events = [("gyro", ev) for ev in out.gyro.events] + [("accel", ev) for ev in out.accel.events]
         self._alarms = out.gyro.alarm, out.accel.alarm
+        self.chi2_alarms += int(np.count_nonzero(out.gyro.alarm & 1)) + int(np.count_nonzero(out.accel.alarm & 1))
         return (out.w, out.f, out.fdi | missing_bits(gyro, accel), events,
                 out.gyro.masked(gyro), out.accel.masked(accel))
 
@@ -493,9 +495,14 @@ class NavChain:
             bits |= np.where(uni, bit, 0)
             n_uni = int(np.count_nonzero(uni))
             self.unisolated_epochs += n_uni
-            if n_uni and not self._unisolated[kind]:
-                self.unisolated_episodes += 1
-                self._widen(kind, fm, x, float(np.nanmax(age[uni])) if pend[uni].any() else 0.0)
+            if n_uni:
+                # the episode's start: what the fault did while pending; then, every block
+                # while it lasts, what it may do over the block (the filter must not
+                # narrow onto a solution that still holds the faulty sensor)
+                first = not self._unisolated[kind]
+                self.unisolated_episodes += first
+                span = float(t[uni][-1] - t[uni][0]) + float(np.median(block.dt))
+                self._widen(kind, fm, x, (float(np.nanmax(age[uni])) if first and pend[uni].any() else 0.0) + span)
             self._unisolated[kind] = bool(uni[-1])
         return bits
 
@@ -504,15 +511,19 @@ class NavChain:
         Σ_k s_k s_kᵀ and the attitude (gyros) or velocity-driving bias (accels) by what that
         bias did over the pending time, s_k = each hypothesis's fused-output error
         (:meth:`FaultManager.pending_signatures`); without a pending alarm (the floor
-        refused a hard-fault exclusion) s_k = A[:, k]·max(|x̂|, MDB_k), x̂ the fused vector
-        (a dead or stuck sensor errs by up to the signal it misses)."""
+        refused a hard-fault exclusion) s_k = A[:, k]·max(|x̂|, manoeuvre, MDB_k), x̂ the
+        fused vector (a dead or stuck sensor errs by up to the signal it misses)."""
         if self.ekf is None:
             return
         _, sig = fm.pending_signatures()
         ok = np.isfinite(sig).all(axis=1)
         if not ok.any():
             A = fm.pinv  # (3, N)
-            xm = float(np.sqrt(np.nanmean(np.sum(np.asarray(x, float) ** 2, axis=1)))) if len(x) else 0.0
+            xm = float(np.sqrt(np.nanmax(np.sum(np.asarray(x, float) ** 2, axis=1)))) if len(x) else 0.0
+            # a stuck or dead sensor misses the signal's change: at least the typical
+            # manoeuvre (ChainConfig.manoeuvre_rate / manoeuvre_accel)
+            xm = max(xm if math.isfinite(xm) else 0.0,
+                     self.cfg.manoeuvre_rate if kind == "gyro" else self.cfg.manoeuvre_accel)
             mdb = np.where(np.isfinite(fm.mdb), fm.mdb, 0.0)
             sig = (A * np.maximum(xm, mdb)[None, :]).T
             ok = fm.active & np.isfinite(sig).all(axis=1)
@@ -662,8 +673,8 @@ class NavChain:
         parts: list[NavBlock] = []
         i, m = 0, len(block)
         while i < m:
-            if self._awaiting_separation():
-                j = min(m, i + piece)
+            if self._awaiting_separation() or any(self._unisolated.values()):
+                j = min(m, i + piece)  # decide, and widen while unisolated, every piece
             else:
                 rest = _slice_block(block, i, m), _slice_epochs(flags, i, m)
                 saved = copy.deepcopy(self.block1)
@@ -691,7 +702,8 @@ class NavChain:
 
     def _first_unisolated(self, block: EpochBlock, flags) -> int | None:
         """Index of the first epoch of the block whose alarm only solution separation can
-        isolate (pending while a manager has 4 active sensors), or None, and Block 1's
+        isolate (pending while a manager has 4 active sensors) or the fail-safe floor
+        holds (an exclusion refused), or None, and Block 1's
         output, from a run of Block 1 on the block (which advances its state: the caller
         restores it when the index is not None)."""
         b = self.block1
@@ -703,9 +715,11 @@ class NavChain:
             out = b.process(gyro, accel, block.t)
         first = None
         for fb, n0, fm in ((out.gyro, n_before[0], b.fm_g), (out.accel, n_before[1], b.fm_a)):
+            floor = (fb.alarm & 256) != 0  # fdi.ALARM_FLOOR: an exclusion refused
             if n0 != 4 and fm.n_active != 4:
-                continue  # with 5 or more the kernel isolates by itself; with 3 no test
-            idx = np.flatnonzero((fb.alarm & 4) != 0)
+                idx = np.flatnonzero(floor)  # with 5 or more the kernel isolates by itself
+            else:
+                idx = np.flatnonzero(((fb.alarm & 4) != 0) | floor)
             if idx.size:
                 first = int(idx[0]) if first is None else min(first, int(idx[0]))
         return first, out

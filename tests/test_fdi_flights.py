@@ -1,0 +1,140 @@
+"""Fault management on whole simulated flights through `redins nav`'s own path (issue:
+fault management that never breaks a healthy flight).
+
+The sensor logs come from the simulator's ADC path (the paper's modules: anti-alias filter,
+12-bit ADC, 10 samples averaged per 100 Hz epoch): epoch values on a lattice of LSB/10,
+exact repeats and exact zeros at rest. The truths are independent of the chain: the
+simulator's truth trajectory, the χ² false-alarm probability per epoch, and the axes
+that remain.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.stats import poisson
+
+from redins.chain import chain as chain_mod
+from redins.chain.fdi import ALARM_CHI2, FDI_UNISOLATED_GYRO
+from redins.cli_nav import run_nav
+from redins.sim.run import Simulator, write_simulation
+
+
+def _simulate(tmp: Path, seed: int, seconds: float, faults=None, fast: bool = False) -> Path:
+    sim = Simulator("paper", seed=seed, fast=fast, faults=faults, threads=False)
+    write_simulation(sim, tmp, write_adc=False, until=seconds)
+    return tmp / "sensors.parquet"
+
+
+def _nav(log: Path, out: Path, **opts):
+    """run_nav with its defaults; returns (nav table, the chain)."""
+    made = []
+    orig = chain_mod.NavChain.__init__
+
+    def init(self, *a, **k):
+        orig(self, *a, **k)
+        made.append(self)
+
+    chain_mod.NavChain.__init__ = init
+    try:
+        run_nav(log, out, nav_options=opts or None)
+    finally:
+        chain_mod.NavChain.__init__ = orig
+    return pd.read_parquet(out), made[0]
+
+
+def _att_errors(nav: pd.DataFrame, truth: pd.DataFrame) -> dict[str, np.ndarray]:
+    """Attitude errors (deg) against the truth interpolated to the output epochs (the
+    truth is written at 10 Hz: a step-wise look-up would add up to 0.1 s of motion)."""
+    out = {}
+    for c in ("roll", "pitch", "heading"):
+        tr = np.degrees(np.unwrap(np.radians(truth[c].to_numpy())))
+        ref = np.interp(nav["t"].to_numpy(), truth["t"].to_numpy(), tr)
+        out[c] = (nav[c].to_numpy() - ref + 180.0) % 360.0 - 180.0
+    return out
+
+
+@pytest.mark.slow
+def test_fault_free_adc_flights_keep_every_sensor(tmp_path):
+    """20 seeds of the `paper` flight, 30 min each on the ADC path (parked, take-off,
+    climb, turns, cruise), `redins nav` with its defaults: no sensor is excluded and roll
+    and pitch stay within 1° of the truth. Seeds 1-3 lost three gyros each before the
+    reading-only checks took the lattice into account (gyro 4 of seed 1 read exactly 0
+    for 5 epochs at rest, 105 s in). The χ² alarms over all flights are compared with
+    the configured pfa per epoch: at most the Poisson 99.9 % point of twice the expected
+    count (the expectation is printed; it is below one alarm)."""
+    epochs = alarms = 0
+    pfa = None
+    for seed in range(1, 21):
+        d = tmp_path / f"s{seed}"
+        log = _simulate(d, seed, 1800.0)
+        nav, ch = _nav(log, d / "nav.parquet")
+        assert ch.events == [], f"seed {seed}: healthy sensors excluded: {ch.events}"
+        assert (nav["fdi"].to_numpy() == 0).all(), f"seed {seed}: fdi bits set on a healthy flight"
+        err = _att_errors(nav, pd.read_parquet(d / "truth.parquet"))
+        worst = max(np.abs(err["roll"]).max(), np.abs(err["pitch"]).max())
+        assert worst < 1.0, f"seed {seed}: roll/pitch error {worst:.2f}°"
+        for fm in (ch.block1.fm_g, ch.block1.fm_a):
+            pfa = fm.cfg.pfa
+        epochs += 2 * len(nav)
+        alarms += ch.chi2_alarms
+    expected = pfa * epochs
+    bound = poisson.isf(1e-3, 2 * expected)
+    print(f"fault-free χ² alarms: {alarms} in {epochs} manager-epochs, expected {expected:.3f} "
+          f"(pfa {pfa:g}); bound {bound:.0f}")
+    assert alarms <= bound
+
+
+def test_the_lattice_sets_the_dead_and_stuck_runs():
+    """The reading-only checks take the run a healthy quantised sensor does not reach:
+    p^K·3600/dt ≤ signal_fa_per_hour, p = 1.2·q/(√(2π)σ) (exact zero) and that /√2
+    (exact repeat). The paper gyro (σ 0.903 mrad/s, q = 2.557e-4 rad/s at 100 Hz): p =
+    0.136 → 10 epochs for the dead check (5 configured were reached at rest: seed 1's
+    gyro 4 read 0 in 13 % of its parked epochs)."""
+    from redins.chain.fdi import FaultManager, FdiConfig, K_NEVER, signal_run_epochs
+    from redins import geometry as geo
+
+    H = geo.axes("pyramid")
+    sig, q, dt = 0.90333e-3, 2.5566e-4, 0.01
+    fm = FaultManager(H, "gyro", sig, dt, FdiConfig(), resolution=q)
+    p0 = 1.2 * q / (math.sqrt(2 * math.pi) * sig)
+    budget = 1e-3 * dt / 3600.0
+    k_dead = math.ceil(math.log(budget) / math.log(p0))
+    k_stuck = math.ceil(math.log(budget) / math.log(p0 / math.sqrt(2)))
+    assert (fm.k_dead == k_dead).all() and (fm.k_stuck == max(k_stuck, 8)).all()
+    assert fm.figures()["false_dead_per_hour"] <= 4 * 1e-3  # four sensors, each ≤ the budget
+    # without a lattice the configured runs; p = 0.99 needs 1966 epochs > 10 s: off
+    assert (FaultManager(H, "gyro", sig, dt, FdiConfig()).k_dead == 5).all()
+    assert (signal_run_epochs(5, np.array([0.99]), 1e-3, dt, 10.0) == K_NEVER).all()
+
+
+@pytest.mark.slow
+def test_floor_two_then_three_gyros_fail(tmp_path):
+    """Pyramid, fast path, GNSS: gyro 1 dead at 400 s, then gyro 3 stuck at 500 s and gyro
+    4 dead at 600 s. The first is excluded; the others cannot be without leaving fewer than
+    three independent axes, so the chain keeps using them, sets the unisolated-fault bit
+    (fdi bit 32) from the second fault on, and its 3σ attitude covers the attitude error in
+    ≥ 99 % of the epochs after it."""
+    faults = [dict(kind="gyro", index=1, type="dead", t_start=400.0),
+              dict(kind="gyro", index=3, type="stuck", t_start=500.0),
+              dict(kind="gyro", index=4, type="dead", t_start=600.0)]
+    log = _simulate(tmp_path, 7, 900.0, faults=faults, fast=True)
+    nav, ch = _nav(log, tmp_path / "nav.parquet")
+    fdi = nav["fdi"].to_numpy()
+    t = nav["t"].to_numpy()
+    excluded = np.array([bin(int(v) & 0xF).count("1") for v in fdi])
+    assert excluded.max() == 1, "never fewer than three gyros"
+    assert (fdi[t > 401.0] & 1).all(), "gyro 1 (dead) is excluded"
+    uni = (fdi & FDI_UNISOLATED_GYRO) != 0
+    assert not uni[t < 500.0].any()
+    assert uni[t > 501.0].mean() > 0.99, "the unisolated fault is reported while it lasts"
+    err = _att_errors(nav, pd.read_parquet(tmp_path / "truth.parquet"))
+    after = t > 500.0
+    for c in ("roll", "pitch", "heading"):
+        cover = np.abs(err[c][after]) <= 3 * nav[f"sigma_{c}"].to_numpy()[after]
+        print(f"{c}: max error {np.abs(err[c][after]).max():.2f}°, 3σ covers {cover.mean():.4f}")
+        assert cover.mean() >= 0.99
