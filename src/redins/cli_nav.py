@@ -73,6 +73,7 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
             cols = nav_columns(res.t, res.nav, res.extra)
             writer.write(cols)
             last = {k: v[-1] for k, v in cols.items()}
+    log.fdi_summary = chain.fdi_summary()
     return m, last, log
 
 
@@ -147,3 +148,4 @@ def register(app: typer.Typer) -> None:
         Console().print(f"{lg.path}: {n} epochs, {lg.gyro.shape[1]} gyros + {lg.accel.shape[1]} "
                         f"accels → {out}  (final lat {last['lat']:.6f}°, lon {last['lon']:.6f}°, "
                         f"alt {last['alt']:.1f} m)", highlight=False)
+        Console().print(lg.fdi_summary, highlight=False)

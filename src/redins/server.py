@@ -48,7 +48,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from . import bus
 from .chain.preprocess import EP_EMPTY, EP_PARTIAL, EP_RESTART
 from .errors import ConfigError
-from .outputs import NavEpoch, NavStatus, StatusBits as _B, euler_from_q
+from .outputs import FDI_UNISOLATED as _FDI_UNISOLATED, NavEpoch, NavStatus, StatusBits as _B, euler_from_q
 from .outputs.navpacket import _t_us, health_bytes, nav_frame
 
 __all__ = [
@@ -1238,6 +1238,8 @@ class NavServer:
                 st0 |= _B.ALIGNED
             if fdi[0] != 0:
                 st0 |= _B.DEGRADED
+                if fdi[0] & _FDI_UNISOLATED:
+                    st0 |= _B.UNISOLATED | _B.FDI_ALARM
             if gap[0]:
                 st0 |= _B.INPUT_GAP
             if reset[0]:
@@ -1247,6 +1249,7 @@ class NavServer:
             stat = np.full(m, base, dtype=np.int64)
             stat |= np.where(np.isfinite(nav[:, 0]) & np.isfinite(nav[:, 6]), _B.ALIGNED, 0)
             stat |= np.where(fdi != 0, _B.DEGRADED, 0)
+            stat |= np.where(fdi & _FDI_UNISOLATED, _B.UNISOLATED | _B.FDI_ALARM, 0)
             stat |= np.where(gap, _B.INPUT_GAP, 0)
             stat |= np.where(reset, _B.RESET, 0)
             status = stat.tolist()

@@ -447,6 +447,19 @@ class NavChain:
         if events and self.block1 is not None:
             self._retune_filter(ekf or self.ekf, self.block1.fm_g.active, self.block1.fm_a.active)
 
+    def fdi_summary(self) -> str:
+        """One line on fault management: exclusions (sensor, time, reason) and unisolated
+        faults; where the reading-only checks' lattice came from."""
+        if self.block1 is None:
+            return "FDI off (fewer than 4 sensors of each kind, or disabled)"
+        ex = [f"{kind} {ev.sensor_number} at {ev.t:.2f} s ({ev.reason})" for kind, ev in self.events]
+        parts = ["excluded " + ", ".join(ex) if ex else "no exclusion"]
+        if self.unisolated_epochs:
+            parts.append(f"UNISOLATED FAULT in {self.unisolated_epochs} epochs ({self.unisolated_episodes} "
+                         "episodes: fdi bits 32/33; the solution holds a suspect sensor)")
+        parts.append(f"lattice {getattr(self, 'resolution_source', 'n/a')}")
+        return "FDI: " + "; ".join(parts)
+
     def _retune_filter(self, ekf, act_g, act_a) -> None:
         """The filter's IMU error figures for the sensors in use: after an exclusion the
         fused output's noise factors grow (pyramid, 4 → 3 gyros: 0.806/0.806/1.041 →

@@ -41,6 +41,7 @@ __all__ = [
     "health_from_bus_stats",
     "FDI_GYRO_MASK",
     "FDI_ACCEL_SHIFT",
+    "FDI_UNISOLATED",
     "fdi_excluded",
     "geoid_height",
     "euler_from_q",
@@ -70,6 +71,11 @@ class NavStatus(enum.IntFlag):
     """the solution was re-initialised at this epoch (estimate jump, time-base restart)"""
     SIMULATED = 1 << 9
     """the input is simulated or replayed data, not live sensors"""
+    UNISOLATED = 1 << 10
+    """a fault is present that the redundancy cannot isolate or exclude without losing the
+    3-axis solution (fail-safe floor, or a parity alarm with 4 sensors left undecided): the
+    solution still holds a suspect sensor, its covariance is widened, and position and
+    attitude are reported not valid (``fdi`` bits 32/33 in the chain's output)"""
 
 
 assert (NavStatus.ALIGNED, NavStatus.GNSS_AIDED, NavStatus.DEGRADED) == (1, 2, 32)  # NavEpoch's properties
@@ -104,6 +110,9 @@ FDI_GYRO_MASK = 0xFFFF
 """``fdi`` bits 0..15: gyro k excluded ↔ bit k−1."""
 FDI_ACCEL_SHIFT = 16
 """``fdi`` bits 16..31: accelerometer k excluded ↔ bit 15+k."""
+FDI_UNISOLATED = (1 << 32) | (1 << 33)
+"""``fdi`` bits 32 (gyros) and 33 (accelerometers) of the chain's output: an unisolated
+fault (:attr:`NavStatus.UNISOLATED`); not carried by the 32-bit wire field."""
 
 
 def fdi_excluded(fdi: int) -> tuple[list[int], list[int]]:
@@ -272,8 +281,14 @@ class NavEpoch:
         return bool(self.status & 32)  # NavStatus.DEGRADED
 
     @property
+    def unisolated(self) -> bool:
+        """An unisolated fault is present (status bit or the chain's fdi bits 32/33)."""
+        return bool(self.status & 1024) or bool(int(self.fdi) & FDI_UNISOLATED)  # NavStatus.UNISOLATED
+
+    @property
     def position_valid(self) -> bool:
-        return self.aligned and math.isfinite(self.lat) and math.isfinite(self.lon) and math.isfinite(self.alt)
+        return (self.aligned and not self.unisolated and math.isfinite(self.lat) and math.isfinite(self.lon)
+                and math.isfinite(self.alt))
 
     def health_value(self, key: str) -> int:
         """Health counter ``key`` (0 if absent)."""

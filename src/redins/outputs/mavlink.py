@@ -387,6 +387,10 @@ class MavlinkOutput:
                 out.append((_S.MAV_SEVERITY_WARNING, "redins nav: GNSS aiding lost, dead reckoning"))
             if rise & _B.FDI_ALARM:
                 out.append((_S.MAV_SEVERITY_WARNING, "redins FDI: alarm, fault not isolated"))
+            if rise & _B.UNISOLATED:
+                out.append((_S.MAV_SEVERITY_CRITICAL, "redins FDI: fault cannot be isolated, nav invalid"))
+            if fall & _B.UNISOLATED:
+                out.append((_S.MAV_SEVERITY_NOTICE, "redins FDI: unisolated fault cleared"))
             if rise & _B.RESET:
                 out.append((_S.MAV_SEVERITY_NOTICE, "redins nav: solution reset"))
         for bits, sev, word in ((fdi & ~pfdi, _S.MAV_SEVERITY_WARNING, "excluded"),
@@ -581,11 +585,13 @@ class MavlinkOutput:
         if ep.status & _B.MAG_AIDED:
             present |= _SENSOR_MAG
         health = 0
-        if ep.fdi & 0xFFFF == 0:
+        fdi = int(ep.fdi)
+        uni = ep.unisolated
+        if fdi & 0xFFFF == 0 and not fdi >> 32 & 1 and not (uni and not fdi >> 33 & 1):
             health |= _SENSOR_GYRO
-        if ep.fdi >> 16 == 0:
+        if (fdi >> 16) & 0xFFFF == 0 and not fdi >> 33 & 1:
             health |= _SENSOR_ACCEL
-        if ep.aligned and not ep.status & _B.FDI_ALARM:
+        if ep.aligned and not ep.status & _B.FDI_ALARM and not uni:
             health |= _SENSOR_AHRS
         if math.isfinite(ep.baro_p):
             health |= _SENSOR_BARO
