@@ -138,3 +138,80 @@ def test_floor_two_then_three_gyros_fail(tmp_path):
         cover = np.abs(err[c][after]) <= 3 * nav[f"sigma_{c}"].to_numpy()[after]
         print(f"{c}: max error {np.abs(err[c][after]).max():.2f}°, 3σ covers {cover.mean():.4f}")
         assert cover.mean() >= 0.99
+
+
+def _outage_scenario(tmp: Path) -> Path:
+    """The 10-minute `short` flight with GNSS lost for its last 2 minutes."""
+    from redins.config import preset_path
+
+    sc = tmp / "short-outage.toml"
+    sc.write_text(Path(preset_path("scenarios", "short")).read_text() + "\n[gnss]\noutages = [[480.0, 600.0]]\n")
+    return sc
+
+
+@pytest.mark.slow
+def test_exclusion_in_a_gnss_outage_stays_inside_3_sigma(tmp_path):
+    """Pyramid, fast path, GNSS lost at 480 s, gyro 2 dead at 490 s (excluded by the dead
+    check within 0.1 s), 8 seeds: attitude and NED position errors inside the filter's 3σ
+    in ≥ 99 % of the epochs after the exclusion. (Before the blocks were cut at Block 1's
+    exclusions, the bias shift and noise retune reached the filter only at the end of the
+    600 s input block: 72 % of the roll epochs inside 3σ over seeds 1-6.)"""
+    sc = _outage_scenario(tmp_path)
+    inside = {c: 0 for c in ("roll", "pitch", "heading", "n", "e", "d")}
+    total = 0
+    for seed in range(1, 9):
+        d = tmp_path / f"s{seed}"
+        sim = Simulator(str(sc), seed=seed, fast=True, threads=False,
+                        faults=[dict(kind="gyro", index=2, type="dead", t_start=490.0)])
+        write_simulation(sim, d, write_adc=False)
+        nav, ch = _nav(d / "sensors.parquet", d / "nav.parquet")
+        assert [(k, e.sensor_number, e.reason) for k, e in ch.events] == [("gyro", 2, "dead")]
+        assert 490.0 < ch.events[0][1].t <= 490.15
+        tr = pd.read_parquet(d / "truth.parquet")
+        t = nav["t"].to_numpy()
+        sel = (t > ch.events[0][1].t) & (t <= 600.0)
+        err = _att_errors(nav, tr)
+        lat = np.interp(t, tr["t"], tr["lat"])
+        r_n = 6378137.0  # the errors are metres of a few: the sphere is exact enough here
+        err["n"] = np.radians(nav["lat"].to_numpy() - lat) * r_n
+        err["e"] = np.radians(nav["lon"].to_numpy() - np.interp(t, tr["t"], tr["lon"])) * r_n * np.cos(np.radians(lat))
+        err["d"] = -(nav["alt"].to_numpy() - np.interp(t, tr["t"], tr["alt"]))
+        for c in inside:
+            inside[c] += int(np.count_nonzero(np.abs(err[c][sel]) <= 3 * nav[f"sigma_{c}"].to_numpy()[sel]))
+        total += int(sel.sum())
+    frac = {c: v / total for c, v in inside.items()}
+    print("inside 3σ after the exclusion:", {c: round(v, 4) for c, v in frac.items()})
+    assert min(frac.values()) >= 0.99
+
+
+def test_the_filter_takes_the_remaining_sensors_noise_factors():
+    """After one pyramid gyro (and one accelerometer) is excluded, the filter's white-noise
+    and bias figures are those of the LS-fused remaining three: the noise factors
+    sqrt(diag(M (HᵀH)⁻¹ Mᵀ)) go from 0.806/0.806/1.041 to 1.140/1.140/1.4725 (α = 28.7°)."""
+    from redins import geometry as geo
+    from redins.chain.chain import ChainConfig, NavChain, initial_from_degrees, EpochBlock
+
+    H = geo.axes("pyramid")
+    mount = geo.mounting_matrix("upright")
+    init = initial_from_degrees(0.0, 48.0, 47.9, 100.0, [0, 0, 0], 0.0, 0.0, 0.0)
+    ch = NavChain(H, H, mount, init, ChainConfig(fdi=True))
+    m = 200
+    rng = np.random.default_rng(1)
+    g = rng.normal(0, 1e-3, (m, 4))
+    a = np.tile(H @ np.array([0.0, 0.0, 9.80]), (m, 1)) + rng.normal(0, 1e-2, (m, 4))
+    blk = EpochBlock(np.arange(1, m + 1) * 0.01, np.full(m, 0.01), g, a,
+                     {"baro_p": np.full(m, 100000.0)})
+    ch.process(blk)
+    pg, pa = ch._filter_params
+    f4 = ch.ekf.imu_noise()["gyro_arw"] / pg.white_density
+    np.testing.assert_allclose(f4, [0.806, 0.806, 1.041], atol=1e-3)
+    ch._reconfigure([("gyro", ch.block1.fm_g.exclude(1, "manual")),
+                     ("accel", ch.block1.fm_a.exclude(1, "manual"))])
+    f3 = ch.ekf.imu_noise()["gyro_arw"] / pg.white_density
+    np.testing.assert_allclose(f3, [1.140, 1.140, 1.4725], atol=1e-3)
+    np.testing.assert_allclose(ch.ekf.imu_noise()["accel_vrw"] / pa.white_density, [1.140, 1.140, 1.4725], atol=1e-3)
+    # the bias random walk scales with the square of the same factors
+    from redins.chain.ekf import EKFConfig
+
+    qg, _ = EKFConfig.for_fused_imu(pg, pa, H[[0, 2, 3]], H[[0, 2, 3]], mount).bias_rw_psd()
+    np.testing.assert_allclose(ch.ekf.imu_noise()["gyro_bias_psd"], qg, rtol=1e-12)

@@ -553,9 +553,15 @@ class NavChain:
         body = self.mount @ np.asarray(ev.fused_shift_healthy, dtype=float)
         cov = self.mount @ np.asarray(ev.shift_cov, dtype=float) @ self.mount.T
         var = np.zeros((6, 6))
+        # what the fault did while it was in the solution (its fused contribution times
+        # that time): the filter did not know, so its covariance must cover it now
+        fault = self.mount @ (np.asarray(ev.fused_shift, float) - np.asarray(ev.fused_shift_healthy, float))
+        drift = np.outer(fault, fault) * ev.fault_s ** 2 if np.isfinite(fault).all() else None
         if kind == "gyro":
             var[:3, :3] = cov
             ekf.shift_bias(body, np.zeros(3), var)
+            if drift is not None and getattr(ev, "reason", "") != "hypothesis":
+                ekf.widen(att_var=drift)  # rad²: rate error × time
         else:
             var[3:, 3:] = cov
             ekf.shift_bias(np.zeros(3), body, var)
@@ -681,7 +687,7 @@ class NavChain:
         if self.mode is None:
             self._start(block)
         piece = self._piece_epochs(block)
-        if piece == 0 or len(block) <= piece:
+        if piece == 0 or len(block) <= 1:
             return self._process_one(block, flags)
         parts: list[NavBlock] = []
         i, m = 0, len(block)
@@ -691,20 +697,21 @@ class NavChain:
             else:
                 rest = _slice_block(block, i, m), _slice_epochs(flags, i, m)
                 saved = copy.deepcopy(self.block1)
-                onset, out = self._first_unisolated(*rest)
-                if onset is None:  # the usual case: the rest in one go, Block 1 already run
+                cut, out = self._first_boundary(*rest)
+                if cut is None:  # the usual case: the rest in one go, Block 1 already run
                     parts.append(self._process_one(*rest, block1_out=out))
                     break
                 self.block1 = saved
-                # up to the alarm, then its first piece
-                j = i + onset if onset > 0 else min(m, i + piece)
+                # up to the exclusion or the alarm; an alarm's first piece
+                j = i + cut if cut > 0 else min(m, i + piece)
             parts.append(self._process_one(_slice_block(block, i, j), _slice_epochs(flags, i, j)))
             i = j
         return _concat_nav(parts)
 
     def _piece_epochs(self, block: EpochBlock) -> int:
-        """Epochs per piece while solution separation may be needed (0: never needed)."""
-        if self.mode != "ekf" or not self._separating() or len(block) == 0:
+        """Epochs per piece while solution separation or an unisolated fault needs the
+        filter between blocks (0: no fault management with a filter)."""
+        if self.mode != "ekf" or self.block1 is None or len(block) == 0:
             return 0
         dt = float(np.median(block.dt))
         return max(1, int(round(self.cfg.snapshot_s / dt))) if dt > 0 else 0
@@ -713,12 +720,14 @@ class NavChain:
         b = self.block1
         return b is not None and any(fm.pending and fm.n_active == 4 for fm in (b.fm_g, b.fm_a))
 
-    def _first_unisolated(self, block: EpochBlock, flags) -> int | None:
-        """Index of the first epoch of the block whose alarm only solution separation can
-        isolate (pending while a manager has 4 active sensors) or the fail-safe floor
-        holds (an exclusion refused), or None, and Block 1's
-        output, from a run of Block 1 on the block (which advances its state: the caller
-        restores it when the index is not None)."""
+    def _first_boundary(self, block: EpochBlock, flags):
+        """Where the block must be cut for the filter to follow Block 1's decisions, from a
+        run of Block 1 on it (which advances its state: the caller restores it when the
+        index is not None): the first exclusion after the first epoch (the filter's bias
+        shift and noise figures change there), the first epoch of an alarm only solution
+        separation can isolate (pending while a manager has 4 active sensors) or of the
+        fail-safe floor (an exclusion refused); None if there is none. Returns (index,
+        Block 1's output)."""
         b = self.block1
         n_before = b.fm_g.n_active, b.fm_a.n_active
         if flags is not None:
@@ -726,7 +735,7 @@ class NavChain:
         else:
             gyro, accel = self._calibrated(block)
             out = b.process(gyro, accel, block.t)
-        first = None
+        cuts = [ev.epoch for ev in out.gyro.events + out.accel.events if ev.epoch > 0]
         for fb, n0, fm in ((out.gyro, n_before[0], b.fm_g), (out.accel, n_before[1], b.fm_a)):
             floor = (fb.alarm & 256) != 0  # fdi.ALARM_FLOOR: an exclusion refused
             if n0 != 4 and fm.n_active != 4:
@@ -734,8 +743,8 @@ class NavChain:
             else:
                 idx = np.flatnonzero(((fb.alarm & 4) != 0) | floor)
             if idx.size:
-                first = int(idx[0]) if first is None else min(first, int(idx[0]))
-        return first, out
+                cuts.append(int(idx[0]))
+        return (min(cuts) if cuts else None), out
 
     def _process_one(self, block: EpochBlock, flags=None, block1_out=None) -> NavBlock:
         """One block through Block 1 and Block 2, solution separation after it
@@ -754,6 +763,10 @@ class NavChain:
             separation = self._separating() and len(block) > 0
             if separation:
                 self._snapshot(float(block.t[0] - block.dt[0]))
+            # Block 1's exclusions hold from their epoch on (blocks are cut there): the
+            # filter's bias states and noise figures follow before it integrates them
+            self._reconfigure(events)
+            events = []
             aids = self._filter_aids(block, h_baro)
             res = self.ekf.process(block.dt, dth, dv, aids)
             if separation:

@@ -764,6 +764,7 @@ class FdiEvent:
     shift_cov: np.ndarray
     n_active: int  # sensors left after the exclusion
     mask: int  # latched-exclusion bits after the event (bit k = sensor k, 0-based)
+    fault_s: float = 0.0  # how long the fault was in the solution before the exclusion, s
 
     @property
     def sensor_number(self) -> int:
@@ -1257,12 +1258,19 @@ class FaultManager:
         shift = B @ rbar
         shift_h = B @ rh
         cov = (B * self.sig2[None, :]) @ B.T * (1.0 / cnt + self.cfg.slow_sigma ** 2)
+        # how long the fault was in the solution: the run of a signal check, or the
+        # pending (or single) alarm epochs
+        runs = {"dead": self.run_zero, "stuck": self.run_same, "status": self.run_status,
+                "missing": self.run_missing, "saturated": self.run_sat}
+        n_in = int(runs[reason][k]) if reason in runs else cnt
+        fault_s = max(1, n_in) * self.dt
         # the residual state carries over to the new set: r' = r − H·B r
         for arr in (self.rbase, self.r_last, self.sum_r):
             arr -= self.h @ (B @ arr)
             arr[~new_act] = 0.0
         return FdiEvent(int(epoch), float(t), int(k), reason, b_hat, shift, shift_h, cov,
-                        int(np.count_nonzero(new_act)), int(sum(1 << int(j) for j in np.flatnonzero(~new_act))))
+                        int(np.count_nonzero(new_act)), int(sum(1 << int(j) for j in np.flatnonzero(~new_act))),
+                        fault_s)
 
     # ------------------------------------------------------------------ operator actions
     def can_exclude(self, k: int) -> bool:
