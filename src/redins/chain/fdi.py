@@ -129,13 +129,14 @@ def estimate_resolution(z, max_rows: int = 20000) -> np.ndarray:
     Args:
         z: (m, N) readings, u (NaN ignored).
     Returns:
-        (N,) step, u.
+        (N,) step, u; NaN where a column has fewer than 3 distinct values (unknown).
     """
     z = np.asarray(z, dtype=float)[:max_rows]
     out = np.zeros(z.shape[1])
     for k in range(z.shape[1]):
         v = np.unique(z[np.isfinite(z[:, k]), k])
         if v.size < 3:
+            out[k] = np.nan  # a constant (noise-free) reading: nothing to tell
             continue
         d = np.diff(v)
         scale = max(float(np.max(np.abs(v))), 1e-300)
@@ -874,8 +875,8 @@ class FaultManager:
         resolution: optional (N,) or scalar lattice step of an epoch value (u; LSB/n for
             a 12-bit module averaged over n samples, 0 = no lattice): the dead and stuck
             checks take run lengths that a healthy sensor on that lattice does not reach
-            (:func:`signal_run_epochs`). None: the configured runs, and an unchanged
-            output counts as stuck only while most of the others move.
+            (:func:`signal_run_epochs`). None (or NaN for a sensor): the configured runs, and an
+            unchanged output counts as stuck only while most of the others move.
         full_scale: optional (N,) or scalar range (u): |z| ≥ full_scale_fraction·range
             counts as saturated.
 
@@ -921,11 +922,12 @@ class FaultManager:
             self.resolution = None
         else:
             self.resolution = np.broadcast_to(np.asarray(resolution, dtype=float), (n,)).copy()
-            if not np.all(np.isfinite(self.resolution)) or np.any(self.resolution < 0):
-                raise ValueError("resolution must be finite and ≥ 0")
+            if np.any(np.isinf(self.resolution)) or np.any(self.resolution < 0):
+                raise ValueError("resolution must be finite and ≥ 0 (NaN = unknown)")
             # the run lengths below are safe on the lattice, so an unchanged output is
-            # stuck whether or not the others move
-            self.noise_visible = np.ones(n, bool)
+            # stuck whether or not the others move; where the lattice is unknown (NaN),
+            # only while most of the others move
+            self.noise_visible = np.isfinite(self.resolution)
         # reading-only checks: run lengths from the lattice (per sensor, §4.5)
         self.k_dead = signal_run_epochs(ep(c.dead_s), self.p_exact_value(), c.signal_fa_per_hour,
                                         self.dt, c.signal_max_s)
@@ -975,7 +977,8 @@ class FaultManager:
         lattice step, so it holds for any true value μ."""
         if self.resolution is None:
             return np.zeros(self.n)
-        return np.minimum(1.0, LATTICE_SAFETY * self.resolution / (math.sqrt(2 * math.pi) * self.sigma))
+        q = np.nan_to_num(self.resolution, nan=0.0)
+        return np.minimum(1.0, LATTICE_SAFETY * q / (math.sqrt(2 * math.pi) * self.sigma))
 
     def p_repeat(self) -> np.ndarray:
         """(N,) upper bound of the probability that two consecutive healthy epoch values
