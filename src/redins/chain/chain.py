@@ -250,6 +250,8 @@ class NavChain:
         self.unisolated_epochs = 0  # epochs flagged with an unisolated fault
         self.unisolated_episodes = 0
         self.chi2_alarms = 0  # epochs with a χ² alarm, both managers
+        self.watch_from: float | None = None  # set: record the first alarm at or after this time
+        self.first_alarm_t = {"gyro": math.nan, "accel": math.nan}  # detection (χ², CUSUM, hard, floor)
 
     # ---- set-up ----------------------------------------------------------------------
 
@@ -433,6 +435,13 @@ class NavChain:
             out = self.block1.process(gyro, accel, block.t)
         events = [("gyro", ev) for ev in out.gyro.events] + [("accel", ev) for ev in out.accel.events]
         self._alarms = out.gyro.alarm, out.accel.alarm
+        if self.watch_from is not None and len(block):
+            for kind, al in (("gyro", out.gyro.alarm), ("accel", out.accel.alarm)):
+                if math.isnan(self.first_alarm_t[kind]):
+                    # χ² 1 | CUSUM 2 | hard 8 | noise 16 | floor 256
+                    idx = np.flatnonzero(((al & 283) != 0) & (block.t >= self.watch_from))
+                    if idx.size:
+                        self.first_alarm_t[kind] = float(block.t[idx[0]])
         self.chi2_alarms += int(np.count_nonzero(out.gyro.alarm & 1)) + int(np.count_nonzero(out.accel.alarm & 1))
         return (out.w, out.f, out.fdi | missing_bits(gyro, accel), events,
                 out.gyro.masked(gyro), out.accel.masked(accel))
