@@ -288,14 +288,9 @@ def bench_chain_paper_packets():
     dec = bus.BusDecoder()
     timed, n_pk, seq = 0.0, 0, 0
     for b in sim.blocks(60.0, with_adc=True):
-        adc = b.adc
-        m = adc["t"].size
-        data = bus.encode_imu_block(seq, np.round(adc["t"] * 1e6).astype(np.int64), adc["gyro_counts"],
-                                    adc["accel_counts"], adc["temp_gyro"], adc["temp_accel"],
-                                    adc["status_gyro"], adc["status_accel"],
-                                    counter=np.arange(seq, seq + m)).tobytes()
+        m = b.adc["t"].size
+        data, seq = bus.encode_adc_chunk(b.adc, seq)
         aux = {k: v for k, v in b.log.items() if not k.startswith(("gyro_", "accel_", "temp_")) and k != "t"}
-        seq += m
         t0 = time.perf_counter()
         out = dec.feed(data)
         ch.process_packets(out.imu, aux)

@@ -43,24 +43,23 @@ def test_steps_at_the_mdb_are_detected_in_their_first_epoch(truth):
     assert first >= _at_least(0.99)
 
 
-@pytest.mark.slow
-def test_n4_isolates_5_mdb_steps_with_gnss(truth):
-    rows = _runs(truth, "pyramid", "step 5", 600)
+def _isolates(truth, config, fault, seed0, p):
+    rows = _runs(truth, config, fault, seed0)
     right = sum(r["correct"] for r in rows)
     wrong = sum(r["wrong_exclusions"] for r in rows)
-    print(f"pyramid, 5×MDB steps: {right}/{N} correctly excluded, {wrong} healthy sensors excluded "
-          f"(need ≥ {_at_least(0.95)})")
-    assert right >= _at_least(0.95) and wrong == 0
+    print(f"{config}, {fault}×MDB: {right}/{N} correctly excluded, {wrong} healthy sensors excluded "
+          f"(need ≥ {_at_least(p)})")
+    assert right >= _at_least(p) and wrong == 0
+
+
+@pytest.mark.slow
+def test_n4_isolates_5_mdb_steps_with_gnss(truth):
+    _isolates(truth, "pyramid", "step 5", 600, 0.95)
 
 
 @pytest.mark.slow
 def test_n6_isolates_3_mdb_steps(truth):
-    rows = _runs(truth, "cone:6", "step 3", 700)
-    right = sum(r["correct"] for r in rows)
-    wrong = sum(r["wrong_exclusions"] for r in rows)
-    print(f"cone:6, 3×MDB steps: {right}/{N} correctly excluded, {wrong} healthy sensors excluded "
-          f"(need ≥ {_at_least(0.99)})")
-    assert right >= _at_least(0.99) and wrong == 0
+    _isolates(truth, "cone:6", "step 3", 700, 0.99)
 
 
 @pytest.mark.slow

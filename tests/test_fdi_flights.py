@@ -11,6 +11,7 @@ that remain.
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -215,3 +216,49 @@ def test_the_filter_takes_the_remaining_sensors_noise_factors():
 
     qg, _ = EKFConfig.for_fused_imu(pg, pa, H[[0, 2, 3]], H[[0, 2, 3]], mount).bias_rw_psd()
     np.testing.assert_allclose(ch.ekf.imu_noise()["gyro_bias_psd"], qg, rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_fault_free_through_emulate_and_serve(tmp_path):
+    """10 minutes of the `paper` flight (parked, take-off, climb, first turns) from the
+    sensor-block emulator over UDP into `redins serve` (sensor-bus packets, the chain's own
+    preprocessor): no sensor excluded, no degraded or unisolated status, and the served
+    roll/pitch within 1° of the truth. Compared by content (time stamps matched to the
+    truth), so packets the loaded host drops do not matter."""
+    from test_server import Collector, Server, nav_records, udp_socket
+
+    from redins.emulator import SensorUnitEmulator
+    from redins.outputs import NavStatus
+
+    T, seed = 600.0, 5
+    emu = SensorUnitEmulator("paper", seed=seed, until=T, speed=3.0)
+    nav_s, nav_port = udp_socket()
+    rx = Collector(nav_s)
+    srv = Server(tmp_path, emu.server_config(), "--nav", f"udp:127.0.0.1:{nav_port}", timeout=120.0)
+    rx.start()
+    try:
+        emu.run(("127.0.0.1", srv.port))
+        time.sleep(1.5)
+    finally:
+        rc, stats = srv.stop()
+        rx.stop()
+    assert rc == 0, srv.lines[-10:]
+    recs = nav_records(rx.data)
+    t_served = np.array([r["t"] for r in recs])
+    # the whole flight went through (a loaded host may drop some datagrams on the way)
+    assert len(recs) > 0.5 * T * 100 and t_served.max() > T - 5.0, \
+        f"{len(recs)} epochs served, last at {t_served.max() if len(recs) else 0:.1f} s"
+    fdi = np.array([r["fdi"] for r in recs])
+    status = np.array([r["status"] for r in recs])
+    assert (fdi == 0).all(), "a healthy sensor was excluded"
+    assert not (status & (NavStatus.DEGRADED | NavStatus.UNISOLATED)).any()
+    truth = pd.read_parquet(write_simulation(Simulator("paper", seed=seed), tmp_path / "truth", write_adc=False,
+                                             until=T)["truth"])
+    t = np.array([r["t"] for r in recs])
+    eul = np.degrees(np.array([r["euler"] for r in recs]))  # roll, pitch, heading (rad on the wire)
+    worst = 0.0
+    for j, c in enumerate(("roll", "pitch")):
+        ref = np.interp(t, truth["t"].to_numpy(), truth[c].to_numpy())
+        worst = max(worst, float(np.abs(eul[:, j] - ref).max()))
+    print(f"served {len(recs)} epochs, roll/pitch error ≤ {worst:.2f}°; server latency {stats.get('latency_us')}")
+    assert worst < 1.0

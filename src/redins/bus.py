@@ -1153,3 +1153,15 @@ class BusDecoder:
             )
         self._delivered += k
         return DecodedBlock(**parts)
+
+
+def encode_adc_chunk(adc: dict, seq: int) -> tuple[bytes, int]:
+    """IMU packets of one chunk of the simulator's raw ADC samples (``SimBlock.adc``: t s,
+    gyro/accel counts, temperatures, status words), one packet per sample, sequence and
+    sample counters from ``seq``. Returns (the bytes, the next sequence number)."""
+    m = adc["t"].size
+    data = encode_imu_block(seq, np.round(adc["t"] * 1e6).astype(np.int64), adc["gyro_counts"],
+                            adc["accel_counts"], adc["temp_gyro"], adc["temp_accel"],
+                            adc["status_gyro"], adc["status_accel"],
+                            counter=np.arange(seq, seq + m)).tobytes()
+    return data, seq + m

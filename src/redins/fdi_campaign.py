@@ -156,13 +156,7 @@ def run_case(case: Case, truth=None, scenario: str = SCENARIO, t0: float | None 
             a = np.column_stack([b.log[f"accel_{k + 1}"] for k in range(na)])
             nb = ch.process(EpochBlock(t, dt, g, a, aux))
         else:
-            adc = b.adc
-            m = adc["t"].size
-            data = bus.encode_imu_block(seq, np.round(adc["t"] * 1e6).astype(np.int64), adc["gyro_counts"],
-                                        adc["accel_counts"], adc["temp_gyro"], adc["temp_accel"],
-                                        adc["status_gyro"], adc["status_accel"],
-                                        counter=np.arange(seq, seq + m)).tobytes()
-            seq += m
+            data, seq = bus.encode_adc_chunk(b.adc, seq)
             out = dec.feed(data)
             aux = {k: v for k, v in aux.items() if not k.startswith("temp_")}
             nb = ch.process_packets(out.imu, aux)

@@ -580,8 +580,6 @@ class NavChain:
     def _snapshot(self, t0: float) -> None:
         """Keep copies of the filter at block starts (one per ``snapshot_s``) and the
         inputs since the oldest, for re-running hypotheses from before an alarm."""
-        import copy
-
         if self._snaps and t0 - self._snaps[-1][0] < self.cfg.snapshot_s:
             return
         self._snaps.append((t0, copy.deepcopy(self.ekf)))
@@ -626,8 +624,6 @@ class NavChain:
         """Isolate a pending alarm that parity cannot isolate (4 sensors left): re-run the
         aided filter from a snapshot before the alarm once per candidate, each without
         that candidate, and keep the hypothesis whose GNSS innovations are consistent."""
-        import copy
-
         if self.ekf is None or self.block1 is None or not self._snaps:
             return
         for kind, fm in (("gyro", self.block1.fm_g), ("accel", self.block1.fm_a)):
