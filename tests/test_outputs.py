@@ -781,3 +781,37 @@ def test_nmea_update_rates():
             counts[key] = counts.get(key, 0) + 1
     assert counts["GNGGA"] == 2 and counts["PRDNS"] == 2 * 5 * 2 and counts["GNRMC"] == 20
     assert counts["GNGST"] == 2
+
+
+@needs_pymavlink
+def test_mavlink_reports_an_unisolated_fault():
+    """An unisolated gyro fault (the chain's fdi bit 32, status UNISOLATED): SYS_STATUS
+    declares the gyros and the AHRS unhealthy (the accelerometers stay healthy) and a
+    critical STATUSTEXT is sent when it starts, a notice when it clears."""
+    out = mavlink.MavlinkOutput()
+    gyro, acc, ahrs = (mav2.MAV_SYS_STATUS_SENSOR_3D_GYRO, mav2.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+                       mav2.MAV_SYS_STATUS_AHRS)
+    parse(out.update(epoch()))
+    bad = epoch(t=14.0, fdi=(1 << 32) | 1, status=int(ALIGNED_GNSS | NavStatus.DEGRADED | NavStatus.FDI_ALARM
+                                                   | NavStatus.UNISOLATED))
+    msgs = by_type(parse(out.update(bad)))
+    health = msgs["SYS_STATUS"][0].onboard_control_sensors_health
+    assert not health & gyro and not health & ahrs and health & acc
+    texts = [(m.severity, m.text) for m in msgs["STATUSTEXT"]]
+    assert (mav2.MAV_SEVERITY_CRITICAL, "redins FDI: fault cannot be isolated, nav invalid") in texts
+    msgs = by_type(parse(out.update(epoch(t=15.0, fdi=1, status=int(ALIGNED_GNSS | NavStatus.DEGRADED)))))
+    assert (mav2.MAV_SEVERITY_NOTICE, "redins FDI: unisolated fault cleared") in \
+        [(m.severity, m.text) for m in msgs["STATUSTEXT"]]
+
+
+@needs_pynmeagps
+def test_nmea_position_not_valid_while_a_fault_is_unisolated():
+    """The NMEA validity flags follow the fail-safe floor: with an unisolated fault RMC says
+    V, GGA quality 0, VTG/RMC mode N, whatever the aiding."""
+    out = nmea.NmeaOutput()
+    ep = epoch(fdi=(1 << 33), status=int(ALIGNED_GNSS | NavStatus.UNISOLATED))
+    gga, rmc, vtg = (nparse(s) for s in out.sentences(ep, ["GGA", "RMC", "VTG"]))
+    assert gga.quality == 0 and rmc.status == "V" and rmc.posMode == "N" and vtg.posMode == "N"
+    ok = epoch(fdi=1, status=int(ALIGNED_GNSS | NavStatus.DEGRADED))  # an exclusion alone stays valid
+    gga, rmc = (nparse(s) for s in out.sentences(ok, ["GGA", "RMC"]))
+    assert gga.quality == 1 and rmc.status == "A"

@@ -18,6 +18,8 @@ def register(app: typer.Typer) -> None:
         phases: Optional[str] = typer.Option(None, help="phases (default all: parked,takeoff,climb,turn,cruise,landing)"),
         faults: Optional[str] = typer.Option(None, help="fault names (default all of redins.fdi_campaign.FAULTS)"),
         seeds: int = typer.Option(1, min=1, help="seeds per fault case"),
+        every_phase: bool = typer.Option(False, help="each fault at every phase (default: every other phase, "
+                                         "alternating gyro/accel: half the runs)"),
         clean_seeds: int = typer.Option(3, min=0, help="fault-free runs per geometry and path"),
         jobs: int = typer.Option(2, min=1, help="worker processes"),
         overwrite: bool = typer.Option(False, help="replace an existing summary in OUT"),
@@ -51,10 +53,11 @@ def register(app: typer.Typer) -> None:
         if (out / "summary.md").exists() and not overwrite:
             raise ConfigError(f"{out / 'summary.md'} exists (use --overwrite)")
         cl = fc.cases(configs=items(configs), paths=pt, phases=ph, faults=fl, seeds=tuple(range(1, seeds + 1)),
-                      clean_seeds=tuple(range(1, clean_seeds + 1)))
+                      clean_seeds=tuple(range(1, clean_seeds + 1)), every_phase=every_phase)
         if "bus" not in pt and bus_configs:
             cl += fc.cases(configs=items(bus_configs), paths=("bus",), phases=ph, faults=fl,
-                           seeds=tuple(range(1, seeds + 1)), clean_seeds=tuple(range(1, clean_seeds + 1)))
+                           seeds=tuple(range(1, seeds + 1)), clean_seeds=tuple(range(1, clean_seeds + 1)),
+                           every_phase=every_phase)
         con = Console()
         with Progress(transient=True) as prog:
             task = prog.add_task("runs", total=len(cl))
@@ -66,7 +69,8 @@ def register(app: typer.Typer) -> None:
         tab, clean = fc.summarise(rows)
         cmd = "redins fdi-campaign " + " ".join(f"--{k} {v}" for k, v in
                                                  (("configs", configs), ("paths", paths), ("bus-configs", bus_configs),
-                                                  ("seeds", seeds)))
+                                                  ("seeds", seeds), ("clean-seeds", clean_seeds))) + \
+            (" --every-phase" if every_phase else "")
         md = fc.markdown(tab, clean, cmd)
         (out / "summary.md").write_text(md)
         fc.figure(tab, out / "fdi-campaign.png")

@@ -43,7 +43,7 @@ FAULTS = [("step 0.5", "bias_step", 0.5), ("step 1", "bias_step", 1.0), ("step 2
           ("noise ×5", "noise", 5.0), ("spikes 5", "spikes", 5.0), ("stuck", "stuck", 0.0),
           ("dead", "dead", 0.0)]
 
-OBSERVE_S = 60.0  # observation window after the onset, s
+OBSERVE_S = 30.0  # observation window after the onset, s
 SCENARIO = "fdi-phases"
 
 
@@ -202,18 +202,23 @@ def run_case(case: Case, truth=None, scenario: str = SCENARIO, t0: float | None 
 
 def cases(configs=("pyramid", "orthogonal", "cone:5", "cone:6"), paths=("adc",),
           phases=tuple(PHASES), kinds=("gyro", "accel"), faults=tuple(f[0] for f in FAULTS),
-          seeds=(1,), clean_seeds=(1, 2, 3)) -> list[Case]:
+          seeds=(1,), clean_seeds=(1, 2, 3), every_phase: bool = True) -> list[Case]:
     """Every combination, the faulty sensor drawn per case from the seed (a sensor that
     exists in every geometry: 1..3), plus fault-free runs (phase '') per configuration,
-    path and clean seed."""
+    path and clean seed. ``every_phase=False`` injects each (kind, fault) at every other
+    phase, alternating between gyros and accelerometers and between consecutive faults,
+    so that every phase still sees every fault type of one kind or the other (half the
+    runs)."""
     out = []
     for cfg in configs:
         for path in paths:
             for s in clean_seeds:
                 out.append(Case(cfg, path, "", "", "", 0, 100 + s))
-            for ph in phases:
-                for kind in kinds:
-                    for f in faults:
+            for ip, ph in enumerate(phases):
+                for ik, kind in enumerate(kinds):
+                    for jf, f in enumerate(faults):
+                        if not every_phase and (ip + ik + jf) % 2:
+                            continue
                         for s in seeds:
                             k = 1 + zlib.crc32(f'{ph}/{kind}/{f}/{s}'.encode()) % 3  # reproducible
                             out.append(Case(cfg, path, ph, kind, f, int(k), int(s)))
