@@ -250,7 +250,8 @@ def test_fault_free_through_emulate_and_serve(tmp_path):
         f"{len(recs)} epochs served, last at {t_served.max() if len(recs) else 0:.1f} s"
     fdi = np.array([r["fdi"] for r in recs])
     status = np.array([r["status"] for r in recs])
-    assert (fdi == 0).all(), "a healthy sensor was excluded"
+    assert (fdi == 0).all(), (f"a healthy sensor was excluded: fdi {sorted(set(fdi.tolist()))}, bus "
+                              f"{stats.get('bus')}, {[ln for ln in srv.lines if 'FDI' in ln or 'excluded' in ln][:5]}")
     assert not (status & (NavStatus.DEGRADED | NavStatus.UNISOLATED)).any()
     truth = pd.read_parquet(write_simulation(Simulator("paper", seed=seed), tmp_path / "truth", write_adc=False,
                                              until=T)["truth"])
@@ -262,3 +263,22 @@ def test_fault_free_through_emulate_and_serve(tmp_path):
         worst = max(worst, float(np.abs(eul[:, j] - ref).max()))
     print(f"served {len(recs)} epochs, roll/pitch error ≤ {worst:.2f}°; server latency {stats.get('latency_us')}")
     assert worst < 1.0
+
+
+def test_an_input_gap_is_not_a_missing_sensor():
+    """1 s with no reading from any gyro (packets lost on the bus) latches no 'missing'
+    exclusion; 1 s without sensor 2 alone does (after missing_latch_s = 0.5 s)."""
+    from redins import geometry as geo
+    from redins.chain.fdi import FaultManager, FdiConfig
+
+    H = geo.axes("pyramid")
+    rng = np.random.default_rng(3)
+    z = rng.normal(0.0, 1e-3, (400, 4))
+    z[100:200, :] = np.nan
+    fm = FaultManager(H, "gyro", 1e-3, 0.01, FdiConfig())
+    out = fm.process(z)
+    assert out.events == [] and not fm.latched.any()
+    z[250:350, 1] = np.nan
+    out = fm.process(z[200:])
+    assert [(e.sensor, e.reason) for e in out.events] == [(1, "missing")]
+    assert out.events[0].epoch == 50 + 49  # the 50th epoch without it

@@ -414,6 +414,13 @@ def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
             ev_mask[k] = False
             ev_reason[k] = 0
         # ---------------- signal checks
+        # an epoch in which no active sensor has a reading is an input gap (lost packets,
+        # a stalled bus), not a fault of each sensor: it neither extends nor resets the
+        # missing runs
+        n_read = 0
+        for k in range(n):
+            if act[k] and not np.isnan(z[i, k]):
+                n_read += 1
         nsoft = 0
         for k in range(n):
             soft[k] = False
@@ -428,7 +435,10 @@ def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
             soft[k] = s_k
             if s_k:
                 nsoft += 1
-            run_missing[k] = run_missing[k] + 1 if isn else 0
+            if not isn:
+                run_missing[k] = 0
+            elif n_read > 0:
+                run_missing[k] += 1
             run_status[k] = run_status[k] + 1 if st else 0
             run_sat[k] = run_sat[k] + 1 if sat else 0
             dflag = (f & 4) != 0 or ((not isn) and zk == 0.0)
