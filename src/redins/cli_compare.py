@@ -35,37 +35,45 @@ SHORT = {"geographic": "geographic (3-D)", "horizontal": "horizontal position", 
          "baro": "baro altitude error"}
 
 
-def print_table(rows, agg, console=None) -> None:
-    """Table 1 in the terminal (rich): 2σ at the evaluation epochs per configuration, the
-    ratio reference/other with its 95 % bootstrap interval, the geometric prediction and
-    the paper's figures (the report adds the whole-flight columns)."""
+def print_table(tables, agg, console=None) -> None:
+    """Table 1 in the terminal (rich): one row group per evaluation class, the headline
+    class first with the paper's figures; per row the 2σ of each configuration, the ratio
+    reference/other with its paired t interval and half-width, the geometric prediction.
+    ``tables``: report.class_tables (a plain row list is taken as the headline class)."""
     import math
 
     from rich.console import Console
     from rich.table import Table
 
-    from .report import _fmt
+    from .report import _fmt, coverage_label, ratio_text
 
+    if tables and isinstance(tables[0], dict):
+        tables = [(agg.headline, tables)]
     con = console or Console()
-    ref = agg.ref
-    t = Table(title=f"Table 1 (2σ = P95 of |error|), {len(agg.runs)} runs, campaign "
-                    f"'{agg.manifest['spec'].get('name')}'", title_justify="left")
+    cov = ""
+    if len(agg.configs) > 1 and tables:
+        cov = "; intervals " + coverage_label(tables[0][1][0]["ratio"][agg.configs[1]["key"]])
+    t = Table(title=f"Table 1 (2σ = 1.96·σ̂, one statistic per class), {len(agg.runs)} runs, campaign "
+                    f"'{agg.manifest['spec'].get('name')}'{cov}", title_justify="left")
     t.add_column("parameter", no_wrap=True)
     for c in agg.configs:
         t.add_column(c["label"], justify="right", no_wrap=True)
     for c in agg.configs[1:]:
-        t.add_column(f"ratio [95% CI]" if len(agg.configs) == 2 else f"ratio vs {c['label']}",
+        t.add_column("ratio [CI] ±half-width" if len(agg.configs) == 2 else f"ratio vs {c['label']}",
                      justify="right", no_wrap=True)
         t.add_column("geometry", justify="right", no_wrap=True)
     t.add_column("paper: orth. / red. (ratio)", justify="right")
-    for row in rows:
-        p = row["param"]
-        cells = [SHORT.get(p.key, p.label)] + [_fmt(row["eval"][c["key"]], p.unit) for c in agg.configs]
-        for c in agg.configs[1:]:
-            cells += [row["ratio"][c["key"]].fmt(), f"{row['pred'][c['key']]:.2f}"]
-        cells.append(f"{p.paper_text} ({p.paper_ratio:g})")
-        t.add_row(*cells)
+    for i, (cls, rows) in enumerate(tables):
+        t.add_row(("[bold]headline: " if i == 0 else "[bold]") + cls.label + "[/bold]", end_section=False)
+        for j, row in enumerate(rows):
+            p = row["param"]
+            cells = ["  " + SHORT.get(p.key, p.label)] + [_fmt(row["eval"][c["key"]], p.unit) for c in agg.configs]
+            for c in agg.configs[1:]:
+                cells += [ratio_text(row["ratio"][c["key"]]), f"{row['pred'][c['key']]:.2f}"]
+            cells.append(f"{p.paper_text} ({p.paper_ratio:g})" if i == 0 else "")
+            t.add_row(*cells, end_section=(j == len(rows) - 1))
     con.print(t)
+    rows = tables[0][1]
     notes = []
     for row in rows:
         if row["param"].key == "heading":
@@ -97,8 +105,8 @@ def _progress_runner(label: str):
 
 def do_compare(campaign: str, runs, configs, out: Path, preset=None, aiding=None, jobs=None, scheduler=None,
                resume=False, first_seed=None, duration=None, series_dt=None, report=True, quiet=False,
-               label="Monte Carlo", overwrite=False):
-    from .campaign import load_campaign, run_campaign
+               label="Monte Carlo", overwrite=False, target_ci=None, max_runs=None, target_rows=None):
+    from .campaign import load_campaign, run_campaign, run_to_target
     from .report import render, write_truth_track
 
     con = _console()
@@ -107,19 +115,42 @@ def do_compare(campaign: str, runs, configs, out: Path, preset=None, aiding=None
     cfgs = configs or spec.configs
     n = runs or spec.runs
     prog = _progress_runner(label)
-    with prog:
-        task = prog.add_task("runs", total=n)
-        res = run_campaign(spec, out, configs=cfgs, runs=n, jobs=jobs, scheduler=scheduler, resume=resume,
-                           overwrite=overwrite, progress=lambda d, tot: prog.update(task, completed=d, total=tot))
-    write_truth_track(out, load_campaign(spec, configs=cfgs, runs=n))
-    if not quiet:
-        con.print(f"{len(res.ran)} runs computed, {len(res.skipped)} kept from before, {res.wall_s:.1f} s",
-                  highlight=False)
+    if target_ci is not None:
+        def checkpoint(k, hw, nxt):
+            if quiet:
+                return
+            worst = ", ".join(f"{r} ±{h:.3f}" for r, h in hw.items())
+            tail = f" → {nxt} runs" if nxt else (" → target met" if all(h <= target_ci for h in hw.values())
+                                                  else " → run limit")
+            prog.console.print(f"{k} runs: half-widths {worst}{tail}", highlight=False)
+
+        with prog:
+            task = prog.add_task("runs", total=runs or None)
+            tr = run_to_target(spec, out, target_ci, configs=cfgs, first_runs=runs, max_runs=max_runs or 400,
+                               jobs=jobs, scheduler=scheduler, resume=resume, overwrite=overwrite,
+                               rows=target_rows, on_checkpoint=checkpoint,
+                               progress=lambda d, tot: prog.update(task, completed=d, total=tot))
+        n = tr.runs
+        write_truth_track(out, load_campaign(spec, configs=cfgs, runs=n))
+        if not quiet:
+            con.print(f"{tr.runs} runs ({tr.ran} computed now), target ±{target_ci:g} "
+                      f"{'met' if tr.met else 'NOT met (run limit ' + str(max_runs or 400) + ')'}, "
+                      f"{tr.wall_s:.1f} s", highlight=False)
+        res = tr
+    else:
+        with prog:
+            task = prog.add_task("runs", total=n)
+            res = run_campaign(spec, out, configs=cfgs, runs=n, jobs=jobs, scheduler=scheduler, resume=resume,
+                               overwrite=overwrite, progress=lambda d, tot: prog.update(task, completed=d, total=tot))
+        write_truth_track(out, load_campaign(spec, configs=cfgs, runs=n))
+        if not quiet:
+            con.print(f"{len(res.ran)} runs computed, {len(res.skipped)} kept from before, {res.wall_s:.1f} s",
+                      highlight=False)
     if not report:
         return res, None
     rep = render(out)
     if not quiet:
-        print_table(rep["rows"], rep["aggregate"], con)
+        print_table(rep["tables"], rep["aggregate"], con)
         con.print(f"report: {rep['paths']['index'].resolve()}", highlight=False)
     return res, rep
 
@@ -143,10 +174,31 @@ def register(app: typer.Typer) -> None:
         duration: Optional[float] = typer.Option(None, help="navigate only the first DURATION seconds"),
         series_dt: Optional[float] = typer.Option(None, help="spacing of the stored error series, s"),
         no_report: bool = typer.Option(False, "--no-report", help="only run (render later with `redins report`)"),
+        target_ci: Optional[float] = typer.Option(
+            None, "--target-ci", help="add runs in batches until every headline ratio's interval half-width is "
+            "≤ this (--runs: the first batch); resumable with --resume"),
+        max_runs: Optional[int] = typer.Option(None, "--max-runs", help="run limit of --target-ci (default 400)"),
+        target_rows: Optional[str] = typer.Option(
+            None, "--target-rows", help="rows --target-ci must resolve (default geographic,horizontal,rollpitch,"
+            "ground_speed; also heading, altitude, baro)"),
     ) -> None:
         """Monte Carlo comparison of sensor configurations: Table 1 and Figures 6-8."""
+        from .errors import ConfigError
+        from .report import PARAMETERS
+
+        rows = None
+        if target_rows is not None:
+            rows = [r.strip() for r in target_rows.split(",") if r.strip()]
+            known = {p.key for p in PARAMETERS}
+            bad = [r for r in rows if r not in known]
+            if bad or not rows:
+                raise ConfigError(f"--target-rows: unknown row(s) {', '.join(bad) or '(none given)'}; "
+                                  f"choose from {', '.join(sorted(known))}")
+        if max_runs is not None and target_ci is None:
+            raise ConfigError("--max-runs goes with --target-ci")
         do_compare(scenario, runs, _split(configs), out, preset, aiding, jobs, scheduler, resume, first_seed,
-                   duration, series_dt, report=not no_report, overwrite=overwrite)
+                   duration, series_dt, report=not no_report, overwrite=overwrite, target_ci=target_ci,
+                   max_runs=max_runs, target_rows=rows)
 
     @app.command("report")
     def report(directory: Path = typer.Argument(..., help="a `redins compare` directory")) -> None:
@@ -155,7 +207,7 @@ def register(app: typer.Typer) -> None:
 
         rep = render(directory)
         con = _console()
-        print_table(rep["rows"], rep["aggregate"], con)
+        print_table(rep["tables"], rep["aggregate"], con)
         con.print(f"report: {rep['paths']['index'].resolve()}", highlight=False)
 
     @app.command("sweep")

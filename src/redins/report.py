@@ -23,11 +23,8 @@ from .campaign import CampaignDir, noise_factors_body
 
 __all__ = ["PARAMETERS", "Aggregate", "aggregate", "render", "table_rows"]
 
-N_BOOT = 2000          # bootstrap resamples of the evaluation-epoch ratios
-N_BOOT_FLIGHT = 500    # ... of the whole-flight ratios (histogram accumulators)
-BOOT_SEED = 20240501   # fixed: the same files always give the same table
+LEVEL = 0.95           # nominal level of the ratio intervals (their measured coverage is printed)
 FAMILY_MAX = 30        # member curves kept per configuration for the family plots
-HIST_BINS = 600
 
 
 @dataclass(frozen=True)
@@ -86,6 +83,100 @@ def predicted_ratio(ref: str, other: str, axes) -> float:
 # =====================================================================================
 
 
+@dataclass(frozen=True)
+class EvalClass:
+    """One question the campaign answers: a set of evaluation epochs that ask the same
+    thing (the ends of equally long outages, one epoch of the flight) or the whole flight.
+    Each class is its own row group; no statistic pools two classes."""
+
+    key: str
+    """``outage:<τ>`` (τ s into an outage, at its end or inside it), ``t:<s>`` (a listed
+    epoch outside any outage), ``mark`` (the last epoch of the flight) or ``flight``."""
+    label: str
+    idx: tuple[int, ...]
+    """Indices into the evaluation epochs (empty for the whole flight)."""
+
+    @property
+    def per_run(self) -> int:
+        return len(self.idx)
+
+
+FLIGHT_CLASS = EvalClass("flight", "whole flight (every stored epoch)", ())
+
+
+def _dur_text(s: float) -> str:
+    if s >= 3600 and abs(s / 3600 - round(s / 3600)) < 1e-9:
+        return f"{s / 3600:g} h"
+    if s >= 60 and abs(s / 60 - round(s / 60)) < 1e-9:
+        return f"{s / 60:g}-min"
+    return f"{s:g}-s"
+
+
+def eval_classes(manifest: dict[str, Any], eval_t) -> list[EvalClass]:
+    """The evaluation classes of a campaign: each outage length (epochs τ s after an
+    outage's start, grouped by τ), each listed epoch outside the outages, the last epoch
+    of the flight (its own class, the "5 h mark" of the paper's flight), then the whole
+    flight. Order: outage classes by τ, listed epochs by time, the mark, the flight."""
+    et = np.asarray(eval_t, float)
+    dur = float(manifest["duration"])
+    rate = float(manifest.get("nav_rate", 100.0))
+    eps = 0.5 / rate + 1e-9
+    outs = [tuple(w) for w in manifest.get("outages", [])]
+    groups: dict[str, list[int]] = {}
+    labels: dict[str, str] = {}
+    order: dict[str, tuple] = {}
+    for i, t in enumerate(et):
+        w = next(((a, b) for a, b in outs if a - eps < t <= b + eps), None)
+        if abs(t - dur) <= eps:
+            key = "mark"
+            lab = f"the {_dur_text(dur).replace('-min', ' min').replace('-s', ' s')} mark"
+            if w is not None:
+                lab += f" (end of the {_dur_text(w[1] - w[0])} outage)"
+            order[key] = (2, t)
+        elif w is not None:
+            tau = round(t - w[0])
+            key = f"outage:{tau:g}"
+            at_end = abs(t - w[1]) <= eps
+            lab = (f"end of the {_dur_text(w[1] - w[0])} outages" if at_end else f"{tau:g} s into the outages")
+            order[key] = (0, tau)
+        else:
+            key = f"t:{t:g}"
+            lab = f"at t = {t:g} s"
+            order[key] = (1, t)
+        groups.setdefault(key, []).append(i)
+        labels.setdefault(key, lab)
+    keys = sorted(groups, key=lambda k: order[k])
+    out = []
+    for k in keys:
+        n = len(groups[k])
+        lab = labels[k] + (f", {n} per run" if n > 1 else "")
+        out.append(EvalClass(k, lab, tuple(groups[k])))
+    return out + [FLIGHT_CLASS]
+
+
+def headline_class(manifest: dict[str, Any], classes: list[EvalClass]) -> EvalClass:
+    """The class Table 1 headlines: the campaign's ``[evaluate] headline`` if it names
+    one, else the outage class with the most epochs per run (the most samples of one
+    question: for ``paper-outage`` the fourteen 2-min outage ends), else the mark, else the
+    last listed epoch (docs/evaluation.md)."""
+    want = manifest["spec"].get("evaluate", {}).get("headline")
+    by_key = {c.key: c for c in classes}
+    if want:
+        if want not in by_key:
+            from .errors import ConfigError
+
+            raise ConfigError(f"evaluate.headline = '{want}': no such class here "
+                              f"(classes: {', '.join(by_key)})")
+        return by_key[want]
+    outs = [c for c in classes if c.key.startswith("outage:")]
+    if outs:
+        return max(outs, key=lambda c: (c.per_run, -float(c.key.split(":")[1])))
+    if "mark" in by_key:
+        return by_key["mark"]
+    evs = [c for c in classes if c.key != "flight"]
+    return evs[-1] if evs else FLIGHT_CLASS
+
+
 @dataclass
 class Aggregate:
     """Everything the report shows, computed from the run files."""
@@ -96,7 +187,8 @@ class Aggregate:
     configs: list[dict[str, Any]]
     eval_t: np.ndarray
     evals: dict[str, dict[str, np.ndarray]]            # key → metric → (R, n_eval)
-    flight: dict[str, dict[str, stats.PooledQuantile]]  # key → parameter → accumulator
+    flight_L: dict[str, dict[str, np.ndarray]]         # key → parameter → (R,) ln RMS over the series
+    flight_n: dict[str, dict[str, np.ndarray]]         # key → parameter → (R,) values used
     t_series: np.ndarray
     env_ss: dict[str, dict[str, np.ndarray]]            # key → metric → Σ e² per time
     env_n: dict[str, dict[str, np.ndarray]]
@@ -106,31 +198,50 @@ class Aggregate:
     timing: list[dict[str, float]]
     modes: dict[str, set]
     sigma_eval: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    classes: list[EvalClass] = field(default_factory=list)
+    headline: EvalClass = FLIGHT_CLASS
 
     @property
     def ref(self) -> dict[str, Any]:
         return self.configs[0]
 
+    def stack(self, key: str, p: Parameter, cls: EvalClass) -> np.ndarray:
+        """(R, k) errors of one configuration, parameter and (non-flight) class."""
+        ix = list(cls.idx)
+        return np.concatenate([self.evals[key][m][:, ix] for m in p.metrics], axis=1)
+
+    def logs(self, key: str, p: Parameter, cls: EvalClass) -> tuple[np.ndarray, np.ndarray]:
+        """Per-run ln RMS and counts of one configuration, parameter and class."""
+        if cls.key == "flight":
+            return self.flight_L[key][p.key], self.flight_n[key][p.key]
+        return stats.log_rms_rows(self.stack(key, p, cls))
+
+    def two_sigma(self, key: str, p: Parameter, cls: EvalClass | None = None) -> float:
+        """The class's 2σ figure (1.96 σ̂, stats.two_sigma_log)."""
+        return stats.Z2S * stats.sigma_from_logs(*self.logs(key, p, cls or self.headline))
+
+    def ratio(self, other: str, p: Parameter, cls: EvalClass | None = None, coverage: bool = True) -> stats.LogRatio:
+        """σ̂(reference)/σ̂(other) of a class with its paired t interval (stats.log_ratio_from_logs)."""
+        cls = cls or self.headline
+        la, na = self.logs(self.ref["key"], p, cls)
+        lb, nb = self.logs(other, p, cls)
+        return stats.log_ratio_from_logs(la, na, lb, nb, LEVEL, coverage)
+
+    # kept for callers of the former names
     def two_sigma_eval(self, key: str, p: Parameter) -> float:
-        return stats.two_sigma(self._eval_stack(key, p))
+        return self.two_sigma(key, p)
 
-    def _eval_stack(self, key: str, p: Parameter) -> np.ndarray:
-        return np.concatenate([self.evals[key][m] for m in p.metrics], axis=1)
-
-    def ratio_eval(self, other: str, p: Parameter) -> stats.Ratio:
-        return stats.bootstrap_ratio(self._eval_stack(self.ref["key"], p), self._eval_stack(other, p),
-                                     n_boot=N_BOOT, seed=BOOT_SEED)
-
-    def ratio_flight(self, other: str, p: Parameter) -> stats.Ratio:
-        return stats.PooledQuantile.ratio(self.flight[self.ref["key"]][p.key], self.flight[other][p.key])
+    def ratio_eval(self, other: str, p: Parameter) -> stats.LogRatio:
+        return self.ratio(other, p)
 
     def envelope(self, key: str, metric: str) -> np.ndarray:
         with np.errstate(invalid="ignore", divide="ignore"):
             return 2.0 * np.sqrt(self.env_ss[key][metric] / self.env_n[key][metric])
 
 
-def aggregate(root: str | Path) -> Aggregate:
-    """Stream every completed run of the campaign in ``root`` into an :class:`Aggregate`."""
+def aggregate(root: str | Path, max_runs: int | None = None) -> Aggregate:
+    """Stream every completed run of the campaign in ``root`` into an :class:`Aggregate`
+    (only the first ``max_runs`` completed runs when given)."""
     cd = CampaignDir(root)
     man = cd.manifest()
     configs = man["configs"]
@@ -140,6 +251,8 @@ def aggregate(root: str | Path) -> Aggregate:
         from .errors import ConfigError
 
         raise ConfigError(f"{cd.root}: no completed run yet")
+    if max_runs is not None:
+        runs = runs[:max_runs]
     R = len(runs)
     # pass 1: the small eval files (and the flight-wide maxima for the histogram ranges)
     evals = {k: {} for k in keys}
@@ -163,15 +276,8 @@ def aggregate(root: str | Path) -> Aggregate:
             evals[k][m] = np.array([a if a.size == n_eval else np.full(n_eval, np.nan) for a in evals[k][m]])
         for s in list(sig_eval[k]):
             sig_eval[k][s] = np.array([a if a.size == n_eval else np.full(n_eval, np.nan) for a in sig_eval[k][s]])
-    # histogram ranges per parameter from the maxima of every run and configuration
-    w = stats.bootstrap_weights(R, N_BOOT_FLIGHT, seed=BOOT_SEED + 1)
-    flight = {k: {} for k in keys}
-    for p in PARAMETERS:
-        hi = max([max(meta["maxabs"].get(m, 0.0) for m in p.metrics) for k in keys for meta in metas[k]] + [0.0])
-        hi = hi if hi > 0 else 1.0
-        edges = stats.PooledQuantile.log_edges(hi * 1e-6, hi, HIST_BINS)
-        for k in keys:
-            flight[k][p.key] = stats.PooledQuantile(edges, w)
+    flight_ss = {k: {p.key: np.zeros(R) for p in PARAMETERS} for k in keys}
+    flight_cnt = {k: {p.key: np.zeros(R) for p in PARAMETERS} for k in keys}
     # pass 2: the series, one file at a time
     env_ss, env_n, family = {k: {} for k in keys}, {k: {} for k in keys}, {k: {} for k in keys}
     t_series = None
@@ -185,7 +291,10 @@ def aggregate(root: str | Path) -> Aggregate:
                 air = s["height"] > 100.0
                 h_sum, h_n = float(s["height"][air].sum()), int(air.sum())
             for p in PARAMETERS:
-                flight[k][p.key].add(i, np.concatenate([s[m] for m in p.metrics]))
+                v = np.concatenate([s[m] for m in p.metrics])
+                ok = np.isfinite(v)
+                flight_ss[k][p.key][i] = float(np.sum(v[ok] * v[ok]))
+                flight_cnt[k][p.key][i] = float(ok.sum())
             for m in plot_metrics:
                 v = s[m]
                 if v.size != t_series.size:
@@ -201,8 +310,17 @@ def aggregate(root: str | Path) -> Aggregate:
     fdi = {k: [meta["fdi"] | {"run": meta["run"], "seed": meta["seed"]} for meta in metas[k]] for k in keys}
     timing = [metas[keys[0]][i]["timing"] for i in range(R)]
     modes = {k: {meta["mode"] for meta in metas[k]} for k in keys}
-    return Aggregate(cd.root, man, runs, configs, np.asarray(eval_t), evals, flight, t_series, env_ss, env_n,
-                     family, h_sum / h_n if h_n else math.nan, fdi, timing, modes, sig_eval)
+    flight_L = {k: {} for k in keys}
+    for k in keys:
+        for p in PARAMETERS:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                L = 0.5 * np.log(flight_ss[k][p.key] / flight_cnt[k][p.key])
+            L[~np.isfinite(L)] = np.nan
+            flight_L[k][p.key] = L
+    classes = eval_classes(man, eval_t)
+    return Aggregate(cd.root, man, runs, configs, np.asarray(eval_t), evals, flight_L, flight_cnt, t_series,
+                     env_ss, env_n, family, h_sum / h_n if h_n else math.nan, fdi, timing, modes, sig_eval,
+                     classes, headline_class(man, classes))
 
 
 # =====================================================================================
@@ -223,20 +341,26 @@ def _fmt(v: float, unit: str) -> str:
     return f"{v:.2f} {unit}" if a < 100 else f"{v:.0f} {unit}"
 
 
-def table_rows(agg: Aggregate) -> list[dict[str, Any]]:
-    """Table 1 as rows of plain values (also used by the terminal table)."""
+INERTIAL_ROWS = ("geographic", "horizontal", "rollpitch", "ground_speed")
+"""The rows the inertial block drives at an outage end (position, roll/pitch, ground speed):
+the headline ratios that ``redins compare --target-ci`` resolves."""
+
+
+def table_rows(agg: Aggregate, cls: EvalClass | None = None, coverage: bool = True) -> list[dict[str, Any]]:
+    """The rows of one class (default: the headline class) as plain values (also used by
+    the terminal table): per parameter the 2σ per configuration, the ratio (reference /
+    other) with its interval, the geometric prediction."""
+    cls = cls or agg.headline
     lat = math.radians(agg.manifest.get("start_lat_deg", 48.0))
     ref = agg.ref
     others = agg.configs[1:]
     rows = []
     for p in PARAMETERS:
-        row: dict[str, Any] = {"param": p, "eval": {}, "flight": {}, "ratio": {}, "ratio_flight": {}, "pred": {}}
+        row: dict[str, Any] = {"param": p, "cls": cls, "eval": {}, "ratio": {}, "pred": {}}
         for c in agg.configs:
-            row["eval"][c["key"]] = agg.two_sigma_eval(c["key"], p)
-            row["flight"][c["key"]] = agg.flight[c["key"]][p.key].quantile()
+            row["eval"][c["key"]] = agg.two_sigma(c["key"], p, cls)
         for c in others:
-            row["ratio"][c["key"]] = agg.ratio_eval(c["key"], p)
-            row["ratio_flight"][c["key"]] = agg.ratio_flight(c["key"], p)
+            row["ratio"][c["key"]] = agg.ratio(c["key"], p, cls, coverage=coverage)
             row["pred"][c["key"]] = predicted_ratio(ref["spec"], c["spec"], p.axes)
         if p.key == "heading":
             row["cos_form"] = {k: v / math.cos(lat) for k, v in row["eval"].items()}
@@ -246,104 +370,148 @@ def table_rows(agg: Aggregate) -> list[dict[str, Any]]:
     return rows
 
 
-def _value_text(row, key, where="eval") -> str:
+def class_tables(agg: Aggregate, coverage: bool = True) -> list[tuple[EvalClass, list[dict[str, Any]]]]:
+    """Every class's rows, the headline class first."""
+    order = [agg.headline] + [c for c in agg.classes if c.key != agg.headline.key]
+    return [(c, table_rows(agg, c, coverage)) for c in order]
+
+
+def headline_half_widths(agg: Aggregate, rows_keys=INERTIAL_ROWS) -> dict[str, float]:
+    """Half-widths of the headline class's ratio intervals, per (row, other configuration)
+    label, for the rows ``rows_keys``; NaN where there is no interval yet."""
+    out = {}
+    by = {p.key: p for p in PARAMETERS}
+    for k in rows_keys:
+        for c in agg.configs[1:]:
+            r = agg.ratio(c["key"], by[k], agg.headline, coverage=False)
+            out[f"{k}/{c['key']}" if len(agg.configs) > 2 else k] = r.half_width
+    return out
+
+
+def _value_text(row, key) -> str:
     p = row["param"]
-    v = row[where][key]
+    v = row["eval"][key]
     s = _fmt(v, p.unit)
-    if where == "eval" and p.key == "heading" and math.isfinite(v):
+    if p.key == "heading" and math.isfinite(v):
         s += f" (= {row['cos_form'][key]:.3f}°·cos φ)"
-    if where == "eval" and p.key == "altitude" and math.isfinite(v):
+    if p.key == "altitude" and math.isfinite(v):
         s += f" ({row['percent'][key]:.2f} % of flight height)"
     return s
 
 
+def ratio_text(r: stats.LogRatio, digits: int = 2) -> str:
+    """``1.21 [1.15, 1.28] ±0.07``: value, interval, half-width."""
+    s = r.fmt(digits)
+    if math.isfinite(r.half_width):
+        s += f" ±{r.half_width:.{digits}f}"
+    return s
+
+
+def coverage_label(r: stats.LogRatio) -> str:
+    """``95 % nominal, 94.8 % measured at R = 40``."""
+    if not math.isfinite(r.coverage):
+        return f"{100 * r.level:.0f} % nominal"
+    return f"{100 * r.level:.0f} % nominal, {100 * r.coverage:.1f} % measured at R = {r.n_runs}"
+
+
 def verdict(row, key) -> str:
-    """One sentence: how the measured ratio compares with the geometry and the paper."""
+    """One sentence read off the ratio's interval: a gain, no gain, a loss, or "cannot
+    tell" whenever the interval allows both a gain and none (or the result rests on a
+    single run); then how it stands to the geometric prediction and the paper."""
     p = row["param"]
-    r: stats.Ratio = row["ratio"][key]
+    r: stats.LogRatio = row["ratio"][key]
     pred = row["pred"][key]
     if not math.isfinite(r.value):
         return "no ratio (no finite values)."
-    parts = []
-    lo_b, hi_b = min(1.0, pred), max(1.0, pred)
-    far = abs(pred - 1.0) > 0.02
     if not math.isfinite(r.lo):
-        parts.append(f"measured {r.value:.2f} (too few runs for an interval)")
-    elif r.contains(pred) and r.contains(1.0) and far:
-        parts.append(f"measured {r.fmt()}: the interval holds both the geometric {pred:.2f} and 1 — "
-                     "too few runs to tell them apart")
-    elif r.contains(pred):
-        parts.append(f"measured {r.fmt()} agrees with the geometric {pred:.2f}")
-    elif p.axes is None:
-        parts.append(f"measured {r.fmt()}; not an inertial quantity (the barometer is shared), expected 1")
-    elif r.contains(1.0):
-        parts.append(f"measured {r.fmt()} is compatible with no difference, not with the geometric {pred:.2f}: "
-                     "errors the redundancy cannot average (the shared aids: GNSS, magnetometer, barometer) "
-                     "dominate this figure")
-    elif lo_b < r.lo and r.hi < hi_b:
-        parts.append(f"measured {r.fmt()} lies between 1 and the geometric {pred:.2f}: part of this error "
-                     "comes from sources common to both systems")
-    elif (pred >= 1.0 and r.lo > pred) or (pred < 1.0 and r.hi < pred):
-        parts.append(f"measured {r.fmt()} goes beyond the geometric {pred:.2f} (non-linear error growth, or "
-                     "fault management acting on one system only)")
+        return f"measured {r.value:.2f} from {r.n_runs} run(s): too few runs for an interval — cannot tell."
+    parts = []
+    iv = r.fmt()
+    if r.contains(1.0):
+        if r.contains(pred) and abs(pred - 1.0) > 0.02:
+            parts.append(f"cannot tell: {iv} holds both no gain (1) and the geometric {pred:.2f}")
+        elif p.axes is None:
+            parts.append(f"no difference: {iv} (not an inertial quantity: the sensor is shared, expected 1)")
+        elif abs(pred - 1.0) <= 0.02:
+            parts.append(f"no difference: {iv}, as the geometry predicts ({pred:.2f})")
+        else:
+            parts.append(f"cannot tell a gain from none: {iv} holds 1, not the geometric {pred:.2f} — errors "
+                         "the redundancy cannot average (the shared aids) dominate, or too few runs")
+    elif r.loo_contains_one:
+        parts.append(f"cannot tell: {iv} excludes 1 only because of one run (without it the interval holds 1)")
+    elif r.lo > 1.0:
+        if r.contains(pred):
+            parts.append(f"a gain, {iv}, consistent with the geometric {pred:.2f}")
+        elif r.hi < pred:
+            parts.append(f"a gain, {iv}, smaller than the geometric {pred:.2f}: part of this error comes from "
+                         "sources both systems share")
+        else:
+            parts.append(f"a gain, {iv}, larger than the geometric {pred:.2f}: not explained by averaging equal "
+                         "sensors (a non-linear effect, or fault management acting on one system)")
     else:
-        parts.append(f"measured {r.fmt()} is on the other side of 1 from the geometric {pred:.2f}")
-    if math.isfinite(r.lo) and not r.contains(p.paper_ratio):
-        parts.append(f"the paper's {p.paper_ratio:g} is outside the interval")
-    elif math.isfinite(r.lo):
+        if r.contains(pred):
+            parts.append(f"a loss, {iv}, consistent with the geometric {pred:.2f}")
+        else:
+            parts.append(f"a loss, {iv}, while the geometry predicts {pred:.2f}")
+    if r.contains(p.paper_ratio):
         parts.append(f"the paper's {p.paper_ratio:g} is inside the interval")
+    else:
+        parts.append(f"the paper's {p.paper_ratio:g} is outside the interval")
     return "; ".join(parts) + "."
 
 
-def table1_markdown(agg: Aggregate, rows) -> str:
+def _rows_markdown(agg: Aggregate, rows, paper: bool) -> list[str]:
     cfg = agg.configs
     ref = agg.ref
-    lines = []
     head = ["parameter (2σ)"] + [f"{c['label']}" for c in cfg]
     for c in cfg[1:]:
-        head += [f"ratio {ref['label']} / {c['label']} [95 % CI]", "geometry predicts"]
-    head += ["paper (orthogonal / redundant)", "paper ratio"]
-    lines.append("| " + " | ".join(head) + " |")
-    lines.append("|" + "---|" * len(head))
+        head += [f"ratio {ref['label']} / {c['label']} [CI] ±half-width", "geometry predicts"]
+    if paper:
+        head += ["paper (orthogonal / redundant)", "paper ratio"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:
         p = row["param"]
         cells = [p.label] + [_value_text(row, c["key"]) for c in cfg]
         for c in cfg[1:]:
-            cells += [row["ratio"][c["key"]].fmt(), f"{row['pred'][c['key']]:.2f}"]
-        cells += [p.paper_text, f"{p.paper_ratio:g}"]
+            cells += [ratio_text(row["ratio"][c["key"]]), f"{row['pred'][c['key']]:.2f}"]
+        if paper:
+            cells += [p.paper_text, f"{p.paper_ratio:g}"]
         lines.append("| " + " | ".join(cells) + " |")
-    lines.append("")
-    lines.append("Whole flight (every stored epoch of every run):")
-    lines.append("")
-    head = ["parameter (2σ)"] + [c["label"] for c in cfg] + [f"ratio {ref['label']} / {c['label']} [95 % CI]"
-                                                            for c in cfg[1:]]
-    lines.append("| " + " | ".join(head) + " |")
-    lines.append("|" + "---|" * len(head))
-    for row in rows:
-        p = row["param"]
-        cells = [p.label] + [_value_text(row, c["key"], "flight") for c in cfg] + \
-            [row["ratio_flight"][c["key"]].fmt() for c in cfg[1:]]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return lines
+
+
+def table1_markdown(agg: Aggregate, tables) -> str:
+    """Table 1 as Markdown: one row group per evaluation class, the headline first."""
+    lines = []
+    for i, (cls, rows) in enumerate(tables):
+        r0 = rows[0]["ratio"][agg.configs[1]["key"]] if len(agg.configs) > 1 else None
+        cov = f"; intervals {coverage_label(r0)}" if r0 is not None else ""
+        tag = "**Table 1 (headline)** — " if i == 0 else ""
+        lines += [f"{tag}**{cls.label}** — {len(agg.runs)} runs{cov}:", ""]
+        lines += _rows_markdown(agg, rows, paper=(i == 0))
+        lines.append("")
+    return "\n".join(lines)
 
 
 def _definitions(agg: Aggregate) -> list[str]:
     man = agg.manifest
     spec = man["spec"]
     et = agg.eval_t
-    if spec["evaluate"]["at"] == "end":
-        where = f"at the last epoch (t = {et[-1] / 3600:.2f} h)" if et.size else "at the end"
-    elif spec["evaluate"]["at"] == "outage_ends":
-        where = f"at the end of each of the {et.size} GNSS outages"
-    else:
-        where = "at t = " + ", ".join(f"{t:g} s" for t in et)
+    classes = "; ".join(c.label for c in agg.classes)
     return [
-        f"2σ = the 95th percentile of |error| over the {len(agg.runs)} runs × {et.size} evaluation epoch(s), "
-        f"{where}; for a zero-mean normal error it is 1.96σ. Roll and pitch are pooled into one figure.",
-        "Whole flight: the same percentile over every stored epoch "
-        f"(every {man['series_dt']:g} s) of every run.",
-        f"Ratio = 2σ({agg.ref['label']}) / 2σ(other); interval: paired percentile bootstrap over runs "
-        f"({N_BOOT} resamples; {N_BOOT_FLIGHT} for the whole flight).",
+        f"Evaluation classes (each its own row group, never pooled with another): {classes}. Table 1's "
+        f"headline is '{agg.headline.label}' (docs/evaluation.md says why).",
+        "2σ of a class = 1.96·σ̂, σ̂ = exp(mean over the runs of ln RMS_run − b(k)), RMS_run the RMS of the "
+        "run's k values in the class (roll and pitch together), b(k) = ½(ψ(k/2) − ln(k/2)) the mean of ln RMS "
+        "of k unit normal values: for a zero-mean normal error 2σ = 1.96σ. The log-scale mean is the "
+        "statistic of the run (the independent unit); a few runs with huge errors do not set it the way they "
+        "set a pooled tail percentile.",
+        f"Whole flight: the same over every stored epoch (every {man['series_dt']:g} s) of each run.",
+        f"Ratio = σ̂({agg.ref['label']}) / σ̂(other) = exp(mean of the paired differences of ln RMS_run); "
+        f"interval: Student t on those {len(agg.runs)} differences (same seeds: same flight, same aiding "
+        f"errors), {100 * LEVEL:.0f} % nominal. Its coverage, measured by simulation at this run count on "
+        "paired heavy-tailed errors (Student-t(3) values, log-normal run scales, stats.log_ratio_coverage), is "
+        "printed with the table. ±h = half the interval's width.",
         "Geometry predicts: RMS over the relevant body axes (x, y for position, ground speed, roll, pitch; "
         "z for heading and altitude) of sqrt(diag(C(HᵀH)⁻¹Cᵀ)), reference over other — the gain of a "
         "least-squares combination of equal, independent sensors. It bounds what the redundancy can buy for "
@@ -581,7 +749,8 @@ def _ratio_png(agg: Aggregate, rows, out: Path) -> Path:
     ax.set_ylabel("2σ ratio")
     ax.legend(fontsize=8)
     ax.grid(True, axis="y", lw=0.3)
-    ax.set_title("Orthogonal / redundant: measured (95 % bootstrap interval), geometry, paper", fontsize=10)
+    ax.set_title(f"Orthogonal / redundant, {agg.headline.label}: measured (paired t interval), geometry, paper",
+                 fontsize=10)
     return _save(fig, out)
 
 
@@ -592,9 +761,10 @@ def _eval_times_png(agg: Aggregate, out: Path) -> Path | None:
     fig, axs = plt.subplots(1, 2, figsize=(10, 3.4), dpi=100)
     for ax, (p, unit) in zip(axs, ((PARAMETERS[1], "m"), (PARAMETERS[3], "deg"))):
         for ci, c in enumerate(agg.configs):
-            v = np.concatenate([agg.evals[c["key"]][m] for m in p.metrics], axis=0)
-            ax.plot(agg.eval_t / 3600.0, stats.two_sigma(v, axis=0), "o-", ms=3,
-                    color=COLORS[ci % len(COLORS)], label=c["label"])
+            per = [stats.two_sigma_log(np.concatenate([agg.evals[c["key"]][m][:, [i]] for m in p.metrics], axis=1))
+                   for i in range(agg.eval_t.size)]
+            ax.plot(agg.eval_t / 3600.0, per, "o-", ms=3, color=COLORS[ci % len(COLORS)], label=c["label"])
+        ax.set_yscale("log")
         ax.set_xlabel("evaluation time, h")
         ax.set_ylabel(f"2σ {p.label.split(' (')[0]}, {unit}")
         ax.grid(True, lw=0.3)
@@ -632,27 +802,40 @@ def _img(path: Path | None, alt: str) -> str:
     return f'<figure><img alt="{html.escape(alt)}" src="data:image/png;base64,{b}"><figcaption>{html.escape(alt)}</figcaption></figure>'
 
 
-def _html_table(agg: Aggregate, rows) -> str:
+def _html_rows(agg: Aggregate, rows, table_id: str, paper: bool) -> str:
     cfg = agg.configs
     ref = agg.ref
-    h = ['<table id="table1"><thead><tr><th>parameter (2σ)</th>']
+    h = [f'<table id="{table_id}"><thead><tr><th>parameter (2σ)</th>']
     h += [f"<th>{html.escape(c['label'])}</th>" for c in cfg]
     for c in cfg[1:]:
-        h.append(f"<th>ratio {html.escape(ref['label'])} / {html.escape(c['label'])} [95 % CI]</th>"
+        h.append(f"<th>ratio {html.escape(ref['label'])} / {html.escape(c['label'])} [CI] ±half-width</th>"
                  "<th>geometry predicts</th>")
-    h.append("<th>whole flight: " + " / ".join(html.escape(c["label"]) for c in cfg) + "</th>")
-    h.append("<th>whole-flight ratio [95 % CI]</th><th>paper (orthogonal / redundant)</th><th>paper ratio</th></tr></thead><tbody>")
+    if paper:
+        h.append("<th>paper (orthogonal / redundant)</th><th>paper ratio</th>")
+    h.append("</tr></thead><tbody>")
     for row in rows:
         p = row["param"]
         h.append(f'<tr class="param"><td>{html.escape(p.label)}</td>')
         h += [f"<td>{html.escape(_value_text(row, c['key']))}</td>" for c in cfg]
         for c in cfg[1:]:
-            h.append(f"<td>{row['ratio'][c['key']].fmt()}</td><td>{row['pred'][c['key']]:.2f}</td>")
-        h.append("<td>" + " / ".join(html.escape(_fmt(row["flight"][c["key"]], p.unit)) for c in cfg) + "</td>")
-        h.append("<td>" + "<br>".join(row["ratio_flight"][c["key"]].fmt() for c in cfg[1:]) + "</td>")
-        h.append(f"<td>{html.escape(p.paper_text)}</td><td>{p.paper_ratio:g}</td></tr>")
+            h.append(f"<td>{html.escape(ratio_text(row['ratio'][c['key']]))}</td><td>{row['pred'][c['key']]:.2f}</td>")
+        if paper:
+            h.append(f"<td>{html.escape(p.paper_text)}</td><td>{p.paper_ratio:g}</td>")
+        h.append("</tr>")
     h.append("</tbody></table>")
     return "".join(h)
+
+
+def _html_table(agg: Aggregate, tables) -> str:
+    """The headline class as ``#table1`` (seven rows), every other class below it."""
+    out = []
+    for i, (cls, rows) in enumerate(tables):
+        r0 = rows[0]["ratio"][agg.configs[1]["key"]] if len(agg.configs) > 1 else None
+        cov = f"; intervals {coverage_label(r0)}" if r0 is not None else ""
+        out.append(f"<p><b>{'Table 1 (headline): ' if i == 0 else ''}{html.escape(cls.label)}</b> — "
+                   f"{len(agg.runs)} runs{html.escape(cov)}</p>")
+        out.append(_html_rows(agg, rows, "table1" if i == 0 else f"class{i}", paper=(i == 0)))
+    return "".join(out)
 
 
 _CSS = """body{font-family:sans-serif;max-width:1250px;margin:1em auto;padding:0 1em;color:#222}
@@ -672,7 +855,8 @@ def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
     Returns {"rows": Table-1 rows, "paths": {name: Path}, "aggregate": Aggregate}."""
     agg = aggregate(root)
     root = agg.root
-    rows = table_rows(agg)
+    tables = class_tables(agg)
+    rows = tables[0][1]
     paths: dict[str, Path] = {}
     paths["fig6_track"] = _track_png(agg, root / "fig6_track.png")
     paths["fig7_latlon"] = _family_png(agg, PLOTS[0:2], root / "fig7_latlon.png",
@@ -690,11 +874,14 @@ def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
     if et is not None:
         paths["eval_times"] = et
     tm = _timing_summary(agg)
-    md = ["# Table 1 — Monte Carlo comparison", "", _scenario_text(agg), "", table1_markdown(agg, rows),
+    md = ["# Table 1 — Monte Carlo comparison", "", _scenario_text(agg), "", table1_markdown(agg, tables),
           "## Definitions", ""] + [f"- {d}" for d in _definitions(agg)] + ["", "## Reading the ratios", ""]
-    for row in rows:
-        for c in agg.configs[1:]:
-            md.append(f"- **{row['param'].label}** ({c['label']}): {verdict(row, c['key'])}")
+    for cls, crow in tables:
+        md += [f"### {cls.label}", ""]
+        for row in crow:
+            for c in agg.configs[1:]:
+                md.append(f"- **{row['param'].label}** ({c['label']}): {verdict(row, c['key'])}")
+        md.append("")
     md += ["", "## Fault management", ""]
     for s in summ:
         seen = ", ".join(f"{n} in {r} run(s)" for n, r, _ in s["seen"]) or "none"
@@ -718,13 +905,16 @@ def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
             ("geometry", "Sensor geometry on the truncated pyramid"), ("fdi", "Fault management")]
     body = [f"<h1>Monte Carlo comparison — {html.escape(agg.manifest['spec'].get('name') or '')}</h1>",
             '<p id="status">report not rendered (JavaScript disabled?)</p>',
-            f"<p>{html.escape(_scenario_text(agg))}</p>", "<h2>Table 1</h2>", _html_table(agg, rows),
+            f"<p>{html.escape(_scenario_text(agg))}</p>", "<h2>Table 1</h2>", _html_table(agg, tables),
             "<h2>Definitions</h2><ul>" + "".join(f"<li>{html.escape(d)}</li>" for d in _definitions(agg)) + "</ul>",
             "<h2>Reading the ratios (our figures against the geometry and the paper)</h2><ul>"]
-    for row in rows:
-        for c in agg.configs[1:]:
-            body.append(f"<li><b>{html.escape(row['param'].label)}</b> ({html.escape(c['label'])}): "
-                        f"{html.escape(verdict(row, c['key']))}</li>")
+    for cls, crow in tables:
+        body.append(f"<li><i>{html.escape(cls.label)}</i><ul>")
+        for row in crow:
+            for c in agg.configs[1:]:
+                body.append(f"<li><b>{html.escape(row['param'].label)}</b> ({html.escape(c['label'])}): "
+                            f"{html.escape(verdict(row, c['key']))}</li>")
+        body.append("</ul></li>")
     body.append("</ul><p>Modelling choices and the full comparison with the paper: "
                 "<code>docs/evaluation.md</code>.</p><h2>Figures</h2>")
     for k, cap in figs:
@@ -745,7 +935,7 @@ def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
            f"<style>{_CSS}</style></head><body>" + "\n".join(body) + f"<script>{_JS}</script></body></html>")
     (root / "index.html").write_text(doc, encoding="utf-8")
     paths["index"] = root / "index.html"
-    return {"rows": rows, "paths": paths, "aggregate": agg}
+    return {"rows": rows, "tables": tables, "paths": paths, "aggregate": agg}
 
 
 def write_truth_track(root: str | Path, spec) -> Path:

@@ -37,6 +37,17 @@ __all__ = [
     "bootstrap_weights",
     "PooledQuantile",
     "binomial_interval",
+    "log_rms_rows",
+    "normal_log_rms_bias",
+    "sigma_log",
+    "two_sigma_log",
+    "LogRatio",
+    "paired_log_ratio",
+    "log_ratio_from_logs",
+    "sigma_from_logs",
+    "heavy_tailed_pairs",
+    "coverage_of",
+    "log_ratio_coverage",
 ]
 
 P2S = 0.95
@@ -244,3 +255,236 @@ class PooledQuantile:
             return Ratio(value, math.nan, math.nan, n_runs, rat.size)
         lo, hi = np.quantile(rat, [(1 - level) / 2, 1 - (1 - level) / 2])
         return Ratio(value, float(lo), float(hi), n_runs, rat.size)
+
+
+# =====================================================================================
+# one statistic per evaluation class: log-RMS per run, a paired t interval on the log ratio
+# =====================================================================================
+#
+# Why not the pooled P95 and its bootstrap: with 12-40 runs a tail quantile is set by a
+# handful of samples (one long outage among short ones fills the top 5 % of a pool), and
+# its percentile bootstrap under-covers. The run is the independent unit; on the log
+# scale the per-run RMS of a class is close to normal whatever the tails of the errors,
+# and the paired difference of two configurations' log-RMS (same seed: same flight, same
+# aiding errors) has a small spread, so a t interval on it holds its level at these run
+# counts (checked by :func:`log_ratio_coverage`, which the report quotes).
+
+
+def log_rms_rows(a) -> tuple[np.ndarray, np.ndarray]:
+    """Per-run log of the RMS of the finite values, and their count.
+
+    Parameters
+    ----------
+    a : array (R, k)
+        R runs, k error values per run (evaluation epochs × metrics), any unit.
+
+    Returns
+    -------
+    (L, n) : arrays (R,)
+        ln RMS of each run (NaN where the run has no finite value or only zeros) and
+        the number of finite values it used.
+    """
+    a = np.asarray(a, dtype=float)
+    a = a.reshape(a.shape[0], -1)
+    ok = np.isfinite(a)
+    n = ok.sum(axis=1)
+    ss = np.where(ok, a * a, 0.0).sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ms = ss / n
+        L = 0.5 * np.log(ms)
+    L[~np.isfinite(L)] = np.nan
+    return L, n
+
+
+def normal_log_rms_bias(k) -> np.ndarray:
+    """E[ln RMS] of k independent N(0, 1) values: ½(ψ(k/2) − ln(k/2)) (RMS² ~ χ²_k / k).
+
+    Subtracting it makes exp(mean ln RMS) an unbiased-on-the-log-scale estimate of σ for
+    zero-mean normal errors (≈ −0.635 for k = 1, −0.036 for k = 14)."""
+    from scipy.special import digamma
+
+    k = np.asarray(k, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return 0.5 * (digamma(k / 2.0) - np.log(k / 2.0))
+
+
+def sigma_log(a) -> float:
+    """Scale σ̂ of the errors of one class: exp(mean over runs of (ln RMS_run − bias(k_run))).
+
+    For zero-mean normal errors of standard deviation σ this estimates σ (unbiased on the
+    log scale); for other shapes it is a typical per-run RMS. Runs without finite values
+    are skipped. Units: those of ``a``."""
+    return sigma_from_logs(*log_rms_rows(a))
+
+
+def two_sigma_log(a) -> float:
+    """The class's "2σ" figure: Z2S · :func:`sigma_log` (1.96 σ for a zero-mean normal
+    error, the datasheet 2σ)."""
+    return Z2S * sigma_log(a)
+
+
+@dataclass
+class LogRatio(Ratio):
+    """A ratio of two classes' σ̂ (reference / other), exp(mean paired ln-RMS difference),
+    with a t interval (``level`` nominal) and the coverage measured by simulation for this
+    run count (``coverage``: fraction, NaN until measured)."""
+
+    level: float = 0.95
+    coverage: float = math.nan
+    sd_log: float = math.nan
+    loo_contains_one: bool = False
+    """True when dropping one run puts 1 inside an interval that excludes 1: the gain (or
+    loss) rests on a single run — the report then says it cannot tell."""
+
+    @property
+    def half_width(self) -> float:
+        """(hi − lo) / 2 on the ratio scale (NaN without an interval)."""
+        return 0.5 * (self.hi - self.lo) if math.isfinite(self.lo) and math.isfinite(self.hi) else math.nan
+
+    def fmt(self, digits: int = 2) -> str:
+        if not math.isfinite(self.value):
+            return "–"
+        if not math.isfinite(self.lo):
+            return f"{self.value:.{digits}f}"
+        return f"{self.value:.{digits}f} [{self.lo:.{digits}f}, {self.hi:.{digits}f}]"
+
+
+def paired_log_ratio(ref, other, level: float = 0.95, coverage: bool = True) -> LogRatio:
+    """Ratio σ̂(ref)/σ̂(other) of one evaluation class with a paired t interval.
+
+    Parameters
+    ----------
+    ref, other : arrays (R, k)
+        The same R runs (seeds) of two configurations, k values per run.
+    level : float
+        Nominal level of the t interval (Student t, R − 1 degrees of freedom) on the mean
+        of d = ln RMS_ref − ln RMS_other over the runs.
+    coverage : bool
+        Also measure the interval's coverage at this R and k by simulation
+        (:func:`log_ratio_coverage`, cached).
+
+    Returns
+    -------
+    LogRatio
+        value = exp(mean d) (the normal-bias terms cancel where k is the same in both),
+        interval exp(mean d ± t·sd/√R); no interval below 3 paired runs.
+    """
+    la, na = log_rms_rows(ref)
+    lb, nb = log_rms_rows(other)
+    if la.shape != lb.shape:
+        raise ValueError("ref and other need the same runs (paired)")
+    return log_ratio_from_logs(la, na, lb, nb, level, coverage)
+
+
+def log_ratio_from_logs(la, na, lb, nb, level: float = 0.95, coverage: bool = True) -> LogRatio:
+    """:func:`paired_log_ratio` from per-run ln RMS and counts (arrays (R,)) — what a
+    streaming accumulator keeps (Σe² and n per run)."""
+    la, lb = np.asarray(la, float), np.asarray(lb, float)
+    na, nb = np.asarray(na, float), np.asarray(nb, float)
+    ok = np.isfinite(la) & np.isfinite(lb) & (na > 0) & (nb > 0)
+    d = (la - normal_log_rms_bias(na) - (lb - normal_log_rms_bias(nb)))[ok]
+    r = int(d.size)
+    if r == 0:
+        return LogRatio(math.nan, math.nan, math.nan, 0, 0, level=level)
+    m = float(d.mean())
+    if r < 3:
+        return LogRatio(math.exp(m), math.nan, math.nan, r, 0, level=level)
+    sd = float(d.std(ddof=1))
+    tq = float(_st.t.ppf(0.5 + level / 2.0, r - 1))
+    h = tq * sd / math.sqrt(r)
+    lo, hi = math.exp(m - h), math.exp(m + h)
+    loo = False
+    if (lo > 1.0 or hi < 1.0) and r >= 4:
+        # leave-one-out: does the conclusion survive without each single run?
+        s1, s2 = d.sum(), (d * d).sum()
+        mj = (s1 - d) / (r - 1)
+        vj = np.maximum((s2 - d * d - (r - 1) * mj * mj) / (r - 2), 0.0)
+        tj = float(_st.t.ppf(0.5 + level / 2.0, r - 2))
+        hj = tj * np.sqrt(vj / (r - 1))
+        loo = bool(np.any((mj - hj <= 0.0) & (mj + hj >= 0.0)))
+    kk = int(np.median(np.minimum(na[ok], nb[ok])))
+    cov = log_ratio_coverage(r, kk, level) if coverage else math.nan
+    return LogRatio(math.exp(m), lo, hi, r, 0, level=level, coverage=cov, sd_log=sd, loo_contains_one=loo)
+
+
+def sigma_from_logs(L, n) -> float:
+    """:func:`sigma_log` from per-run ln RMS and counts (arrays (R,))."""
+    L, n = np.asarray(L, float), np.asarray(n, float)
+    ok = np.isfinite(L) & (n > 0)
+    if not ok.any():
+        return math.nan
+    return float(np.exp(np.mean(L[ok] - normal_log_rms_bias(n[ok]))))
+
+
+def heavy_tailed_pairs(rng: np.random.Generator, n_exp: int, runs: int, k: int, ratio: float,
+                       df: float = 3.0, run_sigma: float = 0.5, own_sigma: float = 0.3,
+                       shared: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Synthetic paired campaign errors with a known scale ratio (the coverage model).
+
+    Per experiment and run a log-normal scale shared by both configurations (the common
+    flight and aids, σ_ln = ``run_sigma``) times a configuration's own log-normal scale
+    (σ_ln = ``own_sigma``); per value a Student-t(``df``) error whose fraction
+    ``shared`` of variance is common to both configurations. The reference is ``ratio``
+    times the other: exp(E ln RMS_ref − E ln RMS_other) = ratio exactly (symmetry).
+
+    Returns
+    -------
+    (ref, other) : arrays (n_exp, runs, k)
+    """
+    s = rng.normal(0.0, run_sigma, (n_exp, runs, 1))
+    ua = rng.normal(0.0, own_sigma, (n_exp, runs, 1))
+    ub = rng.normal(0.0, own_sigma, (n_exp, runs, 1))
+    c = rng.standard_t(df, (n_exp, runs, k))
+    ta = math.sqrt(shared) * c + math.sqrt(1.0 - shared) * rng.standard_t(df, (n_exp, runs, k))
+    tb = math.sqrt(shared) * c + math.sqrt(1.0 - shared) * rng.standard_t(df, (n_exp, runs, k))
+    return ratio * np.exp(s + ua) * ta, np.exp(s + ub) * tb
+
+
+def coverage_of(ref, other, ratio: float, level: float = 0.95) -> float:
+    """Fraction of experiments whose paired log-RMS t interval holds ``ratio``.
+
+    ``ref``, ``other``: arrays (n_exp, R, k) (vectorised over the experiments)."""
+    a = np.asarray(ref, float)
+    b = np.asarray(other, float)
+    e, r, k = a.shape
+    la = 0.5 * np.log(np.mean(a * a, axis=2))
+    lb = 0.5 * np.log(np.mean(b * b, axis=2))
+    d = la - lb
+    m = d.mean(axis=1)
+    sd = d.std(axis=1, ddof=1)
+    h = float(_st.t.ppf(0.5 + level / 2.0, r - 1)) * sd / math.sqrt(r)
+    t = math.log(ratio)
+    return float(np.mean((m - h <= t) & (t <= m + h)))
+
+
+_COVERAGE_CACHE: dict[tuple[int, int, float], float] = {}
+COVERAGE_EXPERIMENTS = 4000
+COVERAGE_SEED = 20261223
+COVERAGE_K_MAX = 32
+"""Values per run simulated at most: above ~30 the per-run RMS is set by the run's scale,
+not by its own sampling, and the coverage no longer depends on k (the whole flight has
+1800 values per run)."""
+
+
+def log_ratio_coverage(runs: int, k: int, level: float = 0.95, n_exp: int = COVERAGE_EXPERIMENTS) -> float:
+    """Coverage of :func:`paired_log_ratio`'s interval at ``runs`` runs × ``k`` values per
+    run, measured on :func:`heavy_tailed_pairs` (Student-t(3) errors, log-normal run
+    scales, true ratio 1.25; ``n_exp`` experiments, fixed seed, cached). Its binomial
+    standard error is √(c(1−c)/n_exp) ≈ 0.35 points at 4000."""
+    k = min(int(k), COVERAGE_K_MAX)
+    key = (int(runs), k, float(level))
+    if key in _COVERAGE_CACHE:
+        return _COVERAGE_CACHE[key]
+    if runs < 3 or k < 1:
+        return math.nan
+    rng = np.random.default_rng([COVERAGE_SEED, runs, k])
+    hit, done = 0.0, 0
+    step = max(1, int(4_000_000 // max(1, runs * k)))
+    while done < n_exp:
+        m = min(step, n_exp - done)
+        a, b = heavy_tailed_pairs(rng, m, runs, k, 1.25)
+        hit += coverage_of(a, b, 1.25, level) * m
+        done += m
+    c = hit / n_exp
+    _COVERAGE_CACHE[key] = c
+    return c
