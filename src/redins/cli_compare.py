@@ -156,6 +156,8 @@ def do_compare(campaign: str, runs, configs, out: Path, preset=None, aiding=None
 
 
 def register(app: typer.Typer) -> None:
+    register_paper_fit(app)
+
     @app.command("compare")
     def compare(
         scenario: str = typer.Argument(DEFAULT_CAMPAIGN, help="campaign (paper-outage, paper-gnss, paper-ahrs, "
@@ -201,12 +203,38 @@ def register(app: typer.Typer) -> None:
                    max_runs=max_runs, target_rows=rows)
 
     @app.command("report")
-    def report(directory: Path = typer.Argument(..., help="a `redins compare` directory")) -> None:
+    def report(
+        directory: Path = typer.Argument(..., help="a `redins compare` directory"),
+        summary: Optional[Path] = typer.Option(None, "--summary", help="also write the Markdown fragment README "
+                                               "and docs/evaluation.md quote to this file"),
+        into: Optional[list[Path]] = typer.Option(None, "--into", help="put the fragment between the "
+                                                  "redins-summary markers of this file (repeatable)"),
+    ) -> None:
         """Re-render a campaign's report (index.html, table1.md, figures) from its run files."""
-        from .report import render
+        from .report import render, splice_summary, summary_markdown
 
+        if into and summary is None:
+            from .errors import ConfigError
+
+            raise ConfigError("--into needs --summary FILE")
+        from .report import SUMMARY_BEGIN, SUMMARY_END
+
+        for f in into or []:
+            if not f.is_file() or SUMMARY_BEGIN not in f.read_text() or SUMMARY_END not in f.read_text():
+                from .errors import ConfigError
+
+                raise ConfigError(f"--into {f}: no '{SUMMARY_BEGIN}' … '{SUMMARY_END}' markers in it")
         rep = render(directory)
         con = _console()
+        if summary is not None:
+            cmd = f"redins report {directory} --summary {summary}"
+            frag = summary_markdown(rep["aggregate"], rep["tables"], cmd)
+            summary.parent.mkdir(parents=True, exist_ok=True)
+            summary.write_text(frag)
+            con.print(f"summary: {summary}", highlight=False)
+            for f in into or []:
+                changed = splice_summary(f, frag)
+                con.print(f"{f}: {'updated' if changed else 'already current'}", highlight=False)
         print_table(rep["tables"], rep["aggregate"], con)
         con.print(f"report: {rep['paths']['index'].resolve()}", highlight=False)
 
@@ -238,3 +266,40 @@ def register(app: typer.Typer) -> None:
         for line in res["summary"]:
             con.print(line, highlight=False)
         con.print(f"sweep report: {res['paths']['index'].resolve()}", highlight=False)
+
+
+def register_paper_fit(app: typer.Typer) -> None:
+    @app.command("paper-fit")
+    def paper_fit(
+        out: Path = typer.Option(..., "--out", "-o", help="directory: one campaign per scale, the fit, paper-fit.md"),
+        scales: str = typer.Option("0.25,0.5,1", help="sensor-grade scales of the grid (error figures × s)"),
+        runs: int = typer.Option(12, "--runs", "-n", help="Monte Carlo runs per scale"),
+        confirm_runs: Optional[int] = typer.Option(None, help="runs of the confirmation campaign at the fitted "
+                                                   "knobs (default --runs; 0: none)"),
+        preset: str = typer.Option("paper", help="sensor preset to scale"),
+        jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="local worker processes"),
+        resume: bool = typer.Option(False, "--resume", help="keep finished runs"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace previous campaigns in --out"),
+    ) -> None:
+        """Fit the sensor grade and the outage length so the orthogonal column matches the paper's, then
+        set the pyramid's column at the same knobs beside the paper's redundant column."""
+        from .errors import ConfigError
+        from .paperfit import run_paper_fit
+
+        try:
+            s_list = [float(x) for x in scales.split(",") if x.strip()]
+        except ValueError:
+            raise ConfigError(f"--scales '{scales}': give numbers, e.g. 0.25,0.5,1") from None
+        if len(s_list) < 2 or any(not (x > 0) for x in s_list) or len(set(s_list)) != len(s_list):
+            raise ConfigError(f"--scales '{scales}': at least two different scales > 0")
+        if runs < 3:
+            raise ConfigError(f"--runs {runs}: the fit needs at least 3 runs per scale")
+        con = _console()
+        prog = _progress_runner("paper-fit")
+        with prog:
+            task = prog.add_task("runs", total=runs)
+            res = run_paper_fit(out, sorted(s_list), runs, preset, jobs, resume, overwrite, confirm_runs,
+                                progress=lambda lab, d, tot: prog.update(task, completed=d, total=tot,
+                                                                         description=lab))
+        con.print(res["path"].read_text(), highlight=False)
+        con.print(f"fit: {res['path'].resolve()}", highlight=False)
