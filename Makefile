@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/redins compare --runs 12 --out out/report --overwrite
+	$(BIN)/redins compare --target-ci 0.10 --runs 16 --max-runs 120 --out out/report --overwrite --summary out/report/summary.md
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q tests

@@ -105,7 +105,8 @@ def _progress_runner(label: str):
 
 def do_compare(campaign: str, runs, configs, out: Path, preset=None, aiding=None, jobs=None, scheduler=None,
                resume=False, first_seed=None, duration=None, series_dt=None, report=True, quiet=False,
-               label="Monte Carlo", overwrite=False, target_ci=None, max_runs=None, target_rows=None):
+               label="Monte Carlo", overwrite=False, target_ci=None, max_runs=None, target_rows=None,
+               summary=None):
     from .campaign import load_campaign, run_campaign, run_to_target
     from .report import render, write_truth_track
 
@@ -149,9 +150,17 @@ def do_compare(campaign: str, runs, configs, out: Path, preset=None, aiding=None
     if not report:
         return res, None
     rep = render(out)
+    if summary is not None:
+        from .report import summary_markdown
+
+        summary = Path(summary)
+        summary.parent.mkdir(parents=True, exist_ok=True)
+        summary.write_text(summary_markdown(rep["aggregate"], rep["tables"], f"redins report {out} --summary {summary}"))
     if not quiet:
         print_table(rep["tables"], rep["aggregate"], con)
         con.print(f"report: {rep['paths']['index'].resolve()}", highlight=False)
+        if summary is not None:
+            con.print(f"summary: {summary}", highlight=False)
     return res, rep
 
 
@@ -180,6 +189,8 @@ def register(app: typer.Typer) -> None:
             None, "--target-ci", help="add runs in batches until every headline ratio's interval half-width is "
             "≤ this (--runs: the first batch); resumable with --resume"),
         max_runs: Optional[int] = typer.Option(None, "--max-runs", help="run limit of --target-ci (default 400)"),
+        summary: Optional[Path] = typer.Option(None, "--summary", help="also write the Markdown summary fragment "
+                                               "(see `redins report --summary`)"),
         target_rows: Optional[str] = typer.Option(
             None, "--target-rows", help="rows --target-ci must resolve (default geographic,horizontal,rollpitch,"
             "ground_speed; also heading, altitude, baro)"),
@@ -200,7 +211,7 @@ def register(app: typer.Typer) -> None:
             raise ConfigError("--max-runs goes with --target-ci")
         do_compare(scenario, runs, _split(configs), out, preset, aiding, jobs, scheduler, resume, first_seed,
                    duration, series_dt, report=not no_report, overwrite=overwrite, target_ci=target_ci,
-                   max_runs=max_runs, target_rows=rows)
+                   max_runs=max_runs, target_rows=rows, summary=summary)
 
     @app.command("report")
     def report(
