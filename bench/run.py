@@ -363,6 +363,73 @@ def bench_campaign_paper():
            "≤ 60 s", res["s"] <= 60.0, note)
 
 
+def _loadavg() -> float:
+    try:
+        return float(Path("/proc/loadavg").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
+@bench
+def bench_campaign_runs_per_minute():
+    """Runs per minute of the default campaign `paper-outage` (both configurations, 5 h
+    each) on every local core, kernels warm, as `redins compare` runs it — what
+    `--target-ci` spends its time on. The 1-minute load average before and after says how
+    busy the shared machine was."""
+    import json
+
+    runs = 12
+    code = ("import json, os, tempfile, time\n"
+            "from redins.campaign import load_campaign, run_campaign, run_seed\n"
+            "spec = load_campaign('paper-outage')\n"
+            "run_seed(load_campaign(spec, duration=30.0).model_dump_json(), 0, spec.configs)\n"
+            "d = tempfile.mkdtemp()\n"
+            "c0 = os.times()\n"
+            f"res = run_campaign(spec, d, runs={runs})\n"
+            "c1 = os.times()\n"
+            "cpu = (c1.user + c1.system + c1.children_user + c1.children_system) - "
+            "(c0.user + c0.system + c0.children_user + c0.children_system)\n"
+            "print('RPM', json.dumps({'s': res.wall_s, 'cpu': cpu}))\n")
+    l0 = _loadavg()
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
+                         env=dict(os.environ, PYTHONPATH=str(ROOT / "src")))
+    l1 = _loadavg()
+    res = json.loads(next(ln for ln in out.stdout.splitlines() if ln.startswith("RPM")).split(" ", 1)[1])
+    rpm = 60.0 * runs / res["s"]
+    record("campaign paper-outage: runs per minute", rpm, "runs/min", "(context)", True,
+           f"{runs} runs × 2 configurations × 5 h in {res['s']:.1f} s on {os.cpu_count()} cores, "
+           f"{res['cpu'] / runs:.2f} CPU-s per run; load average {l0:.1f} before, {l1:.1f} after (the machine "
+           f"is shared: other engineers' jobs take cores)")
+
+
+@bench
+def bench_make_run():
+    """`make run` from a fresh clone of the committed HEAD: creating .venv, installing,
+    compiling the kernels, and `redins compare --target-ci 0.10` to the end; the wall time,
+    the runs it needed and the half-widths it reached."""
+    import re
+    import shutil
+
+    tmp = Path(tempfile.mkdtemp(prefix="redins-makerun-"))
+    try:
+        subprocess.run(["git", "clone", "-q", str(ROOT), str(tmp / "c")], check=True)
+        l0 = _loadavg()
+        t0 = time.perf_counter()
+        p = subprocess.run(["make", "run"], cwd=tmp / "c", capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        l1 = _loadavg()
+        if p.returncode != 0:
+            raise RuntimeError(p.stderr[-2000:])
+        cps = re.findall(r"^(\d+) runs: half-widths (.*?) →", p.stdout, re.M)
+        last = cps[-1] if cps else ("?", "?")
+        record("make run from a fresh clone (install + compile + compare --target-ci 0.10)", wall, "s",
+               "≈ 300 s", wall <= 330.0,
+               f"{last[0]} runs; headline half-widths {last[1]}; checkpoints "
+               f"{', '.join(c[0] for c in cps)}; load average {l0:.1f} before, {l1:.1f} after")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 _RUN_KERNELS_CODE = """
 import cProfile, json, os, pstats, sys, time
 from numba.core.registry import CPUDispatcher

@@ -434,9 +434,12 @@ def verdict(row, key) -> str:
             parts.append(f"no difference: {iv} (not an inertial quantity: the sensor is shared, expected 1)")
         elif abs(pred - 1.0) <= 0.02:
             parts.append(f"no difference: {iv}, as the geometry predicts ({pred:.2f})")
+        elif r.half_width < 0.5 * abs(pred - 1.0):
+            parts.append(f"no difference: {iv} holds 1 and excludes the geometric {pred:.2f} — errors the "
+                         "redundancy cannot average (the shared aids) dominate")
         else:
-            parts.append(f"cannot tell a gain from none: {iv} holds 1, not the geometric {pred:.2f} — errors "
-                         "the redundancy cannot average (the shared aids) dominate, or too few runs")
+            parts.append(f"cannot tell a gain from none: {iv} holds 1, not the geometric {pred:.2f} — the shared "
+                         "aids dominate, or too few runs")
     elif r.loo_contains_one:
         parts.append(f"cannot tell: {iv} excludes 1 only because of one run (without it the interval holds 1)")
     elif r.lo > 1.0:
