@@ -70,6 +70,10 @@ def test_fit_recovers_the_knobs_a_campaign_was_generated_with(tmp_path):
     print(f"recovered s = {fit.s:.3f} (true {S0}), τ = {fit.tau:.1f} s (true {TAU0})")
     assert fit.s == pytest.approx(S0, rel=0.10)
     assert fit.tau == pytest.approx(TAU0, rel=0.10)
+    assert fit.at_edge == ""  # an interior optimum; one on the grid's edge is flagged
+    edge = pf.fit_knobs({**res["grid"], "scales": res["grid"]["scales"], "orth": res["grid"]["orth"]},
+                        {k: (v[0] * 50.0, v[1]) for k, v in targets.items()})
+    assert edge.at_edge and "edge of the grid" in pf.fit_markdown(edge)
     # the shared-sensor rows are the ones no knob moves; the others are reached
     reach = dict(zip(fit.rows, fit.reachable()))
     assert not reach["altitude"] and not reach["baro"]

@@ -190,6 +190,11 @@ class FitResult:
     sens_s: np.ndarray
     sens_tau: np.ndarray
     targets: dict[str, tuple[float, float]] = field(default_factory=dict)
+    best_alone: np.ndarray | None = None
+    """Per row, the smallest |ln(model/paper)| any (s, τ) of the grid gives that row on its own."""
+    fit_rows: list[str] = field(default_factory=list)
+    at_edge: str = ""
+    """Which knob ended on the grid's edge ("" when neither)."""
 
     def reachable(self, tol: float = 0.05) -> np.ndarray:
         """Rows some knob moves by more than ``tol`` in ln per e-fold of the knob."""
@@ -235,11 +240,21 @@ def fit_knobs(grid: dict[str, Any], targets: dict[str, tuple[float, float]] | No
     ys = np.clip([y - ht, y + ht], lt[0], lt[-1])
     sens_s = (_interp(orth, ls, lt, xs[1], y) - _interp(orth, ls, lt, xs[0], y)) / max(xs[1] - xs[0], 1e-12)
     sens_t = (_interp(orth, ls, lt, x, ys[1]) - _interp(orth, ls, lt, x, ys[0])) / max(ys[1] - ys[0], 1e-12)
-    resid = np.full(len(names), np.nan)
     lp_all = np.array([math.log(targets[n][0]) if n in targets else math.nan for n in names])
-    resid[:] = lo - lp_all
+    resid = lo - lp_all
+    # what each row could reach on its own: a fine sweep of the interpolant over the grid
+    xx, yy = np.meshgrid(np.linspace(ls[0], ls[-1], 41), np.linspace(lt[0], lt[-1], 41), indexing="ij")
+    from scipy.interpolate import RegularGridInterpolator
+
+    f = RegularGridInterpolator((ls, lt), np.log(orth), method="linear")
+    dev = np.abs(f(np.column_stack([xx.ravel(), yy.ravel()])) - lp_all[None, :])
+    edge = []
+    for v, ax, name in ((x, ls, "s"), (y, lt, "τ")):
+        if abs(v - ax[0]) < 1e-3 or abs(v - ax[-1]) < 1e-3:
+            edge.append(f"{name} = {math.exp(v):.4g}, grid {math.exp(ax[0]):.4g} … {math.exp(ax[-1]):.4g}")
     return FitResult(float(math.exp(x)), float(math.exp(y)), list(names), np.exp(lo), np.exp(lr), resid,
-                     float(cost([x, y])), sens_s, sens_t, targets)
+                     float(cost([x, y])), sens_s, sens_t, targets, dev.min(axis=0),
+                     [names[i] for i in use], "; ".join(edge))
 
 
 def fit_markdown(fit: FitResult, confirm: tuple[list[dict[str, Any]], str, str] | None = None,
@@ -262,8 +277,11 @@ def fit_markdown(fit: FitResult, confirm: tuple[list[dict[str, Any]], str, str] 
     src = ("the confirmation campaign at the fitted knobs" if confirm else "the grid, interpolated")
     lines = [f"Fitted knobs: sensor-grade scale s = {fit.s:.3f} (every error figure of the preset × s), "
              f"outage length / evaluation epoch τ = {fit.tau:.0f} s into each GNSS outage; "
-             f"cost Σ ln² = {fit.cost:.3f} over {len(fit.rows)} rows" + (f"; {command}" if command else "") + f". Model columns from {src}.", ""]
+             f"cost Σ ln² = {fit.cost:.3f} over {len(fit.fit_rows)} rows" + (f"; {command}" if command else "") + f". Model columns from {src}.", ""]
     conf = {r["param"].key: r for r in confirm[0]} if confirm else None
+    if fit.at_edge:
+        lines += [f"**The optimum is on the edge of the grid** ({fit.at_edge}): the least-squares minimum lies "
+                  "outside it; extend the grid (`--scales`) to locate it.", ""]
     head = ["row", "paper orthogonal", "model orthogonal", "ln(model/paper)", "∂ln/∂ln s", "∂ln/∂ln τ",
             "a knob moves it", "paper redundant", "model pyramid", "paper ratio", "model ratio"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -281,13 +299,26 @@ def fit_markdown(fit: FitResult, confirm: tuple[list[dict[str, Any]], str, str] 
             f"{fit.sens_tau[i]:+.2f}", "yes" if reach[i] else "**no**", val(k, pr), val(k, mr),
             f"{by[k].paper_ratio:g}", rt]) + " |")
     lines.append("")
-    near = [k for i, k in enumerate(fit.rows) if abs(fit.resid[i]) <= math.log(1.25)]
-    far = [k for i, k in enumerate(fit.rows) if abs(fit.resid[i]) > math.log(1.25)]
-    fixed = [k for i, k in enumerate(fit.rows) if not reach[i]]
-    lines.append(f"Rows the fit reaches (model within 25 % of the paper's orthogonal value): "
-                 f"{', '.join(by[k].label for k in near) or 'none'}. Not reached: "
-                 f"{', '.join(by[k].label for k in far) or 'none'}; of these no knob moves "
-                 f"{', '.join(by[k].label for k in fixed if k in far) or 'none'} (sensitivity < 0.05 to both).")
+    tol = math.log(1.25)
+    near = [k for i, k in enumerate(fit.rows) if abs(fit.resid[i]) <= tol]
+    alone = [k for i, k in enumerate(fit.rows) if abs(fit.resid[i]) > tol and fit.best_alone is not None
+             and fit.best_alone[i] <= tol]
+    never = [k for i, k in enumerate(fit.rows) if abs(fit.resid[i]) > tol and k not in alone]
+    lab = {k: by[k].label for k in fit.rows}
+    lines.append(f"Fitted over: {', '.join(lab[k] for k in fit.fit_rows)}. Within 25 % of the paper's orthogonal "
+                 f"value at the fitted knobs: {', '.join(lab[k] for k in near) or 'none'}. Reachable on its own by "
+                 f"some knob setting of the grid, but not together with the others: "
+                 f"{', '.join(lab[k] for k in alone) or 'none'}. No knob setting of the grid brings within 25 %: "
+                 f"{', '.join(lab[k] + (f' (best {math.exp(fit.best_alone[fit.rows.index(k)]):.1f}× off)' if fit.best_alone is not None else '') for k in never) or 'none'}.")
+    if conf is not None:
+        k1 = confirm[2]
+        inside = [k for k in fit.rows if conf[k]["ratio"][k1].contains(by[k].paper_ratio)]
+        outside = [k for k in fit.rows if k not in inside]
+        lines.append("")
+        lines.append(f"The pyramid at the same knobs (the prediction of the paper's redundant column): the paper's "
+                     f"ratio is inside the measured interval for {', '.join(lab[k] for k in inside) or 'no row'}; "
+                     f"outside for {', '.join(lab[k] for k in outside) or 'no row'}. A shared sensor (barometer, "
+                     "magnetometer) gives both systems the same error whatever the knobs: its ratio is 1.")
     return "\n".join(lines) + "\n"
 
 
@@ -313,6 +344,9 @@ def run_paper_fit(out: str | Path, scales=SCALES, runs: int = 12, preset: str = 
         dirs[float(s)] = d
     grid = grid_from_dirs(dirs)
     fit = fit_knobs(grid)
+    from .report import INERTIAL_ROWS
+
+    fit_inertial = fit_knobs(grid, rows=list(INERTIAL_ROWS))
     conf = None
     n_conf = runs if confirm_runs is None else int(confirm_runs)
     if n_conf > 0:
@@ -330,6 +364,10 @@ def run_paper_fit(out: str | Path, scales=SCALES, runs: int = 12, preset: str = 
           f"Grid: sensor-grade scales {', '.join(f'{s:g}' for s in scales)} × τ = "
           f"{', '.join(f'{t:g}' for t in grid['taus'])} s, {runs} runs per scale (campaign `paper-fit`, preset "
           f"'{preset}'); confirmation: {n_conf} runs at the fitted knobs.", "",
-          fit_markdown(fit, conf, command=f"`redins paper-fit --out {out}`")]
+          "## Least squares over the seven rows", "",
+          fit_markdown(fit, conf, command=f"`redins paper-fit --out {out}`"),
+          "## The same over the inertially driven rows only (position 3-D and horizontal, roll/pitch, "
+          "ground speed; from the grid)", "",
+          fit_markdown(fit_inertial)]
     (out / "paper-fit.md").write_text("\n".join(md))
-    return {"grid": grid, "fit": fit, "confirm": conf, "path": out / "paper-fit.md"}
+    return {"grid": grid, "fit": fit, "fit_inertial": fit_inertial, "confirm": conf, "path": out / "paper-fit.md"}
