@@ -149,3 +149,37 @@ def test_reading_sentences_follow_the_interval():
     assert "larger than the geometric" in say(2.0, 1.6, 2.4)
     assert say(0.8, 0.7, 0.9).startswith("a loss")
     assert say(1.2, 1.1, 1.3).endswith("the paper's 1.7 is outside the interval.")
+
+
+def test_summary_fragment_is_the_table_and_is_spliced_between_markers(tmp_path):
+    """`redins report DIR --summary F --into DOC`: the fragment carries the headline
+    class's numbers as the table has them, and replaces only the text between the markers."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from redins.report import SUMMARY_BEGIN, SUMMARY_END, ratio_text
+
+    spec = sc.outage_spec([(100, 160), (200, 260), (300, 360), (400, 460), (480, 600)])
+    out = tmp_path / "c"
+    sc.write_synthetic_campaign(out, spec, sc.Synth(lambda j, m, t: 10.0 if j == 0 else 8.0), 12)
+    doc = tmp_path / "doc.md"
+    doc.write_text(f"intro\n{SUMMARY_BEGIN}\nold text\n{SUMMARY_END}\noutro\n")
+    exe = str(Path(sys.executable).parent / "redins")
+    frag = tmp_path / "summary.md"
+    p = subprocess.run([exe, "report", str(out), "--summary", str(frag), "--into", str(doc)], capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    text = frag.read_text()
+    agg = aggregate(out)
+    k1 = agg.configs[1]["key"]
+    for row in class_tables(agg)[0][1]:
+        assert ratio_text(row["ratio"][k1]) in text
+    d = doc.read_text()
+    assert d.startswith(f"intro\n{SUMMARY_BEGIN}\n") and d.endswith(f"{SUMMARY_END}\noutro\n")
+    assert "old text" not in d and text in d
+    bad = tmp_path / "bad.md"
+    bad.write_text("no markers\n")
+    p = subprocess.run([exe, "report", str(out), "--summary", str(frag), "--into", str(bad)], capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 2 and "markers" in p.stderr and "Traceback" not in p.stderr
