@@ -343,10 +343,11 @@ def run_paper_fit(out: str | Path, scales=SCALES, runs: int = 12, preset: str = 
             progress=(lambda dn, tot, s=s: progress(f"s = {s:g}", dn, tot)) if progress else None)
         dirs[float(s)] = d
     grid = grid_from_dirs(dirs)
-    fit = fit_knobs(grid)
-    from .report import INERTIAL_ROWS
-
-    fit_inertial = fit_knobs(grid, rows=list(INERTIAL_ROWS))
+    fit7 = fit_knobs(grid)
+    # rows no knob setting of the grid brings within 25 % would only drag the knobs to the
+    # grid's edge: the confirmed fit leaves them out (both fits are printed)
+    reach = [k for i, k in enumerate(fit7.rows) if fit7.best_alone[i] <= math.log(1.25)]
+    fit = fit_knobs(grid, rows=reach) if reach and len(reach) < len(fit7.rows) else fit7
     conf = None
     n_conf = runs if confirm_runs is None else int(confirm_runs)
     if n_conf > 0:
@@ -364,10 +365,9 @@ def run_paper_fit(out: str | Path, scales=SCALES, runs: int = 12, preset: str = 
           f"Grid: sensor-grade scales {', '.join(f'{s:g}' for s in scales)} × τ = "
           f"{', '.join(f'{t:g}' for t in grid['taus'])} s, {runs} runs per scale (campaign `paper-fit`, preset "
           f"'{preset}'); confirmation: {n_conf} runs at the fitted knobs.", "",
-          "## Least squares over the seven rows", "",
-          fit_markdown(fit, conf, command=f"`redins paper-fit --out {out}`"),
-          "## The same over the inertially driven rows only (position 3-D and horizontal, roll/pitch, "
-          "ground speed; from the grid)", "",
-          fit_markdown(fit_inertial)]
+          "## 1. Least squares over the seven rows (from the grid)", "",
+          fit_markdown(fit7),
+          "## 2. Least squares over the rows some knob setting can reach, confirmed at its knobs", "",
+          fit_markdown(fit, conf, command=f"`redins paper-fit --out {out}`")]
     (out / "paper-fit.md").write_text("\n".join(md))
-    return {"grid": grid, "fit": fit, "fit_inertial": fit_inertial, "confirm": conf, "path": out / "paper-fit.md"}
+    return {"grid": grid, "fit": fit, "fit7": fit7, "confirm": conf, "path": out / "paper-fit.md"}
