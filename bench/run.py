@@ -378,7 +378,7 @@ def bench_campaign_runs_per_minute():
     busy the shared machine was."""
     import json
 
-    runs = 12
+    runs = int(os.environ.get("REDINS_BENCH_RPM_RUNS", "12"))
     code = ("import json, os, tempfile, time\n"
             "from redins.campaign import load_campaign, run_campaign, run_seed\n"
             "spec = load_campaign('paper-outage')\n"

@@ -4,9 +4,7 @@ scaling touches the error figures only."""
 
 from __future__ import annotations
 
-import math
 
-import numpy as np
 import pytest
 
 from redins import paperfit as pf
