@@ -26,6 +26,7 @@ _MODULES = [
     "redins.cli_nav",
     "redins.cli_sim",
     "redins.cli_compare",
+    "redins.cli_covariance",
     "redins.cli_realdata",
     "redins.cli_serve",
 ]
