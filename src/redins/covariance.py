@@ -83,7 +83,7 @@ class Trajectory:
     q] at the end; fn (n,3) ∫fⁿ dt m/s; ci (n,9) ∫C_b→n dt s (row-major); sig (n, ns)
     interval means of the signals multiplying the sources (1, ω_b, f_b, ΔT_g, ΔT_a, ΔT_g ω,
     ΔT_a f, per-module p²); gnss (n,) 1 where a GNSS fix arrives at the end; mag (n,) 1
-    where a magnetometer update is made; kh (n,) dh/dp m/Pa at the truth altitude; pw (n,)
+    where a magnetometer update is made; baro (n,) 1 where a barometer update is made; kh (n,) dh/dp m/Pa at the truth altitude; pw (n,)
     p(h)/p0 (the weather drift's factor); bb (n,3) the field in body axes, nT; bn (3,) the
     reference field NED nT."""
 
@@ -95,6 +95,7 @@ class Trajectory:
     sig: np.ndarray
     gnss: np.ndarray
     mag: np.ndarray
+    baro: np.ndarray
     kh: np.ndarray
     pw: np.ndarray
     bb: np.ndarray
@@ -323,8 +324,13 @@ def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 
                            (ha_b @ fa) ** 2])
     rate_mag = float(sim.aiding_cfg.magnetometer.rate_hz)
     del s0
+    if "gnss" not in spec.aids:
+        gn[:] = 0.0
+    if "mag" not in spec.aids:
+        mg[:] = 0.0
+    br = np.full(n_int, 1.0 if "baro" in spec.aids else 0.0)
     traj = Trajectory(t=tt, T=np.full(n_int, t_cov), x=x, fn=fn, ci=ci, sig=np.ascontiguousarray(sig),
-                      gnss=gn, mag=mg, kh=kh, pw=pw, bb=np.ascontiguousarray(bb), bn=bn, t0=t0, x0=x0, kh0=kh0,
+                      gnss=gn, mag=mg, baro=br, kh=kh, pw=pw, bb=np.ascontiguousarray(bb), bn=bn, t0=t0, x0=x0, kh0=kh0,
                       c0=c0, sig0=sig0, align_s=t0, mag_n=int(round(rate_mag * mag_int)),
                       mag_align_n=int(round(rate_mag * t0)))
     return traj, sim
@@ -746,7 +752,7 @@ def _prop_group(Pi, n, Phi, dg, T, sig_row, ci, kind, sidx, ttype, dirv, tau, qi
 
 
 @njit(cache=True)
-def _run(Pf, par, model, x, T, fn, ci, sig, gnss, mag, kh, pw, bb, bn, kh0, mag_n,
+def _run(Pf, par, model, x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0, mag_n,
          Pis, ns, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa, rgp, rgv, rbaro, rmag, aid,
          out_slot, out_P, out_Pf, out_vb):
     """Every interval: the filter's propagation (``ekf._propagate`` on the truth), then
@@ -818,11 +824,14 @@ def _run(Pf, par, model, x, T, fn, ci, sig, gnss, mag, kh, pw, bb, bn, kh0, mag_
                         nh += 1
                     _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rgv[g, a], av)
         # barometer (the latest sample of the interval, at its end)
-        idx[0], h[0] = IR + 2, -1.0
-        idx[1], h[1] = IBB, -1.0
-        _gain(Pf, idx, h, 2, par[K_BARO] ** 2, ph, k)
         khj = kh[j]
+        if baro[j] > 0.0:
+            idx[0], h[0] = IR + 2, -1.0
+            idx[1], h[1] = IBB, -1.0
+            _gain(Pf, idx, h, 2, par[K_BARO] ** 2, ph, k)
         for g in range(G):
+            if baro[j] <= 0.0:
+                break
             hi[0], hv[0] = 2, -1.0
             hi[1], hv[1] = IBB, 1.0
             nh = 2
@@ -1070,7 +1079,7 @@ def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool =
     out_Pf = np.zeros((m, 9, 9))
     out_vb = np.zeros((G, m))
     Pf = np.ascontiguousarray(P0f)
-    _run(Pf, par, model, traj.x, traj.T, traj.fn, traj.ci, traj.sig, traj.gnss, traj.mag, traj.kh, traj.pw,
+    _run(Pf, par, model, traj.x, traj.T, traj.fn, traj.ci, traj.sig, traj.gnss, traj.mag, traj.baro, traj.kh, traj.pw,
          traj.bb, traj.bn, traj.kh0, float(traj.mag_n), *packed, slot, out_P, out_Pf, out_vb)
     t_c = time.perf_counter()
     eval_idx = slot[ev_i]

@@ -1,0 +1,108 @@
+"""The linear covariance analysis (redins.covariance) against independent truths: the
+closed-form static error growth, the superposition of the budget, the geometry's noise
+factors, and (slow) a Monte Carlo of the short-outage campaign."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from redins import geometry
+from redins.campaign import CampaignSpec, load_campaign
+from redins.covariance import analyse, build_trajectory
+from redins.sim.presets import load_sensor_preset
+
+
+def _static_spec(**kw):
+    # at rest for the whole hour: no aid, the filter's gains never act (free inertial)
+    return CampaignSpec(name="static-cov", scenario="static", aids=[], filter="ekf", init="align", align_s=60.0,
+                        duration=kw.pop("duration", 180.0), evaluate={"at": [120.0]}, **kw)
+
+
+def _at(res, t, g=0):
+    i = int(np.argmin(np.abs(res.t - t)))
+    return res.P[g, i], res.t[i]
+
+
+def test_static_bias_and_white_noise_closed_form():
+    """Orthogonal triad at rest, only turn-on bias and white noise of both kinds, static
+    alignment, no aid: φ_E² = σ_ba²/g² + σ_bg²τ² + N_g²τ + N_a²/(g²T_al) and
+    δv_N² = g²σ_bg²τ⁴/4 + N_a²τ + N_a²τ²/T_al + g²N_g²τ³/3 (the accelerometer bias is
+    cancelled by the levelling), τ = time since the alignment; the neglected Earth-rate,
+    Coriolis and Schuler terms are below 1 % over a minute."""
+    spec = _static_spec()
+    groups = ["gyro turn-on bias", "gyro white noise", "accel turn-on bias", "accel white noise"]
+    res = analyse(spec, "orthogonal", groups=groups, out_dt=1.0)
+    pre = load_sensor_preset("paper")
+    pg, pa = pre.params("gyro"), pre.params("accel")
+    ng2 = pg.white_density ** 2 + pg.lsb ** 2 / (12 * pg.adc_rate_hz)
+    na2 = pa.white_density ** 2 + pa.lsb ** 2 / (12 * pa.adc_rate_hz)
+    sbg2, sba2 = pg.bias_turn_on ** 2, pa.bias_turn_on ** 2
+    traj, _ = build_trajectory(spec, "orthogonal")
+    g = float(np.linalg.norm(traj.sig0[4:7]))
+    T_al = 60.0
+    P = res.total()[0]
+    for t in (20.0, 60.0):
+        i = int(np.argmin(np.abs(res.t - (T_al + t))))
+        tau = res.t[i] - T_al
+        phi2 = sba2 / g ** 2 + sbg2 * tau ** 2 + ng2 * tau + na2 / (g ** 2 * T_al)
+        dv2 = g ** 2 * sbg2 * tau ** 4 / 4 + na2 * tau + na2 * tau ** 2 / T_al + g ** 2 * ng2 * tau ** 3 / 3
+        for ax_phi, ax_v in ((7, 3), (6, 4)):  # φ_E ↔ δv_N, φ_N ↔ δv_E
+            assert P[i, ax_phi, ax_phi] == pytest.approx(phi2, rel=0.01)
+            assert P[i, ax_v, ax_v] == pytest.approx(dv2, rel=0.01)
+
+
+def test_white_noise_ratio_is_the_geometry_noise_factor():
+    """Per-module white gyro noise only, free inertial at rest: the attitude σ of the
+    pyramid over the orthogonal triad per NED axis is the noise factor of the geometry
+    (√diag((HᵀH)⁻¹), geometry.noise_factors) rotated by the resting attitude."""
+    spec = _static_spec(duration=130.0)
+    r_o = analyse(spec, "orthogonal", groups=["gyro white noise"], out_dt=10.0)
+    r_p = analyse(spec, "pyramid", groups=["gyro white noise"], out_dt=10.0)
+    Po, _ = _at(r_o, 120.0)
+    Pp, _ = _at(r_p, 120.0)
+    traj, sim = build_trajectory(spec, "pyramid")
+    f = geometry.noise_factors(geometry.axes("pyramid"))  # instrument = body (upright)
+    C = traj.c0  # the body hardly moves at rest: φ covariance ∝ C diag(f²) Cᵀ
+    pred = np.sqrt(np.diag(C @ np.diag(f ** 2) @ C.T))
+    got = np.sqrt(np.diag(Pp[6:9, 6:9]) / np.diag(Po[6:9, 6:9]))
+    np.testing.assert_allclose(got, pred, rtol=0.005)
+    # the heading axis of the 28.7° pyramid is worse than the triad's, the level axes better
+    assert got[2] > 1.0 > got[0]
+
+
+def test_budget_superposition_adds_up():
+    """The shares of every source group, each propagated alone, add up to the full
+    augmented truth model (one pass with every source together) within 1 %."""
+    spec = load_campaign("short-outage")
+    res = analyse(spec, "pyramid", total=True, out_dt=30.0)
+    P_sum, vb_sum = res.total()
+    P_all, vb_all = res.P[res.groups.index("total")], res.vb[res.groups.index("total")]
+    d_sum = np.diagonal(P_sum, axis1=1, axis2=2)
+    d_all = np.diagonal(P_all, axis1=1, axis2=2)
+    np.testing.assert_allclose(d_sum, d_all, rtol=0.01)
+    np.testing.assert_allclose(vb_sum, vb_all, rtol=0.01)
+    # and the groups are not trivially one: several carry a visible share at the outage end
+    i = res.eval_idx[-1]
+    shares = np.array([res.P[g, i, 0, 0] for g in range(len(res.groups) - 1)]) / P_all[i, 0, 0]
+    assert np.sum(shares > 0.05) >= 3
+
+
+@pytest.mark.slow
+def test_short_outage_inside_monte_carlo(tmp_path):
+    """A Monte Carlo of short-outage (the chain's own runs) against the covariance: for the
+    orthogonal triad every Table 1 parameter's analytic 2σ inside the Monte Carlo's 95 %
+    interval of its P95 (docs/evaluation.md reports the 200-run check and the pyramid)."""
+    from redins import covariance_report as cr
+    from redins.campaign import run_campaign
+
+    spec = load_campaign("short-outage")
+    run_campaign(spec, tmp_path / "mc", configs=["orthogonal"], runs=60, jobs=1)
+    res = {"orthogonal": analyse(spec, "orthogonal")}
+    classes = cr.eval_classes(spec, res["orthogonal"])
+    rows = cr.mc_compare(tmp_path / "mc", spec, res, classes)
+    assert len(rows) == 7
+    bad = [(r["param"], r["cov"], r["lo"], r["hi"]) for r in rows if not r["inside"]]
+    assert not bad, bad
