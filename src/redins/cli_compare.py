@@ -170,6 +170,8 @@ def register(app: typer.Typer) -> None:
         scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address tcp://HOST:PORT"),
         resume: bool = typer.Option(False, "--resume", help="keep finished runs"),
         overwrite: bool = typer.Option(False, "--overwrite", help="replace previous sweep campaigns in --out"),
+        method: str = typer.Option("montecarlo", "--method", help="montecarlo (the chain's runs) or covariance "
+                                   "(the linear covariance analysis, docs/covariance.md)"),
     ) -> None:
         """The same metrics across α (pyramid), N (cone) and sensor grade, drawn as curves."""
         from .report import render_sweep
@@ -178,6 +180,22 @@ def register(app: typer.Typer) -> None:
         a_list = [float(x) for x in alphas.split(",") if x.strip()]
         n_list = [int(x) for x in ns.split(",") if x.strip()]
         p_list = [p.strip() for p in presets.split(",") if p.strip()]
+        if method not in ("montecarlo", "covariance"):
+            from .errors import ConfigError
+
+            raise ConfigError(f"--method {method!r}: give montecarlo or covariance")
+        if method == "covariance":
+            from .covariance_report import sweep_covariance
+
+            try:
+                res = sweep_covariance(scenario, p_list, a_list, n_list, out)
+            except ValueError as exc:
+                from .errors import ConfigError
+
+                raise ConfigError(str(exc)) from None
+            con.print(f"{res['wall_s']:.1f} s ({res['cpu_s']:.1f} s CPU); sweep report: "
+                      f"{res['paths']['sweep_md'].resolve()}", highlight=False)
+            return
         cfgs = ["orthogonal"] + [f"pyramid:alpha={a:g}" for a in a_list] + [f"cone:{n}" for n in n_list]
         for p in p_list:
             do_compare(scenario, runs, cfgs, out / p, preset=p, jobs=jobs, scheduler=scheduler, resume=resume,

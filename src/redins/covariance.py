@@ -602,8 +602,10 @@ def _gain(Pf, idx, h, nnz, r, ph, k):
 
 
 @njit(cache=True)
-def _upd(Pi, n, k, hi, hv, nh, r, a):
-    """Π ← (I + k_X hᵀ) Π (I + k_X hᵀ)ᵀ + r k_X k_Xᵀ with k_X = (−k[0:9], k[9:25], 0)."""
+def _upd(Pi, n, k, hi, hv, nh, r, a, kx):
+    """Π ← (I + k_X hᵀ) Π (I + k_X hᵀ)ᵀ + r k_X k_Xᵀ with k_X = (−k[0:9], k[9:25], 0), i.e.
+    Π + k_X aᵀ + a k_Xᵀ + s k_X k_Xᵀ (a = Πh, s = hᵀΠh + r; only the first NY rows and
+    columns change). Row-contiguous loops; the cross block is mirrored afterwards."""
     for i in range(n):
         s = 0.0
         for j in range(nh):
@@ -612,31 +614,26 @@ def _upd(Pi, n, k, hi, hv, nh, r, a):
     s = r
     for j in range(nh):
         s += hv[j] * a[hi[j]]
-    kx = np.empty(NY)
     for i in range(NY):
         kx[i] = -k[i] if i < 9 else k[i]
     for i in range(NY):
         ki = kx[i]
-        if ki == 0.0:
-            continue
-        for j in range(n):
-            Pi[i, j] += ki * a[j]
-    for j in range(NY):
-        kj = kx[j]
-        if kj == 0.0:
-            continue
-        for i in range(n):
-            Pi[i, j] += a[i] * kj
-    for i in range(NY):
+        ai = a[i]
+        sk = s * ki
+        row = Pi[i]
         for j in range(NY):
-            Pi[i, j] += s * kx[i] * kx[j]
-    # the a-terms above used the pre-update a for both sides: Π + k aᵀ + a kᵀ + s k kᵀ
-    # (a = Πh before the update, s = hᵀΠh + r): exact
+            row[j] += ki * a[j] + ai * kx[j] + sk * kx[j]
+        for j in range(NY, n):
+            row[j] += ki * a[j]
+    for i in range(NY, n):
+        row = Pi[i]
+        for j in range(NY):
+            row[j] = Pi[j, i]
 
 
 @njit(cache=True)
 def _prop_group(Pi, n, Phi, dg, T, sig_row, ci, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa,
-                R, nzc, M):
+                R, nzc, M, d, Gq, V, Wx, fx, fI, fIx):
     """Π ← ΦΠΦᵀ + Q for one group over the interval T (Φ: the filter's core transition on
     the navigation rows, the sources' own dynamics elsewhere)."""
     ns = n - NY
@@ -668,27 +665,30 @@ def _prop_group(Pi, n, Phi, dg, T, sig_row, ci, kind, sidx, ttype, dirv, tau, qi
         nzc[nnz] = NY + i
         nnz += 1
     # diagonal of the other rows
-    d = np.ones(n)
+    for i in range(n):
+        d[i] = 1.0
     for i in range(9, NY):
         d[i] = dg[i] if i >= 15 else 1.0
     for i in range(ns):
         if ttype[i] == 1:
             d[NY + i] = math.exp(-T / tau[i])
-    # ---- M = R Π (9 × n)
+    # ---- M = R Π (9 × n), along the rows of Π
     for a in range(9):
+        Ma = M[a]
         for c in range(n):
-            s = 0.0
-            for l in range(nnz):
-                cl = nzc[l]
-                s += R[a, cl] * Pi[cl, c]
-            M[a, c] = s
+            Ma[c] = 0.0
+        for l in range(nnz):
+            cl = nzc[l]
+            ral = R[a, cl]
+            row = Pi[cl]
+            for c in range(n):
+                Ma[c] += ral * row[c]
     # rows/cols ≥ 9: diagonal transition
     for i in range(9, n):
         di = d[i]
-        for j in range(i, n):
-            v = Pi[i, j] * di * d[j]
-            Pi[i, j] = v
-            Pi[j, i] = v
+        row = Pi[i]
+        for j in range(9, n):
+            row[j] *= di * d[j]
     for a in range(9):
         for c in range(9, n):
             v = M[a, c] * d[c]
@@ -713,42 +713,61 @@ def _prop_group(Pi, n, Phi, dg, T, sig_row, ci, kind, sidx, ttype, dirv, tau, qi
                     sa += cc * Wg[k1, k2]
             Pi[3 + r_, 3 + c_] += sv / T
             Pi[6 + r_, 6 + c_] += sa / T
-    # ---- Q of the sources (exact GM / RW discretisation, with the integral's noise)
-    for e in range(nq):
-        i, j, v = qi[e], qj[e], qv[e]
+    # ---- Q of the sources (exact GM / RW discretisation, with the integral's noise): per
+    # state the factors of its block's variance v: fx (state), fI (∫x dt), fIx (their
+    # covariance); the navigation rows see ∫x dt through Gq = Φ_cols·dir·signal / T
+    for i in range(ns):
         ti = ttype[i]
         if ti == 1:
             tu = tau[i]
             ex = math.exp(-T / tu)
-            qx = v * (1.0 - ex * ex)
-            qI = v * tu * tu * (2.0 * T / tu - 3.0 + 4.0 * ex - ex * ex)
-            qIx = v * tu * (1.0 - ex) * (1.0 - ex)
+            fx[i] = 1.0 - ex * ex
+            fI[i] = tu * tu * (2.0 * T / tu - 3.0 + 4.0 * ex - ex * ex)
+            fIx[i] = tu * (1.0 - ex) * (1.0 - ex)
         elif ti == 2:
-            qx = v * T
-            qI = v * T * T * T / 3.0
-            qIx = v * T * T / 2.0
+            fx[i] = T
+            fI[i] = T * T * T / 3.0
+            fIx[i] = T * T / 2.0
         else:
+            fx[i] = 0.0
+            fI[i] = 0.0
+            fIx[i] = 0.0
+        kd = kind[i]
+        if kd > 1 or ti == 0:
+            for a in range(9):
+                Gq[a, i] = 0.0
             continue
-        Pi[NY + i, NY + j] += qx
-        if kind[i] > 1:
-            continue
-        # the navigation rows see ∫x dt: per unit of the interval mean, coupling R/fac
-        fi = sig_row[sidx[i]]
-        fj = sig_row[sidx[j]]
-        if fi == 0.0 and fj == 0.0:
-            continue
-        ci_ = 9 if kind[i] == 0 else 12
-        cj_ = 9 if kind[j] == 0 else 12
-        gi = np.empty(9)
-        gj = np.empty(9)
+        f = sig_row[sidx[i]] / T
+        col = 9 if kd == 0 else 12
+        d0, d1, d2 = dirv[i, 0] * f, dirv[i, 1] * f, dirv[i, 2] * f
         for a in range(9):
-            gi[a] = (Phi[a, ci_] * dirv[i, 0] + Phi[a, ci_ + 1] * dirv[i, 1] + Phi[a, ci_ + 2] * dirv[i, 2]) * fi / T
-            gj[a] = (Phi[a, cj_] * dirv[j, 0] + Phi[a, cj_ + 1] * dirv[j, 1] + Phi[a, cj_ + 2] * dirv[j, 2]) * fj / T
+            Gq[a, i] = Phi[a, col] * d0 + Phi[a, col + 1] * d1 + Phi[a, col + 2] * d2
+    for j in range(ns):
         for a in range(9):
-            Pi[a, NY + j] += gi[a] * qIx
-            Pi[NY + j, a] += gi[a] * qIx
-            for b in range(9):
-                Pi[a, b] += gi[a] * gj[b] * qI
+            V[a, j] = 0.0
+            Wx[a, j] = 0.0
+    for e in range(nq):
+        i, j, v = qi[e], qj[e], qv[e]
+        if ttype[i] == 0:
+            continue
+        Pi[NY + i, NY + j] += v * fx[i]
+        vi = v * fI[i]
+        vx = v * fIx[i]
+        for a in range(9):
+            g = Gq[a, i]
+            V[a, j] += g * vi
+            Wx[a, j] += g * vx
+    for j in range(ns):
+        if ttype[j] == 0 or kind[j] > 1:
+            continue
+        for a in range(9):
+            w = Wx[a, j]
+            Pi[a, NY + j] += w
+            Pi[NY + j, a] += w
+            va = V[a, j]
+            if va != 0.0:
+                for b in range(9):
+                    Pi[a, b] += va * Gq[b, j]
 
 
 @njit(cache=True)
@@ -773,6 +792,14 @@ def _run(Pf, par, model, x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0
     ph = np.empty(NX)
     k = np.empty(NX)
     av = np.empty(nmax)
+    kx = np.empty(NY)
+    dd = np.ones(nmax)
+    Gq = np.zeros((9, nmax))
+    V = np.zeros((9, nmax))
+    Wx = np.zeros((9, nmax))
+    fx = np.zeros(nmax)
+    fI = np.zeros(nmax)
+    fIx = np.zeros(nmax)
     idx = np.zeros(8, dtype=np.int64)
     h = np.zeros(8)
     hi = np.zeros(32, dtype=np.int64)
@@ -793,7 +820,7 @@ def _run(Pf, par, model, x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0
         _ekf._propagate(Pf, xr, est, acc, par, model, A, Phi, Mw, dg)
         for g in range(G):
             _prop_group(Pis[g], NY + ns[g], Phi, dg, Tj, sig[j], ci[j], kind[g], sidx[g], ttype[g], dirv[g], tau[g],
-                        qi[g], qj[g], qv[g], nq[g], Wg[g], Wa[g], R, nzc, M)
+                        qi[g], qj[g], qv[g], nq[g], Wg[g], Wa[g], R, nzc, M, dd, Gq, V, Wx, fx, fI, fIx)
         if gnss[j] > 0.0:
             for a in range(3):
                 idx[0], h[0] = IR + a, 1.0
@@ -807,7 +834,7 @@ def _run(Pf, par, model, x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0
                     if aid[g, R_GP + a] >= 0:
                         hi[nh], hv[nh] = NY + aid[g, R_GP + a], -1.0
                         nh += 1
-                    _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rgp[g, a], av)
+                    _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rgp[g, a], av, kx)
             gap = tnow - t_last_gv
             t_last_gv = tnow
             infl = 1.0
@@ -822,7 +849,7 @@ def _run(Pf, par, model, x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0
                     if aid[g, R_GV + a] >= 0:
                         hi[nh], hv[nh] = NY + aid[g, R_GV + a], -1.0
                         nh += 1
-                    _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rgv[g, a], av)
+                    _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rgv[g, a], av, kx)
         # barometer (the latest sample of the interval, at its end)
         khj = kh[j]
         if baro[j] > 0.0:
@@ -841,7 +868,7 @@ def _run(Pf, par, model, x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0
             if aid[g, R_BW] >= 0:
                 hi[nh], hv[nh] = NY + aid[g, R_BW], -khj * pw[j]
                 nh += 1
-            _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rbaro[g] * khj * khj, av)
+            _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rbaro[g] * khj * khj, av, kx)
         if mag[j] > 0.0:
             # C_b→n of the truth
             qw, qx, qy, qz = xr[6], xr[7], xr[8], xr[9]
@@ -880,7 +907,7 @@ def _run(Pf, par, model, x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0
                         if aid[g, R_SI + 3 * a + b_] >= 0:
                             hi[nh], hv[nh] = NY + aid[g, R_SI + 3 * a + b_], hm[a] * bb[j, b_]
                             nh += 1
-                _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rmag[g] / bH2 / mag_n, av)
+                _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rmag[g] / bH2 / mag_n, av, kx)
         sl = out_slot[j]
         if sl >= 0:
             for a in range(9):
@@ -1028,13 +1055,15 @@ def chain_filter(spec, sim, traj: Trajectory):
 
 def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool = False,
             out_dt: float | None = None, flicker_per_decade: int | None = 1, common_mode: dict | None = None,
-            scale: dict[str, float] | None = None, traj_sim=None) -> CovResult:
+            scale: dict[str, float] | None = None, traj_sim=None, merged: bool = False) -> CovResult:
     """Covariance analysis of one configuration of a campaign.
 
     groups: the source groups to run (default: all); total: also run every source in one
     augmented pass (named 'total'); out_dt: spacing of the stored outputs (default: the
     campaign's series spacing), evaluation epochs always; scale: {group: variance factor}
-    (the "what it would take" scan); traj_sim: a (Trajectory, Simulator) already built."""
+    (the "what it would take" scan); traj_sim: a (Trajectory, Simulator) already built;
+    merged: only the one augmented pass with every source (no budget; its group is named
+    'all sources')."""
     import time
 
     from . import campaign as cp
@@ -1056,7 +1085,9 @@ def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool =
     gl = [g for g in tm.groups if groups is None or g.name in groups]
     if scale:
         gl = [g.scaled(scale.get(g.name, 1.0)) for g in gl]
-    if total:
+    if merged:
+        gl = [merge_groups(gl, "all sources")]
+    elif total:
         gl = gl + [merge_groups(gl)]
     t_b = time.perf_counter()
     # outputs: a regular grid and the evaluation epochs

@@ -229,3 +229,110 @@ def fmt(v: float, unit: str) -> str:
     if unit == "deg":
         return f"{v:.3f}°"
     return f"{v:.3g} {unit}" if v < 100 else f"{v:.0f} {unit}"
+
+
+# =====================================================================================
+# the design sweep on the covariance analysis
+# =====================================================================================
+
+SWEEP_KEYS = ("horizontal", "rollpitch", "heading", "altitude")
+
+
+def sweep_covariance(campaign: str, presets: list[str], alphas: list[float], ns: list[int], out: Path,
+                     merged: bool = True) -> dict[str, Any]:
+    """The Monte Carlo sweep's curves (gain = 2σ orthogonal / 2σ configuration against α of
+    the pyramid, N of the isotropic cone, and by sensor grade) from the covariance
+    analysis: no sampling noise, so no interval; DIR/sweep_alpha.png, sweep_n.png,
+    sweep_grade.png, sweep.md. ``merged``: one augmented pass per configuration (every
+    source at once) instead of the per-group budget."""
+    import time
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .campaign import canonical_config, load_campaign
+    from .covariance import analyse
+    from .report import PARAMETERS, predicted_ratio
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfgs = ["orthogonal"] + [f"pyramid:alpha={a:g}" for a in alphas] + [f"cone:{n}" for n in ns]
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    vals: dict[str, dict[str, dict[str, float]]] = {}
+    for p in presets:
+        spec = load_campaign(campaign, preset=p)
+        vals[p] = {}
+        for c in cfgs:
+            r = analyse(spec, canonical_config(c), merged=merged)
+            idx = r.eval_idx
+            vals[p][c] = {k: param_at(r, idx, k) for k in SWEEP_KEYS}
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    params = [q for q in PARAMETERS if q.key in SWEEP_KEYS]
+
+    def gain(p, c, k):
+        return vals[p]["orthogonal"][k] / vals[p][c][k]
+
+    paths = {}
+    a_dense = np.linspace(min(alphas), max(alphas), 200)
+    for name, xs, specs, dense, dspecs, xl in (
+            ("sweep_alpha", alphas, [f"pyramid:alpha={a:g}" for a in alphas], a_dense,
+             [f"pyramid:alpha={a:.4f}" for a in a_dense], "pyramid elevation α, deg (β = 45°)"),
+            ("sweep_n", ns, [f"cone:{n}" for n in ns], np.array(ns, float), [f"cone:{n}" for n in ns],
+             "cone size N (α = 35.26°, isotropic)")):
+        fig, axs = plt.subplots(1, len(params), figsize=(4.2 * len(params), 3.6), dpi=100, squeeze=False)
+        for ax, q in zip(axs[0], params):
+            for j, p in enumerate(presets):
+                ax.plot(xs, [gain(p, c, q.key) for c in specs], "o-", ms=3, color=f"C{j}", label=f"covariance, {p}")
+            ax.plot(dense, [predicted_ratio("orthogonal", s, q.axes) for s in dspecs], "k--", lw=1,
+                    label="geometry predicts")
+            ax.axhline(1.0, color="0.5", lw=0.8)
+            ax.set_title(q.label.split(" (")[0], fontsize=9)
+            ax.set_xlabel(xl, fontsize=8)
+            ax.grid(True, lw=0.3)
+        axs[0, 0].set_ylabel("gain = 2σ orthogonal / 2σ configuration")
+        axs[0, 0].legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / f"{name}.png")
+        plt.close(fig)
+        paths[name] = out / f"{name}.png"
+    fig, ax = plt.subplots(figsize=(8, 3.6), dpi=100)
+    x = np.arange(len(params))
+    sel = ["pyramid:alpha=28.7", "cone:4"]
+    wd = 0.8 / (len(presets) * len(sel))
+    i = 0
+    for j, p in enumerate(presets):
+        for s in sel:
+            if s not in vals[p]:
+                continue
+            ax.bar(x - 0.4 + wd * (i + 0.5), [gain(p, s, q.key) for q in params], wd * 0.9, color=f"C{j}",
+                   alpha=0.4 if "cone" in s else 0.8, label=f"{p}: {s}")
+            i += 1
+    ax.axhline(1.0, color="0.5", lw=0.8)
+    ax.set_xticks(x, [q.label.split(" (")[0] for q in params], fontsize=8)
+    ax.set_ylabel("gain over the orthogonal triad")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(out / "sweep_grade.png")
+    plt.close(fig)
+    paths["sweep_grade"] = out / "sweep_grade.png"
+    md = ["# Design sweep (covariance analysis)", "",
+          f"Campaign '{campaign}'; gain = 2σ(orthogonal) / 2σ(configuration) at the evaluation epochs, from "
+          f"the covariance (no sampling noise); {len(cfgs)} configurations × {len(presets)} grades in {wall:.1f} s "
+          f"wall, {cpu:.1f} s CPU.", ""]
+    for p in presets:
+        md += [f"## {p}", "", "| configuration | " + " | ".join(f"{q.label.split(' (')[0]} 2σ | gain | geometry"
+                                                             for q in params) + " |",
+               "|---|" + "---|---|---|" * len(params)]
+        for c in cfgs:
+            cells = [c]
+            for q in params:
+                cells += [fmt(vals[p][c][q.key], q.unit), f"{gain(p, c, q.key):.3f}",
+                          f"{predicted_ratio('orthogonal', canonical_config(c), q.axes):.3f}"]
+            md.append("| " + " | ".join(cells) + " |")
+        md.append("")
+    (out / "sweep.md").write_text("\n".join(md) + "\n")
+    paths["sweep_md"] = out / "sweep.md"
+    return {"values": vals, "paths": paths, "wall_s": wall, "cpu_s": cpu}
