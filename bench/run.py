@@ -798,6 +798,52 @@ def _frames_in(dg: bytes) -> int:
     return k
 
 
+def _cov_paper(merged=False):
+    """The covariance analysis of paper-outage, both configurations, 5 h, with the full
+    budget (every source group): (wall s, process CPU s)."""
+    from redins.campaign import load_campaign
+    from redins.covariance import analyse
+
+    spec = load_campaign("paper-outage")
+    t0, c0 = time.perf_counter(), time.process_time()
+    for c in ("orthogonal", "pyramid"):
+        analyse(spec, c, merged=merged)
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
+@bench
+def bench_covariance_paper():
+    """`redins covariance paper-outage` without the report: both configurations, 5 h,
+    every source group (the budget), one core. Warm-up on a 10 min campaign compiles the
+    kernels. The figure is the process CPU (the machine is shared); wall beside it."""
+    from redins.campaign import load_campaign
+    from redins.covariance import analyse
+
+    analyse(load_campaign("short-outage"), "pyramid")  # compile
+    wall, cpu = _cov_paper()
+    record("covariance analysis: paper-outage, both configurations, 5 h, full budget (one core)", cpu, "CPU-s",
+           "≤ 10 s", cpu <= 10.0, f"wall {wall:.1f} s (shared machine); 18 source groups × 89 700 filter "
+           f"epochs per configuration, each group its own augmented covariance beside the filter's")
+
+
+@bench
+def bench_covariance_sweep():
+    """`redins sweep --method covariance`: short-outage, α 20-50° (16 values) × cone N 3-8 ×
+    3 grades (+ the orthogonal reference per grade), one augmented pass per configuration."""
+    import tempfile as _tf
+
+    from redins.covariance_report import sweep_covariance
+
+    alphas = list(np.linspace(20.0, 50.0, 16))
+    with _tf.TemporaryDirectory() as d:
+        sweep_covariance("short-outage", ["paper"], [28.7], [4], Path(d) / "warm")
+        res = sweep_covariance("short-outage", ["paper", "tactical", "consumer"], alphas, [3, 4, 5, 6, 7, 8],
+                               Path(d) / "sweep")
+    n = 3 * (1 + len(alphas) + 6)
+    record("covariance sweep: α (16) × N (3-8) × 3 grades, short-outage", res["cpu_s"], "CPU-s", "≤ 60 s",
+           res["cpu_s"] <= 60.0, f"{n} configurations; wall {res['wall_s']:.1f} s (shared machine)")
+
+
 def machine():
     cpu = platform.processor() or platform.machine()
     try:
