@@ -106,3 +106,22 @@ def test_short_outage_inside_monte_carlo(tmp_path):
     assert len(rows) == 7
     bad = [(r["param"], r["cov"], r["lo"], r["hi"]) for r in rows if not r["inside"]]
     assert not bad, bad
+
+
+def test_cli_refuses_what_it_does_not_model(tmp_path):
+    """A strapdown campaign, an unmodelled aid or a --mc directory that is not a campaign:
+    one line `error: ...`, exit 2, no traceback."""
+    import subprocess
+    import sys
+
+    def run(*args):
+        code = "from redins.cli import main; import sys; sys.argv = ['redins'] + sys.argv[1:]; main()"
+        return subprocess.run([sys.executable, "-c", code, "covariance", *args], capture_output=True, text=True)
+
+    r = run("free-inertial", "--out", str(tmp_path / "a"), "--no-plots")
+    assert r.returncode == 2 and r.stderr.startswith("error: ") and "aided filter" in r.stderr
+    assert "Traceback" not in r.stderr
+    r = run("paper-ahrs", "--out", str(tmp_path / "b"), "--no-plots")
+    assert r.returncode == 2 and r.stderr.startswith("error: ") and "airspeed" in r.stderr
+    r = run("short-outage", "--out", str(tmp_path / "c"), "--mc", str(tmp_path), "--no-plots")
+    assert r.returncode == 2 and "campaign.json" in r.stderr
