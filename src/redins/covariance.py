@@ -41,7 +41,7 @@ import numpy as np
 from numba import njit
 
 from .chain import ekf as _ekf
-from .chain.ekf import (A_C, A_FN, A_T, IA, IBA, IBB, IBG, IDD, IGP, IHI, IR, IV, K_BARO, K_GP_W, K_GV_GM,
+from .chain.ekf import (A_C, A_FN, A_T, IA, IBB, IDD, IGP, IHI, IR, IV, K_BARO, K_GP_W, K_GV_GM,
                         K_GV_TAU, K_GV_W, K_MAG, NX)
 
 __all__ = ["SourceGroup", "TruthModel", "Trajectory", "CovResult", "build_trajectory", "build_truth_model",
@@ -83,7 +83,8 @@ class Trajectory:
     q] at the end; fn (n,3) ∫fⁿ dt m/s; ci (n,9) ∫C_b→n dt s (row-major); sig (n, ns)
     interval means of the signals multiplying the sources (1, ω_b, f_b, ΔT_g, ΔT_a, ΔT_g ω,
     ΔT_a f, per-module p²); gnss (n,) 1 where a GNSS fix arrives at the end; mag (n,) 1
-    where a magnetometer update is made; baro (n,) 1 where a barometer update is made; kh (n,) dh/dp m/Pa at the truth altitude; pw (n,)
+    where a magnetometer update is made; baro (n,) 1 where a barometer update is made;
+    kh (n,) dh/dp m/Pa at the truth altitude; pw (n,)
     p(h)/p0 (the weather drift's factor); bb (n,3) the field in body axes, nT; bn (3,) the
     reference field NED nT."""
 
@@ -307,7 +308,6 @@ def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 
     T0k = float(sim.aiding_cfg.atmosphere.sea_level_temperature_c) + 273.15
     p0 = float(sim.aiding_cfg.atmosphere.sea_level_pressure_hpa) * 100.0
     kh, pw = _isa_dhdp(x[:, 2] - und, T0k, p0)
-    s0 = gen.initial_state()
     ia = int(round(t0 * truth_rate)) - 1  # the last alignment sample
     lat0, lon0, alt0 = float(a["lat"][ia]), float(a["lon"][ia]), float(a["alt"][ia])
     bn = np.asarray(field_ned(math.degrees(lat0), math.degrees(lon0), alt0, 2026.0,
@@ -323,7 +323,6 @@ def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 
                            (base0 - pg.t_ref_c) * wa, (base0 - pa.t_ref_c) * fa, (hg_b @ wa) ** 2,
                            (ha_b @ fa) ** 2])
     rate_mag = float(sim.aiding_cfg.magnetometer.rate_hz)
-    del s0
     if "gnss" not in spec.aids:
         gn[:] = 0.0
     if "mag" not in spec.aids:
@@ -437,8 +436,7 @@ def build_truth_model(traj: Trajectory, sim, config: str, *, flicker_per_decade:
             b.add(kind, S_ONE, eye, T_GM, float(t_j), P0=s_j ** 2 * LL, Qv=s_j ** 2 * LL)
         out.append(b.build(j0_of))
         # random walk
-        b = _Builder(f"{kn} {'rate' if kind == K_GYRO else 'accel'} random walk".replace("accel accel", "accel"))
-        b.name = f"{kn} rate random walk" if kind == K_GYRO else "accel random walk"
+        b = _Builder("gyro rate random walk" if kind == K_GYRO else "accel random walk")
         b.add(kind, S_ONE, eye, T_RW, P0=np.zeros((3, 3)), Qv=par.rate_random_walk ** 2 * LL)
         out.append(b.build(j0_of))
         # white noise + quantisation (LSB²/12 per ADC sample)

@@ -126,19 +126,17 @@ def param_at(res: CovResult, idx: np.ndarray, key: str, g: int | None = None) ->
 
 
 def table1(res: dict[str, CovResult], classes: dict[str, np.ndarray]) -> list[dict[str, Any]]:
-    """Rows: parameter × class → {config: 2σ}, ratio reference/other."""
+    """Table 1 rows per class and parameter: {"class", "param", "values": {config: 2σ}
+    (SI, angles in degrees), "ratio": {config: reference 2σ / its 2σ}}; the same
+    evaluation-epoch indices are used for every configuration (one truth)."""
     cfgs = list(res)
     rows = []
     for cname, _ in classes.items():
         for key in PARAMS:
-            vals = {c: param_at(res[c], eval_classes_for(res[c], cname, classes), key) for c in cfgs}
+            vals = {c: param_at(res[c], classes[cname], key) for c in cfgs}
             rows.append({"class": cname, "param": key, "values": vals,
                          "ratio": {c: vals[cfgs[0]] / vals[c] if vals[c] > 0 else math.nan for c in cfgs[1:]}})
     return rows
-
-
-def eval_classes_for(res: CovResult, cname: str, classes: dict[str, np.ndarray]) -> np.ndarray:
-    return classes[cname]
 
 
 def budget(res: CovResult, idx: np.ndarray, key: str) -> dict[str, float]:
@@ -196,7 +194,6 @@ def mc_compare(mc_dir: str | Path, spec, res: dict[str, CovResult], classes: dic
     rows = []
     for c, r in res.items():
         key = config_key(canonical_config(c))
-        ev_t = r.t[r.eval_idx]
         cols: dict[str, list] = {}
         for run in runs:
             e, _ = d.read_eval(run, key)
@@ -217,7 +214,6 @@ def mc_compare(mc_dir: str | Path, spec, res: dict[str, CovResult], classes: dic
                 a = param_at(r, idx, p)
                 rows.append({"config": c, "class": cname, "param": p, "mc": q, "lo": lo, "hi": hi, "cov": a,
                              "inside": bool(lo <= a <= hi), "n": int(v.size), "runs": len(runs)})
-        del ev_t
     return rows
 
 
