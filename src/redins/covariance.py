@@ -234,6 +234,37 @@ def _isa_dhdp(h_msl, T0=288.15, p0=101325.0):
     return -287.053 * Tk / (_G0 * p0 * pr), pr
 
 
+_TRUTH_CACHE: dict[tuple, dict[str, np.ndarray]] = {}
+
+
+def _truth_arrays(scn, gen, truth_rate: float, dur: float) -> dict[str, np.ndarray]:
+    """The truth at ``truth_rate`` up to ``dur`` (t, lat, lon, alt, vel, q, body rate w,
+    specific force f, increments dv), generated once per scenario and reused by every
+    configuration (the last few are kept)."""
+    key = (scn.model_dump_json(), float(truth_rate), float(dur))
+    hit = _TRUTH_CACHE.get(key)
+    if hit is not None:
+        return hit
+    parts = {k: [] for k in ("t", "lat", "lon", "alt", "vel", "q", "w", "f", "dv")}
+    for c in gen.chunks(truth_rate, 600.0):
+        parts["t"].append(c.t)
+        parts["lat"].append(c.lat)
+        parts["lon"].append(c.lon)
+        parts["alt"].append(c.alt)
+        parts["vel"].append(c.vel_ned)
+        parts["q"].append(c.q)
+        parts["w"].append(c.dtheta * truth_rate)
+        parts["f"].append(c.dv * truth_rate)
+        parts["dv"].append(c.dv)
+        if c.t[-1] >= dur - 1e-9:
+            break
+    a = {k: np.concatenate(v) for k, v in parts.items()}
+    if len(_TRUTH_CACHE) >= 4:
+        _TRUTH_CACHE.pop(next(iter(_TRUTH_CACHE)))
+    _TRUTH_CACHE[key] = a
+    return a
+
+
 def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 10.0) -> tuple[Trajectory, Any]:
     """Truth of a campaign (:class:`~redins.campaign.CampaignSpec`) along the filter's
     covariance epochs (every ``t_cov`` s from the end of the alignment), and the
@@ -254,20 +285,7 @@ def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 
     sub = int(round(t_cov * truth_rate))
     if abs(sub / truth_rate - t_cov) > 1e-9 or sub < 1:
         raise ValueError("t_cov must be a multiple of 1/truth_rate")
-    parts = {k: [] for k in ("t", "lat", "lon", "alt", "vel", "q", "w", "f", "dv")}
-    for c in gen.chunks(truth_rate, 600.0):
-        parts["t"].append(c.t)
-        parts["lat"].append(c.lat)
-        parts["lon"].append(c.lon)
-        parts["alt"].append(c.alt)
-        parts["vel"].append(c.vel_ned)
-        parts["q"].append(c.q)
-        parts["w"].append(c.dtheta * truth_rate)
-        parts["f"].append(c.dv * truth_rate)
-        parts["dv"].append(c.dv)
-        if c.t[-1] >= dur - 1e-9:
-            break
-    a = {k: np.concatenate(v) for k, v in parts.items()}
+    a = _truth_arrays(scn, gen, truth_rate, dur)
     keep = (a["t"] > t0 + 1e-9) & (a["t"] <= dur + 1e-9)
     i0 = int(np.flatnonzero(keep)[0])
     n_int = int(np.count_nonzero(keep)) // sub
