@@ -150,16 +150,21 @@ def _plots(res, classes, bud, cfgs, labels, groups, out: Path) -> None:
         x = np.arange(len(cr.PARAMS))
         wd = 0.8 / len(cfgs)
         cmap = plt.get_cmap("tab20")
+        # heights: each group's variance in % of the reference configuration's total, so a
+        # source the geometry divides shrinks from the first bar to the next and a shared
+        # aid keeps its height
+        ref_tot = np.array([bud[(cname, p, cfgs[0])]["total_var"] for p in cr.PARAMS])
         for j, c in enumerate(cfgs):
             bottom = np.zeros(len(cr.PARAMS))
+            scale = np.array([bud[(cname, p, c)]["total_var"] for p in cr.PARAMS]) / np.where(ref_tot > 0, ref_tot, 1)
             for gi, g in enumerate(groups):
-                v = np.array([100 * bud[(cname, p, c)].get(g, 0.0) for p in cr.PARAMS])
+                v = np.array([100 * bud[(cname, p, c)].get(g, 0.0) for p in cr.PARAMS]) * scale
                 ax.bar(x - 0.4 + wd * (j + 0.5), v, wd * 0.9, bottom=bottom, color=cmap(gi % 20),
                        label=g if j == 0 else None, edgecolor="k" if j else "none", lw=0.3)
                 bottom += v
-        ax.set_xticks(x, [f"{cr.LABELS[p]}\n" + " | ".join(labels[c].split()[0] for c in cfgs) for p in cr.PARAMS],
-                      fontsize=7)
-        ax.set_ylabel("share of the variance (%)")
+        ax.set_xticks(x, [cr.LABELS[p].replace(" (3-D)", "\n(3-D)").replace(" position", "\nposition")
+                          .replace(" altitude error", "\naltitude error") for p in cr.PARAMS], fontsize=7)
+        ax.set_ylabel(f"variance, % of the {labels[cfgs[0]]} total")
         ax.set_title(f"error budget, {cname} (bars: " + ", ".join(labels[c] for c in cfgs) + ")", fontsize=9)
         ax.legend(fontsize=6, ncol=2, bbox_to_anchor=(1.0, 1.0), loc="upper left")
         fig.tight_layout()
