@@ -99,11 +99,14 @@ def test_short_outage_inside_monte_carlo(tmp_path):
     from redins.campaign import run_campaign
 
     spec = load_campaign("short-outage")
-    run_campaign(spec, tmp_path / "mc", configs=["orthogonal"], runs=60, jobs=1)
+    # 100 runs: the fewest for which the distribution-free 95 % interval of a P95 has an
+    # upper end (stats.quantile_ci)
+    run_campaign(spec, tmp_path / "mc", configs=["orthogonal"], runs=100, jobs=1)
     res = {"orthogonal": analyse(spec, "orthogonal")}
     classes = cr.eval_classes(spec, res["orthogonal"])
     rows = cr.mc_compare(tmp_path / "mc", spec, res, classes)
     assert len(rows) == 7
+    assert all(np.isfinite([r["lo"], r["hi"]]).all() for r in rows)
     bad = [(r["param"], r["cov"], r["lo"], r["hi"]) for r in rows if not r["inside"]]
     assert not bad, bad
 
