@@ -111,7 +111,8 @@ class ChainConfig(BaseModel):
     fusion: Literal["ls", "wls", "kalman"] = Field(
         "ls", description="Block 1 fusion: LS (paper eqs. 6-7), WLS with online noise estimates, or the "
         "Kalman 'complexing' filter")
-    fdi: bool = Field(True, description="fault detection, isolation and reconfiguration (needs N ≥ 4)")
+    fdi: bool = Field(True, description="fault detection, isolation and reconfiguration (parity tests need "
+                      "N ≥ 4; with 3 sensors the signal checks, and the floor reports what they find)")
     fdi_gyro: dict = Field(default_factory=dict, description="FdiConfig overrides for the gyros")
     fdi_accel: dict = Field(default_factory=dict, description="FdiConfig overrides for the accelerometers")
     calibration: str | None = Field(None, description="calibration TOML (chain.preprocess schema)")
@@ -284,7 +285,9 @@ class NavChain:
         pg, pa = self.preset.params("gyro"), self.preset.params("accel")
         n_avg = max(1, int(round(pg.adc_rate_hz * dt)))
         ng, na = self.h_gyro.shape[0], self.h_accel.shape[0]
-        if self.cfg.fdi and (ng >= 4 or na >= 4) or self.cfg.fusion != "ls":
+        # with 3 sensors there is no parity, but the signal checks still find dead, stuck,
+        # saturated and flagged sensors (the floor then reports them as unisolated)
+        if self.cfg.fdi or self.cfg.fusion != "ls":
             from .fdi import Block1, FdiConfig
 
             def fcfg(p, over):
@@ -518,28 +521,34 @@ class NavChain:
             n_uni = int(np.count_nonzero(uni))
             self.unisolated_epochs += n_uni
             if n_uni:
-                # the episode's start: what the fault did while pending; then, every block
-                # while it lasts, what it may do over the block (the filter must not
-                # narrow onto a solution that still holds the faulty sensor)
+                # the episode's start: what the fault did while pending (a constant bias of
+                # one of the candidates: the filter then holds it as a bias); where the floor
+                # keeps a dead or stuck sensor in, again every block while it lasts: its
+                # error follows the signal it misses
                 first = not self._unisolated[kind]
                 self.unisolated_episodes += first
                 span = float(t[uni][-1] - t[uni][0]) + float(np.median(block.dt))
-                self._widen(kind, fm, x, (float(np.nanmax(age[uni])) if first and pend[uni].any() else 0.0) + span)
+                if first or floor[uni].any():
+                    self._widen(kind, fm, x, (float(np.nanmax(age[uni])) if first and pend[uni].any() else 0.0)
+                                + span)
             self._unisolated[kind] = bool(uni[-1])
         return bits
 
     def _widen(self, kind: str, fm, x, age: float) -> None:
-        """Widen the filter at the start of an unisolated-fault episode: the fused bias by
-        Σ_k s_k s_kᵀ and the attitude (gyros) or velocity-driving bias (accels) by what that
-        bias did over the pending time, s_k = each hypothesis's fused-output error
-        (:meth:`FaultManager.pending_signatures`); without a pending alarm (the floor
-        refused a hard-fault exclusion) s_k = A[:, k]·max(|x̂|, manoeuvre, MDB_k), x̂ the
-        fused vector (a dead or stuck sensor errs by up to the signal it misses)."""
+        """Widen the filter for an unisolated fault: the fused bias by C and the attitude
+        (gyros) by C·age², age the time the fault has been in the solution. With a pending
+        alarm, C = (1/n)·Σ_k s_k s_kᵀ, the second moment of "one of the n candidates", s_k
+        each hypothesis's fused-output error (:meth:`FaultManager.pending_signatures`);
+        without one (the floor refused a hard-fault exclusion) C = Σ_k s_k s_kᵀ with
+        s_k = A[:, k]·max(|x̂|, manoeuvre, MDB_k), x̂ the fused vector (a dead or stuck
+        sensor errs by up to the signal it misses, and which one is unknown)."""
         if self.ekf is None:
             return
         _, sig = fm.pending_signatures()
         ok = np.isfinite(sig).all(axis=1)
+        scale = 1.0 / max(1, int(ok.sum()))
         if not ok.any():
+            scale = 1.0
             A = fm.pinv  # (3, N)
             xm = float(np.sqrt(np.nanmax(np.sum(np.asarray(x, float) ** 2, axis=1)))) if len(x) else 0.0
             # a stuck or dead sensor misses the signal's change: at least the typical
@@ -550,7 +559,7 @@ class NavChain:
             sig = (A * np.maximum(xm, mdb)[None, :]).T
             ok = fm.active & np.isfinite(sig).all(axis=1)
         sb = sig[ok] @ self.mount.T  # instrument → body
-        cov = sb.T @ sb
+        cov = scale * (sb.T @ sb)
         if kind == "gyro":
             self.ekf.widen(att_var=cov * age ** 2, gyro_bias_var=cov)
         else:
