@@ -556,8 +556,9 @@ def _initial(spec, sim, leader_cols, first_block, i_start):
 def _chain_for(spec, sim, init, att_sigma):
     from .chain.chain import ChainConfig, NavChain
 
+    # the simulator's aid models are the filter's aiding defaults: known, not estimated
     cfg = ChainConfig(filter=spec.filter, aids=tuple(spec.aids), preset=str(sim.preset_name),
-                      baro_tau=spec.baro_tau)
+                      baro_tau=spec.baro_tau, adapt_noise=False)
     return NavChain(sim.h_gyro, sim.h_accel, sim.mount, init, cfg, att_sigma=att_sigma)
 
 

@@ -11,9 +11,13 @@ import typer
 
 def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
             overrides: dict | None = None, aids: tuple[str, ...] | None = None,
-            block: int = 60_000, nav_options: dict | None = None):
+            block: int = 60_000, nav_options: dict | None = None, report: dict | None = None,
+            mapping: Path | None = None):
     """Read a log, run the chain block by block, write the output table.
 
+    ``mapping``: column-mapping TOML of a CSV/Parquet of another layout (default:
+    ``LOG.mapping.toml`` next to the log when it exists). ``report``: a dict filled with
+    what the summary prints (preset, aids with their counts, noise and its source).
     The table is streamed block by block (memory stays flat for long logs). Returns
     (number of epochs written, the last epoch's values by column, the SensorLog)."""
     import numpy as np
@@ -23,12 +27,14 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     from .chain.fusion import ls_fuse
     from .logio import TableWriter, initial_from_sidecar, nav_columns, read_log
 
-    if Path(log_path).suffix.lower() in (".csv", ".parquet"):
+    mapped = mapping is not None or Path(log_path).with_suffix(".mapping.toml").exists()
+    if Path(log_path).suffix.lower() in (".csv", ".parquet") and not mapped:
         log = read_log(log_path, sidecar, overrides)
-    else:  # autopilot logs (ULog, DataFlash): converted to the generic log by the readers
+    else:  # autopilot logs (ULog, DataFlash), mapped layouts: converted by the readers
         from .readers import load_any_log
 
-        log, _ref = load_any_log(log_path, sidecar, overrides)
+        extra = {"mapping": Path(mapping)} if mapping is not None else {}
+        log, _ref = load_any_log(log_path, sidecar, overrides, **extra)
     ini = initial_from_sidecar(log.sidecar, log.path.with_suffix(".toml") if sidecar is None else sidecar)
     roll, pitch, heading = ini.roll, ini.pitch, ini.heading
     if ini.align:
@@ -51,7 +57,10 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
                 heading = math.degrees(mag_heading(mag, r, p, float(decl)))
     init = initial_from_degrees(log.t[0], ini.lat, ini.lon, ini.alt, [ini.vn, ini.ve, ini.vd],
                                 roll, pitch, heading)
-    opts = {**log.sidecar.nav.model_dump(), **{k: v for k, v in (nav_options or {}).items() if v is not None}}
+    noise, noise_src = log.sidecar.noise_options()
+    given = {k: v for k, v in (nav_options or {}).items() if v is not None}
+    noise_src.update({k: "option --" + k.replace("_", "-") for k in given if k in _NOISE_OPTIONS})
+    opts = {**log.sidecar.nav.model_dump(), **noise, **given, "noise_source": noise_src}
     from .config import validate
 
     if aids is not None:  # --aid replaces the sidecar's [nav] aids
@@ -72,7 +81,30 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
             cols = nav_columns(res.t, res.nav, res.extra)
             writer.write(cols)
             last = {k: v[-1] for k, v in cols.items()}
+    if report is not None:
+        report.update(preset=cfg.preset, mode=chain.mode, aids=chain.aid_report(),
+                      aid_status_any=int(last.get("aid_status", 0) or 0),
+                      alarm_s=cfg.reject_alarm_s)
     return m, last, log
+
+
+_NOISE_OPTIONS = ("gnss_sigma_h_m", "gnss_sigma_v_m", "gnss_sigma_vel_mps", "baro_sigma_m", "mag_sigma_ut",
+                  "airspeed_sigma_mps")
+
+
+def summary_lines(report: dict) -> list[str]:
+    """The summary's lines about the filter: the preset, per aid the updates, rejects,
+    widenings, noise in use and its source."""
+    lines = [f"  preset '{report.get('preset')}' (sensor figures tuning the filter and FDI); mode "
+             f"{report.get('mode')}"]
+    for r in report.get("aids", []):
+        tot = r["updates"] + r["rejects"]
+        pct = f" ({100.0 * r['rejects'] / tot:.1f} %)" if tot else ""
+        sig = f"; noise {r['sigma']}" if "sigma" in r else ""
+        src = f" ({r['source']})" if r.get("source") else ""
+        rst = f", {r['resets']} widening(s) after runs of rejects" if r["resets"] else ""
+        lines.append(f"  {r['aid']}: {r['updates']} updates, {r['rejects']} rejected{pct}{rst}{sig}{src}")
+    return lines
 
 
 def _parse_aids(aid: str | None) -> tuple[str, ...] | None:
@@ -119,6 +151,16 @@ def register(app: typer.Typer) -> None:
         fusion: Optional[str] = typer.Option(None, help="Block 1 fusion: ls, wls or kalman"),
         preset: Optional[str] = typer.Option(None, help="sensor preset whose figures tune the filter and FDI"),
         filter: Optional[str] = typer.Option(None, "--filter", help="auto, ekf or strapdown"),
+        mapping: Optional[Path] = typer.Option(None, help="column-mapping TOML of a CSV/Parquet of another "
+                                               "layout (default: LOG.mapping.toml next to the log)"),
+        gnss_sigma_h: Optional[float] = typer.Option(None, help="GNSS horizontal position noise 1σ, m "
+                                                     "(default: the gnss_hacc column, the sidecar's [gnss], "
+                                                     "else estimated from the data)"),
+        gnss_sigma_v: Optional[float] = typer.Option(None, help="GNSS vertical position noise 1σ, m"),
+        gnss_sigma_vel: Optional[float] = typer.Option(None, help="GNSS velocity noise 1σ per axis, m/s"),
+        baro_sigma: Optional[float] = typer.Option(None, help="barometric altitude noise 1σ, m"),
+        mag_sigma: Optional[float] = typer.Option(None, help="magnetometer noise 1σ per axis, µT"),
+        airspeed_sigma: Optional[float] = typer.Option(None, help="airspeed noise 1σ, m/s"),
     ) -> None:
         """Navigate a generic sensor log: fuse the N readings, integrate, write the table."""
         from rich.console import Console
@@ -129,8 +171,16 @@ def register(app: typer.Typer) -> None:
                 "align": True if align else None}
         overrides = {"geometry": {k: v for k, v in geo.items() if v is not None},
                      "initial": {k: v for k, v in init.items() if v is not None}}
+        report: dict = {}
         n, last, lg = run_nav(log, out, sidecar, overrides, _parse_aids(aid),
-                              nav_options={"fdi": fdi, "fusion": fusion, "preset": preset, "filter": filter})
-        Console().print(f"{lg.path}: {n} epochs, {lg.gyro.shape[1]} gyros + {lg.accel.shape[1]} "
-                        f"accels → {out}  (final lat {last['lat']:.6f}°, lon {last['lon']:.6f}°, "
-                        f"alt {last['alt']:.1f} m)", highlight=False)
+                              nav_options={"fdi": fdi, "fusion": fusion, "preset": preset, "filter": filter,
+                                           "gnss_sigma_h_m": gnss_sigma_h, "gnss_sigma_v_m": gnss_sigma_v,
+                                           "gnss_sigma_vel_mps": gnss_sigma_vel, "baro_sigma_m": baro_sigma,
+                                           "mag_sigma_ut": mag_sigma, "airspeed_sigma_mps": airspeed_sigma},
+                              report=report, mapping=mapping)
+        con = Console()
+        con.print(f"{lg.path}: {n} epochs, {lg.gyro.shape[1]} gyros + {lg.accel.shape[1]} "
+                  f"accels → {out}  (final lat {last['lat']:.6f}°, lon {last['lon']:.6f}°, "
+                  f"alt {last['alt']:.1f} m)", highlight=False)
+        for line in summary_lines(report):
+            con.print(line, highlight=False, markup=False)

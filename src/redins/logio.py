@@ -24,6 +24,7 @@ from .errors import ConfigError, LogFormatError
 AUX_COLUMNS = (
     "mag_x", "mag_y", "mag_z", "baro_p", "baro_t",
     "gnss_lat", "gnss_lon", "gnss_alt", "gnss_vn", "gnss_ve", "gnss_vd", "airspeed",
+    "gnss_hacc", "gnss_vacc", "gnss_sacc",
 )
 
 
@@ -62,11 +63,55 @@ class NavSection(BaseModel):
         return self
 
 
+class _Noise(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class GnssNoise(_Noise):
+    """``[gnss]``: what the user knows of the receiver's noise (1σ)."""
+
+    sigma_h_m: float | None = Field(None, gt=0.0, description="horizontal position, m")
+    sigma_v_m: float | None = Field(None, gt=0.0, description="vertical position, m")
+    sigma_vel_mps: float | None = Field(None, gt=0.0, description="velocity per axis, m/s")
+
+
+class BaroNoise(_Noise):
+    sigma_m: float | None = Field(None, gt=0.0, description="``[baro]``: altitude noise 1σ, m")
+
+
+class MagNoise(_Noise):
+    sigma_ut: float | None = Field(None, gt=0.0, description="``[mag]``: noise 1σ per axis, µT")
+
+
+class AirspeedNoise(_Noise):
+    sigma_mps: float | None = Field(None, gt=0.0, description="``[airspeed]``: noise 1σ, m/s")
+
+
+#: sidecar table, key → ChainConfig field
+NOISE_KEYS = {("gnss", "sigma_h_m"): "gnss_sigma_h_m", ("gnss", "sigma_v_m"): "gnss_sigma_v_m",
+              ("gnss", "sigma_vel_mps"): "gnss_sigma_vel_mps", ("baro", "sigma_m"): "baro_sigma_m",
+              ("mag", "sigma_ut"): "mag_sigma_ut", ("airspeed", "sigma_mps"): "airspeed_sigma_mps"}
+
+
 class Sidecar(BaseModel):
     model_config = ConfigDict(extra="allow")
     geometry: dict[str, Any] = Field(default_factory=dict)
     initial: InitialSection | None = None
     nav: NavSection = Field(default_factory=NavSection)
+    gnss: GnssNoise = Field(default_factory=GnssNoise)
+    baro: BaroNoise = Field(default_factory=BaroNoise)
+    mag: MagNoise = Field(default_factory=MagNoise)
+    airspeed: AirspeedNoise = Field(default_factory=AirspeedNoise)
+
+    def noise_options(self) -> tuple[dict[str, float], dict[str, str]]:
+        """(ChainConfig noise fields given in this sidecar, their sources)."""
+        vals, src = {}, {}
+        for (table, key), fld in NOISE_KEYS.items():
+            v = getattr(getattr(self, table), key)
+            if v is not None:
+                vals[fld] = float(v)
+                src[fld] = f"sidecar [{table}] {key}"
+        return vals, src
 
 
 @dataclass

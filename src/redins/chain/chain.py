@@ -135,6 +135,22 @@ class ChainConfig(BaseModel):
     separation_margin: float = Field(25.0, gt=0.0, description="−2 log-likelihood (Σ GNSS NIS) by which "
                                      "the best hypothesis must beat the next to isolate")
     separation_min_updates: int = Field(6, ge=1, description="GNSS innovations needed per hypothesis")
+    # --- aid noise: what the user knows (sidecar [gnss]/[baro]/[mag]/[airspeed], options),
+    # else estimated from the innovations (per-fix gnss_hacc/vacc/sacc columns first)
+    gnss_sigma_h_m: float | None = Field(None, gt=0.0, description="GNSS horizontal position 1σ, m")
+    gnss_sigma_v_m: float | None = Field(None, gt=0.0, description="GNSS vertical position 1σ, m")
+    gnss_sigma_vel_mps: float | None = Field(None, gt=0.0, description="GNSS velocity 1σ per axis, m/s")
+    baro_sigma_m: float | None = Field(None, gt=0.0, description="barometric altitude noise 1σ, m")
+    mag_sigma_ut: float | None = Field(None, gt=0.0, description="magnetometer noise 1σ per axis, µT")
+    airspeed_sigma_mps: float | None = Field(None, gt=0.0, description="true airspeed noise 1σ, m/s")
+    adapt_noise: bool = Field(True, description="estimate the noise of aids nobody gave from their "
+                              "innovations; False: the preset's aiding defaults (the simulator's "
+                              "models: campaigns)")
+    noise_source: dict[str, str] = Field(default_factory=dict, description="where each given noise "
+                                         "figure came from (key → 'sidecar [gnss]', 'option', …), "
+                                         "for the summary")
+    reject_alarm_s: float = Field(30.0, ge=0.0, description="an aid rejected without a break for longer "
+                                  "than this sets its bit in the output's aid_status column, s")
 
     @field_validator("aids")
     @classmethod
@@ -292,11 +308,95 @@ class NavChain:
         dev = math.radians(self.cfg.mag_deviation_deg)
         base = EKFConfig()
         pg, pa = self._with_unmodelled(pg, "gyro"), self._with_unmodelled(pa, "accel")
+        noise = self._aid_noise(block, aids)
         cfg = EKFConfig.for_fused_imu(pg, pa, self.h_gyro, self.h_accel, self.mount,
                                       earth=self.cfg.earth, coning=self.cfg.coning, aids=aids,
                                       declination_sigma0=math.hypot(base.declination_sigma0, dev),
-                                      declination_tau=self.cfg.mag_deviation_time_s if dev > 0 else 0.0)
+                                      declination_tau=self.cfg.mag_deviation_time_s if dev > 0 else 0.0,
+                                      reject_alarm_s=self.cfg.reject_alarm_s, **noise)
         self.ekf = NavFilter(self.init, cfg, att_sigma=self.att_sigma)
+
+    def _aid_noise(self, block: EpochBlock, aids) -> dict:
+        """EKFConfig noise fields from what the user gave (ChainConfig figures, per-fix
+        accuracy columns); the aids left are estimated from their innovations (unless
+        ``adapt_noise`` is off). Records the source of each aid's noise in
+        ``self.noise_source`` (aid → words)."""
+        c, src = self.cfg, self.cfg.noise_source
+        out: dict = {}
+        adapt: list[str] = []
+        self.noise_source = ns = {}
+
+        def given(key):
+            return src.get(key, "given")
+
+        if "gnss_pos" in aids:
+            h, v = c.gnss_sigma_h_m, c.gnss_sigma_v_m
+            per_fix = any(k in block.aux and np.isfinite(block.aux[k]).any() for k in ("gnss_hacc", "gnss_vacc"))
+            if h is not None or v is not None:
+                h = h if h is not None else v / 2.0
+                v = v if v is not None else 2.0 * h
+                out.update(gnss_pos_white=(h, h, v), gnss_pos_gm_sigma=0.0)
+                what = given("gnss_sigma_h_m" if c.gnss_sigma_h_m is not None else "gnss_sigma_v_m")
+                ns["gnss_pos"] = what + ("" if c.gnss_sigma_h_m is not None and c.gnss_sigma_v_m is not None
+                                         else " (the missing axis: vertical = 2 × horizontal, assumed)")
+            elif c.adapt_noise:
+                # the data cannot tell a correlated receiver error from white noise at the
+                # start: the fixes' total 1σ is estimated and treated as white
+                out.update(gnss_pos_gm_sigma=0.0)
+                adapt.append("gnss_pos")
+                ns["gnss_pos"] = "estimated from the innovations"
+            else:
+                ns["gnss_pos"] = f"preset '{c.preset}' aiding default (not adapted)"
+            if per_fix:
+                out["gnss_pos_gm_sigma"] = 0.0
+                ns["gnss_pos"] = "per-fix gnss_hacc/gnss_vacc columns (fixes without: " + ns["gnss_pos"] + ")"
+        if "gnss_vel" in aids:
+            per_fix = "gnss_sacc" in block.aux and np.isfinite(block.aux["gnss_sacc"]).any()
+            if c.gnss_sigma_vel_mps is not None:
+                out.update(gnss_vel_white=c.gnss_sigma_vel_mps, gnss_vel_gm_sigma=0.0)
+                ns["gnss_vel"] = given("gnss_sigma_vel_mps")
+            elif c.adapt_noise:
+                adapt.append("gnss_vel")
+                ns["gnss_vel"] = "estimated from the innovations"
+            else:
+                ns["gnss_vel"] = f"preset '{c.preset}' aiding default (not adapted)"
+            if per_fix:
+                ns["gnss_vel"] = "per-fix gnss_sacc column (fixes without: " + ns["gnss_vel"] + ")"
+        for aid, key, field_, scale in (("baro", "baro_sigma_m", "baro_sigma", 1.0),
+                                        ("mag", "mag_sigma_ut", "mag_sigma", 1e-6),
+                                        ("airspeed", "airspeed_sigma_mps", "airspeed_sigma", 1.0)):
+            if aid not in aids:
+                continue
+            val = getattr(c, key)
+            if val is not None:
+                out[field_] = val * scale
+                ns[aid] = given(key)
+            elif c.adapt_noise:
+                adapt.append(aid)
+                ns[aid] = "estimated from the innovations"
+            else:
+                ns[aid] = f"preset '{c.preset}' aiding default (not adapted)"
+        out["adapt_noise"] = tuple(adapt)
+        return out
+
+    def aid_report(self) -> list[dict]:
+        """Per filter aid: updates, rejects, widenings after a run of rejects, the noise
+        1σ in use (the current estimate where estimated) and where it came from."""
+        if self.ekf is None:
+            return []
+        counts, resets, sig = self.ekf.counts, self.ekf.resets, self.ekf.noise_sigma()
+        units = {"gnss_pos": ("m", 1.0), "gnss_vel": ("m/s", 1.0), "baro": ("m", 1.0), "mag": ("µT", 1e6),
+                 "airspeed": ("m/s", 1.0)}
+        rows = []
+        for aid in self.ekf.cfg.aids:
+            upd, rej = counts[aid]
+            row = {"aid": aid, "updates": upd, "rejects": rej, "resets": resets[aid],
+                   "source": getattr(self, "noise_source", {}).get(aid, "")}
+            if aid in sig:
+                u, f = units[aid]
+                row["sigma"] = "/".join(f"{v * f:.3g}" for v in sig[aid]) + f" {u}"
+            rows.append(row)
+        return rows
 
     def _with_unmodelled(self, params, kind: str):
         """Sensor figures for the filter with the bias random walk widened to cover what
@@ -358,6 +458,10 @@ class NavChain:
             out["gnss_pos"] = _columns3(np.radians(aux["gnss_lat"]), np.radians(aux["gnss_lon"]), aux["gnss_alt"])
             if "gnss_vn" in aux and "gnss_ve" in aux and "gnss_vd" in aux:
                 out["gnss_vel"] = _columns3(aux["gnss_vn"], aux["gnss_ve"], aux["gnss_vd"])
+            if any(c in aux for c in ("gnss_hacc", "gnss_vacc", "gnss_sacc")):
+                nan = np.full(len(block), np.nan)
+                out["gnss_acc"] = _columns3(aux.get("gnss_hacc", nan), aux.get("gnss_vacc", nan),
+                                            aux.get("gnss_sacc", nan))
         if "airspeed" in aux and (self._aid_enabled("airspeed") or self._level):
             out["airspeed"] = aux["airspeed"]  # levelling uses it for the centripetal term
         return out
@@ -553,6 +657,7 @@ class NavChain:
             deg = np.degrees(sig[:, 6:9])
             for j, name in enumerate(("sigma_roll", "sigma_pitch", "sigma_heading")):
                 extra[name] = deg[:, j]
+            extra["aid_status"] = res.aid_status
         self._reconfigure(events)
         self._separate()
         if h_baro is not None:

@@ -104,7 +104,15 @@ A_LW = 44      # Σ |Δθ| over that interval (mean rotation rate × T), rad
 A_LNE = 45     # epochs in that interval
 A_LCMP = 46    # of which with the centripetal term known (an airspeed sample)
 A_LVA = 47     # latest true airspeed, m/s (NaN: none yet)
-N_ACC = 48
+A_SC = 48      # 48..56 noise scales of the adapted aids (R = scale·R_nominal), slots S_*
+A_SCN = 57     # 57..65 number of innovations each scale has seen
+A_RJ0 = 66     # 66..71 time the current run of rejects of each aid began, s (NaN: none)
+A_STAT = 72    # aid status bits: bit i = aid i rejected for longer than K_REJT
+N_ACC = 73
+
+# ---- slots of the adapted noise scales (A_SC + slot)
+S_GP, S_GV, S_BARO, S_MAG, S_TAS = 0, 3, 6, 7, 8
+N_SC = 9
 
 # ---- parameter layout -------------------------------------------------------------------
 K_TCOV = 0
@@ -139,13 +147,18 @@ K_LVLRATE = 49  # ... or, without airspeed, when the mean rotation rate exceeds 
 K_GATE2 = 50   # χ²(2) gate
 K_DD_TAU = 51  # declination error GM correlation time, s (≤ 0: random walk K_QDD)
 K_DD_SIG = 52  # its steady-state σ, rad
-N_PAR = 53
+K_ADAPT = 53   # 53..58 per aid: 1 = estimate its noise from the innovations
+K_ADA = 59     # smallest weight of the exponential innovation average (≈ 1/window)
+K_ADFL = 60    # floor of an adapted scale (R ≥ floor·R_nominal)
+K_REJT = 61    # s: an aid rejected for longer than this sets its status bit
+N_PAR = 62
 
 # ---- counters --------------------------------------------------------------------------
 C_UPD = 0      # 0..5 updates per aid
 C_REJ = 6      # 6..11 rejects per aid (levelling: also the intervals skipped as manoeuvring)
 C_CONS = 12    # 12..17 consecutive rejects per aid
-N_CNT = 18
+C_RST = 18     # 18..23 widenings after a run of rejects per aid (state re-examined)
+N_CNT = 24
 
 # ---- sigma vector: σ_n, σ_e, σ_d, σ_vn, σ_ve, σ_vd, σ_roll, σ_pitch, σ_heading, bias σ (6)
 N_SIG = 15
@@ -437,27 +450,92 @@ def _nis3(S, nu):
 
 
 @njit(cache=True)
-def _gate(cnt, aid, nis, gate, par):
-    """Gate decision (True = use); counts rejects; forced acceptance after a run of them."""
+def _set_status(acc, aid, on):
+    b = int(acc[A_STAT])
+    mask = 1 << aid
+    acc[A_STAT] = float((b | mask) if on else (b & ~mask))
+
+
+@njit(cache=True)
+def _gate(cnt, acc, aid, nis, gate, par):
+    """Gate decision: 1 = use, 0 = reject (counted), 2 = reject ending a run of more than
+    ``max_rejects`` consecutive ones: the caller re-examines the state (widens the
+    covariance of what the aid observes) and gates again — no fix is forced through.
+    Tracks how long the aid has been rejected and sets its status bit beyond K_REJT."""
     if nis <= gate:
         cnt[C_CONS + aid] = 0
-        return True
+        acc[A_RJ0 + aid] = np.nan
+        _set_status(acc, aid, False)
+        return 1
     cnt[C_REJ + aid] += 1
     cnt[C_CONS + aid] += 1
+    if math.isnan(acc[A_RJ0 + aid]):
+        acc[A_RJ0 + aid] = acc[A_TIME]
+    elif acc[A_TIME] - acc[A_RJ0 + aid] > par[K_REJT]:
+        _set_status(acc, aid, True)
     if cnt[C_CONS + aid] > par[K_MAXREJ]:
         cnt[C_CONS + aid] = 0
+        cnt[C_RST + aid] += 1
+        return 2
+    return 0
+
+
+@njit(cache=True)
+def _regate(cnt, acc, aid, nis, gate):
+    """After a widening: the sample is used only if the widened state admits it (then it
+    was not a reject after all)."""
+    if nis <= gate:
+        cnt[C_REJ + aid] -= 1
+        acc[A_RJ0 + aid] = np.nan
+        _set_status(acc, aid, False)
         return True
     return False
 
 
 @njit(cache=True)
-def _scalar_update(P, dx, cnt, par, k, out_nis, aid, idx, h, nnz, z, r, gate, ph):
-    """One gated scalar measurement (sparse row idx/h, value z, variance r) of an aid:
-    NIS recorded for epoch k, counted, applied when it passes."""
+def _adapt(acc, par, slot, nu2, hph, rnom):
+    """Innovation-based estimate of an aid's noise: scale s with R = s·rnom from
+    E[ν²] = HPHᵀ + R, an average (weight max(1/(n+1), K_ADA): the conservative prior
+    ``adapt_prior`` counts as one sample, then exponential forgetting) of
+    (min(ν², 9·S) − HPHᵀ)/rnom. A prior above the truth only slows the start (the filter
+    is under-confident); one below would let the first fixes collapse the covariance.
+    Clipping ν² at 9 S (3σ) keeps single outliers from
+    inflating R (E[min(χ²₁, 9)] = 0.995) while a persistent mismatch still raises s by up
+    to 9× the weight per sample; the floor keeps R positive."""
+    n = acc[A_SCN + slot] + 1.0
+    acc[A_SCN + slot] = n
+    a = max(par[K_ADA], 1.0 / (n + 1.0))
+    s = acc[A_SC + slot]
+    S = hph + s * rnom
+    # a sample whose ν² is below HPHᵀ says only "R is small": counted as 0, not negative
+    # (negative samples let a large prior covariance drive R to the floor at the start)
+    e = max(min(nu2, 9.0 * S) - hph, 0.0) / rnom
+    s = (1.0 - a) * s + a * e
+    acc[A_SC + slot] = max(s, par[K_ADFL])
+
+
+@njit(cache=True)
+def _scalar_update(P, dx, cnt, acc, par, k, out_nis, aid, idx, h, nnz, z, rnom, rfix, slot, iw, gate, ph):
+    """One gated scalar measurement (sparse row idx/h, value z) of an aid, variance
+    R = s·rnom + rfix (s the adapted scale of ``slot``, 1 when not adapted): NIS recorded
+    for epoch k, counted, applied when it passes. After a run of rejects the variance of
+    state ``iw`` (what the aid observes: a bias, the heading, the wind) is widened by ν²
+    and the sample gated again."""
     hph, nu = _innov(P, dx, idx, h, nnz, z, ph)
+    sc = 1.0
+    if par[K_ADAPT + aid] > 0.0:
+        _adapt(acc, par, slot, nu * nu, hph + rfix, rnom)
+        sc = acc[A_SC + slot]
+    r = sc * rnom + rfix
     nis = nu * nu / (hph + r)
     out_nis[k, aid] = nis
-    if _gate(cnt, aid, nis, gate, par):
+    g = _gate(cnt, acc, aid, nis, gate, par)
+    if g == 2:
+        P[iw, iw] += nu * nu
+        hph, nu = _innov(P, dx, idx, h, nnz, z, ph)
+        if _regate(cnt, acc, aid, nu * nu / (hph + r), gate):
+            g = 1
+    if g == 1:
         cnt[C_UPD + aid] += 1
         _apply(P, dx, ph, nu, hph + r)
 
@@ -501,14 +579,16 @@ def _feedback(x, est, dx, model):
 
 @njit(cache=True)
 def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
-         dt, dth, dv, baro, mag, gpos, gvel, tas,
-         out_nav, out_sig, out_bias, out_bsig, out_nis):
+         dt, dth, dv, baro, mag, gpos, gvel, tas, gacc,
+         out_nav, out_sig, out_bias, out_bsig, out_nis, out_stat):
     """Filter m epochs in place (x, prev, est, P, acc, cnt, sig carry over between blocks).
 
     dt (m,) s; dth, dv (m,3) body increments (rad, m/s); baro (m,) m; mag (m,3) any unit
     (par[K_MAGSC] nT per unit); gpos (m,3) lat rad, lon rad, alt m; gvel (m,3) NED m/s;
-    tas (m,) m/s; NaN = no sample. bn (3,) the field in NED, nT. Outputs per epoch:
-    out_nav (m,10), out_sig (m,9), out_bias (m,6), out_bsig (m,6), out_nis (m,6).
+    tas (m,) m/s; gacc (m,3) the receiver's own 1σ per fix: horizontal, vertical
+    position (m), speed (m/s); NaN = no sample (or no accuracy: the configured or adapted
+    noise). bn (3,) the field in NED, nT. Outputs per epoch: out_nav (m,10), out_sig
+    (m,9), out_bias (m,6), out_bsig (m,6), out_nis (m,6), out_stat (m,) aid status bits.
     """
     m = dt.shape[0]
     C = np.empty((3, 3))
@@ -526,6 +606,7 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
     S = np.empty((3, 3))
     nu3 = np.empty(3)
     z3 = np.empty(3)
+    r3 = np.empty(3)
     J = np.empty((3, 3))
     nobaro = np.zeros(3)
     t_cov = par[K_TCOV]
@@ -623,6 +704,7 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
         has_gv = use_gv and not (math.isnan(gvel[k, 0]) or math.isnan(gvel[k, 1]) or math.isnan(gvel[k, 2]))
         if not (has_gp or has_gv or acc[A_T] >= t_cov - 1e-9):
             _emit(k, x, est, sig, out_nav, out_sig, out_bias, out_bsig)
+            out_stat[k] = int(acc[A_STAT])
             continue
 
         # ================= filter epoch: propagate, update, feed back =================
@@ -637,21 +719,43 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
             z3[0] = (lat - gpos[k, 0]) * (rm + alt) + est[IGP]
             z3[1] = _wrap(x[1] - gpos[k, 1]) * (rn + alt) * math.cos(lat) + est[IGP + 1]
             z3[2] = -(alt - gpos[k, 2]) + est[IGP + 2]
+            # R per axis: the receiver's own accuracy of this fix, else the configured
+            # white noise (times its innovation-adapted scale when not given)
+            adapt = par[K_ADAPT + AID_GPOS] > 0.0
             for a in range(3):
                 nu3[a] = z3[a] - (dx[IR + a] - dx[IGP + a])
                 for b in range(3):
                     S[a, b] = (P[IR + a, IR + b] - P[IR + a, IGP + b] - P[IGP + a, IR + b]
                                + P[IGP + a, IGP + b])
-                S[a, a] += par[K_GP_W + a] ** 2
+                ra = gacc[k, 0] if a < 2 else gacc[k, 1]
+                if math.isnan(ra) or ra <= 0.0:
+                    rn0 = par[K_GP_W + a] ** 2
+                    if adapt:
+                        _adapt(acc, par, S_GP + a, nu3[a] * nu3[a], S[a, a], rn0)
+                        rn0 *= acc[A_SC + S_GP + a]
+                    r3[a] = rn0
+                else:
+                    r3[a] = ra * ra
+                S[a, a] += r3[a]
             nis = _nis3(S, nu3)
             out_nis[k, AID_GPOS] = nis
-            if _gate(cnt, AID_GPOS, nis, gate3, par):
+            g = _gate(cnt, acc, AID_GPOS, nis, gate3, par)
+            if g == 2:
+                # a run of rejected fixes: the position is re-examined (its variance
+                # widened by the innovation, a re-initialisation towards the fixes); the
+                # fix is used only if the widened state admits it
+                for a in range(3):
+                    P[IR + a, IR + a] += nu3[a] * nu3[a]
+                    S[a, a] += nu3[a] * nu3[a]
+                if _regate(cnt, acc, AID_GPOS, _nis3(S, nu3), gate3):
+                    g = 1
+            if g == 1:
                 cnt[C_UPD + AID_GPOS] += 1
                 for a in range(3):
                     idx[0], h[0] = IR + a, 1.0
                     idx[1], h[1] = IGP + a, -1.0
                     hph, nu = _innov(P, dx, idx, h, 2, z3[a], ph)
-                    _apply(P, dx, ph, nu, hph + par[K_GP_W + a] ** 2)
+                    _apply(P, dx, ph, nu, hph + r3[a])
         if has_gv:
             tnow = acc[A_TIME]
             gap = tnow - acc[A_LGV]
@@ -659,26 +763,43 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
             infl = 1.0
             if par[K_GV_TAU] > 0.0 and gap > 0.0:
                 infl = max(1.0, 2.0 * par[K_GV_TAU] / gap)
+            adapt = par[K_ADAPT + AID_GVEL] > 0.0
             for a in range(3):
                 z3[a] = x[IV + a] - gvel[k, a]
                 nu3[a] = z3[a] - dx[IV + a]
                 for b in range(3):
                     S[a, b] = P[IV + a, IV + b]
-                S[a, a] += par[K_GV_W + a] ** 2 + par[K_GV_GM + a] ** 2 * infl
+                ra = gacc[k, 2]
+                if math.isnan(ra) or ra <= 0.0:
+                    rn0 = par[K_GV_W + a] ** 2 + par[K_GV_GM + a] ** 2 * infl
+                    if adapt:
+                        _adapt(acc, par, S_GV + a, nu3[a] * nu3[a], S[a, a], rn0)
+                        rn0 *= acc[A_SC + S_GV + a]
+                    r3[a] = rn0
+                else:
+                    r3[a] = ra * ra
+                S[a, a] += r3[a]
             nis = _nis3(S, nu3)
             out_nis[k, AID_GVEL] = nis
-            if _gate(cnt, AID_GVEL, nis, gate3, par):
+            g = _gate(cnt, acc, AID_GVEL, nis, gate3, par)
+            if g == 2:
+                for a in range(3):
+                    P[IV + a, IV + a] += nu3[a] * nu3[a]
+                    S[a, a] += nu3[a] * nu3[a]
+                if _regate(cnt, acc, AID_GVEL, _nis3(S, nu3), gate3):
+                    g = 1
+            if g == 1:
                 cnt[C_UPD + AID_GVEL] += 1
                 for a in range(3):
                     idx[0], h[0] = IV + a, 1.0
                     hph, nu = _innov(P, dx, idx, h, 1, z3[a], ph)
-                    _apply(P, dx, ph, nu, hph + par[K_GV_W + a] ** 2 + par[K_GV_GM + a] ** 2 * infl)
+                    _apply(P, dx, ph, nu, hph + r3[a])
         if acc[A_BN] > 0.0:
             # the latest sample of the interval; the bias walked on since it was taken
             idx[0], h[0] = IR + 2, -1.0
             idx[1], h[1] = IBB, -1.0
-            r = par[K_BARO] ** 2 + par[K_QBB] * acc[A_BAGE]
-            _scalar_update(P, dx, cnt, par, k, out_nis, AID_BARO, idx, h, 2, acc[A_BS], r, gate1, ph)
+            _scalar_update(P, dx, cnt, acc, par, k, out_nis, AID_BARO, idx, h, 2, acc[A_BS],
+                           par[K_BARO] ** 2, par[K_QBB] * acc[A_BAGE], S_BARO, IBB, gate1, ph)
             acc[A_BS] = 0.0
             acc[A_BN] = 0.0
         nm = acc[A_MN]
@@ -689,8 +810,8 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
             for c in range(3):
                 idx[3 + c], h[3 + c] = IHI + c, acc[A_MH + c] / nm
             idx[6], h[6] = IDD, 1.0
-            r = par[K_MAG] ** 2 / bH2 / nm
-            _scalar_update(P, dx, cnt, par, k, out_nis, AID_MAG, idx, h, 7, acc[A_MS] / nm, r, gate1, ph)
+            _scalar_update(P, dx, cnt, acc, par, k, out_nis, AID_MAG, idx, h, 7, acc[A_MS] / nm,
+                           par[K_MAG] ** 2 / bH2 / nm, 0.0, S_MAG, IA + 2, gate1, ph)
             acc[A_MS] = 0.0
             acc[A_MN] = 0.0
             for c in range(3):
@@ -701,7 +822,8 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
                 idx[c], h[c] = IV + c, acc[A_AU + c]
             idx[3], h[3] = IW, acc[A_AU + 3]
             idx[4], h[4] = IW + 1, acc[A_AU + 4]
-            _scalar_update(P, dx, cnt, par, k, out_nis, AID_TAS, idx, h, 5, acc[A_AS], par[K_TAS] ** 2, gate1, ph)
+            _scalar_update(P, dx, cnt, acc, par, k, out_nis, AID_TAS, idx, h, 5, acc[A_AS],
+                           par[K_TAS] ** 2, 0.0, S_TAS, IW, gate1, ph)
             for i in range(A_AS, A_AN + 1):
                 acc[i] = 0.0
 
@@ -729,6 +851,7 @@ def _run(x, prev, est, P, acc, cnt, sig, par, bn, model, coning,
         _feedback(x, est, dx, model)
         _sigmas(P, x, sig, J)
         _emit(k, x, est, sig, out_nav, out_sig, out_bias, out_bsig)
+        out_stat[k] = int(acc[A_STAT])
 
 
 @njit(cache=True)
@@ -786,7 +909,25 @@ def _level(P, dx, x, acc, cnt, par, model, k, out_nis, idx, h, ph, idx2, h2, ph2
     det = s11 * s22 - s12 * s12
     nis = (s22 * nu1 * nu1 - 2.0 * s12 * nu1 * nu2 + s11 * nu2 * nu2) / det if det > 0.0 else np.inf
     out_nis[k, AID_LVL] = nis
-    if _gate(cnt, AID_LVL, nis, par[K_GATE2], par):
+    g = _gate(cnt, acc, AID_LVL, nis, par[K_GATE2], par)
+    if g == 2:
+        # a run of rejected levelling: roll and pitch re-examined (their variance widened
+        # by the tilt the residual implies), then gated again
+        g0 = earth.gravity(x[0], x[2], model)
+        P[IA, IA] += (zE * zE) / (g0 * g0)
+        P[IA + 1, IA + 1] += (zN * zN) / (g0 * g0)
+        s11, nu1 = _innov(P, dx, idx, h, 5, zN, ph)
+        s22, nu2 = _innov(P, dx, idx2, h2, 5, zE, ph2)
+        s12 = 0.0
+        for j in range(5):
+            s12 += h2[j] * ph[idx2[j]]
+        s11 += r
+        s22 += r
+        det = s11 * s22 - s12 * s12
+        nis = (s22 * nu1 * nu1 - 2.0 * s12 * nu1 * nu2 + s11 * nu2 * nu2) / det if det > 0.0 else np.inf
+        if _regate(cnt, acc, AID_LVL, nis, par[K_GATE2]):
+            g = 1
+    if g == 1:
         cnt[C_UPD + AID_LVL] += 1
         _apply(P, dx, ph, nu1, s11)
         hph, nu = _innov(P, dx, idx2, h2, 5, zE, ph2)
@@ -946,7 +1087,25 @@ class EKFConfig(BaseModel):
     gate_prob: Annotated[float, Field(gt=0.0, le=1.0)] = 0.9999
     """χ² gate: innovations beyond this quantile (dof of the aid) are rejected; 1 = no gate."""
     max_rejects: Annotated[int, Field(ge=0)] = 10
-    """After this many consecutive rejects of an aid its next sample is accepted anyway."""
+    """After more than this many consecutive rejects of an aid the state it observes is
+    re-examined: its variance is widened by the innovation (GNSS: a re-initialisation of
+    position or velocity) and the sample gated again; nothing is forced through."""
+    reject_alarm_s: NonNegF = 30.0
+    """s: an aid rejected without a break for longer than this sets its bit in the status
+    output (``FilterBlock.aid_status``, bit i = ``AIDS[i]``)."""
+
+    # --- noise estimated from the data (aids whose noise nobody gave)
+    adapt_noise: tuple[str, ...] = ()
+    """Aids whose measurement noise is estimated online from their innovations (R =
+    s·R_configured, s from E[ν²] = HPHᵀ + R, robust to outliers); per-fix accuracies
+    (``gnss_acc``) are used as they are."""
+    adapt_weight: Annotated[float, Field(gt=0.0, le=1.0)] = 0.02
+    """Smallest weight of the exponential innovation average (≈ 1/number of samples)."""
+    adapt_floor: PosF = 0.01
+    """An adapted R stays ≥ this × the configured one."""
+    adapt_prior: PosF = 100.0
+    """Starting scale of an adapted R (100: σ 10× the configured, e.g. 5 m for a 0.5 m
+    GNSS figure), weighted as one sample."""
 
     _v3 = field_validator(
         "gyro_arw", "accel_vrw", "gyro_bias_sigma0", "accel_bias_sigma0", "gyro_bias_instability",
@@ -954,7 +1113,7 @@ class EKFConfig(BaseModel):
         "init_vel_sigma", "init_att_sigma", "gnss_pos_white", "gnss_pos_gm_sigma",
         "gnss_vel_white", "gnss_vel_gm_sigma", mode="before")(_vec3)
 
-    @field_validator("aids")
+    @field_validator("aids", "adapt_noise")
     @classmethod
     def _known_aids(cls, v):
         bad = [a for a in v if a not in AIDS]
@@ -1011,7 +1170,9 @@ class FilterBlock:
     fused gyro (rad/s) then accelerometer (m/s²) bias estimates, body; bias_sigma (m,6);
     nis (m,6) normalised innovation squared per aid (columns :data:`AIDS`; NaN where that
     aid had no update this epoch; gated samples included); n_updates, n_rejects (6,)
-    counts in this block.
+    counts in this block; aid_status (m,) int bits (bit i: aid ``AIDS[i]`` rejected
+    without a break for longer than ``reject_alarm_s``); n_resets (6,) widenings after a
+    run of rejects in this block.
     """
 
     nav: np.ndarray
@@ -1022,6 +1183,8 @@ class FilterBlock:
     n_updates: np.ndarray
     n_rejects: np.ndarray
     aids: tuple[str, ...] = AIDS
+    aid_status: np.ndarray | None = None
+    n_resets: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.nav.shape[0])
@@ -1098,6 +1261,14 @@ class NavFilter:
         self.acc[A_TIME] = float(init.t)
         self.acc[A_LGV] = -np.inf
         self.acc[A_LVA] = np.nan
+        self.acc[A_SC:A_SC + N_SC] = 1.0
+        slots = {"gnss_pos": (S_GP, 3), "gnss_vel": (S_GV, 3), "baro": (S_BARO, 1), "mag": (S_MAG, 1),
+                 "airspeed": (S_TAS, 1)}
+        for a in cfg.adapt_noise:
+            if a in slots:
+                i0, n = slots[a]
+                self.acc[A_SC + i0:A_SC + i0 + n] = cfg.adapt_prior
+        self.acc[A_RJ0:A_RJ0 + N_AIDS] = np.nan
         self.cnt = np.zeros(N_CNT, dtype=np.int64)
         self.par = self._params()
         self.P = self._initial_covariance(cfg.init_att_sigma if att_sigma is None else att_sigma)
@@ -1142,12 +1313,16 @@ class NavFilter:
         p[K_GATE1] = np.inf if cfg.gate_prob >= 1.0 else float(chi2.ppf(cfg.gate_prob, 1))
         p[K_GATE2] = np.inf if cfg.gate_prob >= 1.0 else float(chi2.ppf(cfg.gate_prob, 2))
         p[K_MAXREJ] = cfg.max_rejects
+        p[K_ADA] = cfg.adapt_weight
+        p[K_ADFL] = cfg.adapt_floor
+        p[K_REJT] = cfg.reject_alarm_s
         p[K_LVLINT] = cfg.level_interval
         p[K_LVLSIG] = cfg.level_sigma
         p[K_LVLDEV] = cfg.level_max_dev
         p[K_LVLRATE] = cfg.level_max_rate
         for i, a in enumerate(AIDS):
             p[K_USE + i] = 1.0 if a in cfg.aids else 0.0
+            p[K_ADAPT + i] = 1.0 if a in cfg.adapt_noise else 0.0
         return p
 
     def _initial_covariance(self, att_sigma) -> np.ndarray:
@@ -1199,7 +1374,9 @@ class NavFilter:
         per-epoch arrays, NaN where there is no sample: ``baro_alt`` (m,) m ellipsoidal;
         ``mag`` (m,3) body FRD in units of ``config.mag_unit`` (µT by default);
         ``gnss_pos`` (m,3) lat rad, lon rad, alt m (ellipsoidal); ``gnss_vel`` (m,3) NED
-        m/s; ``airspeed`` (m,) m/s true airspeed. Missing keys = no such aid.
+        m/s; ``airspeed`` (m,) m/s true airspeed; ``gnss_acc`` (m,3) the receiver's 1σ
+        per fix: horizontal and vertical position (m), speed (m/s) — where finite it is the
+        R of that fix. Missing keys = no such aid.
         """
         aids = aids or {}
         dt = np.ascontiguousarray(dt, dtype=float).reshape(-1)
@@ -1219,6 +1396,7 @@ class NavFilter:
         gpos = col("gnss_pos", 3)
         gvel = col("gnss_vel", 3)
         tas = col("airspeed", 1)
+        gacc = col("gnss_acc", 3)
         bn = np.zeros(3)
         if "mag" in self.cfg.aids:
             # always (cached, cheap): a magnetometer average pending from an earlier block
@@ -1232,13 +1410,15 @@ class NavFilter:
         bias = np.empty((m, 6))
         bsig = np.empty((m, 6))
         nis = np.empty((m, N_AIDS))
+        stat = np.empty(m, dtype=np.int64)
         c0 = self.cnt.copy()
         _run(self.x, self.prev, self.est, self.P, self.acc, self.cnt, self.sig, self.par, bn,
-             self.model, self.coning, dt, dth, dvv, baro, mag, gpos, gvel, tas,
-             nav, sig, bias, bsig, nis)
+             self.model, self.coning, dt, dth, dvv, baro, mag, gpos, gvel, tas, gacc,
+             nav, sig, bias, bsig, nis, stat)
         d = self.cnt - c0
         return FilterBlock(nav, sig, bias, bsig, nis, d[C_UPD:C_UPD + N_AIDS].copy(),
-                           d[C_REJ:C_REJ + N_AIDS].copy())
+                           d[C_REJ:C_REJ + N_AIDS].copy(), aid_status=stat,
+                           n_resets=d[C_RST:C_RST + N_AIDS].copy())
 
     # ---- fault management and solution separation ----------------------------------
 
@@ -1289,6 +1469,24 @@ class NavFilter:
     def t(self) -> float:
         """Time of the last processed epoch, s."""
         return float(self.acc[A_TIME])
+
+    @property
+    def resets(self) -> dict[str, int]:
+        """Totals since the start: aid → widenings after a run of rejects."""
+        return {a: int(self.cnt[C_RST + i]) for i, a in enumerate(AIDS)}
+
+    def noise_sigma(self) -> dict[str, np.ndarray]:
+        """The white measurement noise 1σ in use per aid (current adapted value where
+        adapted): gnss_pos (3,) m NED, gnss_vel (3,) m/s (white part; the correlated
+        part's equivalent is added per sample), baro (1,) m, mag (1,) T per axis,
+        airspeed (1,) m/s. Per-fix accuracies, where given, replace the GNSS figures."""
+        p, sc = self.par, self.acc[A_SC:A_SC + N_SC]
+        return {"gnss_pos": p[K_GP_W:K_GP_W + 3] * np.sqrt(sc[S_GP:S_GP + 3]),
+                "gnss_vel": np.sqrt((p[K_GV_W:K_GV_W + 3] ** 2 + p[K_GV_GM:K_GV_GM + 3] ** 2
+                                     * max(1.0, 2.0 * p[K_GV_TAU] / p[K_TCOV])) * sc[S_GV:S_GV + 3]),
+                "baro": np.array([p[K_BARO] * math.sqrt(sc[S_BARO])]),
+                "mag": np.array([p[K_MAG] * 1e-9 * math.sqrt(sc[S_MAG])]),
+                "airspeed": np.array([p[K_TAS] * math.sqrt(sc[S_TAS])])}
 
     @property
     def counts(self) -> dict[str, tuple[int, int]]:

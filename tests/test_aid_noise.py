@@ -1,0 +1,257 @@
+"""Aid noise from what the user knows, then from the data; honest gating (issue 18).
+
+Truths used here, none produced by the filter:
+
+* the trajectory generator's analytic flight (``redins.sim.trajectory``) with the
+  simulator's GNSS receiver set to white noise of KNOWN 1σ (5/5/10 m, 0.05 m/s) — the
+  estimated noise is compared with those figures, and the chain given nothing with the
+  chain given the true figures;
+* the scalar Kalman formula P⁺ = P⁻R/(P⁻ + R) for the first fix of a fresh filter (the
+  prior is the configured initial σ), which tells which R a fix was given;
+* χ²(3) quantiles for the rejection fraction.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from redins import earth
+from redins.chain.chain import ChainConfig, EpochBlock, InitialState, NavChain
+from redins.chain.ekf import AIDS, EKFConfig, NavFilter
+from redins.sim import aiding
+from redins.sim.scenario import Airframe, Route, Scenario, Start, Waypoint, Wind
+from redins.sim.trajectory import TrajectoryGenerator, TruthChunk
+
+RATE = 100.0
+DT = 1.0 / RATE
+GATE3 = chi2.ppf(0.9999, 3)
+TRUE_POS = (5.0, 5.0, 10.0)  # m, the receiver's white noise 1σ, NED
+TRUE_VEL = 0.05  # m/s
+CONVERGED_S = 120.0
+
+
+def _scenario() -> Scenario:
+    return Scenario(
+        name="aid-noise", seed=5, start=Start(lat=47.975, lon=47.9, alt=800.0, heading_deg=20.0, speed=30.0),
+        airframe=Airframe(max_turn_rate_dps=6.0, max_bank_deg=30.0, max_accel=0.6),
+        route=Route(waypoints=[Waypoint(lat=48.0, lon=47.93, alt=900.0, speed=30.0),
+                               Waypoint(lat=48.0, lon=47.87, alt=1000.0, speed=32.0),
+                               Waypoint(lat=47.97, lon=47.87, alt=900.0, speed=30.0)], repeat=10),
+        wind=Wind(speed=4.0, from_deg=270.0), duration=900.0)
+
+
+@pytest.fixture(scope="module")
+def truth():
+    gen = TrajectoryGenerator(_scenario())
+    return gen.initial_state(), TruthChunk.concatenate(list(gen.chunks(RATE, 300.0)))
+
+
+def _ned_error(nav, lat, lon, alt):
+    rm, rn = earth.radii_array(lat)
+    return np.column_stack([(nav[:, 0] - lat) * (rm + alt), (nav[:, 1] - lon) * (rn + alt) * np.cos(lat),
+                            -(nav[:, 2] - alt)])
+
+
+def _inputs(s0, tr, seed):
+    """Orthogonal 3 + 3 IMU with the paper preset's errors (= the filter's default model),
+    GNSS 5 Hz with white noise TRUE_POS / TRUE_VEL, as generic-log columns."""
+    cfg = EKFConfig()
+    m = len(tr)
+    rng = np.random.default_rng(seed)
+    r_imu, r_aid, r_init = rng.spawn(3)
+    qg, qa = cfg.bias_rw_psd()
+    w = r_imu.standard_normal((m, 12))
+    bg = np.asarray(cfg.gyro_bias_sigma0) * r_init.standard_normal(3) + np.cumsum(np.sqrt(qg * DT) * w[:, 6:9], axis=0)
+    ba = np.asarray(cfg.accel_bias_sigma0) * r_init.standard_normal(3) + np.cumsum(np.sqrt(qa * DT) * w[:, 9:12], axis=0)
+    gyro = tr.dtheta / DT + bg + np.asarray(cfg.gyro_arw) / math.sqrt(DT) * w[:, 0:3]
+    accel = tr.dv / DT + ba + np.asarray(cfg.accel_vrw) / math.sqrt(DT) * w[:, 3:6]
+    gcfg = aiding.GnssConfig(rate_hz=5.0, pos_sigma_m=(0.0, 0.0, 0.0), pos_tau_s=120.0, pos_white_m=TRUE_POS,
+                             vel_sigma_mps=0.0, vel_white_mps=(TRUE_VEL,) * 3)
+    tc = aiding.TruthChunk(t=tr.t, lat=tr.lat, lon=tr.lon, alt=tr.alt, v_ned=tr.vel_ned, q_bn=tr.q)
+    aux = aiding.to_log_columns(tr.t, aiding.GnssReceiver(gcfg, r_aid).step(tc))
+    aux = {k: np.asarray(v, float) for k, v in aux.items() if k.startswith("gnss_")}
+    # initial state off by 3 m / 0.3 m/s / 1° (an alignment's quality)
+    e = r_init.standard_normal(7)
+    rm, rn = earth.radii(s0.lat)
+    from redins import rotations as rot
+
+    dq = rot.euler_to_quat(*(np.radians(1.0) * e[4:7]))
+    init = InitialState(0.0, s0.lat + 3.0 * e[0] / rm, s0.lon + 3.0 * e[1] / (rn * math.cos(s0.lat)),
+                        s0.alt + 3.0 * e[2], s0.vel_ned + 0.3 * e[3], np.asarray(rot.quat_mul(np.asarray(dq), np.asarray(s0.q))))
+    return gyro, accel, aux, init
+
+
+def _chain_run(s0, tr, seed, cfg: ChainConfig, extra_aux=None):
+    gyro, accel, aux, init = _inputs(s0, tr, seed)
+    aux.update(extra_aux or {})
+    eye = np.eye(3)
+    chain = NavChain(eye, eye, eye, init, cfg)
+    m = len(tr)
+    navs, nis, stat = [], [], []
+    for a in range(0, m, 6000):
+        sl = slice(a, min(m, a + 6000))
+        res = chain.process(EpochBlock(tr.t[sl], np.full(sl.stop - sl.start, DT), gyro[sl], accel[sl],
+                                       {k: v[sl] for k, v in aux.items()}))
+        navs.append(res.nav)
+        stat.append(res.extra["aid_status"])
+    nav = np.concatenate(navs)
+    err = _ned_error(nav, tr.lat, tr.lon, tr.alt)
+    return chain, err, np.concatenate(stat)
+
+
+def test_gnss_noise_estimated_from_the_data_matches_the_truth(truth):
+    """GNSS with 5/5/10 m white noise, the chain told nothing: after convergence ≤ 5 % of
+    the fixes rejected, the estimated noise within 15 % of the truth, and the position RMS
+    within 1.2× of a chain given the true noise (pooled over 3 seeds). Control: the old
+    fixed default (no estimation) rejects most fixes."""
+    s0, tr = truth
+    after = tr.t > CONVERGED_S
+    given = ChainConfig(fdi=False, gnss_sigma_h_m=5.0, gnss_sigma_v_m=10.0, gnss_sigma_vel_mps=TRUE_VEL)
+    nothing = ChainConfig(fdi=False)
+    fixed = ChainConfig(fdi=False, adapt_noise=False)
+    sq = {"given": 0.0, "nothing": 0.0}
+    for seed in (1, 2, 3):
+        for name, cfg in (("given", given), ("nothing", nothing)):
+            chain, err, _ = _chain_run(s0, tr, seed, cfg)
+            sq[name] = sq[name] + np.sum(err[after] ** 2, axis=0)
+            if name == "nothing":
+                rows = {r["aid"]: r for r in chain.aid_report()}
+                assert rows["gnss_pos"]["source"] == "estimated from the innovations"
+                sig = chain.ekf.noise_sigma()["gnss_pos"]
+                print(f"\nseed {seed}: estimated GNSS σ {np.round(sig, 2)} m (truth {TRUE_POS}); "
+                      f"velocity {np.round(chain.ekf.noise_sigma()['gnss_vel'], 3)} m/s (truth {TRUE_VEL})")
+                np.testing.assert_allclose(sig, TRUE_POS, rtol=0.15)
+                np.testing.assert_allclose(chain.ekf.noise_sigma()["gnss_vel"][:2], TRUE_VEL, rtol=0.25)
+    n_after = after.sum() * 3
+    rms = {k: np.sqrt(v / n_after) for k, v in sq.items()}
+    print(f"position RMS N/E/D given the truth {np.round(rms['given'], 3)} m, given nothing "
+          f"{np.round(rms['nothing'], 3)} m")
+    assert np.all(rms["nothing"] <= 1.2 * rms["given"])
+    # rejection fraction after convergence: the counts after the block ending at 120 s
+    gyro, accel, aux, init = _inputs(s0, tr, 1)
+    for cfg, bound in ((nothing, 0.05), (fixed, None)):
+        chain = NavChain(np.eye(3), np.eye(3), np.eye(3), init, cfg)
+        c0 = None
+        for a in range(0, len(tr), 6000):
+            sl = slice(a, min(len(tr), a + 6000))
+            if c0 is None and tr.t[sl.start] >= CONVERGED_S:
+                c0 = chain.ekf.counts["gnss_pos"]
+            chain.process(EpochBlock(tr.t[sl], np.full(sl.stop - sl.start, DT), gyro[sl], accel[sl],
+                                     {k: v[sl] for k, v in aux.items()}))
+        u, r = chain.ekf.counts["gnss_pos"]
+        frac = (r - c0[1]) / (u + r - sum(c0))
+        print(f"adapt={cfg.adapt_noise}: {100 * frac:.2f} % of the fixes after {CONVERGED_S:.0f} s rejected")
+        if bound is not None:
+            assert frac <= bound
+        else:
+            assert frac > 0.5  # the fixed 0.5 m default cannot use 5 m fixes
+
+
+def _first_fix_sigma_n(cfg: ChainConfig, aux_extra=None, p0=5.0):
+    """σ_n after the first fix of a fresh chain at rest whose fix is at the true position:
+    P⁺ = P⁻R/(P⁻+R) with P⁻ = the initial σ² (propagation over 1 µs)."""
+    lat, lon, alt = math.radians(47.0), math.radians(8.0), 500.0
+    init = InitialState(0.0, lat, lon, alt, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+    g = earth.gravity(lat, alt)
+    aux = {"gnss_lat": np.array([47.0]), "gnss_lon": np.array([8.0]), "gnss_alt": np.array([alt]),
+           "gnss_vn": np.zeros(1), "gnss_ve": np.zeros(1), "gnss_vd": np.zeros(1)}
+    aux.update(aux_extra or {})
+    chain = NavChain(np.eye(3), np.eye(3), np.eye(3), init, cfg)
+    res = chain.process(EpochBlock(np.array([1e-6]), np.array([1e-6]), np.zeros((1, 3)),
+                                   np.array([[0.0, 0.0, -g]]), aux))
+    return float(res.extra["sigma_n"][0]), chain
+
+
+def _posterior(r, p0=5.0):
+    return math.sqrt(p0**2 * r**2 / (p0**2 + r**2))
+
+
+def test_given_noise_and_per_fix_accuracy_are_used_exactly():
+    """The R of a fix is the sidecar/option figure, or the fix's own gnss_hacc, exactly:
+    checked by the posterior σ of the first fix against the scalar Kalman formula."""
+    s, chain = _first_fix_sigma_n(ChainConfig(fdi=False, gnss_sigma_h_m=3.0, gnss_sigma_v_m=6.0,
+                                              noise_source={"gnss_sigma_h_m": "sidecar [gnss] sigma_h_m"}))
+    assert s == pytest.approx(_posterior(3.0), rel=1e-6)
+    assert chain.noise_source["gnss_pos"] == "sidecar [gnss] sigma_h_m"
+    s, chain = _first_fix_sigma_n(ChainConfig(fdi=False), {"gnss_hacc": np.array([1.7]),
+                                                            "gnss_vacc": np.array([4.0])})
+    assert s == pytest.approx(_posterior(1.7), rel=1e-6)
+    assert chain.noise_source["gnss_pos"].startswith("per-fix gnss_hacc")
+    # the per-fix value wins over a sidecar figure for that fix
+    s, _ = _first_fix_sigma_n(ChainConfig(fdi=False, gnss_sigma_h_m=3.0), {"gnss_hacc": np.array([0.8])})
+    assert s == pytest.approx(_posterior(0.8), rel=1e-6)
+    # the estimated noise starts conservative: σ = 10 × the configured 0.5 m
+    s, chain = _first_fix_sigma_n(ChainConfig(fdi=False))
+    assert s < _posterior(5.0) * 1.01 and s > _posterior(0.5) * 2
+
+
+def test_sidecar_noise_reaches_the_filter_through_redins_nav(tmp_path):
+    """[gnss]/[baro] of a sidecar: the summary names them and the first fix uses them."""
+    import pandas as pd
+    import tomli_w
+
+    from redins.cli_nav import run_nav, summary_lines
+
+    lat, alt = 47.0, 500.0
+    g = earth.gravity(math.radians(lat), alt)
+    m = 200
+    t = np.arange(m + 1) * 0.01
+    df = pd.DataFrame({"t": t, "gyro_1": 0.0, "gyro_2": 0.0, "gyro_3": 0.0, "accel_1": 0.0, "accel_2": 0.0,
+                       "accel_3": -g})
+    for c, v in (("gnss_lat", lat), ("gnss_lon", 8.0), ("gnss_alt", alt), ("gnss_vn", 0.0), ("gnss_ve", 0.0),
+                 ("gnss_vd", 0.0)):
+        col = np.full(m + 1, np.nan)
+        col[1::20] = v
+        df[c] = col
+    log = tmp_path / "s.csv"
+    df.to_csv(log, index=False)
+    (tmp_path / "s.toml").write_bytes(tomli_w.dumps({
+        "initial": {"lat": lat, "lon": 8.0, "alt": alt},
+        "gnss": {"sigma_h_m": 2.5, "sigma_v_m": 5.0, "sigma_vel_mps": 0.2}}).encode())
+    rep: dict = {}
+    run_nav(log, tmp_path / "o.csv", report=rep, nav_options={"fdi": False})
+    out = pd.read_csv(tmp_path / "o.csv")
+    # the first row is the first fix (t = 0.01 s after the initial epoch)
+    assert out["sigma_n"].iloc[0] == pytest.approx(_posterior(2.5), rel=1e-4)
+    rows = {r["aid"]: r for r in rep["aids"]}
+    assert rows["gnss_pos"]["source"] == "sidecar [gnss] sigma_h_m" and rows["gnss_pos"]["sigma"] == "2.5/2.5/5 m"
+    assert rows["gnss_vel"]["source"] == "sidecar [gnss] sigma_vel_mps"
+    text = "\n".join(summary_lines(rep))
+    assert "preset 'paper'" in text and "gnss_pos: 10 updates, 0 rejected" in text
+    # an option overrides the sidecar and says so
+    rep = {}
+    run_nav(log, tmp_path / "o2.csv", report=rep, nav_options={"fdi": False, "gnss_sigma_h_m": 1.5})
+    assert pd.read_csv(tmp_path / "o2.csv")["sigma_n"].iloc[0] == pytest.approx(_posterior(1.5), rel=1e-4)
+    assert {r["aid"]: r for r in rep["aids"]}["gnss_pos"]["source"] == "option --gnss-sigma-h-m"
+
+
+def test_a_run_of_rejects_widens_the_state_and_raises_the_status_bit(truth):
+    """The fixes jump 80 m east at 300 s and stay there (a datum change): the run of
+    rejects sets the status bit after reject_alarm_s, the position is re-examined
+    (widened, counted) and follows the new fixes; nothing is forced in between."""
+    s0, tr = truth
+    gyro, accel, aux, init = _inputs(s0, tr, 7)
+    k0 = int(300.0 * RATE)
+    rn = earth.radii(tr.lat[0])[1]
+    aux["gnss_lon"][k0:] += math.degrees(80.0 / (rn * math.cos(tr.lat[0])))
+    cfg = ChainConfig(fdi=False, gnss_sigma_h_m=5.0, gnss_sigma_v_m=10.0, gnss_sigma_vel_mps=TRUE_VEL,
+                      reject_alarm_s=1.0)
+    chain = NavChain(np.eye(3), np.eye(3), np.eye(3), init, cfg)
+    sl = slice(0, k0 + int(60 * RATE))
+    res = chain.process(EpochBlock(tr.t[sl], np.full(sl.stop, DT), gyro[sl], accel[sl],
+                                   {k: v[sl] for k, v in aux.items()}))
+    bit = 1 << AIDS.index("gnss_pos")
+    st = res.extra["aid_status"] & bit
+    assert not st[:k0].any()
+    on = np.flatnonzero(st)
+    print(f"\nstatus bit on {tr.t[on[0]] - 300:.2f}-{tr.t[on[-1]] - 300:.2f} s after the jump; "
+          f"widenings {chain.ekf.resets['gnss_pos']}, counts {chain.ekf.counts['gnss_pos']}")
+    assert on.size and 1.0 <= tr.t[on[0]] - 300.0 <= 2.5
+    assert chain.ekf.resets["gnss_pos"] >= 1
+    assert not st[-int(10 * RATE):].any()  # the bit cleared once the fixes are used again
+    e = _ned_error(res.nav, tr.lat[sl], tr.lon[sl], tr.alt[sl])
+    assert abs(np.mean(e[-int(10 * RATE):, 1]) - 80.0) < 3 * 5.0  # follows the new fixes
