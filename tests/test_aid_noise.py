@@ -221,7 +221,7 @@ def test_sidecar_noise_reaches_the_filter_through_redins_nav(tmp_path):
     assert rows["gnss_pos"]["source"] == "sidecar [gnss] sigma_h_m" and rows["gnss_pos"]["sigma"] == "2.5/2.5/5 m"
     assert rows["gnss_vel"]["source"] == "sidecar [gnss] sigma_vel_mps"
     text = "\n".join(summary_lines(rep))
-    assert "preset 'paper'" in text and "gnss_pos: 10 updates, 0 rejected" in text
+    assert "preset 'consumer' (the default" in text and "gnss_pos: 10 updates, 0 rejected" in text
     # an option overrides the sidecar and says so
     rep = {}
     run_nav(log, tmp_path / "o2.csv", report=rep, nav_options={"fdi": False, "gnss_sigma_h_m": 1.5})
@@ -255,3 +255,130 @@ def test_a_run_of_rejects_widens_the_state_and_raises_the_status_bit(truth):
     assert not st[-int(10 * RATE):].any()  # the bit cleared once the fixes are used again
     e = _ned_error(res.nav, tr.lat[sl], tr.lon[sl], tr.alt[sl])
     assert abs(np.mean(e[-int(10 * RATE):, 1]) - 80.0) < 3 * 5.0  # follows the new fixes
+
+
+def test_mapped_csv_through_redins_nav_equals_the_generic_log(tmp_path):
+    """The same data as a generic log and as a CSV of another layout (ms time stamps, deg/s,
+    g, FLU axes, a mapping TOML next to it): `redins nav` gives the same navigation."""
+    import pandas as pd
+    import tomli_w
+
+    from redins.cli_nav import run_nav
+
+    rng = np.random.default_rng(4)
+    lat, lon, alt = 47.0, 8.0, 500.0
+    g = earth.gravity(math.radians(lat), alt)
+    m = 3000
+    t = np.arange(m + 1) * 0.01 - 0.01  # row 0: the initial epoch (its readings unused)
+    w = 0.002 * rng.standard_normal((m + 1, 3)) + [0.0, 0.0, 0.05]  # rad/s, FRD: a slow turn
+    f = 0.02 * rng.standard_normal((m + 1, 3)) + [0.0, 0.0, -g]
+    gen = {"t": t, **{f"gyro_{k + 1}": w[:, k] for k in range(3)}, **{f"accel_{k + 1}": f[:, k] for k in range(3)}}
+    fix = np.zeros(m + 1, bool)
+    fix[20::20] = True
+    for c, v, s in (("gnss_lat", lat, 2e-5), ("gnss_lon", lon, 2e-5), ("gnss_alt", alt, 1.0),
+                    ("gnss_vn", 0.0, 0.05), ("gnss_ve", 0.0, 0.05), ("gnss_vd", 0.0, 0.05)):
+        col = np.full(m + 1, np.nan)
+        col[fix] = v + s * rng.standard_normal(fix.sum())
+        gen[c] = col
+    ini = {"lat": lat, "lon": lon, "alt": alt, "vn": 0.0, "ve": 0.0, "vd": 0.0, "roll": 0.0, "pitch": 0.0,
+           "heading": 10.0}
+    a = tmp_path / "gen.csv"
+    pd.DataFrame(gen).to_csv(a, index=False, float_format="%.17g")
+    (tmp_path / "gen.toml").write_bytes(tomli_w.dumps({"initial": ini}).encode())
+    flu = np.array([1.0, -1.0, -1.0])
+    other = {"time_ms": np.round((t[1:] + 0.01) * 1000.0, 6)}
+    for j, ax in enumerate("xyz"):
+        other[f"w{ax}"] = np.degrees(w[1:, j] * flu[j])
+        other[f"a{ax}"] = f[1:, j] * flu[j] / 9.80665
+    for c in ("gnss_lat", "gnss_lon", "gnss_alt", "gnss_vn", "gnss_ve", "gnss_vd"):
+        other["p_" + c] = gen[c][1:]
+    b = tmp_path / "other.csv"
+    pd.DataFrame(other).to_csv(b, index=False, float_format="%.17g")
+    mapping = {"time": {"column": "time_ms", "unit": "ms", "samples": "interval"},
+               "imu": [{"gyro": ["wx", "wy", "wz"], "gyro_unit": "deg/s", "accel": ["ax", "ay", "az"],
+                        "accel_unit": "g", "frame": "FLU"}],
+               "aux": {c: {"column": "p_" + c} for c in ("gnss_lat", "gnss_lon", "gnss_alt", "gnss_vn",
+                                                         "gnss_ve", "gnss_vd")}}
+    (tmp_path / "other.mapping.toml").write_bytes(tomli_w.dumps(mapping).encode())
+    (tmp_path / "other.toml").write_bytes(tomli_w.dumps({"initial": ini}).encode())
+    ra, rb = {}, {}
+    run_nav(a, tmp_path / "a.csv", report=ra)
+    run_nav(b, tmp_path / "b.csv", report=rb)
+    na, nb = pd.read_csv(tmp_path / "a.csv"), pd.read_csv(tmp_path / "b.csv")
+    assert len(na) == len(nb) == m
+    np.testing.assert_allclose(nb["t"], na["t"], atol=1e-9)
+    for c, tol in (("lat", 1e-9), ("lon", 1e-9), ("alt", 1e-5), ("vn", 1e-6), ("roll", 1e-6), ("pitch", 1e-6),
+                   ("heading", 1e-6), ("sigma_n", 1e-6)):
+        np.testing.assert_allclose(nb[c], na[c], atol=tol, err_msg=c)
+    assert ra["preset"] == rb["preset"] == "consumer"
+    assert [r["updates"] for r in ra["aids"]] == [r["updates"] for r in rb["aids"]]
+
+
+DATA = __import__("pathlib").Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def _need(name):
+    p = DATA / name
+    if not p.exists():
+        pytest.skip(f"sample log {p} absent (../shared/data)")
+    return p
+
+
+def test_readers_fill_the_receivers_accuracy_columns():
+    """PX4 eph/epv/s_variance_m_s and ArduPilot GPA HAcc/VAcc/SAcc reach gnss_hacc/vacc/sacc:
+    the set of values equals the raw messages' (read here with pyulog / pymavlink)."""
+    from redins.readers import read_any
+
+    p = _need("px4-vtol-static.ulg")
+    from pyulog import ULog
+
+    u = ULog(str(p), ["vehicle_gps_position"])
+    d = u.get_dataset("vehicle_gps_position").data
+    ok = d["fix_type"] >= 3
+    r = read_any(p)
+    for col, f in (("gnss_hacc", "eph"), ("gnss_vacc", "epv"), ("gnss_sacc", "s_variance_m_s")):
+        got = r.aux[col][np.isfinite(r.aux[col])]
+        raw = d[f][ok].astype(float)
+        assert got.size and set(np.round(got, 4)) <= set(np.round(raw, 4))
+    p = _need("arduplane-test.bin")
+    from pymavlink import DFReader
+
+    f = DFReader.DFReader_binary(str(p), zero_time_base=False)
+    raw = []
+    while (m := f.recv_match(type="GPA")) is not None:
+        raw.append((m.HAcc, m.VAcc, m.SAcc))
+    raw = np.array(raw, float)
+    r = read_any(p)
+    for j, col in enumerate(("gnss_hacc", "gnss_vacc", "gnss_sacc")):
+        got = r.aux[col][np.isfinite(r.aux[col])]
+        assert got.size and set(np.round(got, 4)) <= set(np.round(raw[:, j], 4))
+
+
+def test_mapped_log_summary_counts_fixes_and_compare_ref_speaks_generically(tmp_path):
+    """A 100 Hz CSV with 5 Hz fixes: the summary counts the fixes at their rate (it used to
+    count every row); compare-ref on it without a [reference] says so in generic words."""
+    import pandas as pd
+    import tomli_w
+
+    from redins.cli_realdata import run_compare
+    from redins.errors import LogFormatError
+    from redins.readers import read_any
+
+    n = 1000
+    t = np.arange(n) * 0.01
+    df = pd.DataFrame({"t": t, "gx": 0.0, "gy": 0.0, "gz": 0.0, "ax": 0.0, "ay": 0.0, "az": -9.81})
+    lat = np.full(n, np.nan)
+    lat[::20] = 47.0
+    df["lat"], df["lon"], df["alt"] = lat, lat / 47.0 * 8.0, lat / 47.0 * 500.0
+    log = tmp_path / "m.csv"
+    df.to_csv(log, index=False)
+    (tmp_path / "m.mapping.toml").write_bytes(tomli_w.dumps({
+        "time": {"column": "t", "unit": "s"},
+        "imu": [{"gyro": ["gx", "gy", "gz"], "accel": ["ax", "ay", "az"]}],
+        "aux": {"gnss_lat": {"column": "lat"}, "gnss_lon": {"column": "lon"}, "gnss_alt": {"column": "alt"}}}).encode())
+    line = next(l for l in read_any(log).summary().splitlines() if "gnss_lat" in l)
+    assert "50 samples, 5.00 Hz" in line, line
+    with pytest.raises(LogFormatError) as exc:
+        run_compare(log, tmp_path / "cmp")
+    msg = str(exc.value)
+    assert "no reference solution" in msg and "[reference] table" in msg and "vehicle_attitude / ATT" not in msg

@@ -82,10 +82,23 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
             writer.write(cols)
             last = {k: v[-1] for k, v in cols.items()}
     if report is not None:
-        report.update(preset=cfg.preset, mode=chain.mode, aids=chain.aid_report(),
+        report.update(preset=cfg.preset, preset_source=_preset_source(log, sidecar, nav_options), mode=chain.mode, aids=chain.aid_report(),
                       aid_status_any=int(last.get("aid_status", 0) or 0),
                       alarm_s=cfg.reject_alarm_s)
     return m, last, log
+
+
+def _preset_source(log, sidecar, nav_options) -> str:
+    """Where the preset came from: the option, the user's sidecar file, or the default."""
+    if (nav_options or {}).get("preset"):
+        return "option --preset"
+    p = Path(sidecar) if sidecar else log.path.with_suffix(".toml")
+    if p.exists():
+        from .config import load_toml
+
+        if "preset" in (load_toml(p).get("nav") or {}):
+            return f"{p} [nav] preset"
+    return "the default of every path: no [nav] preset or --preset given"
 
 
 _NOISE_OPTIONS = ("gnss_sigma_h_m", "gnss_sigma_v_m", "gnss_sigma_vel_mps", "baro_sigma_m", "mag_sigma_ut",
@@ -95,8 +108,8 @@ _NOISE_OPTIONS = ("gnss_sigma_h_m", "gnss_sigma_v_m", "gnss_sigma_vel_mps", "bar
 def summary_lines(report: dict) -> list[str]:
     """The summary's lines about the filter: the preset, per aid the updates, rejects,
     widenings, noise in use and its source."""
-    lines = [f"  preset '{report.get('preset')}' (sensor figures tuning the filter and FDI); mode "
-             f"{report.get('mode')}"]
+    lines = [f"  preset '{report.get('preset')}' ({report.get('preset_source', '')}): the sensor figures "
+             f"tuning the filter and FDI; mode {report.get('mode')}"]
     for r in report.get("aids", []):
         tot = r["updates"] + r["rejects"]
         pct = f" ({100.0 * r['rejects'] / tot:.1f} %)" if tot else ""

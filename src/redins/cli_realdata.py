@@ -40,8 +40,10 @@ def _read(log: Path, opts: dict):
 
 
 def run_compare(log: Path, out_dir: Path, opts: dict | None = None, aids: tuple[str, ...] | None = None,
-                t_from: float | None = None, sidecar: Path | None = None, overrides: dict | None = None):
+                t_from: float | None = None, sidecar: Path | None = None, overrides: dict | None = None,
+                report: dict | None = None):
     """Read ``log``, navigate it with ``cli_nav.run_nav`` and compare with its reference.
+    ``report``: filled with the filter's summary (preset, per-aid counts and noise).
     Returns (RealLog, navigation table, errors, stats, paths)."""
     from .cli_nav import run_nav
     from .errors import LogFormatError
@@ -50,7 +52,12 @@ def run_compare(log: Path, out_dir: Path, opts: dict | None = None, aids: tuple[
 
     real = _read(Path(log), dict(opts or {}))
     if real.reference is None:
-        raise LogFormatError(f"{log}: the log holds no reference solution (vehicle_attitude / ATT) to compare with")
+        where = {"ulog": "PX4 logs carry it in vehicle_attitude", "dataflash": "ArduPilot logs in ATT",
+                 "mapped": "a mapped CSV/Parquet names its columns in a [reference] table of the mapping"}
+        hint = where.get(str(real.meta.get("format")), "")
+        raise LogFormatError(f"{log}: the log holds no reference solution (the attitude of another "
+                             f"navigator) to compare with" + (f"; {hint}" if hint else "")
+                             + "; `redins nav` navigates it without one")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = Path(log).stem
@@ -65,13 +72,14 @@ def run_compare(log: Path, out_dir: Path, opts: dict | None = None, aids: tuple[
                 merged.setdefault(section, {}).update(values)
         sc = write_sidecar(gen, merged)
     nav_path = out_dir / f"{stem}.nav.parquet"
-    run_nav(gen, nav_path, sc, overrides, aids)
+    report = {} if report is None else report
+    run_nav(gen, nav_path, sc, overrides, aids, report=report)
     nav = read_table(nav_path)
     err = compare_with_reference(nav, real.reference, t_from=t_from)
     stats = error_stats(err)
     png = compare_png(real, nav, err, out_dir / f"{stem}.compare.png")
     js = out_dir / f"{stem}.compare.json"
-    js.write_text(json.dumps({"log": str(log), "stats": stats, "initial": real.initial,
+    js.write_text(json.dumps({"log": str(log), "stats": stats, "initial": real.initial, "filter": report,
                               "meta": {k: v for k, v in real.meta.items() if k != "aux_timing"}},
                              indent=2, default=str))
     return real, nav, err, stats, {"generic": gen, "sidecar": sc, "nav": nav_path, "figure": png, "json": js}
@@ -165,8 +173,14 @@ def register(app: typer.Typer) -> None:
 
         con = Console()
         opts = _reader_opts(source, lat, lon, alt, initial, stationary_aid, rate, preset, px4_calibration)
-        real, nav, err, stats, paths = run_compare(log, out_dir, opts, _parse_aids(aid), t_from, sidecar)
+        report: dict = {}
+        real, nav, err, stats, paths = run_compare(log, out_dir, opts, _parse_aids(aid), t_from, sidecar,
+                                                   report=report)
         con.print(real.summary(), highlight=False)
+        from .cli_nav import summary_lines
+
+        for line in summary_lines(report):
+            con.print(line, highlight=False, markup=False)
         con.print(_stats_table(stats))
         for k, p in paths.items():
             con.print(f"  {k:8s} {p}", highlight=False)

@@ -45,6 +45,12 @@ class InitialSection(BaseModel):
     align_s: float = Field(10.0, gt=0.0)
 
 
+DEFAULT_PRESET = "consumer"
+"""The sensor preset of every file path (generic, mapped, ULog, DataFlash) when neither the
+sidecar's ``[nav] preset`` nor ``--preset`` names one: logs made by others come from
+autopilot-class MEMS far more often than from the paper's industrial class."""
+
+
 class NavSection(BaseModel):
     """``[nav]`` of a sidecar: options of the navigation chain."""
 
@@ -53,7 +59,7 @@ class NavSection(BaseModel):
     coning: bool = True
     baro_tau: float | None = Field(30.0, description="baro-inertial loop time constant, s")
     fdi: bool = True
-    preset: str = "paper"
+    preset: str = DEFAULT_PRESET
     fusion: str = "ls"
 
     @model_validator(mode="after")

@@ -324,7 +324,7 @@ def build_log(path: Path, streams: list[dict], aux_streams: dict, reference, met
               rate_hz: float | None = None, initial_attitude: str = "level", lat: float | None = None,
               lon: float | None = None, alt: float | None = None, still_rate: float = 0.02,
               stationary_aid: bool | str = False, stationary_rate_hz: float = 5.0,
-              t_start: float | None = None, t_end: float | None = None, preset: str = "consumer",
+              t_start: float | None = None, t_end: float | None = None, preset: str | None = None,
               min_coverage: float = 0.5) -> RealLog:
     """Assemble a :class:`RealLog` from reader streams.
 
@@ -402,7 +402,11 @@ def build_log(path: Path, streams: list[dict], aux_streams: dict, reference, met
     aux: dict[str, np.ndarray] = {}
     aux_timing = {}
     for name, (ta, va) in aux_streams.items():
-        ta, va = clean_times(ta, va)
+        # rows without a sample (a CSV's NaN between fixes) are no samples: they must not
+        # count in the stream's rate nor overwrite a sample of the same epoch
+        va = np.asarray(va, float)
+        has = np.isfinite(va) if va.ndim == 1 else np.isfinite(va).any(axis=1)
+        ta, va = clean_times(np.asarray(ta, float)[has], va[has])
         if ta.size == 0:
             continue
         placed = place_samples(ta, va, edges, how="last")
@@ -434,7 +438,9 @@ def build_log(path: Path, streams: list[dict], aux_streams: dict, reference, met
                                   f"{step / rate_hz:.2f} s in the gnss_* columns (vehicle assumed to stay in place, "
                                   f"as PX4/ArduPilot 'fake position' fusion)")
         notes.append(meta["stationary_aid"])
-    nav = {"preset": preset}
+    from ..logio import DEFAULT_PRESET
+
+    nav = {"preset": preset or DEFAULT_PRESET}
     if not has_gnss and not use_fake:
         from ..chain.chain import AID_COLUMNS
 

@@ -40,7 +40,7 @@ from . import RealLog, build_log
 __all__ = ["read_dataflash"]
 
 _WANT = {"IMU", "IMU2", "IMU3", "MAG", "MAG2", "MAG3", "BARO", "GPS", "ARSP", "ATT", "NKF1", "XKF1", "POS",
-         "PARM", "NKF2", "NKF7", "XKF2", "ORGN", "MSG"}
+         "PARM", "NKF2", "NKF7", "XKF2", "ORGN", "MSG", "GPA"}
 
 
 def _collect(path: Path):
@@ -78,7 +78,7 @@ def _collect(path: Path):
         d["_tus"] = tus
         # newer logs: one message name with an instance field (I or C)
         key = typ
-        if typ in ("IMU", "MAG", "BARO", "GPS") and "I" in d:
+        if typ in ("IMU", "MAG", "BARO", "GPS", "GPA") and "I" in d:
             key = f"{typ}{'' if int(d['I']) == 0 else int(d['I']) + 1}"
         if typ in ("XKF1", "XKF2") and "C" in d and int(d["C"]) != 0:
             continue
@@ -145,6 +145,12 @@ def read_dataflash(path, *, rate_hz: float | None = None, undulation_m: float = 
         aux["gnss_ve"] = (t, np.where(ok, g[:, 4] * np.sin(crs), nan))
         aux["gnss_vd"] = (t, np.where(ok, g[:, 6], nan))
         info["gnss"] = "GPS (Status ≥ 3; Alt MSL + undulation)"
+        if rows.get("GPA") and all(f in rows["GPA"][0] for f in ("HAcc", "VAcc", "SAcc")):
+            # the receiver's own 1σ (m, m, m/s) of the same fixes; 0 = not reported
+            ta, acc = _arr(rows, "GPA", ["HAcc", "VAcc", "SAcc"], t0)
+            for j, c in enumerate(("gnss_hacc", "gnss_vacc", "gnss_sacc")):
+                aux[c] = (ta, np.where(acc[:, j] > 0, acc[:, j], np.nan))
+            info["gnss"] += "; GPA.HAcc/VAcc/SAcc → gnss_hacc/vacc/sacc"
         if undulation_m == 0.0:
             notes.append("GNSS: the log gives MSL altitude only; gnss_alt = MSL (undulation 0 assumed, "
                          "option undulation_m)")

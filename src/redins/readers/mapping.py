@@ -70,7 +70,8 @@ UNITS: dict[str, tuple[str, float]] = {
 
 # generic column → quantity it must have (angles of lat/lon/att stay in degrees in the generic log)
 _AUX_KIND = {"baro_p": "pressure", "baro_t": "temperature", "gnss_lat": "angle", "gnss_lon": "angle",
-             "gnss_alt": "length", "gnss_vn": "speed", "gnss_ve": "speed", "gnss_vd": "speed", "airspeed": "speed"}
+             "gnss_alt": "length", "gnss_vn": "speed", "gnss_ve": "speed", "gnss_vd": "speed", "airspeed": "speed",
+             "gnss_hacc": "length", "gnss_vacc": "length", "gnss_sacc": "speed"}
 _DEFAULT = {"pressure": "pa", "temperature": "degc", "angle": "deg", "length": "m", "speed": "m/s"}
 _REF_KIND = {"roll": "angle", "pitch": "angle", "heading": "angle", "lat": "angle", "lon": "angle",
              "alt": "length", "vn": "speed", "ve": "speed", "vd": "speed"}

@@ -338,7 +338,12 @@ def _aux(U: _U) -> tuple[dict, dict, list[str]]:
         out["gnss_alt"] = (t, np.where(ok, alt, nan))
         for c, f in (("gnss_vn", "vel_n_m_s"), ("gnss_ve", "vel_e_m_s"), ("gnss_vd", "vel_d_m_s")):
             out[c] = (t, np.where(vel_ok, np.asarray(d[f], float), nan))
-        info["gnss"] = f"{gname} (fix_type ≥ 3; 1e-7 deg → deg, mm → m)"
+        # the receiver's own 1σ per fix (CONVENTIONS: gnss_hacc/vacc m, gnss_sacc m/s)
+        for c, f in (("gnss_hacc", "eph"), ("gnss_vacc", "epv"), ("gnss_sacc", "s_variance_m_s")):
+            if f in d:
+                v = np.asarray(d[f], float)
+                out[c] = (t, np.where(ok & np.isfinite(v) & (v > 0), v, nan))
+        info["gnss"] = f"{gname} (fix_type ≥ 3; 1e-7 deg → deg, mm → m; eph/epv/s_variance_m_s → gnss_hacc/vacc/sacc)"
         if ok.any():
             info["undulation_m"] = float(np.nanmedian((alt - msl)[ok]))
         if "time_utc_usec" in d and np.any(d["time_utc_usec"]):
