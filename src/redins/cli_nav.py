@@ -36,6 +36,10 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
         extra = {"mapping": Path(mapping)} if mapping is not None else {}
         log, _ref = load_any_log(log_path, sidecar, overrides, **extra)
     ini = initial_from_sidecar(log.sidecar, log.path.with_suffix(".toml") if sidecar is None else sidecar)
+    if (nav_options or {}).get("unit_checks", True) is not False:
+        from .sanity import check_units
+
+        check_units(log, lat0=ini.lat)
     roll, pitch, heading = ini.roll, ini.pitch, ini.heading
     if ini.align:
         n = max(1, int(np.searchsorted(log.t, log.t[0] + ini.align_s)))
@@ -58,7 +62,7 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     init = initial_from_degrees(log.t[0], ini.lat, ini.lon, ini.alt, [ini.vn, ini.ve, ini.vd],
                                 roll, pitch, heading)
     noise, noise_src = log.sidecar.noise_options()
-    given = {k: v for k, v in (nav_options or {}).items() if v is not None}
+    given = {k: v for k, v in (nav_options or {}).items() if v is not None and k != "unit_checks"}
     noise_src.update({k: "option --" + k.replace("_", "-") for k in given if k in _NOISE_OPTIONS})
     opts = {**log.sidecar.nav.model_dump(), **noise, **given, "noise_source": noise_src}
     from .config import validate
@@ -174,6 +178,9 @@ def register(app: typer.Typer) -> None:
         baro_sigma: Optional[float] = typer.Option(None, help="barometric altitude noise 1σ, m"),
         mag_sigma: Optional[float] = typer.Option(None, help="magnetometer noise 1σ per axis, µT"),
         airspeed_sigma: Optional[float] = typer.Option(None, help="airspeed noise 1σ, m/s"),
+        unit_checks: bool = typer.Option(True, "--unit-checks/--no-unit-checks",
+                                         help="refuse numbers that look like a wrong unit (ms/µs time, deg/s, "
+                                         "g, lat/lon in radians, gauss, hPa)"),
     ) -> None:
         """Navigate a generic sensor log: fuse the N readings, integrate, write the table."""
         from rich.console import Console
@@ -189,7 +196,8 @@ def register(app: typer.Typer) -> None:
                               nav_options={"fdi": fdi, "fusion": fusion, "preset": preset, "filter": filter,
                                            "gnss_sigma_h_m": gnss_sigma_h, "gnss_sigma_v_m": gnss_sigma_v,
                                            "gnss_sigma_vel_mps": gnss_sigma_vel, "baro_sigma_m": baro_sigma,
-                                           "mag_sigma_ut": mag_sigma, "airspeed_sigma_mps": airspeed_sigma},
+                                           "mag_sigma_ut": mag_sigma, "airspeed_sigma_mps": airspeed_sigma,
+                                           "unit_checks": unit_checks},
                               report=report, mapping=mapping)
         con = Console()
         con.print(f"{lg.path}: {n} epochs, {lg.gyro.shape[1]} gyros + {lg.accel.shape[1]} "
