@@ -382,3 +382,126 @@ def test_mapped_log_summary_counts_fixes_and_compare_ref_speaks_generically(tmp_
         run_compare(log, tmp_path / "cmp")
     msg = str(exc.value)
     assert "no reference solution" in msg and "[reference] table" in msg and "vehicle_attitude / ATT" not in msg
+
+
+def _euler_err_deg(nav_df, q_true):
+    from redins import rotations as rot
+
+    e_est = rot.quat_to_euler_array(np.ascontiguousarray(nav_df[["qw", "qx", "qy", "qz"]].to_numpy()))
+    e_tru = rot.quat_to_euler_array(np.ascontiguousarray(q_true))
+    d = np.degrees(e_est - e_tru)
+    d[:, 2] = (d[:, 2] + 180.0) % 360.0 - 180.0
+    return d
+
+
+def test_a_moving_start_aligns_from_gnss_within_60_s(truth, tmp_path):
+    """The log starts in flight at 30 m/s, 40 s into the flight (no rest, no attitude given,
+    --align), a turn 25-30 s later: the in-motion alignment from GNSS velocity and the
+    filter bring roll/pitch within 1° and heading within 3° of the truth by 60 s (every
+    epoch 60-180 s after the start). Before the turn the heading (track + crab of the 4 m/s
+    wind) is not observable: its error must stay inside the 3σ the filter states."""
+    import pandas as pd
+    import tomli_w
+
+    from redins.cli_nav import run_nav
+
+    s0, tr = truth
+    k0, n = int(40 * RATE), int(180 * RATE)
+    gyro, accel, aux, _ = _inputs(s0, tr, 11)
+    # a u-blox-class receiver for this test: 0.5 m, 0.05 m/s white
+    rng = np.random.default_rng(12)
+    fix = np.isfinite(aux["gnss_lat"])
+    rm, rn = earth.radii(s0.lat)
+    aux["gnss_lat"] = np.where(fix, np.degrees(tr.lat) + np.degrees(0.5 * rng.standard_normal(fix.size) / rm), np.nan)
+    aux["gnss_lon"] = np.where(fix, np.degrees(tr.lon) + np.degrees(0.5 * rng.standard_normal(fix.size)
+                                                                    / (rn * math.cos(s0.lat))), np.nan)
+    aux["gnss_alt"] = np.where(fix, tr.alt + 1.0 * rng.standard_normal(fix.size), np.nan)
+    for j, c in enumerate(("gnss_vn", "gnss_ve", "gnss_vd")):
+        aux[c] = np.where(fix, tr.vel_ned[:, j] + 0.05 * rng.standard_normal(fix.size), np.nan)
+    rows = slice(k0, k0 + n)
+    cols = {"t": np.concatenate(([tr.t[k0 - 1]], tr.t[rows]))}
+    for k in range(3):
+        cols[f"gyro_{k + 1}"] = np.concatenate(([np.nan], gyro[rows, k]))
+        cols[f"accel_{k + 1}"] = np.concatenate(([np.nan], accel[rows, k]))
+    for c, v in aux.items():
+        cols[c] = np.concatenate(([np.nan], v[rows]))
+    log = tmp_path / "moving.parquet"
+    pd.DataFrame(cols).to_parquet(log)
+    k = k0 - 1  # the initial epoch: position given roughly (the first fix sets it within metres)
+    (tmp_path / "moving.toml").write_bytes(tomli_w.dumps({
+        "initial": {"lat": math.degrees(tr.lat[k]), "lon": math.degrees(tr.lon[k]), "alt": float(tr.alt[k]),
+                    "align": True},
+        "nav": {"preset": "paper"}, "gnss": {"sigma_h_m": 0.5, "sigma_v_m": 1.0, "sigma_vel_mps": 0.05}}).encode())
+    rep: dict = {}
+    run_nav(log, tmp_path / "nav.parquet", report=rep, nav_options={"fdi": False})
+    assert rep["start"].startswith("in-motion alignment from GNSS velocity"), rep["start"]
+    nav = pd.read_parquet(tmp_path / "nav.parquet")
+    err = _euler_err_deg(nav, tr.q[rows])
+    worst = np.abs(err[int(60 * RATE):]).max(axis=0)
+    before = slice(0, int(20 * RATE))
+    z = np.abs(err[before, 2]) / nav["sigma_heading"].to_numpy()[before]
+    print(f"\n{rep['start']}\ninitial error roll/pitch/heading {np.round(err[0], 2)}°; heading error before "
+          f"the turn ≤ {z.max():.2f}σ; worst over 60-180 s {np.round(worst, 3)}°")
+    assert worst[0] < 1.0 and worst[1] < 1.0 and worst[2] < 3.0
+    assert z.max() < 3.0
+
+
+def test_align_refuses_a_moving_start_without_gnss(truth, tmp_path):
+    """--align on a log that starts manoeuvring and has nothing to align in motion with:
+    refused, naming why (not a silent 14° pitch). (A steady straight flight looks like rest
+    to the IMU alone; GNSS velocity tells them apart.)"""
+    import pandas as pd
+    import tomli_w
+
+    from redins.cli_nav import run_nav
+    from redins.errors import ConfigError
+
+    s0, tr = truth
+    gyro, accel, _, _ = _inputs(s0, tr, 13)
+    rows = slice(int(65 * RATE), int(85 * RATE))  # in the first turn
+    cols = {"t": np.concatenate(([tr.t[rows.start - 1]], tr.t[rows]))}
+    for k in range(3):
+        cols[f"gyro_{k + 1}"] = np.concatenate(([np.nan], gyro[rows, k]))
+        cols[f"accel_{k + 1}"] = np.concatenate(([np.nan], accel[rows, k]))
+    log = tmp_path / "m.csv"
+    pd.DataFrame(cols).to_csv(log, index=False)
+    (tmp_path / "m.toml").write_bytes(tomli_w.dumps({"initial": {"lat": 47.975, "lon": 47.9, "alt": 800.0,
+                                                                 "align": True}}).encode())
+    with pytest.raises(ConfigError, match="does not start at rest .* no GNSS velocity"):
+        run_nav(log, tmp_path / "o.csv")
+
+
+def test_parked_start_with_a_large_gyro_bias_is_rest_and_unknown_heading_is_honest(tmp_path):
+    """A parked block whose gyros read 0.021 rad/s of bias (above the old fixed 0.02 rad/s
+    threshold) is at rest by its own statistics; with no magnetometer and no heading the
+    heading σ is large (90°), not a confident default."""
+    import pandas as pd
+    import tomli_w
+
+    from redins.chain.align import rest_epochs
+    from redins.cli_nav import run_nav
+
+    rng = np.random.default_rng(2)
+    g = earth.gravity(math.radians(47.0), 500.0)
+    m = 2000
+    w = 0.002 * rng.standard_normal((m, 3)) + [0.021, -0.02, 0.021]
+    f = 0.02 * rng.standard_normal((m, 3)) + [0.0, 0.0, -g]
+    rep = rest_epochs(w, f, 0.01, g=g)
+    assert rep.n * 0.01 >= 9.5, rep
+    f2 = f.copy()
+    f2[600:] += 0.5 * np.sin(np.arange(m - 600) * 0.3)[:, None]  # the vehicle starts moving at 6 s
+    rep2 = rest_epochs(w, f2, 0.01, g=g)
+    assert 5.0 <= rep2.n * 0.01 <= 6.0 and "spread" in rep2.reason
+    cols = {"t": np.arange(m + 1) * 0.01}
+    for k in range(3):
+        cols[f"gyro_{k + 1}"] = np.concatenate(([np.nan], w[:, k]))
+        cols[f"accel_{k + 1}"] = np.concatenate(([np.nan], f[:, k]))
+    log = tmp_path / "p.csv"
+    pd.DataFrame(cols).to_csv(log, index=False)
+    (tmp_path / "p.toml").write_bytes(tomli_w.dumps({"initial": {"lat": 47.0, "lon": 8.0, "alt": 500.0,
+                                                                 "align": True}}).encode())
+    out: dict = {}
+    run_nav(log, tmp_path / "o.csv", report=out)
+    nav = pd.read_csv(tmp_path / "o.csv")
+    assert out["start"].startswith("static alignment") and "heading unobservable" in out["start"]
+    assert nav["sigma_heading"].iloc[0] > 80.0 if "sigma_heading" in nav else True

@@ -22,9 +22,7 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     (number of epochs written, the last epoch's values by column, the SensorLog)."""
     import numpy as np
 
-    from .chain.align import level, mag_heading
     from .chain.chain import ChainConfig, EpochBlock, NavChain, initial_from_degrees
-    from .chain.fusion import ls_fuse
     from .logio import TableWriter, initial_from_sidecar, nav_columns, read_log
 
     mapped = mapping is not None or Path(log_path).with_suffix(".mapping.toml").exists()
@@ -40,37 +38,22 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
         from .sanity import check_units
 
         check_units(log, lat0=ini.lat)
-    roll, pitch, heading = ini.roll, ini.pitch, ini.heading
-    if ini.align:
-        n = max(1, int(np.searchsorted(log.t, log.t[0] + ini.align_s)))
-        f_i, _ = ls_fuse(log.accel[1:n + 1], log.h_accel)
-        f_b = np.nanmean(f_i, axis=0) @ log.mount.T
-        r, p = level(f_b)
-        roll, pitch = math.degrees(r), math.degrees(p)
-        if all(c in log.aux for c in ("mag_x", "mag_y", "mag_z")):
-            mag = np.nanmean(np.column_stack([log.aux[c][1:n + 1] for c in ("mag_x", "mag_y", "mag_z")]), axis=0)
-            if np.isfinite(mag).all():
-                from .magfield import declination_inclination
-
-                from datetime import datetime, timezone
-
-                from .magfield import decimal_year
-
-                year = decimal_year(datetime.now(timezone.utc))
-                decl, _ = declination_inclination(ini.lat, ini.lon, ini.alt, year)
-                heading = math.degrees(mag_heading(mag, r, p, float(decl)))
-    init = initial_from_degrees(log.t[0], ini.lat, ini.lon, ini.alt, [ini.vn, ini.ve, ini.vd],
-                                roll, pitch, heading)
+    year, year_src = _magnetic_date(log, nav_options)
+    start = _initial_attitude(log, ini, year)
+    roll, pitch, heading = start["roll"], start["pitch"], start["heading"]
+    vel = start.get("vel", [ini.vn, ini.ve, ini.vd])
+    init = initial_from_degrees(log.t[0], ini.lat, ini.lon, ini.alt, vel, roll, pitch, heading)
     noise, noise_src = log.sidecar.noise_options()
     given = {k: v for k, v in (nav_options or {}).items() if v is not None and k != "unit_checks"}
     noise_src.update({k: "option --" + k.replace("_", "-") for k in given if k in _NOISE_OPTIONS})
-    opts = {**log.sidecar.nav.model_dump(), **noise, **given, "noise_source": noise_src}
+    given.pop("date", None)
+    opts = {**log.sidecar.nav.model_dump(), **noise, **given, "noise_source": noise_src, "decimal_year": year}
     from .config import validate
 
     if aids is not None:  # --aid replaces the sidecar's [nav] aids
         opts["aids"] = aids
     cfg = validate(ChainConfig, opts, f"{log.path.with_suffix('.toml')} [nav] / options")
-    chain = NavChain(log.h_gyro, log.h_accel, log.mount, init, cfg)
+    chain = NavChain(log.h_gyro, log.h_accel, log.mount, init, cfg, att_sigma=start.get("sigma"))
 
     dt_all = np.diff(log.t)
     m = log.t.shape[0] - 1
@@ -86,10 +69,125 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
             writer.write(cols)
             last = {k: v[-1] for k, v in cols.items()}
     if report is not None:
-        report.update(preset=cfg.preset, preset_source=_preset_source(log, sidecar, nav_options), mode=chain.mode, aids=chain.aid_report(),
+        report.update(start=start["method"], date=f"{year:.3f} ({year_src})",
+                      preset=cfg.preset, preset_source=_preset_source(log, sidecar, nav_options), mode=chain.mode, aids=chain.aid_report(),
                       aid_status_any=int(last.get("aid_status", 0) or 0),
                       alarm_s=cfg.reject_alarm_s)
     return m, last, log
+
+
+def _magnetic_date(log, nav_options) -> tuple[float, str]:
+    """Decimal year of the log for the magnetic model: ``--date`` (ISO date or decimal
+    year), else the log's own UTC time (GNSS, written by the readers as ``[nav]
+    decimal_year``), else 2026.0 with a note saying so."""
+    d = (nav_options or {}).get("date")
+    if d is not None:
+        return _parse_date(d), "--date"
+    extra = log.sidecar.nav.model_extra or {}
+    if extra.get("decimal_year") is not None:
+        return float(extra["decimal_year"]), "the log's UTC time"
+    return 2026.0, "not known from the log: 2026.0 assumed; give --date"
+
+
+def _parse_date(d) -> float:
+    from .errors import ConfigError
+
+    try:
+        return float(d)
+    except (TypeError, ValueError):
+        pass
+    from datetime import date
+
+    from .magfield import decimal_year
+
+    try:
+        return float(decimal_year(date.fromisoformat(str(d))))
+    except ValueError:
+        raise ConfigError(f"--date: '{d}' is neither an ISO date (2024-05-17) nor a decimal year") from None
+
+
+def _user_gave(ini, *keys) -> bool:
+    return all(k in ini.model_fields_set for k in keys)
+
+
+_UNKNOWN_HEADING = math.radians(90.0)  # 1σ of a heading nothing observes: honest, not a guess
+_UNKNOWN_TILT = math.radians(10.0)
+
+
+def _initial_attitude(log, ini, year: float) -> dict:
+    """Initial attitude (deg), its 1σ (rad) for the filter and the words saying how.
+
+    Without ``align`` the attitude is the sidecar's; an angle nobody gave carries a large
+    σ (heading 90°, roll/pitch 10°) unless the sidecar gives its sigma. With ``align``:
+    rest detected from the data's own statistics (``align.rest_epochs``) → static
+    levelling + magnetic heading (WMM declination at the log's date); a start in motion
+    with GNSS velocity → in-motion alignment from it; motion without GNSS is refused."""
+    import numpy as np
+
+    from .chain.align import motion_alignment, rest_epochs, static_alignment
+    from .chain.fusion import ls_fuse
+    from .errors import ConfigError
+
+    has_mag = all(c in log.aux for c in ("mag_x", "mag_y", "mag_z"))
+    sig_given = [getattr(ini, f"sigma_{a}", None) for a in ("roll", "pitch", "heading")]
+    if not ini.align:
+        sig = [_UNKNOWN_TILT if not _user_gave(ini, "roll") else math.radians(1.0),
+               _UNKNOWN_TILT if not _user_gave(ini, "pitch") else math.radians(1.0),
+               _UNKNOWN_HEADING if not _user_gave(ini, "heading") else math.radians(5.0)]
+        sig = [math.radians(g) if g is not None else s for g, s in zip(sig_given, sig)]
+        unknown = [a for a in ("roll", "pitch", "heading") if not _user_gave(ini, a) and
+                   getattr(ini, f"sigma_{a}", None) is None]
+        how = "attitude from [initial]" + (f"; {', '.join(unknown)} not given: 0° with a large σ" if unknown else "")
+        return {"roll": ini.roll, "pitch": ini.pitch, "heading": ini.heading, "sigma": np.array(sig), "method": how}
+    dt = float(np.median(np.diff(log.t)))
+    w_i, _ = ls_fuse(log.gyro[1:], log.h_gyro)
+    f_i, _ = ls_fuse(log.accel[1:], log.h_accel)
+    w_b, f_b = w_i @ log.mount.T, f_i @ log.mount.T
+    speed = None
+    if all(c in log.aux for c in ("gnss_vn", "gnss_ve")):
+        speed = np.hypot(log.aux["gnss_vn"][1:], log.aux["gnss_ve"][1:])
+    from . import earth
+
+    g = earth.gravity(math.radians(ini.lat), ini.alt)
+    rest = rest_epochs(w_b, f_b, dt, gnss_speed=speed, g=g, max_s=ini.align_s)
+    if rest.n > 0:
+        rows = slice(0, rest.n)
+        mag = None
+        if has_mag:
+            mag = np.column_stack([log.aux[c][1:rest.n + 1] for c in ("mag_x", "mag_y", "mag_z")])
+            if not np.isfinite(mag).all(axis=1).any():
+                mag = None
+        if mag is not None:
+            from .magfield import declination_inclination
+
+            decl = float(declination_inclination(ini.lat, ini.lon, ini.alt, year, allow_outside_lifespan=True)[0])
+            al = static_alignment(f_b[rows], mag, dt=dt, declination=decl)
+            hs = f"magnetic heading + WMM declination {math.degrees(decl):.2f}° ({year:.2f})"
+        else:
+            given = _user_gave(ini, "heading")
+            al = static_alignment(f_b[rows], None, dt=dt, heading=math.radians(ini.heading),
+                                  heading_sigma=math.radians(5.0) if given else _UNKNOWN_HEADING)
+            hs = ("heading from [initial]" if given else
+                  "heading unobservable (no magnetometer, none given): 0° with σ 90°")
+        return {"roll": math.degrees(al.roll), "pitch": math.degrees(al.pitch), "heading": math.degrees(al.heading),
+                "sigma": al.sigma, "method": f"static alignment over {rest.n * dt:.2f} s at rest (until {rest.reason}); {hs}"}
+    vel = None
+    if all(c in log.aux for c in ("gnss_vn", "gnss_ve", "gnss_vd")):
+        vel = np.column_stack([log.aux[c] for c in ("gnss_vn", "gnss_ve", "gnss_vd")])
+    if vel is None or not np.isfinite(vel).all(axis=1).any():
+        raise ConfigError(f"{log.path}: --align: the log does not start at rest ({rest.reason}) and has no GNSS "
+                          "velocity to align in motion; give roll, pitch and heading ([initial] or options)")
+    dth = w_b * np.diff(log.t)[:, None]
+    dvb = f_b * np.diff(log.t)[:, None]
+    try:
+        al = motion_alignment(log.t, np.nan_to_num(dth), np.nan_to_num(dvb), vel, gravity=g)
+    except ValueError as exc:
+        raise ConfigError(f"{log.path}: --align: the log does not start at rest ({rest.reason}) and {exc}") from None
+    k = int(np.flatnonzero(np.isfinite(vel).all(axis=1))[0])
+    return {"roll": math.degrees(al.roll), "pitch": math.degrees(al.pitch), "heading": math.degrees(al.heading),
+            "sigma": al.sigma, "vel": [float(v) for v in vel[k]],
+            "method": f"in-motion alignment from GNSS velocity (the log does not start at rest: {rest.reason}); "
+                      "heading = track, σ 10° for crab/sideslip"}
 
 
 def _preset_source(log, sidecar, nav_options) -> str:
@@ -112,7 +210,8 @@ _NOISE_OPTIONS = ("gnss_sigma_h_m", "gnss_sigma_v_m", "gnss_sigma_vel_mps", "bar
 def summary_lines(report: dict) -> list[str]:
     """The summary's lines about the filter: the preset, per aid the updates, rejects,
     widenings, noise in use and its source."""
-    lines = [f"  preset '{report.get('preset')}' ({report.get('preset_source', '')}): the sensor figures "
+    lines = [f"  start: {report.get('start')}; magnetic model date {report.get('date')}",
+             f"  preset '{report.get('preset')}' ({report.get('preset_source', '')}): the sensor figures "
              f"tuning the filter and FDI; mode {report.get('mode')}"]
     for r in report.get("aids", []):
         tot = r["updates"] + r["rejects"]
@@ -178,6 +277,8 @@ def register(app: typer.Typer) -> None:
         baro_sigma: Optional[float] = typer.Option(None, help="barometric altitude noise 1σ, m"),
         mag_sigma: Optional[float] = typer.Option(None, help="magnetometer noise 1σ per axis, µT"),
         airspeed_sigma: Optional[float] = typer.Option(None, help="airspeed noise 1σ, m/s"),
+        date: Optional[str] = typer.Option(None, help="date of the log for the magnetic model (ISO date or "
+                                           "decimal year; default: the log's UTC time where it has one)"),
         unit_checks: bool = typer.Option(True, "--unit-checks/--no-unit-checks",
                                          help="refuse numbers that look like a wrong unit (ms/µs time, deg/s, "
                                          "g, lat/lon in radians, gauss, hPa)"),
@@ -197,7 +298,7 @@ def register(app: typer.Typer) -> None:
                                            "gnss_sigma_h_m": gnss_sigma_h, "gnss_sigma_v_m": gnss_sigma_v,
                                            "gnss_sigma_vel_mps": gnss_sigma_vel, "baro_sigma_m": baro_sigma,
                                            "mag_sigma_ut": mag_sigma, "airspeed_sigma_mps": airspeed_sigma,
-                                           "unit_checks": unit_checks},
+                                           "unit_checks": unit_checks, "date": date},
                               report=report, mapping=mapping)
         con = Console()
         con.print(f"{lg.path}: {n} epochs, {lg.gyro.shape[1]} gyros + {lg.accel.shape[1]} "

@@ -43,6 +43,9 @@ class InitialSection(BaseModel):
     heading: float = 0.0
     align: bool = False
     align_s: float = Field(10.0, gt=0.0)
+    sigma_roll: float | None = Field(None, gt=0.0, description="1σ of the initial roll, deg")
+    sigma_pitch: float | None = Field(None, gt=0.0, description="1σ of the initial pitch, deg")
+    sigma_heading: float | None = Field(None, gt=0.0, description="1σ of the initial heading, deg")
 
 
 DEFAULT_PRESET = "consumer"

@@ -174,3 +174,131 @@ def gnss_alignment(t: np.ndarray, vel_ned: np.ndarray, dv_body: np.ndarray | Non
     roll = math.atan2(fb[1] * w[2] - fb[2] * w[1], fb[1] * w[1] + fb[2] * w[2])
     s_tilt = math.sqrt((math.sqrt(2.0) * vel_sigma / T) ** 2 + accel_bias_sigma**2) / gravity
     return Alignment(roll, pitch, heading, np.array([s_tilt, s_tilt, s_head]), "gnss-level")
+
+
+# ---- where the log starts: at rest or moving ------------------------------------------
+
+
+@dataclass
+class RestReport:
+    """Result of :func:`rest_epochs`: ``n`` epochs from the start at rest; the data's own
+    noise floor per axis (rate rad/s, specific force m/s², per epoch); why the rest ended."""
+
+    n: int
+    noise_w: np.ndarray
+    noise_f: np.ndarray
+    reason: str
+
+
+def _window_stats(x: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, std) per axis of consecutive windows of k epochs (NaN rows ignored)."""
+    nw = x.shape[0] // k
+    xs = x[: nw * k].reshape(nw, k, 3)
+    with np.errstate(invalid="ignore"):
+        return np.nanmean(xs, axis=1), np.nanstd(xs, axis=1)
+
+
+def rest_epochs(w_body: np.ndarray, f_body: np.ndarray, dt: float, *, gnss_speed: np.ndarray | None = None,
+                window_s: float = 0.5, k_noise: float = 3.0, max_s: float = 10.0, max_rate: float = 0.1,
+                max_dg: float = 0.5, g: float = G0, min_s: float = 1.0, max_speed: float = 0.5) -> RestReport:
+    """Epochs from the start during which the block is at rest, judged by the data's own
+    statistics rather than an absolute rate: over consecutive windows of ``window_s`` the
+    spread (std per axis) of the rate ``w_body`` (m,3) rad/s and of the specific force
+    ``f_body`` (m,3) m/s² stays within ``k_noise`` × the noise floor of the log itself (the
+    lower quartile of the window spreads over the first ``max_s``; a parked vehicle's gyro
+    bias does not matter, only its noise), the window means do not drift from the first
+    window's by more than that, the mean rate stays below ``max_rate`` (a sanity bound
+    far above gyro biases: a steady turn is not rest), ‖f‖ within ``max_dg`` of g and,
+    where ``gnss_speed`` (m,) m/s has samples, the speed below ``max_speed``."""
+    k = max(2, int(round(window_s / dt)))
+    nmax = max(k, int(round(max_s / dt)))
+    w = np.asarray(w_body[:nmax], float)
+    f = np.asarray(f_body[:nmax], float)
+    mw, sw = _window_stats(w, k)
+    mf, sf = _window_stats(f, k)
+    if mw.shape[0] == 0:
+        return RestReport(0, np.full(3, np.nan), np.full(3, np.nan), "log shorter than one window")
+    # the floor: quantisation-level minimum so that noise-free (synthetic) data work
+    nw = np.maximum(np.nanpercentile(sw, 25, axis=0), 2e-4)
+    nf = np.maximum(np.nanpercentile(sf, 25, axis=0), 2e-3)
+    sp = None
+    if gnss_speed is not None:
+        s = np.asarray(gnss_speed[: mw.shape[0] * k], float).reshape(mw.shape[0], k)
+        with np.errstate(invalid="ignore"), __import__("warnings").catch_warnings():
+            __import__("warnings").simplefilter("ignore", RuntimeWarning)
+            sp = np.nanmax(s, axis=1)
+    n_ok, reason = 0, "rest through the whole search window"
+    for j in range(mw.shape[0]):
+        if not np.isfinite(mw[j]).all():
+            n_ok += 1  # an epoch without data does not break the rest
+            continue
+        why = None
+        if np.any(sw[j] > k_noise * nw) or np.any(sf[j] > k_noise * nf):
+            why = "the spread of the readings rose above the noise"
+        elif np.any(np.abs(mw[j] - mw[0]) > k_noise * nw) or np.any(np.abs(mf[j] - mf[0]) > k_noise * nf):
+            why = "the mean readings drifted"
+        elif np.linalg.norm(mw[j]) > max_rate:
+            why = f"the rate {np.linalg.norm(mw[j]):.3f} rad/s exceeds {max_rate} rad/s"
+        elif abs(np.linalg.norm(mf[j]) - g) > max_dg:
+            why = "the specific force differs from gravity"
+        elif sp is not None and np.isfinite(sp[j]) and sp[j] > max_speed:
+            why = f"GNSS speed {sp[j]:.1f} m/s"
+        if why:
+            reason = f"{why} at {j * k * dt:.2f} s"
+            break
+        n_ok += 1
+    n = n_ok * k
+    if n * dt < min_s:
+        n = 0
+    return RestReport(int(n), nw, nf, reason)
+
+
+def _rotvec_quat(r) -> np.ndarray:
+    a = float(np.linalg.norm(r))
+    if a < 1e-12:
+        return np.array([1.0, 0.5 * r[0], 0.5 * r[1], 0.5 * r[2]])
+    s = math.sin(0.5 * a) / a
+    return np.array([math.cos(0.5 * a), s * r[0], s * r[1], s * r[2]])
+
+
+def motion_alignment(t: np.ndarray, dtheta: np.ndarray, dv: np.ndarray, vel: np.ndarray, *, window_s: float = 1.0,
+                     vel_sigma: float = 0.1, crab_sigma: float = math.radians(10.0), min_speed: float = 5.0,
+                     accel_bias_sigma: float = 2e-3 * G0, gravity: float = G0) -> Alignment:
+    """Align a log that starts moving, from its GNSS velocity: the attitude at t[0].
+
+    t (m+1,) epoch end times (row 0 the initial epoch); dtheta, dv (m,3) body increments of
+    rows 1..m (rad, m/s); vel (m+1,3) GNSS velocity NED m/s, NaN between fixes. Uses the
+    first fix and the first one ≥ ``window_s`` later: :func:`gnss_alignment` with the body
+    velocity increments of that window summed in the body frame at its end (the rotation
+    inside the window composed from dtheta), then the attitude carried back to t[0] by the
+    gyro increments. Heading = track: ``crab_sigma`` covers crab and sideslip."""
+    fix = np.flatnonzero(np.isfinite(vel).all(axis=1))
+    if fix.size < 2:
+        raise ValueError("motion alignment needs two GNSS velocity fixes")
+    i0 = int(fix[0])
+    later = fix[t[fix] >= t[i0] + window_s - 1e-9]
+    if later.size == 0:
+        raise ValueError(f"motion alignment: no GNSS velocity fix {window_s} s after the first")
+    i1 = int(later[0])
+    from ..rotations import quat_mul, quat_to_dcm
+
+    # body frame at the end of the window ← body frame at epoch k: q_k (composed backwards)
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    s = np.zeros(3)
+    for r in range(i1, i0, -1):  # rows i1 .. i0+1 hold the increments of (t[r-1], t[r]]
+        c = quat_to_dcm(q)
+        s += c @ dv[r - 1]
+        q = quat_mul(q, _rotvec_quat(-np.asarray(dtheta[r - 1], float)))
+        q = q / np.linalg.norm(q)
+    al = gnss_alignment(np.array([t[i0], t[i1]]), np.vstack([vel[i0], vel[i1]]), s, vel_sigma=vel_sigma,
+                        crab_sigma=crab_sigma, min_speed=min_speed, accel_bias_sigma=accel_bias_sigma,
+                        gravity=gravity)
+    # carry the attitude at t[i1] back to t[0]: q_bn(t0) = q_bn(t1) ∘ q_{b1→b0}⁻¹
+    dq = np.array([1.0, 0.0, 0.0, 0.0])
+    for r in range(1, i1 + 1):
+        dq = quat_mul(dq, _rotvec_quat(np.asarray(dtheta[r - 1], float)))
+    q0 = quat_mul(al.q, np.array([dq[0], -dq[1], -dq[2], -dq[3]]))
+    from ..rotations import quat_to_euler
+
+    roll, pitch, heading = (float(v) for v in quat_to_euler(q0 / np.linalg.norm(q0)))
+    return Alignment(roll, pitch, heading, al.sigma, "gnss-motion")

@@ -149,6 +149,8 @@ class ChainConfig(BaseModel):
     noise_source: dict[str, str] = Field(default_factory=dict, description="where each given noise "
                                          "figure came from (key → 'sidecar [gnss]', 'option', …), "
                                          "for the summary")
+    decimal_year: float | None = Field(None, description="date of the log for the magnetic model (decimal "
+                                       "year); None: 2026.0")
     reject_alarm_s: float = Field(30.0, ge=0.0, description="an aid rejected without a break for longer "
                                   "than this sets its bit in the output's aid_status column, s")
 
@@ -313,7 +315,9 @@ class NavChain:
                                       earth=self.cfg.earth, coning=self.cfg.coning, aids=aids,
                                       declination_sigma0=math.hypot(base.declination_sigma0, dev),
                                       declination_tau=self.cfg.mag_deviation_time_s if dev > 0 else 0.0,
-                                      reject_alarm_s=self.cfg.reject_alarm_s, **noise)
+                                      reject_alarm_s=self.cfg.reject_alarm_s, **noise,
+                                      **({} if self.cfg.decimal_year is None else
+                                         {"decimal_year": self.cfg.decimal_year}))
         self.ekf = NavFilter(self.init, cfg, att_sigma=self.att_sigma)
 
     def _aid_noise(self, block: EpochBlock, aids) -> dict:

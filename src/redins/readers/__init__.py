@@ -117,6 +117,9 @@ class RealLog:
                "mounting": "identity"}
         ini = {k: float(v) for k, v in self.initial.items()
                if k in ("lat", "lon", "alt", "vn", "ve", "vd", "roll", "pitch", "heading")}
+        sig = self.meta.get("initial_sigma_deg")
+        if sig is not None:  # the alignment's own 1σ: the filter starts from it
+            ini.update(sigma_roll=float(sig[0]), sigma_pitch=float(sig[1]), sigma_heading=float(sig[2]))
         return {"geometry": geo, "initial": ini, "nav": dict(self.nav)}
 
     def to_sensor_log(self, sidecar: str | Path | None = None, overrides: dict | None = None):
@@ -134,6 +137,12 @@ class RealLog:
                 if isinstance(values, dict):
                     if section == "geometry" and values:
                         raw["geometry"] = dict(values)  # a user geometry replaces the derived one
+                    elif section == "initial":
+                        # an angle the user gives replaces the derived one, and so its 1σ
+                        for ang in ("roll", "pitch", "heading"):
+                            if ang in values and f"sigma_{ang}" not in values:
+                                raw.get("initial", {}).pop(f"sigma_{ang}", None)
+                        raw.setdefault(section, {}).update(values)
                     else:
                         raw.setdefault(section, {}).update(values)
                 else:
@@ -272,7 +281,16 @@ def _initial_state(t, gyro, accel, h_g, h_a, aux, ref, meta, *, initial_attitude
     dt = float(np.median(np.diff(t)))
     w_b, f_b = _fused_body(gyro, accel, h_g, h_a)
     g = earth.gravity(math.radians(ini["lat"]), ini["alt"])
-    n = still_window(w_b, f_b, dt, max_rate=still_rate, g=g)
+    from ..chain.align import rest_epochs
+
+    speed = None
+    if "gnss_vn" in aux and "gnss_ve" in aux:
+        speed = np.hypot(aux["gnss_vn"][1:], aux["gnss_ve"][1:])
+    rest = rest_epochs(w_b[1:], f_b[1:], dt, gnss_speed=speed, g=g, max_rate=max(still_rate, 0.1))
+    n = rest.n
+    meta["rest"] = (f"{n * dt:.2f} s at rest from the start (until {rest.reason}); noise floor per epoch "
+                    f"{np.array2string(rest.noise_w, precision=5)} rad/s, "
+                    f"{np.array2string(rest.noise_f, precision=4)} m/s²")
     mag = None
     if all(c in aux for c in ("mag_x", "mag_y", "mag_z")):
         mag = np.column_stack([aux[c] for c in ("mag_x", "mag_y", "mag_z")])
@@ -311,8 +329,11 @@ def _initial_state(t, gyro, accel, h_g, h_a, aux, ref, meta, *, initial_attitude
         hsrc = f"magnetic heading + WMM declination {math.degrees(decl):.2f}°"
     else:
         h0 = math.radians(ref_att[2]) if ref_att is not None else 0.0
-        al = static_alignment(f_b[rows], None, dt=dt, heading=h0)
-        hsrc = "heading from the reference's first sample" if ref_att is not None else "heading 0 (no magnetometer)"
+        # no magnetometer and no reference: nothing observes the heading — a large σ
+        al = static_alignment(f_b[rows], None, dt=dt, heading=h0,
+                              heading_sigma=math.radians(10.0 if ref_att is not None else 90.0))
+        hsrc = ("heading from the reference's first sample" if ref_att is not None
+                else "heading unobservable (no magnetometer, no reference): 0° with σ 90°")
     ini.update(roll=math.degrees(al.roll), pitch=math.degrees(al.pitch), heading=math.degrees(al.heading) % 360.0)
     meta["initial_method"] = (f"static levelling over the first {n * dt:.2f} s at rest ({n} epochs), {hsrc}")
     meta["initial_sigma_deg"] = [float(math.degrees(s)) for s in al.sigma]
@@ -441,6 +462,8 @@ def build_log(path: Path, streams: list[dict], aux_streams: dict, reference, met
     from ..logio import DEFAULT_PRESET
 
     nav = {"preset": preset or DEFAULT_PRESET}
+    if "decimal_year" in meta:  # the log's UTC date: the magnetic model's epoch
+        nav["decimal_year"] = float(meta["decimal_year"])
     if not has_gnss and not use_fake:
         from ..chain.chain import AID_COLUMNS
 

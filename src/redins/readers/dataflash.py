@@ -95,6 +95,21 @@ def _arr(rows, key, fields, t0):
     return t, v
 
 
+def _gps_decimal_year(rows) -> float | None:
+    """UTC date of the first 3D fix from GPS week/ms (GWk, GMS; GPS time = UTC + 18 s
+    since 2017), as a decimal year for the magnetic model; None without them."""
+    import datetime as _dt
+
+    from ..magfield import decimal_year
+
+    for d in rows.get("GPS", []):
+        if int(d.get("Status", 0)) >= 3 and d.get("GWk") and d.get("GMS") is not None:
+            when = (_dt.datetime(1980, 1, 6) + _dt.timedelta(weeks=int(d["GWk"]), milliseconds=int(d["GMS"]))
+                    - _dt.timedelta(seconds=18))
+            return float(decimal_year(when))
+    return None
+
+
 def read_dataflash(path, *, rate_hz: float | None = None, undulation_m: float = 0.0, **build_opts) -> RealLog:
     """Read an ArduPilot DataFlash log. ``undulation_m``: geoid height N (m) to turn the
     GPS's MSL altitude into the ellipsoidal one (ArduPilot ≤ 4.0 logs carry no
@@ -159,9 +174,14 @@ def read_dataflash(path, *, rate_hz: float | None = None, undulation_m: float = 
         aux["airspeed"] = (t, v[:, 0])
         info["airspeed"] = "ARSP.Airspeed (equivalent airspeed, taken as true airspeed)"
     ref = _reference(rows, t0, undulation_m)
+    year = _gps_decimal_year(rows)
+    if year is not None:
+        info["decimal_year"] = year
     meta = {"format": "dataflash", "t0_us": int(t0), "imu_source": "+".join(imu_keys),
             "aux_sources": info, "ahrs_orientation": params.get("AHRS_ORIENTATION"),
             "ahrs_trim_rad": list(trim), "firmware": next((d.get("Message") for d in rows.get("MSG", [])), "")}
+    if year is not None:
+        meta["decimal_year"] = year
     bias = {}
     for key, imu in (("NKF2", 0), ("NKF7", 1), ("XKF2", 0)):
         if rows.get(key) and "AZbias" in rows[key][0]:
