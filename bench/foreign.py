@@ -1,0 +1,265 @@
+"""Foreign-data benchmark: redins and pyins on data this project did not generate.
+
+Same inputs, same scoring, side by side (``make bench-foreign``):
+
+* NaveGo's synthetic INS/GNSS set (``bench/data/navego_synth.npz``, see
+  ``bench/data/SOURCE.md``): 437 s of a car-like trajectory, the ADIS16405-class and the
+  ADIS16488-class IMU at 100 Hz (epoch means of NaveGo's 200 Hz samples), GNSS at 5 Hz
+  with σ 5/5/10 m and 0.05 m/s.
+
+Each IMU is run (a) with the GNSS noise given (sidecar ``[gnss]``), (b) with nothing said
+about it (redins estimates it; pyins is always given the true figures: it has no
+estimator), (c) with a 60 s GNSS gap (200-260 s, noise given). Both filters start from the
+reference's first state with the same 1σ (NaveGo's initial alignment error of that IMU)
+and use the generator's own IMU figures (turn-on bias, bias instability, white noise).
+Scores against NaveGo's reference at 10 Hz (t ≥ 5 s): RMS north/east/down, velocity,
+roll/pitch/heading; horizontal drift at the end of the gap; wall time of each filter run
+(redins: the whole ``run_nav``, reading and writing its files included; pyins:
+``run_feedback_filter`` plus its increment computation).
+
+Usage: ``python bench/foreign.py [--out BENCHMARKS.md]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+DATA = Path(__file__).parent / "data" / "navego_synth.npz"
+GAP = (200.0, 260.0)
+T_SCORE = 5.0
+D2R = math.pi / 180.0
+IMUS = {"imu1": "ADIS16405", "imu2": "ADIS16488"}
+
+
+def _preset_toml(d, key: str, path: Path) -> Path:
+    """A redins sensor preset with the generator's own figures of this IMU."""
+    import tomli_w
+
+    g0 = 9.80665
+    arw, vrw = float(d[f"{key}_arw"][0]), float(d[f"{key}_vrw"][0])
+    gb, ab = float(d[f"{key}_gb_sta"][0]), float(d[f"{key}_ab_sta"][0])
+    gd, ad = float(d[f"{key}_gb_dyn"][0]), float(d[f"{key}_ab_dyn"][0])
+    tau_g, tau_a = float(d[f"{key}_gb_corr"][0]), float(d[f"{key}_ab_corr"][0])
+    # a Gauss-Markov bias of σ over τ walks at σ·√(2/τ) per √s on short time scales
+    k_g, k_a = gd * math.sqrt(2.0 / tau_g), ad * math.sqrt(2.0 / tau_a)
+    common = dict(scale_factor_ppm=100.0, nonlinearity_ppm_fs=0.0, misalignment_mrad=0.1,
+                  scale_factor_tempco_ppm_per_k=0.0, t_ref_c=25.0, filter_order=1, filter_cutoff_hz=100.0,
+                  adc_bits=16, adc_rate_hz=1000.0, temp_noise_c=0.2, temp_resolution_c=0.1, temp_offset_c=1.0,
+                  temp_rate_hz=10.0, bias_instability_model="flicker")
+    pre = {"description": f"NaveGo {IMUS[key]} synthetic IMU (the generator's figures)",
+           "gyro": {"model": IMUS[key], "source": "NaveGo synthetic-data imu struct", "range_dps": 450.0,
+                    "bias_turn_on_dps": math.degrees(gb), "bias_instability_dph": math.degrees(gd) * 3600.0,
+                    "noise_density_dps_rthz": math.degrees(arw),
+                    "rate_random_walk_dph_rth": math.degrees(k_g) * 3600.0 * 60.0,
+                    "g_sensitivity_dps_per_g": 0.0, "bias_tempco_dps_per_k": 0.0, **common},
+           "accel": {"model": IMUS[key], "source": "NaveGo synthetic-data imu struct", "range_g": 18.0,
+                     "bias_turn_on_mg": ab / g0 * 1e3, "bias_instability_ug": ad / g0 * 1e6,
+                     "vrw_ug_rthz": vrw / g0 * 1e6, "accel_random_walk_ug_rth": k_a / g0 * 1e6 * 60.0,
+                     "bias_tempco_ug_per_k": 0.0, **common},
+           "thermal": {"warmup_rise_k": 0.0, "warmup_tau_s": 300.0, "module_offset_k": 0.0}}
+    path.write_bytes(tomli_w.dumps(pre).encode())
+    return path
+
+
+def _gnss_rows(d, t_imu, gap: bool):
+    """Indices of the epochs of the GNSS fixes (fix time = epoch end time) and the fixes."""
+    tg = d["gnss_t"]
+    keep = ~((tg >= GAP[0]) & (tg < GAP[1])) if gap else np.ones(tg.size, bool)
+    keep &= tg > 0.0
+    k = np.searchsorted(t_imu, tg[keep] - 1e-6)
+    return k, keep
+
+
+def run_redins(d, key: str, work: Path, *, given: bool, gap: bool):
+    """redins nav on the generic log of this IMU; returns (nav DataFrame, wall s, report)."""
+    import tomli_w
+
+    from redins.cli_nav import run_nav
+
+    t = d["imu_t"]
+    m = t.size
+    cols = {"t": np.concatenate(([0.0], t))}
+    for j in range(3):
+        cols[f"gyro_{j + 1}"] = np.concatenate(([np.nan], d[f"{key}_wb"][:, j].astype(float)))
+        cols[f"accel_{j + 1}"] = np.concatenate(([np.nan], d[f"{key}_fb"][:, j].astype(float)))
+    k, keep = _gnss_rows(d, t, gap)
+    for c, v in (("gnss_lat", np.degrees(d["gnss_lat"])), ("gnss_lon", np.degrees(d["gnss_lon"])),
+                 ("gnss_alt", d["gnss_h"]), ("gnss_vn", d["gnss_vel"][:, 0]), ("gnss_ve", d["gnss_vel"][:, 1]),
+                 ("gnss_vd", d["gnss_vel"][:, 2])):
+        col = np.full(m + 1, np.nan)
+        col[k + 1] = v[keep]
+        cols[c] = col
+    log = work / f"{key}.parquet"
+    pd.DataFrame(cols).to_parquet(log)
+    r0 = d["ref0"]
+    err = np.degrees(d[f"{key}_ini_align_err"])
+    side = {"initial": {"lat": math.degrees(r0[1]), "lon": math.degrees(r0[2]), "alt": float(r0[3]),
+                        "vn": float(r0[4]), "ve": float(r0[5]), "vd": float(r0[6]),
+                        "roll": math.degrees(r0[7]), "pitch": math.degrees(r0[8]), "heading": math.degrees(r0[9]),
+                        "sigma_roll": float(err[0]), "sigma_pitch": float(err[1]), "sigma_heading": float(err[2])},
+            "nav": {"preset": str(_preset_toml(d, key, work / f"{key}-preset.toml")), "fdi": False}}
+    if given:
+        s = d["gnss_stdm"]
+        side["gnss"] = {"sigma_h_m": float(s[0]), "sigma_v_m": float(s[2]), "sigma_vel_mps": float(d["gnss_stdv"][0])}
+    (work / f"{key}.toml").write_bytes(tomli_w.dumps(side).encode())
+    out = work / f"{key}.nav.parquet"
+    rep: dict = {}
+    t0 = time.perf_counter()
+    run_nav(log, out, report=rep)
+    wall = time.perf_counter() - t0
+    nav = pd.read_parquet(out)
+    return nav.set_index("t"), wall, rep
+
+
+def run_pyins(d, key: str, *, gap: bool):
+    """pyins run_feedback_filter on the same IMU epochs and fixes; (trajectory, wall s)."""
+    from pyins import filters, inertial_sensor, measurements, strapdown
+
+    t = np.concatenate(([0.0], d["imu_t"]))
+    w = np.vstack([d[f"{key}_wb"][:1], d[f"{key}_wb"]]).astype(float)
+    f = np.vstack([d[f"{key}_fb"][:1], d[f"{key}_fb"]]).astype(float)
+    imu = pd.DataFrame({"gyro_x": w[:, 0], "gyro_y": w[:, 1], "gyro_z": w[:, 2],
+                        "accel_x": f[:, 0], "accel_y": f[:, 1], "accel_z": f[:, 2]}, index=t)
+    k, keep = _gnss_rows(d, d["imu_t"], gap)
+    tg = d["gnss_t"][keep]
+    pos = pd.DataFrame({"lat": np.degrees(d["gnss_lat"][keep]), "lon": np.degrees(d["gnss_lon"][keep]),
+                        "alt": d["gnss_h"][keep]}, index=tg)
+    vel = pd.DataFrame({"VN": d["gnss_vel"][keep, 0], "VE": d["gnss_vel"][keep, 1], "VD": d["gnss_vel"][keep, 2]},
+                       index=tg)
+    r0 = d["ref0"]
+    init = pd.Series({"lat": math.degrees(r0[1]), "lon": math.degrees(r0[2]), "alt": r0[3], "VN": r0[4],
+                      "VE": r0[5], "VD": r0[6], "roll": math.degrees(r0[7]), "pitch": math.degrees(r0[8]),
+                      "heading": math.degrees(r0[9]) % 360.0}, name=0.0)
+    tau_g, tau_a = float(d[f"{key}_gb_corr"][0]), float(d[f"{key}_ab_corr"][0])
+    gyro = inertial_sensor.EstimationModel(bias_sd=d[f"{key}_gb_sta"], noise=d[f"{key}_arw"],
+                                           bias_walk=d[f"{key}_gb_dyn"] * math.sqrt(2.0 / tau_g))
+    accel = inertial_sensor.EstimationModel(bias_sd=d[f"{key}_ab_sta"], noise=d[f"{key}_vrw"],
+                                            bias_walk=d[f"{key}_ab_dyn"] * math.sqrt(2.0 / tau_a))
+    err = np.degrees(d[f"{key}_ini_align_err"])
+    t0 = time.perf_counter()
+    inc = strapdown.compute_increments_from_imu(imu, "rate")
+    res = filters.run_feedback_filter(
+        init, 5.0, 0.1, float(err[0]), float(err[2]), inc, gyro, accel,
+        measurements=[measurements.Position(pos, d["gnss_stdm"].astype(float)),
+                      measurements.NedVelocity(vel, float(d["gnss_stdv"][0]))])
+    wall = time.perf_counter() - t0
+    return res.trajectory, wall
+
+
+def score(traj: pd.DataFrame, d, *, vel_cols, gap: bool) -> dict:
+    """Errors against the reference at its 10 Hz times (t ≥ T_SCORE)."""
+    from redins import earth
+
+    tr = d["ref_t"]
+    sel = tr >= T_SCORE
+    tr = tr[sel]
+    idx = traj.index.to_numpy()
+    j = np.clip(np.searchsorted(idx, tr - 1e-6), 0, idx.size - 1)
+    row = traj.iloc[j]
+    lat_r, lon_r, h_r = d["ref_lat"][sel], d["ref_lon"][sel], d["ref_h"][sel]
+    rm, rn = earth.radii_array(lat_r)
+    e_n = (np.radians(row["lat"].to_numpy()) - lat_r) * (rm + h_r)
+    e_e = (np.radians(row["lon"].to_numpy()) - lon_r) * (rn + h_r) * np.cos(lat_r)
+    e_d = -(row["alt"].to_numpy() - h_r)
+    ev = row[list(vel_cols)].to_numpy() - d["ref_vel"][sel]
+    att = np.column_stack([row["roll"], row["pitch"], row["heading"]]) - np.degrees(
+        np.column_stack([d["ref_roll"][sel], d["ref_pitch"][sel], d["ref_yaw"][sel]]))
+    att = (att + 180.0) % 360.0 - 180.0
+    rms = lambda x: float(np.sqrt(np.mean(np.square(x))))  # noqa: E731
+    out = {"pos": [rms(e_n), rms(e_e), rms(e_d)], "vel": [rms(ev[:, i]) for i in range(3)],
+           "att": [rms(att[:, i]) for i in range(3)]}
+    if gap:
+        k = int(np.argmin(np.abs(tr - GAP[1])))
+        out["gap_drift"] = float(math.hypot(e_n[k], e_e[k]))
+    return out
+
+
+def main(argv=None) -> str:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=None, help="BENCHMARKS.md to update (section replaced)")
+    args = ap.parse_args(argv)
+    d = dict(np.load(DATA))
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        # one warm-up of both (numba compilation and imports are not the filters' time)
+        run_redins(d, "imu2", work, given=True, gap=False)
+        for key in IMUS:
+            py, w_py = run_pyins(d, key, gap=False)
+            s_py = score(py, d, vel_cols=("VN", "VE", "VD"), gap=False)
+            pyg, _ = run_pyins(d, key, gap=True)
+            s_pyg = score(pyg, d, vel_cols=("VN", "VE", "VD"), gap=True)
+            for case, given in (("noise given", True), ("nothing given", False)):
+                nav, w_r, rep = run_redins(d, key, work, given=given, gap=False)
+                s_r = score(nav, d, vel_cols=("vn", "ve", "vd"), gap=False)
+                navg, _, _ = run_redins(d, key, work, given=given, gap=True)
+                s_rg = score(navg, d, vel_cols=("vn", "ve", "vd"), gap=True)
+                aid = {r["aid"]: r for r in rep["aids"]}["gnss_pos"]
+                rows.append((IMUS[key], case, s_r, s_rg, w_r, s_py, s_pyg, w_py, aid))
+    text = _report(rows)
+    print(text)
+    if args.out is not None:
+        _write_section(args.out, text)
+    return text
+
+
+def _fmt(v, n=2):
+    return "/".join(f"{x:.{n}f}" for x in v)
+
+
+def _report(rows) -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        cpu = next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    lines = [
+        "## Foreign data: redins against pyins (`make bench-foreign`)",
+        "",
+        f"`python bench/foreign.py --out BENCHMARKS.md`, {time.strftime('%d %b %Y %H:%M UTC', time.gmtime())}, "
+        f"{cpu}, {platform.python_version()}. Data: NaveGo's synthetic set (`bench/data/SOURCE.md`), "
+        "scored against NaveGo's reference at 10 Hz from 5 s on; gap = GNSS removed 200-260 s, horizontal "
+        "error at its end. pyins (python-ins 1.0.1, `run_feedback_filter`, default 0.1 s covariance step) is "
+        "always given the true GNSS noise; redins is given it (sidecar `[gnss]`) or not (estimated from the "
+        "innovations). Both use the generator's IMU figures and start from the reference with the same 1σ.",
+        "",
+        "| IMU | redins case | pos RMS N/E/D m (redins / pyins) | vel RMS N/E/D m/s (redins / pyins) | "
+        "roll/pitch/heading RMS ° (redins / pyins) | gap drift m (redins / pyins) | wall s (redins / pyins) | "
+        "redins GNSS noise used |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for imu, case, s_r, s_rg, w_r, s_py, s_pyg, w_py, aid in rows:
+        lines.append(f"| {imu} | {case} | {_fmt(s_r['pos'])} / {_fmt(s_py['pos'])} | {_fmt(s_r['vel'], 3)} / "
+                     f"{_fmt(s_py['vel'], 3)} | {_fmt(s_r['att'])} / {_fmt(s_py['att'])} | "
+                     f"{s_rg['gap_drift']:.1f} / {s_pyg['gap_drift']:.1f} | {w_r:.2f} / {w_py:.2f} | "
+                     f"{aid['sigma']} ({aid['source']}; {aid['rejects']} of {aid['updates'] + aid['rejects']} "
+                     f"rejected) |")
+    lines += ["", "Goals (issue 18): position RMS ≤ 1.1× pyins's with the noise given, ≤ 1.5× without; heading "
+              "RMS and gap drift ≤ pyins's; ≥ 10× faster. Ratios (redins / pyins, per axis max):", ""]
+    for imu, case, s_r, s_rg, w_r, s_py, s_pyg, w_py, _ in rows:
+        pr = max(a / b for a, b in zip(s_r["pos"], s_py["pos"]))
+        lines.append(f"* {imu}, {case}: position {pr:.2f}×, heading {s_r['att'][2] / s_py['att'][2]:.2f}×, "
+                     f"gap drift {s_rg['gap_drift'] / s_pyg['gap_drift']:.2f}×, speed {w_py / w_r:.1f}× faster")
+    return "\n".join(lines) + "\n"
+
+
+def _write_section(path: Path, text: str) -> None:
+    head = "## Foreign data: redins against pyins"
+    old = path.read_text() if path.exists() else ""
+    if head in old:
+        a = old.index(head)
+        b = old.find("\n## ", a + len(head))
+        old = old[:a] + old[b + 1:] if b >= 0 else old[:a]
+    path.write_text(old.rstrip("\n") + "\n\n" + text)
+
+
+if __name__ == "__main__":
+    main()
