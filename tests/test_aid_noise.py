@@ -501,7 +501,19 @@ def test_parked_start_with_a_large_gyro_bias_is_rest_and_unknown_heading_is_hone
     (tmp_path / "p.toml").write_bytes(tomli_w.dumps({"initial": {"lat": 47.0, "lon": 8.0, "alt": 500.0,
                                                                  "align": True}}).encode())
     out: dict = {}
-    run_nav(log, tmp_path / "o.csv", report=out)
+    run_nav(log, tmp_path / "o.csv", report=out, nav_options={"filter": "ekf"})
     nav = pd.read_csv(tmp_path / "o.csv")
     assert out["start"].startswith("static alignment") and "heading unobservable" in out["start"]
-    assert nav["sigma_heading"].iloc[0] > 80.0 if "sigma_heading" in nav else True
+    assert nav["sigma_heading"].iloc[0] > 80.0
+    # the IMU figures of the static start: the injected bias less the Earth rate seen by the
+    # levelled block (heading unknown: its horizontal part is inside the stated σ), the
+    # white noise per epoch 0.002 rad/s, 0.02 m/s² → ×√dt
+    from redins.cli_nav import summary_lines
+
+    imu = out["imu"]
+    w_ie = earth.OMEGA_E * np.array([math.cos(math.radians(47.0)), 0.0, -math.sin(math.radians(47.0))])
+    z = (np.array(imu["gyro_bias"]) - ([0.021, -0.02, 0.021] - w_ie * [0.0, 0.0, 1.0])) / np.array(imu["gyro_bias_sigma"])
+    assert np.all(np.abs(z) < 3.0), z
+    np.testing.assert_allclose(imu["gyro_arw"], 0.002 * math.sqrt(0.01), rtol=0.25)
+    np.testing.assert_allclose(imu["accel_vrw"], 0.02 * math.sqrt(0.01), rtol=0.25)
+    assert any("IMU over the static start" in ln for ln in summary_lines(out))

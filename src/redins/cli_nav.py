@@ -48,6 +48,8 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     noise_src.update({k: "option --" + k.replace("_", "-") for k in given if k in _NOISE_OPTIONS})
     given.pop("date", None)
     opts = {**log.sidecar.nav.model_dump(), **noise, **given, "noise_source": noise_src, "decimal_year": year}
+    if start.get("imu"):
+        opts["start_imu"] = _start_imu_option(start["imu"], opts.get("preset"))
     from .config import validate
 
     if aids is not None:  # --aid replaces the sidecar's [nav] aids
@@ -69,7 +71,7 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
             writer.write(cols)
             last = {k: v[-1] for k, v in cols.items()}
     if report is not None:
-        report.update(start=start["method"], date=f"{year:.3f} ({year_src})",
+        report.update(start=start["method"], date=f"{year:.3f} ({year_src})", imu=start.get("imu"),
                       preset=cfg.preset, preset_source=_preset_source(log, sidecar, nav_options), mode=chain.mode, aids=chain.aid_report(),
                       aid_status_any=int(last.get("aid_status", 0) or 0),
                       alarm_s=cfg.reject_alarm_s)
@@ -169,8 +171,10 @@ def _initial_attitude(log, ini, year: float) -> dict:
                                   heading_sigma=math.radians(5.0) if given else _UNKNOWN_HEADING)
             hs = ("heading from [initial]" if given else
                   "heading unobservable (no magnetometer, none given): 0° with σ 90°")
+        imu = _static_imu_figures(w_b[rows], f_b[rows], dt, rest, al, ini, g)
         return {"roll": math.degrees(al.roll), "pitch": math.degrees(al.pitch), "heading": math.degrees(al.heading),
-                "sigma": al.sigma, "method": f"static alignment over {rest.n * dt:.2f} s at rest (until {rest.reason}); {hs}"}
+                "sigma": al.sigma, "imu": imu,
+                "method": f"static alignment over {rest.n * dt:.2f} s at rest (until {rest.reason}); {hs}"}
     vel = None
     if all(c in log.aux for c in ("gnss_vn", "gnss_ve", "gnss_vd")):
         vel = np.column_stack([log.aux[c] for c in ("gnss_vn", "gnss_ve", "gnss_vd")])
@@ -188,6 +192,50 @@ def _initial_attitude(log, ini, year: float) -> dict:
             "sigma": al.sigma, "vel": [float(v) for v in vel[k]],
             "method": f"in-motion alignment from GNSS velocity (the log does not start at rest: {rest.reason}); "
                       "heading = track, σ 10° for crab/sideslip"}
+
+
+def _start_imu_option(imu: dict, preset_name) -> dict:
+    """ChainConfig.start_imu from the measured figures: the accelerometer bias covariance
+    is the preset's turn-on σ² across gravity and the measured σ² along it."""
+    import numpy as np
+
+    from .logio import DEFAULT_PRESET
+    from .sim.presets import load_sensor_preset
+
+    sa = float(load_sensor_preset(preset_name or DEFAULT_PRESET).params("accel").bias_turn_on)
+    u = np.asarray(imu["u"])
+    cov = sa**2 * (np.eye(3) - np.outer(u, u)) + imu["accel_bias_vertical_sigma"] ** 2 * np.outer(u, u)
+    return {k: imu[k] for k in ("gyro_bias", "gyro_bias_sigma", "accel_bias", "gyro_arw", "accel_vrw")} | {
+        "accel_bias_cov": cov.tolist()}
+
+
+def _static_imu_figures(w, f, dt, rest, al, ini, g) -> dict:
+    """Turn-on biases and white-noise levels measured over the static start (body axes).
+
+    Gyro bias = mean rate − the Earth rate in body axes (attitude of the alignment; its
+    heading σ times the horizontal Earth rate is part of the bias σ); accelerometer bias
+    only along gravity (|f̄| − g: the horizontal part is inseparable from the tilt and keeps
+    the preset's σ); white noise from the log's noise floor per epoch (σ·√dt)."""
+    import numpy as np
+
+    from . import earth
+    from .rotations import euler_to_dcm
+
+    n = w.shape[0]
+    c_bn = np.asarray(euler_to_dcm(al.roll, al.pitch, al.heading))
+    lat = math.radians(ini.lat)
+    w_ie = c_bn.T @ earth.earth_rate_ned(lat)
+    bg = np.nanmean(w, axis=0) - w_ie
+    s_h = earth.OMEGA_E * math.cos(lat) * min(float(al.sigma[2]), 1.0)
+    sg = np.sqrt((rest.noise_w / math.sqrt(n)) ** 2 + s_h**2)
+    fm = np.nanmean(f, axis=0)
+    u = fm / np.linalg.norm(fm)
+    d = float(np.linalg.norm(fm) - g)
+    ba = d * u
+    s_v = float(np.linalg.norm(rest.noise_f)) / math.sqrt(3.0 * n)
+    return {"gyro_bias": bg.tolist(), "gyro_bias_sigma": sg.tolist(), "accel_bias": ba.tolist(),
+            "accel_bias_vertical_sigma": s_v, "u": u.tolist(),
+            "gyro_arw": (rest.noise_w * math.sqrt(dt)).tolist(), "accel_vrw": (rest.noise_f * math.sqrt(dt)).tolist()}
 
 
 def _preset_source(log, sidecar, nav_options) -> str:
@@ -210,7 +258,16 @@ _NOISE_OPTIONS = ("gnss_sigma_h_m", "gnss_sigma_v_m", "gnss_sigma_vel_mps", "bar
 def summary_lines(report: dict) -> list[str]:
     """The summary's lines about the filter: the preset, per aid the updates, rejects,
     widenings, noise in use and its source."""
-    lines = [f"  start: {report.get('start')}; magnetic model date {report.get('date')}",
+    lines = [f"  start: {report.get('start')}; magnetic model date {report.get('date')}"]
+    imu = report.get("imu")
+    if imu:
+        d = math.degrees
+        lines.append("  IMU over the static start: gyro bias " + "/".join(f"{d(v) * 3600:.0f}" for v in imu["gyro_bias"])
+                     + " °/h, accelerometer bias along gravity " + f"{1e3 * math.hypot(*imu['accel_bias']) / 9.80665:.2f}"
+                     + " mg, ARW " + "/".join(f"{d(v) * 60:.3f}" for v in imu["gyro_arw"]) + " °/√h, VRW "
+                     + "/".join(f"{v / 9.80665e-6:.0f}" for v in imu["accel_vrw"])
+                     + " µg/√Hz (the filter starts from them)")
+    lines += [
              f"  preset '{report.get('preset')}' ({report.get('preset_source', '')}): the sensor figures "
              f"tuning the filter and FDI; mode {report.get('mode')}"]
     for r in report.get("aids", []):

@@ -151,6 +151,10 @@ class ChainConfig(BaseModel):
                                          "for the summary")
     decimal_year: float | None = Field(None, description="date of the log for the magnetic model (decimal "
                                        "year); None: 2026.0")
+    start_imu: dict | None = Field(None, description="IMU figures measured over a static start "
+                                   "(redins nav --align at rest): gyro_bias, gyro_bias_sigma (rad/s), "
+                                   "accel_bias, accel_bias_cov (m/s², body), gyro_arw, accel_vrw; the filter "
+                                   "starts from them")
     reject_alarm_s: float = Field(30.0, ge=0.0, description="an aid rejected without a break for longer "
                                   "than this sets its bit in the output's aid_status column, s")
 
@@ -319,6 +323,29 @@ class NavChain:
                                       **({} if self.cfg.decimal_year is None else
                                          {"decimal_year": self.cfg.decimal_year}))
         self.ekf = NavFilter(self.init, cfg, att_sigma=self.att_sigma)
+        if self.cfg.start_imu:
+            self._start_from_static(self.cfg.start_imu)
+
+    def _start_from_static(self, s: dict) -> None:
+        """Start the filter from the IMU figures measured over a static start: the bias
+        estimates and their (smaller) covariance; the white noise where the data's is
+        larger than the preset's (a preset that does not fit)."""
+        from .ekf import IBA, IBG
+
+        nf = self.ekf
+        nf.est[IBG:IBG + 3] = np.asarray(s["gyro_bias"], float)
+        nf.P[IBG:IBG + 3, :] = 0.0
+        nf.P[:, IBG:IBG + 3] = 0.0
+        nf.P[IBG:IBG + 3, IBG:IBG + 3] = np.diag(np.asarray(s["gyro_bias_sigma"], float) ** 2)
+        nf.est[IBA:IBA + 3] = np.asarray(s["accel_bias"], float)
+        cov = np.asarray(s["accel_bias_cov"], float)
+        nf.P[IBA:IBA + 3, :] = 0.0
+        nf.P[:, IBA:IBA + 3] = 0.0
+        nf.P[IBA:IBA + 3, IBA:IBA + 3] = 0.5 * (cov + cov.T)
+        arw = np.maximum(np.asarray(s["gyro_arw"], float), nf.par[1:4])
+        vrw = np.maximum(np.asarray(s["accel_vrw"], float), nf.par[4:7])
+        nf.set_imu_noise(arw, vrw)
+        nf._update_sig()
 
     def _aid_noise(self, block: EpochBlock, aids) -> dict:
         """EKFConfig noise fields from what the user gave (ChainConfig figures, per-fix
