@@ -73,7 +73,7 @@ def _gnss_rows(d, t_imu, gap: bool):
     """Indices of the epochs of the GNSS fixes (fix time = epoch end time) and the fixes."""
     tg = d["gnss_t"]
     keep = ~((tg >= GAP[0]) & (tg < GAP[1])) if gap else np.ones(tg.size, bool)
-    keep &= tg > 0.0
+    keep &= (tg > 0.0) & (tg <= t_imu[-1] + 1e-6)
     k = np.searchsorted(t_imu, tg[keep] - 1e-6)
     return k, keep
 

@@ -787,6 +787,8 @@ def run_seed(spec_json: str, run_index: int, configs: list[str]) -> dict[str, An
     out = {"run": int(run_index), "seed": int(seed), "timing": timing, "configs": {}}
     for c, r, ch in zip(configs, results, chains):
         r["mode"] = ch.mode if ch is not None else None
+        # per aid: updates, rejects, widenings after runs of rejects, the noise in use
+        r["aids"] = ch.aid_report() if ch is not None else []
         out["configs"][c] = r
     return out
 

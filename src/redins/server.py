@@ -600,6 +600,15 @@ class NavServer:
         h["bad_other"] += self.stats.oversize_datagrams
         return h
 
+    def _rejects_text(self) -> str:
+        """' | rejected gnss_pos 3/120 …': each filter aid's rejects of its samples since
+        the start (empty before the filter exists)."""
+        ekf = getattr(getattr(self, "chain", None), "ekf", None)
+        if ekf is None:
+            return ""
+        parts = [f"{a} {r}/{u + r}" for a, (u, r) in ekf.counts.items() if u + r]
+        return (" | rejected " + " ".join(parts)) if parts else ""
+
     def snapshot(self) -> dict[str, Any]:
         """All counters as one JSON-able dict (server, bus, latency)."""
         p50, p99, pmax = self.latency.percentiles()
@@ -1591,6 +1600,7 @@ class NavServer:
                 f"{d['epochs'] / dt:.0f}/s gap-epochs {d['input_gap_epochs']} | out nav {d['nav_sent'] / dt:.0f} "
                 f"mav {d['mavlink_sent'] / dt:.0f} nmea {d['nmea_sent'] / dt:.0f} dg/s | latency p50 {p50 / 1e3:.2f} "
                 f"p99 {p99 / 1e3:.2f} ms | cpu {cpu:.1f}% wakeups {d['wakeups'] / dt:.0f}/s | {names} fdi 0x{(e.fdi if e else 0):08x}{pos}"
+                f"{self._rejects_text()}"
                 f"{' | errors ' + str(self.stats.chain_errors + self.stats.handler_errors) if self.stats.chain_errors + self.stats.handler_errors else ''}")
         hlog.info("%s", line)
         return line

@@ -1,0 +1,64 @@
+"""The shipped foreign data set (bench/data/navego_synth.npz, NaveGo's synthetic INS/GNSS
+set): its content as documented, and redins on its first 120 s against NaveGo's own
+reference (the independent truth), through the same code as bench/foreign.py."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+
+
+def _foreign():
+    spec = importlib.util.spec_from_file_location("bench_foreign", BENCH / "foreign.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def data():
+    p = BENCH / "data" / "navego_synth.npz"
+    if not p.exists():
+        pytest.skip(f"{p} absent")
+    return dict(np.load(p))
+
+
+def test_shipped_data_is_what_source_md_says(data):
+    assert data["imu_t"].size == 43724 and abs(data["imu_t"][1] - data["imu_t"][0] - 0.01) < 1e-9
+    assert data["gnss_t"].size == 2187 and np.allclose(np.diff(data["gnss_t"]), 0.2)
+    np.testing.assert_allclose(data["gnss_stdm"], [5.0, 5.0, 10.0])
+    assert math.degrees(data["ref_lat"][0]) == pytest.approx(-32.83, abs=0.01)
+    # the reference's velocity is the derivative of its position (NaveGo's own consistency)
+    from redins import earth
+
+    rm, rn = earth.radii_array(data["ref_lat"])
+    vn = np.gradient(data["ref_lat"], data["ref_t"]) * (rm + data["ref_h"])
+    assert np.sqrt(np.mean((vn[5:-5] - data["ref_vel"][5:-5, 0]) ** 2)) < 0.05
+
+
+@pytest.mark.parametrize("given, bound", [(True, 1.0), (False, 1.5)])
+def test_redins_on_the_first_120_s_against_navegos_reference(data, tmp_path, given, bound):
+    fo = _foreign()
+    cut = {k: v for k, v in data.items()}
+    n = int(np.searchsorted(data["imu_t"], 120.0 + 1e-6))
+    for k in list(cut):
+        if k.startswith(("imu1_wb", "imu1_fb", "imu2_wb", "imu2_fb")) or k == "imu_t":
+            cut[k] = data[k][:n]
+    g = data["gnss_t"] <= 120.0
+    for k in ("gnss_t", "gnss_lat", "gnss_lon", "gnss_h", "gnss_vel"):
+        cut[k] = data[k][g]
+    r = data["ref_t"] <= 120.0
+    for k in ("ref_t", "ref_lat", "ref_lon", "ref_h", "ref_roll", "ref_pitch", "ref_yaw", "ref_vel"):
+        cut[k] = data[k][r]
+    nav, wall, rep = fo.run_redins(cut, "imu2", tmp_path, given=given, gap=False)
+    s = fo.score(nav, cut, vel_cols=("vn", "ve", "vd"), gap=False)
+    src = {a["aid"]: a for a in rep["aids"]}["gnss_pos"]["source"]
+    print(f"\nADIS16488, first 120 s, noise {'given' if given else 'estimated'} ({src}): position RMS "
+          f"{np.round(s['pos'], 3)} m, velocity {np.round(s['vel'], 4)} m/s, attitude {np.round(s['att'], 3)}°")
+    assert max(s["pos"]) < bound
