@@ -192,13 +192,22 @@ def main(argv=None) -> str:
         work = Path(tmp)
         # one warm-up of both (numba compilation and imports are not the filters' time)
         run_redins(d, "imu2", work, given=True, gap=False)
+        import sys
+
+        def note(msg):
+            print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
         for key in IMUS:
+            note(f"{IMUS[key]}: pyins")
             py, w_py = run_pyins(d, key, gap=False)
+            note(f"{IMUS[key]}: pyins took {w_py:.1f} s; with the gap")
             s_py = score(py, d, vel_cols=("VN", "VE", "VD"), gap=False)
             pyg, _ = run_pyins(d, key, gap=True)
             s_pyg = score(pyg, d, vel_cols=("VN", "VE", "VD"), gap=True)
             for case, given in (("noise given", True), ("nothing given", False)):
+                note(f"{IMUS[key]}: redins, {case}")
                 nav, w_r, rep = run_redins(d, key, work, given=given, gap=False)
+                note(f"{IMUS[key]}: redins took {w_r:.2f} s")
                 s_r = score(nav, d, vel_cols=("vn", "ve", "vd"), gap=False)
                 navg, _, _ = run_redins(d, key, work, given=given, gap=True)
                 s_rg = score(navg, d, vel_cols=("vn", "ve", "vd"), gap=True)
