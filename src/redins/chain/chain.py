@@ -356,6 +356,7 @@ class NavChain:
         out: dict = {}
         adapt: list[str] = []
         self.noise_source = ns = {}
+        self._per_fix: dict[str, list[float]] = {}
 
         def given(key):
             return src.get(key, "given")
@@ -381,6 +382,9 @@ class NavChain:
             if per_fix:
                 out["gnss_pos_gm_sigma"] = 0.0
                 ns["gnss_pos"] = "per-fix gnss_hacc/gnss_vacc columns (fixes without: " + ns["gnss_pos"] + ")"
+                self._per_fix["gnss_pos"] = [float(np.nanmedian(block.aux[k])) if k in block.aux and
+                                             np.isfinite(block.aux[k]).any() else math.nan
+                                             for k in ("gnss_hacc", "gnss_hacc", "gnss_vacc")]
         if "gnss_vel" in aids:
             per_fix = "gnss_sacc" in block.aux and np.isfinite(block.aux["gnss_sacc"]).any()
             if c.gnss_sigma_vel_mps is not None:
@@ -393,6 +397,7 @@ class NavChain:
                 ns["gnss_vel"] = f"preset '{c.preset}' aiding default (not adapted)"
             if per_fix:
                 ns["gnss_vel"] = "per-fix gnss_sacc column (fixes without: " + ns["gnss_vel"] + ")"
+                self._per_fix["gnss_vel"] = [float(np.nanmedian(block.aux["gnss_sacc"]))] * 3
         for aid, key, field_, scale in (("baro", "baro_sigma_m", "baro_sigma", 1.0),
                                         ("mag", "mag_sigma_ut", "mag_sigma", 1e-6),
                                         ("airspeed", "airspeed_sigma_mps", "airspeed_sigma", 1.0)):
@@ -426,6 +431,10 @@ class NavChain:
             if aid in sig:
                 u, f = units[aid]
                 row["sigma"] = "/".join(f"{v * f:.3g}" for v in sig[aid]) + f" {u}"
+                med = getattr(self, "_per_fix", {}).get(aid)
+                if med is not None:
+                    row["sigma"] = ("per fix, median " + "/".join(f"{v:.3g}" for v in med) + f" {u}; fixes "
+                                    f"without: {row['sigma']}")
             rows.append(row)
         return rows
 
