@@ -17,7 +17,8 @@ roll/pitch/heading; horizontal drift at the end of the gap; wall time of each fi
 (redins: the whole ``run_nav``, reading and writing its files included; pyins:
 ``run_feedback_filter`` plus its increment computation).
 
-Usage: ``python bench/foreign.py [--out BENCHMARKS.md]``.
+Usage: ``python bench/foreign.py [--out BENCHMARKS.md] [--jobs N]`` (``--jobs``: the pieces
+in N processes; each filter's wall time is still measured inside its own process).
 """
 
 from __future__ import annotations
@@ -112,9 +113,10 @@ def run_redins(d, key: str, work: Path, *, given: bool, gap: bool):
     (work / f"{key}.toml").write_bytes(tomli_w.dumps(side).encode())
     out = work / f"{key}.nav.parquet"
     rep: dict = {}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     run_nav(log, out, report=rep)
     wall = time.perf_counter() - t0
+    rep["cpu_s"] = time.process_time() - c0
     nav = pd.read_parquet(out)
     return nav.set_index("t"), wall, rep
 
@@ -144,13 +146,14 @@ def run_pyins(d, key: str, *, gap: bool):
     accel = inertial_sensor.EstimationModel(bias_sd=d[f"{key}_ab_sta"], noise=d[f"{key}_vrw"],
                                             bias_walk=d[f"{key}_ab_dyn"] * math.sqrt(2.0 / tau_a))
     err = np.degrees(d[f"{key}_ini_align_err"])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     inc = strapdown.compute_increments_from_imu(imu, "rate")
     res = filters.run_feedback_filter(
         init, 5.0, 0.1, float(err[0]), float(err[2]), inc, gyro, accel,
         measurements=[measurements.Position(pos, d["gnss_stdm"].astype(float)),
                       measurements.NedVelocity(vel, float(d["gnss_stdv"][0]))])
     wall = time.perf_counter() - t0
+    run_pyins.cpu_s = time.process_time() - c0
     return res.trajectory, wall
 
 
@@ -182,10 +185,58 @@ def score(traj: pd.DataFrame, d, *, vel_cols, gap: bool) -> dict:
     return out
 
 
+def run_part(part: str, key: str) -> dict:
+    """One piece of the benchmark (for running the pieces in parallel processes):
+    ``pyins`` / ``pyins-gap`` (scores, wall s) or ``redins`` (both cases, with and without
+    the gap)."""
+    d = dict(np.load(DATA))
+    if part.startswith("pyins"):
+        gap = part.endswith("gap")
+        tr, wall = run_pyins(d, key, gap=gap)
+        return {"score": score(tr, d, vel_cols=("VN", "VE", "VD"), gap=gap), "wall": wall,
+                "cpu": run_pyins.cpu_s}
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        run_redins(d, key, work, given=True, gap=False)  # warm-up (compilation, imports)
+        for case, given in (("noise given", True), ("nothing given", False)):
+            nav, w_r, rep = run_redins(d, key, work, given=given, gap=False)
+            navg, _, _ = run_redins(d, key, work, given=given, gap=True)
+            out[case] = {"score": score(nav, d, vel_cols=("vn", "ve", "vd"), gap=False),
+                         "gap": score(navg, d, vel_cols=("vn", "ve", "vd"), gap=True), "wall": w_r,
+                         "cpu": rep["cpu_s"],
+                         "aid": {r["aid"]: r for r in rep["aids"]}["gnss_pos"]}
+    return out
+
+
+def combine(parts: dict) -> list:
+    """Report rows from the pieces: parts[(part, key)] as returned by :func:`run_part`."""
+    rows = []
+    for key in IMUS:
+        py, pyg, rd = parts[("pyins", key)], parts[("pyins-gap", key)], parts[("redins", key)]
+        for case in ("noise given", "nothing given"):
+            r = rd[case]
+            rows.append((IMUS[key], case, r["score"], r["gap"], r["wall"], py["score"], pyg["score"], py["wall"],
+                         r["aid"], r.get("cpu"), py.get("cpu")))
+    return rows
+
+
 def main(argv=None) -> str:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=None, help="BENCHMARKS.md to update (section replaced)")
+    ap.add_argument("--jobs", type=int, default=1, help="run the pieces in this many processes")
     args = ap.parse_args(argv)
+    if args.jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        jobs = [(p, k) for k in IMUS for p in ("pyins", "pyins-gap", "redins")]
+        with ProcessPoolExecutor(args.jobs) as ex:
+            res = dict(zip(jobs, ex.map(run_part, *zip(*jobs))))
+        text = _report(combine(res))
+        print(text)
+        if args.out is not None:
+            _write_section(args.out, text)
+        return text
     d = dict(np.load(DATA))
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -212,7 +263,8 @@ def main(argv=None) -> str:
                 navg, _, _ = run_redins(d, key, work, given=given, gap=True)
                 s_rg = score(navg, d, vel_cols=("vn", "ve", "vd"), gap=True)
                 aid = {r["aid"]: r for r in rep["aids"]}["gnss_pos"]
-                rows.append((IMUS[key], case, s_r, s_rg, w_r, s_py, s_pyg, w_py, aid))
+                rows.append((IMUS[key], case, s_r, s_rg, w_r, s_py, s_pyg, w_py, aid, rep.get("cpu_s"),
+                             getattr(run_pyins, "cpu_s", None)))
     text = _report(rows)
     print(text)
     if args.out is not None:
@@ -241,22 +293,26 @@ def _report(rows) -> str:
         "innovations). Both use the generator's IMU figures and start from the reference with the same 1σ.",
         "",
         "| IMU | redins case | pos RMS N/E/D m (redins / pyins) | vel RMS N/E/D m/s (redins / pyins) | "
-        "roll/pitch/heading RMS ° (redins / pyins) | gap drift m (redins / pyins) | wall s (redins / pyins) | "
+        "roll/pitch/heading RMS ° (redins / pyins) | gap drift m (redins / pyins) | wall (CPU) s (redins / pyins) | "
         "redins GNSS noise used |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for imu, case, s_r, s_rg, w_r, s_py, s_pyg, w_py, aid in rows:
+    def t(w, c):
+        return f"{w:.2f}" + (f" ({c:.2f})" if c is not None else "")
+
+    for imu, case, s_r, s_rg, w_r, s_py, s_pyg, w_py, aid, c_r, c_py in rows:
         lines.append(f"| {imu} | {case} | {_fmt(s_r['pos'])} / {_fmt(s_py['pos'])} | {_fmt(s_r['vel'], 3)} / "
                      f"{_fmt(s_py['vel'], 3)} | {_fmt(s_r['att'])} / {_fmt(s_py['att'])} | "
-                     f"{s_rg['gap_drift']:.1f} / {s_pyg['gap_drift']:.1f} | {w_r:.2f} / {w_py:.2f} | "
+                     f"{s_rg['gap_drift']:.1f} / {s_pyg['gap_drift']:.1f} | {t(w_r, c_r)} / {t(w_py, c_py)} | "
                      f"{aid['sigma']} ({aid['source']}; {aid['rejects']} of {aid['updates'] + aid['rejects']} "
                      f"rejected) |")
     lines += ["", "Goals (issue 18): position RMS ≤ 1.1× pyins's with the noise given, ≤ 1.5× without; heading "
               "RMS and gap drift ≤ pyins's; ≥ 10× faster. Ratios (redins / pyins, per axis max):", ""]
-    for imu, case, s_r, s_rg, w_r, s_py, s_pyg, w_py, _ in rows:
+    for imu, case, s_r, s_rg, w_r, s_py, s_pyg, w_py, _, c_r, c_py in rows:
         pr = max(a / b for a, b in zip(s_r["pos"], s_py["pos"]))
         lines.append(f"* {imu}, {case}: position {pr:.2f}×, heading {s_r['att'][2] / s_py['att'][2]:.2f}×, "
-                     f"gap drift {s_rg['gap_drift'] / s_pyg['gap_drift']:.2f}×, speed {w_py / w_r:.1f}× faster")
+                     f"gap drift {s_rg['gap_drift'] / s_pyg['gap_drift']:.2f}×, speed {w_py / w_r:.1f}× faster (wall)"
+                     + (f", {c_py / c_r:.1f}× (CPU)" if c_r and c_py else ""))
     return "\n".join(lines) + "\n"
 
 
