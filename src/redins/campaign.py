@@ -560,8 +560,9 @@ def _initial(spec, sim, leader_cols, first_block, i_start):
 def _chain_for(spec, sim, init, att_sigma):
     from .chain.chain import ChainConfig, NavChain
 
+    # the simulator's aid models are the filter's aiding defaults: known, not estimated
     cfg = ChainConfig(filter=spec.filter, aids=tuple(spec.aids), preset=str(sim.preset_name),
-                      baro_tau=spec.baro_tau)
+                      baro_tau=spec.baro_tau, adapt_noise=False)
     return NavChain(sim.h_gyro, sim.h_accel, sim.mount, init, cfg, att_sigma=att_sigma)
 
 
@@ -790,6 +791,8 @@ def run_seed(spec_json: str, run_index: int, configs: list[str]) -> dict[str, An
     out = {"run": int(run_index), "seed": int(seed), "timing": timing, "configs": {}}
     for c, r, ch in zip(configs, results, chains):
         r["mode"] = ch.mode if ch is not None else None
+        # per aid: updates, rejects, widenings after runs of rejects, the noise in use
+        r["aids"] = ch.aid_report() if ch is not None else []
         out["configs"][c] = r
     return out
 

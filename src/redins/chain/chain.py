@@ -146,6 +146,28 @@ class ChainConfig(BaseModel):
     unisolated_s: float = Field(5.0, gt=0.0, description="a parity alarm with 4 sensors left that "
                                 "solution separation has not isolated for this long is reported as an "
                                 "unisolated fault (fdi bits 32/33) and the filter widened, s")
+    # --- aid noise: what the user knows (sidecar [gnss]/[baro]/[mag]/[airspeed], options),
+    # else estimated from the innovations (per-fix gnss_hacc/vacc/sacc columns first)
+    gnss_sigma_h_m: float | None = Field(None, gt=0.0, description="GNSS horizontal position 1σ, m")
+    gnss_sigma_v_m: float | None = Field(None, gt=0.0, description="GNSS vertical position 1σ, m")
+    gnss_sigma_vel_mps: float | None = Field(None, gt=0.0, description="GNSS velocity 1σ per axis, m/s")
+    baro_sigma_m: float | None = Field(None, gt=0.0, description="barometric altitude noise 1σ, m")
+    mag_sigma_ut: float | None = Field(None, gt=0.0, description="magnetometer noise 1σ per axis, µT")
+    airspeed_sigma_mps: float | None = Field(None, gt=0.0, description="true airspeed noise 1σ, m/s")
+    adapt_noise: bool = Field(True, description="estimate the noise of aids nobody gave from their "
+                              "innovations; False: the preset's aiding defaults (the simulator's "
+                              "models: campaigns)")
+    noise_source: dict[str, str] = Field(default_factory=dict, description="where each given noise "
+                                         "figure came from (key → 'sidecar [gnss]', 'option', …), "
+                                         "for the summary")
+    decimal_year: float | None = Field(None, description="date of the log for the magnetic model (decimal "
+                                       "year); None: 2026.0")
+    start_imu: dict | None = Field(None, description="IMU figures measured over a static start "
+                                   "(redins nav --align at rest): gyro_bias, gyro_bias_sigma (rad/s), "
+                                   "accel_bias, accel_bias_cov (m/s², body), gyro_arw, accel_vrw; the filter "
+                                   "starts from them")
+    reject_alarm_s: float = Field(30.0, ge=0.0, description="an aid rejected without a break for longer "
+                                  "than this sets its bit in the output's aid_status column, s")
 
     @field_validator("aids")
     @classmethod
@@ -316,11 +338,129 @@ class NavChain:
         base = EKFConfig()
         pg, pa = self._with_unmodelled(pg, "gyro"), self._with_unmodelled(pa, "accel")
         self._filter_params = pg, pa
+        noise = self._aid_noise(block, aids)
         cfg = EKFConfig.for_fused_imu(pg, pa, self.h_gyro, self.h_accel, self.mount,
                                       earth=self.cfg.earth, coning=self.cfg.coning, aids=aids,
                                       declination_sigma0=math.hypot(base.declination_sigma0, dev),
-                                      declination_tau=self.cfg.mag_deviation_time_s if dev > 0 else 0.0)
+                                      declination_tau=self.cfg.mag_deviation_time_s if dev > 0 else 0.0,
+                                      reject_alarm_s=self.cfg.reject_alarm_s, **noise,
+                                      **({} if self.cfg.decimal_year is None else
+                                         {"decimal_year": self.cfg.decimal_year}))
         self.ekf = NavFilter(self.init, cfg, att_sigma=self.att_sigma)
+        if self.cfg.start_imu:
+            self._start_from_static(self.cfg.start_imu)
+
+    def _start_from_static(self, s: dict) -> None:
+        """Start the filter from the IMU figures measured over a static start: the bias
+        estimates and their (smaller) covariance; the white noise where the data's is
+        larger than the preset's (a preset that does not fit)."""
+        from .ekf import IBA, IBG
+
+        nf = self.ekf
+        nf.est[IBG:IBG + 3] = np.asarray(s["gyro_bias"], float)
+        nf.P[IBG:IBG + 3, :] = 0.0
+        nf.P[:, IBG:IBG + 3] = 0.0
+        nf.P[IBG:IBG + 3, IBG:IBG + 3] = np.diag(np.asarray(s["gyro_bias_sigma"], float) ** 2)
+        nf.est[IBA:IBA + 3] = np.asarray(s["accel_bias"], float)
+        cov = np.asarray(s["accel_bias_cov"], float)
+        nf.P[IBA:IBA + 3, :] = 0.0
+        nf.P[:, IBA:IBA + 3] = 0.0
+        nf.P[IBA:IBA + 3, IBA:IBA + 3] = 0.5 * (cov + cov.T)
+        arw = np.maximum(np.asarray(s["gyro_arw"], float), nf.par[1:4])
+        vrw = np.maximum(np.asarray(s["accel_vrw"], float), nf.par[4:7])
+        nf.set_imu_noise(arw, vrw)
+        nf._update_sig()
+
+    def _aid_noise(self, block: EpochBlock, aids) -> dict:
+        """EKFConfig noise fields from what the user gave (ChainConfig figures, per-fix
+        accuracy columns); the aids left are estimated from their innovations (unless
+        ``adapt_noise`` is off). Records the source of each aid's noise in
+        ``self.noise_source`` (aid → words)."""
+        c, src = self.cfg, self.cfg.noise_source
+        out: dict = {}
+        adapt: list[str] = []
+        self.noise_source = ns = {}
+        self._per_fix: dict[str, list[float]] = {}
+
+        def given(key):
+            return src.get(key, "given")
+
+        if "gnss_pos" in aids:
+            h, v = c.gnss_sigma_h_m, c.gnss_sigma_v_m
+            per_fix = any(k in block.aux and np.isfinite(block.aux[k]).any() for k in ("gnss_hacc", "gnss_vacc"))
+            if h is not None or v is not None:
+                h = h if h is not None else v / 2.0
+                v = v if v is not None else 2.0 * h
+                out.update(gnss_pos_white=(h, h, v), gnss_pos_gm_sigma=0.0)
+                what = given("gnss_sigma_h_m" if c.gnss_sigma_h_m is not None else "gnss_sigma_v_m")
+                ns["gnss_pos"] = what + ("" if c.gnss_sigma_h_m is not None and c.gnss_sigma_v_m is not None
+                                         else " (the missing axis: vertical = 2 × horizontal, assumed)")
+            elif c.adapt_noise:
+                # the data cannot tell a correlated receiver error from white noise at the
+                # start: the fixes' total 1σ is estimated and treated as white
+                out.update(gnss_pos_gm_sigma=0.0)
+                adapt.append("gnss_pos")
+                ns["gnss_pos"] = "estimated from the innovations"
+            else:
+                ns["gnss_pos"] = f"preset '{c.preset}' aiding default (not adapted)"
+            if per_fix:
+                out["gnss_pos_gm_sigma"] = 0.0
+                ns["gnss_pos"] = "per-fix gnss_hacc/gnss_vacc columns (fixes without: " + ns["gnss_pos"] + ")"
+                self._per_fix["gnss_pos"] = [float(np.nanmedian(block.aux[k])) if k in block.aux and
+                                             np.isfinite(block.aux[k]).any() else math.nan
+                                             for k in ("gnss_hacc", "gnss_hacc", "gnss_vacc")]
+        if "gnss_vel" in aids:
+            per_fix = "gnss_sacc" in block.aux and np.isfinite(block.aux["gnss_sacc"]).any()
+            if c.gnss_sigma_vel_mps is not None:
+                out.update(gnss_vel_white=c.gnss_sigma_vel_mps, gnss_vel_gm_sigma=0.0)
+                ns["gnss_vel"] = given("gnss_sigma_vel_mps")
+            elif c.adapt_noise:
+                adapt.append("gnss_vel")
+                ns["gnss_vel"] = "estimated from the innovations"
+            else:
+                ns["gnss_vel"] = f"preset '{c.preset}' aiding default (not adapted)"
+            if per_fix:
+                ns["gnss_vel"] = "per-fix gnss_sacc column (fixes without: " + ns["gnss_vel"] + ")"
+                self._per_fix["gnss_vel"] = [float(np.nanmedian(block.aux["gnss_sacc"]))] * 3
+        for aid, key, field_, scale in (("baro", "baro_sigma_m", "baro_sigma", 1.0),
+                                        ("mag", "mag_sigma_ut", "mag_sigma", 1e-6),
+                                        ("airspeed", "airspeed_sigma_mps", "airspeed_sigma", 1.0)):
+            if aid not in aids:
+                continue
+            val = getattr(c, key)
+            if val is not None:
+                out[field_] = val * scale
+                ns[aid] = given(key)
+            elif c.adapt_noise:
+                adapt.append(aid)
+                ns[aid] = "estimated from the innovations"
+            else:
+                ns[aid] = f"preset '{c.preset}' aiding default (not adapted)"
+        out["adapt_noise"] = tuple(adapt)
+        return out
+
+    def aid_report(self) -> list[dict]:
+        """Per filter aid: updates, rejects, widenings after a run of rejects, the noise
+        1σ in use (the current estimate where estimated) and where it came from."""
+        if self.ekf is None:
+            return []
+        counts, resets, sig = self.ekf.counts, self.ekf.resets, self.ekf.noise_sigma()
+        units = {"gnss_pos": ("m", 1.0), "gnss_vel": ("m/s", 1.0), "baro": ("m", 1.0), "mag": ("µT", 1e6),
+                 "airspeed": ("m/s", 1.0)}
+        rows = []
+        for aid in self.ekf.cfg.aids:
+            upd, rej = counts[aid]
+            row = {"aid": aid, "updates": upd, "rejects": rej, "resets": resets[aid],
+                   "source": getattr(self, "noise_source", {}).get(aid, "")}
+            if aid in sig:
+                u, f = units[aid]
+                row["sigma"] = "/".join(f"{v * f:.3g}" for v in sig[aid]) + f" {u}"
+                med = getattr(self, "_per_fix", {}).get(aid)
+                if med is not None:
+                    row["sigma"] = ("per fix, median " + "/".join(f"{v:.3g}" for v in med) + f" {u}; fixes "
+                                    f"without: {row['sigma']}")
+            rows.append(row)
+        return rows
 
     def _resolutions(self, block: EpochBlock):
         """Lattice step of each sensor's epoch values (fault management's reading-only
@@ -401,6 +541,10 @@ class NavChain:
             out["gnss_pos"] = _columns3(np.radians(aux["gnss_lat"]), np.radians(aux["gnss_lon"]), aux["gnss_alt"])
             if "gnss_vn" in aux and "gnss_ve" in aux and "gnss_vd" in aux:
                 out["gnss_vel"] = _columns3(aux["gnss_vn"], aux["gnss_ve"], aux["gnss_vd"])
+            if any(c in aux for c in ("gnss_hacc", "gnss_vacc", "gnss_sacc")):
+                nan = np.full(len(block), np.nan)
+                out["gnss_acc"] = _columns3(aux.get("gnss_hacc", nan), aux.get("gnss_vacc", nan),
+                                            aux.get("gnss_sacc", nan))
         if "airspeed" in aux and (self._aid_enabled("airspeed") or self._level):
             out["airspeed"] = aux["airspeed"]  # levelling uses it for the centripetal term
         return out
@@ -796,6 +940,7 @@ class NavChain:
             deg = np.degrees(sig[:, 6:9])
             for j, name in enumerate(("sigma_roll", "sigma_pitch", "sigma_heading")):
                 extra[name] = deg[:, j]
+            extra["aid_status"] = res.aid_status
         self._reconfigure(events)
         self._separate()
         if self.block1 is not None:

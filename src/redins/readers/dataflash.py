@@ -40,7 +40,7 @@ from . import RealLog, build_log
 __all__ = ["read_dataflash"]
 
 _WANT = {"IMU", "IMU2", "IMU3", "MAG", "MAG2", "MAG3", "BARO", "GPS", "ARSP", "ATT", "NKF1", "XKF1", "POS",
-         "PARM", "NKF2", "NKF7", "XKF2", "ORGN", "MSG"}
+         "PARM", "NKF2", "NKF7", "XKF2", "ORGN", "MSG", "GPA"}
 
 
 def _collect(path: Path):
@@ -78,7 +78,7 @@ def _collect(path: Path):
         d["_tus"] = tus
         # newer logs: one message name with an instance field (I or C)
         key = typ
-        if typ in ("IMU", "MAG", "BARO", "GPS") and "I" in d:
+        if typ in ("IMU", "MAG", "BARO", "GPS", "GPA") and "I" in d:
             key = f"{typ}{'' if int(d['I']) == 0 else int(d['I']) + 1}"
         if typ in ("XKF1", "XKF2") and "C" in d and int(d["C"]) != 0:
             continue
@@ -93,6 +93,21 @@ def _arr(rows, key, fields, t0):
     t = np.array([(d["_tus"] - t0) * 1e-6 for d in r], float)
     v = np.array([[float(d[f]) for f in fields] for d in r], float).reshape(len(r), len(fields))
     return t, v
+
+
+def _gps_decimal_year(rows) -> float | None:
+    """UTC date of the first 3D fix from GPS week/ms (GWk, GMS; GPS time = UTC + 18 s
+    since 2017), as a decimal year for the magnetic model; None without them."""
+    import datetime as _dt
+
+    from ..magfield import decimal_year
+
+    for d in rows.get("GPS", []):
+        if int(d.get("Status", 0)) >= 3 and d.get("GWk") and d.get("GMS") is not None:
+            when = (_dt.datetime(1980, 1, 6) + _dt.timedelta(weeks=int(d["GWk"]), milliseconds=int(d["GMS"]))
+                    - _dt.timedelta(seconds=18))
+            return float(decimal_year(when))
+    return None
 
 
 def read_dataflash(path, *, rate_hz: float | None = None, undulation_m: float = 0.0, **build_opts) -> RealLog:
@@ -145,6 +160,12 @@ def read_dataflash(path, *, rate_hz: float | None = None, undulation_m: float = 
         aux["gnss_ve"] = (t, np.where(ok, g[:, 4] * np.sin(crs), nan))
         aux["gnss_vd"] = (t, np.where(ok, g[:, 6], nan))
         info["gnss"] = "GPS (Status ≥ 3; Alt MSL + undulation)"
+        if rows.get("GPA") and all(f in rows["GPA"][0] for f in ("HAcc", "VAcc", "SAcc")):
+            # the receiver's own 1σ (m, m, m/s) of the same fixes; 0 = not reported
+            ta, acc = _arr(rows, "GPA", ["HAcc", "VAcc", "SAcc"], t0)
+            for j, c in enumerate(("gnss_hacc", "gnss_vacc", "gnss_sacc")):
+                aux[c] = (ta, np.where(acc[:, j] > 0, acc[:, j], np.nan))
+            info["gnss"] += "; GPA.HAcc/VAcc/SAcc → gnss_hacc/vacc/sacc"
         if undulation_m == 0.0:
             notes.append("GNSS: the log gives MSL altitude only; gnss_alt = MSL (undulation 0 assumed, "
                          "option undulation_m)")
@@ -153,9 +174,14 @@ def read_dataflash(path, *, rate_hz: float | None = None, undulation_m: float = 
         aux["airspeed"] = (t, v[:, 0])
         info["airspeed"] = "ARSP.Airspeed (equivalent airspeed, taken as true airspeed)"
     ref = _reference(rows, t0, undulation_m)
+    year = _gps_decimal_year(rows)
+    if year is not None:
+        info["decimal_year"] = year
     meta = {"format": "dataflash", "t0_us": int(t0), "imu_source": "+".join(imu_keys),
             "aux_sources": info, "ahrs_orientation": params.get("AHRS_ORIENTATION"),
             "ahrs_trim_rad": list(trim), "firmware": next((d.get("Message") for d in rows.get("MSG", [])), "")}
+    if year is not None:
+        meta["decimal_year"] = year
     bias = {}
     for key, imu in (("NKF2", 0), ("NKF7", 1), ("XKF2", 0)):
         if rows.get(key) and "AZbias" in rows[key][0]:
