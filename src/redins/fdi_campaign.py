@@ -293,13 +293,19 @@ def markdown(tab, clean, command: str) -> str:
     """The campaign's tables as Markdown (the numbers as measured, with the command)."""
     order = [f[0] for f in FAULTS]
     lines = [f"Measured with `{command}` (fdi-phases flight; faults injected at "
-             f"{', '.join(f'{k} {v:.0f} s' for k, v in PHASES.items())}; observed {OBSERVE_S:.0f} s).", ""]
+             f"{', '.join(f'{k} {v:.0f} s' for k, v in PHASES.items())}; observed {OBSERVE_S:.0f} s). "
+             "Step sizes in the faulty sensor's level-flight MDB (leakage included); P(correct): "
+             "the first exclusion after the onset hit the faulty sensor; errors: the worst over the "
+             "observation window.", ""]
     for (cfg, path), sub in tab.groupby(["config", "path"], sort=False):
         th_g, th_a = theory(cfg, "gyro"), theory(cfg, "accel")
-        lines.append(f"**{cfg}, {path} path** — theory: MDB gyro {th_g['mdb']:.2e} rad/s, accel "
-                     f"{th_a['mdb']:.2e} m/s² (0 where N = 3: no parity; sizes then use the pyramid's); "
-                     f"χ² false alarms {th_g['fa_per_hour']:.3f}/h per kind; CUSUM designed delay "
-                     f"{th_g['cusum_delay_s']:.1f} s")
+        if math.isfinite(th_g["mdb"]):
+            lines.append(f"**{cfg}, {path} path** — design: static MDB gyro {th_g['mdb']:.2e} rad/s, accel "
+                         f"{th_a['mdb']:.2e} m/s²; χ² false alarms {th_g['fa_per_hour']:.3f}/h per kind; "
+                         f"CUSUM designed delay {th_g['cusum_delay_s']:.1f} s")
+        else:
+            lines.append(f"**{cfg}, {path} path** — design: no parity (N = 3): signal checks only, step "
+                         "sizes in the pyramid's MDB")
         lines.append("")
         lines.append("| kind | fault | runs | P(detect) | median delay s | P(exclude) | P(correct) | wrong excl. | max roll/pitch err ° | max heading err ° |")
         lines.append("|---|---|---|---|---|---|---|---|---|---|")
