@@ -211,8 +211,10 @@ def plot_allan(results: list[AllanResult], path: str | Path, title: str = "") ->
         ax.legend(fontsize=7)
     fig.tight_layout()
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p, dpi=110)
+    from .logio import atomic_output
+
+    with atomic_output(p) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     return p
 
@@ -265,7 +267,6 @@ def to_preset(gyro: list[AllanResult], accel: list[AllanResult], base: str | Pat
 def write_preset(path: str | Path, preset: dict) -> Path:
     import tomli_w
 
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_bytes(tomli_w.dumps(preset).encode())
-    return p
+    from .logio import write_text_atomic
+
+    return write_text_atomic(path, tomli_w.dumps(preset).encode())

@@ -930,6 +930,38 @@ class CampaignResult:
     wall_s: float = 0.0
 
 
+def _die_with_parent(parent: int | None = None) -> None:
+    """Worker start-up: ask the kernel to SIGKILL this worker when its parent dies (Linux
+    prctl PR_SET_PDEATHSIG), so a killed ``redins compare`` leaves no idle workers holding
+    hundreds of MB. Elsewhere a daemon thread polls the parent id instead."""
+    import ctypes
+    import ctypes.util
+    import signal
+    import threading
+
+    parent = os.getppid() if parent is None else parent
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        pr_set_pdeathsig = 1
+        if libc.prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl")
+    except (OSError, AttributeError):
+        def watch():
+            while os.getppid() == parent:
+                time.sleep(1.0)
+            os._exit(1)
+
+        threading.Thread(target=watch, daemon=True, name="redins-parent-watch").start()
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+
+def _worker_init(parent: int | None = None) -> None:
+    """Initializer of the local worker processes (``parent``: the pid that started them)."""
+    _die_with_parent(parent)
+    _keep_heap()
+
+
 def _keep_heap() -> None:
     """Worker start-up: let glibc serve large arrays from the heap and keep freed memory
     for reuse instead of mapping fresh pages for every block (the 100 Hz blocks are tens
@@ -1029,7 +1061,8 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, configs: list[str] | No
                     shared_truth(spec)  # generated once here, inherited by every worker
                     man["truth_s"] = time.perf_counter() - tq
                     cd.write_manifest(man)
-                with ProcessPoolExecutor(max_workers=n_jobs, mp_context=ctx, initializer=_keep_heap) as ex:
+                with ProcessPoolExecutor(max_workers=n_jobs, mp_context=ctx, initializer=_worker_init,
+                                         initargs=(os.getpid(),)) as ex:
                     _windowed(lambda r: ex.submit(run_seed, spec_json, r, canon), todo, 2 * n_jobs, finished)
     res.wall_s = time.perf_counter() - t0
     return res

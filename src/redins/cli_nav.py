@@ -119,9 +119,15 @@ def register(app: typer.Typer) -> None:
         fusion: Optional[str] = typer.Option(None, help="Block 1 fusion: ls, wls or kalman"),
         preset: Optional[str] = typer.Option(None, help="sensor preset whose figures tune the filter and FDI"),
         filter: Optional[str] = typer.Option(None, "--filter", help="auto, ekf or strapdown"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --out file"),
     ) -> None:
         """Navigate a generic sensor log: fuse the N readings, integrate, write the table."""
         from rich.console import Console
+
+        from .logio import check_output, sidecar_path
+
+        # refused before any work: an output that is an input, or one that exists
+        check_output(out, overwrite, inputs=[log, sidecar or sidecar_path(log)])
 
         geo = {"gyro": gyro_geometry or geometry, "accel": accel_geometry or geometry,
                "alpha_deg": alpha, "beta_deg": beta, "mounting": mounting}

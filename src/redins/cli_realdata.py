@@ -71,7 +71,9 @@ def run_compare(log: Path, out_dir: Path, opts: dict | None = None, aids: tuple[
     stats = error_stats(err)
     png = compare_png(real, nav, err, out_dir / f"{stem}.compare.png")
     js = out_dir / f"{stem}.compare.json"
-    js.write_text(json.dumps({"log": str(log), "stats": stats, "initial": real.initial,
+    from .logio import write_text_atomic
+
+    write_text_atomic(js, json.dumps({"log": str(log), "stats": stats, "initial": real.initial,
                               "meta": {k: v for k, v in real.meta.items() if k != "aux_timing"}},
                              indent=2, default=str))
     return real, nav, err, stats, {"generic": gen, "sidecar": sc, "nav": nav_path, "figure": png, "json": js}
@@ -115,8 +117,10 @@ def compare_png(real, nav, err, path: Path) -> Path:
         ax.set_xlabel("t, s")
     fig.suptitle(f"{real.path.name}: redins chain vs the log's own solution", fontsize=10)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    from .logio import atomic_output
+
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     return path
 
@@ -157,11 +161,17 @@ def register(app: typer.Typer) -> None:
         aid: Optional[str] = typer.Option(None, help="aids: comma list of baro,mag,gnss,airspeed,level or 'none'"),
         t_from: Optional[float] = typer.Option(None, help="compare from this time on, s"),
         sidecar: Optional[Path] = typer.Option(None, help="sidecar TOML overriding the derived one"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace the outputs of an earlier run in --out-dir"),
     ) -> None:
         """Run the chain on a real log and compare with the log's own solution (figures, JSON)."""
         from rich.console import Console
 
         from .cli_nav import _parse_aids
+        from .logio import check_output
+
+        stem = log.stem
+        for suffix in (".generic.parquet", ".generic.toml", ".nav.parquet", ".compare.png", ".compare.json"):
+            check_output(out_dir / f"{stem}{suffix}", overwrite, inputs=[log, sidecar], option="--out-dir")
 
         con = Console()
         opts = _reader_opts(source, lat, lon, alt, initial, stationary_aid, rate, preset, px4_calibration)
@@ -182,12 +192,18 @@ def register(app: typer.Typer) -> None:
         source: Optional[str] = typer.Option(None, help=_READER_HELP),
         tau_min: Optional[float] = typer.Option(None, help="fit from this τ, s (default 5 epochs)"),
         tau_max: Optional[float] = typer.Option(None, help="fit up to this τ, s (default T/10)"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace existing outputs (figure, table, preset)"),
     ) -> None:
         """Allan deviation per sensor, fitted noise terms, log-log plot, preset export."""
         from rich.console import Console
 
         from .allan import characterise, plot_allan, to_preset, write_preset
+        from .logio import check_output, write_text_atomic
 
+        for p in (out_dir / f"{log.stem}.allan.png", out_dir / f"{log.stem}.allan.json"):
+            check_output(p, overwrite, inputs=[log], option="--out-dir")
+        if preset_out is not None:
+            check_output(preset_out, overwrite, inputs=[log], option="--preset-out")
         con = Console()
         t, gyro, accel = _sensor_arrays(log, source)
         sel = np.ones(t.size, bool)
@@ -213,7 +229,7 @@ def register(app: typer.Typer) -> None:
         rows = [{"sensor": r.name, "kind": r.kind, **r.datasheet(), **{f"sigma_{k}": v for k, v in r.sigma.items()},
                  "tau_min": r.fit_range[0], "tau_max": r.fit_range[1], "duration_s": r.duration_s} for r in res]
         js = out_dir / f"{log.stem}.allan.json"
-        js.write_text(json.dumps(rows, indent=2))
+        write_text_atomic(js, json.dumps(rows, indent=2))
         con.print(f"  figure  {png}\n  table   {js}", highlight=False)
         if preset_out is not None:
             pre = to_preset([r for r in res if r.kind == "gyro"], [r for r in res if r.kind == "accel"], base=base,
@@ -235,10 +251,14 @@ def register(app: typer.Typer) -> None:
         still_rate: float = typer.Option(0.01, help="rate below which the block is at rest, rad/s"),
         no_gyros: bool = typer.Option(False, help="calibrate the accelerometers only"),
         source: Optional[str] = typer.Option(None, help=_READER_HELP),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --out file"),
     ) -> None:
         """Multi-position calibration: biases, scale factors, actual axes (+ their 1σ)."""
         from rich.console import Console
 
+        from .logio import atomic_output, check_output, sidecar_path
+
+        check_output(out, overwrite, inputs=[log, sidecar_path(log)])
         from .calibrate import calibrate, calibration_file
         from .chain.preprocess import save_calibration
         from .readers import load_any_log
@@ -258,7 +278,8 @@ def register(app: typer.Typer) -> None:
                         g_local=gravity, rotation_deg=rotation_deg, gauge=gauge, min_static_s=min_static,
                         still_rate=still_rate, calibrate_gyros=not no_gyros)
         cal = calibration_file(res, {"source": str(log)})
-        save_calibration(out, cal)
+        with atomic_output(out) as tmp:
+            save_calibration(tmp, cal)
         con.print(res.report(), highlight=False)
         con.print(f"wrote {out}", highlight=False)
 

@@ -106,12 +106,16 @@ def register(app: typer.Typer) -> None:
                                                   "(once input has started)"),
         stats_json: Optional[Path] = typer.Option(None, help="write the final counters as JSON here"),
         quiet: bool = typer.Option(False, help="no per-second health line (start, stop and errors only)"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --stats-json file"),
     ) -> None:
         """Real-time navigation computer: sensor-bus packets over UDP in; binary, MAVLink 2
         and NMEA 0183 navigation out. Stops cleanly on SIGINT/SIGTERM."""
         from .cli_nav import _parse_aids
+        from .logio import check_output
         from .server import NavServer, load_serve_config
 
+        if stats_json is not None:  # checked now: the counters must not be lost at shutdown
+            check_output(stats_json, overwrite, inputs=[config], option="--stats-json")
         _setup_logging(quiet)
         outs = []
         for to in nav or []:
@@ -169,6 +173,8 @@ def register(app: typer.Typer) -> None:
         write_config: Optional[Path] = typer.Option(None, help="write the serve TOML (tables geometry, "
                                                     "initial, nav) of this block and exit"),
         stats_json: Optional[Path] = typer.Option(None, help="write what was sent and injected as JSON here"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --write-config or "
+                                       "--stats-json file"),
     ) -> None:
         """The sensor block: simulate SCENARIO on the ADC path and send its sensor-bus
         packets over UDP at real-time pace, optionally with loss, corruption,
@@ -177,7 +183,14 @@ def register(app: typer.Typer) -> None:
 
         from .emulator import Impairments, SensorUnitEmulator
         from .errors import ConfigError
+        from .logio import check_output, write_text_atomic
         from .server import parse_endpoint
+
+        src = Path(scenario) if Path(scenario).is_file() else None
+        if write_config is not None:
+            check_output(write_config, overwrite, inputs=[src], option="--write-config")
+        if stats_json is not None:
+            check_output(stats_json, overwrite, inputs=[src], option="--stats-json")
 
         try:
             imp = Impairments(loss, corrupt, duplicate, reorder, restart_at, impair_seed)
@@ -190,7 +203,7 @@ def register(app: typer.Typer) -> None:
         if write_config is not None:
             import tomli_w
 
-            write_config.write_bytes(tomli_w.dumps(emu.server_config()).encode())
+            write_text_atomic(write_config, tomli_w.dumps(emu.server_config()).encode())
             con.print(f"wrote {write_config}", highlight=False)
             return
         addr = parse_endpoint(to, what="--to")
@@ -211,4 +224,4 @@ def register(app: typer.Typer) -> None:
                   f"(max {st.max_late_s * 1e3:.2f} ms)", highlight=False)
         if stats_json is not None:
             d["expected_bus_counts"] = st.expected_bus_counts()
-            stats_json.write_text(json.dumps(d, indent=1))
+            write_text_atomic(stats_json, json.dumps(d, indent=1))

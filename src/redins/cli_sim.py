@@ -22,21 +22,30 @@ def register(app: typer.Typer) -> None:
         csv: bool = typer.Option(False, help="write CSV instead of Parquet"),
         no_adc: bool = typer.Option(False, help="do not write the raw ADC samples"),
         duration: Optional[float] = typer.Option(None, help="simulate only the first DURATION seconds"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace the files of an earlier simulation in --out"),
     ) -> None:
         """Simulate a scenario: truth, sensor log (generic schema + sidecar) and raw ADC counts."""
         from rich.console import Console
         from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
+        from .errors import ConfigError
+        from .logio import check_output
         from .sim.run import Simulator, write_simulation
         from .sim.scenario import load_scenario
 
+        if out.exists() and not out.is_dir():
+            raise ConfigError(f"--out {out}: is a file, expected a directory")
+        fmt = "csv" if csv else "parquet"
+        src = Path(scenario) if Path(scenario).is_file() else None
+        for name in (f"truth.{fmt}", f"sensors.{fmt}", "sensors.toml", f"adc.{fmt}"):
+            check_output(out / name, overwrite, inputs=[src])
         sc = load_scenario(scenario)
         sim = Simulator(sc, seed=seed, config=config, preset=preset, fast=fast, ideal=ideal)
         total = sim.duration if duration is None else min(sim.duration, duration)
         with Progress(TextColumn("simulating"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
                       TimeRemainingColumn(), transient=True) as prog:
             task = prog.add_task("sim", total=total)
-            paths = write_simulation(sim, out, fmt="csv" if csv else "parquet", write_adc=not no_adc,
+            paths = write_simulation(sim, out, fmt=fmt, write_adc=not no_adc,
                                      progress=lambda t: prog.update(task, completed=min(t, total)),
                                      until=duration)
         con = Console()
@@ -53,9 +62,12 @@ def register(app: typer.Typer) -> None:
     def plot_track(
         run_dir: Path = typer.Argument(..., help="a `redins simulate` output directory"),
         out: Optional[Path] = typer.Option(None, help="PNG path (default RUN_DIR/track.png)"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing PNG"),
     ) -> None:
         """Draw the ground track like the paper's Figure 6."""
+        from .logio import check_output
         from .report_plots import ground_track_png
 
+        check_output(out or Path(run_dir) / "track.png", overwrite, option="--out")
         png = ground_track_png(run_dir, out)
         typer.echo(f"wrote {png}")

@@ -115,29 +115,135 @@ def read_table(path: str | Path) -> pd.DataFrame:
     raise LogFormatError(f"{p}: unknown log format '{suffix}' (use .csv or .parquet)")
 
 
-def write_table(path: str | Path, df: pd.DataFrame) -> Path:
-    """Write CSV or Parquet by the file's extension."""
+# --------------------------------------------------------------------------------------
+# Outputs: written under a temporary name and renamed when complete (atomic on POSIX),
+# so an interruption or an error never leaves a truncated file or replaces a good one.
+# --------------------------------------------------------------------------------------
+INTERRUPTED_OUTPUTS: list[Path] = []
+"""Outputs abandoned by an interruption or an error (the CLI names them in its message)."""
+
+
+def temporary_name(path: str | Path) -> Path:
+    """The temporary name of an output while it is written: hidden, in the same directory
+    (so the rename stays on one file system), same suffix (writers choose the format by it)."""
+    import os
+
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
+    return p.with_name(f".{p.stem}.part{os.getpid()}{p.suffix}")
+
+
+def commit_output(tmp: Path, path: Path) -> None:
+    """Rename a completed temporary file onto its final name (replacing an old one)."""
+    import os
+
+    os.replace(tmp, path)
+
+
+def abandon_output(tmp: Path, path: Path) -> None:
+    """Delete the temporary file of an output that was not completed; the previous file
+    at ``path``, if any, stays as it was."""
+    try:
+        tmp.unlink()
+    except (FileNotFoundError, IsADirectoryError):
+        pass
+    except OSError:  # e.g. a read-only directory: nothing more to do
+        pass
+    INTERRUPTED_OUTPUTS.append(Path(path))
+
+
+class atomic_output:
+    """Context manager: ``with atomic_output(path) as tmp:`` write ``tmp``; on a normal
+    exit it is renamed to ``path``, on any exception (Ctrl-C included) it is deleted and
+    ``path`` keeps its previous content. Creates the parent directory."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    def __enter__(self) -> Path:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = temporary_name(self.path)
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            commit_output(self.tmp, self.path)
+        else:
+            abandon_output(self.tmp, self.path)
+        return False
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return a.samefile(b)
+    except OSError:
+        pass
+    return a.resolve() == b.resolve()
+
+
+def check_output(path: str | Path, overwrite: bool, inputs=(), option: str = "--out") -> Path:
+    """Refuse an output that is one of the inputs, or that exists without ``--overwrite``.
+
+    Args:
+        path: the output file.
+        overwrite: the command's ``--overwrite`` flag.
+        inputs: paths the command reads (None entries ignored).
+        option: the option naming the output, for the message.
+
+    Raises:
+        ConfigError: naming the file and the reason.
+    """
+    p = Path(path)
+    for i in inputs:
+        if i is not None and _same_file(p, Path(i)):
+            raise ConfigError(f"{option} {p}: is an input of this command ({i}); choose another output")
+    if p.is_dir():
+        raise ConfigError(f"{option} {p}: is a directory, expected a file")
+    if p.exists() and not overwrite:
+        raise ConfigError(f"{option} {p}: exists; pass --overwrite to replace it")
+    parent = p.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise ConfigError(f"{option} {p}: {parent} is not a directory")
+    import os
+
+    if parent.exists() and not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"{option} {p}: directory {parent} is not writable")
+    return p
+
+
+def write_text_atomic(path: str | Path, text: str | bytes) -> Path:
+    """Write a text (or bytes) file atomically."""
+    with atomic_output(path) as tmp:
+        if isinstance(text, bytes):
+            tmp.write_bytes(text)
+        else:
+            tmp.write_text(text, encoding="utf-8")
+    return Path(path)
+
+
+def write_table(path: str | Path, df: pd.DataFrame) -> Path:
+    """Write CSV or Parquet by the file's extension (atomically)."""
+    p = Path(path)
     suffix = p.suffix.lower()
-    if suffix == ".parquet":
-        # no dictionary encoding: float columns never repeat and it costs 5× the write time
-        df.to_parquet(p, index=False, compression="snappy", use_dictionary=False)
-    elif suffix == ".csv":
-        df.to_csv(p, index=False, float_format="%.17g")
-    else:
+    if suffix not in (".parquet", ".csv"):
         raise ConfigError(f"{p}: output must end in .csv or .parquet")
+    with atomic_output(p) as tmp:
+        if suffix == ".parquet":
+            # no dictionary encoding: float columns never repeat and it costs 5× the write time
+            df.to_parquet(tmp, index=False, compression="snappy", use_dictionary=False)
+        else:
+            df.to_csv(tmp, index=False, float_format="%.17g")
     return p
 
 
 def write_sidecar(log_path: str | Path, data: dict[str, Any]) -> Path:
-    """Write the TOML sidecar next to a log."""
+    """Write the TOML sidecar next to a log (atomically)."""
     import tomli_w
 
     p = sidecar_path(log_path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    with p.open("wb") as fh:
-        tomli_w.dump(data, fh)
+    write_text_atomic(p, tomli_w.dumps(data).encode())
     return p
 
 
@@ -302,11 +408,14 @@ class TableWriter:
         if suffix not in (".csv", ".parquet"):
             raise ConfigError(f"{self.path}: output must end in .csv or .parquet")
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        # written under a temporary name, renamed by close(): never a truncated table
+        self.tmp = temporary_name(self.path)
         self.parquet = suffix == ".parquet"
         self._writer = None
         self._pool = ThreadPoolExecutor(max_workers=1)
         self._pending = None
         self._first = True
+        self._done = False
 
     def _write(self, cols):
         if self.parquet:
@@ -315,11 +424,11 @@ class TableWriter:
 
             table = pa.table(cols)
             if self._writer is None:
-                self._writer = pq.ParquetWriter(self.path, table.schema, compression="snappy",
+                self._writer = pq.ParquetWriter(self.tmp, table.schema, compression="snappy",
                                                 use_dictionary=False)
             self._writer.write_table(table)
         else:
-            pd.DataFrame(cols).to_csv(self.path, mode="w" if self._first else "a", header=self._first,
+            pd.DataFrame(cols).to_csv(self.tmp, mode="w" if self._first else "a", header=self._first,
                                       index=False, float_format="%.17g")
         self._first = False
 
@@ -328,20 +437,48 @@ class TableWriter:
             self._pending.result()
         self._pending = self._pool.submit(self._write, cols)
 
-    def close(self) -> None:
+    def _finish_writes(self) -> None:
         if self._pending is not None:
-            self._pending.result()
-            self._pending = None
+            pending, self._pending = self._pending, None
+            pending.result()
         if self._writer is not None:
-            self._writer.close()
-            self._writer = None
+            w, self._writer = self._writer, None
+            w.close()
+
+    def close(self) -> None:
+        """Finish the writes and rename the completed table onto its name."""
+        try:
+            self._finish_writes()
+        except BaseException:
+            self.abort()
+            raise
         self._pool.shutdown()
+        if self._first:  # nothing written: no file (as before), nothing renamed
+            self._done = True
+        if not self._done:
+            self._done = True
+            commit_output(self.tmp, self.path)
+
+    def abort(self) -> None:
+        """Abandon the table: the temporary file is deleted, a previous file kept."""
+        try:
+            self._finish_writes()
+        except BaseException:
+            pass
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        if not self._done:
+            self._done = True
+            abandon_output(self.tmp, self.path)
 
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
-        self.close()
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
 
 
 def write_columns(path: str | Path, cols: dict[str, np.ndarray]) -> Path:
@@ -351,8 +488,8 @@ def write_columns(path: str | Path, cols: dict[str, np.ndarray]) -> Path:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        p.parent.mkdir(parents=True, exist_ok=True)
-        pq.write_table(pa.table(cols), p, compression="snappy", use_dictionary=False)
+        with atomic_output(p) as tmp:
+            pq.write_table(pa.table(cols), tmp, compression="snappy", use_dictionary=False)
         return p
     return write_table(p, pd.DataFrame(cols))
 

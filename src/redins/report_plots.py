@@ -47,6 +47,9 @@ def ground_track_png(run_dir: str | Path, out: str | Path | None = None, nav: st
     ax.legend(loc="best", fontsize=8)
     png = Path(out) if out else run_dir / "track.png"
     fig.tight_layout()
-    fig.savefig(png)
+    from .logio import atomic_output
+
+    with atomic_output(png) as tmp:
+        fig.savefig(tmp)
     plt.close(fig)
     return png

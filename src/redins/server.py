@@ -576,7 +576,11 @@ class NavServer:
             fam = socket.AF_INET6 if ":" in addr[0] else socket.AF_INET
             self._out_sock = socket.socket(fam, socket.SOCK_DGRAM)
             self._out_sock.setblocking(False)
-        self.destinations.append(_Destination(d, self._sendto, addr, self.sv.simulated))
+        try:
+            dest = _Destination(d, self._sendto, addr, self.sv.simulated)
+        except ValueError as exc:  # e.g. an unknown message name in the rates
+            raise ConfigError(f"outputs: {d.kind} → {d.to}: {exc}") from None
+        self.destinations.append(dest)
 
     def _sendto(self, data: bytes, addr) -> None:
         try:
@@ -1551,11 +1555,24 @@ class NavServer:
             log.info("serve: stopped; %s", json.dumps({"server": snap["server"], "health": snap["health"],
                                                        "latency_us": snap["latency_us"]}))
             if stats_path is not None:
-                Path(stats_path).write_text(json.dumps(snap, indent=1, default=float))
+                self._write_stats(stats_path, snap)
             self.close()
             if frozen:
                 gc.unfreeze()
         return snap
+
+    @staticmethod
+    def _write_stats(path: str | Path, snap: dict[str, Any]) -> None:
+        """Write the final counters (atomically); if that fails they go to the log
+        instead of being lost."""
+        from .logio import write_text_atomic
+
+        text = json.dumps(snap, indent=1, default=float)
+        try:
+            write_text_atomic(path, text)
+        except OSError as exc:
+            log.error("serve: cannot write the counters to %s (%s); here they are: %s", path,
+                      exc.strerror or exc, json.dumps(snap, default=float))
 
     # ---- the health log line -------------------------------------------------------------
     def _log_marks(self) -> dict[str, Any]:

@@ -43,7 +43,41 @@ _WANT = {"IMU", "IMU2", "IMU3", "MAG", "MAG2", "MAG3", "BARO", "GPS", "ARSP", "A
          "PARM", "NKF2", "NKF7", "XKF2", "ORGN", "MSG"}
 
 
+class _CappedStderr:
+    """Stands in for stderr while pymavlink parses: its per-record complaints ("bad header
+    …", tens of thousands on a damaged file) are counted, the first one kept for a single
+    summary line."""
+
+    def __init__(self):
+        self.lines = 0
+        self.first = ""
+
+    def write(self, text: str) -> int:
+        for line in text.splitlines():
+            if line.strip():
+                self.lines += 1
+                self.first = self.first or line.strip()
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
 def _collect(path: Path):
+    import contextlib
+    import sys
+
+    cap = _CappedStderr()
+    try:
+        with contextlib.redirect_stderr(cap):
+            return _collect_records(path)
+    finally:
+        if cap.lines:
+            sys.stderr.write(f"note: {path}: pymavlink reported {cap.lines} damaged record(s), skipped "
+                             f"(first: {cap.first})\n")
+
+
+def _collect_records(path: Path):
     try:
         from pymavlink import DFReader
     except ImportError as exc:  # pragma: no cover

@@ -496,9 +496,13 @@ def write_simulation(sim: Simulator, out_dir: str | Path, fmt: str = "parquet", 
                 writers["adc"].write(_adc_columns(blk.adc))
             if progress is not None:
                 progress(float(blk.truth.t[-1]))
-    finally:
+    except BaseException:
+        # interrupted or failed: no partial file; the previous ones stay as they were
         for w in writers.values():
-            w.close()
+            w.abort()
+        raise
+    for w in writers.values():
+        w.close()
     paths["sidecar"] = write_sidecar(paths["sensors"], sim.sidecar())
     return paths
 
