@@ -255,3 +255,103 @@ def test_compare_workers_die_with_their_parent(tmp_path):
     for k in alive:
         os.kill(k, signal.SIGKILL)
     assert not alive, f"workers {alive} outlived their parent"
+
+
+# ---- no tracebacks: every command, bad values and bad paths -------------------------------
+# {LOG}: a valid small static log; {OUT}: a fresh output path; {FILE}: an existing plain file
+# (where a directory is needed); {MISSING}: a path that does not exist; {GARBAGE}: a file of
+# random bytes named .toml; {DIR}: an empty directory.
+BAD_CASES = {
+    "nav": [
+        "{MISSING}.csv -o {OUT}.csv", "{DIR} -o {OUT}.csv", "{LOG} -o {OUT}.txt", "{GARBAGE} -o {OUT}.csv",
+        "{LOG} -o {OUT}.csv --geometry bogus", "{LOG} -o {OUT}.csv --gyro-geometry cone:x",
+        "{LOG} -o {OUT}.csv --accel-geometry pyramid:alpha=abc", "{LOG} -o {OUT}.csv --geometry pyramid --alpha 200",
+        "{LOG} -o {OUT}.csv --alpha nan --geometry pyramid", "{LOG} -o {OUT}.csv --beta abc",
+        "{LOG} -o {OUT}.csv --mounting sideways", "{LOG} -o {OUT}.csv --lat 100", "{LOG} -o {OUT}.csv --lon 1000",
+        "{LOG} -o {OUT}.csv --lat nan", "{LOG} -o {OUT}.csv --alt abc", "{LOG} -o {OUT}.csv --pitch 100",
+        "{LOG} -o {OUT}.csv --aid bogus", "{LOG} -o {OUT}.csv --fusion bogus", "{LOG} -o {OUT}.csv --preset nosuch",
+        "{LOG} -o {OUT}.csv --filter bogus", "{LOG} -o {OUT}.csv --sidecar {MISSING}.toml",
+        "{LOG} -o {OUT}.csv --sidecar {GARBAGE}", "{LOG} -o {FILE}/x.csv",
+    ],
+    "simulate": [
+        "nosuch -o {OUT}", "{GARBAGE} -o {OUT}", "short -o {FILE}", "short -o {OUT} --seed -1",
+        "short -o {OUT} --seed abc", "short -o {OUT} --config bogus", "short -o {OUT} --preset nosuch",
+        "short -o {OUT} --duration -5", "short -o {OUT} --duration 0", "short -o {OUT} --duration nan",
+    ],
+    "compare": [
+        "nosuch -o {OUT}", "{GARBAGE} -o {OUT}", "short-outage -o {OUT} --runs 0", "short-outage -o {OUT} --runs -3",
+        "short-outage -o {OUT} --configs bogus", "short-outage -o {OUT} --preset nosuch",
+        "short-outage -o {OUT} --aiding nosuch", "short-outage -o {OUT} --jobs 0", "short-outage -o {OUT} --jobs -2",
+        "short-outage -o {OUT} --first-seed -1", "short-outage -o {OUT} --duration -1",
+        "short-outage -o {OUT} --series-dt 0", "short-outage -o {FILE}", "short-outage -o {OUT} --resume --overwrite",
+    ],
+    "report": ["{MISSING}", "{DIR}", "{FILE}"],
+    "sweep": [
+        "short-outage -o {OUT} --alphas x,y", "short-outage -o {OUT} --ns 0", "short-outage -o {OUT} --ns abc",
+        "short-outage -o {OUT} --presets nosuch", "short-outage -o {OUT} --runs 0", "nosuch -o {OUT}",
+    ],
+    "compare-ref": [
+        "{MISSING}.ulg", "{LOG} -o {OUT}", "{GARBAGE}", "{DIR}",
+    ],
+    "allan": [
+        "{MISSING}.csv -o {OUT}", "{LOG} -o {OUT} --t-start 1e9", "{LOG} -o {OUT} --t-end -1",
+        "{LOG} -o {OUT} --tau-min -1", "{LOG} -o {OUT} --tau-max 0", "{LOG} -o {OUT} --base nosuch --preset-out {OUT}.toml",
+        "{LOG} -o {FILE}", "{GARBAGE} -o {OUT}",
+    ],
+    "calibrate": [
+        "{MISSING}.csv -o {OUT}.toml", "{LOG} -o {OUT}.toml", "{LOG} -o {OUT}.toml --gauge bogus",
+        "{LOG} -o {OUT}.toml --rotation-deg abc", "{LOG} -o {OUT}.toml --min-static -1",
+        "{LOG} -o {OUT}.toml --still-rate 0", "{GARBAGE} -o {OUT}.toml",
+    ],
+    "serve": [
+        "--lat 1 --lon 2 --listen bogus", "--lat 1 --lon 2 --listen 127.0.0.1:99999", "--lat 1 --lon 2 --nav bogus",
+        "--lat 1 --lon 2 --mavlink udp:127.0.0.1:9 --mavlink-rate ATTITUD=5",
+        "--lat 1 --lon 2 --mavlink udp:127.0.0.1:9 --mavlink-rate ATTITUDE",
+        "--lat 1 --lon 2 --nmea udp:127.0.0.1:9 --nmea-rate GGA=x", "--lat 1 --lon 2 --nav udp:127.0.0.1:9 --nav-rate -1",
+        "--lat 1 --lon 2 --mavlink udp:127.0.0.1:9 --system-id 999",
+        "--lat 1 --lon 2 --mavlink udp:127.0.0.1:9 --component-id -1", "--lat 1 --lon 2 --geometry bogus",
+        "--lat 100 --lon 2", "--lat 1 --lon 2 --preset nosuch", "--lat 1 --lon 2 --aid bogus",
+        "--lat 1 --lon 2 --nice 50", "--lat 1 --lon 2 --realtime 0", "--lat 1 --lon 2 --cpu-latency-us -1",
+        "--config {MISSING}.toml", "--config {GARBAGE}", "--lat 1 --lon 2 --stats-json {FILE}/s.json",
+        "--lat 1 --lon 2 --exit-after -1", "--lat 1 --lon 2 --idle-exit -1",
+    ],
+    "emulate": [
+        "nosuch", "short --to bogus --duration 1", "short --speed -1", "short --seed -1", "short --duration -1",
+        "short --preset nosuch", "short --geometry bogus", "short --fault bad", "short --loss 2",
+        "short --corrupt -1", "short --batch 0", "short --max-datagram 10", "short --restart-at -5",
+        "short --write-config {FILE}/x.toml",
+    ],
+    "geometry show": [
+        "bogus", "pyramid --alpha 200", "cone --n 0", "pyramid --sigma -1", "pyramid --pfa 2", "pyramid --pmd 0",
+        "--sidecar {MISSING}.toml", "--sidecar {GARBAGE}",
+    ],
+    "geometry compare": ["bogus pyramid", "pyramid --pfa -1", "pyramid orthogonal --sigma 0"],
+    "geometry optimize": [
+        "--n 0", "--n 2", "--criterion bogus", "--family bogus", "--weights a,b", "--starts 0", "--pfa 5",
+    ],
+    "plot track": ["{MISSING}", "{DIR}", "{FILE}"],
+}
+CASES = [(cmd, args) for cmd, lst in BAD_CASES.items() for args in lst]
+
+
+@pytest.fixture(scope="module")
+def bad_inputs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bad")
+    log = static_log(root, n=400)
+    (root / "file").write_text("a plain file\n")
+    (root / "garbage.toml").write_bytes(np.random.default_rng(1).integers(0, 256, 300, dtype=np.uint8).tobytes())
+    (root / "empty").mkdir()
+    return {"LOG": str(log), "FILE": str(root / "file"), "MISSING": str(root / "missing"),
+            "GARBAGE": str(root / "garbage.toml"), "DIR": str(root / "empty"), "root": root}
+
+
+@pytest.mark.parametrize("cmd,args", CASES, ids=[f"{c}: {a}" for c, a in CASES])
+def test_every_command_refuses_bad_input_in_one_line(cmd, args, bad_inputs, capsys, monkeypatch, tmp_path):
+    subs = {**bad_inputs, "OUT": str(tmp_path / "out")}
+    # a value wrongly accepted must not make the test serve or send for minutes: these
+    # bounds come first, so a case's own value of the same option overrides them
+    guard = {"serve": ["--exit-after", "3", "--quiet"], "emulate": ["--duration", "1", "--speed", "0",
+                                                                    "--to", "127.0.0.1:9"]}.get(cmd, [])
+    argv = cmd.split() + guard + [a.format(**subs) for a in args.split()]
+    code, out, err = run_main(argv, capsys, monkeypatch)
+    assert_one_line_error(code, err)

@@ -40,6 +40,11 @@ __all__ = ["FLICKER", "AllanResult", "allan_deviation", "fit_noise", "characteri
 FLICKER = 2.0 * math.log(2.0) / math.pi  # σ² floor of flicker noise of bias instability B is FLICKER·B²
 _D2R = math.pi / 180.0
 G0 = 9.80665
+TERMS = ("white", "bias_instability", "rate_random_walk")
+MAX_REL_SIGMA = 0.5
+"""a fitted term with a larger relative 1σ is not supported by the record"""
+MIN_SPAN_DECADES = 1.0
+"""bias instability and random walk need a fit range of at least this many decades of τ"""
 
 
 @dataclass
@@ -64,6 +69,9 @@ class AllanResult:
     log_residual_rms: float
     n_filled: int = 0
     notes: list[str] = field(default_factory=list)
+    supported: dict[str, bool] = field(default_factory=lambda: dict.fromkeys(TERMS, True))
+    """per term: can the record support the figure (see :func:`supported_terms`)? An
+    unsupported figure is shown as n/a and never written into a preset"""
 
     def model(self, tau) -> np.ndarray:
         tau = np.asarray(tau, float)
@@ -77,16 +85,61 @@ class AllanResult:
         return {"vrw_ug_rthz": self.white / (1e-6 * G0), "bias_instability_ug": self.bias_instability / (1e-6 * G0),
                 "accel_random_walk_ug_rth": self.rate_random_walk * 60.0 / (1e-6 * G0)}
 
+    def datasheet_supported(self) -> dict[str, float | None]:
+        """:meth:`datasheet` with the figures the record cannot support as None."""
+        keys = DATASHEET_KEYS[self.kind]
+        return {k: (v if self.supported[term] else None)
+                for (term, k), v in zip(keys.items(), self.datasheet().values())}
+
+    def _fig(self, term: str, value: float, unit: str) -> str:
+        if not self.supported[term]:
+            return "n/a (not supported by the record)"
+        return f"{value:.4g} {unit} (±{100 * self.sigma[term + '_rel']:.0f} %)"
+
     def line(self) -> str:
         d = self.datasheet()
-        s = self.sigma
         if self.kind == "gyro":
-            return (f"{self.name}: ARW {d['arw_dpsh']:.4g} °/√h (±{100 * s['white_rel']:.0f} %), bias instability "
-                    f"{d['bias_instability_dph']:.4g} °/h (±{100 * s['bias_instability_rel']:.0f} %), RRW "
-                    f"{d['rate_random_walk_dph_rth']:.4g} °/h/√h (±{100 * s['rate_random_walk_rel']:.0f} %)")
-        return (f"{self.name}: VRW {d['vrw_ug_rthz']:.4g} µg/√Hz (±{100 * s['white_rel']:.0f} %), bias instability "
-                f"{d['bias_instability_ug']:.4g} µg (±{100 * s['bias_instability_rel']:.0f} %), random walk "
-                f"{d['accel_random_walk_ug_rth']:.4g} µg/√h (±{100 * s['rate_random_walk_rel']:.0f} %)")
+            return (f"{self.name}: ARW {self._fig('white', d['arw_dpsh'], '°/√h')}, bias instability "
+                    f"{self._fig('bias_instability', d['bias_instability_dph'], '°/h')}, RRW "
+                    f"{self._fig('rate_random_walk', d['rate_random_walk_dph_rth'], '°/h/√h')}")
+        return (f"{self.name}: VRW {self._fig('white', d['vrw_ug_rthz'], 'µg/√Hz')}, bias instability "
+                f"{self._fig('bias_instability', d['bias_instability_ug'], 'µg')}, random walk "
+                f"{self._fig('rate_random_walk', d['accel_random_walk_ug_rth'], 'µg/√h')}")
+
+
+DATASHEET_KEYS = {
+    "gyro": {"white": "arw_dpsh", "bias_instability": "bias_instability_dph",
+             "rate_random_walk": "rate_random_walk_dph_rth"},
+    "accel": {"white": "vrw_ug_rthz", "bias_instability": "bias_instability_ug",
+              "rate_random_walk": "accel_random_walk_ug_rth"},
+}
+"""preset keys (datasheet units) of the three terms"""
+_ALT_KEYS = {"arw_dpsh": ("noise_density_dps_rthz",), "bias_instability_dph": ("bias_instability_dps",),
+             "vrw_ug_rthz": ("vrw_mps_rth",), "bias_instability_ug": ("bias_instability_mg",)}
+
+
+def supported_terms(values: dict[str, float], rel: dict[str, float], fit_range: tuple[float, float],
+                    duration_s: float) -> tuple[dict[str, bool], list[str]]:
+    """Which fitted terms the record supports, and why not for the others.
+
+    A term is supported when its coefficient is positive and determined to ±50 % (1σ,
+    ``MAX_REL_SIGMA``); bias instability and rate random walk, the long-τ terms, also need
+    a fit range spanning ``MIN_SPAN_DECADES`` decade(s) of τ and a record ≥ 10× the
+    longest τ fitted (a flat or rising stretch of the curve must have been seen)."""
+    lo, hi = fit_range
+    span = math.log10(hi / lo) if lo > 0 and hi > lo else 0.0
+    ok, why = {}, []
+    for term in TERMS:
+        good = values[term] > 0.0 and math.isfinite(rel[term + "_rel"]) and rel[term + "_rel"] <= MAX_REL_SIGMA
+        reason = "" if good else f"{term.replace('_', ' ')} not determined (fitted 0 or ±>{MAX_REL_SIGMA:.0%})"
+        if good and term != "white" and (span < MIN_SPAN_DECADES or duration_s < 10.0 * hi):
+            good = False
+            reason = (f"{term.replace('_', ' ')}: record of {duration_s:.1f} s, fit range {lo:.3g}-{hi:.3g} s "
+                      f"too short to support it")
+        ok[term] = good
+        if reason:
+            why.append(reason)
+    return ok, why
 
 
 def _fill_nan(x) -> tuple[np.ndarray, int]:
@@ -174,8 +227,10 @@ def characterise(x, rate_hz: float, kind: str, name: str = "", tau_min=None, tau
         notes.append(f"{nf} NaN epochs filled by linear interpolation")
     if T < 100.0 * lo:
         notes.append(f"short record ({T:.0f} s): the bias instability and random walk are poorly determined")
+    sup, why = supported_terms(vals, rel, rng, T)
+    notes.extend(why)
     return AllanResult(name, kind, float(rate_hz), float(T), tau, adev, ne, vals["white"], vals["bias_instability"],
-                       vals["rate_random_walk"], rel, rng, lr, nf, notes)
+                       vals["rate_random_walk"], rel, rng, lr, nf, notes, sup)
 
 
 def plot_allan(results: list[AllanResult], path: str | Path, title: str = "") -> Path:
@@ -238,14 +293,20 @@ def to_preset(gyro: list[AllanResult], accel: list[AllanResult], base: str | Pat
         if not res:
             continue
         t = d[kind]
-        for k in ("arw_dpsh", "noise_density_dps_rthz", "bias_instability_dph", "bias_instability_dps",
-                  "rate_random_walk_dph_rth", "vrw_ug_rthz", "vrw_mps_rth", "bias_instability_ug",
-                  "bias_instability_mg", "accel_random_walk_ug_rth"):
-            t.pop(k, None)
+        # a term no sensor's record supports keeps the base preset's figure, never a 0 or inf
+        use = {term: [r for r in res if r.supported[term]] for term in TERMS}
+        med = {term: (_median(use[term], term) if use[term] else 0.0) for term in TERMS}
         fig = AllanResult("median", kind, 0.0, 0.0, np.zeros(0), np.zeros(0), np.zeros(0),
-                          _median(res, "white"), _median(res, "bias_instability"), _median(res, "rate_random_walk"),
+                          med["white"], med["bias_instability"], med["rate_random_walk"],
                           {}, (0.0, 0.0), 0.0).datasheet()
-        t.update({k: float(f"{v:.6g}") for k, v in fig.items()})
+        kept = []
+        for term, key in DATASHEET_KEYS[kind].items():
+            if not use[term]:
+                kept.append(term.replace("_", " "))
+                continue
+            for k in (key, *_ALT_KEYS.get(key, ())):
+                t.pop(k, None)
+            t[key] = float(f"{fig[key]:.6g}")
         t["bias_instability_model"] = "flicker"
         # the simulator realises flicker by Gauss-Markov processes over a band of correlation
         # times; its Allan deviation is flat only well inside the band: cover the measured
@@ -255,7 +316,8 @@ def to_preset(gyro: list[AllanResult], accel: list[AllanResult], base: str | Pat
         t["flicker_tau_min_s"] = float(f"{lo:.3g}")
         t["flicker_tau_max_s"] = float(f"{max(hi, t.get('flicker_tau_max_s', hi)):.3g}")
         t["source"] = (source or "measured") + f": Allan fit (median of {len(res)} sensors); other fields from " \
-                                                f"preset '{base}'"
+                                                f"preset '{base}'" + (
+            f" (also {', '.join(kept)}: the record does not support a measured value)" if kept else "")
     d["description"] = description or f"measured noise (Allan), base preset '{base}'"
     from .config import validate
     from .sim.presets import SensorPreset

@@ -95,11 +95,40 @@ def _progress_runner(label: str):
     return prog
 
 
+def _check_counts(runs=None, jobs=None, first_seed=None, duration=None, series_dt=None) -> None:
+    """Refuse counts and times that cannot be meant (``--runs 0`` is not 'the default')."""
+    import math
+
+    from .errors import ConfigError
+
+    if runs is not None and runs < 1:
+        raise ConfigError(f"--runs {runs}: at least 1 run")
+    if jobs is not None and jobs < 1:
+        raise ConfigError(f"--jobs {jobs}: at least 1 worker")
+    if first_seed is not None and first_seed < 0:
+        raise ConfigError(f"--first-seed {first_seed}: seeds are non-negative")
+    for name, v in (("--duration", duration), ("--series-dt", series_dt)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ConfigError(f"{name} {v}: must be a positive number of seconds")
+
+
+def _numbers(text: str, kind, option: str) -> list:
+    """A comma list of numbers of an option, or a one-line error naming it."""
+    from .errors import ConfigError
+
+    try:
+        return [kind(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError(f"{option} '{text}': expected a comma list of {kind.__name__} numbers") from None
+
+
 def do_compare(campaign: str, runs, configs, out: Path, preset=None, aiding=None, jobs=None, scheduler=None,
                resume=False, first_seed=None, duration=None, series_dt=None, report=True, quiet=False,
                label="Monte Carlo", overwrite=False):
     from .campaign import load_campaign, run_campaign
     from .report import render, write_truth_track
+
+    _check_counts(runs, jobs, first_seed, duration, series_dt)
 
     con = _console()
     spec = load_campaign(campaign, preset=preset, aiding=aiding, first_seed=first_seed, duration=duration,
@@ -175,8 +204,15 @@ def register(app: typer.Typer) -> None:
         from .report import render_sweep
 
         con = _console()
-        a_list = [float(x) for x in alphas.split(",") if x.strip()]
-        n_list = [int(x) for x in ns.split(",") if x.strip()]
+        _check_counts(runs, jobs)
+        a_list = _numbers(alphas, float, "--alphas")
+        n_list = _numbers(ns, int, "--ns")
+        from .errors import ConfigError
+
+        if any(not 0.0 < a < 90.0 for a in a_list):
+            raise ConfigError(f"--alphas '{alphas}': elevations must be in (0, 90)°")
+        if any(n < 3 for n in n_list):
+            raise ConfigError(f"--ns '{ns}': a cone needs N ≥ 3 axes")
         p_list = [p.strip() for p in presets.split(",") if p.strip()]
         cfgs = ["orthogonal"] + [f"pyramid:alpha={a:g}" for a in a_list] + [f"cone:{n}" for n in n_list]
         for p in p_list:

@@ -204,6 +204,11 @@ def register(app: typer.Typer) -> None:
             check_output(p, overwrite, inputs=[log], option="--out-dir")
         if preset_out is not None:
             check_output(preset_out, overwrite, inputs=[log], option="--preset-out")
+        from .errors import ConfigError, LogFormatError
+
+        for name, v in (("--tau-min", tau_min), ("--tau-max", tau_max)):
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"{name} {v}: must be a positive number of seconds")
         con = Console()
         t, gyro, accel = _sensor_arrays(log, source)
         sel = np.ones(t.size, bool)
@@ -212,6 +217,9 @@ def register(app: typer.Typer) -> None:
             sel &= t >= t_start
         if t_end is not None:
             sel &= t <= t_end
+        if np.count_nonzero(sel) < 3:
+            raise LogFormatError(f"{log}: {np.count_nonzero(sel)} samples between --t-start and --t-end "
+                                 f"(the log covers {t[0]:.3f} … {t[-1]:.3f} s)")
         rate = 1.0 / float(np.median(np.diff(t[sel])))
         res = []
         for kind, z in (("gyro", gyro), ("accel", accel)):
@@ -219,14 +227,23 @@ def register(app: typer.Typer) -> None:
                 x = z[sel, k]
                 if np.isfinite(x).sum() < 50:
                     continue
-                res.append(characterise(x, rate, kind, f"{kind}_{k + 1}", tau_min, tau_max))
+                try:
+                    res.append(characterise(x, rate, kind, f"{kind}_{k + 1}", tau_min, tau_max))
+                except ValueError as exc:  # too short a record for the τ range asked
+                    raise LogFormatError(f"{log}: {kind}_{k + 1}: {exc} ({np.count_nonzero(sel)} samples at "
+                                         f"{rate:.4g} Hz; check --t-start/--t-end/--tau-min/--tau-max)") from None
+        if not res:
+            raise LogFormatError(f"{log}: no sensor has 50 finite samples in the selected time range")
         for r in res:
             con.print(r.line(), highlight=False)
             for n in r.notes:
                 con.print(f"    note: {n}", highlight=False)
         out_dir.mkdir(parents=True, exist_ok=True)
         png = plot_allan(res, out_dir / f"{log.stem}.allan.png", log.name)
-        rows = [{"sensor": r.name, "kind": r.kind, **r.datasheet(), **{f"sigma_{k}": v for k, v in r.sigma.items()},
+        # figures the record cannot support are null (and "unsupported" names them), never numbers
+        rows = [{"sensor": r.name, "kind": r.kind, **r.datasheet_supported(),
+                 "unsupported": [k for k, ok in r.supported.items() if not ok],
+                 **{f"sigma_{k}": v for k, v in r.sigma.items()},
                  "tau_min": r.fit_range[0], "tau_max": r.fit_range[1], "duration_s": r.duration_s} for r in res]
         js = out_dir / f"{log.stem}.allan.json"
         write_text_atomic(js, json.dumps(rows, indent=2))

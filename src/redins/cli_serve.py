@@ -114,6 +114,11 @@ def register(app: typer.Typer) -> None:
         from .logio import check_output
         from .server import NavServer, load_serve_config
 
+        from .errors import ConfigError
+
+        for name, v in (("--exit-after", exit_after), ("--idle-exit", idle_exit)):
+            if v is not None and not v >= 0:
+                raise ConfigError(f"{name} {v}: must be a non-negative number of seconds")
         if stats_json is not None:  # checked now: the counters must not be lost at shutdown
             check_output(stats_json, overwrite, inputs=[config], option="--stats-json")
         _setup_logging(quiet)
@@ -186,6 +191,14 @@ def register(app: typer.Typer) -> None:
         from .logio import check_output, write_text_atomic
         from .server import parse_endpoint
 
+        import math
+
+        if duration is not None and not (math.isfinite(duration) and duration > 0):
+            raise ConfigError(f"--duration {duration}: must be a positive number of seconds")
+        if restart_at is not None and not (math.isfinite(restart_at) and restart_at > 0):
+            raise ConfigError(f"--restart-at {restart_at}: must be a positive flight time, s")
+        if seed < 0 or impair_seed < 0:
+            raise ConfigError("--seed and --impair-seed are non-negative integers")
         src = Path(scenario) if Path(scenario).is_file() else None
         if write_config is not None:
             check_output(write_config, overwrite, inputs=[src], option="--write-config")

@@ -33,6 +33,12 @@ def register(app: typer.Typer) -> None:
         from .sim.run import Simulator, write_simulation
         from .sim.scenario import load_scenario
 
+        import math
+
+        if seed < 0:
+            raise ConfigError(f"--seed {seed}: seeds are non-negative integers")
+        if duration is not None and not (math.isfinite(duration) and duration > 0):
+            raise ConfigError(f"--duration {duration}: must be a positive number of seconds")
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out {out}: is a file, expected a directory")
         fmt = "csv" if csv else "parquet"

@@ -28,6 +28,10 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{p}: file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:  # binary content: not a TOML text at all
+        raise ConfigError(f"{p}: not valid TOML: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a directory, expected a TOML file") from None
 
 
 def validate(model: type[M], data: dict[str, Any], source: str | Path) -> M:

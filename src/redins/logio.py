@@ -62,11 +62,31 @@ class NavSection(BaseModel):
         return self
 
 
+SIDECAR_TABLES = ("geometry", "initial", "nav", "source", "gnss", "baro", "mag", "airspeed")
+"""Top-level tables a sidecar may hold (``shared/CONVENTIONS.md``); any other is refused,
+like an unknown key: a misspelt ``[geometri]`` must not fall back to defaults silently."""
+
+
 class Sidecar(BaseModel):
     model_config = ConfigDict(extra="allow")
     geometry: dict[str, Any] = Field(default_factory=dict)
     initial: InitialSection | None = None
     nav: NavSection = Field(default_factory=NavSection)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _known_tables(cls, data):
+        if isinstance(data, dict):
+            unknown = [k for k in data if k not in SIDECAR_TABLES]
+            if unknown:
+                import difflib
+
+                hints = []
+                for k in unknown:
+                    close = difflib.get_close_matches(str(k), SIDECAR_TABLES, n=1)
+                    hints.append(f"[{k}]" + (f" (did you mean [{close[0]}]?)" if close else ""))
+                raise ValueError(f"unknown table(s) {', '.join(hints)}; known: {', '.join(SIDECAR_TABLES)}")
+        return data
 
 
 @dataclass
@@ -302,6 +322,8 @@ def read_log(path: str | Path, sidecar: str | Path | None = None,
     if not p.exists():
         raise LogFormatError(f"{p}: file not found")
     sc_path = Path(sidecar) if sidecar else sidecar_path(p)
+    if sidecar and not sc_path.exists():  # asked for by name: its absence is an error
+        raise ConfigError(f"{sc_path}: file not found (--sidecar)")
     raw = load_toml(sc_path) if sc_path.exists() else {}
     for section, values in (overrides or {}).items():
         values = {k: v for k, v in values.items() if v is not None}
