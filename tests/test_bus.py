@@ -36,6 +36,13 @@ def frame(ptype: int, seq: int, t_us: int, payload: bytes, version: int = 1) -> 
     return body + struct.pack("<I", zlib.crc32(body))
 
 
+def stream_times(rng, m):
+    """Unit-clock stamps of a plausible stream (session rules): from a random start that
+    uses the high word, forward by random steps up to 10 s (a lost frame between two still leaves a step
+    within bus.DT_MAX_S = 30 s)."""
+    return int(rng.integers(0, 2**40)) + np.cumsum(rng.integers(0, 10_000_001, m))
+
+
 def decode_all(data: bytes, chunks=None, **kw):
     """Feed ``data`` as a stream (split at ``chunks`` offsets), flush; one joined block."""
     dec = BusDecoder(**kw)
@@ -153,7 +160,7 @@ def random_blocks(rng, ng, na, n_imu, n_slow, seq0=None):
 
     m = n_imu
     t = {
-        "seq0": s0(), "t_us": np.sort(rng.integers(0, 2**50, m)),
+        "seq0": s0(), "t_us": stream_times(rng, m),
         "gyro": rng.integers(-2048, 2048, (m, ng)), "accel": rng.integers(-2048, 2048, (m, na)),
         "tg": rng.integers(-32767, 32768, (m, ng)), "ta": rng.integers(-32767, 32768, (m, na)),
         "sg": rng.integers(0, 2**16, m), "sa": rng.integers(0, 2**16, m), "counter": rng.integers(0, 2**32, m),
@@ -165,7 +172,7 @@ def random_blocks(rng, ng, na, n_imu, n_slow, seq0=None):
     truth[1], frames[1] = t, split(enc, bus.frame_size(1, ng, na))
     m = n_slow
     for ptype in (2, 3, 4, 5):
-        t = {"seq0": s0(), "t_us": np.sort(rng.integers(0, 2**50, m))}
+        t = {"seq0": s0(), "t_us": stream_times(rng, m)}
         if ptype == 2:
             t.update(p=rng.integers(0, 2**32, m), temp=rng.integers(-32767, 32768, m), status=rng.integers(0, 256, m))
             enc = bus.encode_baro_block(t["seq0"], t["t_us"], t["p"] / 100, t["temp"] / 100, t["status"])
@@ -321,7 +328,11 @@ def test_layout_is_checked_or_learned():
 # Sequence rules
 # ---------------------------------------------------------------------------------------
 def run_seq(seq_list, **frame_kw):
-    out, dec = decode_all(b"".join(imu_frame(s, **frame_kw) for s in seq_list))
+    """IMU frames of these sequence numbers, the unit clock 1 ms per number counted from the
+    first (modulo 2**32: a wrap is no step back in time), so a copy has the same bytes."""
+    s0 = seq_list[0]
+    data = b"".join(imu_frame(s, t_us=1000 * (((s - s0) % 2**32) + 1), **frame_kw) for s in seq_list)
+    out, dec = decode_all(data)
     return out.imu, dec.stats
 
 
@@ -341,23 +352,90 @@ def test_sequence_wraps_without_restart():
     assert s.gaps == 2 and imu.gap_before.tolist() == [0, 2]
 
 
-def test_sequence_large_forward_jump_is_a_gap():
-    imu, s = run_seq([0, 1, 1_000_000])
-    assert len(imu) == 3 and s.gaps == 999_998 and s.restarts == 0
+def test_sequence_forward_jump_within_the_limit_is_a_gap():
+    data = imu_frame(0, t_us=1000) + imu_frame(1, t_us=2000)
+    data += imu_frame(bus.GAP_MAX + 1, t_us=2000 + int(bus.DT_MAX_S * 1e6) - 1)  # both within the limits
+    out, dec = decode_all(data)
+    s = dec.stats
+    assert len(out.imu) == 3 and s.gaps == bus.GAP_MAX - 1 and s.restarts == 0 and s.implausible == 0
 
 
-def test_restart_far_behind():
-    imu, s = run_seq(list(range(300, 600)) + list(range(0, 50)))
-    assert len(imu) == 350 and s.restarts == 1 and s.gaps == 0
-    assert np.flatnonzero(imu.restart).tolist() == [300]
+def confirm_index(t_us, need=bus.CONFIRM_PACKETS):
+    """Index of the frame that confirms a new stream with unit-clock stamps ``t_us`` (the
+    documented rule: the need-th frame in sequence, CONFIRM_S of its clock after its first)."""
+    t = np.asarray(t_us)
+    ok = (np.arange(t.size) + 1 >= need) & (t - t[0] >= bus.CONFIRM_S * 1e6)
+    return int(np.flatnonzero(ok)[0])
+
+
+def test_one_frame_beyond_the_limits_changes_nothing():
+    """Valid CRC, a sequence jump beyond GAP_MAX (or a clock jump beyond DT_MAX_S): one such
+    frame is counted implausible and the stream goes on as if it had not come."""
+    ok = [imu_frame(k, t_us=1000 * k) for k in range(20)]
+    far = imu_frame(10 + bus.GAP_MAX + 5, t_us=10_000)
+    late_clock = imu_frame(10, t_us=10_000 + int(bus.DT_MAX_S * 1e6) + 1)
+    out, dec = decode_all(b"".join(ok[:10]) + far + late_clock + b"".join(ok[10:]))
+    s = dec.stats
+    assert out.imu.seq.tolist() == list(range(20))
+    assert (s.implausible, s.gaps, s.restarts, s.replayed) == (2, 0, 0, 0)
+
+
+def test_a_stream_resumed_beyond_the_limits_is_confirmed_as_new():
+    t_new = [10_000_000 + 1000 * k for k in range(100)]  # 70 000 numbers further on
+    data = b"".join(imu_frame(k, t_us=1000 * k) for k in range(10))
+    data += b"".join(imu_frame(70_010 + k, t_us=t) for k, t in enumerate(t_new))
+    out, dec = decode_all(data)
+    c = confirm_index(t_new)
+    assert out.imu.seq.tolist() == list(range(10)) + [70_010 + k for k in range(c, 100)]
+    assert np.flatnonzero(out.imu.restart).tolist() == [10]
+    s = dec.stats
+    assert (s.restarts, s.confirming, s.implausible, s.gaps) == (1, c, 0, 0)
+
+
+def test_restart_far_behind_is_confirmed_by_a_consistent_new_stream():
+    # the unit restarted: numbers and clock start again from 0
+    data = b"".join(imu_frame(k, t_us=1000 * k) for k in range(300, 600))
+    data += b"".join(imu_frame(k, t_us=1000 * k) for k in range(100))
+    out, dec = decode_all(data)
+    c = confirm_index([1000 * k for k in range(100)])
+    assert c == 50  # CONFIRM_S = 50 ms of a 1 kHz stream outweighs CONFIRM_PACKETS = 16
+    assert len(out.imu) == 300 + 100 - c and dec.stats.restarts == 1 and dec.stats.gaps == 0
+    assert np.flatnonzero(out.imu.restart).tolist() == [300] and out.imu.seq[300] == c
+    assert (dec.stats.confirming, dec.stats.replayed) == (c, 0)
+
+
+def test_replay_between_live_frames_never_takes_over():
+    """Captured traffic played again while the unit is live: old numbers and clock, a
+    consistent stream of its own, but the live stream keeps coming: every replayed frame
+    is rejected and counted, none delivered, no restart."""
+    live = [imu_frame(k, t_us=1000 * k) for k in range(1000, 1400)]
+    old = [imu_frame(k, t_us=1000 * k) for k in range(0, 400)]
+    for burst in (1, 5):  # replayed frames between two live ones
+        data = []
+        j = 0
+        for f in live:
+            data.append(f)
+            data.extend(old[j:j + burst])
+            j += burst
+        out, dec = decode_all(b"".join(data))
+        s = dec.stats
+        assert out.imu.seq.tolist() == list(range(1000, 1400))
+        assert (s.restarts, s.confirming, s.gaps) == (0, 0, 0) and s.replayed == min(400, 400 * burst)
 
 
 def test_restart_soon_after_start_reuses_numbers_with_other_content():
     first = b"".join(imu_frame(k, t_us=1000 * k) for k in range(10))
-    again = b"".join(imu_frame(k, t_us=1000 * k + 7) for k in range(5))  # rebooted sender
+    again = b"".join(imu_frame(k, t_us=1000 * k + 7) for k in range(60))  # rebooted sender
     out, dec = decode_all(first + again)
-    assert out.imu.seq.tolist() == list(range(10)) + list(range(5))
-    assert dec.stats.restarts == 1 and dec.stats.duplicates == 0 and dec.stats.reordered == 0
+    # its first ten frames reuse numbers already seen with other content: held as a new
+    # stream to confirm; its eleventh (number 10, clock 10.007 ms) continues the stream
+    # seen so far, so the candidate is dropped and the stream goes on without a restart
+    assert out.imu.seq.tolist() == list(range(10)) + list(range(10, 60))
+    assert out.imu.t_us[10] == 10_007 and out.imu.gap_before.sum() == 0
+    assert dec.stats.restarts == 0 and dec.stats.replayed == 10
+    assert dec.stats.duplicates == 0 and dec.stats.reordered == 0
+    out, dec = decode_all(first + again[:64 * 5])  # five frames of it: not confirmed, counted
+    assert out.imu.seq.tolist() == list(range(10)) and dec.stats.restarts == 0 and dec.stats.replayed == 5
     out, dec = decode_all(first + first[:64 * 5])  # same bytes again: duplicates, not a restart
     assert len(out.imu) == 10 and dec.stats.duplicates == 5 and dec.stats.restarts == 0
 

@@ -34,6 +34,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from redins import bus
 from redins.emulator import Impairments, SensorUnitEmulator
 from redins.server import NavServer, load_serve_config
 
@@ -441,6 +442,9 @@ def test_gpsd_reports_3d_fix_at_the_navigated_position(tmp_path):
 def _expect_counts(bs: dict, st) -> None:
     exp = st.expected_bus_counts()
     got = {k: bs[k] for k in exp}
+    # the frames a restart spends confirming its new streams are delivered ones withheld
+    got["packets_ok"] += bs["confirming"]
+    assert bs["confirming"] <= st.restarts * max(bus.CONFIRM_PACKETS, 1000 * bus.CONFIRM_S + 1)
     print(f"injected: lost {st.lost} corrupted {st.corrupted} duplicated {st.duplicated} reordered "
           f"{st.reordered} restarts {st.restarts} → expected {exp}, counted {got}")
     assert got == exp
@@ -474,8 +478,9 @@ def test_impairments_counted_exactly_in_process(tmp_path):
     assert any(r["status"] & 0x100 for r in recs)  # RESET at the restart
     assert sum(bool(r["status"] & 0x80) for r in recs) > 100  # INPUT_GAP: partial epochs bridged
     assert s.input_gap_epochs == sum(bool(r["status"] & 0x80) for r in recs)
-    # lost IMU samples shorten the averages, they do not remove epochs: one epoch per 10 ms
-    assert abs(len(recs) - T * 100) <= 3
+    # lost IMU samples shorten the averages, they do not remove epochs: one epoch per 10 ms,
+    # but for the CONFIRM_S of samples the restart spent confirming the new IMU stream
+    assert abs(len(recs) - (T - bus.CONFIRM_S) * 100) <= 3
     from redins.sim.run import Simulator, truth_columns
 
     tr = None
@@ -525,6 +530,9 @@ def test_impairments_over_loopback_server_keeps_running(tmp_path):
     assert ss["oversize_datagrams"] == n_sent["big"] > 0
     exp = st.expected_bus_counts()
     got = {k: bs[k] for k in exp}
+    # the frames a restart spends confirming its new streams are delivered ones withheld
+    got["packets_ok"] += bs["confirming"]
+    assert bs["confirming"] <= st.restarts * max(bus.CONFIRM_PACKETS, 1000 * bus.CONFIRM_S + 1)
     print(f"loopback: injected lost {st.lost} corrupted {st.corrupted} duplicated {st.duplicated} reordered "
           f"{st.reordered}; expected {exp}, counted {got}; junk bytes {n_sent['junk']}")
     assert got == exp
@@ -576,7 +584,11 @@ def _check_accounting(srv, data: bytes, before: dict, intact: list[bytes]) -> No
         assert d["bytes_in"] == 0
         return
     assert d["bytes_in"] == len(data)
-    valid = d["packets_ok"] + d["duplicates"] + d["reordered"] + d["bad_layout"]
+    # a valid frame is delivered, or counted once: a copy, late, another layout, or failing
+    # the plausibility and session rules (implausible clock or counts, replayed, junk,
+    # spent confirming a new stream)
+    valid = (d["packets_ok"] + d["duplicates"] + d["reordered"] + d["bad_layout"] + d["bad_time"]
+             + d["out_of_range"] + d["replayed"] + d["implausible"] + d["confirming"])
     assert valid == len(intact)
     assert d["bad_sync_bytes"] == len(data) - sum(len(f) for f in intact)
 

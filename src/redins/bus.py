@@ -62,6 +62,13 @@ __all__ = [
     "AirspeedPackets",
     "DecodedBlock",
     "BusDecoder",
+    "FrameAuth",
+    "AUTH_VERSION",
+    "TAG_SIZE",
+    "CONFIRM_PACKETS",
+    "CONFIRM_PACKETS_SLOW",
+    "CONFIRM_S",
+    "GAP_MAX",
 ]
 
 # --------------------------------------------------------------------------------------
@@ -109,7 +116,52 @@ _ST_GAPS = 8
 _ST_DUP = 9
 _ST_REORDER = 10
 _ST_RESTART = 11
-_N_ST = 12
+_ST_BAD_TIME = 12
+_ST_RANGE = 13
+_ST_REPLAY = 14
+_ST_IMPLAUSIBLE = 15
+_ST_CONFIRM = 16
+_N_ST = 17
+
+# Session plausibility (docs/wire-formats.md, "Session rules"). Defaults of BusDecoder.
+CONFIRM_PACKETS = 16
+"""IMU frames of a new stream (restart, or a jump beyond the limits) needed to confirm it"""
+CONFIRM_PACKETS_SLOW = 3
+"""frames of a new slow-sensor stream needed to confirm it"""
+CONFIRM_S = 0.05
+"""unit-clock span a new stream must cover before it is confirmed, s"""
+GAP_MAX = 65536
+"""largest forward sequence jump accepted from one frame (more: a new stream to confirm)"""
+DT_MAX_S = 30.0
+"""largest forward unit-clock step accepted from one frame, s"""
+SYNC_S = 2.0
+"""a new slow-sensor stream is confirmed only within this of the IMU stream's clock, s"""
+MAX_UNIT_TIME_S = 3.2e8
+"""frames whose unit clock exceeds this (about 10 years) are implausible, s"""
+
+# session state per type: newest delivered t_us, candidate (active, next seq, newest t_us,
+# frames, kind, first t_us), arrival (ns) of the newest frame that continued the stream
+_SS_T = 0
+_SS_CAND = 1
+_SS_CNEXT = 2
+_SS_CT = 3
+_SS_CN = 4
+_SS_KIND = 5
+_SS_CT0 = 6
+_SS_LIVE_NS = 7
+_N_SS = 8
+# decoder configuration vector
+_CF_CONFIRM = 0
+_CF_CONFIRM_SLOW = 1
+_CF_CONFIRM_US = 2
+_CF_GAP_MAX = 3
+_CF_MAX_T_US = 4
+_CF_COUNT_LO = 5
+_CF_COUNT_HI = 6
+_CF_SYNC_US = 7
+_CF_DT_MAX_US = 8
+_CF_SILENCE_NS = 9
+_N_CF = 10
 
 _M32 = 0xFFFFFFFF
 _HALF32 = 0x80000000
@@ -552,7 +604,21 @@ def _plen_ok(ptype, plen):
 
 
 @numba.njit(cache=True)
-def _scan(buf, final, table, seq_state, ring_seq, ring_crc, layout, stats, out_off, out_type, out_gap, out_restart):
+def _counts_ok(buf, i, n_g, n_a, lo, hi):
+    """Are the IMU frame's raw counts at ``i`` inside the ADC's code range [lo, hi]?"""
+    p = i + HEADER_SIZE + _IMU_FIXED
+    for c in range(n_g + n_a):
+        v = _rd16(buf, p + 2 * c)
+        if v >= 32768:
+            v -= 65536
+        if v < lo or v > hi:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _scan(buf, final, table, seq_state, ring_seq, ring_crc, layout, stats, out_off, out_type, out_gap, out_restart,
+          sess, cfg, now):
     """Scan ``buf`` for packets; validate, sequence and record the delivered ones.
 
     Returns (number of delivered packets, index of the first byte not consumed). With
@@ -629,36 +695,93 @@ def _scan(buf, final, table, seq_state, ring_seq, ring_crc, layout, stats, out_o
             i += 1
             continue
 
-        # A valid frame: sequence it (per type, modulo 2**32).
+        # A valid frame. Plausibility first: a frame that fails it never touches the session.
+        t_hi = _rd32(buf, i + 14)
+        t_us = _rd32(buf, i + 10) | (t_hi << 32) if t_hi < _HALF32 else np.int64(-1)
+        if t_us < 0 or t_us > cfg[_CF_MAX_T_US]:
+            stats[_ST_BAD_TIME] += 1
+            i += total
+            continue
+        if ptype == PT_IMU and not _counts_ok(buf, i, layout[0], layout[1], cfg[_CF_COUNT_LO], cfg[_CF_COUNT_HI]):
+            stats[_ST_RANGE] += 1  # a code the block's ADC cannot produce
+            i += total
+            continue
+        # Sequence it (per type, modulo 2**32) within the session rules.
         seq = _rd32(buf, i + 6)
         crc = _rd32(buf, i + total - CRC_SIZE)
         deliver = True
         restart = False
         gap = 0
         if seq_state[ptype, 0] == 0:
-            seq_state[ptype, 0] = 1
+            seq_state[ptype, 0] = 1  # the first frame of the type opens its stream
         else:
             expected = seq_state[ptype, 1]
+            t_last = sess[ptype, _SS_T]
             d = (seq - expected) & _M32
+            candidate = False
             if d < _HALF32:
-                gap = d  # forward: d sequence numbers are missing
+                # forward: d sequence numbers are missing; plausible only within the limits
+                # and with the unit clock going forward by a plausible step
+                if d <= cfg[_CF_GAP_MAX] and t_us >= t_last and t_us - t_last <= cfg[_CF_DT_MAX_US]:
+                    gap = d
+                else:
+                    candidate = True
             else:
                 behind = (expected - 1 - seq) & _M32  # distance behind the newest delivered
                 slot = seq & (SEQ_WINDOW - 1)
                 if behind >= SEQ_WINDOW:
-                    restart = True
+                    candidate = True  # a restart, or a replay of older traffic
                 elif ring_seq[ptype, slot] == seq:
                     if ring_crc[ptype, slot] == crc:
                         stats[_ST_DUP] += 1
                         deliver = False
                     else:
-                        restart = True  # same number, other content: the sender started over
-                else:
+                        candidate = True  # same number, other content: the sender started over?
+                elif t_us <= t_last:
                     stats[_ST_REORDER] += 1  # late: the chain has moved past it
                     ring_seq[ptype, slot] = seq  # so a second copy counts as a duplicate
                     ring_crc[ptype, slot] = crc
                     deliver = False
+                else:
+                    candidate = True  # an older number with a newer time: not this stream
+            if candidate:
+                # one frame never changes the stream: it may start (or continue) a new
+                # stream, delivered only once confirmed (CONFIRM_* frames in sequence over
+                # CONFIRM_S of its clock, none of the current stream in between)
+                deliver = False
+                if sess[ptype, _SS_CAND] == 1 and seq == sess[ptype, _SS_CNEXT] and t_us >= sess[ptype, _SS_CT] \
+                        and t_us - sess[ptype, _SS_CT] <= cfg[_CF_DT_MAX_US]:
+                    sess[ptype, _SS_CN] += 1
+                else:
+                    sess[ptype, _SS_CAND] = 1
+                    sess[ptype, _SS_CN] = 1
+                    sess[ptype, _SS_CT0] = t_us
+                    # backwards (older numbers or an older clock): a restart or a replay
+                    sess[ptype, _SS_KIND] = _ST_REPLAY if (d >= _HALF32 or t_us < t_last) else _ST_IMPLAUSIBLE
+                sess[ptype, _SS_CNEXT] = (seq + 1) & _M32
+                sess[ptype, _SS_CT] = t_us
+                kind = sess[ptype, _SS_KIND]
+                stats[kind] += 1
+                cn = sess[ptype, _SS_CN]
+                need = cfg[_CF_CONFIRM] if ptype == PT_IMU else cfg[_CF_CONFIRM_SLOW]
+                ok = cn >= need and t_us - sess[ptype, _SS_CT0] >= cfg[_CF_CONFIRM_US]
+                if ok and now >= 0 and now - sess[ptype, _SS_LIVE_NS] < cfg[_CF_SILENCE_NS]:
+                    ok = False  # the current stream was heard from too recently (wall clock)
+                if ok and ptype != PT_IMU and seq_state[PT_IMU, 0] == 1:
+                    ok = abs(t_us - sess[PT_IMU, _SS_T]) <= cfg[_CF_SYNC_US]  # on the unit's clock
+                if ok:
+                    # confirmed: its frames were not replays or junk but a new stream
+                    stats[kind] -= cn
+                    stats[_ST_CONFIRM] += cn - 1
+                    sess[ptype, _SS_CAND] = 0
+                    deliver = True
+                    restart = True
+            elif deliver:
+                sess[ptype, _SS_CAND] = 0  # the stream goes on: a pending candidate is dropped
         if deliver:
+            sess[ptype, _SS_T] = t_us
+            if now >= 0:
+                sess[ptype, _SS_LIVE_NS] = now
             if restart:
                 stats[_ST_RESTART] += 1
                 for s in range(SEQ_WINDOW):
@@ -680,7 +803,7 @@ def _scan(buf, final, table, seq_state, ring_seq, ring_crc, layout, stats, out_o
 
 @numba.njit(cache=True)
 def _scan_datagrams(buf, starts, stops, table, seq_state, ring_seq, ring_crc, layout, stats, out_off, out_type,
-                    out_gap, out_restart, out_count):
+                    out_gap, out_restart, out_count, sess, cfg, now):
     """:func:`_scan` over several datagrams held back to back in ``buf`` (datagram d is
     ``buf[starts[d]:stops[d]]``), each as a whole (``final``): the same counters and
     packets as one scan per datagram in that order. Offsets are into ``buf``;
@@ -689,7 +812,7 @@ def _scan_datagrams(buf, starts, stops, table, seq_state, ring_seq, ring_crc, la
     for d in range(starts.shape[0]):
         s, e = starts[d], stops[d]
         kd, _used = _scan(buf[s:e], True, table, seq_state, ring_seq, ring_crc, layout, stats, out_off[k:],
-                          out_type[k:], out_gap[k:], out_restart[k:])
+                          out_type[k:], out_gap[k:], out_restart[k:], sess, cfg, now)
         for j in range(k, k + kd):
             out_off[j] += s
         out_count[d] = kd
@@ -791,6 +914,21 @@ class BusStats:
     reordered: int = 0
     """late packets (seq behind the newest, not seen before), dropped"""
     restarts: int = 0
+    """new streams confirmed (a sender restart, or a stream resumed beyond the limits)"""
+    bad_time: int = 0
+    """valid frames dropped for an implausible unit clock (beyond ``max_unit_time_s``)"""
+    out_of_range: int = 0
+    """valid IMU frames dropped for a count outside the block's ADC code range"""
+    replayed: int = 0
+    """valid frames dropped as older traffic (sequence or clock behind the stream) that did
+    not confirm a restart: replays, or the stragglers of an old stream"""
+    implausible: int = 0
+    """valid frames dropped for a sequence or clock jump beyond the limits that did not
+    confirm a new stream: junk with a valid CRC"""
+    confirming: int = 0
+    """frames of new streams spent confirming them (all but the one delivered as restart)"""
+    auth_failed: int = 0
+    """frames refused by the authentication (bad or missing tag; authenticated mode only)"""
     bytes_in: int = 0
 
     @property
@@ -812,6 +950,11 @@ _STAT_SLOTS = {
     "duplicates": _ST_DUP,
     "reordered": _ST_REORDER,
     "restarts": _ST_RESTART,
+    "bad_time": _ST_BAD_TIME,
+    "out_of_range": _ST_RANGE,
+    "replayed": _ST_REPLAY,
+    "implausible": _ST_IMPLAUSIBLE,
+    "confirming": _ST_CONFIRM,
 }
 
 
@@ -1001,6 +1144,84 @@ class DecodedBlock:
 
 
 # --------------------------------------------------------------------------------------
+# Authenticated frames (optional; docs/wire-formats.md "Authenticated frames")
+# --------------------------------------------------------------------------------------
+AUTH_VERSION = 2
+"""Version byte of an authenticated frame."""
+TAG_SIZE = 16
+"""Bytes of the keyed BLAKE2b tag of an authenticated frame."""
+_AUTH_PERSON = b"redins-bus-v2"
+
+
+class FrameAuth:
+    """Keyed BLAKE2b (RFC 7693) tags on sensor-bus frames.
+
+    An authenticated frame is the version-1 frame with version byte 2 and a 16-byte tag
+    between payload and CRC: header(18) + payload + tag(16) + CRC-32 (over all before it).
+    The tag is BLAKE2b-128 keyed with the shared key (personalisation ``redins-bus-v2``)
+    over header + payload. A host without the key cannot make a frame the navigation
+    computer accepts; replays of genuine frames are the session rules' business.
+
+    Args:
+        key: 16 to 64 bytes shared by the sensor block and the navigation computer.
+    """
+
+    def __init__(self, key: bytes):
+        key = bytes(key)
+        if not 16 <= len(key) <= 64:
+            raise ValueError(f"authentication key of {len(key)} bytes: 16 to 64 expected")
+        import hashlib
+
+        self._new = lambda data: hashlib.blake2b(data, digest_size=TAG_SIZE, key=key, person=_AUTH_PERSON)
+
+    def sign(self, frames: bytes) -> bytes:
+        """Version-1 frames (back to back, well formed) → the same frames authenticated."""
+        out = []
+        i, n = 0, len(frames)
+        while i < n:
+            plen = frames[i + 4] | (frames[i + 5] << 8)
+            body = bytearray(frames[i:i + HEADER_SIZE + plen])
+            body[2] = AUTH_VERSION
+            body += self._new(body).digest()
+            out.append(bytes(body) + struct.pack("<I", zlib.crc32(body)))
+            i += HEADER_SIZE + plen + CRC_SIZE
+        return b"".join(out)
+
+    def verify(self, data: np.ndarray) -> tuple[np.ndarray, int]:
+        """The authenticated frames of a datagram with a valid tag, as version-1 frames
+        (for the decoder), and the number of frame candidates refused."""
+        import hmac
+
+        raw = data.tobytes() if isinstance(data, np.ndarray) else bytes(data)
+        out = []
+        bad = 0
+        i, n = 0, len(raw)
+        while True:
+            j = raw.find(SYNC, i)
+            if j < 0 or j + 6 > n:
+                break
+            if raw[j + 2] != AUTH_VERSION:
+                bad += 1  # a frame without authentication (or junk with a sync word)
+                i = j + 1
+                continue
+            plen = raw[j + 4] | (raw[j + 5] << 8)
+            end = j + HEADER_SIZE + plen + TAG_SIZE
+            if plen > MAX_PAYLOAD or end + CRC_SIZE > n:
+                bad += 1
+                i = j + 1
+                continue
+            body = raw[j:j + HEADER_SIZE + plen]
+            if not hmac.compare_digest(self._new(body).digest(), raw[j + HEADER_SIZE + plen:end]):
+                bad += 1
+                i = j + 1
+                continue
+            v1 = b"\xeb\x90\x01" + body[3:]
+            out.append(v1 + struct.pack("<I", zlib.crc32(v1)))
+            i = end + CRC_SIZE
+        return np.frombuffer(b"".join(out), dtype=np.uint8), bad
+
+
+# --------------------------------------------------------------------------------------
 # Decoder
 # --------------------------------------------------------------------------------------
 class BusDecoder:
@@ -1022,11 +1243,33 @@ class BusDecoder:
             ``bad_layout`` and dropped.
     """
 
-    def __init__(self, n_gyro: int | None = None, n_accel: int | None = None):
+    def __init__(self, n_gyro: int | None = None, n_accel: int | None = None, *,
+                 confirm_packets: int = CONFIRM_PACKETS, confirm_packets_slow: int = CONFIRM_PACKETS_SLOW,
+                 confirm_s: float = CONFIRM_S, gap_max: int = GAP_MAX, dt_max_s: float = DT_MAX_S,
+                 sync_s: float = SYNC_S, max_unit_time_s: float = MAX_UNIT_TIME_S,
+                 count_range: tuple[int, int] | None = None, silence_s: float = CONFIRM_S,
+                 auth_key: bytes | None = None):
         if (n_gyro is None) != (n_accel is None):
             raise ValueError("give both n_gyro and n_accel, or neither")
         if n_gyro is not None and not (N_MIN <= n_gyro <= N_MAX and N_MIN <= n_accel <= N_MAX):
             raise ValueError(f"n_gyro={n_gyro}, n_accel={n_accel}: each must be in {N_MIN}..{N_MAX}")
+        if confirm_packets < 1 or confirm_packets_slow < 1 or gap_max < 0:
+            raise ValueError("confirm_packets, confirm_packets_slow ≥ 1 and gap_max ≥ 0 expected")
+        lo, hi = count_range if count_range is not None else (-32768, 32767)
+        self._cfg = np.zeros(_N_CF, dtype=np.int64)
+        self._cfg[_CF_CONFIRM] = confirm_packets
+        self._cfg[_CF_CONFIRM_SLOW] = confirm_packets_slow
+        self._cfg[_CF_CONFIRM_US] = int(round(confirm_s * 1e6))
+        self._cfg[_CF_GAP_MAX] = gap_max
+        self._cfg[_CF_MAX_T_US] = min(int(max_unit_time_s * 1e6), np.iinfo(np.int64).max)
+        self._cfg[_CF_COUNT_LO] = int(lo)
+        self._cfg[_CF_COUNT_HI] = int(hi)
+        self._cfg[_CF_SYNC_US] = int(round(sync_s * 1e6))
+        self._cfg[_CF_DT_MAX_US] = int(round(dt_max_s * 1e6))
+        self._cfg[_CF_SILENCE_NS] = int(round(silence_s * 1e9))
+        self._sess = np.zeros((_N_TYPES, _N_SS), dtype=np.int64)
+        self._auth = FrameAuth(auth_key) if auth_key is not None else None
+        self._auth_failed = 0
         self._layout = np.array([n_gyro or 0, n_accel or 0], dtype=np.int64)
         self._seq_state = np.zeros((_N_TYPES, 2), dtype=np.int64)
         self._ring_seq = np.full((_N_TYPES, SEQ_WINDOW), -1, dtype=np.int64)
@@ -1055,6 +1298,7 @@ class BusDecoder:
         """A snapshot of the counters."""
         s = BusStats(**{name: int(self._stats[slot]) for name, slot in _STAT_SLOTS.items()})
         s.bytes_in = self._bytes_in
+        s.auth_failed = self._auth_failed
         return s
 
     def health_counts(self) -> dict[str, int]:
@@ -1063,7 +1307,8 @@ class BusDecoder:
         s = self._stats.tolist()
         return {"packets_ok": s[_ST_OK], "gaps": s[_ST_GAPS], "bad_crc": s[_ST_BAD_CRC],
                 "bad_length": s[_ST_BAD_LENGTH],
-                "bad_other": s[_ST_BAD_VERSION] + s[_ST_UNKNOWN_TYPE] + s[_ST_OVERSIZE] + s[_ST_BAD_LAYOUT],
+                "bad_other": s[_ST_BAD_VERSION] + s[_ST_UNKNOWN_TYPE] + s[_ST_OVERSIZE] + s[_ST_BAD_LAYOUT]
+                + s[_ST_BAD_TIME] + s[_ST_RANGE] + s[_ST_REPLAY] + s[_ST_IMPLAUSIBLE] + self._auth_failed,
                 "duplicates": s[_ST_DUP], "reordered": s[_ST_REORDER], "restarts": s[_ST_RESTART]}
 
     @staticmethod
@@ -1072,33 +1317,54 @@ class BusDecoder:
             return np.ascontiguousarray(data).reshape(-1).view(np.uint8)
         return np.frombuffer(memoryview(data).cast("B"), dtype=np.uint8)
 
-    def feed(self, data) -> DecodedBlock:
-        """Decode a chunk of a byte stream (bytes-like or uint8 array)."""
+    @property
+    def authenticated(self) -> bool:
+        """Does this decoder accept only authenticated frames (an ``auth_key`` was given)?"""
+        return self._auth is not None
+
+    def feed(self, data, now_ns: int | None = None) -> DecodedBlock:
+        """Decode a chunk of a byte stream (bytes-like or uint8 array). ``now_ns``: its
+        arrival (wall clock, ns) for the session rules; None = judge by the frames alone."""
+        if self._auth is not None:
+            raise ValueError("an authenticating decoder takes datagrams (feed_datagram), not a byte stream")
         arr = self._as_bytes(data)
         self._bytes_in += arr.shape[0]
         buf = np.concatenate([self._pending, arr]) if self._pending.shape[0] else arr
-        block, used = self._run(buf, False)
+        block, used = self._run(buf, False, now_ns)
         self._pending = buf[used:].copy()
         return block
 
-    def feed_datagram(self, data) -> DecodedBlock:
-        """Decode one datagram of whole packets; does not touch the stream carry-over."""
+    def feed_datagram(self, data, now_ns: int | None = None) -> DecodedBlock:
+        """Decode one datagram of whole packets; does not touch the stream carry-over.
+        ``now_ns``: its arrival (wall clock, ns), as in :meth:`feed`."""
         arr = self._as_bytes(data)
         self._bytes_in += arr.shape[0]
-        return self._run(arr, True)[0]
+        if self._auth is not None:
+            arr, bad = self._auth.verify(arr)
+            self._auth_failed += bad
+        return self._run(arr, True, now_ns)[0]
 
     def flush(self) -> DecodedBlock:
         """End of stream: decide on the carried-over bytes (they can only be rejected)."""
         buf, self._pending = self._pending, np.zeros(0, dtype=np.uint8)
         return self._run(buf, True)[0]
 
-    def feed_datagrams(self, buf, starts, stops) -> tuple[DecodedBlock, np.ndarray]:
+    def feed_datagrams(self, buf, starts, stops, now_ns: int | None = None) -> tuple[DecodedBlock, np.ndarray]:
         """Decode several datagrams at once: datagram d is ``buf[starts[d]:stops[d]]``.
 
         The same as ``feed_datagram`` on each in order (the same packets, counters and
         sequence decisions), in one kernel call and one :class:`DecodedBlock`; also
         returns the number of packets each datagram delivered. For a receiver that
         reads a burst of small datagrams (one IMU packet each at 1 kHz)."""
+        if self._auth is not None:  # each datagram verified on its own (not the hot path)
+            arr = self._as_bytes(buf)
+            blocks, counts = [], []
+            for a, b in zip(np.asarray(starts).tolist(), np.asarray(stops).tolist()):
+                blk = self.feed_datagram(arr[a:b], now_ns)
+                blocks.append(blk)
+                counts.append(len(blk))
+            return (DecodedBlock.concatenate(blocks) if blocks else self._run(arr[:0], True)[0],
+                    np.asarray(counts, dtype=np.int64))
         arr = self._as_bytes(buf)
         starts = np.asarray(starts, dtype=np.int64)
         stops = np.asarray(stops, dtype=np.int64)
@@ -1108,7 +1374,8 @@ class BusDecoder:
         off, typ, gap, rst = self._scan_buffers(cap)
         count = np.zeros(nd, dtype=np.int64)
         k = _scan_datagrams(arr, starts, stops, _CRC_TABLE, self._seq_state, self._ring_seq, self._ring_crc,
-                            self._layout, self._stats, off, typ, gap, rst, count)
+                            self._layout, self._stats, off, typ, gap, rst, count, self._sess, self._cfg,
+                            -1 if now_ns is None else int(now_ns))
         return self._block(arr, k, off, typ, gap, rst), count
 
     def _scan_buffers(self, cap: int):
@@ -1120,12 +1387,12 @@ class BusDecoder:
                                   np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.bool_))
         return b
 
-    def _run(self, buf: np.ndarray, final: bool) -> tuple[DecodedBlock, int]:
+    def _run(self, buf: np.ndarray, final: bool, now_ns: int | None = None) -> tuple[DecodedBlock, int]:
         cap = buf.shape[0] // _MIN_FRAME + 1
         off, typ, gap, rst = self._scan_buffers(cap)
         k, used = _scan(
             buf, final, _CRC_TABLE, self._seq_state, self._ring_seq, self._ring_crc, self._layout,
-            self._stats, off, typ, gap, rst,
+            self._stats, off, typ, gap, rst, self._sess, self._cfg, -1 if now_ns is None else int(now_ns),
         )
         return self._block(buf, k, off, typ, gap, rst), used
 

@@ -104,13 +104,18 @@ class EmulatorStats:
     """largest lateness of a send against the schedule, s (speed > 0)"""
     late_sends: int = 0
     """sends more than 1 ms late"""
+    authenticated: bool = False
+    """frames carried a keyed tag (``auth_key``)"""
 
     def expected_bus_counts(self) -> dict[str, int]:
         """The sensor-bus decoder counters these impairments give by the sequence rules of
         ``docs/wire-formats.md``, if the network adds nothing: a corrupted packet is one
-        bad_crc and one gap, a lost one a gap, a copy a duplicate, a held-back packet one
-        gap (seen at its successor) and one reordered."""
-        return {"bad_crc": self.corrupted, "duplicates": self.duplicated, "reordered": self.reordered,
+        bad_crc (authenticated: one auth_failed) and one gap, a lost one a gap, a copy a
+        duplicate, a held-back packet one gap (seen at its successor) and one reordered.
+        ``packets_ok`` here includes the frames a restart spends confirming its new streams
+        (the decoder counts those in ``confirming``)."""
+        bad = "auth_failed" if self.authenticated else "bad_crc"
+        return {bad: self.corrupted, "duplicates": self.duplicated, "reordered": self.reordered,
                 "gaps": self.lost + self.corrupted + self.reordered, "restarts": self.restarts,
                 "packets_ok": self.frames - self.corrupted - self.duplicated - self.reordered}
 
@@ -133,7 +138,8 @@ class SensorUnitEmulator:
 
     def __init__(self, scenario="short", seed: int = 0, *, preset: str | None = None, config: str | None = None,
                  faults=None, until: float | None = None, speed: float = 1.0, impair: Impairments | None = None,
-                 batch: int = 1, max_datagram: int = 1472, gnss_nsats: int = 12, chunk_s: float = 1.0):
+                 batch: int = 1, max_datagram: int = 1472, gnss_nsats: int = 12, chunk_s: float = 1.0,
+                 auth_key: bytes | None = None):
         from .sim.run import Simulator
 
         if not speed >= 0.0:
@@ -153,15 +159,21 @@ class SensorUnitEmulator:
         g = self.sim.aiding_cfg.gnss
         self._gnss_acc = (math.hypot(g.pos_sigma_m[0], g.pos_white_m[0]), math.hypot(g.pos_sigma_m[2], g.pos_white_m[2]),
                           math.hypot(g.vel_sigma_mps[0], g.vel_white_mps[0]))
-        self.stats = EmulatorStats()
+        self.auth_key = None if auth_key is None else bytes(auth_key)
+        self._auth = bus.FrameAuth(self.auth_key) if self.auth_key is not None else None
+        self.stats = EmulatorStats(authenticated=self._auth is not None)
 
     # ---- what the navigation computer needs to know about this block -------------------
     def server_config(self) -> dict[str, Any]:
-        """[geometry], [initial], [nav] tables for ``redins serve`` (as the log sidecar)."""
+        """[geometry], [initial], [nav] tables for ``redins serve`` (as the log sidecar),
+        and [server] auth_key when the block authenticates its frames."""
         sc = self.sim.sidecar()
-        return {"geometry": sc["geometry"], "initial": sc["initial"],
-                "nav": {**sc.get("nav", {}), "preset": self.sim.preset_name,
-                        "epoch_rate_hz": self.sim.nav_rate}}
+        cfg = {"geometry": sc["geometry"], "initial": sc["initial"],
+               "nav": {**sc.get("nav", {}), "preset": self.sim.preset_name,
+                       "epoch_rate_hz": self.sim.nav_rate}}
+        if self.auth_key is not None:
+            cfg["server"] = {"auth_key": self.auth_key.hex()}
+        return cfg
 
     # ---- packets -----------------------------------------------------------------------
     def _block_frames(self, blk, seqs: dict[int, int], t_off_us: int, counter0: int) -> list[tuple[int, int, int, bytes]]:
@@ -249,6 +261,9 @@ class SensorUnitEmulator:
                 c0 = counter0
                 counter0 += piece.adc["t"].size
                 rows = self._block_frames(piece, seqs, t_off, c0)
+                if self._auth is not None:  # tagged before the network can damage them
+                    sign = self._auth.sign
+                    rows = [(t, pr, pt, sign(fr)) for t, pr, pt, fr in rows]
                 u = rng.random(len(rows))
                 flip = rng.integers(0, 1 << 30, len(rows))
                 for i, (t_us, _prio, ptype, fr) in enumerate(rows):

@@ -89,6 +89,13 @@ _SOL_SOCKET = int(socket.SOL_SOCKET)
 _FUTURE_S = 10.0  # a slow sample this far ahead of the newest epoch is from another clock
 _MAX_WAITING = 1024  # slow samples waiting per stream, at most
 _RESYNC_AFTER = 50  # samples of an older restart generation in a row → re-synchronise
+# value plausibility of the slow sensors (beyond: aux_invalid): a magnetometer component
+# above 1.2 mT (20× the Earth's field; sensors saturate near 0.8-1.2 mT), a GNSS altitude
+# outside −1 km … 50 km or a velocity component above 1 km/s, an airspeed above 500 m/s
+_MAG_MAX_NT = 1.2e6
+_ALT_RANGE_M = (-1000.0, 50_000.0)
+_SPEED_MAX_MPS = 1000.0
+_AIRSPEED_MAX_MPS = 500.0
 
 
 # --------------------------------------------------------------------------------------
@@ -173,6 +180,32 @@ class ServerSection(BaseModel):
     simulated: bool = Field(False, description="set the SIMULATED status bit (emulated sensor unit)")
     max_unit_time_s: float = Field(3.2e8, gt=0.0, description="packets whose unit clock t_us exceeds this "
                                    "(about 10 years) are dropped as implausible, s")
+    confirm_packets: int = Field(bus.CONFIRM_PACKETS, ge=1, le=100_000, description="IMU frames of a new "
+                                 "stream (a restart, or a jump beyond gap_max / dt_max_s) needed in sequence "
+                                 "to confirm it; one frame never changes the stream")
+    confirm_packets_slow: int = Field(bus.CONFIRM_PACKETS_SLOW, ge=1, le=10_000, description="frames of a "
+                                      "new slow-sensor stream needed to confirm it")
+    confirm_s: float = Field(bus.CONFIRM_S, ge=0.0, le=60.0, description="unit-clock span a new stream must "
+                             "cover, and wall-clock silence of the current one, before it is confirmed, s")
+    gap_max: int = Field(bus.GAP_MAX, ge=0, le=2**31 - 1, description="largest forward sequence jump "
+                         "accepted from one frame (counted as lost packets), packets")
+    dt_max_s: float = Field(bus.DT_MAX_S, gt=0.0, description="largest forward unit-clock step accepted "
+                            "from one frame, s")
+    auth_key: str | None = Field(None, description="authenticated frames only (docs/wire-formats.md): the "
+                                 "shared key, 32 to 128 hex digits (16 to 64 bytes); None = off")
+
+    @field_validator("auth_key")
+    @classmethod
+    def _key(cls, v):
+        if v is None:
+            return v
+        try:
+            key = bytes.fromhex(v)
+        except ValueError:
+            raise ValueError("auth_key: expected hex digits") from None
+        if not 16 <= len(key) <= 64:
+            raise ValueError(f"auth_key: {len(key)} bytes, 16 to 64 expected")
+        return v
     utc: Literal["host"] | float = Field("host", description="UTC of the NMEA sentences: 'host' = the "
                                          "host clock at the first epoch, or POSIX seconds of t = 0")
     gc_freeze: bool = Field(True, description="freeze the objects that exist when serving starts "
@@ -258,7 +291,8 @@ class ServerStats:
     aux_invalid: int = 0
     """slow-sensor samples dropped: fault status bit, no 3D fix, or values out of range"""
     bad_time: int = 0
-    """packets dropped for an implausible unit clock (t_us beyond ``max_unit_time_s``)"""
+    """packets dropped here for an implausible unit clock (the decoder drops them first: its
+    ``bad_time``, with ``out_of_range``, ``replayed``, ``implausible``, ``confirming``)"""
     aux_resync: int = 0
     """slow streams re-synchronised after restarts that did not match the IMU stream's"""
     chain_calls: int = 0
@@ -488,7 +522,14 @@ class NavServer:
         self.aids = tuple(a for a in AUX_COLUMNS if a in aids)
         self.aux_cols = [c for a in self.aids for c in AUX_COLUMNS[a]]
         self.ng, self.na = self.h_gyro.shape[0], self.h_accel.shape[0]
-        self.decoder = bus.BusDecoder(self.ng, self.na)
+        gp = self.chain.preset.params("gyro")
+        ap = self.chain.preset.params("accel")
+        half = 1 << (max(int(gp.adc_bits), int(ap.adc_bits)) - 1)  # codes the block's ADCs can produce
+        self.decoder = bus.BusDecoder(
+            self.ng, self.na, confirm_packets=sv.confirm_packets, confirm_packets_slow=sv.confirm_packets_slow,
+            confirm_s=sv.confirm_s, silence_s=sv.confirm_s, gap_max=sv.gap_max, dt_max_s=sv.dt_max_s,
+            max_unit_time_s=sv.max_unit_time_s, count_range=(-half, half - 1),
+            auth_key=bytes.fromhex(sv.auth_key) if sv.auth_key else None)
         self.stats = ServerStats()
         self.latency = _Latency()  # arrival → first output datagram of the epoch, µs
         self.latency_all = _Latency()  # arrival → last output datagram of the epoch, µs
@@ -644,7 +685,9 @@ class NavServer:
                 st.oversize_datagrams += 1
                 return 0
             now = self.clock_ns() if arrival_ns is None else int(arrival_ns)
-            blk = self.decoder.feed_datagram(data)
+            # the wall-clock part of the session rules needs a true arrival time; without
+            # one (offline feeding) the frames alone decide, deterministically
+            blk = self.decoder.feed_datagram(data, None if arrival_ns is None else now)
             k = self._take_block(blk, now)
             if k == 0:
                 st.empty_datagrams += 1
@@ -683,7 +726,7 @@ class NavServer:
         delivered (no gap, duplicate or restart) and does not close an epoch, so decoding
         it later, together with the datagram that does, gives the same packets, counters
         and steps. Anything else (a damaged frame included) is decoded at once."""
-        if nbytes != self._imu_frame or self._c_raw is None or self._last_seq is None:
+        if nbytes != self._imu_frame or self._c_raw is None or self._last_seq is None or self.decoder.authenticated:
             return False
         if view[:6] != self._imu_head:
             return False
@@ -722,10 +765,10 @@ class NavServer:
         st.datagrams += nd
         st.bytes += stops[-1] - starts[0]  # back to back in the buffer
         if nd == 1:
-            blk = self.decoder.feed_datagram(self._rx_np[starts[0]:stops[0]])
+            blk = self.decoder.feed_datagram(self._rx_np[starts[0]:stops[0]], now)
             counts = [len(blk)]
         else:
-            blk, counts = self.decoder.feed_datagrams(self._rx_np, starts, stops)
+            blk, counts = self.decoder.feed_datagrams(self._rx_np, starts, stops, now)
             counts = counts.tolist()
         st.empty_datagrams += counts.count(0)
         self._take_block(blk, now)
@@ -859,13 +902,15 @@ class NavServer:
             elif ptype == bus.PT_MAG:
                 # nT, instrument frame → µT, body FRD (the mounting of the sensor block)
                 vals = (pk.field @ self.mount.T) * 1e-3
-                ok = (pk.status & 1) == 0
+                ok = ((pk.status & 1) == 0) & (np.abs(pk.field).max(axis=1) <= _MAG_MAX_NT)
             elif ptype == bus.PT_GNSS:
                 vals = np.column_stack([pk.lat, pk.lon, pk.alt, pk.vel])
-                ok = (pk.fix_type >= 3) & (np.abs(pk.lat) <= 90.0) & (np.abs(pk.lon) <= 180.0)
+                ok = ((pk.fix_type >= 3) & (np.abs(pk.lat) <= 90.0) & (np.abs(pk.lon) <= 180.0)
+                      & (pk.alt >= _ALT_RANGE_M[0]) & (pk.alt <= _ALT_RANGE_M[1])
+                      & (np.abs(pk.vel).max(axis=1) <= _SPEED_MAX_MPS))
             else:
                 vals = pk.tas.reshape(-1, 1)
-                ok = (pk.status & 1) == 0
+                ok = ((pk.status & 1) == 0) & (np.abs(pk.tas) <= _AIRSPEED_MAX_MPS)
             if aid not in self.aids:
                 continue
             bad = int(m - np.count_nonzero(ok))
@@ -1590,9 +1635,13 @@ class NavServer:
         d = {k: v - prev["stats"][k] for k, v in cur["stats"].items()}
         b = {k: v - prev["bus"][k] for k, v in cur["bus"].items()}
         h = self.health()
-        lost = b["gaps"] + b["bad_crc"] + b["bad_length"]
+        # loss: sequence numbers missing from the accepted streams (a packet lost or damaged
+        # on the way is one); junk and replays are counted apart and do not inflate it
+        lost = b["gaps"]
         got = b["packets_ok"]
         loss = 100.0 * lost / (got + lost) if got + lost else 0.0
+        junk = (b["bad_crc"] + b["bad_length"] + b["bad_version"] + b["unknown_type"] + b["oversize"]
+                + b["bad_layout"] + b["bad_time"] + b["out_of_range"] + b["implausible"] + b["auth_failed"])
         p50, p99, _ = self.latency.percentiles(prev["lat"])
         cpu = 100.0 * (cur["cpu"] - prev["cpu"]) / dt
         st = self._status_bits
@@ -1604,7 +1653,8 @@ class NavServer:
                 f"baro {d['baro_packets'] / dt:.0f} mag {d['mag_packets'] / dt:.0f} gnss {d['gnss_packets'] / dt:.0f} "
                 f"air {d['airspeed_packets'] / dt:.0f}) loss {loss:.2f}% | health ok {h['packets_ok']} gaps "
                 f"{h['gaps']} crc {h['bad_crc']} len {h['bad_length']} other {h['bad_other']} dup {h['duplicates']} "
-                f"late {h['reordered']} rst {h['restarts']} oversize-dg {self.stats.oversize_datagrams} | epochs "
+                f"late {h['reordered']} rst {h['restarts']} oversize-dg {self.stats.oversize_datagrams} junk {junk} "
+                f"replayed {b['replayed']} | epochs "
                 f"{d['epochs'] / dt:.0f}/s gap-epochs {d['input_gap_epochs']} | out nav {d['nav_sent'] / dt:.0f} "
                 f"mav {d['mavlink_sent'] / dt:.0f} nmea {d['nmea_sent'] / dt:.0f} dg/s | latency p50 {p50 / 1e3:.2f} "
                 f"p99 {p99 / 1e3:.2f} ms | cpu {cpu:.1f}% wakeups {d['wakeups'] / dt:.0f}/s | {names} fdi 0x{(e.fdi if e else 0):08x}{pos}"
