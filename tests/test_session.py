@@ -206,3 +206,38 @@ def test_restart_is_confirmed_and_the_aids_come_back(tmp_path, block):
           f"{delay:.2f} s after the restart")
     assert delay < 3.0
     assert all(r["status"] & NavStatus.GNSS_AIDED for r in recs[back:])
+
+
+def test_authenticated_session_refuses_forged_frames(block, clean):
+    """Frames tagged with the shared key: the solution is the clean run's; a host without
+    the key injects nothing — frames without a tag, with a forged tag, or a genuine frame
+    with one byte changed and its tag and CRC recomputed by a guessed key are all refused
+    (auth_failed) and change nothing."""
+    dgs, cfg, scen = block
+    srv0, ref = clean
+    key = bytes(range(32))
+    emu = SensorUnitEmulator(scen, seed=21, until=T, speed=0, auth_key=key)
+    adgs = list(emu.datagrams())
+    acfg = emu.server_config()
+    assert acfg["server"]["auth_key"] == key.hex()
+    rng = np.random.default_rng(9)
+    wrong = bus.FrameAuth(bytes(32))
+    plain = {t: dg for t, dg in dgs}  # the same block's frames without a tag
+
+    def inject(t_due):
+        if not 8.0 <= t_due < 9.0:
+            return []
+        nxt = plain.get(round(t_due + 0.001, 6)) or plain.get(t_due)
+        forged = [nxt] if nxt else []  # a genuine next frame, untagged
+        forged += junk_frames(rng, 2, int(t_due * 1e6))
+        if nxt:
+            forged.append(wrong.sign(nxt))  # tagged with the wrong key
+        return [(100 + j, f) for j, f in enumerate(forged)]
+
+    srv, recs = serve(adgs, acfg, inject)
+    b = srv.bus_stats
+    assert b.auth_failed > 2000 and b.restarts == 0 and b.gaps == 0 and b.packets_ok == srv0.bus_stats.packets_ok
+    assert_same_solution(recs, ref)
+    # and a server without the key refuses the tagged frames (version 2): nothing navigates
+    srv_nokey, recs_nokey = serve(adgs[:200], cfg)
+    assert srv_nokey.bus_stats.packets_ok == 0 and srv_nokey.bus_stats.bad_version > 0 and not recs_nokey

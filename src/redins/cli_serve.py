@@ -52,6 +52,29 @@ def _fault(spec: str) -> dict:
     return d
 
 
+def _read_auth_key(path: Path) -> bytes:
+    """The shared key of authenticated frames: ``[server] auth_key`` of a serve TOML, or
+    a file holding only its hex digits."""
+    from .config import load_toml
+    from .errors import ConfigError
+
+    if not path.is_file():
+        raise ConfigError(f"--auth-key-file {path}: file not found")
+    if path.suffix.lower() == ".toml":
+        text = load_toml(path).get("server", {}).get("auth_key")
+        if not text:
+            raise ConfigError(f"{path}: key 'server.auth_key': missing")
+    else:
+        text = path.read_text(errors="replace").strip()
+    try:
+        key = bytes.fromhex(str(text))
+    except ValueError:
+        raise ConfigError(f"{path}: the authentication key must be hex digits") from None
+    if not 16 <= len(key) <= 64:
+        raise ConfigError(f"{path}: authentication key of {len(key)} bytes, 16 to 64 expected")
+    return key
+
+
 def _setup_logging(quiet: bool) -> None:
     h = logging.StreamHandler(sys.stderr)
     h.setFormatter(logging.Formatter("%(asctime)s %(message)s", "%H:%M:%S"))
@@ -180,6 +203,11 @@ def register(app: typer.Typer) -> None:
         stats_json: Optional[Path] = typer.Option(None, help="write what was sent and injected as JSON here"),
         overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --write-config or "
                                        "--stats-json file"),
+        auth: bool = typer.Option(False, "--auth", help="with --write-config: authenticated frames, a new "
+                                  "random key written into the config ([server] auth_key)"),
+        auth_key_file: Optional[Path] = typer.Option(None, "--auth-key-file", help="send authenticated frames "
+                                                     "with the key of this serve TOML ([server] auth_key) or "
+                                                     "file of hex digits"),
     ) -> None:
         """The sensor block: simulate SCENARIO on the ADC path and send its sensor-bus
         packets over UDP at real-time pace, optionally with loss, corruption,
@@ -205,11 +233,21 @@ def register(app: typer.Typer) -> None:
         if stats_json is not None:
             check_output(stats_json, overwrite, inputs=[src], option="--stats-json")
 
+        key = None
+        if auth and write_config is None:
+            raise ConfigError("--auth: only with --write-config (it writes the new key there); to send "
+                              "with a key use --auth-key-file")
+        if auth:
+            import secrets
+
+            key = secrets.token_bytes(32)
+        elif auth_key_file is not None:
+            key = _read_auth_key(auth_key_file)
         try:
             imp = Impairments(loss, corrupt, duplicate, reorder, restart_at, impair_seed)
             emu = SensorUnitEmulator(scenario, seed, preset=preset, config=geometry,
                                      faults=[_fault(f) for f in fault or []], until=duration, speed=speed,
-                                     impair=imp, batch=batch, max_datagram=max_datagram)
+                                     impair=imp, batch=batch, max_datagram=max_datagram, auth_key=key)
         except ValueError as exc:
             raise ConfigError(f"emulate: {exc}") from None
         con = Console(stderr=True)
