@@ -440,7 +440,7 @@ def _kernel_stamp_ns(anc) -> int:
 
 
 def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float = 4.0, warm_s: float = 3.0,
-                   server: dict | None = None):
+                   server: dict | None = None, auth_key: bytes | None = None):
     """One `redins serve` subprocess on loopback fed by an in-process sender of pre-built
     datagrams (the `short` flight through the emulator, ``batch`` IMU packets per
     datagram); ``server``: extra [server] keys. Returns (CPU % of one core and latencies
@@ -458,7 +458,7 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
     from redins.emulator import SensorUnitEmulator
 
     need = warm_s + cpu_s + stage_s * sum(speeds) + 10.0
-    emu = SensorUnitEmulator("short", seed=5, until=min(600.0, need), speed=0, batch=batch)
+    emu = SensorUnitEmulator("short", seed=5, until=min(600.0, need), speed=0, batch=batch, auth_key=auth_key)
     dgs = list(emu.datagrams())
     due = np.array([t for t, _ in dgs])
     nfr = np.array([_frames_in(d) for _, d in dgs])
@@ -505,7 +505,7 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
 
     with tempfile.TemporaryDirectory() as d:
         cfg = emu.server_config()
-        cfg["server"] = {"listen": f"127.0.0.1:{listen_port}", **(server or {})}
+        cfg["server"] = {**cfg.get("server", {}), "listen": f"127.0.0.1:{listen_port}", **(server or {})}
         cfg["outputs"] = [{"kind": "nav", "to": f"udp:127.0.0.1:{nav_port}", "rate_hz": 50.0},
                           {"kind": "mavlink", "to": f"udp:127.0.0.1:{sinks[0][1]}"},
                           {"kind": "nmea", "to": f"udp:127.0.0.1:{sinks[1][1]}"}]
@@ -793,9 +793,33 @@ def _mode_note(mode: str, st: dict) -> str:
 def _frames_in(dg: bytes) -> int:
     k, i = 0, 0
     while i + 6 <= len(dg):
-        i += 22 + (dg[i + 4] | dg[i + 5] << 8)
+        i += 22 + (dg[i + 4] | dg[i + 5] << 8) + (16 if dg[i + 2] == 2 else 0)  # version 2: + tag
         k += 1
     return k
+
+
+@bench
+def bench_server_session():
+    """The sensor-bus session rules (plausibility, replay and restart confirmation: always
+    on) and, separately, authenticated frames (keyed BLAKE2b, ``[server] auth_key``): the
+    same `redins serve` session as bench_server (one IMU packet per datagram, 1 kHz, 20 s at
+    real time, then speed-up stages), run back to back with and without authentication."""
+    runs = {"session rules (default)": _serve_session(1, 20.0, [2, 4, 6, 8]),
+            "session rules + authenticated frames": _serve_session(1, 20.0, [2, 4, 6, 8], auth_key=bytes(range(32)))}
+    for mode, (cpu, (lat, _lt), n, best, notes, st) in runs.items():
+        if len(lat) == 0:
+            raise RuntimeError(f"the server produced no navigation packets ({mode}): {notes}")
+        p = np.percentile(lat, [50, 99])
+        bs = st.get("bus", {})
+        counted = (f"bus counters: ok {bs.get('packets_ok')}, auth_failed {bs.get('auth_failed')}, replayed "
+                   f"{bs.get('replayed')}, implausible {bs.get('implausible')}")
+        record(f"serve, {mode}: CPU at 1 kHz ADC input, 1 packet per datagram", cpu, "% of one core", "< 25 %",
+               cpu < 25.0, f"20 s of real-time input ({n} packets); outputs as bench_server; {counted}")
+        record(f"serve, {mode}: latency datagram sent → binary navigation packet received (p99)", p[1], "ms",
+               "p99 < 2 ms", p[1] < 2.0, f"p50 {p[0]:.2f} ms over {lat.size} epochs (kernel receive time stamp "
+               f"at the receiver, as bench_server)")
+        record(f"serve, {mode}: highest sustained sensor-packet rate with zero loss (1 packet per datagram)", best,
+               "packets/s", "≥ 4000 packets/s", best >= 4000.0, "; ".join(notes))
 
 
 def machine():

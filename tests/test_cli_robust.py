@@ -355,3 +355,118 @@ def test_every_command_refuses_bad_input_in_one_line(cmd, args, bad_inputs, caps
     argv = cmd.split() + guard + [a.format(**subs) for a in args.split()]
     code, out, err = run_main(argv, capsys, monkeypatch)
     assert_one_line_error(code, err)
+
+
+# ---- no silent nonsense -----------------------------------------------------------------
+def test_a_time_gap_is_not_integrated_across(tmp_path, capsys, monkeypatch):
+    """A 1 h hole in `t` of a resting block: the old chain integrated 3600 s in one step
+    (lat −62°, pitch 60°); the chain restarts after it, says so, and stays at rest."""
+    log = static_log(tmp_path, n=2000)
+    df = pd.read_csv(log)
+    df.loc[1000:, "t"] += 3600.0
+    df.to_csv(log, index=False, float_format="%.17g")
+    out = tmp_path / "nav.csv"
+    code, _, err = run_main(["nav", log, "--out", out], capsys, monkeypatch)
+    assert code == 0, err
+    assert "time gap of 3600.01 s" in err and "not integrated across" in err
+    nav = pd.read_csv(out)
+    assert len(nav) == 1999  # the row after the gap is the new initial epoch
+    assert np.abs(nav["lat"] - LAT).max() * 111_000 < 0.05 and np.abs(nav["pitch"]).max() < 1e-3
+    assert nav["t"].iat[-1] == pytest.approx(df["t"].iat[-1])
+
+
+def test_longitude_is_wrapped(tmp_path, capsys, monkeypatch):
+    """Eastwards across the antimeridian: longitudes stay in [−180, 180)."""
+    log = static_log(tmp_path, n=1000)
+    write_sidecar(log, {"geometry": {"gyro": "orthogonal", "accel": "orthogonal", "mounting": "identity"},
+                        "initial": {"lat": 0.0, "lon": 179.999, "alt": 0.0, "ve": 100.0}})
+    out = tmp_path / "nav.csv"
+    code, _, err = run_main(["nav", log, "--out", out, "--aid", "none"], capsys, monkeypatch)
+    assert code == 0, err
+    lon = pd.read_csv(out)["lon"].to_numpy()
+    assert ((lon >= -180.0) & (lon < 180.0)).all()
+    moved = 100.0 * 10.0 / 6378137.0 * 180.0 / math.pi  # 10 s at 100 m/s on the equator, deg
+    assert lon[-1] == pytest.approx(179.999 + moved - 360.0, abs=2e-4)
+
+
+def test_an_unknown_sidecar_table_is_refused(tmp_path, capsys, monkeypatch):
+    log = static_log(tmp_path)
+    sc = log.with_suffix(".toml")
+    sc.write_text(sc.read_text().replace("[geometry]", "[geometri]"))
+    code, _, err = run_main(["nav", log, "--out", tmp_path / "n.csv"], capsys, monkeypatch)
+    assert_one_line_error(code, err, "[geometri]", "did you mean [geometry]")
+
+
+def test_an_assumed_position_is_said(tmp_path, capsys, monkeypatch):
+    """A PX4 log without GNSS: navigated at (0°, 0°) — and `redins nav` says so."""
+    src = Path(__file__).resolve().parents[2] / "shared" / "data" / "px4-sample.ulg"
+    if not src.exists():
+        src = Path("/work/shared/data/px4-sample.ulg")
+    if not src.exists():
+        pytest.skip("the sample log shared/data/px4-sample.ulg is absent")
+    from redins.readers import read_any
+
+    real = read_any(src)
+    if not str(real.meta.get("initial_position", "")).startswith("unknown"):
+        pytest.skip("this sample log holds a position")
+    out = tmp_path / "nav.csv"
+    code, _, err = run_main(["nav", src, "--out", out], capsys, monkeypatch)
+    assert code == 0, err
+    assert "holds no position" in err and "assumed lat 0°, lon 0°" in err
+    code, _, err = run_main(["nav", src, "--out", out, "--overwrite", "--lat", "48", "--lon", "17"], capsys,
+                            monkeypatch)
+    assert code == 0 and "assumed" not in err, err
+
+
+def test_allan_never_writes_unsupported_figures(tmp_path, capsys, monkeypatch):
+    """A 6.5 s static record: the old export wrote a bias instability of 0 °/h (±inf %) into
+    the preset. Figures the record cannot support are n/a, null, and not in the preset."""
+    import json
+    import tomllib
+
+    rng = np.random.default_rng(3)
+    n, rate = 650, 100.0
+    cols = {"t": np.arange(n + 1) / rate}
+    for k in range(3):
+        cols[f"gyro_{k + 1}"] = 1e-3 * rng.standard_normal(n + 1)
+        cols[f"accel_{k + 1}"] = -9.8 * (k == 2) + 1e-2 * rng.standard_normal(n + 1)
+    log = tmp_path / "short.csv"
+    pd.DataFrame(cols).to_csv(log, index=False)
+    pre = tmp_path / "p.toml"
+    code, out, err = run_main(["allan", log, "-o", tmp_path / "a", "--preset-out", pre], capsys, monkeypatch)
+    assert code == 0, err
+    rows = json.loads((tmp_path / "a" / "short.allan.json").read_text())
+    for r in rows:
+        assert "bias_instability" in r["unsupported"], r
+        key = "bias_instability_dph" if r["kind"] == "gyro" else "bias_instability_ug"
+        assert r[key] is None
+    assert "n/a" in out
+    d = tomllib.loads(pre.read_text())
+    base = tomllib.loads((Path(__import__("redins").__file__).parent / "presets" / "sensors" / "consumer.toml")
+                         .read_text()) if (Path(__import__("redins").__file__).parent / "presets" / "sensors"
+                                           / "consumer.toml").exists() else None
+    for kind, key in (("gyro", "bias_instability_dph"), ("accel", "bias_instability_ug")):
+        v = d[kind].get(key)
+        assert v is None or (v > 0 and math.isfinite(v) and (base is None or v == base[kind].get(key)))
+        assert "does not support" in d[kind]["source"]
+    # the white noise of 10 s is supported: measured, ARW = σ·√dt (rad/s·√s → °/√h)
+    arw = np.median([r["arw_dpsh"] for r in rows if r["kind"] == "gyro"])
+    assert arw == pytest.approx(1e-3 / math.sqrt(rate) * 180 / math.pi * 60, rel=0.3)
+
+
+def test_an_incomplete_campaign_is_flagged_in_the_report(tmp_path, capsys, monkeypatch):
+    """A campaign directory with 2 of the 5 runs its manifest asks for: `redins report`
+    renders the 2 and says, in the terminal, table1.md and index.html, that 3 are missing."""
+    import json
+
+    out = tmp_path / "c"
+    code, _, err = run_main(["compare", "free-inertial", "--runs", "2", "--duration", "20", "--jobs", "1", "--out",
+                             out, "--no-report"], capsys, monkeypatch)
+    assert code == 0, err
+    man = json.loads((out / "campaign.json").read_text())
+    man["runs"] = 5
+    (out / "campaign.json").write_text(json.dumps(man))
+    code, stdout, err = run_main(["report", out], capsys, monkeypatch)
+    assert code == 0, err
+    for text in (stdout, (out / "table1.md").read_text(), (out / "index.html").read_text()):
+        assert "INCOMPLETE CAMPAIGN: 2 of 5 runs present, 3 missing" in " ".join(text.split())

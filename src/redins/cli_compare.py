@@ -184,6 +184,8 @@ def register(app: typer.Typer) -> None:
 
         rep = render(directory)
         con = _console()
+        if rep.get("incomplete"):
+            con.print(f"[bold red]{rep['incomplete']}[/]", highlight=False)
         print_table(rep["rows"], rep["aggregate"], con)
         con.print(f"report: {rep['paths']['index'].resolve()}", highlight=False)
 

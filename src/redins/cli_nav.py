@@ -9,12 +9,29 @@ from typing import Optional
 import typer
 
 
+MAX_GAP_S = 1.0
+"""Default largest step of a log's time column integrated over, s (``redins nav --max-gap``)."""
+
+
+def time_gaps(t, max_gap_s: float):
+    """Row indices k whose step t[k] − t[k−1] exceeds ``max_gap_s`` (and 50 median steps):
+    the chain is not integrated across them."""
+    import numpy as np
+
+    dt = np.diff(t)
+    lim = max(float(max_gap_s), 50.0 * float(np.median(dt))) if dt.size else float(max_gap_s)
+    return (np.flatnonzero(dt > lim) + 1).tolist()
+
+
 def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
             overrides: dict | None = None, aids: tuple[str, ...] | None = None,
-            block: int = 60_000, nav_options: dict | None = None):
+            block: int = 60_000, nav_options: dict | None = None, max_gap_s: float = MAX_GAP_S):
     """Read a log, run the chain block by block, write the output table.
 
-    The table is streamed block by block (memory stays flat for long logs). Returns
+    The table is streamed block by block (memory stays flat for long logs). A step of the
+    time column beyond ``max_gap_s`` (:func:`time_gaps`) is never integrated over: the
+    chain is restarted after it from the last solution (the row after the gap is the new
+    initial epoch, no output row), and the SensorLog's ``time_gaps`` says so. Returns
     (number of epochs written, the last epoch's values by column, the SensorLog)."""
     import numpy as np
 
@@ -57,22 +74,58 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     if aids is not None:  # --aid replaces the sidecar's [nav] aids
         opts["aids"] = aids
     cfg = validate(ChainConfig, opts, f"{log.path.with_suffix('.toml')} [nav] / options")
-    chain = NavChain(log.h_gyro, log.h_accel, log.mount, init, cfg)
-
     dt_all = np.diff(log.t)
-    m = log.t.shape[0] - 1
+    gaps = time_gaps(log.t, max_gap_s)
+    # segments of rows [s, e]: row s is the segment's initial epoch, rows s+1..e are integrated
+    starts = [0] + gaps
+    ends = [g - 1 for g in gaps] + [log.t.shape[0] - 1]
+    log.time_gaps = [f"time gap of {log.t[g] - log.t[g - 1]:.6g} s at t = {log.t[g - 1]:.6g} s (row {g}): not "
+                     f"integrated across; the chain restarted after it from the last solution" for g in gaps]
+    n_out = 0
     last = {}
     with TableWriter(out) as writer:
-        for a in range(0, m, block):
-            b = min(m, a + block)
-            rows = slice(a + 1, b + 1)
-            blk = EpochBlock(log.t[rows], dt_all[a:b], log.gyro[rows], log.accel[rows],
-                             {k: v[rows] for k, v in log.aux.items()})
-            res = chain.process(blk)
-            cols = nav_columns(res.t, res.nav, res.extra)
-            writer.write(cols)
-            last = {k: v[-1] for k, v in cols.items()}
-    return m, last, log
+        for s0, e0 in zip(starts, ends):
+            if s0 > 0:
+                if not last:  # a segment of one row before: nothing integrated yet
+                    last = {"lat": ini.lat, "lon": ini.lon, "alt": ini.alt, "vn": ini.vn, "ve": ini.ve,
+                            "vd": ini.vd, "roll": roll, "pitch": pitch, "heading": heading}
+                init = initial_from_degrees(log.t[s0], float(last["lat"]), float(last["lon"]), float(last["alt"]),
+                                            [float(last["vn"]), float(last["ve"]), float(last["vd"])],
+                                            float(last["roll"]), float(last["pitch"]), float(last["heading"]))
+            if e0 <= s0:
+                continue
+            chain = NavChain(log.h_gyro, log.h_accel, log.mount, init, cfg)
+            for a in range(s0, e0, block):
+                b = min(e0, a + block)
+                rows = slice(a + 1, b + 1)
+                blk = EpochBlock(log.t[rows], dt_all[a:b], log.gyro[rows], log.accel[rows],
+                                 {k: v[rows] for k, v in log.aux.items()})
+                res = chain.process(blk)
+                cols = nav_columns(res.t, res.nav, res.extra)
+                writer.write(cols)
+                n_out += len(cols["t"])
+                last = {k: v[-1] for k, v in cols.items()}
+    if not n_out:
+        from .errors import LogFormatError
+
+        raise LogFormatError(f"{log.path}: no epoch to navigate (each row follows a time gap longer than "
+                             f"--max-gap {max_gap_s:g} s)")
+    return n_out, last, log
+
+
+def _say_assumptions(lg) -> None:
+    """Print (stderr) what the run assumed rather than read: a position the log did not hold,
+    time gaps the chain was restarted across."""
+    import sys
+
+    src = getattr(lg, "position_source", None) or ""
+    if src.startswith("unknown"):
+        ini = lg.sidecar.initial
+        sys.stderr.write(f"note: {lg.path}: the log holds no position; navigated from the assumed lat "
+                         f"{ini.lat:g}°, lon {ini.lon:g}°, alt {ini.alt:g} m (gravity, Earth rate and the magnetic "
+                         "declination are evaluated there): give --lat/--lon/--alt\n")
+    for g in getattr(lg, "time_gaps", []):
+        sys.stderr.write(f"note: {lg.path}: {g}\n")
 
 
 def _parse_aids(aid: str | None) -> tuple[str, ...] | None:
@@ -120,6 +173,8 @@ def register(app: typer.Typer) -> None:
         preset: Optional[str] = typer.Option(None, help="sensor preset whose figures tune the filter and FDI"),
         filter: Optional[str] = typer.Option(None, "--filter", help="auto, ekf or strapdown"),
         overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --out file"),
+        max_gap: float = typer.Option(MAX_GAP_S, "--max-gap", help="largest time step integrated over, s "
+                                      "(longer gaps: the chain restarts after them, with a note)"),
     ) -> None:
         """Navigate a generic sensor log: fuse the N readings, integrate, write the table."""
         from rich.console import Console
@@ -135,8 +190,14 @@ def register(app: typer.Typer) -> None:
                 "align": True if align else None}
         overrides = {"geometry": {k: v for k, v in geo.items() if v is not None},
                      "initial": {k: v for k, v in init.items() if v is not None}}
+        if not (math.isfinite(max_gap) and max_gap > 0):
+            from .errors import ConfigError
+
+            raise ConfigError(f"--max-gap {max_gap}: must be a positive number of seconds")
         n, last, lg = run_nav(log, out, sidecar, overrides, _parse_aids(aid),
-                              nav_options={"fdi": fdi, "fusion": fusion, "preset": preset, "filter": filter})
+                              nav_options={"fdi": fdi, "fusion": fusion, "preset": preset, "filter": filter},
+                              max_gap_s=max_gap)
+        _say_assumptions(lg)
         Console().print(f"{lg.path}: {n} epochs, {lg.gyro.shape[1]} gyros + {lg.accel.shape[1]} "
                         f"accels → {out}  (final lat {last['lat']:.6f}°, lon {last['lon']:.6f}°, "
                         f"alt {last['alt']:.1f} m)", highlight=False)

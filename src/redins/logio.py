@@ -380,8 +380,9 @@ NAV_COLUMNS = ("t", "lat", "lon", "alt", "vn", "ve", "vd", "roll", "pitch", "hea
 def nav_columns(t, nav, extra: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """Navigation output columns from (m,) times and (m,10) [lat, lon, alt, v, q] (rad, m, m/s).
 
-    Degrees at this edge only; heading in [0, 360). Columns of ``nav`` are used as they
-    are (the strapdown writes them column-major, so they are contiguous).
+    Degrees at this edge only; heading in [0, 360), longitude wrapped to [−180, 180).
+    Columns of ``nav`` are used as they are (the strapdown writes them column-major, so
+    they are contiguous).
     """
     from .rotations import quat_to_euler_array
 
@@ -389,7 +390,7 @@ def nav_columns(t, nav, extra: dict[str, np.ndarray] | None = None) -> dict[str,
     cols = {
         "t": np.asarray(t, dtype=float),
         "lat": np.degrees(nav[:, 0]),
-        "lon": np.degrees(nav[:, 1]),
+        "lon": np.mod(np.degrees(nav[:, 1]) + 180.0, 360.0) - 180.0,  # the integration does not wrap
         "alt": nav[:, 2],
         "vn": nav[:, 3], "ve": nav[:, 4], "vd": nav[:, 5],
         "roll": np.degrees(eul[:, 0]),

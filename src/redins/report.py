@@ -667,6 +667,18 @@ document.body.setAttribute('data-report',(ok?'images-ok':'images-broken')+' rows
 document.getElementById('status').textContent='report rendered: '+im.length+' figures, '+rows+' table rows'+(ok?'':' (BROKEN IMAGES)');});"""
 
 
+# --- incomplete campaigns (issue 22): said at the top of every output, never silent -------
+def incomplete_banner(agg) -> str | None:
+    """One sentence when the campaign directory holds fewer runs than its manifest asks
+    for (an interrupted or partial campaign), else None."""
+    want = int(agg.manifest.get("runs", len(agg.runs)))
+    have = len(agg.runs)
+    if have >= want:
+        return None
+    return (f"INCOMPLETE CAMPAIGN: {have} of {want} runs present, {want - have} missing; every figure "
+            f"below is from the {have} present (`redins compare --resume` computes the rest).")
+
+
 def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
     """Write table1.md, the PNG figures and index.html into ``root`` from its run files.
     Returns {"rows": Table-1 rows, "paths": {name: Path}, "aggregate": Aggregate}."""
@@ -690,7 +702,9 @@ def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
     if et is not None:
         paths["eval_times"] = et
     tm = _timing_summary(agg)
-    md = ["# Table 1 — Monte Carlo comparison", "", _scenario_text(agg), "", table1_markdown(agg, rows),
+    banner = incomplete_banner(agg)
+    md = ["# Table 1 — Monte Carlo comparison", ""] + ([f"**{banner}**", ""] if banner else []) + [
+          _scenario_text(agg), "", table1_markdown(agg, rows),
           "## Definitions", ""] + [f"- {d}" for d in _definitions(agg)] + ["", "## Reading the ratios", ""]
     for row in rows:
         for c in agg.configs[1:]:
@@ -718,6 +732,8 @@ def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
             ("geometry", "Sensor geometry on the truncated pyramid"), ("fdi", "Fault management")]
     body = [f"<h1>Monte Carlo comparison — {html.escape(agg.manifest['spec'].get('name') or '')}</h1>",
             '<p id="status">report not rendered (JavaScript disabled?)</p>',
+            *([f'<p class="incomplete" style="background:#fdd;padding:0.5em;font-weight:bold">'
+               f'{html.escape(banner)}</p>'] if banner else []),
             f"<p>{html.escape(_scenario_text(agg))}</p>", "<h2>Table 1</h2>", _html_table(agg, rows),
             "<h2>Definitions</h2><ul>" + "".join(f"<li>{html.escape(d)}</li>" for d in _definitions(agg)) + "</ul>",
             "<h2>Reading the ratios (our figures against the geometry and the paper)</h2><ul>"]
@@ -745,7 +761,7 @@ def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
            f"<style>{_CSS}</style></head><body>" + "\n".join(body) + f"<script>{_JS}</script></body></html>")
     (root / "index.html").write_text(doc, encoding="utf-8")
     paths["index"] = root / "index.html"
-    return {"rows": rows, "paths": paths, "aggregate": agg}
+    return {"rows": rows, "paths": paths, "aggregate": agg, "incomplete": banner}
 
 
 def write_truth_track(root: str | Path, spec) -> Path:

@@ -1168,6 +1168,7 @@ class NavServer:
         # force, σ position/velocity/attitude, alt_baro, baro_p, baro_t
         v = np.empty((m, 31))
         v[:, :10] = nav[:, :10]
+        v[:, 1] = _wrap_lon(v[:, 1])  # the integrated longitude is continuous: ±π at the edge
         for i in range(m):
             v[i, 10:13] = euler_from_q(nav[i, 6:10])
         v[:, 13:16] = w_b
@@ -1193,6 +1194,7 @@ class NavServer:
         the binary packet's float32 fields as bytes, [within the float32 range]). The same
         operations in the same order on the same doubles, so the same bits."""
         row = nav[0, :10].tolist()
+        row[1] = float(_wrap_lon(row[1]))
         row.extend(euler_from_q(nav[0, 6:10]))
         row.extend(self._fused_body_one(ep.gyro, fdi0 & 0xFFFF, self.chain.h_gyro, "g"))
         row.extend(self._fused_body_one(ep.accel, fdi0 >> 16, self.chain.h_accel, "a"))
@@ -1661,6 +1663,11 @@ class NavServer:
                 f"{' | errors ' + str(self.stats.chain_errors + self.stats.handler_errors) if self.stats.chain_errors + self.stats.handler_errors else ''}")
         hlog.info("%s", line)
         return line
+
+
+def _wrap_lon(lon):
+    """Longitude (rad) to [−π, π): the strapdown integrates it without wrapping."""
+    return np.mod(np.asarray(lon) + math.pi, 2.0 * math.pi) - math.pi
 
 
 def _warm_up(h_gyro, h_accel, mount, init, ccfg) -> None:

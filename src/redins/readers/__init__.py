@@ -504,7 +504,9 @@ def load_any_log(path: str | Path, sidecar: str | Path | None = None, overrides:
         if k in user and k not in opts:
             opts[k] = float(user[k])
     real = read_any(p, **opts)
-    return real.to_sensor_log(sidecar, overrides), real.reference
+    sl = real.to_sensor_log(sidecar, overrides)
+    sl.position_source = real.meta.get("initial_position")  # said out loud by `redins nav`
+    return sl, real.reference
 
 
 # --------------------------------------------------------------------------------------
