@@ -231,16 +231,7 @@ def _chromium() -> str | None:
         p = shutil.which(name)
         if p:
             return p
-    if os.geteuid() != 0 or shutil.which("apt-get") is None:
-        return None
-    env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
-    try:
-        subprocess.run(["apt-get", "update"], check=True, capture_output=True, timeout=600, env=env)
-        subprocess.run(["apt-get", "install", "-y", "-q", "chromium", "chromium-driver"], check=True,
-                       capture_output=True, timeout=900, env=env)
-    except (subprocess.SubprocessError, OSError):
-        return None
-    return shutil.which("chromium")
+    return None  # system packages are installed by .ci/run only, never by a test
 
 
 @pytest.fixture(scope="module")
@@ -283,8 +274,8 @@ def test_report_html_loads_in_headless_chromium(small_campaign, tmp_path):
     out, _ = small_campaign
     exe = _chromium()
     if exe is None:
-        pytest.skip("Chromium is not installed and cannot be installed here (needs root and apt-get with "
-                    "network access to the Debian archive: packages chromium, chromium-driver)")
+        pytest.skip("Chromium is not installed: .ci/run installs it (apt-get, as root); the tests never "
+                    "install system packages")
     cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
            "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={tmp_path / 'prof'}",
            "--enable-logging=stderr", "--v=0", "--virtual-time-budget=10000", "--dump-dom",

@@ -181,6 +181,19 @@ def reference_nav(tmp: Path, scenario: Path, seed: int, until: float):
 # ---------------------------------------------------------------------------------------
 # end to end on loopback: emulator → server → binary decoder, pymavlink, pynmeagps
 # ---------------------------------------------------------------------------------------
+def _wait_for_output(rx: "Collector", t_flight: float, timeout: float = 60.0) -> None:
+    """Block until ``rx`` received a binary navigation packet of flight time ≥ ``t_flight``
+    (s), at most ``timeout`` seconds (the checks after the run then say what is missing)."""
+    if t_flight <= 0.0:
+        return
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        data = rx.data
+        if data and struct.unpack_from("<Q", data[-1][1], 10)[0] * 1e-6 >= t_flight:
+            return
+        time.sleep(0.002)
+
+
 def test_end_to_end_loopback_equals_redins_nav(tmp_path):
     from pymavlink import mavutil
     from pynmeagps import NMEAReader
@@ -208,7 +221,10 @@ def test_end_to_end_loopback_equals_redins_nav(tmp_path):
     for th in (nav_rx, nmea_rx, mav_th):
         th.start()
     try:
-        est = emu.run(("127.0.0.1", srv.port))
+        # paced by acknowledgement: a datagram is not sent more than 0.5 s of flight ahead of
+        # the last navigation packet received, so a host too busy to keep up slows the test
+        # down instead of overflowing a socket buffer (the checks below stay exact)
+        est = emu.run(("127.0.0.1", srv.port), on_send=lambda t_due, _dg: _wait_for_output(nav_rx, t_due - 0.5))
         time.sleep(1.5)
     finally:
         rc, stats = srv.stop()
@@ -328,18 +344,7 @@ def test_end_to_end_loopback_equals_redins_nav(tmp_path):
 # ---------------------------------------------------------------------------------------
 def _gpsd() -> str | None:
     path = shutil.which("gpsd") or (os.path.exists("/usr/sbin/gpsd") and "/usr/sbin/gpsd") or None
-    if path:
-        return path
-    if os.geteuid() != 0 or shutil.which("apt-get") is None:
-        return None
-    env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
-    try:
-        subprocess.run(["apt-get", "update", "-qq"], check=True, capture_output=True, timeout=300, env=env)
-        subprocess.run(["apt-get", "install", "-y", "-qq", "gpsd"], check=True, capture_output=True, timeout=300,
-                       env=env)
-    except (subprocess.SubprocessError, OSError):
-        return None
-    return shutil.which("gpsd") or ("/usr/sbin/gpsd" if os.path.exists("/usr/sbin/gpsd") else None)
+    return path  # system packages are installed by .ci/run only, never by a test
 
 
 def _free_port(kind) -> int:
@@ -353,8 +358,8 @@ def _free_port(kind) -> int:
 def test_gpsd_reports_3d_fix_at_the_navigated_position(tmp_path):
     gpsd = _gpsd()
     if gpsd is None:
-        pytest.skip("gpsd is not installed and could not be installed with apt-get (needs root and a "
-                    "Debian package mirror)")
+        pytest.skip("gpsd is not installed: .ci/run installs it (apt-get, as root); the tests never "
+                    "install system packages")
     T, seed = 14.0, 12
     scen = quick_scenario(tmp_path)
     emu = SensorUnitEmulator(scen, seed=seed, until=T, speed=2.0)
@@ -401,7 +406,7 @@ def test_gpsd_reports_3d_fix_at_the_navigated_position(tmp_path):
                      "--nmea-rate", "PASHR=0")
         nav_rx.start()
         try:
-            emu.run(("127.0.0.1", srv.port))
+            emu.run(("127.0.0.1", srv.port), on_send=lambda t_due, _dg: _wait_for_output(nav_rx, t_due - 0.5))
             time.sleep(1.5)
         finally:
             rc, _ = srv.stop()
@@ -512,6 +517,7 @@ def test_impairments_over_loopback_server_keeps_running(tmp_path):
         n_sent = {"junk": 0, "big": 0}
 
         def on_send(t, _dg):
+            _wait_for_output(nav_rx, t - 0.5)  # paced by acknowledgement (a busy host slows it down)
             if round(t * 1000) % 1000 == 500:  # once a second of flight: junk, then an oversize one
                 tx.sendto(junk[: 100 + int(t) * 7], ("127.0.0.1", srv.port))
                 tx.sendto(b"\xeb\x90" * 1000, ("127.0.0.1", srv.port))
