@@ -470,3 +470,104 @@ def test_an_incomplete_campaign_is_flagged_in_the_report(tmp_path, capsys, monke
     assert code == 0, err
     for text in (stdout, (out / "table1.md").read_text(), (out / "index.html").read_text()):
         assert "INCOMPLETE CAMPAIGN: 2 of 5 runs present, 3 missing" in " ".join(text.split())
+
+
+# ---- property: mutated logs through `redins nav` -------------------------------------------
+_BASE = {}
+
+
+def _base_log(root: Path) -> tuple[bytes, bytes]:
+    """A small valid log (CSV bytes) and its sidecar (TOML bytes), made once."""
+    if not _BASE:
+        p = static_log(root, n=30, name="base.csv")
+        _BASE["csv"], _BASE["toml"] = p.read_bytes(), p.with_suffix(".toml").read_bytes()
+    return _BASE["csv"], _BASE["toml"]
+
+
+try:
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as hst
+except ImportError:  # pragma: no cover - hypothesis is a test dependency
+    hst = None
+
+if hst is not None:
+    MUTATIONS = hst.sampled_from(["flip", "cut", "insert", "dup_line", "drop_line", "cell", "header", "column",
+                                  "sidecar"])
+
+    @hst.composite
+    def mutated_log(draw):
+        """The base log with one to three random mutations of its bytes, lines, cells,
+        header, columns or sidecar."""
+        kinds = draw(hst.lists(MUTATIONS, min_size=1, max_size=3))
+        return kinds, draw(hst.integers(0, 2**32 - 1))
+
+    def _mutate(csv: bytes, toml: bytes, kinds, seed):
+        rng = np.random.default_rng(seed)
+        lines = csv.split(b"\n")
+        for k in kinds:
+            body = b"\n".join(lines)
+            if k == "flip" and body:
+                b = bytearray(body)
+                for _ in range(int(rng.integers(1, 6))):
+                    j = int(rng.integers(0, len(b)))
+                    b[j] = int(rng.integers(0, 256))
+                lines = bytes(b).split(b"\n")
+            elif k == "cut":
+                lines = body[: int(rng.integers(0, len(body) + 1))].split(b"\n")
+            elif k == "insert":
+                j = int(rng.integers(0, len(body) + 1))
+                lines = (body[:j] + rng.integers(0, 256, int(rng.integers(1, 40)), dtype=np.uint8).tobytes()
+                         + body[j:]).split(b"\n")
+            elif k in ("dup_line", "drop_line") and len(lines) > 2:
+                j = int(rng.integers(1, len(lines)))
+                lines = lines[:j] + ([lines[j]] * 2 if k == "dup_line" else []) + lines[j + 1:]
+            elif k == "cell" and len(lines) > 2:
+                j = int(rng.integers(1, len(lines) - 1))
+                cells = lines[j].split(b",")
+                c = int(rng.integers(0, len(cells)))
+                cells[c] = [b"nan", b"inf", b"-inf", b"1e308", b"-1e308", b"", b"abc", b"0", b"1e9", b"-5"][
+                    int(rng.integers(0, 10))]
+                lines[j] = b",".join(cells)
+            elif k == "header" and lines:
+                cells = lines[0].split(b",")
+                c = int(rng.integers(0, len(cells)))
+                cells[c] = [b"t", b"gyro_9", b"accel_0", b"gnss_lat", b"baro_p", b"mag_x", b"x", b""][
+                    int(rng.integers(0, 8))]
+                lines[0] = b",".join(cells)
+            elif k == "column" and lines:
+                c = int(rng.integers(0, max(1, lines[0].count(b",") + 1)))
+                lines = [b",".join(x for i, x in enumerate(ln.split(b",")) if i != c) for ln in lines]
+            elif k == "sidecar":
+                t = bytearray(toml)
+                choice = int(rng.integers(0, 4))
+                if choice == 0 and t:
+                    t[int(rng.integers(0, len(t)))] = int(rng.integers(32, 127))
+                elif choice == 1:
+                    t = bytearray(toml.replace(b"orthogonal", b"pyramid", 1))
+                elif choice == 2:
+                    t = bytearray(toml.replace(b"lat = 48.0", b"lat = 1e9"))
+                else:
+                    t = bytearray(toml.replace(b"[initial]", b"[initial]\nroll = 1e300"))
+                toml = bytes(t)
+        return b"\n".join(lines), toml
+
+    @settings(max_examples=1000, deadline=10_000, derandomize=True, database=None,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+    @given(case=mutated_log())
+    def test_mutated_logs_through_nav_never_traceback(case, tmp_path, capsys, monkeypatch):
+        """≥ 1000 mutated logs through the `redins nav` entry point: each ends in a navigation
+        table (exit 0) or one line `error: ...` (exit 2) — never a traceback, never a hang
+        (10 s deadline per log)."""
+        kinds, seed = case
+        csv, toml = _base_log(tmp_path)
+        data, sc = _mutate(csv, toml, kinds, seed)
+        d = tmp_path / f"m{seed}"
+        d.mkdir(exist_ok=True)
+        log = d / "log.csv"
+        log.write_bytes(data)
+        log.with_suffix(".toml").write_bytes(sc)
+        code, _, err = run_main(["nav", log, "--out", d / "nav.csv", "--overwrite"], capsys, monkeypatch)
+        if code == 0:
+            assert (d / "nav.csv").exists() and "Traceback" not in err
+        else:
+            assert_one_line_error(code, err)
