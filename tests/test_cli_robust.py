@@ -571,3 +571,28 @@ if hst is not None:
             assert (d / "nav.csv").exists() and "Traceback" not in err
         else:
             assert_one_line_error(code, err)
+
+
+def test_damaged_dataflash_log_is_one_note_and_one_error(tmp_path, capfd, monkeypatch):
+    """A .bin with every 97th byte damaged: pymavlink's per-record complaints (tens of
+    thousands of lines before) become one note, then the one-line error."""
+    src = Path("/work/shared/data/arduplane-test.bin")
+    alt = Path(__file__).resolve().parents[2] / "shared" / "data" / "arduplane-test.bin"
+    src = alt if alt.exists() else src
+    if not src.exists():
+        pytest.skip("the sample log shared/data/arduplane-test.bin is absent")
+    b = bytearray(src.read_bytes())
+    rng = np.random.default_rng(1)
+    b[::97] = rng.integers(0, 256, len(b[::97]), dtype=np.uint8).tobytes()
+    bad = tmp_path / "damaged.bin"
+    bad.write_bytes(bytes(b))
+    from redins import cli
+
+    monkeypatch.setattr(sys, "argv", ["redins", "nav", str(bad), "--out", str(tmp_path / "n.csv")])
+    with pytest.raises(SystemExit) as ex:
+        cli.main()
+    out, err = capfd.readouterr()
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert ex.value.code == 2 and out == ""
+    assert len(lines) <= 2 and lines[-1].startswith("error: ") and all(
+        ln.startswith(("note:", "error:")) for ln in lines), err

@@ -241,3 +241,80 @@ def test_authenticated_session_refuses_forged_frames(block, clean):
     # and a server without the key refuses the tagged frames (version 2): nothing navigates
     srv_nokey, recs_nokey = serve(adgs[:200], cfg)
     assert srv_nokey.bus_stats.packets_ok == 0 and srv_nokey.bus_stats.bad_version > 0 and not recs_nokey
+
+
+def test_authenticated_frames_over_loopback(tmp_path, block):
+    """`redins serve` with ``[server] auth_key`` over UDP (the socket path, which batches
+    consecutive IMU datagrams): every tagged frame delivered, an untagged copy of each
+    datagram sent alongside refused, one epoch per 10 ms."""
+    import json
+    import socket
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    import tomli_w
+
+    _, _, scen = block
+    key = bytes(range(7, 39))
+    Tl = 8.0
+    emu = SensorUnitEmulator(scen, seed=3, until=Tl, speed=2.0, auth_key=key)
+    plain = {t: dg for t, dg in SensorUnitEmulator(scen, seed=3, until=Tl, speed=0).datagrams()}
+    cfg = emu.server_config()
+    cfg["server"]["listen"] = "127.0.0.1:0"
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(0.1)
+    cfg["outputs"] = [{"kind": "nav", "to": f"udp:127.0.0.1:{rx.getsockname()[1]}"}]
+    (tmp_path / "serve.toml").write_bytes(tomli_w.dumps(cfg).encode())
+    stats = tmp_path / "stats.json"
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "redins"), "serve", "-c", str(tmp_path / "serve.toml"),
+                             "--quiet", "--idle-exit", "2", "--stats-json", str(stats)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    port = None
+    for line in proc.stderr:
+        if "listening on udp:" in line:
+            port = int(line.split("listening on udp:")[1].split(",")[0].rsplit(":", 1)[1])
+            break
+    assert port, "server did not start"
+    threading.Thread(target=lambda: [None for _ in proc.stderr], daemon=True).start()
+    got: list[float] = []
+    halt = threading.Event()
+
+    def collect():
+        while not halt.is_set():
+            try:
+                b = rx.recv(4096)
+            except socket.timeout:
+                continue
+            got.append(int.from_bytes(b[10:18], "little") * 1e-6)
+
+    th = threading.Thread(target=collect, daemon=True)
+    th.start()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def on_send(t_due, _dg):
+        if t_due in plain:
+            tx.sendto(plain[t_due], ("127.0.0.1", port))  # the same data without a tag
+        t_end = time.monotonic() + 60.0  # paced by acknowledgement, as the loopback tests
+        while (not got or got[-1] < t_due - 0.5) and t_due > 0.5 and time.monotonic() < t_end:
+            time.sleep(0.002)
+
+    try:
+        est = emu.run(("127.0.0.1", port), on_send=on_send)
+        proc.wait(timeout=60)
+    finally:
+        halt.set()
+        th.join(2.0)
+        if proc.poll() is None:
+            proc.kill()
+        rx.close()
+        tx.close()
+    st = json.loads(stats.read_text())
+    b = st["bus"]
+    assert b["packets_ok"] == est.frames and b["gaps"] == 0 and b["restarts"] == 0
+    # every untagged copy refused (a sync word inside a refused frame may count once more)
+    assert b["duplicates"] == 0 and b["auth_failed"] >= sum(1 for dg in plain.values() for _ in _frames(dg))
+    assert abs(len(got) - Tl * 100) <= 2 and st["server"]["handler_errors"] == 0

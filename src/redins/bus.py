@@ -1356,20 +1356,30 @@ class BusDecoder:
         sequence decisions), in one kernel call and one :class:`DecodedBlock`; also
         returns the number of packets each datagram delivered. For a receiver that
         reads a burst of small datagrams (one IMU packet each at 1 kHz)."""
-        if self._auth is not None:  # each datagram verified on its own (not the hot path)
-            arr = self._as_bytes(buf)
-            blocks, counts = [], []
+        if self._auth is not None:
+            # each datagram's tags verified on its own; the verified frames back to back in
+            # one buffer, decoded in one kernel call as below
+            raw = self._as_bytes(buf)
+            self._bytes_in += int((np.asarray(stops) - np.asarray(starts)).sum()) if len(starts) else 0
+            parts, a_new, b_new, pos = [], [], [], 0
             for a, b in zip(np.asarray(starts).tolist(), np.asarray(stops).tolist()):
-                blk = self.feed_datagram(arr[a:b], now_ns)
-                blocks.append(blk)
-                counts.append(len(blk))
-            return (DecodedBlock.concatenate(blocks) if blocks else self._run(arr[:0], True)[0],
-                    np.asarray(counts, dtype=np.int64))
+                ok, bad = self._auth.verify(raw[a:b])
+                self._auth_failed += bad
+                parts.append(ok)
+                a_new.append(pos)
+                pos += ok.shape[0]
+                b_new.append(pos)
+            arr = np.concatenate(parts) if parts else raw[:0]
+            return self._scan_many(arr, np.asarray(a_new, dtype=np.int64), np.asarray(b_new, dtype=np.int64), now_ns)
         arr = self._as_bytes(buf)
         starts = np.asarray(starts, dtype=np.int64)
         stops = np.asarray(stops, dtype=np.int64)
+        self._bytes_in += int((stops - starts).sum()) if starts.shape[0] else 0
+        return self._scan_many(arr, starts, stops, now_ns)
+
+    def _scan_many(self, arr, starts, stops, now_ns) -> tuple[DecodedBlock, np.ndarray]:
+        """The kernel over datagrams ``arr[starts[d]:stops[d]]`` (bytes already counted)."""
         nd = starts.shape[0]
-        self._bytes_in += int((stops - starts).sum()) if nd else 0
         cap = int(stops[-1]) // _MIN_FRAME + nd + 1 if nd else 1
         off, typ, gap, rst = self._scan_buffers(cap)
         count = np.zeros(nd, dtype=np.int64)

@@ -388,8 +388,11 @@ def _plt():
 
 def _save(fig, out: Path) -> Path:
     """Lay out, write and close a figure; returns its path."""
+    from .logio import atomic_output
+
     fig.tight_layout()
-    fig.savefig(out)
+    with atomic_output(out) as tmp:  # never a half-written figure over a good one
+        fig.savefig(tmp)
     _plt().close(fig)
     return out
 
@@ -668,6 +671,13 @@ document.getElementById('status').textContent='report rendered: '+im.length+' fi
 
 
 # --- incomplete campaigns (issue 22): said at the top of every output, never silent -------
+def _write_text(path: Path, text: str) -> None:
+    """Write a report file atomically (temporary name, renamed when complete)."""
+    from .logio import write_text_atomic
+
+    write_text_atomic(path, text)
+
+
 def incomplete_banner(agg) -> str | None:
     """One sentence when the campaign directory holds fewer runs than its manifest asks
     for (an interrupted or partial campaign), else None."""
@@ -719,7 +729,7 @@ def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
            f"- per run (sum over {tm['runs']} runs): simulation {tm['sim']:.1f} s, chain {tm['chain']:.1f} s, "
            f"evaluation {tm['eval']:.1f} s, total {tm['total']:.1f} s; truth generated once per process "
            f"({tm['truth']:.1f} s)"]
-    (root / "table1.md").write_text("\n".join(md) + "\n")
+    _write_text(root / "table1.md", "\n".join(md) + "\n")
     paths["table1"] = root / "table1.md"
     # --- html
     figs = [("fig6_track", "Figure 6: ground track of the simulated flight"),
@@ -759,7 +769,7 @@ def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
                 f"({tm['truth']:.1f} s).</p>")
     doc = ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>redins — Table 1</title>"
            f"<style>{_CSS}</style></head><body>" + "\n".join(body) + f"<script>{_JS}</script></body></html>")
-    (root / "index.html").write_text(doc, encoding="utf-8")
+    _write_text(root / "index.html", doc)
     paths["index"] = root / "index.html"
     return {"rows": rows, "paths": paths, "aggregate": agg, "incomplete": banner}
 
@@ -777,7 +787,10 @@ def write_truth_track(root: str | Path, spec) -> Path:
     keep = trk["t"] <= dur + 1e-9
     trk = {k: v[keep] for k, v in trk.items()}
     path = Path(root) / "truth.parquet"
-    pq.write_table(pa.table(trk), path)
+    from .logio import atomic_output
+
+    with atomic_output(path) as tmp:
+        pq.write_table(pa.table(trk), tmp)
     return path
 
 
@@ -892,7 +905,7 @@ def render_sweep(root: str | Path, presets: list[str], alphas: list[float], ns: 
                 summary.append(line)
                 md.append(f"- {line}")
         md.append("")
-    (root / "sweep.md").write_text("\n".join(md) + "\n")
+    _write_text(root / "sweep.md", "\n".join(md) + "\n")
     paths["sweep_md"] = root / "sweep.md"
     body = ["<h1>Design sweep</h1>", '<p id="status">report not rendered</p>',
             "<pre>" + html.escape("\n".join(md)) + "</pre>"]
@@ -903,7 +916,7 @@ def render_sweep(root: str | Path, presets: list[str], alphas: list[float], ns: 
            f"<style>{_CSS}</style></head><body>" + "\n".join(body) +
            "<table id='table1'><tbody><tr><td>sweep</td></tr></tbody></table>"
            f"<script>{_JS}</script></body></html>")
-    (root / "index.html").write_text(doc, encoding="utf-8")
+    _write_text(root / "index.html", doc)
     paths["index"] = root / "index.html"
     return {"paths": paths, "summary": summary, "results": res}
 

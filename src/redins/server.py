@@ -569,9 +569,10 @@ class NavServer:
         self._dfr_seq = 0  # sequence number and ADC counter of the newest (raw uint32)
         self._dfr_cnt = 0
         self._rx_np: np.ndarray | None = None  # the receive buffer as a uint8 array
-        self._imu_frame = bus.frame_size(bus.PT_IMU, self.ng, self.na)
-        self._imu_head = bytes([bus.SYNC[0], bus.SYNC[1], bus.VERSION, bus.PT_IMU]) + struct.pack(
-            "<H", bus.imu_payload_size(self.ng, self.na))
+        auth = self.decoder.authenticated
+        self._imu_frame = bus.frame_size(bus.PT_IMU, self.ng, self.na) + (bus.TAG_SIZE if auth else 0)
+        self._imu_head = bytes([bus.SYNC[0], bus.SYNC[1], bus.AUTH_VERSION if auth else bus.VERSION,
+                                bus.PT_IMU]) + struct.pack("<H", bus.imu_payload_size(self.ng, self.na))
         self._last_seq: int | None = None  # sequence number of the last IMU packet decoded
         self._pending_since: int | None = None  # arrival (ns) of the oldest pending packet
         self._due = False  # an epoch-closing sample is pending
@@ -726,10 +727,10 @@ class NavServer:
         delivered (no gap, duplicate or restart) and does not close an epoch, so decoding
         it later, together with the datagram that does, gives the same packets, counters
         and steps. Anything else (a damaged frame included) is decoded at once."""
-        if nbytes != self._imu_frame or self._c_raw is None or self._last_seq is None or self.decoder.authenticated:
+        if nbytes != self._imu_frame or self._c_raw is None or self._last_seq is None:
             return False
         if view[:6] != self._imu_head:
-            return False
+            return False  # (an authenticated frame's head says version 2 and its size includes the tag)
         seq = int.from_bytes(view[6:10], "little")
         cnt = int.from_bytes(view[20:24], "little")
         if self._dfr_starts:

@@ -65,16 +65,33 @@ class _CappedStderr:
 
 def _collect(path: Path):
     import contextlib
+    import os
     import sys
+    import tempfile
 
     cap = _CappedStderr()
-    try:
-        with contextlib.redirect_stderr(cap):
-            return _collect_records(path)
-    finally:
-        if cap.lines:
-            sys.stderr.write(f"note: {path}: pymavlink reported {cap.lines} damaged record(s), skipped "
-                             f"(first: {cap.first})\n")
+    # pymavlink complains with print() (stdout and stderr) and, in its compiled indexer,
+    # straight to file descriptor 2: both are caught for the time of the parse
+    with tempfile.TemporaryFile() as fd2:
+        saved = None
+        try:
+            sys.stderr.flush()
+            saved = os.dup(2)
+            os.dup2(fd2.fileno(), 2)
+        except OSError:  # no descriptor 2 to redirect (embedded use): Python level only
+            saved = None
+        try:
+            with contextlib.redirect_stderr(cap), contextlib.redirect_stdout(cap):
+                return _collect_records(path)
+        finally:
+            if saved is not None:
+                os.dup2(saved, 2)
+                os.close(saved)
+            fd2.seek(0)
+            cap.write(fd2.read().decode(errors="replace"))
+            if cap.lines:
+                sys.stderr.write(f"note: {path}: pymavlink reported {cap.lines} damaged record(s), skipped "
+                                 f"(first: {cap.first})\n")
 
 
 def _collect_records(path: Path):
