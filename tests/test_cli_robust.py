@@ -596,3 +596,16 @@ def test_damaged_dataflash_log_is_one_note_and_one_error(tmp_path, capfd, monkey
     assert ex.value.code == 2 and out == ""
     assert len(lines) <= 2 and lines[-1].startswith("error: ") and all(
         ln.startswith(("note:", "error:")) for ln in lines), err
+
+
+def test_temporaries_of_a_killed_writer_are_removed(tmp_path, capsys, monkeypatch):
+    """SIGKILL leaves the hidden temporary (never a truncated final file); the next run of
+    the command removes it (its writer's pid is gone) and writes the output."""
+    log = static_log(tmp_path, n=300)
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()  # a pid that no longer runs
+    stale = tmp_path / f".nav.part{p.pid}.csv"
+    stale.write_text("t,lat\n0,")
+    code, _, err = run_main(["nav", log, "--out", tmp_path / "nav.csv"], capsys, monkeypatch)
+    assert code == 0, err
+    assert not stale.exists() and len(pd.read_csv(tmp_path / "nav.csv")) == 300

@@ -201,6 +201,37 @@ def _same_file(a: Path, b: Path) -> bool:
     return a.resolve() == b.resolve()
 
 
+def remove_stale_temporaries(path: str | Path) -> int:
+    """Delete temporary files of ``path`` left by a process that was killed (SIGKILL, power
+    loss: no chance to clean up) — ``.STEM.partPID.SUFFIX`` whose PID is not running.
+    Returns how many were removed."""
+    import os
+    import re
+
+    p = Path(path)
+    if not p.parent.is_dir():
+        return 0
+    pat = re.compile(rf"^\.{re.escape(p.stem)}\.part(\d+){re.escape(p.suffix)}$")
+    n = 0
+    for q in p.parent.iterdir():
+        m = pat.match(q.name)
+        if not m or int(m.group(1)) == os.getpid():
+            continue
+        try:
+            os.kill(int(m.group(1)), 0)
+            continue  # its writer is still running
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        try:
+            q.unlink()
+            n += 1
+        except OSError:
+            pass
+    return n
+
+
 def check_output(path: str | Path, overwrite: bool, inputs=(), option: str = "--out") -> Path:
     """Refuse an output that is one of the inputs, or that exists without ``--overwrite``.
 
@@ -230,6 +261,7 @@ def check_output(path: str | Path, overwrite: bool, inputs=(), option: str = "--
 
     if parent.exists() and not os.access(parent, os.W_OK | os.X_OK):
         raise ConfigError(f"{option} {p}: directory {parent} is not writable")
+    remove_stale_temporaries(p)
     return p
 
 
