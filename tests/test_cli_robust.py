@@ -25,10 +25,9 @@ REDINS = str(Path(sys.executable).with_name("redins"))
 def run_main(argv, capsys, monkeypatch):
     """Run ``redins ARGV`` in this process through the console entry point; returns
     (exit code, stdout, stderr)."""
-    from redins import cli
-    from redins.logio import INTERRUPTED_OUTPUTS
+    from redins import cli, logio
 
-    INTERRUPTED_OUTPUTS.clear()
+    getattr(logio, "INTERRUPTED_OUTPUTS", []).clear()
     monkeypatch.setattr(sys, "argv", ["redins", *map(str, argv)])
     code = 0
     try:
