@@ -34,6 +34,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from redins import bus
 from redins.emulator import Impairments, SensorUnitEmulator
 from redins.server import NavServer, load_serve_config
 
@@ -180,6 +181,19 @@ def reference_nav(tmp: Path, scenario: Path, seed: int, until: float):
 # ---------------------------------------------------------------------------------------
 # end to end on loopback: emulator → server → binary decoder, pymavlink, pynmeagps
 # ---------------------------------------------------------------------------------------
+def _wait_for_output(rx: "Collector", t_flight: float, timeout: float = 60.0) -> None:
+    """Block until ``rx`` received a binary navigation packet of flight time ≥ ``t_flight``
+    (s), at most ``timeout`` seconds (the checks after the run then say what is missing)."""
+    if t_flight <= 0.0:
+        return
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        data = rx.data
+        if data and struct.unpack_from("<Q", data[-1][1], 10)[0] * 1e-6 >= t_flight:
+            return
+        time.sleep(0.002)
+
+
 def test_end_to_end_loopback_equals_redins_nav(tmp_path):
     from pymavlink import mavutil
     from pynmeagps import NMEAReader
@@ -207,7 +221,10 @@ def test_end_to_end_loopback_equals_redins_nav(tmp_path):
     for th in (nav_rx, nmea_rx, mav_th):
         th.start()
     try:
-        est = emu.run(("127.0.0.1", srv.port))
+        # paced by acknowledgement: a datagram is not sent more than 0.5 s of flight ahead of
+        # the last navigation packet received, so a host too busy to keep up slows the test
+        # down instead of overflowing a socket buffer (the checks below stay exact)
+        est = emu.run(("127.0.0.1", srv.port), on_send=lambda t_due, _dg: _wait_for_output(nav_rx, t_due - 0.5))
         time.sleep(1.5)
     finally:
         rc, stats = srv.stop()
@@ -327,18 +344,7 @@ def test_end_to_end_loopback_equals_redins_nav(tmp_path):
 # ---------------------------------------------------------------------------------------
 def _gpsd() -> str | None:
     path = shutil.which("gpsd") or (os.path.exists("/usr/sbin/gpsd") and "/usr/sbin/gpsd") or None
-    if path:
-        return path
-    if os.geteuid() != 0 or shutil.which("apt-get") is None:
-        return None
-    env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
-    try:
-        subprocess.run(["apt-get", "update", "-qq"], check=True, capture_output=True, timeout=300, env=env)
-        subprocess.run(["apt-get", "install", "-y", "-qq", "gpsd"], check=True, capture_output=True, timeout=300,
-                       env=env)
-    except (subprocess.SubprocessError, OSError):
-        return None
-    return shutil.which("gpsd") or ("/usr/sbin/gpsd" if os.path.exists("/usr/sbin/gpsd") else None)
+    return path  # system packages are installed by .ci/run only, never by a test
 
 
 def _free_port(kind) -> int:
@@ -352,8 +358,8 @@ def _free_port(kind) -> int:
 def test_gpsd_reports_3d_fix_at_the_navigated_position(tmp_path):
     gpsd = _gpsd()
     if gpsd is None:
-        pytest.skip("gpsd is not installed and could not be installed with apt-get (needs root and a "
-                    "Debian package mirror)")
+        pytest.skip("gpsd is not installed: .ci/run installs it (apt-get, as root); the tests never "
+                    "install system packages")
     T, seed = 14.0, 12
     scen = quick_scenario(tmp_path)
     emu = SensorUnitEmulator(scen, seed=seed, until=T, speed=2.0)
@@ -400,7 +406,7 @@ def test_gpsd_reports_3d_fix_at_the_navigated_position(tmp_path):
                      "--nmea-rate", "PASHR=0")
         nav_rx.start()
         try:
-            emu.run(("127.0.0.1", srv.port))
+            emu.run(("127.0.0.1", srv.port), on_send=lambda t_due, _dg: _wait_for_output(nav_rx, t_due - 0.5))
             time.sleep(1.5)
         finally:
             rc, _ = srv.stop()
@@ -441,6 +447,9 @@ def test_gpsd_reports_3d_fix_at_the_navigated_position(tmp_path):
 def _expect_counts(bs: dict, st) -> None:
     exp = st.expected_bus_counts()
     got = {k: bs[k] for k in exp}
+    # the frames a restart spends confirming its new streams are delivered ones withheld
+    got["packets_ok"] += bs["confirming"]
+    assert bs["confirming"] <= st.restarts * max(bus.CONFIRM_PACKETS, 1000 * bus.CONFIRM_S + 1)
     print(f"injected: lost {st.lost} corrupted {st.corrupted} duplicated {st.duplicated} reordered "
           f"{st.reordered} restarts {st.restarts} → expected {exp}, counted {got}")
     assert got == exp
@@ -474,8 +483,9 @@ def test_impairments_counted_exactly_in_process(tmp_path):
     assert any(r["status"] & 0x100 for r in recs)  # RESET at the restart
     assert sum(bool(r["status"] & 0x80) for r in recs) > 100  # INPUT_GAP: partial epochs bridged
     assert s.input_gap_epochs == sum(bool(r["status"] & 0x80) for r in recs)
-    # lost IMU samples shorten the averages, they do not remove epochs: one epoch per 10 ms
-    assert abs(len(recs) - T * 100) <= 3
+    # lost IMU samples shorten the averages, they do not remove epochs: one epoch per 10 ms,
+    # but for the CONFIRM_S of samples the restart spent confirming the new IMU stream
+    assert abs(len(recs) - (T - bus.CONFIRM_S) * 100) <= 3
     from redins.sim.run import Simulator, truth_columns
 
     tr = None
@@ -507,6 +517,7 @@ def test_impairments_over_loopback_server_keeps_running(tmp_path):
         n_sent = {"junk": 0, "big": 0}
 
         def on_send(t, _dg):
+            _wait_for_output(nav_rx, t - 0.5)  # paced by acknowledgement (a busy host slows it down)
             if round(t * 1000) % 1000 == 500:  # once a second of flight: junk, then an oversize one
                 tx.sendto(junk[: 100 + int(t) * 7], ("127.0.0.1", srv.port))
                 tx.sendto(b"\xeb\x90" * 1000, ("127.0.0.1", srv.port))
@@ -525,6 +536,9 @@ def test_impairments_over_loopback_server_keeps_running(tmp_path):
     assert ss["oversize_datagrams"] == n_sent["big"] > 0
     exp = st.expected_bus_counts()
     got = {k: bs[k] for k in exp}
+    # the frames a restart spends confirming its new streams are delivered ones withheld
+    got["packets_ok"] += bs["confirming"]
+    assert bs["confirming"] <= st.restarts * max(bus.CONFIRM_PACKETS, 1000 * bus.CONFIRM_S + 1)
     print(f"loopback: injected lost {st.lost} corrupted {st.corrupted} duplicated {st.duplicated} reordered "
           f"{st.reordered}; expected {exp}, counted {got}; junk bytes {n_sent['junk']}")
     assert got == exp
@@ -576,7 +590,11 @@ def _check_accounting(srv, data: bytes, before: dict, intact: list[bytes]) -> No
         assert d["bytes_in"] == 0
         return
     assert d["bytes_in"] == len(data)
-    valid = d["packets_ok"] + d["duplicates"] + d["reordered"] + d["bad_layout"]
+    # a valid frame is delivered, or counted once: a copy, late, another layout, or failing
+    # the plausibility and session rules (implausible clock or counts, replayed, junk,
+    # spent confirming a new stream)
+    valid = (d["packets_ok"] + d["duplicates"] + d["reordered"] + d["bad_layout"] + d["bad_time"]
+             + d["out_of_range"] + d["replayed"] + d["implausible"] + d["confirming"])
     assert valid == len(intact)
     assert d["bad_sync_bytes"] == len(data) - sum(len(f) for f in intact)
 

@@ -9,16 +9,33 @@ from typing import Optional
 import typer
 
 
+MAX_GAP_S = 1.0
+"""Default largest step of a log's time column integrated over, s (``redins nav --max-gap``)."""
+
+
+def time_gaps(t, max_gap_s: float):
+    """Row indices k whose step t[k] − t[k−1] exceeds ``max_gap_s`` (and 50 median steps):
+    the chain is not integrated across them."""
+    import numpy as np
+
+    dt = np.diff(t)
+    lim = max(float(max_gap_s), 50.0 * float(np.median(dt))) if dt.size else float(max_gap_s)
+    return (np.flatnonzero(dt > lim) + 1).tolist()
+
+
 def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
             overrides: dict | None = None, aids: tuple[str, ...] | None = None,
             block: int = 60_000, nav_options: dict | None = None, report: dict | None = None,
-            mapping: Path | None = None):
+            mapping: Path | None = None, max_gap_s: float = MAX_GAP_S):
     """Read a log, run the chain block by block, write the output table.
 
     ``mapping``: column-mapping TOML of a CSV/Parquet of another layout (default:
     ``LOG.mapping.toml`` next to the log when it exists). ``report``: a dict filled with
     what the summary prints (preset, aids with their counts, noise and its source).
-    The table is streamed block by block (memory stays flat for long logs). Returns
+    The table is streamed block by block (memory stays flat for long logs). A step of the
+    time column beyond ``max_gap_s`` (:func:`time_gaps`) is never integrated over: the
+    chain is restarted after it from the last solution (the row after the gap is the new
+    initial epoch, no output row), and the SensorLog's ``time_gaps`` says so. Returns
     (number of epochs written, the last epoch's values by column, the SensorLog)."""
     import numpy as np
 
@@ -47,7 +64,8 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     given = {k: v for k, v in (nav_options or {}).items() if v is not None and k != "unit_checks"}
     noise_src.update({k: "option --" + k.replace("_", "-") for k in given if k in _NOISE_OPTIONS})
     given.pop("date", None)
-    opts = {**_source_resolutions(log.sidecar), **log.sidecar.nav.model_dump(), **noise, **given, "noise_source": noise_src, "decimal_year": year}
+    opts = {**_source_resolutions(log.sidecar), **log.sidecar.nav.model_dump(), **noise, **given,
+            "noise_source": noise_src, "decimal_year": year}
     if start.get("imu"):
         opts["start_imu"] = _start_imu_option(start["imu"], opts.get("preset"))
     from .config import validate
@@ -55,28 +73,68 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     if aids is not None:  # --aid replaces the sidecar's [nav] aids
         opts["aids"] = aids
     cfg = validate(ChainConfig, opts, f"{log.path.with_suffix('.toml')} [nav] / options")
-    chain = NavChain(log.h_gyro, log.h_accel, log.mount, init, cfg, att_sigma=start.get("sigma"))
-
     dt_all = np.diff(log.t)
-    m = log.t.shape[0] - 1
+    gaps = time_gaps(log.t, max_gap_s)
+    # segments of rows [s, e]: row s is the segment's initial epoch, rows s+1..e are integrated
+    starts = [0] + gaps
+    ends = [g - 1 for g in gaps] + [log.t.shape[0] - 1]
+    log.time_gaps = [f"time gap of {log.t[g] - log.t[g - 1]:.6g} s at t = {log.t[g - 1]:.6g} s (row {g}): not "
+                     f"integrated across; the chain restarted after it from the last solution" for g in gaps]
+    n_out = 0
+    chains: list = []
     last = {}
     with TableWriter(out) as writer:
-        for a in range(0, m, block):
-            b = min(m, a + block)
-            rows = slice(a + 1, b + 1)
-            blk = EpochBlock(log.t[rows], dt_all[a:b], log.gyro[rows], log.accel[rows],
-                             {k: v[rows] for k, v in log.aux.items()})
-            res = chain.process(blk)
-            cols = nav_columns(res.t, res.nav, res.extra)
-            writer.write(cols)
-            last = {k: v[-1] for k, v in cols.items()}
+        for s0, e0 in zip(starts, ends):
+            if s0 > 0:
+                if not last:  # a segment of one row before: nothing integrated yet
+                    last = {"lat": ini.lat, "lon": ini.lon, "alt": ini.alt, "vn": ini.vn, "ve": ini.ve,
+                            "vd": ini.vd, "roll": roll, "pitch": pitch, "heading": heading}
+                init = initial_from_degrees(log.t[s0], float(last["lat"]), float(last["lon"]), float(last["alt"]),
+                                            [float(last["vn"]), float(last["ve"]), float(last["vd"])],
+                                            float(last["roll"]), float(last["pitch"]), float(last["heading"]))
+            if e0 <= s0:
+                continue
+            chain = NavChain(log.h_gyro, log.h_accel, log.mount, init, cfg,
+                             att_sigma=start.get("sigma") if s0 == 0 else None)
+            chains.append(chain)
+            for a in range(s0, e0, block):
+                b = min(e0, a + block)
+                rows = slice(a + 1, b + 1)
+                blk = EpochBlock(log.t[rows], dt_all[a:b], log.gyro[rows], log.accel[rows],
+                                 {k: v[rows] for k, v in log.aux.items()})
+                res = chain.process(blk)
+                cols = nav_columns(res.t, res.nav, res.extra)
+                writer.write(cols)
+                n_out += len(cols["t"])
+                last = {k: v[-1] for k, v in cols.items()}
+    if not n_out:
+        from .errors import LogFormatError
+
+        raise LogFormatError(f"{log.path}: no epoch to navigate (each row follows a time gap longer than "
+                             f"--max-gap {max_gap_s:g} s)")
+    chain = chains[-1]
     if report is not None:
         report.update(start=start["method"], date=f"{year:.3f} ({year_src})", imu=start.get("imu"),
-                      preset=cfg.preset, preset_source=_preset_source(log, sidecar, nav_options), mode=chain.mode, aids=chain.aid_report(),
-                      aid_status_any=int(last.get("aid_status", 0) or 0),
+                      preset=cfg.preset, preset_source=_preset_source(log, sidecar, nav_options), mode=chain.mode,
+                      aids=chain.aid_report(), aid_status_any=int(last.get("aid_status", 0) or 0),
                       alarm_s=cfg.reject_alarm_s)
-    log.fdi_summary = chain.fdi_summary()
-    return m, last, log
+    log.fdi_summary = "\n".join(c.fdi_summary() for c in chains)
+    return n_out, last, log
+
+
+def _say_assumptions(lg) -> None:
+    """Print (stderr) what the run assumed rather than read: a position the log did not hold,
+    time gaps the chain was restarted across."""
+    import sys
+
+    src = getattr(lg, "position_source", None) or ""
+    if src.startswith("unknown"):
+        ini = lg.sidecar.initial
+        sys.stderr.write(f"note: {lg.path}: the log holds no position; navigated from the assumed lat "
+                         f"{ini.lat:g}°, lon {ini.lon:g}°, alt {ini.alt:g} m (gravity, Earth rate and the magnetic "
+                         "declination are evaluated there): give --lat/--lon/--alt\n")
+    for g in getattr(lg, "time_gaps", []):
+        sys.stderr.write(f"note: {lg.path}: {g}\n")
 
 
 def _magnetic_date(log, nav_options) -> tuple[float, str]:
@@ -352,9 +410,17 @@ def register(app: typer.Typer) -> None:
         unit_checks: bool = typer.Option(True, "--unit-checks/--no-unit-checks",
                                          help="refuse numbers that look like a wrong unit (ms/µs time, deg/s, "
                                          "g, lat/lon in radians, gauss, hPa)"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --out file"),
+        max_gap: float = typer.Option(MAX_GAP_S, "--max-gap", help="largest time step integrated over, s "
+                                      "(longer gaps: the chain restarts after them, with a note)"),
     ) -> None:
         """Navigate a generic sensor log: fuse the N readings, integrate, write the table."""
         from rich.console import Console
+
+        from .logio import check_output, sidecar_path
+
+        # refused before any work: an output that is an input, or one that exists
+        check_output(out, overwrite, inputs=[log, sidecar or sidecar_path(log)])
 
         geo = {"gyro": gyro_geometry or geometry, "accel": accel_geometry or geometry,
                "alpha_deg": alpha, "beta_deg": beta, "mounting": mounting}
@@ -362,6 +428,10 @@ def register(app: typer.Typer) -> None:
                 "align": True if align else None}
         overrides = {"geometry": {k: v for k, v in geo.items() if v is not None},
                      "initial": {k: v for k, v in init.items() if v is not None}}
+        if not (math.isfinite(max_gap) and max_gap > 0):
+            from .errors import ConfigError
+
+            raise ConfigError(f"--max-gap {max_gap}: must be a positive number of seconds")
         report: dict = {}
         n, last, lg = run_nav(log, out, sidecar, overrides, _parse_aids(aid),
                               nav_options={"fdi": fdi, "fusion": fusion, "preset": preset, "filter": filter,
@@ -369,7 +439,8 @@ def register(app: typer.Typer) -> None:
                                            "gnss_sigma_vel_mps": gnss_sigma_vel, "baro_sigma_m": baro_sigma,
                                            "mag_sigma_ut": mag_sigma, "airspeed_sigma_mps": airspeed_sigma,
                                            "unit_checks": unit_checks, "date": date},
-                              report=report, mapping=mapping)
+                              report=report, mapping=mapping, max_gap_s=max_gap)
+        _say_assumptions(lg)
         con = Console()
         con.print(f"{lg.path}: {n} epochs, {lg.gyro.shape[1]} gyros + {lg.accel.shape[1]} "
                   f"accels → {out}  (final lat {last['lat']:.6f}°, lon {last['lon']:.6f}°, "

@@ -52,6 +52,29 @@ def _fault(spec: str) -> dict:
     return d
 
 
+def _read_auth_key(path: Path) -> bytes:
+    """The shared key of authenticated frames: ``[server] auth_key`` of a serve TOML, or
+    a file holding only its hex digits."""
+    from .config import load_toml
+    from .errors import ConfigError
+
+    if not path.is_file():
+        raise ConfigError(f"--auth-key-file {path}: file not found")
+    if path.suffix.lower() == ".toml":
+        text = load_toml(path).get("server", {}).get("auth_key")
+        if not text:
+            raise ConfigError(f"{path}: key 'server.auth_key': missing")
+    else:
+        text = path.read_text(errors="replace").strip()
+    try:
+        key = bytes.fromhex(str(text))
+    except ValueError:
+        raise ConfigError(f"{path}: the authentication key must be hex digits") from None
+    if not 16 <= len(key) <= 64:
+        raise ConfigError(f"{path}: authentication key of {len(key)} bytes, 16 to 64 expected")
+    return key
+
+
 def _setup_logging(quiet: bool) -> None:
     h = logging.StreamHandler(sys.stderr)
     h.setFormatter(logging.Formatter("%(asctime)s %(message)s", "%H:%M:%S"))
@@ -106,12 +129,21 @@ def register(app: typer.Typer) -> None:
                                                   "(once input has started)"),
         stats_json: Optional[Path] = typer.Option(None, help="write the final counters as JSON here"),
         quiet: bool = typer.Option(False, help="no per-second health line (start, stop and errors only)"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --stats-json file"),
     ) -> None:
         """Real-time navigation computer: sensor-bus packets over UDP in; binary, MAVLink 2
         and NMEA 0183 navigation out. Stops cleanly on SIGINT/SIGTERM."""
         from .cli_nav import _parse_aids
+        from .logio import check_output
         from .server import NavServer, load_serve_config
 
+        from .errors import ConfigError
+
+        for name, v in (("--exit-after", exit_after), ("--idle-exit", idle_exit)):
+            if v is not None and not v >= 0:
+                raise ConfigError(f"{name} {v}: must be a non-negative number of seconds")
+        if stats_json is not None:  # checked now: the counters must not be lost at shutdown
+            check_output(stats_json, overwrite, inputs=[config], option="--stats-json")
         _setup_logging(quiet)
         outs = []
         for to in nav or []:
@@ -169,6 +201,13 @@ def register(app: typer.Typer) -> None:
         write_config: Optional[Path] = typer.Option(None, help="write the serve TOML (tables geometry, "
                                                     "initial, nav) of this block and exit"),
         stats_json: Optional[Path] = typer.Option(None, help="write what was sent and injected as JSON here"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --write-config or "
+                                       "--stats-json file"),
+        auth: bool = typer.Option(False, "--auth", help="with --write-config: authenticated frames, a new "
+                                  "random key written into the config ([server] auth_key)"),
+        auth_key_file: Optional[Path] = typer.Option(None, "--auth-key-file", help="send authenticated frames "
+                                                     "with the key of this serve TOML ([server] auth_key) or "
+                                                     "file of hex digits"),
     ) -> None:
         """The sensor block: simulate SCENARIO on the ADC path and send its sensor-bus
         packets over UDP at real-time pace, optionally with loss, corruption,
@@ -177,20 +216,45 @@ def register(app: typer.Typer) -> None:
 
         from .emulator import Impairments, SensorUnitEmulator
         from .errors import ConfigError
+        from .logio import check_output, write_text_atomic
         from .server import parse_endpoint
 
+        import math
+
+        if duration is not None and not (math.isfinite(duration) and duration > 0):
+            raise ConfigError(f"--duration {duration}: must be a positive number of seconds")
+        if restart_at is not None and not (math.isfinite(restart_at) and restart_at > 0):
+            raise ConfigError(f"--restart-at {restart_at}: must be a positive flight time, s")
+        if seed < 0 or impair_seed < 0:
+            raise ConfigError("--seed and --impair-seed are non-negative integers")
+        src = Path(scenario) if Path(scenario).is_file() else None
+        if write_config is not None:
+            check_output(write_config, overwrite, inputs=[src], option="--write-config")
+        if stats_json is not None:
+            check_output(stats_json, overwrite, inputs=[src], option="--stats-json")
+
+        key = None
+        if auth and write_config is None:
+            raise ConfigError("--auth: only with --write-config (it writes the new key there); to send "
+                              "with a key use --auth-key-file")
+        if auth:
+            import secrets
+
+            key = secrets.token_bytes(32)
+        elif auth_key_file is not None:
+            key = _read_auth_key(auth_key_file)
         try:
             imp = Impairments(loss, corrupt, duplicate, reorder, restart_at, impair_seed)
             emu = SensorUnitEmulator(scenario, seed, preset=preset, config=geometry,
                                      faults=[_fault(f) for f in fault or []], until=duration, speed=speed,
-                                     impair=imp, batch=batch, max_datagram=max_datagram)
+                                     impair=imp, batch=batch, max_datagram=max_datagram, auth_key=key)
         except ValueError as exc:
             raise ConfigError(f"emulate: {exc}") from None
         con = Console(stderr=True)
         if write_config is not None:
             import tomli_w
 
-            write_config.write_bytes(tomli_w.dumps(emu.server_config()).encode())
+            write_text_atomic(write_config, tomli_w.dumps(emu.server_config()).encode())
             con.print(f"wrote {write_config}", highlight=False)
             return
         addr = parse_endpoint(to, what="--to")
@@ -211,4 +275,4 @@ def register(app: typer.Typer) -> None:
                   f"(max {st.max_late_s * 1e3:.2f} ms)", highlight=False)
         if stats_json is not None:
             d["expected_bus_counts"] = st.expected_bus_counts()
-            stats_json.write_text(json.dumps(d, indent=1))
+            write_text_atomic(stats_json, json.dumps(d, indent=1))

@@ -559,8 +559,11 @@ def _plt():
 
 def _save(fig, out: Path) -> Path:
     """Lay out, write and close a figure; returns its path."""
+    from .logio import atomic_output
+
     fig.tight_layout()
-    fig.savefig(out)
+    with atomic_output(out) as tmp:  # never a half-written figure over a good one
+        fig.savefig(tmp)
     _plt().close(fig)
     return out
 
@@ -853,6 +856,25 @@ document.body.setAttribute('data-report',(ok?'images-ok':'images-broken')+' rows
 document.getElementById('status').textContent='report rendered: '+im.length+' figures, '+rows+' table rows'+(ok?'':' (BROKEN IMAGES)');});"""
 
 
+# --- incomplete campaigns (issue 22): said at the top of every output, never silent -------
+def _write_text(path: Path, text: str) -> None:
+    """Write a report file atomically (temporary name, renamed when complete)."""
+    from .logio import write_text_atomic
+
+    write_text_atomic(path, text)
+
+
+def incomplete_banner(agg) -> str | None:
+    """One sentence when the campaign directory holds fewer runs than its manifest asks
+    for (an interrupted or partial campaign), else None."""
+    want = int(agg.manifest.get("runs", len(agg.runs)))
+    have = len(agg.runs)
+    if have >= want:
+        return None
+    return (f"INCOMPLETE CAMPAIGN: {have} of {want} runs present, {want - have} missing; every figure "
+            f"below is from the {have} present (`redins compare --resume` computes the rest).")
+
+
 def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
     """Write table1.md, the PNG figures and index.html into ``root`` from its run files.
     Returns {"rows": Table-1 rows, "paths": {name: Path}, "aggregate": Aggregate}."""
@@ -877,7 +899,9 @@ def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
     if et is not None:
         paths["eval_times"] = et
     tm = _timing_summary(agg)
-    md = ["# Table 1 — Monte Carlo comparison", "", _scenario_text(agg), "", table1_markdown(agg, tables),
+    banner = incomplete_banner(agg)
+    md = ["# Table 1 — Monte Carlo comparison", ""] + ([f"**{banner}**", ""] if banner else []) + [
+          _scenario_text(agg), "", table1_markdown(agg, tables),
           "## Definitions", ""] + [f"- {d}" for d in _definitions(agg)] + ["", "## Reading the ratios", ""]
     for cls, crow in tables:
         md += [f"### {cls.label}", ""]
@@ -895,7 +919,7 @@ def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
            f"- per run (sum over {tm['runs']} runs): simulation {tm['sim']:.1f} s, chain {tm['chain']:.1f} s, "
            f"evaluation {tm['eval']:.1f} s, total {tm['total']:.1f} s; truth generated once per process "
            f"({tm['truth']:.1f} s)"]
-    (root / "table1.md").write_text("\n".join(md) + "\n")
+    _write_text(root / "table1.md", "\n".join(md) + "\n")
     paths["table1"] = root / "table1.md"
     # --- html
     figs = [("fig6_track", "Figure 6: ground track of the simulated flight"),
@@ -908,6 +932,8 @@ def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
             ("geometry", "Sensor geometry on the truncated pyramid"), ("fdi", "Fault management")]
     body = [f"<h1>Monte Carlo comparison — {html.escape(agg.manifest['spec'].get('name') or '')}</h1>",
             '<p id="status">report not rendered (JavaScript disabled?)</p>',
+            *([f'<p class="incomplete" style="background:#fdd;padding:0.5em;font-weight:bold">'
+               f'{html.escape(banner)}</p>'] if banner else []),
             f"<p>{html.escape(_scenario_text(agg))}</p>", "<h2>Table 1</h2>", _html_table(agg, tables),
             "<h2>Definitions</h2><ul>" + "".join(f"<li>{html.escape(d)}</li>" for d in _definitions(agg)) + "</ul>",
             "<h2>Reading the ratios (our figures against the geometry and the paper)</h2><ul>"]
@@ -936,9 +962,9 @@ def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
                 f"({tm['truth']:.1f} s).</p>")
     doc = ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>redins — Table 1</title>"
            f"<style>{_CSS}</style></head><body>" + "\n".join(body) + f"<script>{_JS}</script></body></html>")
-    (root / "index.html").write_text(doc, encoding="utf-8")
+    _write_text(root / "index.html", doc)
     paths["index"] = root / "index.html"
-    return {"rows": rows, "tables": tables, "paths": paths, "aggregate": agg}
+    return {"rows": rows, "tables": tables, "paths": paths, "aggregate": agg, "incomplete": banner}
 
 
 def write_truth_track(root: str | Path, spec) -> Path:
@@ -954,7 +980,10 @@ def write_truth_track(root: str | Path, spec) -> Path:
     keep = trk["t"] <= dur + 1e-9
     trk = {k: v[keep] for k, v in trk.items()}
     path = Path(root) / "truth.parquet"
-    pq.write_table(pa.table(trk), path)
+    from .logio import atomic_output
+
+    with atomic_output(path) as tmp:
+        pq.write_table(pa.table(trk), tmp)
     return path
 
 
@@ -1069,7 +1098,7 @@ def render_sweep(root: str | Path, presets: list[str], alphas: list[float], ns: 
                 summary.append(line)
                 md.append(f"- {line}")
         md.append("")
-    (root / "sweep.md").write_text("\n".join(md) + "\n")
+    _write_text(root / "sweep.md", "\n".join(md) + "\n")
     paths["sweep_md"] = root / "sweep.md"
     body = ["<h1>Design sweep</h1>", '<p id="status">report not rendered</p>',
             "<pre>" + html.escape("\n".join(md)) + "</pre>"]
@@ -1080,7 +1109,7 @@ def render_sweep(root: str | Path, presets: list[str], alphas: list[float], ns: 
            f"<style>{_CSS}</style></head><body>" + "\n".join(body) +
            "<table id='table1'><tbody><tr><td>sweep</td></tr></tbody></table>"
            f"<script>{_JS}</script></body></html>")
-    (root / "index.html").write_text(doc, encoding="utf-8")
+    _write_text(root / "index.html", doc)
     paths["index"] = root / "index.html"
     return {"paths": paths, "summary": summary, "results": res}
 

@@ -43,7 +43,58 @@ _WANT = {"IMU", "IMU2", "IMU3", "MAG", "MAG2", "MAG3", "BARO", "GPS", "ARSP", "A
          "PARM", "NKF2", "NKF7", "XKF2", "ORGN", "MSG", "GPA"}
 
 
+class _CappedStderr:
+    """Stands in for stderr while pymavlink parses: its per-record complaints ("bad header
+    …", tens of thousands on a damaged file) are counted, the first one kept for a single
+    summary line."""
+
+    def __init__(self):
+        self.lines = 0
+        self.first = ""
+
+    def write(self, text: str) -> int:
+        for line in text.splitlines():
+            if line.strip():
+                self.lines += 1
+                self.first = self.first or line.strip()
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
 def _collect(path: Path):
+    import contextlib
+    import os
+    import sys
+    import tempfile
+
+    cap = _CappedStderr()
+    # pymavlink complains with print() (stdout and stderr) and, in its compiled indexer,
+    # straight to file descriptor 2: both are caught for the time of the parse
+    with tempfile.TemporaryFile() as fd2:
+        saved = None
+        try:
+            sys.stderr.flush()
+            saved = os.dup(2)
+            os.dup2(fd2.fileno(), 2)
+        except OSError:  # no descriptor 2 to redirect (embedded use): Python level only
+            saved = None
+        try:
+            with contextlib.redirect_stderr(cap), contextlib.redirect_stdout(cap):
+                return _collect_records(path)
+        finally:
+            if saved is not None:
+                os.dup2(saved, 2)
+                os.close(saved)
+            fd2.seek(0)
+            cap.write(fd2.read().decode(errors="replace"))
+            if cap.lines:
+                sys.stderr.write(f"note: {path}: pymavlink reported {cap.lines} damaged record(s), skipped "
+                                 f"(first: {cap.first})\n")
+
+
+def _collect_records(path: Path):
     try:
         from pymavlink import DFReader
     except ImportError as exc:  # pragma: no cover
