@@ -156,7 +156,11 @@ def test_exclusion_in_a_gnss_outage_stays_inside_3_sigma(tmp_path):
     check within 0.1 s), 8 seeds: attitude and NED position errors inside the filter's 3σ
     in ≥ 99 % of the epochs after the exclusion. (Before the blocks were cut at Block 1's
     exclusions, the bias shift and noise retune reached the filter only at the end of the
-    600 s input block: 72 % of the roll epochs inside 3σ over seeds 1-6.)"""
+    600 s input block: 72 % of the roll epochs inside 3σ over seeds 1-6.) The aids' noise is
+    the simulator's own model (``adapt_noise`` off, as in the campaigns): this test is about
+    the inertial side; with the noise estimated from the innovations the GNSS Gauss-Markov
+    error is modelled as white and the barometric vertical comes out overconfident in the
+    outage (docs/ekf.md)."""
     sc = _outage_scenario(tmp_path)
     inside = {c: 0 for c in ("roll", "pitch", "heading", "n", "e", "d")}
     total = 0
@@ -165,7 +169,7 @@ def test_exclusion_in_a_gnss_outage_stays_inside_3_sigma(tmp_path):
         sim = Simulator(str(sc), seed=seed, fast=True, threads=False,
                         faults=[dict(kind="gyro", index=2, type="dead", t_start=490.0)])
         write_simulation(sim, d, write_adc=False)
-        nav, ch = _nav(d / "sensors.parquet", d / "nav.parquet")
+        nav, ch = _nav(d / "sensors.parquet", d / "nav.parquet", adapt_noise=False)
         assert [(k, e.sensor_number, e.reason) for k, e in ch.events] == [("gyro", 2, "dead")]
         assert 490.0 < ch.events[0][1].t <= 490.15
         tr = pd.read_parquet(d / "truth.parquet")
