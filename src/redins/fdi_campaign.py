@@ -69,13 +69,14 @@ def _mdb_of(config: str, kind: str, preset) -> np.ndarray:
     χ² test's pfa and pmd (docs/fusion-fdi.md §4.2-4.3). The pyramid's for geometries with
     fewer than 4 sensors (no parity)."""
     from . import geometry as geo
+    from .chain.chain import epoch_sigma
     from .chain.fdi import FdiConfig
 
     h = geo.axes(config)
     if h.shape[0] < 4:
         h = geo.axes("pyramid")
     p = preset.params(kind)
-    sig2 = p.white_density ** 2 / 0.01 + p.lsb ** 2 / 120.0  # 100 Hz epoch of 10 samples
+    sig2 = epoch_sigma(p, 0.01, 10) ** 2  # the chain's σ of a 100 Hz epoch of 10 samples
     c = FdiConfig()
     x = np.array([0.0, 0.0, 9.80665]) if kind == "accel" else np.zeros(3)
     hx = h @ x
@@ -259,9 +260,11 @@ def theory(config: str, kind: str) -> dict:
     from .chain.fdi import FaultManager, FdiConfig
     from .sim.presets import load_sensor_preset
 
+    from .chain.chain import epoch_sigma
+
     preset = load_sensor_preset("paper")
     p = preset.params(kind)
-    sig = math.sqrt(p.white_density ** 2 / 0.01 + p.lsb ** 2 / 120.0)
+    sig = epoch_sigma(p, 0.01, 10)
     h = geo.axes(config)
     fm = FaultManager(h, kind, sig, 0.01, FdiConfig(), resolution=p.lsb / 10)
     f = fm.figures()

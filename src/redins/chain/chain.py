@@ -290,11 +290,6 @@ class NavChain:
             present.append("level")
         return present
 
-    def _epoch_sigma(self, params, dt: float, n_avg: int) -> float:
-        """1σ of one sensor's epoch mean: white noise plus quantisation of the n samples."""
-        white2 = params.white_density**2 / dt
-        q2 = params.lsb**2 / (12.0 * max(1, n_avg))
-        return math.sqrt(white2 + q2)
 
     def _start(self, block: EpochBlock) -> None:
         present = self._aids_present(block)
@@ -320,8 +315,8 @@ class NavChain:
                 return FdiConfig(**base)
 
             res_g, res_a = self._resolutions(block)
-            self.block1 = Block1(self.h_gyro, self.h_accel, self._epoch_sigma(pg, dt, n_avg),
-                                 self._epoch_sigma(pa, dt, n_avg), dt,
+            self.block1 = Block1(self.h_gyro, self.h_accel, epoch_sigma(pg, dt, n_avg),
+                                 epoch_sigma(pa, dt, n_avg), dt,
                                  fcfg(pg, self.cfg.fdi_gyro), fcfg(pa, self.cfg.fdi_accel),
                                  fusion=self.cfg.fusion, full_scale_gyro=pg.range, full_scale_accel=pa.range,
                                  resolution_gyro=res_g, resolution_accel=res_a)
@@ -967,6 +962,14 @@ class NavChain:
         if aux:
             blk.aux.update(aux)
         return self.process(blk, flags=ep)
+
+
+def epoch_sigma(params, dt: float, n_avg: int) -> float:
+    """1σ of one sensor's epoch mean (u): white noise over the epoch ``dt`` (s) plus the
+    quantisation of the ``n_avg`` samples averaged (LSB²/12 each)."""
+    white2 = params.white_density**2 / dt
+    q2 = params.lsb**2 / (12.0 * max(1, n_avg))
+    return math.sqrt(white2 + q2)
 
 
 def _slice_block(block: EpochBlock, i: int, j: int) -> EpochBlock:
