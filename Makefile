@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench bench-foreign install clean
+.PHONY: run test test-fast bench bench-foreign golden install clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -19,6 +19,10 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q tests
+
+# the refactoring guard: three end-to-end outputs compared with bench/golden/golden.json
+golden: $(STAMP)
+	$(BIN)/python bench/golden.py check
 
 bench: $(STAMP)
 	$(BIN)/python bench/run.py
