@@ -83,7 +83,7 @@ def run_redins(d, key: str, work: Path, *, given: bool, gap: bool):
     """redins nav on the generic log of this IMU; returns (nav DataFrame, wall s, report)."""
     import tomli_w
 
-    from redins.cli_nav import run_nav
+    from redins.cli.nav import run_nav
 
     t = d["imu_t"]
     m = t.size
@@ -159,7 +159,7 @@ def run_pyins(d, key: str, *, gap: bool):
 
 def score(traj: pd.DataFrame, d, *, vel_cols, gap: bool) -> dict:
     """Errors against the reference at its 10 Hz times (t ≥ T_SCORE)."""
-    from redins import earth
+    from redins.core import earth
 
     tr = d["ref_t"]
     sel = tr >= T_SCORE

@@ -93,10 +93,10 @@ def case_serve(tmp: Path) -> dict:
 
     import tomli_w
 
-    from redins.emulator import SensorUnitEmulator
+    from redins.realtime.emulator import SensorUnitEmulator
     from redins.outputs.mavlink import DEFAULT_RATES as MAV_RATES
     from redins.outputs.nmea import DEFAULT_RATES as NMEA_RATES
-    from redins.server import DestinationConfig, NavServer, load_serve_config
+    from redins.realtime.server import DestinationConfig, NavServer, load_serve_config
 
     data = tomllib.loads((resources.files("redins") / "presets" / "scenarios" / "short.toml").read_text())
     data["name"], data["start"]["hold"] = "golden", 5.0

@@ -47,8 +47,9 @@ def _hour_log(tmp: Path, rate=100.0, hours=1.0):
     """A 4+4 pyramid log of a resting block with noise, written as Parquet."""
     import pandas as pd
 
-    from redins import earth, geometry, rotations as rot
-    from redins.logio import write_sidecar
+    from redins.core import earth, rotations as rot
+    from redins.geometry import axes as geometry
+    from redins.io.logio import write_sidecar
 
     m = int(rate * 3600 * hours)
     h = geometry.axes("pyramid")
@@ -75,7 +76,7 @@ def _hour_log(tmp: Path, rate=100.0, hours=1.0):
 @bench
 def bench_strapdown():
     """Strapdown kernel alone: 1 h at 100 Hz (360 000 epochs), one core."""
-    from redins.strapdown import Strapdown
+    from redins.nav.strapdown import Strapdown
 
     m = 360_000
     rng = np.random.default_rng(0)
@@ -97,7 +98,7 @@ def bench_strapdown():
 @bench
 def bench_nav_end_to_end():
     """`redins nav` in process: read Parquet, fuse 4+4, integrate, write Parquet."""
-    from redins.cli_nav import run_nav
+    from redins.cli.nav import run_nav
 
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -154,7 +155,7 @@ def _best_fresh(code: str, repeats: int = 3) -> tuple[float, float, float]:
 
 
 _SIM_CODE = """
-from redins.magfield import TrackField
+from redins.core.magfield import TrackField
 from redins.sim.run import Simulator
 for b in Simulator('paper', seed=0, fast={fast}).blocks(60.0, until=5.0):
     pass  # warm-up: load the numba cache (the paper flight's planner and turbulence included)
@@ -231,7 +232,7 @@ def bench_simulate_paper_files():
 
 def _chain_inputs(sim, block_s):
     """The simulator's epochs as chain EpochBlocks (computed before timing)."""
-    from redins.chain.chain import EpochBlock
+    from redins.nav.chain import EpochBlock
 
     out, t_prev = [], 0.0
     ng, na = sim.h_gyro.shape[0], sim.h_accel.shape[0]
@@ -247,7 +248,7 @@ def _chain_inputs(sim, block_s):
 
 
 def _new_chain(sim):
-    from redins.chain.chain import ChainConfig, NavChain, initial_from_degrees
+    from redins.nav.chain import ChainConfig, NavChain, initial_from_degrees
 
     ini = sim.initial()
     init = initial_from_degrees(0.0, ini["lat"], ini["lon"], ini["alt"], [ini["vn"], ini["ve"], ini["vd"]],
@@ -280,7 +281,7 @@ def bench_chain_paper_epochs():
 def bench_chain_paper_packets():
     """The same from 1 kHz sensor-bus packets: decode + decimate/average + chain. The
     simulation and the encoding are done chunk by chunk outside the timed part."""
-    from redins import bus
+    from redins.io import bus
     from redins.sim.run import Simulator
 
     sim = Simulator("paper", seed=4)
@@ -303,8 +304,8 @@ def bench_chain_paper_packets():
 
 _CAMPAIGN_CODE = """
 import os, shutil, tempfile
-from redins.campaign import load_campaign, run_campaign, shared_truth
-from redins.report import aggregate
+from redins.evaluation.campaign import load_campaign, run_campaign, shared_truth
+from redins.evaluation.report import aggregate
 spec = load_campaign('paper-outage', runs={runs}, configs=['orthogonal', 'pyramid'])
 # warm-up: load every numba kernel of the simulator and the chain (1 s of flight)
 w = tempfile.mkdtemp()
@@ -375,7 +376,7 @@ def bench_campaign_runs_per_minute():
 
     runs = int(os.environ.get("REDINS_BENCH_RPM_RUNS", "12"))
     code = ("import json, os, tempfile, time\n"
-            "from redins.campaign import load_campaign, run_campaign, run_seed\n"
+            "from redins.evaluation.campaign import load_campaign, run_campaign, run_seed\n"
             "spec = load_campaign('paper-outage')\n"
             "run_seed(load_campaign(spec, duration=30.0).model_dump_json(), 0, spec.configs)\n"
             "d = tempfile.mkdtemp()\n"
@@ -428,7 +429,7 @@ def bench_make_run():
 _RUN_KERNELS_CODE = """
 import cProfile, json, os, pstats, sys, time
 from numba.core.registry import CPUDispatcher
-from redins.campaign import load_campaign, run_seed, shared_truth
+from redins.evaluation.campaign import load_campaign, run_seed, shared_truth
 configs = ['orthogonal', 'pyramid']
 spec = load_campaign('paper-outage', runs=1, configs=configs)
 run_seed(load_campaign(spec, duration=30.0).model_dump_json(), 0, configs)  # load the kernels
@@ -491,7 +492,7 @@ def _kernel_stamp_ns(anc) -> int:
     data, read as the server reads its own; 0 when there is none."""
     import socket
 
-    from redins.server import _TIMESPEC
+    from redins.realtime.server import _TIMESPEC
 
     kts = 0
     for lvl, _typ, data in anc:
@@ -517,7 +518,7 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
 
     import tomli_w
 
-    from redins.emulator import SensorUnitEmulator
+    from redins.realtime.emulator import SensorUnitEmulator
 
     need = warm_s + cpu_s + stage_s * sum(speeds) + 10.0
     emu = SensorUnitEmulator("short", seed=5, until=min(600.0, need), speed=0, batch=batch, auth_key=auth_key)
@@ -542,7 +543,7 @@ def _serve_session(batch: int, cpu_s: float, speeds: list[float], stage_s: float
     # the arrival of each binary packet: the kernel's receive time stamp of the socket
     # (CLOCK_REALTIME, SO_TIMESTAMPNS) — when the server's output reached the receiver —
     # and, for context, when this thread got it (adds the thread's own wake-up)
-    from redins.server import _SO_TIMESTAMPNS  # (the server's own time stamps)
+    from redins.realtime.server import _SO_TIMESTAMPNS  # (the server's own time stamps)
 
     if _SO_TIMESTAMPNS is not None:
         try:
@@ -709,7 +710,7 @@ def _host_wake(seconds: float = 3.0) -> dict:
     import select
     import socket
 
-    from redins.server import _SO_TIMESTAMPNS
+    from redins.realtime.server import _SO_TIMESTAMPNS
 
     out = {}
     if _SO_TIMESTAMPNS is not None:
@@ -863,8 +864,8 @@ def _frames_in(dg: bytes) -> int:
 def _cov_paper(merged=False):
     """The covariance analysis of paper-outage, both configurations, 5 h, with the full
     budget (every source group): (wall s, process CPU s)."""
-    from redins.campaign import load_campaign
-    from redins.covariance import analyse
+    from redins.evaluation.campaign import load_campaign
+    from redins.evaluation.covariance import analyse
 
     spec = load_campaign("paper-outage")
     t0, c0 = time.perf_counter(), time.process_time()
@@ -878,8 +879,8 @@ def bench_covariance_paper():
     """`redins covariance paper-outage` without the report: both configurations, 5 h,
     every source group (the budget), one core. Warm-up on a 10 min campaign compiles the
     kernels. The figure is the process CPU (the machine is shared); wall beside it."""
-    from redins.campaign import load_campaign
-    from redins.covariance import analyse
+    from redins.evaluation.campaign import load_campaign
+    from redins.evaluation.covariance import analyse
 
     analyse(load_campaign("short-outage"), "pyramid")  # compile
     wall, cpu = _cov_paper()
@@ -894,7 +895,7 @@ def bench_covariance_sweep():
     3 grades (+ the orthogonal reference per grade), one augmented pass per configuration."""
     import tempfile as _tf
 
-    from redins.covariance_report import sweep_covariance
+    from redins.evaluation.covariance_report import sweep_covariance
 
     alphas = list(np.linspace(20.0, 50.0, 16))
     with _tf.TemporaryDirectory() as d:

@@ -16,7 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from redins.campaign import SERIES_COLUMNS, CampaignDir, CampaignResult, build_manifest, load_campaign
+from redins.evaluation.campaign import (
+    SERIES_COLUMNS,
+    CampaignDir,
+    CampaignResult,
+    build_manifest,
+    load_campaign,
+)
 
 METRIC_MAP = {"pos3d": "horizontal", "north": "horizontal", "east": "horizontal", "vn": "ground_speed",
               "ve": "ground_speed", "attitude": "roll"}

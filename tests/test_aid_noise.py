@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from redins import earth
-from redins.chain.chain import ChainConfig, EpochBlock, InitialState, NavChain
-from redins.chain.ekf import AIDS, EKFConfig, NavFilter
+from redins.core import earth
+from redins.nav.chain import ChainConfig, EpochBlock, InitialState, NavChain
+from redins.nav.ekf import AIDS, EKFConfig, NavFilter
 from redins.sim import aiding
 from redins.sim.scenario import Airframe, Route, Scenario, Start, Waypoint, Wind
 from redins.sim.trajectory import TrajectoryGenerator, TruthChunk
@@ -77,7 +77,7 @@ def _inputs(s0, tr, seed):
     # initial state off by 3 m / 0.3 m/s / 1° (an alignment's quality)
     e = r_init.standard_normal(7)
     rm, rn = earth.radii(s0.lat)
-    from redins import rotations as rot
+    from redins.core import rotations as rot
 
     dq = rot.euler_to_quat(*(np.radians(1.0) * e[4:7]))
     init = InitialState(0.0, s0.lat + 3.0 * e[0] / rm, s0.lon + 3.0 * e[1] / (rn * math.cos(s0.lat)),
@@ -194,7 +194,7 @@ def test_sidecar_noise_reaches_the_filter_through_redins_nav(tmp_path):
     import pandas as pd
     import tomli_w
 
-    from redins.cli_nav import run_nav, summary_lines
+    from redins.cli.nav import run_nav, summary_lines
 
     lat, alt = 47.0, 500.0
     g = earth.gravity(math.radians(lat), alt)
@@ -263,7 +263,7 @@ def test_mapped_csv_through_redins_nav_equals_the_generic_log(tmp_path):
     import pandas as pd
     import tomli_w
 
-    from redins.cli_nav import run_nav
+    from redins.cli.nav import run_nav
 
     rng = np.random.default_rng(4)
     lat, lon, alt = 47.0, 8.0, 500.0
@@ -327,7 +327,7 @@ def _need(name):
 def test_readers_fill_the_receivers_accuracy_columns():
     """PX4 eph/epv/s_variance_m_s and ArduPilot GPA HAcc/VAcc/SAcc reach gnss_hacc/vacc/sacc:
     the set of values equals the raw messages' (read here with pyulog / pymavlink)."""
-    from redins.readers import read_any
+    from redins.io.readers import read_any
 
     p = _need("px4-vtol-static.ulg")
     from pyulog import ULog
@@ -360,9 +360,9 @@ def test_mapped_log_summary_counts_fixes_and_compare_ref_speaks_generically(tmp_
     import pandas as pd
     import tomli_w
 
-    from redins.cli_realdata import run_compare
-    from redins.errors import LogFormatError
-    from redins.readers import read_any
+    from redins.cli.realdata import run_compare
+    from redins.core.errors import LogFormatError
+    from redins.io.readers import read_any
 
     n = 1000
     t = np.arange(n) * 0.01
@@ -385,7 +385,7 @@ def test_mapped_log_summary_counts_fixes_and_compare_ref_speaks_generically(tmp_
 
 
 def _euler_err_deg(nav_df, q_true):
-    from redins import rotations as rot
+    from redins.core import rotations as rot
 
     e_est = rot.quat_to_euler_array(np.ascontiguousarray(nav_df[["qw", "qx", "qy", "qz"]].to_numpy()))
     e_tru = rot.quat_to_euler_array(np.ascontiguousarray(q_true))
@@ -403,7 +403,7 @@ def test_a_moving_start_aligns_from_gnss_within_60_s(truth, tmp_path):
     import pandas as pd
     import tomli_w
 
-    from redins.cli_nav import run_nav
+    from redins.cli.nav import run_nav
 
     s0, tr = truth
     k0, n = int(40 * RATE), int(180 * RATE)
@@ -453,8 +453,8 @@ def test_align_refuses_a_moving_start_without_gnss(truth, tmp_path):
     import pandas as pd
     import tomli_w
 
-    from redins.cli_nav import run_nav
-    from redins.errors import ConfigError
+    from redins.cli.nav import run_nav
+    from redins.core.errors import ConfigError
 
     s0, tr = truth
     gyro, accel, _, _ = _inputs(s0, tr, 13)
@@ -478,8 +478,8 @@ def test_parked_start_with_a_large_gyro_bias_is_rest_and_unknown_heading_is_hone
     import pandas as pd
     import tomli_w
 
-    from redins.chain.align import rest_epochs
-    from redins.cli_nav import run_nav
+    from redins.nav.align import rest_epochs
+    from redins.cli.nav import run_nav
 
     rng = np.random.default_rng(2)
     g = earth.gravity(math.radians(47.0), 500.0)
@@ -508,7 +508,7 @@ def test_parked_start_with_a_large_gyro_bias_is_rest_and_unknown_heading_is_hone
     # the IMU figures of the static start: the injected bias less the Earth rate seen by the
     # levelled block (heading unknown: its horizontal part is inside the stated σ), the
     # white noise per epoch 0.002 rad/s, 0.02 m/s² → ×√dt
-    from redins.cli_nav import summary_lines
+    from redins.cli.nav import summary_lines
 
     imu = out["imu"]
     w_ie = earth.OMEGA_E * np.array([math.cos(math.radians(47.0)), 0.0, -math.sin(math.radians(47.0))])

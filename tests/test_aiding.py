@@ -22,8 +22,8 @@ from scipy.spatial.transform import Rotation
 from scipy.special import lpmv
 
 import pygeomag
-from redins import baro, magfield
-from redins.errors import ConfigError
+from redins.core import baro, magfield
+from redins.core.errors import ConfigError
 from redins.sim import aiding as aux
 from redins.sim.aiding import (
     AirspeedConfig,
@@ -639,7 +639,7 @@ def test_isa_single_layer_path_equals_the_per_sample_layer_formula():
     """pressure/temperature_from_altitude take a shortcut when every altitude is in one
     layer: it must give the general formula's values bit for bit, in every layer, across
     a boundary (general path), with NaN and for non-standard p0, T0."""
-    from redins import baro
+    from redins.core import baro
 
     rng = np.random.default_rng(11)
 
@@ -680,7 +680,7 @@ def test_isa_inverse_single_layer_path_equals_the_general_path():
     """altitude_from_pressure takes a shortcut when every pressure is in one layer: bit
     for bit the general path's values (forced by one pressure in another layer), in every
     layer, geometric and geopotential, for non-standard p0, T0; NaN takes the general path."""
-    from redins import baro
+    from redins.core import baro
 
     rng = np.random.default_rng(12)
     for p0, T0 in ((101325.0, 288.15), (99000.0, 300.0)):
@@ -708,7 +708,7 @@ def test_isa_inverse_of_one_sample_equals_the_array_path():
     """altitude_from_pressure on one or two samples (the real-time chain's float path)
     equals the array path to round-off in every layer, geometric and geopotential, and
     refuses the same inputs; and it inverts pressure_from_altitude."""
-    from redins import baro
+    from redins.core import baro
 
     lo, hi = baro.pressure_range()
     p = np.random.default_rng(5).uniform(lo, hi, 3000)

@@ -16,9 +16,9 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from redins.allan import FLICKER, characterise, to_preset, write_preset
+from redins.sensors.allan import FLICKER, characterise, to_preset, write_preset
 from redins.sim.modules import ModuleBank
-from redins.sim.presets import SensorParams, load_sensor_preset
+from redins.sensors.presets import SensorParams, load_sensor_preset
 
 G0 = 9.80665
 
@@ -106,8 +106,8 @@ def test_preset_export_drives_the_simulator(tmp_path):
 
 
 def test_cli_allan(tmp_path):
-    from redins.cli import app
-    from redins.logio import write_sidecar
+    from redins.cli.app import app
+    from redins.io.logio import write_sidecar
 
     P = _params("gyro", math.radians(10.0 / 3600.0), 1.0, 100.0, math.radians(300.0))
     Pa = _params("accel", 50e-6 * G0, 1.0, 100.0, 10 * G0)

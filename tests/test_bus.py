@@ -1,4 +1,4 @@
-"""Sensor-bus packets (redins.bus) against independent truths.
+"""Sensor-bus packets (redins.io.bus) against independent truths.
 
 Truths used: the CRC catalogue check value, ``zlib.crc32``, packets built with ``struct``
 from the byte tables of docs/wire-formats.md, the example hex dumps of that document, and
@@ -16,8 +16,8 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from redins import bus
-from redins.bus import BusDecoder, DecodedBlock
+from redins.io import bus
+from redins.io.bus import BusDecoder, DecodedBlock
 
 SYNC = b"\xeb\x90"
 FAST = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])

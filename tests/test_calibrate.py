@@ -19,11 +19,12 @@ import pytest
 from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
-from redins import earth, geometry
-from redins.calibrate import CalibrationError, calibrate, calibration_file
-from redins.chain.preprocess import load_calibration, save_calibration
+from redins.core import earth
+from redins.geometry import axes as geometry
+from redins.nav.calibrate import CalibrationError, calibrate, calibration_file
+from redins.nav.preprocess import load_calibration, save_calibration
 from redins.sim.modules import ModuleBank
-from redins.sim.presets import load_sensor_preset
+from redins.sensors.presets import load_sensor_preset
 
 LAT, ALT = 48.0, 150.0
 H = geometry.axes("pyramid")  # α = 28.7°, β = 45° (paper eq. 3)
@@ -161,7 +162,7 @@ def test_calibration_file_roundtrip_and_use(run, tmp_path):
     np.testing.assert_allclose(ca.bias, res.accel.bias)
     np.testing.assert_allclose(cg.scale_factor, res.gyro.scale)
     np.testing.assert_allclose(ca.axes, res.accel.axes, atol=1e-12)
-    from redins.geometry import ls_pinv
+    from redins.geometry.axes import ls_pinv
 
     err_nominal, err_cal = [], []
     for s in [s for s in res.segments if s.kind == "static"]:
@@ -210,8 +211,8 @@ def test_gyro_turns_about_one_direction_refused():
 
 
 def test_cli_calibrate_generic_log(run, tmp_path):
-    from redins.cli import app
-    from redins.logio import write_sidecar
+    from redins.cli.app import app
+    from redins.io.logio import write_sidecar
 
     t, gyro, accel, gb, ab, g, res = run
     cols = {"t": t}

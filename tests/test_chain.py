@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from redins import bus, geometry
-from redins.chain.chain import ChainConfig, EpochBlock, NavChain, initial_from_degrees
-from redins.evaluate import nav_errors
-from redins.logio import nav_columns
-from redins.sim.presets import load_sensor_preset
+from redins.io import bus
+from redins.geometry import axes as geometry
+from redins.nav.chain import ChainConfig, EpochBlock, NavChain, initial_from_degrees
+from redins.evaluation.errors import nav_errors
+from redins.io.logio import nav_columns
+from redins.sensors.presets import load_sensor_preset
 from redins.sim.run import Simulator, truth_columns
 
 

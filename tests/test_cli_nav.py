@@ -7,14 +7,14 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from redins import earth, rotations as rot
-from redins.cli import app
-from redins.logio import write_sidecar
+from redins.core import earth, rotations as rot
+from redins.cli.app import app
+from redins.io.logio import write_sidecar
 
 LAT, LON, ALT = 48.0, 47.9, 300.0
 runner = CliRunner()
 
-# the paper's pyramid, eq. 3 (independent of redins.geometry)
+# the paper's pyramid, eq. 3 (independent of redins.geometry.axes)
 A, B = math.radians(28.7), math.radians(45.0)
 H_PYR = np.array([[math.cos(A) * math.cos(B), math.cos(A) * math.sin(B), math.sin(A)],
                   [-math.cos(A) * math.cos(B), math.cos(A) * math.sin(B), math.sin(A)],
@@ -94,7 +94,7 @@ def test_nav_align_levels_from_data(tmp_path):
 
 
 def _expect_error(args, *fragments):
-    from redins.cli import main
+    from redins.cli.app import main
     import sys
     old = sys.argv
     sys.argv = ["redins", *args]
@@ -170,7 +170,7 @@ def test_nav_align_heading_from_magnetometer(tmp_path):
     aligned heading is the true 30° within the declination model's change over a year."""
     from datetime import datetime, timezone
 
-    from redins.magfield import decimal_year, field_ned
+    from redins.core.magfield import decimal_year, field_ned
 
     path, q = _static_log(tmp_path, H_PYR, UPRIGHT, n=2000, roll=3.0, pitch=-2.0, heading=30.0)
     df = pd.read_csv(path)

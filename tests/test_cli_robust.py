@@ -15,8 +15,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from redins import earth
-from redins.logio import write_sidecar
+from redins.core import earth
+from redins.io.logio import write_sidecar
 
 LAT, LON, ALT = 48.0, 17.0, 300.0
 REDINS = str(Path(sys.executable).with_name("redins"))
@@ -25,7 +25,8 @@ REDINS = str(Path(sys.executable).with_name("redins"))
 def run_main(argv, capsys, monkeypatch):
     """Run ``redins ARGV`` in this process through the console entry point; returns
     (exit code, stdout, stderr)."""
-    from redins import cli, logio
+    from redins.cli import app as cli
+    from redins.io import logio
 
     getattr(logio, "INTERRUPTED_OUTPUTS", []).clear()
     monkeypatch.setattr(sys, "argv", ["redins", *map(str, argv)])
@@ -109,7 +110,7 @@ def test_nav_and_simulate_need_overwrite_for_an_existing_output(tmp_path, capsys
 
 def _interrupt_after_first_block(monkeypatch):
     """Ctrl-C arriving while the second navigation block is computed."""
-    from redins.chain import chain as chain_mod
+    from redins.nav import chain as chain_mod
 
     orig = chain_mod.NavChain.process
     calls = {"n": 0}
@@ -121,7 +122,7 @@ def _interrupt_after_first_block(monkeypatch):
         return orig(self, *a, **k)
 
     monkeypatch.setattr(chain_mod.NavChain, "process", process)
-    from redins import cli_nav
+    from redins.cli import nav as cli_nav
 
     orig_run = cli_nav.run_nav
     monkeypatch.setattr(cli_nav, "run_nav", lambda *a, **k: orig_run(*a, **{**k, "block": 500}))
@@ -199,7 +200,7 @@ def test_serve_stats_json_is_checked_before_serving(tmp_path, capsys, monkeypatc
 
 
 def test_server_counters_survive_an_unwritable_stats_path(tmp_path, caplog):
-    from redins.server import NavServer
+    from redins.realtime.server import NavServer
 
     f = tmp_path / "a-file"
     f.write_text("x")
@@ -403,7 +404,7 @@ def test_an_assumed_position_is_said(tmp_path, capsys, monkeypatch):
         src = Path("/work/shared/data/px4-sample.ulg")
     if not src.exists():
         pytest.skip("the sample log shared/data/px4-sample.ulg is absent")
-    from redins.readers import read_any
+    from redins.io.readers import read_any
 
     real = read_any(src)
     if not str(real.meta.get("initial_position", "")).startswith("unknown"):
@@ -585,7 +586,7 @@ def test_damaged_dataflash_log_is_one_note_and_one_error(tmp_path, capfd, monkey
     b[::97] = rng.integers(0, 256, len(b[::97]), dtype=np.uint8).tobytes()
     bad = tmp_path / "damaged.bin"
     bad.write_bytes(bytes(b))
-    from redins import cli
+    from redins.cli import app as cli
 
     monkeypatch.setattr(sys, "argv", ["redins", "nav", str(bad), "--out", str(tmp_path / "n.csv")])
     with pytest.raises(SystemExit) as ex:

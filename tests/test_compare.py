@@ -18,10 +18,17 @@ import numpy as np
 import pytest
 from scipy import stats as st
 
-from redins import stats
-from redins.campaign import (CampaignDir, OutageSpec, canonical_config, config_key, evaluation_times,
-                             load_campaign, run_campaign)
-from redins.report import PARAMETERS, aggregate, predicted_ratio, render, table_rows
+from redins.evaluation import stats
+from redins.evaluation.campaign import (
+    CampaignDir,
+    OutageSpec,
+    canonical_config,
+    config_key,
+    evaluation_times,
+    load_campaign,
+    run_campaign,
+)
+from redins.evaluation.report import PARAMETERS, aggregate, predicted_ratio, render, table_rows
 
 REDINS = str(Path(sys.executable).parent / "redins")
 
@@ -153,11 +160,11 @@ def test_run_evaluator_equals_errors_of_every_epoch_picked_afterwards():
     the series grid and the evaluation epochs afterwards; the barometric altitude is the
     last sample at or before each epoch (carried across blocks); maxima and fdi counts are
     those of the whole flight."""
-    from redins.campaign import METRICS, SERIES_COLUMNS, _Evaluator
-    from redins.chain.chain import NavBlock
-    from redins.evaluate import nav_errors
-    from redins.logio import nav_columns
-    from redins.rotations import euler_to_quat_array, quat_mul_array
+    from redins.evaluation.campaign import METRICS, SERIES_COLUMNS, _Evaluator
+    from redins.nav.chain import NavBlock
+    from redins.evaluation.errors import nav_errors
+    from redins.io.logio import nav_columns
+    from redins.core.rotations import euler_to_quat_array, quat_mul_array
     from redins.sim.run import truth_columns
     from redins.sim.trajectory import TruthChunk
 
@@ -208,8 +215,8 @@ def test_run_evaluator_equals_errors_of_every_epoch_picked_afterwards():
 
 
 def test_shipped_campaigns_validate_and_refuse_typos(tmp_path):
-    from redins.campaign import campaign_names
-    from redins.errors import ConfigError
+    from redins.evaluation.campaign import campaign_names
+    from redins.core.errors import ConfigError
 
     names = campaign_names()
     for n in ("paper-gnss", "paper-outage", "paper-ahrs", "free-inertial"):
@@ -319,7 +326,7 @@ def test_white_noise_attitude_ratio_is_sqrt_4_over_3(tmp_path):
     white noise only: every error is linear in the noise, and the LS-fused noise of the
     isotropic cone (N = 4, α = 35.26°) has covariance 3/4 of the orthogonal triad's on every
     axis, so the 2σ of the roll, pitch and heading errors differ by √(4/3) = 1.155."""
-    from redins.sim.presets import load_sensor_preset
+    from redins.sensors.presets import load_sensor_preset
 
     preset = tmp_path / "white-noise.toml"
     preset.write_text(WHITE_NOISE_PRESET)

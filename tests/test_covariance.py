@@ -1,4 +1,4 @@
-"""The linear covariance analysis (redins.covariance) against independent truths: the
+"""The linear covariance analysis (redins.evaluation.covariance) against independent truths: the
 closed-form static error growth, the superposition of the budget, the geometry's noise
 factors, and (slow) a Monte Carlo of the short-outage campaign."""
 
@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from redins import geometry
-from redins.campaign import CampaignSpec, load_campaign
-from redins.covariance import analyse, build_trajectory
-from redins.sim.presets import load_sensor_preset
+from redins.geometry import axes as geometry
+from redins.evaluation.campaign import CampaignSpec, load_campaign
+from redins.evaluation.covariance import analyse, build_trajectory
+from redins.sensors.presets import load_sensor_preset
 
 
 def _static_spec(**kw):
@@ -95,8 +95,8 @@ def test_short_outage_inside_monte_carlo(tmp_path):
     """A Monte Carlo of short-outage (the chain's own runs) against the covariance: for the
     orthogonal triad every Table 1 parameter's analytic 2σ inside the Monte Carlo's 95 %
     interval of its P95 (docs/evaluation.md reports the 200-run check and the pyramid)."""
-    from redins import covariance_report as cr
-    from redins.campaign import run_campaign
+    from redins.evaluation import covariance_report as cr
+    from redins.evaluation.campaign import run_campaign
 
     spec = load_campaign("short-outage")
     # 100 runs: the fewest for which the distribution-free 95 % interval of a P95 has an
@@ -118,7 +118,7 @@ def test_cli_refuses_what_it_does_not_model(tmp_path):
     import sys
 
     def run(*args):
-        code = "from redins.cli import main; import sys; sys.argv = ['redins'] + sys.argv[1:]; main()"
+        code = "from redins.cli.app import main; import sys; sys.argv = ['redins'] + sys.argv[1:]; main()"
         return subprocess.run([sys.executable, "-c", code, "covariance", *args], capture_output=True, text=True)
 
     r = run("free-inertial", "--out", str(tmp_path / "a"), "--no-plots")

@@ -5,7 +5,7 @@ import math
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from redins import earth, rotations as rot
+from redins.core import earth, rotations as rot
 
 
 def test_wgs84_published_values():

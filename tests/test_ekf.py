@@ -25,11 +25,11 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from redins import baro, earth
-from redins import rotations as rot
-from redins.chain.align import gnss_alignment, static_alignment
-from redins.chain.chain import InitialState
-from redins.chain.ekf import AIDS, EKFConfig, NavFilter, att_sigma_to_phi_cov
+from redins.core import baro, earth
+from redins.core import rotations as rot
+from redins.nav.align import gnss_alignment, static_alignment
+from redins.nav.chain import InitialState
+from redins.nav.ekf import AIDS, EKFConfig, NavFilter, att_sigma_to_phi_cov
 from redins.sim import aiding
 from redins.sim.scenario import Airframe, Route, Scenario, Start, Waypoint, Wind
 from redins.sim.trajectory import TrajectoryGenerator, TruthChunk

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from scipy.stats import binom, chi2, ncx2
 
-from redins import geometry as geo
-from redins.chain import fdi
-from redins.chain.fdi import FaultManager, FdiConfig
-from redins.chain.fusion import ls_fuse
-from redins.errors import ConfigError
+from redins.geometry import axes as geo
+from redins.nav import fdi
+from redins.nav.fdi import FaultManager, FdiConfig
+from redins.nav.fusion import ls_fuse
+from redins.core.errors import ConfigError
 
 DT = 0.01  # 100 Hz epochs
 SIG = 1e-3  # rad/s per epoch
@@ -330,7 +330,7 @@ def test_leakage_inflation_under_manoeuvre():
 
 def _bank_run(kind, faults, seconds=6.0, n=10, seed=21, spec="dodecahedron"):
     from redins.sim.modules import ModuleBank
-    from redins.sim.presets import load_sensor_preset
+    from redins.sensors.presets import load_sensor_preset
 
     P = load_sensor_preset("paper")
     H = geo.axes(spec)
@@ -348,7 +348,7 @@ def _bank_truth(kind, t):
 
 
 def _sigma_from_parity(H, z):
-    from redins.chain.fusion import parity_embedded
+    from redins.nav.fusion import parity_embedded
 
     V = parity_embedded(H, np.ones(H.shape[0], bool))
     p = z @ V.T
@@ -483,7 +483,7 @@ def test_fdi_bits_follow_conventions():
 
 
 def test_config_refuses_unknown_keys():
-    from redins.config import validate
+    from redins.core.config import validate
 
     with pytest.raises(ConfigError, match=r"cfg.toml: key 'pfa_typo'"):
         validate(FdiConfig, {"pfa_typo": 1e-3}, "cfg.toml")
@@ -569,7 +569,7 @@ def test_block1_ls_output_is_the_wls_of_the_masked_readings():
     fused outputs are bit for bit the WLS (configured σ) of FdiBlock.masked readings, the
     masked readings are NaN exactly where FdiBlock.mask says, and the noise estimates are
     those of an OnlineNoise fed the masked readings of each sensor set in force."""
-    from redins.chain.fusion import wls_fuse
+    from redins.nav.fusion import wls_fuse
 
     H = geo.axes("cone:6")
     rng = np.random.default_rng(31)

@@ -1,4 +1,4 @@
-"""The fault-injection campaign's measurement (`redins.fdi_campaign`), at sizes where the
+"""The fault-injection campaign's measurement (`redins.evaluation.fdi_campaign`), at sizes where the
 design promises an outcome: steps at the MDB are detected in their first epoch with
 probability 1 − pmd; N = 4 isolates by solution separation against GNSS; N = 6 by the
 parity GLT. Binomial bounds: a count below the 0.1 % point of the promised probability
@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 from scipy.stats import binom
 
-from redins.fdi_campaign import Case, run_case
+from redins.evaluation.fdi_campaign import Case, run_case
 from redins.sim.scenario import load_scenario
 from redins.sim.trajectory import TrajectoryGenerator
 

@@ -19,9 +19,9 @@ import pandas as pd
 import pytest
 from scipy.stats import poisson
 
-from redins.chain import chain as chain_mod
-from redins.chain.fdi import ALARM_CHI2, FDI_UNISOLATED_GYRO
-from redins.cli_nav import run_nav
+from redins.nav import chain as chain_mod
+from redins.nav.fdi import ALARM_CHI2, FDI_UNISOLATED_GYRO
+from redins.cli.nav import run_nav
 from redins.sim.run import Simulator, write_simulation
 
 
@@ -105,8 +105,8 @@ def test_the_lattice_sets_the_dead_and_stuck_runs():
     (exact repeat). The paper gyro (σ 0.903 mrad/s, q = 2.557e-4 rad/s at 100 Hz): p =
     0.136 → 10 epochs for the dead check (5 configured were reached at rest: seed 1's
     gyro 4 read 0 in 13 % of its parked epochs)."""
-    from redins.chain.fdi import FaultManager, FdiConfig, K_NEVER, signal_run_epochs
-    from redins import geometry as geo
+    from redins.nav.fdi import FaultManager, FdiConfig, K_NEVER, signal_run_epochs
+    from redins.geometry import axes as geo
 
     H = geo.axes("pyramid")
     sig, q, dt = 0.90333e-3, 2.5566e-4, 0.01
@@ -152,7 +152,7 @@ def test_floor_two_then_three_gyros_fail(tmp_path):
 
 def _outage_scenario(tmp: Path) -> Path:
     """The 10-minute `short` flight with GNSS lost for its last 2 minutes."""
-    from redins.config import preset_path
+    from redins.core.config import preset_path
 
     sc = tmp / "short-outage.toml"
     sc.write_text(Path(preset_path("scenarios", "short")).read_text() + "\n[gnss]\noutages = [[480.0, 600.0]]\n")
@@ -202,8 +202,8 @@ def test_the_filter_takes_the_remaining_sensors_noise_factors():
     """After one pyramid gyro (and one accelerometer) is excluded, the filter's white-noise
     and bias figures are those of the LS-fused remaining three: the noise factors
     sqrt(diag(M (HᵀH)⁻¹ Mᵀ)) go from 0.806/0.806/1.041 to 1.140/1.140/1.4725 (α = 28.7°)."""
-    from redins import geometry as geo
-    from redins.chain.chain import ChainConfig, NavChain, initial_from_degrees, EpochBlock
+    from redins.geometry import axes as geo
+    from redins.nav.chain import ChainConfig, NavChain, initial_from_degrees, EpochBlock
 
     H = geo.axes("pyramid")
     mount = geo.mounting_matrix("upright")
@@ -225,7 +225,7 @@ def test_the_filter_takes_the_remaining_sensors_noise_factors():
     np.testing.assert_allclose(f3, [1.140, 1.140, 1.4725], atol=1e-3)
     np.testing.assert_allclose(ch.ekf.imu_noise()["accel_vrw"] / pa.white_density, [1.140, 1.140, 1.4725], atol=1e-3)
     # the bias random walk scales with the square of the same factors
-    from redins.chain.ekf import EKFConfig
+    from redins.nav.ekf import EKFConfig
 
     qg, _ = EKFConfig.for_fused_imu(pg, pa, H[[0, 2, 3]], H[[0, 2, 3]], mount).bias_rw_psd()
     np.testing.assert_allclose(ch.ekf.imu_noise()["gyro_bias_psd"], qg, rtol=1e-12)
@@ -240,7 +240,7 @@ def test_fault_free_through_emulate_and_serve(tmp_path):
     truth), so packets the loaded host drops do not matter."""
     from test_server import Collector, Server, nav_records, udp_socket
 
-    from redins.emulator import SensorUnitEmulator
+    from redins.realtime.emulator import SensorUnitEmulator
     from redins.outputs import NavStatus
 
     T, seed = 600.0, 5
@@ -286,8 +286,8 @@ def test_fault_free_through_emulate_and_serve(tmp_path):
 def test_an_input_gap_is_not_a_missing_sensor():
     """1 s with no reading from any gyro (packets lost on the bus) latches no 'missing'
     exclusion; 1 s without sensor 2 alone does (after missing_latch_s = 0.5 s)."""
-    from redins import geometry as geo
-    from redins.chain.fdi import FaultManager, FdiConfig
+    from redins.geometry import axes as geo
+    from redins.nav.fdi import FaultManager, FdiConfig
 
     H = geo.axes("pyramid")
     rng = np.random.default_rng(3)

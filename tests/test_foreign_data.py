@@ -35,7 +35,7 @@ def test_shipped_data_is_what_source_md_says(data):
     np.testing.assert_allclose(data["gnss_stdm"], [5.0, 5.0, 10.0])
     assert math.degrees(data["ref_lat"][0]) == pytest.approx(-32.83, abs=0.01)
     # the reference's velocity is the derivative of its position (NaveGo's own consistency)
-    from redins import earth
+    from redins.core import earth
 
     rm, rn = earth.radii_array(data["ref_lat"])
     vn = np.gradient(data["ref_lat"], data["ref_t"]) * (rm + data["ref_h"])

@@ -11,10 +11,17 @@ import pytest
 from scipy.linalg import solve_discrete_are
 from scipy.stats import chi2
 
-from redins import geometry as geo
-from redins.chain.fusion import (KalmanConfig, KalmanFusion, OnlineNoise, ls_fuse, parity_embedded, wls_fuse,
-                                 wls_fuse_static)
-from redins.errors import LogFormatError
+from redins.geometry import axes as geo
+from redins.nav.fusion import (
+    KalmanConfig,
+    KalmanFusion,
+    OnlineNoise,
+    ls_fuse,
+    parity_embedded,
+    wls_fuse,
+    wls_fuse_static,
+)
+from redins.core.errors import LogFormatError
 
 DT = 0.01
 
@@ -283,8 +290,8 @@ def test_kalman_skips_missing_readings():
 
 
 def test_kalman_config_refuses_unknown_keys():
-    from redins.config import validate
-    from redins.errors import ConfigError
+    from redins.core.config import validate
+    from redins.core.errors import ConfigError
 
     with pytest.raises(ConfigError, match=r"f.toml: key 'rate_pds'"):
         validate(KalmanConfig, {"rate_pds": 1.0}, "f.toml")

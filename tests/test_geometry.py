@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from redins import design, geometry as geo
-from redins.errors import ConfigError
+from redins.geometry import design, axes as geo
+from redins.core.errors import ConfigError
 
 ISO = math.degrees(math.atan(1.0 / math.sqrt(2.0)))  # tan²α = 1/2 → 35.2644°
 NAMED = ["orthogonal", "pyramid", "pyramid:alpha=35.26,beta=45", "pyramid:alpha=20,beta=30",
@@ -426,7 +426,7 @@ def test_sidecar_bad(section, key):
 def cli():
     from typer.testing import CliRunner
 
-    from redins.cli import app
+    from redins.cli.app import app
 
     runner = CliRunner()
 

@@ -17,10 +17,10 @@ from hypothesis import strategies as st
 from scipy import signal
 from scipy.stats import chi2
 
-from redins.errors import ConfigError
+from redins.core.errors import ConfigError
 from redins.sim.faults import Fault
 from redins.sim.modules import STATUS_DEAD, STATUS_SATURATED, ModuleBank, make_imu, status_word
-from redins.sim.presets import FLICKER_ADEV_FACTOR, G0, load_sensor_preset, sensor_preset_names
+from redins.sensors.presets import FLICKER_ADEV_FACTOR, G0, load_sensor_preset, sensor_preset_names
 from redins.sim.temperature import TemperatureProfile, isa_ambient_c
 
 D2R = math.pi / 180.0

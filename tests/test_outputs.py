@@ -135,7 +135,7 @@ def test_float32_overflow_gives_inf_in_both_encoders():
 
 
 def test_crc_is_the_bus_crc():
-    from redins import bus
+    from redins.io import bus
 
     b = npk.encode_nav(epoch(), 1)
     assert struct.unpack("<I", b[-4:])[0] == bus.crc32(b[:-4]) == zlib.crc32(b[:-4])
@@ -310,7 +310,7 @@ def test_epoch_from_row_completes_q_and_euler():
 
 
 def test_health_from_bus_stats():
-    from redins.bus import BusStats
+    from redins.io.bus import BusStats
 
     s = BusStats(packets_ok=10, bad_crc=2, bad_length=3, bad_version=1, unknown_type=1, oversize=1,
                  bad_layout=1, gaps=5, duplicates=6, reordered=7, restarts=8)
@@ -541,7 +541,7 @@ def test_mavlink_odometry_local_ned():
 def test_odometry_covariances_element_by_element_equal_the_matrices():
     """The LOCAL_NED ODOMETRY covariances formed element by element equal the upper
     triangles of odometry_covariances' 6×6 matrices (Cᵀ diag(σ²) C), random attitudes."""
-    from redins.rotations import quat_to_dcm
+    from redins.core.rotations import quat_to_dcm
 
     rng = np.random.default_rng(7)
     out = mavlink.MavlinkOutput()

@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import pytest
 
-from redins import paperfit as pf
-from redins.report import aggregate, table_rows
-from redins.sim.presets import load_sensor_preset
+from redins.evaluation import paperfit as pf
+from redins.evaluation.report import aggregate, table_rows
+from redins.sensors.presets import load_sensor_preset
 
 import synth_campaign as sc
 
@@ -32,7 +32,7 @@ def _model(s):
 
 def _runner(spec, out, *, runs=None, **kw):
     """A run_campaign stand-in: the scale s is read back from the scaled preset."""
-    from redins.campaign import flight_duration
+    from redins.evaluation.campaign import flight_duration
 
     s = load_sensor_preset(spec.preset).params("gyro").bias_turn_on / load_sensor_preset("paper").params(
         "gyro").bias_turn_on

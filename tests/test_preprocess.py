@@ -10,12 +10,24 @@ import math
 import numpy as np
 import pytest
 
-from redins import geometry as geo
-from redins.chain.fusion import ls_fuse
-from redins.chain.preprocess import (EP_EMPTY, EP_FLUSHED, EP_PARTIAL, EP_RESTART, S_SAT, S_ZERO, Calibration,
-                                     CalibrationFile, Decimator, Preprocessor, counts_to_units, load_calibration,
-                                     save_calibration)
-from redins.errors import ConfigError
+from redins.geometry import axes as geo
+from redins.nav.fusion import ls_fuse
+from redins.nav.preprocess import (
+    EP_EMPTY,
+    EP_FLUSHED,
+    EP_PARTIAL,
+    EP_RESTART,
+    S_SAT,
+    S_ZERO,
+    Calibration,
+    CalibrationFile,
+    Decimator,
+    Preprocessor,
+    counts_to_units,
+    load_calibration,
+    save_calibration,
+)
+from redins.core.errors import ConfigError
 
 ADC = 1000.0
 
@@ -118,7 +130,7 @@ def test_counts_to_units_match_the_modules_and_flag_rails():
     the bank's values; end codes are flagged saturated, code 0 dead-code."""
     from redins.sim.faults import Fault
     from redins.sim.modules import ModuleBank
-    from redins.sim.presets import load_sensor_preset
+    from redins.sensors.presets import load_sensor_preset
 
     P = load_sensor_preset("paper")
     H = geo.axes("pyramid")
@@ -229,7 +241,7 @@ def test_preprocessor_calibrates_module_errors_and_returns_actual_axes():
     (LSB/2 per sample, hence per epoch mean), and LS with the calibrated axes recovers the
     rate to that level, while the nominal axes leave the misalignment error."""
     from redins.sim.modules import ModuleBank
-    from redins.sim.presets import load_sensor_preset
+    from redins.sensors.presets import load_sensor_preset
 
     P = load_sensor_preset("paper")
     pg = P.params("gyro").replace(white_density=0.0, bias_instability=0.0, rate_random_walk=0.0, filter_order=0,
@@ -273,8 +285,8 @@ def test_preprocessor_calibrates_module_errors_and_returns_actual_axes():
 
 
 def test_preprocessor_holds_missing_temperatures_and_reads_packets():
-    from redins.bus import BusDecoder, encode_imu_block
-    from redins.sim.presets import load_sensor_preset
+    from redins.io.bus import BusDecoder, encode_imu_block
+    from redins.sensors.presets import load_sensor_preset
 
     P = load_sensor_preset("paper")
     pg, pa = P.params("gyro"), P.params("accel")

@@ -16,9 +16,9 @@ import pandas as pd
 import pytest
 from scipy.spatial.transform import Rotation
 
-from redins import earth
-from redins.readers import read_any, load_any_log
-from redins.readers.resample import epoch_grid, mean_over_epochs, place_samples, timing_report
+from redins.core import earth
+from redins.io.readers import read_any, load_any_log
+from redins.io.readers.resample import epoch_grid, mean_over_epochs, place_samples, timing_report
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 PX4_SAMPLE = DATA / "px4-sample.ulg"
@@ -123,7 +123,7 @@ def test_mapped_csv_units_and_frame(tmp_path):
     sl, ref = load_any_log(log)
     assert ref is None and sl.sidecar.initial.lat == 10.0 and sl.h_accel.shape == (3, 3)
     mp.write_text(mp.read_text().replace('gyro_unit = "deg/s"', 'gyro_unit = "m/s"'))
-    from redins.errors import ConfigError
+    from redins.core.errors import ConfigError
 
     with pytest.raises(ConfigError, match=r"other\.mapping\.toml: key 'imu\.0\.gyro_unit': unit 'm/s' is a speed"):
         read_any(log)
@@ -183,9 +183,9 @@ def test_px4_sample_counts_rates_units(sample):
     assert abs(dev_cor) < 0.01
     assert 1e-4 < np.linalg.norm(w) < 0.02  # rad/s: a calibrated consumer MEMS gyro's residual
     # magnetometer: gauss → µT, and the field is the WMM's at the assumed position
-    from redins.chain.align import level
-    from redins.magfield import field_ned
-    from redins.rotations import euler_to_dcm
+    from redins.nav.align import level
+    from redins.core.magfield import field_ned
+    from redins.core.rotations import euler_to_dcm
 
     sel = (r.t > 8.0) & (r.t <= 68.0)
     m = np.array([np.nanmean(r.aux[c][sel]) for c in ("mag_x", "mag_y", "mag_z")])
@@ -220,7 +220,7 @@ def test_load_any_log_passes_the_user_position_to_the_reader():
 def test_px4_sample_ahrs_against_vehicle_attitude(sample, tmp_path):
     """The chain (via cli_nav.run_nav) on the hand-tilted board: roll and pitch against
     PX4's own vehicle_attitude."""
-    from redins.cli_realdata import run_compare
+    from redins.cli.realdata import run_compare
 
     real, nav, err, stats, paths = run_compare(PX4_SAMPLE, tmp_path, dict(ZURICH))
     s = {k: stats[k] for k in ("roll", "pitch", "heading")}
@@ -300,7 +300,7 @@ def test_vtol_units_gravity_gnss_baro(vtol):
     # barometer in Pa: its ISA altitude equals PX4's own baro_alt_meter (same ISA, QNH 1013.25)
     from pyulog import ULog
 
-    from redins.baro import altitude_from_pressure
+    from redins.core.baro import altitude_from_pressure
 
     d = ULog(str(PX4_VTOL), ["vehicle_air_data"]).get_dataset("vehicle_air_data").data
     p = vtol.aux["baro_p"][np.isfinite(vtol.aux["baro_p"])]
@@ -324,7 +324,7 @@ def test_vtol_static_levelling_nine_axes(vtol):
 
 def test_vtol_nine_axis_chain_runs(vtol, tmp_path):
     """The same chain fuses the 9-axis block (INS/GNSS mode: the log has GNSS)."""
-    from redins.cli_realdata import run_compare
+    from redins.cli.realdata import run_compare
 
     real, nav, err, stats, _ = run_compare(PX4_VTOL, tmp_path, {"source": "instances"})
     assert real.has_gnss and real.gyro.shape[1] == 9 and "sigma_n" in nav.columns
@@ -362,7 +362,7 @@ def test_dataflash_instances_units(plane):
               f"{100 * devb:+.2f} %")
         assert abs(devb) < 0.01
     # magnetometer milligauss → µT: the WMM's total field at the site
-    from redins.magfield import field_ned
+    from redins.core.magfield import field_ned
 
     m = np.array([np.nanmean(r.aux[c]) for c in ("mag_x", "mag_y", "mag_z")])
     wmm = 1e6 * np.linalg.norm(field_ned(lat, r.initial["lon"], alt, 2018.0, allow_outside_lifespan=True))
@@ -375,8 +375,8 @@ def test_dataflash_instances_units(plane):
 def test_dataflash_trim_mounting_matches_att(plane):
     """IMU data are in the board frame; ATT is the vehicle's attitude (board minus the AHRS
     trim): the levelled mean specific force of the block matches ATT's mean roll/pitch."""
-    from redins.chain.align import level
-    from redins.readers import _fused_body
+    from redins.nav.align import level
+    from redins.io.readers import _fused_body
 
     _, f = _fused_body(plane.gyro, plane.accel, plane.h_gyro, plane.h_accel)
     roll, pitch = (math.degrees(v) for v in level(np.nanmean(f[1:], axis=0)))

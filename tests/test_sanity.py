@@ -1,4 +1,4 @@
-"""Unit sanity checks (redins.sanity): each common unit mistake of a log made elsewhere
+"""Unit sanity checks (redins.nav.sanity): each common unit mistake of a log made elsewhere
 gets its own one-line message; none navigates silently. The truths: the SI values of a
 resting, slowly turning block at a known place (gravity, Earth field, ISA pressure), and
 the same numbers in the wrong unit."""
@@ -12,9 +12,9 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from redins import earth
-from redins.cli import app
-from redins.logio import write_sidecar
+from redins.core import earth
+from redins.cli.app import app
+from redins.io.logio import write_sidecar
 
 LAT, LON, ALT = 48.0, 11.0, 500.0
 
@@ -81,7 +81,7 @@ def test_a_log_in_si_units_passes(tmp_path):
 def test_each_unit_mistake_gets_its_message(tmp_path, capsys, mistake, words):
     import sys
 
-    from redins.cli import main
+    from redins.cli.app import main
 
     p = _log(tmp_path, **mistake)
     old = sys.argv
@@ -101,9 +101,9 @@ def test_each_unit_mistake_gets_its_message(tmp_path, capsys, mistake, words):
 
 
 def test_radians_without_an_initial_position_are_still_named(tmp_path):
-    from redins.logio import read_log
-    from redins.sanity import check_units
-    from redins.errors import LogFormatError
+    from redins.io.logio import read_log
+    from redins.nav.sanity import check_units
+    from redins.core.errors import LogFormatError
 
     p = _log(tmp_path, latlon=1.0)
     log = read_log(p)

@@ -34,9 +34,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from redins import bus
-from redins.emulator import Impairments, SensorUnitEmulator
-from redins.server import NavServer, load_serve_config
+from redins.io import bus
+from redins.realtime.emulator import Impairments, SensorUnitEmulator
+from redins.realtime.server import NavServer, load_serve_config
 
 REDINS = str(Path(sys.executable).parent / "redins")
 R_EARTH = 6378137.0
@@ -167,7 +167,7 @@ def reference_nav(tmp: Path, scenario: Path, seed: int, until: float):
     """`redins nav` on the same flight written as a generic log (+ truth)."""
     import pandas as pd
 
-    from redins.cli_nav import run_nav
+    from redins.cli.nav import run_nav
     from redins.sim.run import Simulator, write_simulation
 
     sim = Simulator(scenario, seed=seed)
@@ -319,7 +319,7 @@ def test_end_to_end_loopback_equals_redins_nav(tmp_path):
         d = math.hypot(north, east)
         assert abs(m.x - north) < 0.5 + 0.01 * d and abs(m.y - east) < 0.5 + 0.01 * d
         assert abs(m.z + (r["alt"] - recs[0]["alt"])) < 0.05
-        from redins.rotations import quat_to_dcm
+        from redins.core.rotations import quat_to_dcm
 
         v_body = quat_to_dcm(np.asarray(r["q"], float)).T @ r["vel"]
         assert np.allclose([m.vx, m.vy, m.vz], v_body, atol=1e-3)
@@ -566,7 +566,7 @@ def fuzz_server(tmp_path_factory):
     emu_cfg = SensorUnitEmulator(quick_scenario(tmp_path_factory.mktemp("fz")), seed=1, until=2.0).server_config()
     from redins.outputs.mavlink import DEFAULT_RATES as MAV_RATES
     from redins.outputs.nmea import DEFAULT_RATES as NMEA_RATES
-    from redins.server import DestinationConfig
+    from redins.realtime.server import DestinationConfig
 
     sink = []
     # every encoder runs on whatever the fuzzed input makes of the solution (low rates:
@@ -713,8 +713,8 @@ def test_fuzz_imu_streams_step_the_chain(fuzz_server, case):
 # configuration and CLI
 # ---------------------------------------------------------------------------------------
 def test_config_errors_name_the_key(tmp_path):
-    from redins.errors import ConfigError
-    from redins.server import parse_endpoint
+    from redins.core.errors import ConfigError
+    from redins.realtime.server import parse_endpoint
 
     assert parse_endpoint("udp:127.0.0.1:9000") == ("127.0.0.1", 9000)
     assert parse_endpoint(":9000") == ("127.0.0.1", 9000) and parse_endpoint("9000") == ("127.0.0.1", 9000)
@@ -741,7 +741,7 @@ def test_realtime_priority_is_applied_or_refused_with_a_warning(caplog):
     the normal policy (the test process is put back to the normal policy)."""
     import logging
 
-    from redins.errors import ConfigError
+    from redins.core.errors import ConfigError
 
     for bad in (0, 100):
         with pytest.raises(ConfigError, match="realtime_priority"):
@@ -775,8 +775,8 @@ def test_cpu_latency_request_is_held_while_serving_and_released(caplog):
     import logging
     import struct
 
-    from redins.errors import ConfigError
-    from redins.server import _PM_QOS_DEVICE
+    from redins.core.errors import ConfigError
+    from redins.realtime.server import _PM_QOS_DEVICE
 
     with pytest.raises(ConfigError, match="cpu_latency_us"):
         load_serve_config(None, {"initial": {"lat": 48.0, "lon": 47.9}, "server": {"cpu_latency_us": -1}})
@@ -843,7 +843,7 @@ def test_stepping_with_outputs_same_solution_one_call_per_output_epoch(tmp_path)
     next step. The binary packets (50 Hz) and NMEA (10 Hz) are byte-identical to stepping
     at every epoch, and the chain is called once per output epoch instead of once per
     epoch. With a destination due at every epoch nothing waits."""
-    from redins.server import DestinationConfig
+    from redins.realtime.server import DestinationConfig
 
     scen = quick_scenario(tmp_path, hold=2.0)
     emu = SensorUnitEmulator(scen, seed=4, until=8.0, speed=0)
@@ -880,7 +880,7 @@ def test_one_epoch_values_are_the_array_path_bits(tmp_path, monkeypatch):
     range check are bit for bit those of the array path (``_values``), with and without
     the barometer hold, for healthy epochs, epochs with a sensor excluded (bits set) and
     a non-finite reading (the LS fallback of ``_fused_body``)."""
-    from redins.server import DestinationConfig
+    from redins.realtime.server import DestinationConfig
 
     emu = SensorUnitEmulator(quick_scenario(tmp_path, hold=2.0), seed=3, until=4.0, speed=0)
     cfg = emu.server_config()
@@ -926,9 +926,9 @@ def test_fdi_kernel_direct_call_equals_the_dispatcher():
     it is."""
     import copy
 
-    from redins.chain import fdi as F
-    from redins.chain.jitcall import Direct, entry
-    from redins.geometry import from_sidecar
+    from redins.nav import fdi as F
+    from redins.nav.jitcall import Direct, entry
+    from redins.geometry.axes import from_sidecar
 
     h, _, _ = from_sidecar({"gyro": "pyramid", "accel": "pyramid", "mounting": "upright"}, "test")
     fm = F.FaultManager(h, "gyro", 1e-3, 0.01)

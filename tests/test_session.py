@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from redins import bus
-from redins.emulator import Impairments, SensorUnitEmulator
+from redins.io import bus
+from redins.realtime.emulator import Impairments, SensorUnitEmulator
 from redins.outputs import NavStatus
-from redins.server import NavServer, load_serve_config
+from redins.realtime.server import NavServer, load_serve_config
 
 R_EARTH = 6378137.0
 BASE_NS = 1_700_000_000 * 10**9  # wall clock of flight time 0 (arrival = schedule)

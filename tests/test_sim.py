@@ -8,9 +8,9 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from redins.cli import app
-from redins.evaluate import nav_errors
-from redins.logio import read_table
+from redins.cli.app import app
+from redins.evaluation.errors import nav_errors
+from redins.io.logio import read_table
 from redins.sim.run import Simulator, write_simulation
 
 runner = CliRunner()
@@ -56,7 +56,7 @@ def test_adc_epochs_are_the_decimators_means():
     """The ADC path's epoch values are, bit for bit, what the navigation computer's
     decimation (chain.preprocess.Decimator) makes of the raw ADC samples; the epoch truth
     is the ADC-rate truth at every n-th sample with the increments summed over the epoch."""
-    from redins.chain.preprocess import Decimator
+    from redins.nav.preprocess import Decimator
     from redins.sim.run import _epoch_truth
     from redins.sim.trajectory import TruthChunk
 
@@ -166,7 +166,7 @@ def test_simulate_cli_files_and_sidecar_drive_nav(tmp_path):
 def test_simulate_refuses_bad_scenario(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('[start]\nlat = 123.0\nlon = 47.9\n')
-    from redins.errors import ConfigError
+    from redins.core.errors import ConfigError
 
     with pytest.raises(ConfigError) as exc:
         Simulator(str(bad))

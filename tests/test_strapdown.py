@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from redins import earth, rotations as rot
-from redins.strapdown import Strapdown, attitude_only
+from redins.core import earth, rotations as rot
+from redins.nav.strapdown import Strapdown, attitude_only
 
 LAT0 = math.radians(48.0)
 LON0 = math.radians(47.9)

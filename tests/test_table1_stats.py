@@ -11,9 +11,9 @@ import math
 import numpy as np
 import pytest
 
-from redins import stats
-from redins.campaign import load_campaign
-from redins.report import PARAMETERS, aggregate, class_tables, render, verdict
+from redins.evaluation import stats
+from redins.evaluation.campaign import load_campaign
+from redins.evaluation.report import PARAMETERS, aggregate, class_tables, render, verdict
 
 import synth_campaign as sc
 
@@ -158,7 +158,7 @@ def test_summary_fragment_is_the_table_and_is_spliced_between_markers(tmp_path):
     import sys
     from pathlib import Path
 
-    from redins.report import SUMMARY_BEGIN, SUMMARY_END, ratio_text
+    from redins.evaluation.report import SUMMARY_BEGIN, SUMMARY_END, ratio_text
 
     spec = sc.outage_spec([(100, 160), (200, 260), (300, 360), (400, 460), (480, 600)])
     out = tmp_path / "c"
@@ -190,7 +190,7 @@ def test_readme_and_evaluation_doc_quote_the_generated_fragment():
     `redins report --summary` wrote to docs/table1-summary.md (no hand edits, no drift)."""
     from pathlib import Path
 
-    from redins.report import SUMMARY_BEGIN, SUMMARY_END
+    from redins.evaluation.report import SUMMARY_BEGIN, SUMMARY_END
 
     root = Path(__file__).resolve().parents[1]
     frag = (root / "docs" / "table1-summary.md").read_text()

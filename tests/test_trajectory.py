@@ -13,10 +13,10 @@ import numpy as np
 import pymap3d
 import pytest
 
-from redins import earth
-from redins import rotations as rot
-from redins.config import load_model
-from redins.errors import ConfigError
+from redins.core import earth
+from redins.core import rotations as rot
+from redins.core.config import load_model
+from redins.core.errors import ConfigError
 from redins.sim.scenario import Scenario, load_scenario, scenario_names
 from redins.sim.trajectory import G_BANK, TrajectoryGenerator, generate
 

@@ -124,7 +124,7 @@ def fdi_excluded(fdi: int) -> tuple[list[int], list[int]]:
 
 
 def health_from_bus_stats(stats) -> dict[str, int]:
-    """Health counters (:data:`HEALTH_KEYS`) from a :class:`redins.bus.BusStats`."""
+    """Health counters (:data:`HEALTH_KEYS`) from a :class:`redins.io.bus.BusStats`."""
     return {
         "packets_ok": int(stats.packets_ok),
         "gaps": int(stats.gaps),
@@ -151,7 +151,7 @@ def _vec(x, n: int, name: str) -> np.ndarray:
 
 
 def _euler_from_q(q: np.ndarray) -> np.ndarray:
-    from ..rotations import quat_to_euler
+    from redins.core.rotations import quat_to_euler
 
     if not np.all(np.isfinite(q)):
         return np.full(3, np.nan)
@@ -165,7 +165,7 @@ _TWO_PI = 2.0 * math.pi
 def euler_from_q(q) -> tuple[float, float, float]:
     """(roll, pitch, heading) rad of a q_b→n as :class:`NavEpoch` holds them (heading in
     [0, 2π); NaN for a non-finite q) — the values an epoch built with only ``q`` gets."""
-    from ..rotations import quat_to_euler
+    from redins.core.rotations import quat_to_euler
 
     q0, q1, q2, q3 = float(q[0]), float(q[1]), float(q[2]), float(q[3])
     if not (math.isfinite(q0) and math.isfinite(q1) and math.isfinite(q2) and math.isfinite(q3)):
@@ -176,7 +176,7 @@ def euler_from_q(q) -> tuple[float, float, float]:
 
 
 def _q_from_euler(e: np.ndarray) -> np.ndarray:
-    from ..rotations import euler_to_quat, quat_normalize
+    from redins.core.rotations import euler_to_quat, quat_normalize
 
     if not np.all(np.isfinite(e)):
         return np.full(4, np.nan)

@@ -26,8 +26,8 @@ from collections.abc import Mapping
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from ..rotations import quat_conj, quat_mul, quat_to_dcm
-from . import HEALTH_KEYS, NavEpoch, RateScheduler, StatusBits as _B, fdi_excluded, geoid_height
+from redins.core.rotations import quat_conj, quat_mul, quat_to_dcm
+from redins.outputs import HEALTH_KEYS, NavEpoch, RateScheduler, StatusBits as _B, fdi_excluded, geoid_height
 
 __all__ = [
     "mavlink2",

@@ -4,7 +4,7 @@ The byte-by-byte format is specified in ``docs/wire-formats.md`` ("Navigation ou
 packet"); this module is its reference implementation. Summary:
 
 * one packet = 18-byte header + 182-byte payload + CRC-32 = 204 bytes, packed,
-  little-endian; the header has the sensor bus's layout (``redins.bus``) with its own
+  little-endian; the header has the sensor bus's layout (``redins.io.bus``) with its own
   sync word ``EB 91``: sync, version 1, type 1 (navigation solution), payload length
   (uint16), sequence number (uint32, +1 per packet, wraps), ``t_us`` (uint64 µs since the
   start of the run = the epoch's time of validity);
@@ -12,7 +12,7 @@ packet"); this module is its reference implementation. Summary:
   (float64 m), status bits, FDI bits, barometric altitude, NED velocity, quaternion
   q_b→n, Euler angles, body rates, specific force, 1σ of position/velocity/attitude,
   barometer pressure and temperature (float32, SI), eight health counters (uint32);
-* CRC-32/ISO-HDLC over header + payload (the sensor bus's CRC, :func:`redins.bus.crc32`).
+* CRC-32/ISO-HDLC over header + payload (the sensor bus's CRC, :func:`redins.io.bus.crc32`).
 
 :func:`decode_nav` checks one packet and never raises on any input; :class:`NavDecoder`
 finds packets in a byte stream. Both count every rejection in :class:`NavStats`.
@@ -28,8 +28,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..bus import crc32
-from . import HEALTH_KEYS, NavEpoch  # noqa: F401  (NavEpoch: the type encode_nav takes)
+from redins.io.bus import crc32
+from redins.outputs import HEALTH_KEYS, NavEpoch  # noqa: F401  (NavEpoch: the type encode_nav takes)
 
 __all__ = [
     "SYNC",

@@ -25,7 +25,7 @@ import datetime as _dt
 import math
 from collections.abc import Mapping
 
-from . import NavEpoch, RateScheduler, StatusBits as _B, geoid_height
+from redins.outputs import NavEpoch, RateScheduler, StatusBits as _B, geoid_height
 
 __all__ = [
     "KNOT",

@@ -36,13 +36,13 @@ import numba
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from .. import baro
-from ..config import load_model
-from ..earth import radii_array
-from ..rotations import quat_to_dcm_array
-from ..magfield import TrackField
-from .modules import strictly_increasing
-from .rng import normals
+from redins.core import baro
+from redins.core.config import load_model
+from redins.core.earth import radii_array
+from redins.core.rotations import quat_to_dcm_array
+from redins.core.magfield import TrackField
+from redins.sim.modules import strictly_increasing
+from redins.sim.rng import normals
 
 __all__ = [
     "AtmosphereConfig",
@@ -456,7 +456,7 @@ class Magnetometer:
     """3-axis magnetometer in body FRD.
 
     m = S·(C_n→b·B_ned) + b_hard + n, saturated at ±range and quantised; B_ned from the
-    WMM (tesla, :class:`redins.magfield.TrackField`). S (soft iron, 3×3) and b_hard are
+    WMM (tesla, :class:`redins.core.magfield.TrackField`). S (soft iron, 3×3) and b_hard are
     drawn once per run from the config. Output columns ``mag_x/y/z`` in **µT**.
     ``decimal_year0`` is the date at t = 0 s of the run.
     """

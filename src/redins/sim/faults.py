@@ -41,8 +41,8 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ..errors import ConfigError
-from .presets import G0
+from redins.core.errors import ConfigError
+from redins.sensors.presets import G0
 
 __all__ = ["Fault", "FAULT_CODES", "FaultTable", "build_fault_table"]
 

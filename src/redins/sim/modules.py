@@ -46,10 +46,10 @@ import numba
 import numpy as np
 from scipy import linalg, signal
 
-from ..errors import ConfigError
-from .faults import FAULT_CODES, Fault, build_fault_table
-from .presets import SensorParams, SensorPreset, resolve_params
-from .rng import fill_normals, normals
+from redins.core.errors import ConfigError
+from redins.sim.faults import FAULT_CODES, Fault, build_fault_table
+from redins.sensors.presets import SensorParams, SensorPreset, resolve_params
+from redins.sim.rng import fill_normals, normals
 
 __all__ = [
     "STATUS_SATURATED",
@@ -759,8 +759,8 @@ class ModuleBank:
 
     Args:
         kind: "gyro" or "accel".
-        preset_params: :class:`~redins.sim.presets.SensorParams`, a preset
-            (:class:`~redins.sim.presets.SensorPreset`, the table of that kind), or a
+        preset_params: :class:`~redins.sensors.presets.SensorParams`, a preset
+            (:class:`~redins.sensors.presets.SensorPreset`, the table of that kind), or a
             preset name / TOML path.
         nominal_axes: (N, 3) nominal sensitivity axes in the instrument frame (normalised
             here unless already unit to 1e-12).
@@ -1216,7 +1216,7 @@ def make_imu(preset, gyro_axes, accel_axes, seed, adc_rate: float | None = None,
     """The gyro bank and the accelerometer bank of one sensor block from one preset
     (name, path or :class:`SensorPreset`) and one seed (split into two independent
     streams: gyro, accel). ``faults`` may mix both kinds."""
-    from .presets import load_sensor_preset
+    from redins.sensors.presets import load_sensor_preset
 
     pre = preset if isinstance(preset, SensorPreset) else load_sensor_preset(preset)
     sg, sa = _seed_sequence(seed).spawn(2)

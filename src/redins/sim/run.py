@@ -28,8 +28,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from .. import geometry
-from ..errors import ConfigError
+from redins.geometry import axes as geometry
+from redins.core.errors import ConfigError
 
 
 @dataclass
@@ -66,7 +66,7 @@ def _geometry_section(scenario, config: str | None) -> dict[str, Any]:
 
 
 def _faults(scenario, extra):
-    from .faults import Fault
+    from redins.sim.faults import Fault
 
     out = []
     for i, f in enumerate(list(scenario.faults) + list(extra or [])):
@@ -109,12 +109,12 @@ class Simulator:
     def __init__(self, scenario, seed: int = 0, config: str | None = None, preset: str | None = None,
                  fast: bool = False, ideal: bool = False, faults=None, aiding: str | None = None,
                  truth_generator=None, threads: bool = True):
-        from .aiding import AuxSensors, load_aux_config
-        from .modules import make_imu
-        from .presets import load_sensor_preset
-        from .scenario import load_scenario
-        from .temperature import TemperatureProfile
-        from .trajectory import TrajectoryGenerator
+        from redins.sim.aiding import AuxSensors, load_aux_config
+        from redins.sim.modules import make_imu
+        from redins.sensors.presets import load_sensor_preset
+        from redins.sim.scenario import load_scenario
+        from redins.sim.temperature import TemperatureProfile
+        from redins.sim.trajectory import TrajectoryGenerator
 
         self.scenario = load_scenario(scenario)
         sc = self.scenario
@@ -261,7 +261,7 @@ class Simulator:
 
     def _adc_truth(self, chunk_s: float):
         """(ADC-rate truth, epoch truth) per chunk; each chunk a whole number of epochs."""
-        from .trajectory import TruthChunk
+        from redins.sim.trajectory import TruthChunk
 
         n = self.n_avg
         if hasattr(self.traj, "epoch_chunks"):
@@ -336,7 +336,7 @@ class Simulator:
             yield tr, ep
 
     def _aiding_columns(self, ep) -> dict[str, np.ndarray]:
-        from .aiding import TruthChunk as AidTruth, to_log_columns
+        from redins.sim.aiding import TruthChunk as AidTruth, to_log_columns
 
         truth = AidTruth(ep.t, ep.lat, ep.lon, ep.alt, ep.vel_ned, ep.q, f_body=ep.f_b, wind_ned=ep.wind_ned)
         cols: dict[str, np.ndarray] = {}
@@ -445,7 +445,7 @@ def _epoch_truth(tr, n, cls):
 
 def truth_columns(tr) -> dict[str, np.ndarray]:
     """Truth in the navigation-output columns of CONVENTIONS (degrees at this edge)."""
-    from ..logio import nav_columns
+    from redins.io.logio import nav_columns
 
     nav = np.column_stack([tr.lat, tr.lon, tr.alt, tr.vel_ned, tr.q])
     cols = nav_columns(tr.t, nav)
@@ -462,7 +462,7 @@ def write_simulation(sim: Simulator, out_dir: str | Path, fmt: str = "parquet", 
     ``sensors.toml`` (sidecar), ``adc.<fmt>`` (raw counts at the ADC rate; ADC path only).
     Streamed block by block: memory stays flat whatever the duration.
     """
-    from ..logio import TableWriter, write_sidecar
+    from redins.io.logio import TableWriter, write_sidecar
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -508,7 +508,7 @@ def write_simulation(sim: Simulator, out_dir: str | Path, fmt: str = "parquet", 
 
 
 def _initial_truth_row(s0) -> dict[str, float]:
-    from ..rotations import quat_to_euler
+    from redins.core.rotations import quat_to_euler
 
     r, p, h = quat_to_euler(np.asarray(s0.q, dtype=float))
     return {"t": 0.0, "lat": math.degrees(s0.lat), "lon": math.degrees(s0.lon), "alt": float(s0.alt),

@@ -2,7 +2,7 @@
 
 A scenario is a TOML file ``redins/presets/scenarios/<name>.toml`` (shipped presets
 ``paper``, ``short``, ``static``) or any path; :func:`load_scenario` reads and validates it
-with :func:`redins.config.validate`, so an invalid file is refused with a message naming
+with :func:`redins.core.config.validate`, so an invalid file is refused with a message naming
 the file, the key and the reason. Unknown keys are refused in the sections defined here
 (a typo never falls back silently to a default); the sections owned by the rest of the
 simulator (``[sensors]``, ``[geometry]``, ``[aux]``, ``[faults]``, ``[gnss]``,
@@ -24,7 +24,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationInfo, field_validator
 
-from ..config import load_model
+from redins.core.config import load_model
 
 __all__ = [
     "Start",
@@ -343,7 +343,7 @@ class Scenario(_Strict):
 
 def scenario_names() -> list[str]:
     """Names of the scenario presets shipped with the package."""
-    from ..config import preset_names
+    from redins.core.config import preset_names
 
     return preset_names("scenarios")
 
@@ -353,7 +353,7 @@ def load_scenario(name_or_path: str | Path | Scenario) -> Scenario:
     ``"static"``) or a TOML file; a :class:`Scenario` is returned unchanged."""
     if isinstance(name_or_path, Scenario):
         return name_or_path
-    from ..config import preset_path
+    from redins.core.config import preset_path
 
     path = preset_path("scenarios", name_or_path)
     return load_model(Scenario, "scenarios", path).with_source(path)

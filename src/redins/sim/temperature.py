@@ -141,7 +141,7 @@ class TemperatureProfile:
     @classmethod
     def from_preset(cls, thermal, n_modules: int, ground_temp_c: float = 15.0, ground_alt_m: float = 0.0,
                     t_on: float = 0.0, rng=None) -> "TemperatureProfile":
-        """Build from a preset's ``[thermal]`` table (:class:`~redins.sim.presets.ThermalSpec`)."""
+        """Build from a preset's ``[thermal]`` table (:class:`~redins.sensors.presets.ThermalSpec`)."""
         return cls(
             n_modules,
             ground_temp_c=ground_temp_c,

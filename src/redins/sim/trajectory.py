@@ -46,11 +46,11 @@ from typing import Iterator
 import numpy as np
 from numba import njit
 
-from .. import earth
-from .. import rotations as rot
-from ..errors import ConfigError
-from .rng import normals
-from .scenario import Scenario, Waypoint, load_scenario
+from redins.core import earth
+from redins.core import rotations as rot
+from redins.core.errors import ConfigError
+from redins.sim.rng import normals
+from redins.sim.scenario import Scenario, Waypoint, load_scenario
 
 __all__ = [
     "G_BANK",

@@ -1,0 +1,107 @@
+"""The ``redins`` command line. Each command lives in a ``cli_*`` module that
+registers itself on ``app``; heavy imports stay inside the command functions so
+that ``redins --help`` is fast."""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+from rich.console import Console
+
+from redins.core.errors import RedinsError
+
+app = typer.Typer(
+    name="redins",
+    help="Redundant skewed-axis MEMS inertial navigation: geometry, simulation, navigation.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+console = Console()
+
+# Command modules, in pipeline order. Each defines ``register(app)``.
+_MODULES = [
+    "redins.cli.geometry",
+    "redins.cli.nav",
+    "redins.cli.sim",
+    "redins.cli.compare",
+    "redins.cli.fdi",
+    "redins.cli.covariance",
+    "redins.cli.realdata",
+    "redins.cli.serve",
+]
+
+
+def _register() -> None:
+    import importlib
+
+    for name in _MODULES:
+        importlib.import_module(name).register(app)
+
+
+_register()
+
+
+def _one_line(text: str) -> str:
+    """A message on one line (the error contract of the CLI: one line, then exit 2)."""
+    return " ".join(str(text).split())
+
+
+def _interrupted_message() -> str:
+    from redins.io.logio import INTERRUPTED_OUTPUTS
+
+    names = list(dict.fromkeys(str(p) for p in INTERRUPTED_OUTPUTS))
+    if not names:
+        return "interrupted"
+    return (f"interrupted; not written: {', '.join(names)} (any previous file there is unchanged)")
+
+
+def _term_as_interrupt(signum, _frame):
+    raise KeyboardInterrupt
+
+
+def main() -> None:
+    """Console-script entry point: a user mistake becomes one line ``error: ...`` and exit
+    2 (RedinsError, a bad option value, a file-system error such as a missing directory);
+    Ctrl-C or SIGTERM leaves every output as it was before, says so, and exits 130."""
+    import signal
+
+    try:  # newer typer vendors click as typer._click; older typer uses click itself
+        from typer._click import exceptions as click_exc
+        from typer.exceptions import Abort, Exit
+    except ImportError:  # pragma: no cover
+        from click import exceptions as click_exc
+        from click.exceptions import Abort, Exit
+
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _term_as_interrupt)  # serve/emulate install their own
+    try:
+        rv = app(standalone_mode=False)
+    except RedinsError as exc:
+        # plain text: a message that names file/key must not be re-wrapped
+        sys.stderr.write(f"error: {_one_line(exc)}\n")
+        sys.exit(2)
+    except Exit as exc:
+        rv = exc.exit_code
+    except click_exc.NoArgsIsHelpError as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except click_exc.ClickException as exc:  # bad option value, missing argument, no such command
+        hint = ""
+        ctx = getattr(exc, "ctx", None)
+        if ctx is not None:
+            hint = f" (see '{ctx.command_path} --help')"
+        sys.stderr.write(f"error: {_one_line(exc.format_message())}{hint}\n")
+        sys.exit(2)
+    except (Abort, KeyboardInterrupt):
+        sys.stderr.write(f"error: {_interrupted_message()}\n")
+        sys.exit(130)
+    except OSError as exc:  # e.g. an output into a missing or read-only directory
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        sys.stderr.write(f"error: {where}{_one_line(exc.strerror or exc)}\n")
+        sys.exit(2)
+    if rv == 130:  # typer turns Ctrl-C into Exit(130)
+        sys.stderr.write(f"error: {_interrupted_message()}\n")
+    if isinstance(rv, int) and rv:
+        sys.exit(rv)

@@ -1,0 +1,1151 @@
+"""Linear covariance analysis of the navigation chain and the error budget.
+
+Along a campaign's truth trajectory this propagates the covariance of the chain's *actual*
+estimation error: the chain's own filter (its :class:`~redins.nav.ekf.EKFConfig`, its
+initial covariance, its covariance recursion ``ekf._propagate`` evaluated along the truth,
+its gains, its update schedule and the campaign's GNSS outages) run against an augmented
+**truth model** holding the error sources the simulator draws (``docs/covariance.md``).
+
+Augmented state X (closed loop, linearised about the truth)::
+
+    X = [ e (9): navigation error δr, δv, φ (estimate − truth, the filter's signs)
+          b̂ (16): the filter's running estimates of its bias-type states 9..24
+          s (n_s): truth-model sources of one source group ]
+
+Between filter epochs the navigation error follows the filter's own transition Φ (the
+same 15×15 core, evaluated on the truth) driven by the *true* fused sensor error minus
+the filter's bias estimate; the sources follow their own dynamics (constants,
+Gauss-Markov, random walks). A scalar update of the filter with gain k (from the filter's
+covariance) and the *true* measurement row h_t maps X ← X + k_X (h_tᵀX + v) with
+k_X = (−k_nav, +k_bias, 0): the feedback of the closed-loop filter. The covariance Π of X
+is propagated with the Joseph-like form Π ← (I + k_X h_tᵀ) Π (I + k_X h_tᵀ)ᵀ + r_t k_X k_Xᵀ.
+
+Superposition: Π is linear in the sources' initial covariances, their driving noise and
+the measurement noise, and the gains do not depend on them; so running the recursion with
+one source group at a time gives that group's share, and the shares add up to the total
+(checked against one pass with every source at once in ``tests/test_covariance.py``).
+
+Everything per filter epoch is one numba kernel (:func:`_run`) over plain arrays; all
+groups of one configuration are propagated in the same pass, the filter's covariance once.
+Units: SI (m, m/s, rad, rad/s, m/s², Pa for the barometer's pressure errors, nT for the
+magnetometer).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from redins.nav import ekf as _ekf
+from redins.nav.ekf import (
+    A_C,
+    A_FN,
+    A_T,
+    IA,
+    IBB,
+    IDD,
+    IGP,
+    IHI,
+    IR,
+    IV,
+    K_BARO,
+    K_GP_W,
+    K_GV_GM,
+    K_GV_TAU,
+    K_GV_W,
+    K_MAG,
+    NX,
+)
+
+__all__ = ["SourceGroup", "TruthModel", "Trajectory", "CovResult", "build_trajectory", "build_truth_model",
+           "analyse", "GROUP_ORDER"]
+
+_G0 = 9.80665
+NY = NX  # navigation error (9) + the filter's 16 bias-type estimates
+# signal indices (columns of Trajectory.sig)
+S_ONE, S_W, S_F, S_DTG, S_DTA, S_DTW, S_DTF, S_P2 = 0, 1, 4, 7, 8, 9, 12, 15
+# state types
+T_CONST, T_GM, T_RW = 0, 1, 2
+# kinds: how a source enters (gyro / accelerometer fused error, or an aid's measurement only)
+K_GYRO, K_ACCEL, K_AID = 0, 1, 2
+# roles of aid sources (index into SourceGroup.aid)
+R_GP, R_GV, R_BB, R_BW, R_HI, R_SI = 0, 3, 6, 7, 8, 11
+N_ROLE = 20
+# white measurement noises (index into SourceGroup.rw)
+W_GP, W_GV, W_BARO, W_MAG = 0, 1, 2, 3
+
+GROUP_ORDER = (
+    "gyro turn-on bias", "gyro bias instability", "gyro rate random walk", "gyro white noise",
+    "gyro scale factor", "gyro misalignment", "gyro g-sensitivity", "gyro temperature",
+    "accel turn-on bias", "accel bias instability", "accel random walk", "accel white noise",
+    "accel scale factor", "accel misalignment", "accel temperature",
+    "GNSS", "barometer", "magnetometer", "common-mode",
+)
+
+
+# =========================================================================================
+# data
+# =========================================================================================
+
+
+@dataclass
+class Trajectory:
+    """The truth along the filter's covariance epochs (one row per interval of length T).
+
+    t (n,) end time s; T (n,) s; x (n,10) truth navigation state [lat, lon, alt, vn, ve, vd,
+    q] at the end; fn (n,3) ∫fⁿ dt m/s; ci (n,9) ∫C_b→n dt s (row-major); sig (n, ns)
+    interval means of the signals multiplying the sources (1, ω_b, f_b, ΔT_g, ΔT_a, ΔT_g ω,
+    ΔT_a f, per-module p²); gnss (n,) 1 where a GNSS fix arrives at the end; mag (n,) 1
+    where a magnetometer update is made; baro (n,) 1 where a barometer update is made;
+    kh (n,) dh/dp m/Pa at the truth altitude; pw (n,)
+    p(h)/p0 (the weather drift's factor); bb (n,3) the field in body axes, nT; bn (3,) the
+    reference field NED nT."""
+
+    t: np.ndarray
+    T: np.ndarray
+    x: np.ndarray
+    fn: np.ndarray
+    ci: np.ndarray
+    sig: np.ndarray
+    gnss: np.ndarray
+    mag: np.ndarray
+    baro: np.ndarray
+    kh: np.ndarray
+    pw: np.ndarray
+    bb: np.ndarray
+    bn: np.ndarray
+    t0: float
+    x0: np.ndarray
+    kh0: float
+    c0: np.ndarray  # C_b→n at t0
+    sig0: np.ndarray  # signals at rest during the alignment
+    align_s: float
+    mag_n: int  # magnetometer samples per update
+    mag_align_n: int  # samples in the alignment window
+
+
+@dataclass
+class SourceGroup:
+    """One source group of the truth model (its states, initial covariance, driving noise).
+
+    kind, sidx, ttype (n_s,) int; dirv (n_s,3) body direction of the fused error per unit
+    state and signal; tau (n_s,) s (Gauss-Markov); P0 (n_s,n_s) initial covariance; Qv
+    (n_s,n_s) noise shape (GM: stationary covariance, RW: PSD); J0 (9,n_s) initial
+    navigation error per unit state (the alignment's); E0 (9,9) initial navigation error
+    covariance of this group's white parts; Wg, Wa (3,3) white-noise PSD of the fused gyro
+    / accelerometer, body; rw (4,) white measurement variances (GNSS pos / vel per axis in
+    rgp, rgv, baro Pa², mag nT² per sample); aid (N_ROLE,) index of the aid sources (−1:
+    none)."""
+
+    name: str
+    kind: np.ndarray
+    sidx: np.ndarray
+    ttype: np.ndarray
+    dirv: np.ndarray
+    tau: np.ndarray
+    P0: np.ndarray
+    Qv: np.ndarray
+    J0: np.ndarray
+    E0: np.ndarray = field(default_factory=lambda: np.zeros((9, 9)))
+    Wg: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    Wa: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    rgp: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    rgv: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    rbaro: float = 0.0
+    rmag: float = 0.0
+    aid: np.ndarray = field(default_factory=lambda: np.full(N_ROLE, -1, dtype=np.int64))
+
+    @property
+    def n(self) -> int:
+        return int(self.kind.size)
+
+    def scaled(self, f: float) -> "SourceGroup":
+        """The group with every variance (initial, driving, white) times f."""
+        import copy
+
+        g = copy.copy(self)
+        g.P0, g.Qv, g.E0, g.Wg, g.Wa = self.P0 * f, self.Qv * f, self.E0 * f, self.Wg * f, self.Wa * f
+        g.rgp, g.rgv, g.rbaro, g.rmag = self.rgp * f, self.rgv * f, self.rbaro * f, self.rmag * f
+        return g
+
+
+def _empty_group(name: str) -> SourceGroup:
+    z = np.zeros(0, dtype=np.int64)
+    return SourceGroup(name, z.copy(), z.copy(), z.copy(), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 0)),
+                       np.zeros((0, 0)), np.zeros((9, 0)))
+
+
+class _Builder:
+    """Accumulates the states of one group."""
+
+    def __init__(self, name):
+        self.name = name
+        self.kind, self.sidx, self.ttype, self.dirv, self.tau = [], [], [], [], []
+        self.blocks = []  # (indices, P0 block, Qv block)
+        self.aid = np.full(N_ROLE, -1, dtype=np.int64)
+        self.extra: dict[str, Any] = {}
+
+    def add(self, kind, sidx, dirs, ttype=T_CONST, tau=0.0, P0=None, Qv=None) -> list[int]:
+        dirs = np.atleast_2d(np.asarray(dirs, float))
+        sidx = np.broadcast_to(np.asarray(sidx, dtype=np.int64), (dirs.shape[0],))
+        i0 = len(self.kind)
+        for d, s in zip(dirs, sidx):
+            self.kind.append(kind)
+            self.sidx.append(int(s))
+            self.ttype.append(ttype)
+            self.dirv.append(d)
+            self.tau.append(tau)
+        idx = list(range(i0, i0 + dirs.shape[0]))
+        k = len(idx)
+        self.blocks.append((idx, np.zeros((k, k)) if P0 is None else np.asarray(P0, float),
+                            np.zeros((k, k)) if Qv is None else np.asarray(Qv, float)))
+        return idx
+
+    def build(self, J0_fn) -> SourceGroup:
+        n = len(self.kind)
+        P0 = np.zeros((n, n))
+        Qv = np.zeros((n, n))
+        for idx, p, q in self.blocks:
+            ix = np.ix_(idx, idx)
+            P0[ix] = p
+            Qv[ix] = q
+        g = SourceGroup(self.name, np.array(self.kind, dtype=np.int64), np.array(self.sidx, dtype=np.int64),
+                        np.array(self.ttype, dtype=np.int64), np.array(self.dirv, float).reshape(n, 3),
+                        np.array(self.tau, float), P0, Qv, np.zeros((9, n)), aid=self.aid)
+        for k, v in self.extra.items():
+            setattr(g, k, v)
+        g.J0 = J0_fn(g)
+        return g
+
+
+@dataclass
+class TruthModel:
+    """Every source group of one configuration, with what the groups were built from."""
+
+    config: str
+    groups: list[SourceGroup]
+    L_gyro: np.ndarray  # (3, N) body fused error per module error, LS
+    L_accel: np.ndarray
+    notes: list[str]
+
+    def group(self, name: str) -> SourceGroup:
+        for g in self.groups:
+            if g.name == name:
+                return g
+        raise KeyError(name)
+
+
+# =========================================================================================
+# the trajectory along the filter epochs
+# =========================================================================================
+
+
+def _isa_dhdp(h_msl, T0=288.15, p0=101325.0):
+    """dh/dp (m/Pa) and p(h)/p0 of the ISA troposphere at h (m MSL)."""
+    Tk = T0 - 0.0065 * np.minimum(h_msl, 11000.0)
+    pr = (Tk / T0) ** 5.25588
+    return -287.053 * Tk / (_G0 * p0 * pr), pr
+
+
+_TRUTH_CACHE: dict[tuple, dict[str, np.ndarray]] = {}
+
+
+def _truth_arrays(scn, gen, truth_rate: float, dur: float) -> dict[str, np.ndarray]:
+    """The truth at ``truth_rate`` up to ``dur`` (t, lat, lon, alt, vel, q, body rate w,
+    specific force f, increments dv), generated once per scenario and reused by every
+    configuration (the last few are kept)."""
+    key = (scn.model_dump_json(), float(truth_rate), float(dur))
+    hit = _TRUTH_CACHE.get(key)
+    if hit is not None:
+        return hit
+    parts = {k: [] for k in ("t", "lat", "lon", "alt", "vel", "q", "w", "f", "dv")}
+    for c in gen.chunks(truth_rate, 600.0):
+        parts["t"].append(c.t)
+        parts["lat"].append(c.lat)
+        parts["lon"].append(c.lon)
+        parts["alt"].append(c.alt)
+        parts["vel"].append(c.vel_ned)
+        parts["q"].append(c.q)
+        parts["w"].append(c.dtheta * truth_rate)
+        parts["f"].append(c.dv * truth_rate)
+        parts["dv"].append(c.dv)
+        if c.t[-1] >= dur - 1e-9:
+            break
+    a = {k: np.concatenate(v) for k, v in parts.items()}
+    if len(_TRUTH_CACHE) >= 4:
+        _TRUTH_CACHE.pop(next(iter(_TRUTH_CACHE)))
+    _TRUTH_CACHE[key] = a
+    return a
+
+
+def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 10.0) -> tuple[Trajectory, Any]:
+    """Truth of a campaign (:class:`~redins.evaluation.campaign.CampaignSpec`) along the filter's
+    covariance epochs (every ``t_cov`` s from the end of the alignment), and the
+    simulator built for ``config`` (its axes, mounting, preset, temperature profile and
+    aiding configuration; no sensor data are simulated)."""
+    from redins.evaluation import campaign as cp
+    from redins.core.magfield import field_ned
+    from redins.core.rotations import quat_to_dcm_array
+    from redins.sim.run import Simulator
+    from redins.sim.trajectory import TrajectoryGenerator
+
+    scn = cp.campaign_scenario(spec)
+    gen = TrajectoryGenerator(scn, workers=1)
+    sim = Simulator(scn, seed=1, config=cp.canonical_config(config), preset=spec.preset, fast=True,
+                    aiding=spec.aiding, truth_generator=gen, threads=False)
+    dur = cp.flight_duration(spec, scn)
+    t0 = cp.nav_start(spec)
+    sub = int(round(t_cov * truth_rate))
+    if abs(sub / truth_rate - t_cov) > 1e-9 or sub < 1:
+        raise ValueError("t_cov must be a multiple of 1/truth_rate")
+    a = _truth_arrays(scn, gen, truth_rate, dur)
+    keep = (a["t"] > t0 + 1e-9) & (a["t"] <= dur + 1e-9)
+    i0 = int(np.flatnonzero(keep)[0])
+    n_int = int(np.count_nonzero(keep)) // sub
+    sl = slice(i0, i0 + n_int * sub)
+    t = a["t"][sl]
+    C = quat_to_dcm_array(a["q"][sl])  # (m,3,3) b→n
+    dt = 1.0 / truth_rate
+
+    def per(x):
+        return x.reshape(n_int, sub, *x.shape[1:])
+
+    ci = (per(C) * dt).sum(axis=1).reshape(n_int, 9)
+    fn = per(np.einsum("kij,kj->ki", C, a["dv"][sl])).sum(axis=1)
+    w = per(a["w"][sl]).mean(axis=1)
+    f = per(a["f"][sl]).mean(axis=1)
+    last = np.arange(n_int) * sub + sub - 1
+    x = np.column_stack([a["lat"][sl][last], a["lon"][sl][last], a["alt"][sl][last], a["vel"][sl][last],
+                         a["q"][sl][last]])
+    # module temperature: the common part (ambient + self-heating) of the banks' profile
+    pg, pa = sim.preset.params("gyro"), sim.preset.params("accel")
+    base = per(sim.temp_gyro.base(t, a["alt"][sl])).mean(axis=1)
+    dtg, dta = base - pg.t_ref_c, base - pa.t_ref_c
+    M = sim.mount
+    hg_b, ha_b = sim.h_gyro @ M.T, sim.h_accel @ M.T  # module axes in body
+    p2g = (w @ hg_b.T) ** 2
+    p2a = (f @ ha_b.T) ** 2
+    sig = np.column_stack([np.ones(n_int), w, f, dtg, dta, dtg[:, None] * w, dta[:, None] * f, p2g, p2a])
+    # aids
+    tt = np.arange(1, n_int + 1) * t_cov + t0
+    outs = np.asarray(scn.gnss.get("outages", []) if isinstance(scn.gnss, dict) else [], float).reshape(-1, 2)
+    gn = np.ones(n_int)
+    for lo, hi in outs:
+        gn[(tt >= lo - 1e-9) & (tt <= hi + 1e-9)] = 0.0
+    mag_int = 1.0
+    k_mag = max(1, int(round(mag_int / t_cov)))
+    mg = ((np.arange(n_int) + 1) % k_mag == 0).astype(float)
+    und = float(sim.aiding_cfg.atmosphere.geoid_undulation_m)
+    T0k = float(sim.aiding_cfg.atmosphere.sea_level_temperature_c) + 273.15
+    p0 = float(sim.aiding_cfg.atmosphere.sea_level_pressure_hpa) * 100.0
+    kh, pw = _isa_dhdp(x[:, 2] - und, T0k, p0)
+    ia = int(round(t0 * truth_rate)) - 1  # the last alignment sample
+    lat0, lon0, alt0 = float(a["lat"][ia]), float(a["lon"][ia]), float(a["alt"][ia])
+    bn = np.asarray(field_ned(math.degrees(lat0), math.degrees(lon0), alt0, 2026.0,
+                              allow_outside_lifespan=True), float) * 1e9
+    bb = np.einsum("kji,j->ki", C[last], bn)  # Cᵀ bn
+    kh0 = float(_isa_dhdp(np.array([alt0 - und]), T0k, p0)[0][0])
+    x0 = np.concatenate([[lat0, lon0, alt0], a["vel"][ia], a["q"][ia]])
+    c0 = quat_to_dcm_array(a["q"][ia][None, :])[0]
+    wa = a["w"][:ia + 1].mean(axis=0)
+    fa = a["f"][:ia + 1].mean(axis=0)
+    base0 = float(sim.temp_gyro.base(np.array([t0]), np.array([alt0]))[0])
+    sig0 = np.concatenate([[1.0], wa, fa, [base0 - pg.t_ref_c, base0 - pa.t_ref_c],
+                           (base0 - pg.t_ref_c) * wa, (base0 - pa.t_ref_c) * fa, (hg_b @ wa) ** 2,
+                           (ha_b @ fa) ** 2])
+    rate_mag = float(sim.aiding_cfg.magnetometer.rate_hz)
+    if "gnss" not in spec.aids:
+        gn[:] = 0.0
+    if "mag" not in spec.aids:
+        mg[:] = 0.0
+    br = np.full(n_int, 1.0 if "baro" in spec.aids else 0.0)
+    traj = Trajectory(t=tt, T=np.full(n_int, t_cov), x=x, fn=fn, ci=ci, sig=np.ascontiguousarray(sig),
+                      gnss=gn, mag=mg, baro=br, kh=kh, pw=pw, bb=np.ascontiguousarray(bb), bn=bn, t0=t0, x0=x0, kh0=kh0,
+                      c0=c0, sig0=sig0, align_s=t0, mag_n=int(round(rate_mag * mag_int)),
+                      mag_align_n=int(round(rate_mag * t0)))
+    return traj, sim
+
+
+# =========================================================================================
+# the truth model
+# =========================================================================================
+
+
+def _vec_outer(cols: list[np.ndarray], sigma2: float) -> np.ndarray:
+    """Σ_k σ² vec(A_k) vec(A_k)ᵀ (row-major vec of 3×3 matrices)."""
+    V = np.array([c.reshape(9) for c in cols])
+    return sigma2 * V.T @ V
+
+
+def _matrix_states(b: _Builder, kind, cols, sigma2, sig_base):
+    """Nine states vec(E) (E = fused error per unit input, body), E_ab with direction e_a
+    and signal sig_base + b; initial covariance Σ σ² vec(A_k)vec(A_k)ᵀ."""
+    dirs = np.repeat(np.eye(3), 3, axis=0)
+    sidx = np.tile(np.arange(3), 3) + sig_base
+    return b.add(kind, sidx, dirs, T_CONST, P0=_vec_outer(cols, sigma2))
+
+
+def build_truth_model(traj: Trajectory, sim, config: str, *, flicker_per_decade: int | None = 1,
+                      common_mode: dict | None = None, include: tuple[str, ...] | None = None) -> TruthModel:
+    """The source groups of the simulator's error model for one configuration.
+
+    Per-module sources enter the filter only through the least-squares fused output
+    L·ε (L = M(HᵀH)⁻¹Hᵀ, body), so each per-module process is represented exactly by its
+    image in the fused body axes: an i.i.d. bias process of variance σ² per module by 3
+    states of covariance σ²LLᵀ; an error proportional to the input (scale factor,
+    misalignment, g-sensitivity, scale-factor temperature coefficient) by the 9 entries of
+    the fused 3×3 error matrix. ``flicker_per_decade``: Gauss-Markov components of the
+    flicker bias instability per decade (the simulator uses the preset's, 3; None = the
+    preset's); ``common_mode``: the what-if of a drift shared by all modules,
+    {"gyro_dph": σ, "accel_ug": σ, "tau_s": τ} (a Gauss-Markov bias common to every module
+    of a bank). ``include``: only these group names."""
+    M = sim.mount
+    pre = sim.preset
+    g_par, a_par = pre.params("gyro"), pre.params("accel")
+    th = pre.thermal
+    out: list[SourceGroup] = []
+    notes: list[str] = []
+    Ls = {}
+    for kind, h, par in ((K_GYRO, sim.h_gyro, g_par), (K_ACCEL, sim.h_accel, a_par)):
+        Ls[kind] = M @ np.linalg.inv(h.T @ h) @ h.T  # (3,N): body fused error per module error
+    c0 = traj.c0
+    bn = traj.bn
+    bH2 = bn[0] ** 2 + bn[1] ** 2
+    g_loc = float(np.linalg.norm(traj.sig0[S_F:S_F + 3]))
+
+    def j0_of(grp: SourceGroup) -> np.ndarray:
+        """Initial navigation error per unit state: the static alignment levels with the
+        fused accelerometer error and takes the heading from the magnetometer with the
+        levelled (tilted) field (φ_N = (Cε)_E/g, φ_E = −(Cε)_N/g, φ_D from the zeroed
+        magnetometer residual)."""
+        J = np.zeros((9, grp.n))
+        hmag = (bn[0] * c0[1, :] - bn[1] * c0[0, :]) / bH2
+        bb0 = c0.T @ bn
+        for i in range(grp.n):
+            pN = pE = pD = 0.0
+            if grp.kind[i] == K_ACCEL:
+                e = c0 @ (grp.dirv[i] * traj.sig0[grp.sidx[i]])
+                pN, pE = e[1] / g_loc, -e[0] / g_loc
+            if grp.kind[i] in (K_ACCEL,):
+                pD = (bn[0] * bn[2] * pN + bn[1] * bn[2] * pE) / bH2
+            if grp.kind[i] == K_AID:
+                for a in range(3):
+                    if grp.aid[R_HI + a] == i:
+                        pD += hmag[a]
+                    for b_ in range(3):
+                        if grp.aid[R_SI + 3 * a + b_] == i:
+                            pD += hmag[a] * bb0[b_]
+            J[6, i], J[7, i], J[8, i] = pN, pE, pD
+        return J
+
+    def white_align(Wa) -> np.ndarray:
+        """Initial attitude covariance from the accelerometer white noise averaged over the
+        alignment window (with the tilt's effect on the magnetic heading)."""
+        A = np.zeros((3, 3))
+        A[0] = c0[1] / g_loc
+        A[1] = -c0[0] / g_loc
+        A[2] = (bn[0] * bn[2] * A[0] + bn[1] * bn[2] * A[1]) / bH2
+        E = np.zeros((9, 9))
+        E[6:9, 6:9] = A @ (Wa / traj.align_s) @ A.T
+        return E
+
+    for kind, par, kn in ((K_GYRO, g_par, "gyro"), (K_ACCEL, a_par, "accel")):
+        L = Ls[kind]
+        LL = L @ L.T
+        N = L.shape[1]
+        Mh = (sim.h_gyro if kind == K_GYRO else sim.h_accel) @ M.T  # module axes, body
+        eye = np.eye(3)
+        # turn-on bias
+        b = _Builder(f"{kn} turn-on bias")
+        b.add(kind, S_ONE, eye, T_CONST, P0=par.bias_turn_on ** 2 * LL)
+        out.append(b.build(j0_of))
+        # bias instability (flicker as a sum of Gauss-Markov processes)
+        b = _Builder(f"{kn} bias instability")
+        p2 = par if flicker_per_decade is None else par.replace(flicker_per_decade=int(flicker_per_decade))
+        sigs, taus = p2.bias_components()
+        for s_j, t_j in zip(sigs, taus):
+            b.add(kind, S_ONE, eye, T_GM, float(t_j), P0=s_j ** 2 * LL, Qv=s_j ** 2 * LL)
+        out.append(b.build(j0_of))
+        # random walk
+        b = _Builder("gyro rate random walk" if kind == K_GYRO else "accel random walk")
+        b.add(kind, S_ONE, eye, T_RW, P0=np.zeros((3, 3)), Qv=par.rate_random_walk ** 2 * LL)
+        out.append(b.build(j0_of))
+        # white noise + quantisation (LSB²/12 per ADC sample)
+        q = par.white_density ** 2 + par.lsb ** 2 / (12.0 * par.adc_rate_hz)
+        g = _empty_group(f"{kn} white noise")
+        if kind == K_GYRO:
+            g.Wg = q * LL
+        else:
+            g.Wa = q * LL
+            g.E0 = white_align(g.Wa)
+        out.append(g)
+        # scale factor (+ the quadratic nonlinearity per module)
+        sgb = S_W if kind == K_GYRO else S_F
+        b = _Builder(f"{kn} scale factor")
+        cols = [np.outer(L[:, i], Mh[i]) for i in range(N)]
+        _matrix_states(b, kind, cols, par.scale_factor ** 2, sgb)
+        k2 = par.nonlinearity / par.range
+        p2base = S_P2 if kind == K_GYRO else S_P2 + sim.h_gyro.shape[0]
+        b.add(kind, p2base + np.arange(N), L.T, T_CONST, P0=np.eye(N) * k2 ** 2)
+        out.append(b.build(j0_of))
+        # misalignment: the axis tilted by δ ⟂ n (two components per module)
+        from redins.sim.modules import _perp_basis
+
+        b = _Builder(f"{kn} misalignment")
+        h_inst = sim.h_gyro if kind == K_GYRO else sim.h_accel
+        cols = []
+        for i in range(N):
+            e1, e2 = _perp_basis(h_inst[i])
+            cols += [np.outer(L[:, i], M @ e1), np.outer(L[:, i], M @ e2)]
+        _matrix_states(b, kind, cols, par.misalignment ** 2, sgb)
+        out.append(b.build(j0_of))
+        if kind == K_GYRO:
+            b = _Builder("gyro g-sensitivity")
+            cols = [np.outer(L[:, i], M @ eye[k]) for i in range(N) for k in range(3)]
+            _matrix_states(b, kind, cols, par.g_sensitivity ** 2, S_F)
+            out.append(b.build(j0_of))
+        # temperature: bias tempco × ΔT(t) (common part) and × the module's own offset,
+        # scale-factor tempco × ΔT(t)
+        b = _Builder(f"{kn} temperature")
+        b.add(kind, S_DTG if kind == K_GYRO else S_DTA, eye, T_CONST, P0=par.bias_tempco ** 2 * LL)
+        b.add(kind, S_ONE, eye, T_CONST, P0=(par.bias_tempco * th.module_offset_k) ** 2 * LL)
+        cols = [np.outer(L[:, i], Mh[i]) for i in range(N)]
+        _matrix_states(b, kind, cols, par.scale_factor_tempco ** 2, S_DTW if kind == K_GYRO else S_DTF)
+        out.append(b.build(j0_of))
+    # ---- aids
+    ac = sim.aiding_cfg
+    b = _Builder("GNSS")
+    gcfg = ac.gnss
+    ps = np.asarray(gcfg.pos_sigma_m, float)
+    vs = np.asarray(gcfg.vel_sigma_mps, float)
+    for a in range(3):
+        b.aid[R_GP + a] = b.add(K_AID, S_ONE, np.zeros(3), T_GM, float(gcfg.pos_tau_s), P0=[[ps[a] ** 2]],
+                                Qv=[[ps[a] ** 2]])[0]
+    for a in range(3):
+        b.aid[R_GV + a] = b.add(K_AID, S_ONE, np.zeros(3), T_GM, float(gcfg.vel_tau_s), P0=[[vs[a] ** 2]],
+                                Qv=[[vs[a] ** 2]])[0]
+    b.extra = {"rgp": np.asarray(gcfg.pos_white_m, float) ** 2, "rgv": np.asarray(gcfg.vel_white_mps, float) ** 2}
+    out.append(b.build(j0_of))
+    b = _Builder("barometer")
+    bc = ac.barometer
+    b.aid[R_BB] = b.add(K_AID, S_ONE, np.zeros(3), T_CONST, P0=[[bc.bias_sigma_pa ** 2]])[0]
+    if bc.weather_model == "gauss_markov":
+        sw = bc.weather_sigma_hpa * 100.0
+        b.aid[R_BW] = b.add(K_AID, S_ONE, np.zeros(3), T_GM, bc.weather_tau_h * 3600.0, P0=[[0.0]], Qv=[[sw ** 2]])[0]
+    elif bc.weather_model == "random_walk":
+        q = (bc.weather_rw_hpa_per_sqrt_h * 100.0 / 60.0) ** 2
+        b.aid[R_BW] = b.add(K_AID, S_ONE, np.zeros(3), T_RW, P0=[[0.0]], Qv=[[q]])[0]
+    b.extra = {"rbaro": bc.noise_pa ** 2 + bc.resolution_pa ** 2 / 12.0}
+    out.append(b.build(j0_of))
+    b = _Builder("magnetometer")
+    mc = ac.magnetometer
+    for a in range(3):
+        b.aid[R_HI + a] = b.add(K_AID, S_ONE, np.zeros(3), T_CONST, P0=[[(mc.hard_iron_sigma_ut * 1e3) ** 2]])[0]
+    for k in range(9):
+        b.aid[R_SI + k] = b.add(K_AID, S_ONE, np.zeros(3), T_CONST, P0=[[mc.soft_iron_sigma ** 2]])[0]
+    nz = float(np.mean(np.asarray(mc.noise_ut, float) ** 2)) * 1e6 + (mc.resolution_ut * 1e3) ** 2 / 12.0
+    b.extra = {"rmag": nz}
+    grp = b.build(j0_of)
+    # the magnetometer noise averaged over the alignment window sets part of the heading
+    grp.E0 = np.zeros((9, 9))
+    grp.E0[8, 8] = nz / bH2 / max(traj.mag_align_n, 1)
+    out.append(grp)
+    notes.append("barometer temperature coefficient (fixed 1 Pa/K, not drawn per run): a deterministic "
+                 "error, not a variance; not in the model")
+    if common_mode:
+        b = _Builder("common-mode")
+        tau = float(common_mode.get("tau_s", 1800.0))
+        for kind, key, unit in ((K_GYRO, "gyro_dph", math.pi / 180.0 / 3600.0), (K_ACCEL, "accel_ug", 1e-6 * _G0)):
+            s = float(common_mode.get(key, 0.0)) * unit
+            if s <= 0.0:
+                continue
+            L = Ls[kind]
+            v = L @ np.ones(L.shape[1])  # a bias b shared by every module: fused error b·L·1
+            C = s ** 2 * np.outer(v, v)
+            b.add(kind, S_ONE, np.eye(3), T_GM, tau, P0=C, Qv=C)
+        out.append(b.build(j0_of))
+    if include is not None:
+        out = [g for g in out if g.name in include]
+    return TruthModel(config, out, Ls[K_GYRO], Ls[K_ACCEL], notes)
+
+
+def merge_groups(groups: list[SourceGroup], name: str = "total") -> SourceGroup:
+    """All groups as one (block-diagonal initial covariance and noise, summed white parts):
+    the full augmented truth model in one pass."""
+    n = sum(g.n for g in groups)
+    P0 = np.zeros((n, n))
+    Qv = np.zeros((n, n))
+    J0 = np.zeros((9, n))
+    aid = np.full(N_ROLE, -1, dtype=np.int64)
+    o = 0
+    for g in groups:
+        s = slice(o, o + g.n)
+        P0[s, s] = g.P0
+        Qv[s, s] = g.Qv
+        J0[:, s] = g.J0
+        for r in range(N_ROLE):
+            if g.aid[r] >= 0:
+                aid[r] = g.aid[r] + o
+        o += g.n
+    cat = np.concatenate
+    m = SourceGroup(name, cat([g.kind for g in groups]).astype(np.int64),
+                    cat([g.sidx for g in groups]).astype(np.int64), cat([g.ttype for g in groups]).astype(np.int64),
+                    np.vstack([g.dirv for g in groups]).reshape(n, 3), cat([g.tau for g in groups]), P0, Qv, J0,
+                    aid=aid)
+    m.E0 = sum(g.E0 for g in groups)
+    m.Wg = sum(g.Wg for g in groups)
+    m.Wa = sum(g.Wa for g in groups)
+    m.rgp = sum(g.rgp for g in groups)
+    m.rgv = sum(g.rgv for g in groups)
+    m.rbaro = float(sum(g.rbaro for g in groups))
+    m.rmag = float(sum(g.rmag for g in groups))
+    return m
+
+
+# =========================================================================================
+# the kernel
+# =========================================================================================
+
+
+@njit(cache=True)
+def _gain(Pf, idx, h, nnz, r, ph, k):
+    """Filter gain k = P h/(hᵀPh + r) of a sparse scalar row; applies the update to Pf."""
+    n = Pf.shape[0]
+    for i in range(n):
+        s = 0.0
+        for j in range(nnz):
+            s += Pf[i, idx[j]] * h[j]
+        ph[i] = s
+    s = r
+    for j in range(nnz):
+        s += h[j] * ph[idx[j]]
+    inv = 1.0 / s
+    for i in range(n):
+        k[i] = ph[i] * inv
+    for i in range(n):
+        for j in range(n):
+            Pf[i, j] -= ph[i] * ph[j] * inv
+    for i in range(n):
+        if Pf[i, i] < 0.0:
+            Pf[i, i] = 0.0
+
+
+@njit(cache=True)
+def _upd(Pi, n, k, hi, hv, nh, r, a, kx):
+    """Π ← (I + k_X hᵀ) Π (I + k_X hᵀ)ᵀ + r k_X k_Xᵀ with k_X = (−k[0:9], k[9:25], 0), i.e.
+    Π + k_X aᵀ + a k_Xᵀ + s k_X k_Xᵀ (a = Πh, s = hᵀΠh + r; only the first NY rows and
+    columns change). Row-contiguous loops; the cross block is mirrored afterwards."""
+    for i in range(n):
+        s = 0.0
+        for j in range(nh):
+            s += Pi[i, hi[j]] * hv[j]
+        a[i] = s
+    s = r
+    for j in range(nh):
+        s += hv[j] * a[hi[j]]
+    for i in range(NY):
+        kx[i] = -k[i] if i < 9 else k[i]
+    for i in range(NY):
+        ki = kx[i]
+        ai = a[i]
+        sk = s * ki
+        row = Pi[i]
+        for j in range(NY):
+            row[j] += ki * a[j] + ai * kx[j] + sk * kx[j]
+        for j in range(NY, n):
+            row[j] += ki * a[j]
+    for i in range(NY, n):
+        row = Pi[i]
+        for j in range(NY):
+            row[j] = Pi[j, i]
+
+
+@njit(cache=True)
+def _prop_group(Pi, n, Phi, dg, T, sig_row, ci, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa,
+                R, nzc, M, d, Gq, V, Wx, fx, fI, fIx):
+    """Π ← ΦΠΦᵀ + Q for one group over the interval T (Φ: the filter's core transition on
+    the navigation rows, the sources' own dynamics elsewhere)."""
+    ns = n - NY
+    # ---- the nine navigation rows of Φ (R) and their non-zero columns
+    for a in range(9):
+        for c in range(n):
+            R[a, c] = 0.0
+        for c in range(9):
+            R[a, c] = Phi[a, c]
+        for c in range(6):
+            R[a, 9 + c] = -Phi[a, 9 + c]
+    nnz = 0
+    for c in range(15):
+        nzc[nnz] = c
+        nnz += 1
+    for i in range(ns):
+        kd = kind[i]
+        if kd > 1:
+            continue
+        fac = sig_row[sidx[i]]
+        if ttype[i] == 1:
+            fac *= tau[i] / T * (1.0 - math.exp(-T / tau[i]))
+        if fac == 0.0:
+            continue
+        col = 9 if kd == 0 else 12
+        d0, d1, d2 = dirv[i, 0] * fac, dirv[i, 1] * fac, dirv[i, 2] * fac
+        for a in range(9):
+            R[a, NY + i] = Phi[a, col] * d0 + Phi[a, col + 1] * d1 + Phi[a, col + 2] * d2
+        nzc[nnz] = NY + i
+        nnz += 1
+    # diagonal of the other rows
+    for i in range(n):
+        d[i] = 1.0
+    for i in range(9, NY):
+        d[i] = dg[i] if i >= 15 else 1.0
+    for i in range(ns):
+        if ttype[i] == 1:
+            d[NY + i] = math.exp(-T / tau[i])
+    # ---- M = R Π (9 × n), along the rows of Π
+    for a in range(9):
+        Ma = M[a]
+        for c in range(n):
+            Ma[c] = 0.0
+        for l in range(nnz):
+            cl = nzc[l]
+            ral = R[a, cl]
+            row = Pi[cl]
+            for c in range(n):
+                Ma[c] += ral * row[c]
+    # rows/cols ≥ 9: diagonal transition
+    for i in range(9, n):
+        di = d[i]
+        row = Pi[i]
+        for j in range(9, n):
+            row[j] *= di * d[j]
+    for a in range(9):
+        for c in range(9, n):
+            v = M[a, c] * d[c]
+            Pi[a, c] = v
+            Pi[c, a] = v
+        for b in range(a, 9):
+            s = 0.0
+            for l in range(nnz):
+                cl = nzc[l]
+                s += M[a, cl] * R[b, cl]
+            Pi[a, b] = s
+            Pi[b, a] = s
+    # ---- Q: white sensor noise on δv and φ: (∫C) W (∫C)ᵀ / T
+    for r_ in range(3):
+        for c_ in range(3):
+            sv = 0.0
+            sa = 0.0
+            for k1 in range(3):
+                for k2 in range(3):
+                    cc = ci[3 * r_ + k1] * ci[3 * c_ + k2]
+                    sv += cc * Wa[k1, k2]
+                    sa += cc * Wg[k1, k2]
+            Pi[3 + r_, 3 + c_] += sv / T
+            Pi[6 + r_, 6 + c_] += sa / T
+    # ---- Q of the sources (exact GM / RW discretisation, with the integral's noise): per
+    # state the factors of its block's variance v: fx (state), fI (∫x dt), fIx (their
+    # covariance); the navigation rows see ∫x dt through Gq = Φ_cols·dir·signal / T
+    for i in range(ns):
+        ti = ttype[i]
+        if ti == 1:
+            tu = tau[i]
+            ex = math.exp(-T / tu)
+            fx[i] = 1.0 - ex * ex
+            fI[i] = tu * tu * (2.0 * T / tu - 3.0 + 4.0 * ex - ex * ex)
+            fIx[i] = tu * (1.0 - ex) * (1.0 - ex)
+        elif ti == 2:
+            fx[i] = T
+            fI[i] = T * T * T / 3.0
+            fIx[i] = T * T / 2.0
+        else:
+            fx[i] = 0.0
+            fI[i] = 0.0
+            fIx[i] = 0.0
+        kd = kind[i]
+        if kd > 1 or ti == 0:
+            for a in range(9):
+                Gq[a, i] = 0.0
+            continue
+        f = sig_row[sidx[i]] / T
+        col = 9 if kd == 0 else 12
+        d0, d1, d2 = dirv[i, 0] * f, dirv[i, 1] * f, dirv[i, 2] * f
+        for a in range(9):
+            Gq[a, i] = Phi[a, col] * d0 + Phi[a, col + 1] * d1 + Phi[a, col + 2] * d2
+    for j in range(ns):
+        for a in range(9):
+            V[a, j] = 0.0
+            Wx[a, j] = 0.0
+    for e in range(nq):
+        i, j, v = qi[e], qj[e], qv[e]
+        if ttype[i] == 0:
+            continue
+        Pi[NY + i, NY + j] += v * fx[i]
+        vi = v * fI[i]
+        vx = v * fIx[i]
+        for a in range(9):
+            g = Gq[a, i]
+            V[a, j] += g * vi
+            Wx[a, j] += g * vx
+    for j in range(ns):
+        if ttype[j] == 0 or kind[j] > 1:
+            continue
+        for a in range(9):
+            w = Wx[a, j]
+            Pi[a, NY + j] += w
+            Pi[NY + j, a] += w
+            va = V[a, j]
+            if va != 0.0:
+                for b in range(9):
+                    Pi[a, b] += va * Gq[b, j]
+
+
+@njit(cache=True)
+def _run(Pf, par, model, x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0, mag_n,
+         Pis, ns, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa, rgp, rgv, rbaro, rmag, aid,
+         out_slot, out_P, out_Pf, out_vb):
+    """Every interval: the filter's propagation (``ekf._propagate`` on the truth), then
+    each group's Π; at GNSS epochs position and velocity (3 + 3 scalar updates), the
+    barometer every epoch, the magnetometer at its epochs; outputs at out_slot ≥ 0."""
+    nint = T.shape[0]
+    G = Pis.shape[0]
+    nmax = Pis.shape[1]
+    acc = np.zeros(_ekf.N_ACC)
+    est = np.zeros(NX)
+    A = np.empty((_ekf.NCORE, _ekf.NCORE))
+    Phi = np.empty((_ekf.NCORE, _ekf.NCORE))
+    Mw = np.empty((9, NX))
+    dg = np.ones(NX)
+    R = np.zeros((9, nmax))
+    M = np.zeros((9, nmax))
+    nzc = np.zeros(nmax, dtype=np.int64)
+    ph = np.empty(NX)
+    k = np.empty(NX)
+    av = np.empty(nmax)
+    kx = np.empty(NY)
+    dd = np.ones(nmax)
+    Gq = np.zeros((9, nmax))
+    V = np.zeros((9, nmax))
+    Wx = np.zeros((9, nmax))
+    fx = np.zeros(nmax)
+    fI = np.zeros(nmax)
+    fIx = np.zeros(nmax)
+    idx = np.zeros(8, dtype=np.int64)
+    h = np.zeros(8)
+    hi = np.zeros(32, dtype=np.int64)
+    hv = np.zeros(32)
+    bN, bE, bD = bn[0], bn[1], bn[2]
+    bH2 = bN * bN + bE * bE
+    t_last_gv = -1e30
+    tnow = 0.0
+    for j in range(nint):
+        Tj = T[j]
+        tnow += Tj
+        acc[A_T] = Tj
+        for c in range(3):
+            acc[A_FN + c] = fn[j, c]
+        for c in range(9):
+            acc[A_C + c] = ci[j, c]
+        xr = x[j]
+        _ekf._propagate(Pf, xr, est, acc, par, model, A, Phi, Mw, dg)
+        for g in range(G):
+            _prop_group(Pis[g], NY + ns[g], Phi, dg, Tj, sig[j], ci[j], kind[g], sidx[g], ttype[g], dirv[g], tau[g],
+                        qi[g], qj[g], qv[g], nq[g], Wg[g], Wa[g], R, nzc, M, dd, Gq, V, Wx, fx, fI, fIx)
+        if gnss[j] > 0.0:
+            for a in range(3):
+                idx[0], h[0] = IR + a, 1.0
+                idx[1], h[1] = IGP + a, -1.0
+                _gain(Pf, idx, h, 2, par[K_GP_W + a] ** 2, ph, k)
+                for g in range(G):
+                    nh = 0
+                    hi[0], hv[0] = a, 1.0
+                    hi[1], hv[1] = IGP + a, 1.0
+                    nh = 2
+                    if aid[g, R_GP + a] >= 0:
+                        hi[nh], hv[nh] = NY + aid[g, R_GP + a], -1.0
+                        nh += 1
+                    _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rgp[g, a], av, kx)
+            gap = tnow - t_last_gv
+            t_last_gv = tnow
+            infl = 1.0
+            if par[K_GV_TAU] > 0.0 and gap > 0.0:
+                infl = max(1.0, 2.0 * par[K_GV_TAU] / gap)
+            for a in range(3):
+                idx[0], h[0] = IV + a, 1.0
+                _gain(Pf, idx, h, 1, par[K_GV_W + a] ** 2 + par[K_GV_GM + a] ** 2 * infl, ph, k)
+                for g in range(G):
+                    hi[0], hv[0] = 3 + a, 1.0
+                    nh = 1
+                    if aid[g, R_GV + a] >= 0:
+                        hi[nh], hv[nh] = NY + aid[g, R_GV + a], -1.0
+                        nh += 1
+                    _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rgv[g, a], av, kx)
+        # barometer (the latest sample of the interval, at its end)
+        khj = kh[j]
+        if baro[j] > 0.0:
+            idx[0], h[0] = IR + 2, -1.0
+            idx[1], h[1] = IBB, -1.0
+            _gain(Pf, idx, h, 2, par[K_BARO] ** 2, ph, k)
+        for g in range(G):
+            if baro[j] <= 0.0:
+                break
+            hi[0], hv[0] = 2, -1.0
+            hi[1], hv[1] = IBB, 1.0
+            nh = 2
+            if aid[g, R_BB] >= 0:
+                hi[nh], hv[nh] = NY + aid[g, R_BB], -(khj - kh0)
+                nh += 1
+            if aid[g, R_BW] >= 0:
+                hi[nh], hv[nh] = NY + aid[g, R_BW], -khj * pw[j]
+                nh += 1
+            _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rbaro[g] * khj * khj, av, kx)
+        if mag[j] > 0.0:
+            # C_b→n of the truth
+            qw, qx, qy, qz = xr[6], xr[7], xr[8], xr[9]
+            c00 = 1 - 2 * (qy * qy + qz * qz)
+            c01 = 2 * (qx * qy - qw * qz)
+            c02 = 2 * (qx * qz + qw * qy)
+            c10 = 2 * (qx * qy + qw * qz)
+            c11 = 1 - 2 * (qx * qx + qz * qz)
+            c12 = 2 * (qy * qz - qw * qx)
+            hm0 = (bN * c10 - bE * c00) / bH2
+            hm1 = (bN * c11 - bE * c01) / bH2
+            hm2 = (bN * c12 - bE * c02) / bH2
+            idx[0], h[0] = IA, bN * bD / bH2
+            idx[1], h[1] = IA + 1, bE * bD / bH2
+            idx[2], h[2] = IA + 2, -1.0
+            idx[3], h[3] = IHI, hm0
+            idx[4], h[4] = IHI + 1, hm1
+            idx[5], h[5] = IHI + 2, hm2
+            idx[6], h[6] = IDD, 1.0
+            _gain(Pf, idx, h, 7, par[K_MAG] ** 2 / bH2 / mag_n, ph, k)
+            for g in range(G):
+                hi[0], hv[0] = 6, bN * bD / bH2
+                hi[1], hv[1] = 7, bE * bD / bH2
+                hi[2], hv[2] = 8, -1.0
+                hi[3], hv[3] = IHI, -hm0
+                hi[4], hv[4] = IHI + 1, -hm1
+                hi[5], hv[5] = IHI + 2, -hm2
+                hi[6], hv[6] = IDD, -1.0
+                nh = 7
+                hm = (hm0, hm1, hm2)
+                for a in range(3):
+                    if aid[g, R_HI + a] >= 0:
+                        hi[nh], hv[nh] = NY + aid[g, R_HI + a], hm[a]
+                        nh += 1
+                    for b_ in range(3):
+                        if aid[g, R_SI + 3 * a + b_] >= 0:
+                            hi[nh], hv[nh] = NY + aid[g, R_SI + 3 * a + b_], hm[a] * bb[j, b_]
+                            nh += 1
+                _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rmag[g] / bH2 / mag_n, av, kx)
+        sl = out_slot[j]
+        if sl >= 0:
+            for a in range(9):
+                for b_ in range(9):
+                    out_Pf[sl, a, b_] = Pf[a, b_]
+            for g in range(G):
+                P = Pis[g]
+                for a in range(9):
+                    for b_ in range(9):
+                        out_P[g, sl, a, b_] = P[a, b_]
+                # barometric altitude error e_b = (kh − kh0) b + kh·pw·w (+ the sample's noise)
+                v = rbaro[g] * khj * khj
+                ib = aid[g, R_BB]
+                iw = aid[g, R_BW]
+                cb = khj - kh0
+                cw = khj * pw[j]
+                if ib >= 0:
+                    v += cb * cb * P[NY + ib, NY + ib]
+                if iw >= 0:
+                    v += cw * cw * P[NY + iw, NY + iw]
+                if ib >= 0 and iw >= 0:
+                    v += 2.0 * cb * cw * P[NY + ib, NY + iw]
+                out_vb[g, sl] = v
+
+
+# =========================================================================================
+# driver
+# =========================================================================================
+
+
+@dataclass
+class CovResult:
+    """Output of :func:`analyse` for one configuration.
+
+    t (m,) output times s; P (G, m, 9, 9) navigation-error covariance per group (index as
+    ``groups``); Pf (m,9,9) the filter's own covariance; vb (G, m) barometric altitude
+    error variance; x (m,10) truth state; groups: names; eval_idx: indices of t that are
+    evaluation epochs."""
+
+    config: str
+    t: np.ndarray
+    P: np.ndarray
+    Pf: np.ndarray
+    vb: np.ndarray
+    x: np.ndarray
+    groups: list[str]
+    eval_idx: np.ndarray
+    timing: dict[str, float]
+    notes: list[str]
+
+    def total(self) -> tuple[np.ndarray, np.ndarray]:
+        """(P (m,9,9), vb (m,)) summed over the groups (superposition), excluding a pass
+        named 'total' if present."""
+        sel = [i for i, g in enumerate(self.groups) if g != "total"]
+        return self.P[sel].sum(axis=0), self.vb[sel].sum(axis=0)
+
+
+def _pack(groups: list[SourceGroup]):
+    G = len(groups)
+    nsm = max(1, max(g.n for g in groups))
+    nmax = NY + nsm
+    ns = np.array([g.n for g in groups], dtype=np.int64)
+    kind = np.full((G, nsm), 3, dtype=np.int64)
+    sidx = np.zeros((G, nsm), dtype=np.int64)
+    ttype = np.zeros((G, nsm), dtype=np.int64)
+    dirv = np.zeros((G, nsm, 3))
+    tau = np.ones((G, nsm))
+    nq = np.zeros(G, dtype=np.int64)
+    qlist = []
+    for gi, g in enumerate(groups):
+        n = g.n
+        kind[gi, :n] = g.kind
+        sidx[gi, :n] = g.sidx
+        ttype[gi, :n] = g.ttype
+        dirv[gi, :n] = g.dirv
+        tau[gi, :n] = np.where(g.tau > 0, g.tau, 1.0)
+        ii, jj = np.nonzero(g.Qv) if n else (np.zeros(0, int), np.zeros(0, int))
+        qlist.append((ii, jj, g.Qv[ii, jj] if n else np.zeros(0)))
+        nq[gi] = ii.size
+    qm = max(1, int(nq.max()))
+    qi = np.zeros((G, qm), dtype=np.int64)
+    qj = np.zeros((G, qm), dtype=np.int64)
+    qv = np.zeros((G, qm))
+    for gi, (ii, jj, vv) in enumerate(qlist):
+        qi[gi, :ii.size], qj[gi, :ii.size], qv[gi, :ii.size] = ii, jj, vv
+    Pis = np.zeros((G, nmax, nmax))
+    for gi, g in enumerate(groups):
+        n = g.n
+        s = slice(NY, NY + n)
+        Pis[gi, s, s] = g.P0
+        Pis[gi, :9, s] = g.J0 @ g.P0
+        Pis[gi, s, :9] = (g.J0 @ g.P0).T
+        Pis[gi, :9, :9] = g.J0 @ g.P0 @ g.J0.T + g.E0
+    Wg = np.array([g.Wg for g in groups])
+    Wa = np.array([g.Wa for g in groups])
+    rgp = np.array([g.rgp for g in groups])
+    rgv = np.array([g.rgv for g in groups])
+    rbaro = np.array([g.rbaro for g in groups], float)
+    rmag = np.array([g.rmag for g in groups], float)
+    aid = np.array([g.aid for g in groups], dtype=np.int64)
+    return Pis, ns, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa, rgp, rgv, rbaro, rmag, aid
+
+
+def chain_filter(spec, sim, traj: Trajectory):
+    """The chain's own filter for this configuration, built as the campaign builds it
+    (``campaign._chain_for``), with the alignment's 1σ of the static alignment: returns
+    (par, model, P0) of its :class:`~redins.nav.ekf.NavFilter`."""
+    from redins.evaluation import campaign as cp
+    from redins.nav.align import static_alignment
+    from redins.core.magfield import declination_inclination
+
+    x0 = traj.x0
+    k = max(1, int(round(traj.align_s * sim.nav_rate)))
+    f_b = np.tile(traj.sig0[S_F:S_F + 3], (k, 1))
+    pre = sim.preset.params("accel")
+    fa = cp._fused_factor(sim.h_accel, sim.mount)
+    kw = dict(dt=1.0 / sim.nav_rate, accel_bias_sigma=fa * pre.bias_turn_on, accel_vrw=fa * pre.white_density)
+    lat, lon, alt = float(x0[0]), float(x0[1]), float(x0[2])
+    if "mag" in spec.aids:
+        decl, _ = declination_inclination(math.degrees(lat), math.degrees(lon), alt, 2026.0)
+        mb = traj.c0.T @ traj.bn * 1e-3  # µT
+        mc = sim.aiding_cfg.magnetometer
+        n_m = max(1, traj.mag_align_n)
+        al = static_alignment(f_b, np.tile(mb, (n_m, 1)), declination=float(decl),
+                              mag_noise=float(np.mean(mc.noise_ut)),
+                              mag_bias_sigma=max(float(mc.hard_iron_sigma_ut), 0.05), **kw)
+    else:
+        from redins.core.rotations import dcm_to_euler
+
+        al = static_alignment(f_b, None, heading=float(dcm_to_euler(traj.c0)[2]), heading_sigma=math.radians(2.0),
+                              **kw)
+    init = al.initial_state(traj.t0, lat, lon, alt, x0[3:6])
+    ch = cp._chain_for(spec, sim, init, al.sigma)
+    from redins.nav.chain import AID_COLUMNS, EpochBlock
+
+    ng, na = sim.h_gyro.shape[0], sim.h_accel.shape[0]
+    aux = {AID_COLUMNS[a]: np.full(1, np.nan) for a in spec.aids if a in AID_COLUMNS}
+    ch._start(EpochBlock(np.array([traj.t0 + 1.0 / sim.nav_rate]), np.array([1.0 / sim.nav_rate]),
+                         np.zeros((1, ng)), np.zeros((1, na)), aux))
+    if ch.ekf is None:
+        raise ValueError(f"campaign '{spec.name}': the covariance analysis needs the aided filter (filter = ekf)")
+    nf = ch.ekf
+    return nf.par.copy(), nf.model, nf.P.copy(), nf.cfg
+
+
+def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool = False,
+            out_dt: float | None = None, flicker_per_decade: int | None = 1, common_mode: dict | None = None,
+            scale: dict[str, float] | None = None, traj_sim=None, merged: bool = False) -> CovResult:
+    """Covariance analysis of one configuration of a campaign.
+
+    groups: the source groups to run (default: all); total: also run every source in one
+    augmented pass (named 'total'); out_dt: spacing of the stored outputs (default: the
+    campaign's series spacing), evaluation epochs always; scale: {group: variance factor}
+    (the "what it would take" scan); traj_sim: a (Trajectory, Simulator) already built;
+    merged: only the one augmented pass with every source (no budget; its group is named
+    'all sources')."""
+    import time
+
+    from redins.evaluation import campaign as cp
+
+    t_a = time.perf_counter()
+    if spec.filter == "strapdown":
+        raise ValueError(f"campaign '{spec.name}': the covariance analysis needs the aided filter (filter = ekf)")
+    for a in spec.aids:
+        if a not in ("gnss", "baro", "mag"):
+            raise ValueError(f"campaign '{spec.name}': aid '{a}' is not in the covariance analysis "
+                             f"(gnss, baro, mag are)")
+    if spec.init != "align":
+        raise ValueError(f"campaign '{spec.name}': the covariance analysis models the static alignment (init = align)")
+    traj, sim = traj_sim or build_trajectory(spec, config)
+    par, model, P0f, fcfg = chain_filter(spec, sim, traj)
+    if abs(par[_ekf.K_TCOV] - float(traj.T[0])) > 1e-9:
+        raise ValueError("the trajectory's interval differs from the filter's covariance interval")
+    tm = build_truth_model(traj, sim, config, flicker_per_decade=flicker_per_decade, common_mode=common_mode)
+    gl = [g for g in tm.groups if groups is None or g.name in groups]
+    if scale:
+        gl = [g.scaled(scale.get(g.name, 1.0)) for g in gl]
+    if merged:
+        gl = [merge_groups(gl, "all sources")]
+    elif total:
+        gl = gl + [merge_groups(gl)]
+    t_b = time.perf_counter()
+    # outputs: a regular grid and the evaluation epochs
+    dur = cp.flight_duration(spec, sim.scenario)
+    od = out_dt or cp.series_dt(spec, dur)
+    ev = cp.evaluation_times(spec, dur, sim.nav_rate)
+    tt = traj.t
+    on = np.zeros(tt.size, bool)
+    step = max(1, int(round(od / traj.T[0])))
+    on[step - 1::step] = True
+    ev_i = np.searchsorted(tt, ev - 1e-6)
+    ev_i = ev_i[ev_i < tt.size]
+    on[ev_i] = True
+    slot = np.full(tt.size, -1, dtype=np.int64)
+    slot[on] = np.arange(int(on.sum()))
+    m = int(on.sum())
+    packed = _pack(gl)
+    G = len(gl)
+    out_P = np.zeros((G, m, 9, 9))
+    out_Pf = np.zeros((m, 9, 9))
+    out_vb = np.zeros((G, m))
+    Pf = np.ascontiguousarray(P0f)
+    _run(Pf, par, model, traj.x, traj.T, traj.fn, traj.ci, traj.sig, traj.gnss, traj.mag, traj.baro, traj.kh, traj.pw,
+         traj.bb, traj.bn, traj.kh0, float(traj.mag_n), *packed, slot, out_P, out_Pf, out_vb)
+    t_c = time.perf_counter()
+    eval_idx = slot[ev_i]
+    return CovResult(config, tt[on], out_P, out_Pf, out_vb, traj.x[on], [g.name for g in gl], eval_idx,
+                     {"setup": t_b - t_a, "kernel": t_c - t_b}, tm.notes)

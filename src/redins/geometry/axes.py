@@ -1,0 +1,602 @@
+"""Sensor geometry as data: the sensitivity axes of N single-axis sensors, and what they
+buy in accuracy and fault detection.
+
+Frame: every axis matrix ``H`` (shape (N, 3), unit rows) is expressed in the instrument
+frame OXYZ of the paper (origin at the centre of the pyramid base, Z along the pyramid
+axis towards the apex). A sensor k measures ``z_k = H[k] · x + ε_k`` where ``x`` is the
+angular rate (rad/s) or specific force (m/s²) in the instrument frame. The mounting
+rotation ``C`` maps instrument to body FRD: ``v_body = C @ v_instrument``.
+
+Two layers:
+
+* the spec layer (``parse_spec``, ``axes``, ``mounting_matrix``, ``from_sidecar``) reads
+  configuration, so its angles are in **degrees** (the sidecar keys ``alpha_deg``, ...);
+* the math layer (``pyramid_axes``, ``cone_axes``, ``ls_pinv``, ``parity_matrix``, ``mdb``,
+  ``figures``, ...) works in radians and in the units of the measurements.
+
+Estimation (paper eq. 4-7): ``x̂ = (HᵀH)⁻¹Hᵀz``; with independent noise of variance
+``var_k`` the weighted (BLUE) estimate is ``x̂ = (HᵀWH)⁻¹HᵀWz``, ``W = diag(1/var)``.
+Fault detection uses the parity vector ``p = V z`` with ``V H = 0``, ``V Vᵀ = I``: it is
+independent of ``x`` and, under no fault, ``pᵀp/σ² ~ χ²(N−3)``.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from redins.core.errors import ConfigError
+
+GEOMETRY_NAMES: tuple[str, ...] = ("orthogonal", "pyramid", "cone", "dodecahedron", "matrix")
+
+#: parameters each named geometry accepts (after normalisation of the key names)
+PARAMS: dict[str, tuple[str, ...]] = {
+    "orthogonal": (),
+    "pyramid": ("alpha_deg", "beta_deg"),
+    "cone": ("n", "alpha_deg"),
+    "dodecahedron": (),
+    "matrix": ("axes",),
+}
+
+PYRAMID_ALPHA_DEG = 28.7  # the paper's pyramid (section 3)
+PYRAMID_BETA_DEG = 45.0  # uniform azimuth distribution
+#: elevation that makes any equally spaced cone of N >= 3 axes isotropic: tan²α = 1/2
+ISOTROPIC_ALPHA_DEG = math.degrees(math.atan(1.0 / math.sqrt(2.0)))  # 35.2644°
+CONE_N = 4
+
+_ALIASES = {"alpha": "alpha_deg", "alpha_deg": "alpha_deg", "beta": "beta_deg",
+            "beta_deg": "beta_deg", "n": "n", "axes": "axes"}
+
+_RANK_TOL = 1e-9  # relative singular-value tolerance for "rank 3"
+_ZERO_ROW = 1e-12
+_PARITY_ZERO = 1e-9  # a parity column shorter than this means "sensor not testable"
+
+
+# --------------------------------------------------------------------------- spec layer
+
+def _norm_key(key: str, spec: str) -> str:
+    k = key.strip().lower()
+    if k not in _ALIASES:
+        raise ConfigError(
+            f"geometry '{spec}': unknown parameter '{key}' "
+            f"(known: alpha/alpha_deg, beta/beta_deg, n, axes)"
+        )
+    return _ALIASES[k]
+
+
+def _parse_number(text: str, key: str, spec: str) -> float | int:
+    try:
+        if key == "n":
+            return int(text)
+        return float(text)
+    except ValueError:
+        kind = "an integer" if key == "n" else "a number"
+        raise ConfigError(f"geometry '{spec}': parameter '{key}' = '{text}' is not {kind}") from None
+
+
+def parse_spec(spec: str) -> tuple[str, dict[str, Any]]:
+    """Split a geometry spec string into its name and parameters.
+
+    Grammar: ``name[:token[:token...]]``; a token is either a bare integer (the number
+    of axes, cone only) or comma-separated ``key=value`` pairs. Keys ``alpha``/``beta``
+    are accepted as aliases of ``alpha_deg``/``beta_deg`` (degrees). Examples:
+    ``"pyramid:alpha=35.26,beta=45"`` → ``("pyramid", {"alpha_deg": 35.26, "beta_deg": 45.0})``,
+    ``"cone:5:alpha=30"`` → ``("cone", {"n": 5, "alpha_deg": 30.0})``.
+    """
+    if not isinstance(spec, str) or not spec.strip():
+        raise ConfigError(f"geometry spec {spec!r}: empty; expected one of {', '.join(GEOMETRY_NAMES)}")
+    parts = [p.strip() for p in spec.strip().split(":")]
+    name = parts[0].lower()
+    if name not in GEOMETRY_NAMES:
+        raise ConfigError(
+            f"geometry '{spec}': unknown geometry '{parts[0]}'; expected one of {', '.join(GEOMETRY_NAMES)}"
+        )
+    params: dict[str, Any] = {}
+
+    def put(key: str, value: Any) -> None:
+        if key in params:
+            raise ConfigError(f"geometry '{spec}': parameter '{key}' given twice")
+        params[key] = value
+
+    for token in parts[1:]:
+        if not token:
+            raise ConfigError(f"geometry '{spec}': empty ':' field")
+        if "=" not in token:
+            put("n", _parse_number(token, "n", spec))
+            continue
+        for pair in token.split(","):
+            if "=" not in pair:
+                raise ConfigError(f"geometry '{spec}': expected key=value, got '{pair}'")
+            k, v = pair.split("=", 1)
+            key = _norm_key(k, spec)
+            if key == "axes":
+                raise ConfigError(f"geometry '{spec}': 'axes' cannot be given inside the spec string")
+            put(key, _parse_number(v.strip(), key, spec))
+    for key in params:
+        if key not in PARAMS[name]:
+            raise ConfigError(f"geometry '{spec}': parameter '{key}' does not apply to '{name}'")
+    return name, params
+
+
+def pyramid_axes(alpha: float, beta: float) -> np.ndarray:
+    """Paper eq. 1-3: 4 axes at elevation ``alpha`` (rad) above the base plane, azimuths
+    β, π−β, π+β, 2π−β (rad) about Z. Rows in the paper's order 1..4. Shape (4, 3)."""
+    ca, sa, cb, sb = math.cos(alpha), math.sin(alpha), math.cos(beta), math.sin(beta)
+    return np.array([
+        [ca * cb, ca * sb, sa],
+        [-ca * cb, ca * sb, sa],
+        [-ca * cb, -ca * sb, sa],
+        [ca * cb, -ca * sb, sa],
+    ])
+
+
+def cone_axes(n: int, alpha: float) -> np.ndarray:
+    """``n`` axes at elevation ``alpha`` (rad), azimuths 2πk/n (k = 0..n−1) about Z. Shape (n, 3)."""
+    az = 2.0 * np.pi * np.arange(n) / n
+    return np.column_stack([math.cos(alpha) * np.cos(az), math.cos(alpha) * np.sin(az),
+                            np.full(n, math.sin(alpha))])
+
+
+def dodecahedron_axes() -> np.ndarray:
+    """The 6 axes normal to the faces of a regular dodecahedron (one per pair of opposite
+    faces) = the 6 diagonals of the icosahedron: cyclic permutations of (0, ±1, φ)/√(1+φ²),
+    φ the golden ratio. Every pair of axes makes the same angle, acos(1/√5) = 63.43°;
+    each coordinate plane holds one pair. HᵀH = 2·I."""
+    phi = (1.0 + math.sqrt(5.0)) / 2.0
+    rows = np.array([
+        [0.0, 1.0, phi], [0.0, -1.0, phi],
+        [phi, 0.0, 1.0], [phi, 0.0, -1.0],
+        [1.0, phi, 0.0], [-1.0, phi, 0.0],
+    ])
+    return rows / math.sqrt(1.0 + phi * phi)
+
+
+def _check_rank(H: np.ndarray, what: str) -> None:
+    s = np.linalg.svd(H, compute_uv=False)
+    rank = int(np.sum(s > _RANK_TOL * s[0])) if s.size and s[0] > 0 else 0
+    if rank < 3:
+        raise ConfigError(f"{what}: the axes span only {rank} dimension(s), need 3 (rank {rank} < 3)")
+
+
+def _matrix_axes(rows: Any, what: str) -> np.ndarray:
+    try:
+        H = np.array(rows, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what}: axes must be a list of [x, y, z] rows of numbers") from None
+    if H.ndim != 2 or H.shape[1] != 3:
+        raise ConfigError(f"{what}: axes must be a list of [x, y, z] rows, got shape {H.shape}")
+    if H.shape[0] < 3:
+        raise ConfigError(f"{what}: need at least 3 axes, got {H.shape[0]}")
+    if not np.all(np.isfinite(H)):
+        raise ConfigError(f"{what}: axes contain non-finite values")
+    norms = np.linalg.norm(H, axis=1)
+    bad = np.flatnonzero(norms < _ZERO_ROW)
+    if bad.size:
+        raise ConfigError(f"{what}: axis row(s) {', '.join(str(i + 1) for i in bad)} are zero")
+    H = H / norms[:, None]
+    _check_rank(H, what)
+    return H
+
+
+def axes(spec: str, **params: Any) -> np.ndarray:
+    """Unit sensitivity axes of a named geometry, rows in the instrument frame, shape (N, 3).
+
+    ``spec``: ``"orthogonal"`` (identity), ``"pyramid"`` (paper eq. 1-3; ``alpha_deg`` =
+    28.7, ``beta_deg`` = 45 by default), ``"cone"``/``"cone:N"`` (N equally spaced azimuths
+    from 0 at elevation ``alpha_deg``; N = 4 and the isotropic α = atan(1/√2) = 35.264° by
+    default), ``"dodecahedron"`` (6 axes, HᵀH = 2I) or ``"matrix"`` with
+    ``axes=[[x, y, z], ...]`` (rows normalised; zero rows, N < 3 and rank < 3 refused).
+    Parameters may be inside the spec (see ``parse_spec``) or keyword arguments
+    (``alpha_deg``/``alpha``, ``beta_deg``/``beta``, ``n``, ``axes``); angles in degrees.
+    A parameter given both ways with different values is refused.
+    """
+    name, inline = parse_spec(spec)
+    merged = dict(inline)
+    for k, v in params.items():
+        key = _norm_key(k, spec)
+        if key not in PARAMS[name]:
+            raise ConfigError(f"geometry '{spec}': parameter '{key}' does not apply to '{name}'")
+        if key in merged and key != "axes" and merged[key] != v:
+            raise ConfigError(
+                f"geometry '{spec}': parameter '{key}' given as {merged[key]} in the spec and as {v}"
+            )
+        merged[key] = v
+    what = f"geometry '{spec}'"
+    if name == "orthogonal":
+        return np.eye(3)
+    if name == "dodecahedron":
+        return dodecahedron_axes()
+    if name == "matrix":
+        if merged.get("axes") is None:
+            raise ConfigError(f"{what}: 'matrix' needs the axes (a list of [x, y, z] rows)")
+        return _matrix_axes(merged["axes"], what)
+
+    alpha = _angle(merged.get("alpha_deg", PYRAMID_ALPHA_DEG if name == "pyramid" else ISOTROPIC_ALPHA_DEG),
+                   "alpha_deg", what)
+    if name == "pyramid":
+        beta = _angle(merged.get("beta_deg", PYRAMID_BETA_DEG), "beta_deg", what)
+        return pyramid_axes(alpha, beta)
+    n = merged.get("n", CONE_N)
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 3:
+        raise ConfigError(f"{what}: n = {n!r} must be an integer >= 3")
+    return cone_axes(int(n), alpha)
+
+
+def _angle(value: Any, key: str, what: str) -> float:
+    """Degrees in (0, 90) exclusive → radians. α = 0 or 90° and β = 0 or 90° make the
+    pyramid/cone axes coplanar or coincident (rank < 3)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what}: {key} = {value!r} is not a number") from None
+    if not (0.0 < v < 90.0):
+        raise ConfigError(f"{what}: {key} = {v} must be strictly between 0 and 90 degrees")
+    return math.radians(v)
+
+
+_UPRIGHT = np.diag([1.0, -1.0, -1.0])
+
+
+def mounting_matrix(spec: Any) -> np.ndarray:
+    """Rotation C (3×3) from instrument to body FRD, ``v_body = C @ v_instrument``.
+
+    ``"upright"``: block on the airframe floor, instrument X = body x (forward),
+    Y = −body y (left), Z = −body z (up): C = diag(1, −1, −1). ``"identity"``: C = I.
+    A 3×3 nested list must be a proper rotation (CᵀC = I and det C = +1 within 1e-6);
+    it is returned projected onto the nearest rotation so that downstream algebra is exact.
+    """
+    if isinstance(spec, str):
+        key = spec.strip().lower()
+        if key == "upright":
+            return _UPRIGHT.copy()
+        if key == "identity":
+            return np.eye(3)
+        raise ConfigError(f"mounting '{spec}': expected 'upright', 'identity' or a 3×3 rotation matrix")
+    try:
+        C = np.array(spec, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError("mounting: expected 'upright', 'identity' or a 3×3 matrix of numbers") from None
+    if C.shape != (3, 3) or not np.all(np.isfinite(C)):
+        raise ConfigError(f"mounting: a matrix must be 3×3 and finite, got shape {C.shape}")
+    orth = float(np.max(np.abs(C.T @ C - np.eye(3))))
+    det = float(np.linalg.det(C))
+    if orth > 1e-6 or abs(det - 1.0) > 1e-6:
+        raise ConfigError(
+            f"mounting: not a proper rotation (max |CᵀC − I| = {orth:.3g}, det = {det:.6g}; need "
+            f"orthonormal with det +1 within 1e-6)"
+        )
+    U, _, Vt = np.linalg.svd(C)
+    return U @ Vt
+
+
+def to_body(H: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Axes expressed in the body frame: ``z = H x_instr = (H Cᵀ) x_body``."""
+    return np.asarray(H) @ np.asarray(C).T
+
+
+class _GeometrySection(BaseModel):
+    """The ``[geometry]`` sidecar section (CONVENTIONS.md)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    gyro: str | None = None
+    accel: str | None = None
+    alpha_deg: float | None = None
+    beta_deg: float | None = None
+    n: int | None = None
+    gyro_axes: list[list[float]] | None = None
+    accel_axes: list[list[float]] | None = None
+    mounting: str | list[list[float]] = "upright"
+
+
+def from_sidecar(section: dict[str, Any], source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gyro axes, accelerometer axes (instrument frame, unit rows) and mounting C from a
+    ``[geometry]`` table (CONVENTIONS.md).
+
+    Keys: ``gyro``/``accel`` (a geometry spec, see ``axes``), ``alpha_deg``, ``beta_deg``,
+    ``n`` (shared by whichever of the two geometries uses them; a parameter written inside a
+    spec string, e.g. ``gyro = "pyramid:alpha=30"``, wins over the shared key),
+    ``gyro_axes``/``accel_axes`` (rows, with ``"matrix"``; giving them alone implies
+    ``"matrix"``), ``mounting`` (default ``"upright"``). If only one of the two channels is
+    described, the other uses the same axes (the paper's alignment α_A = α_Q, β_A = β_Q).
+    A shared key that neither geometry takes is ignored, so that a command-line override
+    such as ``gyro = "orthogonal"`` works over a sidecar written for a pyramid.
+    Errors name ``source`` and the key.
+    """
+    from redins.core.config import validate
+
+    if not isinstance(section, dict):
+        raise ConfigError(f"{source}: [geometry] must be a table")
+    sec = validate(_GeometrySection, section, f"{source}: [geometry]")
+
+    given = {
+        "gyro": (sec.gyro, sec.gyro_axes),
+        "accel": (sec.accel, sec.accel_axes),
+    }
+    for ch, (spec, rows) in given.items():
+        if rows is not None and spec is not None and _spec_name(spec, source, ch) != "matrix":
+            raise ConfigError(
+                f"{source}: key '{ch}_axes': given but {ch} = '{spec}' (set {ch} = \"matrix\" to use it)"
+            )
+    if given["gyro"] == (None, None) and given["accel"] == (None, None):
+        raise ConfigError(
+            f"{source}: key 'gyro': missing; give gyro = \"orthogonal\" | \"pyramid\" | \"cone\" | "
+            f"\"dodecahedron\" | \"matrix\" (with gyro_axes)"
+        )
+    if given["accel"] == (None, None):
+        given["accel"] = given["gyro"]
+        acc_src = "gyro"
+    else:
+        acc_src = "accel"
+    gyr_src = "gyro"
+    if given["gyro"] == (None, None):
+        given["gyro"] = given["accel"]
+        gyr_src = "accel"
+
+    shared = {"alpha_deg": sec.alpha_deg, "beta_deg": sec.beta_deg, "n": sec.n}
+    out = []
+    for ch, src in (("gyro", gyr_src), ("accel", acc_src)):
+        spec, rows = given[ch]
+        if spec is None:
+            spec = "matrix"
+        name = _spec_name(spec, source, src)
+        if name == "matrix":
+            if rows is None:
+                raise ConfigError(f"{source}: key '{src}_axes': missing ({src} = \"matrix\" needs the rows)")
+            out.append(_matrix_axes(rows, f"{source}: key '{src}_axes'"))
+            continue
+        _, inline = parse_spec(spec)
+        extra = {k: v for k, v in shared.items()
+                 if v is not None and k in PARAMS[name] and k not in inline}
+        for k, v in extra.items():  # check shared keys on their own so the error names them
+            try:
+                axes(name, **{k: v})
+            except ConfigError as exc:
+                raise ConfigError(f"{source}: key '{k}': {exc}") from None
+        try:
+            out.append(axes(spec, **extra))
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: key '{src}': {exc}") from None
+    try:
+        C = mounting_matrix(sec.mounting)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: key 'mounting': {exc}") from None
+    return out[0], out[1], C
+
+
+def _spec_name(spec: str, source: str, key: str) -> str:
+    """The geometry name of ``spec``; a bad spec raises ConfigError naming source and key."""
+    try:
+        return parse_spec(spec)[0]
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: key '{key}': {exc}") from None
+
+
+# --------------------------------------------------------------------------- math layer
+
+def _as_H(H: Any) -> np.ndarray:
+    H = np.asarray(H, dtype=float)
+    if H.ndim != 2 or H.shape[1] != 3:
+        raise ValueError(f"H must have shape (N, 3), got {H.shape}")
+    return H
+
+
+def rank(H: Any) -> int:
+    """Numerical rank of H (relative singular-value tolerance 1e-9)."""
+    H = _as_H(H)
+    if H.shape[0] == 0:
+        return 0
+    s = np.linalg.svd(H, compute_uv=False)
+    return int(np.sum(s > _RANK_TOL * s[0])) if s[0] > 0 else 0
+
+
+def _require_rank3(H: np.ndarray) -> None:
+    if rank(H) < 3:
+        raise ValueError("H has rank < 3: the 3-vector is not observable from these axes")
+
+
+def ls_pinv(H: Any) -> np.ndarray:
+    """Least-squares estimator matrix (HᵀH)⁻¹Hᵀ, shape (3, N): ``x̂ = ls_pinv(H) @ z``."""
+    H = _as_H(H)
+    _require_rank3(H)
+    return np.linalg.pinv(H)  # equals (HᵀH)⁻¹Hᵀ for full column rank, via the stabler SVD
+
+
+def wls_pinv(H: Any, var: Any) -> np.ndarray:
+    """Weighted LS (BLUE for independent noise) matrix (HᵀWH)⁻¹HᵀW, W = diag(1/var),
+    shape (3, N). ``var``: per-sensor noise variances (measurement unit squared), > 0."""
+    H = _as_H(H)
+    var = np.asarray(var, dtype=float)
+    if var.shape != (H.shape[0],) or not np.all(np.isfinite(var)) or np.any(var <= 0):
+        raise ValueError(f"var must be {H.shape[0]} positive finite variances")
+    _require_rank3(H)
+    s = 1.0 / np.sqrt(var)
+    # whiten, solve by SVD, un-whiten: pinv(S H) S = (HᵀWH)⁻¹HᵀW
+    return np.linalg.pinv(H * s[:, None]) * s[None, :]
+
+
+def wls_covariance(H: Any, var: Any) -> np.ndarray:
+    """Covariance (HᵀWH)⁻¹ of the WLS estimate, W = diag(1/var), 3×3."""
+    A = wls_pinv(H, var)
+    return (A * np.asarray(var, dtype=float)[None, :]) @ A.T
+
+
+def parity_matrix(H: Any) -> np.ndarray:
+    """Parity matrix V, shape (N−3, N): orthonormal rows spanning the left null space of H,
+    so V H = 0 and V Vᵀ = I (from the SVD of H). Its rows are defined up to an orthogonal
+    transformation (for N = 4: up to sign); the column norms |V[:, k]| are unique. For N = 3
+    the result has shape (0, 3)."""
+    H = _as_H(H)
+    _require_rank3(H)
+    U, _, _ = np.linalg.svd(H, full_matrices=True)
+    return U[:, 3:].T.copy()
+
+
+def information(H: Any) -> np.ndarray:
+    """HᵀH (3×3) — the information matrix per unit noise variance."""
+    H = _as_H(H)
+    return H.T @ H
+
+
+def noise_factors(H: Any) -> np.ndarray:
+    """sqrt(diag((HᵀH)⁻¹)), shape (3,): 1σ error of x̂ along X, Y, Z per unit sensor σ."""
+    H = _as_H(H)
+    _require_rank3(H)
+    return np.sqrt(np.diag(np.linalg.inv(H.T @ H)))
+
+
+def gdop(H: Any) -> float:
+    """sqrt(trace((HᵀH)⁻¹)): RMS length of the estimation error per unit sensor σ."""
+    H = _as_H(H)
+    _require_rank3(H)
+    return float(math.sqrt(np.trace(np.linalg.inv(H.T @ H))))
+
+
+def chi2_threshold(dof: int, pfa: float) -> float:
+    """Detection threshold T of the χ² test: P(χ²(dof) > T) = pfa."""
+    from scipy.stats import chi2
+
+    _check_prob(pfa, "pfa")
+    if dof < 1:
+        raise ValueError("dof must be >= 1")
+    return float(chi2.isf(pfa, dof))
+
+
+def _check_prob(p: float, name: str) -> None:
+    if not (0.0 < p < 1.0):
+        raise ValueError(f"{name} = {p} must be strictly between 0 and 1")
+
+
+@lru_cache(maxsize=256)
+def noncentrality(dof: int, pfa: float, pmd: float) -> float:
+    """λ0 with P(ncχ²(dof, λ0) > T) = 1 − pmd at the threshold T = chi2_threshold(dof, pfa):
+    the smallest noncentrality detected with probability 1 − pmd."""
+    from scipy.optimize import brentq
+    from scipy.stats import ncx2
+
+    _check_prob(pmd, "pmd")
+    T = chi2_threshold(dof, pfa)
+    target = 1.0 - pmd
+    if target <= pfa:  # even no bias crosses the threshold that often
+        return 0.0
+
+    def f(lam: float) -> float:
+        return float(ncx2.sf(T, dof, lam)) - target
+
+    hi = 1.0
+    while f(hi) < 0.0:
+        hi *= 2.0
+    return float(brentq(f, 1e-12, hi, xtol=1e-12, rtol=1e-12))
+
+
+def parity_norms(H: Any) -> np.ndarray:
+    """|V[:, k]| per sensor, shape (N,). Equal to sqrt(1 − h_kᵀ(HᵀH)⁻¹h_k); zeros for N = 3."""
+    return np.linalg.norm(parity_matrix(H), axis=0)
+
+
+def mdb(H: Any, sigma: float = 1.0, pfa: float = 1e-3, pmd: float = 1e-3) -> np.ndarray:
+    """Minimum detectable bias per sensor, shape (N,), in the unit of ``sigma``.
+
+    Test: p = V z, statistic pᵀp/σ² ~ χ²(N−3) without fault, threshold at false-alarm
+    probability ``pfa``. A bias b on sensor k makes it noncentral with λ = |V[:, k]|² b²/σ²;
+    MDB_k = σ·sqrt(λ0)/|V[:, k]| is the bias detected with probability 1 − ``pmd``.
+    inf where |V[:, k]| ≈ 0 (a fault there is invisible) and for N = 3.
+    """
+    H = _as_H(H)
+    N = H.shape[0]
+    if N <= 3:
+        _require_rank3(H)
+        return np.full(N, np.inf)
+    lam0 = noncentrality(N - 3, float(pfa), float(pmd))
+    vn = parity_norms(H)
+    out = np.full(N, np.inf)
+    ok = vn > _PARITY_ZERO
+    out[ok] = sigma * math.sqrt(lam0) / vn[ok]
+    return out
+
+
+def _isolable(V: np.ndarray) -> bool:
+    """Single faults are isolable when every parity column is nonzero and no two are
+    parallel (a bias on sensor i then moves p along a direction no other sensor shares)."""
+    if V.shape[0] < 2:
+        return False
+    norms = np.linalg.norm(V, axis=0)
+    if np.any(norms <= _PARITY_ZERO):
+        return False
+    U = V / norms
+    G = np.abs(U.T @ U)
+    np.fill_diagonal(G, 0.0)
+    return bool(np.max(G) < 1.0 - 1e-9)
+
+
+def figures(H: Any, sigma: float = 1.0, pfa: float = 1e-3, pmd: float = 1e-3) -> dict[str, Any]:
+    """Figures of merit of one set of axes.
+
+    Keys: ``n``; ``observable`` (rank 3); ``noise`` (3,) and ``noise_x/y/z`` (noise factors,
+    per unit σ); ``gdop``; ``trace`` = trace((HᵀH)⁻¹) = gdop²; ``cond`` = condition number
+    of HᵀH (1 = isotropic); ``parity_norms`` (N,), ``min_parity_norm``; ``mdb`` (N,) and
+    ``max_mdb`` (unit of ``sigma``); ``detectable`` (N ≥ 4 and every |V[:, k]| > 0);
+    ``isolable`` (N ≥ 5 and no two parity columns parallel). A rank-deficient H gives
+    ``observable=False`` and inf for the accuracy figures.
+    """
+    H = _as_H(H)
+    N = H.shape[0]
+    if rank(H) < 3:
+        inf3 = np.full(3, np.inf)
+        return {"n": N, "observable": False, "noise": inf3, "noise_x": np.inf, "noise_y": np.inf,
+                "noise_z": np.inf, "gdop": np.inf, "trace": np.inf, "cond": np.inf,
+                "parity_norms": np.zeros(N), "min_parity_norm": 0.0, "mdb": np.full(N, np.inf),
+                "max_mdb": np.inf, "detectable": False, "isolable": False}
+    P = np.linalg.inv(H.T @ H)
+    noise = np.sqrt(np.diag(P))
+    V = parity_matrix(H)
+    vn = np.linalg.norm(V, axis=0) if N > 3 else np.zeros(N)
+    m = mdb(H, sigma, pfa, pmd)
+    return {
+        "n": N,
+        "observable": True,
+        "noise": noise,
+        "noise_x": float(noise[0]),
+        "noise_y": float(noise[1]),
+        "noise_z": float(noise[2]),
+        "gdop": float(math.sqrt(np.trace(P))),
+        "trace": float(np.trace(P)),
+        "cond": float(np.linalg.cond(H.T @ H)),
+        "parity_norms": vn,
+        "min_parity_norm": float(vn.min()) if N else 0.0,
+        "mdb": m,
+        "max_mdb": float(m.max()),
+        "detectable": bool(N >= 4 and np.all(vn > _PARITY_ZERO)),
+        "isolable": bool(N >= 5 and _isolable(V)),
+    }
+
+
+def figures_without(H: Any, k: int, sigma: float = 1.0, pfa: float = 1e-3,
+                    pmd: float = 1e-3) -> dict[str, Any]:
+    """``figures`` of the block after sensor ``k`` (0-based row index) has failed and been
+    excluded; adds ``failed`` = k."""
+    H = _as_H(H)
+    if not 0 <= k < H.shape[0]:
+        raise IndexError(f"sensor index {k} out of range 0..{H.shape[0] - 1}")
+    f = figures(np.delete(H, k, axis=0), sigma, pfa, pmd)
+    f["failed"] = k
+    return f
+
+
+def failure_table(H: Any, sigma: float = 1.0, pfa: float = 1e-3, pmd: float = 1e-3) -> list[dict[str, Any]]:
+    """``figures_without(H, k)`` for every sensor k = 0..N−1."""
+    H = _as_H(H)
+    return [figures_without(H, k, sigma, pfa, pmd) for k in range(H.shape[0])]
+
+
+def azimuth_elevation(H: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Azimuth about Z from X (rad, in [0, 2π)) and elevation above the XY plane (rad) of
+    each axis."""
+    H = _as_H(H)
+    az = np.mod(np.arctan2(H[:, 1], H[:, 0]), 2.0 * np.pi)
+    el = np.arctan2(H[:, 2], np.hypot(H[:, 0], H[:, 1]))
+    return az, el

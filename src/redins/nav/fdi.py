@@ -1,0 +1,1418 @@
+"""Block 1 fault detection, isolation and reconfiguration (FDIR) for N single-axis sensors
+of any geometry.
+
+One :class:`FaultManager` per sensor kind (gyros, accelerometers) watches blocks of epoch
+readings ``z`` (m, N) — rad/s or m/s², instrument frame, epoch rate — and decides per
+epoch which sensors are excluded. Model: ``z = H x + b + ε``, ε ~ N(0, diag(σ²)),
+``H`` (N, 3) unit axes. Everything is computed in the residual domain, which is the parity
+domain written without a parity basis: for the sensors in use S, with weights W = D⁻¹,
+
+    x̂ = (HᵀWH)⁻¹HᵀW z,   r = z − H x̂,   s = rᵀ W r = pᵀ (V D Vᵀ)⁻¹ p,   p = V z
+
+(the identity W − WH(HᵀWH)⁻¹HᵀW = Vᵀ(VDVᵀ)⁻¹V holds for any V spanning the left null
+space of H_S), so any subset, any weights and any N ≥ 4 are handled without an SVD in the
+per-epoch kernel. The layers (``docs/fusion-fdi.md`` has the formulas and guarantees):
+
+* signal checks (hard faults): NaN, module status bit, saturation → the sensor is masked in
+  that epoch at once and latched out when it persists; stuck (output unchanged within a
+  tiny tolerance over K epochs while noise should be visible or the others move); dead
+  (exactly zero / dead-code flag over K epochs);
+* snapshot χ² test on the baseline-corrected residual, covariance inflated by the
+  scale-factor / misalignment leakage of the current |x|;
+* two-sided CUSUM per sensor on the standardised residual w_k = (W r)_k / sqrt(M_kk)
+  (slow drifts), designed for a minimum drift rate and a false-alarm ARL;
+* isolation: generalised likelihood test for N ≥ 5 (single-epoch and on the accumulated
+  residual of a pending alarm); for N = 4 the alarm stays pending until the chain decides
+  by solution separation (``chain.NavChain``: the aided filter re-run without each
+  candidate);
+* reconfiguration: latch the exclusion, recompute the estimator for N − 1 sensors, report
+  the implied change of the fused output (``FdiEvent.fused_shift``) so that the navigation
+  filter's bias states stay consistent; out-of-family noise (online estimate) excludes
+  a sensor where it is identifiable.
+
+Output ``fdi`` bit field per CONVENTIONS: gyro k (1-based) → bit k−1, accelerometer k →
+bit 15+k (:meth:`FdiBlock.fdi_bits`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Literal
+
+import numpy as np
+from numba import njit
+from pydantic import BaseModel, ConfigDict, Field
+
+from redins.geometry import axes as geo
+from redins.nav.fusion import OnlineNoise, normal_solve, wls_fuse, wls_fuse_static
+from redins.nav.jitcall import Direct
+
+__all__ = [
+    "FdiConfig",
+    "FaultManager",
+    "FdiBlock",
+    "FdiEvent",
+    "cusum_design",
+    "estimate_resolution",
+    "signal_run_epochs",
+    "siegmund_arl",
+    "fdi_word",
+    "ALARM_CHI2",
+    "ALARM_CUSUM",
+    "ALARM_PENDING",
+    "ALARM_HARD",
+    "ALARM_NOISE",
+    "ALARM_NOTEST",
+    "ALARM_SOFT",
+    "ALARM_NOFIX",
+    "ALARM_FLOOR",
+    "FDI_UNISOLATED_GYRO",
+    "FDI_UNISOLATED_ACCEL",
+    "REASONS",
+    "Block1",
+    "Block1Output",
+]
+
+# alarm bits (FdiBlock.alarm)
+ALARM_CHI2 = 1  #: snapshot χ² test above threshold
+ALARM_CUSUM = 2  #: a CUSUM above its threshold
+ALARM_PENDING = 4  #: an alarm is pending (detected, not isolated yet)
+ALARM_HARD = 8  #: a signal check latched an exclusion in this epoch
+ALARM_NOISE = 16  #: a sensor's online noise estimate is persistently out of family
+ALARM_NOTEST = 32  #: fewer than 4 sensors usable: no parity test this epoch
+ALARM_SOFT = 64  #: some sensor masked in this epoch only (NaN, status, saturation)
+ALARM_NOFIX = 128  #: fewer than 3 usable sensors: no 3-axis solution
+ALARM_FLOOR = 256  #: an exclusion was refused: the rest could not determine the 3-axis vector
+
+# bits of the chain's ``fdi`` column above the CONVENTIONS exclusion bits (0..31): a fault
+# is present that the chain cannot exclude (the fail-safe floor refused it, or a parity
+# alarm with 4 sensors left stayed unisolated); the solution is flagged and its
+# covariance widened (docs/fusion-fdi.md §4.7)
+FDI_UNISOLATED_GYRO = 1 << 32
+FDI_UNISOLATED_ACCEL = 1 << 33
+
+# exclusion reasons
+R_MISSING, R_STATUS, R_SATURATED, R_DEAD, R_STUCK = 1, 2, 3, 4, 5
+R_CHI2, R_CUSUM, R_NOISE, R_REFERENCE, R_MANUAL = 6, 7, 8, 9, 10
+REASONS = {R_MISSING: "missing", R_STATUS: "status", R_SATURATED: "saturated", R_DEAD: "dead",
+           R_STUCK: "stuck", R_CHI2: "chi2", R_CUSUM: "cusum", R_NOISE: "noise",
+           R_REFERENCE: "reference", R_MANUAL: "manual"}
+
+# input flag bits (per epoch, per sensor)
+F_STATUS, F_SAT, F_DEAD = 1, 2, 4
+
+# integer state slots
+_I_PEND, _I_ONSET, _I_COUNT, _I_QUIET, _I_CONFK, _I_CONFN, _I_EPOCH, _I_CAUSE, _I_NBASE = range(9)
+# float state slots
+_F_BASEV = 0  # variance factor of the baseline (relative to one epoch's residual)
+
+_SIEGMUND = 1.166  # overshoot correction of the CUSUM threshold (Siegmund 1985)
+#: factor on the lattice probabilities of the reading-only checks: covers a true epoch σ
+#: below the configured one (anti-alias filter, averaging) and the epochs' small
+#: correlation (≈ 0.08 for the paper modules), both of which make repeats more likely
+LATTICE_SAFETY = 1.2
+#: run length that disables a reading-only check (no healthy-safe run exists)
+K_NEVER = np.iinfo(np.int64).max // 4
+
+
+def estimate_resolution(z, max_rows: int = 20000) -> np.ndarray:
+    """Lattice step of each column of epoch readings, from the data (u; 0 = no lattice).
+
+    A quantised sensor averaged over n samples reports multiples of LSB/n: the smallest
+    positive difference between distinct values is that step when (nearly) every value
+    lies on the lattice it spans. Values that are not on one (a float log of a filtered
+    or calibrated signal) give 0, which keeps the reading-only checks at their configured
+    runs. Only the first ``max_rows`` rows are used.
+
+    Args:
+        z: (m, N) readings, u (NaN ignored).
+    Returns:
+        (N,) step, u; NaN where a column has fewer than 3 distinct values (unknown).
+    """
+    z = np.asarray(z, dtype=float)[:max_rows]
+    out = np.zeros(z.shape[1])
+    for k in range(z.shape[1]):
+        v = np.unique(z[np.isfinite(z[:, k]), k])
+        if v.size < 3:
+            out[k] = np.nan  # a constant (noise-free) reading: nothing to tell
+            continue
+        d = np.diff(v)
+        scale = max(float(np.max(np.abs(v))), 1e-300)
+        d = d[d > 1e-9 * scale]  # float rounding of equal values
+        if d.size == 0:
+            continue
+        q = float(d.min())
+        u = (v - v[0]) / q
+        on = np.abs(u - np.round(u)) < 1e-3
+        if np.mean(on) >= 0.99:
+            out[k] = q
+    return out
+
+
+def _run_delay(k, dt: float) -> np.ndarray:
+    """Run lengths (epochs) as delays in s; a disabled check (``K_NEVER``) is inf."""
+    k = np.asarray(k)
+    return np.where(k >= K_NEVER, np.inf, k * dt)
+
+
+def signal_run_epochs(k_min: int, p, fa_per_hour: float, dt: float, max_s: float) -> np.ndarray:
+    """Run length (epochs, per sensor) of a reading-only check (dead, stuck).
+
+    A healthy sensor shows a run of K events (exact zero, exact repeat) of per-epoch
+    probability ``p`` with probability ≤ p^K; the run starts at any epoch, so the false
+    alarms per hour are ≤ p^K·3600/dt. K is the smallest run ≥ ``k_min`` keeping that
+    below ``fa_per_hour``; where it would exceed ``max_s`` the check is disabled
+    (``K_NEVER``): the sensor's noise is too far below its lattice for the readings alone
+    to tell, and the parity test catches the fault once its error exceeds the MDB.
+
+    Args:
+        k_min: the configured minimum run, epochs.
+        p: (N,) per-epoch probability of the event for a healthy sensor.
+        fa_per_hour: allowed false alarms per sensor-hour.
+        dt: epoch length, s.
+        max_s: longest allowed run, s.
+    """
+    p = np.atleast_1d(np.asarray(p, dtype=float))
+    budget = fa_per_hour * dt / 3600.0  # per epoch
+    out = np.full(p.shape, k_min, np.int64)
+    for k, pk in enumerate(p):
+        if pk <= 0.0 or pk ** k_min <= budget:
+            continue
+        if pk >= 1.0:
+            out[k] = K_NEVER
+            continue
+        need = int(math.ceil(math.log(budget) / math.log(pk) - 1e-9))
+        out[k] = need if need * dt <= max_s else K_NEVER
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# configuration
+# --------------------------------------------------------------------------------------
+
+class FdiConfig(BaseModel):
+    """Fault-management options (SI; times in s; u = unit of the readings).
+
+    The sidecar/scenario ``[fdi]`` table maps onto these keys; unknown keys are refused.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    # --- detection
+    pfa: float = Field(1e-7, gt=0.0, lt=1.0, description="false-alarm probability of the χ² test per epoch")
+    pmd: float = Field(1e-3, gt=0.0, lt=1.0, description="missed-detection probability of the MDB figures")
+    isolate: bool = Field(True, description="False: detection only (alarms, no parity-based exclusion)")
+    baseline: bool = Field(True, description="subtract the healthy-period mean residual (turn-on biases)")
+    baseline_tau_s: float = Field(30.0, gt=0.0, description="time constant of the residual baseline, s")
+    # --- leakage of scale-factor / misalignment errors under motion
+    sf_sigma: float = Field(0.0, ge=0.0, description="1σ residual scale-factor error (dimensionless)")
+    misalignment_sigma: float = Field(0.0, ge=0.0, description="1σ residual axis tilt per component, rad")
+    leak_sigmas: float = Field(3.0, gt=0.0, description="κ: the inflation uses κ·σ (the errors are constant)")
+    quiet_leak: float = Field(0.1, ge=0.0, description="leak variance / noise variance above which CUSUM "
+                                                       "and baseline are frozen")
+    # --- isolation
+    iso_pfa: float = Field(1e-3, gt=0.0, lt=1.0, description="consistency test of the remaining residual")
+    iso_margin: float = Field(0.0, ge=0.0, description="min GLT statistic difference best − second")
+    confirm_epochs: int = Field(1, ge=1, description="consecutive isolations of the same sensor to exclude")
+    accum_min_epochs: int = Field(10, ge=1, description="epochs of a pending alarm before the accumulated GLT")
+    pending_clear_s: float = Field(1.0, gt=0.0, description="alarm-free time that clears a pending alarm")
+    # --- slow faults (CUSUM)
+    cusum: bool = True
+    drift_rate_min: float | None = Field(None, gt=0.0, description="u/s; None: MDB/drift_time_s per sensor")
+    drift_time_s: float = Field(60.0, gt=0.0)
+    cusum_fa_per_hour: float = Field(0.01, gt=0.0, description="CUSUM false alarms per hour, whole block")
+    slow_sigma: float = Field(0.1, ge=0.0, description="slow (non-white) content of the standardised "
+                                                       "residual: bias instability, filter correlation, "
+                                                       "leakage at low rates; 0 = white")
+    cusum_nu_min: float | None = Field(None, ge=0.0, description="lower bound of ν; None: 5·slow_sigma")
+    # --- signal checks
+    stuck_s: float = Field(0.08, gt=0.0)
+    stuck_tol: float = Field(0.01, ge=0.0, description="|Δz| ≤ stuck_tol·σ counts as unchanged")
+    dead_s: float = Field(0.05, gt=0.0)
+    status_latch_s: float = Field(0.05, gt=0.0)
+    missing_latch_s: float = Field(0.5, gt=0.0)
+    saturation_latch_s: float = Field(2.0, gt=0.0)
+    full_scale_fraction: float = Field(0.999, gt=0.0, le=1.0)
+    signal_fa_per_hour: float = Field(1e-3, gt=0.0, description="false alarms per sensor-hour allowed to "
+                                      "each reading-only check (dead, stuck) on a healthy quantised "
+                                      "sensor: sets their run lengths from the epoch lattice (§4.5)")
+    signal_max_s: float = Field(10.0, gt=0.0, description="longest run a reading-only check may need; a "
+                                "sensor whose noise is too far below its lattice for that is left to "
+                                "the parity test (N ≥ 4)")
+    # --- online noise (sensor selection)
+    noise_tau_s: float = Field(10.0, gt=0.0)
+    noise_ratio_max: float = Field(4.0, gt=1.0, description="variance ratio out of family")
+    noise_persist_s: float = Field(5.0, gt=0.0)
+    noise_exclude: bool = True
+
+
+# --------------------------------------------------------------------------------------
+# CUSUM design
+# --------------------------------------------------------------------------------------
+
+def siegmund_arl(nu: float, h: float, mu: float = 0.0) -> float:
+    """Siegmund's approximation of the average run length (epochs) of the one-sided CUSUM
+    S ← max(0, S + y − ν), alarm at S > h, for y ~ N(μ, 1):
+    ARL = (exp(−2Δb) + 2Δb − 1)/(2Δ²), Δ = μ − ν, b = h + 1.166 (Δ = 0: b²)."""
+    d = mu - nu
+    b = h + _SIEGMUND
+    if abs(d) < 1e-12:
+        return b * b
+    return (math.exp(-2.0 * d * b) + 2.0 * d * b - 1.0) / (2.0 * d * d)
+
+
+def _h_for_arl(nu: float, arl: float) -> float:
+    """Threshold h with siegmund_arl(ν, h, 0) = arl: e^u − u − 1 = 2ν²·arl, u = 2νb."""
+    from scipy.optimize import brentq
+
+    target = 2.0 * nu * nu * arl
+    hi = max(1.0, math.log(target + 1.0) + 2.0)
+    while math.expm1(hi) - hi < target:
+        hi *= 2.0
+    u = brentq(lambda u: math.expm1(u) - u - target, 1e-12, hi, xtol=1e-12)
+    return max(u / (2.0 * nu) - _SIEGMUND, 1e-6)
+
+
+@lru_cache(maxsize=1024)
+def _cusum_design_cached(a: float, arl: float, nu_min: float) -> tuple[float, float, float]:
+    return cusum_design(a, arl, nu_min, _cache=False)
+
+
+def cusum_design(a: float, arl: float, nu_min: float = 0.0, _cache: bool = True) -> tuple[float, float, float]:
+    """CUSUM for a ramp: the standardised residual's mean grows by ``a`` per epoch after
+    the onset; in-control one-sided ARL ``arl`` (epochs). Returns (ν, h, delay): the
+    reference value ν minimising the designed delay (not below ``nu_min``), the threshold h
+    from Siegmund's ARL, and the delay (epochs) ν/a + sqrt(2(h + 1.166)/a): the mean
+    crosses ν after ν/a epochs, then the expected statistic a·n²/2 reaches h + 1.166
+    (threshold plus mean overshoot)."""
+    from scipy.optimize import minimize_scalar
+
+    if not (a > 0 and arl > 1):
+        raise ValueError("need a > 0 and arl > 1")
+    if _cache:
+        return _cusum_design_cached(float(f"{a:.12g}"), float(f"{arl:.12g}"), float(f"{nu_min:.12g}"))
+
+    def delay(lnu: float) -> float:
+        nu = math.exp(lnu)
+        return nu / a + math.sqrt(2.0 * (_h_for_arl(nu, arl) + _SIEGMUND) / a)
+
+    lo = math.log(max(1e-4, nu_min))
+    res = minimize_scalar(delay, bounds=(lo, max(lo + 1e-9, math.log(20.0))), method="bounded",
+                          options={"xatol": 1e-6})
+    lnu = res.x
+    if nu_min > 0.0 and delay(lo) <= delay(lnu):
+        lnu = lo
+    nu = math.exp(lnu)
+    return nu, _h_for_arl(nu, arl), float(delay(lnu))
+
+
+# --------------------------------------------------------------------------------------
+# the per-epoch kernel
+# --------------------------------------------------------------------------------------
+
+@njit(cache=True)
+def _bits(mask):
+    b = 0
+    for k in range(mask.shape[0]):
+        if mask[k]:
+            b |= 1 << k
+    return b
+
+
+@njit(cache=True)
+def _masked_copy(z, excl, out):
+    """out = z with the readings whose bit is set in excl[i] replaced by NaN."""
+    m, n = z.shape
+    for i in range(m):
+        e = excl[i]
+        for k in range(n):
+            out[i, k] = np.nan if ((e >> k) & 1) != 0 else z[i, k]
+
+
+@njit(cache=True)
+def _noise_runs(var, sig2, ratio_max, latched, run, k_noise, alarm):
+    """Run lengths of out-of-family noise (var/σ² > ratio_max, sensor not latched), carried
+    across blocks in ``run`` (N,); sets ALARM_NOISE in alarm[i] where a run reaches k_noise."""
+    m, n = var.shape
+    for i in range(m):
+        hit = False
+        for k in range(n):
+            if var[i, k] / sig2[k] > ratio_max and not latched[k]:
+                run[k] += 1
+            else:
+                run[k] = 0
+            if run[k] >= k_noise:
+                hit = True
+        if hit:
+            alarm[i] |= 16
+
+
+@njit(cache=True)
+def _rank3_without(h, latched, k):
+    """The active sensors other than k still determine the 3-axis vector (HᵀH of the rest
+    well conditioned: det ≥ 1e-6·(trace/3)³, i.e. no axis lost to rounding)."""
+    a = np.zeros((3, 3))
+    for j in range(h.shape[0]):
+        if latched[j] or j == k:
+            continue
+        for r in range(3):
+            for c in range(3):
+                a[r, c] += h[j, r] * h[j, c]
+    tr = a[0, 0] + a[1, 1] + a[2, 2]
+    if tr <= 0.0:
+        return False
+    det = (a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]) - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
+           + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]))
+    return det >= 1e-6 * (tr / 3.0) ** 3
+
+
+@njit(cache=True)
+def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
+                leak, ksf2, kmis2, quiet_leak, thr, thr_c, detect, iso, margin, confirm,
+                k_stuck, k_dead, k_status, k_missing, k_sat, k_clear, accum_min,
+                tol, noise_visible, full_scale, cusum_on, nu, hc, use_base, lam_base, base_gate, slow2,
+                latched, zprev, have_prev, run_same, run_zero, run_status, run_missing, run_sat,
+                sp, sm, ist, fst, sum_r, rbase, r_last,
+                excl, alarm, stat, dof_out, cand_out, ev_mask, ev_reason):
+    """Process epochs i0.. of z until the end or until an exclusion is latched.
+    Returns (index of the next epoch to process, 1 if an exclusion was latched)."""
+    m, n = z.shape
+    act = np.empty(n, np.bool_)
+    soft = np.empty(n, np.bool_)
+    use = np.empty(n, np.bool_)
+    zc = np.empty(n)
+    r0 = np.empty(n)
+    r = np.empty(n)
+    d = np.empty(n)
+    wd = np.empty(n)
+    x0 = np.empty(3)
+    xe = np.empty(3)
+    ninv0 = np.empty((3, 3))
+    ninv = np.empty((3, 3))
+    mkk = np.empty(n)
+    sbit = np.empty(n, np.bool_)
+    # static-weight solve: its normal matrix depends only on the set of sensors used, so
+    # (HᵀW0H)⁻¹ is kept while the set repeats; the right-hand side uses the same products
+    # w0·h as normal_solve, so x0 is bit-identical to a fresh solve
+    w0h = np.empty((n, 3))
+    for k in range(n):
+        for a in range(3):
+            w0h[k, a] = w0[k] * h[k, a]
+    last_use = np.int64(-1)
+    last_ok = False
+    for i in range(i0, m):
+        ist[_I_EPOCH] += 1
+        al = 0
+        cand = -1
+        n_act = 0
+        for k in range(n):
+            act[k] = not latched[k]
+            if act[k]:
+                n_act += 1
+            ev_mask[k] = False
+            ev_reason[k] = 0
+        # ---------------- signal checks
+        # an epoch in which no active sensor has a reading is an input gap (lost packets,
+        # a stalled bus), not a fault of each sensor: it neither extends nor resets the
+        # missing runs
+        n_read = 0
+        for k in range(n):
+            if act[k] and not np.isnan(z[i, k]):
+                n_read += 1
+        nsoft = 0
+        for k in range(n):
+            soft[k] = False
+            if not act[k]:
+                continue
+            zk = z[i, k]
+            f = flags[i, k]
+            isn = np.isnan(zk)
+            st = (f & 1) != 0
+            sat = (f & 2) != 0 or ((not isn) and abs(zk) >= full_scale[k])
+            s_k = isn or st or sat
+            soft[k] = s_k
+            if s_k:
+                nsoft += 1
+            if not isn:
+                run_missing[k] = 0
+            elif n_read > 0:
+                run_missing[k] += 1
+            run_status[k] = run_status[k] + 1 if st else 0
+            run_sat[k] = run_sat[k] + 1 if sat else 0
+            dflag = (f & 4) != 0 or ((not isn) and zk == 0.0)
+            run_zero[k] = run_zero[k] + 1 if dflag else 0
+            if not isn:
+                # a clipped output is constant because of the saturation, not stuck
+                if have_prev[k] and abs(zk - zprev[k]) <= tol[k] and not sat:
+                    run_same[k] += 1
+                else:
+                    run_same[k] = 0
+                zprev[k] = zk
+                have_prev[k] = True
+        nev = 0
+        floor = False
+        for k in range(n):
+            if not act[k]:
+                continue
+            reason = 0
+            if run_zero[k] >= k_dead[k]:
+                reason = 4
+            elif run_same[k] >= k_stuck[k]:
+                if noise_visible[k]:
+                    reason = 5
+                else:
+                    n_oth = 0
+                    n_mov = 0
+                    for j in range(n):
+                        if j == k or not act[j] or np.isnan(z[i, j]):
+                            continue
+                        n_oth += 1
+                        if run_same[j] < k_stuck[j]:
+                            n_mov += 1
+                    need = (n_oth + 1) // 2
+                    if need < 1:
+                        need = 1
+                    if n_oth > 0 and n_mov >= need:
+                        reason = 5
+            if reason == 0:
+                if run_status[k] >= k_status:
+                    reason = 2
+                elif run_missing[k] >= k_missing:
+                    reason = 1
+                elif run_sat[k] >= k_sat:
+                    reason = 3
+            if reason != 0:
+                if not _rank3_without(h, latched, k):
+                    # fail-safe floor: never exclude below a 3-axis solution; the sensor
+                    # stays in (masked this epoch where it has no usable reading)
+                    floor = True
+                    continue
+                ev_mask[k] = True
+                ev_reason[k] = reason
+                latched[k] = True  # so that a second one in this epoch sees the rest
+                nev += 1
+        if nev > 0:
+            for k in range(n):
+                if ev_mask[k]:
+                    latched[k] = True
+                    soft[k] = False
+            for k in range(n):
+                sbit[k] = (not latched[k]) and soft[k]
+            excl[i] = _bits(latched) | _bits(sbit)
+            alarm[i] = 8 | (4 if ist[_I_PEND] != 0 else 0) | (256 if floor else 0)
+            stat[i] = np.nan
+            dof_out[i] = 0
+            cand_out[i] = -1
+            return i + 1, 1
+        # ---------------- parity test
+        n_use = 0
+        use_bits = np.int64(0)
+        for k in range(n):
+            use[k] = act[k] and not soft[k]
+            if use[k]:
+                n_use += 1
+                use_bits |= np.int64(1) << k
+                zc[k] = z[i, k] - (rbase[k] if use_base else 0.0)
+            else:
+                zc[k] = 0.0
+        if nsoft > 0:
+            al |= 64
+        if floor:
+            al |= 256
+        full = n_use == n_act
+        s = np.nan
+        dof = 0
+        chi = False
+        cus = False
+        solved = False
+        if n_use >= 4:
+            if use_bits != last_use:
+                last_ok = normal_solve(zc, h, w0, use, x0, ninv0)
+                last_use = use_bits
+            elif last_ok:
+                b0 = b1 = b2 = 0.0
+                for k in range(n):
+                    if use[k]:
+                        zk = zc[k]
+                        b0 += w0h[k, 0] * zk
+                        b1 += w0h[k, 1] * zk
+                        b2 += w0h[k, 2] * zk
+                x0[0] = ninv0[0, 0] * b0 + ninv0[0, 1] * b1 + ninv0[0, 2] * b2
+                x0[1] = ninv0[1, 0] * b0 + ninv0[1, 1] * b1 + ninv0[1, 2] * b2
+                x0[2] = ninv0[2, 0] * b0 + ninv0[2, 1] * b1 + ninv0[2, 2] * b2
+            solved = last_ok
+        if n_use < 4:
+            al |= 32
+            if n_use < 3:
+                al |= 128
+        elif not solved:
+            al |= 32 | 128
+        else:
+            for k in range(n):
+                if use[k]:
+                    r0[k] = zc[k] - (h[k, 0] * x0[0] + h[k, 1] * x0[1] + h[k, 2] * x0[2])
+                else:
+                    r0[k] = 0.0
+            # leakage-inflated variances
+            x2 = x0[0] * x0[0] + x0[1] * x0[1] + x0[2] * x0[2]
+            lmax = 0.0
+            for k in range(n):
+                d[k] = sig2[k]
+                if use[k] and leak:
+                    hx = h[k, 0] * x0[0] + h[k, 1] * x0[1] + h[k, 2] * x0[2]
+                    perp = x2 - hx * hx
+                    if perp < 0.0:
+                        perp = 0.0
+                    lk = ksf2 * hx * hx + kmis2 * perp
+                    d[k] += lk
+                    if lk > lmax * sig2[k]:
+                        lmax = lk / sig2[k]
+                wd[k] = 1.0 / d[k]
+            quiet = lmax <= quiet_leak
+            if leak and lmax > 0.0:
+                normal_solve(r0, h, wd, use, xe, ninv)
+                for k in range(n):
+                    if use[k]:
+                        r[k] = r0[k] - (h[k, 0] * xe[0] + h[k, 1] * xe[1] + h[k, 2] * xe[2])
+                    else:
+                        r[k] = 0.0
+            else:
+                for a in range(3):
+                    for b in range(3):
+                        ninv[a, b] = ninv0[a, b]
+                for k in range(n):
+                    r[k] = r0[k]
+            # baseline variance correction: Var(r − r̄) = (1 + v)·Var(r)
+            infl = 1.0 + (fst[_F_BASEV] if use_base else 0.0)
+            s = 0.0
+            for k in range(n):
+                if use[k]:
+                    s += r[k] * r[k] * wd[k]
+                    hk_n_hk = 0.0
+                    for a in range(3):
+                        for b in range(3):
+                            hk_n_hk += h[k, a] * ninv[a, b] * h[k, b]
+                    mkk[k] = wd[k] - hk_n_hk * wd[k] * wd[k]
+                else:
+                    mkk[k] = 0.0
+            s /= infl
+            dof = n_use - 3
+            chi = s > thr[dof]
+            # CUSUM on the standardised residuals
+            base_ok = (not use_base) or fst[_F_BASEV] <= base_gate
+            if full and cusum_on and n_act >= 4 and quiet and base_ok:
+                for k in range(n):
+                    if not use[k] or mkk[k] <= 1e-14 * wd[k]:
+                        continue
+                    y = r[k] * wd[k] / math.sqrt(mkk[k] * infl)
+                    sp[k] = max(0.0, sp[k] + y - nu[k])
+                    sm[k] = max(0.0, sm[k] - y - nu[k])
+                    if sp[k] > hc[k] or sm[k] > hc[k]:
+                        cus = True
+            if chi:
+                al |= 1
+            if cus:
+                al |= 2
+            # baseline (healthy mean residual, static weights), frozen while suspicious
+            if full:
+                for k in range(n):
+                    r_last[k] = (r0[k] + (rbase[k] if use_base else 0.0)) if use[k] else 0.0
+                suspicious = chi or cus or ist[_I_PEND] != 0 or not quiet
+                if cusum_on and not suspicious:
+                    for k in range(n):
+                        if use[k] and (sp[k] > 0.25 * hc[k] or sm[k] > 0.25 * hc[k]):
+                            suspicious = True
+                            break
+                if use_base and not suspicious:
+                    nb = ist[_I_NBASE] + 1
+                    lam = 1.0 / nb
+                    if lam < lam_base:
+                        lam = lam_base
+                    ist[_I_NBASE] = nb
+                    for k in range(n):
+                        if use[k]:
+                            rbase[k] += lam * r0[k]
+                    fst[_F_BASEV] = (1.0 - lam) * (1.0 - lam) * fst[_F_BASEV] + lam * lam
+            # pending alarm bookkeeping
+            if detect and (chi or cus) and ist[_I_PEND] == 0:
+                ist[_I_PEND] = 1
+                ist[_I_ONSET] = ist[_I_EPOCH] - 1
+                ist[_I_COUNT] = 0
+                ist[_I_QUIET] = 0
+                ist[_I_CAUSE] = 6 if chi else 7
+                for k in range(n):
+                    sum_r[k] = 0.0
+            if ist[_I_PEND] != 0:
+                if full:
+                    for k in range(n):
+                        if use[k]:
+                            sum_r[k] += r0[k]
+                    ist[_I_COUNT] += 1
+                if chi or cus:
+                    ist[_I_QUIET] = 0
+                else:
+                    ist[_I_QUIET] += 1
+                    if ist[_I_QUIET] >= k_clear:
+                        ist[_I_PEND] = 0
+                        ist[_I_CONFN] = 0
+                        for k in range(n):
+                            sp[k] = 0.0
+                            sm[k] = 0.0
+            # isolation
+            if iso and full and n_act >= 5 and ist[_I_PEND] != 0:
+                if chi:
+                    k1 = -1
+                    k2 = -1
+                    t1 = -1.0
+                    t2 = -1.0
+                    for k in range(n):
+                        if not use[k] or mkk[k] <= 1e-14 * wd[k]:
+                            continue
+                        g = r[k] * wd[k]
+                        t = g * g / mkk[k] / infl
+                        if t > t1:
+                            k2, t2 = k1, t1
+                            k1, t1 = k, t
+                        elif t > t2:
+                            k2, t2 = k, t
+                    if k1 >= 0 and k2 >= 0:
+                        hnh = 0.0
+                        for a in range(3):
+                            for b in range(3):
+                                hnh += h[k1, a] * ninv[a, b] * h[k2, b]
+                        mjk = -hnh * wd[k1] * wd[k2]
+                        rho = abs(mjk) / math.sqrt(mkk[k1] * mkk[k2])
+                        if s - t1 <= thr_c[dof - 1] and t1 - t2 >= margin and rho < 1.0 - 1e-6:
+                            cand = k1
+                if cand < 0 and ist[_I_COUNT] >= accum_min:
+                    cnt = ist[_I_COUNT]
+                    # slow residual content does not average out: Var(mean) ∝ 1/n + slow²
+                    neff = cnt / (1.0 + cnt * slow2)
+                    sbar = 0.0
+                    k1 = -1
+                    k2 = -1
+                    t1 = -1.0
+                    t2 = -1.0
+                    for k in range(n):
+                        if not use[k]:
+                            continue
+                        rb = sum_r[k] / cnt
+                        sbar += rb * rb * w0[k]
+                        if M0[k, k] <= 1e-14 * w0[k]:
+                            continue
+                        g = rb * w0[k]
+                        t = neff * g * g / M0[k, k]
+                        if t > t1:
+                            k2, t2 = k1, t1
+                            k1, t1 = k, t
+                        elif t > t2:
+                            k2, t2 = k, t
+                    sbar *= neff
+                    if k1 >= 0 and k2 >= 0:
+                        rho = abs(M0[k1, k2]) / math.sqrt(M0[k1, k1] * M0[k2, k2])
+                        if (sbar > thr[dof] and sbar - t1 <= thr_c[dof - 1] and t1 - t2 >= margin
+                                and rho < 1.0 - 1e-6):
+                            cand = k1
+                if cand >= 0:
+                    if ist[_I_CONFK] == cand:
+                        ist[_I_CONFN] += 1
+                    else:
+                        ist[_I_CONFK] = cand
+                        ist[_I_CONFN] = 1
+                    if ist[_I_CONFN] >= confirm and not _rank3_without(h, latched, cand):
+                        al |= 256  # the floor: the alarm stays pending, reported
+                    elif ist[_I_CONFN] >= confirm:
+                        latched[cand] = True
+                        ev_mask[cand] = True
+                        ev_reason[cand] = ist[_I_CAUSE]
+                        for k in range(n):
+                            sbit[k] = (not latched[k]) and soft[k]
+                        excl[i] = _bits(latched) | _bits(sbit)
+                        alarm[i] = al | 4
+                        stat[i] = s
+                        dof_out[i] = dof
+                        cand_out[i] = cand
+                        return i + 1, 1
+        # ---------------- outputs of a normal epoch
+        for k in range(n):
+            sbit[k] = act[k] and soft[k]
+        excl[i] = _bits(latched) | _bits(sbit)
+        alarm[i] = al | (4 if ist[_I_PEND] != 0 else 0)
+        stat[i] = s
+        dof_out[i] = dof
+        cand_out[i] = cand
+    return m, 0
+
+
+# --------------------------------------------------------------------------------------
+# results
+# --------------------------------------------------------------------------------------
+
+@dataclass
+class FdiEvent:
+    """One latched exclusion.
+
+    ``fused_shift`` (3,) = x̂_new − x̂_old, the change of the fused output (LS/WLS with the
+    configured σ) caused by this reconfiguration, evaluated on the mean residual of the
+    alarm period (or of the exclusion epoch): add it to the navigation filter's fused-bias
+    state if that state had absorbed the fault (a long-pending alarm).
+    ``fused_shift_healthy`` (3,): the same on the healthy baseline residual (the turn-on
+    biases only): add this one when the fault was excluded before the filter could react.
+    Their difference is the removed fault contribution −H⁺_old[:, k]·b̂_k. ``shift_cov``
+    (3,3) is the covariance of ``fused_shift`` from the residual noise.
+    Simultaneous exclusions are reported as consecutive events whose shifts add up.
+    """
+
+    epoch: int  # index in the block
+    t: float  # s (NaN when the block had no times)
+    sensor: int  # 0-based
+    reason: str
+    b_hat: float  # estimated bias of the sensor (residual GLT), u
+    fused_shift: np.ndarray
+    fused_shift_healthy: np.ndarray
+    shift_cov: np.ndarray
+    n_active: int  # sensors left after the exclusion
+    mask: int  # latched-exclusion bits after the event (bit k = sensor k, 0-based)
+    fault_s: float = 0.0  # how long the fault was in the solution before the exclusion, s
+
+    @property
+    def sensor_number(self) -> int:
+        """1-based module number."""
+        return self.sensor + 1
+
+
+@dataclass
+class FdiBlock:
+    """Per-epoch output of :meth:`FaultManager.process` for m epochs.
+
+    ``excluded`` (m,) int64: bit k set = sensor k (0-based) not used in that epoch
+    (latched or masked for the epoch); ``latched`` (m,) the latched part; ``alarm`` (m,)
+    ALARM_* bits; ``stat`` (m,) χ² statistic (NaN without test); ``dof`` (m,);
+    ``threshold`` (m,); ``candidate`` (m,) sensor isolated in that epoch (−1 none);
+    ``var`` (m, N) online noise variance estimates before each epoch (for WLS);
+    ``events``: latched exclusions in the block.
+    """
+
+    kind: str
+    excluded: np.ndarray
+    latched: np.ndarray
+    alarm: np.ndarray
+    stat: np.ndarray
+    dof: np.ndarray
+    threshold: np.ndarray
+    candidate: np.ndarray
+    var: np.ndarray
+    events: list[FdiEvent] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return int(self.excluded.shape[0])
+
+    def fdi_bits(self) -> np.ndarray:
+        """CONVENTIONS ``fdi`` field: gyro k → bit k−1, accelerometer k → bit 15+k."""
+        return fdi_word(self.excluded, self.kind)
+
+    def mask(self, n: int) -> np.ndarray:
+        """(m, n) bool: True where sensor k is excluded in epoch i."""
+        return ((self.excluded[:, None] >> np.arange(n)[None, :]) & 1).astype(bool)
+
+    def masked(self, z) -> np.ndarray:
+        """Copy of z (m, N) with the excluded readings set to NaN (input of ls_fuse/wls_fuse)."""
+        z = np.asarray(z, dtype=float)
+        if z.ndim != 2 or z.shape[0] != self.excluded.shape[0]:
+            raise ValueError(f"z must be ({self.excluded.shape[0]}, N), got {z.shape}")
+        out = np.empty(z.shape)
+        _masked_copy(z, np.ascontiguousarray(self.excluded, dtype=np.int64), out)
+        return out
+
+
+def fdi_word(excluded, kind: str) -> np.ndarray:
+    """Sensor bit mask (bit k = sensor k, 0-based) → CONVENTIONS ``fdi`` bits."""
+    e = np.asarray(excluded, dtype=np.int64)
+    if kind == "gyro":
+        return e & 0xFFFF
+    if kind == "accel":
+        return (e & 0xFFFF) << 16
+    raise ValueError(f"kind must be 'gyro' or 'accel', got {kind!r}")
+
+
+# --------------------------------------------------------------------------------------
+# the manager
+# --------------------------------------------------------------------------------------
+
+def _mask_of(latched) -> int:
+    """Bit k set for each True latched[k] (a Python int)."""
+    b = 0
+    for k, v in enumerate(latched.tolist()):
+        if v:
+            b |= 1 << k
+    return b
+
+
+_FDI_KERNEL = Direct(_fdi_kernel)
+"""_fdi_kernel called through its compiled entry point once loaded (FaultManager.process
+passes the same argument types on every call)."""
+
+
+def _static_mats(h, sig2, active):
+    """Static WLS (W0 = 1/σ²) on the active set: A0 (3, N) estimator, M0 (N, N)
+    residual weight W0 − W0 H (HᵀW0H)⁻¹ Hᵀ W0, zero outside the active set."""
+    n = h.shape[0]
+    idx = np.flatnonzero(active)
+    A = np.zeros((3, n))
+    M = np.zeros((n, n))
+    if idx.size >= 3 and geo.rank(h[idx]) == 3:
+        Hs = h[idx]
+        w = 1.0 / sig2[idx]
+        A[:, idx] = geo.wls_pinv(Hs, sig2[idx])
+        Ninv = np.linalg.inv(Hs.T @ (Hs * w[:, None]))
+        Ms = np.diag(w) - (w[:, None] * Hs) @ Ninv @ (Hs.T * w[None, :])
+        M[np.ix_(idx, idx)] = Ms
+    return A, M
+
+
+class FaultManager:
+    """Stateful fault detection, isolation and reconfiguration for one sensor kind.
+
+    Args:
+        h: (N, 3) sensor axes, instrument frame (the calibrated axes if available).
+        kind: "gyro" or "accel" (only for the ``fdi`` bit layout and messages).
+        sigma: (N,) or scalar white-noise 1σ of each sensor's epoch value (u, epoch rate).
+        dt: epoch length, s (turns the time-based options into epochs, and pfa into a
+            false-alarm rate per hour).
+        config: :class:`FdiConfig`.
+        resolution: optional (N,) or scalar lattice step of an epoch value (u; LSB/n for
+            a 12-bit module averaged over n samples, 0 = no lattice): the dead and stuck
+            checks take run lengths that a healthy sensor on that lattice does not reach
+            (:func:`signal_run_epochs`). None (or NaN for a sensor): the configured runs, and an
+            unchanged output counts as stuck only while most of the others move.
+        full_scale: optional (N,) or scalar range (u): |z| ≥ full_scale_fraction·range
+            counts as saturated.
+
+    Per block the chain calls :meth:`process`, sets the excluded readings to NaN
+    (``FdiBlock.masked``), fuses them (``ls_fuse`` / ``wls_fuse(var=out.var)``), applies
+    the ``fused_shift`` of each event to its navigation filter's bias state, and, while
+    :attr:`pending` is set and N_active = 4, isolates by solution separation (re-running
+    its filter from before :attr:`pending_onset_t` without each candidate) and calls
+    :meth:`exclude`; :meth:`pending_signatures` tells it how far each hypothesis has moved
+    the fused output, to widen the filter while no decision is possible.
+    """
+
+    def __init__(self, h, kind: Literal["gyro", "accel"], sigma, dt: float,
+                 config: FdiConfig | None = None, resolution=None, full_scale=None):
+        if kind not in ("gyro", "accel"):
+            raise ValueError(f"kind must be 'gyro' or 'accel', got {kind!r}")
+        self.kind = kind
+        self.h = np.array(h, dtype=float)  # own copy
+        if self.h.ndim != 2 or self.h.shape[1] != 3:
+            raise ValueError(f"h must be (N, 3), got {self.h.shape}")
+        n = self.n = self.h.shape[0]
+        if n > 16:
+            raise ValueError("at most 16 sensors per kind (fdi bit field)")
+        sig = np.broadcast_to(np.asarray(sigma, dtype=float), (n,)).copy()
+        if not np.all(np.isfinite(sig)) or np.any(sig <= 0):
+            raise ValueError("sigma must be positive and finite")
+        if not dt > 0:
+            raise ValueError("dt must be positive")
+        self.sigma = sig
+        self.sig2 = sig ** 2
+        self.w0 = 1.0 / self.sig2
+        self.dt = float(dt)
+        self.cfg = config or FdiConfig()
+        c = self.cfg
+        ep = lambda s: max(1, int(math.ceil(s / self.dt - 1e-9)))  # noqa: E731
+        self.k_status, self.k_missing, self.k_sat = ep(c.status_latch_s), ep(c.missing_latch_s), \
+            ep(c.saturation_latch_s)
+        self.k_clear = ep(c.pending_clear_s)
+        self.k_noise = ep(c.noise_persist_s)
+        self.tol = c.stuck_tol * self.sigma
+        if resolution is None:
+            self.noise_visible = np.zeros(n, bool)
+            self.resolution = None
+        else:
+            self.resolution = np.broadcast_to(np.asarray(resolution, dtype=float), (n,)).copy()
+            if np.any(np.isinf(self.resolution)) or np.any(self.resolution < 0):
+                raise ValueError("resolution must be finite and ≥ 0 (NaN = unknown)")
+            # the run lengths below are safe on the lattice, so an unchanged output is
+            # stuck whether or not the others move; where the lattice is unknown (NaN),
+            # only while most of the others move
+            self.noise_visible = np.isfinite(self.resolution)
+        # reading-only checks: run lengths from the lattice (per sensor, §4.5)
+        self.k_dead = signal_run_epochs(ep(c.dead_s), self.p_exact_value(), c.signal_fa_per_hour,
+                                        self.dt, c.signal_max_s)
+        self.k_stuck = signal_run_epochs(ep(c.stuck_s), self.p_repeat(), c.signal_fa_per_hour,
+                                         self.dt, c.signal_max_s)
+        if full_scale is None:
+            self.full_scale = np.full(n, np.inf)
+        else:
+            self.full_scale = c.full_scale_fraction * np.broadcast_to(np.asarray(full_scale, float), (n,))
+        from scipy.stats import chi2
+
+        self.thr = np.full(n + 1, np.inf)
+        self.thr_c = np.full(n + 1, np.inf)
+        for dof in range(1, n + 1):
+            self.thr[dof] = chi2.isf(c.pfa, dof)
+            self.thr_c[dof] = chi2.isf(c.iso_pfa, dof)
+        self.lam_base = min(1.0, self.dt / c.baseline_tau_s)
+        # state
+        self.latched = np.zeros(n, bool)
+        self.zprev = np.zeros(n)
+        self.have_prev = np.zeros(n, bool)
+        self.run_same = np.zeros(n, np.int64)
+        self.run_zero = np.zeros(n, np.int64)
+        self.run_status = np.zeros(n, np.int64)
+        self.run_missing = np.zeros(n, np.int64)
+        self.run_sat = np.zeros(n, np.int64)
+        self.sp = np.zeros(n)
+        self.sm = np.zeros(n)
+        self.ist = np.zeros(9, np.int64)
+        self.ist[_I_CONFK] = -1
+        self.fst = np.zeros(1)
+        self.sum_r = np.zeros(n)
+        self.rbase = np.zeros(n)
+        self.r_last = np.zeros(n)
+        self.noise = OnlineNoise(self.h, self.sig2, self.dt, tau=c.noise_tau_s)
+        self.noise_run = np.zeros(n, np.int64)
+        self.events: list[FdiEvent] = []
+        self._t_last = math.nan
+        self._onset_t = math.nan
+        self._reconfigure()
+
+    # ------------------------------------------------------------------ signal statistics
+    def p_exact_value(self) -> np.ndarray:
+        """(N,) upper bound of the probability that a healthy epoch value equals one given
+        lattice value (e.g. the dead code 0): q/(√(2π)·σ)·LATTICE_SAFETY, q = resolution
+        (0 without a lattice), capped at 1. It is the density peak of N(μ, σ²) times the
+        lattice step, so it holds for any true value μ."""
+        if self.resolution is None:
+            return np.zeros(self.n)
+        q = np.nan_to_num(self.resolution, nan=0.0)
+        return np.minimum(1.0, LATTICE_SAFETY * q / (math.sqrt(2 * math.pi) * self.sigma))
+
+    def p_repeat(self) -> np.ndarray:
+        """(N,) upper bound of the probability that two consecutive healthy epoch values
+        coincide on the lattice: q/(√(2π)·√2·σ)·LATTICE_SAFETY (their difference has σ√2)."""
+        return self.p_exact_value() / math.sqrt(2.0)
+
+    # ------------------------------------------------------------------ configuration
+    @property
+    def active(self) -> np.ndarray:
+        """(N,) bool: sensors not latched out."""
+        return ~self.latched
+
+    @property
+    def n_active(self) -> int:
+        return int(np.count_nonzero(~self.latched))
+
+    @property
+    def mask_bits(self) -> int:
+        """Latched exclusions, bit k = sensor k (0-based)."""
+        return _mask_of(self.latched)
+
+    @property
+    def pinv(self) -> np.ndarray:
+        """(3, N) fusion matrix of the active sensors (WLS with the configured σ; zeros in
+        excluded columns): x̂ = pinv @ z."""
+        return self.A0.copy()
+
+    @property
+    def pending(self) -> bool:
+        """An alarm has been detected and not isolated (nor cleared) yet."""
+        return bool(self.ist[_I_PEND])
+
+    @property
+    def pending_epochs(self) -> int:
+        """Full epochs accumulated since the pending alarm started."""
+        return int(self.ist[_I_COUNT]) if self.pending else 0
+
+    @property
+    def pending_onset_t(self) -> float:
+        """Time (s) of the epoch that raised the pending alarm (NaN if none / no times)."""
+        if not self.pending:
+            return math.nan
+        return self._onset_t
+
+    @property
+    def baseline_variance_factor(self) -> float:
+        """v: the residual baseline's error variance relative to one epoch's residual; the
+        test uses Var(r − r̄) = (1 + v)·Var(r), so the MDB of the moment is
+        figures()['mdb']·sqrt(1 + v) (v → λ/(2 − λ), λ = dt/baseline_tau_s, in steady
+        state; 1/n during the first n ≤ baseline_tau_s/dt healthy epochs)."""
+        return float(self.fst[_F_BASEV]) if self.cfg.baseline else 0.0
+
+    def _reconfigure(self) -> None:
+        act = ~self.latched
+        self.A0, self.M0 = _static_mats(self.h, self.sig2, act)
+        c = self.cfg
+        n = self.n
+        self.nu = np.zeros(n)
+        self.hc = np.full(n, np.inf)
+        self.drift_rate = np.full(n, np.nan)
+        self.drift_delay = np.full(n, np.nan)
+        self.mdb = np.full(n, np.inf)
+        idx = np.flatnonzero(act)
+        self._figs = None
+        if idx.size >= 4 and geo.rank(self.h[idx]) == 3:
+            Hw = self.h[idx] / self.sigma[idx, None]
+            self.mdb[idx] = geo.mdb(Hw, 1.0, c.pfa, c.pmd) * self.sigma[idx]
+            arl1 = 3600.0 / (c.cusum_fa_per_hour * self.dt) * 2 * idx.size  # one-sided, per sensor
+            for k in idx:
+                mkk = self.M0[k, k]
+                if not (mkk > 1e-14 * self.w0[k]) or not np.isfinite(self.mdb[k]):
+                    continue
+                rate = c.drift_rate_min if c.drift_rate_min is not None else self.mdb[k] / c.drift_time_s
+                self.drift_rate[k] = rate
+                if not c.cusum:
+                    continue
+                a = rate * self.dt * math.sqrt(mkk)
+                nu_min = c.cusum_nu_min if c.cusum_nu_min is not None else 5.0 * c.slow_sigma
+                nu, hh, dl = cusum_design(a, arl1, nu_min)
+                self.nu[k], self.hc[k] = nu, hh
+                self.drift_delay[k] = dl * self.dt
+        # the CUSUM waits until the baseline's own error (1σ = sqrt(v) in standardised
+        # units, a persistent bias for the CUSUM) is below ν/10
+        fin = self.nu[self.nu > 0]
+        self.base_gate = float((0.1 * fin.min()) ** 2) if fin.size else 0.0
+        self.sp[:] = 0.0
+        self.sm[:] = 0.0
+        self.ist[_I_PEND] = 0
+        self.ist[_I_COUNT] = 0
+        self.ist[_I_CONFN] = 0
+        self.ist[_I_CONFK] = -1
+        self.sum_r[:] = 0.0
+        if self.noise.active.tolist() != act.tolist():
+            self.noise.reconfigure(act)
+
+    # ------------------------------------------------------------------ figures
+    def figures(self) -> dict:
+        """Design figures of the current configuration: χ² threshold and false alarms per
+        hour, MDB per sensor (u, at pfa/pmd), detectability/isolability, CUSUM design
+        (ν, h, minimum drift rate u/s, designed delay s) and its false alarms per hour,
+        signal-check delays (s)."""
+        c = self.cfg
+        idx = np.flatnonzero(~self.latched)
+        dof = max(idx.size - 3, 0)
+        f = {"n_active": int(idx.size), "dof": dof, "pfa": c.pfa,
+             "threshold": float(self.thr[dof]) if dof else math.inf,
+             "fa_per_hour_chi2": c.pfa * 3600.0 / self.dt if dof else 0.0,
+             "fa_per_hour_cusum": c.cusum_fa_per_hour if (c.cusum and dof) else 0.0,
+             "mdb": self.mdb.copy(), "pmd": c.pmd,
+             "cusum_nu": self.nu.copy(), "cusum_h": self.hc.copy(),
+             "drift_rate_min": self.drift_rate.copy(), "drift_delay_s": self.drift_delay.copy(),
+             "stuck_delay_s": _run_delay(self.k_stuck, self.dt),
+             "dead_delay_s": _run_delay(self.k_dead, self.dt),
+             "status_delay_s": self.k_status * self.dt}
+        if idx.size >= 3:
+            g = geo.figures(self.h[idx] / self.sigma[idx, None])
+            f["detectable"], f["isolable"] = g["detectable"], g["isolable"]
+        else:
+            f["detectable"] = f["isolable"] = False
+        if self.resolution is not None:
+            # bounds of the healthy false alarms of the reading-only checks (lattice)
+            on_s = self.k_stuck < K_NEVER
+            on_d = self.k_dead < K_NEVER
+            f["false_stuck_per_hour"] = float(np.sum(np.where(on_s, self.p_repeat() ** np.minimum(
+                self.k_stuck, 10**6), 0.0)) * 3600.0 / self.dt)
+            f["false_dead_per_hour"] = float(np.sum(np.where(on_d, self.p_exact_value() ** np.minimum(
+                self.k_dead, 10**6), 0.0)) * 3600.0 / self.dt)
+        return f
+
+    # ------------------------------------------------------------------ processing
+    def process(self, z, t=None, status=None, saturated=None, dead=None) -> FdiBlock:
+        """Process a block of m epochs.
+
+        Args:
+            z: (m, N) epoch readings, u (NaN = no reading).
+            t: optional (m,) epoch times, s (used in the events).
+            status: optional (m, N) bool — the module reports a fault (masked at once,
+                latched after ``status_latch_s``).
+            saturated: optional (m, N) bool — a raw count at an end code (masked at once,
+                latched after ``saturation_latch_s``).
+            dead: optional (m, N) bool — the module's codes were all at the dead code
+                (counts towards ``dead_s`` like an exactly zero reading).
+        Returns:
+            :class:`FdiBlock`.
+        """
+        z = np.ascontiguousarray(z, dtype=float)
+        if z.ndim != 2 or z.shape[1] != self.n:
+            raise ValueError(f"z must be (m, {self.n}), got {z.shape}")
+        m, n = z.shape
+        flags = np.zeros((m, n), np.uint8)
+        for arr, bit in ((status, F_STATUS), (saturated, F_SAT), (dead, F_DEAD)):
+            if arr is not None:
+                a = np.asarray(arr)
+                if a.shape != (m, n):
+                    raise ValueError(f"flags must be (m, N) = {(m, n)}, got {a.shape}")
+                if np.count_nonzero(a):  # (usually none set: nothing to add)
+                    # flags |= bit where a != 0 (one ufunc call: the same bits)
+                    np.bitwise_or(flags, np.uint8(bit), out=flags, where=a if a.dtype == np.bool_ else a != 0)
+        tt = None if t is None else np.asarray(t, dtype=float)
+        # every epoch's excluded/alarm/stat/dof/candidate is written by the kernel
+        excl = np.empty(m, np.int64)
+        alarm = np.empty(m, np.int64)
+        stat = np.empty(m)
+        dof = np.empty(m, np.int64)
+        cand = np.empty(m, np.int64)
+        ev_mask = np.zeros(n, np.bool_)
+        ev_reason = np.zeros(n, np.int64)
+        events: list[FdiEvent] = []
+        c = self.cfg
+        leak = (c.sf_sigma > 0.0 or c.misalignment_sigma > 0.0)
+        ksf2 = (c.leak_sigmas * c.sf_sigma) ** 2
+        kmis2 = (c.leak_sigmas * c.misalignment_sigma) ** 2
+        i = 0
+        e0 = int(self.ist[_I_EPOCH])  # absolute epoch number of z[0]
+        var = latched_out = None
+        while i < m:
+            old_latched = self.latched.copy()
+            old_mask = _mask_of(old_latched)
+            args = (
+                i, z, flags, self.h, self.sig2, self.w0, self.M0,
+                leak, ksf2, kmis2, c.quiet_leak, self.thr, self.thr_c, True, c.isolate,
+                c.iso_margin, c.confirm_epochs,
+                self.k_stuck, self.k_dead, self.k_status, self.k_missing, self.k_sat, self.k_clear,
+                c.accum_min_epochs, self.tol, self.noise_visible, self.full_scale, c.cusum, self.nu,
+                self.hc, c.baseline, self.lam_base, self.base_gate, c.slow_sigma ** 2,
+                self.latched, self.zprev, self.have_prev, self.run_same, self.run_zero, self.run_status,
+                self.run_missing, self.run_sat, self.sp, self.sm, self.ist, self.fst, self.sum_r,
+                self.rbase, self.r_last, excl, alarm, stat, dof, cand, ev_mask, ev_reason)
+            # every argument has a fixed type: after the first call, the compiled overload
+            # is called directly (chain.jitcall)
+            kernel = _FDI_KERNEL.fn
+            if kernel is None:
+                i_next, ev = _FDI_KERNEL.first(args)
+            else:
+                try:
+                    i_next, ev = kernel(*args)
+                except TypeError:  # a scalar of another type (not unboxed): the dispatcher
+                    i_next, ev = _fdi_kernel(*args)
+            on = int(self.ist[_I_ONSET]) - e0
+            if on >= 0 and self.ist[_I_PEND]:
+                self._onset_t = float(tt[on]) if tt is not None else math.nan
+            # noise estimates with the configuration in force over [i, i_next)
+            if i == 0 and i_next == m:  # the whole block in one go (the usual case)
+                var = self.noise.update(z, excl)
+                latched_out = np.full(m, old_mask, np.int64)
+            else:
+                if var is None:
+                    var = np.empty((m, n))
+                    latched_out = np.zeros(m, np.int64)
+                var[i:i_next] = self.noise.update(z[i:i_next], excl[i:i_next])
+                latched_out[i:i_next] = old_mask
+            if ev:
+                j = i_next - 1
+                latched_out[j] = self.mask_bits
+                for k in np.flatnonzero(ev_mask):
+                    events.append(self._exclusion_event(int(k), REASONS[int(ev_reason[k])], j,
+                                                        tt[j] if tt is not None else math.nan,
+                                                        old_latched))
+                    old_latched = old_latched.copy()
+                    old_latched[k] = True
+                self._reconfigure()
+            i = i_next
+        if var is None:  # no epoch
+            var = np.empty((m, n))
+            latched_out = np.zeros(m, np.int64)
+        if tt is not None and m:
+            self._t_last = float(tt[-1])
+        self._noise_check(var, alarm, events, tt, excl, latched_out)
+        if m == 1:
+            d0 = int(dof[0])
+            thr = np.array([self.thr[min(d0, self.n)] if d0 > 0 else np.nan])
+        else:
+            thr = np.where(dof > 0, self.thr[np.minimum(dof, self.n)], np.nan)
+        if events:
+            self.events.extend(events)
+        return FdiBlock(self.kind, excl, latched_out, alarm, stat, dof, thr, cand, var, events)
+
+    def _noise_check(self, var, alarm, events, tt, excl, latched_out) -> None:
+        """Out-of-family noise: ratio var/σ² > noise_ratio_max for noise_persist_s."""
+        m = var.shape[0]
+        if m == 0:
+            return
+        c = self.cfg
+        # run lengths carried across blocks (in self.noise_run); ALARM_NOISE where one is long
+        run = self.noise_run.copy()
+        _noise_runs(var, self.sig2, float(c.noise_ratio_max), self.latched, run, int(self.k_noise), alarm)
+        self.noise_run = run
+        if c.noise_exclude and self.noise.identifiable and self.n_active >= 5:
+            worst = np.flatnonzero(self.noise_run >= self.k_noise)
+            worst = np.array([k for k in worst if self.can_exclude(int(k))], dtype=np.int64)
+            if worst.size:
+                k = int(worst[np.argmax(self.noise.ratio[worst])])
+                old = self.latched.copy()
+                self.latched[k] = True
+                events.append(self._exclusion_event(k, "noise", m - 1,
+                                                    tt[-1] if tt is not None else math.nan, old))
+                self.noise_run[k] = 0
+                self._reconfigure()
+
+    def _exclusion_event(self, k, reason, epoch, t, old_latched) -> FdiEvent:
+        """Build the event of excluding k from the set ~old_latched (shifts on the
+        residual means, computed with the static estimators of both sets)."""
+        old_act = ~old_latched
+        new_act = old_act.copy()
+        new_act[k] = False
+        A_old, M_old = _static_mats(self.h, self.sig2, old_act)
+        A_new, _ = _static_mats(self.h, self.sig2, new_act)
+        B = A_new - A_old  # (A_new S − A_old): A_new has a zero column k
+        cnt = int(self.ist[_I_COUNT])
+        if self.ist[_I_PEND] and cnt > 0:
+            rbar = self.sum_r / cnt + (self.rbase if self.cfg.baseline else 0.0)
+        else:
+            rbar = self.r_last.copy()
+            cnt = 1
+        rbar = np.where(old_act, rbar, 0.0)
+        rh = np.where(old_act, self.rbase, 0.0) if self.cfg.baseline else np.zeros(self.n)
+        mkk = M_old[k, k]
+        # GLT bias estimate of the fault (baseline-corrected): b̂ = (W0 (r̄ − r̄_h))_k / M0_kk
+        b_hat = float(self.w0[k] * (rbar[k] - rh[k]) / mkk) if mkk > 0 else math.nan
+        shift = B @ rbar
+        shift_h = B @ rh
+        cov = (B * self.sig2[None, :]) @ B.T * (1.0 / cnt + self.cfg.slow_sigma ** 2)
+        # how long the fault was in the solution: the run of a signal check, or the
+        # pending (or single) alarm epochs
+        runs = {"dead": self.run_zero, "stuck": self.run_same, "status": self.run_status,
+                "missing": self.run_missing, "saturated": self.run_sat}
+        n_in = int(runs[reason][k]) if reason in runs else cnt
+        fault_s = max(1, n_in) * self.dt
+        # the residual state carries over to the new set: r' = r − H·B r
+        for arr in (self.rbase, self.r_last, self.sum_r):
+            arr -= self.h @ (B @ arr)
+            arr[~new_act] = 0.0
+        return FdiEvent(int(epoch), float(t), int(k), reason, b_hat, shift, shift_h, cov,
+                        int(np.count_nonzero(new_act)), int(sum(1 << int(j) for j in np.flatnonzero(~new_act))),
+                        fault_s)
+
+    # ------------------------------------------------------------------ operator actions
+    def can_exclude(self, k: int) -> bool:
+        """Excluding sensor k (0-based) leaves a set that determines the 3-axis vector
+        (the fail-safe floor)."""
+        return (not self.latched[k]) and bool(_rank3_without(self.h, self.latched, int(k)))
+
+    def exclude(self, k: int, reason: str = "manual") -> FdiEvent:
+        """Exclude sensor k (0-based) now (e.g. by the operator or the chain). Refused
+        (ValueError) when the rest could not determine the 3-axis vector."""
+        if self.latched[k]:
+            raise ValueError(f"sensor {k} is already excluded")
+        if not self.can_exclude(k):
+            raise ValueError(f"sensor {k} cannot be excluded: the rest would not determine the "
+                             "3-axis vector (fail-safe floor)")
+        old = self.latched.copy()
+        self.latched[k] = True
+        ev = self._exclusion_event(int(k), reason, 0, self._t_last, old)
+        self._reconfigure()
+        self.events.append(ev)
+        return ev
+
+    def reinstate(self, k: int) -> None:
+        """Bring sensor k (0-based) back. Its signal-check counters restart; the residual
+        baseline and the noise estimate restart too (the returning sensor's share of the
+        parity is not in the old state), so the CUSUM waits for the baseline again."""
+        self.latched[k] = False
+        for a in (self.run_same, self.run_zero, self.run_status, self.run_missing, self.run_sat):
+            a[k] = 0
+        self.have_prev[k] = False
+        self.noise_run[k] = 0
+        self.rbase[:] = 0.0
+        self.r_last[:] = 0.0
+        self.ist[_I_NBASE] = 0
+        self.fst[_F_BASEV] = 0.0
+        self.noise = OnlineNoise(self.h, self.sig2, self.dt, tau=self.cfg.noise_tau_s, active=~self.latched)
+        self._reconfigure()
+
+    # ------------------------------------------------------------------ reference isolation
+    def pending_signatures(self) -> tuple[np.ndarray, np.ndarray]:
+        """What each single-sensor hypothesis says the pending alarm has done to the fused
+        output: (b̂ (N,), s (N, 3)), u and instrument frame.
+
+        b̂_k = (M0 r̄)_k / M0_kk is the GLT estimate of a bias on sensor k from the mean
+        residual r̄ of the pending epochs (for N = 4: v_kᵀp̄/|v_k|² in a parity basis), and
+        s_k = A0[:, k]·b̂_k the error it puts into the fused output. NaN where sensor k is
+        not a candidate, or without a pending alarm. The chain uses them to widen the
+        filter's covariance while an alarm cannot be isolated (docs/fusion-fdi.md §4.7)."""
+        n = self.n
+        bh = np.full(n, np.nan)
+        pred = np.full((n, 3), np.nan)
+        cnt = int(self.ist[_I_COUNT])
+        if not self.pending or cnt < 1:
+            return bh, pred
+        g = self.M0 @ (self.sum_r / cnt)
+        for k in np.flatnonzero(~self.latched):
+            mkk = self.M0[k, k]
+            if mkk > 1e-14 * self.w0[k]:
+                bh[k] = g[k] / mkk
+                pred[k] = self.A0[:, k] * bh[k]
+        return bh, pred
+
+
+# --------------------------------------------------------------------------------------
+# Block 1 for both kinds: FDI + fusion, one call per block
+# --------------------------------------------------------------------------------------
+
+@dataclass
+class Block1Output:
+    """w (m, 3) rad/s and f (m, 3) m/s² fused (instrument frame; NaN where < 3 sensors);
+    fdi (m,) int64 CONVENTIONS bit field; gyro / accel: the FdiBlock of each kind (events
+    with their fused shifts, alarms, statistics)."""
+
+    w: np.ndarray
+    f: np.ndarray
+    fdi: np.ndarray
+    gyro: FdiBlock
+    accel: FdiBlock
+
+
+class Block1:
+    """Fault management and fusion of both kinds per block (what ``NavChain`` calls).
+
+    Args:
+        h_gyro, h_accel: (N, 3) axes (calibrated). sigma_gyro, sigma_accel: per-epoch 1σ
+        (scalar or (N,)). dt: epoch length, s. fdi_gyro, fdi_accel: FdiConfig each
+        (accelerometer errors leak with the specific force, gyro errors with the rate).
+        fusion: "ls" (WLS with the configured σ), "wls" (WLS with the online noise
+        estimates) or "kalman" (KalmanFusion with ``kalman_gyro`` / ``kalman_accel``).
+        resolution_* / full_scale_*: see FaultManager.
+    """
+
+    def __init__(self, h_gyro, h_accel, sigma_gyro, sigma_accel, dt: float,
+                 fdi_gyro: FdiConfig | None = None, fdi_accel: FdiConfig | None = None,
+                 fusion: Literal["ls", "wls", "kalman"] = "ls", kalman_gyro=None, kalman_accel=None,
+                 resolution_gyro=None, resolution_accel=None, full_scale_gyro=None, full_scale_accel=None):
+        from redins.nav.fusion import KalmanFusion
+
+        self.fm_g = FaultManager(h_gyro, "gyro", sigma_gyro, dt, fdi_gyro, resolution_gyro, full_scale_gyro)
+        self.fm_a = FaultManager(h_accel, "accel", sigma_accel, dt, fdi_accel, resolution_accel, full_scale_accel)
+        if fusion not in ("ls", "wls", "kalman"):
+            raise ValueError(f"fusion must be 'ls', 'wls' or 'kalman', got {fusion!r}")
+        self.fusion = fusion
+        self.dt = float(dt)
+        if fusion == "kalman":
+            self.kf_g = KalmanFusion(self.fm_g.h, self.fm_g.sig2, kalman_gyro)
+            self.kf_a = KalmanFusion(self.fm_a.h, self.fm_a.sig2, kalman_accel)
+
+    def _fuse(self, fm, out, z, kf):
+        if self.fusion == "ls":
+            # the same as wls_fuse(out.masked(z), fm.h, fm.sig2), without the masked copy
+            return wls_fuse_static(z, fm.h, fm.sig2, out.excluded)[0]
+        zm = out.masked(z)
+        if self.fusion == "wls":
+            return wls_fuse(zm, fm.h, out.var)[0]
+        return kf.step_block(zm, self.dt)[0]
+
+    def process(self, gyro, accel, t=None, status_gyro=None, status_accel=None, sat_gyro=None,
+                sat_accel=None, dead_gyro=None, dead_accel=None) -> Block1Output:
+        """One block of m epochs: readings (m, N) of each kind (u, epoch means) and the
+        optional per-epoch flags of the pre-processing (``Epochs.status_*``, ``sat_*``,
+        ``dead_*``)."""
+        og = self.fm_g.process(gyro, t, status_gyro, sat_gyro, dead_gyro)
+        oa = self.fm_a.process(accel, t, status_accel, sat_accel, dead_accel)
+        w = self._fuse(self.fm_g, og, gyro, getattr(self, "kf_g", None))
+        f = self._fuse(self.fm_a, oa, accel, getattr(self, "kf_a", None))
+        return Block1Output(w, f, og.fdi_bits() | oa.fdi_bits(), og, oa)
+
+    def process_epochs(self, ep) -> Block1Output:
+        """The same from a pre-processing ``Epochs`` block."""
+        return self.process(ep.gyro, ep.accel, ep.t, ep.status_gyro, ep.status_accel, ep.sat_gyro,
+                            ep.sat_accel, ep.dead_gyro, ep.dead_accel)
