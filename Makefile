@@ -31,6 +31,7 @@ bench: $(STAMP)
 bench-foreign: $(STAMP)
 	$(BIN)/python -m pip install -q -e '.[bench]'
 	$(BIN)/python bench/foreign.py --out BENCHMARKS.md
+	cd bench && ../$(BIN)/python foreign_drive.py --out ../BENCHMARKS.md
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache

@@ -317,7 +317,11 @@ def _report(rows) -> str:
 
 
 def _write_section(path: Path, text: str) -> None:
-    head = "## Foreign data: redins against pyins"
+    _write_section_named(path, "## Foreign data: redins against pyins", text)
+
+
+def _write_section_named(path: Path, head: str, text: str) -> None:
+    """Replace the section of BENCHMARKS.md that starts with ``head`` (or append it)."""
     old = path.read_text() if path.exists() else ""
     if head in old:
         a = old.index(head)
