@@ -62,3 +62,37 @@ def test_redins_on_the_first_120_s_against_navegos_reference(data, tmp_path, giv
     print(f"\nADIS16488, first 120 s, noise {'given' if given else 'estimated'} ({src}): position RMS "
           f"{np.round(s['pos'], 3)} m, velocity {np.round(s['vel'], 4)} m/s, attitude {np.round(s['att'], 3)}°")
     assert max(s["pos"]) < bound
+
+
+def _drive():
+    p = BENCH / "data" / "rtklib_drive.npz"
+    if not p.exists():
+        pytest.skip(f"{p} absent")
+    spec = importlib.util.spec_from_file_location("bench_foreign_drive", BENCH / "foreign_drive.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod, mod.load(p)
+
+
+def test_real_drive_data_is_what_source_md_says():
+    """rtklibexplorer's drive_0708 as documented: 100 Hz IMU over the RTK span, the RTK at 4 Hz;
+    at rest (the first 10 s, RTK speed < 5 cm/s) the body-frame specific force of the author's
+    mounting is normal gravity at the RTK position (WGS-84 Somigliana), pointing up (−z in
+    forward-right-down), and the gyros read the Earth rate scale (< 0.5 °/s, low-cost bias)."""
+    from redins.core import earth
+
+    fd, d = _drive()
+    assert d["gnss_t"].size == 2197 and np.allclose(np.diff(d["gnss_t"]), 0.25)
+    assert int((d["gnss_q"] == 1).sum()) == 2189
+    dt = np.diff(d["imu_t"])
+    assert abs(np.median(dt) - 0.01) < 2e-4 and dt.min() > 0
+    rest = d["imu_t"] < d["imu_t"][0] + 10.0
+    k = d["gnss_t"] < 10.0
+    assert np.hypot(d["gnss_vel_ned"][k, 0], d["gnss_vel_ned"][k, 1]).max() < 0.05
+    f = d["f_b"][rest].mean(axis=0)
+    g = earth.gravity(math.radians(float(d["gnss_lat"][0])), float(d["gnss_h"][0]))
+    assert np.linalg.norm(f) == pytest.approx(g, rel=0.02)
+    assert -f[2] / np.linalg.norm(f) > 0.999  # level within 2.6°: the author's mounting is right
+    assert np.abs(d["w_b"][rest].mean(axis=0)).max() < math.radians(0.5)
+    gaps = fd.outages(d)
+    assert len(gaps) == 9 and all(b - a == 15.0 for a, b in gaps)
