@@ -327,7 +327,7 @@ def _need(name):
 def test_readers_fill_the_receivers_accuracy_columns():
     """PX4 eph/epv/s_variance_m_s and ArduPilot GPA HAcc/VAcc/SAcc reach gnss_hacc/vacc/sacc:
     the set of values equals the raw messages' (read here with pyulog / pymavlink)."""
-    from redins.io.readers import read_any
+    from redins.nav.reallog import read_any
 
     p = _need("px4-vtol-static.ulg")
     from pyulog import ULog
@@ -362,7 +362,7 @@ def test_mapped_log_summary_counts_fixes_and_compare_ref_speaks_generically(tmp_
 
     from redins.cli.realdata import run_compare
     from redins.core.errors import LogFormatError
-    from redins.io.readers import read_any
+    from redins.nav.reallog import read_any
 
     n = 1000
     t = np.arange(n) * 0.01

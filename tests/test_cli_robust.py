@@ -404,7 +404,7 @@ def test_an_assumed_position_is_said(tmp_path, capsys, monkeypatch):
         src = Path("/work/shared/data/px4-sample.ulg")
     if not src.exists():
         pytest.skip("the sample log shared/data/px4-sample.ulg is absent")
-    from redins.io.readers import read_any
+    from redins.nav.reallog import read_any
 
     real = read_any(src)
     if not str(real.meta.get("initial_position", "")).startswith("unknown"):

@@ -17,7 +17,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from redins.core import earth
-from redins.io.readers import read_any, load_any_log
+from redins.nav.reallog import read_any, load_any_log
 from redins.io.readers.resample import epoch_grid, mean_over_epochs, place_samples, timing_report
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -376,7 +376,7 @@ def test_dataflash_trim_mounting_matches_att(plane):
     """IMU data are in the board frame; ATT is the vehicle's attitude (board minus the AHRS
     trim): the levelled mean specific force of the block matches ATT's mean roll/pitch."""
     from redins.nav.align import level
-    from redins.io.readers import _fused_body
+    from redins.nav.reallog import fused_body as _fused_body
 
     _, f = _fused_body(plane.gyro, plane.accel, plane.h_gyro, plane.h_accel)
     roll, pitch = (math.degrees(v) for v in level(np.nanmean(f[1:], axis=0)))

@@ -46,7 +46,7 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     if Path(log_path).suffix.lower() in (".csv", ".parquet") and not mapped:
         log = read_log(log_path, sidecar, overrides)
     else:  # autopilot logs (ULog, DataFlash), mapped layouts: converted by the readers
-        from redins.io.readers import load_any_log
+        from redins.nav.reallog import load_any_log
 
         extra = {"mapping": Path(mapping)} if mapping is not None else {}
         log, _ref = load_any_log(log_path, sidecar, overrides, **extra)

@@ -32,7 +32,7 @@ def _reader_opts(source, lat, lon, alt, initial, stationary_aid, rate, preset, p
 
 
 def _read(log: Path, opts: dict):
-    from redins.io.readers import read_any
+    from redins.nav.reallog import read_any
 
     if log.suffix.lower() != ".ulg":
         opts = {k: v for k, v in opts.items() if k not in ("source", "px4_calibration")}
@@ -48,7 +48,7 @@ def run_compare(log: Path, out_dir: Path, opts: dict | None = None, aids: tuple[
     from redins.cli.nav import run_nav
     from redins.core.errors import LogFormatError
     from redins.io.logio import read_table
-    from redins.io.readers import compare_with_reference, error_stats
+    from redins.evaluation.realdata import compare_with_reference, error_stats
 
     real = _read(Path(log), dict(opts or {}))
     if real.reference is None:
@@ -292,7 +292,7 @@ def register(app: typer.Typer) -> None:
         check_output(out, overwrite, inputs=[log, sidecar_path(log)])
         from redins.nav.calibrate import calibrate, calibration_file
         from redins.nav.preprocess import save_calibration
-        from redins.io.readers import load_any_log
+        from redins.nav.reallog import load_any_log
 
         con = Console()
         sl, _ = load_any_log(log, **({"source": source} if source and log.suffix.lower() == ".ulg" else {}))

@@ -16,7 +16,6 @@ import bisect
 import copy
 import dataclasses
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
@@ -29,6 +28,7 @@ from redins.core.baro import altitude_from_pressure, pressure_range
 from redins.nav.strapdown import Strapdown
 from redins.geometry.axes import rank as geometry_rank
 from redins.nav.fusion import ls_fuse
+from redins.nav.types import EpochBlock, InitialState, NavBlock  # noqa: F401 (re-exported)
 
 
 @njit(cache=True)
@@ -177,47 +177,6 @@ class ChainConfig(BaseModel):
             if bad:
                 raise ValueError(f"unknown aid(s) {bad}; known: {list(CHAIN_AIDS)}")
         return v
-
-
-@dataclass
-class InitialState:
-    """Navigation state at the first epoch: rad, m, m/s, q_b→n."""
-
-    t: float
-    lat: float
-    lon: float
-    alt: float
-    vel: np.ndarray
-    q: np.ndarray
-
-
-@dataclass
-class EpochBlock:
-    """A block of consecutive epochs (engineering units, SI).
-
-    t (m,) end time of each epoch, s; dt (m,) epoch length, s; gyro (m,Ng) mean rate
-    rad/s; accel (m,Na) mean specific force m/s²; aux: optional per-epoch columns of the
-    generic log (NaN where no sample), e.g. ``baro_p`` Pa.
-    """
-
-    t: np.ndarray
-    dt: np.ndarray
-    gyro: np.ndarray
-    accel: np.ndarray
-    aux: dict[str, np.ndarray] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return int(self.t.shape[0])
-
-
-@dataclass
-class NavBlock:
-    """Navigation epochs: t (m,), nav (m,10) [lat, lon, alt, vn, ve, vd, q] and extra
-    output columns (``alt_baro``, ``fdi``, ``sigma_*``)."""
-
-    t: np.ndarray
-    nav: np.ndarray
-    extra: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 class NavChain:

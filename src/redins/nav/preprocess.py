@@ -37,6 +37,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from redins.core.config import load_toml, validate
 from redins.core.errors import ConfigError
+from redins.nav.types import EpochBlock
 
 __all__ = [
     "EP_PARTIAL",
@@ -635,7 +636,6 @@ class Epochs:
 
     def epoch_block(self):
         """The chain's EpochBlock (t, dt, gyro, accel; temperatures in aux)."""
-        EpochBlock = _epoch_block_class()
         aux = {}
         ng, na = self.temp_gyro.shape[1], self.temp_accel.shape[1]
         names = _TEMP_NAMES.get((ng, na))
@@ -651,18 +651,6 @@ class Epochs:
 
 _TEMP_NAMES: dict[tuple[int, int], tuple[list[str], list[str]]] = {}
 """aux column names of the module temperatures, per (N_g, N_a)"""
-
-
-_EPOCH_BLOCK = None
-
-
-def _epoch_block_class():
-    global _EPOCH_BLOCK
-    if _EPOCH_BLOCK is None:
-        from redins.nav.chain import EpochBlock  # (chain imports this module)
-
-        _EPOCH_BLOCK = EpochBlock
-    return _EPOCH_BLOCK
 
 
 @njit(cache=True, nogil=True)

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from redins.core.errors import LogFormatError
-from redins.io.readers import RealLog, build_log
+from redins.io.readers.base import RealLog, build_log
 
 __all__ = ["read_dataflash"]
 

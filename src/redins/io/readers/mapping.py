@@ -48,7 +48,7 @@ import numpy as np
 
 from redins.core.config import load_toml
 from redins.core.errors import ConfigError, LogFormatError
-from redins.io.readers import RealLog, build_log
+from redins.io.readers.base import RealLog, build_log
 
 __all__ = ["read_mapped", "UNITS"]
 

@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from redins.core.errors import LogFormatError
-from redins.io.readers import Instance, RealLog, build_log
+from redins.io.readers.base import RealLog, build_log
 from redins.io.readers.resample import clean_times, timing_report
 
 __all__ = ["read_ulog", "px4_rotation", "PX4_ROTATIONS"]
