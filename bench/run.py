@@ -123,6 +123,72 @@ def bench_nav_end_to_end():
                "process start, imports and numba cache load included")
 
 
+def _child_times(cmd: list[str]) -> tuple[float, float]:
+    """(wall s, CPU s = user + system) of one run of ``cmd`` as a child process (its output
+    discarded; a failure raises)."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, ru = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    err = proc.stderr.read().decode(errors="replace")
+    proc.stderr.close()
+    if proc.returncode:
+        raise RuntimeError(f"{' '.join(cmd)}: exit {proc.returncode}: {err[-500:]}")
+    return wall, ru.ru_utime + ru.ru_stime
+
+
+def paired_medians(a: list[str], b: list[str], runs: int = 5, warmup: int = 1) -> dict[str, float]:
+    """Whole-process figures of two commands run in turn (A B A B ..., after ``warmup``
+    uncounted pairs): the median wall and CPU seconds of each and the median of the
+    pairwise wall ratios A/B (pairing keeps the ratio meaningful when the machine's speed
+    drifts during the runs)."""
+    for _ in range(warmup):
+        _child_times(a), _child_times(b)
+    ra, rb = [], []
+    for _ in range(runs):
+        ra.append(_child_times(a))
+        rb.append(_child_times(b))
+    med = lambda v: float(np.median(v))  # noqa: E731
+    return {"a_wall": med([r[0] for r in ra]), "a_cpu": med([r[1] for r in ra]),
+            "b_wall": med([r[0] for r in rb]), "b_cpu": med([r[1] for r in rb]),
+            "ratio_wall": med([x[0] / y[0] for x, y in zip(ra, rb)]),
+            "ratio_cpu": med([x[1] / y[1] for x, y in zip(ra, rb)])}
+
+
+@bench
+def bench_nav_cli_vs_pyins():
+    """`redins nav` as a user runs it (a fresh process: interpreter, imports, compiled
+    kernels from the warm numba cache, read, fuse 4+4, integrate, FDI, write) against
+    pyins's script for the same job (bench/pyins_nav.py) on the same 1 h @ 100 Hz log,
+    run in turn; and the start-up alone: `redins nav` on a 1 s log of the same kind."""
+    try:
+        import pyins  # noqa: F401
+    except ImportError:
+        print("nav_cli_vs_pyins: pyins not installed (pip install python-ins): skipped", flush=True)
+        return
+    exe = str(Path(sys.executable).parent / "redins")
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        (tmp / "h").mkdir()
+        (tmp / "s").mkdir()
+        path, m = _hour_log(tmp / "h")
+        short, _ = _hour_log(tmp / "s", hours=1.0 / 3600.0)
+        nav = [exe, "nav", str(path), "--out", str(tmp / "nav.parquet"), "--overwrite"]
+        ref = [sys.executable, str(Path(__file__).parent / "pyins_nav.py"), str(path), str(tmp / "pyins.parquet")]
+        res = paired_medians(nav, ref, runs=5)
+        start = paired_medians([exe, "nav", str(short), "--out", str(tmp / "s.parquet"), "--overwrite"],
+                               [sys.executable, "-c", "pass"], runs=5)
+    speedup = 1.0 / res["ratio_wall"]
+    record("redins nav CLI vs pyins's script, 1 h @ 100 Hz (whole process, medians of 5 pairs)", speedup, "×",
+           "≥ 3×", speedup >= 3.0,
+           f"(redins {res['a_wall']:.2f} s wall / {res['a_cpu']:.2f} s CPU, pyins {res['b_wall']:.2f} s wall / "
+           f"{res['b_cpu']:.2f} s CPU; CPU ratio {1.0 / res['ratio_cpu']:.2f}×)")
+    record("redins nav start-up: the CLI on a 1 s log (whole process, median of 5)", start["a_wall"], "s",
+           "≤ 0.5 s", start["a_wall"] <= 0.5,
+           f"({start['a_cpu']:.2f} s CPU; a bare interpreter {start['b_wall']:.3f} s)")
+
+
 def _peak_rss_mb_of(code: str) -> tuple[float, float, float]:
     """Run ``code`` in a fresh interpreter; return (wall time it reports, peak RSS MB,
     process CPU time it reports (0 if none): on this shared machine the CPU time is the

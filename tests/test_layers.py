@@ -49,6 +49,7 @@ LAZY_ALLOWED = {
 PENDING: set[tuple[str, str, str]] = {
     # --- nav/fdi.py (H31): function-local imports
     ("redins.nav.fdi", "redins.nav.fusion", "local"),
+    ("redins.nav.fdi", "redins.core.chi2", "local"),
     # --- nav/chain.py, nav/ekf.py (H32): function-local imports
     ("redins.nav.chain", "redins.core.rotations", "local"),
     ("redins.nav.chain", "redins.nav.ekf", "local"),
@@ -57,6 +58,7 @@ PENDING: set[tuple[str, str, str]] = {
     ("redins.nav.chain", "redins.nav.strapdown", "local"),
     ("redins.nav.chain", "redins.sensors.presets", "local"),
     ("redins.nav.ekf", "redins.core.magfield", "local"),
+    ("redins.nav.ekf", "redins.core.chi2", "local"),
     # --- geometry/*, outputs/*, realtime/* (H33): function-local imports
     ("redins.geometry.axes", "redins.core.config", "local"),
     ("redins.outputs", "redins.core.rotations", "local"),
@@ -77,7 +79,7 @@ PENDING: set[tuple[str, str, str]] = {
     ("redins.realtime.server", "redins.outputs.nmea", "local"),
     # --- sim/*, evaluation/covariance.py (H35): function-local imports
     ("redins.sim.modules", "redins.sensors.presets", "local"),
-    ("redins.sim.run", "concurrent.futures", "local"),
+    ("redins.sim.run", "concurrent", "local"),
     ("redins.sim.run", "queue", "local"),
     ("redins.sim.run", "threading", "local"),
     ("redins.sim.run", "redins.core.rotations", "local"),

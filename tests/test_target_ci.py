@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from redins.evaluation import stats
-from redins.evaluation.campaign import CampaignDir, next_checkpoint, run_to_target
+from redins.evaluation.campaign import CampaignDir
+from redins.evaluation.target import next_checkpoint, run_to_target
 from redins.evaluation.report import INERTIAL_ROWS, PARAMETERS, aggregate
 
 import synth_campaign as sc
@@ -69,7 +70,7 @@ def test_target_ci_resumes_after_a_kill_to_the_same_runs(tmp_path):
     full = run_to_target(sc.outage_spec(WINDOWS), ref, TARGET, first_runs=6, jobs=2,
                          runner=sc.Synth(_sigma, shared=SHARED).write_runs)
     out = tmp_path / "killed"
-    code = (f"import synth_campaign as sc\nfrom redins.evaluation.campaign import run_to_target\n"
+    code = (f"import synth_campaign as sc\nfrom redins.evaluation.target import run_to_target\n"
             f"run_to_target({spec_args}, {str(out)!r}, {TARGET}, first_runs=6, jobs=2, "
             f"runner=sc.Synth({SIGMA_SRC}, shared={SHARED}, delay=0.15).write_runs)\n")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent)] + sys.path))

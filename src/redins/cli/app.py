@@ -1,46 +1,87 @@
-"""The ``redins`` command line. Each command lives in a ``cli_*`` module that
-registers itself on ``app``; heavy imports stay inside the command functions so
+"""The ``redins`` command line. Each command lives in a ``redins.cli.*`` module that
+registers itself on a Typer app (``register(app)``). The modules are imported lazily:
+a command pays for its own module only (``redins nav`` never imports the simulator's or
+the campaign's command code), and heavy imports stay inside the command functions so
 that ``redins --help`` is fast."""
 
 from __future__ import annotations
 
+import importlib
+import signal
 import sys
 
 import typer
-from rich.console import Console
+from typer.core import TyperGroup
 
 from redins.core.errors import RedinsError
 
+try:  # newer typer vendors click as typer._click; older typer uses click itself
+    from typer._click import exceptions as click_exc
+    from typer.exceptions import Abort, Exit
+except ImportError:  # pragma: no cover
+    from click import exceptions as click_exc
+    from click.exceptions import Abort, Exit
+
+COMMANDS = {
+    "geometry": "redins.cli.geometry",
+    "nav": "redins.cli.nav",
+    "simulate": "redins.cli.sim",
+    "plot": "redins.cli.sim",
+    "compare": "redins.cli.compare",
+    "report": "redins.cli.compare",
+    "sweep": "redins.cli.compare",
+    "paper-fit": "redins.cli.compare",
+    "fdi-campaign": "redins.cli.fdi",
+    "covariance": "redins.cli.covariance",
+    "compare-ref": "redins.cli.realdata",
+    "allan": "redins.cli.realdata",
+    "calibrate": "redins.cli.realdata",
+    "serve": "redins.cli.serve",
+    "emulate": "redins.cli.serve",
+}
+"""Command name → the module that registers it, in pipeline order (``redins --help``
+lists them in this order)."""
+
+_LOADED: dict[str, typer.Typer] = {}
+
+
+def _module_group(module: str):
+    """The click group of one command module (imported and registered on first use)."""
+    sub = _LOADED.get(module)
+    if sub is None:
+        sub = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+        importlib.import_module(module).register(sub)
+        _LOADED[module] = sub
+    return typer.main.get_group(sub)
+
+
+class LazyGroup(TyperGroup):
+    """The root group: lists :data:`COMMANDS` and imports a command's module only when
+    that command is looked up."""
+
+    def list_commands(self, ctx) -> list[str]:
+        return list(COMMANDS)
+
+    def get_command(self, ctx, cmd_name: str):
+        module = COMMANDS.get(cmd_name)
+        if module is None:
+            return None
+        return _module_group(module).get_command(ctx, cmd_name)
+
+
 app = typer.Typer(
     name="redins",
+    cls=LazyGroup,
     help="Redundant skewed-axis MEMS inertial navigation: geometry, simulation, navigation.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-console = Console()
-
-# Command modules, in pipeline order. Each defines ``register(app)``.
-_MODULES = [
-    "redins.cli.geometry",
-    "redins.cli.nav",
-    "redins.cli.sim",
-    "redins.cli.compare",
-    "redins.cli.fdi",
-    "redins.cli.covariance",
-    "redins.cli.realdata",
-    "redins.cli.serve",
-]
 
 
-def _register() -> None:
-    import importlib
-
-    for name in _MODULES:
-        importlib.import_module(name).register(app)
-
-
-_register()
+@app.callback()
+def _root() -> None:
+    """Redundant skewed-axis MEMS inertial navigation: geometry, simulation, navigation."""
 
 
 def _one_line(text: str) -> str:
@@ -49,7 +90,7 @@ def _one_line(text: str) -> str:
 
 
 def _interrupted_message() -> str:
-    from redins.io.logio import INTERRUPTED_OUTPUTS
+    from redins.io.logio import INTERRUPTED_OUTPUTS  # (the CLI may import lazily)
 
     names = list(dict.fromkeys(str(p) for p in INTERRUPTED_OUTPUTS))
     if not names:
@@ -65,15 +106,6 @@ def main() -> None:
     """Console-script entry point: a user mistake becomes one line ``error: ...`` and exit
     2 (RedinsError, a bad option value, a file-system error such as a missing directory);
     Ctrl-C or SIGTERM leaves every output as it was before, says so, and exits 130."""
-    import signal
-
-    try:  # newer typer vendors click as typer._click; older typer uses click itself
-        from typer._click import exceptions as click_exc
-        from typer.exceptions import Abort, Exit
-    except ImportError:  # pragma: no cover
-        from click import exceptions as click_exc
-        from click.exceptions import Abort, Exit
-
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _term_as_interrupt)  # serve/emulate install their own
     try:

@@ -134,7 +134,8 @@ def do_compare(campaign: str, runs, configs, out: Path, preset=None, aiding=None
                resume=False, first_seed=None, duration=None, series_dt=None, report=True, quiet=False,
                label="Monte Carlo", overwrite=False, target_ci=None, max_runs=None, target_rows=None,
                summary=None):
-    from redins.evaluation.campaign import load_campaign, run_campaign, run_to_target
+    from redins.evaluation.campaign import load_campaign, run_campaign
+    from redins.evaluation.target import run_to_target
     from redins.evaluation.report import render, write_truth_track
 
     _check_counts(runs, jobs, first_seed, duration, series_dt)

@@ -39,13 +39,27 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Callable, Iterable, Literal
+import ctypes.util
+import multiprocessing as mp
+import shutil
+import signal
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from redins.geometry import axes as geometry
-from redins.nav.chain import CHAIN_AIDS as AIDS
+from redins.nav.chain import CHAIN_AIDS as AIDS, ChainConfig, EpochBlock, InitialState, NavChain
 from redins.core.errors import ConfigError
+from redins.core.config import load_toml, preset_names, preset_path, validate
+from redins.core.magfield import declination_inclination, TrackField
+from redins.evaluation.errors import nav_errors
+from redins.io.logio import nav_columns
+from redins.nav.align import static_alignment
+from redins.nav.fusion import ls_fuse
+from redins.sim.run import Simulator, truth_columns
+from redins.sim.scenario import load_scenario
+from redins.sim.trajectory import TrajectoryGenerator, TruthChunk
 
 __all__ = [
     "AIDS",
@@ -197,16 +211,12 @@ class CampaignSpec(_Strict):
 
 
 def campaign_names() -> list[str]:
-    from redins.core.config import preset_names
-
     return preset_names("campaigns")
 
 
 def load_campaign(name_or_path: str | Path | CampaignSpec, **overrides) -> CampaignSpec:
     """A shipped campaign (``paper-gnss``, ...) or a TOML file, validated; keyword
     ``overrides`` replace top-level keys (validated again)."""
-    from redins.core.config import load_toml, preset_path, validate
-
     if isinstance(name_or_path, CampaignSpec):
         spec = name_or_path
         src = "<campaign>"
@@ -335,8 +345,6 @@ class _FieldRecorder:
     the start, so results never depend on the memo."""
 
     def __init__(self, spacing_m: float):
-        from redins.core.magfield import TrackField
-
         self.lock = threading.Lock()  # Dask workers with threads share the recorder
         self.spacing_m = spacing_m
         self.field = TrackField(spacing_m)
@@ -351,8 +359,6 @@ class _MemoField:
         self.private = None
 
     def __call__(self, lat, lon, alt, year):
-        from redins.core.magfield import TrackField
-
         args = tuple(np.atleast_1d(np.asarray(a, dtype=float)) for a in (lat, lon, alt, year))
         rec, i = self.rec, self.i
         self.i += 1
@@ -394,8 +400,6 @@ def shared_truth(spec: CampaignSpec) -> _SharedTruth:
 
 
 def _shared_truth_locked(spec, scn, key):
-    from redins.sim.trajectory import TrajectoryGenerator
-
     hit = _CACHE.get(("truth", key))
     if hit is None:
         nav = float(scn.rates.nav)
@@ -418,8 +422,6 @@ def _field_recorder(spec: CampaignSpec, spacing: float) -> _FieldRecorder:
 
 def campaign_scenario(spec: CampaignSpec):
     """The flight scenario with the campaign's GNSS outages written into its [gnss] table."""
-    from redins.sim.scenario import load_scenario
-
     key = ("scenario", spec.scenario, spec.outages.model_dump_json() if spec.outages else "", spec.duration)
     with _LOCK:
         hit = _CACHE.get(key)
@@ -442,12 +444,9 @@ def flight_duration(spec: CampaignSpec, scn=None) -> float:
     if spec.duration is not None:
         return float(spec.duration)
     if scn is None:
-        from redins.sim.scenario import load_scenario
-
         scn = load_scenario(spec.scenario)
     if scn.duration is not None:
         return float(scn.duration)
-    from redins.sim.trajectory import TrajectoryGenerator
 
     return float(TrajectoryGenerator(scn).duration)
 
@@ -483,8 +482,6 @@ def nav_start(spec: CampaignSpec) -> float:
 
 
 def _make_sims(spec: CampaignSpec, seed: int, configs: list[str]):
-    from redins.sim.run import Simulator
-
     class _InertialOnly(Simulator):
         """A follower: its aiding columns come from the leader (same seed, same draws)."""
 
@@ -521,10 +518,6 @@ def _fused_factor(h, mount):
 
 def _initial(spec, sim, leader_cols, first_block, i_start):
     """(InitialState, att_sigma) of one configuration."""
-    from redins.nav.align import static_alignment
-    from redins.nav.chain import InitialState
-    from redins.nav.fusion import ls_fuse
-
     tr = first_block.truth
     if spec.init == "truth":
         s0 = sim.traj.initial_state()
@@ -545,8 +538,6 @@ def _initial(spec, sim, leader_cols, first_block, i_start):
     fa = _fused_factor(sim.h_accel, sim.mount)
     kw = dict(dt=1.0 / sim.nav_rate, accel_bias_sigma=fa * pre.bias_turn_on, accel_vrw=fa * pre.white_density)
     if mag is not None and np.isfinite(mag).all(axis=1).any():
-        from redins.core.magfield import declination_inclination
-
         decl, _ = declination_inclination(math.degrees(lat), math.degrees(lon), alt, 2026.0)
         mc = sim.aiding_cfg.magnetometer
         al = static_alignment(f_b, mag, declination=float(decl), mag_noise=float(np.mean(mc.noise_ut)),
@@ -558,8 +549,6 @@ def _initial(spec, sim, leader_cols, first_block, i_start):
 
 
 def _chain_for(spec, sim, init, att_sigma):
-    from redins.nav.chain import ChainConfig, NavChain
-
     # the simulator's aid models are the filter's aiding defaults: known, not estimated
     cfg = ChainConfig(filter=spec.filter, aids=tuple(spec.aids), preset=str(sim.preset_name),
                       baro_tau=spec.baro_tau, adapt_noise=False)
@@ -639,11 +628,6 @@ class _Evaluator:
         })
 
     def _rows(self) -> tuple[dict[str, np.ndarray], np.ndarray] | None:
-        from redins.evaluation.errors import nav_errors
-        from redins.io.logio import nav_columns
-        from redins.sim.run import truth_columns
-        from redins.sim.trajectory import TruthChunk
-
         parts = self.parts
         if not parts:
             return None
@@ -702,8 +686,6 @@ def run_seed(spec_json: str, run_index: int, configs: list[str]) -> dict[str, An
     with, per configuration, the decimated ``series``, the ``eval`` rows, the flight-wide
     ``maxabs`` and the ``fdi`` summary. Nothing is written here.
     """
-    from redins.nav.chain import EpochBlock
-
     t_all = time.perf_counter()
     c_all = time.process_time()
     spec = CampaignSpec.model_validate_json(spec_json)
@@ -883,8 +865,6 @@ class CampaignDir:
 
 
 def build_manifest(spec: CampaignSpec, configs: list[str], runs: int) -> dict[str, Any]:
-    from redins.sim.scenario import load_scenario
-
     scn = load_scenario(spec.scenario)
     canon = [canonical_config(c) for c in configs]
     if len(set(canon)) != len(canon):
@@ -941,11 +921,6 @@ def _die_with_parent(parent: int | None = None) -> None:
     """Worker start-up: ask the kernel to SIGKILL this worker when its parent dies (Linux
     prctl PR_SET_PDEATHSIG), so a killed ``redins compare`` leaves no idle workers holding
     hundreds of MB. Elsewhere a daemon thread polls the parent id instead."""
-    import ctypes
-    import ctypes.util
-    import signal
-    import threading
-
     parent = os.getppid() if parent is None else parent
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
@@ -973,8 +948,6 @@ def _keep_heap() -> None:
     """Worker start-up: let glibc serve large arrays from the heap and keep freed memory
     for reuse instead of mapping fresh pages for every block (the 100 Hz blocks are tens
     of MB: each fresh mapping costs page faults, ~10 % of a run's CPU). No-op elsewhere."""
-    import ctypes
-    import ctypes.util
 
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
@@ -986,8 +959,6 @@ def _keep_heap() -> None:
 
 
 def _pool_context():
-    import multiprocessing as mp
-
     try:
         return mp.get_context("fork")  # workers inherit the truth generated in the parent
     except ValueError:
@@ -1018,8 +989,6 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, configs: list[str] | No
     if overwrite and resume:
         raise ConfigError("--overwrite and --resume exclude each other")
     if overwrite and cd.manifest_path.exists():
-        import shutil
-
         shutil.rmtree(cd.root / "runs", ignore_errors=True)
         cd.manifest_path.unlink()
     if cd.manifest_path.exists():
@@ -1060,8 +1029,6 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, configs: list[str] | No
                 for r in todo:
                     finished(run_seed(spec_json, r, canon))
             else:
-                from concurrent.futures import ProcessPoolExecutor
-
                 ctx = _pool_context()
                 if precompute_truth and ctx.get_start_method() == "fork":
                     tq = time.perf_counter()
@@ -1078,8 +1045,6 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, configs: list[str] | No
 def _windowed(submit, todo, window, finished):
     """Keep at most ``window`` runs in flight; hand each result to ``finished`` as it
     arrives and forget it (memory does not grow with the number of runs)."""
-    from concurrent.futures import FIRST_COMPLETED, wait
-
     queue = list(todo)[::-1]
     pending = set()
     try:
@@ -1121,96 +1086,3 @@ def _run_dask(scheduler, spec_json, canon, todo, finished):
     finally:
         if own:
             client.close()
-
-
-# =====================================================================================
-# enough runs: add runs until the headline ratios' intervals are narrow enough
-# =====================================================================================
-
-
-@dataclass
-class TargetResult:
-    """Outcome of :func:`run_to_target`: the checkpoints (runs, half-widths), the final
-    run count, whether the target was met, and the wall time of the whole loop."""
-
-    root: Path
-    runs: int
-    met: bool
-    checkpoints: list[tuple[int, dict[str, float]]]
-    wall_s: float = 0.0
-    ran: int = 0
-
-
-def next_checkpoint(n: int, worst: float, target: float, max_runs: int, min_step: int) -> int:
-    """The next run count: the half-width of a t interval falls as 1/√R, so R·(h/target)²
-    runs (10 % margin) should reach the target; at least ``min_step`` more, at most three
-    times as many (h is itself noisy at small R), never beyond ``max_runs``. A run count
-    without an interval yet (h NaN) doubles."""
-    if not math.isfinite(worst):
-        want = 2 * n
-    else:
-        want = math.ceil(n * (worst / target) ** 2 * 1.1)
-    want = max(n + min_step, min(want, 3 * n))
-    return int(min(max_runs, want))
-
-
-def run_to_target(spec: CampaignSpec, out: str | Path, target: float, *, configs: list[str] | None = None,
-                  first_runs: int | None = None, max_runs: int = 400, jobs: int | None = None,
-                  scheduler=None, resume: bool = False, overwrite: bool = False,
-                  rows: Iterable[str] | None = None, progress: Callable[[int, int], None] | None = None,
-                  on_checkpoint: Callable[[int, dict[str, float], int | None], None] | None = None,
-                  runner: Callable[..., Any] | None = None) -> TargetResult:
-    """Run a campaign in batches until every headline ratio's interval half-width is ≤
-    ``target`` (or ``max_runs``).
-
-    The checkpoints are a function of the runs' results only: checkpoint j+1 is
-    :func:`next_checkpoint` of the half-widths over the first n_j runs. So a loop killed at
-    any point and started again with ``resume=True`` replays the same checkpoints over the
-    runs already on disk and ends where an uninterrupted loop ends, with the same runs.
-
-    Parameters
-    ----------
-    target : float
-        Half-width (ratio units) every headline ratio must reach.
-    first_runs : int, optional
-        Runs of the first batch (default max(8, 2·jobs)).
-    rows : iterable of str, optional
-        Parameter keys whose headline-class ratios must reach the target (default
-        ``report.INERTIAL_ROWS``: position 3-D and horizontal, roll/pitch, ground speed).
-    on_checkpoint : callable(n, half_widths, next_n or None), optional
-        Called after each checkpoint (the CLI prints it).
-    runner : callable, optional
-        Replaces :func:`run_campaign` (same keywords; tests use a synthetic campaign).
-    """
-    from redins.evaluation.report import INERTIAL_ROWS, aggregate, headline_half_widths
-
-    if not (target > 0 and math.isfinite(target)):
-        raise ConfigError(f"--target-ci {target}: must be a positive half-width")
-    t0 = time.perf_counter()
-    run = runner or run_campaign
-    n_jobs = int(jobs or os.cpu_count() or 1)
-    n = int(first_runs or max(8, 2 * n_jobs))
-    if max_runs < 3:
-        raise ConfigError(f"--max-runs {max_runs}: at least 3 runs are needed for an interval")
-    n = min(n, int(max_runs))
-    rows = tuple(rows or INERTIAL_ROWS)
-    checkpoints: list[tuple[int, dict[str, float]]] = []
-    ran = 0
-    first = True
-    while True:
-        res = run(spec, out, configs=configs, runs=n, jobs=jobs, scheduler=scheduler,
-                  resume=resume or not first, overwrite=overwrite and first, progress=progress)
-        ran += len(getattr(res, "ran", []) or [])
-        first = False
-        agg = aggregate(out, max_runs=n)
-        hw = headline_half_widths(agg, rows)
-        checkpoints.append((n, hw))
-        worst = max((h if math.isfinite(h) else math.inf) for h in hw.values()) if hw else math.inf
-        done = worst <= target
-        nxt = None if done or n >= max_runs else next_checkpoint(n, worst, target, max_runs,
-                                                                 max(2, min(n_jobs, 8)))
-        if on_checkpoint:
-            on_checkpoint(n, hw, nxt)
-        if nxt is None:
-            return TargetResult(Path(out), n, done, checkpoints, time.perf_counter() - t0, ran)
-        n = nxt

@@ -13,10 +13,15 @@ from __future__ import annotations
 import math
 from pathlib import Path
 from typing import Any
+import time
 
 import numpy as np
 
-from redins.evaluation.covariance import CovResult
+from redins.evaluation.covariance import analyse, CovResult
+from redins.evaluation import campaign as cp
+from redins.evaluation.campaign import CampaignDir, canonical_config, config_key, load_campaign
+from redins.evaluation.report import PARAMETERS, predicted_ratio
+from redins.evaluation.stats import quantile_ci
 
 __all__ = ["param_cov", "pooled_p95", "table1", "budget", "grade_needed", "mc_compare", "eval_classes"]
 
@@ -97,8 +102,6 @@ def pooled_p95(blocks: list[np.ndarray], p: float = 0.95) -> float:
 def eval_classes(spec, res: CovResult) -> dict[str, np.ndarray]:
     """Evaluation classes: indices into res.t of the evaluation epochs, split by the length
     of the GNSS outage that ends there (e.g. 'outage 120 s', 'outage 600 s'), plus 'all'."""
-    from redins.evaluation import campaign as cp
-
     t_ev = res.t[res.eval_idx]
     out = {"all": res.eval_idx}
     if spec.outages is not None and spec.evaluate.at == "outage_ends":
@@ -185,9 +188,6 @@ def grade_needed(res: CovResult, idx: np.ndarray, key: str, group: str, target: 
 def mc_compare(mc_dir: str | Path, spec, res: dict[str, CovResult], classes: dict[str, np.ndarray]):
     """Monte Carlo P95 with its 95 % order-statistic interval (``stats.quantile_ci``) per
     parameter, configuration and class, beside the analytic value; 'inside' flags."""
-    from redins.evaluation.campaign import CampaignDir, canonical_config, config_key
-    from redins.evaluation.stats import quantile_ci
-
     d = CampaignDir(mc_dir)
     man = d.manifest()
     runs = d.completed_runs(man)
@@ -241,16 +241,10 @@ def sweep_covariance(campaign: str, presets: list[str], alphas: list[float], ns:
     analysis: no sampling noise, so no interval; DIR/sweep_alpha.png, sweep_n.png,
     sweep_grade.png, sweep.md. ``merged``: one augmented pass per configuration (every
     source at once) instead of the per-group budget."""
-    import time
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from redins.evaluation.campaign import canonical_config, load_campaign
-    from redins.evaluation.covariance import analyse
-    from redins.evaluation.report import PARAMETERS, predicted_ratio
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

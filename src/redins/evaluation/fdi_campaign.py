@@ -28,6 +28,16 @@ from pathlib import Path
 
 import numpy as np
 
+from redins.core.rotations import quat_to_euler_array
+from redins.geometry import axes as geo
+from redins.io import bus
+from redins.nav.chain import ChainConfig, epoch_sigma, EpochBlock, initial_from_degrees, NavChain
+from redins.nav.fdi import FaultManager, FdiConfig
+from redins.sensors.presets import load_sensor_preset
+from redins.sim.run import Simulator
+from redins.sim.scenario import load_scenario
+from redins.sim.trajectory import TrajectoryGenerator
+
 __all__ = ["PHASES", "FAULTS", "Case", "run_case", "cases", "run_campaign", "summarise", "theory"]
 
 #: fault onset times (s) of the fdi-phases flight, one per phase (trajectory phases printed
@@ -68,10 +78,6 @@ def _mdb_of(config: str, kind: str, preset) -> np.ndarray:
     level-flight input (accelerometers: 1 g along the instrument Z axis; gyros: ≈ 0), the
     χ² test's pfa and pmd (docs/fusion-fdi.md §4.2-4.3). The pyramid's for geometries with
     fewer than 4 sensors (no parity)."""
-    from redins.geometry import axes as geo
-    from redins.nav.chain import epoch_sigma
-    from redins.nav.fdi import FdiConfig
-
     h = geo.axes(config)
     if h.shape[0] < 4:
         h = geo.axes("pyramid")
@@ -111,8 +117,6 @@ def _fault(case: Case, preset, t0: float) -> dict | None:
 
 
 def _chain_for(sim):
-    from redins.nav.chain import ChainConfig, NavChain, initial_from_degrees
-
     ini = sim.initial()
     init = initial_from_degrees(0.0, ini["lat"], ini["lon"], ini["alt"], [ini["vn"], ini["ve"], ini["vd"]],
                                 ini["roll"], ini["pitch"], ini["heading"])
@@ -128,12 +132,6 @@ def run_case(case: Case, truth=None, scenario: str = SCENARIO, t0: float | None 
     ``case.path`` "fast" uses the simulator's averaged fast path (statistically equivalent
     epochs, no ADC: cheap statistics for the tests); ``scenario``/``t0``/``observe``
     replace the campaign's flight, the phase's onset time and the observation window."""
-    from redins.io import bus
-    from redins.nav.chain import EpochBlock
-    from redins.core.rotations import quat_to_euler_array
-    from redins.sensors.presets import load_sensor_preset
-    from redins.sim.run import Simulator
-
     preset = load_sensor_preset("paper")
     if t0 is None:
         t0 = PHASES.get(case.phase, PHASES["cruise"])
@@ -227,9 +225,6 @@ def cases(configs=("pyramid", "orthogonal", "cone:5", "cone:6"), paths=("adc",),
 
 
 def _run_many(chunk: list[Case]) -> list[dict]:
-    from redins.sim.scenario import load_scenario
-    from redins.sim.trajectory import TrajectoryGenerator
-
     truth = TrajectoryGenerator(load_scenario(SCENARIO), workers=1)
     return [run_case(c, truth) for c in chunk]
 
@@ -256,12 +251,6 @@ def run_campaign(case_list: list[Case], jobs: int = 2, progress=None) -> list[di
 def theory(config: str, kind: str) -> dict:
     """Design figures of a configuration's fault manager with the chain's settings: MDB of
     sensor 1 (u), χ² false alarms per hour, designed CUSUM delay (s)."""
-    from redins.geometry import axes as geo
-    from redins.nav.fdi import FaultManager, FdiConfig
-    from redins.sensors.presets import load_sensor_preset
-
-    from redins.nav.chain import epoch_sigma
-
     preset = load_sensor_preset("paper")
     p = preset.params(kind)
     sig = epoch_sigma(p, 0.01, 10)

@@ -36,6 +36,13 @@ from typing import Any, Callable
 
 import numpy as np
 
+from redins.core.config import load_toml, preset_path
+from redins.core.errors import ConfigError
+from redins.evaluation.campaign import flight_duration, load_campaign, run_campaign
+from redins.evaluation.report import _fmt, aggregate, PARAMETERS, ratio_text, table_rows
+from redins.sensors.presets import load_sensor_preset
+import tomli_w
+
 __all__ = ["TAUS", "SCALES", "ERROR_KEYS", "scaled_preset", "fit_spec", "grid_from_dirs", "fit_knobs",
            "paper_targets", "row_value", "FitResult"]
 
@@ -63,12 +70,6 @@ def scaled_preset(preset: str, s: float, out: str | Path) -> Path:
     out : path
         The TOML file to write.
     """
-    import tomli_w
-
-    from redins.core.config import load_toml, preset_path
-    from redins.core.errors import ConfigError
-    from redins.sensors.presets import load_sensor_preset
-
     if not (s > 0 and math.isfinite(s)):
         raise ConfigError(f"sensor-grade scale {s}: must be > 0")
     data = load_toml(preset_path("sensors", preset))
@@ -89,8 +90,6 @@ def fit_spec(preset_path: str | Path, taus=TAUS, every: float = 1200.0, length: 
              first: float = 1200.0, runs: int = 12):
     """The ``paper-fit`` campaign for one sensor-grade scale: its preset, outages of
     ``length`` s every ``every`` s from ``first``, evaluated τ s into each outage."""
-    from redins.evaluation.campaign import flight_duration, load_campaign
-
     spec = load_campaign("paper-fit", preset=str(preset_path), runs=runs)
     dur = flight_duration(spec)
     starts = [w[0] for w in spec.outages.resolve(dur)]
@@ -112,8 +111,6 @@ def row_value(row, key: str) -> float:
 def paper_targets() -> dict[str, tuple[float, float]]:
     """The paper's (orthogonal, redundant) values per row, in the paper's form
     (heading °·cos φ coefficient, altitude %)."""
-    from redins.evaluation.report import PARAMETERS
-
     out = {}
     for p in PARAMETERS:
         if p.key == "heading":
@@ -135,8 +132,6 @@ def grid_from_dirs(dirs: dict[float, str | Path]) -> dict[str, Any]:
         (S, T, rows) of row values in the paper's form, and ``ratio`` (S, T, rows) of
         report.LogRatio.
     """
-    from redins.evaluation.report import aggregate, table_rows
-
     scales = sorted(dirs)
     taus = None
     orth, red, ratio = [], [], []
@@ -148,8 +143,6 @@ def grid_from_dirs(dirs: dict[float, str | Path]) -> dict[str, Any]:
         if taus is None:
             taus = t_here
         elif t_here != taus:
-            from redins.core.errors import ConfigError
-
             raise ConfigError(f"{dirs[s]}: evaluation epochs {t_here} differ from the other scales' {taus}")
         k0 = agg.configs[0]["key"]
         k1 = agg.configs[1]["key"] if len(agg.configs) > 1 else None
@@ -262,8 +255,6 @@ def fit_markdown(fit: FitResult, confirm: tuple[list[dict[str, Any]], str, str] 
     """The fit's report: knobs, per row the model's orthogonal value against the paper's,
     the residual, whether a knob can move the row; then the pyramid column beside the
     paper's redundant column (from the confirmation campaign when given)."""
-    from redins.evaluation.report import PARAMETERS, _fmt, ratio_text
-
     by = {p.key: p for p in PARAMETERS}
     unit = {"heading": "°·cos φ", "altitude": "% of flight height"}
 
@@ -330,9 +321,6 @@ def run_paper_fit(out: str | Path, scales=SCALES, runs: int = 12, preset: str = 
     fit, the confirmation campaign at (s*, τ*) (``out/confirm``, ``confirm_runs`` runs,
     default ``runs``; 0: none), and ``out/paper-fit.md``. Returns the grid, the fit and the
     confirmation rows."""
-    from redins.evaluation.campaign import run_campaign
-    from redins.evaluation.report import aggregate, table_rows
-
     run = runner or run_campaign
     out = Path(out)
     dirs = {}

@@ -7,11 +7,10 @@ from pathlib import Path
 import numpy as np
 
 from redins.core.errors import LogFormatError
+from redins.io.logio import atomic_output, read_table
 
 
 def _truth_table(run_dir: Path):
-    from redins.io.logio import read_table
-
     for name in ("truth.parquet", "truth.csv"):
         p = run_dir / name
         if p.exists():
@@ -34,8 +33,6 @@ def ground_track_png(run_dir: str | Path, out: str | Path | None = None, nav: st
     ax.plot(df["lon"].iloc[0], df["lat"].iloc[0], "o", color="tab:green", label="start")
     ax.plot(df["lon"].iloc[-1], df["lat"].iloc[-1], "s", color="tab:red", label="end")
     if nav is not None:
-        from redins.io.logio import read_table
-
         nv = read_table(nav)
         ax.plot(nv["lon"], nv["lat"], lw=0.8, color="tab:orange", label="navigation")
     lat0 = float(np.radians(df["lat"].mean()))
@@ -47,7 +44,6 @@ def ground_track_png(run_dir: str | Path, out: str | Path | None = None, nav: st
     ax.legend(loc="best", fontsize=8)
     png = Path(out) if out else run_dir / "track.png"
     fig.tight_layout()
-    from redins.io.logio import atomic_output
 
     with atomic_output(png) as tmp:
         fig.savefig(tmp)

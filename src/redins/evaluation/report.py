@@ -20,6 +20,11 @@ import numpy as np
 
 from redins.evaluation import stats
 from redins.evaluation.campaign import CampaignDir, noise_factors_body
+from redins.core.errors import ConfigError
+from redins.evaluation.campaign import canonical_config, config_key, config_label, flight_duration, series_dt, shared_truth
+from redins.evaluation.plots import ground_track_png
+from redins.geometry import axes as geometry
+from redins.io.logio import atomic_output, write_text_atomic
 
 __all__ = ["PARAMETERS", "Aggregate", "aggregate", "render", "table_rows"]
 
@@ -163,8 +168,6 @@ def headline_class(manifest: dict[str, Any], classes: list[EvalClass]) -> EvalCl
     by_key = {c.key: c for c in classes}
     if want:
         if want not in by_key:
-            from redins.core.errors import ConfigError
-
             raise ConfigError(f"evaluate.headline = '{want}': no such class here "
                               f"(classes: {', '.join(by_key)})")
         return by_key[want]
@@ -248,8 +251,6 @@ def aggregate(root: str | Path, max_runs: int | None = None) -> Aggregate:
     keys = [c["key"] for c in configs]
     runs = cd.completed_runs(man)
     if not runs:
-        from redins.core.errors import ConfigError
-
         raise ConfigError(f"{cd.root}: no completed run yet")
     if max_runs is not None:
         runs = runs[:max_runs]
@@ -559,8 +560,6 @@ def _plt():
 
 def _save(fig, out: Path) -> Path:
     """Lay out, write and close a figure; returns its path."""
-    from redins.io.logio import atomic_output
-
     fig.tight_layout()
     with atomic_output(out) as tmp:  # never a half-written figure over a good one
         fig.savefig(tmp)
@@ -617,7 +616,6 @@ def _family_png(agg: Aggregate, metrics, out: Path, title: str) -> Path:
 
 def _geometry_png(agg: Aggregate, out: Path) -> Path:
     plt = _plt()
-    from redins.geometry import axes as geometry
 
     n = len(agg.configs)
     fig = plt.figure(figsize=(4.2 * n, 4.4), dpi=100)
@@ -781,8 +779,6 @@ def _eval_times_png(agg: Aggregate, out: Path) -> Path | None:
 
 def _track_png(agg: Aggregate, out: Path) -> Path | None:
     """Figure 6 with ``report_plots.ground_track_png`` over the stored truth track."""
-    from redins.evaluation.plots import ground_track_png
-
     if not (agg.root / "truth.parquet").exists():
         return None
     return ground_track_png(agg.root, out)
@@ -859,8 +855,6 @@ document.getElementById('status').textContent='report rendered: '+im.length+' fi
 # --- incomplete campaigns (issue 22): said at the top of every output, never silent -------
 def _write_text(path: Path, text: str) -> None:
     """Write a report file atomically (temporary name, renamed when complete)."""
-    from redins.io.logio import write_text_atomic
-
     write_text_atomic(path, text)
 
 
@@ -972,15 +966,12 @@ def write_truth_track(root: str | Path, spec) -> Path:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from redins.evaluation.campaign import flight_duration, series_dt, shared_truth
-
     tr = shared_truth(spec)
     dur = flight_duration(spec)
     trk = tr.track(series_dt(spec, dur))
     keep = trk["t"] <= dur + 1e-9
     trk = {k: v[keep] for k, v in trk.items()}
     path = Path(root) / "truth.parquet"
-    from redins.io.logio import atomic_output
 
     with atomic_output(path) as tmp:
         pq.write_table(pa.table(trk), tmp)
@@ -998,8 +989,6 @@ def render_sweep(root: str | Path, presets: list[str], alphas: list[float], ns: 
     """Curves of the measured gain (orthogonal 2σ / configuration 2σ, 95 % bootstrap
     interval) against the pyramid elevation α, the cone size N and the sensor grade, with
     the gain the geometry predicts; ``sweep.md`` and a self-contained ``index.html``."""
-    from redins.evaluation.campaign import canonical_config
-
     root = Path(root)
     plt = _plt()
     params = [p for p in PARAMETERS if p.key in SWEEP_PARAMS]
@@ -1010,7 +999,6 @@ def render_sweep(root: str | Path, presets: list[str], alphas: list[float], ns: 
         res[pr] = (agg, rows)
     pyr = [canonical_config(f"pyramid:alpha={a:g}") for a in alphas]
     cones = [canonical_config(f"cone:{n}") for n in ns]
-    from redins.evaluation.campaign import config_key
 
     def gain(pr, spec, pkey):
         agg, rows = res[pr]
@@ -1115,8 +1103,6 @@ def render_sweep(root: str | Path, presets: list[str], alphas: list[float], ns: 
 
 
 def config_label_short(spec: str) -> str:
-    from redins.evaluation.campaign import config_label
-
     return config_label(spec)
 
 
@@ -1175,8 +1161,6 @@ def summary_markdown(agg: Aggregate, tables=None, command: str | None = None) ->
 def splice_summary(path: str | Path, fragment: str) -> bool:
     """Replace the text between SUMMARY_BEGIN and SUMMARY_END in ``path`` by ``fragment``.
     Returns whether the file changed; ConfigError if the markers are missing."""
-    from redins.core.errors import ConfigError
-
     path = Path(path)
     text = path.read_text()
     a, b = text.find(SUMMARY_BEGIN), text.find(SUMMARY_END)

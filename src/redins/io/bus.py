@@ -24,6 +24,8 @@ from __future__ import annotations
 import struct
 import zlib
 from dataclasses import dataclass, fields
+import hashlib
+import hmac
 
 import numba
 import numpy as np
@@ -1170,7 +1172,6 @@ class FrameAuth:
         key = bytes(key)
         if not 16 <= len(key) <= 64:
             raise ValueError(f"authentication key of {len(key)} bytes: 16 to 64 expected")
-        import hashlib
 
         self._new = lambda data: hashlib.blake2b(data, digest_size=TAG_SIZE, key=key, person=_AUTH_PERSON)
 
@@ -1190,8 +1191,6 @@ class FrameAuth:
     def verify(self, data: np.ndarray) -> tuple[np.ndarray, int]:
         """The authenticated frames of a datagram with a valid tag, as version-1 frames
         (for the decoder), and the number of frame candidates refused."""
-        import hmac
-
         raw = data.tobytes() if isinstance(data, np.ndarray) else bytes(data)
         out = []
         bad = 0

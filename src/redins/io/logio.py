@@ -9,17 +9,25 @@ file, the column and the reason; NaN means "no sample this epoch".
 
 from __future__ import annotations
 
+import difflib
+import os
 import re
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
+import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from redins.core.config import load_toml, validate
 from redins.core.errors import ConfigError, LogFormatError
+from redins.core.rotations import quat_to_euler_array
+from redins.geometry import axes as geometry
+
+if TYPE_CHECKING:  # pandas is imported where a CSV or a DataFrame is handled (≈ 0.4 s)
+    import pandas as pd
 
 AUX_COLUMNS = (
     "mag_x", "mag_y", "mag_z", "baro_p", "baro_t",
@@ -131,8 +139,6 @@ class Sidecar(BaseModel):
         if isinstance(data, dict):
             unknown = [k for k in data if k not in SIDECAR_TABLES]
             if unknown:
-                import difflib
-
                 hints = []
                 for k in unknown:
                     close = difflib.get_close_matches(str(k), SIDECAR_TABLES, n=1)
@@ -181,6 +187,8 @@ def read_table(path: str | Path) -> pd.DataFrame:
             # one block per column: no consolidation copy (every column is read separately)
             return pq.read_table(p).to_pandas(split_blocks=True, self_destruct=True)
         if suffix == ".csv":
+            import pandas as pd
+
             return pd.read_csv(p)
     except Exception as exc:  # the parsers raise many types; the message names the file
         raise LogFormatError(f"{p}: cannot be read as {suffix[1:]}: {exc}") from None
@@ -198,16 +206,12 @@ INTERRUPTED_OUTPUTS: list[Path] = []
 def temporary_name(path: str | Path) -> Path:
     """The temporary name of an output while it is written: hidden, in the same directory
     (so the rename stays on one file system), same suffix (writers choose the format by it)."""
-    import os
-
     p = Path(path)
     return p.with_name(f".{p.stem}.part{os.getpid()}{p.suffix}")
 
 
 def commit_output(tmp: Path, path: Path) -> None:
     """Rename a completed temporary file onto its final name (replacing an old one)."""
-    import os
-
     os.replace(tmp, path)
 
 
@@ -257,9 +261,6 @@ def remove_stale_temporaries(path: str | Path) -> int:
     """Delete temporary files of ``path`` left by a process that was killed (SIGKILL, power
     loss: no chance to clean up) — ``.STEM.partPID.SUFFIX`` whose PID is not running.
     Returns how many were removed."""
-    import os
-    import re
-
     p = Path(path)
     if not p.parent.is_dir():
         return 0
@@ -309,7 +310,6 @@ def check_output(path: str | Path, overwrite: bool, inputs=(), option: str = "--
         parent = parent.parent
     if parent.exists() and not parent.is_dir():
         raise ConfigError(f"{option} {p}: {parent} is not a directory")
-    import os
 
     if parent.exists() and not os.access(parent, os.W_OK | os.X_OK):
         raise ConfigError(f"{option} {p}: directory {parent} is not writable")
@@ -344,8 +344,6 @@ def write_table(path: str | Path, df: pd.DataFrame) -> Path:
 
 def write_sidecar(log_path: str | Path, data: dict[str, Any]) -> Path:
     """Write the TOML sidecar next to a log (atomically)."""
-    import tomli_w
-
     p = sidecar_path(log_path)
     write_text_atomic(p, tomli_w.dumps(data).encode())
     return p
@@ -362,7 +360,49 @@ def _numbered(df: pd.DataFrame, prefix: str, path: Path) -> list[str]:
     return [f"{prefix}_{i}" for i in idx]
 
 
-def _column(df: pd.DataFrame, name: str, path: Path) -> np.ndarray:
+class _ArrowColumns:
+    """The columns of a Parquet file read by pyarrow, with the part of the DataFrame
+    interface :func:`read_log` uses (``columns``, ``len``, ``df[name]``): a Parquet log
+    is navigated without importing pandas."""
+
+    def __init__(self, table):
+        self.table = table
+        self.columns = list(table.column_names)
+
+    def __len__(self) -> int:
+        return int(self.table.num_rows)
+
+    def numeric(self, name: str) -> np.ndarray | None:
+        """A numeric (float, integer, boolean) column as float64, nulls as NaN; None for
+        another type (converted the DataFrame way by :func:`_column`)."""
+        import pyarrow as pa
+
+        col = self.table.column(name)
+        if pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_boolean(col.type):
+            col = col.cast(pa.float64())
+            return np.asarray(col.to_numpy(zero_copy_only=False), dtype=float)
+        return None
+
+    def __getitem__(self, name: str):
+        return self.table.column(name).to_pandas()
+
+
+def _read_parquet_columns(p: Path) -> _ArrowColumns:
+    """A Parquet log's columns (errors name the file)."""
+    import pyarrow.parquet as pq
+
+    try:
+        return _ArrowColumns(pq.read_table(p))
+    except Exception as exc:  # the parser raises many types; the message names the file
+        raise LogFormatError(f"{p}: cannot be read as parquet: {exc}") from None
+
+
+def _column(df: pd.DataFrame | _ArrowColumns, name: str, path: Path) -> np.ndarray:
+    arr = df.numeric(name) if isinstance(df, _ArrowColumns) else None
+    if arr is not None:
+        return _finite_or_nan(arr, name, path)
+    import pandas as pd
+
     col = df[name]
     try:
         if col.dtype.kind in "fiub":
@@ -371,6 +411,11 @@ def _column(df: pd.DataFrame, name: str, path: Path) -> np.ndarray:
             arr = pd.to_numeric(col, errors="raise").to_numpy(dtype=float)
     except (ValueError, TypeError):
         raise LogFormatError(f"{path}: column '{name}' holds non-numeric values") from None
+    return _finite_or_nan(arr, name, path)
+
+
+def _finite_or_nan(arr: np.ndarray, name: str, path: Path) -> np.ndarray:
+    """``arr`` unless it holds an infinite value (NaN marks a missing sample; ±inf is an error)."""
     if not np.isfinite(arr).all() and np.isinf(arr).any():
         k = int(np.flatnonzero(np.isinf(arr))[0])
         raise LogFormatError(f"{path}: column '{name}' row {k}: infinite value")
@@ -400,8 +445,6 @@ def read_log(path: str | Path, sidecar: str | Path | None = None,
     ``{"geometry": {"gyro": "pyramid", "alpha_deg": 30}, "initial": {"lat": 48}}``;
     they replace the sidecar's values key by key.
     """
-    from redins.geometry import axes as geometry
-
     p = Path(path)
     if not p.exists():
         raise LogFormatError(f"{p}: file not found")
@@ -415,7 +458,8 @@ def read_log(path: str | Path, sidecar: str | Path | None = None,
             raw.setdefault(section, {}).update(values)
     sc = validate(Sidecar, raw, sc_path)
 
-    df = read_table(p)
+    # Parquet straight from pyarrow (no pandas import on the `redins nav` path); CSV by pandas
+    df = _read_parquet_columns(p) if p.suffix.lower() == ".parquet" else read_table(p)
     if "t" not in df.columns:
         raise LogFormatError(f"{p}: required column 't' (s) is missing")
     if len(df) < 2:
@@ -468,8 +512,6 @@ def nav_columns(t, nav, extra: dict[str, np.ndarray] | None = None) -> dict[str,
     Columns of ``nav`` are used as they are (the strapdown writes them column-major, so
     they are contiguous).
     """
-    from redins.core.rotations import quat_to_euler_array
-
     eul = quat_to_euler_array(np.ascontiguousarray(nav[:, 6:10]))
     cols = {
         "t": np.asarray(t, dtype=float),
@@ -489,6 +531,8 @@ def nav_columns(t, nav, extra: dict[str, np.ndarray] | None = None) -> dict[str,
 
 def nav_frame(t, nav, extra: dict[str, np.ndarray] | None = None) -> pd.DataFrame:
     """The navigation output columns as a DataFrame."""
+    import pandas as pd
+
     return pd.DataFrame(nav_columns(t, nav, extra))
 
 
@@ -508,8 +552,6 @@ class TableWriter:
     """
 
     def __init__(self, path: str | Path):
-        from concurrent.futures import ThreadPoolExecutor
-
         self.path = Path(path)
         suffix = self.path.suffix.lower()
         if suffix not in (".csv", ".parquet"):
@@ -535,6 +577,8 @@ class TableWriter:
                                                 use_dictionary=False)
             self._writer.write_table(table)
         else:
+            import pandas as pd
+
             pd.DataFrame(cols).to_csv(self.tmp, mode="w" if self._first else "a", header=self._first,
                                       index=False, float_format="%.17g")
         self._first = False
@@ -598,6 +642,8 @@ def write_columns(path: str | Path, cols: dict[str, np.ndarray]) -> Path:
         with atomic_output(p) as tmp:
             pq.write_table(pa.table(cols), tmp, compression="snappy", use_dictionary=False)
         return p
+    import pandas as pd
+
     return write_table(p, pd.DataFrame(cols))
 
 

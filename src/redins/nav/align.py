@@ -16,6 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from redins.core.rotations import euler_to_dcm, euler_to_quat, quat_mul, quat_to_dcm, quat_to_euler
+from redins.nav.types import InitialState
+
 G0 = 9.80665  # m/s², used for the coordinated-turn relation and the tilt σ
 
 
@@ -53,14 +56,10 @@ class Alignment:
     @property
     def q(self) -> np.ndarray:
         """q_b→n (scalar first)."""
-        from redins.core.rotations import euler_to_quat
-
         return np.asarray(euler_to_quat(self.roll, self.pitch, self.heading))
 
     def initial_state(self, t: float, lat: float, lon: float, alt: float, vel_ned) -> "InitialState":
         """A :class:`redins.nav.chain.InitialState` with this attitude (rad, m, m/s)."""
-        from redins.nav.chain import InitialState
-
         return InitialState(float(t), float(lat), float(lon), float(alt),
                             np.asarray(vel_ned, dtype=float).reshape(3), self.q)
 
@@ -105,7 +104,6 @@ def static_alignment(f_body: np.ndarray, mag_body: np.ndarray | None = None, *, 
             raise ValueError("static_alignment: no valid magnetometer sample")
         mm = mb[okm].mean(axis=0)
         psi = mag_heading(mm, roll, pitch, declination)
-        from redins.core.rotations import euler_to_dcm
 
         bn = euler_to_dcm(roll, pitch, psi) @ mm
         h = math.hypot(bn[0], bn[1])
@@ -280,7 +278,6 @@ def motion_alignment(t: np.ndarray, dtheta: np.ndarray, dv: np.ndarray, vel: np.
     if later.size == 0:
         raise ValueError(f"motion alignment: no GNSS velocity fix {window_s} s after the first")
     i1 = int(later[0])
-    from redins.core.rotations import quat_mul, quat_to_dcm
 
     # body frame at the end of the window ← body frame at epoch k: q_k (composed backwards)
     q = np.array([1.0, 0.0, 0.0, 0.0])
@@ -298,7 +295,6 @@ def motion_alignment(t: np.ndarray, dtheta: np.ndarray, dv: np.ndarray, vel: np.
     for r in range(1, i1 + 1):
         dq = quat_mul(dq, _rotvec_quat(np.asarray(dtheta[r - 1], float)))
     q0 = quat_mul(al.q, np.array([dq[0], -dq[1], -dq[2], -dq[3]]))
-    from redins.core.rotations import quat_to_euler
 
     roll, pitch, heading = (float(v) for v in quat_to_euler(q0 / np.linalg.norm(q0)))
     return Alignment(roll, pitch, heading, al.sigma, "gnss-motion")

@@ -56,6 +56,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from redins.core.errors import RedinsError
+from redins.core import earth
+from redins.core.config import validate
+from redins.nav.fusion import ls_fuse
+from redins.nav.preprocess import CalibrationFile
 
 __all__ = [
     "CalibrationError",
@@ -112,8 +116,6 @@ def _normalize(v):
 # --------------------------------------------------------------------------------------
 
 def _fuse(z, H):
-    from redins.nav.fusion import ls_fuse
-
     x, _ = ls_fuse(np.ascontiguousarray(z, dtype=float), np.ascontiguousarray(H, dtype=float))
     return x
 
@@ -577,8 +579,6 @@ def calibrate(t, gyro, accel, h_gyro, h_accel, *, lat: float, alt: float = 0.0, 
     gyros) of a log: t (m,) s, gyro (m, Ng) rad/s, accel (m, Na) m/s², nominal axes;
     lat rad, alt m (local normal gravity, Earth rate); ``segments`` as from
     :func:`detect_segments` (detected when None)."""
-    from redins.core import earth
-
     notes: list[str] = []
     t = np.asarray(t, float)
     gyro = np.asarray(gyro, float)
@@ -641,9 +641,6 @@ def _orientation_groups(n_static: int, rots: list[Segment]):
 
 def calibration_file(result: CalibrationResult, meta: dict | None = None, temp_ref_c: float = 25.0):
     """The :class:`redins.nav.preprocess.CalibrationFile` of a result (validated)."""
-    from redins.nav.preprocess import CalibrationFile
-    from redins.core.config import validate
-
     d: dict = {"version": 1, "meta": dict(meta or {}), "gyro": [], "accel": []}
     a = result.accel
     for k in range(a.bias.size):

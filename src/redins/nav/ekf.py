@@ -1281,7 +1281,7 @@ class NavFilter:
 
     def _params(self) -> np.ndarray:
         cfg = self.cfg
-        from scipy.stats import chi2
+        from redins.core.chi2 import chi2
 
         p = np.zeros(N_PAR)
         p[K_TCOV] = 1.0 / cfg.cov_rate_hz

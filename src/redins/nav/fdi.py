@@ -947,7 +947,7 @@ class FaultManager:
             self.full_scale = np.full(n, np.inf)
         else:
             self.full_scale = c.full_scale_fraction * np.broadcast_to(np.asarray(full_scale, float), (n,))
-        from scipy.stats import chi2
+        from redins.core.chi2 import chi2
 
         self.thr = np.full(n + 1, np.inf)
         self.thr_c = np.full(n + 1, np.inf)

@@ -30,6 +30,7 @@ from numba import njit
 from pydantic import BaseModel, ConfigDict, Field
 
 from redins.core.errors import LogFormatError
+from redins.geometry.axes import parity_matrix
 
 __all__ = ["ls_fuse", "wls_fuse", "wls_fuse_static", "OnlineNoise", "KalmanConfig", "KalmanFusion"]
 
@@ -141,8 +142,6 @@ def parity_embedded(h: np.ndarray, active: np.ndarray) -> np.ndarray:
     """Parity matrix of the active sensors embedded in N columns: shape (q, N) with
     q = n_active − 3, ``V[:, ~active] = 0``, ``V H = 0``, ``V Vᵀ = I`` (from the SVD, as
     ``geometry.parity_matrix``). q = 0 gives a (0, N) array."""
-    from redins.geometry.axes import parity_matrix
-
     h = np.asarray(h, dtype=float)
     act = np.asarray(active, dtype=bool)
     idx = np.flatnonzero(act)

@@ -38,6 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from redins.core.config import load_toml, validate
 from redins.core.errors import ConfigError
 from redins.nav.types import EpochBlock
+import tomli_w
 
 __all__ = [
     "EP_PARTIAL",
@@ -567,8 +568,6 @@ def load_calibration(path: str | Path) -> Calibration:
 
 def save_calibration(path: str | Path, cal: Calibration | CalibrationFile | dict) -> None:
     """Write a calibration TOML (the format :func:`load_calibration` reads)."""
-    import tomli_w
-
     if isinstance(cal, Calibration):
         d = cal.to_dict()
     elif isinstance(cal, CalibrationFile):

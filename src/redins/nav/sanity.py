@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from redins.core.errors import LogFormatError
+from redins.nav.fusion import ls_fuse
 
 __all__ = ["check_units"]
 
@@ -34,8 +35,6 @@ def _median_norm(x: np.ndarray) -> float:
 
 def _fused(readings: np.ndarray, h: np.ndarray) -> np.ndarray:
     """(m,3) least-squares vector of N single-axis readings with axes h (N,3)."""
-    from redins.nav.fusion import ls_fuse
-
     v, _ = ls_fuse(np.ascontiguousarray(readings, dtype=float), np.ascontiguousarray(h, dtype=float))
     return v
 

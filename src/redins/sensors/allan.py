@@ -34,6 +34,11 @@ from pathlib import Path
 
 import numpy as np
 
+from redins.core.config import validate
+from redins.io.logio import atomic_output, write_text_atomic
+from redins.sensors.presets import load_sensor_preset, SensorPreset
+import tomli_w
+
 __all__ = ["FLICKER", "AllanResult", "allan_deviation", "fit_noise", "characterise", "plot_allan",
            "to_preset", "write_preset"]
 
@@ -266,7 +271,6 @@ def plot_allan(results: list[AllanResult], path: str | Path, title: str = "") ->
         ax.legend(fontsize=7)
     fig.tight_layout()
     p = Path(path)
-    from redins.io.logio import atomic_output
 
     with atomic_output(p) as tmp:
         fig.savefig(tmp, dpi=110)
@@ -285,8 +289,6 @@ def to_preset(gyro: list[AllanResult], accel: list[AllanResult], base: str | Pat
     simulator widened to a decade beyond the fitted τ range, and every other field
     (range, ADC, filter, turn-on bias, scale factor, …) from the preset ``base``.
     Validated against the preset schema."""
-    from redins.sensors.presets import load_sensor_preset
-
     pre = load_sensor_preset(base)
     d = pre.model_dump(exclude_none=True)
     for kind, res in (("gyro", gyro), ("accel", accel)):
@@ -319,16 +321,10 @@ def to_preset(gyro: list[AllanResult], accel: list[AllanResult], base: str | Pat
                                                 f"preset '{base}'" + (
             f" (also {', '.join(kept)}: the record does not support a measured value)" if kept else "")
     d["description"] = description or f"measured noise (Allan), base preset '{base}'"
-    from redins.core.config import validate
-    from redins.sensors.presets import SensorPreset
 
     validate(SensorPreset, d, "<allan preset>")
     return d
 
 
 def write_preset(path: str | Path, preset: dict) -> Path:
-    import tomli_w
-
-    from redins.io.logio import write_text_atomic
-
     return write_text_atomic(path, tomli_w.dumps(preset).encode())

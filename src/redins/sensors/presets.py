@@ -29,7 +29,7 @@ from typing import Annotated, ClassVar, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from redins.core.config import load_model
+from redins.core.config import load_model, preset_names
 from redins.core.errors import ConfigError
 
 __all__ = [
@@ -345,8 +345,6 @@ class SensorPreset(_Strict):
 
 def sensor_preset_names() -> list[str]:
     """Shipped preset names and aliases."""
-    from redins.core.config import preset_names
-
     return sorted(set(preset_names("sensors")) | set(PRESET_ALIASES))
 
 

@@ -31,11 +31,18 @@ instance and the block's body frame is the vehicle frame of the reference.
 from __future__ import annotations
 
 from pathlib import Path
+import contextlib
+import datetime as _dt
+import os
+import sys
+import tempfile
 
 import numpy as np
 
 from redins.core.errors import LogFormatError
 from redins.io.readers.base import RealLog, build_log
+from redins.core.magfield import decimal_year
+from redins.core.rotations import euler_to_dcm, euler_to_quat_array
 
 __all__ = ["read_dataflash"]
 
@@ -64,11 +71,6 @@ class _CappedStderr:
 
 
 def _collect(path: Path):
-    import contextlib
-    import os
-    import sys
-    import tempfile
-
     cap = _CappedStderr()
     # pymavlink complains with print() (stdout and stderr) and, in its compiled indexer,
     # straight to file descriptor 2: both are caught for the time of the parse
@@ -149,10 +151,6 @@ def _arr(rows, key, fields, t0):
 def _gps_decimal_year(rows) -> float | None:
     """UTC date of the first 3D fix from GPS week/ms (GWk, GMS; GPS time = UTC + 18 s
     since 2017), as a decimal year for the magnetic model; None without them."""
-    import datetime as _dt
-
-    from redins.core.magfield import decimal_year
-
     for d in rows.get("GPS", []):
         if int(d.get("Status", 0)) >= 3 and d.get("GWk") and d.get("GMS") is not None:
             when = (_dt.datetime(1980, 1, 6) + _dt.timedelta(weeks=int(d["GWk"]), milliseconds=int(d["GMS"]))
@@ -166,8 +164,6 @@ def read_dataflash(path, *, rate_hz: float | None = None, undulation_m: float = 
     GPS's MSL altitude into the ellipsoidal one (ArduPilot ≤ 4.0 logs carry no
     undulation; 0 = MSL used as ellipsoidal, noted). Other options go to
     :func:`redins.io.readers.build_log`."""
-    from redins.core.rotations import euler_to_dcm
-
     p = Path(path)
     if not p.exists():
         raise LogFormatError(f"{p}: file not found")
@@ -249,8 +245,6 @@ def read_dataflash(path, *, rate_hz: float | None = None, undulation_m: float = 
 
 def _reference(rows, t0, undulation_m):
     import pandas as pd
-
-    from redins.core.rotations import euler_to_quat_array
 
     if not rows.get("ATT"):
         return None

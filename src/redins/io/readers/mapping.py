@@ -49,6 +49,9 @@ import numpy as np
 from redins.core.config import load_toml
 from redins.core.errors import ConfigError, LogFormatError
 from redins.io.readers.base import RealLog, build_log
+from redins.core.rotations import euler_to_quat_array
+from redins.geometry.axes import mounting_matrix
+from redins.io.logio import read_table
 
 __all__ = ["read_mapped", "UNITS"]
 
@@ -94,7 +97,6 @@ def _frame(src, key, spec) -> np.ndarray:
         return np.diag([1.0, -1.0, -1.0])
     if isinstance(spec, str):
         raise ConfigError(f"{src}: key '{key}': frame '{spec}' unknown (FRD, FLU or a 3×3 rotation matrix)")
-    from redins.geometry.axes import mounting_matrix
 
     try:
         return mounting_matrix(spec)
@@ -114,8 +116,6 @@ def _col(df, src, key, name) -> np.ndarray:
 
 def read_mapped(path, mapping, *, rate_hz: float | None = None, **build_opts) -> RealLog:
     """Read a CSV/Parquet log described by a mapping TOML (module docstring)."""
-    from redins.io.logio import read_table
-
     p = Path(path)
     mp = Path(mapping)
     m: dict[str, Any] = load_toml(mp)
@@ -195,8 +195,6 @@ def read_mapped(path, mapping, *, rate_hz: float | None = None, **build_opts) ->
     ref = None
     if m.get("reference"):
         import pandas as pd
-
-        from redins.core.rotations import euler_to_quat_array
 
         cols = {"t": t}
         for key, spec in m["reference"].items():

@@ -42,12 +42,17 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+import datetime as _dt
 
 import numpy as np
 
 from redins.core.errors import LogFormatError
 from redins.io.readers.base import RealLog, build_log
 from redins.io.readers.resample import clean_times, timing_report
+from redins.core import earth
+from redins.core.baro import pressure_from_altitude
+from redins.core.magfield import decimal_year
+from redins.core.rotations import euler_to_dcm, quat_to_euler_array
 
 __all__ = ["read_ulog", "px4_rotation", "PX4_ROTATIONS"]
 
@@ -76,8 +81,6 @@ _TOPICS = [
 
 
 def _euler_dcm(roll_deg, pitch_deg, yaw_deg) -> np.ndarray:
-    from redins.core.rotations import euler_to_dcm
-
     return np.asarray(euler_to_dcm(math.radians(roll_deg), math.radians(pitch_deg), math.radians(yaw_deg)))
 
 
@@ -302,8 +305,6 @@ def _aux(U: _U) -> tuple[dict, dict, list[str]]:
         rel = np.asarray(d["baro_timestamp_relative"], dtype=np.int64)
         ok = rel != _INVALID_REL
         if ok.any():
-            from redins.core.baro import pressure_from_altitude
-
             t = U.sec(np.asarray(d["timestamp"], np.int64)[ok] + rel[ok])
             h = np.asarray(d["baro_alt_meter"], float)[ok]
             t, h, tc = clean_times(t, h, np.asarray(d["baro_temp_celcius"], float)[ok])
@@ -350,11 +351,8 @@ def _aux(U: _U) -> tuple[dict, dict, list[str]]:
             tu = np.asarray(d["time_utc_usec"], np.int64)
             tu = tu[tu > 0]
             if tu.size:
-                import datetime as _dt
-
                 when = _dt.datetime.fromtimestamp(int(tu[0]) * 1e-6, tz=_dt.timezone.utc)
                 info["utc_start"] = when.isoformat()
-                from redins.core.magfield import decimal_year
 
                 info["decimal_year"] = float(decimal_year(when))
     # airspeed (true)
@@ -391,8 +389,6 @@ def _reference(U: _U, undulation: float | None):
     """PX4's own solution as reference columns (deg, m, m/s) at the vehicle_attitude times."""
     import pandas as pd
 
-    from redins.core.rotations import quat_to_euler_array
-
     if not U.has("vehicle_attitude"):
         return None
     t = U.time("vehicle_attitude", 0, "timestamp")
@@ -425,8 +421,6 @@ def _reference(U: _U, undulation: float | None):
         ref["ve"] = interp(tl, np.where(vxy, d["vy"], np.nan))
         ref["vd"] = interp(tl, np.where(vz, d["vz"], np.nan))
         if "xy_global" in d and np.any(d["xy_global"]) and np.any(d["xy_valid"]):
-            from redins.core import earth
-
             ok = np.asarray(d["xy_valid"], bool) & np.asarray(d["xy_global"], bool)
             lat0 = np.radians(np.asarray(d["ref_lat"], float))
             rm, rn = earth.radii_array(lat0)
