@@ -378,10 +378,20 @@ class _ArrowColumns:
         import pyarrow as pa
 
         col = self.table.column(name)
-        if pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_boolean(col.type):
-            col = col.cast(pa.float64())
-            return np.asarray(col.to_numpy(zero_copy_only=False), dtype=float)
-        return None
+        if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_boolean(col.type)):
+            return None
+        col = col.cast(pa.float64(), safe=False)  # (unsafe: an int64 beyond 2⁵³ rounds, as numpy's astype)
+        # from the value buffers: pyarrow's to_numpy imports pandas (≈ 0.4 s of start-up)
+        out = np.empty(len(col))
+        i = 0
+        for ch in col.chunks:
+            n = len(ch)
+            out[i:i + n] = np.frombuffer(ch.buffers()[1], dtype=np.float64, count=n, offset=8 * ch.offset)
+            if ch.null_count:
+                bits = np.unpackbits(np.frombuffer(ch.buffers()[0], np.uint8), bitorder="little")
+                out[i:i + n][bits[ch.offset:ch.offset + n] == 0] = np.nan
+            i += n
+        return out
 
     def __getitem__(self, name: str):
         return self.table.column(name).to_pandas()
@@ -391,8 +401,9 @@ def _read_parquet_columns(p: Path) -> _ArrowColumns:
     """A Parquet log's columns (errors name the file)."""
     import pyarrow.parquet as pq
 
-    try:
-        return _ArrowColumns(pq.read_table(p))
+    try:  # ParquetFile, not pq.read_table: the latter goes through pyarrow.dataset, which imports pandas
+        with pq.ParquetFile(p) as f:
+            return _ArrowColumns(f.read())
     except Exception as exc:  # the parser raises many types; the message names the file
         raise LogFormatError(f"{p}: cannot be read as parquet: {exc}") from None
 
@@ -543,6 +554,24 @@ def concat_columns(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
+def arrow_table(cols: dict[str, np.ndarray]):
+    """A pyarrow Table of equal-length 1-D columns. Numeric columns are wrapped from their
+    buffers (NaN stays a value, as ``pa.table`` keeps it): ``pa.array`` of a NumPy array
+    imports pandas (≈ 0.4 s of a command's start-up); other dtypes go through it."""
+    import pyarrow as pa
+
+    kinds = {np.dtype(np.float64): pa.float64(), np.dtype(np.float32): pa.float32(),
+             np.dtype(np.int64): pa.int64(), np.dtype(np.int32): pa.int32(), np.dtype(np.int16): pa.int16(),
+             np.dtype(np.int8): pa.int8(), np.dtype(np.uint64): pa.uint64(), np.dtype(np.uint32): pa.uint32(),
+             np.dtype(np.uint16): pa.uint16(), np.dtype(np.uint8): pa.uint8()}
+    arrays = []
+    for v in cols.values():
+        a = np.ascontiguousarray(v)
+        kind = kinds.get(a.dtype) if a.ndim == 1 else None
+        arrays.append(pa.array(a) if kind is None else pa.Array.from_buffers(kind, a.size, [None, pa.py_buffer(a)]))
+    return pa.Table.from_arrays(arrays, names=[str(k) for k in cols])
+
+
 class TableWriter:
     """Streams blocks of columns to a CSV or Parquet file, block by block.
 
@@ -568,10 +597,9 @@ class TableWriter:
 
     def _write(self, cols):
         if self.parquet:
-            import pyarrow as pa
             import pyarrow.parquet as pq
 
-            table = pa.table(cols)
+            table = arrow_table(cols)
             if self._writer is None:
                 self._writer = pq.ParquetWriter(self.tmp, table.schema, compression="snappy",
                                                 use_dictionary=False)
@@ -636,11 +664,10 @@ def write_columns(path: str | Path, cols: dict[str, np.ndarray]) -> Path:
     """Write columns of equal length as CSV or Parquet (Parquet without a pandas detour)."""
     p = Path(path)
     if p.suffix.lower() == ".parquet":
-        import pyarrow as pa
         import pyarrow.parquet as pq
 
         with atomic_output(p) as tmp:
-            pq.write_table(pa.table(cols), tmp, compression="snappy", use_dictionary=False)
+            pq.write_table(arrow_table(cols), tmp, compression="snappy", use_dictionary=False)
         return p
     import pandas as pd
 
