@@ -29,33 +29,33 @@ schema (``docs/evaluation.md``).
 
 from __future__ import annotations
 
+import ctypes.util
 import hashlib
 import json
 import math
+import multiprocessing as mp
 import os
 import re
+import shutil
+import signal
 import threading
 import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Callable, Iterable, Literal
-import ctypes.util
-import multiprocessing as mp
-import shutil
-import signal
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from redins.geometry import axes as geometry
-from redins.nav.chain import CHAIN_AIDS as AIDS, ChainConfig, EpochBlock, InitialState, NavChain
-from redins.core.errors import ConfigError
 from redins.core.config import load_toml, preset_names, preset_path, validate
-from redins.core.magfield import declination_inclination, TrackField
+from redins.core.errors import ConfigError
+from redins.core.magfield import TrackField, declination_inclination
 from redins.evaluation.errors import nav_errors
+from redins.geometry import axes as geometry
 from redins.io.logio import nav_columns
 from redins.nav.align import static_alignment
+from redins.nav.chain import CHAIN_AIDS as AIDS, ChainConfig, EpochBlock, InitialState, NavChain
 from redins.nav.fusion import ls_fuse
 from redins.sim.run import Simulator, truth_columns
 from redins.sim.scenario import load_scenario

@@ -11,15 +11,15 @@ from a fixed quasi-random sample), so the two columns mean the same thing.
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 from typing import Any
-import time
 
 import numpy as np
 
-from redins.evaluation.covariance import analyse, CovResult
 from redins.evaluation import campaign as cp
 from redins.evaluation.campaign import CampaignDir, canonical_config, config_key, load_campaign
+from redins.evaluation.covariance import CovResult, analyse
 from redins.evaluation.report import PARAMETERS, predicted_ratio
 from redins.evaluation.stats import quantile_ci
 

@@ -31,7 +31,7 @@ import numpy as np
 from redins.core.rotations import quat_to_euler_array
 from redins.geometry import axes as geo
 from redins.io import bus
-from redins.nav.chain import ChainConfig, epoch_sigma, EpochBlock, initial_from_degrees, NavChain
+from redins.nav.chain import ChainConfig, EpochBlock, NavChain, epoch_sigma, initial_from_degrees
 from redins.nav.fdi import FaultManager, FdiConfig
 from redins.sensors.presets import load_sensor_preset
 from redins.sim.run import Simulator

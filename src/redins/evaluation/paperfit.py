@@ -35,13 +35,13 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+import tomli_w
 
 from redins.core.config import load_toml, preset_path
 from redins.core.errors import ConfigError
 from redins.evaluation.campaign import flight_duration, load_campaign, run_campaign
-from redins.evaluation.report import _fmt, aggregate, PARAMETERS, ratio_text, table_rows
+from redins.evaluation.report import PARAMETERS, _fmt, aggregate, ratio_text, table_rows
 from redins.sensors.presets import load_sensor_preset
-import tomli_w
 
 __all__ = ["TAUS", "SCALES", "ERROR_KEYS", "scaled_preset", "fit_spec", "grid_from_dirs", "fit_knobs",
            "paper_targets", "row_value", "FitResult"]

@@ -18,10 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from redins.evaluation import stats
-from redins.evaluation.campaign import CampaignDir, noise_factors_body
 from redins.core.errors import ConfigError
-from redins.evaluation.campaign import canonical_config, config_key, config_label, flight_duration, series_dt, shared_truth
+from redins.evaluation import stats
+from redins.evaluation.campaign import (
+    CampaignDir, canonical_config, config_key, config_label, flight_duration, noise_factors_body, series_dt,
+    shared_truth,
+)
 from redins.evaluation.plots import ground_track_png
 from redins.geometry import axes as geometry
 from redins.io.logio import atomic_output, write_text_atomic

@@ -21,11 +21,11 @@ nT; latitude/longitude deg; altitude m (WGS84 ellipsoidal); velocity m/s NED; ti
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import struct
 import zlib
 from dataclasses import dataclass, fields
-import hashlib
-import hmac
 
 import numba
 import numpy as np

@@ -55,9 +55,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from redins.core.errors import RedinsError
 from redins.core import earth
 from redins.core.config import validate
+from redins.core.errors import RedinsError
 from redins.nav.fusion import ls_fuse
 from redins.nav.preprocess import CalibrationFile
 

@@ -32,13 +32,13 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
+import tomli_w
 from numba import njit
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from redins.core.config import load_toml, validate
 from redins.core.errors import ConfigError
 from redins.nav.types import EpochBlock
-import tomli_w
 
 __all__ = [
     "EP_PARTIAL",

@@ -33,11 +33,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import tomli_w
 
 from redins.core.config import validate
 from redins.io.logio import atomic_output, write_text_atomic
-from redins.sensors.presets import load_sensor_preset, SensorPreset
-import tomli_w
+from redins.sensors.presets import SensorPreset, load_sensor_preset
 
 __all__ = ["FLICKER", "AllanResult", "allan_deviation", "fit_noise", "characterise", "plot_allan",
            "to_preset", "write_preset"]

@@ -25,7 +25,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from redins.core.errors import LogFormatError
-from redins.io.readers.base import READER_SUFFIXES, RESAMPLING, Instance, RealLog, build_log
+from redins.io.readers.base import Instance, READER_SUFFIXES, RESAMPLING, RealLog, build_log
 from redins.io.readers.dataflash import read_dataflash
 from redins.io.readers.mapping import read_mapped
 from redins.io.readers.ulog import read_ulog

@@ -30,19 +30,19 @@ instance and the block's body frame is the vehicle frame of the reference.
 
 from __future__ import annotations
 
-from pathlib import Path
 import contextlib
 import datetime as _dt
 import os
 import sys
 import tempfile
+from pathlib import Path
 
 import numpy as np
 
 from redins.core.errors import LogFormatError
-from redins.io.readers.base import RealLog, build_log
 from redins.core.magfield import decimal_year
 from redins.core.rotations import euler_to_dcm, euler_to_quat_array
+from redins.io.readers.base import RealLog, build_log
 
 __all__ = ["read_dataflash"]
 

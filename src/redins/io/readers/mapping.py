@@ -48,10 +48,10 @@ import numpy as np
 
 from redins.core.config import load_toml
 from redins.core.errors import ConfigError, LogFormatError
-from redins.io.readers.base import RealLog, build_log
 from redins.core.rotations import euler_to_quat_array
 from redins.geometry.axes import mounting_matrix
 from redins.io.logio import read_table
+from redins.io.readers.base import RealLog, build_log
 
 __all__ = ["read_mapped", "UNITS"]
 

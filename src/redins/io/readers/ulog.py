@@ -40,19 +40,19 @@ n the calibration slot whose CAL_<S>n_ID equals the instance's device_id.
 
 from __future__ import annotations
 
+import datetime as _dt
 import math
 from pathlib import Path
-import datetime as _dt
 
 import numpy as np
 
-from redins.core.errors import LogFormatError
-from redins.io.readers.base import RealLog, build_log
-from redins.io.readers.resample import clean_times, timing_report
 from redins.core import earth
 from redins.core.baro import pressure_from_altitude
+from redins.core.errors import LogFormatError
 from redins.core.magfield import decimal_year
 from redins.core.rotations import euler_to_dcm, quat_to_euler_array
+from redins.io.readers.base import RealLog, build_log
+from redins.io.readers.resample import clean_times, timing_report
 
 __all__ = ["read_ulog", "px4_rotation", "PX4_ROTATIONS"]
 
