@@ -380,7 +380,8 @@ class _ArrowColumns:
         col = self.table.column(name)
         if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_boolean(col.type)):
             return None
-        col = col.cast(pa.float64(), safe=False)  # (unsafe: an int64 beyond 2⁵³ rounds, as numpy's astype)
+        if col.type != pa.float64():  # (pyarrow.compute, ≈ 0.1 s to load: only for the other numeric types)
+            col = col.cast(pa.float64(), safe=False)  # (unsafe: an int64 beyond 2⁵³ rounds, as numpy's astype)
         # from the value buffers: pyarrow's to_numpy imports pandas (≈ 0.4 s of start-up)
         out = np.empty(len(col))
         i = 0
