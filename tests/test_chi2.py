@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from redins.core.chi2 import chi2
+from redins.core.chi2 import chi2, ncx2
 
 
 @pytest.mark.parametrize("dof", [1, 2, 3, 4, 5, 8, 13, 29])
@@ -33,3 +33,20 @@ def test_edges():
     assert chi2.isf(0.0, 3) == math.inf and chi2.isf(1.0, 3) == 0.0
     assert chi2.ppf(0.0, 3) == 0.0 and chi2.ppf(1.0, 3) == math.inf
     assert np.isnan(chi2.isf(1.5, 3)) and np.isnan(chi2.ppf(-0.1, 3))
+
+
+def test_noncentral_tail_same_bits_as_scipy_stats():
+    stats = pytest.importorskip("scipy.stats")
+    for dof in (1, 2, 3, 5, 9):
+        for x in (-1.0, 0.0, 0.5, 3.0, 10.8, 30.0, 300.0):
+            for nc in (0.0, 1e-12, 0.3, 5.0, 40.0, 200.0):
+                assert ncx2.sf(x, dof, nc) == stats.ncx2.sf(x, dof, nc)
+
+
+def test_noncentral_tail_closed_form():
+    """dof 1: ncχ² = (Z + √nc)², so P(> x) = Q(√x − √nc) + Q(√x + √nc), Q the normal tail."""
+    q = lambda z: 0.5 * math.erfc(z / math.sqrt(2.0))  # noqa: E731
+    for x in (0.5, 3.0, 10.0):
+        for nc in (0.3, 5.0, 20.0):
+            r = math.sqrt(x)
+            assert ncx2.sf(x, 1, nc) == pytest.approx(q(r - math.sqrt(nc)) + q(r + math.sqrt(nc)), rel=1e-10)

@@ -61,6 +61,7 @@ PENDING: set[tuple[str, str, str]] = {
     ("redins.nav.ekf", "redins.core.chi2", "local"),
     # --- geometry/*, outputs/*, realtime/* (H33): function-local imports
     ("redins.geometry.axes", "redins.core.config", "local"),
+    ("redins.geometry.axes", "redins.core.chi2", "local"),
     ("redins.outputs", "redins.core.rotations", "local"),
     ("redins.outputs.mavlink", "inspect", "local"),
     ("redins.realtime.emulator", "redins.sim.run", "local"),

@@ -1,10 +1,12 @@
-"""The χ² quantiles of the fault tests and the filter's innovation gates, without
-importing ``scipy.stats`` (≈ 0.5-1 s of start-up for two numbers).
+"""The χ² quantiles of the fault tests and the filter's innovation gates, and the
+noncentral χ² tail of the minimum detectable bias, without importing ``scipy.stats``
+(≈ 0.45 s of CPU at start-up for a handful of numbers).
 
 ``chi2.isf(p, dof)`` and ``chi2.ppf(q, dof)`` evaluate exactly what
 ``scipy.stats.chi2.isf`` / ``.ppf`` evaluate (``scipy.special.chdtri`` and
-``2·gammaincinv(dof/2, q)``, the same special functions ``scipy.stats`` calls), so the
-thresholds are the same to the last bit (``tests/test_layers.py`` checks it)."""
+``2·gammaincinv(dof/2, q)``, the same special functions ``scipy.stats`` calls), and
+``ncx2.sf`` the boost ufunc behind ``scipy.stats.ncx2.sf``, so the thresholds are the same
+to the last bit (``tests/test_chi2.py`` checks it)."""
 
 from __future__ import annotations
 
@@ -13,7 +15,12 @@ import math
 import numpy as np
 from scipy import special
 
-__all__ = ["chi2"]
+try:  # the boost ufunc scipy.stats.ncx2.sf evaluates (scipy ≥ 1.10); else scipy.stats itself
+    from scipy.special._ufuncs import _ncx2_sf
+except ImportError:  # pragma: no cover
+    _ncx2_sf = None
+
+__all__ = ["chi2", "ncx2"]
 
 
 class _Chi2:
@@ -35,3 +42,23 @@ class _Chi2:
 
 
 chi2 = _Chi2()
+
+
+class _Ncx2:
+    """The noncentral χ² distribution's survival function (scalar arguments)."""
+
+    @staticmethod
+    def sf(x: float, dof: float, nc: float) -> np.float64:
+        """P(ncχ²(dof, nc) > x): ``scipy.stats.ncx2.sf`` to the last bit (x ≥ 0, nc ≥ 0)."""
+        if _ncx2_sf is None:  # pragma: no cover
+            from scipy.stats import ncx2 as _scipy_ncx2
+
+            return _scipy_ncx2.sf(x, dof, nc)
+        if not (nc >= 0.0 and dof > 0.0) or math.isnan(x):
+            return np.float64(math.nan)
+        if x <= 0.0:  # the whole distribution lies above (scipy: 1 at and below the support's edge)
+            return np.float64(1.0)
+        return np.float64(_ncx2_sf(x, dof, nc) if nc != 0 else special.chdtrc(dof, x))
+
+
+ncx2 = _Ncx2()

@@ -458,7 +458,7 @@ def gdop(H: Any) -> float:
 
 def chi2_threshold(dof: int, pfa: float) -> float:
     """Detection threshold T of the χ² test: P(χ²(dof) > T) = pfa."""
-    from scipy.stats import chi2
+    from redins.core.chi2 import chi2
 
     _check_prob(pfa, "pfa")
     if dof < 1:
@@ -476,7 +476,7 @@ def noncentrality(dof: int, pfa: float, pmd: float) -> float:
     """λ0 with P(ncχ²(dof, λ0) > T) = 1 − pmd at the threshold T = chi2_threshold(dof, pfa):
     the smallest noncentrality detected with probability 1 − pmd."""
     from scipy.optimize import brentq
-    from scipy.stats import ncx2
+    from redins.core.chi2 import ncx2
 
     _check_prob(pmd, "pmd")
     T = chi2_threshold(dof, pfa)
