@@ -482,7 +482,7 @@ def test_half_angle_helper_matches_direct_trigonometry():
     """cos(a/2), sin(a/2) from cos a, sin a (the quaternion of the fast path) against
     math.cos/sin of a/2, for angles over several turns (unwrapped headings) and at the
     branch points (a = ±π/2 + kπ, a = π + 2kπ)."""
-    from redins.sim.trajectory import _half
+    from redins.sim.kinematics import _half
 
     a = np.concatenate([np.linspace(-20.0, 20.0, 4001),
                         np.array([k * math.pi / 2 for k in range(-12, 13)]),
