@@ -58,7 +58,7 @@ def test_adc_epochs_are_the_decimators_means():
     is the ADC-rate truth at every n-th sample with the increments summed over the epoch."""
     from redins.nav.preprocess import Decimator
     from redins.sim.run import _epoch_truth
-    from redins.sim.trajectory import TruthChunk
+    from redins.sim.truth import TruthChunk
 
     sim = Simulator("short", seed=5)
     n, ng, na = sim.n_avg, sim.h_gyro.shape[0], sim.h_accel.shape[0]

@@ -25,7 +25,7 @@ the measurement noise, and the gains do not depend on them; so running the recur
 one source group at a time gives that group's share, and the shares add up to the total
 (checked against one pass with every source at once in ``tests/test_covariance.py``).
 
-Everything per filter epoch is one numba kernel (:func:`_run`) over plain arrays; all
+Everything per filter epoch is one numba kernel (``covariance_kernels._run``) over plain arrays; all
 groups of one configuration are propagated in the same pass, the filter's covariance once.
 Units: SI (m, m/s, rad, rad/s, m/s², Pa for the barometer's pressure errors, nT for the
 magnetometer).
@@ -33,48 +33,47 @@ magnetometer).
 
 from __future__ import annotations
 
+import copy
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numba import njit
 
+from redins.core.magfield import declination_inclination, field_ned
+from redins.core.rotations import dcm_to_euler, quat_to_dcm_array
+from redins.evaluation import campaign as cp
 from redins.nav import ekf as _ekf
-from redins.nav.ekf import (
-    A_C,
-    A_FN,
-    A_T,
-    IA,
-    IBB,
-    IDD,
-    IGP,
-    IHI,
-    IR,
-    IV,
-    K_BARO,
-    K_GP_W,
-    K_GV_GM,
-    K_GV_TAU,
-    K_GV_W,
-    K_MAG,
-    NX,
+from redins.nav.align import static_alignment
+from redins.nav.chain import AID_COLUMNS, EpochBlock
+from redins.evaluation.covariance_kernels import (
+    K_ACCEL,
+    K_AID,
+    K_GYRO,
+    N_ROLE,
+    NY,
+    R_BB,
+    R_BW,
+    R_GP,
+    R_GV,
+    R_HI,
+    R_SI,
+    T_CONST,
+    T_GM,
+    T_RW,
+    _run,
 )
+from redins.sim.modules import _perp_basis
+from redins.sim.run import Simulator
+from redins.sim.trajectory import TrajectoryGenerator
 
 __all__ = ["SourceGroup", "TruthModel", "Trajectory", "CovResult", "build_trajectory", "build_truth_model",
            "analyse", "GROUP_ORDER"]
 
 _G0 = 9.80665
-NY = NX  # navigation error (9) + the filter's 16 bias-type estimates
 # signal indices (columns of Trajectory.sig)
 S_ONE, S_W, S_F, S_DTG, S_DTA, S_DTW, S_DTF, S_P2 = 0, 1, 4, 7, 8, 9, 12, 15
-# state types
-T_CONST, T_GM, T_RW = 0, 1, 2
-# kinds: how a source enters (gyro / accelerometer fused error, or an aid's measurement only)
-K_GYRO, K_ACCEL, K_AID = 0, 1, 2
-# roles of aid sources (index into SourceGroup.aid)
-R_GP, R_GV, R_BB, R_BW, R_HI, R_SI = 0, 3, 6, 7, 8, 11
-N_ROLE = 20
 # white measurement noises (index into SourceGroup.rw)
 W_GP, W_GV, W_BARO, W_MAG = 0, 1, 2, 3
 
@@ -165,8 +164,6 @@ class SourceGroup:
 
     def scaled(self, f: float) -> "SourceGroup":
         """The group with every variance (initial, driving, white) times f."""
-        import copy
-
         g = copy.copy(self)
         g.P0, g.Qv, g.E0, g.Wg, g.Wa = self.P0 * f, self.Qv * f, self.E0 * f, self.Wg * f, self.Wa * f
         g.rgp, g.rgv, g.rbaro, g.rmag = self.rgp * f, self.rgv * f, self.rbaro * f, self.rmag * f
@@ -287,12 +284,6 @@ def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 
     covariance epochs (every ``t_cov`` s from the end of the alignment), and the
     simulator built for ``config`` (its axes, mounting, preset, temperature profile and
     aiding configuration; no sensor data are simulated)."""
-    from redins.evaluation import campaign as cp
-    from redins.core.magfield import field_ned
-    from redins.core.rotations import quat_to_dcm_array
-    from redins.sim.run import Simulator
-    from redins.sim.trajectory import TrajectoryGenerator
-
     scn = cp.campaign_scenario(spec)
     gen = TrajectoryGenerator(scn, workers=1)
     sim = Simulator(scn, seed=1, config=cp.canonical_config(config), preset=spec.preset, fast=True,
@@ -389,39 +380,28 @@ def _matrix_states(b: _Builder, kind, cols, sigma2, sig_base):
     return b.add(kind, sidx, dirs, T_CONST, P0=_vec_outer(cols, sigma2))
 
 
-def build_truth_model(traj: Trajectory, sim, config: str, *, flicker_per_decade: int | None = 1,
-                      common_mode: dict | None = None, include: tuple[str, ...] | None = None) -> TruthModel:
-    """The source groups of the simulator's error model for one configuration.
+class _ModelContext:
+    """What the group builders of one configuration share: the fused-error maps L (body
+    fused error per module error, per kind), the mounting, the alignment attitude c0
+    (C_b→n), the reference field bn (nT) and the local gravity (m/s²)."""
 
-    Per-module sources enter the filter only through the least-squares fused output
-    L·ε (L = M(HᵀH)⁻¹Hᵀ, body), so each per-module process is represented exactly by its
-    image in the fused body axes: an i.i.d. bias process of variance σ² per module by 3
-    states of covariance σ²LLᵀ; an error proportional to the input (scale factor,
-    misalignment, g-sensitivity, scale-factor temperature coefficient) by the 9 entries of
-    the fused 3×3 error matrix. ``flicker_per_decade``: Gauss-Markov components of the
-    flicker bias instability per decade (the simulator uses the preset's, 3; None = the
-    preset's); ``common_mode``: the what-if of a drift shared by all modules,
-    {"gyro_dph": σ, "accel_ug": σ, "tau_s": τ} (a Gauss-Markov bias common to every module
-    of a bank). ``include``: only these group names."""
-    M = sim.mount
-    pre = sim.preset
-    g_par, a_par = pre.params("gyro"), pre.params("accel")
-    th = pre.thermal
-    out: list[SourceGroup] = []
-    notes: list[str] = []
-    Ls = {}
-    for kind, h, par in ((K_GYRO, sim.h_gyro, g_par), (K_ACCEL, sim.h_accel, a_par)):
-        Ls[kind] = M @ np.linalg.inv(h.T @ h) @ h.T  # (3,N): body fused error per module error
-    c0 = traj.c0
-    bn = traj.bn
-    bH2 = bn[0] ** 2 + bn[1] ** 2
-    g_loc = float(np.linalg.norm(traj.sig0[S_F:S_F + 3]))
+    def __init__(self, traj: Trajectory, sim):
+        self.traj = traj
+        self.sim = sim
+        self.M = M = sim.mount
+        self.Ls = {kind: M @ np.linalg.inv(h.T @ h) @ h.T for kind, h in ((K_GYRO, sim.h_gyro),
+                                                                           (K_ACCEL, sim.h_accel))}
+        self.c0 = traj.c0
+        self.bn = traj.bn
+        self.bH2 = self.bn[0] ** 2 + self.bn[1] ** 2
+        self.g_loc = float(np.linalg.norm(traj.sig0[S_F:S_F + 3]))
 
-    def j0_of(grp: SourceGroup) -> np.ndarray:
+    def j0_of(self, grp: SourceGroup) -> np.ndarray:
         """Initial navigation error per unit state: the static alignment levels with the
         fused accelerometer error and takes the heading from the magnetometer with the
         levelled (tilted) field (φ_N = (Cε)_E/g, φ_E = −(Cε)_N/g, φ_D from the zeroed
         magnetometer residual)."""
+        bn, c0, bH2, g_loc, traj = self.bn, self.c0, self.bH2, self.g_loc, self.traj
         J = np.zeros((9, grp.n))
         hmag = (bn[0] * c0[1, :] - bn[1] * c0[0, :]) / bH2
         bb0 = c0.T @ bn
@@ -442,82 +422,102 @@ def build_truth_model(traj: Trajectory, sim, config: str, *, flicker_per_decade:
             J[6, i], J[7, i], J[8, i] = pN, pE, pD
         return J
 
-    def white_align(Wa) -> np.ndarray:
+    def white_align(self, Wa) -> np.ndarray:
         """Initial attitude covariance from the accelerometer white noise averaged over the
         alignment window (with the tilt's effect on the magnetic heading)."""
+        bn, c0, bH2, g_loc = self.bn, self.c0, self.bH2, self.g_loc
         A = np.zeros((3, 3))
         A[0] = c0[1] / g_loc
         A[1] = -c0[0] / g_loc
         A[2] = (bn[0] * bn[2] * A[0] + bn[1] * bn[2] * A[1]) / bH2
         E = np.zeros((9, 9))
-        E[6:9, 6:9] = A @ (Wa / traj.align_s) @ A.T
+        E[6:9, 6:9] = A @ (Wa / self.traj.align_s) @ A.T
         return E
 
-    for kind, par, kn in ((K_GYRO, g_par, "gyro"), (K_ACCEL, a_par, "accel")):
-        L = Ls[kind]
-        LL = L @ L.T
-        N = L.shape[1]
-        Mh = (sim.h_gyro if kind == K_GYRO else sim.h_accel) @ M.T  # module axes, body
-        eye = np.eye(3)
-        # turn-on bias
-        b = _Builder(f"{kn} turn-on bias")
-        b.add(kind, S_ONE, eye, T_CONST, P0=par.bias_turn_on ** 2 * LL)
-        out.append(b.build(j0_of))
-        # bias instability (flicker as a sum of Gauss-Markov processes)
-        b = _Builder(f"{kn} bias instability")
-        p2 = par if flicker_per_decade is None else par.replace(flicker_per_decade=int(flicker_per_decade))
-        sigs, taus = p2.bias_components()
-        for s_j, t_j in zip(sigs, taus):
-            b.add(kind, S_ONE, eye, T_GM, float(t_j), P0=s_j ** 2 * LL, Qv=s_j ** 2 * LL)
-        out.append(b.build(j0_of))
-        # random walk
-        b = _Builder("gyro rate random walk" if kind == K_GYRO else "accel random walk")
-        b.add(kind, S_ONE, eye, T_RW, P0=np.zeros((3, 3)), Qv=par.rate_random_walk ** 2 * LL)
-        out.append(b.build(j0_of))
-        # white noise + quantisation (LSB²/12 per ADC sample)
-        q = par.white_density ** 2 + par.lsb ** 2 / (12.0 * par.adc_rate_hz)
-        g = _empty_group(f"{kn} white noise")
-        if kind == K_GYRO:
-            g.Wg = q * LL
-        else:
-            g.Wa = q * LL
-            g.E0 = white_align(g.Wa)
-        out.append(g)
-        # scale factor (+ the quadratic nonlinearity per module)
-        sgb = S_W if kind == K_GYRO else S_F
-        b = _Builder(f"{kn} scale factor")
-        cols = [np.outer(L[:, i], Mh[i]) for i in range(N)]
-        _matrix_states(b, kind, cols, par.scale_factor ** 2, sgb)
-        k2 = par.nonlinearity / par.range
-        p2base = S_P2 if kind == K_GYRO else S_P2 + sim.h_gyro.shape[0]
-        b.add(kind, p2base + np.arange(N), L.T, T_CONST, P0=np.eye(N) * k2 ** 2)
-        out.append(b.build(j0_of))
-        # misalignment: the axis tilted by δ ⟂ n (two components per module)
-        from redins.sim.modules import _perp_basis
 
-        b = _Builder(f"{kn} misalignment")
-        h_inst = sim.h_gyro if kind == K_GYRO else sim.h_accel
-        cols = []
-        for i in range(N):
-            e1, e2 = _perp_basis(h_inst[i])
-            cols += [np.outer(L[:, i], M @ e1), np.outer(L[:, i], M @ e2)]
-        _matrix_states(b, kind, cols, par.misalignment ** 2, sgb)
+def _imu_groups(cx: _ModelContext, kind: int, par, kn: str, flicker_per_decade: int | None) -> list[SourceGroup]:
+    """The source groups of one inertial bank (kind K_GYRO / K_ACCEL, its preset
+    parameters par, name kn): turn-on bias, bias instability, random walk, white noise,
+    scale factor, misalignment, g-sensitivity (gyros), temperature."""
+    sim, M = cx.sim, cx.M
+    th = sim.preset.thermal
+    j0_of = cx.j0_of
+    out: list[SourceGroup] = []
+    L = cx.Ls[kind]
+    LL = L @ L.T
+    N = L.shape[1]
+    Mh = (sim.h_gyro if kind == K_GYRO else sim.h_accel) @ M.T  # module axes, body
+    eye = np.eye(3)
+    # turn-on bias
+    b = _Builder(f"{kn} turn-on bias")
+    b.add(kind, S_ONE, eye, T_CONST, P0=par.bias_turn_on ** 2 * LL)
+    out.append(b.build(j0_of))
+    # bias instability (flicker as a sum of Gauss-Markov processes)
+    b = _Builder(f"{kn} bias instability")
+    p2 = par if flicker_per_decade is None else par.replace(flicker_per_decade=int(flicker_per_decade))
+    sigs, taus = p2.bias_components()
+    for s_j, t_j in zip(sigs, taus):
+        b.add(kind, S_ONE, eye, T_GM, float(t_j), P0=s_j ** 2 * LL, Qv=s_j ** 2 * LL)
+    out.append(b.build(j0_of))
+    # random walk
+    b = _Builder("gyro rate random walk" if kind == K_GYRO else "accel random walk")
+    b.add(kind, S_ONE, eye, T_RW, P0=np.zeros((3, 3)), Qv=par.rate_random_walk ** 2 * LL)
+    out.append(b.build(j0_of))
+    # white noise + quantisation (LSB²/12 per ADC sample)
+    q = par.white_density ** 2 + par.lsb ** 2 / (12.0 * par.adc_rate_hz)
+    g = _empty_group(f"{kn} white noise")
+    if kind == K_GYRO:
+        g.Wg = q * LL
+    else:
+        g.Wa = q * LL
+        g.E0 = cx.white_align(g.Wa)
+    out.append(g)
+    # scale factor (+ the quadratic nonlinearity per module)
+    sgb = S_W if kind == K_GYRO else S_F
+    b = _Builder(f"{kn} scale factor")
+    cols = [np.outer(L[:, i], Mh[i]) for i in range(N)]
+    _matrix_states(b, kind, cols, par.scale_factor ** 2, sgb)
+    k2 = par.nonlinearity / par.range
+    p2base = S_P2 if kind == K_GYRO else S_P2 + sim.h_gyro.shape[0]
+    b.add(kind, p2base + np.arange(N), L.T, T_CONST, P0=np.eye(N) * k2 ** 2)
+    out.append(b.build(j0_of))
+    # misalignment: the axis tilted by δ ⟂ n (two components per module)
+    b = _Builder(f"{kn} misalignment")
+    h_inst = sim.h_gyro if kind == K_GYRO else sim.h_accel
+    cols = []
+    for i in range(N):
+        e1, e2 = _perp_basis(h_inst[i])
+        cols += [np.outer(L[:, i], M @ e1), np.outer(L[:, i], M @ e2)]
+    _matrix_states(b, kind, cols, par.misalignment ** 2, sgb)
+    out.append(b.build(j0_of))
+    if kind == K_GYRO:
+        b = _Builder("gyro g-sensitivity")
+        cols = [np.outer(L[:, i], M @ eye[k]) for i in range(N) for k in range(3)]
+        _matrix_states(b, kind, cols, par.g_sensitivity ** 2, S_F)
         out.append(b.build(j0_of))
-        if kind == K_GYRO:
-            b = _Builder("gyro g-sensitivity")
-            cols = [np.outer(L[:, i], M @ eye[k]) for i in range(N) for k in range(3)]
-            _matrix_states(b, kind, cols, par.g_sensitivity ** 2, S_F)
-            out.append(b.build(j0_of))
-        # temperature: bias tempco × ΔT(t) (common part) and × the module's own offset,
-        # scale-factor tempco × ΔT(t)
-        b = _Builder(f"{kn} temperature")
-        b.add(kind, S_DTG if kind == K_GYRO else S_DTA, eye, T_CONST, P0=par.bias_tempco ** 2 * LL)
-        b.add(kind, S_ONE, eye, T_CONST, P0=(par.bias_tempco * th.module_offset_k) ** 2 * LL)
-        cols = [np.outer(L[:, i], Mh[i]) for i in range(N)]
-        _matrix_states(b, kind, cols, par.scale_factor_tempco ** 2, S_DTW if kind == K_GYRO else S_DTF)
-        out.append(b.build(j0_of))
-    # ---- aids
-    ac = sim.aiding_cfg
+    # temperature: bias tempco × ΔT(t) (common part) and × the module's own offset,
+    # scale-factor tempco × ΔT(t)
+    b = _Builder(f"{kn} temperature")
+    b.add(kind, S_DTG if kind == K_GYRO else S_DTA, eye, T_CONST, P0=par.bias_tempco ** 2 * LL)
+    b.add(kind, S_ONE, eye, T_CONST, P0=(par.bias_tempco * th.module_offset_k) ** 2 * LL)
+    cols = [np.outer(L[:, i], Mh[i]) for i in range(N)]
+    _matrix_states(b, kind, cols, par.scale_factor_tempco ** 2, S_DTW if kind == K_GYRO else S_DTF)
+    out.append(b.build(j0_of))
+    return out
+
+
+_PA_PER_HPA = 100.0
+_S_PER_H = 3600.0
+_NT_PER_UT = 1e3
+
+
+def _aid_groups(cx: _ModelContext) -> list[SourceGroup]:
+    """The source groups of the aids: GNSS (Gauss-Markov position and velocity errors and
+    their white parts), barometer (bias, weather drift, noise), magnetometer (hard and soft
+    iron, noise)."""
+    ac = cx.sim.aiding_cfg
+    j0_of = cx.j0_of
+    out: list[SourceGroup] = []
     b = _Builder("GNSS")
     gcfg = ac.gnss
     ps = np.asarray(gcfg.pos_sigma_m, float)
@@ -534,43 +534,74 @@ def build_truth_model(traj: Trajectory, sim, config: str, *, flicker_per_decade:
     bc = ac.barometer
     b.aid[R_BB] = b.add(K_AID, S_ONE, np.zeros(3), T_CONST, P0=[[bc.bias_sigma_pa ** 2]])[0]
     if bc.weather_model == "gauss_markov":
-        sw = bc.weather_sigma_hpa * 100.0
-        b.aid[R_BW] = b.add(K_AID, S_ONE, np.zeros(3), T_GM, bc.weather_tau_h * 3600.0, P0=[[0.0]], Qv=[[sw ** 2]])[0]
+        sw = bc.weather_sigma_hpa * _PA_PER_HPA
+        b.aid[R_BW] = b.add(K_AID, S_ONE, np.zeros(3), T_GM, bc.weather_tau_h * _S_PER_H, P0=[[0.0]],
+                            Qv=[[sw ** 2]])[0]
     elif bc.weather_model == "random_walk":
-        q = (bc.weather_rw_hpa_per_sqrt_h * 100.0 / 60.0) ** 2
+        q = (bc.weather_rw_hpa_per_sqrt_h * _PA_PER_HPA / 60.0) ** 2  # Pa²/s (√h = 60 √s)
         b.aid[R_BW] = b.add(K_AID, S_ONE, np.zeros(3), T_RW, P0=[[0.0]], Qv=[[q]])[0]
     b.extra = {"rbaro": bc.noise_pa ** 2 + bc.resolution_pa ** 2 / 12.0}
     out.append(b.build(j0_of))
     b = _Builder("magnetometer")
     mc = ac.magnetometer
     for a in range(3):
-        b.aid[R_HI + a] = b.add(K_AID, S_ONE, np.zeros(3), T_CONST, P0=[[(mc.hard_iron_sigma_ut * 1e3) ** 2]])[0]
+        b.aid[R_HI + a] = b.add(K_AID, S_ONE, np.zeros(3), T_CONST,
+                                P0=[[(mc.hard_iron_sigma_ut * _NT_PER_UT) ** 2]])[0]
     for k in range(9):
         b.aid[R_SI + k] = b.add(K_AID, S_ONE, np.zeros(3), T_CONST, P0=[[mc.soft_iron_sigma ** 2]])[0]
-    nz = float(np.mean(np.asarray(mc.noise_ut, float) ** 2)) * 1e6 + (mc.resolution_ut * 1e3) ** 2 / 12.0
+    nz = float(np.mean(np.asarray(mc.noise_ut, float) ** 2)) * 1e6 + (mc.resolution_ut * _NT_PER_UT) ** 2 / 12.0
     b.extra = {"rmag": nz}
     grp = b.build(j0_of)
     # the magnetometer noise averaged over the alignment window sets part of the heading
     grp.E0 = np.zeros((9, 9))
-    grp.E0[8, 8] = nz / bH2 / max(traj.mag_align_n, 1)
+    grp.E0[8, 8] = nz / cx.bH2 / max(cx.traj.mag_align_n, 1)
     out.append(grp)
-    notes.append("barometer temperature coefficient (fixed 1 Pa/K, not drawn per run): a deterministic "
-                 "error, not a variance; not in the model")
+    return out
+
+
+def _common_mode_group(cx: _ModelContext, common_mode: dict) -> SourceGroup:
+    """The what-if of a drift shared by every module of a bank: a Gauss-Markov bias
+    {"gyro_dph": σ °/h, "accel_ug": σ µg, "tau_s": τ s}."""
+    b = _Builder("common-mode")
+    tau = float(common_mode.get("tau_s", 1800.0))
+    for kind, key, unit in ((K_GYRO, "gyro_dph", math.pi / 180.0 / 3600.0), (K_ACCEL, "accel_ug", 1e-6 * _G0)):
+        s = float(common_mode.get(key, 0.0)) * unit
+        if s <= 0.0:
+            continue
+        L = cx.Ls[kind]
+        v = L @ np.ones(L.shape[1])  # a bias b shared by every module: fused error b·L·1
+        C = s ** 2 * np.outer(v, v)
+        b.add(kind, S_ONE, np.eye(3), T_GM, tau, P0=C, Qv=C)
+    return b.build(cx.j0_of)
+
+
+def build_truth_model(traj: Trajectory, sim, config: str, *, flicker_per_decade: int | None = 1,
+                      common_mode: dict | None = None, include: tuple[str, ...] | None = None) -> TruthModel:
+    """The source groups of the simulator's error model for one configuration.
+
+    Per-module sources enter the filter only through the least-squares fused output
+    L·ε (L = M(HᵀH)⁻¹Hᵀ, body), so each per-module process is represented exactly by its
+    image in the fused body axes: an i.i.d. bias process of variance σ² per module by 3
+    states of covariance σ²LLᵀ; an error proportional to the input (scale factor,
+    misalignment, g-sensitivity, scale-factor temperature coefficient) by the 9 entries of
+    the fused 3×3 error matrix. ``flicker_per_decade``: Gauss-Markov components of the
+    flicker bias instability per decade (the simulator uses the preset's, 3; None = the
+    preset's); ``common_mode``: the what-if of a drift shared by all modules,
+    {"gyro_dph": σ, "accel_ug": σ, "tau_s": τ} (a Gauss-Markov bias common to every module
+    of a bank). ``include``: only these group names."""
+    pre = sim.preset
+    cx = _ModelContext(traj, sim)
+    out: list[SourceGroup] = []
+    for kind, par, kn in ((K_GYRO, pre.params("gyro"), "gyro"), (K_ACCEL, pre.params("accel"), "accel")):
+        out += _imu_groups(cx, kind, par, kn, flicker_per_decade)
+    out += _aid_groups(cx)
+    notes = ["barometer temperature coefficient (fixed 1 Pa/K, not drawn per run): a deterministic "
+             "error, not a variance; not in the model"]
     if common_mode:
-        b = _Builder("common-mode")
-        tau = float(common_mode.get("tau_s", 1800.0))
-        for kind, key, unit in ((K_GYRO, "gyro_dph", math.pi / 180.0 / 3600.0), (K_ACCEL, "accel_ug", 1e-6 * _G0)):
-            s = float(common_mode.get(key, 0.0)) * unit
-            if s <= 0.0:
-                continue
-            L = Ls[kind]
-            v = L @ np.ones(L.shape[1])  # a bias b shared by every module: fused error b·L·1
-            C = s ** 2 * np.outer(v, v)
-            b.add(kind, S_ONE, np.eye(3), T_GM, tau, P0=C, Qv=C)
-        out.append(b.build(j0_of))
+        out.append(_common_mode_group(cx, common_mode))
     if include is not None:
         out = [g for g in out if g.name in include]
-    return TruthModel(config, out, Ls[K_GYRO], Ls[K_ACCEL], notes)
+    return TruthModel(config, out, cx.Ls[K_GYRO], cx.Ls[K_ACCEL], notes)
 
 
 def merge_groups(groups: list[SourceGroup], name: str = "total") -> SourceGroup:
@@ -604,366 +635,6 @@ def merge_groups(groups: list[SourceGroup], name: str = "total") -> SourceGroup:
     m.rbaro = float(sum(g.rbaro for g in groups))
     m.rmag = float(sum(g.rmag for g in groups))
     return m
-
-
-# =========================================================================================
-# the kernel
-# =========================================================================================
-
-
-@njit(cache=True)
-def _gain(Pf, idx, h, nnz, r, ph, k):
-    """Filter gain k = P h/(hᵀPh + r) of a sparse scalar row; applies the update to Pf."""
-    n = Pf.shape[0]
-    for i in range(n):
-        s = 0.0
-        for j in range(nnz):
-            s += Pf[i, idx[j]] * h[j]
-        ph[i] = s
-    s = r
-    for j in range(nnz):
-        s += h[j] * ph[idx[j]]
-    inv = 1.0 / s
-    for i in range(n):
-        k[i] = ph[i] * inv
-    for i in range(n):
-        for j in range(n):
-            Pf[i, j] -= ph[i] * ph[j] * inv
-    for i in range(n):
-        if Pf[i, i] < 0.0:
-            Pf[i, i] = 0.0
-
-
-@njit(cache=True)
-def _upd(Pi, n, k, hi, hv, nh, r, a, kx):
-    """Π ← (I + k_X hᵀ) Π (I + k_X hᵀ)ᵀ + r k_X k_Xᵀ with k_X = (−k[0:9], k[9:25], 0), i.e.
-    Π + k_X aᵀ + a k_Xᵀ + s k_X k_Xᵀ (a = Πh, s = hᵀΠh + r; only the first NY rows and
-    columns change). Row-contiguous loops; the cross block is mirrored afterwards."""
-    for i in range(n):
-        s = 0.0
-        for j in range(nh):
-            s += Pi[i, hi[j]] * hv[j]
-        a[i] = s
-    s = r
-    for j in range(nh):
-        s += hv[j] * a[hi[j]]
-    for i in range(NY):
-        kx[i] = -k[i] if i < 9 else k[i]
-    for i in range(NY):
-        ki = kx[i]
-        ai = a[i]
-        sk = s * ki
-        row = Pi[i]
-        for j in range(NY):
-            row[j] += ki * a[j] + ai * kx[j] + sk * kx[j]
-        for j in range(NY, n):
-            row[j] += ki * a[j]
-    for i in range(NY, n):
-        row = Pi[i]
-        for j in range(NY):
-            row[j] = Pi[j, i]
-
-
-@njit(cache=True)
-def _prop_group(Pi, n, Phi, dg, T, sig_row, ci, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa,
-                R, nzc, M, d, Gq, V, Wx, fx, fI, fIx):
-    """Π ← ΦΠΦᵀ + Q for one group over the interval T (Φ: the filter's core transition on
-    the navigation rows, the sources' own dynamics elsewhere)."""
-    ns = n - NY
-    # ---- the nine navigation rows of Φ (R) and their non-zero columns
-    for a in range(9):
-        for c in range(n):
-            R[a, c] = 0.0
-        for c in range(9):
-            R[a, c] = Phi[a, c]
-        for c in range(6):
-            R[a, 9 + c] = -Phi[a, 9 + c]
-    nnz = 0
-    for c in range(15):
-        nzc[nnz] = c
-        nnz += 1
-    for i in range(ns):
-        kd = kind[i]
-        if kd > 1:
-            continue
-        fac = sig_row[sidx[i]]
-        if ttype[i] == 1:
-            fac *= tau[i] / T * (1.0 - math.exp(-T / tau[i]))
-        if fac == 0.0:
-            continue
-        col = 9 if kd == 0 else 12
-        d0, d1, d2 = dirv[i, 0] * fac, dirv[i, 1] * fac, dirv[i, 2] * fac
-        for a in range(9):
-            R[a, NY + i] = Phi[a, col] * d0 + Phi[a, col + 1] * d1 + Phi[a, col + 2] * d2
-        nzc[nnz] = NY + i
-        nnz += 1
-    # diagonal of the other rows
-    for i in range(n):
-        d[i] = 1.0
-    for i in range(9, NY):
-        d[i] = dg[i] if i >= 15 else 1.0
-    for i in range(ns):
-        if ttype[i] == 1:
-            d[NY + i] = math.exp(-T / tau[i])
-    # ---- M = R Π (9 × n), along the rows of Π
-    for a in range(9):
-        Ma = M[a]
-        for c in range(n):
-            Ma[c] = 0.0
-        for l in range(nnz):
-            cl = nzc[l]
-            ral = R[a, cl]
-            row = Pi[cl]
-            for c in range(n):
-                Ma[c] += ral * row[c]
-    # rows/cols ≥ 9: diagonal transition
-    for i in range(9, n):
-        di = d[i]
-        row = Pi[i]
-        for j in range(9, n):
-            row[j] *= di * d[j]
-    for a in range(9):
-        for c in range(9, n):
-            v = M[a, c] * d[c]
-            Pi[a, c] = v
-            Pi[c, a] = v
-        for b in range(a, 9):
-            s = 0.0
-            for l in range(nnz):
-                cl = nzc[l]
-                s += M[a, cl] * R[b, cl]
-            Pi[a, b] = s
-            Pi[b, a] = s
-    # ---- Q: white sensor noise on δv and φ: (∫C) W (∫C)ᵀ / T
-    for r_ in range(3):
-        for c_ in range(3):
-            sv = 0.0
-            sa = 0.0
-            for k1 in range(3):
-                for k2 in range(3):
-                    cc = ci[3 * r_ + k1] * ci[3 * c_ + k2]
-                    sv += cc * Wa[k1, k2]
-                    sa += cc * Wg[k1, k2]
-            Pi[3 + r_, 3 + c_] += sv / T
-            Pi[6 + r_, 6 + c_] += sa / T
-    # ---- Q of the sources (exact GM / RW discretisation, with the integral's noise): per
-    # state the factors of its block's variance v: fx (state), fI (∫x dt), fIx (their
-    # covariance); the navigation rows see ∫x dt through Gq = Φ_cols·dir·signal / T
-    for i in range(ns):
-        ti = ttype[i]
-        if ti == 1:
-            tu = tau[i]
-            ex = math.exp(-T / tu)
-            fx[i] = 1.0 - ex * ex
-            fI[i] = tu * tu * (2.0 * T / tu - 3.0 + 4.0 * ex - ex * ex)
-            fIx[i] = tu * (1.0 - ex) * (1.0 - ex)
-        elif ti == 2:
-            fx[i] = T
-            fI[i] = T * T * T / 3.0
-            fIx[i] = T * T / 2.0
-        else:
-            fx[i] = 0.0
-            fI[i] = 0.0
-            fIx[i] = 0.0
-        kd = kind[i]
-        if kd > 1 or ti == 0:
-            for a in range(9):
-                Gq[a, i] = 0.0
-            continue
-        f = sig_row[sidx[i]] / T
-        col = 9 if kd == 0 else 12
-        d0, d1, d2 = dirv[i, 0] * f, dirv[i, 1] * f, dirv[i, 2] * f
-        for a in range(9):
-            Gq[a, i] = Phi[a, col] * d0 + Phi[a, col + 1] * d1 + Phi[a, col + 2] * d2
-    for j in range(ns):
-        for a in range(9):
-            V[a, j] = 0.0
-            Wx[a, j] = 0.0
-    for e in range(nq):
-        i, j, v = qi[e], qj[e], qv[e]
-        if ttype[i] == 0:
-            continue
-        Pi[NY + i, NY + j] += v * fx[i]
-        vi = v * fI[i]
-        vx = v * fIx[i]
-        for a in range(9):
-            g = Gq[a, i]
-            V[a, j] += g * vi
-            Wx[a, j] += g * vx
-    for j in range(ns):
-        if ttype[j] == 0 or kind[j] > 1:
-            continue
-        for a in range(9):
-            w = Wx[a, j]
-            Pi[a, NY + j] += w
-            Pi[NY + j, a] += w
-            va = V[a, j]
-            if va != 0.0:
-                for b in range(9):
-                    Pi[a, b] += va * Gq[b, j]
-
-
-@njit(cache=True)
-def _run(Pf, par, model, x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0, mag_n,
-         Pis, ns, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa, rgp, rgv, rbaro, rmag, aid,
-         out_slot, out_P, out_Pf, out_vb):
-    """Every interval: the filter's propagation (``ekf._propagate`` on the truth), then
-    each group's Π; at GNSS epochs position and velocity (3 + 3 scalar updates), the
-    barometer every epoch, the magnetometer at its epochs; outputs at out_slot ≥ 0."""
-    nint = T.shape[0]
-    G = Pis.shape[0]
-    nmax = Pis.shape[1]
-    acc = np.zeros(_ekf.N_ACC)
-    est = np.zeros(NX)
-    A = np.empty((_ekf.NCORE, _ekf.NCORE))
-    Phi = np.empty((_ekf.NCORE, _ekf.NCORE))
-    Mw = np.empty((9, NX))
-    dg = np.ones(NX)
-    R = np.zeros((9, nmax))
-    M = np.zeros((9, nmax))
-    nzc = np.zeros(nmax, dtype=np.int64)
-    ph = np.empty(NX)
-    k = np.empty(NX)
-    av = np.empty(nmax)
-    kx = np.empty(NY)
-    dd = np.ones(nmax)
-    Gq = np.zeros((9, nmax))
-    V = np.zeros((9, nmax))
-    Wx = np.zeros((9, nmax))
-    fx = np.zeros(nmax)
-    fI = np.zeros(nmax)
-    fIx = np.zeros(nmax)
-    idx = np.zeros(8, dtype=np.int64)
-    h = np.zeros(8)
-    hi = np.zeros(32, dtype=np.int64)
-    hv = np.zeros(32)
-    bN, bE, bD = bn[0], bn[1], bn[2]
-    bH2 = bN * bN + bE * bE
-    t_last_gv = -1e30
-    tnow = 0.0
-    for j in range(nint):
-        Tj = T[j]
-        tnow += Tj
-        acc[A_T] = Tj
-        for c in range(3):
-            acc[A_FN + c] = fn[j, c]
-        for c in range(9):
-            acc[A_C + c] = ci[j, c]
-        xr = x[j]
-        _ekf._propagate(Pf, xr, est, acc, par, model, A, Phi, Mw, dg)
-        for g in range(G):
-            _prop_group(Pis[g], NY + ns[g], Phi, dg, Tj, sig[j], ci[j], kind[g], sidx[g], ttype[g], dirv[g], tau[g],
-                        qi[g], qj[g], qv[g], nq[g], Wg[g], Wa[g], R, nzc, M, dd, Gq, V, Wx, fx, fI, fIx)
-        if gnss[j] > 0.0:
-            for a in range(3):
-                idx[0], h[0] = IR + a, 1.0
-                idx[1], h[1] = IGP + a, -1.0
-                _gain(Pf, idx, h, 2, par[K_GP_W + a] ** 2, ph, k)
-                for g in range(G):
-                    nh = 0
-                    hi[0], hv[0] = a, 1.0
-                    hi[1], hv[1] = IGP + a, 1.0
-                    nh = 2
-                    if aid[g, R_GP + a] >= 0:
-                        hi[nh], hv[nh] = NY + aid[g, R_GP + a], -1.0
-                        nh += 1
-                    _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rgp[g, a], av, kx)
-            gap = tnow - t_last_gv
-            t_last_gv = tnow
-            infl = 1.0
-            if par[K_GV_TAU] > 0.0 and gap > 0.0:
-                infl = max(1.0, 2.0 * par[K_GV_TAU] / gap)
-            for a in range(3):
-                idx[0], h[0] = IV + a, 1.0
-                _gain(Pf, idx, h, 1, par[K_GV_W + a] ** 2 + par[K_GV_GM + a] ** 2 * infl, ph, k)
-                for g in range(G):
-                    hi[0], hv[0] = 3 + a, 1.0
-                    nh = 1
-                    if aid[g, R_GV + a] >= 0:
-                        hi[nh], hv[nh] = NY + aid[g, R_GV + a], -1.0
-                        nh += 1
-                    _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rgv[g, a], av, kx)
-        # barometer (the latest sample of the interval, at its end)
-        khj = kh[j]
-        if baro[j] > 0.0:
-            idx[0], h[0] = IR + 2, -1.0
-            idx[1], h[1] = IBB, -1.0
-            _gain(Pf, idx, h, 2, par[K_BARO] ** 2, ph, k)
-        for g in range(G):
-            if baro[j] <= 0.0:
-                break
-            hi[0], hv[0] = 2, -1.0
-            hi[1], hv[1] = IBB, 1.0
-            nh = 2
-            if aid[g, R_BB] >= 0:
-                hi[nh], hv[nh] = NY + aid[g, R_BB], -(khj - kh0)
-                nh += 1
-            if aid[g, R_BW] >= 0:
-                hi[nh], hv[nh] = NY + aid[g, R_BW], -khj * pw[j]
-                nh += 1
-            _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rbaro[g] * khj * khj, av, kx)
-        if mag[j] > 0.0:
-            # C_b→n of the truth
-            qw, qx, qy, qz = xr[6], xr[7], xr[8], xr[9]
-            c00 = 1 - 2 * (qy * qy + qz * qz)
-            c01 = 2 * (qx * qy - qw * qz)
-            c02 = 2 * (qx * qz + qw * qy)
-            c10 = 2 * (qx * qy + qw * qz)
-            c11 = 1 - 2 * (qx * qx + qz * qz)
-            c12 = 2 * (qy * qz - qw * qx)
-            hm0 = (bN * c10 - bE * c00) / bH2
-            hm1 = (bN * c11 - bE * c01) / bH2
-            hm2 = (bN * c12 - bE * c02) / bH2
-            idx[0], h[0] = IA, bN * bD / bH2
-            idx[1], h[1] = IA + 1, bE * bD / bH2
-            idx[2], h[2] = IA + 2, -1.0
-            idx[3], h[3] = IHI, hm0
-            idx[4], h[4] = IHI + 1, hm1
-            idx[5], h[5] = IHI + 2, hm2
-            idx[6], h[6] = IDD, 1.0
-            _gain(Pf, idx, h, 7, par[K_MAG] ** 2 / bH2 / mag_n, ph, k)
-            for g in range(G):
-                hi[0], hv[0] = 6, bN * bD / bH2
-                hi[1], hv[1] = 7, bE * bD / bH2
-                hi[2], hv[2] = 8, -1.0
-                hi[3], hv[3] = IHI, -hm0
-                hi[4], hv[4] = IHI + 1, -hm1
-                hi[5], hv[5] = IHI + 2, -hm2
-                hi[6], hv[6] = IDD, -1.0
-                nh = 7
-                hm = (hm0, hm1, hm2)
-                for a in range(3):
-                    if aid[g, R_HI + a] >= 0:
-                        hi[nh], hv[nh] = NY + aid[g, R_HI + a], hm[a]
-                        nh += 1
-                    for b_ in range(3):
-                        if aid[g, R_SI + 3 * a + b_] >= 0:
-                            hi[nh], hv[nh] = NY + aid[g, R_SI + 3 * a + b_], hm[a] * bb[j, b_]
-                            nh += 1
-                _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rmag[g] / bH2 / mag_n, av, kx)
-        sl = out_slot[j]
-        if sl >= 0:
-            for a in range(9):
-                for b_ in range(9):
-                    out_Pf[sl, a, b_] = Pf[a, b_]
-            for g in range(G):
-                P = Pis[g]
-                for a in range(9):
-                    for b_ in range(9):
-                        out_P[g, sl, a, b_] = P[a, b_]
-                # barometric altitude error e_b = (kh − kh0) b + kh·pw·w (+ the sample's noise)
-                v = rbaro[g] * khj * khj
-                ib = aid[g, R_BB]
-                iw = aid[g, R_BW]
-                cb = khj - kh0
-                cw = khj * pw[j]
-                if ib >= 0:
-                    v += cb * cb * P[NY + ib, NY + ib]
-                if iw >= 0:
-                    v += cw * cw * P[NY + iw, NY + iw]
-                if ib >= 0 and iw >= 0:
-                    v += 2.0 * cb * cw * P[NY + ib, NY + iw]
-                out_vb[g, sl] = v
 
 
 # =========================================================================================
@@ -1048,10 +719,6 @@ def chain_filter(spec, sim, traj: Trajectory):
     """The chain's own filter for this configuration, built as the campaign builds it
     (``campaign._chain_for``), with the alignment's 1σ of the static alignment: returns
     (par, model, P0) of its :class:`~redins.nav.ekf.NavFilter`."""
-    from redins.evaluation import campaign as cp
-    from redins.nav.align import static_alignment
-    from redins.core.magfield import declination_inclination
-
     x0 = traj.x0
     k = max(1, int(round(traj.align_s * sim.nav_rate)))
     f_b = np.tile(traj.sig0[S_F:S_F + 3], (k, 1))
@@ -1068,14 +735,10 @@ def chain_filter(spec, sim, traj: Trajectory):
                               mag_noise=float(np.mean(mc.noise_ut)),
                               mag_bias_sigma=max(float(mc.hard_iron_sigma_ut), 0.05), **kw)
     else:
-        from redins.core.rotations import dcm_to_euler
-
         al = static_alignment(f_b, None, heading=float(dcm_to_euler(traj.c0)[2]), heading_sigma=math.radians(2.0),
                               **kw)
     init = al.initial_state(traj.t0, lat, lon, alt, x0[3:6])
     ch = cp._chain_for(spec, sim, init, al.sigma)
-    from redins.nav.chain import AID_COLUMNS, EpochBlock
-
     ng, na = sim.h_gyro.shape[0], sim.h_accel.shape[0]
     aux = {AID_COLUMNS[a]: np.full(1, np.nan) for a in spec.aids if a in AID_COLUMNS}
     ch._start(EpochBlock(np.array([traj.t0 + 1.0 / sim.nav_rate]), np.array([1.0 / sim.nav_rate]),
@@ -1097,9 +760,6 @@ def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool =
     (the "what it would take" scan); traj_sim: a (Trajectory, Simulator) already built;
     merged: only the one augmented pass with every source (no budget; its group is named
     'all sources')."""
-    import time
-
-    from redins.evaluation import campaign as cp
 
     t_a = time.perf_counter()
     if spec.filter == "strapdown":
@@ -1143,8 +803,9 @@ def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool =
     out_Pf = np.zeros((m, 9, 9))
     out_vb = np.zeros((G, m))
     Pf = np.ascontiguousarray(P0f)
-    _run(Pf, par, model, traj.x, traj.T, traj.fn, traj.ci, traj.sig, traj.gnss, traj.mag, traj.baro, traj.kh, traj.pw,
-         traj.bb, traj.bn, traj.kh0, float(traj.mag_n), *packed, slot, out_P, out_Pf, out_vb)
+    ta = (traj.x, traj.T, traj.fn, traj.ci, traj.sig, traj.gnss, traj.mag, traj.baro, traj.kh, traj.pw, traj.bb,
+          traj.bn, traj.kh0, float(traj.mag_n))
+    _run(Pf, (par, model), ta, packed, (slot, out_P, out_Pf, out_vb))
     t_c = time.perf_counter()
     eval_idx = slot[ev_i]
     return CovResult(config, tt[on], out_P, out_Pf, out_vb, traj.x[on], [g.name for g in gl], eval_idx,

@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
-from redins.sim.kinematics import P_GRIDH, _air, _cmd_state, _node_rest
+from redins.sim.kinematics import N_EUL, N_F, N_Q, N_V, N_W, P_GRIDH, _air_at, _cmd_state, _node_rest
 from redins.sim.profile import _hermite, _hermite3, _seek
 
 
@@ -37,6 +37,8 @@ of the turbulence spline, which is only C⁴ there, nor a node of the position g
 # integrals (_NIP columns, _NI used): 0-2 ∫ω dt, 3-5 ∫f dt (from the window start).
 # Every component is computed with its own sequence of operations (the same for any
 # layout): the padding columns only round the loops up to whole vectors.
+V_F, V_W, V_V, V_EUL, V_Q, V_AIR, V_WIND = 0, 3, 6, 9, 12, 16, 17
+"""Columns of the value components (see above)."""
 _NV = 20
 _NVP = 24
 _NI = 6
@@ -71,22 +73,24 @@ def _in_hold(segV, segG, segR, segW, hints, t):
             and _held(segW, hints[3], t))
 
 
-@njit(cache=True, nogil=True)
-def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, vals, cv, ci, off,
-                  hints, hold):
-    """Chebyshev coefficients (rows k = 0..N) on the window [a, b] of the value
-    components (cv, of the values minus an offset, the first node's value: constants stay
-    exact) and of the integrals of ω and f (ci, antiderivative series, zero at a, in s).
-    ``hold`` (22 floats) carries the command state of the last steady window to the next
-    call: hold[0] = 1 if valid, hold[1:] the state (a window still in that hold reuses it)."""
+_N_CMD = 21
+"""Members of the command state (the tuple of :func:`~redins.sim.kinematics._cmd_state`)."""
+_HOLD_SIZE = 1 + _N_CMD
+"""Floats of the steady-window memory ``hold``: a valid flag, then the command state."""
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _window_cmd_states(a, b, xs, fl, hints, hold):
+    """The command states at the first and last nodes of the window [a, b] (s) and whether
+    the window is steady: every channel in the same hold at both nodes (no transition
+    inside) and the track straight (r = 0: χ constant), so that the command state is the
+    same at every node and is computed once. ``hold`` (_HOLD_SIZE floats) carries the
+    state of the last steady window to the next call: hold[0] = 1 if valid, hold[1:] the
+    state (a window still in that hold reuses it)."""
+    segV, segG, segR, chiR, segW, init, grid, par, gco = fl
     n = xs.shape[0]
-    if n != CHEB_N:  # the series loops below unroll over the constant CHEB_N
-        raise ValueError("_window_coefs: xs must have CHEB_N nodes")
     half = 0.5 * (b - a)
     mid = 0.5 * (a + b)
-    # the command state at the first and last nodes; if every channel is in the same
-    # hold at both (no transition inside the window) and the track is straight (r = 0:
-    # χ constant), the command state is the same at every node: computed once
     t_first = mid + half * xs[0]
     t_last = mid + half * xs[n - 1]
     if hold[0] != 0.0 and _in_hold(segV, segG, segR, segW, hints, t_first):
@@ -103,8 +107,20 @@ def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, g
     cs_last = cs_first if steady else _cmd_state(t_last, segV, segG, segR, chiR, segW, init, par, hints)
     hold[0] = 1.0 if steady else 0.0
     if steady:
-        for c in range(21):
+        for c in range(_N_CMD):
             hold[1 + c] = cs_first[c]
+    return cs_first, cs_last, steady
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _window_values(a, b, xs, fl, vals, hints, hold):
+    """The value components (layout above) of the exact kinematics at the window's
+    Chebyshev nodes t_j = mid + half·xs[j] into the rows of vals (SI units)."""
+    segV, segG, segR, chiR, segW, init, grid, par, gco = fl
+    n = xs.shape[0]
+    half = 0.5 * (b - a)
+    mid = 0.5 * (a + b)
+    cs_first, cs_last, steady = _window_cmd_states(a, b, xs, fl, hints, hold)
     for j in range(n):
         t = mid + half * xs[j]
         if j == 0 or steady:
@@ -115,19 +131,28 @@ def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, g
             cs = _cmd_state(t, segV, segG, segR, chiR, segW, init, par, hints)
         res = _node_rest(t, cs, grid, par, gco)
         for c in range(3):
-            vals[j, c] = res[11 + c]  # f
-            vals[j, 3 + c] = res[8 + c]  # ω
-            vals[j, 6 + c] = res[2 + c]  # v
-            vals[j, 9 + c] = res[5 + c]  # Euler angles
-        vals[j, 12] = res[14]
-        vals[j, 13] = res[15]
-        vals[j, 14] = res[16]
-        vals[j, 15] = res[17]
-        wn, we, wd, va = _air(res[2], res[3], res[4], res[7], par, res[18], res[19], res[20])
-        vals[j, 16] = va
-        vals[j, 17] = wn
-        vals[j, 18] = we
-        vals[j, 19] = wd
+            vals[j, V_F + c] = res[N_F + c]  # f
+            vals[j, V_W + c] = res[N_W + c]  # ω
+            vals[j, V_V + c] = res[N_V + c]  # v
+            vals[j, V_EUL + c] = res[N_EUL + c]  # Euler angles
+        vals[j, V_Q] = res[N_Q]
+        vals[j, V_Q + 1] = res[N_Q + 1]
+        vals[j, V_Q + 2] = res[N_Q + 2]
+        vals[j, V_Q + 3] = res[N_Q + 3]
+        wn, we, wd, va = _air_at(res, par)
+        vals[j, V_AIR] = va
+        vals[j, V_WIND] = wn
+        vals[j, V_WIND + 1] = we
+        vals[j, V_WIND + 2] = wd
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _series_coefs(half, cm, vals, cv, ci, off):
+    """From the node values (rows of vals, overwritten by the values minus ``off``, the
+    first node's value: constants stay exact): the Chebyshev coefficients cv (rows k =
+    0..N) and the antiderivative series ci of ω and f (zero at the window start, in s;
+    half = half the window length, s)."""
+    n = vals.shape[0]
     for c in range(_NVP):
         off[c] = vals[0, c]
     for j in range(n):
@@ -157,6 +182,23 @@ def _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, g
             c0 -= sgn * ci[k, c]
             sgn = -sgn
         ci[0, c] = c0
+
+
+@njit(cache=True, nogil=True)
+def _window_coefs(a, b, xs, cm, fl, work, hints, hold):
+    """Chebyshev coefficients on the window [a, b] (s) of the value components and of the
+    integrals of ω and f.
+
+    xs, cm: the CHEB_N Chebyshev points on [−1, 1] and the values → coefficients matrix;
+    fl: the flight tuple (``kinematics``); work = (vals, cv, ci, off): node values
+    (CHEB_N, _NVP), value coefficients (CHEB_N + 1, _NVP), integral coefficients
+    (CHEB_N + 1, _NIP) and the value offsets (_NVP,), written here; hints: the channels'
+    segment hints; hold: the steady-window memory (:func:`_window_cmd_states`)."""
+    if xs.shape[0] != CHEB_N:  # the series loops unroll over the constant CHEB_N
+        raise ValueError("_window_coefs: xs must have CHEB_N nodes")
+    vals, cv, ci, off = work
+    _window_values(a, b, xs, fl, vals, hints, hold)
+    _series_coefs(0.5 * (b - a), cm, vals, cv, ci, off)
 
 
 @njit(cache=True, inline="always")
@@ -190,15 +232,63 @@ def _cheb_vals(cv, off, tk, ev, nc):
         ev[c] = acc + off[c]
 
 
-@njit(cache=True, nogil=True)
-def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco,
-                 s_t, s_alt, s_f, s_dth, s_dv,
-                 o_t, o_lat, o_lon, o_alt, o_vel, o_eul, o_q, o_w, o_f, o_dth, o_dv, o_air, o_wind):
-    """Samples k0 ≤ k < k1 (t_k = k/rate) with the increments over (t_{k−1}, t_k].
 
-    n_ep = 1: every sample in full into the o_* arrays (s_* unused). n_ep > 1 (the ADC
-    path): every sample's t, alt, f^b, Δθ, Δv into s_*, and the samples k ≡ 0 (mod n_ep),
-    the epoch ends, in full into o_* with Δθ, Δv summed over the epoch's n_ep samples."""
+
+@njit(cache=True, nogil=True, inline="always")
+def _write_adc_sample(s_out, i, tb, grid, H, ev, acc):
+    """ADC-path sample i: t (s), alt (m, WGS84), f^b (m/s²), Δθ (rad), Δv (m/s) into the
+    arrays of s_out = (t, alt, f, dth, dv)."""
+    s_t, s_alt, s_f, s_dth, s_dv = s_out
+    s_t[i] = tb
+    s_alt[i] = _hermite(grid, H, tb, 2)
+    for c in range(3):
+        s_f[i, c] = ev[V_F + c]
+        s_dth[i, c] = acc[c]
+        s_dv[i, c] = acc[3 + c]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _write_epoch(o_out, j, tb, grid, H, ev, eacc):
+    """Full truth row j at tb (s) into o_out = (t, lat, lon, alt, vel, eul, q, w, f, dth,
+    dv, air, wind): position from the grid, the rest from the series values ev, the
+    increments eacc (Δθ rad, Δv m/s) over the row's epoch; q_b→n normalised, w ≥ 0."""
+    o_t, o_lat, o_lon, o_alt, o_vel, o_eul, o_q, o_w, o_f, o_dth, o_dv, o_air, o_wind = o_out
+    o_t[j] = tb
+    o_lat[j], o_lon[j], o_alt[j] = _hermite3(grid, H, tb)
+    for c in range(3):
+        o_f[j, c] = ev[V_F + c]
+        o_w[j, c] = ev[V_W + c]
+        o_vel[j, c] = ev[V_V + c]
+        o_eul[j, c] = ev[V_EUL + c]
+        o_wind[j, c] = ev[V_WIND + c]
+        o_dth[j, c] = eacc[c]
+        o_dv[j, c] = eacc[3 + c]
+    o_air[j] = ev[V_AIR]
+    qn = math.sqrt(ev[V_Q] * ev[V_Q] + ev[V_Q + 1] * ev[V_Q + 1] + ev[V_Q + 2] * ev[V_Q + 2]
+                   + ev[V_Q + 3] * ev[V_Q + 3])
+    if ev[V_Q] < 0.0:
+        qn = -qn
+    for c in range(4):
+        o_q[j, c] = ev[V_Q + c] / qn
+
+
+_N_ADC_VALS = 8
+"""Value components an ADC-rate sample needs (f^b is 0-2; whole SIMD vectors)."""
+
+
+@njit(cache=True, nogil=True)
+def _cheb_kernel(k0, k1, rate, n_ep, win, fl, s_out, o_out):
+    """Samples k0 ≤ k < k1 (t_k = k/rate s) with the increments over (t_{k−1}, t_k].
+
+    win = (wb, xs, cm): the window boundaries (s) and the Chebyshev points and matrix;
+    fl: the flight tuple (``kinematics``). n_ep = 1: every sample in full into the arrays
+    of o_out (see :func:`_write_epoch`; s_out unused). n_ep > 1 (the ADC path): every
+    sample's t, alt, f^b, Δθ, Δv into s_out (:func:`_write_adc_sample`), and the samples
+    k ≡ 0 (mod n_ep), the epoch ends, in full into o_out with Δθ, Δv summed over the
+    epoch's n_ep samples."""
+    wb, xs, cm = win
+    grid = fl[6]
+    H = fl[7][P_GRIDH]
     n = xs.shape[0]
     cv = np.zeros((n + 1, _NVP))
     ci = np.zeros((n + 1, _NIP))
@@ -210,8 +300,8 @@ def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, i
     eacc = np.zeros(6)
     fprev = np.empty(6)
     off = np.zeros(_NVP)
+    work = (vals, cv, ci, off)
     hints = np.full(4, -1, dtype=np.int64)
-    H = par[P_GRIDH]
     nw = wb.shape[0] - 1
     t_prev = (k0 - 1) / rate
     iw = np.searchsorted(wb, t_prev) - 1  # wb[iw] < t_prev ≤ wb[iw+1]
@@ -221,9 +311,8 @@ def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, i
         iw = nw - 1
     a = wb[iw]
     b = wb[iw + 1]
-    hold = np.zeros(22)  # the command state of the last steady window (see _window_coefs)
-    _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, vals, cv, ci, off, hints,
-                  hold)
+    hold = np.zeros(_HOLD_SIZE)  # the command state of the last steady window (see _window_coefs)
+    _window_coefs(a, b, xs, cm, fl, work, hints, hold)
     _cheb_basis(((t_prev - a) - (b - t_prev)) / (b - a), tk)
     _cheb_ints(ci, off, tk, t_prev - a, ei)
     for c in range(6):
@@ -233,7 +322,7 @@ def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, i
         tb = k / rate
         for c in range(6):
             acc[c] = -fprev[c]
-        while tb > b and iw < nw - 1:
+        while tb > b and iw < nw - 1:  # the rest of the window, then the next one
             _cheb_basis(1.0, tk)
             _cheb_ints(ci, off, tk, b - a, ei)
             for c in range(6):
@@ -241,8 +330,7 @@ def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, i
             iw += 1
             a = wb[iw]
             b = wb[iw + 1]
-            _window_coefs(a, b, xs, cm, segV, segG, segR, chiR, segW, init, grid, par, gco, vals, cv, ci, off,
-                          hints, hold)
+            _window_coefs(a, b, xs, cm, fl, work, hints, hold)
         full = n_ep == 1 or k % n_ep == 0
         _cheb_basis(((tb - a) - (b - tb)) / (b - a), tk)
         _cheb_ints(ci, off, tk, tb - a, ei)
@@ -252,15 +340,9 @@ def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, i
         if full:
             _cheb_vals(cv, off, tk, ev, _NV)
         else:
-            _cheb_vals(cv, off, tk, ev, 8)  # f^b (0-2) is all the ADC-rate samples need
+            _cheb_vals(cv, off, tk, ev, _N_ADC_VALS)  # f^b (0-2) is all the ADC-rate samples need
         if n_ep > 1:
-            i = k - k0
-            s_t[i] = tb
-            s_alt[i] = _hermite(grid, H, tb, 2)
-            for c in range(3):
-                s_f[i, c] = ev[c]
-                s_dth[i, c] = acc[c]
-                s_dv[i, c] = acc[3 + c]
+            _write_adc_sample(s_out, k - k0, tb, grid, H, ev, acc)
             for c in range(6):
                 eacc[c] += acc[c]
         else:
@@ -268,22 +350,7 @@ def _cheb_kernel(k0, k1, rate, n_ep, wb, xs, cm, segV, segG, segR, chiR, segW, i
                 eacc[c] = acc[c]
         if not full:
             continue
-        o_t[j] = tb
-        o_lat[j], o_lon[j], o_alt[j] = _hermite3(grid, H, tb)
-        for c in range(3):
-            o_f[j, c] = ev[c]
-            o_w[j, c] = ev[3 + c]
-            o_vel[j, c] = ev[6 + c]
-            o_eul[j, c] = ev[9 + c]
-            o_wind[j, c] = ev[17 + c]
-            o_dth[j, c] = eacc[c]
-            o_dv[j, c] = eacc[3 + c]
-        o_air[j] = ev[16]
-        qn = math.sqrt(ev[12] * ev[12] + ev[13] * ev[13] + ev[14] * ev[14] + ev[15] * ev[15])
-        if ev[12] < 0.0:
-            qn = -qn
-        for c in range(4):
-            o_q[j, c] = ev[12 + c] / qn
+        _write_epoch(o_out, j, tb, grid, H, ev, eacc)
         for c in range(6):
             eacc[c] = 0.0
         j += 1

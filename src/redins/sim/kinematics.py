@@ -40,6 +40,9 @@ P_GBANK, P_AOA, P_VREF, P_WN, P_WE, P_WD, P_PHIG, P_THG, P_GUST, P_HS = range(10
 P_SROLL, P_SPITCH, P_SYAW, P_SGUST, P_GRIDH = range(10, 15)
 N_PAR = 15
 N_FLIGHT = 9
+N_LAT, N_ALT, N_V, N_EUL, N_W, N_F, N_Q, N_GUST = 0, 1, 2, 5, 8, 11, 14, 18
+"""Layout of the kinematics at one time (:func:`_node`): lat, alt, v_ned (3), Euler angles
+(3), ω_ib^b (3), f^b (3), q_b→n (4), gust spline values (3)."""
 """Members of the flight tuple (segV, segG, segR, chiR, segW, init, grid, par, gco)."""
 
 
@@ -354,3 +357,10 @@ def _quat_rows(eul):
             for j in range(4):
                 q[i, j] = -q[i, j]
     return q
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _air_at(res, par):
+    """_air for the kinematics res = _node(t, ...) at a time: (wind N, E, D m/s, airspeed m/s)."""
+    return _air(res[N_V], res[N_V + 1], res[N_V + 2], res[N_EUL + 2], par, res[N_GUST], res[N_GUST + 1],
+                res[N_GUST + 2])

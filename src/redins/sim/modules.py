@@ -37,19 +37,24 @@ All normals are pre-drawn with ``numpy.random.Generator`` and passed into the nu
 kernels.
 """
 
+
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from scipy import linalg, signal
 
 from redins.core.errors import ConfigError
-from redins.sim.faults import FAULT_CODES, Fault, build_fault_table
-from redins.sensors.presets import SensorParams, SensorPreset, resolve_params
+from redins.sensors.presets import SensorParams, SensorPreset, load_sensor_preset, resolve_params
+from redins.sim.adc_path import _adc_kernel
+from redins.sim.averaged_path import _avg_kernel, _avg_kernel_ma1
+from redins.sim.faults import Fault, build_fault_table
+from redins.sim.module_model import STATUS_DEAD, STATUS_SATURATED, _chol_psd, strictly_increasing
+from redins.sim.processes import _IidGrid, _SlowBias
 from redins.sim.rng import fill_normals, normals
+
 
 __all__ = [
     "STATUS_SATURATED",
@@ -60,33 +65,10 @@ __all__ = [
     "make_imu",
 ]
 
-STATUS_SATURATED = 1
-"""Module status bit: the ADC clipped at an end code (in an averaged epoch: the epoch mean
-was clipped)."""
-STATUS_DEAD = 2
-"""Module status bit: the module reports itself dead (a ``dead`` fault)."""
 
-_BIAS = FAULT_CODES["bias_step"]
-_RAMP = FAULT_CODES["drift_ramp"]
-_NOISE = FAULT_CODES["noise"]
-_SCALE = FAULT_CODES["scale_jump"]
-_STUCK = FAULT_CODES["stuck"]
-_DEAD = FAULT_CODES["dead"]
-if (_BIAS, _RAMP, _NOISE, _SCALE, _STUCK, _DEAD) != (1, 2, 3, 4, 6, 7):  # kernels use literals
-    raise RuntimeError("fault codes changed: update the numba kernels")
-
-_BLOCK_LOG2 = 10  # slow-process block = 2**10 base nodes
 _SUB = 1 << 15  # rows per kernel call inside step / step_averaged (bounded scratch memory)
-
-
-@numba.njit(cache=True, nogil=True)
-def strictly_increasing(t) -> bool:
-    """Whether every value of the 1-D array t is greater than the one before (NaN: no):
-    np.all(np.diff(t) > 0) without the temporary arrays."""
-    for i in range(1, t.shape[0]):
-        if not t[i] > t[i - 1]:
-            return False
-    return True
+_EPS_DT = 1e-6
+"""Time tolerance of the fault windows, in ADC sample intervals."""
 
 
 def status_word(status: np.ndarray) -> np.ndarray:
@@ -115,624 +97,6 @@ class ModuleOutput:
 
     def status_word(self) -> np.ndarray:
         return status_word(self.status)
-
-
-# --------------------------------------------------------------------------------------
-# numba kernels
-# --------------------------------------------------------------------------------------
-
-
-@numba.njit(cache=True, nogil=True)
-def _slow_block(state, rw, phi, qd, steps, rw_step, rw_q, z, out):
-    """One block of base nodes of the slow bias: the sum of Gauss-Markov components and a
-    random walk, each drawn on its own coarse grid (steps base nodes) and linearly
-    interpolated onto the base grid. ``state`` (N, M) and ``rw`` (N,) hold the values at
-    the block start and are advanced to the block end. z: (N, n_draws) normals."""
-    B = out.shape[0]
-    N = out.shape[1]
-    M = phi.shape[0]
-    for k in range(N):
-        for b in range(B):
-            out[b, k] = 0.0
-        c = 0
-        for i in range(M):
-            st = steps[i]
-            v0 = state[k, i]
-            for g in range(B // st):
-                v1 = phi[i] * v0 + qd[i] * z[k, c]
-                c += 1
-                for r in range(st):
-                    out[g * st + r, k] += v0 + (v1 - v0) * (r / st)
-                v0 = v1
-            state[k, i] = v0
-        if rw_q > 0.0:
-            v0 = rw[k]
-            for g in range(B // rw_step):
-                v1 = v0 + rw_q * z[k, c]
-                c += 1
-                for r in range(rw_step):
-                    out[g * rw_step + r, k] += v0 + (v1 - v0) * (r / rw_step)
-                v0 = v1
-            rw[k] = v0
-
-
-@numba.njit(cache=True, nogil=True)
-def _pl_at(nodes, j0, dtn, tt, k):
-    """Piecewise-linear slow value of module k at time tt (nodes at (j0 + r)·dtn)."""
-    s = tt / dtn
-    jj = math.floor(s)
-    fr = s - jj
-    r = int(jj) - j0
-    return nodes[r, k] + (nodes[r + 1, k] - nodes[r, k]) * fr
-
-
-@numba.njit(cache=True, nogil=True)
-def _pl_mean(nodes, j0, dtn, a, b, k):
-    """Mean of the piecewise-linear slow value of module k over [a, b]."""
-    if b - a <= 1e-12 * dtn:
-        return _pl_at(nodes, j0, dtn, 0.5 * (a + b), k)
-    ja = int(math.floor(a / dtn))
-    jb = int(math.floor(b / dtn))
-    if ja == jb:
-        return _pl_at(nodes, j0, dtn, 0.5 * (a + b), k)
-    acc = 0.0
-    lo = a
-    for j in range(ja, jb + 1):
-        hi = min(b, (j + 1) * dtn)
-        if hi > lo:
-            acc += (hi - lo) * _pl_at(nodes, j0, dtn, 0.5 * (lo + hi), k)
-        lo = hi
-    return acc / (b - a)
-
-
-@numba.njit(cache=True, nogil=True)
-def _chol_psd(Q, L):
-    """Cholesky factor of a small symmetric positive semi-definite matrix (zero columns
-    where a pivot vanishes)."""
-    p = Q.shape[0]
-    for i in range(p):
-        for j in range(p):
-            L[i, j] = 0.0
-    for j in range(p):
-        s = Q[j, j]
-        for k in range(j):
-            s -= L[j, k] * L[j, k]
-        if s <= 1e-13 * abs(Q[j, j]) or s <= 0.0:
-            continue
-        d = math.sqrt(s)
-        L[j, j] = d
-        for i in range(j + 1, p):
-            s2 = Q[i, j]
-            for k in range(j):
-                s2 -= L[i, k] * L[j, k]
-            L[i, j] = s2 / d
-
-
-@numba.njit(cache=True, nogil=True)
-def _adc_kernel(x, tc, aux, has_aux, t, z, axes, sf, k2, b0v, btc, stc, t_ref, gs, sig_w,
-                has_slow, nodes, node_j0, node_dt,
-                has_tn, tnoise, tn_j0, tn_dt, temp_off, temp_sig, temp_res,
-                bq, d, zst, init_done, init_z, Lp,
-                q, code_lo, code_hi,
-                ftype, fmod, ft0, ft1, fmag, frozen, last_code, have_last,
-                ev_idx, ev_mod, ev_amp, eps,
-                counts, value, tmeas, status):
-    m = x.shape[0]
-    N = axes.shape[0]
-    F = ftype.shape[0]
-    E = ev_idx.shape[0]
-    b0f, b1f, b2f, a1f, a2f = bq[0], bq[1], bq[2], bq[3], bq[4]
-    tcr = tc.shape[0] > 1
-    tcc = tc.shape[1] > 1
-    ar = aux.shape[0] > 1
-    ep = 0
-    r = 0
-    fr = 0.0
-    rt = 0
-    inv_res = 1.0 / temp_res if temp_res > 0.0 else 0.0
-    inv_q = 1.0 / q
-    for i in range(m):
-        ti = t[i]
-        if has_slow:
-            s = ti / node_dt
-            jj = math.floor(s)
-            fr = s - jj
-            r = int(jj) - node_j0
-        if has_tn:
-            rt = int(math.floor(ti / tn_dt)) - tn_j0
-        for k in range(N):
-            p = axes[k, 0] * x[i, 0] + axes[k, 1] * x[i, 1] + axes[k, 2] * x[i, 2]
-            T = tc[i if tcr else 0, k if tcc else 0]
-            dT = T - t_ref
-            sfe = 1.0 + sf[k] + stc[k] * dT
-            add = 0.0
-            nfac = 1.0
-            for f in range(F):
-                if fmod[f] == k and ti >= ft0[f] - eps and ti < ft1[f] - eps:
-                    ty = ftype[f]
-                    if ty == 1:
-                        add += fmag[f]
-                    elif ty == 2:
-                        add += fmag[f] * (ti - ft0[f])
-                    elif ty == 3:
-                        nfac *= fmag[f]
-                    elif ty == 4:
-                        sfe += fmag[f]
-            y = sfe * p + k2[k] * p * p + b0v[k] + btc[k] * dT + add
-            if has_aux:
-                ia = i if ar else 0
-                y += gs[k, 0] * aux[ia, 0] + gs[k, 1] * aux[ia, 1] + gs[k, 2] * aux[ia, 2]
-            if has_slow:
-                y += nodes[r, k] + (nodes[r + 1, k] - nodes[r, k]) * fr
-            if not init_done[k]:
-                # steady state of the filter for this input + a stationary noise state
-                if d >= 1:
-                    zst[k, 0] = (1.0 - b0f) * y
-                if d >= 2:
-                    zst[k, 1] = (b2f - a2f) * y
-                for u in range(d):
-                    acc = 0.0
-                    for v in range(d):
-                        acc += Lp[u, v] * init_z[k, v]
-                    zst[k, u] += sig_w[k] * acc
-                init_done[k] = True
-            y += sig_w[k] * nfac * z[i, k]
-            # filter (direct form II transposed biquad)
-            if d == 0:
-                yf = y
-            else:
-                yf = b0f * y + zst[k, 0]
-                z2 = zst[k, 1] if d >= 2 else 0.0
-                zst[k, 0] = b1f * y - a1f * yf + z2
-                if d >= 2:
-                    zst[k, 1] = b2f * y - a2f * yf
-            # ADC
-            c = np.rint(yf * inv_q)
-            st = 0
-            if c > code_hi:
-                c = code_hi
-                st = 1
-            elif c < code_lo:
-                c = code_lo
-                st = 1
-            # digital faults
-            while ep < E and ev_idx[ep] == i and ev_mod[ep] == k:
-                c += np.rint(ev_amp[ep] / q)
-                ep += 1
-            if c > code_hi:
-                c = code_hi
-            elif c < code_lo:
-                c = code_lo
-            for f in range(F):
-                if fmod[f] == k and ti >= ft0[f] - eps and ti < ft1[f] - eps:
-                    ty = ftype[f]
-                    if ty == 6:
-                        if np.isnan(frozen[f]):
-                            frozen[f] = last_code[k] if have_last[k] else c
-                        c = frozen[f]
-                    elif ty == 7:
-                        c = min(max(np.rint(fmag[f] / q), code_lo), code_hi)
-                        st |= 2
-            last_code[k] = c
-            have_last[k] = True
-            counts[i, k] = np.int16(c)
-            value[i, k] = c * q
-            status[i, k] = st
-            tm = T + temp_off[k]
-            if has_tn:
-                tm += temp_sig * tnoise[rt, k]
-            if temp_res > 0.0:
-                tm = np.rint(tm * inv_res) * temp_res
-            tmeas[i, k] = tm
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _fault_window(t0, t1, ts, dt, n, eps):
-    """Sample indices [ilo, ihi) of an epoch of n samples (first at ts, spacing dt) that a
-    fault active over [t0, t1) covers (t1 ≥ 1e300: no end)."""
-    ilo = math.ceil((t0 - eps - ts) / dt)
-    ihi = math.ceil((t1 - eps - ts) / dt) if t1 < 1e300 else n
-    return min(max(ilo, 0), n), min(max(ihi, 0), n)
-
-
-@numba.njit(cache=True, nogil=True)
-def _avg_setup(tau_s, n, tc, aux, code_lo, code_hi, q):
-    """Constants of an averaged-path kernel call: the filter's delay in epochs, whether
-    temperatures vary by epoch / by module and the g-sensitivity input by epoch, and the
-    values of the end codes."""
-    return tau_s / n, tc.shape[0] > 1, tc.shape[1] > 1, aux.shape[0] > 1, code_lo * q, code_hi * q
-
-
-@numba.njit(cache=True, nogil=True)
-def _saturate(v, lo, hi):
-    """An epoch mean held at the ADC's end codes (values lo, hi): (value, 1 if saturated
-    else 0)."""
-    if v > hi:
-        return hi, 1
-    if v < lo:
-        return lo, 1
-    return v, 0
-
-
-@numba.njit(cache=True, nogil=True)
-def _slow_node(ts, tj, node_dt, node_j0):
-    """The slow bias over an epoch [ts, tj] (s) inside one node interval of the grid
-    (node_dt s, first row node_j0) is linear: its mean is the value at the mid-time, row r
-    plus fraction fr. Returns (True, r, fr), or (False, 0, 0.0) when the epoch spans a
-    node (the piecewise-linear mean :func:`_pl_mean` is needed)."""
-    sb = tj / node_dt
-    if math.floor(ts / node_dt) != math.floor(sb):
-        return False, 0, 0.0
-    sm = 0.5 * (ts / node_dt + sb)
-    r = int(math.floor(sm))
-    return True, r - node_j0, sm - r
-
-
-@numba.njit(cache=True, nogil=True)
-def _avg_kernel(x, tc, aux, has_aux, t, z, n, dt, axes, sf, k2, b0v, btc, stc, t_ref, gs,
-                sig_w, has_slow, nodes, node_j0, node_dt,
-                has_tn, tnoise, tn_j0, tn_dt, temp_off, temp_sig, temp_res,
-                d, ma1, bma, g01, Phi, Psi, Qn, Lk, sq2, tau_s, sst, prev, have_prev,
-                q, code_lo, code_hi, quantize_noise,
-                ftype, fmod, ft0, ft1, fmag, frozen,
-                ev_idx, ev_mod, ev_amp, eps,
-                value, tmeas, status):
-    m = x.shape[0]
-    N = axes.shape[0]
-    F = ftype.shape[0]
-    E = ev_idx.shape[0]
-    p1 = d + 1
-    dly, tcr, tcc, ar, lo_v, hi_v = _avg_setup(tau_s, n, tc, aux, code_lo, code_hi, q)
-    w = np.zeros(p1)
-    Qe = np.zeros((p1, p1))
-    Le = np.zeros((p1, p1))
-    sn = np.zeros(2)
-    ep = 0
-    rt = 0
-    r = 0
-    fr = 0.0
-    inv_res = 1.0 / temp_res if temp_res > 0.0 else 0.0
-    for j in range(m):
-        tj = t[j]
-        ts = tj - (n - 1) * dt  # first ADC sample of the epoch
-        if has_tn:
-            rt = int(math.floor(tj / tn_dt)) - tn_j0
-        single = True
-        if has_slow:
-            single, r, fr = _slow_node(ts, tj, node_dt, node_j0)
-        for k in range(N):
-            p = axes[k, 0] * x[j, 0] + axes[k, 1] * x[j, 1] + axes[k, 2] * x[j, 2]
-            T = tc[j if tcr else 0, k if tcc else 0]
-            dT = T - t_ref
-            sfe = 1.0 + sf[k] + stc[k] * dT
-            add = 0.0
-            nvar = 1.0
-            for f in range(F):
-                if fmod[f] != k:
-                    continue
-                ilo, ihi = _fault_window(ft0[f], ft1[f], ts, dt, n, eps)
-                cnt = ihi - ilo
-                if cnt <= 0:
-                    continue
-                frac = cnt / n
-                ty = ftype[f]
-                if ty == 1:
-                    add += fmag[f] * frac
-                elif ty == 2:
-                    tmean = ts + dt * 0.5 * (ilo + ihi - 1)
-                    add += fmag[f] * frac * (tmean - ft0[f])
-                elif ty == 3:
-                    nvar += frac * (fmag[f] * fmag[f] - 1.0)
-                elif ty == 4:
-                    sfe += fmag[f] * frac
-            y = sfe * p + k2[k] * p * p + b0v[k] + btc[k] * dT + add
-            if has_aux:
-                ia = j if ar else 0
-                y += gs[k, 0] * aux[ia, 0] + gs[k, 1] * aux[ia, 1] + gs[k, 2] * aux[ia, 2]
-            if has_slow:
-                if single:
-                    y += nodes[r, k] + (nodes[r + 1, k] - nodes[r, k]) * fr
-                else:
-                    y += _pl_mean(nodes, node_j0, node_dt, ts, tj, k)
-            # the filter delays a ramp by tau_s samples: shift the epoch mean accordingly
-            if have_prev[k]:
-                yc = y - dly * (y - prev[k])
-            else:
-                yc = y
-            prev[k] = y
-            have_prev[k] = True
-            # filtered white noise + quantisation noise with the epoch-mean statistics
-            if ma1:
-                # MA(1): e_j = b0·u_j + b1·u_(j−1) (lag-2+ covariances negligible)
-                if nvar != 1.0:
-                    if nvar < 0.0:
-                        nvar = 0.0
-                    s2 = sig_w[k] * sig_w[k] * nvar
-                    ga = s2 * g01[0] + sq2
-                    gb = s2 * g01[1]
-                    rp = math.sqrt(max(ga + 2.0 * gb, 0.0))
-                    rm = math.sqrt(max(ga - 2.0 * gb, 0.0))
-                    c0 = 0.5 * (rp + rm)
-                    c1 = 0.5 * (rp - rm)
-                else:
-                    c0 = bma[k, 0]
-                    c1 = bma[k, 1]
-                zz = z[j, k, 0]
-                mn = c0 * zz + c1 * sst[k, 0]
-                sst[k, 0] = zz
-            else:
-                if nvar != 1.0:
-                    if nvar < 0.0:
-                        nvar = 0.0
-                    for a in range(p1):
-                        for b in range(p1):
-                            Qe[a, b] = sig_w[k] * sig_w[k] * nvar * Qn[a, b]
-                    Qe[d, d] += sq2
-                    _chol_psd(Qe, Le)
-                    for a in range(p1):
-                        acc = 0.0
-                        for b in range(a + 1):
-                            acc += Le[a, b] * z[j, k, b]
-                        w[a] = acc
-                else:
-                    for a in range(p1):
-                        acc = 0.0
-                        for b in range(a + 1):
-                            acc += Lk[k, a, b] * z[j, k, b]
-                        w[a] = acc
-                mn = w[d]
-                for a in range(d):
-                    mn += Psi[a] * sst[k, a]
-                for a in range(d):
-                    acc = w[a]
-                    for b in range(d):
-                        acc += Phi[a, b] * sst[k, b]
-                    sn[a] = acc
-                for a in range(d):
-                    sst[k, a] = sn[a]
-            v, st = _saturate(yc + mn, lo_v, hi_v)
-            # digital faults
-            while ep < E and ev_idx[ep] == j and ev_mod[ep] == k:
-                v += np.rint(ev_amp[ep] / q) * q / n
-                ep += 1
-            if v > hi_v:
-                v = hi_v
-            elif v < lo_v:
-                v = lo_v
-            for f in range(F):
-                if fmod[f] != k:
-                    continue
-                ty = ftype[f]
-                if ty != 6 and ty != 7:
-                    continue
-                ilo, ihi = _fault_window(ft0[f], ft1[f], ts, dt, n, eps)
-                cnt = ihi - ilo
-                if cnt <= 0:
-                    continue
-                frac = cnt / n
-                if ty == 6:
-                    if np.isnan(frozen[f]):
-                        frozen[f] = np.rint(v / q) * q if quantize_noise else v
-                    v = (1.0 - frac) * v + frac * frozen[f]
-                else:
-                    dv = min(max(np.rint(fmag[f] / q), code_lo), code_hi) * q
-                    v = (1.0 - frac) * v + frac * dv
-                    st |= 2
-            value[j, k] = v
-            status[j, k] = st
-            tm = T + temp_off[k]
-            if has_tn:
-                tm += temp_sig * tnoise[rt, k]
-            if temp_res > 0.0:
-                tm = np.rint(tm * inv_res) * temp_res
-            tmeas[j, k] = tm
-
-
-@numba.njit(cache=True, nogil=True)
-def _avg_kernel_ma1(x, tc, aux, has_aux, t, z, n, dt, axes, sf, k2, b0v, btc, stc, t_ref, gs,
-                    has_slow, nodes, node_j0, node_dt,
-                    has_tn, tnoise, tn_j0, tn_dt, temp_off, temp_sig, temp_res,
-                    bma, tau_s, sst, prev, have_prev,
-                    q, code_lo, code_hi,
-                    value, tmeas, status):
-    """_avg_kernel for its common case, a bank without faults or spike events whose
-    epoch noise is MA(1) (``ma1``): the same arithmetic for every module and epoch (so the
-    same bits), arranged for SIMD across the modules: the per-epoch terms (slow bias,
-    temperature noise, temperatures) gathered first, the module constants and states held
-    in contiguous per-module arrays, no fault branches in the module loop."""
-    m = x.shape[0]
-    N = axes.shape[0]
-    dly, tcr, tcc, ar, lo_v, hi_v = _avg_setup(tau_s, n, tc, aux, code_lo, code_hi, q)
-    inv_res = 1.0 / temp_res if temp_res > 0.0 else 0.0
-    c0 = bma[:, 0].copy()
-    c1 = bma[:, 1].copy()
-    zp = sst[:, 0].copy()
-    pv = prev.copy()
-    hp = np.zeros(N)
-    for k in range(N):
-        hp[k] = 1.0 if have_prev[k] else 0.0
-    a0 = axes[:, 0].copy()
-    a1 = axes[:, 1].copy()
-    a2 = axes[:, 2].copy()
-    g0 = gs[:, 0].copy()
-    g1 = gs[:, 1].copy()
-    g2 = gs[:, 2].copy()
-    slow = np.zeros(N)
-    tnv = np.zeros(N)
-    Tk = np.empty(N)
-    for j in range(m):
-        tj = t[j]
-        ts = tj - (n - 1) * dt  # first ADC sample of the epoch
-        if has_tn:
-            rt = int(math.floor(tj / tn_dt)) - tn_j0
-            for k in range(N):
-                tnv[k] = temp_sig * tnoise[rt, k]
-        if has_slow:
-            single, r, fr = _slow_node(ts, tj, node_dt, node_j0)
-            if single:
-                for k in range(N):
-                    slow[k] = nodes[r, k] + (nodes[r + 1, k] - nodes[r, k]) * fr
-            else:
-                for k in range(N):
-                    slow[k] = _pl_mean(nodes, node_j0, node_dt, ts, tj, k)
-        jt = j if tcr else 0
-        for k in range(N):
-            Tk[k] = tc[jt, k if tcc else 0]
-        ia = j if ar else 0
-        xa = x[j, 0]
-        xb = x[j, 1]
-        xc = x[j, 2]
-        fa = aux[ia, 0]
-        fb = aux[ia, 1]
-        fc = aux[ia, 2]
-        zj = z[j]
-        for k in range(N):
-            p = a0[k] * xa + a1[k] * xb + a2[k] * xc
-            T = Tk[k]
-            dT = T - t_ref
-            sfe = 1.0 + sf[k] + stc[k] * dT
-            y = sfe * p + k2[k] * p * p + b0v[k] + btc[k] * dT + 0.0  # + 0.0: no fault term
-            if has_aux:
-                y += g0[k] * fa + g1[k] * fb + g2[k] * fc
-            if has_slow:
-                y += slow[k]
-            # the filter delays a ramp by tau_s samples: shift the epoch mean accordingly
-            yc = y - dly * (y - pv[k]) if hp[k] != 0.0 else y
-            pv[k] = y
-            hp[k] = 1.0
-            # MA(1) epoch noise e_j = b0·u_j + b1·u_(j−1)
-            zz = zj[k, 0]
-            mn = c0[k] * zz + c1[k] * zp[k]
-            zp[k] = zz
-            v, st = _saturate(yc + mn, lo_v, hi_v)
-            value[j, k] = v
-            status[j, k] = st
-            tm = T + temp_off[k]
-            if has_tn:
-                tm += tnv[k]
-            if temp_res > 0.0:
-                tm = np.rint(tm * inv_res) * temp_res
-            tmeas[j, k] = tm
-    for k in range(N):
-        sst[k, 0] = zp[k]
-        prev[k] = pv[k]
-        have_prev[k] = hp[k] != 0.0
-
-
-# --------------------------------------------------------------------------------------
-# slow processes on fixed time grids (chunk-independent)
-# --------------------------------------------------------------------------------------
-
-
-class _SlowBias:
-    """Bias instability (sum of Gauss-Markov processes) + bias random walk, per module, on
-    base nodes j·dtn, generated in blocks of 2**10 nodes from a dedicated stream."""
-
-    def __init__(self, sig, taus, K, n_modules, min_dt, rng_seed):
-        self.N = n_modules
-        self.sig = np.asarray(sig, float)
-        self.taus = np.asarray(taus, float)
-        self.K = float(K)
-        self.active = self.sig.size > 0 or self.K > 0.0
-        self.B = 2**_BLOCK_LOG2
-        if self.sig.size:
-            dtn = min(float(self.taus.min()) / 10.0, 1.0)
-        else:
-            dtn = 1.0
-        self.dtn = max(dtn, min_dt)
-        st = []
-        for T in self.taus:
-            p = int(math.floor(math.log2(max(T / (10.0 * self.dtn), 1.0))))
-            st.append(2 ** min(max(p, 0), _BLOCK_LOG2))
-        self.steps = np.array(st, dtype=np.int64)
-        self.phi = np.exp(-self.steps * self.dtn / np.maximum(self.taus, 1e-300))
-        self.qd = self.sig * np.sqrt(np.maximum(1.0 - self.phi**2, 0.0))
-        prw = int(math.floor(math.log2(max(10.0 / self.dtn, 1.0))))
-        self.rw_step = 2 ** min(max(prw, 0), _BLOCK_LOG2)
-        self.rw_q = self.K * math.sqrt(self.rw_step * self.dtn)
-        self.n_draws = int(np.sum(self.B // self.steps)) + (self.B // self.rw_step if self.K > 0 else 0)
-        self._seed = rng_seed
-        self.reset()
-
-    def reset(self):
-        self.rng = np.random.default_rng(self._seed)
-        self.nodes = np.zeros((0, self.N))
-        self.j0 = None
-        self.state = None
-        self.rw = None
-
-    def ensure(self, t_lo: float, t_hi: float):
-        """Nodes covering [t_lo, t_hi]: (nodes, index of the first row)."""
-        if not self.active:
-            return np.zeros((2, self.N)), 0
-        j_lo = int(math.floor(t_lo / self.dtn))
-        j_hi = int(math.floor(t_hi / self.dtn)) + 1
-        if self.j0 is None:
-            self.j0 = (j_lo // self.B) * self.B
-            self.state = self.sig[None, :] * self.rng.standard_normal((self.N, self.sig.size))
-            self.rw = np.zeros(self.N)
-        self.nodes, self.j0 = _extend_grid(self.nodes, self.j0, j_lo, j_hi, self.B, self._block, "slow bias")
-        return self.nodes, self.j0
-
-    def _block(self):
-        out = np.empty((self.B, self.N))
-        zz = normals(self.rng, (self.N, self.n_draws))
-        _slow_block(self.state, self.rw, self.phi, self.qd, self.steps, self.rw_step, self.rw_q, zz, out)
-        return out
-
-
-def _extend_grid(data, j0, j_lo, j_hi, B, new_block, what):
-    """Rows j0.. of a chunk-independent grid of draws, extended block by block (B rows
-    from ``new_block()``) to cover j_hi and trimmed to start at j_lo (the next call starts
-    at or after it). Returns (rows, index of the first row)."""
-    if j_lo < j0:
-        raise ValueError(f"ModuleBank: time went backwards ({what} already discarded)")
-    blocks = [data]
-    have = j0 + data.shape[0]
-    while have <= j_hi:
-        blocks.append(new_block())
-        have += B
-    if len(blocks) > 1:
-        data = np.concatenate(blocks, axis=0)
-    cut = j_lo - j0
-    if cut > 0:
-        data = data[cut:]
-        j0 = j_lo
-    return data, j0
-
-
-class _IidGrid:
-    """iid standard normals per module on the grid j·dtg (temperature-sensor noise)."""
-
-    def __init__(self, dtg, n_modules, rng_seed, active=True):
-        self.dtg = float(dtg)
-        self.N = n_modules
-        self.active = active
-        self.B = 1024
-        self._seed = rng_seed
-        self.reset()
-
-    def reset(self):
-        self.rng = np.random.default_rng(self._seed)
-        self.vals = np.zeros((0, self.N))
-        self.j0 = None
-
-    def ensure(self, t_lo, t_hi):
-        if not self.active:
-            return np.zeros((1, self.N)), 0
-        j_lo = int(math.floor(t_lo / self.dtg))
-        j_hi = int(math.floor(t_hi / self.dtg))
-        if self.j0 is None:
-            self.j0 = (j_lo // self.B) * self.B
-        self.vals, self.j0 = _extend_grid(self.vals, self.j0, j_lo, j_hi, self.B,
-                                          lambda: normals(self.rng, (self.B, self.N)),
-                                          "temperature noise")
-        return self.vals, self.j0
-
-
-# --------------------------------------------------------------------------------------
-# the bank
-# --------------------------------------------------------------------------------------
 
 
 def _seed_sequence(seed) -> np.random.SeedSequence:
@@ -983,14 +347,34 @@ class ModuleBank:
         temp = np.ascontiguousarray(np.broadcast_to(tc, (m, self.N)), dtype=float).copy()
         return ModuleOutput(tt, counts, value, temp, np.zeros((m, self.N), np.uint8), n)
 
-    def _consts(self):
+    def _error_model(self) -> tuple:
+        """The kernels' ``em`` tuple (``module_model``): axes, scale factor, nonlinearity,
+        turn-on bias, tempcos, T_ref, g-sensitivity, white-noise σ per ADC sample."""
         return (self.axes, self.scale_factor_error, self.nonlinearity, self.bias_turn_on,
                 self.bias_tempco, self.scale_factor_tempco, float(self.params.t_ref_c),
-                self.g_sensitivity)
+                self.g_sensitivity, self.sigma_white)
 
-    def _ft(self):
+    def _adc_tuple(self) -> tuple:
+        """The kernels' ``adc`` tuple: LSB (SI units per count) and the end codes."""
+        return (self.lsb, float(self.code_min), float(self.code_max))
+
+    def _fault_tuple(self, frozen) -> tuple:
+        """The kernels' ``flt`` tuple with the path's frozen values of stuck faults."""
         ft = self.faults
-        return ft.ftype, ft.fmod, ft.ft0, ft.ft1, ft.fmag
+        return (ft.ftype, ft.fmod, ft.ft0, ft.ft1, ft.fmag, frozen)
+
+    def _row_inputs(self, x, tc, aux, has_aux, tt, a, e) -> tuple:
+        """The kernels' ``inp`` tuple of rows a..e (per-row temperatures and forces sliced,
+        constant ones as given)."""
+        return (x[a:e], tc[a:e] if tc.shape[0] > 1 else tc, aux[a:e] if aux.shape[0] > 1 else aux, has_aux,
+                tt[a:e])
+
+    def _grids(self, t_lo: float, t_hi: float) -> tuple[tuple, tuple]:
+        """The kernels' ``slow`` and ``tsens`` tuples covering [t_lo, t_hi] (s)."""
+        nodes, nj0 = self._slow.ensure(t_lo, t_hi)
+        return ((self._slow.active, nodes, nj0, self._slow.dtn),
+                (self._tgrid.active, *self._tgrid.ensure(t_lo, t_hi), self._tgrid.dtg, self.temp_offset,
+                 self._temp_sig, self._temp_res))
 
     def _events(self, tt, width):
         ev_t, ev_m, ev_a = self.faults.spike_events(tt[0] - width, tt[-1])
@@ -1036,29 +420,20 @@ class ModuleBank:
         if tt[0] <= self._t_last_adc:
             raise ValueError("step: t must continue after the previous call's last time")
         d = self.filter_order
-        axes, sf, k2, b0, btc, stc, tref, gs = self._consts()
-        ftype, fmod, ft0, ft1, fmag = self._ft()
+        em, adc, flt = self._error_model(), self._adc_tuple(), self._fault_tuple(self.faults.frozen)
         for a in range(0, m, _SUB):
             e = min(a + _SUB, m)
             ts = tt[a:e]
-            nodes, nj0 = self._slow.ensure(ts[0], ts[-1])
-            tn, tj0 = self._tgrid.ensure(ts[0], ts[-1])
+            slow, tsens = self._grids(ts[0], ts[-1])
             if not self._init_done.all():
                 init_z = self._rng_white.standard_normal((N, max(d, 1)))
             else:
                 init_z = np.zeros((N, max(d, 1)))
             z = normals(self._rng_white, (e - a, N))
-            ev_i, ev_m, ev_a = self._events(ts, self.dt)
-            _adc_kernel(x[a:e], tc[a:e] if tc.shape[0] > 1 else tc, aux[a:e] if aux.shape[0] > 1 else aux,
-                        has_aux, ts, z, axes, sf, k2, b0, btc, stc, tref, gs, self.sigma_white,
-                        self._slow.active, nodes, nj0, self._slow.dtn,
-                        self._tgrid.active, tn, tj0, self._tgrid.dtg, self.temp_offset, self._temp_sig,
-                        self._temp_res,
-                        self._bq, d, self._zst, self._init_done, init_z, self._Lp,
-                        self.lsb, float(self.code_min), float(self.code_max),
-                        ftype, fmod, ft0, ft1, fmag, self.faults.frozen, self._last_code, self._have_last,
-                        ev_i, ev_m, ev_a, 1e-6 * self.dt,
-                        counts[a:e], value[a:e], tmeas[a:e], status[a:e])
+            ev = (*self._events(ts, self.dt), _EPS_DT * self.dt)
+            st = (self._bq, d, self._zst, self._init_done, init_z, self._Lp, self._last_code, self._have_last)
+            _adc_kernel(self._row_inputs(x, tc, aux, has_aux, tt, a, e), z, em, slow, tsens, st, adc, flt, ev,
+                        (counts[a:e], value[a:e], tmeas[a:e], status[a:e]))
             self._t_last_adc = float(ts[-1])
         return ModuleOutput(tt, counts, value, tmeas, status, 1)
 
@@ -1171,13 +546,17 @@ class ModuleBank:
         elif n != self._avg_n:
             raise ValueError(f"step_averaged: n changed from {self._avg_n} to {n} within a run; call reset() first")
         nz = 1 if ma1 else d + 1
-        axes, sf, k2, b0, btc, stc, tref, gs = self._consts()
-        ftype, fmod, ft0, ft1, fmag = self._ft()
+        em, adc, flt = self._error_model(), self._adc_tuple(), self._fault_tuple(self.faults.frozen_avg)
+        ep = (n, self.dt)
+        am = (d, ma1, bma, gam, Phi, Psi, Q, L, sq2, self.group_delay_samples, True)
+        ast = (self._sst, self._prev, self._have_prev)
         for a in range(0, m, _SUB):
             e = min(a + _SUB, m)
             ts = tt[a:e]
             nodes, nj0 = self._slow.ensure(ts[0] - span, ts[-1])
-            tn, tj0 = self._tgrid.ensure(ts[0], ts[-1])
+            slow = (self._slow.active, nodes, nj0, self._slow.dtn)
+            tsens = (self._tgrid.active, *self._tgrid.ensure(ts[0], ts[-1]), self._tgrid.dtg, self.temp_offset,
+                     self._temp_sig, self._temp_res)
             # the draws go into a buffer kept across calls (the same numbers as a fresh
             # array of that shape: Generator fills ``out`` in C order)
             zb = self._zbuf
@@ -1185,28 +564,13 @@ class ModuleBank:
                 zb = self._zbuf = np.empty((min(_SUB, max(m, e - a)), N, nz))
             z = zb[: e - a]
             fill_normals(self._rng_avg, z)
-            ev_i, ev_m, ev_a = self._events(ts, n * self.dt)
-            if ma1 and ftype.shape[0] == 0 and ev_i.shape[0] == 0:
-                _avg_kernel_ma1(x[a:e], tc[a:e] if tc.shape[0] > 1 else tc, aux[a:e] if aux.shape[0] > 1 else aux,
-                                has_aux, ts, z, n, self.dt, axes, sf, k2, b0, btc, stc, tref, gs,
-                                self._slow.active, nodes, nj0, self._slow.dtn,
-                                self._tgrid.active, tn, tj0, self._tgrid.dtg, self.temp_offset, self._temp_sig,
-                                self._temp_res, bma, self.group_delay_samples, self._sst, self._prev,
-                                self._have_prev, self.lsb, float(self.code_min), float(self.code_max),
-                                value[a:e], tmeas[a:e], status[a:e])
-                self._t_last_avg = float(ts[-1])
-                continue
-            _avg_kernel(x[a:e], tc[a:e] if tc.shape[0] > 1 else tc, aux[a:e] if aux.shape[0] > 1 else aux,
-                        has_aux, ts, z, n, self.dt, axes, sf, k2, b0, btc, stc, tref, gs,
-                        self.sigma_white, self._slow.active, nodes, nj0, self._slow.dtn,
-                        self._tgrid.active, tn, tj0, self._tgrid.dtg, self.temp_offset, self._temp_sig,
-                        self._temp_res,
-                        d, ma1, bma, gam, Phi, Psi, Q, L, sq2, self.group_delay_samples, self._sst, self._prev,
-                        self._have_prev,
-                        self.lsb, float(self.code_min), float(self.code_max), True,
-                        ftype, fmod, ft0, ft1, fmag, self.faults.frozen_avg,
-                        ev_i, ev_m, ev_a, 1e-6 * self.dt,
-                        value[a:e], tmeas[a:e], status[a:e])
+            ev = (*self._events(ts, n * self.dt), _EPS_DT * self.dt)
+            inp = self._row_inputs(x, tc, aux, has_aux, tt, a, e)
+            out = (value[a:e], tmeas[a:e], status[a:e])
+            if ma1 and flt[0].shape[0] == 0 and ev[0].shape[0] == 0:
+                _avg_kernel_ma1(inp, z, ep, em, slow, tsens, bma, self.group_delay_samples, ast, adc, out)
+            else:
+                _avg_kernel(inp, z, ep, em, slow, tsens, am, ast, adc, flt, ev, out)
             self._t_last_avg = float(ts[-1])
         return ModuleOutput(tt, None, value, tmeas, status, n)
 
@@ -1216,8 +580,6 @@ def make_imu(preset, gyro_axes, accel_axes, seed, adc_rate: float | None = None,
     """The gyro bank and the accelerometer bank of one sensor block from one preset
     (name, path or :class:`SensorPreset`) and one seed (split into two independent
     streams: gyro, accel). ``faults`` may mix both kinds."""
-    from redins.sensors.presets import load_sensor_preset
-
     pre = preset if isinstance(preset, SensorPreset) else load_sensor_preset(preset)
     sg, sa = _seed_sequence(seed).spawn(2)
     return (ModuleBank("gyro", pre, gyro_axes, sg, adc_rate=adc_rate, faults=faults, ideal=ideal),

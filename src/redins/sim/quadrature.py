@@ -14,7 +14,7 @@ import math
 import numpy as np
 from numba import njit
 
-from redins.sim.kinematics import P_GRIDH, _air, _node
+from redins.sim.kinematics import N_ALT, N_EUL, N_F, N_LAT, N_V, N_W, P_GRIDH, _air_at, _node
 from redins.sim.profile import _chan, _hermite, _smooth, _smooth_int
 
 _GL_PANEL_S = 5.0
@@ -54,14 +54,14 @@ def _gl_nodes(t0, t1, brk, extra, glx, glw):
     ng = glx.shape[0]
     npan = 0
     for i in range(nu - 1):
-        npan += max(1, int(math.ceil((u[i + 1] - u[i]) / 5.0)))
+        npan += max(1, int(math.ceil((u[i + 1] - u[i]) / _GL_PANEL_S)))
     ts = np.empty(npan * ng)
     ws = np.empty(npan * ng)
     k = 0
     for i in range(nu - 1):
         a = u[i]
         b = u[i + 1]
-        n = max(1, int(math.ceil((b - a) / 5.0)))
+        n = max(1, int(math.ceil((b - a) / _GL_PANEL_S)))
         step = (b - a) / n
         for p in range(n):
             cc = p * step + a
@@ -159,13 +159,18 @@ def _gl_turn(ts0, rc, tr, th, brk, glx, glw, segV, segG, initV, initG):
 
 
 @njit(cache=True, nogil=True)
-def _simpson_kernel(k0, k1, rate, nsub, segV, segG, segR, chiR, segW, init, grid, par, gco,
-                  o_t, o_lat, o_lon, o_alt, o_vel, o_eul, o_w, o_f, o_dth, o_dv, o_air, o_wind):
-    """Reference path (method="simpson"): samples k0 ≤ k < k1 (t_k = k/rate) with the
-    increments over (t_{k−1}, t_k] by composite Simpson quadrature of the exact rates.
+def _simpson_kernel(k0, k1, rate, nsub, fl, out):
+    """Reference path (method="simpson"): samples k0 ≤ k < k1 (t_k = k/rate s) with the
+    increments over (t_{k−1}, t_k] by composite Simpson quadrature of the exact rates on
+    nsub sub-steps per sample.
 
-    One flat loop over the quadrature nodes (the chunk's left end, then per sample and
-    sub-step: mid-point, end point), so that the inlined kinematics appear once."""
+    fl: the flight tuple (``kinematics``); out = (t s, lat rad, lon rad, alt m, vel_ned
+    m/s, euler rad, ω_ib^b rad/s, f^b m/s², Δθ rad, Δv m/s, airspeed m/s, wind_ned m/s),
+    one row per sample. One flat loop over the quadrature nodes (the chunk's left end,
+    then per sample and sub-step: mid-point, end point), so that the inlined kinematics
+    appear once."""
+    segV, segG, segR, chiR, segW, init, grid, par, gco = fl
+    o_t, o_lat, o_lon, o_alt, o_vel, o_eul, o_w, o_f, o_dth, o_dv, o_air, o_wind = out
     hints = np.full(4, -1, dtype=np.int64)
     hsub = 1.0 / (rate * nsub)
     H = par[P_GRIDH]
@@ -191,48 +196,48 @@ def _simpson_kernel(k0, k1, rate, nsub, segV, segG, segR, chiR, segW, init, grid
             t = 0.5 * (t_lo + t_hi) if jj % 2 == 0 else t_hi
         res = _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, hints)
         if j == 0:
-            lw0, lw1, lw2 = res[8], res[9], res[10]
-            lf0, lf1, lf2 = res[11], res[12], res[13]
+            lw0, lw1, lw2 = res[N_W], res[N_W + 1], res[N_W + 2]
+            lf0, lf1, lf2 = res[N_F], res[N_F + 1], res[N_F + 2]
             continue
         if jj % 2 == 0:  # mid-point of the sub-step
-            mw0, mw1, mw2 = res[8], res[9], res[10]
-            mf0, mf1, mf2 = res[11], res[12], res[13]
+            mw0, mw1, mw2 = res[N_W], res[N_W + 1], res[N_W + 2]
+            mf0, mf1, mf2 = res[N_F], res[N_F + 1], res[N_F + 2]
             continue
         c = (t - t_lo) / 6.0
-        s0 += c * (lw0 + 4.0 * mw0 + res[8])
-        s1 += c * (lw1 + 4.0 * mw1 + res[9])
-        s2 += c * (lw2 + 4.0 * mw2 + res[10])
-        u0 += c * (lf0 + 4.0 * mf0 + res[11])
-        u1 += c * (lf1 + 4.0 * mf1 + res[12])
-        u2 += c * (lf2 + 4.0 * mf2 + res[13])
-        lw0, lw1, lw2 = res[8], res[9], res[10]
-        lf0, lf1, lf2 = res[11], res[12], res[13]
+        s0 += c * (lw0 + 4.0 * mw0 + res[N_W])
+        s1 += c * (lw1 + 4.0 * mw1 + res[N_W + 1])
+        s2 += c * (lw2 + 4.0 * mw2 + res[N_W + 2])
+        u0 += c * (lf0 + 4.0 * mf0 + res[N_F])
+        u1 += c * (lf1 + 4.0 * mf1 + res[N_F + 1])
+        u2 += c * (lf2 + 4.0 * mf2 + res[N_F + 2])
+        lw0, lw1, lw2 = res[N_W], res[N_W + 1], res[N_W + 2]
+        lf0, lf1, lf2 = res[N_F], res[N_F + 1], res[N_F + 2]
         if sub < nsub - 1:
             continue
         i = k - k0
         o_t[i] = t
-        o_lat[i] = res[0]
+        o_lat[i] = res[N_LAT]
         o_lon[i] = _hermite(grid, H, t, 1)
-        o_alt[i] = res[1]
-        o_vel[i, 0] = res[2]
-        o_vel[i, 1] = res[3]
-        o_vel[i, 2] = res[4]
-        o_eul[i, 0] = res[5]
-        o_eul[i, 1] = res[6]
-        o_eul[i, 2] = res[7]
-        o_w[i, 0] = res[8]
-        o_w[i, 1] = res[9]
-        o_w[i, 2] = res[10]
-        o_f[i, 0] = res[11]
-        o_f[i, 1] = res[12]
-        o_f[i, 2] = res[13]
+        o_alt[i] = res[N_ALT]
+        o_vel[i, 0] = res[N_V]
+        o_vel[i, 1] = res[N_V + 1]
+        o_vel[i, 2] = res[N_V + 2]
+        o_eul[i, 0] = res[N_EUL]
+        o_eul[i, 1] = res[N_EUL + 1]
+        o_eul[i, 2] = res[N_EUL + 2]
+        o_w[i, 0] = res[N_W]
+        o_w[i, 1] = res[N_W + 1]
+        o_w[i, 2] = res[N_W + 2]
+        o_f[i, 0] = res[N_F]
+        o_f[i, 1] = res[N_F + 1]
+        o_f[i, 2] = res[N_F + 2]
         o_dth[i, 0] = s0
         o_dth[i, 1] = s1
         o_dth[i, 2] = s2
         o_dv[i, 0] = u0
         o_dv[i, 1] = u1
         o_dv[i, 2] = u2
-        wn, we, wd, va = _air(res[2], res[3], res[4], res[7], par, res[18], res[19], res[20])
+        wn, we, wd, va = _air_at(res, par)
         o_wind[i, 0] = wn
         o_wind[i, 1] = we
         o_wind[i, 2] = wd
@@ -240,22 +245,26 @@ def _simpson_kernel(k0, k1, rate, nsub, segV, segG, segR, chiR, segW, init, grid
 
 
 @njit(cache=True, nogil=True)
-def _states_kernel(ts, segV, segG, segR, chiR, segW, init, grid, par, gco,
-                   o_lat, o_lon, o_alt, o_vel, o_eul, o_w, o_f, o_air, o_wind):
+def _states_kernel(ts, fl, out):
+    """The truth at the times ts (s), without increments. fl: the flight tuple
+    (``kinematics``); out = (lat rad, lon rad, alt m, vel_ned m/s, euler rad, ω_ib^b
+    rad/s, f^b m/s², airspeed m/s, wind_ned m/s), one row per time."""
+    segV, segG, segR, chiR, segW, init, grid, par, gco = fl
+    o_lat, o_lon, o_alt, o_vel, o_eul, o_w, o_f, o_air, o_wind = out
     hints = np.full(4, -1, dtype=np.int64)
     H = par[P_GRIDH]
     for i in range(ts.shape[0]):
         t = ts[i]
         res = _node(t, segV, segG, segR, chiR, segW, init, grid, par, gco, hints)
-        o_lat[i] = res[0]
+        o_lat[i] = res[N_LAT]
         o_lon[i] = _hermite(grid, H, t, 1)
-        o_alt[i] = res[1]
+        o_alt[i] = res[N_ALT]
         for j in range(3):
-            o_vel[i, j] = res[2 + j]
-            o_eul[i, j] = res[5 + j]
-            o_w[i, j] = res[8 + j]
-            o_f[i, j] = res[11 + j]
-        wn, we, wd, va = _air(res[2], res[3], res[4], res[7], par, res[18], res[19], res[20])
+            o_vel[i, j] = res[N_V + j]
+            o_eul[i, j] = res[N_EUL + j]
+            o_w[i, j] = res[N_W + j]
+            o_f[i, j] = res[N_F + j]
+        wn, we, wd, va = _air_at(res, par)
         o_wind[i, 0] = wn
         o_wind[i, 1] = we
         o_wind[i, 2] = wd

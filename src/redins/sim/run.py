@@ -22,14 +22,28 @@ Used from Python by the Monte Carlo (no files) and by ``redins simulate`` (files
 from __future__ import annotations
 
 import math
+import queue
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
 
-from redins.geometry import axes as geometry
 from redins.core.errors import ConfigError
+from redins.core.rotations import quat_to_euler
+from redins.geometry import axes as geometry
+from redins.io.logio import TableWriter, nav_columns, write_sidecar
+from redins.sensors.presets import load_sensor_preset
+from redins.sim.aiding import AuxSensors, load_aux_config, to_log_columns
+from redins.sim.aiding import TruthChunk as AidTruth
+from redins.sim.faults import Fault
+from redins.sim.modules import make_imu
+from redins.sim.scenario import load_scenario
+from redins.sim.temperature import TemperatureProfile
+from redins.sim.trajectory import TrajectoryGenerator
+from redins.sim.truth import TruthChunk
 
 
 @dataclass
@@ -66,8 +80,6 @@ def _geometry_section(scenario, config: str | None) -> dict[str, Any]:
 
 
 def _faults(scenario, extra):
-    from redins.sim.faults import Fault
-
     out = []
     for i, f in enumerate(list(scenario.faults) + list(extra or [])):
         if isinstance(f, Fault):
@@ -109,13 +121,6 @@ class Simulator:
     def __init__(self, scenario, seed: int = 0, config: str | None = None, preset: str | None = None,
                  fast: bool = False, ideal: bool = False, faults=None, aiding: str | None = None,
                  truth_generator=None, threads: bool = True):
-        from redins.sim.aiding import AuxSensors, load_aux_config
-        from redins.sim.modules import make_imu
-        from redins.sensors.presets import load_sensor_preset
-        from redins.sim.scenario import load_scenario
-        from redins.sim.temperature import TemperatureProfile
-        from redins.sim.trajectory import TrajectoryGenerator
-
         self.scenario = load_scenario(scenario)
         sc = self.scenario
         self.seed = int(seed)
@@ -154,8 +159,6 @@ class Simulator:
         # wait lets the core idle — on a virtual machine it then comes back to cold caches
         self.threads = bool(threads)
         if self.threads:
-            from concurrent.futures import ThreadPoolExecutor
-
             self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="redins-sim")
             self._aid_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="redins-sim-aid")
         else:
@@ -261,8 +264,6 @@ class Simulator:
 
     def _adc_truth(self, chunk_s: float):
         """(ADC-rate truth, epoch truth) per chunk; each chunk a whole number of epochs."""
-        from redins.sim.trajectory import TruthChunk
-
         n = self.n_avg
         if hasattr(self.traj, "epoch_chunks"):
             yield from self.traj.epoch_chunks(self.imu_rate, n, chunk_s)
@@ -336,8 +337,6 @@ class Simulator:
             yield tr, ep
 
     def _aiding_columns(self, ep) -> dict[str, np.ndarray]:
-        from redins.sim.aiding import TruthChunk as AidTruth, to_log_columns
-
         truth = AidTruth(ep.t, ep.lat, ep.lon, ep.alt, ep.vel_ned, ep.q, f_body=ep.f_b, wind_ned=ep.wind_ned)
         cols: dict[str, np.ndarray] = {}
         for samples in self.aiding.step(truth).values():
@@ -395,9 +394,6 @@ def _prefetch(chunks, depth: int = 2, stop_after: float | None = None, time_of=l
     The truth kernels release the GIL (numba ``nogil``), so on a multi-core machine the
     trajectory of chunk k+1 is computed while the sensor models process chunk k. The
     producer stops once a chunk passes ``stop_after`` seconds."""
-    import queue
-    import threading
-
     q: queue.Queue = queue.Queue(maxsize=depth)
     done = object()
     stop = threading.Event()
@@ -445,8 +441,6 @@ def _epoch_truth(tr, n, cls):
 
 def truth_columns(tr) -> dict[str, np.ndarray]:
     """Truth in the navigation-output columns of CONVENTIONS (degrees at this edge)."""
-    from redins.io.logio import nav_columns
-
     nav = np.column_stack([tr.lat, tr.lon, tr.alt, tr.vel_ned, tr.q])
     cols = nav_columns(tr.t, nav)
     cols["airspeed"] = tr.airspeed
@@ -462,8 +456,6 @@ def write_simulation(sim: Simulator, out_dir: str | Path, fmt: str = "parquet", 
     ``sensors.toml`` (sidecar), ``adc.<fmt>`` (raw counts at the ADC rate; ADC path only).
     Streamed block by block: memory stays flat whatever the duration.
     """
-    from redins.io.logio import TableWriter, write_sidecar
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if fmt not in ("parquet", "csv"):
@@ -508,8 +500,6 @@ def write_simulation(sim: Simulator, out_dir: str | Path, fmt: str = "parquet", 
 
 
 def _initial_truth_row(s0) -> dict[str, float]:
-    from redins.core.rotations import quat_to_euler
-
     r, p, h = quat_to_euler(np.asarray(s0.q, dtype=float))
     return {"t": 0.0, "lat": math.degrees(s0.lat), "lon": math.degrees(s0.lon), "alt": float(s0.alt),
             "vn": float(s0.vel_ned[0]), "ve": float(s0.vel_ned[1]), "vd": float(s0.vel_ned[2]),

@@ -24,7 +24,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationInfo, field_validator
 
-from redins.core.config import load_model
+from redins.core.config import load_model, preset_names, preset_path
 
 __all__ = [
     "Start",
@@ -343,8 +343,6 @@ class Scenario(_Strict):
 
 def scenario_names() -> list[str]:
     """Names of the scenario presets shipped with the package."""
-    from redins.core.config import preset_names
-
     return preset_names("scenarios")
 
 
@@ -353,7 +351,5 @@ def load_scenario(name_or_path: str | Path | Scenario) -> Scenario:
     ``"static"``) or a TOML file; a :class:`Scenario` is returned unchanged."""
     if isinstance(name_or_path, Scenario):
         return name_or_path
-    from redins.core.config import preset_path
-
     path = preset_path("scenarios", name_or_path)
     return load_model(Scenario, "scenarios", path).with_source(path)

@@ -30,6 +30,12 @@ Motion model (``docs/scenarios.md`` has the full description):
 
 Every value at a time t is a pure function of t, so chunk boundaries do not change the
 results (bit for bit) and different sample rates see the same flight.
+
+Modules: ``planner`` (route, manoeuvres → command channels; ``rhumb`` its geometry and
+root finder), ``profile`` (the channels and the position grid), ``kinematics`` (the exact
+state at one time), ``quadrature`` (the planner's Gauss-Legendre rule, the Simpson
+reference path), ``chebyshev`` (the fast path), ``truth`` (the truth types); this module
+holds the generator and re-exports the public names.
 Units: SI inside (s, m, m/s, rad, rad/s); lat/lon in rad, altitude WGS84 ellipsoidal.
 """
 
@@ -45,7 +51,7 @@ from typing import Iterator
 import numpy as np
 
 from redins.core import rotations as rot
-from redins.sim.chebyshev import _CM, _CX, CHEB_N, CHEB_WINDOW, _cheb_kernel
+from redins.sim.chebyshev import _CM, _CX, CHEB_N, CHEB_WINDOW, _cheb_kernel  # noqa: F401 (CHEB_N: re-export)
 from redins.sim.kinematics import (G_BANK, GRID_STEP, GUST_KNOT_STEP, N_PAR, P_AOA, P_GBANK, P_GRIDH, P_GUST,
                                    P_HS, P_PHIG, P_SGUST, P_SROLL, P_SYAW, P_THG, P_VREF, P_WD, P_WN,
                                    QUAD_MAX_STEP, _ar1, _quat_rows)
@@ -215,10 +221,7 @@ class TrajectoryGenerator:
         ts = np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)))
         m = ts.shape[0]
         o = self._alloc(m)
-        segV, segG, segR, chiR, segW, init = self._cmds
-        _states_kernel(ts, segV, segG, segR, chiR, segW, init, self._grid, self._par, self._gco,
-                       o["lat"], o["lon"], o["alt"], o["vel_ned"], o["euler"], o["omega_b"], o["f_b"],
-                       o["airspeed"], o["wind_ned"])
+        _states_kernel(ts, self._flight(), tuple(o[k] for k in self._S_KEYS))
         o["t"][:] = ts
         o["dtheta"][:] = np.nan
         o["dv"][:] = np.nan
@@ -258,13 +261,9 @@ class TrajectoryGenerator:
     def _run(self, k0: int, k1: int, rate: float, method: str = "chebyshev") -> TruthChunk:
         m = k1 - k0
         o = self._alloc(m)
-        segV, segG, segR, chiR, segW, init = self._cmds
         if method == "simpson":
             nsub = max(1, int(math.ceil(1.0 / (rate * QUAD_MAX_STEP) - 1e-9)))
-            _simpson_kernel(k0, k1, rate, nsub, segV, segG, segR, chiR, segW, init, self._grid, self._par,
-                            self._gco, o["t"], o["lat"], o["lon"], o["alt"], o["vel_ned"],
-                            o["euler"], o["omega_b"], o["f_b"], o["dtheta"], o["dv"], o["airspeed"],
-                            o["wind_ned"])
+            _simpson_kernel(k0, k1, rate, nsub, self._flight(), tuple(o[k] for k in self._Q_KEYS))
         else:
             o["q"] = np.empty((m, 4))
             e1, e2 = np.empty(0), np.empty((0, 3))
@@ -273,14 +272,25 @@ class TrajectoryGenerator:
 
     _O_KEYS = ("t", "lat", "lon", "alt", "vel_ned", "euler", "q", "omega_b", "f_b", "dtheta", "dv", "airspeed",
                "wind_ned")
+    """Output arrays of the Chebyshev kernel (``chebyshev._write_epoch``), in order."""
+    _Q_KEYS = tuple(k for k in _O_KEYS if k != "q")
+    """Output arrays of the Simpson kernel, in order."""
+    _S_KEYS = tuple(k for k in _Q_KEYS if k not in ("t", "dtheta", "dv"))
+    """Output arrays of the states kernel, in order."""
+
+    def _flight(self) -> tuple:
+        """The flight tuple of the kernels (``kinematics``): command channels, track angles,
+        initial commands, position grid, parameter vector, turbulence coefficients."""
+        segV, segG, segR, chiR, segW, init = self._cmds
+        return (segV, segG, segR, chiR, segW, init, self._grid, self._par, self._gco)
 
     def _cheb(self, k0: int, k1: int, rate: float, n: int, s_arr, o) -> None:
         """_cheb_kernel over samples k0 ≤ k < k1, split into up to ``self.workers``
         contiguous parts run on threads (the kernel releases the GIL). Parts start at an
         epoch start (k ≡ 1 mod n), and every sample is a pure function of its time, so any
         split gives the one-call result bit for bit (see test_chunked_equals_unchunked)."""
-        segV, segG, segR, chiR, segW, init = self._cmds
-        args = (self._wb, _CX, _CM, segV, segG, segR, chiR, segW, init, self._grid, self._par, self._gco)
+        win = (self._wb, _CX, _CM)
+        fl = self._flight()
         m = k1 - k0
         parts = max(1, min(int(self.workers), m // _MIN_PART_SAMPLES))
         bounds = [k0]
@@ -296,7 +306,7 @@ class TrajectoryGenerator:
             ja = (ka - 1) // n - (k0 - 1) // n
             jb = (kb - 1) // n - (k0 - 1) // n
             ss = tuple(x[ia:ib] for x in s_arr) if n > 1 else s_arr
-            _cheb_kernel(ka, kb, rate, n, *args, *ss, *(o[k][ja:jb] for k in self._O_KEYS))
+            _cheb_kernel(ka, kb, rate, n, win, fl, ss, tuple(o[k][ja:jb] for k in self._O_KEYS))
 
         futs = [_truth_pool().submit(part, ka, kb) for ka, kb in zip(bounds[1:-1], bounds[2:])]
         part(bounds[0], bounds[1])

@@ -1,0 +1,514 @@
+"""The numba kernels of the linear covariance analysis (:mod:`redins.evaluation.covariance`).
+
+Per filter interval: the chain filter's own propagation (``ekf._propagate`` on the truth),
+then Π ← ΦΠΦᵀ + Q of each source group's augmented covariance (navigation error, the
+filter's bias estimates, the group's sources); at the aids' epochs the filter's scalar
+updates and the same updates of every Π in the closed-loop form; outputs at the stored
+epochs. Units: SI (m, m/s, rad, s; Pa for the barometer, nT for the magnetometer).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from redins.nav import ekf as _ekf
+from redins.nav.ekf import (
+    A_C,
+    A_FN,
+    A_T,
+    IA,
+    IBA,
+    IBB,
+    IBG,
+    IDD,
+    IGP,
+    IHI,
+    IR,
+    IV,
+    K_BARO,
+    K_GP_W,
+    K_GV_GM,
+    K_GV_TAU,
+    K_GV_W,
+    K_MAG,
+    NX,
+)
+
+NY = NX  # navigation error (9) + the filter's 16 bias-type estimates
+# state types
+T_CONST, T_GM, T_RW = 0, 1, 2
+# kinds: how a source enters (gyro / accelerometer fused error, or an aid's measurement only)
+K_GYRO, K_ACCEL, K_AID = 0, 1, 2
+# roles of aid sources (index into SourceGroup.aid)
+R_GP, R_GV, R_BB, R_BW, R_HI, R_SI = 0, 3, 6, 7, 8, 11
+N_ROLE = 20
+
+
+# The kernels take grouped parameters (tuples of plain arrays):
+#   filt  = (par, model): the chain filter's parameter vector and model (ekf._propagate)
+#   traj  = (x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0, mag_n): the
+#           Trajectory's arrays (see :class:`Trajectory`), mag_n as a float
+#   groups = (Pis, ns, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa, rgp, rgv,
+#           rbaro, rmag, aid): every group, stacked and padded (:func:`_pack`)
+#   src   = (kind, sidx, ttype, dirv, tau): one group's source states
+#   qn    = (qi, qj, qv, nq): one group's driving-noise entries (row, column, value, count)
+#   pw    = (R, nzc, M, d, Gq, V, Wx, fx, fI, fIx): scratch of the propagation
+#   uw    = (idx, h, ph, k, hi, hv, av, kx): scratch of the scalar updates
+_NNAV = 9
+"""Navigation-error states δr, δv, φ at the head of X (and of the filter's state)."""
+
+
+@njit(cache=True)
+def _gain(Pf, idx, h, nnz, r, ph, k):
+    """Filter gain k = P h/(hᵀPh + r) of a sparse scalar row; applies the update to Pf."""
+    n = Pf.shape[0]
+    for i in range(n):
+        s = 0.0
+        for j in range(nnz):
+            s += Pf[i, idx[j]] * h[j]
+        ph[i] = s
+    s = r
+    for j in range(nnz):
+        s += h[j] * ph[idx[j]]
+    inv = 1.0 / s
+    for i in range(n):
+        k[i] = ph[i] * inv
+    for i in range(n):
+        for j in range(n):
+            Pf[i, j] -= ph[i] * ph[j] * inv
+    for i in range(n):
+        if Pf[i, i] < 0.0:
+            Pf[i, i] = 0.0
+
+
+@njit(cache=True)
+def _upd(Pi, n, k, hi, hv, nh, r, a, kx):
+    """Π ← (I + k_X hᵀ) Π (I + k_X hᵀ)ᵀ + r k_X k_Xᵀ with k_X = (−k[0:9], k[9:25], 0), i.e.
+    Π + k_X aᵀ + a k_Xᵀ + s k_X k_Xᵀ (a = Πh, s = hᵀΠh + r; only the first NY rows and
+    columns change). Row-contiguous loops; the cross block is mirrored afterwards."""
+    for i in range(n):
+        s = 0.0
+        for j in range(nh):
+            s += Pi[i, hi[j]] * hv[j]
+        a[i] = s
+    s = r
+    for j in range(nh):
+        s += hv[j] * a[hi[j]]
+    for i in range(NY):
+        kx[i] = -k[i] if i < _NNAV else k[i]
+    for i in range(NY):
+        ki = kx[i]
+        ai = a[i]
+        sk = s * ki
+        row = Pi[i]
+        for j in range(NY):
+            row[j] += ki * a[j] + ai * kx[j] + sk * kx[j]
+        for j in range(NY, n):
+            row[j] += ki * a[j]
+    for i in range(NY, n):
+        row = Pi[i]
+        for j in range(NY):
+            row[j] = Pi[j, i]
+
+
+@njit(cache=True, inline="always")
+def _bias_col(kd):
+    """The filter's bias states a fused sensor error of kind kd drives (gyro: IBG, accel: IBA)."""
+    return IBG if kd == K_GYRO else IBA
+
+
+@njit(cache=True, inline="always")
+def _nav_rows(Phi, n, T, sig_row, src, R, nzc):
+    """The nine navigation rows of the augmented transition over T (s): the filter's core
+    Φ on the navigation error, −Φ on its IMU-bias estimates, and the sources' effect
+    Φ_cols·dir·signal (a Gauss-Markov source by its mean over T) into R; their non-zero
+    columns into nzc. Returns the number of non-zero columns."""
+    kind, sidx, ttype, dirv, tau = src
+    ns = n - NY
+    for a in range(_NNAV):
+        for c in range(n):
+            R[a, c] = 0.0
+        for c in range(_NNAV):
+            R[a, c] = Phi[a, c]
+        for c in range(6):
+            R[a, IBG + c] = -Phi[a, IBG + c]
+    nnz = 0
+    for c in range(_ekf.NCORE):
+        nzc[nnz] = c
+        nnz += 1
+    for i in range(ns):
+        kd = kind[i]
+        if kd > K_ACCEL:
+            continue
+        fac = sig_row[sidx[i]]
+        if ttype[i] == T_GM:
+            fac *= tau[i] / T * (1.0 - math.exp(-T / tau[i]))
+        if fac == 0.0:
+            continue
+        col = _bias_col(kd)
+        d0, d1, d2 = dirv[i, 0] * fac, dirv[i, 1] * fac, dirv[i, 2] * fac
+        for a in range(_NNAV):
+            R[a, NY + i] = Phi[a, col] * d0 + Phi[a, col + 1] * d1 + Phi[a, col + 2] * d2
+        nzc[nnz] = NY + i
+        nnz += 1
+    return nnz
+
+
+@njit(cache=True, inline="always")
+def _transition_cov(Pi, n, dg, T, src, R, nzc, nnz, M, d):
+    """Π ← ΦΠΦᵀ: the navigation rows R (nnz non-zero columns nzc), a diagonal transition
+    elsewhere (the filter's dg on its aid states ≥ 15, 1 on its IMU-bias estimates, e^(−T/τ)
+    on Gauss-Markov sources, 1 on constants and random walks)."""
+    kind, sidx, ttype, dirv, tau = src
+    ns = n - NY
+    for i in range(n):
+        d[i] = 1.0
+    for i in range(_NNAV, NY):
+        d[i] = dg[i] if i >= _ekf.NCORE else 1.0
+    for i in range(ns):
+        if ttype[i] == T_GM:
+            d[NY + i] = math.exp(-T / tau[i])
+    # ---- M = R Π (9 × n), along the rows of Π
+    for a in range(_NNAV):
+        Ma = M[a]
+        for c in range(n):
+            Ma[c] = 0.0
+        for l in range(nnz):
+            cl = nzc[l]
+            ral = R[a, cl]
+            row = Pi[cl]
+            for c in range(n):
+                Ma[c] += ral * row[c]
+    # rows/cols ≥ 9: diagonal transition
+    for i in range(_NNAV, n):
+        di = d[i]
+        row = Pi[i]
+        for j in range(_NNAV, n):
+            row[j] *= di * d[j]
+    for a in range(_NNAV):
+        for c in range(_NNAV, n):
+            v = M[a, c] * d[c]
+            Pi[a, c] = v
+            Pi[c, a] = v
+        for b in range(a, _NNAV):
+            s = 0.0
+            for l in range(nnz):
+                cl = nzc[l]
+                s += M[a, cl] * R[b, cl]
+            Pi[a, b] = s
+            Pi[b, a] = s
+
+
+@njit(cache=True, inline="always")
+def _white_q(Pi, ci, Wg, Wa, T):
+    """White sensor noise on δv and φ over T (s): (∫C dt) W (∫C dt)ᵀ / T with the fused
+    accelerometer (Wa) and gyro (Wg) PSDs, body axes."""
+    for r_ in range(3):
+        for c_ in range(3):
+            sv = 0.0
+            sa = 0.0
+            for k1 in range(3):
+                for k2 in range(3):
+                    cc = ci[3 * r_ + k1] * ci[3 * c_ + k2]
+                    sv += cc * Wa[k1, k2]
+                    sa += cc * Wg[k1, k2]
+            Pi[3 + r_, 3 + c_] += sv / T
+            Pi[6 + r_, 6 + c_] += sa / T
+
+
+@njit(cache=True, inline="always")
+def _source_factors(Phi, T, sig_row, src, ns, Gq, fx, fI, fIx):
+    """Per source state the factors of its block's driving variance over T (s) (exact GM /
+    RW discretisation, with the integral's noise): fx (state), fI (∫x dt), fIx (their
+    covariance); and Gq = Φ_cols·dir·signal / T, through which the navigation rows see
+    ∫x dt."""
+    kind, sidx, ttype, dirv, tau = src
+    for i in range(ns):
+        ti = ttype[i]
+        if ti == T_GM:
+            tu = tau[i]
+            ex = math.exp(-T / tu)
+            fx[i] = 1.0 - ex * ex
+            fI[i] = tu * tu * (2.0 * T / tu - 3.0 + 4.0 * ex - ex * ex)
+            fIx[i] = tu * (1.0 - ex) * (1.0 - ex)
+        elif ti == T_RW:
+            fx[i] = T
+            fI[i] = T * T * T / 3.0
+            fIx[i] = T * T / 2.0
+        else:
+            fx[i] = 0.0
+            fI[i] = 0.0
+            fIx[i] = 0.0
+        kd = kind[i]
+        if kd > K_ACCEL or ti == T_CONST:
+            for a in range(_NNAV):
+                Gq[a, i] = 0.0
+            continue
+        f = sig_row[sidx[i]] / T
+        col = _bias_col(kd)
+        d0, d1, d2 = dirv[i, 0] * f, dirv[i, 1] * f, dirv[i, 2] * f
+        for a in range(_NNAV):
+            Gq[a, i] = Phi[a, col] * d0 + Phi[a, col + 1] * d1 + Phi[a, col + 2] * d2
+
+
+@njit(cache=True, inline="always")
+def _source_q(Pi, qn, src, ns, Gq, V, Wx, fx, fI, fIx):
+    """The sources' driving noise (entries qn) over the interval: on the source states and,
+    through Gq, on the navigation rows (cross terms Wx, navigation block V·Gqᵀ)."""
+    qi, qj, qv, nq = qn
+    kind, sidx, ttype, dirv, tau = src
+    for j in range(ns):
+        for a in range(_NNAV):
+            V[a, j] = 0.0
+            Wx[a, j] = 0.0
+    for e in range(nq):
+        i, j, v = qi[e], qj[e], qv[e]
+        if ttype[i] == T_CONST:
+            continue
+        Pi[NY + i, NY + j] += v * fx[i]
+        vi = v * fI[i]
+        vx = v * fIx[i]
+        for a in range(_NNAV):
+            g = Gq[a, i]
+            V[a, j] += g * vi
+            Wx[a, j] += g * vx
+    for j in range(ns):
+        if ttype[j] == T_CONST or kind[j] > K_ACCEL:
+            continue
+        for a in range(_NNAV):
+            w = Wx[a, j]
+            Pi[a, NY + j] += w
+            Pi[NY + j, a] += w
+            va = V[a, j]
+            if va != 0.0:
+                for b in range(_NNAV):
+                    Pi[a, b] += va * Gq[b, j]
+
+
+@njit(cache=True)
+def _prop_group(Pi, n, Phi, dg, T, sig_row, ci, src, qn, Wg, Wa, pw):
+    """Π ← ΦΠΦᵀ + Q for one group (n = NY + its sources) over the interval T (s) (Φ: the
+    filter's core transition on the navigation rows, the sources' own dynamics
+    elsewhere); sig_row: the interval's signals, ci its ∫C_b→n dt (s, row-major)."""
+    R, nzc, M, d, Gq, V, Wx, fx, fI, fIx = pw
+    ns = n - NY
+    nnz = _nav_rows(Phi, n, T, sig_row, src, R, nzc)
+    _transition_cov(Pi, n, dg, T, src, R, nzc, nnz, M, d)
+    _white_q(Pi, ci, Wg, Wa, T)
+    _source_factors(Phi, T, sig_row, src, ns, Gq, fx, fI, fIx)
+    _source_q(Pi, qn, src, ns, Gq, V, Wx, fx, fI, fIx)
+
+
+@njit(cache=True, inline="always")
+def _group_src(groups, g):
+    """The src tuple of group g."""
+    return groups[2][g], groups[3][g], groups[4][g], groups[5][g], groups[6][g]
+
+
+@njit(cache=True, inline="always")
+def _group_qn(groups, g):
+    """The qn tuple of group g."""
+    return groups[7][g], groups[8][g], groups[9][g], groups[10][g]
+
+
+@njit(cache=True)
+def _gnss_updates(Pf, par, groups, uw, dt_gv):
+    """A GNSS fix: 3 position and 3 velocity scalar updates of the filter (the velocity's
+    Gauss-Markov variance inflated for the time dt_gv s since the last fix) and of every
+    group's Π."""
+    Pis, ns, aid, rgp, rgv = groups[0], groups[1], groups[17], groups[13], groups[14]
+    idx, h, ph, k, hi, hv, av, kx = uw
+    G = Pis.shape[0]
+    for a in range(3):
+        idx[0], h[0] = IR + a, 1.0
+        idx[1], h[1] = IGP + a, -1.0
+        _gain(Pf, idx, h, 2, par[K_GP_W + a] ** 2, ph, k)
+        for g in range(G):
+            hi[0], hv[0] = a, 1.0
+            hi[1], hv[1] = IGP + a, 1.0
+            nh = 2
+            if aid[g, R_GP + a] >= 0:
+                hi[nh], hv[nh] = NY + aid[g, R_GP + a], -1.0
+                nh += 1
+            _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rgp[g, a], av, kx)
+    infl = 1.0
+    if par[K_GV_TAU] > 0.0 and dt_gv > 0.0:
+        infl = max(1.0, 2.0 * par[K_GV_TAU] / dt_gv)
+    for a in range(3):
+        idx[0], h[0] = IV + a, 1.0
+        _gain(Pf, idx, h, 1, par[K_GV_W + a] ** 2 + par[K_GV_GM + a] ** 2 * infl, ph, k)
+        for g in range(G):
+            hi[0], hv[0] = 3 + a, 1.0
+            nh = 1
+            if aid[g, R_GV + a] >= 0:
+                hi[nh], hv[nh] = NY + aid[g, R_GV + a], -1.0
+                nh += 1
+            _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rgv[g, a], av, kx)
+
+
+@njit(cache=True)
+def _baro_update(Pf, par, groups, uw, khj, kh0, pwj):
+    """The barometer's scalar update (the latest sample of the interval, at its end) of the
+    filter and of every group's Π; khj, kh0: dh/dp (m/Pa) now and at the alignment, pwj:
+    p(h)/p0."""
+    Pis, ns, aid, rbaro = groups[0], groups[1], groups[17], groups[15]
+    idx, h, ph, k, hi, hv, av, kx = uw
+    idx[0], h[0] = IR + 2, -1.0
+    idx[1], h[1] = IBB, -1.0
+    _gain(Pf, idx, h, 2, par[K_BARO] ** 2, ph, k)
+    for g in range(Pis.shape[0]):
+        hi[0], hv[0] = 2, -1.0
+        hi[1], hv[1] = IBB, 1.0
+        nh = 2
+        if aid[g, R_BB] >= 0:
+            hi[nh], hv[nh] = NY + aid[g, R_BB], -(khj - kh0)
+            nh += 1
+        if aid[g, R_BW] >= 0:
+            hi[nh], hv[nh] = NY + aid[g, R_BW], -khj * pwj
+            nh += 1
+        _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rbaro[g] * khj * khj, av, kx)
+
+
+@njit(cache=True)
+def _mag_update(Pf, par, groups, uw, xr, bn, bbj, mag_n):
+    """The magnetometer's heading update (mag_n samples averaged) of the filter and of every
+    group's Π at the truth state xr (q_b→n in xr[6:10]); bn (3,) the reference field NED
+    nT, bbj (3,) the field in body axes nT."""
+    Pis, ns, aid, rmag = groups[0], groups[1], groups[17], groups[16]
+    idx, h, ph, k, hi, hv, av, kx = uw
+    bN, bE, bD = bn[0], bn[1], bn[2]
+    bH2 = bN * bN + bE * bE
+    # C_b→n of the truth
+    qw, qx, qy, qz = xr[6], xr[7], xr[8], xr[9]
+    c00 = 1 - 2 * (qy * qy + qz * qz)
+    c01 = 2 * (qx * qy - qw * qz)
+    c02 = 2 * (qx * qz + qw * qy)
+    c10 = 2 * (qx * qy + qw * qz)
+    c11 = 1 - 2 * (qx * qx + qz * qz)
+    c12 = 2 * (qy * qz - qw * qx)
+    hm0 = (bN * c10 - bE * c00) / bH2
+    hm1 = (bN * c11 - bE * c01) / bH2
+    hm2 = (bN * c12 - bE * c02) / bH2
+    idx[0], h[0] = IA, bN * bD / bH2
+    idx[1], h[1] = IA + 1, bE * bD / bH2
+    idx[2], h[2] = IA + 2, -1.0
+    idx[3], h[3] = IHI, hm0
+    idx[4], h[4] = IHI + 1, hm1
+    idx[5], h[5] = IHI + 2, hm2
+    idx[6], h[6] = IDD, 1.0
+    _gain(Pf, idx, h, 7, par[K_MAG] ** 2 / bH2 / mag_n, ph, k)
+    for g in range(Pis.shape[0]):
+        hi[0], hv[0] = 6, bN * bD / bH2
+        hi[1], hv[1] = 7, bE * bD / bH2
+        hi[2], hv[2] = 8, -1.0
+        hi[3], hv[3] = IHI, -hm0
+        hi[4], hv[4] = IHI + 1, -hm1
+        hi[5], hv[5] = IHI + 2, -hm2
+        hi[6], hv[6] = IDD, -1.0
+        nh = 7
+        hm = (hm0, hm1, hm2)
+        for a in range(3):
+            if aid[g, R_HI + a] >= 0:
+                hi[nh], hv[nh] = NY + aid[g, R_HI + a], hm[a]
+                nh += 1
+            for b_ in range(3):
+                if aid[g, R_SI + 3 * a + b_] >= 0:
+                    hi[nh], hv[nh] = NY + aid[g, R_SI + 3 * a + b_], hm[a] * bbj[b_]
+                    nh += 1
+        _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rmag[g] / bH2 / mag_n, av, kx)
+
+
+@njit(cache=True)
+def _store(out, sl, Pf, groups, khj, kh0, pwj):
+    """Output slot sl: the filter's and every group's navigation-error covariance, and the
+    groups' barometric altitude error variance e_b = (kh − kh0) b + kh·pw·w (+ the
+    sample's noise), m²."""
+    out_slot, out_P, out_Pf, out_vb = out
+    Pis, aid, rbaro = groups[0], groups[17], groups[15]
+    for a in range(_NNAV):
+        for b_ in range(_NNAV):
+            out_Pf[sl, a, b_] = Pf[a, b_]
+    for g in range(Pis.shape[0]):
+        P = Pis[g]
+        for a in range(_NNAV):
+            for b_ in range(_NNAV):
+                out_P[g, sl, a, b_] = P[a, b_]
+        v = rbaro[g] * khj * khj
+        ib = aid[g, R_BB]
+        iw = aid[g, R_BW]
+        cb = khj - kh0
+        cw = khj * pwj
+        if ib >= 0:
+            v += cb * cb * P[NY + ib, NY + ib]
+        if iw >= 0:
+            v += cw * cw * P[NY + iw, NY + iw]
+        if ib >= 0 and iw >= 0:
+            v += 2.0 * cb * cw * P[NY + ib, NY + iw]
+        out_vb[g, sl] = v
+
+
+_N_HMAX = 8
+"""Non-zero entries of the filter's longest measurement row (the magnetometer's: 7)."""
+_N_HIMAX = 32
+"""Non-zero entries of the longest augmented measurement row (magnetometer + hard and
+soft iron: 7 + 3 + 9)."""
+
+
+@njit(cache=True)
+def _run(Pf, filt, traj, groups, out):
+    """Every interval: the filter's propagation (``ekf._propagate`` on the truth), then
+    each group's Π; at GNSS epochs position and velocity (3 + 3 scalar updates), the
+    barometer every epoch, the magnetometer at its epochs; outputs at out_slot ≥ 0.
+
+    Pf: the filter's covariance (NX, NX), updated; filt, traj, groups: see above; out =
+    (out_slot (n,) int, out_P (G, m, 9, 9), out_Pf (m, 9, 9), out_vb (G, m)), written."""
+    par, model = filt
+    x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0, mag_n = traj
+    Pis, ns = groups[0], groups[1]
+    Wg, Wa = groups[11], groups[12]
+    out_slot = out[0]
+    nint = T.shape[0]
+    G = Pis.shape[0]
+    nmax = Pis.shape[1]
+    acc = np.zeros(_ekf.N_ACC)
+    est = np.zeros(NX)
+    A = np.empty((_ekf.NCORE, _ekf.NCORE))
+    Phi = np.empty((_ekf.NCORE, _ekf.NCORE))
+    Mw = np.empty((_NNAV, NX))
+    dg = np.ones(NX)
+    pws = (np.zeros((_NNAV, nmax)), np.zeros(nmax, dtype=np.int64), np.zeros((_NNAV, nmax)), np.ones(nmax),
+           np.zeros((_NNAV, nmax)), np.zeros((_NNAV, nmax)), np.zeros((_NNAV, nmax)), np.zeros(nmax),
+           np.zeros(nmax), np.zeros(nmax))
+    uw = (np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.empty(NX), np.empty(NX),
+          np.zeros(_N_HIMAX, dtype=np.int64), np.zeros(_N_HIMAX), np.empty(nmax), np.empty(NY))
+    t_last_gv = -1e30
+    tnow = 0.0
+    for j in range(nint):
+        Tj = T[j]
+        tnow += Tj
+        acc[A_T] = Tj
+        for c in range(3):
+            acc[A_FN + c] = fn[j, c]
+        for c in range(9):
+            acc[A_C + c] = ci[j, c]
+        xr = x[j]
+        _ekf._propagate(Pf, xr, est, acc, par, model, A, Phi, Mw, dg)
+        for g in range(G):
+            _prop_group(Pis[g], NY + ns[g], Phi, dg, Tj, sig[j], ci[j], _group_src(groups, g), _group_qn(groups, g),
+                        Wg[g], Wa[g], pws)
+        if gnss[j] > 0.0:
+            gap = tnow - t_last_gv
+            t_last_gv = tnow
+            _gnss_updates(Pf, par, groups, uw, gap)
+        if baro[j] > 0.0:
+            _baro_update(Pf, par, groups, uw, kh[j], kh0, pw[j])
+        if mag[j] > 0.0:
+            _mag_update(Pf, par, groups, uw, xr, bn, bb[j], mag_n)
+        sl = out_slot[j]
+        if sl >= 0:
+            _store(out, sl, Pf, groups, kh[j], kh0, pw[j])
+
+

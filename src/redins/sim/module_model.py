@@ -1,0 +1,112 @@
+"""Shared pieces of the inertial-module kernels: status bits, fault codes, the grouped
+kernel parameters, small linear algebra.
+
+The kernels of the ADC path (:mod:`redins.sim.adc_path`) and of the averaged fast path
+(:mod:`redins.sim.averaged_path`) take their parameters in tuples, each one concept
+(N modules, m rows per call; SI units: u = rad/s for gyros, m/s² for accelerometers):
+
+``inp``   = (x (m,3) u, instrument frame: the input over each row's interval;
+             tc (1|m, 1|N) °C module temperatures; aux (1|m, 3) m/s² specific force for
+             the gyros' g-sensitivity; has_aux bool; t (m,) s row end times)
+``em``    = (axes (N,3) actual unit axes; sf (N,) scale-factor error; k2 (N,) 1/u
+             nonlinearity; b0v (N,) u turn-on bias; btc (N,) u/K bias tempco; stc (N,)
+             1/K scale-factor tempco; t_ref °C; gs (N,3) u/(m/s²) g-sensitivity;
+             sig_w (N,) u white-noise σ per ADC sample): the module error model
+``slow``  = (has_slow bool; nodes (r,N) u slow bias on its grid; node_j0 first row's
+             index; node_dt s node spacing)
+``tsens`` = (has_tn bool; tnoise (r,N) unit normals of the temperature sensor on its
+             grid; tn_j0; tn_dt s; temp_off (N,) °C; temp_sig °C; temp_res °C, 0: none)
+``adc``   = (q u per LSB; code_lo, code_hi: the end codes, as floats)
+``flt``   = (ftype, fmod, ft0 s, ft1 s, fmag, frozen): the fault table (``faults``)
+``ev``    = (ev_idx row, ev_mod module, ev_amp u, eps s): the spike events of the call,
+             sorted by (row, module), and the time tolerance of the fault windows
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from redins.sim.faults import FAULT_CODES
+
+__all__ = ["STATUS_SATURATED", "STATUS_DEAD", "strictly_increasing"]
+
+STATUS_SATURATED = 1
+"""Module status bit: the ADC clipped at an end code (in an averaged epoch: the epoch mean
+was clipped)."""
+STATUS_DEAD = 2
+"""Module status bit: the module reports itself dead (a ``dead`` fault)."""
+
+F_BIAS = FAULT_CODES["bias_step"]
+F_RAMP = FAULT_CODES["drift_ramp"]
+F_NOISE = FAULT_CODES["noise"]
+F_SCALE = FAULT_CODES["scale_jump"]
+F_STUCK = FAULT_CODES["stuck"]
+F_DEAD = FAULT_CODES["dead"]
+
+_CHOL_TINY = 1e-13
+"""A Cholesky pivot at or below this fraction of its diagonal entry counts as zero."""
+
+
+@numba.njit(cache=True, nogil=True)
+def strictly_increasing(t) -> bool:
+    """Whether every value of the 1-D array t is greater than the one before (NaN: no):
+    np.all(np.diff(t) > 0) without the temporary arrays."""
+    for i in range(1, t.shape[0]):
+        if not t[i] > t[i - 1]:
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _chol_psd(Q, L):
+    """Cholesky factor L of a small symmetric positive semi-definite matrix Q (zero
+    columns where a pivot vanishes)."""
+    p = Q.shape[0]
+    for i in range(p):
+        for j in range(p):
+            L[i, j] = 0.0
+    for j in range(p):
+        s = Q[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if s <= _CHOL_TINY * abs(Q[j, j]) or s <= 0.0:
+            continue
+        d = math.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, p):
+            s2 = Q[i, j]
+            for k in range(j):
+                s2 -= L[i, k] * L[j, k]
+            L[i, j] = s2 / d
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _temp_meas(T, k, tsens, rt, inv_res):
+    """The module temperature sensor's reading (°C) of module k at the true T (°C): offset,
+    noise (grid row rt), resolution (inv_res = 1/temp_res)."""
+    has_tn, tnoise, tn_j0, tn_dt, temp_off, temp_sig, temp_res = tsens
+    tm = T + temp_off[k]
+    if has_tn:
+        tm += temp_sig * tnoise[rt, k]
+    if temp_res > 0.0:
+        tm = np.rint(tm * inv_res) * temp_res
+    return tm
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _input_value(em, k, p, dT, sfe, add):
+    """Module k's analog value before noise and filter (u): scale factor (sfe, faults
+    included) and nonlinearity on the projection p, turn-on bias, bias tempco × dT (K),
+    the analog fault term add."""
+    axes, sf, k2, b0v, btc, stc, t_ref, gs, sig_w = em
+    return sfe * p + k2[k] * p * p + b0v[k] + btc[k] * dT + add
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _g_sens(em, k, aux, ia):
+    """The g-sensitivity term of module k (u) for the specific force of row ia of aux."""
+    gs = em[7]
+    return gs[k, 0] * aux[ia, 0] + gs[k, 1] * aux[ia, 1] + gs[k, 2] * aux[ia, 2]
