@@ -36,9 +36,6 @@ from redins.sim.module_model import (
     STATUS_DEAD,
     STATUS_SATURATED,
     _chol_psd,
-    _g_sens,
-    _input_value,
-    _temp_meas,
 )
 from redins.sim.processes import _pl_mean
 
@@ -89,11 +86,10 @@ def _slow_node(ts, tj, node_dt, node_j0):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _analog_faults_avg(flt, k, ts, ep, eps, sfe):
-    """Analog faults of module k over the epoch starting at ts (s), each weighted by the
-    fraction of the epoch's samples it covers: (scale factor sfe with the SF jumps, the
-    additive term (u), the noise variance factor)."""
-    ftype, fmod, ft0, ft1, fmag, frozen = flt
+def _analog_faults_avg(ftype, fmod, ft0, ft1, fmag, k, ts, ep, eps, sfe):
+    """Analog faults of module k over the epoch starting at ts (s) (ep = (n, dt)), each
+    weighted by the fraction of the epoch's samples it covers: (scale factor sfe with the
+    SF jumps, the additive term (u), the noise variance factor)."""
     n, dt = ep
     add = 0.0
     nvar = 1.0
@@ -119,11 +115,10 @@ def _analog_faults_avg(flt, k, ts, ep, eps, sfe):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _noise_ma1(am, k, nvar, sig_w_k, zz, sst):
+def _noise_ma1(bma, g01, sq2, k, nvar, sig_w_k, zz, sst):
     """Module k's epoch noise (u) as MA(1), e_j = c0·u_j + c1·u_(j−1) (lag-2+ covariances
     negligible; zz the epoch's unit normal, sst[k, 0] the previous one), with the
-    coefficients rescaled where a noise fault changes the variance (factor nvar)."""
-    d, ma1, bma, g01, Phi, Psi, Qn, Lk, sq2, tau_s, quantize_noise = am
+    coefficients bma[k] rescaled where a noise fault changes the variance (factor nvar)."""
     if nvar != 1.0:
         if nvar < 0.0:
             nvar = 0.0
@@ -143,13 +138,11 @@ def _noise_ma1(am, k, nvar, sig_w_k, zz, sst):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _noise_state(am, k, nvar, sig_w_k, zk, sst, scratch):
+def _noise_state(Phi, Psi, Qn, Lk, sq2, d, k, nvar, sig_w_k, zk, sst, w, Qe, Le, sn):
     """Module k's epoch noise (u) from the filter's state-space form: the mean's noise and
-    the next noise state from the joint draw w = L·zk (L the Cholesky factor of the joint
-    covariance, recomputed where a noise fault changes the variance by nvar) and the
-    start state sst[k]. scratch = (w (d+1,), Qe, Le (d+1, d+1), sn (2,))."""
-    d, ma1, bma, g01, Phi, Psi, Qn, Lk, sq2, tau_s, quantize_noise = am
-    w, Qe, Le, sn = scratch
+    the next noise state from the joint draw w = L·zk (L the Cholesky factor Lk[k] of the
+    joint covariance, recomputed into Le from Qn where a noise fault changes the variance
+    by nvar) and the start state sst[k]. Scratch: w (d+1,), Qe, Le (d+1, d+1), sn (2,)."""
     p1 = d + 1
     if nvar != 1.0:
         if nvar < 0.0:
@@ -184,12 +177,10 @@ def _noise_state(am, k, nvar, sig_w_k, zk, sst, scratch):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _spikes_avg(ev, e, j, k, v, adc, n, lo_v, hi_v):
-    """The spike events of epoch j, module k (from event e on), each one code over n
-    samples, added to the epoch mean v (u), clipped to the end values: (value, next
+def _spikes_avg(ev_idx, ev_mod, ev_amp, e, j, k, v, q, n, lo_v, hi_v):
+    """The spike events of epoch j, module k (from event e on), each one code (q u) over
+    n samples, added to the epoch mean v (u), clipped to the end values: (value, next
     event)."""
-    ev_idx, ev_mod, ev_amp, eps = ev
-    q = adc[0]
     E = ev_idx.shape[0]
     while e < E and ev_idx[e] == j and ev_mod[e] == k:
         v += np.rint(ev_amp[e] / q) * q / n
@@ -202,11 +193,10 @@ def _spikes_avg(ev, e, j, k, v, adc, n, lo_v, hi_v):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _digital_faults_avg(flt, k, ts, ep, eps, v, s, adc, quantize_noise):
-    """Digital faults of module k over the epoch starting at ts (s), weighted by the
-    fraction of its samples they cover: stuck (the value when it struck), dead (the dead
-    code; status bit). Returns (value u, status)."""
-    ftype, fmod, ft0, ft1, fmag, frozen = flt
+def _digital_faults_avg(ftype, fmod, ft0, ft1, fmag, frozen, k, ts, ep, eps, v, s, adc, quantize_noise):
+    """Digital faults of module k over the epoch starting at ts (s) (ep = (n, dt)),
+    weighted by the fraction of its samples they cover: stuck (the value when it struck),
+    dead (the dead code; status bit). Returns (value u, status)."""
     q, code_lo, code_hi = adc
     n, dt = ep
     for f in range(ftype.shape[0]):
@@ -232,10 +222,9 @@ def _digital_faults_avg(flt, k, ts, ep, eps, v, s, adc, quantize_noise):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _slow_mean(slow, single, r, fr, ts, tj, k):
+def _slow_mean(nodes, node_j0, node_dt, single, r, fr, ts, tj, k):
     """Mean slow bias of module k over the epoch [ts, tj] (s): linear inside one node
     interval (row r, fraction fr), else piecewise linear."""
-    has_slow, nodes, node_j0, node_dt = slow
     if single:
         return nodes[r, k] + (nodes[r + 1, k] - nodes[r, k]) * fr
     return _pl_mean(nodes, node_j0, node_dt, ts, tj, k)
@@ -247,7 +236,8 @@ def _avg_kernel(inp, z, ep, em, slow, tsens, am, ast, adc, flt, ev, out):
 
     inp, em, slow, tsens, adc, flt, ev: see :mod:`redins.sim.module_model`; ep, am, ast:
     see this module; z (m, N, nz) unit normals of the epoch noise; out = (value (m,N) u,
-    tmeas (m,N) °C, status (m,N) uint8), written."""
+    tmeas (m,N) °C, status (m,N) uint8), written. The tuples are unpacked here, once: the
+    steps take their arrays (no reference counting per module and epoch)."""
     x, tc, aux, has_aux, t = inp
     axes, sf, k2, b0v, btc, stc, t_ref, gs, sig_w = em
     has_slow, nodes, node_j0, node_dt = slow
@@ -255,14 +245,18 @@ def _avg_kernel(inp, z, ep, em, slow, tsens, am, ast, adc, flt, ev, out):
     d, ma1, bma, g01, Phi, Psi, Qn, Lk, sq2, tau_s, quantize_noise = am
     sst, prev, have_prev = ast
     q, code_lo, code_hi = adc
-    eps = ev[3]
+    ftype, fmod, ft0, ft1, fmag, frozen = flt
+    ev_idx, ev_mod, ev_amp, eps = ev
     value, tmeas, status = out
     n, dt = ep
     m = x.shape[0]
     N = axes.shape[0]
     p1 = d + 1
     dly, tcr, tcc, ar, lo_v, hi_v = _avg_setup(tau_s, n, tc, aux, code_lo, code_hi, q)
-    scratch = (np.zeros(p1), np.zeros((p1, p1)), np.zeros((p1, p1)), np.zeros(2))
+    w = np.zeros(p1)
+    Qe = np.zeros((p1, p1))
+    Le = np.zeros((p1, p1))
+    sn = np.zeros(2)
     e = 0
     rt = 0
     r = 0
@@ -280,12 +274,13 @@ def _avg_kernel(inp, z, ep, em, slow, tsens, am, ast, adc, flt, ev, out):
             p = axes[k, 0] * x[j, 0] + axes[k, 1] * x[j, 1] + axes[k, 2] * x[j, 2]
             T = tc[j if tcr else 0, k if tcc else 0]
             dT = T - t_ref
-            sfe, add, nvar = _analog_faults_avg(flt, k, ts, ep, eps, 1.0 + sf[k] + stc[k] * dT)
-            y = _input_value(em, k, p, dT, sfe, add)
+            sfe, add, nvar = _analog_faults_avg(ftype, fmod, ft0, ft1, fmag, k, ts, ep, eps, 1.0 + sf[k] + stc[k] * dT)
+            y = sfe * p + k2[k] * p * p + b0v[k] + btc[k] * dT + add
             if has_aux:
-                y += _g_sens(em, k, aux, j if ar else 0)
+                ia = j if ar else 0
+                y += gs[k, 0] * aux[ia, 0] + gs[k, 1] * aux[ia, 1] + gs[k, 2] * aux[ia, 2]
             if has_slow:
-                y += _slow_mean(slow, single, r, fr, ts, tj, k)
+                y += _slow_mean(nodes, node_j0, node_dt, single, r, fr, ts, tj, k)
             # the filter delays a ramp by tau_s samples: shift the epoch mean accordingly
             if have_prev[k]:
                 yc = y - dly * (y - prev[k])
@@ -295,36 +290,20 @@ def _avg_kernel(inp, z, ep, em, slow, tsens, am, ast, adc, flt, ev, out):
             have_prev[k] = True
             # filtered white noise + quantisation noise with the epoch-mean statistics
             if ma1:
-                mn = _noise_ma1(am, k, nvar, sig_w[k], z[j, k, 0], sst)
+                mn = _noise_ma1(bma, g01, sq2, k, nvar, sig_w[k], z[j, k, 0], sst)
             else:
-                mn = _noise_state(am, k, nvar, sig_w[k], z[j, k], sst, scratch)
+                mn = _noise_state(Phi, Psi, Qn, Lk, sq2, d, k, nvar, sig_w[k], z[j, k], sst, w, Qe, Le, sn)
             v, s = _saturate(yc + mn, lo_v, hi_v)
-            v, e = _spikes_avg(ev, e, j, k, v, adc, n, lo_v, hi_v)
-            v, s = _digital_faults_avg(flt, k, ts, ep, eps, v, s, adc, quantize_noise)
+            v, e = _spikes_avg(ev_idx, ev_mod, ev_amp, e, j, k, v, q, n, lo_v, hi_v)
+            v, s = _digital_faults_avg(ftype, fmod, ft0, ft1, fmag, frozen, k, ts, ep, eps, v, s, adc, quantize_noise)
             value[j, k] = v
             status[j, k] = s
-            tmeas[j, k] = _temp_meas(T, k, tsens, rt, inv_res)
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _epoch_terms(ts, tj, slow, tsens, slow_v, tnv):
-    """The per-epoch terms of every module: the mean slow bias (u) into slow_v and the
-    temperature-sensor noise (°C) into tnv."""
-    has_slow, nodes, node_j0, node_dt = slow
-    has_tn, tnoise, tn_j0, tn_dt, temp_off, temp_sig, temp_res = tsens
-    N = slow_v.shape[0]
-    if has_tn:
-        rt = int(math.floor(tj / tn_dt)) - tn_j0
-        for k in range(N):
-            tnv[k] = temp_sig * tnoise[rt, k]
-    if has_slow:
-        single, r, fr = _slow_node(ts, tj, node_dt, node_j0)
-        if single:
-            for k in range(N):
-                slow_v[k] = nodes[r, k] + (nodes[r + 1, k] - nodes[r, k]) * fr
-        else:
-            for k in range(N):
-                slow_v[k] = _pl_mean(nodes, node_j0, node_dt, ts, tj, k)
+            tm = T + temp_off[k]
+            if has_tn:
+                tm += temp_sig * tnoise[rt, k]
+            if temp_res > 0.0:
+                tm = np.rint(tm * inv_res) * temp_res
+            tmeas[j, k] = tm
 
 
 @numba.njit(cache=True, nogil=True)
@@ -337,7 +316,7 @@ def _avg_kernel_ma1(inp, z, ep, em, slow, tsens, bma, tau_s, ast, adc, out):
     module loop. Parameters as :func:`_avg_kernel`."""
     x, tc, aux, has_aux, t = inp
     axes, sf, k2, b0v, btc, stc, t_ref, gs, sig_w = em
-    has_slow = slow[0]
+    has_slow, nodes, node_j0, node_dt = slow
     has_tn, tnoise, tn_j0, tn_dt, temp_off, temp_sig, temp_res = tsens
     sst, prev, have_prev = ast
     q, code_lo, code_hi = adc
@@ -366,7 +345,19 @@ def _avg_kernel_ma1(inp, z, ep, em, slow, tsens, bma, tau_s, ast, adc, out):
     for j in range(m):
         tj = t[j]
         ts = tj - (n - 1) * dt  # first ADC sample of the epoch
-        _epoch_terms(ts, tj, slow, tsens, slow_v, tnv)
+        # the per-epoch terms first: temperature-sensor noise, mean slow bias
+        if has_tn:
+            rt = int(math.floor(tj / tn_dt)) - tn_j0
+            for k in range(N):
+                tnv[k] = temp_sig * tnoise[rt, k]
+        if has_slow:
+            single, r, fr = _slow_node(ts, tj, node_dt, node_j0)
+            if single:
+                for k in range(N):
+                    slow_v[k] = nodes[r, k] + (nodes[r + 1, k] - nodes[r, k]) * fr
+            else:
+                for k in range(N):
+                    slow_v[k] = _pl_mean(nodes, node_j0, node_dt, ts, tj, k)
         jt = j if tcr else 0
         for k in range(N):
             Tk[k] = tc[jt, k if tcc else 0]

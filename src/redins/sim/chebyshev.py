@@ -234,44 +234,6 @@ def _cheb_vals(cv, off, tk, ev, nc):
 
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _write_adc_sample(s_out, i, tb, grid, H, ev, acc):
-    """ADC-path sample i: t (s), alt (m, WGS84), f^b (m/s²), Δθ (rad), Δv (m/s) into the
-    arrays of s_out = (t, alt, f, dth, dv)."""
-    s_t, s_alt, s_f, s_dth, s_dv = s_out
-    s_t[i] = tb
-    s_alt[i] = _hermite(grid, H, tb, 2)
-    for c in range(3):
-        s_f[i, c] = ev[V_F + c]
-        s_dth[i, c] = acc[c]
-        s_dv[i, c] = acc[3 + c]
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _write_epoch(o_out, j, tb, grid, H, ev, eacc):
-    """Full truth row j at tb (s) into o_out = (t, lat, lon, alt, vel, eul, q, w, f, dth,
-    dv, air, wind): position from the grid, the rest from the series values ev, the
-    increments eacc (Δθ rad, Δv m/s) over the row's epoch; q_b→n normalised, w ≥ 0."""
-    o_t, o_lat, o_lon, o_alt, o_vel, o_eul, o_q, o_w, o_f, o_dth, o_dv, o_air, o_wind = o_out
-    o_t[j] = tb
-    o_lat[j], o_lon[j], o_alt[j] = _hermite3(grid, H, tb)
-    for c in range(3):
-        o_f[j, c] = ev[V_F + c]
-        o_w[j, c] = ev[V_W + c]
-        o_vel[j, c] = ev[V_V + c]
-        o_eul[j, c] = ev[V_EUL + c]
-        o_wind[j, c] = ev[V_WIND + c]
-        o_dth[j, c] = eacc[c]
-        o_dv[j, c] = eacc[3 + c]
-    o_air[j] = ev[V_AIR]
-    qn = math.sqrt(ev[V_Q] * ev[V_Q] + ev[V_Q + 1] * ev[V_Q + 1] + ev[V_Q + 2] * ev[V_Q + 2]
-                   + ev[V_Q + 3] * ev[V_Q + 3])
-    if ev[V_Q] < 0.0:
-        qn = -qn
-    for c in range(4):
-        o_q[j, c] = ev[V_Q + c] / qn
-
-
 _N_ADC_VALS = 8
 """Value components an ADC-rate sample needs (f^b is 0-2; whole SIMD vectors)."""
 
@@ -282,11 +244,15 @@ def _cheb_kernel(k0, k1, rate, n_ep, win, fl, s_out, o_out):
 
     win = (wb, xs, cm): the window boundaries (s) and the Chebyshev points and matrix;
     fl: the flight tuple (``kinematics``). n_ep = 1: every sample in full into the arrays
-    of o_out (see :func:`_write_epoch`; s_out unused). n_ep > 1 (the ADC path): every
-    sample's t, alt, f^b, Δθ, Δv into s_out (:func:`_write_adc_sample`), and the samples
-    k ≡ 0 (mod n_ep), the epoch ends, in full into o_out with Δθ, Δv summed over the
-    epoch's n_ep samples."""
+    of o_out = (t s, lat, lon rad, alt m, vel_ned m/s, euler rad, q_b→n (w ≥ 0), ω_ib^b
+    rad/s, f^b m/s², Δθ rad, Δv m/s, airspeed m/s, wind_ned m/s) (s_out unused). n_ep > 1
+    (the ADC path): every sample's t, alt, f^b, Δθ, Δv into s_out = (t, alt, f, dth, dv),
+    and the samples k ≡ 0 (mod n_ep), the epoch ends, in full into o_out with Δθ, Δv
+    summed over the epoch's n_ep samples. The output tuples are unpacked here, once (no
+    reference counting per sample)."""
     wb, xs, cm = win
+    s_t, s_alt, s_f, s_dth, s_dv = s_out
+    o_t, o_lat, o_lon, o_alt, o_vel, o_eul, o_q, o_w, o_f, o_dth, o_dv, o_air, o_wind = o_out
     grid = fl[6]
     H = fl[7][P_GRIDH]
     n = xs.shape[0]
@@ -342,7 +308,13 @@ def _cheb_kernel(k0, k1, rate, n_ep, win, fl, s_out, o_out):
         else:
             _cheb_vals(cv, off, tk, ev, _N_ADC_VALS)  # f^b (0-2) is all the ADC-rate samples need
         if n_ep > 1:
-            _write_adc_sample(s_out, k - k0, tb, grid, H, ev, acc)
+            i = k - k0
+            s_t[i] = tb
+            s_alt[i] = _hermite(grid, H, tb, 2)
+            for c in range(3):
+                s_f[i, c] = ev[V_F + c]
+                s_dth[i, c] = acc[c]
+                s_dv[i, c] = acc[3 + c]
             for c in range(6):
                 eacc[c] += acc[c]
         else:
@@ -350,7 +322,24 @@ def _cheb_kernel(k0, k1, rate, n_ep, win, fl, s_out, o_out):
                 eacc[c] = acc[c]
         if not full:
             continue
-        _write_epoch(o_out, j, tb, grid, H, ev, eacc)
+        o_t[j] = tb
+        o_lat[j], o_lon[j], o_alt[j] = _hermite3(grid, H, tb)
+        for c in range(3):
+            o_f[j, c] = ev[V_F + c]
+            o_w[j, c] = ev[V_W + c]
+            o_vel[j, c] = ev[V_V + c]
+            o_eul[j, c] = ev[V_EUL + c]
+            o_wind[j, c] = ev[V_WIND + c]
+            o_dth[j, c] = eacc[c]
+            o_dv[j, c] = eacc[3 + c]
+        o_air[j] = ev[V_AIR]
+        # q_b→n normalised, scalar part ≥ 0
+        qn = math.sqrt(ev[V_Q] * ev[V_Q] + ev[V_Q + 1] * ev[V_Q + 1] + ev[V_Q + 2] * ev[V_Q + 2]
+                       + ev[V_Q + 3] * ev[V_Q + 3])
+        if ev[V_Q] < 0.0:
+            qn = -qn
+        for c in range(4):
+            o_q[j, c] = ev[V_Q + c] / qn
         for c in range(6):
             eacc[c] = 0.0
         j += 1

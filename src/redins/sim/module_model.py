@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 
 import numba
-import numpy as np
 
 from redins.sim.faults import FAULT_CODES
 
@@ -81,32 +80,3 @@ def _chol_psd(Q, L):
             for k in range(j):
                 s2 -= L[i, k] * L[j, k]
             L[i, j] = s2 / d
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _temp_meas(T, k, tsens, rt, inv_res):
-    """The module temperature sensor's reading (°C) of module k at the true T (°C): offset,
-    noise (grid row rt), resolution (inv_res = 1/temp_res)."""
-    has_tn, tnoise, tn_j0, tn_dt, temp_off, temp_sig, temp_res = tsens
-    tm = T + temp_off[k]
-    if has_tn:
-        tm += temp_sig * tnoise[rt, k]
-    if temp_res > 0.0:
-        tm = np.rint(tm * inv_res) * temp_res
-    return tm
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _input_value(em, k, p, dT, sfe, add):
-    """Module k's analog value before noise and filter (u): scale factor (sfe, faults
-    included) and nonlinearity on the projection p, turn-on bias, bias tempco × dT (K),
-    the analog fault term add."""
-    axes, sf, k2, b0v, btc, stc, t_ref, gs, sig_w = em
-    return sfe * p + k2[k] * p * p + b0v[k] + btc[k] * dT + add
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _g_sens(em, k, aux, ia):
-    """The g-sensitivity term of module k (u) for the specific force of row ia of aux."""
-    gs = em[7]
-    return gs[k, 0] * aux[ia, 0] + gs[k, 1] * aux[ia, 1] + gs[k, 2] * aux[ia, 2]
