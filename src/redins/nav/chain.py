@@ -24,6 +24,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from redins.core import aids as aid_registry
 from redins.core import earth
 from redins.core.baro import altitude_from_pressure, pressure_range
 from redins.nav.strapdown import Strapdown
@@ -84,11 +85,14 @@ def _columns3(x, y, z) -> np.ndarray:
     return out
 
 
-CHAIN_AIDS = ("baro", "mag", "gnss", "airspeed", "level")
+CHAIN_AIDS = aid_registry.CHAIN_AIDS
 """Aid names of the chain (``ChainConfig.aids``, ``redins nav --aid``, a campaign's
-``aids``); ``level`` is the accelerometer levelling of an attitude reference without GNSS."""
-AID_COLUMNS = {"baro": "baro_p", "mag": "mag_x", "gnss": "gnss_lat", "airspeed": "airspeed"}
-"""The log column whose presence makes an aid available (``level`` needs none)."""
+``aids``), from :mod:`redins.core.aids`; ``level`` is the accelerometer levelling of an
+attitude reference without GNSS, ``zupt``/``zaru`` the zero-velocity/-rate updates at rest."""
+AID_COLUMNS = aid_registry.presence_columns()
+"""The log column whose presence makes an aid available (``level``, ``zupt``, ``zaru`` need none)."""
+_BY_NAME_ONLY = tuple(a for a in CHAIN_AIDS if a not in AID_COLUMNS and a != "level")
+"""Sensorless aids used only when named (``zupt``, ``zaru``); ``level`` has its own default."""
 
 
 _P_MIN, _P_MAX = pressure_range()  # Pa: the pressures the ISA model covers
@@ -102,8 +106,9 @@ class ChainConfig(BaseModel):
     coning: bool = True
     baro_tau: float | None = Field(30.0, description="baro-inertial loop time constant, s (strapdown "
                                    "mode only); None = free vertical channel")
-    aids: tuple[str, ...] | None = Field(None, description="aids to use (baro, mag, gnss, airspeed, level); "
-                                         "None = every aid present, plus levelling when there is no GNSS")
+    aids: tuple[str, ...] | None = Field(None, description="aids to use (baro, mag, gnss, airspeed, level, zupt, "
+                                         "zaru); None = every aid present, plus levelling when there is no "
+                                         "GNSS (zupt, zaru: only when named)")
     filter: Literal["auto", "ekf", "strapdown"] = Field(
         "auto", description="ekf: aided error-state filter; strapdown: free inertial (+ baro loop); "
         "auto: the filter when an aid is present, else strapdown")
@@ -173,9 +178,7 @@ class ChainConfig(BaseModel):
     @classmethod
     def _known_aids(cls, v):
         if v is not None:
-            bad = [a for a in v if a not in CHAIN_AIDS]
-            if bad:
-                raise ValueError(f"unknown aid(s) {bad}; known: {list(CHAIN_AIDS)}")
+            aid_registry.check_chain_aids(v)
         return v
 
 
@@ -288,6 +291,8 @@ class NavChain:
         if (self.cfg.aids is not None and "level" in self.cfg.aids) or (
                 self.cfg.aids is None and present and "gnss" not in present):
             present.append("level")
+        if self.cfg.aids is not None:
+            present += [a for a in _BY_NAME_ONLY if a in self.cfg.aids]
         return present
 
 
@@ -326,9 +331,7 @@ class NavChain:
             return
         from redins.nav.ekf import AIDS, EKFConfig, NavFilter
 
-        use = {"baro": ("baro",), "mag": ("mag",), "gnss": ("gnss_pos", "gnss_vel"), "airspeed": ("airspeed",),
-               "level": ("level",)}
-        aids = tuple(a for name in present for a in use[name] if a in AIDS)
+        aids = tuple(a for name in present for a in aid_registry.chain_filter_aids(name) if a in AIDS)
         dev = math.radians(self.cfg.mag_deviation_deg)
         base = EKFConfig()
         pg, pa = self._with_unmodelled(pg, "gyro"), self._with_unmodelled(pa, "accel")
@@ -349,7 +352,7 @@ class NavChain:
         """Start the filter from the IMU figures measured over a static start: the bias
         estimates and their (smaller) covariance; the white noise where the data's is
         larger than the preset's (a preset that does not fit)."""
-        from redins.nav.ekf import IBA, IBG
+        from redins.nav.ekf import IBA, IBG, K_ARW, K_VRW
 
         nf = self.ekf
         nf.est[IBG:IBG + 3] = np.asarray(s["gyro_bias"], float)
@@ -361,8 +364,8 @@ class NavChain:
         nf.P[IBA:IBA + 3, :] = 0.0
         nf.P[:, IBA:IBA + 3] = 0.0
         nf.P[IBA:IBA + 3, IBA:IBA + 3] = 0.5 * (cov + cov.T)
-        arw = np.maximum(np.asarray(s["gyro_arw"], float), nf.par[1:4])
-        vrw = np.maximum(np.asarray(s["accel_vrw"], float), nf.par[4:7])
+        arw = np.maximum(np.asarray(s["gyro_arw"], float), nf.par[K_ARW:K_ARW + 3])
+        vrw = np.maximum(np.asarray(s["accel_vrw"], float), nf.par[K_VRW:K_VRW + 3])
         nf.set_imu_noise(arw, vrw)
         nf._update_sig()
 

@@ -1,0 +1,315 @@
+"""The filter's generic numba steps: the measurement update, gating, noise adaptation,
+feedback and the per-epoch output.
+
+Every aid's update (one module per aid in this package) builds its measurement — the
+value z, a sparse row H (indices ``idx``, coefficients ``h``, ``nnz`` non-zeros) and its
+variance R — and hands it to :func:`_ekf_update` (ungated) or :func:`_scalar_update` (gated,
+counted, optionally noise-adapted): the ``EKFUpdate(dz, H, R)`` of KF-GINS. Updates are
+sequential scalar ones (no matrix inverse).
+
+Argument groups (tuples, so that the kernels keep short signatures):
+
+- ``f = (P, dx, cnt, acc, par)``: covariance (NX,NX), error state (NX,), counters (int64,
+  ``layout.CNT_LAYOUT``), accumulator and parameters (``layout.ACC_LAYOUT``/``PAR_LAYOUT``);
+- ``row = (idx, h, nnz)``: a sparse measurement row.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from redins.core import earth
+from redins.core.rotations import quat_to_dcm_into
+from redins.nav.ekf.layout import (
+    A_RJ0,
+    A_SC,
+    A_SCN,
+    A_STAT,
+    A_TIME,
+    C_CONS,
+    C_REJ,
+    C_RST,
+    C_UPD,
+    COS_PITCH_MIN,
+    IA,
+    IBG,
+    K_ADA,
+    K_ADAPT,
+    K_ADFL,
+    K_MAXREJ,
+    K_REJT,
+    N_BIAS,
+    N_SIG_NAV,
+    NX,
+    SMALL_ANGLE2,
+)
+from redins.nav.strapdown import NAV_LEN
+
+TWO_PI = 2.0 * math.pi
+ADAPT_CLIP = 9.0  # ν² of an adapted aid is clipped at 9 S (3σ) before it enters the average
+GATE_USE, GATE_REJECT, GATE_REEXAMINE = 1, 0, 2  # decisions of _gate
+
+
+@njit(cache=True)
+def _wrap(a):
+    """Angle a (rad) wrapped into [−π, π)."""
+    return a - TWO_PI * math.floor((a + math.pi) / TWO_PI)
+
+
+@njit(cache=True)
+def _dcm(x, c):
+    """C_b→n of the strapdown quaternion x[6:10] into c (3,3)."""
+    quat_to_dcm_into(x[6], x[7], x[8], x[9], c)
+
+
+@njit(cache=True)
+def _att_jacobian(x, j):
+    """Rows mapping φ (NED, rad) to (roll, pitch, heading) errors (rad, up to sign) into j (3,3)."""
+    w, qx, qy, qz = x[6], x[7], x[8], x[9]
+    s = 2.0 * (w * qy - qz * qx)
+    s = min(1.0, max(-1.0, s))
+    th = math.asin(s)
+    psi = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    ct = max(math.cos(th), COS_PITCH_MIN)
+    cp, sp = math.cos(psi), math.sin(psi)
+    tt = math.sin(th) / ct
+    j[0, 0], j[0, 1], j[0, 2] = cp / ct, sp / ct, 0.0
+    j[1, 0], j[1, 1], j[1, 2] = -sp, cp, 0.0
+    j[2, 0], j[2, 1], j[2, 2] = tt * cp, tt * sp, 1.0
+
+
+@njit(cache=True)
+def _sigmas(P, x, sig, j):
+    """1σ outputs into sig (15,): position (m, NED), velocity (m/s, NED), roll/pitch/heading
+    (rad) from φ through the Euler Jacobian j (3,3 workspace), then the fused biases."""
+    for i in range(6):
+        sig[i] = math.sqrt(max(P[i, i], 0.0))
+    _att_jacobian(x, j)
+    for r in range(3):
+        # σ²_r = J_r P_φφ J_rᵀ
+        s = 0.0
+        for a in range(3):
+            for b in range(3):
+                s += j[r, a] * P[IA + a, IA + b] * j[r, b]
+        sig[6 + r] = math.sqrt(max(s, 0.0))
+    for i in range(N_BIAS):
+        sig[N_SIG_NAV + i] = math.sqrt(max(P[IBG + i, IBG + i], 0.0))
+
+
+@njit(cache=True)
+def _innov(P, dx, idx, h, nnz, z, ph):
+    """P·Hᵀ into ph, and (H·P·Hᵀ, z − H·dx) of a sparse scalar measurement row."""
+    n = P.shape[0]
+    # ph = P Hᵀ
+    for i in range(n):
+        s = 0.0
+        for j in range(nnz):
+            s += P[i, idx[j]] * h[j]
+        ph[i] = s
+    # H P Hᵀ and the prediction H dx
+    hph = 0.0
+    hx = 0.0
+    for j in range(nnz):
+        hph += h[j] * ph[idx[j]]
+        hx += h[j] * dx[idx[j]]
+    return hph, z - hx
+
+
+@njit(cache=True)
+def _apply(P, dx, ph, nu, s):
+    """Scalar Kalman update with innovation nu, innovation variance s (ph = P·Hᵀ)."""
+    n = P.shape[0]
+    inv = 1.0 / s
+    # K = P Hᵀ / s;  dx ← dx + K ν
+    for i in range(n):
+        dx[i] += ph[i] * inv * nu
+    # P ← P − K H P = P − (P Hᵀ)(P Hᵀ)ᵀ / s, every element along contiguous rows
+    # (vectorises); (ph_i·ph_j)·inv is the same number for (i, j) and (j, i), so P stays
+    # exactly symmetric
+    for i in range(n):
+        pi = ph[i]
+        for j in range(n):
+            P[i, j] -= pi * ph[j] * inv
+    for i in range(n):
+        if P[i, i] < 0.0:
+            P[i, i] = 0.0
+
+
+@njit(cache=True)
+def _ekf_update(P, dx, idx, h, nnz, z, r, ph):
+    """The generic update: scalar measurement z = H·x + v, v ~ N(0, r), H the sparse row
+    (idx, h, nnz); ungated. Returns the innovation variance H·P·Hᵀ + r."""
+    hph, nu = _innov(P, dx, idx, h, nnz, z, ph)
+    _apply(P, dx, ph, nu, hph + r)
+    return hph + r
+
+
+@njit(cache=True)
+def _nis3(S, nu):
+    """νᵀ S⁻¹ ν for a symmetric 3×3 S (cofactors); ∞ if S is not positive definite."""
+    a, b, c = S[0, 0], S[0, 1], S[0, 2]
+    d, e, f = S[1, 1], S[1, 2], S[2, 2]
+    c00 = d * f - e * e
+    c01 = c * e - b * f
+    c02 = b * e - c * d
+    c11 = a * f - c * c
+    c12 = b * c - a * e
+    c22 = a * d - b * b
+    det = a * c00 + b * c01 + c * c02
+    if det <= 0.0:
+        return np.inf
+    q = (c00 * nu[0] * nu[0] + c11 * nu[1] * nu[1] + c22 * nu[2] * nu[2]
+         + 2.0 * (c01 * nu[0] * nu[1] + c02 * nu[0] * nu[2] + c12 * nu[1] * nu[2]))
+    return q / det
+
+
+@njit(cache=True)
+def _set_status(acc, aid, on):
+    """Set (on) or clear bit ``aid`` of the status word acc[A_STAT]."""
+    b = int(acc[A_STAT])
+    mask = 1 << aid
+    acc[A_STAT] = float((b | mask) if on else (b & ~mask))
+
+
+@njit(cache=True)
+def _gate(cnt, acc, aid, nis, gate, par):
+    """Gate decision: GATE_USE, GATE_REJECT (counted), or GATE_REEXAMINE: a reject ending a
+    run of more than ``max_rejects`` consecutive ones — the caller re-examines the state
+    (widens the covariance of what the aid observes) and gates again; no fix is forced
+    through. Tracks how long the aid has been rejected and sets its status bit beyond K_REJT."""
+    if nis <= gate:
+        cnt[C_CONS + aid] = 0
+        acc[A_RJ0 + aid] = np.nan
+        _set_status(acc, aid, False)
+        return GATE_USE
+    cnt[C_REJ + aid] += 1
+    cnt[C_CONS + aid] += 1
+    if math.isnan(acc[A_RJ0 + aid]):
+        acc[A_RJ0 + aid] = acc[A_TIME]
+    elif acc[A_TIME] - acc[A_RJ0 + aid] > par[K_REJT]:
+        _set_status(acc, aid, True)
+    if cnt[C_CONS + aid] > par[K_MAXREJ]:
+        cnt[C_CONS + aid] = 0
+        cnt[C_RST + aid] += 1
+        return GATE_REEXAMINE
+    return GATE_REJECT
+
+
+@njit(cache=True)
+def _regate(cnt, acc, aid, nis, gate):
+    """After a widening: the sample is used only if the widened state admits it (then it
+    was not a reject after all)."""
+    if nis <= gate:
+        cnt[C_REJ + aid] -= 1
+        acc[A_RJ0 + aid] = np.nan
+        _set_status(acc, aid, False)
+        return True
+    return False
+
+
+@njit(cache=True)
+def _adapt(acc, par, slot, nu2, hph, rnom):
+    """Innovation-based estimate of an aid's noise: scale s with R = s·rnom from
+    E[ν²] = HPHᵀ + R, an average (weight max(1/(n+1), K_ADA): the conservative prior
+    ``adapt_prior`` counts as one sample, then exponential forgetting) of
+    (min(ν², 9·S) − HPHᵀ)/rnom. A prior above the truth only slows the start (the filter
+    is under-confident); one below would let the first fixes collapse the covariance.
+    Clipping ν² at 9 S (3σ) keeps single outliers from inflating R (E[min(χ²₁, 9)] =
+    0.995) while a persistent mismatch still raises s by up to 9× the weight per sample;
+    the floor keeps R positive."""
+    n = acc[A_SCN + slot] + 1.0
+    acc[A_SCN + slot] = n
+    a = max(par[K_ADA], 1.0 / (n + 1.0))
+    s = acc[A_SC + slot]
+    S = hph + s * rnom
+    # a sample whose ν² is below HPHᵀ says only "R is small": counted as 0, not negative
+    # (negative samples let a large prior covariance drive R to the floor at the start)
+    e = max(min(nu2, ADAPT_CLIP * S) - hph, 0.0) / rnom
+    s = (1.0 - a) * s + a * e
+    acc[A_SC + slot] = max(s, par[K_ADFL])
+
+
+@njit(cache=True)
+def _scalar_update(f, k, out_nis, aid, row, z, rnom, rfix, slot, iw, gate, ph):
+    """One gated scalar measurement of aid ``aid``: value z, sparse row ``row = (idx, h,
+    nnz)``, variance R = s·rnom + rfix (s the adapted scale of noise slot ``slot``, 1 when
+    not adapted). NIS recorded in out_nis[k, aid], counted, applied when it passes. After a
+    run of rejects the variance of state ``iw`` (what the aid observes: a bias, the heading,
+    the wind) is widened by ν² and the sample gated again. ``f = (P, dx, cnt, acc, par)``."""
+    P, dx, cnt, acc, par = f
+    idx, h, nnz = row
+    hph, nu = _innov(P, dx, idx, h, nnz, z, ph)
+    sc = 1.0
+    if par[K_ADAPT + aid] > 0.0:
+        _adapt(acc, par, slot, nu * nu, hph + rfix, rnom)
+        sc = acc[A_SC + slot]
+    r = sc * rnom + rfix
+    # NIS = ν² / (H P Hᵀ + R)
+    nis = nu * nu / (hph + r)
+    out_nis[k, aid] = nis
+    g = _gate(cnt, acc, aid, nis, gate, par)
+    if g == GATE_REEXAMINE:
+        P[iw, iw] += nu * nu
+        hph, nu = _innov(P, dx, idx, h, nnz, z, ph)
+        if _regate(cnt, acc, aid, nu * nu / (hph + r), gate):
+            g = GATE_USE
+    if g == GATE_USE:
+        cnt[C_UPD + aid] += 1
+        _apply(P, dx, ph, nu, hph + r)
+
+
+@njit(cache=True)
+def _feedback(x, est, dx, model):
+    """Inject the error estimate dx into the strapdown state x (lat, lon rad, alt m, v NED
+    m/s, q_b→n) and the bias-type estimates est; reset dx to zero."""
+    lat, alt = x[0], x[2]
+    rm, rn = earth.radii(lat, model)
+    # r ← r − δr (north, east as angles through the radii of curvature; δr_D = −δh)
+    x[0] = lat - dx[0] / (rm + alt)
+    x[1] = x[1] - dx[1] / ((rn + alt) * math.cos(lat))
+    x[2] = alt + dx[2]
+    # v ← v − δv
+    x[3] -= dx[3]
+    x[4] -= dx[4]
+    x[5] -= dx[5]
+    # q ← q(φ) ∘ q  (rotate the estimate towards the truth, in NED)
+    px, py, pz = dx[6], dx[7], dx[8]
+    a2 = px * px + py * py + pz * pz
+    if a2 < SMALL_ANGLE2:
+        bw = 1.0 - a2 / 8.0
+        bs = 0.5 - a2 / 48.0
+    else:
+        an = math.sqrt(a2)
+        bw = math.cos(0.5 * an)
+        bs = math.sin(0.5 * an) / an
+    bx, by, bz = bs * px, bs * py, bs * pz
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    nw = bw * qw - bx * qx - by * qy - bz * qz
+    nx = bw * qx + bx * qw + by * qz - bz * qy
+    ny = bw * qy - bx * qz + by * qw + bz * qx
+    nz = bw * qz + bx * qy - by * qx + bz * qw
+    inv = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    if nw < 0.0:
+        inv = -inv
+    x[6], x[7], x[8], x[9] = nw * inv, nx * inv, ny * inv, nz * inv
+    # bias-type states: estimate ← estimate + δx (they are truth − estimate)
+    for i in range(IBG, NX):
+        est[i] += dx[i]
+    for i in range(NX):
+        dx[i] = 0.0
+
+
+@njit(cache=True)
+def _emit(k, x, est, sig, out):
+    """Row k of the outputs ``out = (nav, sigma, bias, bias_sigma, ...)`` from the state."""
+    out_nav, out_sig, out_bias, out_bsig = out[0], out[1], out[2], out[3]
+    for j in range(NAV_LEN):
+        out_nav[k, j] = x[j]
+    for j in range(N_SIG_NAV):
+        out_sig[k, j] = sig[j]
+    for j in range(N_BIAS):
+        out_bias[k, j] = est[IBG + j]
+        out_bsig[k, j] = sig[N_SIG_NAV + j]
