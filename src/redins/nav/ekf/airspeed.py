@@ -15,7 +15,7 @@ from redins.nav.ekf.core import _scalar_update
 from redins.nav.ekf.layout import A_AN, A_AS, A_AU, AID_TAS, IV, IW, K_GATE1, K_TAS, K_TASMIN, S_TAS
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def accumulate(acc, par, x, est, va):
     """Record a true-airspeed sample va (m/s; NaN: none): its residual and H row."""
     if not math.isnan(va):
@@ -33,7 +33,7 @@ def accumulate(acc, par, x, est, va):
             acc[A_AN] = 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def update(f, k, out_nis, row, ph):
     """The pending airspeed sample's gated update at epoch k, then the sample cleared."""
     acc, par = f[3], f[4]

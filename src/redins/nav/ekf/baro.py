@@ -15,7 +15,7 @@ from redins.nav.ekf.core import _scalar_update
 from redins.nav.ekf.layout import A_BAGE, A_BN, A_BS, AID_BARO, IBB, IR, K_BARO, K_GATE1, K_QBB, S_BARO
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def accumulate(acc, x, est, hb):
     """Record a baro altitude sample hb (m, ellipsoidal; NaN: none) at the current state x:
     its residual ĥ − (hb − b̂_baro) replaces any earlier one of the interval."""
@@ -25,7 +25,7 @@ def accumulate(acc, x, est, hb):
         acc[A_BAGE] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def update(f, k, out_nis, row, ph):
     """The pending baro sample's gated update at epoch k (``f``, ``row`` as in
     :func:`redins.nav.ekf.core._scalar_update`), then the pending sample cleared."""

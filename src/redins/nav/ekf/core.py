@@ -59,7 +59,7 @@ def _wrap(a):
     return a - TWO_PI * math.floor((a + math.pi) / TWO_PI)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dcm(x, c):
     """C_b→n of the strapdown quaternion x[6:10] into c (3,3)."""
     quat_to_dcm_into(x[6], x[7], x[8], x[9], c)
@@ -302,7 +302,7 @@ def _feedback(x, est, dx, model):
         dx[i] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _emit(k, x, est, sig, out):
     """Row k of the outputs ``out = (nav, sigma, bias, bias_sigma, ...)`` from the state."""
     out_nav, out_sig, out_bias, out_bsig = out[0], out[1], out[2], out[3]

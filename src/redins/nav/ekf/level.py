@@ -47,7 +47,7 @@ from redins.nav.ekf.layout import (
 NNZ = 5  # non-zeros of each levelling row: two attitude, three accelerometer-bias states
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def accumulate(acc, par, C, va_k, inc, dtk):
     """Add one epoch to the levelling sums: C (3,3) C_b→n, va_k its airspeed sample (m/s;
     NaN: none), inc = (gx, gy, gz, ax, ay, az) the bias-corrected increments (rad, m/s,
@@ -149,7 +149,7 @@ def update(f, x, model, k, out_nis, rows, phs):
         _apply(P, dx, phs[1], nu, hph + r)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def correct_pending(acc, dx, rows):
     """The sums still being accumulated were formed with the estimate before this epoch's
     correction dx: remove its effect (z − H·dx, H of the sums), as for the magnetometer."""

@@ -34,7 +34,7 @@ from redins.nav.ekf.layout import (
 )
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def accumulate(acc, par, C, est, mag, k, fld):
     """Add the magnetometer sample mag[k] (any unit, par[K_MAGSC] nT per unit, body; NaN:
     none) to the interval's sums, C (3,3) the current C_b→n."""
@@ -55,7 +55,7 @@ def accumulate(acc, par, C, est, mag, k, fld):
         acc[A_MN] += 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def update(f, k, out_nis, fld, row, ph):
     """The interval's mean declination residual as one gated update at epoch k, once
     ``mag_interval`` has passed; the sums cleared."""
@@ -79,7 +79,7 @@ def update(f, k, out_nis, fld, row, ph):
         acc[A_MT] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def correct_pending(acc, dx, fld):
     """Residuals still being averaged were formed before this epoch's correction dx: remove
     its effect from them (z_i − H_i·dx) so that the later mean stays consistent."""

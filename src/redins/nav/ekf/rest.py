@@ -64,7 +64,7 @@ from redins.nav.ekf.layout import (
 MIN_EPOCHS = 2  # a window needs two epochs for a spread
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def accumulate(acc, dth, dv, k, dtk):
     """Add epoch k's raw increments dth, dv (m,3) (rad, m/s, body, not bias-corrected) over
     dtk (s) to the window's sums."""
