@@ -91,6 +91,9 @@ ACC_LAYOUT = (
     ("REST_F", 3, "m/s²: Σ Δv/dt per axis (raw, body)"),
     ("REST_F2", 3, "(m/s²)²: Σ (Δv/dt)² per axis"),
     ("REST", 1, "1 while the last window was detected at rest"),
+    ("REST_FREF", 3, "m/s²: mean specific force of the previous window (body, raw)"),
+    ("REST_WREF", 3, "rad/s: mean rate of the previous window (body, raw)"),
+    ("REST_REFOK", 1, "1 if the previous window was still (its means are a reference)"),
 )
 _A, N_ACC = offsets(ACC_LAYOUT)
 A_T, A_FN, A_C, A_BS, A_BN, A_MS, A_MH, A_MN = (_A[k] for k in ("T", "FN", "C", "BS", "BN", "MS", "MH", "MN"))
@@ -100,6 +103,7 @@ A_LF, A_LC, A_LA, A_LT, A_LW, A_LNE, A_LCMP, A_LVA = (
 A_SC, A_SCN, A_RJ0, A_STAT = _A["SC"], _A["SCN"], _A["RJ0"], _A["STAT"]
 A_REST_T, A_REST_N, A_REST_W, A_REST_W2, A_REST_WM, A_REST_F, A_REST_F2, A_REST = (
     _A[k] for k in ("REST_T", "REST_N", "REST_W", "REST_W2", "REST_WM", "REST_F", "REST_F2", "REST"))
+A_REST_FREF, A_REST_WREF, A_REST_REFOK = _A["REST_FREF"], _A["REST_WREF"], _A["REST_REFOK"]
 
 # ---- slots of the adapted noise scales (A_SC + slot) ---------------------------------------
 SC_LAYOUT = (("gnss_pos", 3), ("gnss_vel", 3), ("baro", 1), ("mag", 1), ("airspeed", 1))

@@ -7,7 +7,11 @@ rate), with k = ``rest_k`` and σ_ω,a = ARW_a/√dt, σ_f,a = VRW_a/√dt the w
 epoch's rate and specific force:
 
 1. still: the spread (sample variance) of every axis's rate and specific force within the
-   window is below k²σ² (a vehicle in motion, or with an engine running, vibrates);
+   window is below k²σ² (a vehicle in motion, or with an engine running, vibrates), and
+   the window's mean rate and specific force agree with those of the previous window,
+   itself still, within k·σ·√(2/n) per axis (the start of a smooth acceleration, which
+   the sensor biases would hide from an absolute test; rest therefore needs two
+   consecutive still windows);
 2. level and unaccelerated: the mean specific force, bias-corrected and rotated to NED, is
    (0, 0, −g) within k·√(σ_f²/n + σ²_b_a + g²σ²_tilt) per axis (the white noise of the mean,
    the filter's accelerometer-bias and tilt 1σ);
@@ -39,11 +43,14 @@ from redins.nav.ekf.layout import (
     A_REST,
     A_REST_F,
     A_REST_F2,
+    A_REST_FREF,
     A_REST_N,
+    A_REST_REFOK,
     A_REST_T,
     A_REST_W,
     A_REST_W2,
     A_REST_WM,
+    A_REST_WREF,
     AID_ZARU,
     AID_ZUPT,
     C_REJ,
@@ -62,6 +69,7 @@ from redins.nav.ekf.layout import (
 )
 
 MIN_EPOCHS = 2  # a window needs two epochs for a spread
+TWO_WINDOWS = 2.0  # variance of the difference of two windows' means: 2σ²/n
 
 
 @njit(cache=True, inline="always")
@@ -82,8 +90,9 @@ def accumulate(acc, dth, dv, k, dtk):
 
 @njit(cache=True)
 def _still(acc, par, r3):
-    """Test 1: every axis's rate and specific-force spread below k²σ². r3 ← the variance of
-    the window's mean rate per axis, max(s², σ²)/n ((rad/s)²)."""
+    """Test 1: every axis's rate and specific-force spread below k²σ², and the means steady
+    against the previous still window's (whose means this window's replace). r3 ← the
+    variance of the window's mean rate per axis, max(s², σ²)/n ((rad/s)²)."""
     n = acc[A_REST_N]
     dtm = acc[A_REST_T] / n
     kk = par[K_RESTK] ** 2
@@ -98,7 +107,19 @@ def _still(acc, par, r3):
         if vw > kk * sw2 or vf > kk * sf2:
             still = False
         r3[a] = max(vw, sw2) / n
-    return still
+    # the means against the previous still window's (a constant bias cancels)
+    steady = acc[A_REST_REFOK] > 0.0
+    for a in range(3):
+        mw = acc[A_REST_WM + a] / n
+        mf = acc[A_REST_F + a] / n
+        if (mw - acc[A_REST_WREF + a]) ** 2 > kk * TWO_WINDOWS * par[K_ARW + a] ** 2 / dtm / n:
+            steady = False
+        if (mf - acc[A_REST_FREF + a]) ** 2 > kk * TWO_WINDOWS * par[K_VRW + a] ** 2 / dtm / n:
+            steady = False
+        acc[A_REST_WREF + a] = mw
+        acc[A_REST_FREF + a] = mf
+    acc[A_REST_REFOK] = 1.0 if still else 0.0
+    return still and steady
 
 
 @njit(cache=True)
