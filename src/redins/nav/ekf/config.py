@@ -186,6 +186,10 @@ class EKFConfig(BaseModel):
     mean specific force's deviation from gravity, stay within this many 1σ of the
     filter's own noise figures (white noise of one epoch from ``gyro_arw``/``accel_vrw``;
     the bias and tilt 1σ of the filter)."""
+    rest_max_speed: PosF = 1.0
+    """m/s: no rest while the filter's speed exceeds this. Without GNSS the velocity
+    covariance grows until the χ² test cannot tell a smooth cruise (which an IMU sees as
+    still) from rest; a missed ZUPT is harmless, a false one is not."""
     zupt_sigma: PosF = 0.02
     """m/s per axis: residual velocity of a vehicle at rest (rocking on its gear, wind) —
     the ZUPT's R."""

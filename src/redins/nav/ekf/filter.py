@@ -66,6 +66,7 @@ from redins.nav.ekf.layout import (
     K_QW,
     K_REJT,
     K_RESTK,
+    K_RESTVMAX,
     K_RESTWIN,
     K_TAS,
     K_TASMIN,
@@ -259,6 +260,7 @@ class NavFilter:
         p[K_RESTWIN] = cfg.rest_window
         p[K_RESTK] = cfg.rest_k
         p[K_ZUPTSIG] = cfg.zupt_sigma
+        p[K_RESTVMAX] = cfg.rest_max_speed
         for i, a in enumerate(AIDS):
             p[K_USE + i] = 1.0 if a in cfg.aids else 0.0
             p[K_ADAPT + i] = 1.0 if a in cfg.adapt_noise else 0.0

@@ -152,12 +152,13 @@ PAR_LAYOUT = (
     ("RESTWIN", 1, "s: rest-detection window"),
     ("RESTK", 1, "rest: spread bound, in multiples of the per-epoch white-noise σ"),
     ("ZUPTSIG", 1, "m/s: residual velocity 1σ of a vehicle at rest (ZUPT R)"),
+    ("RESTVMAX", 1, "m/s: no rest while the estimated speed exceeds this"),
 )
 _K, N_PAR = offsets(PAR_LAYOUT)
 (K_TCOV, K_ARW, K_VRW, K_QBG, K_QBA, K_QBB, K_QHI, K_QDD, K_QW, K_GP_TAU, K_GP_SIG, K_GP_W, K_GV_W,
  K_GV_GM, K_GV_TAU, K_BARO, K_MAG, K_MAGSC, K_MAGINT, K_TAS, K_TASMIN, K_GATE3, K_GATE1, K_MAXREJ,
  K_USE, K_LVLINT, K_LVLSIG, K_LVLDEV, K_LVLRATE, K_GATE2, K_DD_TAU, K_DD_SIG, K_ADAPT, K_ADA, K_ADFL,
- K_REJT, K_RESTWIN, K_RESTK, K_ZUPTSIG) = (_K[e[0]] for e in PAR_LAYOUT)
+ K_REJT, K_RESTWIN, K_RESTK, K_ZUPTSIG, K_RESTVMAX) = (_K[e[0]] for e in PAR_LAYOUT)
 
 # ---- counters (int64) --------------------------------------------------------------------------
 CNT_LAYOUT = (

@@ -15,10 +15,11 @@ epoch's rate and specific force:
 2. level and unaccelerated: the mean specific force, bias-corrected and rotated to NED, is
    (0, 0, −g) within k·√(σ_f²/n + σ²_b_a + g²σ²_tilt) per axis (the white noise of the mean,
    the filter's accelerometer-bias and tilt 1σ);
-3. consistent with rest: the filter's own velocity is zero and its bias-corrected mean
-   rate is the Earth rate within the χ²(3) gate (the innovations of the two updates below,
-   with their covariance) — a steady cruise at constant speed looks still to an IMU, but
-   not to the velocity estimate.
+3. consistent with rest: the filter's speed is below ``rest_max_speed``, and its velocity
+   is zero and its bias-corrected mean rate the Earth rate within the χ²(3) gate (the
+   innovations of the two updates below, with their covariance) — a steady cruise at
+   constant speed looks still to an IMU, but not to the velocity estimate (the speed
+   bound holds where the velocity covariance has grown, without GNSS).
 
 At rest (all three), with n epochs in the window:
 
@@ -63,6 +64,7 @@ from redins.nav.ekf.layout import (
     K_ARW,
     K_GATE3,
     K_RESTK,
+    K_RESTVMAX,
     K_RESTWIN,
     K_VRW,
     K_ZUPTSIG,
@@ -204,7 +206,8 @@ def update(f, x, est, model, k, out_nis, ws, use):
         zv = z3.copy()
         _rate_residual(x, est, acc, model, C, z3)
         d_w = _chi2(P, dx, IBG, z3, rw, S, nu3)
-        at_rest = calm and d_v <= par[K_GATE3] and d_w <= par[K_GATE3]
+        slow = (zv[0] - dx[IV]) ** 2 + (zv[1] - dx[IV + 1]) ** 2 + (zv[2] - dx[IV + 2]) ** 2 <= par[K_RESTVMAX] ** 2
+        at_rest = calm and slow and d_v <= par[K_GATE3] and d_w <= par[K_GATE3]
         if use_zupt:
             out_nis[k, AID_ZUPT] = d_v
         if use_zaru:
