@@ -18,14 +18,13 @@ import numpy as np
 import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from redins.core.aids import log_columns
 from redins.core.config import load_toml, validate
 from redins.core.errors import ConfigError, LogFormatError
 
-AUX_COLUMNS = (
-    "mag_x", "mag_y", "mag_z", "baro_p", "baro_t",
-    "gnss_lat", "gnss_lon", "gnss_alt", "gnss_vn", "gnss_ve", "gnss_vd", "airspeed",
-    "gnss_hacc", "gnss_vacc", "gnss_sacc",
-)
+AUX_COLUMNS = log_columns()
+"""Aid columns a generic log may carry (``redins.core.aids``: measurement columns, then the
+per-fix accuracies and the baro temperature)."""
 
 
 class InitialSection(BaseModel):
