@@ -76,8 +76,8 @@ AIDS: tuple[AidSpec, ...] = (
     AidSpec("airspeed", "airspeed", "airspeed:update", ("airspeed",), (), _PT_AIRSPEED, _AIRSPEED_AIDED,
             _MAV_DIFF_PRESSURE),
     AidSpec("level", "level", "level:update", needs_sensor=False, default=False),
-    AidSpec("zupt", "zupt", "rest:update_zupt", needs_sensor=False, default=False),
-    AidSpec("zaru", "zaru", "rest:update_zaru", needs_sensor=False, default=False),
+    AidSpec("zupt", "zupt", "rest:update", needs_sensor=False, default=False),
+    AidSpec("zaru", "zaru", "rest:update", needs_sensor=False, default=False),
 )
 """Every aid, in the filter's order (the order is the NIS column and the status bit: append
 new aids at the end)."""
