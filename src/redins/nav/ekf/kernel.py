@@ -46,7 +46,7 @@ from redins.nav.ekf.layout import (
     NX,
 )
 from redins.nav.ekf.propagate import N_KIN, _propagate
-from redins.nav.strapdown import NAV_LEN, step
+from redins.nav.strapdown import step
 
 
 @njit(cache=True)
@@ -59,33 +59,6 @@ def _workspace():
             np.zeros(N_SPARSE, dtype=np.int64), np.zeros(N_SPARSE), np.zeros(N_SPARSE, dtype=np.int64),
             np.zeros(N_SPARSE), np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3), np.empty((3, 3)),
             np.zeros(3))
-
-
-@njit(cache=True, inline="always")
-def _mechanise(x, prev, est, dth, dv, k, dtk, model, coning, nobaro):
-    """Strapdown step of epoch k on the increments dth, dv (rad, m/s, body) less the bias
-    estimates × dtk (s). Returns the corrected (gx, gy, gz, ax, ay, az)."""
-    gx = dth[k, 0] - est[IBG] * dtk
-    gy = dth[k, 1] - est[IBG + 1] * dtk
-    gz = dth[k, 2] - est[IBG + 2] * dtk
-    ax = dv[k, 0] - est[IBA] * dtk
-    ay = dv[k, 1] - est[IBA + 1] * dtk
-    az = dv[k, 2] - est[IBA + 2] * dtk
-    step(x, prev, gx, gy, gz, ax, ay, az, dtk, model, coning, np.nan, nobaro)
-    return (gx, gy, gz, ax, ay, az)
-
-
-@njit(cache=True, inline="always")
-def _accumulate_transition(acc, C, inc, dtk):
-    """What the transition needs over the covariance interval: T, ∫fⁿdt = Σ C·Δv (m/s),
-    ∫C dt (s); and the magnetometer interval's time."""
-    ax, ay, az = inc[3], inc[4], inc[5]
-    acc[A_T] += dtk
-    acc[A_MT] += dtk
-    for r in range(3):
-        acc[A_FN + r] += C[r, 0] * ax + C[r, 1] * ay + C[r, 2] * az
-        for c in range(3):
-            acc[A_C + 3 * r + c] += C[r, c] * dtk
 
 
 @njit(cache=True, inline="always")
@@ -152,7 +125,7 @@ def _run(st, par, bn, model, coning, inp, out):
     """
     x, prev, est, P, acc, cnt, sig = st
     dt, dth, dv, baro_h, mag_m, gpos, gvel, tas, _gacc = inp
-    out_nav, out_sig, out_bias, out_bsig, out_nis, out_stat, out_rest = out
+    out_nis, out_stat, out_rest = out[4], out[5], out[6]
     m = dt.shape[0]
     ws = _workspace()
     C, dx, nobaro = ws[0], ws[5], ws[17]
@@ -168,6 +141,8 @@ def _run(st, par, bn, model, coning, inp, out):
     for k in range(m):
         dtk = dt[k]
         acc[A_TIME] += dtk
+        # ---- mechanisation on bias-corrected increments: Δθ − b̂_g·dt, Δv − b̂_a·dt
+        # (written out here, not in a helper: a call per epoch measured 10 % slower)
         gx = dth[k, 0] - est[IBG] * dtk
         gy = dth[k, 1] - est[IBG + 1] * dtk
         gz = dth[k, 2] - est[IBG + 2] * dtk
@@ -176,6 +151,7 @@ def _run(st, par, bn, model, coning, inp, out):
         az = dv[k, 2] - est[IBA + 2] * dtk
         step(x, prev, gx, gy, gz, ax, ay, az, dtk, model, coning, np.nan, nobaro)
         inc = (gx, gy, gz, ax, ay, az)
+        # ---- what the transition needs over the interval: T, ∫fⁿdt = Σ C·Δv, ∫C dt
         _dcm(x, C)
         acc[A_T] += dtk
         acc[A_MT] += dtk
@@ -202,12 +178,6 @@ def _run(st, par, bn, model, coning, inp, out):
         if has_gp or has_gv or acc[A_T] >= t_cov - EPOCH_TOL:
             _filter_epoch(f, x, est, sig, model, k, inp, out, ws, use, fld, (has_gp, has_gv))
         else:
-            for j in range(NAV_LEN):
-                out_nav[k, j] = x[j]
-            for j in range(9):
-                out_sig[k, j] = sig[j]
-            for j in range(6):
-                out_bias[k, j] = est[IBG + j]
-                out_bsig[k, j] = sig[9 + j]
+            _emit(k, x, est, sig, out)
         out_stat[k] = int(acc[A_STAT])
         out_rest[k] = acc[A_REST]
