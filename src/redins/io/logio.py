@@ -21,6 +21,7 @@ import numpy as np
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from redins.core.aids import log_columns
 from redins.core.config import load_toml, validate
 from redins.core.errors import ConfigError, LogFormatError
 from redins.core.rotations import quat_to_euler_array
@@ -29,11 +30,9 @@ from redins.geometry import axes as geometry
 if TYPE_CHECKING:  # pandas is imported where a CSV or a DataFrame is handled (≈ 0.4 s)
     import pandas as pd
 
-AUX_COLUMNS = (
-    "mag_x", "mag_y", "mag_z", "baro_p", "baro_t",
-    "gnss_lat", "gnss_lon", "gnss_alt", "gnss_vn", "gnss_ve", "gnss_vd", "airspeed",
-    "gnss_hacc", "gnss_vacc", "gnss_sacc",
-)
+AUX_COLUMNS = log_columns()
+"""Aid columns a generic log may carry (``redins.core.aids``: measurement columns, then the
+per-fix accuracies and the baro temperature)."""
 
 
 class InitialSection(BaseModel):
