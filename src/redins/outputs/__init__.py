@@ -29,6 +29,8 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from redins.core.rotations import euler_to_quat, quat_normalize, quat_to_euler
+
 __all__ = [
     "NavStatus",
     "HEALTH_KEYS",
@@ -151,8 +153,6 @@ def _vec(x, n: int, name: str) -> np.ndarray:
 
 
 def _euler_from_q(q: np.ndarray) -> np.ndarray:
-    from redins.core.rotations import quat_to_euler
-
     if not np.all(np.isfinite(q)):
         return np.full(3, np.nan)
     r, p, h = quat_to_euler(np.ascontiguousarray(q, dtype=np.float64))
@@ -165,8 +165,6 @@ _TWO_PI = 2.0 * math.pi
 def euler_from_q(q) -> tuple[float, float, float]:
     """(roll, pitch, heading) rad of a q_b→n as :class:`NavEpoch` holds them (heading in
     [0, 2π); NaN for a non-finite q) — the values an epoch built with only ``q`` gets."""
-    from redins.core.rotations import quat_to_euler
-
     q0, q1, q2, q3 = float(q[0]), float(q[1]), float(q[2]), float(q[3])
     if not (math.isfinite(q0) and math.isfinite(q1) and math.isfinite(q2) and math.isfinite(q3)):
         return math.nan, math.nan, math.nan
@@ -176,8 +174,6 @@ def euler_from_q(q) -> tuple[float, float, float]:
 
 
 def _q_from_euler(e: np.ndarray) -> np.ndarray:
-    from redins.core.rotations import euler_to_quat, quat_normalize
-
     if not np.all(np.isfinite(e)):
         return np.full(4, np.nan)
     return np.asarray(quat_normalize(euler_to_quat(float(e[0]), float(e[1]), float(e[2]))))

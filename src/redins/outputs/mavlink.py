@@ -28,6 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from redins.core.rotations import quat_conj, quat_mul, quat_to_dcm
 from redins.outputs import HEALTH_KEYS, NavEpoch, RateScheduler, StatusBits as _B, fdi_excluded, geoid_height
+from redins.outputs.encoders import OutputEncoder
 
 __all__ = [
     "mavlink2",
@@ -35,6 +36,7 @@ __all__ = [
     "DEFAULT_COMPONENT_ID",
     "NAMED_VALUE_NAMES",
     "MavlinkOutput",
+    "MavlinkEncoder",
     "covariance_upper_triangle",
 ]
 
@@ -615,3 +617,28 @@ class MavlinkOutput:
         ms = self._ms(ep)
         vals = [("fdi", ep.fdi), ("status", ep.status)] + [(k, ep.health_value(k)) for k in HEALTH_KEYS]
         return [self._enc.named_value_int_encode(ms, NAMED_VALUE_NAMES[k].encode(), _int32(v)) for k, v in vals]
+
+
+class MavlinkEncoder(OutputEncoder):
+    """MAVLink 2 as an output protocol (kind ``mavlink``): the frames due at an epoch in
+    one datagram, or one datagram per frame (``per_frame``). Packs float32 fields: the
+    server sets values beyond the float32 range to NaN first."""
+
+    name = "mavlink"
+    float32 = True
+
+    def __init__(self, out: MavlinkOutput, per_frame: bool = False):
+        self.out, self.per_frame = out, per_frame
+        self.scheduler = out.scheduler
+
+    @classmethod
+    def from_config(cls, cfg) -> "MavlinkEncoder":
+        comp = DEFAULT_COMPONENT_ID if cfg.component_id is None else cfg.component_id
+        return cls(MavlinkOutput(cfg.system_id, comp, rates=cfg.rates, odometry_frame=cfg.odometry_frame,
+                                 gnss_present=True), cfg.per_frame)
+
+    def encode(self, epoch: NavEpoch) -> list[bytes]:
+        if self.per_frame:
+            return [f for _, f in self.out.frames(epoch)]
+        b = self.out.update(epoch)
+        return [b] if b else []

@@ -29,9 +29,11 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from redins.io.bus import crc32
-from redins.outputs import HEALTH_KEYS, NavEpoch  # noqa: F401  (NavEpoch: the type encode_nav takes)
+from redins.outputs import HEALTH_KEYS, NavEpoch, RateScheduler
+from redins.outputs.encoders import OutputEncoder
 
 __all__ = [
+    "NavPacketEncoder",
     "SYNC",
     "VERSION",
     "PT_NAV",
@@ -182,6 +184,44 @@ def nav_frame(seq: int, t_us: int, time_unix: float, lat: float, lon: float, alt
     body = b"".join((_HEADER.pack(SYNC, VERSION, PT_NAV, PAYLOAD_SIZE, int(seq) & _M32, t_us),
                      _P_HEAD.pack(time_unix, lat, lon, alt, status & 0xFFFF, fdi & _M32), f32, health))
     return body + _CRC.pack(zlib.crc32(body))
+
+
+class NavPacketEncoder(OutputEncoder):
+    """The binary navigation packet as an output protocol (kind ``nav``): one packet per
+    epoch due, at ``rate_hz`` (None = every epoch), sequence numbers 0, 1, … (mod 2**32).
+
+    :meth:`encode_values` is the server's path (the packet's fields from its value row,
+    sent before the epoch's :class:`NavEpoch` exists); :meth:`encode` takes a NavEpoch.
+    Both write the same bytes for the same values (:func:`nav_frame`)."""
+
+    name = "nav"
+    from_values = True
+
+    def __init__(self, rate_hz: float | None = None):
+        self.scheduler = RateScheduler({"NAV": math.inf if rate_hz is None else rate_hz})
+        self.seq = 0
+
+    @classmethod
+    def from_config(cls, cfg) -> "NavPacketEncoder":
+        return cls(cfg.rate_hz)
+
+    def encode(self, epoch: NavEpoch) -> list[bytes]:
+        if not self.scheduler.due(epoch.t):
+            return []
+        pk = encode_nav(epoch, self.seq)
+        self.seq = (self.seq + 1) & _M32
+        return [pk]
+
+    def encode_values(self, t: float, lat: float, lon: float, alt: float, status: int, fdi: int, f32: bytes,
+                      health: bytes) -> bytes | None:
+        """The packet due at epoch time ``t`` (s) from its fields (see :func:`nav_frame`;
+        no ``time_unix``: NaN), or None when none is due. The sequence number advances
+        only for a packet written."""
+        if not self.scheduler.due(t):
+            return None
+        pk = nav_frame(self.seq, _t_us(t), math.nan, lat, lon, alt, status, fdi, f32, health)
+        self.seq = (self.seq + 1) & _M32
+        return pk
 
 
 def encode_nav_block(arrays: Mapping, seq0: int = 0, health: Mapping | None = None) -> bytes:

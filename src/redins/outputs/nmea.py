@@ -26,6 +26,7 @@ import math
 from collections.abc import Mapping
 
 from redins.outputs import NavEpoch, RateScheduler, StatusBits as _B, geoid_height
+from redins.outputs.encoders import OutputEncoder
 
 __all__ = [
     "KNOT",
@@ -37,6 +38,7 @@ __all__ = [
     "format_lat",
     "format_lon",
     "NmeaOutput",
+    "NmeaEncoder",
 ]
 
 KNOT = 1852.0 / 3600.0
@@ -310,3 +312,25 @@ class NmeaOutput:
         tm, _ = self._time(ep)
         sv = [_num(float(v), ".3f", 9999.999) for v in ep.sigma_vel]
         return nmea_sentence(f"PRDNS,STA,{tm},{ep.status & 0xFFFF:04X},{ep.fdi & 0xFFFFFFFF:08X},{','.join(sv)}")
+
+
+class NmeaEncoder(OutputEncoder):
+    """NMEA 0183 as an output protocol (kind ``nmea``): the sentences due at an epoch in
+    one datagram (:meth:`NmeaOutput.update`)."""
+
+    name = "nmea"
+
+    def __init__(self, out: NmeaOutput):
+        self.out = out
+        self.scheduler = out.scheduler
+
+    @classmethod
+    def from_config(cls, cfg) -> "NmeaEncoder":
+        return cls(NmeaOutput(cfg.talker, cfg.heading_talker, rates=cfg.rates, nsats=cfg.nsats, hdop=cfg.hdop))
+
+    def encode(self, epoch: NavEpoch) -> list[bytes]:
+        b = self.out.update(epoch)
+        return [b] if b else []
+
+    def set_utc(self, epoch_unix: float) -> None:
+        self.out.epoch_unix = epoch_unix
