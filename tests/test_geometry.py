@@ -483,3 +483,96 @@ def test_cli_errors(cli):
     assert isinstance(r.exception, ConfigError)
     r = cli("pyramid", "--pfa", "2")
     assert isinstance(r.exception, ConfigError) and "--pfa" in str(r.exception)
+
+
+# --------------------------------------------------------------------------- the geometry registry
+
+def _register(monkeypatch, kind):
+    """Register a geometry kind for one test (undone afterwards)."""
+    from redins.geometry import spec
+
+    monkeypatch.setitem(spec.GEOMETRIES, kind.name, kind)
+    monkeypatch.setitem(spec.PARAMS, kind.name, tuple(kind.params))
+
+
+def _tetra(p, what):
+    """The regular tetrahedron's 4 axes (vertices of a cube's alternate corners)."""
+    return np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float) / math.sqrt(3.0)
+
+
+def test_a_registered_geometry_is_read_by_axes_campaign_and_report(monkeypatch):
+    """A kind registered once (a regular tetrahedron, no parameters) is a geometry for
+    every layer: ``axes`` builds it (HᵀH = (4/3)·I, the isotropy of any regular
+    polyhedron's axes: trace N = 4 spread over 3 equal eigenvalues), the campaign
+    canonicalises, keys and labels it with the kind's own form, and the report's figure
+    draws every axis through the kind's drawing."""
+    from redins.evaluation.campaign import canonical_config, config_key, config_label
+    from redins.geometry import spec
+
+    drawn = []
+    _register(monkeypatch, spec.GeometryKind("tetra", (), _tetra, lambda p: "tetra", lambda p: "tetrahedron",
+                                             lambda ax, h, p, colors: drawn.append(h.shape)))
+    h = geo.axes("tetra")
+    assert np.allclose(h.T @ h, 4.0 / 3.0 * np.eye(3), atol=1e-14)
+    assert canonical_config("tetra") == "tetra" and config_key("TETRA") == "tetra"
+    assert config_label("tetra") == "tetrahedron"
+    with pytest.raises(ConfigError, match="does not apply to 'tetra'"):
+        geo.axes("tetra:alpha=30")
+    spec.geometry_kind("tetra").draw(None, h, {}, ["k"])
+    assert drawn == [(4, 3)]
+
+
+def test_unknown_geometries_and_kinds_without_canonical_form_are_refused(monkeypatch):
+    """An unknown name is refused by every layer, naming the known geometries (never read
+    as a cone, as ``canonical_config``'s last branch once did); a registered kind without
+    a canonical form is refused as a campaign configuration, also never as a cone."""
+    from redins.evaluation.campaign import canonical_config, config_label
+    from redins.geometry import design, spec
+
+    known = "orthogonal, pyramid, cone, dodecahedron, matrix"
+    for fn in (geo.parse_spec, geo.axes, canonical_config, config_label):
+        with pytest.raises(ConfigError, match=f"unknown geometry 'prism'; expected one of {known}"):
+            fn("prism:5")
+    _register(monkeypatch, spec.GeometryKind("tetra", (), _tetra, None, lambda p: "tetrahedron"))
+    assert geo.axes("tetra").shape == (4, 3)
+    with pytest.raises(ConfigError, match="'tetra' has no canonical form"):
+        canonical_config("tetra")
+    with pytest.raises(ConfigError, match="'matrix' has no canonical form"):
+        canonical_config("matrix")
+    with pytest.raises(ConfigError, match="family 'tetra': expected one of cone, pyramid, free"):
+        design.optimize("tetra")
+    with pytest.raises(ValueError, match="already registered"):
+        spec.register_geometry(spec.GeometryKind("cone", (), _tetra, None, str))
+
+
+def test_builtin_kinds_draw_every_axis_and_keep_their_canonical_forms():
+    """Each built-in kind's drawing puts one arrow per sensor axis (a recording stand-in
+    for the matplotlib 3-D axes); the canonical forms write every parameter out
+    (defaults: the paper's pyramid α = 28.7°, β = 45°; the isotropic cone α = atan(1/√2))."""
+    from redins.evaluation.campaign import canonical_config, config_label
+    from redins.geometry import spec
+
+    class Rec:
+        def __init__(self):
+            self.quivers = 0
+
+        def quiver(self, *a, **k):
+            self.quivers += 1
+
+        def plot(self, *a, **k):
+            pass
+
+        def text(self, *a, **k):
+            pass
+
+    for s in ("orthogonal", "pyramid", "cone:5", "dodecahedron", "pyramid:alpha=35,beta=40"):
+        name, p = geo.parse_spec(canonical_config(s))
+        h = geo.axes(s)
+        ax = Rec()
+        (spec.geometry_kind(name).draw or spec.draw_arrows)(ax, h, p, ["k"])
+        assert ax.quivers == h.shape[0]
+    assert canonical_config("pyramid") == "pyramid:alpha=28.7,beta=45"
+    alpha = math.degrees(math.atan(1 / math.sqrt(2)))
+    assert canonical_config("cone:4") == f"cone:4:alpha={alpha:.12g}"
+    assert config_label("pyramid:beta=40") == "pyramid α=28.7° β=40°"
+    assert config_label("cone:6") == "cone N=6 α=35.26°"

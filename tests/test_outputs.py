@@ -815,3 +815,110 @@ def test_nmea_position_not_valid_while_a_fault_is_unisolated():
     ok = epoch(fdi=1, status=int(ALIGNED_GNSS | NavStatus.DEGRADED))  # an exclusion alone stays valid
     gga, rmc = (nparse(s) for s in out.sentences(ok, ["GGA", "RMC"]))
     assert gga.quality == 1 and rmc.status == "A"
+
+
+# =======================================================================================
+# The output-encoder protocol (redins.outputs.encoders)
+# =======================================================================================
+def test_registry_refuses_unknown_kinds_and_bad_encoders():
+    """An unknown kind is refused naming every registered one (never read as another
+    protocol); a class that is not an OutputEncoder, a nameless one and a second class
+    under a taken name are refused."""
+    from redins.core.errors import ConfigError
+    from redins.outputs import encoders as enc
+
+    assert enc.encoder_kinds() == ["mavlink", "nav", "nmea"]
+    with pytest.raises(ConfigError, match=r"unknown output kind 'bogus'; known: mavlink, nav, nmea"):
+        enc.encoder_class("bogus")
+    with pytest.raises(TypeError):
+        enc.register_encoder(dict)
+
+    class Nameless(enc.OutputEncoder):
+        @classmethod
+        def from_config(cls, cfg):
+            return cls()
+
+        def encode(self, epoch):
+            return []
+
+    with pytest.raises(ValueError, match="name"):
+        enc.register_encoder(Nameless)
+
+    class Clash(Nameless):
+        name = "nmea"
+
+    with pytest.raises(ValueError, match="already registered"):
+        enc.register_encoder(Clash)
+    assert enc.encoder_kinds() == ["mavlink", "nav", "nmea"]
+
+
+def test_nav_encoder_follows_its_schedule_and_both_paths_write_the_documented_packet():
+    """NavPacketEncoder: at 20 Hz over epochs every 10 ms for 1 s it sends exactly every
+    5th epoch (epoch rate an integer multiple of the rate: RateScheduler's contract), with
+    sequence numbers 0, 1, …; each packet is the one built field by field at the documented
+    offsets. ``encode_values`` (the server's path, fields given directly) writes the same
+    bytes as ``encode`` for an epoch without time_unix."""
+    from redins.outputs.encoders import encoder_class
+    from redins.realtime.config import DestinationConfig
+
+    cls = encoder_class("nav")
+    a = cls.from_config(DestinationConfig(kind="nav", to="udp:127.0.0.1:9", rate_hz=20.0))
+    b = cls.from_config(DestinationConfig(kind="nav", to="udp:127.0.0.1:9", rate_hz=20.0))
+    sent = []
+    for k in range(100):
+        ep = epoch(t=1.0 + 0.01 * k, time_unix=None)
+        pa = a.encode(ep)
+        f32 = np.array([ep.alt_baro, *ep.vel_ned, *ep.q, *ep.euler, *ep.omega_b, *ep.f_b, *ep.sigma_pos,
+                        *ep.sigma_vel, *ep.sigma_att, ep.baro_p, ep.baro_t], "<f4").tobytes()
+        pb = b.encode_values(ep.t, ep.lat, ep.lon, ep.alt, ep.status, ep.fdi, f32, npk.health_bytes(ep.health))
+        assert pa == ([] if pb is None else [pb])
+        if pa:
+            sent.append(k)
+            assert pa[0] == doc_packet(doc_values(ep, len(sent) - 1))
+    assert sent == list(range(0, 100, 5))
+
+
+def test_nmea_encoder_is_nmea_output_in_one_datagram():
+    """NmeaEncoder: the datagram of an epoch is NmeaOutput.update's sentences (same
+    configuration), nothing when none is due; set_utc moves the UTC of the sentences."""
+    from redins.outputs import nmea
+    from redins.outputs.encoders import encoder_class
+    from redins.realtime.config import DestinationConfig
+
+    rates = {**{name: 0.0 for name in nmea.SENTENCES}, "GGA": 5.0}
+    cfg = DestinationConfig(kind="nmea", to="udp:127.0.0.1:9", rates=rates)
+    enc = encoder_class("nmea").from_config(cfg)
+    ref = nmea.NmeaOutput(rates=rates)
+    enc.set_utc(1.7e9)
+    ref.epoch_unix = 1.7e9
+    n = 0
+    for k in range(50):
+        ep = epoch(t=0.02 * k, time_unix=None)
+        want = ref.update(ep)
+        got = enc.encode(ep)
+        assert got == ([want] if want else [])
+        n += bool(got)
+        assert all(g.startswith(b"$GNGGA,") and g.count(b"\r\n") == 1 for g in got)
+    assert n == 5  # 5 Hz over 1 s of epochs at 50 Hz: every 10th epoch
+
+
+@needs_pymavlink
+def test_mavlink_encoder_is_mavlink_output_per_epoch_or_per_frame():
+    """MavlinkEncoder: one datagram per epoch holding MavlinkOutput.update's frames, or
+    (per_frame) one datagram per frame, the same frames; it declares float32 packing."""
+    from redins.outputs.encoders import encoder_class
+    from redins.realtime.config import DestinationConfig
+
+    cls = encoder_class("mavlink")
+    assert cls.float32
+    one = cls.from_config(DestinationConfig(kind="mavlink", to="udp:127.0.0.1:9"))
+    per = cls.from_config(DestinationConfig(kind="mavlink", to="udp:127.0.0.1:9", per_frame=True))
+    ref = mavlink.MavlinkOutput(1, mavlink.DEFAULT_COMPONENT_ID, gnss_present=True)
+    for k in range(20):
+        ep = epoch(t=0.02 * k)
+        want = ref.update(ep)
+        a, b = one.encode(ep), per.encode(ep)
+        assert a == ([want] if want else [])
+        assert b"".join(b) == want and all(len(split_frames(f)) == 1 for f in b)
+        if want:
+            assert len(parse(want)) == len(b)

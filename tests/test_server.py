@@ -963,3 +963,68 @@ def test_fdi_kernel_direct_call_equals_the_dispatcher():
     assert k.fn is entry(F._noise_runs, args) is not None and k.fn is not F._noise_runs
     k2 = Direct(len)  # not a dispatcher: kept as it is
     assert k2.first(([1, 2],)) == 2 and k2.fn is len
+
+
+# ---------------------------------------------------------------------------------------
+# the output-encoder protocol: a new output without touching the server
+# ---------------------------------------------------------------------------------------
+def test_registered_toy_encoder_gets_datagrams_and_unknown_kinds_are_refused(tmp_path, monkeypatch):
+    """A toy protocol registered in the test (kind ``toy``: the epoch's t, lat, lon, alt as
+    four doubles at ``rate_hz``) gets datagrams from the server, configured in the serve
+    TOML like a built-in kind: one per epoch its schedule makes due — 10 Hz over 100 Hz
+    epochs: exactly every 10th — carrying the position the binary packet of the same
+    epoch carries (read by its documented layout). An unknown kind is refused naming the
+    registered ones: in the TOML, as a sink and on the command line (exit 2)."""
+    from redins.core.errors import ConfigError
+    from redins.outputs import RateScheduler
+    from redins.outputs import encoders as enc
+
+    class Toy(enc.OutputEncoder):
+        name = "toy"
+
+        def __init__(self, rate_hz):
+            self.scheduler = RateScheduler({"TOY": rate_hz})
+
+        @classmethod
+        def from_config(cls, cfg):
+            return cls(cfg.rate_hz)
+
+        def encode(self, epoch):
+            if not self.scheduler.due(epoch.t):
+                return []
+            return [struct.pack("<4d", epoch.t, epoch.lat, epoch.lon, epoch.alt)]
+
+    monkeypatch.setitem(enc.ENCODERS, "toy", Toy)
+    scen = quick_scenario(tmp_path, hold=2.0)
+    emu = SensorUnitEmulator(scen, seed=3, until=4.0, speed=0)
+    cfg = emu.server_config()
+    toy_rx, nav_rx = [], []
+    # the toy destination as a [[outputs]] table of the serve TOML, its bytes to a sink
+    toy = load_serve_config(None, {**cfg, "outputs": [{"kind": "toy", "to": "udp:127.0.0.1:9",
+                                                       "rate_hz": 10.0}]}).outputs[0]
+    srv = NavServer(load_serve_config(None, cfg), sinks=[("nav", nav_rx.append), (toy, toy_rx.append)],
+                    clock_ns=lambda: 0)
+    for dg in (d for _, d in emu.datagrams()):
+        srv.handle_datagram(dg)
+    srv.step()
+    nav = {struct.unpack_from("<Q", p, 10)[0]: struct.unpack_from("<3d", p, 26) for p in nav_rx}
+    assert len(nav) == srv.stats.epochs == round(4.0 * 100)
+    t0 = min(nav) * 1e-6
+    assert len(toy_rx) == 40
+    for k, dg in enumerate(toy_rx):
+        t, lat, lon, alt = struct.unpack("<4d", dg)
+        assert round((t - t0) * 100) == 10 * k  # every 10th epoch from the first
+        assert (lat, lon, alt) == nav[round(t * 1e6)]
+    assert srv.snapshot()["destinations"][-1] == {"kind": "toy", "to": "udp:127.0.0.1:9", "sent": 40,
+                                                  "bytes": 40 * 32}
+
+    monkeypatch.delitem(enc.ENCODERS, "toy")
+    with pytest.raises(ConfigError, match=r"outputs\.0\.kind.*unknown output kind 'toy'; known: mavlink, nav, nmea"):
+        load_serve_config(None, {**cfg, "outputs": [{"kind": "toy", "to": "udp:127.0.0.1:9"}]})
+    with pytest.raises(Exception, match=r"unknown output kind 'nmea0183'; known: mavlink, nav, nmea"):
+        NavServer(load_serve_config(None, cfg), sinks=[("nmea0183", toy_rx.append)])
+    r = subprocess.run([REDINS, "serve", "--output", "toy=udp:127.0.0.1:9", "--lat", "48", "--lon", "2"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert "error: --output 'toy=udp:127.0.0.1:9': unknown output kind 'toy'; known: mavlink, nav, nmea" in r.stderr
+    assert "Traceback" not in r.stderr

@@ -85,194 +85,231 @@ def _setup_logging(quiet: bool) -> None:
     logging.getLogger("redins.serve.health").setLevel(logging.WARNING if quiet else logging.INFO)
 
 
+def serve(
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="serve TOML with the tables server, "
+                                          "outputs, geometry, initial, nav (docs/server.md)"),
+    listen: Optional[str] = typer.Option(None, help="sensor-bus input udp:HOST:PORT (default 127.0.0.1:14660)"),
+    nav: Optional[List[str]] = typer.Option(None, "--nav", help="binary navigation packets to udp:HOST:PORT "
+                                            "(repeatable)"),
+    mavlink: Optional[List[str]] = typer.Option(None, "--mavlink", help="MAVLink 2 to udp:HOST:PORT (repeatable)"),
+    nmea: Optional[List[str]] = typer.Option(None, "--nmea", help="NMEA 0183 to udp:HOST:PORT (repeatable)"),
+    output: Optional[List[str]] = typer.Option(None, "--output", help="KIND=udp:HOST:PORT: a destination of any "
+                                               "registered output kind at its default rates (repeatable)"),
+    nav_rate: Optional[float] = typer.Option(None, help="binary packet rate of --nav destinations, Hz "
+                                             "(default every epoch)"),
+    mavlink_rate: Optional[List[str]] = typer.Option(None, help="MAVLink rate NAME=HZ for --mavlink "
+                                                     "destinations (repeatable, 0 disables)"),
+    nmea_rate: Optional[List[str]] = typer.Option(None, help="NMEA rate NAME=HZ for --nmea destinations "
+                                                  "(repeatable, 0 disables)"),
+    system_id: int = typer.Option(1, help="MAVLink system id of --mavlink destinations"),
+    component_id: Optional[int] = typer.Option(None, help="MAVLink component id (default 197)"),
+    geometry: Optional[str] = typer.Option(None, help="geometry of gyros and accels, e.g. pyramid"),
+    alpha: Optional[float] = typer.Option(None, help="pyramid/cone elevation α, deg"),
+    beta: Optional[float] = typer.Option(None, help="pyramid azimuth β, deg"),
+    mounting: Optional[str] = typer.Option(None, help="'upright' or 'identity'"),
+    lat: Optional[float] = typer.Option(None, help="initial latitude, deg"),
+    lon: Optional[float] = typer.Option(None, help="initial longitude, deg"),
+    alt: Optional[float] = typer.Option(None, help="initial altitude, m (WGS84)"),
+    roll: Optional[float] = typer.Option(None, help="initial roll, deg"),
+    pitch: Optional[float] = typer.Option(None, help="initial pitch, deg"),
+    heading: Optional[float] = typer.Option(None, help="initial heading, deg"),
+    preset: Optional[str] = typer.Option(None, help="sensor preset of the block (ADC scale, filter tuning)"),
+    aid: Optional[str] = typer.Option(None, help="aids: comma list of baro,mag,gnss,airspeed or 'none' "
+                                      "(default all)"),
+    simulated: bool = typer.Option(False, help="set the SIMULATED status bit"),
+    nice: Optional[int] = typer.Option(None, help="nice value of the service (lower = higher CPU "
+                                       "priority; negative needs CAP_SYS_NICE)"),
+    realtime: Optional[int] = typer.Option(None, "--realtime", help="run under SCHED_FIFO at this "
+                                           "priority (1-99; needs CAP_SYS_NICE or RLIMIT_RTPRIO)"),
+    cpu_latency_us: Optional[int] = typer.Option(None, "--cpu-latency-us", help="hold a CPU wake-up "
+                                                 "latency request (µs, Linux PM QoS) while serving; 0 = "
+                                                 "idle CPUs poll instead of halting (needs root)"),
+    exit_after: Optional[float] = typer.Option(None, help="stop after this many seconds"),
+    idle_exit: Optional[float] = typer.Option(None, help="stop after this many seconds without input "
+                                              "(once input has started)"),
+    stats_json: Optional[Path] = typer.Option(None, help="write the final counters as JSON here"),
+    quiet: bool = typer.Option(False, help="no per-second health line (start, stop and errors only)"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --stats-json file"),
+) -> None:
+    """Real-time navigation computer: sensor-bus packets over UDP in; binary, MAVLink 2
+    and NMEA 0183 navigation out. Stops cleanly on SIGINT/SIGTERM."""
+    from redins.cli.nav import _parse_aids
+    from redins.io.logio import check_output
+    from redins.realtime.server import NavServer, load_serve_config
+
+    from redins.core.errors import ConfigError
+
+    for name, v in (("--exit-after", exit_after), ("--idle-exit", idle_exit)):
+        if v is not None and not v >= 0:
+            raise ConfigError(f"{name} {v}: must be a non-negative number of seconds")
+    if stats_json is not None:  # checked now: the counters must not be lost at shutdown
+        check_output(stats_json, overwrite, inputs=[config], option="--stats-json")
+    _setup_logging(quiet)
+    outs = _outputs(nav, nav_rate, mavlink, mavlink_rate, system_id, component_id, nmea, nmea_rate, output)
+    aids = _parse_aids(aid)
+    nav_over = {"preset": preset}
+    if aids is not None:
+        nav_over["aids"] = list(aids)
+    overrides = {
+        "server": {"listen": listen, "simulated": True if simulated else None, "nice": nice,
+                   "realtime_priority": realtime, "cpu_latency_us": cpu_latency_us},
+        "outputs": outs,
+        "geometry": {"gyro": geometry, "accel": geometry, "alpha_deg": alpha, "beta_deg": beta,
+                     "mounting": mounting},
+        "initial": {"lat": lat, "lon": lon, "alt": alt, "roll": roll, "pitch": pitch, "heading": heading},
+        "nav": nav_over,
+    }
+    cfg = load_serve_config(config, overrides)
+    srv = NavServer(cfg)
+    srv.bind()
+
+    def on_signal(signum, _frame):
+        logging.getLogger("redins.serve").info("serve: %s received, stopping", signal.Signals(signum).name)
+        srv.stop()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    srv.serve_forever(exit_after=exit_after, idle_exit=idle_exit, stats_path=stats_json)
+
+def emulate(
+    scenario: str = typer.Argument("short", help="scenario name (shipped) or TOML path"),
+    to: str = typer.Option("127.0.0.1:14660", "--to", help="navigation computer udp:HOST:PORT"),
+    speed: float = typer.Option(1.0, help="1 = real time, X = X times faster, 0 = as fast as possible"),
+    seed: int = typer.Option(0, help="seed of the simulation"),
+    duration: Optional[float] = typer.Option(None, help="emulate only the first DURATION seconds of flight"),
+    preset: Optional[str] = typer.Option(None, help="sensor preset (default: the scenario's)"),
+    geometry: Optional[str] = typer.Option(None, "--geometry", help="geometry of gyros and accels"),
+    fault: Optional[List[str]] = typer.Option(None, help="extra sensor fault kind:index:type:t_start"
+                                              "[:magnitude[:t_end]] or JSON (repeatable)"),
+    loss: float = typer.Option(0.0, help="probability that a packet is lost"),
+    corrupt: float = typer.Option(0.0, help="probability that a packet has one bit flipped"),
+    duplicate: float = typer.Option(0.0, help="probability that a packet is sent twice"),
+    reorder: float = typer.Option(0.0, help="probability that a packet comes after the next of its type"),
+    restart_at: Optional[float] = typer.Option(None, help="sensor-unit restart at this flight time, s"),
+    impair_seed: int = typer.Option(0, help="seed of the impairments"),
+    batch: int = typer.Option(1, help="IMU samples per datagram, aligned on the ADC counter (1 = one "
+                              "datagram per sample; 10 = one per 10 ms epoch at 1 kHz)"),
+    max_datagram: int = typer.Option(1472, help="datagram size limit, bytes"),
+    write_config: Optional[Path] = typer.Option(None, help="write the serve TOML (tables geometry, "
+                                                "initial, nav) of this block and exit"),
+    stats_json: Optional[Path] = typer.Option(None, help="write what was sent and injected as JSON here"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --write-config or "
+                                   "--stats-json file"),
+    auth: bool = typer.Option(False, "--auth", help="with --write-config: authenticated frames, a new "
+                              "random key written into the config ([server] auth_key)"),
+    auth_key_file: Optional[Path] = typer.Option(None, "--auth-key-file", help="send authenticated frames "
+                                                 "with the key of this serve TOML ([server] auth_key) or "
+                                                 "file of hex digits"),
+) -> None:
+    """The sensor block: simulate SCENARIO on the ADC path and send its sensor-bus
+    packets over UDP at real-time pace, optionally with loss, corruption,
+    duplication, reordering and a restart."""
+    from rich.console import Console
+
+    from redins.realtime.emulator import Impairments, SensorUnitEmulator
+    from redins.core.errors import ConfigError
+    from redins.io.logio import check_output, write_text_atomic
+
+    import math
+
+    if duration is not None and not (math.isfinite(duration) and duration > 0):
+        raise ConfigError(f"--duration {duration}: must be a positive number of seconds")
+    if restart_at is not None and not (math.isfinite(restart_at) and restart_at > 0):
+        raise ConfigError(f"--restart-at {restart_at}: must be a positive flight time, s")
+    if seed < 0 or impair_seed < 0:
+        raise ConfigError("--seed and --impair-seed are non-negative integers")
+    src = Path(scenario) if Path(scenario).is_file() else None
+    if write_config is not None:
+        check_output(write_config, overwrite, inputs=[src], option="--write-config")
+    if stats_json is not None:
+        check_output(stats_json, overwrite, inputs=[src], option="--stats-json")
+
+    key = None
+    if auth and write_config is None:
+        raise ConfigError("--auth: only with --write-config (it writes the new key there); to send "
+                          "with a key use --auth-key-file")
+    if auth:
+        import secrets
+
+        key = secrets.token_bytes(32)
+    elif auth_key_file is not None:
+        key = _read_auth_key(auth_key_file)
+    try:
+        imp = Impairments(loss, corrupt, duplicate, reorder, restart_at, impair_seed)
+        emu = SensorUnitEmulator(scenario, seed, preset=preset, config=geometry,
+                                 faults=[_fault(f) for f in fault or []], until=duration, speed=speed,
+                                 impair=imp, batch=batch, max_datagram=max_datagram, auth_key=key)
+    except ValueError as exc:
+        raise ConfigError(f"emulate: {exc}") from None
+    con = Console(stderr=True)
+    if write_config is not None:
+        import tomli_w
+
+        write_text_atomic(write_config, tomli_w.dumps(emu.server_config()).encode())
+        con.print(f"wrote {write_config}", highlight=False)
+        return
+    _emulate_send(con, emu, scenario, to, speed, stats_json)
+
+
+def _emulate_send(con, emu, scenario: str, to: str, speed: float, stats_json: Optional[Path]) -> None:
+    """Send the emulator's datagrams to ``to`` until done or SIGINT/SIGTERM; print and
+    optionally write what was sent."""
+    from redins.io.logio import write_text_atomic
+    from redins.realtime.config import parse_endpoint
+
+    addr = parse_endpoint(to, what="--to")
+    stop = {"now": False}
+
+    def on_signal(signum, _frame):
+        stop["now"] = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    con.print(f"emulate: {emu.sim.scenario.name or scenario}, {emu.until:.0f} s of flight → udp:{addr[0]}:"
+              f"{addr[1]} at {'max' if speed == 0 else f'{speed:g}×'} speed", highlight=False)
+    st = emu.run(addr, stop=lambda: stop["now"])
+    d = st.as_dict()
+    con.print(f"emulate: sent {st.datagrams} datagrams, {st.frames} frames, {st.bytes} bytes in "
+              f"{st.wall_s:.2f} s; lost {st.lost} corrupted {st.corrupted} duplicated {st.duplicated} "
+              f"reordered {st.reordered} restarts {st.restarts}; late sends {st.late_sends} "
+              f"(max {st.max_late_s * 1e3:.2f} ms)", highlight=False)
+    if stats_json is not None:
+        d["expected_bus_counts"] = st.expected_bus_counts()
+        write_text_atomic(stats_json, json.dumps(d, indent=1))
+
+
+def _outputs(nav, nav_rate, mavlink, mavlink_rate, system_id, component_id, nmea, nmea_rate, output) -> list[dict]:
+    """The ``[[outputs]]`` tables of the command-line destinations."""
+    outs = []
+    for to in nav or []:
+        outs.append({"kind": "nav", "to": to, "rate_hz": nav_rate})
+    for to in mavlink or []:
+        outs.append({"kind": "mavlink", "to": to, "rates": _rates(mavlink_rate, "--mavlink-rate"),
+                     "system_id": system_id, "component_id": component_id})
+    for to in nmea or []:
+        outs.append({"kind": "nmea", "to": to, "rates": _rates(nmea_rate, "--nmea-rate")})
+    for spec in output or []:
+        outs.append(_output(spec))
+    return outs
+
+
+def _output(spec: str) -> dict:
+    """``KIND=udp:HOST:PORT`` → an ``[[outputs]]`` table; an unknown kind is refused naming
+    the registered ones."""
+    from redins.core.errors import ConfigError
+    from redins.outputs.encoders import check_kind
+
+    kind, sep, to = spec.partition("=")
+    if not sep or not kind.strip() or not to.strip():
+        raise ConfigError(f"--output '{spec}': expected KIND=udp:HOST:PORT, e.g. nmea=udp:127.0.0.1:10110")
+    try:
+        check_kind(kind.strip())
+    except ConfigError as exc:
+        raise ConfigError(f"--output '{spec}': {exc}") from None
+    return {"kind": kind.strip(), "to": to.strip()}
+
+
 def register(app: typer.Typer) -> None:
-    @app.command("serve")
-    def serve(
-        config: Optional[Path] = typer.Option(None, "--config", "-c", help="serve TOML with the tables server, "
-                                              "outputs, geometry, initial, nav (docs/server.md)"),
-        listen: Optional[str] = typer.Option(None, help="sensor-bus input udp:HOST:PORT (default 127.0.0.1:14660)"),
-        nav: Optional[List[str]] = typer.Option(None, "--nav", help="binary navigation packets to udp:HOST:PORT "
-                                                "(repeatable)"),
-        mavlink: Optional[List[str]] = typer.Option(None, "--mavlink", help="MAVLink 2 to udp:HOST:PORT (repeatable)"),
-        nmea: Optional[List[str]] = typer.Option(None, "--nmea", help="NMEA 0183 to udp:HOST:PORT (repeatable)"),
-        nav_rate: Optional[float] = typer.Option(None, help="binary packet rate of --nav destinations, Hz "
-                                                 "(default every epoch)"),
-        mavlink_rate: Optional[List[str]] = typer.Option(None, help="MAVLink rate NAME=HZ for --mavlink "
-                                                         "destinations (repeatable, 0 disables)"),
-        nmea_rate: Optional[List[str]] = typer.Option(None, help="NMEA rate NAME=HZ for --nmea destinations "
-                                                      "(repeatable, 0 disables)"),
-        system_id: int = typer.Option(1, help="MAVLink system id of --mavlink destinations"),
-        component_id: Optional[int] = typer.Option(None, help="MAVLink component id (default 197)"),
-        geometry: Optional[str] = typer.Option(None, help="geometry of gyros and accels, e.g. pyramid"),
-        alpha: Optional[float] = typer.Option(None, help="pyramid/cone elevation α, deg"),
-        beta: Optional[float] = typer.Option(None, help="pyramid azimuth β, deg"),
-        mounting: Optional[str] = typer.Option(None, help="'upright' or 'identity'"),
-        lat: Optional[float] = typer.Option(None, help="initial latitude, deg"),
-        lon: Optional[float] = typer.Option(None, help="initial longitude, deg"),
-        alt: Optional[float] = typer.Option(None, help="initial altitude, m (WGS84)"),
-        roll: Optional[float] = typer.Option(None, help="initial roll, deg"),
-        pitch: Optional[float] = typer.Option(None, help="initial pitch, deg"),
-        heading: Optional[float] = typer.Option(None, help="initial heading, deg"),
-        preset: Optional[str] = typer.Option(None, help="sensor preset of the block (ADC scale, filter tuning)"),
-        aid: Optional[str] = typer.Option(None, help="aids: comma list of baro,mag,gnss,airspeed or 'none' "
-                                          "(default all)"),
-        simulated: bool = typer.Option(False, help="set the SIMULATED status bit"),
-        nice: Optional[int] = typer.Option(None, help="nice value of the service (lower = higher CPU "
-                                           "priority; negative needs CAP_SYS_NICE)"),
-        realtime: Optional[int] = typer.Option(None, "--realtime", help="run under SCHED_FIFO at this "
-                                               "priority (1-99; needs CAP_SYS_NICE or RLIMIT_RTPRIO)"),
-        cpu_latency_us: Optional[int] = typer.Option(None, "--cpu-latency-us", help="hold a CPU wake-up "
-                                                     "latency request (µs, Linux PM QoS) while serving; 0 = "
-                                                     "idle CPUs poll instead of halting (needs root)"),
-        exit_after: Optional[float] = typer.Option(None, help="stop after this many seconds"),
-        idle_exit: Optional[float] = typer.Option(None, help="stop after this many seconds without input "
-                                                  "(once input has started)"),
-        stats_json: Optional[Path] = typer.Option(None, help="write the final counters as JSON here"),
-        quiet: bool = typer.Option(False, help="no per-second health line (start, stop and errors only)"),
-        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --stats-json file"),
-    ) -> None:
-        """Real-time navigation computer: sensor-bus packets over UDP in; binary, MAVLink 2
-        and NMEA 0183 navigation out. Stops cleanly on SIGINT/SIGTERM."""
-        from redins.cli.nav import _parse_aids
-        from redins.io.logio import check_output
-        from redins.realtime.server import NavServer, load_serve_config
-
-        from redins.core.errors import ConfigError
-
-        for name, v in (("--exit-after", exit_after), ("--idle-exit", idle_exit)):
-            if v is not None and not v >= 0:
-                raise ConfigError(f"{name} {v}: must be a non-negative number of seconds")
-        if stats_json is not None:  # checked now: the counters must not be lost at shutdown
-            check_output(stats_json, overwrite, inputs=[config], option="--stats-json")
-        _setup_logging(quiet)
-        outs = []
-        for to in nav or []:
-            outs.append({"kind": "nav", "to": to, "rate_hz": nav_rate})
-        for to in mavlink or []:
-            outs.append({"kind": "mavlink", "to": to, "rates": _rates(mavlink_rate, "--mavlink-rate"),
-                         "system_id": system_id, "component_id": component_id})
-        for to in nmea or []:
-            outs.append({"kind": "nmea", "to": to, "rates": _rates(nmea_rate, "--nmea-rate")})
-        aids = _parse_aids(aid)
-        nav_over = {"preset": preset}
-        if aids is not None:
-            nav_over["aids"] = list(aids)
-        overrides = {
-            "server": {"listen": listen, "simulated": True if simulated else None, "nice": nice,
-                       "realtime_priority": realtime, "cpu_latency_us": cpu_latency_us},
-            "outputs": outs,
-            "geometry": {"gyro": geometry, "accel": geometry, "alpha_deg": alpha, "beta_deg": beta,
-                         "mounting": mounting},
-            "initial": {"lat": lat, "lon": lon, "alt": alt, "roll": roll, "pitch": pitch, "heading": heading},
-            "nav": nav_over,
-        }
-        cfg = load_serve_config(config, overrides)
-        srv = NavServer(cfg)
-        srv.bind()
-
-        def on_signal(signum, _frame):
-            logging.getLogger("redins.serve").info("serve: %s received, stopping", signal.Signals(signum).name)
-            srv.stop()
-
-        signal.signal(signal.SIGINT, on_signal)
-        signal.signal(signal.SIGTERM, on_signal)
-        srv.serve_forever(exit_after=exit_after, idle_exit=idle_exit, stats_path=stats_json)
-
-    @app.command("emulate")
-    def emulate(
-        scenario: str = typer.Argument("short", help="scenario name (shipped) or TOML path"),
-        to: str = typer.Option("127.0.0.1:14660", "--to", help="navigation computer udp:HOST:PORT"),
-        speed: float = typer.Option(1.0, help="1 = real time, X = X times faster, 0 = as fast as possible"),
-        seed: int = typer.Option(0, help="seed of the simulation"),
-        duration: Optional[float] = typer.Option(None, help="emulate only the first DURATION seconds of flight"),
-        preset: Optional[str] = typer.Option(None, help="sensor preset (default: the scenario's)"),
-        geometry: Optional[str] = typer.Option(None, "--geometry", help="geometry of gyros and accels"),
-        fault: Optional[List[str]] = typer.Option(None, help="extra sensor fault kind:index:type:t_start"
-                                                  "[:magnitude[:t_end]] or JSON (repeatable)"),
-        loss: float = typer.Option(0.0, help="probability that a packet is lost"),
-        corrupt: float = typer.Option(0.0, help="probability that a packet has one bit flipped"),
-        duplicate: float = typer.Option(0.0, help="probability that a packet is sent twice"),
-        reorder: float = typer.Option(0.0, help="probability that a packet comes after the next of its type"),
-        restart_at: Optional[float] = typer.Option(None, help="sensor-unit restart at this flight time, s"),
-        impair_seed: int = typer.Option(0, help="seed of the impairments"),
-        batch: int = typer.Option(1, help="IMU samples per datagram, aligned on the ADC counter (1 = one "
-                                  "datagram per sample; 10 = one per 10 ms epoch at 1 kHz)"),
-        max_datagram: int = typer.Option(1472, help="datagram size limit, bytes"),
-        write_config: Optional[Path] = typer.Option(None, help="write the serve TOML (tables geometry, "
-                                                    "initial, nav) of this block and exit"),
-        stats_json: Optional[Path] = typer.Option(None, help="write what was sent and injected as JSON here"),
-        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --write-config or "
-                                       "--stats-json file"),
-        auth: bool = typer.Option(False, "--auth", help="with --write-config: authenticated frames, a new "
-                                  "random key written into the config ([server] auth_key)"),
-        auth_key_file: Optional[Path] = typer.Option(None, "--auth-key-file", help="send authenticated frames "
-                                                     "with the key of this serve TOML ([server] auth_key) or "
-                                                     "file of hex digits"),
-    ) -> None:
-        """The sensor block: simulate SCENARIO on the ADC path and send its sensor-bus
-        packets over UDP at real-time pace, optionally with loss, corruption,
-        duplication, reordering and a restart."""
-        from rich.console import Console
-
-        from redins.realtime.emulator import Impairments, SensorUnitEmulator
-        from redins.core.errors import ConfigError
-        from redins.io.logio import check_output, write_text_atomic
-        from redins.realtime.server import parse_endpoint
-
-        import math
-
-        if duration is not None and not (math.isfinite(duration) and duration > 0):
-            raise ConfigError(f"--duration {duration}: must be a positive number of seconds")
-        if restart_at is not None and not (math.isfinite(restart_at) and restart_at > 0):
-            raise ConfigError(f"--restart-at {restart_at}: must be a positive flight time, s")
-        if seed < 0 or impair_seed < 0:
-            raise ConfigError("--seed and --impair-seed are non-negative integers")
-        src = Path(scenario) if Path(scenario).is_file() else None
-        if write_config is not None:
-            check_output(write_config, overwrite, inputs=[src], option="--write-config")
-        if stats_json is not None:
-            check_output(stats_json, overwrite, inputs=[src], option="--stats-json")
-
-        key = None
-        if auth and write_config is None:
-            raise ConfigError("--auth: only with --write-config (it writes the new key there); to send "
-                              "with a key use --auth-key-file")
-        if auth:
-            import secrets
-
-            key = secrets.token_bytes(32)
-        elif auth_key_file is not None:
-            key = _read_auth_key(auth_key_file)
-        try:
-            imp = Impairments(loss, corrupt, duplicate, reorder, restart_at, impair_seed)
-            emu = SensorUnitEmulator(scenario, seed, preset=preset, config=geometry,
-                                     faults=[_fault(f) for f in fault or []], until=duration, speed=speed,
-                                     impair=imp, batch=batch, max_datagram=max_datagram, auth_key=key)
-        except ValueError as exc:
-            raise ConfigError(f"emulate: {exc}") from None
-        con = Console(stderr=True)
-        if write_config is not None:
-            import tomli_w
-
-            write_text_atomic(write_config, tomli_w.dumps(emu.server_config()).encode())
-            con.print(f"wrote {write_config}", highlight=False)
-            return
-        addr = parse_endpoint(to, what="--to")
-        stop = {"now": False}
-
-        def on_signal(signum, _frame):
-            stop["now"] = True
-
-        signal.signal(signal.SIGINT, on_signal)
-        signal.signal(signal.SIGTERM, on_signal)
-        con.print(f"emulate: {emu.sim.scenario.name or scenario}, {emu.until:.0f} s of flight → udp:{addr[0]}:"
-                  f"{addr[1]} at {'max' if speed == 0 else f'{speed:g}×'} speed", highlight=False)
-        st = emu.run(addr, stop=lambda: stop["now"])
-        d = st.as_dict()
-        con.print(f"emulate: sent {st.datagrams} datagrams, {st.frames} frames, {st.bytes} bytes in "
-                  f"{st.wall_s:.2f} s; lost {st.lost} corrupted {st.corrupted} duplicated {st.duplicated} "
-                  f"reordered {st.reordered} restarts {st.restarts}; late sends {st.late_sends} "
-                  f"(max {st.max_late_s * 1e3:.2f} ms)", highlight=False)
-        if stats_json is not None:
-            d["expected_bus_counts"] = st.expected_bus_counts()
-            write_text_atomic(stats_json, json.dumps(d, indent=1))
+    """Register ``redins serve`` and ``redins emulate`` on the application."""
+    app.command("serve")(serve)
+    app.command("emulate")(emulate)

@@ -44,6 +44,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from redins.geometry import axes as geometry
+from redins.geometry.spec import geometry_kind
 from redins.nav.chain import CHAIN_AIDS as AIDS
 from redins.core.errors import ConfigError
 
@@ -232,20 +233,15 @@ def load_campaign(name_or_path: str | Path | CampaignSpec, **overrides) -> Campa
 def canonical_config(spec: str) -> str:
     """A geometry spec with every parameter written out (``cone:4`` → ``cone:4:alpha=35.2644``),
     so that the simulator's shared scenario keys (its ``alpha_deg``) can never change it.
-    Raises ConfigError for an invalid spec; ``matrix`` is refused (no axes in a string)."""
+    The canonical form is the geometry kind's (``redins.geometry.spec``). Raises ConfigError
+    for an invalid spec or unknown geometry; a kind without a canonical form (``matrix``:
+    no axes in a string) is refused."""
     name, params = geometry.parse_spec(spec)
-    if name == "matrix":
-        raise ConfigError(f"configuration '{spec}': 'matrix' needs axes; give a named geometry")
-    if name in ("orthogonal", "dodecahedron"):
-        return name
-    if name == "pyramid":
-        a = params.get("alpha_deg", geometry.PYRAMID_ALPHA_DEG)
-        b = params.get("beta_deg", geometry.PYRAMID_BETA_DEG)
-        out = f"pyramid:alpha={a:g},beta={b:g}"
-    else:
-        n = params.get("n", geometry.CONE_N)
-        a = params.get("alpha_deg", geometry.ISOTROPIC_ALPHA_DEG)
-        out = f"cone:{n}:alpha={a:.12g}"
+    out = geometry_kind(name).canonical
+    if out is None:
+        raise ConfigError(f"configuration '{spec}': '{name}' has no canonical form as a string "
+                          "(e.g. 'matrix' needs axes); give a named geometry")
+    out = out(params)
     geometry.axes(out)  # validates the values
     return out
 
@@ -259,16 +255,10 @@ def config_key(spec: str) -> str:
 
 
 def config_label(spec: str) -> str:
-    """Short human label: the spec as the user wrote it is kept in the manifest; this is
-    the canonical form without default-valued parameters."""
+    """Short human label (the geometry kind's): the spec as the user wrote it is kept in
+    the manifest; this is the canonical form without default-valued parameters."""
     name, p = geometry.parse_spec(canonical_config(spec))
-    if name == "pyramid":
-        a, b = p["alpha_deg"], p["beta_deg"]
-        s = f"pyramid α={a:g}°"
-        return s if b == geometry.PYRAMID_BETA_DEG else s + f" β={b:g}°"
-    if name == "cone":
-        return f"cone N={p['n']} α={p['alpha_deg']:.4g}°"
-    return name
+    return geometry_kind(name).label(p)
 
 
 def noise_factors_body(spec: str, mounting="upright") -> np.ndarray:

@@ -20,6 +20,7 @@ import numpy as np
 
 from redins.evaluation import stats
 from redins.evaluation.campaign import CampaignDir, noise_factors_body
+from redins.geometry.spec import draw_arrows, geometry_kind
 
 __all__ = ["PARAMETERS", "Aggregate", "aggregate", "render", "table_rows"]
 
@@ -625,58 +626,8 @@ def _geometry_png(agg: Aggregate, out: Path) -> Path:
         ax = fig.add_subplot(1, n, i + 1, projection="3d")
         h = geometry.axes(c["spec"])
         name, prm = geometry.parse_spec(c["spec"])
-        if name in ("pyramid", "cone"):
-            alpha = math.radians(prm["alpha_deg"])
-            if name == "pyramid":
-                b = math.radians(prm["beta_deg"])
-                az_faces = np.array([b, math.pi - b, math.pi + b, 2 * math.pi - b])
-            else:
-                az_faces = 2 * math.pi * np.arange(prm["n"]) / prm["n"]
-            order = np.argsort(az_faces)
-            az_sorted = az_faces[order]
-            # a regular frustum whose side faces have the sensor axes as outward normals:
-            # face inclination to the base = 90° − α
-            rb, rt = 1.0, 0.45
-            hgt = (rb - rt) / math.tan(alpha) if alpha > 1e-3 else 1.0
-            hgt = min(hgt, 2.0)
-            rt = rb - hgt * math.tan(alpha)
-
-            def ring(r, z):
-                pts = []
-                for k in range(len(az_sorted)):
-                    a0, a1 = az_sorted[k], az_sorted[(k + 1) % len(az_sorted)]
-                    if a1 < a0:
-                        a1 += 2 * math.pi
-                    am = 0.5 * (a0 + a1)
-                    half = 0.5 * (a1 - a0)
-                    rr = r / math.cos(half)
-                    pts.append((rr * math.cos(am), rr * math.sin(am), z))
-                return np.array(pts)
-
-            base, top = ring(rb, 0.0), ring(max(rt, 0.05), hgt)
-            for ring_pts in (base, top):
-                cyc = np.vstack([ring_pts, ring_pts[:1]])
-                ax.plot(cyc[:, 0], cyc[:, 1], cyc[:, 2], color="0.4", lw=1)
-            for pb, pt in zip(base, top):
-                ax.plot([pb[0], pt[0]], [pb[1], pt[1]], [pb[2], pt[2]], color="0.4", lw=1)
-            for k, row in enumerate(h):
-                az = math.atan2(row[1], row[0])
-                # face centre: midway up the face at this azimuth
-                rc = 0.5 * (rb + max(rt, 0.05))
-                o = np.array([rc * math.cos(az), rc * math.sin(az), 0.5 * hgt])
-                ax.quiver(*o, *(0.9 * row), color=COLORS[k % len(COLORS)], lw=2, arrow_length_ratio=0.2)
-                ax.text(*(o + 1.0 * row), str(k + 1), fontsize=9)
-        else:
-            if name == "orthogonal":
-                r = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 0]], float) - [0.5, 0.5, 0]
-                for z in (0.0, 1.0):
-                    ax.plot(r[:, 0], r[:, 1], np.full(5, z), color="0.4", lw=1)
-                for x0, y0 in r[:4, :2]:
-                    ax.plot([x0, x0], [y0, y0], [0, 1], color="0.4", lw=1)
-            o = np.array([0.0, 0.0, 0.5])
-            for k, row in enumerate(h):
-                ax.quiver(*o, *(0.9 * row), color=COLORS[k % len(COLORS)], lw=2, arrow_length_ratio=0.2)
-                ax.text(*(o + row), str(k + 1), fontsize=9)
+        # the kind's drawing of its block (redins.geometry.spec), else the axes alone
+        (geometry_kind(name).draw or draw_arrows)(ax, h, prm, COLORS)
         f = geometry.noise_factors(h)
         ax.set_title(f"{c['label']}\nN = {h.shape[0]}, noise factors X,Y,Z = "
                      f"{f[0]:.2f}, {f[1]:.2f}, {f[2]:.2f}", fontsize=9)

@@ -29,30 +29,32 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
+from redins.core.config import validate
 from redins.core.errors import ConfigError
+from redins.geometry.spec import (  # noqa: F401  (the builders and constants, re-exported)
+    CONE_N,
+    ISOTROPIC_ALPHA_DEG,
+    PARAMS,
+    PYRAMID_ALPHA_DEG,
+    PYRAMID_BETA_DEG,
+    _RANK_TOL,
+    _angle,
+    _check_rank,
+    _matrix_axes,
+    cone_axes,
+    dodecahedron_axes,
+    geometry_kind,
+    geometry_names,
+    pyramid_axes,
+)
 
-GEOMETRY_NAMES: tuple[str, ...] = ("orthogonal", "pyramid", "cone", "dodecahedron", "matrix")
-
-#: parameters each named geometry accepts (after normalisation of the key names)
-PARAMS: dict[str, tuple[str, ...]] = {
-    "orthogonal": (),
-    "pyramid": ("alpha_deg", "beta_deg"),
-    "cone": ("n", "alpha_deg"),
-    "dodecahedron": (),
-    "matrix": ("axes",),
-}
-
-PYRAMID_ALPHA_DEG = 28.7  # the paper's pyramid (section 3)
-PYRAMID_BETA_DEG = 45.0  # uniform azimuth distribution
-#: elevation that makes any equally spaced cone of N >= 3 axes isotropic: tan²α = 1/2
-ISOTROPIC_ALPHA_DEG = math.degrees(math.atan(1.0 / math.sqrt(2.0)))  # 35.2644°
-CONE_N = 4
+GEOMETRY_NAMES: tuple[str, ...] = geometry_names()
+"""the built-in geometry names (the registry, :func:`redins.geometry.spec.geometry_names`,
+holds any registered since)"""
 
 _ALIASES = {"alpha": "alpha_deg", "alpha_deg": "alpha_deg", "beta": "beta_deg",
             "beta_deg": "beta_deg", "n": "n", "axes": "axes"}
 
-_RANK_TOL = 1e-9  # relative singular-value tolerance for "rank 3"
-_ZERO_ROW = 1e-12
 _PARITY_ZERO = 1e-9  # a parity column shorter than this means "sensor not testable"
 
 
@@ -88,13 +90,10 @@ def parse_spec(spec: str) -> tuple[str, dict[str, Any]]:
     ``"cone:5:alpha=30"`` → ``("cone", {"n": 5, "alpha_deg": 30.0})``.
     """
     if not isinstance(spec, str) or not spec.strip():
-        raise ConfigError(f"geometry spec {spec!r}: empty; expected one of {', '.join(GEOMETRY_NAMES)}")
+        raise ConfigError(f"geometry spec {spec!r}: empty; expected one of {', '.join(geometry_names())}")
     parts = [p.strip() for p in spec.strip().split(":")]
     name = parts[0].lower()
-    if name not in GEOMETRY_NAMES:
-        raise ConfigError(
-            f"geometry '{spec}': unknown geometry '{parts[0]}'; expected one of {', '.join(GEOMETRY_NAMES)}"
-        )
+    geometry_kind(parts[0], spec)  # an unknown name: ConfigError naming the known ones
     params: dict[str, Any] = {}
 
     def put(key: str, value: Any) -> None:
@@ -122,66 +121,6 @@ def parse_spec(spec: str) -> tuple[str, dict[str, Any]]:
     return name, params
 
 
-def pyramid_axes(alpha: float, beta: float) -> np.ndarray:
-    """Paper eq. 1-3: 4 axes at elevation ``alpha`` (rad) above the base plane, azimuths
-    β, π−β, π+β, 2π−β (rad) about Z. Rows in the paper's order 1..4. Shape (4, 3)."""
-    ca, sa, cb, sb = math.cos(alpha), math.sin(alpha), math.cos(beta), math.sin(beta)
-    return np.array([
-        [ca * cb, ca * sb, sa],
-        [-ca * cb, ca * sb, sa],
-        [-ca * cb, -ca * sb, sa],
-        [ca * cb, -ca * sb, sa],
-    ])
-
-
-def cone_axes(n: int, alpha: float) -> np.ndarray:
-    """``n`` axes at elevation ``alpha`` (rad), azimuths 2πk/n (k = 0..n−1) about Z. Shape (n, 3)."""
-    az = 2.0 * np.pi * np.arange(n) / n
-    return np.column_stack([math.cos(alpha) * np.cos(az), math.cos(alpha) * np.sin(az),
-                            np.full(n, math.sin(alpha))])
-
-
-def dodecahedron_axes() -> np.ndarray:
-    """The 6 axes normal to the faces of a regular dodecahedron (one per pair of opposite
-    faces) = the 6 diagonals of the icosahedron: cyclic permutations of (0, ±1, φ)/√(1+φ²),
-    φ the golden ratio. Every pair of axes makes the same angle, acos(1/√5) = 63.43°;
-    each coordinate plane holds one pair. HᵀH = 2·I."""
-    phi = (1.0 + math.sqrt(5.0)) / 2.0
-    rows = np.array([
-        [0.0, 1.0, phi], [0.0, -1.0, phi],
-        [phi, 0.0, 1.0], [phi, 0.0, -1.0],
-        [1.0, phi, 0.0], [-1.0, phi, 0.0],
-    ])
-    return rows / math.sqrt(1.0 + phi * phi)
-
-
-def _check_rank(H: np.ndarray, what: str) -> None:
-    s = np.linalg.svd(H, compute_uv=False)
-    rank = int(np.sum(s > _RANK_TOL * s[0])) if s.size and s[0] > 0 else 0
-    if rank < 3:
-        raise ConfigError(f"{what}: the axes span only {rank} dimension(s), need 3 (rank {rank} < 3)")
-
-
-def _matrix_axes(rows: Any, what: str) -> np.ndarray:
-    try:
-        H = np.array(rows, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{what}: axes must be a list of [x, y, z] rows of numbers") from None
-    if H.ndim != 2 or H.shape[1] != 3:
-        raise ConfigError(f"{what}: axes must be a list of [x, y, z] rows, got shape {H.shape}")
-    if H.shape[0] < 3:
-        raise ConfigError(f"{what}: need at least 3 axes, got {H.shape[0]}")
-    if not np.all(np.isfinite(H)):
-        raise ConfigError(f"{what}: axes contain non-finite values")
-    norms = np.linalg.norm(H, axis=1)
-    bad = np.flatnonzero(norms < _ZERO_ROW)
-    if bad.size:
-        raise ConfigError(f"{what}: axis row(s) {', '.join(str(i + 1) for i in bad)} are zero")
-    H = H / norms[:, None]
-    _check_rank(H, what)
-    return H
-
-
 def axes(spec: str, **params: Any) -> np.ndarray:
     """Unit sensitivity axes of a named geometry, rows in the instrument frame, shape (N, 3).
 
@@ -205,37 +144,7 @@ def axes(spec: str, **params: Any) -> np.ndarray:
                 f"geometry '{spec}': parameter '{key}' given as {merged[key]} in the spec and as {v}"
             )
         merged[key] = v
-    what = f"geometry '{spec}'"
-    if name == "orthogonal":
-        return np.eye(3)
-    if name == "dodecahedron":
-        return dodecahedron_axes()
-    if name == "matrix":
-        if merged.get("axes") is None:
-            raise ConfigError(f"{what}: 'matrix' needs the axes (a list of [x, y, z] rows)")
-        return _matrix_axes(merged["axes"], what)
-
-    alpha = _angle(merged.get("alpha_deg", PYRAMID_ALPHA_DEG if name == "pyramid" else ISOTROPIC_ALPHA_DEG),
-                   "alpha_deg", what)
-    if name == "pyramid":
-        beta = _angle(merged.get("beta_deg", PYRAMID_BETA_DEG), "beta_deg", what)
-        return pyramid_axes(alpha, beta)
-    n = merged.get("n", CONE_N)
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 3:
-        raise ConfigError(f"{what}: n = {n!r} must be an integer >= 3")
-    return cone_axes(int(n), alpha)
-
-
-def _angle(value: Any, key: str, what: str) -> float:
-    """Degrees in (0, 90) exclusive → radians. α = 0 or 90° and β = 0 or 90° make the
-    pyramid/cone axes coplanar or coincident (rank < 3)."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{what}: {key} = {value!r} is not a number") from None
-    if not (0.0 < v < 90.0):
-        raise ConfigError(f"{what}: {key} = {v} must be strictly between 0 and 90 degrees")
-    return math.radians(v)
+    return geometry_kind(name).build(merged, f"geometry '{spec}'")
 
 
 _UPRIGHT = np.diag([1.0, -1.0, -1.0])
@@ -307,8 +216,6 @@ def from_sidecar(section: dict[str, Any], source: str) -> tuple[np.ndarray, np.n
     such as ``gyro = "orthogonal"`` works over a sidecar written for a pyramid.
     Errors name ``source`` and the key.
     """
-    from redins.core.config import validate
-
     if not isinstance(section, dict):
         raise ConfigError(f"{source}: [geometry] must be a table")
     sec = validate(_GeometrySection, section, f"{source}: [geometry]")

@@ -36,10 +36,20 @@ from typing import Any, Callable
 import numpy as np
 
 from redins.geometry import axes as geo
+from redins.geometry.spec import GEOMETRIES, GeometryKind, geometry_kind
 from redins.core.errors import ConfigError
 
 CRITERIA: tuple[str, ...] = ("isotropy", "horizontal", "detectability", "failsafe")
-FAMILIES: tuple[str, ...] = ("cone", "pyramid", "free")
+
+
+def families() -> tuple[str, ...]:
+    """The design families: every registered geometry kind with a
+    :class:`~redins.geometry.spec.DesignFamily` (cone, pyramid, …), then ``"free"``."""
+    return tuple(sorted(k.name for k in GEOMETRIES.values() if k.design is not None)) + ("free",)
+
+
+FAMILIES: tuple[str, ...] = families()
+"""the built-in families (:func:`families` holds any registered since)"""
 DEFAULT_WEIGHTS = (1.0, 1.0, 0.25)
 
 _TIE = 1e-4
@@ -191,15 +201,17 @@ def optimize(family: str = "cone", n: int | None = None, criterion: str = "isotr
     """
     family = str(family).lower()
     criterion = str(criterion).lower()
-    if family not in FAMILIES:
-        raise ConfigError(f"family '{family}': expected one of {', '.join(FAMILIES)}")
+    if family not in families():
+        raise ConfigError(f"family '{family}': expected one of {', '.join(families())}")
+    kind = geometry_kind(family) if family != "free" else None
     if n is None:
         n = 4
     if isinstance(n, bool) or int(n) != n or n < 3:
         raise ConfigError(f"n = {n!r}: must be an integer >= 3")
     n = int(n)
-    if family == "pyramid" and n != 4:
-        raise ConfigError(f"n = {n}: the pyramid family has exactly 4 axes (use family 'cone' or 'free')")
+    fixed_n = kind.design.n_fixed if kind is not None else None
+    if fixed_n is not None and n != fixed_n:
+        raise ConfigError(f"n = {n}: the {family} family has exactly {fixed_n} axes (use family 'cone' or 'free')")
     if starts < 1:
         raise ConfigError(f"starts = {starts}: must be >= 1")
     w = _check_weights(weights)
@@ -210,52 +222,68 @@ def optimize(family: str = "cone", n: int | None = None, criterion: str = "isotr
         J, tie = _terms(H, criterion, w, lam0)
         return J + _TIE * tie
 
-    if family == "cone":
-        obj = lambda x: J_of(geo.cone_axes(n, float(x[0])))  # noqa: E731
-        grid = np.linspace(_ANG_LO, _ANG_HI, 179)
-        x0 = np.array([grid[int(np.argmin([obj([a]) for a in grid]))]])
-        x, _ = _local(obj, x0, [(_ANG_LO, _ANG_HI)], smooth)
-        H = geo.cone_axes(n, float(x[0]))
-        params: dict[str, Any] = {"alpha_deg": math.degrees(float(x[0]))}
-    elif family == "pyramid":
-        if beta_deg is not None:
-            if not (0.0 < beta_deg < 90.0):
-                raise ConfigError(f"beta_deg = {beta_deg}: must be strictly between 0 and 90 degrees")
-            b = math.radians(beta_deg)
-            obj = lambda x: J_of(geo.pyramid_axes(float(x[0]), b))  # noqa: E731
-            grid = np.linspace(_ANG_LO, _ANG_HI, 179)
-            x0 = np.array([grid[int(np.argmin([obj([a]) for a in grid]))]])
-            x, _ = _local(obj, x0, [(_ANG_LO, _ANG_HI)], smooth)
-            x = np.array([x[0], b])
-        else:
-            obj = lambda x: J_of(geo.pyramid_axes(float(x[0]), float(x[1])))  # noqa: E731
-            g = np.linspace(_ANG_LO, _ANG_HI, 45)
-            vals = np.array([[obj([a, bb]) for bb in g] for a in g])
-            i, j = np.unravel_index(int(np.argmin(vals)), vals.shape)
-            x, _ = _local(obj, np.array([g[i], g[j]]), [(_ANG_LO, _ANG_HI)] * 2, smooth)
-        H = geo.pyramid_axes(float(x[0]), float(x[1]))
-        params = {"alpha_deg": math.degrees(float(x[0])),
-                  "beta_deg": float(beta_deg) if beta_deg is not None else math.degrees(float(x[1]))}
+    if kind is not None:
+        H, params = _optimize_angles(kind, n, J_of, smooth, beta_deg)
     else:
-        rng = np.random.default_rng(seed)
-        H_of = lambda x: _free_axes(x, n)  # noqa: E731
-        obj = lambda x: J_of(H_of(x))  # noqa: E731
-        best_x, best = None, math.inf
-        for _ in range(starts):
-            # uniform directions on the sphere: azimuth uniform, sin(elevation) uniform
-            x0 = np.concatenate([rng.uniform(0, 2 * np.pi, n), np.arcsin(rng.uniform(-1, 1, n))])
-            if smooth:
-                x, _ = _local(obj, x0, None, True)
-            else:
-                x = _epigraph(H_of, criterion, x0, lam0)
-            val = obj(x)
-            if val < best:
-                best_x, best = x, val
-        H = H_of(best_x)
-        H = H * np.where(H[:, 2] < 0, -1.0, 1.0)[:, None]  # an axis and its opposite are equivalent
-        az, el = geo.azimuth_elevation(H)
-        params = {"azimuth_deg": np.degrees(az).tolist(), "elevation_deg": np.degrees(el).tolist()}
-
+        H, params = _optimize_free(n, criterion, J_of, smooth, lam0, starts, seed)
     value = criterion_value(H, criterion, w, pfa, pmd)
     return DesignResult(family=family, criterion=criterion, n=n, params=params, H=H, value=value,
                         figures=geo.figures(H, 1.0, pfa, pmd))
+
+
+def _optimize_angles(kind: GeometryKind, n: int, J_of, smooth: bool, beta_deg: float | None):
+    """The optimum of a registered family over its angles (rad inside, degrees out): a grid
+    (179 points for one free angle, 45 × 45 for two) then a local polish. ``beta_deg``
+    fixes the angle ``beta_deg`` where the family has one. Returns (H, params)."""
+    fam = kind.design
+    fixed: dict[int, float] = {}
+    if beta_deg is not None and "beta_deg" in fam.angles:
+        if not (0.0 < beta_deg < 90.0):
+            raise ConfigError(f"beta_deg = {beta_deg}: must be strictly between 0 and 90 degrees")
+        fixed[fam.angles.index("beta_deg")] = math.radians(beta_deg)
+    free = [i for i in range(len(fam.angles)) if i not in fixed]
+
+    def full(x) -> tuple[float, ...]:
+        v = dict(fixed)
+        v.update({i: float(x[j]) for j, i in enumerate(free)})
+        return tuple(v[i] for i in range(len(fam.angles)))
+
+    obj = lambda x: J_of(fam.axes_rad(n, full(x)))  # noqa: E731
+    if len(free) == 1:
+        grid = np.linspace(_ANG_LO, _ANG_HI, 179)
+        x0 = np.array([grid[int(np.argmin([obj([a]) for a in grid]))]])
+    elif len(free) == 2:
+        g = np.linspace(_ANG_LO, _ANG_HI, 45)
+        vals = np.array([[obj([a, bb]) for bb in g] for a in g])
+        i, j = np.unravel_index(int(np.argmin(vals)), vals.shape)
+        x0 = np.array([g[i], g[j]])
+    else:
+        raise ConfigError(f"family '{kind.name}': {len(free)} free angles; the grid search takes 1 or 2")
+    x, _ = _local(obj, x0, [(_ANG_LO, _ANG_HI)] * len(free), smooth)
+    ang = full(x)
+    params: dict[str, Any] = {nm: (float(beta_deg) if i in fixed else math.degrees(ang[i]))
+                              for i, nm in enumerate(fam.angles)}
+    return fam.axes_rad(n, ang), params
+
+
+def _optimize_free(n: int, criterion: str, J_of, smooth: bool, lam0: float, starts: int, seed: int):
+    """The ``free`` family: N axes, each its own azimuth and elevation, from ``starts``
+    random starts. Returns (H, params)."""
+    rng = np.random.default_rng(seed)
+    H_of = lambda x: _free_axes(x, n)  # noqa: E731
+    obj = lambda x: J_of(H_of(x))  # noqa: E731
+    best_x, best = None, math.inf
+    for _ in range(starts):
+        # uniform directions on the sphere: azimuth uniform, sin(elevation) uniform
+        x0 = np.concatenate([rng.uniform(0, 2 * np.pi, n), np.arcsin(rng.uniform(-1, 1, n))])
+        if smooth:
+            x, _ = _local(obj, x0, None, True)
+        else:
+            x = _epigraph(H_of, criterion, x0, lam0)
+        val = obj(x)
+        if val < best:
+            best_x, best = x, val
+    H = H_of(best_x)
+    H = H * np.where(H[:, 2] < 0, -1.0, 1.0)[:, None]  # an axis and its opposite are equivalent
+    az, el = geo.azimuth_elevation(H)
+    return H, {"azimuth_deg": np.degrees(az).tolist(), "elevation_deg": np.degrees(el).tolist()}

@@ -39,6 +39,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from redins.io import bus
+from redins.sim.run import SimBlock, Simulator
 
 __all__ = ["Impairments", "EmulatorStats", "SensorUnitEmulator"]
 
@@ -140,8 +141,6 @@ class SensorUnitEmulator:
                  faults=None, until: float | None = None, speed: float = 1.0, impair: Impairments | None = None,
                  batch: int = 1, max_datagram: int = 1472, gnss_nsats: int = 12, chunk_s: float = 1.0,
                  auth_key: bytes | None = None):
-        from redins.sim.run import Simulator
-
         if not speed >= 0.0:
             raise ValueError(f"speed {speed} must be >= 0")
         if int(batch) < 1:
@@ -381,8 +380,6 @@ class SensorUnitEmulator:
 
 def _split_block(blk, r_us: int):
     """A simulator block cut at flight time r_us (ADC samples and log rows)."""
-    from redins.sim.run import SimBlock
-
     t_adc = np.round(blk.adc["t"] * 1e6).astype(np.int64)
     t_log = np.round(blk.log["t"] * 1e6).astype(np.int64)
     ia = int(np.searchsorted(t_adc, r_us, side="left"))
