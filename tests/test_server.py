@@ -1021,7 +1021,8 @@ def test_registered_toy_encoder_gets_datagrams_and_unknown_kinds_are_refused(tmp
     monkeypatch.delitem(enc.ENCODERS, "toy")
     with pytest.raises(ConfigError, match=r"outputs\.0\.kind.*unknown output kind 'toy'; known: mavlink, nav, nmea"):
         load_serve_config(None, {**cfg, "outputs": [{"kind": "toy", "to": "udp:127.0.0.1:9"}]})
-    with pytest.raises(Exception, match=r"unknown output kind 'nmea0183'; known: mavlink, nav, nmea"):
+    with pytest.raises(ConfigError, match=r"sinks: key 'kind'.*unknown output kind 'nmea0183'; "
+                                          r"known: mavlink, nav, nmea"):
         NavServer(load_serve_config(None, cfg), sinks=[("nmea0183", toy_rx.append)])
     r = subprocess.run([REDINS, "serve", "--output", "toy=udp:127.0.0.1:9", "--lat", "48", "--lon", "2"],
                        capture_output=True, text=True, timeout=120)

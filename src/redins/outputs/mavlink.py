@@ -630,6 +630,7 @@ class MavlinkEncoder(OutputEncoder):
     def __init__(self, out: MavlinkOutput, per_frame: bool = False):
         self.out, self.per_frame = out, per_frame
         self.scheduler = out.scheduler
+        self.due_by = self.scheduler.any_due_by  # (the protocol's look ahead, one call less)
 
     @classmethod
     def from_config(cls, cfg) -> "MavlinkEncoder":

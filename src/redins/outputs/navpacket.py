@@ -199,6 +199,7 @@ class NavPacketEncoder(OutputEncoder):
 
     def __init__(self, rate_hz: float | None = None):
         self.scheduler = RateScheduler({"NAV": math.inf if rate_hz is None else rate_hz})
+        self.due_by = self.scheduler.any_due_by  # (the protocol's look ahead, one call less)
         self.seq = 0
 
     @classmethod

@@ -323,6 +323,7 @@ class NmeaEncoder(OutputEncoder):
     def __init__(self, out: NmeaOutput):
         self.out = out
         self.scheduler = out.scheduler
+        self.due_by = self.scheduler.any_due_by  # (the protocol's look ahead, one call less)
 
     @classmethod
     def from_config(cls, cfg) -> "NmeaEncoder":

@@ -16,6 +16,7 @@ from typing import Callable
 
 import numpy as np
 
+from redins.core.config import validate
 from redins.core.errors import ConfigError
 from redins.geometry.axes import ls_pinv
 from redins.nav.ekf import AIDS, C_UPD
@@ -37,16 +38,15 @@ class _Destination:
     def __init__(self, cfg: DestinationConfig, send: Callable[[bytes, tuple], None], addr):
         self.cfg, self.kind, self.addr, self._send = cfg, cfg.kind, addr, send
         self.enc = encoder_class(cfg.kind).from_config(cfg)
+        # would it send anything for an epoch at time ≤ t (s)? (a look ahead; bound once: it
+        # is asked for every destination at every epoch-closing sample)
+        self.due_by: Callable[[float], bool] = self.enc.due_by
         self.first = bool(self.enc.from_values)  # sent from the value row, before the NavEpoch
         self.float32 = bool(self.enc.float32)
         self.counter = f"{cfg.kind}_sent" if f"{cfg.kind}_sent" in _SENT_COUNTERS else None
         self.sent = 0
         self.bytes = 0
 
-    def due_by(self, t: float) -> bool:
-        """Would this destination send anything for an epoch at time ≤ t (s)? (A look
-        ahead: nothing changes.)"""
-        return self.enc.due_by(t)
 
     def datagrams(self, ep: NavEpoch, f32_ok: bool = False) -> list[bytes]:
         """The datagrams this destination sends for epoch ``ep`` (may be empty).
@@ -98,7 +98,6 @@ def _wrap_lon(lon):
     return np.mod(np.asarray(lon) + math.pi, 2.0 * math.pi) - math.pi
 
 
-
 class DestinationsMixin:
     """Status bits, output values and the destinations of :class:`NavServer` (state set
     up by ``NavServer.__init__``)."""
@@ -107,7 +106,7 @@ class DestinationsMixin:
     def add_destination(self, d: DestinationConfig | str, kind: str | None = None) -> None:
         """Add a UDP destination (a :class:`DestinationConfig` or ``udp:HOST:PORT`` + kind)."""
         if isinstance(d, str):
-            d = DestinationConfig(kind=kind, to=d)
+            d = validate(DestinationConfig, {"kind": kind, "to": d}, "destination")
         addr = parse_endpoint(d.to, what="destination")
         if self._out_sock is None:
             fam = socket.AF_INET6 if ":" in addr[0] else socket.AF_INET
@@ -129,7 +128,6 @@ class DestinationsMixin:
             self.stats.send_errors += 1
             if exc.errno not in (errno.ECONNREFUSED, errno.ENETUNREACH, errno.EHOSTUNREACH):
                 self._log_error("send", exc)
-
 
     # ---- outputs -------------------------------------------------------------------------
     def _aided_bits(self, t_end: float) -> int:

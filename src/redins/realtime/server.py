@@ -154,7 +154,8 @@ class NavServer(IngestMixin, DestinationsMixin, LoopMixin):
         for d in self.cfg.outputs:
             self.add_destination(d)
         for kind, fn in sinks or []:
-            dc = kind if isinstance(kind, DestinationConfig) else DestinationConfig(kind=kind, to="udp:127.0.0.1:0")
+            dc = kind if isinstance(kind, DestinationConfig) else validate(
+                DestinationConfig, {"kind": kind, "to": "udp:127.0.0.1:0"}, "sinks")
             self.destinations.append(_Destination(dc, lambda b, _a, fn=fn: fn(b), None))
         # the value-row encoders (binary packets) first: they are the latency-critical output
         self.destinations.sort(key=lambda d: not d.first)
