@@ -111,7 +111,7 @@ def bench_nav_end_to_end():
         rate = m / s / 1e6
         record("redins nav end to end, 1 h @ 100 Hz (in process)", rate, "M epochs/s", "≥ 2 M epochs/s",
                rate >= 2.0, f"({s:.3f} s: read Parquet + LS fusion + strapdown + write Parquet; "
-               "`--no-fdi`, the foundation issue's pipeline)")
+               "`--no-fdi`: the chain without fault management)")
         s = best_of(lambda: run_nav(path, out), 3)
         record("redins nav end to end with fault management (FDI on), 1 h @ 100 Hz", m / s / 1e6, "M epochs/s",
                "(context)", True, f"({s:.3f} s)")
