@@ -19,6 +19,8 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from conftest import require
+
 from redins.core import earth
 from redins.nav.chain import ChainConfig, EpochBlock, InitialState, NavChain
 from redins.nav.ekf import AIDS, EKFConfig, NavFilter
@@ -330,7 +332,7 @@ def test_readers_fill_the_receivers_accuracy_columns():
     from redins.io.readers import read_any
 
     p = _need("px4-vtol-static.ulg")
-    from pyulog import ULog
+    ULog = require("pyulog").ULog
 
     u = ULog(str(p), ["vehicle_gps_position"])
     d = u.get_dataset("vehicle_gps_position").data
@@ -341,7 +343,7 @@ def test_readers_fill_the_receivers_accuracy_columns():
         raw = d[f][ok].astype(float)
         assert got.size and set(np.round(got, 4)) <= set(np.round(raw, 4))
     p = _need("arduplane-test.bin")
-    from pymavlink import DFReader
+    DFReader = require("pymavlink.DFReader")
 
     f = DFReader.DFReader_binary(str(p), zero_time_base=False)
     raw = []

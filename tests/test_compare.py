@@ -18,6 +18,8 @@ import numpy as np
 import pytest
 from scipy import stats as st
 
+from conftest import require
+
 from redins.evaluation import stats
 from redins.evaluation.campaign import (
     CampaignDir,
@@ -422,7 +424,7 @@ def test_killed_campaign_resumes_to_the_same_table(tmp_path):
 
 
 def test_dask_local_cluster_gives_the_same_runs(tmp_path):
-    distributed = pytest.importorskip("dask.distributed")
+    distributed = require("dask.distributed")
     spec = load_campaign("free-inertial", duration=60.0)
     local = tmp_path / "local"
     run_campaign(spec, local, runs=4, jobs=1)

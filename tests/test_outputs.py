@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from conftest import needs, optional
 from scipy.spatial.transform import Rotation
 
 from redins.outputs import (
@@ -368,13 +369,10 @@ def test_scheduler_rates():
 # =======================================================================================
 # MAVLink 2
 # =======================================================================================
-try:
-    from pymavlink.dialects.v20 import common as mav2
-
-    from redins.outputs import mavlink
-except ImportError:  # pymavlink is the optional extra redins[protocols]
-    mav2 = mavlink = None
-needs_pymavlink = pytest.mark.skipif(mavlink is None, reason="pymavlink not installed")
+# pymavlink is the optional extra redins[protocols] (tests/conftest.py guards extras)
+mav2 = optional("pymavlink.dialects.v20.common")
+mavlink = optional("redins.outputs.mavlink") if mav2 is not None else None
+needs_pymavlink = needs("pymavlink")
 
 
 def x25(data: bytes) -> int:
@@ -538,6 +536,7 @@ def test_mavlink_odometry_local_ned():
     assert o2.quality == -1
 
 
+@needs_pymavlink
 def test_odometry_covariances_element_by_element_equal_the_matrices():
     """The LOCAL_NED ODOMETRY covariances formed element by element equal the upper
     triangles of odometry_covariances' 6×6 matrices (Cᵀ diag(σ²) C), random attitudes."""
@@ -635,12 +634,10 @@ def test_mavlink_rates_over_time():
 # =======================================================================================
 from redins.outputs import nmea  # noqa: E402
 
-try:
-    from pynmeagps import NMEAReader
-    from pynmeagps import nmeatypes_core as nmc
-except ImportError:  # pynmeagps is the optional extra redins[protocols]
-    NMEAReader = nmc = None
-needs_pynmeagps = pytest.mark.skipif(NMEAReader is None, reason="pynmeagps not installed")
+# pynmeagps is the optional extra redins[protocols]
+nmc = optional("pynmeagps.nmeatypes_core")
+NMEAReader = None if nmc is None else optional("pynmeagps").NMEAReader
+needs_pynmeagps = needs("pynmeagps")
 
 KNOT = 1852.0 / 3600.0
 # the PRDNS sentences as a user-defined pynmeagps message: msgId, then 8 fields as text

@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 from scipy.spatial.transform import Rotation
 
+from conftest import require
 from redins.core import earth
 from redins.io.readers import read_any, load_any_log
 from redins.io.readers.resample import epoch_grid, mean_over_epochs, place_samples, timing_report
@@ -26,9 +27,15 @@ PX4_VTOL = DATA / "px4-vtol-static.ulg"
 ARDUPLANE = DATA / "arduplane-test.bin"
 
 
+_READER_EXTRA = {".ulg": "pyulog", ".bin": "pymavlink"}  # the optional modules that read them
+
+
 def need(path: Path):
+    """Skip unless the sample log is there and the extra that reads it is installed."""
     if not path.exists():
         pytest.skip(f"real sample log {path} not available (the shared data folder {DATA} is absent)")
+    if path.suffix in _READER_EXTRA:
+        require(_READER_EXTRA[path.suffix])
 
 
 # pyulog's sample log has no GNSS. Its magnetometer fixes where it was recorded: the
@@ -298,7 +305,7 @@ def test_vtol_units_gravity_gnss_baro(vtol):
     gps = vtol.meta["aux_timing"]["gnss_lat"]
     assert "5.00 Hz" in gps
     # barometer in Pa: its ISA altitude equals PX4's own baro_alt_meter (same ISA, QNH 1013.25)
-    from pyulog import ULog
+    ULog = require("pyulog").ULog
 
     from redins.core.baro import altitude_from_pressure
 

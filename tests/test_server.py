@@ -34,6 +34,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from conftest import require
+
 from redins.io import bus
 from redins.realtime.emulator import Impairments, SensorUnitEmulator
 from redins.realtime.server import NavServer, load_serve_config
@@ -195,8 +197,8 @@ def _wait_for_output(rx: "Collector", t_flight: float, timeout: float = 60.0) ->
 
 
 def test_end_to_end_loopback_equals_redins_nav(tmp_path):
-    from pymavlink import mavutil
-    from pynmeagps import NMEAReader
+    mavutil = require("pymavlink.mavutil")
+    NMEAReader = require("pynmeagps").NMEAReader
 
     T, seed, speed = 30.0, 11, 2.0
     scen = quick_scenario(tmp_path)
@@ -563,6 +565,7 @@ _FIXED = {2: 7, 3: 13, 4: 38, 5: 7}
 
 @pytest.fixture(scope="module")
 def fuzz_server(tmp_path_factory):
+    require("pymavlink")
     emu_cfg = SensorUnitEmulator(quick_scenario(tmp_path_factory.mktemp("fz")), seed=1, until=2.0).server_config()
     from redins.outputs.mavlink import DEFAULT_RATES as MAV_RATES
     from redins.outputs.nmea import DEFAULT_RATES as NMEA_RATES
@@ -882,6 +885,7 @@ def test_one_epoch_values_are_the_array_path_bits(tmp_path, monkeypatch):
     a non-finite reading (the LS fallback of ``_fused_body``)."""
     from redins.realtime.server import DestinationConfig
 
+    require("pymavlink")
     emu = SensorUnitEmulator(quick_scenario(tmp_path, hold=2.0), seed=3, until=4.0, speed=0)
     cfg = emu.server_config()
     cfg["server"] = {"step_with_outputs": False, "utc": 1.7e9}

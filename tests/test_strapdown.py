@@ -2,7 +2,8 @@
 
 The truths here do not use the strapdown: exact increments are built from closed-form
 body rates and from the continuous WGS84 kinematics integrated by SciPy (DOP853,
-rtol 1e-12) and Gauss-Legendre quadrature inside each epoch.
+rtol 1e-12) and Gauss-Legendre quadrature inside each epoch. The bounds are the precision
+docs/strapdown.md states (position, altitude and attitude in every case).
 """
 
 import math
@@ -45,8 +46,11 @@ def test_static_one_hour_at_48N():
     aerr = _att_err_deg(out[:, 6:10], np.tile(q, (m, 1)))
     print(f"static 1 h: max horizontal error {herr.max():.3e} m, attitude {aerr.max():.3e} deg,"
           f" |alt err| {abs(out[-1, 2] - alt):.3e} m")
-    assert herr.max() < 1.0
-    assert aerr.max() < 0.001
+    # docs/strapdown.md: ~1e-4 m and ~1e-10° (measured 8.1e-5 m, 1.5e-10°, 1.0e-4 m);
+    # the bounds are pyins's on its static hour
+    assert herr.max() < 1e-3
+    assert aerr.max() < 1e-8
+    assert abs(out[:, 2] - alt).max() < 1e-3
 
 
 def _coning_truth(beta, omega, t):
@@ -92,7 +96,7 @@ class _Motion:
                              rtol=1e-12, atol=1e-13, dense_output=True)
 
     def body_quantities(self, t):
-        lat, _, alt = self.sol.sol(t)
+        lat, lon, alt = self.sol.sol(t)
         v, a = self.vel(t), self.acc(t)
         e, er = self.euler(t), self.euler_rate(t)
         r, p = e[:, 0], e[:, 1]
@@ -101,18 +105,17 @@ class _Motion:
         w_nb = np.stack([er[:, 0] - er[:, 2] * np.sin(p),
                          er[:, 1] * np.cos(r) + er[:, 2] * np.cos(p) * np.sin(r),
                          -er[:, 1] * np.sin(r) + er[:, 2] * np.cos(p) * np.cos(r)], axis=1)
-        w_in = np.empty_like(v)
-        fn = np.empty_like(v)
-        for i in range(t.size):
-            wie = earth.earth_rate_ned(lat[i])
-            wen = earth.transport_rate_ned(lat[i], alt[i], v[i, 0], v[i, 1])
-            w_in[i] = wie + wen
-            g = np.array([0.0, 0.0, earth.gravity(lat[i], alt[i])])
-            fn[i] = a[i] + np.cross(2 * wie + wen, v[i]) - g
-        c_nb = np.transpose(np.array([rot.quat_to_dcm(qi) for qi in q]), (0, 2, 1))
-        w_b = w_nb + np.einsum("kij,kj->ki", c_nb, w_in)
-        f_b = np.einsum("kij,kj->ki", c_nb, fn)
-        return lat, self.sol.sol(t)[1], alt, v, q, w_b, f_b
+        # ω_ie, ω_en and gravity in NED along the trajectory (CONVENTIONS.md formulas,
+        # vectorised here; the strapdown's own per-epoch code is not used)
+        rm, rn = earth.radii_array(lat)
+        w_ie = earth.OMEGA_E * np.stack([np.cos(lat), np.zeros_like(lat), -np.sin(lat)], axis=1)
+        w_en = np.stack([v[:, 1] / (rn + alt), -v[:, 0] / (rm + alt), -v[:, 1] * np.tan(lat) / (rn + alt)], axis=1)
+        fn = a + np.cross(2 * w_ie + w_en, v)
+        fn[:, 2] -= earth.gravity_array(lat, alt)
+        c_bn = rot.quat_to_dcm_array(q)  # body → NED; its transpose takes NED to body
+        w_b = w_nb + np.einsum("kji,kj->ki", c_bn, w_ie + w_en)
+        f_b = np.einsum("kji,kj->ki", c_bn, fn)
+        return lat, lon, alt, v, q, w_b, f_b
 
     def increments(self, edges):
         h = np.diff(edges)
@@ -140,7 +143,6 @@ def _run_motion(motion, duration, rate=100.0):
     return herr, verr, aerr
 
 
-@pytest.mark.slow
 def test_constant_rate_level_turn_10_min():
     speed, turn = 35.0, math.radians(3.0)  # standard-rate turn
     bank = math.atan(speed * turn / 9.81)
@@ -161,12 +163,14 @@ def test_constant_rate_level_turn_10_min():
 
     duration = 600.0
     herr, verr, aerr = _run_motion(_Motion(vel, acc, euler, euler_rate, 1000.0, duration), duration)
-    print(f"level turn 10 min: horizontal {herr.max():.3f} m, vertical {verr.max():.3f} m, attitude {aerr.max():.2e} deg")
-    assert herr.max() < 1.0
-    assert verr.max() < 1.0
+    print(f"level turn 10 min: horizontal {herr.max():.3e} m, vertical {verr.max():.3e} m, attitude {aerr.max():.3e} deg")
+    # docs/strapdown.md: < 0.05 m horizontal, < 1 mm vertical, < 1e-5° (measured 0.047 m,
+    # 0.6 mm, 3.2e-6°): the bank and the heading rate are integrated, not held
+    assert herr.max() < 0.05
+    assert verr.max() < 1e-3
+    assert aerr.max() < 1e-5
 
 
-@pytest.mark.slow
 def test_constant_climb_10_min():
     speed, gamma, chi = 30.0, math.radians(4.0), math.radians(40.0)
     vconst = speed * np.array([math.cos(gamma) * math.cos(chi), math.cos(gamma) * math.sin(chi), -math.sin(gamma)])
@@ -185,9 +189,12 @@ def test_constant_climb_10_min():
 
     duration = 600.0
     herr, verr, aerr = _run_motion(_Motion(vel, acc, euler, euler_rate, 500.0, duration), duration)
-    print(f"climb 10 min: horizontal {herr.max():.3f} m, vertical {verr.max():.3f} m, attitude {aerr.max():.2e} deg")
-    assert herr.max() < 1.0
-    assert verr.max() < 1.0
+    print(f"climb 10 min: horizontal {herr.max():.3e} m, vertical {verr.max():.3e} m, attitude {aerr.max():.3e} deg")
+    # docs/strapdown.md: < 1 mm horizontal, < 0.1 mm vertical, < 1e-6° (measured 0.25 mm,
+    # 0.03 mm, 4.8e-8°)
+    assert herr.max() < 1e-3
+    assert verr.max() < 1e-4
+    assert aerr.max() < 1e-6
 
 
 def test_baro_loop_holds_altitude_against_accel_bias():
