@@ -1323,8 +1323,22 @@ class BusDecoder:
         return self._auth is not None
 
     def feed(self, data, now_ns: int | None = None) -> DecodedBlock:
-        """Decode a chunk of a byte stream (bytes-like or uint8 array). ``now_ns``: its
-        arrival (wall clock, ns) for the session rules; None = judge by the frames alone."""
+        """Decode a chunk of a byte stream.
+
+        Parameters
+        ----------
+        data : bytes-like or ndarray of uint8
+            The next bytes of the stream; packets may be split anywhere.
+        now_ns : int, optional
+            Arrival time of the chunk (wall clock, ns) for the session rules; None judges
+            by the frames alone.
+
+        Returns
+        -------
+        DecodedBlock
+            The packets completed by this chunk, by type; rejected bytes are counted in
+            ``stats``, never raised.
+        """
         if self._auth is not None:
             raise ValueError("an authenticating decoder takes datagrams (feed_datagram), not a byte stream")
         arr = self._as_bytes(data)

@@ -223,14 +223,23 @@ class NavBlock:
 class NavChain:
     """Stateful navigation chain for one sensor block.
 
-    h_gyro (Ng,3), h_accel (Na,3): nominal sensor axes in the instrument frame; mount
-    (3,3): v_body = mount · v_instrument; init: the state at the first epoch; att_sigma
-    (3,) rad: 1σ of the initial roll, pitch, heading (alignment quality) for the filter.
-
     Two entry points, one chain: :meth:`process` takes engineering-unit epochs (a log,
     the simulator's epochs), :meth:`process_packets` raw ADC samples from the sensor bus
     (decimation, averaging and calibration first). Both continue seamlessly block by
     block.
+
+    Parameters
+    ----------
+    h_gyro, h_accel : array_like, shape (Ng, 3) and (Na, 3)
+        Nominal sensor axes (unit vectors) in the instrument frame.
+    mount : array_like, shape (3, 3)
+        Instrument-to-body rotation: v_body = mount · v_instrument.
+    init : InitialState
+        The navigation state at the first epoch.
+    config : ChainConfig, optional
+        Chain options (docs/chain.md); defaults when None.
+    att_sigma : array_like, shape (3,), optional
+        1σ of the initial roll, pitch, heading, rad (alignment quality) for the filter.
     """
 
     def __init__(self, h_gyro, h_accel, mount, init: InitialState, config: ChainConfig | None = None,
@@ -830,13 +839,27 @@ class NavChain:
     def process(self, block: EpochBlock, flags=None) -> NavBlock:
         """Run one block of engineering-unit epochs through Block 1 and Block 2.
 
-        ``flags``: the preprocessor's Epochs for this block (module status, saturation,
-        dead codes) when the block came from raw ADC samples.
-
         Any split of the input into blocks gives the same fault decisions: solution
         separation (4 sensors left, docs/fusion-fdi.md §4.6) decides between blocks, so a
         long block in which an unisolated alarm is raised is processed up to the alarm,
-        then in pieces of ``snapshot_s`` while the alarm is pending."""
+        then in pieces of ``snapshot_s`` while the alarm is pending.
+
+        Parameters
+        ----------
+        block : EpochBlock
+            Consecutive epochs: end times t (s), lengths dt (s), mean gyro rates (rad/s) and
+            specific forces (m/s²) per sensor, instrument frame, and aiding columns.
+        flags : Epochs, optional
+            The preprocessor's epochs for this block (module status, saturation, dead
+            codes) when the block came from raw ADC samples.
+
+        Returns
+        -------
+        NavBlock
+            One navigation epoch per input epoch: t (s), nav (m, 10) [lat, lon (rad), alt
+            (m, ellipsoidal), v_NED (m/s), q_b→n], and the extra columns (``fdi``,
+            ``alt_baro``, ``sigma_*``).
+        """
         if self.mode is None:
             self._start(block)
         piece = self._piece_epochs(block)
@@ -946,10 +969,23 @@ class NavChain:
         return NavBlock(block.t, nav, extra)
 
     def process_packets(self, imu, aux: dict[str, np.ndarray] | None = None) -> NavBlock:
-        """Raw IMU samples from the sensor bus (``bus.ImuPackets``) → navigation epochs.
+        """Raw IMU samples from the sensor bus → navigation epochs.
 
-        Decimation, averaging and calibration run in ``chain.preprocess``; ``aux``: aiding
-        columns already placed on the produced epochs (or None)."""
+        Decimation, averaging and calibration run in :class:`redins.nav.preprocess.Preprocessor`,
+        then the epochs go through :meth:`process`.
+
+        Parameters
+        ----------
+        imu : redins.io.bus.ImuPackets
+            Decoded IMU packets (ADC counts, temperatures, status words, sample counter).
+        aux : dict of str to ndarray, optional
+            Aiding columns already placed on the epochs these samples produce.
+
+        Returns
+        -------
+        NavBlock
+            The navigation epochs completed by these samples (possibly none).
+        """
         if self.pre is None:
             from redins.nav.preprocess import Preprocessor
 

@@ -717,11 +717,23 @@ class Preprocessor:
     """Counts in, calibrated epochs out, for one block of N_g gyro and N_a accelerometer
     modules (stateful across calls).
 
-    Args:
-        n: ADC samples per epoch. gyro, accel: the SensorParams of each kind (range,
-        adc_bits, adc_rate_hz: the ADC scale LSB = 2·range/2^bits); h_gyro, h_accel:
-        nominal axes (N, 3); calibration: a :class:`Calibration` (or path), optional.
-        align: anchor the epochs on counter multiples of n.
+    Parameters
+    ----------
+    n : int
+        ADC samples per epoch.
+    gyro, accel : SensorParams
+        The sensor parameters of each kind (range, adc_bits, adc_rate_hz: the ADC scale
+        LSB = 2·range/2^bits).
+    h_gyro, h_accel : array_like, shape (N, 3)
+        Nominal sensor axes in the instrument frame.
+    calibration : Calibration or path, optional
+        Per-module bias, scale factor and axis (docs/fusion-fdi.md §2).
+    adc_rate_hz : float, optional
+        ADC sample rate, Hz (default: the gyro parameters' ``adc_rate_hz``).
+    align : bool
+        Anchor the epochs on counter multiples of n.
+    max_gap_epochs : int
+        A sample-counter jump of more epochs than this re-anchors the epoch grid.
     """
 
     def __init__(self, n: int, gyro, accel, h_gyro, h_accel, calibration: Calibration | str | Path | None = None,
@@ -839,7 +851,19 @@ class Preprocessor:
         return self._finish(self.dec.push(vals, t, counter, flags))
 
     def push_packets(self, pk) -> Epochs:
-        """Feed decoded IMU packets (``bus.ImuPackets``)."""
+        """Feed decoded IMU packets.
+
+        Parameters
+        ----------
+        pk : redins.io.bus.ImuPackets
+            IMU packets from the bus decoder (counts, temperatures, status, counter).
+
+        Returns
+        -------
+        Epochs
+            The epochs these samples complete: calibrated means in SI units, instrument
+            frame, with the per-module flags.
+        """
         return self.push(pk.t, pk.gyro, pk.accel, pk.temp_gyro, pk.temp_accel, pk.status_gyro,
                          pk.status_accel, counter=pk.counter)
 

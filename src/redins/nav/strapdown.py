@@ -263,9 +263,22 @@ def baro_gains(tau_s: float | None) -> np.ndarray:
 class Strapdown:
     """Stateful strapdown integrator, stepped block by block (batch, Monte Carlo, server).
 
-    Parameters: initial lat/lon (rad), alt (m), NED velocity (m/s), q_b→n; Earth model
-    (earth.WGS84 or earth.SPHERE); ``coning`` corrections on/off; ``baro_tau`` the
-    baro-inertial loop time constant in s (None: free vertical channel).
+    Parameters
+    ----------
+    lat, lon : float
+        Initial geodetic latitude and longitude, rad.
+    alt : float
+        Initial ellipsoidal altitude, m.
+    vel_ned : array_like, shape (3,)
+        Initial velocity in NED, m/s.
+    q : array_like, shape (4,)
+        Initial attitude quaternion q_b→n, scalar first.
+    model : int
+        Earth model, ``earth.WGS84`` or ``earth.SPHERE``.
+    coning : bool
+        Apply the coning and sculling corrections.
+    baro_tau : float, optional
+        Time constant of the baro-inertial loop, s; None leaves the vertical channel free.
     """
 
     def __init__(self, lat, lon, alt, vel_ned, q, model=earth.WGS84, coning=True, baro_tau=None):
@@ -276,7 +289,25 @@ class Strapdown:
         self.baro_k = baro_gains(baro_tau)
 
     def run(self, dt, dtheta, dv, baro_alt=None):
-        """Integrate a block; returns (m, 10) [lat, lon, alt, vn, ve, vd, qw, qx, qy, qz]."""
+        """Integrate a block of increments.
+
+        Parameters
+        ----------
+        dt : array_like, shape (m,)
+            Epoch lengths, s.
+        dtheta : array_like, shape (m, 3)
+            Angle increments ∫ω_ib^b dt over each epoch, rad, body frame.
+        dv : array_like, shape (m, 3)
+            Velocity increments ∫f^b dt over each epoch, m/s, body frame.
+        baro_alt : array_like, shape (m,), optional
+            Barometric altitude for the baro-inertial loop, m (NaN: no sample).
+
+        Returns
+        -------
+        ndarray, shape (m, 10)
+            The state at each epoch's end: lat, lon (rad), alt (m), vn, ve, vd (m/s),
+            qw, qx, qy, qz (q_b→n).
+        """
         dt = np.ascontiguousarray(dt, dtype=float)
         m = dt.shape[0]
         if baro_alt is None:
