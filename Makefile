@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test test-fast bench bench-foreign golden install clean
+.PHONY: run test test-fast docs bench bench-foreign golden install clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -20,6 +20,15 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q tests
 
+# the suite without the long statistical tests (@pytest.mark.slow), for the edit-test loop
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -n 2 -q -m "not slow" tests
+
+# the docs and the API reference (docstrings, via mkdocstrings) as one site in site/
+docs: $(STAMP)
+	$(BIN)/python -m pip install -q -e '.[docs]'
+	$(BIN)/python -m mkdocs build --strict
+
 # the refactoring guard: three end-to-end outputs compared with bench/golden/golden.json
 golden: $(STAMP)
 	$(BIN)/python bench/golden.py check
@@ -33,4 +42,4 @@ bench-foreign: $(STAMP)
 	$(BIN)/python bench/foreign.py --out BENCHMARKS.md
 
 clean:
-	rm -rf $(VENV) build src/*.egg-info .pytest_cache
+	rm -rf $(VENV) build site src/*.egg-info .pytest_cache
