@@ -225,7 +225,7 @@ def test_load_any_log_passes_the_user_position_to_the_reader():
 
 
 def test_px4_sample_ahrs_against_vehicle_attitude(sample, tmp_path):
-    """The chain (via cli_nav.run_nav) on the hand-tilted board: roll and pitch against
+    """The chain (via redins.cli.nav.run_nav) on the hand-tilted board: roll and pitch against
     PX4's own vehicle_attitude."""
     from redins.cli.realdata import run_compare
 

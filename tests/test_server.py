@@ -1,7 +1,7 @@
 """The real-time navigation computer (`redins serve`) and the sensor-unit emulator
 (`redins emulate`) against independent truths.
 
-Truths used: `redins nav` (``cli_nav.run_nav``) on the same simulated flight written as a
+Truths used: `redins nav` (``redins.cli.nav.run_nav``) on the same simulated flight written as a
 generic log, with the aiding columns at the sensor bus's resolution; the binary packet
 read by its documented byte layout (``struct``); pymavlink's receiver (``mavutil``);
 pynmeagps; gpsd (a real NMEA consumer); the simulator's truth; the counts of what the

@@ -1,14 +1,14 @@
 """``redins compare-ref``, ``redins allan`` and ``redins calibrate``: real data in.
 
 * ``compare-ref LOG`` — read an autopilot log (ULog, DataFlash, mapped CSV/Parquet), run
-  the one navigation chain on it exactly as ``redins nav`` does (``cli_nav.run_nav`` on the
+  the one navigation chain on it exactly as ``redins nav`` does (``redins.cli.nav.run_nav`` on the
   log converted to the generic schema), and report the difference against the log's own
   solution: RMS and 95 % of |error| of roll, pitch, heading, and of position and velocity
   where the log has them, with a figure.
 * ``allan LOG`` — overlapping Allan deviation of every single-axis sensor of a static log,
   fitted ARW/VRW, bias instability, rate random walk, log-log figure, preset TOML export.
 * ``calibrate LOG`` — multi-position calibration of the block (``redins.nav.calibrate``),
-  written as the chain's calibration TOML (``chain/preprocess.py`` schema).
+  written as the chain's calibration TOML (``nav/preprocess.py`` schema).
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ def _read(log: Path, opts: dict):
 def run_compare(log: Path, out_dir: Path, opts: dict | None = None, aids: tuple[str, ...] | None = None,
                 t_from: float | None = None, sidecar: Path | None = None, overrides: dict | None = None,
                 report: dict | None = None):
-    """Read ``log``, navigate it with ``cli_nav.run_nav`` and compare with its reference.
+    """Read ``log``, navigate it with ``redins.cli.nav.run_nav`` and compare with its reference.
     ``report``: filled with the filter's summary (preset, per-aid counts and noise).
     Returns (RealLog, navigation table, errors, stats, paths)."""
     from redins.cli.nav import run_nav
@@ -271,7 +271,7 @@ def register(app: typer.Typer) -> None:
     def calibrate_cmd(
         log: Path = typer.Argument(..., help="log of a multi-position calibration (generic CSV/Parquet + sidecar, "
                                    ".ulg, .bin)"),
-        out: Path = typer.Option(..., "--out", "-o", help="calibration TOML to write (chain/preprocess schema)"),
+        out: Path = typer.Option(..., "--out", "-o", help="calibration TOML to write (the schema of nav/preprocess.py)"),
         lat: Optional[float] = typer.Option(None, help="latitude, deg (default: the log's initial state)"),
         alt: Optional[float] = typer.Option(None, help="altitude, m"),
         gravity: Optional[float] = typer.Option(None, help="local gravity, m/s² (default: WGS84 normal gravity)"),

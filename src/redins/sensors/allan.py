@@ -11,7 +11,7 @@ fixed rate (the generic log, or a simulator output). Method:
        σ²(τ) = N²/τ + (2 ln2/π)·B² + K²·τ/3
 
    N: white noise (angle / velocity random walk, u·√s = u/√Hz), B: bias instability
-   (flicker; σ floor = 0.664·B, the convention of ``sim/presets.py``), K: rate / acceleration
+   (flicker; σ floor = 0.664·B, the convention of ``sensors/presets.py``), K: rate / acceleration
    random walk (u/√s) — the slopes −1/2, 0, +1/2 of the log-log plot —
    is fitted by weighted non-negative least squares on σ²(τ) over [τ_min, τ_max]
    (default 5·τ0 … T/10), weights 1/var(σ̂²) with var(σ̂²)/σ⁴ ≈ 2/(T/τ − 1) (the
@@ -22,7 +22,7 @@ fixed rate (the generic log, or a simulator output). Method:
    correlated); the reported bias instability is B (not 0.664·B).
 
 ``to_preset`` turns fitted gyro/accelerometer figures into a sensor preset TOML (the
-``sim/presets.py`` schema, datasheet units) so that a measured sensor drives the
+``sensors/presets.py`` schema, datasheet units) so that a measured sensor drives the
 simulator and tunes the chain's filter (``[nav] preset = "measured.toml"``).
 """
 
@@ -280,7 +280,7 @@ def _median(results, attr):
 
 def to_preset(gyro: list[AllanResult], accel: list[AllanResult], base: str | Path = "consumer",
               description: str = "", source: str = "") -> dict:
-    """A sensor preset (``sim/presets.py`` TOML schema, datasheet units) with the measured
+    """A sensor preset (``sensors/presets.py`` TOML schema, datasheet units) with the measured
     noise figures (median over the sensors of each kind), the flicker band of the
     simulator widened to a decade beyond the fitted τ range, and every other field
     (range, ADC, filter, turn-on bias, scale factor, …) from the preset ``base``.

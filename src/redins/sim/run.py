@@ -12,7 +12,7 @@ Two paths produce the epoch values:
 
 * ADC path (default): truth increments at the ADC rate → modules (axis, errors,
   filter, ADC) → counts → engineering units → mean over the n samples of each epoch
-  (the navigation computer's averaging, ``chain.preprocess``);
+  (the navigation computer's averaging, ``redins.nav.preprocess``);
 * fast path (``fast=True``): the modules' statistically equivalent epoch means
   (``ModuleBank.step_averaged``) straight from the epoch increments — for campaigns.
 
@@ -206,7 +206,7 @@ class Simulator:
 
     def _bank_adc(self, bank, x, temp, t, aux_f=None):
         """One bank on the ADC path: its ADC samples, then the navigation computer's
-        averaging of each epoch of n consecutive samples (``chain.preprocess.Decimator``
+        averaging of each epoch of n consecutive samples (``redins.nav.preprocess.Decimator``
         on a gap-free stream: the plain sum of the n values over n, in sample order)."""
         o = bank.step(x, temp, t, aux_f=aux_f)
         n = self.n_avg
