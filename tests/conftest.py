@@ -49,7 +49,10 @@ def require(module: str):
 
 
 def _installed(module: str) -> bool:
-    return importlib.util.find_spec(module.split(".")[0]) is not None
+    try:
+        return importlib.util.find_spec(module.split(".")[0]) is not None
+    except (ImportError, ValueError):  # a broken or blocked installation counts as absent
+        return False
 
 
 def needs(*modules: str) -> pytest.MarkDecorator:
