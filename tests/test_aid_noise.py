@@ -105,6 +105,7 @@ def _chain_run(s0, tr, seed, cfg: ChainConfig, extra_aux=None):
     return chain, err, np.concatenate(stat)
 
 
+@pytest.mark.slow  # statistical: Monte Carlo runs / seeds; make test runs it, make test-fast not
 def test_gnss_noise_estimated_from_the_data_matches_the_truth(truth):
     """GNSS with 5/5/10 m white noise, the chain told nothing: after convergence ≤ 5 % of
     the fixes rejected, the estimated noise within 15 % of the truth, and the position RMS

@@ -323,6 +323,7 @@ module_offset_k = 0.0
 """
 
 
+@pytest.mark.slow  # statistical: Monte Carlo runs / seeds; make test runs it, make test-fast not
 def test_white_noise_attitude_ratio_is_sqrt_4_over_3(tmp_path):
     """Free-inertial attitude over 3 minutes from the true initial state, sensors with
     white noise only: every error is linear in the noise, and the LS-fused noise of the

@@ -54,6 +54,7 @@ def test_scaled_preset_scales_every_error_figure_and_nothing_else(tmp_path):
     assert half.params("gyro").g_sensitivity == pytest.approx(0.5 * base.params("gyro").g_sensitivity)
 
 
+@pytest.mark.slow  # statistical: Monte Carlo runs / seeds; make test runs it, make test-fast not
 def test_fit_recovers_the_knobs_a_campaign_was_generated_with(tmp_path):
     # the "paper" column: a campaign generated at the known knobs (s0, τ0)
     p0 = pf.scaled_preset("paper", S0, tmp_path / "known.toml")
