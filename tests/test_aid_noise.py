@@ -19,6 +19,8 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from conftest import require
+
 from redins.core import earth
 from redins.nav.chain import ChainConfig, EpochBlock, InitialState, NavChain
 from redins.nav.ekf import AIDS, EKFConfig, NavFilter
@@ -103,6 +105,7 @@ def _chain_run(s0, tr, seed, cfg: ChainConfig, extra_aux=None):
     return chain, err, np.concatenate(stat)
 
 
+@pytest.mark.slow  # statistical: Monte Carlo runs / seeds; make test runs it, make test-fast not
 def test_gnss_noise_estimated_from_the_data_matches_the_truth(truth):
     """GNSS with 5/5/10 m white noise, the chain told nothing: after convergence ≤ 5 % of
     the fixes rejected, the estimated noise within 15 % of the truth, and the position RMS
@@ -330,7 +333,7 @@ def test_readers_fill_the_receivers_accuracy_columns():
     from redins.nav.reallog import read_any
 
     p = _need("px4-vtol-static.ulg")
-    from pyulog import ULog
+    ULog = require("pyulog").ULog
 
     u = ULog(str(p), ["vehicle_gps_position"])
     d = u.get_dataset("vehicle_gps_position").data
@@ -341,7 +344,7 @@ def test_readers_fill_the_receivers_accuracy_columns():
         raw = d[f][ok].astype(float)
         assert got.size and set(np.round(got, 4)) <= set(np.round(raw, 4))
     p = _need("arduplane-test.bin")
-    from pymavlink import DFReader
+    DFReader = require("pymavlink.DFReader")
 
     f = DFReader.DFReader_binary(str(p), zero_time_base=False)
     raw = []

@@ -18,6 +18,8 @@ import numpy as np
 import pytest
 from scipy import stats as st
 
+from conftest import require
+
 from redins.evaluation import stats
 from redins.evaluation.campaign import (
     CampaignDir,
@@ -321,6 +323,7 @@ module_offset_k = 0.0
 """
 
 
+@pytest.mark.slow  # statistical: Monte Carlo runs / seeds; make test runs it, make test-fast not
 def test_white_noise_attitude_ratio_is_sqrt_4_over_3(tmp_path):
     """Free-inertial attitude over 3 minutes from the true initial state, sensors with
     white noise only: every error is linear in the noise, and the LS-fused noise of the
@@ -422,7 +425,7 @@ def test_killed_campaign_resumes_to_the_same_table(tmp_path):
 
 
 def test_dask_local_cluster_gives_the_same_runs(tmp_path):
-    distributed = pytest.importorskip("dask.distributed")
+    distributed = require("dask.distributed")
     spec = load_campaign("free-inertial", duration=60.0)
     local = tmp_path / "local"
     run_campaign(spec, local, runs=4, jobs=1)

@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 from scipy.spatial.transform import Rotation
 
+from conftest import require
 from redins.core import earth
 from redins.nav.reallog import read_any, load_any_log
 from redins.io.readers.resample import epoch_grid, mean_over_epochs, place_samples, timing_report
@@ -26,9 +27,15 @@ PX4_VTOL = DATA / "px4-vtol-static.ulg"
 ARDUPLANE = DATA / "arduplane-test.bin"
 
 
+_READER_EXTRA = {".ulg": "pyulog", ".bin": "pymavlink"}  # the optional modules that read them
+
+
 def need(path: Path):
+    """Skip unless the sample log is there and the extra that reads it is installed."""
     if not path.exists():
         pytest.skip(f"real sample log {path} not available (the shared data folder {DATA} is absent)")
+    if path.suffix in _READER_EXTRA:
+        require(_READER_EXTRA[path.suffix])
 
 
 # pyulog's sample log has no GNSS. Its magnetometer fixes where it was recorded: the
@@ -218,7 +225,7 @@ def test_load_any_log_passes_the_user_position_to_the_reader():
 
 
 def test_px4_sample_ahrs_against_vehicle_attitude(sample, tmp_path):
-    """The chain (via cli_nav.run_nav) on the hand-tilted board: roll and pitch against
+    """The chain (via redins.cli.nav.run_nav) on the hand-tilted board: roll and pitch against
     PX4's own vehicle_attitude."""
     from redins.cli.realdata import run_compare
 
@@ -298,7 +305,7 @@ def test_vtol_units_gravity_gnss_baro(vtol):
     gps = vtol.meta["aux_timing"]["gnss_lat"]
     assert "5.00 Hz" in gps
     # barometer in Pa: its ISA altitude equals PX4's own baro_alt_meter (same ISA, QNH 1013.25)
-    from pyulog import ULog
+    ULog = require("pyulog").ULog
 
     from redins.core.baro import altitude_from_pressure
 
