@@ -238,7 +238,7 @@ def test_fault_free_through_emulate_and_serve(tmp_path):
     preprocessor): no sensor excluded, no degraded or unisolated status, and the served
     roll/pitch within 1° of the truth. Compared by content (time stamps matched to the
     truth), so packets the loaded host drops do not matter."""
-    from test_server import Collector, Server, nav_records, udp_socket
+    from test_server import Collector, Server, _wait_for_output, nav_records, udp_socket
 
     from redins.realtime.emulator import SensorUnitEmulator
     from redins.outputs import NavStatus
@@ -247,11 +247,15 @@ def test_fault_free_through_emulate_and_serve(tmp_path):
     emu = SensorUnitEmulator("paper", seed=seed, until=T, speed=3.0)
     nav_s, nav_port = udp_socket()
     rx = Collector(nav_s)
-    srv = Server(tmp_path, emu.server_config(), "--nav", f"udp:127.0.0.1:{nav_port}", timeout=120.0)
+    # a start-up that compiles the kernels on a loaded host can take minutes
+    srv = Server(tmp_path, emu.server_config(), "--nav", f"udp:127.0.0.1:{nav_port}", timeout=600.0)
     rx.start()
     try:
-        emu.run(("127.0.0.1", srv.port))
-        time.sleep(1.5)
+        # paced by acknowledgement: no datagram more than 0.5 s of flight ahead of the last
+        # navigation packet received, so a host too busy to keep up slows the test down
+        # instead of overflowing a socket buffer; then wait for the flight's last epochs
+        emu.run(("127.0.0.1", srv.port), on_send=lambda t_due, _dg: _wait_for_output(rx, t_due - 0.5))
+        _wait_for_output(rx, T - 1.0, timeout=120.0)
     finally:
         rc, stats = srv.stop()
         rx.stop()
