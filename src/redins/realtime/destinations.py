@@ -16,6 +16,7 @@ from typing import Callable
 
 import numpy as np
 
+from redins.core import aids as aid_registry
 from redins.core.config import validate
 from redins.core.errors import ConfigError
 from redins.geometry.axes import ls_pinv
@@ -57,8 +58,8 @@ class _Destination:
 
 
 _F32_MAX = float(np.finfo(np.float32).max)
-_AIDED_BITS = (("gnss", _B.GNSS_AIDED), ("baro", _B.BARO_AIDED), ("mag", _B.MAG_AIDED),
-               ("airspeed", _B.AIRSPEED_AIDED))
+_AIDED_BITS = tuple(dict((a.chain, int(a.status_bit)) for a in aid_registry.AIDS if a.status_bit is not None).items())
+"""(chain aid, its *_AIDED status bit), from the aid registry."""
 _SIGMA_NAMES = ("sigma_n", "sigma_e", "sigma_d", "sigma_vn", "sigma_ve", "sigma_vd", "sigma_roll", "sigma_pitch",
                 "sigma_heading")
 # one epoch's values as a row (NavServer._publish): lat lon alt, vel 3, q 4 (0-9), euler 10-12, omega_b
@@ -137,9 +138,8 @@ class DestinationsMixin:
         bits = 0
         if chain.ekf is not None:
             if self._aid_slots is None:
-                self._aid_slots = (C_UPD, len(AIDS), [(aid, [AIDS.index(nm) for nm in names]) for aid, names in (
-                    ("gnss", ("gnss_pos", "gnss_vel")), ("baro", ("baro",)), ("mag", ("mag",)),
-                    ("airspeed", ("airspeed",)))])
+                self._aid_slots = (C_UPD, len(AIDS), [(aid, [AIDS.index(nm) for nm in aid_registry.chain_filter_aids(aid)])
+                                                      for aid, _ in _AIDED_BITS])
             c0, na, slots = self._aid_slots
             cnt = np.asarray(chain.ekf.cnt)[c0:c0 + na].tolist()
             if self._ekf_ref is chain.ekf and self._ekf_cnt is not None:

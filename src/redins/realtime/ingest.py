@@ -18,19 +18,17 @@ from dataclasses import fields
 
 import numpy as np
 
+from redins.core import aids as aid_registry
 from redins.io import bus
 
 __all__ = ["AUX_COLUMNS", "IngestMixin"]
 
-AUX_COLUMNS = {
-    "baro": ("baro_p",),
-    "mag": ("mag_x", "mag_y", "mag_z"),
-    "gnss": ("gnss_lat", "gnss_lon", "gnss_alt", "gnss_vn", "gnss_ve", "gnss_vd"),
-    "airspeed": ("airspeed",),
-}
-"""Chain ``aux`` columns the server fills, per aid (generic-log names and units)."""
+AUX_COLUMNS = aid_registry.chain_aid_columns()
+"""Chain ``aux`` columns the server fills, per aid (generic-log names and units): the aid
+registry's measurement columns of every aid with a sensor."""
 
-_AID_OF_TYPE = {bus.PT_BARO: "baro", bus.PT_MAG: "mag", bus.PT_GNSS: "gnss", bus.PT_AIRSPEED: "airspeed"}
+_AID_OF_TYPE = {a.packet_type: a.chain for a in aid_registry.AIDS if a.packet_type is not None}
+"""Sensor-bus packet type → chain aid (from the aid registry)."""
 _U32 = 1 << 32
 _FUTURE_S = 10.0  # a slow sample this far ahead of the newest epoch is from another clock
 _MAX_WAITING = 1024  # slow samples waiting per stream, at most
