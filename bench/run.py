@@ -116,7 +116,7 @@ def bench_nav_end_to_end():
         record("redins nav end to end with fault management (FDI on), 1 h @ 100 Hz", m / s / 1e6, "M epochs/s",
                "(context)", True, f"({s:.3f} s)")
         t0 = time.perf_counter()
-        subprocess.run([str(Path(sys.executable).parent / "redins"), "nav", str(path), "--out", str(out)],
+        subprocess.run([str(Path(sys.executable).parent / "redins"), "nav", str(path), "--out", str(out), "--overwrite"],
                        check=True, capture_output=True)
         wall = time.perf_counter() - t0
         record("redins nav CLI wall time incl. interpreter start, 1 h @ 100 Hz", wall, "s", "(context)", True,
