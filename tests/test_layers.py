@@ -11,10 +11,9 @@ rules:
     packages of ``LAZY_ALLOWED`` (optional extras, or heavy and used by a rare path),
     each with its reason.
 
-``PENDING`` lists the violations still present in files owned by other engineers at the
-time of writing; each entry is one (module, imported module, rule) triple. The goal is an
-empty set: an entry that no longer occurs fails the test too, so that the list only
-shrinks.
+``PENDING`` lists known violations still to be mended, one (module, imported module, rule)
+triple each; it is empty, and an entry that no longer occurs fails the test, so that the
+list can only shrink.
 """
 
 from __future__ import annotations
@@ -46,65 +45,7 @@ LAZY_ALLOWED = {
 }
 """Third-party packages that may stay imported inside functions (outside the CLI), and why."""
 
-PENDING: set[tuple[str, str, str]] = {
-    # --- nav/fdi.py (H31): function-local imports
-    ("redins.nav.fdi", "redins.nav.fusion", "local"),
-    ("redins.nav.fdi", "redins.core.chi2", "local"),
-    # --- nav/chain.py, nav/ekf.py (H32): function-local imports
-    ("redins.nav.chain", "redins.core.rotations", "local"),
-    ("redins.nav.chain", "redins.nav.ekf", "local"),
-    ("redins.nav.chain", "redins.nav.fdi", "local"),
-    ("redins.nav.chain", "redins.nav.preprocess", "local"),
-    ("redins.nav.chain", "redins.nav.strapdown", "local"),
-    ("redins.nav.chain", "redins.sensors.presets", "local"),
-    ("redins.nav.ekf", "redins.core.magfield", "local"),
-    ("redins.nav.ekf", "redins.core.chi2", "local"),
-    # --- geometry/*, outputs/*, realtime/* (H33): function-local imports
-    ("redins.geometry.axes", "redins.core.config", "local"),
-    ("redins.geometry.axes", "redins.core.chi2", "local"),
-    ("redins.outputs", "redins.core.rotations", "local"),
-    ("redins.outputs.mavlink", "inspect", "local"),
-    ("redins.realtime.emulator", "redins.sim.run", "local"),
-    ("redins.realtime.server", "copy", "local"),
-    ("redins.realtime.server", "redins.core.baro", "local"),
-    ("redins.realtime.server", "redins.core.config", "local"),
-    ("redins.realtime.server", "redins.core.rotations", "local"),
-    ("redins.realtime.server", "redins.geometry.axes", "local"),
-    ("redins.realtime.server", "redins.io.logio", "local"),
-    ("redins.realtime.server", "redins.nav.chain", "local"),
-    ("redins.realtime.server", "redins.nav.ekf", "local"),
-    ("redins.realtime.server", "redins.nav.fusion", "local"),
-    ("redins.realtime.server", "redins.nav.strapdown", "local"),
-    ("redins.realtime.server", "redins.outputs", "local"),
-    ("redins.realtime.server", "redins.outputs.mavlink", "local"),
-    ("redins.realtime.server", "redins.outputs.nmea", "local"),
-    # --- sim/*, evaluation/covariance.py (H35): function-local imports
-    ("redins.sim.modules", "redins.sensors.presets", "local"),
-    ("redins.sim.run", "concurrent", "local"),
-    ("redins.sim.run", "queue", "local"),
-    ("redins.sim.run", "threading", "local"),
-    ("redins.sim.run", "redins.core.rotations", "local"),
-    ("redins.sim.run", "redins.io.logio", "local"),
-    ("redins.sim.run", "redins.sensors.presets", "local"),
-    ("redins.sim.run", "redins.sim.aiding", "local"),
-    ("redins.sim.run", "redins.sim.faults", "local"),
-    ("redins.sim.run", "redins.sim.modules", "local"),
-    ("redins.sim.run", "redins.sim.scenario", "local"),
-    ("redins.sim.run", "redins.sim.temperature", "local"),
-    ("redins.sim.run", "redins.sim.trajectory", "local"),
-    ("redins.sim.scenario", "redins.core.config", "local"),
-    ("redins.sim.trajectory", "math", "local"),
-    ("redins.evaluation.covariance", "copy", "local"),
-    ("redins.evaluation.covariance", "time", "local"),
-    ("redins.evaluation.covariance", "redins.core.magfield", "local"),
-    ("redins.evaluation.covariance", "redins.core.rotations", "local"),
-    ("redins.evaluation.covariance", "redins.evaluation.campaign", "local"),
-    ("redins.evaluation.covariance", "redins.nav.align", "local"),
-    ("redins.evaluation.covariance", "redins.nav.chain", "local"),
-    ("redins.evaluation.covariance", "redins.sim.modules", "local"),
-    ("redins.evaluation.covariance", "redins.sim.run", "local"),
-    ("redins.evaluation.covariance", "redins.sim.trajectory", "local"),
-}
+PENDING: set[tuple[str, str, str]] = set()
 
 
 def _module_name(path: Path) -> str:

@@ -47,6 +47,7 @@ from redins.geometry.spec import (  # noqa: F401  (the builders and constants, r
     geometry_names,
     pyramid_axes,
 )
+from redins.core.chi2 import chi2, ncx2
 
 GEOMETRY_NAMES: tuple[str, ...] = geometry_names()
 """the built-in geometry names (the registry, :func:`redins.geometry.spec.geometry_names`,
@@ -365,7 +366,6 @@ def gdop(H: Any) -> float:
 
 def chi2_threshold(dof: int, pfa: float) -> float:
     """Detection threshold T of the χ² test: P(χ²(dof) > T) = pfa."""
-    from redins.core.chi2 import chi2
 
     _check_prob(pfa, "pfa")
     if dof < 1:
@@ -383,7 +383,6 @@ def noncentrality(dof: int, pfa: float, pmd: float) -> float:
     """λ0 with P(ncχ²(dof, λ0) > T) = 1 − pmd at the threshold T = chi2_threshold(dof, pfa):
     the smallest noncentrality detected with probability 1 − pmd."""
     from scipy.optimize import brentq
-    from redins.core.chi2 import ncx2
 
     _check_prob(pmd, "pmd")
     T = chi2_threshold(dof, pfa)

@@ -23,13 +23,19 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from redins.core import aids as aid_registry
-from redins.core import earth
+from redins.core import aids as aid_registry, earth
 from redins.core.baro import altitude_from_pressure, pressure_range
-from redins.nav.strapdown import Strapdown
+from redins.nav.strapdown import Strapdown, baro_gains
 from redins.geometry.axes import rank as geometry_rank
 from redins.nav.fusion import ls_fuse
 from redins.nav.types import EpochBlock, InitialState, NavBlock  # noqa: F401 (re-exported)
+from redins.nav.ekf import AIDS, EKFConfig, NavFilter, IBA, IBG, K_ARW, K_VRW
+from redins.core.rotations import euler_to_quat
+from redins.sensors.presets import load_sensor_preset
+from redins.nav.preprocess import load_calibration, Preprocessor
+from redins.nav.fdi import (
+    Block1, FdiConfig, estimate_resolution, ALARM_FLOOR, ALARM_PENDING, FDI_UNISOLATED_ACCEL, FDI_UNISOLATED_GYRO,
+)
 
 
 @njit(cache=True)
@@ -206,7 +212,6 @@ class NavChain:
 
     def __init__(self, h_gyro, h_accel, mount, init: InitialState, config: ChainConfig | None = None,
                  att_sigma=None):
-        from redins.sensors.presets import load_sensor_preset
 
         self.cfg = config or ChainConfig()
         self.h_gyro_nominal = np.asarray(h_gyro, dtype=float)
@@ -218,7 +223,6 @@ class NavChain:
         self.preset = load_sensor_preset(self.cfg.preset)
         self.cal_g = self.cal_a = None
         if self.cfg.calibration:
-            from redins.nav.preprocess import load_calibration
 
             cal = load_calibration(self.cfg.calibration)
             self.cal_g = cal.for_kind("gyro", self.h_gyro_nominal.shape[0], self.h_gyro_nominal)
@@ -278,7 +282,6 @@ class NavChain:
         # with 3 sensors there is no parity, but the signal checks still find dead, stuck,
         # saturated and flagged sensors (the floor then reports them as unisolated)
         if self.cfg.fdi or self.cfg.fusion != "ls":
-            from redins.nav.fdi import Block1, FdiConfig
 
             def fcfg(p, over):
                 base = {"sf_sigma": p.scale_factor, "misalignment_sigma": p.misalignment}
@@ -297,7 +300,6 @@ class NavChain:
             self.sd = Strapdown(self.init.lat, self.init.lon, self.init.alt, self.init.vel, self.init.q,
                                 model=self.model, coning=self.cfg.coning, baro_tau=None)
             return
-        from redins.nav.ekf import AIDS, EKFConfig, NavFilter
 
         aids = tuple(a for name in present for a in aid_registry.chain_filter_aids(name) if a in AIDS)
         dev = math.radians(self.cfg.mag_deviation_deg)
@@ -320,7 +322,6 @@ class NavChain:
         """Start the filter from the IMU figures measured over a static start: the bias
         estimates and their (smaller) covariance; the white noise where the data's is
         larger than the preset's (a preset that does not fit)."""
-        from redins.nav.ekf import IBA, IBG, K_ARW, K_VRW
 
         nf = self.ekf
         nf.est[IBG:IBG + 3] = np.asarray(s["gyro_bias"], float)
@@ -433,7 +434,6 @@ class NavChain:
         checks, docs/fusion-fdi.md §4.5): declared in the configuration (the log's
         sidecar), else the preprocessor's (packet path: LSB/n), else estimated from the
         first block's readings. ``self.resolution_source`` says which."""
-        from redins.nav.fdi import estimate_resolution
 
         if self.cfg.resolution_gyro is not None and self.cfg.resolution_accel is not None:
             self.resolution_source = "configured"
@@ -487,7 +487,6 @@ class NavChain:
             # together at the first sample with the initial altitude
             self._baro_offset = self.init.alt - float(h[0])
             if self.sd is not None and self.cfg.baro_tau is not None:
-                from redins.nav.strapdown import baro_gains
 
                 self.sd.baro_k = baro_gains(self.cfg.baro_tau)
         if self._baro_offset is None:
@@ -587,7 +586,6 @@ class NavChain:
         fused output's noise factors grow (pyramid, 4 → 3 gyros: 0.806/0.806/1.041 →
         1.140/1.140/1.4725 of one sensor's figures), and a filter that kept the old
         ones would claim a precision the remaining sensors do not have."""
-        from redins.nav.ekf import EKFConfig
 
         if ekf is None or getattr(self, "_filter_params", None) is None:
             return
@@ -605,7 +603,6 @@ class NavChain:
         with 4 sensors left has been pending for ``unisolated_s`` without a decision. At
         the start of each episode the filter is widened by what the fault may have put
         into the solution (docs/fusion-fdi.md §4.7)."""
-        from redins.nav.fdi import ALARM_FLOOR, ALARM_PENDING, FDI_UNISOLATED_ACCEL, FDI_UNISOLATED_GYRO
 
         m = len(block)
         bits = np.zeros(m, np.int64)
@@ -949,7 +946,6 @@ class NavChain:
             The navigation epochs completed by these samples (possibly none).
         """
         if self.pre is None:
-            from redins.nav.preprocess import Preprocessor
 
             self.pre = Preprocessor(_n_avg(self.preset, self.cfg), self.preset.params("gyro"),
                                     self.preset.params("accel"), self.h_gyro_nominal, self.h_accel_nominal,
@@ -996,7 +992,6 @@ def _concat_nav(parts: list[NavBlock]) -> NavBlock:
 
 
 def ekf_aids() -> tuple[str, ...]:
-    from redins.nav.ekf import AIDS
 
     return AIDS
 
@@ -1008,7 +1003,6 @@ def _n_avg(preset, cfg) -> int:
 
 def initial_from_degrees(t, lat_deg, lon_deg, alt, vel, roll_deg, pitch_deg, heading_deg) -> InitialState:
     """InitialState from the degree-valued sidecar fields."""
-    from redins.core.rotations import euler_to_quat
 
     q = euler_to_quat(math.radians(roll_deg), math.radians(pitch_deg), math.radians(heading_deg))
     return InitialState(float(t), math.radians(lat_deg), math.radians(lon_deg), float(alt),

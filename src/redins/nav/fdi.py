@@ -46,8 +46,9 @@ from numba import njit
 from pydantic import BaseModel, ConfigDict, Field
 
 from redins.geometry import axes as geo
-from redins.nav.fusion import OnlineNoise, normal_solve, wls_fuse, wls_fuse_static
+from redins.nav.fusion import OnlineNoise, normal_solve, wls_fuse, wls_fuse_static, KalmanFusion
 from redins.nav.jitcall import Direct
+from redins.core.chi2 import chi2
 
 __all__ = [
     "FdiConfig",
@@ -947,7 +948,6 @@ class FaultManager:
             self.full_scale = np.full(n, np.inf)
         else:
             self.full_scale = c.full_scale_fraction * np.broadcast_to(np.asarray(full_scale, float), (n,))
-        from redins.core.chi2 import chi2
 
         self.thr = np.full(n + 1, np.inf)
         self.thr_c = np.full(n + 1, np.inf)
@@ -1380,7 +1380,6 @@ class Block1:
                  fdi_gyro: FdiConfig | None = None, fdi_accel: FdiConfig | None = None,
                  fusion: Literal["ls", "wls", "kalman"] = "ls", kalman_gyro=None, kalman_accel=None,
                  resolution_gyro=None, resolution_accel=None, full_scale_gyro=None, full_scale_accel=None):
-        from redins.nav.fusion import KalmanFusion
 
         self.fm_g = FaultManager(h_gyro, "gyro", sigma_gyro, dt, fdi_gyro, resolution_gyro, full_scale_gyro)
         self.fm_a = FaultManager(h_accel, "accel", sigma_accel, dt, fdi_accel, resolution_accel, full_scale_accel)

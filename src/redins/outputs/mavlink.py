@@ -29,6 +29,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from redins.core.rotations import quat_conj, quat_mul, quat_to_dcm
 from redins.outputs import HEALTH_KEYS, NavEpoch, RateScheduler, StatusBits as _B, fdi_excluded, geoid_height
 from redins.outputs.encoders import OutputEncoder
+import inspect
 
 __all__ = [
     "mavlink2",
@@ -108,7 +109,6 @@ class _SpecFactory:
     def __getattr__(self, name: str):
         if not name.endswith("_encode"):
             raise AttributeError(name)
-        import inspect
 
         cls = getattr(mavlink2, f"MAVLink_{name[:-len('_encode')]}_message")
         # the arguments pymavlink's MAVLink.NAME_encode passes to the class (its defaults too)

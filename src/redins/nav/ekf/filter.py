@@ -93,6 +93,7 @@ from redins.nav.ekf.layout import (
     SC_LAYOUT,
 )
 from redins.nav.strapdown import NAV_LEN, initial_state
+from redins.core.magfield import field_ned
 
 __all__ = ["FilterBlock", "FilterState", "NavFilter", "att_sigma_to_phi_cov"]
 
@@ -298,7 +299,6 @@ class NavFilter:
             d2 = ((lat - la0) * rm) ** 2 + ((lon - lo0) * rn * math.cos(la0)) ** 2 + (alt - al0) ** 2
             if d2 < cfg.wmm_spacing_m**2 and abs(year - yr0) < 0.01:
                 return self._bn
-        from redins.core.magfield import field_ned
 
         self._bn = np.asarray(field_ned(math.degrees(lat), math.degrees(lon), alt, year,
                                         allow_outside_lifespan=True), float) * NT_PER_T
