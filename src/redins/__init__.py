@@ -7,3 +7,7 @@ frame, quaternions scalar-first rotating body → NED, SI units inside the code.
 """
 
 __version__ = "0.1.0"
+
+from redins import _cache
+
+_cache.configure()  # before any numba import: one kernel cache per version of the sources

@@ -1,0 +1,70 @@
+"""Where numba keeps the compiled kernels: one cache directory per version of the sources.
+
+numba's ``cache=True`` keys a kernel's cache entry on the file that defines it, so a kernel
+that calls a compiled step of another module keeps loading its old machine code after that
+module changed (found when the filter kernel was split into one module per aid). Setting
+``NUMBA_CACHE_DIR`` to a directory named by a hash of every source file of the package,
+before numba is first imported, makes any change of the sources start a fresh cache. A user
+who sets ``NUMBA_CACHE_DIR`` keeps it; ``REDINS_NUMBA_CACHE`` names the parent directory
+(default ``~/.cache/redins``, or the system temporary directory when the home is not
+writable).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+_KEEP = 3  # cache directories of other source versions kept (the newest first)
+
+
+def source_hash(root: Path) -> str:
+    """SHA-256 (16 hex digits) of the package's Python sources: relative paths and bytes."""
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*.py")):
+        h.update(str(p.relative_to(root)).encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _parent() -> Path:
+    base = os.environ.get("REDINS_NUMBA_CACHE")
+    if base:
+        return Path(base)
+    home = Path.home() / ".cache" / "redins"
+    try:
+        home.mkdir(parents=True, exist_ok=True)
+        if os.access(home, os.W_OK):
+            return home
+    except OSError:
+        pass
+    return Path(tempfile.gettempdir()) / "redins-numba"
+
+
+def _prune(parent: Path, keep: Path) -> None:
+    """Remove the oldest cache directories of other source versions beyond ``_KEEP``."""
+    import shutil
+
+    old = sorted((d for d in parent.glob("numba-*") if d.is_dir() and d != keep),
+                 key=lambda d: d.stat().st_mtime, reverse=True)
+    for d in old[_KEEP:]:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def configure() -> None:
+    """Set ``NUMBA_CACHE_DIR`` for this source version unless the user set it, or numba
+    was imported already (then its configuration is fixed and left alone)."""
+    if "NUMBA_CACHE_DIR" in os.environ or "numba" in sys.modules:
+        return
+    root = Path(__file__).resolve().parent
+    try:
+        parent = _parent()
+        d = parent / f"numba-{source_hash(root)}"
+        d.mkdir(parents=True, exist_ok=True)
+        _prune(parent, d)
+    except OSError:
+        return  # numba's default (``__pycache__`` beside the sources)
+    os.environ["NUMBA_CACHE_DIR"] = str(d)
