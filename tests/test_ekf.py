@@ -1,4 +1,4 @@
-"""Aided navigation filter (chain/ekf.py) and alignment (chain/align.py) against
+"""Aided navigation filter (nav/ekf/) and alignment (nav/align.py) against
 independent truths.
 
 Truths used here, none produced by the filter:
@@ -426,7 +426,7 @@ def test_flight_each_output_sigma_consistent(flight_runs):
 
 def test_filter_speed_long_run(flight_truth):
     """(d) µs per epoch of the filter on the 1 h flight in one block and in 60 s blocks
-    (printed only; the lead benchmarks the chain)."""
+    (printed only; bench/run.py times the chain)."""
     s0, tr = flight_truth
     bcfg, mcfg, gcfg = _aid_configs()
     cfg = _flight_filter_config(bcfg, mcfg, gcfg)

@@ -1,4 +1,4 @@
-"""Fault detection, isolation and reconfiguration (chain/fdi.py), checked against
+"""Fault detection, isolation and reconfiguration (nav/fdi.py), checked against
 independent truths: the χ² / noncentral-χ² distributions (MDB), binomial and Poisson
 bounds on Monte Carlo counts, the CUSUM design, exact algebra on noise-free data, and the
 simulated sensor modules of sim/modules.py with injected faults. Each test prints the

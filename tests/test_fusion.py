@@ -1,4 +1,4 @@
-"""Block-1 fusion (chain/fusion.py): LS, WLS with online noise estimates, Kalman
+"""Block-1 fusion (nav/fusion.py): LS, WLS with online noise estimates, Kalman
 complexing — against analytic truths (exact algebra on noise-free data, the BLUE
 covariance, the steady-state Riccati solution, χ² bounds on estimation errors)."""
 

@@ -1,4 +1,4 @@
-"""Pre-processing (chain/preprocess.py): decimation/averaging against numpy means,
+"""Pre-processing (nav/preprocess.py): decimation/averaging against numpy means,
 statefulness across arbitrary block splits, lost and NaN samples, counter wrap,
 counts → units against the simulated modules, the calibration file (schema, errors
 naming file/key/reason, round trip) and the calibration model against its inverse."""

@@ -54,7 +54,7 @@ def test_adc_path_perfect_sensors_match_truth(tmp_path):
 
 def test_adc_epochs_are_the_decimators_means():
     """The ADC path's epoch values are, bit for bit, what the navigation computer's
-    decimation (chain.preprocess.Decimator) makes of the raw ADC samples; the epoch truth
+    decimation (nav.preprocess.Decimator) makes of the raw ADC samples; the epoch truth
     is the ADC-rate truth at every n-th sample with the increments summed over the epoch."""
     from redins.nav.preprocess import Decimator
     from redins.sim.run import _epoch_truth

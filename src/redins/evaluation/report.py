@@ -805,7 +805,7 @@ document.body.setAttribute('data-report',(ok?'images-ok':'images-broken')+' rows
 document.getElementById('status').textContent='report rendered: '+im.length+' figures, '+rows+' table rows'+(ok?'':' (BROKEN IMAGES)');});"""
 
 
-# --- incomplete campaigns (issue 22): said at the top of every output, never silent -------
+# --- incomplete campaigns: said at the top of every output, never silent -------
 def _write_text(path: Path, text: str) -> None:
     """Write a report file atomically (temporary name, renamed when complete)."""
     write_text_atomic(path, text)

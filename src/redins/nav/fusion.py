@@ -88,7 +88,7 @@ def ls_fuse(z: np.ndarray, h: np.ndarray, weights: np.ndarray | None = None,
 
 
 # --------------------------------------------------------------------------------------
-# shared small kernels (also used by chain/fdi.py)
+# shared small kernels (also used by nav/fdi.py)
 # --------------------------------------------------------------------------------------
 
 @njit(cache=True)
