@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -46,8 +47,6 @@ def _parent() -> Path:
 
 def _prune(parent: Path, keep: Path) -> None:
     """Remove the oldest cache directories of other source versions beyond ``_KEEP``."""
-    import shutil
-
     old = sorted((d for d in parent.glob("numba-*") if d.is_dir() and d != keep),
                  key=lambda d: d.stat().st_mtime, reverse=True)
     for d in old[_KEEP:]:
