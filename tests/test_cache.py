@@ -1,0 +1,39 @@
+"""The kernel cache directory follows the sources (redins/_cache.py)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from redins import _cache
+
+
+def test_source_hash_changes_with_any_source_file_and_only_then(tmp_path):
+    (tmp_path / "a.py").write_text("x = 1\n")
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "b.py").write_text("y = 2\n")
+    (tmp_path / "data.toml").write_text("k = 1\n")
+    h0 = _cache.source_hash(tmp_path)
+    assert _cache.source_hash(tmp_path) == h0  # deterministic
+    (tmp_path / "data.toml").write_text("k = 2\n")  # not a source file
+    assert _cache.source_hash(tmp_path) == h0
+    (tmp_path / "sub" / "b.py").write_text("y = 3\n")  # a dependency module changed
+    h1 = _cache.source_hash(tmp_path)
+    assert h1 != h0
+    (tmp_path / "sub" / "b.py").rename(tmp_path / "b2.py")  # same bytes, another module
+    assert _cache.source_hash(tmp_path) not in (h0, h1)
+
+
+def test_numba_cache_dir_is_set_per_source_version_unless_the_user_set_it(tmp_path):
+    src = Path(_cache.__file__).resolve().parents[1]
+    code = "import os, redins; print(os.environ.get('NUMBA_CACHE_DIR', ''))"
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(PYTHONPATH=str(src), REDINS_NUMBA_CACHE=str(tmp_path))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    expect = tmp_path / f"numba-{_cache.source_hash(src / 'redins')}"
+    assert out.stdout.strip() == str(expect) and expect.is_dir()
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "mine")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == str(tmp_path / "mine")
