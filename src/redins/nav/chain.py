@@ -212,7 +212,6 @@ class NavChain:
 
     def __init__(self, h_gyro, h_accel, mount, init: InitialState, config: ChainConfig | None = None,
                  att_sigma=None):
-
         self.cfg = config or ChainConfig()
         self.h_gyro_nominal = np.asarray(h_gyro, dtype=float)
         self.h_accel_nominal = np.asarray(h_accel, dtype=float)
@@ -223,7 +222,6 @@ class NavChain:
         self.preset = load_sensor_preset(self.cfg.preset)
         self.cal_g = self.cal_a = None
         if self.cfg.calibration:
-
             cal = load_calibration(self.cfg.calibration)
             self.cal_g = cal.for_kind("gyro", self.h_gyro_nominal.shape[0], self.h_gyro_nominal)
             self.cal_a = cal.for_kind("accel", self.h_accel_nominal.shape[0], self.h_accel_nominal)
@@ -282,7 +280,6 @@ class NavChain:
         # with 3 sensors there is no parity, but the signal checks still find dead, stuck,
         # saturated and flagged sensors (the floor then reports them as unisolated)
         if self.cfg.fdi or self.cfg.fusion != "ls":
-
             def fcfg(p, over):
                 base = {"sf_sigma": p.scale_factor, "misalignment_sigma": p.misalignment}
                 if not self.cfg.fdi:
@@ -487,7 +484,6 @@ class NavChain:
             # together at the first sample with the initial altitude
             self._baro_offset = self.init.alt - float(h[0])
             if self.sd is not None and self.cfg.baro_tau is not None:
-
                 self.sd.baro_k = baro_gains(self.cfg.baro_tau)
         if self._baro_offset is None:
             return None
@@ -946,7 +942,6 @@ class NavChain:
             The navigation epochs completed by these samples (possibly none).
         """
         if self.pre is None:
-
             self.pre = Preprocessor(_n_avg(self.preset, self.cfg), self.preset.params("gyro"),
                                     self.preset.params("accel"), self.h_gyro_nominal, self.h_accel_nominal,
                                     calibration=self.cfg.calibration)
@@ -992,7 +987,6 @@ def _concat_nav(parts: list[NavBlock]) -> NavBlock:
 
 
 def ekf_aids() -> tuple[str, ...]:
-
     return AIDS
 
 
