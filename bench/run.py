@@ -465,6 +465,37 @@ def bench_campaign_runs_per_minute():
 
 
 @bench
+def bench_campaign_blas_threads():
+    """One `paper-outage` run (both configurations, 5 h) in one process, kernels warm,
+    alternately with OpenBLAS's default thread count (``campaign._run_seed``, what every
+    run did before 24 Dec) and with BLAS held to one thread (``campaign.run_seed``): the
+    process CPU time of each, 3 pairs, medians."""
+    import json
+
+    code = ("import json, time\n"
+            "from redins.evaluation import campaign as c\n"
+            "spec = c.load_campaign('paper-outage')\n"
+            "c.run_seed(c.load_campaign(spec, duration=30.0).model_dump_json(), 0, spec.configs)\n"
+            "js = spec.model_dump_json()\n"
+            "res = {'default': [], 'one': []}\n"
+            "for r in range(3):\n"
+            "    for key, fn in (('default', c._run_seed), ('one', c.run_seed)):\n"
+            "        t = time.process_time(); fn(js, r, spec.configs); res[key].append(time.process_time() - t)\n"
+            "print('BLAS', json.dumps(res))\n")
+    l0 = _loadavg()
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
+                         env=dict(os.environ, PYTHONPATH=str(ROOT / "src")))
+    l1 = _loadavg()
+    res = json.loads(next(ln for ln in out.stdout.splitlines() if ln.startswith("BLAS")).split(" ", 1)[1])
+    d, one = float(np.median(res["default"])), float(np.median(res["one"]))
+    record("campaign run: CPU with one BLAS thread / with OpenBLAS's default threads", one / d, "×",
+           "< 1", one < d,
+           f"paper-outage, one run of both configurations, median of 3 pairs: {one:.2f} CPU-s with one "
+           f"thread, {d:.2f} CPU-s with the default ({os.cpu_count()} cores); load average {l0:.1f} before, "
+           f"{l1:.1f} after")
+
+
+@bench
 def bench_make_run():
     """`make run` from a fresh clone of the committed HEAD: creating .venv, installing,
     compiling the kernels, and `redins compare --target-ci 0.10` to the end; the wall time,

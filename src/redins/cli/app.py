@@ -7,8 +7,18 @@ that ``redins --help`` is fast."""
 from __future__ import annotations
 
 import importlib
+import os
 import signal
 import sys
+
+# One BLAS thread per process, unless the user says otherwise. Every matrix redins hands to
+# BLAS is small (3×3 mountings, filter covariances of a few dozen states), so BLAS threads
+# never pay; on two cores filled by campaign workers they spin against each other (a
+# campaign run costs 0.69× the CPU with one thread: BENCHMARKS.md, `bench/run.py
+# campaign_blas_threads`; the campaign also holds it itself, evaluation/campaign.run_seed).
+# Set before numpy is first imported.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 import typer
 from typer.core import TyperGroup

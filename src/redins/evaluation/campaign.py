@@ -47,6 +47,7 @@ from typing import Annotated, Any, Callable, Iterable, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from threadpoolctl import threadpool_limits
 
 from redins.core.config import load_toml, preset_names, preset_path, validate
 from redins.geometry.spec import geometry_kind
@@ -675,7 +676,18 @@ def run_seed(spec_json: str, run_index: int, configs: list[str]) -> dict[str, An
     returns plain arrays and numbers: ``{"run", "seed", "timing", "configs": {spec: result}}``
     with, per configuration, the decimated ``series``, the ``eval`` rows, the flight-wide
     ``maxabs`` and the ``fdi`` summary. Nothing is written here.
+
+    The run holds BLAS to one thread, on every back end (in process, local workers, Dask):
+    its matrices are 3×3 to a few dozen states, where BLAS threads only spin against the
+    other workers (2 warm runs in one process on the loaded 2-core VM, 24 Dec: 17.2-17.4
+    CPU-s with OpenBLAS's default threads, 10.9 CPU-s with one; ``bench/run.py
+    campaign_blas_threads``).
     """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _run_seed(spec_json, run_index, configs)
+
+
+def _run_seed(spec_json: str, run_index: int, configs: list[str]) -> dict[str, Any]:
     t_all = time.perf_counter()
     c_all = time.process_time()
     spec = CampaignSpec.model_validate_json(spec_json)
