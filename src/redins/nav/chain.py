@@ -179,6 +179,14 @@ class ChainConfig(BaseModel):
                                    "starts from them")
     reject_alarm_s: float = Field(30.0, ge=0.0, description="an aid rejected without a break for longer "
                                   "than this sets its bit in the output's aid_status column, s")
+    imu_noise_from_data: bool = Field(True, description="measure the white-noise floor of the fused rates "
+                                      "and specific forces on the first block (robust spread of "
+                                      "consecutive epochs) and let the filter use it on the axes where it is "
+                                      "more than imu_noise_ratio × the preset's (a preset that does not fit "
+                                      "the data, e.g. vibration on a car)")
+    imu_noise_ratio: float = Field(2.0, ge=1.0, description="see imu_noise_from_data")
+    imu_noise_min_epochs: int = Field(500, ge=10, description="the first block must have this many epochs "
+                                      "for imu_noise_from_data (the real-time server's one-epoch blocks never do)")
 
     @field_validator("aids")
     @classmethod
@@ -231,6 +239,7 @@ class NavChain:
         self.baro_rejected = 0  # pressures outside the modelled atmosphere, dropped
         self.sd: Strapdown | None = None
         self.ekf = None
+        self.imu_noise: dict | None = None  # the data's noise floor (_noise_from_data)
         self.block1 = None
         self.pre = None  # Preprocessor, created by the first process_packets
         self.mode: str | None = None  # "ekf" | "strapdown", decided at the first block
@@ -312,8 +321,50 @@ class NavChain:
                                       **({} if self.cfg.decimal_year is None else
                                          {"decimal_year": self.cfg.decimal_year}))
         self.ekf = NavFilter(self.init, cfg, att_sigma=self.att_sigma)
+        self.imu_noise = None  # set by _noise_from_data on the first block
         if self.cfg.start_imu:
             self._start_from_static(self.cfg.start_imu)
+
+    def _noise_from_data(self, dth, dv, dt) -> None:
+        """The white-noise floor of the fused body rates and specific forces over this
+        (the first) block: σ of an epoch = 1.4826·MAD(Δ)/√2 of consecutive epochs'
+        differences (Δ of white noise has σ√2; the smooth motion of a vehicle changes
+        little between epochs, and the median ignores the manoeuvres), as a density
+        σ·√dt (rad/√s, m/s/√s). Where it exceeds ``imu_noise_ratio`` × the filter's
+        figure the filter takes it: a preset whose noise the data do not have would make
+        the filter more confident than its errors, and its gate would then reject
+        consistent fixes (rtklibexplorer's car: 3-160× the datasheet in motion).
+        ``self.imu_noise`` records what was measured and used (for the summary)."""
+        self.imu_noise = {"used": False}
+        m = dth.shape[0]
+        if not self.cfg.imu_noise_from_data or m < self.cfg.imu_noise_min_epochs:
+            return
+        dt = np.asarray(dt, float)
+        h = float(np.median(dt))
+        if not h > 0.0:
+            return
+        ok = np.abs(dt - h) < 0.5 * h  # steady epochs only (no gaps)
+        ok = ok[1:] & ok[:-1]
+
+        def density(x):
+            d = np.diff(x / dt[:, None], axis=0)[ok]
+            d = d[np.isfinite(d).all(axis=1)]
+            if d.shape[0] < self.cfg.imu_noise_min_epochs // 2:
+                return None
+            return 1.4826 * np.median(np.abs(d - np.median(d, axis=0)), axis=0) / math.sqrt(2.0) * math.sqrt(h)
+
+        ng, na = density(dth), density(dv)
+        if ng is None or na is None:
+            return
+        cur = self.ekf.imu_noise()
+        k = self.cfg.imu_noise_ratio
+        arw = np.where(ng > k * cur["gyro_arw"], ng, cur["gyro_arw"])
+        vrw = np.where(na > k * cur["accel_vrw"], na, cur["accel_vrw"])
+        used = bool((arw != cur["gyro_arw"]).any() or (vrw != cur["accel_vrw"]).any())
+        self.imu_noise = {"used": used, "gyro_arw_data": ng.tolist(), "accel_vrw_data": na.tolist(),
+                          "gyro_arw_preset": cur["gyro_arw"].tolist(), "accel_vrw_preset": cur["accel_vrw"].tolist()}
+        if used:
+            self.ekf.set_imu_noise(arw, vrw)
 
     def _start_from_static(self, s: dict) -> None:
         """Start the filter from the IMU figures measured over a static start: the bias
@@ -898,6 +949,8 @@ class NavChain:
             # filter's bias states and noise figures follow before it integrates them
             self._reconfigure(events)
             events = []
+            if self.imu_noise is None:
+                self._noise_from_data(dth, dv, block.dt)
             aids = self._filter_aids(block, h_baro)
             res = self.ekf.process(block.dt, dth, dv, aids)
             if separation:

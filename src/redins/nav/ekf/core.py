@@ -36,6 +36,7 @@ from redins.nav.ekf.layout import (
     COS_PITCH_MIN,
     IA,
     IBG,
+    IGP,
     K_ADA,
     K_ADAPT,
     K_ADFL,
@@ -177,11 +178,15 @@ def _set_status(acc, aid, on):
 @njit(cache=True)
 def _gate(cnt, acc, aid, nis, gate, par):
     """Gate decision: GATE_USE, GATE_REJECT (counted), or GATE_REEXAMINE: a reject ending a
-    run of more than ``max_rejects`` consecutive ones — the caller re-examines the state
+    run of more than ``max_rejects`` rejects (net of the accepted samples in between) — the caller re-examines the state
     (widens the covariance of what the aid observes) and gates again; no fix is forced
     through. Tracks how long the aid has been rejected and sets its status bit beyond K_REJT."""
     if nis <= gate:
-        cnt[C_CONS + aid] = 0
+        # the run count is a leaky one (an accepted sample takes one reject off): a filter
+        # rejecting most of its fixes but not ten in a row is as much in a run of rejects
+        # as one rejecting all of them; a consistent one (rejects ~1e-4) never gets there
+        if cnt[C_CONS + aid] > 0:
+            cnt[C_CONS + aid] -= 1
         acc[A_RJ0 + aid] = np.nan
         _set_status(acc, aid, False)
         return GATE_USE
@@ -196,6 +201,59 @@ def _gate(cnt, acc, aid, nis, gate, par):
         cnt[C_RST + aid] += 1
         return GATE_REEXAMINE
     return GATE_REJECT
+
+
+@njit(cache=True)
+def _fading_factor(S, nu, r, dof):
+    """Covariance scale λ ≥ 1 at which a 3-vector innovation ν is typical again:
+    νᵀ(λ·A + R)⁻¹ν ≤ ``dof`` (the χ² mean), A = S − diag(r) = H P Hᵀ, R = diag(r).
+
+    Starts from the adaptive fading factor λ = (νᵀν − tr R)/tr A (Xia et al. 1994), then
+    multiplies by NIS/dof (at least 1.5) until the NIS is at most ``dof`` (≤ 40 steps,
+    λ ≤ 1e12). S (3,3) is overwritten with λ·A + R."""
+    for a in range(3):
+        S[a, a] -= r[a]
+    tra = S[0, 0] + S[1, 1] + S[2, 2]
+    lam = 1.0
+    if tra > 0.0:
+        nn = nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2]
+        lam = min(max(1.0, (nn - r[0] - r[1] - r[2]) / tra), 1e12)
+        for _ in range(40):
+            for a in range(3):
+                for b in range(3):
+                    S[a, b] *= lam
+                S[a, a] += r[a]
+            nis = _nis3(S, nu)
+            for a in range(3):
+                S[a, a] -= r[a]
+                for b in range(3):
+                    S[a, b] /= lam
+            if nis <= dof or lam >= 1e12:
+                break
+            lam = min(lam * max(nis / dof, 1.5), 1e12)
+    for a in range(3):
+        for b in range(3):
+            S[a, b] *= lam
+        S[a, a] += r[a]
+    return lam
+
+
+@njit(cache=True)
+def _widen(P, lam):
+    """Scale the covariance of position, velocity, attitude and the GNSS error states by
+    λ (P ← D P D, D = √λ on those states, 1 elsewhere: stays positive semi-definite;
+    their correlations with the IMU biases grow by √λ) — the re-examination of the state
+    after a run of GNSS rejects: the filter was more confident than the data admit. The
+    bias variances are left alone: scaled too, on the rtklibexplorer car a gyro-bias σ
+    grew beyond its turn-on σ and the filter diverged (tests/test_ekf_gate_rerun.py needs
+    the attitude widened: a heading error the covariance does not cover)."""
+    n = P.shape[0]
+    s = math.sqrt(lam)
+    for i in range(n):
+        di = s if (i < IBG or i >= IGP) else 1.0
+        for j in range(n):
+            dj = s if (j < IBG or j >= IGP) else 1.0
+            P[i, j] *= di * dj
 
 
 @njit(cache=True)

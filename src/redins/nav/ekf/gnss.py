@@ -22,9 +22,11 @@ from redins.nav.ekf.core import (
     GATE_USE,
     _adapt,
     _ekf_update,
+    _fading_factor,
     _gate,
     _nis3,
     _regate,
+    _widen,
     _wrap,
 )
 from redins.nav.ekf.layout import (
@@ -64,20 +66,24 @@ def _r_axis(acc, par, ra, rn0, adapt, slot, nu, s_aa):
 
 
 @njit(cache=True)
-def _gate_vector(f, aid, k, out_nis, i0, ws):
-    """χ²(3) gate of the innovation nu3 with covariance S (ws); on a run of rejects the
-    variance of states i0..i0+2 (position or velocity) is widened by ν² (a re-initialisation
-    towards the fixes) and the fix gated again. Returns True if the fix is to be used."""
+def _gate_vector(f, aid, k, out_nis, ws):
+    """χ²(3) gate of the innovation nu3 with covariance S (ws). On a run of rejects
+    (``max_rejects`` net of the accepted fixes in between) the state is re-examined: the
+    covariance of the navigation, IMU-bias and GNSS-error states is scaled by the fading
+    factor λ at which this innovation is typical (NIS ≤ 3, :func:`_fading_factor`) — the
+    data say the filter is more confident than it may be (a heading or bias error it does
+    not cover, a drift after an outage) — and the fix gated again. Correlations are kept,
+    so the fixes that follow correct heading and biases too; nothing is forced through.
+    Returns True if the fix is to be used."""
     P, dx, cnt, acc, par = f
-    S, nu3 = ws[0], ws[1]
+    S, nu3, r3 = ws[0], ws[1], ws[3]
     gate3 = par[K_GATE3]
     nis = _nis3(S, nu3)
     out_nis[k, aid] = nis
     g = _gate(cnt, acc, aid, nis, gate3, par)
     if g == GATE_REEXAMINE:
-        for a in range(3):
-            P[i0 + a, i0 + a] += nu3[a] * nu3[a]
-            S[a, a] += nu3[a] * nu3[a]
+        lam = _fading_factor(S, nu3, r3, 3.0)
+        _widen(P, lam)
         if _regate(cnt, acc, aid, _nis3(S, nu3), gate3):
             g = GATE_USE
     return g == GATE_USE
@@ -107,7 +113,7 @@ def update_position(f, x, est, model, gpos, gacc, k, out_nis, ws):
         ra = gacc[k, ACC_H] if a < 2 else gacc[k, ACC_V]
         r3[a] = _r_axis(acc, par, ra, par[K_GP_W + a] ** 2, adapt, S_GP + a, nu3[a], S[a, a])
         S[a, a] += r3[a]
-    if _gate_vector(f, AID_GPOS, k, out_nis, IR, ws):
+    if _gate_vector(f, AID_GPOS, k, out_nis, ws):
         cnt[C_UPD + AID_GPOS] += 1
         for a in range(3):
             idx[0], h[0] = IR + a, 1.0
@@ -138,7 +144,7 @@ def update_velocity(f, x, gvel, gacc, k, out_nis, ws):
         rn0 = par[K_GV_W + a] ** 2 + par[K_GV_GM + a] ** 2 * infl
         r3[a] = _r_axis(acc, par, gacc[k, ACC_SPEED], rn0, adapt, S_GV + a, nu3[a], S[a, a])
         S[a, a] += r3[a]
-    if _gate_vector(f, AID_GVEL, k, out_nis, IV, ws):
+    if _gate_vector(f, AID_GVEL, k, out_nis, ws):
         cnt[C_UPD + AID_GVEL] += 1
         for a in range(3):
             idx[0], h[0] = IV + a, 1.0
