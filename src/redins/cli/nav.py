@@ -117,7 +117,7 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
         report.update(start=start["method"], date=f"{year:.3f} ({year_src})", imu=start.get("imu"),
                       preset=cfg.preset, preset_source=_preset_source(log, sidecar, nav_options), mode=chain.mode,
                       aids=chain.aid_report(), aid_status_any=int(last.get("aid_status", 0) or 0),
-                      alarm_s=cfg.reject_alarm_s)
+                      alarm_s=cfg.reject_alarm_s, imu_noise=chains[0].imu_noise)
     log.fdi_summary = "\n".join(c.fdi_summary() for c in chains)
     return n_out, last, log
 
@@ -326,6 +326,17 @@ def summary_lines(report: dict) -> list[str]:
                      + " mg, ARW " + "/".join(f"{d(v) * 60:.3f}" for v in imu["gyro_arw"]) + " °/√h, VRW "
                      + "/".join(f"{v / 9.80665e-6:.0f}" for v in imu["accel_vrw"])
                      + " µg/√Hz (the filter starts from them)")
+    noise = report.get("imu_noise")
+    if noise and "gyro_arw_data" in noise:
+        d = math.degrees
+        arw = "/".join(f"{d(v) * 60:.3f}" for v in noise["gyro_arw_data"])
+        vrw = "/".join(f"{v / 9.80665e-6:.0f}" for v in noise["accel_vrw_data"])
+        arw_p = "/".join(f"{d(v) * 60:.3f}" for v in noise["gyro_arw_preset"])
+        vrw_p = "/".join(f"{v / 9.80665e-6:.0f}" for v in noise["accel_vrw_preset"])
+        what = ("the filter takes it on the axes where it exceeds the preset's by the noise ratio"
+                if noise["used"] else "within the noise ratio of the preset's: the preset's kept")
+        lines.append(f"  IMU noise floor of the data (first block): ARW {arw} °/√h, VRW {vrw} µg/√Hz "
+                     f"against the preset's {arw_p} °/√h, {vrw_p} µg/√Hz; {what}")
     lines += [
              f"  preset '{report.get('preset')}' ({report.get('preset_source', '')}): the sensor figures "
              f"tuning the filter and FDI; mode {report.get('mode')}"]
