@@ -195,7 +195,15 @@ def do_compare(campaign: str, runs, configs, out: Path, preset=None, aiding=None
 
 
 def register(app: typer.Typer) -> None:
+    """Register the campaign commands on ``app`` (in this order in ``redins --help``)."""
     register_paper_fit(app)
+    _register_compare(app)
+    _register_report(app)
+    _register_sweep(app)
+
+
+def _register_compare(app: typer.Typer) -> None:
+    """``redins compare``: run (and render) a Monte Carlo campaign."""
 
     @app.command("compare")
     def compare(
@@ -243,6 +251,10 @@ def register(app: typer.Typer) -> None:
                    duration, series_dt, report=not no_report, overwrite=overwrite, target_ci=target_ci,
                    max_runs=max_runs, target_rows=rows, summary=summary)
 
+
+def _register_report(app: typer.Typer) -> None:
+    """``redins report``: re-render a campaign's report from its run files."""
+
     @app.command("report")
     def report(
         directory: Path = typer.Argument(..., help="a `redins compare` directory"),
@@ -280,6 +292,10 @@ def register(app: typer.Typer) -> None:
             con.print(f"[bold red]{rep['incomplete']}[/]", highlight=False)
         print_table(rep["tables"], rep["aggregate"], con)
         con.print(f"report: {rep['paths']['index'].resolve()}", highlight=False)
+
+
+def _register_sweep(app: typer.Typer) -> None:
+    """``redins sweep``: the metrics across α, N and sensor grade."""
 
     @app.command("sweep")
     def sweep(

@@ -148,6 +148,15 @@ def _stats_table(stats: dict):
 
 
 def register(app: typer.Typer) -> None:
+    """Register the real-log commands on ``app`` (in this order in ``redins --help``)."""
+    _register_compare_ref(app)
+    _register_allan(app)
+    _register_calibrate(app)
+
+
+def _register_compare_ref(app: typer.Typer) -> None:
+    """``redins compare-ref``: the chain on a real log against the log's own solution."""
+
     @app.command("compare-ref")
     def compare_ref(
         log: Path = typer.Argument(..., help="autopilot log (.ulg, .bin) or CSV/Parquet with LOG.mapping.toml"),
@@ -194,6 +203,10 @@ def register(app: typer.Typer) -> None:
         con.print(_stats_table(stats))
         for k, p in paths.items():
             con.print(f"  {k:8s} {p}", highlight=False)
+
+
+def _register_allan(app: typer.Typer) -> None:
+    """``redins allan``: Allan deviation and noise terms of a static log."""
 
     @app.command("allan")
     def allan(
@@ -266,6 +279,10 @@ def register(app: typer.Typer) -> None:
             pre = to_preset([r for r in res if r.kind == "gyro"], [r for r in res if r.kind == "accel"], base=base,
                             source=f"redins allan {log.name}")
             con.print(f"  preset  {write_preset(preset_out, pre)}", highlight=False)
+
+
+def _register_calibrate(app: typer.Typer) -> None:
+    """``redins calibrate``: multi-position calibration of a block."""
 
     @app.command("calibrate")
     def calibrate_cmd(
