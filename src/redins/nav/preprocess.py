@@ -80,8 +80,30 @@ _U32 = 1 << 32
 # --------------------------------------------------------------------------------------
 
 @njit(cache=True, nogil=True)
-def _emit(e_idx, st, sums, cnt, nsat, nstat, nzero, n, adc_dt, c_last, t_last, anchor, flag,
-          out_t, out_dt, out_mean, out_cnt, out_sat, out_stat, out_zero, out_flag, j):
+def _emit(e_idx, n, adc_dt, c_last, t_last, anchor, flag, acc, out, j):
+    """Write epoch ``e_idx`` (counter slots anchor + [e_idx·n, (e_idx+1)·n − 1]) as row j
+    of ``out`` and clear the accumulators.
+
+    Parameters
+    ----------
+    e_idx, n : int
+        Epoch index since the anchor; ADC samples per epoch.
+    adc_dt : float
+        ADC sample period, s.
+    c_last, t_last : int, float
+        Counter and time (s) of the last sample present; the epoch's time is its last
+        counter slot, extrapolated from it with ``adc_dt``.
+    anchor, flag : int
+        Counter of epoch 0; the epoch's EP_* bits so far (EP_PARTIAL / EP_EMPTY added here).
+    acc : tuple
+        The accumulators (sums, cnt, nsat, nstat, nzero), each (C,).
+    out : tuple
+        The eight output arrays of :func:`_alloc_epochs`.
+    j : int
+        Output row.
+    """
+    sums, cnt, nsat, nstat, nzero = acc
+    out_t, out_dt, out_mean, out_cnt, out_sat, out_stat, out_zero, out_flag = out
     C = sums.shape[0]
     c_end = anchor + (e_idx + 1) * n - 1
     out_t[j] = t_last + (c_end - c_last) * adc_dt
@@ -112,12 +134,32 @@ def _emit(e_idx, st, sums, cnt, nsat, nstat, nzero, n, adc_dt, c_last, t_last, a
 
 
 @njit(cache=True, nogil=True)
-def _decimate_kernel(vals, flags, cnt64, t, n, adc_dt, max_gap, restart_back,
-                     ist, fst, sums, cnt, nsat, nstat, nzero,
-                     out_t, out_dt, out_mean, out_cnt, out_sat, out_stat, out_zero, out_flag):
-    """ist = [started, anchor, cur_epoch, c_last, pending_flag, dropped, has_samples];
-    fst = [t_last].
-    Returns the number of epochs written."""
+def _decimate_kernel(vals, flags, cnt64, t, dcfg, ist, fst, acc, out):
+    """Decimate m samples of C channels into epochs (:class:`Decimator`).
+
+    Parameters
+    ----------
+    vals, flags : ndarray, shape (m, C)
+        Sample values (NaN: no sample) and their S_* bits.
+    cnt64, t : ndarray, shape (m,)
+        Unwrapped ADC sample counter and sample times, s.
+    dcfg : tuple
+        (n samples per epoch, ADC period s, max_gap epochs, restart_back samples).
+    ist, fst : ndarray
+        int64 state [started, anchor, cur_epoch, c_last, pending_flag, dropped,
+        has_samples] and float state [t_last], updated in place.
+    acc : tuple
+        The accumulators (sums, cnt, nsat, nstat, nzero) of the current epoch, each (C,).
+    out : tuple
+        The eight output arrays of :func:`_alloc_epochs`.
+
+    Returns
+    -------
+    int
+        The number of epochs written.
+    """
+    n, adc_dt, max_gap, restart_back = dcfg
+    sums, cnt, nsat, nstat, nzero = acc
     m, C = vals.shape
     j = 0
     for s in range(m):
@@ -133,8 +175,7 @@ def _decimate_kernel(vals, flags, cnt64, t, n, adc_dt, max_gap, restart_back,
                 # the sender restarted: close the current epoch (if it holds samples; its
                 # time is its nominal end), re-anchor at c
                 if ist[6] != 0:
-                    _emit(ist[2], 0, sums, cnt, nsat, nstat, nzero, n, adc_dt, ist[3], fst[0], ist[1],
-                          ist[4], out_t, out_dt, out_mean, out_cnt, out_sat, out_stat, out_zero, out_flag, j)
+                    _emit(ist[2], n, adc_dt, ist[3], fst[0], ist[1], ist[4], acc, out, j)
                     j += 1
                     ist[6] = 0
                 ist[1] = c
@@ -147,8 +188,7 @@ def _decimate_kernel(vals, flags, cnt64, t, n, adc_dt, max_gap, restart_back,
             e = (c - ist[1]) // n
             if e > ist[2]:
                 # close the current epoch (samples lost at its end, or none at all) ...
-                _emit(ist[2], 0, sums, cnt, nsat, nstat, nzero, n, adc_dt, ist[3], fst[0], ist[1], ist[4],
-                      out_t, out_dt, out_mean, out_cnt, out_sat, out_stat, out_zero, out_flag, j)
+                _emit(ist[2], n, adc_dt, ist[3], fst[0], ist[1], ist[4], acc, out, j)
                 j += 1
                 ist[4] = 0
                 ist[6] = 0
@@ -160,9 +200,7 @@ def _decimate_kernel(vals, flags, cnt64, t, n, adc_dt, max_gap, restart_back,
                     ist[4] = 4
                 else:
                     for g in range(gap):
-                        _emit(ist[2] + 1 + g, 0, sums, cnt, nsat, nstat, nzero, n, adc_dt, ist[3], fst[0],
-                              ist[1], 2, out_t, out_dt, out_mean, out_cnt, out_sat, out_stat, out_zero,
-                              out_flag, j)
+                        _emit(ist[2] + 1 + g, n, adc_dt, ist[3], fst[0], ist[1], 2, acc, out, j)
                         j += 1
                     ist[2] = e
         for ch in range(C):
@@ -184,8 +222,7 @@ def _decimate_kernel(vals, flags, cnt64, t, n, adc_dt, max_gap, restart_back,
         ist[6] = 1  # the current epoch holds samples
         if c == ist[1] + (ist[2] + 1) * n - 1:
             # last counter slot of the epoch: emit at once (no wait for the next sample)
-            _emit(ist[2], 0, sums, cnt, nsat, nstat, nzero, n, adc_dt, c, t[s], ist[1], ist[4],
-                  out_t, out_dt, out_mean, out_cnt, out_sat, out_stat, out_zero, out_flag, j)
+            _emit(ist[2], n, adc_dt, c, t[s], ist[1], ist[4], acc, out, j)
             j += 1
             ist[4] = 0
             ist[2] += 1
@@ -241,23 +278,28 @@ def _alloc_epochs(cap, C):
 
 
 @njit(cache=True, nogil=True)
-def _bus_push_kernel(g, a, scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_a, st_g, st_a, tg, ta,
-                     counter, t, n, adc_dt, max_gap, restart_back, ust, ist, fst, sums, cnt, nsat, nstat, nzero):
+def _bus_push_kernel(g, a, st_g, st_a, tg, ta, counter, t, adc, dcfg, ust, ist, fst, acc):
     """The sensor-bus path of :meth:`Preprocessor.push` in one call: the same kernels as
     the step-by-step path (counts → values and flags, counter unwrapping, capacity,
-    decimation). Returns (epochs written, the eight output arrays)."""
+    decimation).
+
+    ``g``, ``a``, ``st_g``, ``st_a``, ``tg``, ``ta`` and ``adc`` are those of
+    :func:`_prepare_kernel`; ``counter`` (m,) the raw ADC sample counter, ``t`` (m,) s;
+    ``ust`` the unwrapping state (:func:`_unwrap_kernel`); ``dcfg``, ``ist``, ``fst`` and
+    ``acc`` those of :func:`_decimate_kernel`. Returns (epochs written, the eight output
+    arrays)."""
+    n, adc_dt, max_gap, restart_back = dcfg
     m, ng = g.shape
     na = a.shape[1]
     C = 2 * (ng + na)
     vals = np.empty((m, C))
     flags = np.empty((m, C), np.uint8)
-    _prepare_kernel(g, a, scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_a, st_g, st_a, tg, ta, vals, flags)
+    _prepare_kernel(g, a, st_g, st_a, tg, ta, adc, vals, flags)
     c64 = np.empty(m, np.int64)
     _unwrap_kernel(counter, ust, c64)
     cap = _decimate_capacity(c64, ist, n, max_gap) if m else 1
     o = _alloc_epochs(cap, C)
-    k = _decimate_kernel(vals, flags, c64, t, n, adc_dt, max_gap, restart_back, ist, fst, sums, cnt, nsat, nstat,
-                         nzero, o[0], o[1], o[2], o[3], o[4], o[5], o[6], o[7])
+    k = _decimate_kernel(vals, flags, c64, t, dcfg, ist, fst, acc, o)
     return k, o
 
 
@@ -320,6 +362,14 @@ class Decimator:
         self._ust = np.zeros(3, np.int64)  # counter unwrapping: [has_last, raw_last, unwrapped_last]
         self._next_index = 0
 
+    def _config(self) -> tuple[int, float, int, int]:
+        """The kernels' decimation constants: (n, adc_dt, max_gap, restart_back)."""
+        return self.n, self.adc_dt, self.max_gap, self.restart_back
+
+    def _acc(self) -> tuple[np.ndarray, ...]:
+        """The accumulators of the current epoch: (sums, cnt, nsat, nstat, nzero)."""
+        return self.sums, self.cnt, self.nsat, self.nstat, self.nzero
+
     @property
     def dropped(self) -> int:
         """Samples dropped as duplicates or late."""
@@ -364,8 +414,7 @@ class Decimator:
         # capacity: every sample closes at most one epoch, plus the empty epochs of gaps
         cap = _decimate_capacity(c64, self.ist, self.n, self.max_gap) if m else 1
         out = _alloc_epochs(cap, self.C)
-        k = _decimate_kernel(v, f, c64, tt, self.n, self.adc_dt, self.max_gap, self.restart_back,
-                             self.ist, self.fst, self.sums, self.cnt, self.nsat, self.nstat, self.nzero, *out)
+        k = _decimate_kernel(v, f, c64, tt, self._config(), self.ist, self.fst, self._acc(), out)
         return DecimatedBlock(*(a[:k] for a in out))
 
     def flush(self) -> DecimatedBlock:
@@ -653,10 +702,16 @@ _TEMP_NAMES: dict[tuple[int, int], tuple[list[str], list[str]]] = {}
 
 
 @njit(cache=True, nogil=True)
-def _prepare_kernel(g, a, scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_a, st_g, st_a, tg, ta,
-                    vals, flags):
+def _prepare_kernel(g, a, st_g, st_a, tg, ta, adc, vals, flags):
     """One pass over m integer ADC samples: engineering values and S_* flags of every
-    channel, laid out as the decimator's (m, C) input [gyro, accel, temp gyro, temp accel]."""
+    channel, laid out as the decimator's (m, C) input [gyro, accel, temp gyro, temp accel].
+
+    ``g`` (m, N_g) and ``a`` (m, N_a) int64 codes; ``st_g``, ``st_a`` (m,) status words
+    (bit k = module k + 1); ``tg``, ``ta`` module temperatures, °C; ``adc`` =
+    (scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_a): per-module scale (rad/s
+    or m/s² per count) and offset (counts) and the end codes flagging saturation;
+    ``vals``, ``flags`` (m, C) the outputs."""
+    scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_a = adc
     m, ng = g.shape
     na = a.shape[1]
     for i in range(m):
@@ -808,18 +863,16 @@ class Preprocessor:
                     and sg.dtype.kind in "iu" and sa.dtype.kind in "iu" and (dec.ist[0] or not dec.align)):
                 # the whole bus path in one kernel call (the same kernels as below)
                 k, out = _bus_push_kernel(
-                    np.ascontiguousarray(g), np.ascontiguousarray(a), *ka[1], np.ascontiguousarray(sg),
+                    np.ascontiguousarray(g), np.ascontiguousarray(a), np.ascontiguousarray(sg),
                     np.ascontiguousarray(sa), np.ascontiguousarray(tg), np.ascontiguousarray(ta),
-                    np.ascontiguousarray(cn), tt, dec.n, dec.adc_dt, dec.max_gap, dec.restart_back, dec._ust,
-                    dec.ist, dec.fst, dec.sums, dec.cnt, dec.nsat, dec.nstat, dec.nzero)
+                    np.ascontiguousarray(cn), tt, ka[1], dec._config(), dec._ust, dec.ist, dec.fst, dec._acc())
                 return self._finish(DecimatedBlock(out[0][:k], out[1][:k], out[2][:k], out[3][:k], out[4][:k],
                                                    out[5][:k], out[6][:k], out[7][:k]))
             vals = np.empty((m, C))
             flags = np.empty((m, C), np.uint8)
             _prepare_kernel(np.ascontiguousarray(g, np.int64), np.ascontiguousarray(a, np.int64),
-                            *ka[1], np.asarray(status_gyro, np.int64),
-                            np.asarray(status_accel, np.int64), np.ascontiguousarray(tg),
-                            np.ascontiguousarray(ta), vals, flags)
+                            np.asarray(status_gyro, np.int64), np.asarray(status_accel, np.int64),
+                            np.ascontiguousarray(tg), np.ascontiguousarray(ta), ka[1], vals, flags)
             return self._finish(dec.push(vals, t, counter, flags))
         vg, fg = counts_to_units(np.nan_to_num(g.astype(float), nan=0.0), self.scale_g, self.cal_g.adc_offset,
                                  self.bits_g)
