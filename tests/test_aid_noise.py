@@ -73,7 +73,7 @@ def _inputs(s0, tr, seed):
     accel = tr.dv / DT + ba + np.asarray(cfg.accel_vrw) / math.sqrt(DT) * w[:, 3:6]
     gcfg = aiding.GnssConfig(rate_hz=5.0, pos_sigma_m=(0.0, 0.0, 0.0), pos_tau_s=120.0, pos_white_m=TRUE_POS,
                              vel_sigma_mps=0.0, vel_white_mps=(TRUE_VEL,) * 3)
-    tc = aiding.TruthChunk(t=tr.t, lat=tr.lat, lon=tr.lon, alt=tr.alt, v_ned=tr.vel_ned, q_bn=tr.q)
+    tc = aiding.TruthChunk(t=tr.t, lat=tr.lat, lon=tr.lon, alt=tr.alt, vel_ned=tr.vel_ned, q=tr.q)
     aux = aiding.to_log_columns(tr.t, aiding.GnssReceiver(gcfg, r_aid).step(tc))
     aux = {k: np.asarray(v, float) for k, v in aux.items() if k.startswith("gnss_")}
     # initial state off by 3 m / 0.3 m/s / 1° (an alignment's quality)

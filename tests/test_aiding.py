@@ -47,8 +47,8 @@ def _static_truth(t, lat=LAT0, lon=LON0, alt=ALT0, q=(1.0, 0.0, 0.0, 0.0), **kw)
     n = t.size
     return TruthChunk(
         t=t, lat=np.full(n, np.radians(lat)), lon=np.full(n, np.radians(lon)),
-        alt=np.broadcast_to(np.asarray(alt, float), (n,)).copy(), v_ned=np.zeros((n, 3)),
-        q_bn=np.tile(np.asarray(q, float), (n, 1)), **kw,
+        alt=np.broadcast_to(np.asarray(alt, float), (n,)).copy(), vel_ned=np.zeros((n, 3)),
+        q=np.tile(np.asarray(q, float), (n, 1)), **kw,
     )
 
 
@@ -277,7 +277,7 @@ def test_magnetometer_any_attitude_rotates_back_to_wmm():
     xyzw = rot.as_quat()
     q = np.column_stack([xyzw[:, 3], xyzw[:, :3]])  # scalar first, body→NED
     truth = TruthChunk(t=t, lat=np.full(n, np.radians(LAT0)), lon=np.full(n, np.radians(LON0)),
-                       alt=np.full(n, ALT0), v_ned=np.zeros((n, 3)), q_bn=q)
+                       alt=np.full(n, ALT0), vel_ned=np.zeros((n, 3)), q=q)
     m = aux.Magnetometer(_ideal_mag(), rng, decimal_year0=YEAR0)
     out = m.step(truth)
     body = np.column_stack([out["mag_x"], out["mag_y"], out["mag_z"]]) * 1e-6
@@ -295,7 +295,7 @@ def test_magnetometer_iron_noise_quantisation():
     xyzw = rot.as_quat()
     q = np.column_stack([xyzw[:, 3], xyzw[:, :3]])
     truth = TruthChunk(t=t, lat=np.full(n, np.radians(LAT0)), lon=np.full(n, np.radians(LON0)),
-                       alt=np.full(n, ALT0), v_ned=np.zeros((n, 3)), q_bn=q)
+                       alt=np.full(n, ALT0), vel_ned=np.zeros((n, 3)), q=q)
     S = ((1.02, 0.01, -0.005), (0.01, 0.98, 0.003), (-0.005, 0.003, 1.01))
     hard = (12.0, -7.5, 3.0)
     sigma = np.array([0.32, 0.32, 0.35])
@@ -458,12 +458,12 @@ def test_gnss_latency_reports_delayed_truth():
     t = np.arange(n) * 0.01
     lat = np.radians(LAT0) + 1e-6 * t  # linear motion: interpolation is exact
     v = np.column_stack([3.0 + 0.1 * t, np.zeros(n), -0.5 * np.ones(n)])
-    truth = TruthChunk(t=t, lat=lat, lon=np.full(n, np.radians(LON0)), alt=100.0 + 2.0 * t, v_ned=v,
-                       q_bn=np.tile([1.0, 0, 0, 0], (n, 1)))
+    truth = TruthChunk(t=t, lat=lat, lon=np.full(n, np.radians(LON0)), alt=100.0 + 2.0 * t, vel_ned=v,
+                       q=np.tile([1.0, 0, 0, 0], (n, 1)))
     def run(cuts):
         g = aux.GnssReceiver(cfg, np.random.default_rng(0))
         parts = [g.step(TruthChunk(t=truth.t[a:b], lat=truth.lat[a:b], lon=truth.lon[a:b], alt=truth.alt[a:b],
-                                   v_ned=truth.v_ned[a:b], q_bn=truth.q_bn[a:b]))
+                                   vel_ned=truth.vel_ned[a:b], q=truth.q[a:b]))
                  for a, b in zip(cuts[:-1], cuts[1:])]
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
@@ -494,7 +494,7 @@ def test_airspeed_air_relative_speed_scale_and_noise():
     v = np.column_stack([25.0 + np.sin(t / 50), 3.0 * np.ones(n), -1.0 * np.ones(n)])
     wind = np.array([-5.0, 4.0, 0.0])
     truth = TruthChunk(t=t, lat=np.full(n, np.radians(LAT0)), lon=np.full(n, np.radians(LON0)),
-                       alt=np.full(n, 500.0), v_ned=v, q_bn=np.tile([1.0, 0, 0, 0], (n, 1)), wind_ned=wind)
+                       alt=np.full(n, 500.0), vel_ned=v, q=np.tile([1.0, 0, 0, 0], (n, 1)), wind_ned=wind)
     tas = np.linalg.norm(v - wind, axis=1)
     cfg = AirspeedConfig(rate_hz=20.0, noise_mps=0.0, scale_factor_error=0.03)
     out = aux.Airspeed(cfg, np.random.default_rng(0)).step(truth)
@@ -524,8 +524,8 @@ def _flight_truth(n=12000, dt=0.01):
     lat = np.radians(LAT0) + np.cumsum(vn) * dt / 6.37e6
     lon = np.radians(LON0) + np.cumsum(ve) * dt / (6.37e6 * math.cos(math.radians(LAT0)))
     q = np.column_stack([np.cos(hd / 2), np.zeros(n), np.zeros(n), np.sin(hd / 2)])
-    return TruthChunk(t=t, lat=lat, lon=lon, alt=800.0 + 2 * t, v_ned=np.column_stack([vn, ve, -2 * np.ones(n)]),
-                      q_bn=q, wind_ned=np.array([3.0, -2.0, 0.0]))
+    return TruthChunk(t=t, lat=lat, lon=lon, alt=800.0 + 2 * t, vel_ned=np.column_stack([vn, ve, -2 * np.ones(n)]),
+                      q=q, wind_ned=np.array([3.0, -2.0, 0.0]))
 
 
 def _run(cfg, seed, truth, cuts):
@@ -533,7 +533,7 @@ def _run(cfg, seed, truth, cuts):
     parts = []
     for a, b in zip(cuts[:-1], cuts[1:]):
         parts.append(s.step(TruthChunk(t=truth.t[a:b], lat=truth.lat[a:b], lon=truth.lon[a:b], alt=truth.alt[a:b],
-                                       v_ned=truth.v_ned[a:b], q_bn=truth.q_bn[a:b], wind_ned=truth.wind_ned[a:b])))
+                                       vel_ned=truth.vel_ned[a:b], q=truth.q[a:b], wind_ned=truth.wind_ned[a:b])))
     return {name: {k: np.concatenate([p[name][k] for p in parts]) for k in parts[0][name]} for name in parts[0]}
 
 

@@ -282,7 +282,7 @@ def flight_truth():
 
 def _sim_aids(tr, rng, bcfg, mcfg, gcfg, outages):
     r_mag, r_baro, r_gnss = rng.spawn(3)
-    tc = aiding.TruthChunk(t=tr.t, lat=tr.lat, lon=tr.lon, alt=tr.alt, v_ned=tr.vel_ned, q_bn=tr.q)
+    tc = aiding.TruthChunk(t=tr.t, lat=tr.lat, lon=tr.lon, alt=tr.alt, vel_ned=tr.vel_ned, q=tr.q)
     mg = aiding.to_log_columns(tr.t, aiding.Magnetometer(mcfg, r_mag, decimal_year0=2026.0).step(tc))
     bs = aiding.Barometer(bcfg, r_baro).step(tc)
     bs = {"t": bs["t"], "baro_alt": baro.altitude_from_pressure(bs["baro_p"])}  # ISA, N = 0

@@ -41,8 +41,8 @@ from redins.core.config import load_model
 from redins.core.earth import radii_array
 from redins.core.rotations import quat_to_dcm_array
 from redins.core.magfield import TrackField
-from redins.sim.modules import strictly_increasing
 from redins.sim.rng import normals
+from redins.sim.truth import TruthChunk
 
 __all__ = [
     "AtmosphereConfig",
@@ -197,55 +197,6 @@ def load_aux_config(name_or_path: str | Path = "default") -> AuxConfig:
 # --------------------------------------------------------------------------------------
 # truth input and helpers
 # --------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class TruthChunk:
-    """Truth arrays of one chunk, m epochs (SI; angles in rad).
-
-    t (m,) s strictly increasing; lat, lon (m,) rad; alt (m,) m WGS84 ellipsoidal;
-    v_ned (m,3) m/s; q_bn (m,4) scalar-first body→NED; optional f_body (m,3) m/s²
-    specific force, wind_ned (m,3) or (3,) m/s, temp_c (m,) °C housing temperature.
-    """
-
-    t: np.ndarray
-    lat: np.ndarray
-    lon: np.ndarray
-    alt: np.ndarray
-    v_ned: np.ndarray
-    q_bn: np.ndarray
-    f_body: np.ndarray | None = None
-    wind_ned: np.ndarray | None = None
-    temp_c: np.ndarray | None = None
-
-    def __post_init__(self):
-        t = np.asarray(self.t, dtype=float).ravel()
-        m = t.size
-        conv = {"t": t}
-        for name in ("lat", "lon", "alt"):
-            a = np.asarray(getattr(self, name), dtype=float).ravel()
-            if a.size != m:
-                raise ValueError(f"TruthChunk.{name}: {a.size} values for {m} epochs")
-            conv[name] = a
-        for name, width in (("v_ned", 3), ("q_bn", 4)):
-            a = np.asarray(getattr(self, name), dtype=float).reshape(-1, width)
-            if a.shape[0] != m:
-                raise ValueError(f"TruthChunk.{name}: shape {a.shape}, expected ({m}, {width})")
-            conv[name] = a
-        if self.f_body is not None:
-            conv["f_body"] = np.asarray(self.f_body, dtype=float).reshape(m, 3)
-        if self.wind_ned is not None:
-            w = np.asarray(self.wind_ned, dtype=float)
-            conv["wind_ned"] = np.broadcast_to(w.reshape(-1, 3), (m, 3)) if w.size == 3 else w.reshape(m, 3)
-        if self.temp_c is not None:
-            conv["temp_c"] = np.asarray(self.temp_c, dtype=float).reshape(m)
-        if m > 1 and not strictly_increasing(t):
-            raise ValueError("TruthChunk.t must be strictly increasing")
-        for k, v in conv.items():
-            object.__setattr__(self, k, v)
-
-    def __len__(self) -> int:
-        return self.t.size
 
 
 def quat_to_dcm(q: np.ndarray) -> np.ndarray:
@@ -491,7 +442,7 @@ class Magnetometer:
         rows = self._sched.rows  # = idx, as a view where it can be
         b_ned = np.ascontiguousarray(self.field_ned(truth, rows))
         m = np.empty((idx.size, 3))
-        _mag_body(np.ascontiguousarray(truth.q_bn[rows]), b_ned, self.soft_iron, self.hard_iron_t, noise,
+        _mag_body(np.ascontiguousarray(truth.q[rows]), b_ned, self.soft_iron, self.hard_iron_t, noise,
                   self.noise_t, -1.0 if self.range_t is None else float(self.range_t), float(self.lsb_t), _UT,
                   m)  # C_n→b = C_b→nᵀ
         return {"t": truth.t[rows], "counter": cnt, "mag_x": m[:, 0], "mag_y": m[:, 1], "mag_z": m[:, 2]}
@@ -598,8 +549,8 @@ class GnssReceiver:
 
     def _delayed_truth(self, truth: TruthChunk, idx: np.ndarray):
         if self.latency_s == 0.0:
-            return truth.lat[idx], truth.lon[idx], truth.alt[idx], truth.v_ned[idx]
-        cols = {"t": truth.t, "lat": truth.lat, "lon": truth.lon, "alt": truth.alt, "v": truth.v_ned}
+            return truth.lat[idx], truth.lon[idx], truth.alt[idx], truth.vel_ned[idx]
+        cols = {"t": truth.t, "lat": truth.lat, "lon": truth.lon, "alt": truth.alt, "v": truth.vel_ned}
         if self._buf is not None:
             cols = {k: np.concatenate([self._buf[k], v]) for k, v in cols.items()}
         tq = truth.t[idx] - self.latency_s
@@ -676,7 +627,7 @@ class Airspeed:
         cfg = self.cfg
         wind = truth.wind_ned[rows] if truth.wind_ned is not None else np.zeros((0, 3))
         a = np.empty(idx.size)
-        _airspeed_kernel(truth.v_ned[rows], wind, truth.wind_ned is not None, noise, 1.0 + self.scale_factor,
+        _airspeed_kernel(truth.vel_ned[rows], wind, truth.wind_ned is not None, noise, 1.0 + self.scale_factor,
                          float(cfg.bias_mps), float(cfg.noise_mps), float(cfg.resolution_mps), a)
         return {"t": truth.t[rows], "counter": cnt, "airspeed": a}
 

@@ -37,7 +37,6 @@ from redins.geometry import axes as geometry
 from redins.io.logio import TableWriter, nav_columns, write_sidecar
 from redins.sensors.presets import load_sensor_preset
 from redins.sim.aiding import AuxSensors, load_aux_config, to_log_columns
-from redins.sim.aiding import TruthChunk as AidTruth
 from redins.sim.faults import Fault
 from redins.sim.modules import make_imu
 from redins.sim.scenario import load_scenario
@@ -337,9 +336,8 @@ class Simulator:
             yield tr, ep
 
     def _aiding_columns(self, ep) -> dict[str, np.ndarray]:
-        truth = AidTruth(ep.t, ep.lat, ep.lon, ep.alt, ep.vel_ned, ep.q, f_body=ep.f_b, wind_ned=ep.wind_ned)
         cols: dict[str, np.ndarray] = {}
-        for samples in self.aiding.step(truth).values():
+        for samples in self.aiding.step(ep).values():
             cols.update(to_log_columns(ep.t, samples))
         return cols
 

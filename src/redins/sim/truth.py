@@ -6,21 +6,58 @@ frame forward-right-down; q is q_b→n scalar first (``/work/shared/CONVENTIONS.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from redins.core import rotations as rot
+from redins.sim.module_model import strictly_increasing
+
+
+_VECTORS = ("euler", "omega_b", "f_b", "dtheta", "dv")
+"""Optional (m, 3) fields of :class:`TruthChunk`."""
 
 
 @dataclass
 class TruthChunk:
-    """Truth samples (SI). t (m,) s; lat, lon (m,) rad; alt (m,) m WGS84 ellipsoidal;
-    vel_ned (m,3) m/s; q (m,4) q_b→n scalar first (w ≥ 0); euler (m,3) roll, pitch,
-    heading rad (heading in (−π, π]); omega_b (m,3) ω_ib^b rad/s and f_b (m,3) specific
-    force m/s² at t; dtheta (m,3) rad and dv (m,3) m/s: ∫ω_ib^b dt and ∫f^b dt over
-    (t − 1/rate, t] (NaN where not defined); airspeed (m,) m/s true airspeed incl. gusts;
-    wind_ned (m,3) m/s total wind (steady + gust)."""
+    """Truth samples of one chunk, m epochs: the one truth type of the simulator (the
+    trajectory generator writes it, the inertial and auxiliary-sensor models and the
+    evaluation read it). SI units, angles in rad.
+
+    Attributes
+    ----------
+    t : ndarray, shape (m,)
+        Time, s, strictly increasing.
+    lat, lon : ndarray, shape (m,)
+        Geodetic latitude and longitude, rad (WGS84).
+    alt : ndarray, shape (m,)
+        Height above the WGS84 ellipsoid, m.
+    vel_ned : ndarray, shape (m, 3)
+        Velocity over ground in the NED frame, m/s.
+    q : ndarray, shape (m, 4)
+        Attitude quaternion q_b→n (body forward-right-down to NED), scalar first, w ≥ 0.
+    euler : ndarray, shape (m, 3), optional
+        Roll, pitch, heading, rad (heading in (−π, π]).
+    omega_b : ndarray, shape (m, 3), optional
+        Angular rate ω_ib^b in the body frame at t, rad/s.
+    f_b : ndarray, shape (m, 3), optional
+        Specific force in the body frame at t, m/s².
+    dtheta, dv : ndarray, shape (m, 3), optional
+        ∫ω_ib^b dt (rad) and ∫f^b dt (m/s) over (t − 1/rate, t] (NaN where not defined).
+    airspeed : ndarray, shape (m,), optional
+        True airspeed including gusts, m/s.
+    wind_ned : ndarray, shape (m, 3) or (3,), optional
+        Total wind (steady + gust) in NED, m/s; a (3,) constant is broadcast to (m, 3).
+    temp_c : ndarray, shape (m,), optional
+        Housing temperature, °C (the flight truth has none: ``sim.temperature``).
+
+    Fields left ``None`` are not known; a model that needs one says so.
+
+    Raises
+    ------
+    ValueError
+        A field whose shape does not match m epochs, or t not strictly increasing.
+    """
 
     t: np.ndarray
     lat: np.ndarray
@@ -28,49 +65,80 @@ class TruthChunk:
     alt: np.ndarray
     vel_ned: np.ndarray
     q: np.ndarray
-    euler: np.ndarray
-    omega_b: np.ndarray
-    f_b: np.ndarray
-    dtheta: np.ndarray
-    dv: np.ndarray
-    airspeed: np.ndarray
-    wind_ned: np.ndarray
+    euler: np.ndarray | None = None
+    omega_b: np.ndarray | None = None
+    f_b: np.ndarray | None = None
+    dtheta: np.ndarray | None = None
+    dv: np.ndarray | None = None
+    airspeed: np.ndarray | None = None
+    wind_ned: np.ndarray | None = None
+    temp_c: np.ndarray | None = None
+
+    def __post_init__(self):
+        # float64 arrays pass through as they are (views, no copies)
+        t = np.asarray(self.t, dtype=float).ravel()
+        m = t.size
+        self.t = t
+        for name in ("lat", "lon", "alt", "airspeed", "temp_c"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            a = np.asarray(v, dtype=float).ravel()
+            if a.size != m:
+                raise ValueError(f"TruthChunk.{name}: {a.size} values for {m} epochs")
+            setattr(self, name, a)
+        for name, width in (("vel_ned", 3), ("q", 4)) + tuple((n, 3) for n in _VECTORS):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            a = np.asarray(v, dtype=float)
+            if a.ndim != 2 or a.shape != (m, width):
+                if a.size != m * width:
+                    raise ValueError(f"TruthChunk.{name}: shape {a.shape}, expected ({m}, {width})")
+                a = a.reshape(m, width)
+            setattr(self, name, a)
+        if self.wind_ned is not None:
+            w = np.asarray(self.wind_ned, dtype=float)
+            if w.shape != (m, 3):
+                if w.size == 3:
+                    w = np.broadcast_to(w.reshape(-1, 3), (m, 3))
+                elif w.size == 3 * m:
+                    w = w.reshape(m, 3)
+                else:
+                    raise ValueError(f"TruthChunk.wind_ned: shape {w.shape}, expected ({m}, 3) or (3,)")
+            self.wind_ned = w
+        if m > 1 and not strictly_increasing(t):
+            raise ValueError("TruthChunk.t must be strictly increasing")
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
 
-    # aliases used by the auxiliary-sensor models (redins.sim.aiding.TruthChunk fields)
-    @property
-    def v_ned(self) -> np.ndarray:
-        return self.vel_ned
-
-    @property
-    def q_bn(self) -> np.ndarray:
-        return self.q
-
-    @property
-    def f_body(self) -> np.ndarray:
-        return self.f_b
-
-    @property
-    def temp_c(self):
-        """No housing temperature in the flight truth (see sim.temperature)."""
-        return None
-
     @classmethod
     def concatenate(cls, chunks: list["TruthChunk"]) -> "TruthChunk":
-        names = [f.name for f in cls.__dataclass_fields__.values()]
-        return cls(**{n: np.concatenate([getattr(c, n) for c in chunks]) for n in names})
+        """One chunk of consecutive chunks (a field is kept where every chunk has it)."""
+        names = [f.name for f in fields(cls)]
+        return cls(**{n: (np.concatenate([getattr(c, n) for c in chunks])
+                          if all(getattr(c, n) is not None for c in chunks) else None) for n in names})
 
     def slice(self, a: int, b: int) -> "TruthChunk":
-        names = [f.name for f in self.__dataclass_fields__.values()]
-        return TruthChunk(**{n: getattr(self, n)[a:b] for n in names})
+        """Epochs a … b − 1."""
+        return TruthChunk(**{f.name: (None if getattr(self, f.name) is None else getattr(self, f.name)[a:b])
+                             for f in fields(self)})
 
     def to_frame(self):
-        """pandas DataFrame with the CONVENTIONS truth columns (degrees at this edge)."""
+        """pandas DataFrame with the CONVENTIONS truth columns (degrees at this edge).
+
+        Returns
+        -------
+        pandas.DataFrame
+            t s; lat, lon deg; alt m; vn, ve, vd m/s; roll, pitch deg, heading deg in
+            [0, 360); qw … qz (q_b→n); airspeed m/s (where known).
+        """
         import pandas as pd
 
-        return pd.DataFrame({
+        if self.euler is None:
+            raise ValueError("TruthChunk.to_frame: the chunk has no euler angles")
+        cols = {
             "t": self.t,
             "lat": np.degrees(self.lat),
             "lon": np.degrees(self.lon),
@@ -85,8 +153,10 @@ class TruthChunk:
             "qx": self.q[:, 1],
             "qy": self.q[:, 2],
             "qz": self.q[:, 3],
-            "airspeed": self.airspeed,
-        })
+        }
+        if self.airspeed is not None:
+            cols["airspeed"] = self.airspeed
+        return pd.DataFrame(cols)
 
 
 @dataclass
