@@ -19,7 +19,20 @@ def _arr(tab, name):
 
 
 def match_times(t_est: np.ndarray, t_true: np.ndarray, tol: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (i_est, i_true) of the epochs present in both time columns (within tol s)."""
+    """Indices (i_est, i_true) of the epochs present in both time columns (within tol s).
+
+    Parameters
+    ----------
+    t_est, t_true : ndarray
+        Time columns, s.
+    tol : float, optional
+        Match tolerance, s.
+
+    Returns
+    -------
+    i_est, i_true : ndarray of int
+        Indices of the shared epochs in each.
+    """
     j = np.searchsorted(t_true, t_est)
     j = np.clip(j, 0, t_true.size - 1)
     jm = np.clip(j - 1, 0, t_true.size - 1)
@@ -29,7 +42,22 @@ def match_times(t_est: np.ndarray, t_true: np.ndarray, tol: float = 1e-6) -> tup
 
 
 def nav_errors(est, truth) -> dict[str, np.ndarray]:
-    """Errors of ``est`` at the epochs it shares with ``truth`` (both column tables)."""
+    """Errors of ``est`` at the epochs it shares with ``truth`` (both column tables).
+
+    Parameters
+    ----------
+    est, truth : mapping of str to ndarray
+        Navigation-output column tables (CONVENTIONS: t s, lat/lon deg, alt m, vn/ve/vd
+        m/s, roll/pitch/heading deg).
+
+    Returns
+    -------
+    dict of str to ndarray
+        Errors est − truth at the shared epochs: ``t`` s; ``north``, ``east``, ``down``,
+        ``horizontal`` m (NED at the true position); ``vn``, ``ve``, ``vd``,
+        ``ground_speed`` m/s; ``roll``, ``pitch``, ``heading`` deg (wrapped to ±180°) and
+        ``attitude`` deg (rotation angle of the attitude error).
+    """
     ie, it = match_times(_arr(est, "t"), _arr(truth, "t"))
     lat_t = np.radians(_arr(truth, "lat")[it])
     alt_t = _arr(truth, "alt")[it]

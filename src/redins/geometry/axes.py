@@ -89,6 +89,18 @@ def parse_spec(spec: str) -> tuple[str, dict[str, Any]]:
     are accepted as aliases of ``alpha_deg``/``beta_deg`` (degrees). Examples:
     ``"pyramid:alpha=35.26,beta=45"`` → ``("pyramid", {"alpha_deg": 35.26, "beta_deg": 45.0})``,
     ``"cone:5:alpha=30"`` → ``("cone", {"n": 5, "alpha_deg": 30.0})``.
+
+    Parameters
+    ----------
+    spec : str
+        Geometry spec, e.g. ``"cone:5:alpha=30"``.
+
+    Returns
+    -------
+    name : str
+        The geometry name.
+    params : dict
+        Its parameters (angles in degrees, ``n`` an int).
     """
     if not isinstance(spec, str) or not spec.strip():
         raise ConfigError(f"geometry spec {spec!r}: empty; expected one of {', '.join(geometry_names())}")
@@ -133,6 +145,18 @@ def axes(spec: str, **params: Any) -> np.ndarray:
     Parameters may be inside the spec (see ``parse_spec``) or keyword arguments
     (``alpha_deg``/``alpha``, ``beta_deg``/``beta``, ``n``, ``axes``); angles in degrees.
     A parameter given both ways with different values is refused.
+
+    Parameters
+    ----------
+    spec : str
+        Geometry name or spec (see :func:`parse_spec`).
+    **params
+        ``alpha_deg``, ``beta_deg`` (deg), ``n``, ``axes`` (rows).
+
+    Returns
+    -------
+    ndarray, shape (N, 3)
+        Unit axes, instrument frame.
     """
     name, inline = parse_spec(spec)
     merged = dict(inline)
@@ -158,6 +182,16 @@ def mounting_matrix(spec: Any) -> np.ndarray:
     Y = −body y (left), Z = −body z (up): C = diag(1, −1, −1). ``"identity"``: C = I.
     A 3×3 nested list must be a proper rotation (CᵀC = I and det C = +1 within 1e-6);
     it is returned projected onto the nearest rotation so that downstream algebra is exact.
+
+    Parameters
+    ----------
+    spec : str or array_like, shape (3, 3)
+        ``"upright"``, ``"identity"`` or a rotation matrix.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        C, instrument → body FRD (a proper rotation).
     """
     if isinstance(spec, str):
         key = spec.strip().lower()
@@ -184,7 +218,20 @@ def mounting_matrix(spec: Any) -> np.ndarray:
 
 
 def to_body(H: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """Axes expressed in the body frame: ``z = H x_instr = (H Cᵀ) x_body``."""
+    """Axes expressed in the body frame: ``z = H x_instr = (H Cᵀ) x_body``.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+    C : ndarray, shape (3, 3)
+        Rotation instrument → body FRD.
+
+    Returns
+    -------
+    ndarray, shape (N, 3)
+        H Cᵀ, the axes in the body frame.
+    """
     return np.asarray(H) @ np.asarray(C).T
 
 
@@ -216,6 +263,20 @@ def from_sidecar(section: dict[str, Any], source: str) -> tuple[np.ndarray, np.n
     A shared key that neither geometry takes is ignored, so that a command-line override
     such as ``gyro = "orthogonal"`` works over a sidecar written for a pyramid.
     Errors name ``source`` and the key.
+
+    Parameters
+    ----------
+    section : dict
+        The ``[geometry]`` table.
+    source : str
+        Where it came from (named in errors).
+
+    Returns
+    -------
+    h_gyro, h_accel : ndarray, shape (N, 3)
+        Unit axes, instrument frame.
+    C : ndarray, shape (3, 3)
+        Mounting rotation instrument → body FRD.
     """
     if not isinstance(section, dict):
         raise ConfigError(f"{source}: [geometry] must be a table")
@@ -294,7 +355,18 @@ def _as_H(H: Any) -> np.ndarray:
 
 
 def rank(H: Any) -> int:
-    """Numerical rank of H (relative singular-value tolerance 1e-9)."""
+    """Numerical rank of H (relative singular-value tolerance 1e-9).
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+
+    Returns
+    -------
+    int
+        The numerical rank.
+    """
     H = _as_H(H)
     if H.shape[0] == 0:
         return 0
@@ -308,7 +380,18 @@ def _require_rank3(H: np.ndarray) -> None:
 
 
 def ls_pinv(H: Any) -> np.ndarray:
-    """Least-squares estimator matrix (HᵀH)⁻¹Hᵀ, shape (3, N): ``x̂ = ls_pinv(H) @ z``."""
+    """Least-squares estimator matrix (HᵀH)⁻¹Hᵀ, shape (3, N): ``x̂ = ls_pinv(H) @ z``.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+
+    Returns
+    -------
+    ndarray, shape (3, N)
+        (HᵀH)⁻¹Hᵀ.
+    """
     H = _as_H(H)
     _require_rank3(H)
     return np.linalg.pinv(H)  # equals (HᵀH)⁻¹Hᵀ for full column rank, via the stabler SVD
@@ -316,7 +399,20 @@ def ls_pinv(H: Any) -> np.ndarray:
 
 def wls_pinv(H: Any, var: Any) -> np.ndarray:
     """Weighted LS (BLUE for independent noise) matrix (HᵀWH)⁻¹HᵀW, W = diag(1/var),
-    shape (3, N). ``var``: per-sensor noise variances (measurement unit squared), > 0."""
+    shape (3, N). ``var``: per-sensor noise variances (measurement unit squared), > 0.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+    var : array_like, shape (N,)
+        Noise variances, measurement unit squared (> 0).
+
+    Returns
+    -------
+    ndarray, shape (3, N)
+        (HᵀWH)⁻¹HᵀW.
+    """
     H = _as_H(H)
     var = np.asarray(var, dtype=float)
     if var.shape != (H.shape[0],) or not np.all(np.isfinite(var)) or np.any(var <= 0):
@@ -328,7 +424,20 @@ def wls_pinv(H: Any, var: Any) -> np.ndarray:
 
 
 def wls_covariance(H: Any, var: Any) -> np.ndarray:
-    """Covariance (HᵀWH)⁻¹ of the WLS estimate, W = diag(1/var), 3×3."""
+    """Covariance (HᵀWH)⁻¹ of the WLS estimate, W = diag(1/var), 3×3.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+    var : array_like, shape (N,)
+        Noise variances, measurement unit squared.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        (HᵀWH)⁻¹, measurement unit squared, instrument frame.
+    """
     A = wls_pinv(H, var)
     return (A * np.asarray(var, dtype=float)[None, :]) @ A.T
 
@@ -337,7 +446,18 @@ def parity_matrix(H: Any) -> np.ndarray:
     """Parity matrix V, shape (N−3, N): orthonormal rows spanning the left null space of H,
     so V H = 0 and V Vᵀ = I (from the SVD of H). Its rows are defined up to an orthogonal
     transformation (for N = 4: up to sign); the column norms |V[:, k]| are unique. For N = 3
-    the result has shape (0, 3)."""
+    the result has shape (0, 3).
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+
+    Returns
+    -------
+    ndarray, shape (N − 3, N)
+        V with V H = 0, V Vᵀ = I.
+    """
     H = _as_H(H)
     _require_rank3(H)
     U, _, _ = np.linalg.svd(H, full_matrices=True)
@@ -345,27 +465,73 @@ def parity_matrix(H: Any) -> np.ndarray:
 
 
 def information(H: Any) -> np.ndarray:
-    """HᵀH (3×3) — the information matrix per unit noise variance."""
+    """HᵀH (3×3) — the information matrix per unit noise variance.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        HᵀH.
+    """
     H = _as_H(H)
     return H.T @ H
 
 
 def noise_factors(H: Any) -> np.ndarray:
-    """sqrt(diag((HᵀH)⁻¹)), shape (3,): 1σ error of x̂ along X, Y, Z per unit sensor σ."""
+    """sqrt(diag((HᵀH)⁻¹)), shape (3,): 1σ error of x̂ along X, Y, Z per unit sensor σ.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        1σ per axis X, Y, Z per unit sensor σ.
+    """
     H = _as_H(H)
     _require_rank3(H)
     return np.sqrt(np.diag(np.linalg.inv(H.T @ H)))
 
 
 def gdop(H: Any) -> float:
-    """sqrt(trace((HᵀH)⁻¹)): RMS length of the estimation error per unit sensor σ."""
+    """sqrt(trace((HᵀH)⁻¹)): RMS length of the estimation error per unit sensor σ.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+
+    Returns
+    -------
+    float
+        √trace((HᵀH)⁻¹).
+    """
     H = _as_H(H)
     _require_rank3(H)
     return float(math.sqrt(np.trace(np.linalg.inv(H.T @ H))))
 
 
 def chi2_threshold(dof: int, pfa: float) -> float:
-    """Detection threshold T of the χ² test: P(χ²(dof) > T) = pfa."""
+    """Detection threshold T of the χ² test: P(χ²(dof) > T) = pfa.
+
+    Parameters
+    ----------
+    dof : int
+        Degrees of freedom.
+    pfa : float
+        False-alarm probability.
+
+    Returns
+    -------
+    float
+        T.
+    """
 
     _check_prob(pfa, "pfa")
     if dof < 1:
@@ -381,7 +547,20 @@ def _check_prob(p: float, name: str) -> None:
 @lru_cache(maxsize=256)
 def noncentrality(dof: int, pfa: float, pmd: float) -> float:
     """λ0 with P(ncχ²(dof, λ0) > T) = 1 − pmd at the threshold T = chi2_threshold(dof, pfa):
-    the smallest noncentrality detected with probability 1 − pmd."""
+    the smallest noncentrality detected with probability 1 − pmd.
+
+    Parameters
+    ----------
+    dof : int
+        Degrees of freedom.
+    pfa, pmd : float
+        False-alarm and missed-detection probabilities.
+
+    Returns
+    -------
+    float
+        λ0.
+    """
     from scipy.optimize import brentq
 
     _check_prob(pmd, "pmd")
@@ -400,7 +579,18 @@ def noncentrality(dof: int, pfa: float, pmd: float) -> float:
 
 
 def parity_norms(H: Any) -> np.ndarray:
-    """|V[:, k]| per sensor, shape (N,). Equal to sqrt(1 − h_kᵀ(HᵀH)⁻¹h_k); zeros for N = 3."""
+    """|V[:, k]| per sensor, shape (N,). Equal to sqrt(1 − h_kᵀ(HᵀH)⁻¹h_k); zeros for N = 3.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        |V[:, k]|.
+    """
     return np.linalg.norm(parity_matrix(H), axis=0)
 
 
@@ -411,6 +601,20 @@ def mdb(H: Any, sigma: float = 1.0, pfa: float = 1e-3, pmd: float = 1e-3) -> np.
     probability ``pfa``. A bias b on sensor k makes it noncentral with λ = |V[:, k]|² b²/σ²;
     MDB_k = σ·sqrt(λ0)/|V[:, k]| is the bias detected with probability 1 − ``pmd``.
     inf where |V[:, k]| ≈ 0 (a fault there is invisible) and for N = 3.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+    sigma : float, optional
+        Sensor noise 1σ (the unit of the results' biases).
+    pfa, pmd : float, optional
+        False-alarm and missed-detection probabilities of the χ² parity test.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        Minimum detectable bias per sensor, unit of ``sigma`` (inf: undetectable).
     """
     H = _as_H(H)
     N = H.shape[0]
@@ -448,6 +652,20 @@ def figures(H: Any, sigma: float = 1.0, pfa: float = 1e-3, pmd: float = 1e-3) ->
     ``max_mdb`` (unit of ``sigma``); ``detectable`` (N ≥ 4 and every |V[:, k]| > 0);
     ``isolable`` (N ≥ 5 and no two parity columns parallel). A rank-deficient H gives
     ``observable=False`` and inf for the accuracy figures.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+    sigma : float, optional
+        Sensor noise 1σ (the unit of the results' biases).
+    pfa, pmd : float, optional
+        False-alarm and missed-detection probabilities of the χ² parity test.
+
+    Returns
+    -------
+    dict
+        The figures named above.
     """
     H = _as_H(H)
     N = H.shape[0]
@@ -484,7 +702,24 @@ def figures(H: Any, sigma: float = 1.0, pfa: float = 1e-3, pmd: float = 1e-3) ->
 def figures_without(H: Any, k: int, sigma: float = 1.0, pfa: float = 1e-3,
                     pmd: float = 1e-3) -> dict[str, Any]:
     """``figures`` of the block after sensor ``k`` (0-based row index) has failed and been
-    excluded; adds ``failed`` = k."""
+    excluded; adds ``failed`` = k.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+    k : int
+        Row index of the failed sensor.
+    sigma : float, optional
+        Sensor noise 1σ (the unit of the results' biases).
+    pfa, pmd : float, optional
+        False-alarm and missed-detection probabilities of the χ² parity test.
+
+    Returns
+    -------
+    dict
+        :func:`figures` of the remaining axes, plus ``failed``.
+    """
     H = _as_H(H)
     if not 0 <= k < H.shape[0]:
         raise IndexError(f"sensor index {k} out of range 0..{H.shape[0] - 1}")
@@ -494,14 +729,42 @@ def figures_without(H: Any, k: int, sigma: float = 1.0, pfa: float = 1e-3,
 
 
 def failure_table(H: Any, sigma: float = 1.0, pfa: float = 1e-3, pmd: float = 1e-3) -> list[dict[str, Any]]:
-    """``figures_without(H, k)`` for every sensor k = 0..N−1."""
+    """``figures_without(H, k)`` for every sensor k = 0..N−1.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+    sigma : float, optional
+        Sensor noise 1σ (the unit of the results' biases).
+    pfa, pmd : float, optional
+        False-alarm and missed-detection probabilities of the χ² parity test.
+
+    Returns
+    -------
+    list of dict
+        One :func:`figures_without` row per sensor.
+    """
     H = _as_H(H)
     return [figures_without(H, k, sigma, pfa, pmd) for k in range(H.shape[0])]
 
 
 def azimuth_elevation(H: Any) -> tuple[np.ndarray, np.ndarray]:
     """Azimuth about Z from X (rad, in [0, 2π)) and elevation above the XY plane (rad) of
-    each axis."""
+    each axis.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, rows in the instrument frame.
+
+    Returns
+    -------
+    azimuth : ndarray, shape (N,)
+        rad in [0, 2π), about Z from X.
+    elevation : ndarray, shape (N,)
+        rad above the XY plane.
+    """
     H = _as_H(H)
     az = np.mod(np.arctan2(H[:, 1], H[:, 0]), 2.0 * np.pi)
     el = np.arctan2(H[:, 2], np.hypot(H[:, 0], H[:, 1]))

@@ -44,7 +44,13 @@ CRITERIA: tuple[str, ...] = ("isotropy", "horizontal", "detectability", "failsaf
 
 def families() -> tuple[str, ...]:
     """The design families: every registered geometry kind with a
-    :class:`~redins.geometry.spec.DesignFamily` (cone, pyramid, …), then ``"free"``."""
+    :class:`~redins.geometry.spec.DesignFamily` (cone, pyramid, …), then ``"free"``.
+
+    Returns
+    -------
+    tuple of str
+        The family names.
+    """
     return tuple(sorted(k.name for k in GEOMETRIES.values() if k.design is not None)) + ("free",)
 
 
@@ -61,7 +67,23 @@ _ANG_LO, _ANG_HI = math.radians(0.5), math.radians(89.5)
 class DesignResult:
     """Optimal design. ``params``: ``alpha_deg`` (cone, pyramid), ``beta_deg`` (pyramid),
     ``azimuth_deg``/``elevation_deg`` lists (free). ``H``: the axes (N, 3), instrument frame.
-    ``value``: the criterion J at the optimum. ``figures``: ``geometry.figures(H)``."""
+    ``value``: the criterion J at the optimum. ``figures``: ``geometry.figures(H)``.
+
+    Attributes
+    ----------
+    family, criterion : str
+        The design family and the criterion optimised.
+    n : int
+        Number of sensors.
+    params : dict
+        The optimal parameters, deg.
+    H : ndarray, shape (N, 3)
+        The axes, instrument frame.
+    value : float
+        The criterion at the optimum.
+    figures : dict
+        ``geometry.figures(H)``.
+    """
 
     family: str
     criterion: str
@@ -120,7 +142,24 @@ def _terms(H: np.ndarray, criterion: str, w: np.ndarray, lam0: float) -> tuple[f
 
 def criterion_value(H: Any, criterion: str = "isotropy", weights: Any = DEFAULT_WEIGHTS,
                     pfa: float = 1e-3, pmd: float = 1e-3) -> float:
-    """The criterion J (see the module docstring) of the axes ``H`` (N, 3); inf if rank < 3."""
+    """The criterion J (see the module docstring) of the axes ``H`` (N, 3); inf if rank < 3.
+
+    Parameters
+    ----------
+    H : array_like, shape (N, 3)
+        Sensor axes, instrument frame.
+    criterion : str, optional
+        ``"isotropy"``, ``"horizontal"``, ``"detectability"``, … (module docstring).
+    weights : array_like, shape (3,), optional
+        Axis weights (x, y, z) of ``"horizontal"``.
+    pfa, pmd : float, optional
+        Test probabilities of ``"detectability"``.
+
+    Returns
+    -------
+    float
+        J (inf if rank < 3).
+    """
     H = np.asarray(H, dtype=float)
     lam0 = _lam0(criterion, H.shape[0], pfa, pmd)
     J, _ = _terms(H, criterion, _check_weights(weights), lam0)
@@ -198,6 +237,30 @@ def optimize(family: str = "cone", n: int | None = None, criterion: str = "isotr
     by ``"horizontal"``, ``pfa``/``pmd`` by ``"detectability"``. ``beta_deg`` fixes the
     pyramid's β (degrees) instead of optimising it. ``starts`` random starts (seeded by
     ``seed``) for the free family; cone and pyramid are searched on a grid then polished.
+
+    Parameters
+    ----------
+    family : str, optional
+        ``"cone"``, ``"pyramid"`` or ``"free"``.
+    n : int, optional
+        Number of sensors (default 4).
+    criterion : str, optional
+        The criterion (see :func:`criterion_value`).
+    weights : array_like, shape (3,), optional
+        Axis weights of ``"horizontal"``.
+    pfa, pmd : float, optional
+        Test probabilities of ``"detectability"``.
+    beta_deg : float, optional
+        Fixed pyramid β, deg.
+    starts : int, optional
+        Random starts of the free family.
+    seed : int, optional
+        Their seed.
+
+    Returns
+    -------
+    DesignResult
+        The optimal design.
     """
     family = str(family).lower()
     criterion = str(criterion).lower()

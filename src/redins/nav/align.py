@@ -23,7 +23,18 @@ G0 = 9.80665  # m/s², used for the coordinated-turn relation and the tilt σ
 
 
 def level(f_body_mean: np.ndarray) -> tuple[float, float]:
-    """(roll, pitch) in rad from the mean specific force of a resting block (body FRD)."""
+    """(roll, pitch) in rad from the mean specific force of a resting block (body FRD).
+
+    Parameters
+    ----------
+    f_body_mean : ndarray, shape (3,)
+        Mean specific force in the body frame (FRD), m/s².
+
+    Returns
+    -------
+    tuple of float
+        (roll, pitch), rad.
+    """
     fx, fy, fz = (float(v) for v in f_body_mean)
     roll = math.atan2(-fy, -fz)
     pitch = math.atan2(fx, math.hypot(fy, fz))
@@ -31,7 +42,22 @@ def level(f_body_mean: np.ndarray) -> tuple[float, float]:
 
 
 def mag_heading(mag_body: np.ndarray, roll: float, pitch: float, declination: float = 0.0) -> float:
-    """True heading (rad, (−π, π]) from a body-frame magnetometer reading and attitude."""
+    """True heading (rad, (−π, π]) from a body-frame magnetometer reading and attitude.
+
+    Parameters
+    ----------
+    mag_body : ndarray, shape (3,)
+        Magnetic field in the body frame (FRD), any unit.
+    roll, pitch : float
+        Attitude, rad.
+    declination : float, optional
+        Magnetic declination added, rad.
+
+    Returns
+    -------
+    float
+        True heading, rad in (−π, π].
+    """
     mx, my, mz = (float(v) for v in mag_body)
     cr, sr = math.cos(roll), math.sin(roll)
     cp, sp = math.cos(pitch), math.sin(pitch)
@@ -45,7 +71,17 @@ def mag_heading(mag_body: np.ndarray, roll: float, pitch: float, declination: fl
 @dataclass
 class Alignment:
     """Result of an alignment: roll, pitch, heading (rad) and their 1σ (rad), the method
-    used (``"static"``, ``"gnss-level"``, ``"gnss-turn"``)."""
+    used (``"static"``, ``"gnss-level"``, ``"gnss-turn"``).
+
+    Attributes
+    ----------
+    roll, pitch, heading : float
+        Attitude body FRD → NED, rad.
+    sigma : ndarray, shape (3,)
+        1σ of roll, pitch, heading, rad.
+    method : str
+        ``"static"``, ``"gnss-level"`` or ``"gnss-turn"``.
+    """
 
     roll: float
     pitch: float
@@ -59,7 +95,24 @@ class Alignment:
         return np.asarray(euler_to_quat(self.roll, self.pitch, self.heading))
 
     def initial_state(self, t: float, lat: float, lon: float, alt: float, vel_ned) -> "InitialState":
-        """A :class:`redins.nav.chain.InitialState` with this attitude (rad, m, m/s)."""
+        """A :class:`redins.nav.chain.InitialState` with this attitude (rad, m, m/s).
+
+        Parameters
+        ----------
+        t : float
+            Time, s.
+        lat, lon : float
+            Geodetic latitude and longitude, rad.
+        alt : float
+            Height above the ellipsoid, m.
+        vel_ned : array_like, shape (3,)
+            Velocity in NED, m/s.
+
+        Returns
+        -------
+        InitialState
+            The navigation state at ``t`` with this alignment's attitude.
+        """
         return InitialState(float(t), float(lat), float(lon), float(alt),
                             np.asarray(vel_ned, dtype=float).reshape(3), self.q)
 
@@ -84,6 +137,30 @@ def static_alignment(f_body: np.ndarray, mag_body: np.ndarray | None = None, *, 
     inclination of the measured field, ``mag_noise``/``mag_bias_sigma`` per axis in the
     magnetometer's unit. Without a magnetometer, ``heading`` (rad) must be given and gets
     ``heading_sigma``.
+
+    Parameters
+    ----------
+    f_body : ndarray, shape (k, 3)
+        Epoch means of the specific force, body FRD, m/s².
+    mag_body : ndarray, shape (k, 3), optional
+        Magnetometer readings, body FRD, any unit (NaN rows ignored).
+    dt : float
+        Epoch length, s.
+    declination : float, optional
+        Magnetic declination, rad.
+    heading : float, optional
+        Heading to use without a magnetometer, rad.
+    accel_bias_sigma, accel_vrw : float, optional
+        Accelerometer bias 1σ (m/s²) and velocity random walk (m/s/√s).
+    mag_noise, mag_bias_sigma : float, optional
+        Magnetometer noise and bias 1σ per axis, in its unit.
+    declination_sigma, heading_sigma : float, optional
+        1σ of the declination and of a given ``heading``, rad.
+
+    Returns
+    -------
+    Alignment
+        Attitude, its 1σ and ``method="static"``.
     """
     f = np.asarray(f_body, dtype=float).reshape(-1, 3)
     ok = np.all(np.isfinite(f), axis=1)
@@ -135,6 +212,30 @@ def gnss_alignment(t: np.ndarray, vel_ned: np.ndarray, dv_body: np.ndarray | Non
     Without it: pitch = flight-path angle, roll = atan(V·χ̇/g) from the track rate of the
     last two samples (coordinated turn, ``"gnss-turn"``), 1σ ``attitude_sigma`` each (angle of
     attack and sideslip unknown).
+
+    Parameters
+    ----------
+    t : ndarray, shape (k,)
+        Times of the GNSS samples, s (k ≥ 2).
+    vel_ned : ndarray, shape (k, 3)
+        GNSS velocity in NED, m/s.
+    dv_body : ndarray, shape (3,), optional
+        Sum of the body velocity increments over (t[0], t[-1]], m/s.
+    vel_sigma : float, optional
+        GNSS velocity 1σ, m/s.
+    accel_bias_sigma : float, optional
+        Accelerometer bias 1σ, m/s².
+    crab_sigma, attitude_sigma : float, optional
+        1σ of the crab angle and of the turn-model attitude, rad.
+    min_speed : float, optional
+        Speed below which the track angle is not used, m/s.
+    gravity : float, optional
+        Gravity magnitude, m/s².
+
+    Returns
+    -------
+    Alignment
+        The attitude at t[-1], method ``"gnss-level"`` or ``"gnss-turn"``.
     """
     t = np.asarray(t, dtype=float).reshape(-1)
     v = np.asarray(vel_ned, dtype=float).reshape(-1, 3)
@@ -180,7 +281,17 @@ def gnss_alignment(t: np.ndarray, vel_ned: np.ndarray, dv_body: np.ndarray | Non
 @dataclass
 class RestReport:
     """Result of :func:`rest_epochs`: ``n`` epochs from the start at rest; the data's own
-    noise floor per axis (rate rad/s, specific force m/s², per epoch); why the rest ended."""
+    noise floor per axis (rate rad/s, specific force m/s², per epoch); why the rest ended.
+
+    Attributes
+    ----------
+    n : int
+        Epochs from the start at rest.
+    noise_w, noise_f : ndarray, shape (3,)
+        Noise floor per axis of the rate (rad/s) and specific force (m/s²), per epoch.
+    reason : str
+        Why the rest ended.
+    """
 
     n: int
     noise_w: np.ndarray
@@ -207,7 +318,34 @@ def rest_epochs(w_body: np.ndarray, f_body: np.ndarray, dt: float, *, gnss_speed
     bias does not matter, only its noise), the window means do not drift from the first
     window's by more than that, the mean rate stays below ``max_rate`` (a sanity bound
     far above gyro biases: a steady turn is not rest), ‖f‖ within ``max_dg`` of g and,
-    where ``gnss_speed`` (m,) m/s has samples, the speed below ``max_speed``."""
+    where ``gnss_speed`` (m,) m/s has samples, the speed below ``max_speed``.
+
+    Parameters
+    ----------
+    w_body, f_body : ndarray, shape (m, 3)
+        Angular rate (rad/s) and specific force (m/s²) per epoch, body FRD.
+    dt : float
+        Epoch length, s.
+    gnss_speed : ndarray, shape (m,), optional
+        GNSS ground speed, m/s (NaN between fixes).
+    window_s, max_s, min_s : float, optional
+        Window length, the span searched and the shortest rest accepted, s.
+    k_noise : float, optional
+        Spread allowed, in units of the log's own noise floor.
+    max_rate : float, optional
+        Bound on the mean rate, rad/s.
+    max_dg : float, optional
+        Bound on |‖f‖ − g|, m/s².
+    g : float, optional
+        Gravity magnitude, m/s².
+    max_speed : float, optional
+        Bound on the GNSS speed, m/s.
+
+    Returns
+    -------
+    RestReport
+        The rest span, the noise floors and the reason it ended.
+    """
     k = max(2, int(round(window_s / dt)))
     nmax = max(k, int(round(max_s / dt)))
     w = np.asarray(w_body[:nmax], float)
@@ -269,7 +407,26 @@ def motion_alignment(t: np.ndarray, dtheta: np.ndarray, dv: np.ndarray, vel: np.
     first fix and the first one ≥ ``window_s`` later: :func:`gnss_alignment` with the body
     velocity increments of that window summed in the body frame at its end (the rotation
     inside the window composed from dtheta), then the attitude carried back to t[0] by the
-    gyro increments. Heading = track: ``crab_sigma`` covers crab and sideslip."""
+    gyro increments. Heading = track: ``crab_sigma`` covers crab and sideslip.
+
+    Parameters
+    ----------
+    t : ndarray, shape (m+1,)
+        Epoch end times, s (row 0 the initial epoch).
+    dtheta, dv : ndarray, shape (m, 3)
+        Body angle (rad) and velocity (m/s) increments of rows 1..m.
+    vel : ndarray, shape (m+1, 3)
+        GNSS velocity in NED, m/s, NaN between fixes.
+    window_s : float, optional
+        Span between the two fixes used, s.
+    vel_sigma, crab_sigma, min_speed, accel_bias_sigma, gravity : float, optional
+        As for :func:`gnss_alignment` (m/s, rad, m/s, m/s², m/s²).
+
+    Returns
+    -------
+    Alignment
+        The attitude at t[0].
+    """
     fix = np.flatnonzero(np.isfinite(vel).all(axis=1))
     if fix.size < 2:
         raise ValueError("motion alignment needs two GNSS velocity fixes")

@@ -105,7 +105,18 @@ _P_MIN, _P_MAX = pressure_range()  # Pa: the pressures the ISA model covers
 
 
 class ChainConfig(BaseModel):
-    """Options of the chain (the sidecar's ``[nav]`` table maps onto these)."""
+    """Options of the chain (the sidecar's ``[nav]`` table maps onto these).
+
+    Attributes
+    ----------
+    earth : str
+        Earth model of the strapdown (``"wgs84"``).
+    coning : bool
+        Coning/sculling correction of the increments.
+    baro_tau, aids, filter, preset, fusion, fdi, fdi_gyro, fdi_accel, calibration, resolution_gyro, resolution_accel, mag_deviation_deg, mag_deviation_time_s, ...
+        As described on each field (``ChainConfig.model_fields[name].description``):
+        units s, deg, rad/s, m/s² as named there.
+    """
 
     model_config = ConfigDict(extra="ignore")
     earth: str = "wgs84"
@@ -405,7 +416,15 @@ class NavChain:
 
     def aid_report(self) -> list[dict]:
         """Per filter aid: updates, rejects, widenings after a run of rejects, the noise
-        1σ in use (the current estimate where estimated) and where it came from."""
+        1σ in use (the current estimate where estimated) and where it came from.
+
+        Returns
+        -------
+        list of dict
+            One row per aid in the filter: ``aid``, ``updates``, ``rejects``, ``resets``,
+            ``source`` and, where the filter has one, the noise ``sigma`` with its ``unit``
+            (m, m/s or µT); empty without the filter.
+        """
         if self.ekf is None:
             return []
         counts, resets, sig = self.ekf.counts, self.ekf.resets, self.ekf.noise_sigma()
@@ -566,7 +585,14 @@ class NavChain:
 
     def fdi_summary(self) -> str:
         """One line on fault management: exclusions (sensor, time, reason) and unisolated
-        faults; where the reading-only checks' lattice came from."""
+        faults; where the reading-only checks' lattice came from.
+
+        Returns
+        -------
+        str
+            ``"FDI: ..."``: the exclusions (sensor, time s, reason), unisolated faults and the
+            lattice source; or why FDI is off.
+        """
         if self.block1 is None:
             return "FDI off (fewer than 4 sensors of each kind, or disabled)"
         ex = [f"{kind} {ev.sensor_number} at {ev.t:.2f} s ({ev.reason})" for kind, ev in self.events]
@@ -955,7 +981,22 @@ class NavChain:
 
 def epoch_sigma(params, dt: float, n_avg: int) -> float:
     """1σ of one sensor's epoch mean (u): white noise over the epoch ``dt`` (s) plus the
-    quantisation of the ``n_avg`` samples averaged (LSB²/12 each)."""
+    quantisation of the ``n_avg`` samples averaged (LSB²/12 each).
+
+    Parameters
+    ----------
+    params : SensorParams
+        The sensor's error figures (``white_density`` u/√Hz, ``lsb`` u).
+    dt : float
+        Epoch length, s.
+    n_avg : int
+        ADC samples averaged per epoch.
+
+    Returns
+    -------
+    float
+        1σ of one epoch mean, u (rad/s for gyros, m/s² for accelerometers).
+    """
     white2 = params.white_density**2 / dt
     q2 = params.lsb**2 / (12.0 * max(1, n_avg))
     return math.sqrt(white2 + q2)
@@ -987,6 +1028,13 @@ def _concat_nav(parts: list[NavBlock]) -> NavBlock:
 
 
 def ekf_aids() -> tuple[str, ...]:
+    """The aids of the aided filter.
+
+    Returns
+    -------
+    tuple of str
+        The aid names the aided filter knows (``redins.nav.ekf.AIDS``).
+    """
     return AIDS
 
 
@@ -996,7 +1044,26 @@ def _n_avg(preset, cfg) -> int:
 
 
 def initial_from_degrees(t, lat_deg, lon_deg, alt, vel, roll_deg, pitch_deg, heading_deg) -> InitialState:
-    """InitialState from the degree-valued sidecar fields."""
+    """InitialState from the degree-valued sidecar fields.
+
+    Parameters
+    ----------
+    t : float
+        Time of the initial state, s.
+    lat_deg, lon_deg : float
+        Geodetic latitude and longitude, deg (WGS84).
+    alt : float
+        Height above the ellipsoid, m.
+    vel : array_like, shape (3,)
+        Velocity in NED, m/s.
+    roll_deg, pitch_deg, heading_deg : float
+        Euler angles body FRD → NED, deg.
+
+    Returns
+    -------
+    InitialState
+        The state in rad, m, m/s and q_b→n (scalar first).
+    """
 
     q = euler_to_quat(math.radians(roll_deg), math.radians(pitch_deg), math.radians(heading_deg))
     return InitialState(float(t), math.radians(lat_deg), math.radians(lon_deg), float(alt),

@@ -72,6 +72,24 @@ def ls_fuse(z: np.ndarray, h: np.ndarray, weights: np.ndarray | None = None,
     ``weights`` (N,) inverse variances for WLS (None: equal). Epochs with fewer than
     ``min_sensors`` finite readings, or whose remaining axes do not span 3-D, get NaN.
     Units: those of z (rad/s for gyros, m/s² for accelerometers), instrument frame.
+
+    Parameters
+    ----------
+    z : ndarray, shape (m, N)
+        Sensor readings, u (rad/s or m/s²); NaN = no reading.
+    h : ndarray, shape (N, 3)
+        Sensor axes, instrument frame (unit vectors).
+    weights : ndarray, shape (N,), optional
+        Inverse variances for WLS (None: equal weights).
+    min_sensors : int, optional
+        Fewest finite readings an epoch needs.
+
+    Returns
+    -------
+    x : ndarray, shape (m, 3)
+        The fused 3-axis rate or specific force, instrument frame, u (NaN where not solvable).
+    n_used : ndarray, shape (m,)
+        Readings used per epoch.
     """
     z = np.ascontiguousarray(z, dtype=float)
     h = np.ascontiguousarray(h, dtype=float)
@@ -257,7 +275,28 @@ def wls_fuse_static(z: np.ndarray, h: np.ndarray, var: np.ndarray, excluded: np.
                     min_sensors: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """``wls_fuse(z, h, var)`` for fixed (N,) variances, with the sensors excluded per epoch
     given as a bit mask ``excluded`` (m,) (bit k = sensor k, e.g. ``FdiBlock.excluded``)
-    instead of NaN in a masked copy of z. Same result, bit for bit."""
+    instead of NaN in a masked copy of z. Same result, bit for bit.
+
+    Parameters
+    ----------
+    z : ndarray, shape (m, N)
+        Sensor readings, u.
+    h : ndarray, shape (N, 3)
+        Sensor axes, instrument frame.
+    var : ndarray, shape (N,)
+        Noise variances, u².
+    excluded : ndarray, shape (m,), optional
+        Bit masks of the readings excluded per epoch (bit k = sensor k).
+    min_sensors : int, optional
+        Fewest usable readings an epoch needs.
+
+    Returns
+    -------
+    x : ndarray, shape (m, 3)
+        The fused vector, instrument frame, u.
+    n_used : ndarray, shape (m,)
+        Readings used per epoch.
+    """
     z = np.ascontiguousarray(z, dtype=float)
     h = np.ascontiguousarray(h, dtype=float)
     m, n = z.shape
@@ -298,6 +337,26 @@ def wls_fuse(z: np.ndarray, h: np.ndarray, var: np.ndarray | None = None, *,
     A non-positive or non-finite variance removes that sensor from the epoch.
     Returns (x (m,3), n_used (m,)); epochs with fewer than ``min_sensors`` usable
     readings, or whose axes do not span 3-D, get NaN.
+
+    Parameters
+    ----------
+    z : ndarray, shape (m, N)
+        Sensor readings, u (NaN = no reading / excluded).
+    h : ndarray, shape (N, 3)
+        Sensor axes, instrument frame.
+    var : ndarray, shape (N,) or (m, N), optional
+        Noise variances, u².
+    noise : OnlineNoise, optional
+        Online variance estimator (instead of ``var``), updated with the block.
+    min_sensors : int, optional
+        Fewest usable readings an epoch needs.
+
+    Returns
+    -------
+    x : ndarray, shape (m, 3)
+        The fused vector, instrument frame, u.
+    n_used : ndarray, shape (m,)
+        Readings used per epoch.
     """
     z = np.ascontiguousarray(z, dtype=float)
     h = np.ascontiguousarray(h, dtype=float)
@@ -413,6 +472,23 @@ class OnlineNoise:
         dt: epoch length, s. tau: time constant of the EW estimator, s (λ = dt/τ).
         floor: lower bound of the ratio d/d0. mu_rel: relative ridge weight.
         active: (N,) bool, sensors in use (default all).
+
+    Parameters
+    ----------
+    h : ndarray, shape (N, 3)
+        Sensor axes, instrument frame.
+    var0 : ndarray, shape (N,)
+        Prior variances at the epoch rate, u² (> 0).
+    dt : float
+        Epoch length, s.
+    tau : float, optional
+        Time constant of the exponentially weighted estimator, s (λ = dt/τ).
+    floor : float, optional
+        Lower bound of the ratio d/d0.
+    mu_rel : float, optional
+        Relative ridge weight.
+    active : ndarray of bool, shape (N,), optional
+        Sensors in use (default all).
     """
 
     def __init__(self, h, var0, dt: float, tau: float = 10.0, floor: float = 0.01,
@@ -470,7 +546,13 @@ class OnlineNoise:
     def reconfigure(self, active) -> None:
         """Change the set of sensors in use, carrying the estimate over: with the old
         parity p and the new one p' = V'(Vᵀp)_{S'} exactly (z_S = H_S x̂ + V_Sᵀ p), so
-        p̄' = T p̄, S' = T S Tᵀ with T = V'·Vᵀ restricted to the kept sensors."""
+        p̄' = T p̄, S' = T S Tᵀ with T = V'·Vᵀ restricted to the kept sensors.
+
+        Parameters
+        ----------
+        active : ndarray of bool, shape (N,)
+            The sensors in use from now on.
+        """
         act = np.asarray(active, dtype=bool).copy()
         Vn = parity_embedded(self.h, act)
         T = Vn @ self.V.T if self.V.shape[0] and Vn.shape[0] else np.zeros((Vn.shape[0], self.V.shape[0]))
@@ -497,7 +579,20 @@ class OnlineNoise:
         """Feed a block of readings z (m, N); returns (m, N) the variance estimates in
         force *before* each epoch. Epochs where an active reading is NaN are skipped
         (the parity of a different subset is not the one estimated). ``excluded``:
-        optional (m,) bit masks (bit k = sensor k) of readings to treat as NaN."""
+        optional (m,) bit masks (bit k = sensor k) of readings to treat as NaN.
+
+        Parameters
+        ----------
+        z : ndarray, shape (m, N)
+            Readings, u.
+        excluded : ndarray, shape (m,), optional
+            Bit masks of readings to treat as NaN (bit k = sensor k).
+
+        Returns
+        -------
+        ndarray, shape (m, N)
+            The variance estimates (u²) in force before each epoch.
+        """
         z = np.ascontiguousarray(z, dtype=float)
         if z.ndim != 2 or z.shape[1] != self.h.shape[0]:
             raise ValueError(f"z must be (m, {self.h.shape[0]})")
@@ -540,6 +635,19 @@ class KalmanConfig(BaseModel):
     Bias b_k of each sensor: ``random_walk`` with ``bias_psd`` or ``gauss_markov`` with
     ``bias_tau``, ``bias_sigma``; initial 1σ ``bias_sigma0``. Initial rate 1σ
     ``rate_sigma0`` (large = flat prior).
+
+    Attributes
+    ----------
+    rate_model, bias_model : str
+        ``"random_walk"`` or ``"gauss_markov"``.
+    rate_psd, bias_psd : float
+        Random-walk PSDs, u²/s.
+    rate_tau, bias_tau : float
+        Gauss-Markov correlation times, s.
+    rate_sigma, bias_sigma : float
+        Gauss-Markov steady 1σ, u.
+    rate_sigma0, bias_sigma0 : float
+        Initial 1σ, u.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -557,7 +665,20 @@ class KalmanConfig(BaseModel):
     @staticmethod
     def rate_psd_for(accel_rms: float, dt: float) -> float:
         """rate_psd (u²/s) of a random-walk rate model for dynamics of rms rate of change
-        ``accel_rms`` (u/s) at epochs of ``dt`` s: the per-epoch change α·dt as RW step."""
+        ``accel_rms`` (u/s) at epochs of ``dt`` s: the per-epoch change α·dt as RW step.
+
+        Parameters
+        ----------
+        accel_rms : float
+            Rms rate of change of the rate (or specific force), u/s.
+        dt : float
+            Epoch length, s.
+
+        Returns
+        -------
+        float
+            rate_psd, u²/s.
+        """
         return float(accel_rms) ** 2 * float(dt)
 
 
@@ -635,6 +756,19 @@ class KalmanFusion:
     Args:
         h: (N, 3) axes. r: (N,) measurement noise variances at the epoch rate (u²).
         config: KalmanConfig. x0: initial rate (3,), default 0. b0: initial biases (N,).
+
+    Parameters
+    ----------
+    h : ndarray, shape (N, 3)
+        Sensor axes, instrument frame.
+    r : ndarray, shape (N,)
+        Measurement noise variances at the epoch rate, u².
+    config : KalmanConfig, optional
+        Process models (default ``KalmanConfig()``).
+    x0 : ndarray, shape (3,), optional
+        Initial rate, u (default 0).
+    b0 : ndarray, shape (N,), optional
+        Initial biases, u (default 0).
     """
 
     def __init__(self, h, r, config: KalmanConfig | None = None, x0=None, b0=None):
@@ -672,7 +806,24 @@ class KalmanFusion:
         epoch lengths (s); r: optional (N,) or (m, N) noise variances overriding the
         configured ones (e.g. the online estimates). Returns (x (m, 3), σ_x (m, 3)):
         the filtered rate and the 1σ of its covariance diagonal. The bias estimates of
-        every epoch are in ``last_bias`` (m, N)."""
+        every epoch are in ``last_bias`` (m, N).
+
+        Parameters
+        ----------
+        z : ndarray, shape (m, N)
+            Readings, u (NaN skipped).
+        dt : float or ndarray, shape (m,)
+            Epoch lengths, s.
+        r : ndarray, shape (N,) or (m, N), optional
+            Noise variances overriding the configured ones, u².
+
+        Returns
+        -------
+        x : ndarray, shape (m, 3)
+            The filtered rate (or specific force), instrument frame, u.
+        sigma : ndarray, shape (m, 3)
+            1σ of its covariance diagonal, u.
+        """
         z = np.ascontiguousarray(z, dtype=float)
         m, n = z.shape
         if n != self.h.shape[0]:
@@ -702,7 +853,18 @@ class KalmanFusion:
 
     def observable_bias(self, active=None) -> np.ndarray:
         """Parity-space part of the bias estimates, VᵀV b̂ (N,) — the observable part (the
-        sensor-space projection onto the left null space of the active axes)."""
+        sensor-space projection onto the left null space of the active axes).
+
+        Parameters
+        ----------
+        active : ndarray of bool, shape (N,), optional
+            Sensors whose axes span the range space (default all).
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            VᵀV b̂, u.
+        """
         act = np.ones(self.h.shape[0], bool) if active is None else np.asarray(active, bool)
         V = parity_embedded(self.h, act)
         return V.T @ (V @ self.bias)

@@ -308,7 +308,19 @@ class DecimatedBlock:
     """Epochs out of :class:`Decimator`: t (m,) end time of each epoch (s); dt (m,) epoch
     length (s); mean (m, C) channel means of the samples present (NaN: none); count
     (m, C) samples averaged; n_sat, n_status, n_zero (m, C) samples with each flag;
-    flags (m,) EP_* bits."""
+    flags (m,) EP_* bits.
+
+    Attributes
+    ----------
+    t, dt : ndarray, shape (m,)
+        End time and length of each epoch, s.
+    mean : ndarray, shape (m, C)
+        Channel means, engineering units (NaN: no sample).
+    count, n_sat, n_status, n_zero : ndarray of int64, shape (m, C)
+        Samples averaged, and those with each S_* flag.
+    flags : ndarray of uint8, shape (m,)
+        EP_* bits.
+    """
 
     t: np.ndarray
     dt: np.ndarray
@@ -337,6 +349,21 @@ class Decimator:
         n_channels: C. max_gap_epochs: a counter jump of more epochs than this re-anchors
         (no NaN filling); restart_back: a counter going back by at least this many samples
         is a sender restart (smaller steps back are duplicates/late samples, dropped).
+
+    Parameters
+    ----------
+    n : int
+        ADC samples per epoch (≥ 1).
+    adc_rate_hz : float
+        ADC sample rate, Hz.
+    n_channels : int
+        Channels C.
+    max_gap_epochs : int, optional
+        A counter jump of more epochs than this re-anchors (no NaN filling).
+    restart_back : int, optional
+        A counter going back by at least this many samples is a sender restart.
+    align : bool, optional
+        Anchor the epochs on counter multiples of n.
     """
 
     def __init__(self, n: int, adc_rate_hz: float, n_channels: int, max_gap_epochs: int = 1000,
@@ -392,7 +419,24 @@ class Decimator:
     def push(self, values, t, counter=None, flags=None) -> DecimatedBlock:
         """Feed m ADC samples: values (m, C) (NaN = no sample), t (m,) sample times (s),
         counter (m,) ADC sample counter (uint32, wraps; None: consecutive samples),
-        flags (m, C) uint8 S_* bits. Returns the epochs completed by these samples."""
+        flags (m, C) uint8 S_* bits. Returns the epochs completed by these samples.
+
+        Parameters
+        ----------
+        values : ndarray, shape (m, C)
+            Sample values in engineering units (NaN = no sample).
+        t : ndarray, shape (m,)
+            Sample times, s.
+        counter : ndarray, shape (m,), optional
+            ADC sample counter (uint32, wraps); None: consecutive samples.
+        flags : ndarray of uint8, shape (m, C), optional
+            S_* bits per sample.
+
+        Returns
+        -------
+        DecimatedBlock
+            The epochs these samples complete.
+        """
         v = np.ascontiguousarray(values, dtype=float)
         if v.ndim != 2 or v.shape[1] != self.C:
             raise ValueError(f"values must be (m, {self.C}), got {v.shape}")
@@ -419,7 +463,13 @@ class Decimator:
 
     def flush(self) -> DecimatedBlock:
         """Emit the incomplete current epoch (if it holds any sample), flagged EP_FLUSHED
-        (+ EP_PARTIAL); its time is its last sample's time and dt the span it covers."""
+        (+ EP_PARTIAL); its time is its last sample's time and dt the span it covers.
+
+        Returns
+        -------
+        DecimatedBlock
+            The current incomplete epoch (one row) or an empty block.
+        """
         empty = DecimatedBlock(np.zeros(0), np.zeros(0), np.zeros((0, self.C)), np.zeros((0, self.C), np.int64),
                                np.zeros((0, self.C), np.int64), np.zeros((0, self.C), np.int64),
                                np.zeros((0, self.C), np.int64), np.zeros(0, np.uint8))
@@ -451,7 +501,27 @@ _MAX_POLY = 4
 
 class ModuleCalibration(BaseModel):
     """One ``[[gyro]]`` / ``[[accel]]`` table of a calibration file (SI units: rad/s for
-    gyros, m/s² for accelerometers; temperatures °C)."""
+    gyros, m/s² for accelerometers; temperatures °C).
+
+    Attributes
+    ----------
+    index : int
+        Module number, 1-based.
+    bias : float
+        Bias, u (rad/s or m/s²).
+    scale_factor : float
+        Scale-factor error s (dimensionless, |s| < 0.5).
+    axis : list of float, optional
+        Actual sensitive axis in the instrument frame (normalised on use).
+    temp_ref_c : float
+        Reference temperature of the polynomials, °C.
+    bias_tc, sf_tc : float or list of float
+        Polynomial coefficients in (T − temp_ref_c)^1.., u/°C^j and 1/°C^j.
+    adc_scale : float, optional
+        u per count (default: the preset's LSB).
+    adc_offset : float
+        Offset, counts.
+    """
 
     model_config = ConfigDict(extra="forbid")
     index: Annotated[int, Field(ge=1, le=16)]
@@ -487,7 +557,17 @@ class ModuleCalibration(BaseModel):
 
 class CalibrationFile(BaseModel):
     """A calibration file: ``version = 1``, optional ``[meta]``, ``[[gyro]]`` and
-    ``[[accel]]`` module tables."""
+    ``[[accel]]`` module tables.
+
+    Attributes
+    ----------
+    version : int
+        File format version (1).
+    meta : dict
+        Free-form provenance.
+    gyro, accel : list of ModuleCalibration
+        The module tables.
+    """
 
     model_config = ConfigDict(extra="forbid")
     version: int = 1
@@ -519,7 +599,19 @@ class ChannelCalibration:
     """Calibration of the N modules of one kind as arrays (identity where a module has no
     table): bias (N,), scale_factor (N,), temp_ref_c (N,), bias_tc (N, P), sf_tc (N, P)
     (polynomial coefficients of ΔT^1..ΔT^P), axes (N, 3) unit rows (instrument frame),
-    adc_scale (N,) (NaN: the preset's LSB), adc_offset (N,) counts."""
+    adc_scale (N,) (NaN: the preset's LSB), adc_offset (N,) counts.
+
+    Parameters
+    ----------
+    bias, scale_factor, temp_ref_c : ndarray, shape (N,)
+        Bias (u), scale-factor error, reference temperature (°C).
+    bias_tc, sf_tc : ndarray, shape (N, P)
+        Temperature polynomial coefficients.
+    axes : ndarray, shape (N, 3)
+        Unit sensitive axes, instrument frame.
+    adc_scale, adc_offset : ndarray, shape (N,)
+        u per count (NaN: the preset's LSB) and offset, counts.
+    """
 
     bias: np.ndarray
     scale_factor: np.ndarray
@@ -532,7 +624,20 @@ class ChannelCalibration:
 
     def apply(self, z, temp_c) -> np.ndarray:
         """z_corrected = (z − b(T)) / (1 + s(T)) for z (m, N), temperatures (m, N) °C
-        (NaN temperatures must be filled by the caller; see Preprocessor)."""
+        (NaN temperatures must be filled by the caller; see Preprocessor).
+
+        Parameters
+        ----------
+        z : ndarray, shape (m, N)
+            Readings, u.
+        temp_c : ndarray, shape (m, N)
+            Module temperatures, °C (no NaN).
+
+        Returns
+        -------
+        ndarray, shape (m, N)
+            Calibrated readings, u.
+        """
         cnz = np.count_nonzero  # (C-level: cheaper than .any() on these few values)
         if not (cnz(self.bias) or cnz(self.scale_factor) or cnz(self.bias_tc) or cnz(self.sf_tc)):
             # no calibration: z − 0 and / (1 + 0) change no value; only a temperature
@@ -559,7 +664,15 @@ def _coeffs(v) -> list[float]:
 
 
 class Calibration:
-    """A validated calibration file. ``for_kind`` turns it into arrays for one block."""
+    """A validated calibration file. ``for_kind`` turns it into arrays for one block.
+
+    Parameters
+    ----------
+    data : CalibrationFile
+        The validated file contents.
+    source : str, optional
+        Where it came from (named in errors).
+    """
 
     def __init__(self, data: CalibrationFile, source: str = "<calibration>"):
         self.data = data
@@ -569,7 +682,24 @@ class Calibration:
         """Arrays for the n modules of ``kind`` with the nominal axes (n, 3). A module index
         above n, or a calibrated axis more than ``max_axis_deviation_deg`` from its nominal
         axis (a wrong index or sign, not a calibration), is refused naming the file and
-        the key."""
+        the key.
+
+        Parameters
+        ----------
+        kind : str
+            ``"gyro"`` or ``"accel"``.
+        n : int
+            Number of modules of that kind.
+        nominal_axes : array_like, shape (n, 3)
+            Nominal axes, instrument frame.
+        max_axis_deviation_deg : float, optional
+            Largest accepted angle between a calibrated and its nominal axis, deg.
+
+        Returns
+        -------
+        ChannelCalibration
+            The arrays for the n modules.
+        """
         H = np.asarray(nominal_axes, dtype=float)
         H = H / np.linalg.norm(H, axis=1)[:, None]
         tables = getattr(self.data, kind)
@@ -604,19 +734,45 @@ class Calibration:
         return cal
 
     def to_dict(self) -> dict:
+        """The calibration as plain data (``None`` fields left out).
+
+        Returns
+        -------
+        dict
+            The file's contents as TOML-ready data.
+        """
         d = self.data.model_dump(exclude_none=True)
         return d
 
 
 def load_calibration(path: str | Path) -> Calibration:
-    """Read and validate a calibration TOML; errors name the file, the key and the reason."""
+    """Read and validate a calibration TOML; errors name the file, the key and the reason.
+
+    Parameters
+    ----------
+    path : str or Path
+        Calibration TOML.
+
+    Returns
+    -------
+    Calibration
+        The validated calibration.
+    """
     p = Path(path)
     data = load_toml(p)
     return Calibration(validate(CalibrationFile, data, p), str(p))
 
 
 def save_calibration(path: str | Path, cal: Calibration | CalibrationFile | dict) -> None:
-    """Write a calibration TOML (the format :func:`load_calibration` reads)."""
+    """Write a calibration TOML (the format :func:`load_calibration` reads).
+
+    Parameters
+    ----------
+    path : str or Path
+        File to write.
+    cal : Calibration, CalibrationFile or dict
+        The calibration (a dict is validated first).
+    """
     if isinstance(cal, Calibration):
         d = cal.to_dict()
     elif isinstance(cal, CalibrationFile):
@@ -637,7 +793,26 @@ def counts_to_units(counts, scale, offset=0.0, bits: int = 12):
 
     value = (count − offset)·scale (per-module scale u/count and offset counts);
     S_SAT where the count is at an end code −2^(bits−1) or 2^(bits−1) − 1; S_ZERO where it
-    is exactly 0 (the dead code)."""
+    is exactly 0 (the dead code).
+
+    Parameters
+    ----------
+    counts : array_like, shape (m, N)
+        Raw ADC codes.
+    scale : float or array_like, shape (N,)
+        u per count (rad/s or m/s² per count).
+    offset : float or array_like, shape (N,), optional
+        Offset, counts.
+    bits : int, optional
+        ADC resolution, bits.
+
+    Returns
+    -------
+    values : ndarray, shape (m, N)
+        Engineering values, u.
+    flags : ndarray of uint8, shape (m, N)
+        S_SAT / S_ZERO bits.
+    """
     c = np.asarray(counts)
     lo, hi = -(2 ** (bits - 1)), 2 ** (bits - 1) - 1
     v = (c.astype(float) - np.asarray(offset, float)) * np.asarray(scale, float)
@@ -659,7 +834,17 @@ class Epochs:
     n_gyro, n_accel (m, N) samples averaged; sat_*, status_*, dead_* (m, N) bool: a sample
     at an end code / the status bit set in a sample / every sample at the dead code;
     temp_held_* (m, N) bool: the temperature was held (no reading this epoch);
-    flags (m,) EP_* bits."""
+    flags (m,) EP_* bits.
+
+    Parameters
+    ----------
+    t, dt : ndarray, shape (m,)
+        Epoch end times and lengths, s.
+    gyro, accel : ndarray, shape (m, N)
+        Calibrated means, rad/s and m/s², per module (sensor axis).
+    temp_gyro, temp_accel, n_gyro, n_accel, sat_gyro, sat_accel, status_gyro, status_accel, dead_gyro, dead_accel, temp_held_gyro, temp_held_accel, flags
+        As in the class description above (°C, counts, bool, EP_* bits).
+    """
 
     t: np.ndarray
     dt: np.ndarray
@@ -683,7 +868,13 @@ class Epochs:
         return int(self.t.shape[0])
 
     def epoch_block(self):
-        """The chain's EpochBlock (t, dt, gyro, accel; temperatures in aux)."""
+        """The chain's EpochBlock (t, dt, gyro, accel; temperatures in aux).
+
+        Returns
+        -------
+        EpochBlock
+            t, dt, gyro, accel and the module temperatures as aux columns.
+        """
         aux = {}
         ng, na = self.temp_gyro.shape[1], self.temp_accel.shape[1]
         names = _TEMP_NAMES.get((ng, na))
@@ -828,7 +1019,26 @@ class Preprocessor:
         """Feed m ADC samples (one per packet): t (m,) s; *_counts (m, N) int (raw codes,
         NaN allowed in a float array for a missing sample); temp_* (m, N) °C (NaN: no
         reading); status_* (m,) uint16 words (bit k−1 = module k) or (m, N) bool; counter
-        (m,) ADC sample counter. Returns the completed epochs."""
+        (m,) ADC sample counter. Returns the completed epochs.
+
+        Parameters
+        ----------
+        t : array_like, shape (m,)
+            Sample times, s.
+        gyro_counts, accel_counts : array_like, shape (m, N_g), (m, N_a)
+            Raw ADC codes (a float array may hold NaN for a missing sample).
+        temp_gyro, temp_accel : array_like, shape (m, N), optional
+            Module temperatures, °C (NaN: no reading).
+        status_gyro, status_accel : array_like, optional
+            (m,) uint16 status words (bit k−1 = module k) or (m, N) bool.
+        counter : array_like, shape (m,), optional
+            ADC sample counter (wraps modulo 2**32).
+
+        Returns
+        -------
+        Epochs
+            The epochs these samples complete.
+        """
         g = np.asarray(gyro_counts)
         a = np.asarray(accel_counts)
         m = g.shape[0]
@@ -908,7 +1118,13 @@ class Preprocessor:
                          pk.status_accel, counter=pk.counter)
 
     def flush(self) -> Epochs:
-        """Emit the incomplete last epoch (flagged EP_FLUSHED)."""
+        """Emit the incomplete last epoch (flagged EP_FLUSHED).
+
+        Returns
+        -------
+        Epochs
+            The incomplete last epoch (or none).
+        """
         return self._finish(self.dec.flush())
 
     def _finish(self, d: DecimatedBlock) -> Epochs:

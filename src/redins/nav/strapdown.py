@@ -40,7 +40,24 @@ BARO_HOLD_S = 1.0  # a baro sample older than this no longer drives the loop
 
 
 def initial_state(lat, lon, alt, vel_ned, q):
-    """State vector from lat/lon (rad), alt (m), NED velocity (m/s), q_b→n."""
+    """State vector from lat/lon (rad), alt (m), NED velocity (m/s), q_b→n.
+
+    Parameters
+    ----------
+    lat, lon : float
+        Geodetic latitude and longitude, rad (WGS84).
+    alt : float
+        Height above the ellipsoid, m.
+    vel_ned : array_like, shape (3,)
+        Velocity in NED, m/s.
+    q : array_like, shape (4,)
+        Attitude q_b→n (body FRD → NED), scalar first; normalised here.
+
+    Returns
+    -------
+    ndarray, shape (STATE_LEN,)
+        The strapdown state vector [lat, lon, alt, v_ned, q, ...] (baro-loop slots unset).
+    """
     x = np.zeros(STATE_LEN)
     x[0], x[1], x[2] = lat, lon, alt
     x[3:6] = vel_ned
@@ -254,7 +271,18 @@ def attitude_only(q0, dtheta, coning):
 
 
 def baro_gains(tau_s: float | None) -> np.ndarray:
-    """Baro-inertial loop gains (k1, k2, k3) for a triple pole at −1/τ; zeros = free."""
+    """Baro-inertial loop gains (k1, k2, k3) for a triple pole at −1/τ; zeros = free.
+
+    Parameters
+    ----------
+    tau_s : float or None
+        Loop time constant, s; None or ≤ 0: free vertical channel.
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        (k1 1/s, k2 1/s², k3 1/s³) = (3/τ, 3/τ², 1/τ³), or zeros.
+    """
     if tau_s is None or tau_s <= 0:
         return np.zeros(3)
     return np.array([3.0 / tau_s, 3.0 / tau_s**2, 1.0 / tau_s**3])

@@ -56,6 +56,17 @@ class SimBlock:
     temps) on the ADC path, else None;
     imu: (gyros (m, N_g), accels (m, N_a)), the arrays the log's gyro_k / accel_k columns
     are views of (for a consumer that wants the matrix, without stacking the columns).
+
+    Attributes
+    ----------
+    truth : TruthChunk
+        Truth at the navigation epochs.
+    log : dict of str to ndarray
+        Generic-log columns (units above).
+    adc : dict of str to ndarray or None
+        Raw ADC-rate samples (ADC path only).
+    imu : tuple of ndarray or None
+        (gyros (m, N_g) rad/s, accels (m, N_a) m/s²).
     """
 
     truth: Any
@@ -115,6 +126,29 @@ class Simulator:
     a shared truth to replay instead of generating it; threads: run the truth ahead, the
     two banks and the aiding on helper threads (False: all in the caller's thread, the
     same bits).
+
+    Parameters
+    ----------
+    scenario : Scenario, str or Path
+        The flight (a name or a TOML path).
+    seed : int, optional
+        Seed of every random draw.
+    config : str, optional
+        Geometry spec of both gyros and accelerometers.
+    preset : str, optional
+        Sensor preset name or path.
+    fast : bool, optional
+        The averaged fast path (100 Hz) instead of the ADC path.
+    ideal : bool, optional
+        Perfect inertial sensors.
+    faults : list, optional
+        Extra faults (``Fault`` or dicts).
+    aiding : str, optional
+        Aiding-sensor preset name or path.
+    truth_generator : TrajectoryGenerator or TruthCache, optional
+        A shared truth to replay.
+    threads : bool, optional
+        Pipeline the truth, banks and aiding on helper threads (same bits either way).
     """
 
     def __init__(self, scenario, seed: int = 0, config: str | None = None, preset: str | None = None,
@@ -176,7 +210,13 @@ class Simulator:
         return float(self.traj.duration)
 
     def initial(self) -> dict[str, float]:
-        """The sidecar's [initial] table: the truth at t = 0 (degrees, m, m/s)."""
+        """The sidecar's [initial] table: the truth at t = 0 (degrees, m, m/s).
+
+        Returns
+        -------
+        dict of str to float
+            lat, lon deg; alt m; vn, ve, vd m/s; roll, pitch, heading deg.
+        """
         s = self.traj.initial_state()
         return {"lat": math.degrees(s.lat), "lon": math.degrees(s.lon), "alt": float(s.alt),
                 "vn": float(s.vel_ned[0]), "ve": float(s.vel_ned[1]), "vd": float(s.vel_ned[2]),
@@ -184,7 +224,13 @@ class Simulator:
                 "heading": math.degrees(s.euler[2]) % 360.0}
 
     def sidecar(self) -> dict[str, Any]:
-        """The log's TOML sidecar: geometry (the nominal axes), initial state, provenance."""
+        """The log's TOML sidecar: geometry (the nominal axes), initial state, provenance.
+
+        Returns
+        -------
+        dict
+            The sidecar tables (``geometry``, ``initial``, ``nav``, provenance).
+        """
         geo = {k: v for k, v in self.geometry_section.items() if v is not None}
         return {
             "geometry": geo,
@@ -281,7 +327,22 @@ class Simulator:
         Pipelined on threads: the truth of the next chunks is computed ahead
         (:func:`_prefetch`); the aiding sensors of chunk k + 1 start once the inertial
         modules have finished chunk k (on their own thread, in chunk order: they are
-        stateful) and run while block k is consumed and the modules process chunk k + 1."""
+        stateful) and run while block k is consumed and the modules process chunk k + 1.
+
+        Parameters
+        ----------
+        chunk_s : float, optional
+            Chunk length, s.
+        with_adc : bool, optional
+            Also return the raw ADC samples (ADC path).
+        until : float, optional
+            Stop at this time, s.
+
+        Yields
+        ------
+        SimBlock
+            One chunk of truth, log columns and (optionally) ADC samples.
+        """
         items = self._truth_items(chunk_s, until)
         cur = next(items, None)
         aid = None if cur is None else self._aid_pool.submit(self._aiding_columns, cur[1])
@@ -346,7 +407,13 @@ class TruthCache:
     """A trajectory whose chunks are computed once and replayed: the truth of one flight
     shared by every seed and configuration of a campaign (pass it as
     ``Simulator(..., truth_generator=cache)``). Memory: ~240 B per sample (5 h at 100 Hz:
-    ~430 MB), so cache epoch-rate truth, not ADC-rate truth."""
+    ~430 MB), so cache epoch-rate truth, not ADC-rate truth.
+
+    Parameters
+    ----------
+    generator : TrajectoryGenerator
+        The trajectory whose chunks are cached.
+    """
 
     def __init__(self, generator):
         self.gen = generator
@@ -355,9 +422,30 @@ class TruthCache:
         self._init = generator.initial_state()
 
     def initial_state(self):
+        """The truth at t = 0 of the cached trajectory.
+
+        Returns
+        -------
+        TruthState
+            The truth at t = 0.
+        """
         return self._init
 
     def chunks(self, rate_hz: float, chunk_s: float = 60.0):
+        """The trajectory's chunks, computed once per (rate, length).
+
+        Parameters
+        ----------
+        rate_hz : float
+            Truth rate, Hz.
+        chunk_s : float, optional
+            Chunk length, s.
+
+        Returns
+        -------
+        iterator of TruthChunk
+            The cached chunks (computed on the first call for this rate and length).
+        """
         key = (float(rate_hz), float(chunk_s))
         if key not in self._store:
             self._store[key] = list(self.gen.chunks(rate_hz, chunk_s))
@@ -438,7 +526,18 @@ def _epoch_truth(tr, n, cls):
 
 
 def truth_columns(tr) -> dict[str, np.ndarray]:
-    """Truth in the navigation-output columns of CONVENTIONS (degrees at this edge)."""
+    """Truth in the navigation-output columns of CONVENTIONS (degrees at this edge).
+
+    Parameters
+    ----------
+    tr : TruthChunk
+        Truth samples.
+
+    Returns
+    -------
+    dict of str to ndarray
+        t s; lat, lon deg; alt m; vn, ve, vd m/s; roll, pitch, heading deg; q; airspeed m/s.
+    """
     nav = np.column_stack([tr.lat, tr.lon, tr.alt, tr.vel_ned, tr.q])
     cols = nav_columns(tr.t, nav)
     cols["airspeed"] = tr.airspeed
@@ -453,6 +552,28 @@ def write_simulation(sim: Simulator, out_dir: str | Path, fmt: str = "parquet", 
     columns), ``sensors.<fmt>`` (generic sensor log at the navigation epochs),
     ``sensors.toml`` (sidecar), ``adc.<fmt>`` (raw counts at the ADC rate; ADC path only).
     Streamed block by block: memory stays flat whatever the duration.
+
+    Parameters
+    ----------
+    sim : Simulator
+        The flight to run.
+    out_dir : str or Path
+        Output directory.
+    fmt : str, optional
+        ``"parquet"`` or ``"csv"``.
+    chunk_s : float, optional
+        Chunk length, s.
+    write_adc : bool, optional
+        Also write the raw ADC samples.
+    progress : callable, optional
+        Called with the simulated time, s.
+    until : float, optional
+        Stop at this time, s.
+
+    Returns
+    -------
+    dict of str to Path
+        The files written, by kind (truth, sensors, sidecar, adc).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -163,7 +163,25 @@ def read_dataflash(path, *, rate_hz: float | None = None, undulation_m: float = 
     """Read an ArduPilot DataFlash log. ``undulation_m``: geoid height N (m) to turn the
     GPS's MSL altitude into the ellipsoidal one (ArduPilot ≤ 4.0 logs carry no
     undulation; 0 = MSL used as ellipsoidal, noted). Other options go to
-    :func:`redins.io.readers.build_log`."""
+    :func:`redins.io.readers.build_log`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.bin`` log.
+    rate_hz : float, optional
+        Epoch rate, Hz.
+    undulation_m : float, optional
+        Geoid height N, m.
+    **build_opts
+        Passed to :func:`redins.io.readers.build_log`.
+
+    Returns
+    -------
+    RealLog
+        The log in SI units on one epoch grid (gyro rad/s, accel m/s², body FRD axes),
+        aiding columns and the autopilot's reference solution.
+    """
     p = Path(path)
     if not p.exists():
         raise LogFormatError(f"{p}: file not found")

@@ -115,7 +115,24 @@ def _col(df, src, key, name) -> np.ndarray:
 
 
 def read_mapped(path, mapping, *, rate_hz: float | None = None, **build_opts) -> RealLog:
-    """Read a CSV/Parquet log described by a mapping TOML (module docstring)."""
+    """Read a CSV/Parquet log described by a mapping TOML (module docstring).
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV/Parquet log.
+    mapping : str or Path
+        The mapping TOML (columns, units, frames).
+    rate_hz : float, optional
+        Epoch rate, Hz.
+    **build_opts
+        Passed to :func:`redins.io.readers.build_log`.
+
+    Returns
+    -------
+    RealLog
+        The log in SI units on one epoch grid.
+    """
     p = Path(path)
     mp = Path(mapping)
     m: dict[str, Any] = load_toml(mp)

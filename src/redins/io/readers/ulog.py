@@ -86,7 +86,20 @@ def _euler_dcm(roll_deg, pitch_deg, yaw_deg) -> np.ndarray:
 
 def px4_rotation(enum: int, level_offsets_deg=(0.0, 0.0, 0.0)) -> np.ndarray:
     """Sensor → body DCM of a PX4 rotation enum (SENS_BOARD_ROT, CAL_*_ROT), with the
-    board level offsets SENS_BOARD_X/Y/Z_OFF (deg) applied after it."""
+    board level offsets SENS_BOARD_X/Y/Z_OFF (deg) applied after it.
+
+    Parameters
+    ----------
+    enum : int
+        PX4 rotation enum.
+    level_offsets_deg : tuple of float, optional
+        SENS_BOARD_X/Y/Z_OFF, deg.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        DCM sensor → body FRD.
+    """
     if int(enum) not in PX4_ROTATIONS:
         raise LogFormatError(f"unknown PX4 rotation enum {enum} (known 0..{max(PX4_ROTATIONS)})")
     r = _euler_dcm(*PX4_ROTATIONS[int(enum)])
@@ -450,7 +463,29 @@ def read_ulog(path, *, source: str = "auto", rate_hz: float | None = None, px4_c
     "instances" (raw ``sensor_gyro``/``sensor_accel``, each instance's mounting as its
     axes; ``px4_calibration`` applies the log's CAL_* offsets and scales to them) or
     "imu" (``vehicle_imu`` integrals). ``rate_hz``: epoch rate (default: the median rate of
-    the slowest IMU stream). Other options go to :func:`redins.io.readers.build_log`."""
+    the slowest IMU stream). Other options go to :func:`redins.io.readers.build_log`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.ulg`` file.
+    source : str, optional
+        ``"auto"``, ``"combined"``, ``"instances"`` or ``"imu"``.
+    rate_hz : float, optional
+        Epoch rate, Hz.
+    px4_calibration : bool, optional
+        Apply CAL_* offsets and scales to raw instances.
+    min_instance_rate_hz : float, optional
+        Slowest instance rate ``"auto"`` accepts, Hz.
+    **build_opts
+        Passed to :func:`redins.io.readers.build_log`.
+
+    Returns
+    -------
+    RealLog
+        The log on one epoch grid: gyro rad/s and accel m/s² in the instrument frame of the
+        IMU axes, aiding columns, the autopilot's reference solution.
+    """
     p = Path(path)
     if not p.exists():
         raise LogFormatError(f"{p}: file not found")
