@@ -121,7 +121,7 @@ def api_problems(modname: str) -> list[str]:
 # the list); strict, so that a module brought in line fails here until it leaves this set
 PENDING = {
     "redins.io.logio", "redins.sim.scenario", "redins.evaluation.campaign", "redins.evaluation.stats",
-    "redins.io.readers.base", "redins.io.readers.resample", "redins.outputs.encoders", "redins.outputs.mavlink",
+    "redins.io.readers.base", "redins.outputs.mavlink",
     "redins.outputs.navpacket", "redins.outputs.nmea",
 }
 

@@ -51,20 +51,59 @@ class OutputEncoder(ABC):
     def from_config(cls, cfg: Any) -> "OutputEncoder":
         """The encoder of one destination. ``cfg``: its ``[[outputs]]`` table (attributes
         ``rate_hz``, ``rates``, ``system_id``, ...; see ``redins.realtime.config``). Raises
-        ValueError for a value the protocol refuses (e.g. an unknown message name)."""
+        ValueError for a value the protocol refuses (e.g. an unknown message name).
+
+        Parameters
+        ----------
+        cfg : DestinationConfig
+            The destination's ``[[outputs]]`` table.
+
+        Returns
+        -------
+        OutputEncoder
+            The configured encoder.
+        """
 
     @abstractmethod
     def encode(self, epoch: NavEpoch) -> list[bytes]:
-        """The datagrams due at ``epoch`` (each one UDP payload; may be empty)."""
+        """The datagrams due at ``epoch`` (each one UDP payload; may be empty).
+
+        Parameters
+        ----------
+        epoch : NavEpoch
+            The navigation epoch (SI, NED, q_b→n).
+
+        Returns
+        -------
+        list of bytes
+            The datagrams due.
+        """
 
     def due_by(self, t: float) -> bool:
         """Would :meth:`encode` send anything for an epoch at time ≤ t (s)? A look ahead
-        that changes nothing (the server's output-driven stepping)."""
+        that changes nothing (the server's output-driven stepping).
+
+        Parameters
+        ----------
+        t : float
+            Epoch time, s.
+
+        Returns
+        -------
+        bool
+            Whether a message is due by ``t``.
+        """
         return self.scheduler.any_due_by(t)
 
     def set_utc(self, epoch_unix: float) -> None:
         """UTC (POSIX s) of t = 0, once known (the server's ``[server] utc``); protocols
-        that carry no UTC ignore it."""
+        that carry no UTC ignore it.
+
+        Parameters
+        ----------
+        epoch_unix : float
+            UTC of t = 0, POSIX s.
+        """
 
 
 ENCODERS: dict[str, type[OutputEncoder] | str] = {
@@ -77,7 +116,18 @@ ENCODERS: dict[str, type[OutputEncoder] | str] = {
 
 def register_encoder(cls: type[OutputEncoder]) -> type[OutputEncoder]:
     """Register an encoder class under its ``name`` (usable as a class decorator).
-    A name already taken by another class is refused."""
+    A name already taken by another class is refused.
+
+    Parameters
+    ----------
+    cls : type
+        An :class:`OutputEncoder` subclass with a ``name``.
+
+    Returns
+    -------
+    type
+        ``cls`` (for use as a decorator).
+    """
     if not (isinstance(cls, type) and issubclass(cls, OutputEncoder)):
         raise TypeError(f"{cls!r}: an output encoder must subclass OutputEncoder")
     if not cls.name or not cls.name.isidentifier():
@@ -90,19 +140,47 @@ def register_encoder(cls: type[OutputEncoder]) -> type[OutputEncoder]:
 
 
 def encoder_kinds() -> list[str]:
-    """The registered kinds, sorted."""
+    """The registered kinds, sorted.
+
+    Returns
+    -------
+    list of str
+        The registered kinds.
+    """
     return sorted(ENCODERS)
 
 
 def check_kind(kind: str) -> str:
-    """``kind`` if registered, else ConfigError naming the known kinds."""
+    """``kind`` if registered, else ConfigError naming the known kinds.
+
+    Parameters
+    ----------
+    kind : str
+        A destination kind.
+
+    Returns
+    -------
+    str
+        ``kind``.
+    """
     if kind not in ENCODERS:
         raise ConfigError(f"unknown output kind {kind!r}; known: {', '.join(encoder_kinds())}")
     return kind
 
 
 def encoder_class(kind: str) -> type[OutputEncoder]:
-    """The encoder class of ``kind`` (imported on first use); ConfigError if unknown."""
+    """The encoder class of ``kind`` (imported on first use); ConfigError if unknown.
+
+    Parameters
+    ----------
+    kind : str
+        A destination kind.
+
+    Returns
+    -------
+    type
+        Its :class:`OutputEncoder` subclass.
+    """
     entry = ENCODERS[check_kind(kind)]
     if isinstance(entry, str):
         mod, _, attr = entry.partition(":")

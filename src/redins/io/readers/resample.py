@@ -42,7 +42,29 @@ class TimingReport:
     interval; jitter = standard deviation and maximum absolute deviation of the
     intervals from the median (gaps excluded); gaps = intervals longer than
     ``gap_factor`` × median (count, longest, total time); ``non_increasing`` = samples
-    whose time does not increase (dropped)."""
+    whose time does not increase (dropped).
+
+    Attributes
+    ----------
+    name : str
+        The stream.
+    n : int
+        Samples.
+    span_s, dt_median_s : float
+        Time spanned and median interval, s.
+    rate_hz : float
+        1 / median interval, Hz.
+    jitter_std_s, jitter_max_s : float
+        Std and largest absolute deviation of the intervals from the median, s.
+    n_gaps : int
+        Intervals longer than ``gap_factor`` × median.
+    max_gap_s, gap_time_s : float
+        Longest gap and total gap time, s.
+    non_increasing : int
+        Samples whose time does not increase.
+    gap_factor : float
+        The gap threshold, in median intervals.
+    """
 
     name: str
     n: int
@@ -58,9 +80,23 @@ class TimingReport:
     gap_factor: float = 1.5
 
     def as_dict(self) -> dict:
+        """The report as a plain dict.
+
+        Returns
+        -------
+        dict
+            The fields by name.
+        """
         return asdict(self)
 
     def line(self) -> str:
+        """The report as one line.
+
+        Returns
+        -------
+        str
+            One human-readable line.
+        """
         return (f"{self.name}: {self.n} samples, {self.rate_hz:.2f} Hz, jitter {1e6 * self.jitter_std_s:.0f} µs rms"
                 f" ({1e6 * self.jitter_max_s:.0f} µs max), {self.n_gaps} gaps"
                 + (f" (longest {1e3 * self.max_gap_s:.1f} ms, total {self.gap_time_s:.3f} s)" if self.n_gaps else "")
@@ -68,7 +104,22 @@ class TimingReport:
 
 
 def timing_report(t, name: str = "", gap_factor: float = 1.5) -> TimingReport:
-    """Rate, jitter and gaps of the sample times ``t`` (s)."""
+    """Rate, jitter and gaps of the sample times ``t`` (s).
+
+    Parameters
+    ----------
+    t : array_like, shape (n,)
+        Sample times, s.
+    name : str, optional
+        The stream's name.
+    gap_factor : float, optional
+        Intervals longer than this × median are gaps.
+
+    Returns
+    -------
+    TimingReport
+        Rate, jitter and gaps.
+    """
     t = np.asarray(t, dtype=float)
     n = int(t.size)
     if n < 2:
@@ -104,7 +155,20 @@ def clean_times(t, *arrays):
 
 def epoch_grid(t_start: float, t_end: float, rate_hz: float) -> np.ndarray:
     """Epoch boundaries T_0 < T_1 < … < T_m = T_0 + m/rate ≤ t_end (s): row j of the log
-    (j ≥ 1) covers (T_{j−1}, T_j]; row 0 is the initial epoch at T_0."""
+    (j ≥ 1) covers (T_{j−1}, T_j]; row 0 is the initial epoch at T_0.
+
+    Parameters
+    ----------
+    t_start, t_end : float
+        Time span, s.
+    rate_hz : float
+        Epoch rate, Hz.
+
+    Returns
+    -------
+    ndarray, shape (m+1,)
+        The epoch boundaries, s.
+    """
     if not rate_hz > 0:
         raise ValueError("rate_hz must be positive")
     dt = 1.0 / float(rate_hz)
@@ -135,7 +199,32 @@ def mean_over_epochs(t, values, edges, *, kind: str = "interval", dt_first: floa
     (n, C), NaN allowed (that sample's segment is then not covered for that channel);
     kind "interval" or "point" (module docstring); dt_first: length of the first
     interval sample's interval (default: the median interval). Returns (means (m, C),
-    coverage (m, C) ∈ [0, 1]: fraction of the epoch covered by data)."""
+    coverage (m, C) ∈ [0, 1]: fraction of the epoch covered by data).
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Sample times, s, strictly increasing.
+    values : ndarray, shape (n,) or (n, C)
+        Samples (NaN allowed).
+    edges : ndarray, shape (m+1,)
+        Epoch boundaries, s (:func:`epoch_grid`).
+    kind : str, optional
+        ``"interval"`` or ``"point"``.
+    dt_first : float, optional
+        Interval of the first sample, s.
+    max_gap : float, optional
+        Longest interval bridged, s.
+    min_coverage : float, optional
+        Least covered fraction of an epoch for a mean.
+
+    Returns
+    -------
+    means : ndarray, shape (m, C)
+        Mean per epoch, the unit of ``values``.
+    coverage : ndarray, shape (m, C)
+        Fraction of each epoch covered, in [0, 1].
+    """
     t = np.asarray(t, dtype=float)
     v = np.asarray(values, dtype=float)
     one = v.ndim == 1
@@ -213,7 +302,24 @@ def place_samples(t, values, edges, how: str = "last") -> np.ndarray:
     """Put each sample into the epoch (T_{j−1}, T_j] containing its time: (m+1, C) rows
     aligned with the log rows (row 0 = T_0 takes samples at exactly T_0), NaN where the
     epoch holds no sample. ``how``: "last" keeps the latest sample of an epoch, "mean"
-    averages them."""
+    averages them.
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Sample times, s.
+    values : ndarray, shape (n,) or (n, C)
+        Samples.
+    edges : ndarray, shape (m+1,)
+        Epoch boundaries, s.
+    how : str, optional
+        ``"last"`` or ``"mean"``.
+
+    Returns
+    -------
+    ndarray, shape (m+1, C)
+        The samples on the log rows, NaN where none.
+    """
     t = np.asarray(t, dtype=float)
     v = np.asarray(values, dtype=float)
     one = v.ndim == 1
