@@ -724,3 +724,27 @@ def test_isa_inverse_of_one_sample_equals_the_array_path():
     for bad in (0.0, -5.0, lo * 0.5, hi * 1.5):
         with pytest.raises(ValueError):
             baro.altitude_from_pressure(bad)
+
+
+# ======================================================================================
+# the one truth type
+# ======================================================================================
+
+
+def test_one_truth_type_shared_by_trajectory_and_aiding():
+    """sim.aiding's TruthChunk is the trajectory's (sim.truth): one set of field names;
+    shapes are checked, a (3,) wind is broadcast, unknown fields stay None through
+    slice and concatenate."""
+    from redins.sim import truth as sim_truth
+
+    assert TruthChunk is sim_truth.TruthChunk
+    t = np.arange(5) * 0.01
+    tr = _static_truth(t, wind_ned=np.array([3.0, -2.0, 0.0]))
+    assert tr.wind_ned.shape == (5, 3) and np.all(tr.wind_ned[:, 0] == 3.0)
+    assert tr.euler is None and tr.f_b is None and tr.temp_c is None
+    both = TruthChunk.concatenate([tr.slice(0, 2), tr.slice(2, 5)])
+    assert np.array_equal(both.t, t) and both.euler is None and both.wind_ned.shape == (5, 3)
+    with pytest.raises(ValueError, match="vel_ned"):
+        TruthChunk(t=t, lat=tr.lat, lon=tr.lon, alt=tr.alt, vel_ned=np.zeros((4, 3)), q=tr.q)
+    with pytest.raises(ValueError, match="strictly increasing"):
+        TruthChunk(t=t[::-1], lat=tr.lat, lon=tr.lon, alt=tr.alt, vel_ned=tr.vel_ned, q=tr.q)
