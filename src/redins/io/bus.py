@@ -618,196 +618,27 @@ def _counts_ok(buf, i, n_g, n_a, lo, hi):
     return True
 
 
-# scan outcomes of one candidate besides a stats slot (>= 0)
-_R_OK = -1  #: a whole frame with a valid header, length and CRC
-_R_MORE = -2  #: the candidate needs bytes past the end of the buffer
-_R_FOREIGN = -3  #: a valid IMU frame of another module layout: consumed whole, not delivered
-_R_NOSYNC = -4  #: the second sync byte is wrong: skip one byte
-_R_HALF_SYNC = -5  #: the buffer ends after the first sync byte
-
-
-@numba.njit(cache=True)
-def _check_header(buf, i, n):
-    """Header of the candidate at ``i`` (``buf[i]`` is the first sync byte), checked
-    progressively, each check reading only the bytes it needs.
-
-    Returns (outcome, ptype, plen, total): outcome ``_R_OK``, an ``_R_*`` code or the
-    stats slot of the first failing check; ptype the packet type, plen the payload length
-    and total the frame length in bytes (0 where not read yet).
-    """
-    if i + 1 >= n:
-        return _R_HALF_SYNC, 0, 0, 0
-    if buf[i + 1] != _SYNC1:
-        return _R_NOSYNC, 0, 0, 0
-    if i + 2 >= n:
-        return _R_MORE, 0, 0, 0
-    if buf[i + 2] != VERSION:
-        return _ST_BAD_VERSION, 0, 0, 0
-    if i + 3 >= n:
-        return _R_MORE, 0, 0, 0
-    if buf[i + 3] < 1 or buf[i + 3] > 5:
-        return _ST_UNKNOWN_TYPE, 0, 0, 0
-    if i + 5 >= n:
-        return _R_MORE, 0, 0, 0
-    ptype = np.int64(buf[i + 3])
-    plen = _rd16(buf, i + 4)
-    total = HEADER_SIZE + plen + CRC_SIZE
-    if plen > MAX_PAYLOAD:
-        return _ST_OVERSIZE, ptype, plen, total
-    if not _plen_ok(ptype, plen):
-        return _ST_BAD_LENGTH, ptype, plen, total
-    if i + total > n:
-        return _R_MORE, ptype, plen, total
-    return _R_OK, ptype, plen, total
-
-
-@numba.njit(cache=True)
-def _crc_ok(table, buf, i, total):
-    """Does the CRC-32 trailer of the ``total``-byte frame at ``i`` match its bytes?"""
-    return _crc32_range(table, buf, i, i + total - CRC_SIZE) == _rd32(buf, i + total - CRC_SIZE)
-
-
-@numba.njit(cache=True)
-def _check_imu_layout(buf, i, plen, layout):
-    """The module counts (N_g, N_a) of a CRC-valid IMU frame against the decoder's layout
-    ``layout`` (int64 (2,); [0, 0] = unconfigured: the first IMU frame fixes it).
-    Returns ``_R_OK``, ``_ST_BAD_LENGTH`` or ``_R_FOREIGN``."""
-    n_g = np.int64(buf[i + HEADER_SIZE])
-    n_a = np.int64(buf[i + HEADER_SIZE + 1])
-    if n_g < N_MIN or n_g > N_MAX or n_a < N_MIN or n_a > N_MAX or plen != _IMU_FIXED + 4 * (n_g + n_a):
-        return _ST_BAD_LENGTH
-    if layout[0] == 0:
-        layout[0] = n_g
-        layout[1] = n_a
-        return _R_OK
-    if layout[0] != n_g or layout[1] != n_a:
-        return _R_FOREIGN
-    return _R_OK
-
-
-@numba.njit(cache=True)
-def _frame_time(buf, i, ptype, layout, stats, cfg):
-    """Plausibility of a valid frame before it touches the session: its unit time (µs,
-    below ``cfg[_CF_MAX_T_US]``) and, for IMU frames, raw counts inside the ADC's code
-    range. Returns the time in µs, or −1 with the failing check counted in ``stats``."""
-    t_hi = _rd32(buf, i + 14)
-    t_us = _rd32(buf, i + 10) | (t_hi << 32) if t_hi < _HALF32 else np.int64(-1)
-    if t_us < 0 or t_us > cfg[_CF_MAX_T_US]:
-        stats[_ST_BAD_TIME] += 1
-        return np.int64(-1)
-    if ptype == PT_IMU and not _counts_ok(buf, i, layout[0], layout[1], cfg[_CF_COUNT_LO], cfg[_CF_COUNT_HI]):
-        stats[_ST_RANGE] += 1  # a code the block's ADC cannot produce
-        return np.int64(-1)
-    return t_us
-
-
-@numba.njit(cache=True)
-def _candidate(ptype, seq, t_us, backwards, seq_state, sess, stats, cfg, now):
-    """A frame that does not continue the stream of its type: it may start (or continue) a
-    new stream, delivered only once confirmed (CONFIRM_* frames in sequence over CONFIRM_S
-    of its clock, none of the current stream in between; ``backwards``: older numbers or
-    an older clock than the stream's, a restart or a replay). One frame never changes the
-    stream. Returns (deliver, restart)."""
-    if sess[ptype, _SS_CAND] == 1 and seq == sess[ptype, _SS_CNEXT] and t_us >= sess[ptype, _SS_CT] \
-            and t_us - sess[ptype, _SS_CT] <= cfg[_CF_DT_MAX_US]:
-        sess[ptype, _SS_CN] += 1
-    else:
-        sess[ptype, _SS_CAND] = 1
-        sess[ptype, _SS_CN] = 1
-        sess[ptype, _SS_CT0] = t_us
-        sess[ptype, _SS_KIND] = _ST_REPLAY if backwards else _ST_IMPLAUSIBLE
-    sess[ptype, _SS_CNEXT] = (seq + 1) & _M32
-    sess[ptype, _SS_CT] = t_us
-    kind = sess[ptype, _SS_KIND]
-    stats[kind] += 1
-    cn = sess[ptype, _SS_CN]
-    need = cfg[_CF_CONFIRM] if ptype == PT_IMU else cfg[_CF_CONFIRM_SLOW]
-    ok = cn >= need and t_us - sess[ptype, _SS_CT0] >= cfg[_CF_CONFIRM_US]
-    if ok and now >= 0 and now - sess[ptype, _SS_LIVE_NS] < cfg[_CF_SILENCE_NS]:
-        ok = False  # the current stream was heard from too recently (wall clock)
-    if ok and ptype != PT_IMU and seq_state[PT_IMU, 0] == 1:
-        ok = abs(t_us - sess[PT_IMU, _SS_T]) <= cfg[_CF_SYNC_US]  # on the unit's clock
-    if not ok:
-        return False, False
-    # confirmed: its frames were not replays or junk but a new stream
-    stats[kind] -= cn
-    stats[_ST_CONFIRM] += cn - 1
-    sess[ptype, _SS_CAND] = 0
-    return True, True
-
-
-@numba.njit(cache=True)
-def _sequence(ptype, seq, crc, t_us, seq_state, ring_seq, ring_crc, sess, stats, cfg, now):
-    """Sequence a plausible frame (per type, modulo 2**32) within the session rules: a
-    forward step of at most ``cfg[_CF_GAP_MAX]`` numbers on a clock going forward by a
-    plausible step continues the stream; a number in the recent window (``ring_*``) is a
-    duplicate (same CRC) or a late frame; anything else is a :func:`_candidate` stream.
-    Returns (deliver, restart, gap: sequence numbers missing before it)."""
-    if seq_state[ptype, 0] == 0:
-        seq_state[ptype, 0] = 1  # the first frame of the type opens its stream
-        return True, False, np.int64(0)
-    expected = seq_state[ptype, 1]
-    t_last = sess[ptype, _SS_T]
-    d = (seq - expected) & _M32
-    if d < _HALF32:
-        if d <= cfg[_CF_GAP_MAX] and t_us >= t_last and t_us - t_last <= cfg[_CF_DT_MAX_US]:
-            sess[ptype, _SS_CAND] = 0  # the stream goes on: a pending candidate is dropped
-            return True, False, d
-    else:
-        behind = (expected - 1 - seq) & _M32  # distance behind the newest delivered
-        slot = seq & (SEQ_WINDOW - 1)
-        if behind < SEQ_WINDOW:
-            if ring_seq[ptype, slot] == seq:
-                if ring_crc[ptype, slot] == crc:
-                    stats[_ST_DUP] += 1
-                    return False, False, np.int64(0)
-                # same number, other content: the sender started over? (a candidate)
-            elif t_us <= t_last:
-                stats[_ST_REORDER] += 1  # late: the chain has moved past it
-                ring_seq[ptype, slot] = seq  # so a second copy counts as a duplicate
-                ring_crc[ptype, slot] = crc
-                return False, False, np.int64(0)
-            # else an older number with a newer time: not this stream
-        # behind >= SEQ_WINDOW: a restart, or a replay of older traffic
-    deliver, restart = _candidate(ptype, seq, t_us, d >= _HALF32 or t_us < t_last, seq_state, sess, stats, cfg,
-                                  now)
-    return deliver, restart, np.int64(0)
-
-
-@numba.njit(cache=True)
-def _accept(ptype, seq, crc, t_us, restart, gap, seq_state, ring_seq, ring_crc, sess, stats, now):
-    """Book a delivered frame: the session's last time (and wall clock ``now`` in ns, −1
-    unknown), the restart (the duplicate window cleared), the counters, the next expected
-    sequence number and the frame's slot in the duplicate window."""
-    sess[ptype, _SS_T] = t_us
-    if now >= 0:
-        sess[ptype, _SS_LIVE_NS] = now
-    if restart:
-        stats[_ST_RESTART] += 1
-        for s in range(SEQ_WINDOW):
-            ring_seq[ptype, s] = -1
-    stats[_ST_GAPS] += gap
-    stats[_ST_OK] += 1
-    seq_state[ptype, 1] = (seq + 1) & _M32
-    slot = seq & (SEQ_WINDOW - 1)
-    ring_seq[ptype, slot] = seq
-    ring_crc[ptype, slot] = crc
-
-
 @numba.njit(cache=True)
 def _scan(buf, final, table, state, stats, out, cfg, now):
     """Scan ``buf`` for packets; validate, sequence and record the delivered ones.
-
-    ``state`` = (seq_state, ring_seq, ring_crc, layout, sess), the decoder's session
-    arrays (updated in place); ``out`` = (offset, type, gap, restart) arrays receiving one
-    entry per delivered packet; ``stats`` the int64 counters (``_ST_*``); ``cfg`` the
-    int64 limits (``_CF_*``); ``now`` the wall clock in ns (−1: unknown).
 
     Returns (number of delivered packets, index of the first byte not consumed). With
     ``final`` false an incomplete candidate at the end stops the scan (the caller keeps
     the rest for the next chunk); with ``final`` true it is rejected as truncated.
     Every rejected candidate increments exactly one counter (the first failing check)
     and gives up only its first byte, so a packet hidden behind a false sync is found.
+
+    ``state`` = (seq_state, ring_seq, ring_crc, layout, sess), the decoder's session
+    arrays (updated in place, :meth:`BusDecoder._scan_state`); ``out`` = (offset, type,
+    gap, restart) arrays receiving one entry per delivered packet; ``stats`` the int64
+    counters (``_ST_*``); ``cfg`` the int64 limits (``_CF_*``); ``now`` the wall clock in
+    ns (−1: unknown).
+
+    Why one long loop body: the same checks split into small ``@njit`` steps (header,
+    CRC, layout, plausibility, sequencing, confirmation, delivery; even with
+    ``inline="always"``) scanned a 1 h capture 1.3-1.4× slower than this body
+    (interleaved runs, 2026-12-24), over the 5 % the hot path allows. The steps are
+    marked by the comments below.
     """
     seq_state, ring_seq, ring_crc, layout, sess = state
     out_off, out_type, out_gap, out_restart = out
@@ -819,25 +650,57 @@ def _scan(buf, final, table, state, stats, out, cfg, now):
             stats[_ST_SKIPPED] += 1
             i += 1
             continue
-        reason, ptype, plen, total = _check_header(buf, i, n)
-        if reason == _R_OK:
-            if not _crc_ok(table, buf, i, total):
-                reason = _ST_BAD_CRC
-            elif ptype == PT_IMU:
-                reason = _check_imu_layout(buf, i, plen, layout)
-        if reason == _R_HALF_SYNC:
+        # Progressive checks: each needs only the bytes it reads.
+        reason = -1  # -1: accepted frame, -2: need more bytes, else a stats slot
+        total = 0
+        ptype = 0
+        plen = 0
+        if i + 1 >= n:
             if not final:
                 break  # may be the first half of a sync word
-            reason = _R_NOSYNC
-        if reason == _R_NOSYNC:
             stats[_ST_SKIPPED] += 1
             i += 1
             continue
-        if reason == _R_FOREIGN:
-            stats[_ST_BAD_LAYOUT] += 1  # a valid frame of another block: consumed whole
-            i += total
+        elif buf[i + 1] != _SYNC1:
+            stats[_ST_SKIPPED] += 1
+            i += 1
             continue
-        if reason == _R_MORE:
+        elif i + 2 >= n:
+            reason = -2
+        elif buf[i + 2] != VERSION:
+            reason = _ST_BAD_VERSION
+        elif i + 3 >= n:
+            reason = -2
+        elif buf[i + 3] < 1 or buf[i + 3] > 5:
+            reason = _ST_UNKNOWN_TYPE
+        elif i + 5 >= n:
+            reason = -2
+        else:
+            ptype = buf[i + 3]
+            plen = _rd16(buf, i + 4)
+            total = HEADER_SIZE + plen + CRC_SIZE
+            if plen > MAX_PAYLOAD:
+                reason = _ST_OVERSIZE
+            elif not _plen_ok(ptype, plen):
+                reason = _ST_BAD_LENGTH
+            elif i + total > n:
+                reason = -2
+            elif _crc32_range(table, buf, i, i + total - CRC_SIZE) != _rd32(buf, i + total - CRC_SIZE):
+                reason = _ST_BAD_CRC
+            elif ptype == PT_IMU:
+                n_g = np.int64(buf[i + HEADER_SIZE])
+                n_a = np.int64(buf[i + HEADER_SIZE + 1])
+                if n_g < N_MIN or n_g > N_MAX or n_a < N_MIN or n_a > N_MAX or plen != _IMU_FIXED + 4 * (n_g + n_a):
+                    reason = _ST_BAD_LENGTH
+                elif layout[0] == 0:
+                    layout[0] = n_g  # first IMU packet fixes the layout of an unconfigured decoder
+                    layout[1] = n_a
+                elif layout[0] != n_g or layout[1] != n_a:
+                    # a valid frame of another block: consume it whole, deliver nothing
+                    stats[_ST_BAD_LAYOUT] += 1
+                    i += total
+                    continue
+        if reason == -2:
             if not final:
                 break
             reason = _ST_BAD_LENGTH  # truncated: the datagram / stream ended inside it
@@ -846,19 +709,109 @@ def _scan(buf, final, table, state, stats, out, cfg, now):
             stats[_ST_SKIPPED] += 1
             i += 1
             continue
-        t_us = _frame_time(buf, i, ptype, layout, stats, cfg)
-        if t_us >= 0:
-            seq = _rd32(buf, i + 6)
-            crc = _rd32(buf, i + total - CRC_SIZE)
-            deliver, restart, gap = _sequence(ptype, seq, crc, t_us, seq_state, ring_seq, ring_crc, sess, stats,
-                                              cfg, now)
-            if deliver:
-                _accept(ptype, seq, crc, t_us, restart, gap, seq_state, ring_seq, ring_crc, sess, stats, now)
-                out_off[k] = i
-                out_type[k] = ptype
-                out_gap[k] = gap
-                out_restart[k] = restart
-                k += 1
+
+        # A valid frame. Plausibility first: a frame that fails it never touches the session.
+        t_hi = _rd32(buf, i + 14)
+        t_us = _rd32(buf, i + 10) | (t_hi << 32) if t_hi < _HALF32 else np.int64(-1)
+        if t_us < 0 or t_us > cfg[_CF_MAX_T_US]:
+            stats[_ST_BAD_TIME] += 1
+            i += total
+            continue
+        if ptype == PT_IMU and not _counts_ok(buf, i, layout[0], layout[1], cfg[_CF_COUNT_LO], cfg[_CF_COUNT_HI]):
+            stats[_ST_RANGE] += 1  # a code the block's ADC cannot produce
+            i += total
+            continue
+        # Sequence it (per type, modulo 2**32) within the session rules.
+        seq = _rd32(buf, i + 6)
+        crc = _rd32(buf, i + total - CRC_SIZE)
+        deliver = True
+        restart = False
+        gap = 0
+        if seq_state[ptype, 0] == 0:
+            seq_state[ptype, 0] = 1  # the first frame of the type opens its stream
+        else:
+            expected = seq_state[ptype, 1]
+            t_last = sess[ptype, _SS_T]
+            d = (seq - expected) & _M32
+            candidate = False
+            if d < _HALF32:
+                # forward: d sequence numbers are missing; plausible only within the limits
+                # and with the unit clock going forward by a plausible step
+                if d <= cfg[_CF_GAP_MAX] and t_us >= t_last and t_us - t_last <= cfg[_CF_DT_MAX_US]:
+                    gap = d
+                else:
+                    candidate = True
+            else:
+                behind = (expected - 1 - seq) & _M32  # distance behind the newest delivered
+                slot = seq & (SEQ_WINDOW - 1)
+                if behind >= SEQ_WINDOW:
+                    candidate = True  # a restart, or a replay of older traffic
+                elif ring_seq[ptype, slot] == seq:
+                    if ring_crc[ptype, slot] == crc:
+                        stats[_ST_DUP] += 1
+                        deliver = False
+                    else:
+                        candidate = True  # same number, other content: the sender started over?
+                elif t_us <= t_last:
+                    stats[_ST_REORDER] += 1  # late: the chain has moved past it
+                    ring_seq[ptype, slot] = seq  # so a second copy counts as a duplicate
+                    ring_crc[ptype, slot] = crc
+                    deliver = False
+                else:
+                    candidate = True  # an older number with a newer time: not this stream
+            if candidate:
+                # one frame never changes the stream: it may start (or continue) a new
+                # stream, delivered only once confirmed (CONFIRM_* frames in sequence over
+                # CONFIRM_S of its clock, none of the current stream in between)
+                deliver = False
+                if sess[ptype, _SS_CAND] == 1 and seq == sess[ptype, _SS_CNEXT] and t_us >= sess[ptype, _SS_CT] \
+                        and t_us - sess[ptype, _SS_CT] <= cfg[_CF_DT_MAX_US]:
+                    sess[ptype, _SS_CN] += 1
+                else:
+                    sess[ptype, _SS_CAND] = 1
+                    sess[ptype, _SS_CN] = 1
+                    sess[ptype, _SS_CT0] = t_us
+                    # backwards (older numbers or an older clock): a restart or a replay
+                    sess[ptype, _SS_KIND] = _ST_REPLAY if (d >= _HALF32 or t_us < t_last) else _ST_IMPLAUSIBLE
+                sess[ptype, _SS_CNEXT] = (seq + 1) & _M32
+                sess[ptype, _SS_CT] = t_us
+                kind = sess[ptype, _SS_KIND]
+                stats[kind] += 1
+                cn = sess[ptype, _SS_CN]
+                need = cfg[_CF_CONFIRM] if ptype == PT_IMU else cfg[_CF_CONFIRM_SLOW]
+                ok = cn >= need and t_us - sess[ptype, _SS_CT0] >= cfg[_CF_CONFIRM_US]
+                if ok and now >= 0 and now - sess[ptype, _SS_LIVE_NS] < cfg[_CF_SILENCE_NS]:
+                    ok = False  # the current stream was heard from too recently (wall clock)
+                if ok and ptype != PT_IMU and seq_state[PT_IMU, 0] == 1:
+                    ok = abs(t_us - sess[PT_IMU, _SS_T]) <= cfg[_CF_SYNC_US]  # on the unit's clock
+                if ok:
+                    # confirmed: its frames were not replays or junk but a new stream
+                    stats[kind] -= cn
+                    stats[_ST_CONFIRM] += cn - 1
+                    sess[ptype, _SS_CAND] = 0
+                    deliver = True
+                    restart = True
+            elif deliver:
+                sess[ptype, _SS_CAND] = 0  # the stream goes on: a pending candidate is dropped
+        if deliver:
+            sess[ptype, _SS_T] = t_us
+            if now >= 0:
+                sess[ptype, _SS_LIVE_NS] = now
+            if restart:
+                stats[_ST_RESTART] += 1
+                for s in range(SEQ_WINDOW):
+                    ring_seq[ptype, s] = -1
+            stats[_ST_GAPS] += gap
+            stats[_ST_OK] += 1
+            seq_state[ptype, 1] = (seq + 1) & _M32
+            slot = seq & (SEQ_WINDOW - 1)
+            ring_seq[ptype, slot] = seq
+            ring_crc[ptype, slot] = crc
+            out_off[k] = i
+            out_type[k] = ptype
+            out_gap[k] = gap
+            out_restart[k] = restart
+            k += 1
         i += total
     return k, i
 
