@@ -619,8 +619,7 @@ def _counts_ok(buf, i, n_g, n_a, lo, hi):
 
 
 @numba.njit(cache=True)
-def _scan(buf, final, table, seq_state, ring_seq, ring_crc, layout, stats, out_off, out_type, out_gap, out_restart,
-          sess, cfg, now):
+def _scan(buf, final, table, state, stats, out, cfg, now):
     """Scan ``buf`` for packets; validate, sequence and record the delivered ones.
 
     Returns (number of delivered packets, index of the first byte not consumed). With
@@ -628,7 +627,21 @@ def _scan(buf, final, table, seq_state, ring_seq, ring_crc, layout, stats, out_o
     the rest for the next chunk); with ``final`` true it is rejected as truncated.
     Every rejected candidate increments exactly one counter (the first failing check)
     and gives up only its first byte, so a packet hidden behind a false sync is found.
+
+    ``state`` = (seq_state, ring_seq, ring_crc, layout, sess), the decoder's session
+    arrays (updated in place, :meth:`BusDecoder._scan_state`); ``out`` = (offset, type,
+    gap, restart) arrays receiving one entry per delivered packet; ``stats`` the int64
+    counters (``_ST_*``); ``cfg`` the int64 limits (``_CF_*``); ``now`` the wall clock in
+    ns (−1: unknown).
+
+    Why one long loop body: the same checks split into small ``@njit`` steps (header,
+    CRC, layout, plausibility, sequencing, confirmation, delivery; even with
+    ``inline="always"``) scanned a 1 h capture 1.3-1.4× slower than this body
+    (interleaved runs, 2026-12-24), over the 5 % the hot path allows. The steps are
+    marked by the comments below.
     """
+    seq_state, ring_seq, ring_crc, layout, sess = state
+    out_off, out_type, out_gap, out_restart = out
     n = buf.shape[0]
     i = 0
     k = 0
@@ -804,17 +817,17 @@ def _scan(buf, final, table, seq_state, ring_seq, ring_crc, layout, stats, out_o
 
 
 @numba.njit(cache=True)
-def _scan_datagrams(buf, starts, stops, table, seq_state, ring_seq, ring_crc, layout, stats, out_off, out_type,
-                    out_gap, out_restart, out_count, sess, cfg, now):
+def _scan_datagrams(buf, starts, stops, table, state, stats, out, out_count, cfg, now):
     """:func:`_scan` over several datagrams held back to back in ``buf`` (datagram d is
     ``buf[starts[d]:stops[d]]``), each as a whole (``final``): the same counters and
     packets as one scan per datagram in that order. Offsets are into ``buf``;
     ``out_count[d]`` = packets datagram d delivered. Returns the number of packets."""
+    out_off, out_type, out_gap, out_restart = out
     k = 0
     for d in range(starts.shape[0]):
         s, e = starts[d], stops[d]
-        kd, _used = _scan(buf[s:e], True, table, seq_state, ring_seq, ring_crc, layout, stats, out_off[k:],
-                          out_type[k:], out_gap[k:], out_restart[k:], sess, cfg, now)
+        kd, _used = _scan(buf[s:e], True, table, state, stats,
+                          (out_off[k:], out_type[k:], out_gap[k:], out_restart[k:]), cfg, now)
         for j in range(k, k + kd):
             out_off[j] += s
         out_count[d] = kd
@@ -1396,10 +1409,13 @@ class BusDecoder:
         cap = int(stops[-1]) // _MIN_FRAME + nd + 1 if nd else 1
         off, typ, gap, rst = self._scan_buffers(cap)
         count = np.zeros(nd, dtype=np.int64)
-        k = _scan_datagrams(arr, starts, stops, _CRC_TABLE, self._seq_state, self._ring_seq, self._ring_crc,
-                            self._layout, self._stats, off, typ, gap, rst, count, self._sess, self._cfg,
-                            -1 if now_ns is None else int(now_ns))
+        k = _scan_datagrams(arr, starts, stops, _CRC_TABLE, self._scan_state(), self._stats, (off, typ, gap, rst),
+                            count, self._cfg, -1 if now_ns is None else int(now_ns))
         return self._block(arr, k, off, typ, gap, rst), count
+
+    def _scan_state(self):
+        """The session arrays :func:`_scan` updates: (seq_state, ring_seq, ring_crc, layout, sess)."""
+        return self._seq_state, self._ring_seq, self._ring_crc, self._layout, self._sess
 
     def _scan_buffers(self, cap: int):
         """Output arrays of the scanner (kept between calls: the block copies what it uses)."""
@@ -1413,10 +1429,8 @@ class BusDecoder:
     def _run(self, buf: np.ndarray, final: bool, now_ns: int | None = None) -> tuple[DecodedBlock, int]:
         cap = buf.shape[0] // _MIN_FRAME + 1
         off, typ, gap, rst = self._scan_buffers(cap)
-        k, used = _scan(
-            buf, final, _CRC_TABLE, self._seq_state, self._ring_seq, self._ring_crc, self._layout,
-            self._stats, off, typ, gap, rst, self._sess, self._cfg, -1 if now_ns is None else int(now_ns),
-        )
+        k, used = _scan(buf, final, _CRC_TABLE, self._scan_state(), self._stats, (off, typ, gap, rst), self._cfg,
+                        -1 if now_ns is None else int(now_ns))
         return self._block(buf, k, off, typ, gap, rst), used
 
     def _block(self, buf, k, off, typ, gap, rst) -> DecodedBlock:

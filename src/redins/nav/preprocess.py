@@ -80,8 +80,30 @@ _U32 = 1 << 32
 # --------------------------------------------------------------------------------------
 
 @njit(cache=True, nogil=True)
-def _emit(e_idx, st, sums, cnt, nsat, nstat, nzero, n, adc_dt, c_last, t_last, anchor, flag,
-          out_t, out_dt, out_mean, out_cnt, out_sat, out_stat, out_zero, out_flag, j):
+def _emit(e_idx, n, adc_dt, c_last, t_last, anchor, flag, acc, out, j):
+    """Write epoch ``e_idx`` (counter slots anchor + [e_idx·n, (e_idx+1)·n − 1]) as row j
+    of ``out`` and clear the accumulators.
+
+    Parameters
+    ----------
+    e_idx, n : int
+        Epoch index since the anchor; ADC samples per epoch.
+    adc_dt : float
+        ADC sample period, s.
+    c_last, t_last : int, float
+        Counter and time (s) of the last sample present; the epoch's time is its last
+        counter slot, extrapolated from it with ``adc_dt``.
+    anchor, flag : int
+        Counter of epoch 0; the epoch's EP_* bits so far (EP_PARTIAL / EP_EMPTY added here).
+    acc : tuple
+        The accumulators (sums, cnt, nsat, nstat, nzero), each (C,).
+    out : tuple
+        The eight output arrays of :func:`_alloc_epochs`.
+    j : int
+        Output row.
+    """
+    sums, cnt, nsat, nstat, nzero = acc
+    out_t, out_dt, out_mean, out_cnt, out_sat, out_stat, out_zero, out_flag = out
     C = sums.shape[0]
     c_end = anchor + (e_idx + 1) * n - 1
     out_t[j] = t_last + (c_end - c_last) * adc_dt
@@ -112,12 +134,32 @@ def _emit(e_idx, st, sums, cnt, nsat, nstat, nzero, n, adc_dt, c_last, t_last, a
 
 
 @njit(cache=True, nogil=True)
-def _decimate_kernel(vals, flags, cnt64, t, n, adc_dt, max_gap, restart_back,
-                     ist, fst, sums, cnt, nsat, nstat, nzero,
-                     out_t, out_dt, out_mean, out_cnt, out_sat, out_stat, out_zero, out_flag):
-    """ist = [started, anchor, cur_epoch, c_last, pending_flag, dropped, has_samples];
-    fst = [t_last].
-    Returns the number of epochs written."""
+def _decimate_kernel(vals, flags, cnt64, t, dcfg, ist, fst, acc, out):
+    """Decimate m samples of C channels into epochs (:class:`Decimator`).
+
+    Parameters
+    ----------
+    vals, flags : ndarray, shape (m, C)
+        Sample values (NaN: no sample) and their S_* bits.
+    cnt64, t : ndarray, shape (m,)
+        Unwrapped ADC sample counter and sample times, s.
+    dcfg : tuple
+        (n samples per epoch, ADC period s, max_gap epochs, restart_back samples).
+    ist, fst : ndarray
+        int64 state [started, anchor, cur_epoch, c_last, pending_flag, dropped,
+        has_samples] and float state [t_last], updated in place.
+    acc : tuple
+        The accumulators (sums, cnt, nsat, nstat, nzero) of the current epoch, each (C,).
+    out : tuple
+        The eight output arrays of :func:`_alloc_epochs`.
+
+    Returns
+    -------
+    int
+        The number of epochs written.
+    """
+    n, adc_dt, max_gap, restart_back = dcfg
+    sums, cnt, nsat, nstat, nzero = acc
     m, C = vals.shape
     j = 0
     for s in range(m):
@@ -133,8 +175,7 @@ def _decimate_kernel(vals, flags, cnt64, t, n, adc_dt, max_gap, restart_back,
                 # the sender restarted: close the current epoch (if it holds samples; its
                 # time is its nominal end), re-anchor at c
                 if ist[6] != 0:
-                    _emit(ist[2], 0, sums, cnt, nsat, nstat, nzero, n, adc_dt, ist[3], fst[0], ist[1],
-                          ist[4], out_t, out_dt, out_mean, out_cnt, out_sat, out_stat, out_zero, out_flag, j)
+                    _emit(ist[2], n, adc_dt, ist[3], fst[0], ist[1], ist[4], acc, out, j)
                     j += 1
                     ist[6] = 0
                 ist[1] = c
@@ -147,8 +188,7 @@ def _decimate_kernel(vals, flags, cnt64, t, n, adc_dt, max_gap, restart_back,
             e = (c - ist[1]) // n
             if e > ist[2]:
                 # close the current epoch (samples lost at its end, or none at all) ...
-                _emit(ist[2], 0, sums, cnt, nsat, nstat, nzero, n, adc_dt, ist[3], fst[0], ist[1], ist[4],
-                      out_t, out_dt, out_mean, out_cnt, out_sat, out_stat, out_zero, out_flag, j)
+                _emit(ist[2], n, adc_dt, ist[3], fst[0], ist[1], ist[4], acc, out, j)
                 j += 1
                 ist[4] = 0
                 ist[6] = 0
@@ -160,9 +200,7 @@ def _decimate_kernel(vals, flags, cnt64, t, n, adc_dt, max_gap, restart_back,
                     ist[4] = 4
                 else:
                     for g in range(gap):
-                        _emit(ist[2] + 1 + g, 0, sums, cnt, nsat, nstat, nzero, n, adc_dt, ist[3], fst[0],
-                              ist[1], 2, out_t, out_dt, out_mean, out_cnt, out_sat, out_stat, out_zero,
-                              out_flag, j)
+                        _emit(ist[2] + 1 + g, n, adc_dt, ist[3], fst[0], ist[1], 2, acc, out, j)
                         j += 1
                     ist[2] = e
         for ch in range(C):
@@ -184,8 +222,7 @@ def _decimate_kernel(vals, flags, cnt64, t, n, adc_dt, max_gap, restart_back,
         ist[6] = 1  # the current epoch holds samples
         if c == ist[1] + (ist[2] + 1) * n - 1:
             # last counter slot of the epoch: emit at once (no wait for the next sample)
-            _emit(ist[2], 0, sums, cnt, nsat, nstat, nzero, n, adc_dt, c, t[s], ist[1], ist[4],
-                  out_t, out_dt, out_mean, out_cnt, out_sat, out_stat, out_zero, out_flag, j)
+            _emit(ist[2], n, adc_dt, c, t[s], ist[1], ist[4], acc, out, j)
             j += 1
             ist[4] = 0
             ist[2] += 1
@@ -241,23 +278,28 @@ def _alloc_epochs(cap, C):
 
 
 @njit(cache=True, nogil=True)
-def _bus_push_kernel(g, a, scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_a, st_g, st_a, tg, ta,
-                     counter, t, n, adc_dt, max_gap, restart_back, ust, ist, fst, sums, cnt, nsat, nstat, nzero):
+def _bus_push_kernel(g, a, st_g, st_a, tg, ta, counter, t, adc, dcfg, ust, ist, fst, acc):
     """The sensor-bus path of :meth:`Preprocessor.push` in one call: the same kernels as
     the step-by-step path (counts → values and flags, counter unwrapping, capacity,
-    decimation). Returns (epochs written, the eight output arrays)."""
+    decimation).
+
+    ``g``, ``a``, ``st_g``, ``st_a``, ``tg``, ``ta`` and ``adc`` are those of
+    :func:`_prepare_kernel`; ``counter`` (m,) the raw ADC sample counter, ``t`` (m,) s;
+    ``ust`` the unwrapping state (:func:`_unwrap_kernel`); ``dcfg``, ``ist``, ``fst`` and
+    ``acc`` those of :func:`_decimate_kernel`. Returns (epochs written, the eight output
+    arrays)."""
+    n, adc_dt, max_gap, restart_back = dcfg
     m, ng = g.shape
     na = a.shape[1]
     C = 2 * (ng + na)
     vals = np.empty((m, C))
     flags = np.empty((m, C), np.uint8)
-    _prepare_kernel(g, a, scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_a, st_g, st_a, tg, ta, vals, flags)
+    _prepare_kernel(g, a, st_g, st_a, tg, ta, adc, vals, flags)
     c64 = np.empty(m, np.int64)
     _unwrap_kernel(counter, ust, c64)
     cap = _decimate_capacity(c64, ist, n, max_gap) if m else 1
     o = _alloc_epochs(cap, C)
-    k = _decimate_kernel(vals, flags, c64, t, n, adc_dt, max_gap, restart_back, ist, fst, sums, cnt, nsat, nstat,
-                         nzero, o[0], o[1], o[2], o[3], o[4], o[5], o[6], o[7])
+    k = _decimate_kernel(vals, flags, c64, t, dcfg, ist, fst, acc, o)
     return k, o
 
 
@@ -266,7 +308,19 @@ class DecimatedBlock:
     """Epochs out of :class:`Decimator`: t (m,) end time of each epoch (s); dt (m,) epoch
     length (s); mean (m, C) channel means of the samples present (NaN: none); count
     (m, C) samples averaged; n_sat, n_status, n_zero (m, C) samples with each flag;
-    flags (m,) EP_* bits."""
+    flags (m,) EP_* bits.
+
+    Attributes
+    ----------
+    t, dt : ndarray, shape (m,)
+        End time and length of each epoch, s.
+    mean : ndarray, shape (m, C)
+        Channel means, engineering units (NaN: no sample).
+    count, n_sat, n_status, n_zero : ndarray of int64, shape (m, C)
+        Samples averaged, and those with each S_* flag.
+    flags : ndarray of uint8, shape (m,)
+        EP_* bits.
+    """
 
     t: np.ndarray
     dt: np.ndarray
@@ -295,6 +349,21 @@ class Decimator:
         n_channels: C. max_gap_epochs: a counter jump of more epochs than this re-anchors
         (no NaN filling); restart_back: a counter going back by at least this many samples
         is a sender restart (smaller steps back are duplicates/late samples, dropped).
+
+    Parameters
+    ----------
+    n : int
+        ADC samples per epoch (≥ 1).
+    adc_rate_hz : float
+        ADC sample rate, Hz.
+    n_channels : int
+        Channels C.
+    max_gap_epochs : int, optional
+        A counter jump of more epochs than this re-anchors (no NaN filling).
+    restart_back : int, optional
+        A counter going back by at least this many samples is a sender restart.
+    align : bool, optional
+        Anchor the epochs on counter multiples of n.
     """
 
     def __init__(self, n: int, adc_rate_hz: float, n_channels: int, max_gap_epochs: int = 1000,
@@ -320,6 +389,14 @@ class Decimator:
         self._ust = np.zeros(3, np.int64)  # counter unwrapping: [has_last, raw_last, unwrapped_last]
         self._next_index = 0
 
+    def _config(self) -> tuple[int, float, int, int]:
+        """The kernels' decimation constants: (n, adc_dt, max_gap, restart_back)."""
+        return self.n, self.adc_dt, self.max_gap, self.restart_back
+
+    def _acc(self) -> tuple[np.ndarray, ...]:
+        """The accumulators of the current epoch: (sums, cnt, nsat, nstat, nzero)."""
+        return self.sums, self.cnt, self.nsat, self.nstat, self.nzero
+
     @property
     def dropped(self) -> int:
         """Samples dropped as duplicates or late."""
@@ -342,7 +419,24 @@ class Decimator:
     def push(self, values, t, counter=None, flags=None) -> DecimatedBlock:
         """Feed m ADC samples: values (m, C) (NaN = no sample), t (m,) sample times (s),
         counter (m,) ADC sample counter (uint32, wraps; None: consecutive samples),
-        flags (m, C) uint8 S_* bits. Returns the epochs completed by these samples."""
+        flags (m, C) uint8 S_* bits. Returns the epochs completed by these samples.
+
+        Parameters
+        ----------
+        values : ndarray, shape (m, C)
+            Sample values in engineering units (NaN = no sample).
+        t : ndarray, shape (m,)
+            Sample times, s.
+        counter : ndarray, shape (m,), optional
+            ADC sample counter (uint32, wraps); None: consecutive samples.
+        flags : ndarray of uint8, shape (m, C), optional
+            S_* bits per sample.
+
+        Returns
+        -------
+        DecimatedBlock
+            The epochs these samples complete.
+        """
         v = np.ascontiguousarray(values, dtype=float)
         if v.ndim != 2 or v.shape[1] != self.C:
             raise ValueError(f"values must be (m, {self.C}), got {v.shape}")
@@ -364,13 +458,18 @@ class Decimator:
         # capacity: every sample closes at most one epoch, plus the empty epochs of gaps
         cap = _decimate_capacity(c64, self.ist, self.n, self.max_gap) if m else 1
         out = _alloc_epochs(cap, self.C)
-        k = _decimate_kernel(v, f, c64, tt, self.n, self.adc_dt, self.max_gap, self.restart_back,
-                             self.ist, self.fst, self.sums, self.cnt, self.nsat, self.nstat, self.nzero, *out)
+        k = _decimate_kernel(v, f, c64, tt, self._config(), self.ist, self.fst, self._acc(), out)
         return DecimatedBlock(*(a[:k] for a in out))
 
     def flush(self) -> DecimatedBlock:
         """Emit the incomplete current epoch (if it holds any sample), flagged EP_FLUSHED
-        (+ EP_PARTIAL); its time is its last sample's time and dt the span it covers."""
+        (+ EP_PARTIAL); its time is its last sample's time and dt the span it covers.
+
+        Returns
+        -------
+        DecimatedBlock
+            The current incomplete epoch (one row) or an empty block.
+        """
         empty = DecimatedBlock(np.zeros(0), np.zeros(0), np.zeros((0, self.C)), np.zeros((0, self.C), np.int64),
                                np.zeros((0, self.C), np.int64), np.zeros((0, self.C), np.int64),
                                np.zeros((0, self.C), np.int64), np.zeros(0, np.uint8))
@@ -402,7 +501,27 @@ _MAX_POLY = 4
 
 class ModuleCalibration(BaseModel):
     """One ``[[gyro]]`` / ``[[accel]]`` table of a calibration file (SI units: rad/s for
-    gyros, m/s² for accelerometers; temperatures °C)."""
+    gyros, m/s² for accelerometers; temperatures °C).
+
+    Attributes
+    ----------
+    index : int
+        Module number, 1-based.
+    bias : float
+        Bias, u (rad/s or m/s²).
+    scale_factor : float
+        Scale-factor error s (dimensionless, |s| < 0.5).
+    axis : list of float, optional
+        Actual sensitive axis in the instrument frame (normalised on use).
+    temp_ref_c : float
+        Reference temperature of the polynomials, °C.
+    bias_tc, sf_tc : float or list of float
+        Polynomial coefficients in (T − temp_ref_c)^1.., u/°C^j and 1/°C^j.
+    adc_scale : float, optional
+        u per count (default: the preset's LSB).
+    adc_offset : float
+        Offset, counts.
+    """
 
     model_config = ConfigDict(extra="forbid")
     index: Annotated[int, Field(ge=1, le=16)]
@@ -438,7 +557,17 @@ class ModuleCalibration(BaseModel):
 
 class CalibrationFile(BaseModel):
     """A calibration file: ``version = 1``, optional ``[meta]``, ``[[gyro]]`` and
-    ``[[accel]]`` module tables."""
+    ``[[accel]]`` module tables.
+
+    Attributes
+    ----------
+    version : int
+        File format version (1).
+    meta : dict
+        Free-form provenance.
+    gyro, accel : list of ModuleCalibration
+        The module tables.
+    """
 
     model_config = ConfigDict(extra="forbid")
     version: int = 1
@@ -470,7 +599,19 @@ class ChannelCalibration:
     """Calibration of the N modules of one kind as arrays (identity where a module has no
     table): bias (N,), scale_factor (N,), temp_ref_c (N,), bias_tc (N, P), sf_tc (N, P)
     (polynomial coefficients of ΔT^1..ΔT^P), axes (N, 3) unit rows (instrument frame),
-    adc_scale (N,) (NaN: the preset's LSB), adc_offset (N,) counts."""
+    adc_scale (N,) (NaN: the preset's LSB), adc_offset (N,) counts.
+
+    Parameters
+    ----------
+    bias, scale_factor, temp_ref_c : ndarray, shape (N,)
+        Bias (u), scale-factor error, reference temperature (°C).
+    bias_tc, sf_tc : ndarray, shape (N, P)
+        Temperature polynomial coefficients.
+    axes : ndarray, shape (N, 3)
+        Unit sensitive axes, instrument frame.
+    adc_scale, adc_offset : ndarray, shape (N,)
+        u per count (NaN: the preset's LSB) and offset, counts.
+    """
 
     bias: np.ndarray
     scale_factor: np.ndarray
@@ -483,7 +624,20 @@ class ChannelCalibration:
 
     def apply(self, z, temp_c) -> np.ndarray:
         """z_corrected = (z − b(T)) / (1 + s(T)) for z (m, N), temperatures (m, N) °C
-        (NaN temperatures must be filled by the caller; see Preprocessor)."""
+        (NaN temperatures must be filled by the caller; see Preprocessor).
+
+        Parameters
+        ----------
+        z : ndarray, shape (m, N)
+            Readings, u.
+        temp_c : ndarray, shape (m, N)
+            Module temperatures, °C (no NaN).
+
+        Returns
+        -------
+        ndarray, shape (m, N)
+            Calibrated readings, u.
+        """
         cnz = np.count_nonzero  # (C-level: cheaper than .any() on these few values)
         if not (cnz(self.bias) or cnz(self.scale_factor) or cnz(self.bias_tc) or cnz(self.sf_tc)):
             # no calibration: z − 0 and / (1 + 0) change no value; only a temperature
@@ -510,7 +664,15 @@ def _coeffs(v) -> list[float]:
 
 
 class Calibration:
-    """A validated calibration file. ``for_kind`` turns it into arrays for one block."""
+    """A validated calibration file. ``for_kind`` turns it into arrays for one block.
+
+    Parameters
+    ----------
+    data : CalibrationFile
+        The validated file contents.
+    source : str, optional
+        Where it came from (named in errors).
+    """
 
     def __init__(self, data: CalibrationFile, source: str = "<calibration>"):
         self.data = data
@@ -520,7 +682,24 @@ class Calibration:
         """Arrays for the n modules of ``kind`` with the nominal axes (n, 3). A module index
         above n, or a calibrated axis more than ``max_axis_deviation_deg`` from its nominal
         axis (a wrong index or sign, not a calibration), is refused naming the file and
-        the key."""
+        the key.
+
+        Parameters
+        ----------
+        kind : str
+            ``"gyro"`` or ``"accel"``.
+        n : int
+            Number of modules of that kind.
+        nominal_axes : array_like, shape (n, 3)
+            Nominal axes, instrument frame.
+        max_axis_deviation_deg : float, optional
+            Largest accepted angle between a calibrated and its nominal axis, deg.
+
+        Returns
+        -------
+        ChannelCalibration
+            The arrays for the n modules.
+        """
         H = np.asarray(nominal_axes, dtype=float)
         H = H / np.linalg.norm(H, axis=1)[:, None]
         tables = getattr(self.data, kind)
@@ -555,19 +734,45 @@ class Calibration:
         return cal
 
     def to_dict(self) -> dict:
+        """The calibration as plain data (``None`` fields left out).
+
+        Returns
+        -------
+        dict
+            The file's contents as TOML-ready data.
+        """
         d = self.data.model_dump(exclude_none=True)
         return d
 
 
 def load_calibration(path: str | Path) -> Calibration:
-    """Read and validate a calibration TOML; errors name the file, the key and the reason."""
+    """Read and validate a calibration TOML; errors name the file, the key and the reason.
+
+    Parameters
+    ----------
+    path : str or Path
+        Calibration TOML.
+
+    Returns
+    -------
+    Calibration
+        The validated calibration.
+    """
     p = Path(path)
     data = load_toml(p)
     return Calibration(validate(CalibrationFile, data, p), str(p))
 
 
 def save_calibration(path: str | Path, cal: Calibration | CalibrationFile | dict) -> None:
-    """Write a calibration TOML (the format :func:`load_calibration` reads)."""
+    """Write a calibration TOML (the format :func:`load_calibration` reads).
+
+    Parameters
+    ----------
+    path : str or Path
+        File to write.
+    cal : Calibration, CalibrationFile or dict
+        The calibration (a dict is validated first).
+    """
     if isinstance(cal, Calibration):
         d = cal.to_dict()
     elif isinstance(cal, CalibrationFile):
@@ -588,7 +793,26 @@ def counts_to_units(counts, scale, offset=0.0, bits: int = 12):
 
     value = (count − offset)·scale (per-module scale u/count and offset counts);
     S_SAT where the count is at an end code −2^(bits−1) or 2^(bits−1) − 1; S_ZERO where it
-    is exactly 0 (the dead code)."""
+    is exactly 0 (the dead code).
+
+    Parameters
+    ----------
+    counts : array_like, shape (m, N)
+        Raw ADC codes.
+    scale : float or array_like, shape (N,)
+        u per count (rad/s or m/s² per count).
+    offset : float or array_like, shape (N,), optional
+        Offset, counts.
+    bits : int, optional
+        ADC resolution, bits.
+
+    Returns
+    -------
+    values : ndarray, shape (m, N)
+        Engineering values, u.
+    flags : ndarray of uint8, shape (m, N)
+        S_SAT / S_ZERO bits.
+    """
     c = np.asarray(counts)
     lo, hi = -(2 ** (bits - 1)), 2 ** (bits - 1) - 1
     v = (c.astype(float) - np.asarray(offset, float)) * np.asarray(scale, float)
@@ -610,7 +834,17 @@ class Epochs:
     n_gyro, n_accel (m, N) samples averaged; sat_*, status_*, dead_* (m, N) bool: a sample
     at an end code / the status bit set in a sample / every sample at the dead code;
     temp_held_* (m, N) bool: the temperature was held (no reading this epoch);
-    flags (m,) EP_* bits."""
+    flags (m,) EP_* bits.
+
+    Parameters
+    ----------
+    t, dt : ndarray, shape (m,)
+        Epoch end times and lengths, s.
+    gyro, accel : ndarray, shape (m, N)
+        Calibrated means, rad/s and m/s², per module (sensor axis).
+    temp_gyro, temp_accel, n_gyro, n_accel, sat_gyro, sat_accel, status_gyro, status_accel, dead_gyro, dead_accel, temp_held_gyro, temp_held_accel, flags
+        As in the class description above (°C, counts, bool, EP_* bits).
+    """
 
     t: np.ndarray
     dt: np.ndarray
@@ -634,7 +868,13 @@ class Epochs:
         return int(self.t.shape[0])
 
     def epoch_block(self):
-        """The chain's EpochBlock (t, dt, gyro, accel; temperatures in aux)."""
+        """The chain's EpochBlock (t, dt, gyro, accel; temperatures in aux).
+
+        Returns
+        -------
+        EpochBlock
+            t, dt, gyro, accel and the module temperatures as aux columns.
+        """
         aux = {}
         ng, na = self.temp_gyro.shape[1], self.temp_accel.shape[1]
         names = _TEMP_NAMES.get((ng, na))
@@ -653,10 +893,16 @@ _TEMP_NAMES: dict[tuple[int, int], tuple[list[str], list[str]]] = {}
 
 
 @njit(cache=True, nogil=True)
-def _prepare_kernel(g, a, scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_a, st_g, st_a, tg, ta,
-                    vals, flags):
+def _prepare_kernel(g, a, st_g, st_a, tg, ta, adc, vals, flags):
     """One pass over m integer ADC samples: engineering values and S_* flags of every
-    channel, laid out as the decimator's (m, C) input [gyro, accel, temp gyro, temp accel]."""
+    channel, laid out as the decimator's (m, C) input [gyro, accel, temp gyro, temp accel].
+
+    ``g`` (m, N_g) and ``a`` (m, N_a) int64 codes; ``st_g``, ``st_a`` (m,) status words
+    (bit k = module k + 1); ``tg``, ``ta`` module temperatures, °C; ``adc`` =
+    (scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_a): per-module scale (rad/s
+    or m/s² per count) and offset (counts) and the end codes flagging saturation;
+    ``vals``, ``flags`` (m, C) the outputs."""
+    scale_g, off_g, scale_a, off_a, lo_g, hi_g, lo_a, hi_a = adc
     m, ng = g.shape
     na = a.shape[1]
     for i in range(m):
@@ -773,7 +1019,26 @@ class Preprocessor:
         """Feed m ADC samples (one per packet): t (m,) s; *_counts (m, N) int (raw codes,
         NaN allowed in a float array for a missing sample); temp_* (m, N) °C (NaN: no
         reading); status_* (m,) uint16 words (bit k−1 = module k) or (m, N) bool; counter
-        (m,) ADC sample counter. Returns the completed epochs."""
+        (m,) ADC sample counter. Returns the completed epochs.
+
+        Parameters
+        ----------
+        t : array_like, shape (m,)
+            Sample times, s.
+        gyro_counts, accel_counts : array_like, shape (m, N_g), (m, N_a)
+            Raw ADC codes (a float array may hold NaN for a missing sample).
+        temp_gyro, temp_accel : array_like, shape (m, N), optional
+            Module temperatures, °C (NaN: no reading).
+        status_gyro, status_accel : array_like, optional
+            (m,) uint16 status words (bit k−1 = module k) or (m, N) bool.
+        counter : array_like, shape (m,), optional
+            ADC sample counter (wraps modulo 2**32).
+
+        Returns
+        -------
+        Epochs
+            The epochs these samples complete.
+        """
         g = np.asarray(gyro_counts)
         a = np.asarray(accel_counts)
         m = g.shape[0]
@@ -808,18 +1073,16 @@ class Preprocessor:
                     and sg.dtype.kind in "iu" and sa.dtype.kind in "iu" and (dec.ist[0] or not dec.align)):
                 # the whole bus path in one kernel call (the same kernels as below)
                 k, out = _bus_push_kernel(
-                    np.ascontiguousarray(g), np.ascontiguousarray(a), *ka[1], np.ascontiguousarray(sg),
+                    np.ascontiguousarray(g), np.ascontiguousarray(a), np.ascontiguousarray(sg),
                     np.ascontiguousarray(sa), np.ascontiguousarray(tg), np.ascontiguousarray(ta),
-                    np.ascontiguousarray(cn), tt, dec.n, dec.adc_dt, dec.max_gap, dec.restart_back, dec._ust,
-                    dec.ist, dec.fst, dec.sums, dec.cnt, dec.nsat, dec.nstat, dec.nzero)
+                    np.ascontiguousarray(cn), tt, ka[1], dec._config(), dec._ust, dec.ist, dec.fst, dec._acc())
                 return self._finish(DecimatedBlock(out[0][:k], out[1][:k], out[2][:k], out[3][:k], out[4][:k],
                                                    out[5][:k], out[6][:k], out[7][:k]))
             vals = np.empty((m, C))
             flags = np.empty((m, C), np.uint8)
             _prepare_kernel(np.ascontiguousarray(g, np.int64), np.ascontiguousarray(a, np.int64),
-                            *ka[1], np.asarray(status_gyro, np.int64),
-                            np.asarray(status_accel, np.int64), np.ascontiguousarray(tg),
-                            np.ascontiguousarray(ta), vals, flags)
+                            np.asarray(status_gyro, np.int64), np.asarray(status_accel, np.int64),
+                            np.ascontiguousarray(tg), np.ascontiguousarray(ta), ka[1], vals, flags)
             return self._finish(dec.push(vals, t, counter, flags))
         vg, fg = counts_to_units(np.nan_to_num(g.astype(float), nan=0.0), self.scale_g, self.cal_g.adc_offset,
                                  self.bits_g)
@@ -855,7 +1118,13 @@ class Preprocessor:
                          pk.status_accel, counter=pk.counter)
 
     def flush(self) -> Epochs:
-        """Emit the incomplete last epoch (flagged EP_FLUSHED)."""
+        """Emit the incomplete last epoch (flagged EP_FLUSHED).
+
+        Returns
+        -------
+        Epochs
+            The incomplete last epoch (or none).
+        """
         return self._finish(self.dec.flush())
 
     def _finish(self, d: DecimatedBlock) -> Epochs:
