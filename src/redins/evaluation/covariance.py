@@ -715,6 +715,72 @@ def _pack(groups: list[SourceGroup]):
     return Pis, ns, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa, rgp, rgv, rbaro, rmag, aid
 
 
+def _is_constant(g: SourceGroup) -> bool:
+    """A group of constant sources only (turn-on biases, scale factors, misalignments,
+    g-sensitivities, temperature coefficients, magnetometer iron): carried as a sensitivity."""
+    return g.n > 0 and bool(np.all(g.ttype == T_CONST))
+
+
+def _has_white(g: SourceGroup) -> bool:
+    """Whether the group has white parts (initial navigation error, white sensor or
+    measurement noise) beside its sources."""
+    return bool(np.any(g.E0) or np.any(g.Wg) or np.any(g.Wa) or np.any(g.rgp) or np.any(g.rgv) or g.rbaro
+                or g.rmag)
+
+
+def _white_part(g: SourceGroup) -> SourceGroup:
+    """The group's white parts alone (no sources): the companion of a constant group."""
+    w = _empty_group(g.name + " (white)")
+    w.E0, w.Wg, w.Wa, w.rgp, w.rgv, w.rbaro, w.rmag = g.E0, g.Wg, g.Wa, g.rgp, g.rgv, g.rbaro, g.rmag
+    return w
+
+
+def _split(groups: list[SourceGroup], factor: bool):
+    """The passes of the kernel: (full groups (augmented Π), constant groups (sensitivity S),
+    parts: per input group the output indices whose sum is its covariance). With factor,
+    a constant group's Π = [[S P0 Sᵀ + Z, S P0], [P0 Sᵀ, P0]] with S the navigation
+    error's (and the filter's estimates') sensitivity to its sources and Z its white
+    parts' covariance (a source-less companion pass, if any) — the same analysis."""
+    full, const, where = [], [], []
+    for g in groups:
+        if factor and _is_constant(g):
+            const.append(g)
+            w = []
+            if _has_white(g):
+                w.append(("f", len(full)))
+                full.append(_white_part(g))
+            where.append(w + [("c", len(const) - 1)])
+        else:
+            where.append([("f", len(full))])
+            full.append(g)
+    G = len(full)
+    parts = [[i if k == "f" else G + i for k, i in w] for w in where]
+    return full, const, parts
+
+
+def _pack_const(groups: list[SourceGroup]):
+    """The constant groups as the kernel's cg tuple: S (Gc, NY, nsc) = [J0; 0], ns, kind,
+    sidx, ttype, dirv, tau, P0 (Gc, nsc, nsc), aid (Gc, N_ROLE)."""
+    G = len(groups)
+    nsm = max([1] + [g.n for g in groups])
+    S = np.zeros((G, NY, nsm))
+    ns = np.array([g.n for g in groups], dtype=np.int64)
+    kind = np.full((G, nsm), 3, dtype=np.int64)
+    sidx = np.zeros((G, nsm), dtype=np.int64)
+    ttype = np.zeros((G, nsm), dtype=np.int64)
+    dirv = np.zeros((G, nsm, 3))
+    tau = np.ones((G, nsm))
+    P0 = np.zeros((G, nsm, nsm))
+    aid = np.full((G, N_ROLE), -1, dtype=np.int64)
+    for gi, g in enumerate(groups):
+        n = g.n
+        S[gi, :9, :n] = g.J0
+        kind[gi, :n], sidx[gi, :n], ttype[gi, :n], dirv[gi, :n] = g.kind, g.sidx, g.ttype, g.dirv
+        P0[gi, :n, :n] = g.P0
+        aid[gi] = g.aid
+    return S, ns, kind, sidx, ttype, dirv, tau, P0, aid
+
+
 def chain_filter(spec, sim, traj: Trajectory):
     """The chain's own filter for this configuration, built as the campaign builds it
     (``campaign._chain_for``), with the alignment's 1σ of the static alignment: returns
@@ -751,7 +817,8 @@ def chain_filter(spec, sim, traj: Trajectory):
 
 def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool = False,
             out_dt: float | None = None, flicker_per_decade: int | None = 1, common_mode: dict | None = None,
-            scale: dict[str, float] | None = None, traj_sim=None, merged: bool = False) -> CovResult:
+            scale: dict[str, float] | None = None, traj_sim=None, merged: bool = False,
+            factor: bool = True) -> CovResult:
     """Covariance analysis of one configuration of a campaign.
 
     groups: the source groups to run (default: all); total: also run every source in one
@@ -759,7 +826,9 @@ def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool =
     campaign's series spacing), evaluation epochs always; scale: {group: variance factor}
     (the "what it would take" scan); traj_sim: a (Trajectory, Simulator) already built;
     merged: only the one augmented pass with every source (no budget; its group is named
-    'all sources')."""
+    'all sources'); factor: carry the groups of constant sources as their sensitivity
+    (:func:`_split`; the same covariance, O(NY·n_s) per step instead of O((NY + n_s)²)),
+    False: every group as its full augmented Π."""
 
     t_a = time.perf_counter()
     if spec.filter == "strapdown":
@@ -797,15 +866,21 @@ def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool =
     slot = np.full(tt.size, -1, dtype=np.int64)
     slot[on] = np.arange(int(on.sum()))
     m = int(on.sum())
-    packed = _pack(gl)
-    G = len(gl)
+    full, const, parts = _split(gl, factor)
+    packed = _pack(full) if full else _pack([_empty_group("none")])
+    cg = _pack_const(const)
+    G = packed[0].shape[0] + len(const)
     out_P = np.zeros((G, m, 9, 9))
     out_Pf = np.zeros((m, 9, 9))
     out_vb = np.zeros((G, m))
     Pf = np.ascontiguousarray(P0f)
     ta = (traj.x, traj.T, traj.fn, traj.ci, traj.sig, traj.gnss, traj.mag, traj.baro, traj.kh, traj.pw, traj.bb,
           traj.bn, traj.kh0, float(traj.mag_n))
-    _run(Pf, (par, model), ta, packed, (slot, out_P, out_Pf, out_vb))
+    _run(Pf, (par, model), ta, packed, (slot, out_P, out_Pf, out_vb), cg)
+    if full or const:
+        off = 0 if full else 1
+        out_P = np.stack([sum(out_P[i + off] for i in p) for p in parts])
+        out_vb = np.stack([sum(out_vb[i + off] for i in p) for p in parts])
     t_c = time.perf_counter()
     eval_idx = slot[ev_i]
     return CovResult(config, tt[on], out_P, out_Pf, out_vb, traj.x[on], [g.name for g in gl], eval_idx,

@@ -114,6 +114,29 @@ def _upd(Pi, n, k, hi, hv, nh, r, a, kx):
             row[j] = Pi[j, i]
 
 
+@njit(cache=True)
+def _upd_s(S, ns, k, hi, hv, nh, c):
+    """The closed-loop update of a constant group's sensitivity: S ← S + k_X (h_yᵀ S + h_sᵀ),
+    y = [e, b̂] rows of S (NY × ns), h's entries hi ≥ NY on the sources (no noise: a constant
+    group carries no white part)."""
+    for j in range(ns):
+        c[j] = 0.0
+    for l in range(nh):
+        ix = hi[l]
+        v = hv[l]
+        if ix < NY:
+            row = S[ix]
+            for j in range(ns):
+                c[j] += v * row[j]
+        else:
+            c[ix - NY] += v
+    for i in range(NY):
+        ki = -k[i] if i < _NNAV else k[i]
+        row = S[i]
+        for j in range(ns):
+            row[j] += ki * c[j]
+
+
 @njit(cache=True, inline="always")
 def _bias_col(kd):
     """The filter's bias states a fused sensor error of kind kd drives (gyro: IBG, accel: IBA)."""
@@ -302,6 +325,88 @@ def _prop_group(Pi, n, Phi, dg, T, sig_row, ci, src, qn, Wg, Wa, pw):
     _source_q(Pi, qn, src, ns, Gq, V, Wx, fx, fI, fIx)
 
 
+@njit(cache=True)
+def _prop_const(S, ns, Phi, dg, sig_row, src, C):
+    """S ← A S + B over one interval for a group of constant sources: the navigation rows
+    by the filter's core Φ (−Φ on its IMU-bias estimates) plus the sources' effect
+    Φ_cols·dir·signal, the aid-state rows by the filter's diagonal dg. The same transition
+    as :func:`_prop_group`'s on Π = [[S P0 Sᵀ, S P0], [P0 Sᵀ, P0]] (constants neither
+    decay nor are driven), at O(NY·ns) instead of O(n²)."""
+    kind, sidx, ttype, dirv, tau = src
+    for a in range(_NNAV):
+        Ca = C[a]
+        for j in range(ns):
+            Ca[j] = 0.0
+        for c in range(_NNAV):
+            p = Phi[a, c]
+            if p != 0.0:
+                row = S[c]
+                for j in range(ns):
+                    Ca[j] += p * row[j]
+        for c in range(IBG, _ekf.NCORE):
+            p = Phi[a, c]
+            if p != 0.0:
+                row = S[c]
+                for j in range(ns):
+                    Ca[j] -= p * row[j]
+    for j in range(ns):
+        kd = kind[j]
+        if kd > K_ACCEL:
+            continue
+        fac = sig_row[sidx[j]]
+        if fac == 0.0:
+            continue
+        col = _bias_col(kd)
+        d0, d1, d2 = dirv[j, 0] * fac, dirv[j, 1] * fac, dirv[j, 2] * fac
+        for a in range(_NNAV):
+            C[a, j] += Phi[a, col] * d0 + Phi[a, col + 1] * d1 + Phi[a, col + 2] * d2
+    for a in range(_NNAV):
+        for j in range(ns):
+            S[a, j] = C[a, j]
+    for i in range(_ekf.NCORE, NY):
+        di = dg[i]
+        if di != 1.0:
+            row = S[i]
+            for j in range(ns):
+                row[j] *= di
+
+
+@njit(cache=True)
+def _store_const(out, sl, g0, cg, khj, kh0, pwj, C):
+    """Output slot sl of the constant groups (out_P index g0 + g): S_nav P0 S_navᵀ and the
+    barometric altitude error variance of their barometer sources (the white parts are in
+    their companion groups)."""
+    out_P, out_vb = out[1], out[3]
+    Ss, nsc, P0s, aid = cg[0], cg[1], cg[7], cg[8]
+    for g in range(Ss.shape[0]):
+        S, ns, P0 = Ss[g], nsc[g], P0s[g]
+        for a in range(_NNAV):
+            for j in range(ns):
+                v = 0.0
+                for l in range(ns):
+                    v += S[a, l] * P0[l, j]
+                C[a, j] = v
+        for a in range(_NNAV):
+            for b_ in range(a, _NNAV):
+                v = 0.0
+                for j in range(ns):
+                    v += C[a, j] * S[b_, j]
+                out_P[g0 + g, sl, a, b_] = v
+                out_P[g0 + g, sl, b_, a] = v
+        ib = aid[g, R_BB]
+        iw = aid[g, R_BW]
+        cb = khj - kh0
+        cw = khj * pwj
+        v = 0.0
+        if ib >= 0:
+            v += cb * cb * P0[ib, ib]
+        if iw >= 0:
+            v += cw * cw * P0[iw, iw]
+        if ib >= 0 and iw >= 0:
+            v += 2.0 * cb * cw * P0[ib, iw]
+        out_vb[g0 + g, sl] = v
+
+
 @njit(cache=True, inline="always")
 def _group_src(groups, g):
     """The src tuple of group g."""
@@ -314,11 +419,34 @@ def _group_qn(groups, g):
     return groups[7][g], groups[8][g], groups[9][g], groups[10][g]
 
 
+@njit(cache=True, inline="always")
+def _gp_row(aidg, a, hi, hv):
+    """The augmented row of the GNSS position update on axis a; returns its length."""
+    hi[0], hv[0] = a, 1.0
+    hi[1], hv[1] = IGP + a, 1.0
+    nh = 2
+    if aidg[R_GP + a] >= 0:
+        hi[nh], hv[nh] = NY + aidg[R_GP + a], -1.0
+        nh += 1
+    return nh
+
+
+@njit(cache=True, inline="always")
+def _gv_row(aidg, a, hi, hv):
+    """The augmented row of the GNSS velocity update on axis a; returns its length."""
+    hi[0], hv[0] = 3 + a, 1.0
+    nh = 1
+    if aidg[R_GV + a] >= 0:
+        hi[nh], hv[nh] = NY + aidg[R_GV + a], -1.0
+        nh += 1
+    return nh
+
+
 @njit(cache=True)
-def _gnss_updates(Pf, par, groups, uw, dt_gv):
+def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw):
     """A GNSS fix: 3 position and 3 velocity scalar updates of the filter (the velocity's
-    Gauss-Markov variance inflated for the time dt_gv s since the last fix) and of every
-    group's Π."""
+    Gauss-Markov variance inflated for the time dt_gv s since the last fix), of every
+    group's Π and of every constant group's sensitivity S (cg, scratch cw)."""
     Pis, ns, aid, rgp, rgv = groups[0], groups[1], groups[17], groups[13], groups[14]
     idx, h, ph, k, hi, hv, av, kx = uw
     G = Pis.shape[0]
@@ -327,13 +455,11 @@ def _gnss_updates(Pf, par, groups, uw, dt_gv):
         idx[1], h[1] = IGP + a, -1.0
         _gain(Pf, idx, h, 2, par[K_GP_W + a] ** 2, ph, k)
         for g in range(G):
-            hi[0], hv[0] = a, 1.0
-            hi[1], hv[1] = IGP + a, 1.0
-            nh = 2
-            if aid[g, R_GP + a] >= 0:
-                hi[nh], hv[nh] = NY + aid[g, R_GP + a], -1.0
-                nh += 1
+            nh = _gp_row(aid[g], a, hi, hv)
             _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rgp[g, a], av, kx)
+        for g in range(cg[0].shape[0]):
+            nh = _gp_row(cg[8][g], a, hi, hv)
+            _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
     infl = 1.0
     if par[K_GV_TAU] > 0.0 and dt_gv > 0.0:
         infl = max(1.0, 2.0 * par[K_GV_TAU] / dt_gv)
@@ -341,42 +467,75 @@ def _gnss_updates(Pf, par, groups, uw, dt_gv):
         idx[0], h[0] = IV + a, 1.0
         _gain(Pf, idx, h, 1, par[K_GV_W + a] ** 2 + par[K_GV_GM + a] ** 2 * infl, ph, k)
         for g in range(G):
-            hi[0], hv[0] = 3 + a, 1.0
-            nh = 1
-            if aid[g, R_GV + a] >= 0:
-                hi[nh], hv[nh] = NY + aid[g, R_GV + a], -1.0
-                nh += 1
+            nh = _gv_row(aid[g], a, hi, hv)
             _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rgv[g, a], av, kx)
+        for g in range(cg[0].shape[0]):
+            nh = _gv_row(cg[8][g], a, hi, hv)
+            _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
+
+
+@njit(cache=True, inline="always")
+def _baro_row(aidg, khj, kh0, pwj, hi, hv):
+    """The augmented row of the barometer update; returns its length."""
+    hi[0], hv[0] = 2, -1.0
+    hi[1], hv[1] = IBB, 1.0
+    nh = 2
+    if aidg[R_BB] >= 0:
+        hi[nh], hv[nh] = NY + aidg[R_BB], -(khj - kh0)
+        nh += 1
+    if aidg[R_BW] >= 0:
+        hi[nh], hv[nh] = NY + aidg[R_BW], -khj * pwj
+        nh += 1
+    return nh
 
 
 @njit(cache=True)
-def _baro_update(Pf, par, groups, uw, khj, kh0, pwj):
+def _baro_update(Pf, par, groups, uw, khj, kh0, pwj, cg, cw):
     """The barometer's scalar update (the latest sample of the interval, at its end) of the
-    filter and of every group's Π; khj, kh0: dh/dp (m/Pa) now and at the alignment, pwj:
-    p(h)/p0."""
+    filter, of every group's Π and of every constant group's S; khj, kh0: dh/dp (m/Pa) now
+    and at the alignment, pwj: p(h)/p0."""
     Pis, ns, aid, rbaro = groups[0], groups[1], groups[17], groups[15]
     idx, h, ph, k, hi, hv, av, kx = uw
     idx[0], h[0] = IR + 2, -1.0
     idx[1], h[1] = IBB, -1.0
     _gain(Pf, idx, h, 2, par[K_BARO] ** 2, ph, k)
     for g in range(Pis.shape[0]):
-        hi[0], hv[0] = 2, -1.0
-        hi[1], hv[1] = IBB, 1.0
-        nh = 2
-        if aid[g, R_BB] >= 0:
-            hi[nh], hv[nh] = NY + aid[g, R_BB], -(khj - kh0)
-            nh += 1
-        if aid[g, R_BW] >= 0:
-            hi[nh], hv[nh] = NY + aid[g, R_BW], -khj * pwj
-            nh += 1
+        nh = _baro_row(aid[g], khj, kh0, pwj, hi, hv)
         _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rbaro[g] * khj * khj, av, kx)
+    for g in range(cg[0].shape[0]):
+        nh = _baro_row(cg[8][g], khj, kh0, pwj, hi, hv)
+        _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
+
+
+@njit(cache=True, inline="always")
+def _mag_row(aidg, hm0, hm1, hm2, h0, h1, bbj, hi, hv):
+    """The augmented row of the magnetometer's heading update (hm: dψ/d hard iron, h0, h1:
+    dψ/dφ_N, φ_E); returns its length."""
+    hi[0], hv[0] = 6, h0
+    hi[1], hv[1] = 7, h1
+    hi[2], hv[2] = 8, -1.0
+    hi[3], hv[3] = IHI, -hm0
+    hi[4], hv[4] = IHI + 1, -hm1
+    hi[5], hv[5] = IHI + 2, -hm2
+    hi[6], hv[6] = IDD, -1.0
+    nh = 7
+    hm = (hm0, hm1, hm2)
+    for a in range(3):
+        if aidg[R_HI + a] >= 0:
+            hi[nh], hv[nh] = NY + aidg[R_HI + a], hm[a]
+            nh += 1
+        for b_ in range(3):
+            if aidg[R_SI + 3 * a + b_] >= 0:
+                hi[nh], hv[nh] = NY + aidg[R_SI + 3 * a + b_], hm[a] * bbj[b_]
+                nh += 1
+    return nh
 
 
 @njit(cache=True)
-def _mag_update(Pf, par, groups, uw, xr, bn, bbj, mag_n):
-    """The magnetometer's heading update (mag_n samples averaged) of the filter and of every
-    group's Π at the truth state xr (q_b→n in xr[6:10]); bn (3,) the reference field NED
-    nT, bbj (3,) the field in body axes nT."""
+def _mag_update(Pf, par, groups, uw, xr, bn, bbj, mag_n, cg, cw):
+    """The magnetometer's heading update (mag_n samples averaged) of the filter, of every
+    group's Π and of every constant group's S at the truth state xr (q_b→n in xr[6:10]);
+    bn (3,) the reference field NED nT, bbj (3,) the field in body axes nT."""
     Pis, ns, aid, rmag = groups[0], groups[1], groups[17], groups[16]
     idx, h, ph, k, hi, hv, av, kx = uw
     bN, bE, bD = bn[0], bn[1], bn[2]
@@ -400,25 +559,13 @@ def _mag_update(Pf, par, groups, uw, xr, bn, bbj, mag_n):
     idx[5], h[5] = IHI + 2, hm2
     idx[6], h[6] = IDD, 1.0
     _gain(Pf, idx, h, 7, par[K_MAG] ** 2 / bH2 / mag_n, ph, k)
+    h0, h1 = bN * bD / bH2, bE * bD / bH2
     for g in range(Pis.shape[0]):
-        hi[0], hv[0] = 6, bN * bD / bH2
-        hi[1], hv[1] = 7, bE * bD / bH2
-        hi[2], hv[2] = 8, -1.0
-        hi[3], hv[3] = IHI, -hm0
-        hi[4], hv[4] = IHI + 1, -hm1
-        hi[5], hv[5] = IHI + 2, -hm2
-        hi[6], hv[6] = IDD, -1.0
-        nh = 7
-        hm = (hm0, hm1, hm2)
-        for a in range(3):
-            if aid[g, R_HI + a] >= 0:
-                hi[nh], hv[nh] = NY + aid[g, R_HI + a], hm[a]
-                nh += 1
-            for b_ in range(3):
-                if aid[g, R_SI + 3 * a + b_] >= 0:
-                    hi[nh], hv[nh] = NY + aid[g, R_SI + 3 * a + b_], hm[a] * bbj[b_]
-                    nh += 1
+        nh = _mag_row(aid[g], hm0, hm1, hm2, h0, h1, bbj, hi, hv)
         _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rmag[g] / bH2 / mag_n, av, kx)
+    for g in range(cg[0].shape[0]):
+        nh = _mag_row(cg[8][g], hm0, hm1, hm2, h0, h1, bbj, hi, hv)
+        _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
 
 
 @njit(cache=True)
@@ -458,13 +605,16 @@ soft iron: 7 + 3 + 9)."""
 
 
 @njit(cache=True)
-def _run(Pf, filt, traj, groups, out):
+def _run(Pf, filt, traj, groups, out, cg):
     """Every interval: the filter's propagation (``ekf._propagate`` on the truth), then
     each group's Π; at GNSS epochs position and velocity (3 + 3 scalar updates), the
     barometer every epoch, the magnetometer at its epochs; outputs at out_slot ≥ 0.
 
     Pf: the filter's covariance (NX, NX), updated; filt, traj, groups: see above; out =
-    (out_slot (n,) int, out_P (G, m, 9, 9), out_Pf (m, 9, 9), out_vb (G, m)), written."""
+    (out_slot (n,) int, out_P (G + Gc, m, 9, 9), out_Pf (m, 9, 9), out_vb (G + Gc, m)),
+    written; cg = (S (Gc, NY, nsc), ns, kind, sidx, ttype, dirv, tau, P0 (Gc, nsc, nsc),
+    aid): the groups of constant sources, carried as their sensitivity S (updated; outputs
+    after the G groups)."""
     par, model = filt
     x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0, mag_n = traj
     Pis, ns = groups[0], groups[1]
@@ -484,6 +634,9 @@ def _run(Pf, filt, traj, groups, out):
            np.zeros(nmax), np.zeros(nmax))
     uw = (np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.empty(NX), np.empty(NX),
           np.zeros(_N_HIMAX, dtype=np.int64), np.zeros(_N_HIMAX), np.empty(nmax), np.empty(NY))
+    Gc = cg[0].shape[0]
+    nsc = cg[0].shape[2]
+    cw = (np.zeros((_NNAV, nsc)), np.zeros(nsc))
     t_last_gv = -1e30
     tnow = 0.0
     for j in range(nint):
@@ -499,16 +652,19 @@ def _run(Pf, filt, traj, groups, out):
         for g in range(G):
             _prop_group(Pis[g], NY + ns[g], Phi, dg, Tj, sig[j], ci[j], _group_src(groups, g), _group_qn(groups, g),
                         Wg[g], Wa[g], pws)
+        for g in range(Gc):
+            _prop_const(cg[0][g], cg[1][g], Phi, dg, sig[j], (cg[2][g], cg[3][g], cg[4][g], cg[5][g], cg[6][g]), cw[0])
         if gnss[j] > 0.0:
             gap = tnow - t_last_gv
             t_last_gv = tnow
-            _gnss_updates(Pf, par, groups, uw, gap)
+            _gnss_updates(Pf, par, groups, uw, gap, cg, cw)
         if baro[j] > 0.0:
-            _baro_update(Pf, par, groups, uw, kh[j], kh0, pw[j])
+            _baro_update(Pf, par, groups, uw, kh[j], kh0, pw[j], cg, cw)
         if mag[j] > 0.0:
-            _mag_update(Pf, par, groups, uw, xr, bn, bb[j], mag_n)
+            _mag_update(Pf, par, groups, uw, xr, bn, bb[j], mag_n, cg, cw)
         sl = out_slot[j]
         if sl >= 0:
             _store(out, sl, Pf, groups, kh[j], kh0, pw[j])
+            _store_const(out, sl, G, cg, kh[j], kh0, pw[j], cw[0])
 
 
