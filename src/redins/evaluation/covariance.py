@@ -759,26 +759,49 @@ def _split(groups: list[SourceGroup], factor: bool):
 
 
 def _pack_const(groups: list[SourceGroup]):
-    """The constant groups as the kernel's cg tuple: S (Gc, NY, nsc) = [J0; 0], ns, kind,
-    sidx, ttype, dirv, tau, P0 (Gc, nsc, nsc), aid (Gc, N_ROLE)."""
-    G = len(groups)
-    nsm = max([1] + [g.n for g in groups])
-    S = np.zeros((G, NY, nsm))
-    ns = np.array([g.n for g in groups], dtype=np.int64)
-    kind = np.full((G, nsm), 3, dtype=np.int64)
-    sidx = np.zeros((G, nsm), dtype=np.int64)
-    ttype = np.zeros((G, nsm), dtype=np.int64)
-    dirv = np.zeros((G, nsm, 3))
-    tau = np.ones((G, nsm))
-    P0 = np.zeros((G, nsm, nsm))
-    aid = np.full((G, N_ROLE), -1, dtype=np.int64)
+    """The constant groups as the kernel's cg tuple: side by side as the columns of blocks
+    (a new block only where two groups would share an aid role), S = [J0; 0] (B, NY, nsc),
+    ns, kind, sidx, ttype, dirv, tau, P0 (B, nsc, nsc) block-diagonal, aid (B, N_ROLE);
+    per group its block, first column, count and aid indices (gb, go, gn, gaid)."""
+    blocks: list[list[int]] = []
     for gi, g in enumerate(groups):
-        n = g.n
-        S[gi, :9, :n] = g.J0
-        kind[gi, :n], sidx[gi, :n], ttype[gi, :n], dirv[gi, :n] = g.kind, g.sidx, g.ttype, g.dirv
-        P0[gi, :n, :n] = g.P0
-        aid[gi] = g.aid
-    return S, ns, kind, sidx, ttype, dirv, tau, P0, aid
+        roles = set(np.nonzero(g.aid >= 0)[0])
+        for b in blocks:
+            if not roles & set().union(*(set(np.nonzero(groups[i].aid >= 0)[0]) for i in b)):
+                b.append(gi)
+                break
+        else:
+            blocks.append([gi])
+    B = len(blocks)
+    nsm = max([1] + [sum(groups[i].n for i in b) for b in blocks])
+    S = np.zeros((B, NY, nsm))
+    ns = np.zeros(B, dtype=np.int64)
+    kind = np.full((B, nsm), 3, dtype=np.int64)
+    sidx = np.zeros((B, nsm), dtype=np.int64)
+    ttype = np.zeros((B, nsm), dtype=np.int64)
+    dirv = np.zeros((B, nsm, 3))
+    tau = np.ones((B, nsm))
+    P0 = np.zeros((B, nsm, nsm))
+    aid = np.full((B, N_ROLE), -1, dtype=np.int64)
+    Gc = len(groups)
+    gb, go, gn = (np.zeros(Gc, dtype=np.int64) for _ in range(3))
+    gaid = np.full((Gc, N_ROLE), -1, dtype=np.int64)
+    for bi, b in enumerate(blocks):
+        o = 0
+        for gi in b:
+            g = groups[gi]
+            n = g.n
+            s = slice(o, o + n)
+            S[bi, :9, s] = g.J0
+            kind[bi, s], sidx[bi, s], ttype[bi, s], dirv[bi, s] = g.kind, g.sidx, g.ttype, g.dirv
+            P0[bi, s, s] = g.P0
+            on = g.aid >= 0
+            aid[bi, on] = g.aid[on] + o
+            gb[gi], go[gi], gn[gi] = bi, o, n
+            gaid[gi] = g.aid
+            o += n
+        ns[bi] = o
+    return S, ns, kind, sidx, ttype, dirv, tau, P0, aid, gb, go, gn, gaid
 
 
 def chain_filter(spec, sim, traj: Trajectory):

@@ -88,7 +88,8 @@ def _gain(Pf, idx, h, nnz, r, ph, k):
 def _upd(Pi, n, k, hi, hv, nh, r, a, kx):
     """Π ← (I + k_X hᵀ) Π (I + k_X hᵀ)ᵀ + r k_X k_Xᵀ with k_X = (−k[0:9], k[9:25], 0), i.e.
     Π + k_X aᵀ + a k_Xᵀ + s k_X k_Xᵀ (a = Πh, s = hᵀΠh + r; only the first NY rows and
-    columns change). Row-contiguous loops; the cross block is mirrored afterwards."""
+    columns change), written k_X uᵀ + u k_Xᵀ with u = a + (s/2) k_X on the NY block (two
+    products an entry, bit-symmetric). Row-contiguous loops."""
     for i in range(n):
         s = 0.0
         for j in range(nh):
@@ -97,21 +98,24 @@ def _upd(Pi, n, k, hi, hv, nh, r, a, kx):
     s = r
     for j in range(nh):
         s += hv[j] * a[hi[j]]
+    hs = 0.5 * s
     for i in range(NY):
         kx[i] = -k[i] if i < _NNAV else k[i]
     for i in range(NY):
+        a[i] += hs * kx[i]  # u on the NY block
+    for i in range(NY):
         ki = kx[i]
-        ai = a[i]
-        sk = s * ki
+        ui = a[i]
         row = Pi[i]
         for j in range(NY):
-            row[j] += ki * a[j] + ai * kx[j] + sk * kx[j]
+            row[j] += ki * a[j] + ui * kx[j]
         for j in range(NY, n):
             row[j] += ki * a[j]
     for i in range(NY, n):
+        ai = a[i]
         row = Pi[i]
         for j in range(NY):
-            row[j] = Pi[j, i]
+            row[j] += ai * kx[j]
 
 
 @njit(cache=True)
@@ -181,7 +185,7 @@ def _nav_rows(Phi, n, T, sig_row, src, R, nzc):
 
 
 @njit(cache=True, inline="always")
-def _transition_cov(Pi, n, dg, T, src, R, nzc, nnz, M, d):
+def _transition_cov(Pi, n, dg, T, src, R, nzc, nnz, M, d, Rt, Q9):
     """Π ← ΦΠΦᵀ: the navigation rows R (nnz non-zero columns nzc), a diagonal transition
     elsewhere (the filter's dg on its aid states ≥ 15, 1 on its IMU-bias estimates, e^(−T/τ)
     on Gauss-Markov sources, 1 on constants and random walks)."""
@@ -194,17 +198,20 @@ def _transition_cov(Pi, n, dg, T, src, R, nzc, nnz, M, d):
     for i in range(ns):
         if ttype[i] == T_GM:
             d[NY + i] = math.exp(-T / tau[i])
-    # ---- M = R Π (9 × n), along the rows of Π
+    # ---- M = R Π (9 × n), along the rows of Π (each row of Π read once)
     for a in range(_NNAV):
         Ma = M[a]
         for c in range(n):
             Ma[c] = 0.0
-        for l in range(nnz):
-            cl = nzc[l]
+    for l in range(nnz):
+        cl = nzc[l]
+        row = Pi[cl]
+        for a in range(_NNAV):
             ral = R[a, cl]
-            row = Pi[cl]
-            for c in range(n):
-                Ma[c] += ral * row[c]
+            if ral != 0.0:
+                Ma = M[a]
+                for c in range(n):
+                    Ma[c] += ral * row[c]
     # rows/cols ≥ 9: diagonal transition
     for i in range(_NNAV, n):
         di = d[i]
@@ -216,13 +223,28 @@ def _transition_cov(Pi, n, dg, T, src, R, nzc, nnz, M, d):
             v = M[a, c] * d[c]
             Pi[a, c] = v
             Pi[c, a] = v
+    # the navigation block M Rᵀ as a sum of outer products: independent accumulators (no
+    # serial dependency chain), rows of Rᵀ contiguous in Rt
+    for l in range(nnz):
+        cl = nzc[l]
+        for b in range(_NNAV):
+            Rt[l, b] = R[b, cl]
+    for a in range(_NNAV):
+        for b in range(_NNAV):
+            Q9[a, b] = 0.0
+    for l in range(nnz):
+        cl = nzc[l]
+        rt = Rt[l]
+        for a in range(_NNAV):
+            m = M[a, cl]
+            qa = Q9[a]
+            for b in range(_NNAV):
+                qa[b] += m * rt[b]
+    for a in range(_NNAV):
         for b in range(a, _NNAV):
-            s = 0.0
-            for l in range(nnz):
-                cl = nzc[l]
-                s += M[a, cl] * R[b, cl]
-            Pi[a, b] = s
-            Pi[b, a] = s
+            v = Q9[a, b]
+            Pi[a, b] = v
+            Pi[b, a] = v
 
 
 @njit(cache=True, inline="always")
@@ -316,10 +338,10 @@ def _prop_group(Pi, n, Phi, dg, T, sig_row, ci, src, qn, Wg, Wa, pw):
     """Π ← ΦΠΦᵀ + Q for one group (n = NY + its sources) over the interval T (s) (Φ: the
     filter's core transition on the navigation rows, the sources' own dynamics
     elsewhere); sig_row: the interval's signals, ci its ∫C_b→n dt (s, row-major)."""
-    R, nzc, M, d, Gq, V, Wx, fx, fI, fIx = pw
+    R, nzc, M, d, Gq, V, Wx, fx, fI, fIx, Rt, Q9 = pw
     ns = n - NY
     nnz = _nav_rows(Phi, n, T, sig_row, src, R, nzc)
-    _transition_cov(Pi, n, dg, T, src, R, nzc, nnz, M, d)
+    _transition_cov(Pi, n, dg, T, src, R, nzc, nnz, M, d, Rt, Q9)
     _white_q(Pi, ci, Wg, Wa, T)
     _source_factors(Phi, T, sig_row, src, ns, Gq, fx, fI, fIx)
     _source_q(Pi, qn, src, ns, Gq, V, Wx, fx, fI, fIx)
@@ -373,37 +395,37 @@ def _prop_const(S, ns, Phi, dg, sig_row, src, C):
 
 @njit(cache=True)
 def _store_const(out, sl, g0, cg, khj, kh0, pwj, C):
-    """Output slot sl of the constant groups (out_P index g0 + g): S_nav P0 S_navᵀ and the
-    barometric altitude error variance of their barometer sources (the white parts are in
-    their companion groups)."""
+    """Output slot sl of the constant groups (out_P index g0 + g): S_nav P0 S_navᵀ over the
+    group's columns of its block, and the barometric altitude error variance of its
+    barometer sources (the white parts are in their companion groups)."""
     out_P, out_vb = out[1], out[3]
-    Ss, nsc, P0s, aid = cg[0], cg[1], cg[7], cg[8]
-    for g in range(Ss.shape[0]):
-        S, ns, P0 = Ss[g], nsc[g], P0s[g]
+    Ss, P0s, gb, go, gn, gaid = cg[0], cg[7], cg[9], cg[10], cg[11], cg[12]
+    for g in range(gb.shape[0]):
+        S, P0, o, ns = Ss[gb[g]], P0s[gb[g]], go[g], gn[g]
         for a in range(_NNAV):
             for j in range(ns):
                 v = 0.0
                 for l in range(ns):
-                    v += S[a, l] * P0[l, j]
+                    v += S[a, o + l] * P0[o + l, o + j]
                 C[a, j] = v
         for a in range(_NNAV):
             for b_ in range(a, _NNAV):
                 v = 0.0
                 for j in range(ns):
-                    v += C[a, j] * S[b_, j]
+                    v += C[a, j] * S[b_, o + j]
                 out_P[g0 + g, sl, a, b_] = v
                 out_P[g0 + g, sl, b_, a] = v
-        ib = aid[g, R_BB]
-        iw = aid[g, R_BW]
+        ib = gaid[g, R_BB]
+        iw = gaid[g, R_BW]
         cb = khj - kh0
         cw = khj * pwj
         v = 0.0
         if ib >= 0:
-            v += cb * cb * P0[ib, ib]
+            v += cb * cb * P0[o + ib, o + ib]
         if iw >= 0:
-            v += cw * cw * P0[iw, iw]
+            v += cw * cw * P0[o + iw, o + iw]
         if ib >= 0 and iw >= 0:
-            v += 2.0 * cb * cw * P0[ib, iw]
+            v += 2.0 * cb * cw * P0[o + ib, o + iw]
         out_vb[g0 + g, sl] = v
 
 
@@ -612,9 +634,11 @@ def _run(Pf, filt, traj, groups, out, cg):
 
     Pf: the filter's covariance (NX, NX), updated; filt, traj, groups: see above; out =
     (out_slot (n,) int, out_P (G + Gc, m, 9, 9), out_Pf (m, 9, 9), out_vb (G + Gc, m)),
-    written; cg = (S (Gc, NY, nsc), ns, kind, sidx, ttype, dirv, tau, P0 (Gc, nsc, nsc),
-    aid): the groups of constant sources, carried as their sensitivity S (updated; outputs
-    after the G groups)."""
+    written; cg = (S (B, NY, nsc), ns, kind, sidx, ttype, dirv, tau, P0 (B, nsc, nsc), aid
+    (B, N_ROLE), gb, go, gn (Gc,), gaid (Gc, N_ROLE)): the groups of constant sources in B
+    blocks of side-by-side columns (a column's sensitivity does not depend on the others),
+    carried as their sensitivity S (updated); group g is columns go..go+gn of block gb,
+    gaid its aid indices from go; its outputs after the G groups."""
     par, model = filt
     x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0, mag_n = traj
     Pis, ns = groups[0], groups[1]
@@ -631,7 +655,7 @@ def _run(Pf, filt, traj, groups, out, cg):
     dg = np.ones(NX)
     pws = (np.zeros((_NNAV, nmax)), np.zeros(nmax, dtype=np.int64), np.zeros((_NNAV, nmax)), np.ones(nmax),
            np.zeros((_NNAV, nmax)), np.zeros((_NNAV, nmax)), np.zeros((_NNAV, nmax)), np.zeros(nmax),
-           np.zeros(nmax), np.zeros(nmax))
+           np.zeros(nmax), np.zeros(nmax), np.zeros((nmax, _NNAV)), np.zeros((_NNAV, _NNAV)))
     uw = (np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.empty(NX), np.empty(NX),
           np.zeros(_N_HIMAX, dtype=np.int64), np.zeros(_N_HIMAX), np.empty(nmax), np.empty(NY))
     Gc = cg[0].shape[0]
