@@ -128,3 +128,22 @@ def test_cli_refuses_what_it_does_not_model(tmp_path):
     assert r.returncode == 2 and r.stderr.startswith("error: ") and "airspeed" in r.stderr
     r = run("short-outage", "--out", str(tmp_path / "c"), "--mc", str(tmp_path), "--no-plots")
     assert r.returncode == 2 and "campaign.json" in r.stderr
+
+
+def test_constant_groups_as_sensitivity_equal_the_augmented_pass():
+    """A group of constant sources carried as its sensitivity S (Π = [[S P0 Sᵀ + Z, S P0],
+    [P0 Sᵀ, P0]], the default) gives the same covariance as its full augmented Π
+    (factor=False): an identity of the linear recursion, so equal to rounding (here up to
+    2e-8 of the total, where the alignment's correlations cancel in a levelled axis)."""
+    spec = load_campaign("short-outage")
+    groups = ["gyro turn-on bias", "gyro scale factor", "gyro temperature", "accel misalignment", "magnetometer"]
+    r_s = analyse(spec, "pyramid", groups=groups, out_dt=30.0)
+    r_f = analyse(spec, "pyramid", groups=groups, out_dt=30.0, factor=False)
+    assert r_s.groups == r_f.groups == groups
+    d_tot = np.diagonal(r_f.total()[0], axis1=1, axis2=2)
+    for g in range(len(groups)):
+        d_s = np.diagonal(r_s.P[g], axis1=1, axis2=2)
+        d_f = np.diagonal(r_f.P[g], axis1=1, axis2=2)
+        assert np.max(np.abs(d_s - d_f) / d_tot) < 1e-6
+        assert np.max(d_f / d_tot) > 1e-4  # the group is not negligible somewhere
+    np.testing.assert_allclose(r_s.vb, r_f.vb, rtol=1e-6, atol=0.0)
