@@ -2,9 +2,10 @@
 
 Per filter interval: the chain filter's own propagation (``ekf._propagate`` on the truth),
 then Π ← ΦΠΦᵀ + Q of each source group's augmented covariance (navigation error, the
-filter's bias estimates, the group's sources); at the aids' epochs the filter's scalar
-updates and the same updates of every Π in the closed-loop form; outputs at the stored
-epochs. Units: SI (m, m/s, rad, s; Pa for the barometer, nT for the magnetometer).
+filter's bias estimates, the group's sources) — or, for the groups of constant sources,
+S ← ΦS + B of their sensitivity S side by side in shared blocks; at the aids' epochs the
+filter's scalar updates and the same updates of every Π and S in the closed-loop form;
+outputs at the stored epochs. Units: SI (m, m/s, rad, s; Pa for the barometer, nT for the magnetometer).
 """
 
 from __future__ import annotations
