@@ -715,6 +715,95 @@ def _pack(groups: list[SourceGroup]):
     return Pis, ns, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa, rgp, rgv, rbaro, rmag, aid
 
 
+def _is_constant(g: SourceGroup) -> bool:
+    """A group of constant sources only (turn-on biases, scale factors, misalignments,
+    g-sensitivities, temperature coefficients, magnetometer iron): carried as a sensitivity."""
+    return g.n > 0 and bool(np.all(g.ttype == T_CONST))
+
+
+def _has_white(g: SourceGroup) -> bool:
+    """Whether the group has white parts (initial navigation error, white sensor or
+    measurement noise) beside its sources."""
+    return bool(np.any(g.E0) or np.any(g.Wg) or np.any(g.Wa) or np.any(g.rgp) or np.any(g.rgv) or g.rbaro
+                or g.rmag)
+
+
+def _white_part(g: SourceGroup) -> SourceGroup:
+    """The group's white parts alone (no sources): the companion of a constant group."""
+    w = _empty_group(g.name + " (white)")
+    w.E0, w.Wg, w.Wa, w.rgp, w.rgv, w.rbaro, w.rmag = g.E0, g.Wg, g.Wa, g.rgp, g.rgv, g.rbaro, g.rmag
+    return w
+
+
+def _split(groups: list[SourceGroup], factor: bool):
+    """The passes of the kernel: (full groups (augmented Π), constant groups (sensitivity S),
+    parts: per input group the output indices whose sum is its covariance). With factor,
+    a constant group's Π = [[S P0 Sᵀ + Z, S P0], [P0 Sᵀ, P0]] with S the navigation
+    error's (and the filter's estimates') sensitivity to its sources and Z its white
+    parts' covariance (a source-less companion pass, if any) — the same analysis."""
+    full, const, where = [], [], []
+    for g in groups:
+        if factor and _is_constant(g):
+            const.append(g)
+            w = []
+            if _has_white(g):
+                w.append(("f", len(full)))
+                full.append(_white_part(g))
+            where.append(w + [("c", len(const) - 1)])
+        else:
+            where.append([("f", len(full))])
+            full.append(g)
+    G = len(full)
+    parts = [[i if k == "f" else G + i for k, i in w] for w in where]
+    return full, const, parts
+
+
+def _pack_const(groups: list[SourceGroup]):
+    """The constant groups as the kernel's cg tuple: side by side as the columns of blocks
+    (a new block only where two groups would share an aid role), S = [J0; 0] (B, NY, nsc),
+    ns, kind, sidx, ttype, dirv, tau, P0 (B, nsc, nsc) block-diagonal, aid (B, N_ROLE);
+    per group its block, first column, count and aid indices (gb, go, gn, gaid)."""
+    blocks: list[list[int]] = []
+    for gi, g in enumerate(groups):
+        roles = set(np.nonzero(g.aid >= 0)[0])
+        for b in blocks:
+            if not roles & set().union(*(set(np.nonzero(groups[i].aid >= 0)[0]) for i in b)):
+                b.append(gi)
+                break
+        else:
+            blocks.append([gi])
+    B = len(blocks)
+    nsm = max([1] + [sum(groups[i].n for i in b) for b in blocks])
+    S = np.zeros((B, NY, nsm))
+    ns = np.zeros(B, dtype=np.int64)
+    kind = np.full((B, nsm), 3, dtype=np.int64)
+    sidx = np.zeros((B, nsm), dtype=np.int64)
+    ttype = np.zeros((B, nsm), dtype=np.int64)
+    dirv = np.zeros((B, nsm, 3))
+    tau = np.ones((B, nsm))
+    P0 = np.zeros((B, nsm, nsm))
+    aid = np.full((B, N_ROLE), -1, dtype=np.int64)
+    Gc = len(groups)
+    gb, go, gn = (np.zeros(Gc, dtype=np.int64) for _ in range(3))
+    gaid = np.full((Gc, N_ROLE), -1, dtype=np.int64)
+    for bi, b in enumerate(blocks):
+        o = 0
+        for gi in b:
+            g = groups[gi]
+            n = g.n
+            s = slice(o, o + n)
+            S[bi, :9, s] = g.J0
+            kind[bi, s], sidx[bi, s], ttype[bi, s], dirv[bi, s] = g.kind, g.sidx, g.ttype, g.dirv
+            P0[bi, s, s] = g.P0
+            on = g.aid >= 0
+            aid[bi, on] = g.aid[on] + o
+            gb[gi], go[gi], gn[gi] = bi, o, n
+            gaid[gi] = g.aid
+            o += n
+        ns[bi] = o
+    return S, ns, kind, sidx, ttype, dirv, tau, P0, aid, gb, go, gn, gaid
+
+
 def chain_filter(spec, sim, traj: Trajectory):
     """The chain's own filter for this configuration, built as the campaign builds it
     (``campaign._chain_for``), with the alignment's 1σ of the static alignment: returns
@@ -751,7 +840,8 @@ def chain_filter(spec, sim, traj: Trajectory):
 
 def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool = False,
             out_dt: float | None = None, flicker_per_decade: int | None = 1, common_mode: dict | None = None,
-            scale: dict[str, float] | None = None, traj_sim=None, merged: bool = False) -> CovResult:
+            scale: dict[str, float] | None = None, traj_sim=None, merged: bool = False,
+            factor: bool = True) -> CovResult:
     """Covariance analysis of one configuration of a campaign.
 
     groups: the source groups to run (default: all); total: also run every source in one
@@ -759,7 +849,9 @@ def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool =
     campaign's series spacing), evaluation epochs always; scale: {group: variance factor}
     (the "what it would take" scan); traj_sim: a (Trajectory, Simulator) already built;
     merged: only the one augmented pass with every source (no budget; its group is named
-    'all sources')."""
+    'all sources'); factor: carry the groups of constant sources as their sensitivity
+    (:func:`_split`; the same covariance, O(NY·n_s) per step instead of O((NY + n_s)²)),
+    False: every group as its full augmented Π."""
 
     t_a = time.perf_counter()
     if spec.filter == "strapdown":
@@ -797,15 +889,21 @@ def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool =
     slot = np.full(tt.size, -1, dtype=np.int64)
     slot[on] = np.arange(int(on.sum()))
     m = int(on.sum())
-    packed = _pack(gl)
-    G = len(gl)
+    full, const, parts = _split(gl, factor)
+    packed = _pack(full) if full else _pack([_empty_group("none")])
+    cg = _pack_const(const)
+    G = packed[0].shape[0] + len(const)
     out_P = np.zeros((G, m, 9, 9))
     out_Pf = np.zeros((m, 9, 9))
     out_vb = np.zeros((G, m))
     Pf = np.ascontiguousarray(P0f)
     ta = (traj.x, traj.T, traj.fn, traj.ci, traj.sig, traj.gnss, traj.mag, traj.baro, traj.kh, traj.pw, traj.bb,
           traj.bn, traj.kh0, float(traj.mag_n))
-    _run(Pf, (par, model), ta, packed, (slot, out_P, out_Pf, out_vb))
+    _run(Pf, (par, model), ta, packed, (slot, out_P, out_Pf, out_vb), cg)
+    if full or const:
+        off = 0 if full else 1
+        out_P = np.stack([sum(out_P[i + off] for i in p) for p in parts])
+        out_vb = np.stack([sum(out_vb[i + off] for i in p) for p in parts])
     t_c = time.perf_counter()
     eval_idx = slot[ev_i]
     return CovResult(config, tt[on], out_P, out_Pf, out_vb, traj.x[on], [g.name for g in gl], eval_idx,
