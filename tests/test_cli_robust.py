@@ -167,25 +167,47 @@ def test_interrupted_simulate_leaves_no_partial_files(tmp_path, capsys, monkeypa
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
-def test_sigint_in_a_real_process_keeps_the_previous_table(tmp_path):
-    """The real signal, delivered while `redins nav` writes a long Parquet table."""
-    log = static_log(tmp_path, n=400_000, name="long.parquet")
-    out = tmp_path / "nav.parquet"
+def _nav_interrupted(tmp_path, n: int):
+    """`redins nav` on an n-row log, SIGINT once its temporary table exists: (rc, stderr,
+    output path, whether the signal was sent while it still ran)."""
+    d = tmp_path / f"n{n}"
+    d.mkdir()
+    log = static_log(d, n=n, name="long.parquet")
+    out = d / "nav.parquet"
     out.write_bytes(b"old table")
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
     proc = subprocess.Popen([REDINS, "nav", str(log), "--out", str(out), "--overwrite"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
-    while not list(tmp_path.glob(".nav.part*")) and time.monotonic() - t0 < 120 and proc.poll() is None:
+    while not list(d.glob(".nav.part*")) and time.monotonic() - t0 < 120 and proc.poll() is None:
         time.sleep(0.02)
-    if proc.poll() is not None:
-        pytest.skip("nav finished before it could be interrupted")
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    sent = proc.poll() is None
+    if sent:
+        proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, err, out, sent
+
+
+def test_sigint_in_a_real_process_keeps_the_previous_table(tmp_path):
+    """The real signal, delivered while `redins nav` writes a long Parquet table. On a busy
+    machine the run can finish between the test's look at the temporary file and the
+    signal: such a run must have written the whole new table, and the test tries again
+    on a log four times longer."""
+    import pyarrow.parquet as pq
+
+    for n in (400_000, 1_600_000, 3_200_000):
+        rc, err, out, sent = _nav_interrupted(tmp_path, n)
+        if rc != 0:
+            break
+        assert pq.read_metadata(out).num_rows == n, "a run that finished must leave the whole table"
+        assert not list(out.parent.glob(".nav.part*"))
+    else:
+        pytest.skip("nav finished before the signal landed, at every log length tried")
+    assert sent
+    assert rc == 130, err
     assert "error: interrupted" in err and "Traceback" not in err, err
     assert out.read_bytes() == b"old table"
-    assert not list(tmp_path.glob(".nav.part*"))
+    assert not list(out.parent.glob(".nav.part*"))
 
 
 def test_serve_stats_json_is_checked_before_serving(tmp_path, capsys, monkeypatch):
