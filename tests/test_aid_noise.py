@@ -520,3 +520,11 @@ def test_parked_start_with_a_large_gyro_bias_is_rest_and_unknown_heading_is_hone
     np.testing.assert_allclose(imu["gyro_arw"], 0.002 * math.sqrt(0.01), rtol=0.25)
     np.testing.assert_allclose(imu["accel_vrw"], 0.02 * math.sqrt(0.01), rtol=0.25)
     assert any("IMU over the static start" in ln for ln in summary_lines(out))
+    # the noise floor measured over the first block (white noise: the MAD of the epoch
+    # differences / √2) is the injected one, and the summary prints it in °/√h and µg/√Hz
+    fl = out["imu_noise"]
+    np.testing.assert_allclose(fl["gyro_arw_data"], 0.002 * math.sqrt(0.01), rtol=0.15)
+    np.testing.assert_allclose(fl["accel_vrw_data"], 0.02 * math.sqrt(0.01), rtol=0.15)
+    line = next(ln for ln in summary_lines(out) if "IMU noise floor of the data" in ln)
+    arw = [float(v) for v in line.split("ARW ")[1].split(" ")[0].split("/")]
+    np.testing.assert_allclose(arw, math.degrees(0.002 * math.sqrt(0.01)) * 60.0, rtol=0.15)
