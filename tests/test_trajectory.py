@@ -510,7 +510,10 @@ def test_same_bits_for_any_number_of_threads():
         gen = TrajectoryGenerator("short", workers=w)
         # 20 000 samples per chunk: split into parts of ≥ _MIN_PART_SAMPLES by 2 or 3 threads
         chunks = [c for _, c in zip(range(2), gen.chunks(1000.0, 20.0))]
-        outs.append([np.concatenate([getattr(c, f) for c in chunks]) for f in chunks[0].__dataclass_fields__])
+        # every field the generator fills (the optional ones it does not, e.g. temp_c, are None)
+        fields = [f for f in chunks[0].__dataclass_fields__ if getattr(chunks[0], f) is not None]
+        assert {"t", "lat", "lon", "alt", "vel_ned", "q", "omega_b", "f_b", "dtheta", "dv"} <= set(fields)
+        outs.append([np.concatenate([getattr(c, f) for c in chunks]) for f in fields])
     for o in outs[1:]:
         for a, b in zip(outs[0], o):
             assert a.shape == b.shape and np.array_equal(a, b)
