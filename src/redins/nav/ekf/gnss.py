@@ -69,8 +69,9 @@ def _r_axis(acc, par, ra, rn0, adapt, slot, nu, s_aa):
 def _gate_vector(f, aid, k, out_nis, ws):
     """χ²(3) gate of the innovation nu3 with covariance S (ws). On a run of rejects
     (``max_rejects`` net of the accepted fixes in between) the state is re-examined: the
-    covariance of the navigation, IMU-bias and GNSS-error states is scaled by the fading
-    factor λ at which this innovation is typical (NIS ≤ 3, :func:`_fading_factor`) — the
+    covariance of position, velocity, attitude and the GNSS error states (not the IMU
+    biases: :func:`_widen`) is scaled by the fading factor λ at which this innovation is
+    typical (NIS ≤ 3, :func:`_fading_factor`) — the
     data say the filter is more confident than it may be (a heading or bias error it does
     not cover, a drift after an outage) — and the fix gated again. Correlations are kept,
     so the fixes that follow correct heading and biases too; nothing is forced through.
