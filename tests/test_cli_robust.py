@@ -169,7 +169,8 @@ def test_interrupted_simulate_leaves_no_partial_files(tmp_path, capsys, monkeypa
 
 def _nav_interrupted(tmp_path, n: int):
     """`redins nav` on an n-row log, SIGINT once its temporary table exists: (rc, stderr,
-    output path, whether the signal was sent while it still ran)."""
+    output path, whether the signal was sent while it still ran, seconds from the signal
+    to the exit)."""
     d = tmp_path / f"n{n}"
     d.mkdir()
     log = static_log(d, n=n, name="long.parquet")
@@ -179,13 +180,15 @@ def _nav_interrupted(tmp_path, n: int):
     proc = subprocess.Popen([REDINS, "nav", str(log), "--out", str(out), "--overwrite"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
-    while not list(d.glob(".nav.part*")) and time.monotonic() - t0 < 120 and proc.poll() is None:
+    while not list(d.glob(".nav.part*")) and time.monotonic() - t0 < 600 and proc.poll() is None:
         time.sleep(0.02)
     sent = proc.poll() is None
+    assert not sent or list(d.glob(".nav.part*")), "nav ran 600 s without starting its table"
+    ts = time.monotonic()
     if sent:
         proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    return proc.returncode, err, out, sent
+    _, err = proc.communicate(timeout=300)
+    return proc.returncode, err, out, sent, time.monotonic() - ts
 
 
 def test_sigint_in_a_real_process_keeps_the_previous_table(tmp_path):
@@ -196,9 +199,12 @@ def test_sigint_in_a_real_process_keeps_the_previous_table(tmp_path):
     import pyarrow.parquet as pq
 
     for n in (400_000, 1_600_000, 3_200_000):
-        rc, err, out, sent = _nav_interrupted(tmp_path, n)
+        rc, err, out, sent, after = _nav_interrupted(tmp_path, n)
         if rc != 0:
             break
+        # a run that finished although signalled must have been at its very end: a nav that
+        # runs on for seconds after SIGINT ignored it
+        assert not sent or after < 10.0, f"nav ran on {after:.1f} s after SIGINT and exited 0"
         assert pq.read_metadata(out).num_rows == n, "a run that finished must leave the whole table"
         assert not list(out.parent.glob(".nav.part*"))
     else:
