@@ -18,7 +18,7 @@ from redins.core import rotations as rot
 from redins.core.config import load_model
 from redins.core.errors import ConfigError
 from redins.sim.scenario import Scenario, load_scenario, scenario_names
-from redins.sim.trajectory import G_BANK, TrajectoryGenerator, generate
+from redins.sim.trajectory import G_BANK, TrajectoryGenerator, TruthChunk, generate
 
 G0 = 9.80665  # standard gravity of the bank law (docs/scenarios.md)
 
@@ -511,9 +511,21 @@ def test_same_bits_for_any_number_of_threads():
         # 20 000 samples per chunk: split into parts of ≥ _MIN_PART_SAMPLES by 2 or 3 threads
         chunks = [c for _, c in zip(range(2), gen.chunks(1000.0, 20.0))]
         # every field the generator fills (the optional ones it does not, e.g. temp_c, are None)
-        fields = [f for f in chunks[0].__dataclass_fields__ if getattr(chunks[0], f) is not None]
+        fields = list(chunks[0].present_fields())
         assert {"t", "lat", "lon", "alt", "vel_ned", "q", "omega_b", "f_b", "dtheta", "dv"} <= set(fields)
         outs.append([np.concatenate([getattr(c, f) for c in chunks]) for f in fields])
     for o in outs[1:]:
         for a, b in zip(outs[0], o):
             assert a.shape == b.shape and np.array_equal(a, b)
+
+
+def test_present_fields_names_exactly_the_fields_that_are_set():
+    """present_fields: the fields given (here the six required ones plus airspeed), in
+    declaration order, as the chunk's own arrays; the ones left None are absent."""
+    m = 4
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (m, 1))
+    c = TruthChunk(t=np.arange(m, dtype=float), lat=np.zeros(m), lon=np.zeros(m), alt=np.zeros(m),
+                   vel_ned=np.zeros((m, 3)), q=q, airspeed=np.full(m, 20.0))
+    got = c.present_fields()
+    assert list(got) == ["t", "lat", "lon", "alt", "vel_ned", "q", "airspeed"]
+    assert all(got[f] is getattr(c, f) for f in got)

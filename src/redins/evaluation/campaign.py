@@ -303,8 +303,7 @@ class _SharedTruth:
             self._chunks.append(c)
             if until is not None and c.t[-1] >= until:
                 break
-        self.nbytes = sum(sum(getattr(c, f).nbytes for f in c.__dataclass_fields__ if getattr(c, f) is not None)
-                          for c in self._chunks)
+        self.nbytes = sum(sum(a.nbytes for a in c.present_fields().values()) for c in self._chunks)
 
     def initial_state(self):
         return self._init
@@ -615,7 +614,7 @@ class _Evaluator:
         self.parts.append({
             "k": k[sel], "t": t[sel], "nav": nb.nav[sel],
             "sigma": {kk: np.asarray(v)[sel] for kk, v in nb.extra.items() if kk.startswith("sigma_")},
-            "truth": {f: getattr(tr, f)[sel] for f in tr.__dataclass_fields__ if getattr(tr, f) is not None},
+            "truth": {f: a[sel] for f, a in tr.present_fields().items()},
             "alt_baro": hb_sel,
         })
 

@@ -113,6 +113,18 @@ class TruthChunk:
     def __len__(self) -> int:
         return int(self.t.shape[0])
 
+    def present_fields(self) -> dict[str, np.ndarray]:
+        """The fields this chunk has: every field that is not ``None``.
+
+        Returns
+        -------
+        dict of str to ndarray
+            Field name → its array (the attribute itself, not a copy), in the order the
+            fields are declared (t, lat, lon, alt, vel_ned, q, then the optional ones that
+            are set); units and frames as in the class docstring.
+        """
+        return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
+
     @classmethod
     def concatenate(cls, chunks: list["TruthChunk"]) -> "TruthChunk":
         """One chunk of consecutive chunks (a field is kept where every chunk has it)."""
