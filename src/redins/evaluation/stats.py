@@ -58,7 +58,21 @@ Z2S = float(_st.norm.ppf(0.5 + P2S / 2.0))
 
 def nan_quantile_rows(a: np.ndarray, p: float) -> np.ndarray:
     """p-quantile of each row of a 2-D array, NaN ignored (numpy's default 'linear'
-    definition), vectorised: rows are sorted (NaN last) and interpolated at p·(n−1)."""
+    definition), vectorised: rows are sorted (NaN last) and interpolated at p·(n−1).
+
+    Parameters
+    ----------
+    a : array_like, shape (R, n)
+        R rows of n values, any unit; NaN marks a missing value.
+    p : float
+        Probability of the quantile, in [0, 1].
+
+    Returns
+    -------
+    ndarray, shape (R,)
+        The p-quantile of each row's non-NaN values, unit of ``a``; NaN for a row with
+        none (and for every row when n = 0).
+    """
     a = np.asarray(a, dtype=float)
     if not np.isnan(a).any():
         return np.quantile(a, p, axis=1) if a.shape[1] else np.full(a.shape[0], np.nan)
@@ -76,7 +90,21 @@ def nan_quantile_rows(a: np.ndarray, p: float) -> np.ndarray:
 
 def two_sigma(x, axis=None) -> np.ndarray | float:
     """The 2σ figure: 95th percentile of |x| (NaN ignored; NaN if nothing is finite).
-    ``axis=None`` pools every value; otherwise the percentile along that axis."""
+    ``axis=None`` pools every value; otherwise the percentile along that axis.
+
+    Parameters
+    ----------
+    x : array_like
+        Error values, any shape and unit.
+    axis : int, optional
+        Axis along which the percentile is taken; None (default) pools every value.
+
+    Returns
+    -------
+    float or ndarray
+        The 95th percentile (:data:`P2S`) of |x|, unit of ``x``: a float for
+        ``axis=None``, else an array of ``x``'s shape without ``axis``.
+    """
     a = np.abs(np.asarray(x, dtype=float))
     if axis is None:
         return float(nan_quantile_rows(a.reshape(1, -1), P2S)[0])
@@ -88,7 +116,24 @@ def two_sigma(x, axis=None) -> np.ndarray | float:
 def quantile_ci(x, p: float = P2S, level: float = 0.95) -> tuple[float, float]:
     """Distribution-free interval for the p-quantile of |x| from the order statistics:
     (x_(l), x_(u)) with l, u the binomial(n, p) quantiles, coverage ≥ ``level`` (NaN
-    where the sample is too small for that coverage)."""
+    where the sample is too small for that coverage).
+
+    Parameters
+    ----------
+    x : array_like
+        Samples, any shape and unit (flattened; non-finite values dropped).
+    p : float, default :data:`P2S`
+        Probability of the quantile.
+    level : float, default 0.95
+        Coverage of the interval.
+
+    Returns
+    -------
+    (lo, hi) : tuple of float
+        Order statistics of |x| bounding the p-quantile, unit of ``x``; (NaN, NaN) when
+        no value is finite, and either bound NaN where its order statistic falls
+        outside the sample.
+    """
     a = np.sort(np.abs(np.asarray(x, dtype=float).ravel()))
     a = a[np.isfinite(a)]
     n = a.size
@@ -103,7 +148,22 @@ def quantile_ci(x, p: float = P2S, level: float = 0.95) -> tuple[float, float]:
 
 
 def binomial_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
-    """Clopper-Pearson interval of a binomial proportion k/n."""
+    """Clopper-Pearson interval of a binomial proportion k/n.
+
+    Parameters
+    ----------
+    k : int
+        Successes, 0 ≤ k ≤ n.
+    n : int
+        Trials.
+    level : float, default 0.95
+        Two-sided confidence level.
+
+    Returns
+    -------
+    (lo, hi) : tuple of float
+        Bounds of the proportion, in [0, 1] (lo = 0 for k = 0, hi = 1 for k = n).
+    """
     a = 1.0 - level
     lo = 0.0 if k == 0 else float(_st.beta.ppf(a / 2, k, n - k + 1))
     hi = 1.0 if k == n else float(_st.beta.ppf(1 - a / 2, k + 1, n - k))
@@ -112,7 +172,19 @@ def binomial_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float
 
 @dataclass
 class Ratio:
-    """A ratio of two 2σ figures (reference / other) with its bootstrap interval."""
+    """A ratio of two 2σ figures (reference / other) with its bootstrap interval.
+
+    Attributes
+    ----------
+    value : float
+        The ratio on the whole sample (NaN where the other figure is not > 0).
+    lo, hi : float
+        Percentile-bootstrap interval of the ratio (NaN where none could be formed).
+    n_runs : int
+        Runs (the resampling unit) behind the ratio.
+    n_boot : int
+        Bootstrap resamples drawn (0 when none was).
+    """
 
     value: float
     lo: float
@@ -121,9 +193,33 @@ class Ratio:
     n_boot: int
 
     def contains(self, x: float) -> bool:
+        """Whether x lies in the closed interval [lo, hi].
+
+        Parameters
+        ----------
+        x : float
+            A ratio, e.g. the paper's.
+
+        Returns
+        -------
+        bool
+            lo ≤ x ≤ hi (False when the interval is NaN).
+        """
         return bool(self.lo <= x <= self.hi)
 
     def fmt(self, digits: int = 2) -> str:
+        """The ratio and its interval as text.
+
+        Parameters
+        ----------
+        digits : int, default 2
+            Decimals of each number.
+
+        Returns
+        -------
+        str
+            ``"v [lo, hi]"``, or ``"–"`` when the value is not finite.
+        """
         if not math.isfinite(self.value):
             return "–"
         return f"{self.value:.{digits}f} [{self.lo:.{digits}f}, {self.hi:.{digits}f}]"
@@ -131,7 +227,22 @@ class Ratio:
 
 def bootstrap_weights(n_runs: int, n_boot: int, seed: int = 0) -> np.ndarray:
     """(n_boot, n_runs) multinomial multiplicities: how often each run appears in each
-    bootstrap resample (rows sum to n_runs)."""
+    bootstrap resample (rows sum to n_runs).
+
+    Parameters
+    ----------
+    n_runs : int
+        Runs per resample (drawn with replacement from n_runs).
+    n_boot : int
+        Bootstrap resamples.
+    seed : int, default 0
+        Seed of the numpy generator (the same seed gives the same weights).
+
+    Returns
+    -------
+    ndarray of int32, shape (n_boot, n_runs)
+        Multiplicity of each run in each resample.
+    """
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, n_runs, size=(n_boot, n_runs))
     w = np.zeros((n_boot, n_runs), dtype=np.int32)
@@ -154,8 +265,32 @@ def bootstrap_ratio(ref, other, n_boot: int = 2000, level: float = 0.95, seed: i
                     p: float = P2S) -> Ratio:
     """Ratio q_p(|ref|)/q_p(|other|) with a paired percentile-bootstrap interval.
 
-    ``ref``, ``other``: arrays (R, k) — R runs (the resampling unit, the same seeds in
-    both), k values per run (evaluation epochs); 1-D arrays are (R,)."""
+    Parameters
+    ----------
+    ref, other : array_like, shape (R, k) or (R,)
+        R runs (the resampling unit, the same seeds in both), k values per run
+        (evaluation epochs), the same unit in both; 1-D arrays are (R,).
+    n_boot : int, default 2000
+        Bootstrap resamples of the runs (the same run indices for both: paired).
+    level : float, default 0.95
+        Level of the percentile interval.
+    seed : int, default 0
+        Seed of the resampling.
+    p : float, default :data:`P2S`
+        Probability of the quantile compared.
+
+    Returns
+    -------
+    Ratio
+        value = q_p(|ref|)/q_p(|other|) over the pooled values (NaN if the other is
+        not > 0); no interval (NaN) below 2 runs or with fewer than 10 finite
+        resampled ratios.
+
+    Raises
+    ------
+    ValueError
+        ``ref`` and ``other`` have different numbers of runs.
+    """
     a = np.asarray(ref, dtype=float)
     b = np.asarray(other, dtype=float)
     a = a.reshape(a.shape[0], -1)
@@ -184,11 +319,18 @@ def bootstrap_ratio(ref, other, n_boot: int = 2000, level: float = 0.95, seed: i
 class PooledQuantile:
     """Streaming pooled quantile of |x| over many runs, with a paired bootstrap.
 
-    ``edges``: increasing bin edges (log-spaced from ``lo`` to ``hi`` by :meth:`log_edges`);
-    values below the first edge count in the first bin, above the last in the last.
-    ``weights``: (B, R) run multiplicities (:func:`bootstrap_weights`) shared by every
-    accumulator whose ratios are taken, or None (no bootstrap). Memory: B × bins, whatever
-    the number of runs. The quantile interpolates log-linearly inside a bin.
+    Memory: B × bins, whatever the number of runs. The quantile interpolates log-linearly
+    inside a bin.
+
+    Parameters
+    ----------
+    edges : ndarray, shape (bins + 1,)
+        Increasing, positive bin edges (log-spaced from ``lo`` to ``hi`` by
+        :meth:`log_edges`), unit of the values; values below the first edge count in the
+        first bin, above the last in the last.
+    weights : ndarray, shape (B, R), optional
+        Run multiplicities (:func:`bootstrap_weights`) shared by every accumulator whose
+        ratios are taken, or None (no bootstrap).
     """
 
     def __init__(self, edges: np.ndarray, weights: np.ndarray | None = None):
@@ -201,11 +343,36 @@ class PooledQuantile:
 
     @staticmethod
     def log_edges(lo: float, hi: float, bins: int = 600) -> np.ndarray:
+        """Log-spaced bin edges from ``lo`` to just above ``hi``.
+
+        Parameters
+        ----------
+        lo : float
+            Lowest edge, unit of the values (raised to 1e-300 if not positive).
+        hi : float
+            Highest value to resolve (raised to 10·lo if smaller).
+        bins : int, default 600
+            Number of bins.
+
+        Returns
+        -------
+        ndarray, shape (bins + 1,)
+            Geometric edges lo … hi·(1 + 1e-12).
+        """
         lo = max(float(lo), 1e-300)
         hi = max(float(hi), lo * 10.0)
         return np.geomspace(lo, hi * (1 + 1e-12), bins + 1)
 
     def add(self, run: int, x) -> None:
+        """Accumulate the values of one run (non-finite ones are skipped).
+
+        Parameters
+        ----------
+        run : int
+            Index of the run: its column of ``weights`` (unused without weights).
+        x : array_like
+            The run's values, any shape, unit of the edges; |x| is binned.
+        """
         a = np.abs(np.asarray(x, dtype=float).ravel())
         a = a[np.isfinite(a)]
         if a.size == 0:
@@ -234,15 +401,62 @@ class PooledQuantile:
         return out
 
     def quantile(self, p: float = P2S) -> float:
+        """The pooled p-quantile of |x| over every value added.
+
+        Parameters
+        ----------
+        p : float, default :data:`P2S`
+            Probability of the quantile.
+
+        Returns
+        -------
+        float
+            The quantile, unit of the values; NaN when nothing was added.
+        """
         return float(self._q(self.hist, p)[0])
 
     def boot_quantiles(self, p: float = P2S) -> np.ndarray:
+        """The p-quantile of each bootstrap resample.
+
+        Parameters
+        ----------
+        p : float, default :data:`P2S`
+            Probability of the quantile.
+
+        Returns
+        -------
+        ndarray, shape (B,)
+            One quantile per row of ``weights``, unit of the values.
+
+        Raises
+        ------
+        ValueError
+            The accumulator was made without bootstrap weights.
+        """
         if self.bhist is None:
             raise ValueError("no bootstrap weights")
         return self._q(self.bhist, p)
 
     @staticmethod
     def ratio(ref: "PooledQuantile", other: "PooledQuantile", level: float = 0.95, p: float = P2S) -> Ratio:
+        """Ratio of two accumulators' quantiles with the paired bootstrap interval.
+
+        Parameters
+        ----------
+        ref, other : PooledQuantile
+            Accumulators fed with the same runs and sharing the same ``weights``.
+        level : float, default 0.95
+            Level of the percentile interval.
+        p : float, default :data:`P2S`
+            Probability of the quantile.
+
+        Returns
+        -------
+        Ratio
+            value = ref.quantile(p) / other.quantile(p) (NaN if the other is not > 0);
+            no interval (NaN) without weights on both, below 2 runs or with fewer than
+            10 finite resampled ratios.
+        """
         qa, qb = ref.quantile(p), other.quantile(p)
         value = qa / qb if qb > 0 else math.nan
         if ref.bhist is None or other.bhist is None:
@@ -300,7 +514,18 @@ def normal_log_rms_bias(k) -> np.ndarray:
     """E[ln RMS] of k independent N(0, 1) values: ½(ψ(k/2) − ln(k/2)) (RMS² ~ χ²_k / k).
 
     Subtracting it makes exp(mean ln RMS) an unbiased-on-the-log-scale estimate of σ for
-    zero-mean normal errors (≈ −0.635 for k = 1, −0.036 for k = 14)."""
+    zero-mean normal errors (≈ −0.635 for k = 1, −0.036 for k = 14).
+
+    Parameters
+    ----------
+    k : array_like
+        Number of values per run (any shape).
+
+    Returns
+    -------
+    ndarray
+        The bias, dimensionless (ln of a ratio), shape of ``k``; NaN for k ≤ 0.
+    """
     from scipy.special import digamma
 
     k = np.asarray(k, dtype=float)
@@ -313,13 +538,35 @@ def sigma_log(a) -> float:
 
     For zero-mean normal errors of standard deviation σ this estimates σ (unbiased on the
     log scale); for other shapes it is a typical per-run RMS. Runs without finite values
-    are skipped. Units: those of ``a``."""
+    are skipped.
+
+    Parameters
+    ----------
+    a : array_like, shape (R, k)
+        R runs, k error values per run, any unit.
+
+    Returns
+    -------
+    float
+        σ̂, unit of ``a``; NaN when no run has a finite value.
+    """
     return sigma_from_logs(*log_rms_rows(a))
 
 
 def two_sigma_log(a) -> float:
     """The class's "2σ" figure: Z2S · :func:`sigma_log` (1.96 σ for a zero-mean normal
-    error, the datasheet 2σ)."""
+    error, the datasheet 2σ).
+
+    Parameters
+    ----------
+    a : array_like, shape (R, k)
+        R runs, k error values per run, any unit.
+
+    Returns
+    -------
+    float
+        :data:`Z2S` · σ̂, unit of ``a``; NaN when no run has a finite value.
+    """
     return Z2S * sigma_log(a)
 
 
@@ -327,7 +574,23 @@ def two_sigma_log(a) -> float:
 class LogRatio(Ratio):
     """A ratio of two classes' σ̂ (reference / other), exp(mean paired ln-RMS difference),
     with a t interval (``level`` nominal) and the coverage measured by simulation for this
-    run count (``coverage``: fraction, NaN until measured)."""
+    run count (``coverage``: fraction, NaN until measured).
+
+    Attributes
+    ----------
+    value, lo, hi, n_runs, n_boot : float, float, float, int, int
+        As in :class:`Ratio`: the ratio, its t interval (NaN below 3 paired runs), the
+        paired runs used, and 0 (no bootstrap).
+    level : float, default 0.95
+        Nominal level of the t interval.
+    coverage : float
+        Coverage of the interval measured by :func:`log_ratio_coverage`, fraction; NaN
+        when not measured.
+    sd_log : float
+        Sample standard deviation of the paired ln-RMS differences (NaN below 3 runs).
+    loo_contains_one : bool
+        True when dropping one run puts 1 inside an interval that excludes 1.
+    """
 
     level: float = 0.95
     coverage: float = math.nan
@@ -342,6 +605,19 @@ class LogRatio(Ratio):
         return 0.5 * (self.hi - self.lo) if math.isfinite(self.lo) and math.isfinite(self.hi) else math.nan
 
     def fmt(self, digits: int = 2) -> str:
+        """The ratio and its interval as text.
+
+        Parameters
+        ----------
+        digits : int, default 2
+            Decimals of each number.
+
+        Returns
+        -------
+        str
+            ``"v [lo, hi]"``; ``"v"`` without an interval; ``"–"`` when the value is
+            not finite.
+        """
         if not math.isfinite(self.value):
             return "–"
         if not math.isfinite(self.lo):
@@ -378,7 +654,25 @@ def paired_log_ratio(ref, other, level: float = 0.95, coverage: bool = True) -> 
 
 def log_ratio_from_logs(la, na, lb, nb, level: float = 0.95, coverage: bool = True) -> LogRatio:
     """:func:`paired_log_ratio` from per-run ln RMS and counts (arrays (R,)) — what a
-    streaming accumulator keeps (Σe² and n per run)."""
+    streaming accumulator keeps (Σe² and n per run).
+
+    Parameters
+    ----------
+    la, lb : array_like, shape (R,)
+        ln RMS per run of the reference and of the other configuration (ln of the
+        error's unit); a run is used where both are finite and both counts > 0.
+    na, nb : array_like, shape (R,)
+        Number of values behind each run's RMS.
+    level : float, default 0.95
+        Nominal level of the t interval.
+    coverage : bool, default True
+        Also measure the interval's coverage (:func:`log_ratio_coverage`).
+
+    Returns
+    -------
+    LogRatio
+        As :func:`paired_log_ratio`; all NaN with no usable run, no interval below 3.
+    """
     la, lb = np.asarray(la, float), np.asarray(lb, float)
     na, nb = np.asarray(na, float), np.asarray(nb, float)
     ok = np.isfinite(la) & np.isfinite(lb) & (na > 0) & (nb > 0)
@@ -408,7 +702,21 @@ def log_ratio_from_logs(la, na, lb, nb, level: float = 0.95, coverage: bool = Tr
 
 
 def sigma_from_logs(L, n) -> float:
-    """:func:`sigma_log` from per-run ln RMS and counts (arrays (R,))."""
+    """:func:`sigma_log` from per-run ln RMS and counts (arrays (R,)).
+
+    Parameters
+    ----------
+    L : array_like, shape (R,)
+        ln RMS per run (NaN for a run without values).
+    n : array_like, shape (R,)
+        Number of values behind each run's RMS; runs with n = 0 are skipped.
+
+    Returns
+    -------
+    float
+        σ̂ = exp(mean(L − bias(n))) over the usable runs, unit of the errors; NaN when
+        no run is usable.
+    """
     L, n = np.asarray(L, float), np.asarray(n, float)
     ok = np.isfinite(L) & (n > 0)
     if not ok.any():
@@ -427,6 +735,27 @@ def heavy_tailed_pairs(rng: np.random.Generator, n_exp: int, runs: int, k: int, 
     ``shared`` of variance is common to both configurations. The reference is ``ratio``
     times the other: exp(E ln RMS_ref − E ln RMS_other) = ratio exactly (symmetry).
 
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of the draws.
+    n_exp : int
+        Experiments (independent synthetic campaigns).
+    runs : int
+        Runs per experiment.
+    k : int
+        Values per run.
+    ratio : float
+        True scale ratio reference / other.
+    df : float, default 3
+        Degrees of freedom of the Student-t values.
+    run_sigma : float, default 0.5
+        σ of the ln of the per-run scale shared by both configurations.
+    own_sigma : float, default 0.3
+        σ of the ln of each configuration's own per-run scale.
+    shared : float, default 0.5
+        Fraction of the values' variance common to both configurations, in [0, 1].
+
     Returns
     -------
     (ref, other) : arrays (n_exp, runs, k)
@@ -443,7 +772,21 @@ def heavy_tailed_pairs(rng: np.random.Generator, n_exp: int, runs: int, k: int, 
 def coverage_of(ref, other, ratio: float, level: float = 0.95) -> float:
     """Fraction of experiments whose paired log-RMS t interval holds ``ratio``.
 
-    ``ref``, ``other``: arrays (n_exp, R, k) (vectorised over the experiments)."""
+    Parameters
+    ----------
+    ref, other : array_like, shape (n_exp, R, k)
+        Paired synthetic errors (vectorised over the experiments), R ≥ 2.
+    ratio : float
+        True ratio of the scales, reference / other.
+    level : float, default 0.95
+        Nominal level of the t interval.
+
+    Returns
+    -------
+    float
+        Fraction of the experiments whose interval (without the normal-bias terms, which
+        cancel at equal k) contains ``ratio``, in [0, 1].
+    """
     a = np.asarray(ref, float)
     b = np.asarray(other, float)
     e, r, k = a.shape
@@ -470,7 +813,25 @@ def log_ratio_coverage(runs: int, k: int, level: float = 0.95, n_exp: int = COVE
     """Coverage of :func:`paired_log_ratio`'s interval at ``runs`` runs × ``k`` values per
     run, measured on :func:`heavy_tailed_pairs` (Student-t(3) errors, log-normal run
     scales, true ratio 1.25; ``n_exp`` experiments, fixed seed, cached). Its binomial
-    standard error is √(c(1−c)/n_exp) ≈ 0.35 points at 4000."""
+    standard error is √(c(1−c)/n_exp) ≈ 0.35 points at 4000.
+
+    Parameters
+    ----------
+    runs : int
+        Paired runs of the interval.
+    k : int
+        Values per run (capped at :data:`COVERAGE_K_MAX`).
+    level : float, default 0.95
+        Nominal level of the interval.
+    n_exp : int, default :data:`COVERAGE_EXPERIMENTS`
+        Simulated experiments.
+
+    Returns
+    -------
+    float
+        The measured coverage, fraction in [0, 1]; NaN below 3 runs or k < 1. Cached by
+        (runs, min(k, K_MAX), level), whatever ``n_exp``.
+    """
     k = min(int(k), COVERAGE_K_MAX)
     key = (int(runs), k, float(level))
     if key in _COVERAGE_CACHE:
