@@ -36,7 +36,29 @@ per-fix accuracies and the baro temperature)."""
 
 
 class InitialSection(BaseModel):
-    """``[initial]`` of a sidecar: state at the first row's time (degrees, m, m/s)."""
+    """``[initial]`` of a sidecar: state at the first row's time (degrees, m, m/s).
+
+    Attributes
+    ----------
+    lat : float
+        Geodetic latitude, deg, in [−90, 90].
+    lon : float
+        Longitude, deg, in [−180, 360].
+    alt : float, default 0
+        Height above the WGS84 ellipsoid, m.
+    vn, ve, vd : float, default 0
+        Velocity in NED, m/s.
+    roll, heading : float, default 0
+        Attitude angles, deg.
+    pitch : float, default 0
+        Pitch, deg, in [−90, 90].
+    align : bool, default False
+        Align the attitude from the data instead of using roll/pitch/heading.
+    align_s : float, default 10
+        Longest rest window the alignment uses, s (> 0).
+    sigma_roll, sigma_pitch, sigma_heading : float, optional
+        1σ of the initial attitude angles, deg (> 0); None: not given.
+    """
 
     model_config = ConfigDict(extra="forbid")
     lat: float = Field(ge=-90.0, le=90.0)
@@ -62,7 +84,25 @@ autopilot-class MEMS far more often than from the paper's industrial class."""
 
 
 class NavSection(BaseModel):
-    """``[nav]`` of a sidecar: options of the navigation chain."""
+    """``[nav]`` of a sidecar: options of the navigation chain.
+
+    Other keys are allowed and kept (``model_extra``) as further chain options.
+
+    Attributes
+    ----------
+    earth : str, default "wgs84"
+        Earth model: ``"wgs84"`` or ``"sphere"`` (``"spherical"``), any case.
+    coning : bool, default True
+        Coning correction of the strapdown attitude update.
+    baro_tau : float or None, default 30
+        Baro-inertial loop time constant, s.
+    fdi : bool, default True
+        Fault detection and isolation on.
+    preset : str, default :data:`DEFAULT_PRESET`
+        Sensor preset of the log's instruments.
+    fusion : str, default "ls"
+        Block 1 fusion (``ls``, ``wls``, ``kalman``; ``docs/chain.md``).
+    """
 
     model_config = ConfigDict(extra="allow")
     earth: str = "wgs84"
@@ -84,7 +124,17 @@ class _Noise(BaseModel):
 
 
 class GnssNoise(_Noise):
-    """``[gnss]``: what the user knows of the receiver's noise (1σ)."""
+    """``[gnss]``: what the user knows of the receiver's noise (1σ).
+
+    Attributes
+    ----------
+    sigma_h_m : float, optional
+        Horizontal position noise, m (> 0).
+    sigma_v_m : float, optional
+        Vertical position noise, m (> 0).
+    sigma_vel_mps : float, optional
+        Velocity noise per axis, m/s (> 0).
+    """
 
     sigma_h_m: float | None = Field(None, gt=0.0, description="horizontal position, m")
     sigma_v_m: float | None = Field(None, gt=0.0, description="vertical position, m")
@@ -92,14 +142,38 @@ class GnssNoise(_Noise):
 
 
 class BaroNoise(_Noise):
+    """``[baro]``: the barometric altimeter's noise (1σ).
+
+    Attributes
+    ----------
+    sigma_m : float, optional
+        Altitude noise, m (> 0).
+    """
+
     sigma_m: float | None = Field(None, gt=0.0, description="``[baro]``: altitude noise 1σ, m")
 
 
 class MagNoise(_Noise):
+    """``[mag]``: the magnetometer's noise (1σ).
+
+    Attributes
+    ----------
+    sigma_ut : float, optional
+        Noise per axis, µT (> 0).
+    """
+
     sigma_ut: float | None = Field(None, gt=0.0, description="``[mag]``: noise 1σ per axis, µT")
 
 
 class AirspeedNoise(_Noise):
+    """``[airspeed]``: the airspeed sensor's noise (1σ).
+
+    Attributes
+    ----------
+    sigma_mps : float, optional
+        Airspeed noise, m/s (> 0).
+    """
+
     sigma_mps: float | None = Field(None, gt=0.0, description="``[airspeed]``: noise 1σ, m/s")
 
 
@@ -113,6 +187,22 @@ like an unknown key: a misspelt ``[geometri]`` must not fall back to defaults si
 
 
 class Sidecar(BaseModel):
+    """A log's TOML sidecar (``shared/CONVENTIONS.md``), validated; a top-level table not
+    in :data:`SIDECAR_TABLES` is refused with a "did you mean" hint.
+
+    Attributes
+    ----------
+    geometry : dict
+        ``[geometry]``: axes and mounting as given (parsed by
+        :func:`redins.geometry.axes.from_sidecar`); empty when absent.
+    initial : InitialSection, optional
+        ``[initial]``: the state at the first row; None when absent.
+    nav : NavSection
+        ``[nav]``: chain options.
+    gnss, baro, mag, airspeed : GnssNoise, BaroNoise, MagNoise, AirspeedNoise
+        The aids' noise figures the user gives.
+    """
+
     model_config = ConfigDict(extra="allow")
     geometry: dict[str, Any] = Field(default_factory=dict)
     initial: InitialSection | None = None
@@ -123,7 +213,15 @@ class Sidecar(BaseModel):
     airspeed: AirspeedNoise = Field(default_factory=AirspeedNoise)
 
     def noise_options(self) -> tuple[dict[str, float], dict[str, str]]:
-        """(ChainConfig noise fields given in this sidecar, their sources)."""
+        """(ChainConfig noise fields given in this sidecar, their sources).
+
+        Returns
+        -------
+        values : dict of str to float
+            ChainConfig field (:data:`NOISE_KEYS`) → the 1σ given, in the sidecar's unit.
+        sources : dict of str to str
+            The same fields → ``"sidecar [table] key"``.
+        """
         vals, src = {}, {}
         for (table, key), fld in NOISE_KEYS.items():
             v = getattr(getattr(self, table), key)
@@ -150,9 +248,28 @@ class Sidecar(BaseModel):
 class SensorLog:
     """A generic sensor log in memory: plain arrays, SI units.
 
-    t (m,) s; gyro (m, Ng) rad/s; accel (m, Na) m/s²; aux: optional columns by name;
-    h_gyro (Ng,3), h_accel (Na,3) axes in the instrument frame; mount (3,3) with
-    v_body = mount · v_instrument; sidecar: the validated sidecar.
+    Attributes
+    ----------
+    path : Path
+        The log file.
+    t : ndarray, shape (m,)
+        Time, s, strictly increasing.
+    gyro : ndarray, shape (m, Ng)
+        Gyro outputs, rad/s (mean over each epoch); NaN: no sample.
+    accel : ndarray, shape (m, Na)
+        Accelerometer outputs, m/s² (mean specific force); NaN: no sample.
+    aux : dict of str to ndarray (m,)
+        The aid columns of :data:`AUX_COLUMNS` the log has, by name, CONVENTIONS units.
+    h_gyro : ndarray, shape (Ng, 3)
+        Gyro sensing axes, unit vectors in the instrument frame.
+    h_accel : ndarray, shape (Na, 3)
+        Accelerometer sensing axes, unit vectors in the instrument frame.
+    mount : ndarray, shape (3, 3)
+        Mounting matrix, v_body = mount · v_instrument.
+    sidecar : Sidecar
+        The validated sidecar (with the command-line overrides).
+    extra : dict of str to ndarray (m,)
+        The ``temp_gyro_*`` / ``temp_accel_*`` columns, °C, where present.
     """
 
     path: Path
@@ -168,13 +285,40 @@ class SensorLog:
 
 
 def sidecar_path(log_path: str | Path) -> Path:
-    """``LOG.csv`` → ``LOG.toml``."""
+    """``LOG.csv`` → ``LOG.toml``.
+
+    Parameters
+    ----------
+    log_path : str or Path
+        The log file.
+
+    Returns
+    -------
+    Path
+        The same path with the suffix ``.toml``.
+    """
     p = Path(log_path)
     return p.with_suffix(".toml")
 
 
 def read_table(path: str | Path) -> pd.DataFrame:
-    """Read a CSV or Parquet table; errors name the file."""
+    """Read a CSV or Parquet table; errors name the file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.csv`` or ``.parquet`` file (suffix in any case).
+
+    Returns
+    -------
+    pandas.DataFrame
+        The table as read (no column checked).
+
+    Raises
+    ------
+    redins.core.errors.LogFormatError
+        The file is missing, cannot be parsed, or has another suffix.
+    """
     p = Path(path)
     if not p.exists():
         raise LogFormatError(f"{p}: file not found")
@@ -204,19 +348,49 @@ INTERRUPTED_OUTPUTS: list[Path] = []
 
 def temporary_name(path: str | Path) -> Path:
     """The temporary name of an output while it is written: hidden, in the same directory
-    (so the rename stays on one file system), same suffix (writers choose the format by it)."""
+    (so the rename stays on one file system), same suffix (writers choose the format by it).
+
+    Parameters
+    ----------
+    path : str or Path
+        The output's final name.
+
+    Returns
+    -------
+    Path
+        ``DIR/.STEM.partPID.SUFFIX``, PID this process's id.
+    """
     p = Path(path)
     return p.with_name(f".{p.stem}.part{os.getpid()}{p.suffix}")
 
 
 def commit_output(tmp: Path, path: Path) -> None:
-    """Rename a completed temporary file onto its final name (replacing an old one)."""
+    """Rename a completed temporary file onto its final name (replacing an old one).
+
+    Parameters
+    ----------
+    tmp : Path
+        The completed temporary file (:func:`temporary_name`).
+    path : Path
+        The final name.
+    """
     os.replace(tmp, path)
 
 
 def abandon_output(tmp: Path, path: Path) -> None:
     """Delete the temporary file of an output that was not completed; the previous file
-    at ``path``, if any, stays as it was."""
+    at ``path``, if any, stays as it was.
+
+    ``path`` is appended to :data:`INTERRUPTED_OUTPUTS`; a temporary file that cannot be
+    deleted is left in place without an error.
+
+    Parameters
+    ----------
+    tmp : Path
+        The temporary file.
+    path : Path
+        The output's final name.
+    """
     try:
         tmp.unlink()
     except (FileNotFoundError, IsADirectoryError):
@@ -229,7 +403,13 @@ def abandon_output(tmp: Path, path: Path) -> None:
 class atomic_output:
     """Context manager: ``with atomic_output(path) as tmp:`` write ``tmp``; on a normal
     exit it is renamed to ``path``, on any exception (Ctrl-C included) it is deleted and
-    ``path`` keeps its previous content. Creates the parent directory."""
+    ``path`` keeps its previous content. Creates the parent directory.
+
+    Parameters
+    ----------
+    path : str or Path
+        The output's final name; ``__enter__`` returns its :func:`temporary_name`.
+    """
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -259,7 +439,20 @@ def _same_file(a: Path, b: Path) -> bool:
 def remove_stale_temporaries(path: str | Path) -> int:
     """Delete temporary files of ``path`` left by a process that was killed (SIGKILL, power
     loss: no chance to clean up) — ``.STEM.partPID.SUFFIX`` whose PID is not running.
-    Returns how many were removed."""
+
+    Files of this process, of a running process or of one this user may not signal are
+    kept; a file that cannot be deleted is skipped.
+
+    Parameters
+    ----------
+    path : str or Path
+        The output's final name.
+
+    Returns
+    -------
+    int
+        How many temporary files were removed (0 when the directory does not exist).
+    """
     p = Path(path)
     if not p.parent.is_dir():
         return 0
@@ -287,14 +480,30 @@ def remove_stale_temporaries(path: str | Path) -> int:
 def check_output(path: str | Path, overwrite: bool, inputs=(), option: str = "--out") -> Path:
     """Refuse an output that is one of the inputs, or that exists without ``--overwrite``.
 
-    Args:
-        path: the output file.
-        overwrite: the command's ``--overwrite`` flag.
-        inputs: paths the command reads (None entries ignored).
-        option: the option naming the output, for the message.
+    Also refuses a directory, a parent that is not a directory and an unwritable parent;
+    on success it removes stale temporaries of the output
+    (:func:`remove_stale_temporaries`).
 
-    Raises:
-        ConfigError: naming the file and the reason.
+    Parameters
+    ----------
+    path : str or Path
+        The output file.
+    overwrite : bool
+        The command's ``--overwrite`` flag.
+    inputs : iterable of str or Path, optional
+        Paths the command reads (None entries ignored).
+    option : str, default "--out"
+        The option naming the output, for the message.
+
+    Returns
+    -------
+    Path
+        The output path.
+
+    Raises
+    ------
+    redins.core.errors.ConfigError
+        Naming the option, the file and the reason.
     """
     p = Path(path)
     for i in inputs:
@@ -317,7 +526,20 @@ def check_output(path: str | Path, overwrite: bool, inputs=(), option: str = "--
 
 
 def write_text_atomic(path: str | Path, text: str | bytes) -> Path:
-    """Write a text (or bytes) file atomically."""
+    """Write a text (or bytes) file atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        The output file (its parent directory is created).
+    text : str or bytes
+        The content; a str is written as UTF-8.
+
+    Returns
+    -------
+    Path
+        The output path.
+    """
     with atomic_output(path) as tmp:
         if isinstance(text, bytes):
             tmp.write_bytes(text)
@@ -327,7 +549,25 @@ def write_text_atomic(path: str | Path, text: str | bytes) -> Path:
 
 
 def write_table(path: str | Path, df: pd.DataFrame) -> Path:
-    """Write CSV or Parquet by the file's extension (atomically)."""
+    """Write CSV or Parquet by the file's extension (atomically).
+
+    Parameters
+    ----------
+    path : str or Path
+        Output file ending in ``.csv`` or ``.parquet``.
+    df : pandas.DataFrame
+        The table (written without its index; CSV floats with 17 significant digits).
+
+    Returns
+    -------
+    Path
+        The output path.
+
+    Raises
+    ------
+    redins.core.errors.ConfigError
+        Another suffix.
+    """
     p = Path(path)
     suffix = p.suffix.lower()
     if suffix not in (".parquet", ".csv"):
@@ -342,7 +582,20 @@ def write_table(path: str | Path, df: pd.DataFrame) -> Path:
 
 
 def write_sidecar(log_path: str | Path, data: dict[str, Any]) -> Path:
-    """Write the TOML sidecar next to a log (atomically)."""
+    """Write the TOML sidecar next to a log (atomically).
+
+    Parameters
+    ----------
+    log_path : str or Path
+        The log file; the sidecar is :func:`sidecar_path` of it.
+    data : dict
+        The sidecar's tables (TOML-serialisable).
+
+    Returns
+    -------
+    Path
+        The sidecar path.
+    """
     p = sidecar_path(log_path)
     write_text_atomic(p, tomli_w.dumps(data).encode())
     return p
@@ -442,7 +695,23 @@ def _stack(df: pd.DataFrame, names: list[str], path: Path) -> np.ndarray:
 
 
 def load_sidecar(path: str | Path | None) -> Sidecar:
-    """Validate a sidecar TOML (or return an empty one when ``path`` is None/absent)."""
+    """Validate a sidecar TOML (or return an empty one when ``path`` is None/absent).
+
+    Parameters
+    ----------
+    path : str, Path or None
+        The sidecar file.
+
+    Returns
+    -------
+    Sidecar
+        The validated sidecar; the defaults when there is no file.
+
+    Raises
+    ------
+    redins.core.errors.ConfigError
+        The file does not validate (message: file, key, reason).
+    """
     if path is None or not Path(path).exists():
         return Sidecar()
     return validate(Sidecar, load_toml(path), path)
@@ -452,9 +721,34 @@ def read_log(path: str | Path, sidecar: str | Path | None = None,
              overrides: dict[str, Any] | None = None) -> SensorLog:
     """Read and validate a generic sensor log and its geometry.
 
-    ``overrides``: sidecar keys given on the command line, e.g.
-    ``{"geometry": {"gyro": "pyramid", "alpha_deg": 30}, "initial": {"lat": 48}}``;
-    they replace the sidecar's values key by key.
+    Without a ``[geometry]``, a log with 3 gyros and 3 accelerometers is taken as an
+    orthogonal IMU (identity mounting); any other count needs its axes.
+
+    Parameters
+    ----------
+    path : str or Path
+        The log, ``.csv`` or ``.parquet`` (columns in ``shared/CONVENTIONS.md``).
+    sidecar : str or Path, optional
+        The sidecar; None: :func:`sidecar_path` of the log, used where it exists.
+    overrides : dict, optional
+        Sidecar keys given on the command line, e.g.
+        ``{"geometry": {"gyro": "pyramid", "alpha_deg": 30}, "initial": {"lat": 48}}``;
+        they replace the sidecar's values key by key (None values ignored).
+
+    Returns
+    -------
+    SensorLog
+        The log's arrays in SI units, its axes and the validated sidecar.
+
+    Raises
+    ------
+    redins.core.errors.LogFormatError
+        Missing or unreadable file; no ``t``; fewer than 2 rows; NaN or not strictly
+        increasing ``t``; fewer than 3 gyro or accelerometer columns, or gaps in their
+        numbering; non-numeric or infinite values.
+    redins.core.errors.ConfigError
+        A sidecar named but missing or not valid; a missing geometry for N ≠ 3; axis
+        counts that do not match the columns.
     """
     p = Path(path)
     if not p.exists():
@@ -522,6 +816,21 @@ def nav_columns(t, nav, extra: dict[str, np.ndarray] | None = None) -> dict[str,
     Degrees at this edge only; heading in [0, 360), longitude wrapped to [−180, 180).
     Columns of ``nav`` are used as they are (the strapdown writes them column-major, so
     they are contiguous).
+
+    Parameters
+    ----------
+    t : array_like, shape (m,)
+        Epoch times, s.
+    nav : ndarray, shape (m, 10)
+        lat, lon (rad), alt (m, ellipsoidal), vn, ve, vd (m/s NED), q_b→n (scalar
+        first).
+    extra : dict of str to ndarray (m,), optional
+        Further columns appended as they are (they replace a column of the same name).
+
+    Returns
+    -------
+    dict of str to ndarray (m,)
+        :data:`NAV_COLUMNS` (lat, lon, roll, pitch, heading in deg), then ``extra``.
     """
     eul = quat_to_euler_array(np.ascontiguousarray(nav[:, 6:10]))
     cols = {
@@ -541,14 +850,36 @@ def nav_columns(t, nav, extra: dict[str, np.ndarray] | None = None) -> dict[str,
 
 
 def nav_frame(t, nav, extra: dict[str, np.ndarray] | None = None) -> pd.DataFrame:
-    """The navigation output columns as a DataFrame."""
+    """The navigation output columns as a DataFrame.
+
+    Parameters
+    ----------
+    t, nav, extra
+        As :func:`nav_columns`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The columns of :func:`nav_columns`.
+    """
     import pandas as pd
 
     return pd.DataFrame(nav_columns(t, nav, extra))
 
 
 def concat_columns(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """Concatenate blocks of columns (same keys) into one set of columns."""
+    """Concatenate blocks of columns (same keys) into one set of columns.
+
+    Parameters
+    ----------
+    parts : list of dict of str to ndarray
+        Blocks in time order, each with the keys of the first.
+
+    Returns
+    -------
+    dict of str to ndarray
+        The first block itself when there is one; else each key's arrays concatenated.
+    """
     if len(parts) == 1:
         return parts[0]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
@@ -557,7 +888,18 @@ def concat_columns(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 def arrow_table(cols: dict[str, np.ndarray]):
     """A pyarrow Table of equal-length 1-D columns. Numeric columns are wrapped from their
     buffers (NaN stays a value, as ``pa.table`` keeps it): ``pa.array`` of a NumPy array
-    imports pandas (≈ 0.4 s of a command's start-up); other dtypes go through it."""
+    imports pandas (≈ 0.4 s of a command's start-up); other dtypes go through it.
+
+    Parameters
+    ----------
+    cols : dict of str to ndarray
+        Column name → 1-D array, all of one length.
+
+    Returns
+    -------
+    pyarrow.Table
+        One column per key, in the dict's order (names as str).
+    """
     import pyarrow as pa
 
     kinds = {np.dtype(np.float64): pa.float64(), np.dtype(np.float32): pa.float32(),
@@ -578,6 +920,17 @@ class TableWriter:
     Parquet blocks become row groups and are encoded/written on a background thread
     (pyarrow releases the GIL), so writing overlaps with the next block's computation
     and a long run never holds the whole table in memory. Use as a context manager.
+    The table is written under a temporary name and renamed by :meth:`close`.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output file ending in ``.csv`` or ``.parquet`` (its directory is created).
+
+    Raises
+    ------
+    redins.core.errors.ConfigError
+        Another suffix.
     """
 
     def __init__(self, path: str | Path):
@@ -612,6 +965,13 @@ class TableWriter:
         self._first = False
 
     def write(self, cols: dict[str, np.ndarray]) -> None:
+        """Queue one block for writing (after the previous block has been written).
+
+        Parameters
+        ----------
+        cols : dict of str to ndarray
+            Column name → 1-D array, all of one length; the same columns in every block.
+        """
         if self._pending is not None:
             self._pending.result()
         self._pending = self._pool.submit(self._write, cols)
@@ -661,7 +1021,25 @@ class TableWriter:
 
 
 def write_columns(path: str | Path, cols: dict[str, np.ndarray]) -> Path:
-    """Write columns of equal length as CSV or Parquet (Parquet without a pandas detour)."""
+    """Write columns of equal length as CSV or Parquet (Parquet without a pandas detour).
+
+    Parameters
+    ----------
+    path : str or Path
+        Output file ending in ``.csv`` or ``.parquet``.
+    cols : dict of str to ndarray
+        Column name → 1-D array, all of one length.
+
+    Returns
+    -------
+    Path
+        The output path.
+
+    Raises
+    ------
+    redins.core.errors.ConfigError
+        Another suffix.
+    """
     p = Path(path)
     if p.suffix.lower() == ".parquet":
         import pyarrow.parquet as pq
@@ -675,6 +1053,25 @@ def write_columns(path: str | Path, cols: dict[str, np.ndarray]) -> Path:
 
 
 def initial_from_sidecar(sc: Sidecar, source: str | Path) -> InitialSection:
+    """The ``[initial]`` table of a sidecar, which must be there.
+
+    Parameters
+    ----------
+    sc : Sidecar
+        The validated sidecar.
+    source : str or Path
+        The sidecar file, for the message.
+
+    Returns
+    -------
+    InitialSection
+        ``sc.initial``.
+
+    Raises
+    ------
+    redins.core.errors.ConfigError
+        The sidecar has no ``[initial]``.
+    """
     if sc.initial is None:
         raise ConfigError(f"{source}: key 'initial': missing (lat, lon, alt, attitude of the first row); "
                           "give a sidecar [initial] table or --lat/--lon options")
