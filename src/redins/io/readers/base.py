@@ -38,11 +38,29 @@ RESAMPLING = ("mean over each epoch of the integral of the sample stream (interv
 class Instance:
     """One 3-axis IMU instance of the log as it enters the block.
 
-    kind "gyro"/"accel"; name: topic/message; index: instance number in the log;
-    device_id (if the format has one); rotation: sensor → body DCM R_k (its three axes
-    are the rows of R_kᵀ); columns: the block columns (0-based) of its x, y, z axes;
-    calibration: what the reader applied (offsets/scales of the autopilot) or None;
-    timing: the raw stream's :class:`TimingReport`; sample_kind "interval"/"point"."""
+    Attributes
+    ----------
+    kind : str
+        ``"gyro"`` or ``"accel"``.
+    name : str
+        Topic or message of the stream in the log.
+    index : int
+        Instance number in the log.
+    device_id : int or None
+        The sensor's device id, if the format has one.
+    rotation : ndarray, shape (3, 3)
+        Sensor → body DCM R_k (its three axes are the rows of R_kᵀ).
+    columns : list of int
+        The block columns (0-based) of its x, y, z axes.
+    calibration : dict or None
+        What the reader applied (offsets/scales of the autopilot), or None.
+    timing : TimingReport
+        Timing of the raw stream.
+    sample_kind : str
+        ``"interval"`` (a sample integrates over its interval) or ``"point"``.
+    note : str, default ""
+        Free remark of the reader.
+    """
 
     kind: str
     name: str
@@ -60,13 +78,36 @@ class Instance:
 class RealLog:
     """A real log on the epoch grid (SI units, body frame FRD = instrument frame).
 
-    t (m+1,) s: row 0 is the initial epoch T_0, row j ≥ 1 covers (t[j−1], t[j]];
-    gyro (m+1, Ng) rad/s, accel (m+1, Na) m/s² (row 0 NaN); h_gyro (Ng,3), h_accel (Na,3);
-    aux: generic-log aiding columns (NaN between samples); extra: temperature columns;
-    reference: the log's own solution (columns t, roll, pitch, heading [deg], qw..qz, lat,
-    lon [deg], alt [m ellipsoidal], vn, ve, vd [m/s]; NaN where the log has none) or None;
-    initial: lat/lon (deg), alt, vn/ve/vd, roll/pitch/heading (deg) at t[0];
-    meta: provenance (format, sources, timing, initial-state method, notes)."""
+    Attributes
+    ----------
+    path : Path
+        The log file.
+    t : ndarray, shape (m + 1,)
+        Epoch times, s: row 0 is the initial epoch T_0, row j ≥ 1 covers (t[j−1], t[j]].
+    gyro : ndarray, shape (m + 1, Ng)
+        Mean angular rate over each epoch, rad/s, per block column (row 0 NaN).
+    accel : ndarray, shape (m + 1, Na)
+        Mean specific force over each epoch, m/s² (row 0 NaN).
+    h_gyro, h_accel : ndarray, shape (Ng, 3), (Na, 3)
+        Sensing axes of the block columns in the body (= instrument) frame.
+    aux : dict of str to ndarray
+        Generic-log aiding columns (``shared/CONVENTIONS.md`` units), NaN between
+        samples.
+    extra : dict of str to ndarray
+        Temperature columns ``temp_gyro_k`` / ``temp_accel_k``, °C.
+    instances : list of Instance
+        The IMU instances, in block-column order.
+    reference : dict of str to ndarray, pandas.DataFrame, or None
+        The log's own solution as the reader gives it (columns t, roll, pitch, heading [deg], qw..qz, lat, lon
+        [deg], alt [m ellipsoidal], vn, ve, vd [m/s]; NaN where the log has none).
+    initial : dict of str to float
+        lat/lon (deg), alt (m), vn/ve/vd (m/s), roll/pitch/heading (deg) at t[0]; empty
+        until the navigation start fills it.
+    meta : dict
+        Provenance: format, sources, timing, resampling, initial-state method, notes.
+    nav : dict
+        ``[nav]`` options of the sidecar this log writes.
+    """
 
     path: Path
     t: np.ndarray
@@ -93,7 +134,15 @@ class RealLog:
 
     def sidecar_dict(self) -> dict[str, Any]:
         """The sidecar of this log (CONVENTIONS.md keys): matrix geometry, mounting
-        identity, the initial state, ``[nav]`` options."""
+        identity, the initial state, ``[nav]`` options.
+
+        Returns
+        -------
+        dict
+            ``{"geometry": …, "initial": …, "nav": …}``; ``initial`` holds lat, lon (deg),
+            alt (m), vn, ve, vd (m/s), roll, pitch, heading (deg) where known, and the
+            alignment's 1σ (``sigma_roll`` … deg) when ``meta["initial_sigma_deg"]`` is set.
+        """
         geo = {"gyro": "matrix", "accel": "matrix",
                "gyro_axes": [[float(x) for x in r] for r in self.h_gyro],
                "accel_axes": [[float(x) for x in r] for r in self.h_accel],
@@ -108,7 +157,29 @@ class RealLog:
     def to_sensor_log(self, sidecar: str | Path | None = None, overrides: dict | None = None):
         """A :class:`redins.io.logio.SensorLog` of this log. A sidecar file (``sidecar``, or
         ``LOG.toml`` next to the log when it exists) and ``overrides`` (same form as
-        :func:`redins.io.logio.read_log`) replace the derived values key by key."""
+        :func:`redins.io.logio.read_log`) replace the derived values key by key.
+
+        A non-empty ``[geometry]`` of the file replaces the derived one as a whole; an
+        initial angle it gives drops the derived 1σ of that angle unless it gives its own.
+
+        Parameters
+        ----------
+        sidecar : str or Path, optional
+            Sidecar file; None: ``LOG.toml`` next to the log, used where it exists.
+        overrides : dict, optional
+            Section → key → value given on the command line (None values ignored).
+
+        Returns
+        -------
+        redins.io.logio.SensorLog
+            The same arrays with the validated sidecar and its axes and mounting.
+
+        Raises
+        ------
+        redins.core.errors.ConfigError
+            The merged sidecar does not validate, or its axes do not match the log's
+            gyro / accelerometer columns.
+        """
         raw = self.sidecar_dict()
         sc_path = Path(sidecar) if sidecar else self.path.with_suffix(".toml")
         if sc_path.exists():
@@ -140,7 +211,14 @@ class RealLog:
                          dict(self.extra))
 
     def columns(self) -> dict[str, np.ndarray]:
-        """The generic-log columns (CONVENTIONS.md)."""
+        """The generic-log columns (CONVENTIONS.md).
+
+        Returns
+        -------
+        dict of str to ndarray (m + 1,)
+            ``t``, ``gyro_1..Ng``, ``accel_1..Na``, then the temperature columns and the
+            aiding columns (the arrays themselves, no copies).
+        """
         cols: dict[str, np.ndarray] = {"t": self.t}
         for k in range(self.gyro.shape[1]):
             cols[f"gyro_{k + 1}"] = self.gyro[:, k]
@@ -151,12 +229,36 @@ class RealLog:
         return cols
 
     def write_generic(self, path: str | Path) -> tuple[Path, Path]:
-        """Write the generic log (``.csv``/``.parquet``) and its sidecar next to it."""
+        """Write the generic log (``.csv``/``.parquet``) and its sidecar next to it.
+
+        Parameters
+        ----------
+        path : str or Path
+            The log file to write (``.csv`` or ``.parquet``).
+
+        Returns
+        -------
+        (log, sidecar) : tuple of Path
+            The files written.
+
+        Raises
+        ------
+        redins.core.errors.ConfigError
+            ``path`` has another suffix.
+        """
         p = write_columns(path, self.columns())
         s = write_sidecar(p, self.sidecar_dict())
         return p, s
 
     def summary(self) -> str:
+        """A human-readable account of the log: source, instances, epochs, timing of each
+        stream, resampling, initial state and notes.
+
+        Returns
+        -------
+        str
+            Several lines, no trailing newline.
+        """
         m = self.t.size - 1
         lines = [f"{self.path}: {self.meta.get('format')} log, IMU source '{self.meta.get('imu_source')}', "
                  f"{len(self.instances) // 2} instance(s) → {self.gyro.shape[1]} gyro + {self.accel.shape[1]} accel "
@@ -194,7 +296,45 @@ def build_log(path: Path, streams: list[dict], aux_streams: dict, reference, met
     log before the reader's last touches (the initial state, ``[nav]`` options and the
     stationary pseudo-fixes: :func:`redins.nav.reallog.start_real_log`, whose keywords
     ``start_opts`` are). Without it the log has no initial state and ``start_opts`` are kept
-    in ``meta["start_options"]``."""
+    in ``meta["start_options"]``.
+
+    Parameters
+    ----------
+    path : Path
+        The log file read.
+    streams : list of dict
+        The IMU streams (keys above).
+    aux_streams : dict of str to (ndarray, ndarray)
+        Aid name → (times s, values); rows without a finite value are dropped, each
+        sample goes to the epoch containing its time (the last one wins).
+    reference : dict of str to ndarray, pandas.DataFrame, or None
+        The log's own solution (:class:`RealLog`), stored as given.
+    meta : dict
+        Provenance of the reader (copied, then completed).
+    notes : list of str
+        Remarks of the reader (``meta["notes"]``).
+    rate_hz : float, optional
+        Epoch rate, Hz.
+    t_start, t_end : float, optional
+        Cut of the grid, s (log time).
+    min_coverage : float, default 0.5
+        Fraction of an epoch the samples must cover; less covered epochs are NaN.
+    start : callable, optional
+        The navigation start (above).
+    **start_opts
+        Keywords of ``start``.
+
+    Returns
+    -------
+    RealLog
+        The log on the epoch grid.
+
+    Raises
+    ------
+    redins.core.errors.LogFormatError
+        No IMU stream, a stream with fewer than 2 samples, or no gyro or no
+        accelerometer stream.
+    """
     meta = dict(meta)
     meta["path"] = str(path)
     cleaned = []
