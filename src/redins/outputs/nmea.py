@@ -63,7 +63,23 @@ _MINUTE_UNITS = 100000  # 1e-5 minute resolution of latitude/longitude
 
 
 def nmea_checksum(body: str) -> str:
-    """XOR of the characters of ``body`` (the text between ``$`` and ``*``), as 2 hex digits."""
+    """XOR of the characters of ``body`` (the text between ``$`` and ``*``), as 2 hex digits.
+
+    Parameters
+    ----------
+    body : str
+        The sentence text between ``$`` and ``*`` (ASCII).
+
+    Returns
+    -------
+    str
+        Two upper-case hex digits.
+
+    Raises
+    ------
+    UnicodeEncodeError
+        ``body`` is not ASCII.
+    """
     c = 0
     for ch in body.encode("ascii"):
         c ^= ch
@@ -71,7 +87,18 @@ def nmea_checksum(body: str) -> str:
 
 
 def nmea_sentence(body: str) -> str:
-    """``$`` + body + ``*`` + checksum + CR LF."""
+    """``$`` + body + ``*`` + checksum + CR LF.
+
+    Parameters
+    ----------
+    body : str
+        The sentence text between ``$`` and ``*`` (ASCII), e.g. ``"GNGGA,…"``.
+
+    Returns
+    -------
+    str
+        The complete sentence.
+    """
     return f"${body}*{nmea_checksum(body)}\r\n"
 
 
@@ -85,12 +112,35 @@ def _latlon(deg: float, width: int, pos: str, neg: str) -> tuple[str, str]:
 
 
 def format_lat(lat: float) -> tuple[str, str]:
-    """Latitude (rad) → (``ddmm.mmmmm``, ``N``/``S``); ("", "") if not finite."""
+    """Latitude (rad) → (``ddmm.mmmmm``, ``N``/``S``); ("", "") if not finite.
+
+    Parameters
+    ----------
+    lat : float
+        Geodetic latitude, rad.
+
+    Returns
+    -------
+    (value, hemisphere) : tuple of str
+        Degrees and minutes rounded to 1e-5 minute, and ``"N"`` (lat ≥ 0) or ``"S"``.
+    """
     return _latlon(math.degrees(lat), 2, "N", "S")
 
 
 def format_lon(lon: float) -> tuple[str, str]:
-    """Longitude (rad, any range, wrapped to [−180°, 180°)) → (``dddmm.mmmmm``, ``E``/``W``)."""
+    """Longitude (rad, any range, wrapped to [−180°, 180°)) → (``dddmm.mmmmm``, ``E``/``W``).
+
+    Parameters
+    ----------
+    lon : float
+        Longitude, rad, any range.
+
+    Returns
+    -------
+    (value, hemisphere) : tuple of str
+        Degrees and minutes rounded to 1e-5 minute, and ``"E"`` (≥ 0 after wrapping) or
+        ``"W"``; ("", "") if not finite.
+    """
     if not math.isfinite(lon):
         return "", ""
     d = (math.degrees(lon) + 180.0) % 360.0 - 180.0
@@ -127,16 +177,32 @@ def _sigma_deg(rad: float) -> str:
 class NmeaOutput:
     """NMEA 0183 sentences from navigation epochs.
 
-    Args:
-        talker: talker ID of the position sentences GGA, RMC, VTG, GST (default ``GN``).
-        heading_talker: talker ID of HDT and THS (default ``IN``, integrated navigation).
-        rates: sentence → Hz, merged over :data:`DEFAULT_RATES` (0 disables one).
-        epoch_unix: UTC (POSIX s) of t = 0, used when an epoch has no ``time_unix``.
-        geoid_separation: geoid undulation N (m, or callable (lat, lon) rad → m): GGA
-            altitude above MSL = h − N and the GGA separation field = N. Default 0 (no
-            geoid model: the MSL field carries the ellipsoidal height).
-        min_course_speed: below this ground speed (m/s) the course fields are empty.
-        nsats, hdop: values of the GGA satellites/HDOP fields (empty if None).
+    Parameters
+    ----------
+    talker : str, default "GN"
+        Talker ID of the position sentences GGA, RMC, VTG, GST.
+    heading_talker : str, default "IN"
+        Talker ID of HDT and THS (integrated navigation).
+    rates : mapping of str to float, optional
+        Sentence → Hz, merged over :data:`DEFAULT_RATES` (0 disables one).
+    epoch_unix : float, default :data:`DEFAULT_EPOCH_UNIX`
+        UTC (POSIX s) of t = 0, used when an epoch has no ``time_unix``.
+    geoid_separation : float or callable, default 0
+        Geoid undulation N, m, or a callable (lat, lon) rad → m: GGA altitude above MSL
+        = h − N and the GGA separation field = N. 0: no geoid model (the MSL field
+        carries the ellipsoidal height).
+    min_course_speed : float, default 0.05
+        Below this ground speed (m/s) the course fields are empty.
+    nsats : int, optional
+        Value of the GGA satellites field (empty if None).
+    hdop : float, optional
+        Value of the GGA HDOP field (empty if None).
+
+    Raises
+    ------
+    ValueError
+        A talker ID that is not two upper-case ASCII letters or digits, or an unknown
+        sentence in ``rates``.
     """
 
     def __init__(
@@ -169,12 +235,43 @@ class NmeaOutput:
 
     # ---- per-epoch entry points -----------------------------------------------------
     def update(self, ep: NavEpoch) -> bytes:
-        """The sentences due at this epoch (ASCII bytes, each ending CR LF); may be b""."""
+        """The sentences due at this epoch (ASCII bytes, each ending CR LF); may be b"".
+
+        Advances the rate schedule.
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        bytes
+            The due sentences concatenated, in :data:`SENTENCES` order.
+        """
         return "".join(self.sentences(ep, self.scheduler.due(ep.t))).encode("ascii")
 
     def sentences(self, ep: NavEpoch, names=None) -> list[str]:
         """Sentences ``names`` (default: all of :data:`SENTENCES`) for ``ep``, regardless
-        of the schedule."""
+        of the schedule.
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+        names : iterable of str, optional
+            Sentence names of :data:`SENTENCES` (``PRDNS`` gives both PRDNS sentences).
+
+        Returns
+        -------
+        list of str
+            The sentences, each ending CR LF.
+
+        Raises
+        ------
+        ValueError
+            A name not in :data:`SENTENCES`.
+        """
         out = []
         for name in SENTENCES if names is None else names:
             build = getattr(self, name.lower(), None)
@@ -186,7 +283,18 @@ class NmeaOutput:
 
     # ---- time ---------------------------------------------------------------------
     def utc(self, ep: NavEpoch) -> float:
-        """UTC (POSIX s) of the epoch: ``time_unix``, else ``epoch_unix + t``."""
+        """UTC (POSIX s) of the epoch: ``time_unix``, else ``epoch_unix + t``.
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        float
+            UTC, POSIX s.
+        """
         return ep.time_unix if math.isfinite(ep.time_unix) else self.epoch_unix + ep.t
 
     def _time(self, ep: NavEpoch, decimals: int = 2) -> tuple[str, str]:
@@ -203,14 +311,36 @@ class NmeaOutput:
     # ---- mode helpers -------------------------------------------------------------
     @staticmethod
     def fix_quality(ep: NavEpoch) -> int:
-        """GGA quality: 0 invalid, 1 GNSS-aided solution, 6 dead reckoning (estimated)."""
+        """GGA quality: 0 invalid, 1 GNSS-aided solution, 6 dead reckoning (estimated).
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        int
+            0, 1 or 6.
+        """
         if not ep.position_valid:
             return 0
         return 1 if ep.gnss_aided else 6
 
     @staticmethod
     def pos_mode(ep: NavEpoch) -> str:
-        """RMC/VTG mode indicator: A autonomous (GNSS-aided), E estimated (dead reckoning), N not valid."""
+        """RMC/VTG mode indicator: A autonomous (GNSS-aided), E estimated (dead reckoning), N not valid.
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        str
+            ``"A"``, ``"E"`` or ``"N"``.
+        """
         if not ep.position_valid:
             return "N"
         return "A" if ep.gnss_aided else "E"
@@ -225,6 +355,19 @@ class NmeaOutput:
 
     # ---- sentences ----------------------------------------------------------------
     def gga(self, ep: NavEpoch) -> str:
+        """``--GGA`` fix data: UTC, position (empty when not valid), :meth:`fix_quality`,
+        satellites, HDOP, altitude above MSL and geoid separation (m).
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        str
+            The sentence, ending CR LF.
+        """
         tm, _ = self._time(ep)
         ok = ep.position_valid
         lat, ns = format_lat(ep.lat) if ok else ("", "")
@@ -238,6 +381,20 @@ class NmeaOutput:
                              f"{nsats},{hdop},{alt},M,{sep},M,,")
 
     def rmc(self, ep: NavEpoch) -> str:
+        """``--RMC`` recommended minimum: UTC, status A/V, position, speed over ground
+        (knots), course over ground (deg true; empty below ``min_course_speed``), date,
+        :meth:`pos_mode`.
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        str
+            The sentence, ending CR LF.
+        """
         tm, date = self._time(ep)
         ok = ep.position_valid
         lat, ns = format_lat(ep.lat) if ok else ("", "")
@@ -248,12 +405,39 @@ class NmeaOutput:
                              f"{kn},{cog},{date},,,{self.pos_mode(ep)}")
 
     def vtg(self, ep: NavEpoch) -> str:
+        """``--VTG`` course (deg true) and speed over ground (knots and km/h),
+        :meth:`pos_mode`; empty speed and course before alignment.
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        str
+            The sentence, ending CR LF.
+        """
         sog, cog = self._ground(ep)
         kn = _num(sog / KNOT, ".3f", 9999.999)
         kmh = _num(sog * 3.6, ".3f", 9999.999)
         return nmea_sentence(f"{self.talker}VTG,{cog},T,,M,{kn},N,{kmh},K,{self.pos_mode(ep)}")
 
     def gst(self, ep: NavEpoch) -> str:
+        """``--GST`` position error statistics: UTC, the error ellipse's semi-major and
+        semi-minor axes (the larger and smaller of σN, σE, m) and orientation (0° or
+        90°), σN, σE, σD (m); the RMS field empty.
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        str
+            The sentence, ending CR LF.
+        """
         tm, _ = self._time(ep)
         sn, se, sd = (float(v) for v in ep.sigma_pos)
         if math.isfinite(sn) and math.isfinite(se):
@@ -265,11 +449,35 @@ class NmeaOutput:
                              f"{_num(se, '.3f', 9999.999)},{_num(sd, '.3f', 9999.999)}")
 
     def hdt(self, ep: NavEpoch) -> str:
+        """``--HDT`` true heading (deg, 0.01°); empty before alignment.
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        str
+            The sentence, ending CR LF.
+        """
         h = _deg360(ep.euler[2], 2) if ep.aligned else ""
         return nmea_sentence(f"{self.heading_talker}HDT,{h},T")
 
     def ths(self, ep: NavEpoch) -> str:
-        """THS mode: A autonomous, S simulator (SIMULATED status), V not valid."""
+        """``--THS`` true heading with mode: A autonomous, S simulator (SIMULATED status),
+        V not valid.
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        str
+            The sentence, ending CR LF.
+        """
         h = _deg360(ep.euler[2], 2) if ep.aligned else ""
         mode = "V" if not (ep.aligned and h) else ("S" if ep.status & _B.SIMULATED else "A")
         return nmea_sentence(f"{self.heading_talker}THS,{h},{mode}")
@@ -277,7 +485,18 @@ class NmeaOutput:
     def pashr(self, ep: NavEpoch) -> str:
         """PASHR (Trimble/NovAtel layout). GNSS quality: 0 not valid, 1 GNSS-aided, 6 dead
         reckoning; IMU alignment status: 1 aligning, 2 degraded, 3 aligned (unaided),
-        4 full navigation (GNSS-aided). Heave (field 6) empty."""
+        4 full navigation (GNSS-aided). Heave (field 6) empty.
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        str
+            The sentence (UTC to 0.001 s; angles and their 1σ in deg), ending CR LF.
+        """
         tm, _ = self._time(ep, 3)
         a = ep.aligned
         r, p, h = ep.euler
@@ -294,11 +513,33 @@ class NmeaOutput:
         return nmea_sentence(f"PASHR,{tm},{','.join(att)},,{','.join(sig)},{gq},{ia}")
 
     def prdns(self, ep: NavEpoch) -> list[str]:
-        """``PRDNS,ATT`` and ``PRDNS,STA`` (this project's proprietary sentences)."""
+        """``PRDNS,ATT`` and ``PRDNS,STA`` (this project's proprietary sentences).
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        list of str
+            [:meth:`prdns_att`, :meth:`prdns_sta`].
+        """
         return [self.prdns_att(ep), self.prdns_sta(ep)]
 
     def prdns_att(self, ep: NavEpoch) -> str:
-        """$PRDNS,ATT,time,roll,pitch,heading,σroll,σpitch,σheading,valid (deg, 0.001°; A/V)."""
+        """$PRDNS,ATT,time,roll,pitch,heading,σroll,σpitch,σheading,valid (deg, 0.001°; A/V).
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        str
+            The sentence, ending CR LF (angle fields empty before alignment).
+        """
         tm, _ = self._time(ep)
         r, p, h = ep.euler
         sr, sp, sh = ep.sigma_att
@@ -308,7 +549,18 @@ class NmeaOutput:
         return nmea_sentence(f"PRDNS,ATT,{tm},{','.join(f)},{','.join(s)},{'A' if a else 'V'}")
 
     def prdns_sta(self, ep: NavEpoch) -> str:
-        """$PRDNS,STA,time,status(4 hex),fdi(8 hex),σvn,σve,σvd (m/s)."""
+        """$PRDNS,STA,time,status(4 hex),fdi(8 hex),σvn,σve,σvd (m/s).
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        str
+            The sentence, ending CR LF.
+        """
         tm, _ = self._time(ep)
         sv = [_num(float(v), ".3f", 9999.999) for v in ep.sigma_vel]
         return nmea_sentence(f"PRDNS,STA,{tm},{ep.status & 0xFFFF:04X},{ep.fdi & 0xFFFFFFFF:08X},{','.join(sv)}")
@@ -316,7 +568,13 @@ class NmeaOutput:
 
 class NmeaEncoder(OutputEncoder):
     """NMEA 0183 as an output protocol (kind ``nmea``): the sentences due at an epoch in
-    one datagram (:meth:`NmeaOutput.update`)."""
+    one datagram (:meth:`NmeaOutput.update`).
+
+    Parameters
+    ----------
+    out : NmeaOutput
+        The sentence builder; its scheduler is the encoder's.
+    """
 
     name = "nmea"
 
@@ -327,11 +585,48 @@ class NmeaEncoder(OutputEncoder):
 
     @classmethod
     def from_config(cls, cfg) -> "NmeaEncoder":
+        """The encoder of one ``kind = "nmea"`` destination.
+
+        Parameters
+        ----------
+        cfg : redins.realtime.config.DestinationConfig
+            Its ``[[outputs]]`` table: ``talker``, ``heading_talker``, ``rates``,
+            ``nsats``, ``hdop``.
+
+        Returns
+        -------
+        NmeaEncoder
+            The configured encoder.
+
+        Raises
+        ------
+        ValueError
+            A bad talker ID or an unknown sentence name.
+        """
         return cls(NmeaOutput(cfg.talker, cfg.heading_talker, rates=cfg.rates, nsats=cfg.nsats, hdop=cfg.hdop))
 
     def encode(self, epoch: NavEpoch) -> list[bytes]:
+        """The datagram due at ``epoch``: every sentence due, in one payload.
+
+        Parameters
+        ----------
+        epoch : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        list of bytes
+            One datagram, or none when nothing is due.
+        """
         b = self.out.update(epoch)
         return [b] if b else []
 
     def set_utc(self, epoch_unix: float) -> None:
+        """Set the UTC of t = 0 used for epochs without ``time_unix``.
+
+        Parameters
+        ----------
+        epoch_unix : float
+            UTC of t = 0, POSIX s.
+        """
         self.out.epoch_unix = epoch_unix
