@@ -114,6 +114,20 @@ class NavStats:
     :func:`decode_nav` increments ``packets_ok`` or exactly one of the rejection
     counters per call. :class:`NavDecoder` (a stream) also counts ``bad_sync_bytes``
     (bytes outside valid packets) and sequence defects.
+
+    Attributes
+    ----------
+    packets_ok : int
+        Valid packets decoded.
+    truncated, bad_sync, bad_version, unknown_type, bad_length, bad_crc, trailing : int
+        Rejections by reason (:func:`nav_reject_reason`); ``trailing`` by
+        :func:`decode_nav` only.
+    bad_sync_bytes : int
+        Bytes outside valid packets (stream only).
+    gaps : int
+        Sequence numbers skipped (forward jumps), stream only.
+    out_of_order : int
+        Packets whose seq is not ahead of the previous one, stream only.
     """
 
     packets_ok: int = 0
@@ -138,6 +152,13 @@ class NavStats:
         return sum(getattr(self, r) for r in REJECT_REASONS)
 
     def as_dict(self) -> dict[str, int]:
+        """The counters by name.
+
+        Returns
+        -------
+        dict of str to int
+            Every field of the dataclass, in declaration order.
+        """
         return asdict(self)
 
 
@@ -160,8 +181,25 @@ def _health_list(health: Mapping) -> list[int]:
 def encode_nav(epoch: NavEpoch, seq: int) -> bytes:
     """One navigation packet (204 bytes) for ``epoch`` with sequence number ``seq``
     (reduced modulo 2**32). Floats are stored as given (NaN = not available); float32
-    fields are rounded to nearest (beyond the float32 range: ±inf). Raises ValueError
-    only for a negative or non-finite t."""
+    fields are rounded to nearest (beyond the float32 range: ±inf).
+
+    Parameters
+    ----------
+    epoch : NavEpoch
+        The navigation epoch (SI units, NED, q_b→n).
+    seq : int
+        Sequence number (reduced modulo 2**32).
+
+    Returns
+    -------
+    bytes
+        The packet, :data:`FRAME_SIZE` bytes (``docs/wire-formats.md``).
+
+    Raises
+    ------
+    ValueError
+        Only for a negative or non-finite ``epoch.t``, or one beyond uint64 µs.
+    """
     e = epoch
     with np.errstate(over="ignore"):  # |x| > float32 max → ±inf, as numpy casts
         f32 = np.array([e.alt_baro, *e.vel_ned, *e.q, *e.euler, *e.omega_b, *e.f_b,
@@ -171,7 +209,19 @@ def encode_nav(epoch: NavEpoch, seq: int) -> bytes:
 
 
 def health_bytes(health: Mapping) -> bytes:
-    """The packet's eight health counters (:data:`HEALTH_KEYS` order) as bytes."""
+    """The packet's eight health counters (:data:`HEALTH_KEYS` order) as bytes.
+
+    Parameters
+    ----------
+    health : mapping of str to int
+        Counters by :data:`HEALTH_KEYS` name; a missing key is 0, each value is taken
+        modulo 2**32.
+
+    Returns
+    -------
+    bytes
+        32 bytes, eight little-endian uint32.
+    """
     return _P_HEALTH.pack(*_health_list(health))
 
 
@@ -180,7 +230,35 @@ def nav_frame(seq: int, t_us: int, time_unix: float, lat: float, lon: float, alt
     """One packet from its fields: ``f32`` the 28 float32 values (112 bytes: alt_baro,
     vel_ned, q, euler, omega_b, f_b, sigma_pos, sigma_vel, sigma_att, baro_p, baro_t),
     ``health`` :func:`health_bytes`. What :func:`encode_nav` writes; for encoders that
-    hold an epoch's values as arrays rather than a :class:`NavEpoch`."""
+    hold an epoch's values as arrays rather than a :class:`NavEpoch`.
+
+    Parameters
+    ----------
+    seq : int
+        Sequence number (reduced modulo 2**32).
+    t_us : int
+        Time of validity, µs since the start of the run (uint64).
+    time_unix : float
+        UTC, POSIX s (NaN: unknown).
+    lat, lon : float
+        WGS84 geodetic latitude and longitude, rad.
+    alt : float
+        Height above the WGS84 ellipsoid, m.
+    status : int
+        Status bits (the low 16 are written).
+    fdi : int
+        FDI exclusion bits (the low 32 are written).
+    f32 : bytes
+        The 28 little-endian float32 values (112 bytes).
+    health : bytes
+        :func:`health_bytes` (32 bytes).
+
+    Returns
+    -------
+    bytes
+        The packet with its CRC-32, :data:`FRAME_SIZE` bytes when the inputs have the
+        sizes above.
+    """
     body = b"".join((_HEADER.pack(SYNC, VERSION, PT_NAV, PAYLOAD_SIZE, int(seq) & _M32, t_us),
                      _P_HEAD.pack(time_unix, lat, lon, alt, status & 0xFFFF, fdi & _M32), f32, health))
     return body + _CRC.pack(zlib.crc32(body))
@@ -192,7 +270,13 @@ class NavPacketEncoder(OutputEncoder):
 
     :meth:`encode_values` is the server's path (the packet's fields from its value row,
     sent before the epoch's :class:`NavEpoch` exists); :meth:`encode` takes a NavEpoch.
-    Both write the same bytes for the same values (:func:`nav_frame`)."""
+    Both write the same bytes for the same values (:func:`nav_frame`).
+
+    Parameters
+    ----------
+    rate_hz : float, optional
+        Packet rate, Hz; None: every epoch.
+    """
 
     name = "nav"
     from_values = True
@@ -204,9 +288,38 @@ class NavPacketEncoder(OutputEncoder):
 
     @classmethod
     def from_config(cls, cfg) -> "NavPacketEncoder":
+        """The encoder of one ``kind = "nav"`` destination.
+
+        Parameters
+        ----------
+        cfg : redins.realtime.config.DestinationConfig
+            Its ``[[outputs]]`` table (``rate_hz``).
+
+        Returns
+        -------
+        NavPacketEncoder
+            The configured encoder, sequence numbers from 0.
+        """
         return cls(cfg.rate_hz)
 
     def encode(self, epoch: NavEpoch) -> list[bytes]:
+        """The packet due at ``epoch``, if one is (the sequence number then advances).
+
+        Parameters
+        ----------
+        epoch : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        list of bytes
+            One :func:`encode_nav` packet, or none when none is due.
+
+        Raises
+        ------
+        ValueError
+            A negative or non-finite ``epoch.t``.
+        """
         if not self.scheduler.due(epoch.t):
             return []
         pk = encode_nav(epoch, self.seq)
@@ -217,7 +330,26 @@ class NavPacketEncoder(OutputEncoder):
                       health: bytes) -> bytes | None:
         """The packet due at epoch time ``t`` (s) from its fields (see :func:`nav_frame`;
         no ``time_unix``: NaN), or None when none is due. The sequence number advances
-        only for a packet written."""
+        only for a packet written.
+
+        Parameters
+        ----------
+        t : float
+            Epoch time of validity, s since the start of the run (finite, ≥ 0).
+        lat, lon, alt, status, fdi, f32, health
+            As :func:`nav_frame` (rad, rad, m ellipsoidal, bits, bits, 112 bytes of
+            float32, 32 bytes of counters).
+
+        Returns
+        -------
+        bytes or None
+            The packet, or None when none is due.
+
+        Raises
+        ------
+        ValueError
+            A negative or non-finite ``t`` (when a packet is due).
+        """
         if not self.scheduler.due(t):
             return None
         pk = nav_frame(self.seq, _t_us(t), math.nan, lat, lon, alt, status, fdi, f32, health)
@@ -235,6 +367,25 @@ def encode_nav_block(arrays: Mapping, seq0: int = 0, health: Mapping | None = No
     ``status`` (m,) ints; missing float fields are NaN, missing ints 0 (a negative
     ``status`` counts as 0). ``health`` (one dict) is written into every packet. The bytes
     are identical to ``b"".join(encode_nav(epoch_i, seq0 + i))``.
+
+    Parameters
+    ----------
+    arrays : mapping of str to array_like
+        The fields above, SI units (lat/lon rad, angles rad, NED, q_b→n); ``t`` required.
+    seq0 : int, default 0
+        Sequence number of the first packet.
+    health : mapping of str to int, optional
+        Health counters written into every packet (:func:`health_bytes`); None: zeros.
+
+    Returns
+    -------
+    bytes
+        m packets of :data:`FRAME_SIZE` bytes, concatenated.
+
+    Raises
+    ------
+    ValueError
+        A time that is not finite or is negative.
     """
     t = np.atleast_1d(np.asarray(arrays["t"], dtype=np.float64))
     m = t.shape[0]
@@ -278,6 +429,17 @@ def nav_reject_reason(data) -> str | None:
     (``bad_version``), type (``unknown_type``), length field = 182 (``bad_length``), whole
     frame present (``truncated``), CRC (``bad_crc``), no bytes after the frame
     (``trailing``). Never raises on bytes-like input.
+
+    Parameters
+    ----------
+    data : bytes-like
+        The candidate packet; an object without the buffer protocol counts as
+        ``truncated``.
+
+    Returns
+    -------
+    str or None
+        One of the :class:`NavStats` rejection names, or None for a valid packet.
     """
     try:
         b = memoryview(data).cast("B")
@@ -340,6 +502,19 @@ def decode_nav(data, stats: NavStats | None = None) -> dict | None:
     ``seq`` and ``t_us``; ``NavEpoch.from_dict(result)`` rebuilds an epoch. If ``stats``
     is given, ``packets_ok`` or the one counter named by :func:`nav_reject_reason` is
     incremented. Never raises on any bytes-like input.
+
+    Parameters
+    ----------
+    data : bytes-like
+        Exactly one packet.
+    stats : NavStats, optional
+        Counters to increment.
+
+    Returns
+    -------
+    dict or None
+        The packet's fields (``t`` s from ``t_us``; ``health`` a dict by
+        :data:`HEALTH_KEYS`), or None for an invalid packet.
     """
     reason = nav_reject_reason(data)
     if reason is not None:
@@ -373,10 +548,36 @@ class NavDecoder:
         return len(self._buf)
 
     def feed(self, data) -> list[dict]:
+        """Take the next chunk of a byte stream.
+
+        Parameters
+        ----------
+        data : bytes-like
+            Any number of bytes; a packet may be split across chunks.
+
+        Returns
+        -------
+        list of dict
+            The packets completed by this chunk (:func:`decode_nav` fields plus
+            ``gap_before``); an incomplete one is carried over.
+        """
         self._buf += bytes(memoryview(data).cast("B"))
         return self._run(final=False)
 
     def feed_datagram(self, data) -> list[dict]:
+        """Take one datagram of whole packets (the bytes carried over from :meth:`feed`
+        are left aside and kept).
+
+        Parameters
+        ----------
+        data : bytes-like
+            The datagram; an incomplete packet at its end is rejected, not carried over.
+
+        Returns
+        -------
+        list of dict
+            Its valid packets (:func:`decode_nav` fields plus ``gap_before``).
+        """
         keep, self._buf = self._buf, bytearray(memoryview(data).cast("B"))
         try:
             return self._run(final=True)
@@ -384,7 +585,15 @@ class NavDecoder:
             self._buf = keep
 
     def flush(self) -> list[dict]:
-        """End of stream: the carried-over bytes can only be rejected."""
+        """End of stream: the carried-over bytes can only be rejected.
+
+        Returns
+        -------
+        list of dict
+            Packets found in the carried-over bytes: none after :meth:`feed`, which
+            delivers every complete packet; the carried-over bytes are counted as
+            rejected (``truncated``) and as ``bad_sync_bytes``.
+        """
         return self._run(final=True)
 
     def _reject(self, reason: str) -> None:
