@@ -176,7 +176,18 @@ _VEL_TRIU = ((0, 0, 0), (0, 1, 1), (0, 2, 2), (1, 1, 6), (1, 2, 7), (2, 2, 11)) 
 
 
 def covariance_upper_triangle(p: np.ndarray) -> list[float]:
-    """Row-major upper-right triangle (21 values) of a 6×6 matrix, MAVLink's layout."""
+    """Row-major upper-right triangle (21 values) of a 6×6 matrix, MAVLink's layout.
+
+    Parameters
+    ----------
+    p : array_like, shape (≥ 6, ≥ 6)
+        The matrix (its upper-left 6×6 block is used), e.g. a covariance in SI units.
+
+    Returns
+    -------
+    list of float
+        p[0,0], p[0,1] … p[0,5], p[1,1] … p[5,5].
+    """
     return np.asarray(p, dtype=np.float64)[:6, :6][_TRIU6].tolist()
 
 
@@ -204,25 +215,44 @@ def _finite(*xs) -> bool:
 class MavlinkOutput:
     """MAVLink 2 frames from navigation epochs.
 
-    Args:
-        system_id, component_id: MAVLink source ids (default 1 and
-            ``MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY``).
-        rates: message name → Hz, merged over :data:`DEFAULT_RATES` (0 disables one).
-        origin: (lat rad, lon rad, alt m ellipsoidal) of the local frame of ODOMETRY and
-            of GLOBAL_POSITION_INT ``relative_alt`` ("home"); None = the first epoch with
-            a valid position.
-        odometry_frame: ``"LOCAL_NED"`` (default; x north, y east, z down from the origin)
-            or ``"LOCAL_FRD"`` (z down, x along azimuth ``frame_yaw``).
-        frame_yaw: azimuth (rad, from true north) of the LOCAL_FRD x axis; None = the
-            heading of the epoch that set the origin.
-        geoid_separation: geoid undulation N (m, constant or callable (lat, lon) → m) for
-            the MSL altitude of GLOBAL_POSITION_INT (alt_MSL = h − N). Default 0: no geoid
-            model, MSL altitude = ellipsoidal height.
-        rate_sigma: 1σ (rad/s) put in the angular-rate block of the ODOMETRY velocity
-            covariance (the filter gives no rate covariance).
-        quality_sigma_ref: horizontal 1σ (m) at which ODOMETRY quality is 50 %.
-        gnss_present: declare a GNSS receiver in SYS_STATUS even while not aided.
-        status_text: send STATUSTEXT/NAMED_VALUE_INT on status and FDI changes.
+    Parameters
+    ----------
+    system_id : int, default 1
+        MAVLink source system id, 1 … 255.
+    component_id : int, default :data:`DEFAULT_COMPONENT_ID`
+        MAVLink source component id, 0 … 255 (default
+        ``MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY``).
+    rates : mapping of str to float, optional
+        Message name → Hz, merged over :data:`DEFAULT_RATES` (0 disables one).
+    origin : (float, float, float), optional
+        (lat rad, lon rad, alt m ellipsoidal) of the local frame of ODOMETRY and of
+        GLOBAL_POSITION_INT ``relative_alt`` ("home"); None = the first epoch with a
+        valid position.
+    odometry_frame : str, default "LOCAL_NED"
+        ``"LOCAL_NED"`` (x north, y east, z down from the origin) or ``"LOCAL_FRD"``
+        (z down, x along azimuth ``frame_yaw``).
+    frame_yaw : float, optional
+        Azimuth (rad, from true north) of the LOCAL_FRD x axis; None = the heading of
+        the epoch that set the origin.
+    geoid_separation : float or callable, default 0
+        Geoid undulation N (m, constant or callable (lat, lon) → m) for the MSL altitude
+        of GLOBAL_POSITION_INT (alt_MSL = h − N). 0: no geoid model, MSL altitude =
+        ellipsoidal height.
+    rate_sigma : float, default 0.01
+        1σ (rad/s) put in the angular-rate block of the ODOMETRY velocity covariance
+        (the filter gives no rate covariance).
+    quality_sigma_ref : float, default 5
+        Horizontal 1σ (m) at which ODOMETRY quality is 50 %.
+    gnss_present : bool, default False
+        Declare a GNSS receiver in SYS_STATUS even while not aided.
+    status_text : bool, default True
+        Send STATUSTEXT/NAMED_VALUE_INT on status and FDI changes.
+
+    Raises
+    ------
+    ValueError
+        An id out of range, an unknown ``odometry_frame`` or an unknown message name in
+        ``rates``.
     """
 
     def __init__(
@@ -274,7 +304,17 @@ class MavlinkOutput:
         return self._origin
 
     def set_origin(self, lat: float, lon: float, alt: float, yaw: float | None = None) -> None:
-        """Set the local-frame origin / home (rad, rad, m) and optionally the FRD azimuth."""
+        """Set the local-frame origin / home (rad, rad, m) and optionally the FRD azimuth.
+
+        Parameters
+        ----------
+        lat, lon : float
+            WGS84 geodetic latitude and longitude of the origin, rad.
+        alt : float
+            Height of the origin above the WGS84 ellipsoid, m.
+        yaw : float, optional
+            Azimuth of the LOCAL_FRD x axis, rad from true north; None: unchanged.
+        """
         self._origin = (float(lat), float(lon), float(alt))
         if yaw is not None:
             self.frame_yaw = float(yaw)
@@ -286,7 +326,19 @@ class MavlinkOutput:
             self.frame_yaw = float(ep.euler[2])
 
     def local_position(self, ep: NavEpoch) -> np.ndarray:
-        """Position (m) of ``ep`` in the ODOMETRY frame (NaN without origin/position)."""
+        """Position (m) of ``ep`` in the ODOMETRY frame (NaN without origin/position).
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        ndarray, shape (3,)
+            North, east, down from the origin (LOCAL_NED), or the same rotated into
+            LOCAL_FRD, m; NaN without an origin or a valid position.
+        """
         if self._origin is None or not ep.position_valid:
             return np.full(3, np.nan)
         import pymap3d
@@ -306,12 +358,38 @@ class MavlinkOutput:
     # ---- per-epoch entry points -----------------------------------------------------
     def update(self, ep: NavEpoch) -> bytes:
         """All frames due at this epoch (scheduled + change events), concatenated.
-        May be ``b""``. Each call advances the MAVLink sequence number per frame."""
+        May be ``b""``. Each call advances the MAVLink sequence number per frame.
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        bytes
+            The frames of :meth:`frames`, concatenated.
+        """
         return b"".join(f for _, f in self.frames(ep))
 
     def frames(self, ep: NavEpoch) -> list[tuple[str, bytes]]:
         """(message name, MAVLink 2 frame) pairs due at this epoch, in sending order:
-        scheduled messages in configuration order, then change events."""
+        scheduled messages in configuration order, then change events.
+
+        Advances the rate schedule and the sequence number; the first epoch with a
+        valid position sets the origin if none was given.
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        list of (str, bytes)
+            Message name and its frame; a change-event NAMED_VALUE_INT is left out when
+            the scheduled NAMED_VALUE_INT group is due at the same epoch.
+        """
         events = self._observe(ep)
         due = self.scheduler.due(ep.t)
         if "NAMED_VALUE_INT" in due:  # the scheduled group already carries RDN_FDI/RDN_STAT
@@ -323,7 +401,26 @@ class MavlinkOutput:
         return out
 
     def encode(self, name: str, ep: NavEpoch) -> bytes:
-        """Frames of message ``name`` for ``ep`` now, regardless of the schedule."""
+        """Frames of message ``name`` for ``ep`` now, regardless of the schedule.
+
+        Parameters
+        ----------
+        name : str
+            A message of :data:`DEFAULT_RATES`.
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        bytes
+            Its frames concatenated (``b""`` when there is nothing to send, e.g.
+            GLOBAL_POSITION_INT without a valid position).
+
+        Raises
+        ------
+        ValueError
+            An unknown message name.
+        """
         self._take_origin(ep)
         return b"".join(self._send(m) for m in self._specs(name, ep))
 
@@ -418,7 +515,25 @@ class MavlinkOutput:
 
     def messages(self, name: str, ep: NavEpoch) -> list:
         """pymavlink message objects of ``name`` for ``ep`` (empty if nothing to send,
-        e.g. GLOBAL_POSITION_INT without a valid position, SCALED_PRESSURE without baro)."""
+        e.g. GLOBAL_POSITION_INT without a valid position, SCALED_PRESSURE without baro).
+
+        Parameters
+        ----------
+        name : str
+            A message of :data:`DEFAULT_RATES`.
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        list of pymavlink.dialects.v20.common.MAVLink_message
+            The messages (NAMED_VALUE_INT gives one per value).
+
+        Raises
+        ------
+        ValueError
+            An unknown message name.
+        """
         return [s.message() for s in self._specs(name, ep)]
 
     def _specs(self, name: str, ep: NavEpoch) -> list:
@@ -496,7 +611,18 @@ class MavlinkOutput:
 
     def odometry_quality(self, ep: NavEpoch) -> int:
         """ODOMETRY quality: −1 not aligned; 0 unknown σ; else 100·σ_ref/(σ_ref+σ_h) in
-        1..100, at most 50 while DEGRADED or FDI_ALARM."""
+        1..100, at most 50 while DEGRADED or FDI_ALARM.
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        int
+            The quality, percent (−1 … 100); σ_h = hypot(σN, σE), m.
+        """
         if not ep.aligned:
             return -1
         sh = math.hypot(ep.sigma_pos[0], ep.sigma_pos[1])
@@ -509,7 +635,22 @@ class MavlinkOutput:
 
     def odometry_covariances(self, ep: NavEpoch) -> tuple[np.ndarray, np.ndarray]:
         """(pose 6×6, velocity 6×6) covariance in the ODOMETRY frames: pose in frame_id
-        (x, y, z, roll, pitch, yaw), velocity in child frame BODY_FRD (vx, vy, vz, rates)."""
+        (x, y, z, roll, pitch, yaw), velocity in child frame BODY_FRD (vx, vy, vz, rates).
+
+        Parameters
+        ----------
+        ep : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        pose : ndarray, shape (6, 6)
+            diag(σ_pos²) (m², rotated into LOCAL_FRD for that frame) and diag(σ_att²)
+            (rad²); zero cross terms.
+        vel : ndarray, shape (6, 6)
+            Cᵀ diag(σ_vel²) C (m²/s², C = C_b→n; NaN without a finite attitude) and
+            ``rate_sigma``² · I (rad²/s²).
+        """
         pose = np.zeros((6, 6))
         pn = np.diag(ep.sigma_pos**2)
         if self.odometry_frame == "LOCAL_FRD":
@@ -622,7 +763,15 @@ class MavlinkOutput:
 class MavlinkEncoder(OutputEncoder):
     """MAVLink 2 as an output protocol (kind ``mavlink``): the frames due at an epoch in
     one datagram, or one datagram per frame (``per_frame``). Packs float32 fields: the
-    server sets values beyond the float32 range to NaN first."""
+    server sets values beyond the float32 range to NaN first.
+
+    Parameters
+    ----------
+    out : MavlinkOutput
+        The frame builder; its scheduler is the encoder's.
+    per_frame : bool, default False
+        One datagram per MAVLink frame instead of one per epoch.
+    """
 
     name = "mavlink"
     float32 = True
@@ -634,11 +783,43 @@ class MavlinkEncoder(OutputEncoder):
 
     @classmethod
     def from_config(cls, cfg) -> "MavlinkEncoder":
+        """The encoder of one ``kind = "mavlink"`` destination (GNSS declared present in
+        SYS_STATUS).
+
+        Parameters
+        ----------
+        cfg : redins.realtime.config.DestinationConfig
+            Its ``[[outputs]]`` table: ``system_id``, ``component_id`` (None:
+            :data:`DEFAULT_COMPONENT_ID`), ``rates``, ``odometry_frame``, ``per_frame``.
+
+        Returns
+        -------
+        MavlinkEncoder
+            The configured encoder.
+
+        Raises
+        ------
+        ValueError
+            An id out of range, an unknown frame or message name.
+        """
         comp = DEFAULT_COMPONENT_ID if cfg.component_id is None else cfg.component_id
         return cls(MavlinkOutput(cfg.system_id, comp, rates=cfg.rates, odometry_frame=cfg.odometry_frame,
                                  gnss_present=True), cfg.per_frame)
 
     def encode(self, epoch: NavEpoch) -> list[bytes]:
+        """The datagrams due at ``epoch``.
+
+        Parameters
+        ----------
+        epoch : NavEpoch
+            The navigation epoch (SI units, NED, q_b→n).
+
+        Returns
+        -------
+        list of bytes
+            One datagram per frame (``per_frame``), else one with every frame due, or
+            none when nothing is due.
+        """
         if self.per_frame:
             return [f for _, f in self.out.frames(epoch)]
         b = self.out.update(epoch)
