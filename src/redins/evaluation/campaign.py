@@ -105,7 +105,22 @@ class OutageSpec(_Strict):
     """GNSS outages, s of run time. Either an explicit ``windows = [[t0, t1], ...]`` or a
     periodic pattern: an outage of ``length`` every ``every`` seconds starting at
     ``first``, plus (``last`` > 0) one covering the last ``last`` seconds of the flight.
-    Periodic outages that would overlap the final one are dropped."""
+    Periodic outages that would overlap the final one are dropped.
+
+    Attributes
+    ----------
+    windows : list of (float, float), optional
+        Explicit outages [t_start, t_end], s, each t_end > t_start; not with
+        ``every``/``length``.
+    every : float, optional
+        Period of the periodic outages, s (> 0; with ``length``).
+    length : float, optional
+        Length of each periodic outage, s (> 0, shorter than ``every``).
+    first : float, optional
+        Start of the first periodic outage, s; None: ``every``.
+    last : float, default 0
+        Length of a final outage covering the end of the flight, s; 0: none.
+    """
 
     windows: list[tuple[NonNeg, NonNeg]] | None = None
     every: Pos | None = None
@@ -128,7 +143,21 @@ class OutageSpec(_Strict):
         return self
 
     def resolve(self, duration: float) -> list[tuple[float, float]]:
-        """The outage windows [t0, t1] inside (0, duration]."""
+        """The outage windows [t0, t1] inside (0, duration].
+
+        Parameters
+        ----------
+        duration : float
+            Length of the flight (run time), s.
+
+        Returns
+        -------
+        list of (float, float)
+            Outage windows in s: the explicit windows that start before ``duration``
+            (in the order given, cut at it), or the periodic ones that end by it (in time
+            order); then the final one (``last`` > 0), the windows that do not end
+            before it dropped.
+        """
         if self.windows is not None:
             out = [(float(a), min(float(b), duration)) for a, b in self.windows if a < duration]
         else:
@@ -147,7 +176,15 @@ class OutageSpec(_Strict):
 class EvaluateSpec(_Strict):
     """Where the Table-1 figures are taken: ``at = "end"`` (the last epoch: the 5 h mark
     of the paper's flight), ``"outage_ends"`` (the last epoch of each GNSS outage) or a
-    list of times in seconds (each moved to the nearest epoch)."""
+    list of times in seconds (each moved to the nearest epoch).
+
+    Attributes
+    ----------
+    at : "end", "outage_ends" or list of float, default "end"
+        The evaluation epochs (times in s, ≥ 0).
+    headline : str, optional
+        The evaluation class Table 1 headlines (below).
+    """
 
     at: Literal["end", "outage_ends"] | list[NonNeg] = "end"
     headline: str | None = None
@@ -158,7 +195,47 @@ class EvaluateSpec(_Strict):
 
 class CampaignSpec(_Strict):
     """A named aiding scenario: which flight, which sensors, which aids, where errors are
-    evaluated. See ``docs/evaluation.md`` for the meaning of every key."""
+    evaluated. See ``docs/evaluation.md`` for the meaning of every key.
+
+    Attributes
+    ----------
+    name, description : str, default ""
+        Campaign name (a preset's file name when not given) and free text.
+    scenario : str, default "paper"
+        Flight scenario (name under presets/scenarios or a TOML path).
+    preset : str, optional
+        Inertial sensor preset; None: the scenario's ``[sensors]`` preset.
+    aiding : str, optional
+        Aiding-sensor preset; None: the scenario's or ``default``.
+    aids : list of str, default ["gnss", "baro", "mag"]
+        Aids the navigation chain uses (names of :data:`AIDS`).
+    filter : "ekf", "strapdown" or "auto", default "ekf"
+        Navigation mode; ``strapdown`` cannot use GNSS.
+    baro_tau : float or None, default 30
+        Baro-inertial loop time constant in strapdown mode, s.
+    duration : float, optional
+        Navigate only up to this time, s; None: the whole flight.
+    init : "align" or "truth", default "align"
+        Initial state: static alignment over ``align_s``, or the true state at t = 0.
+    align_s : float, default 60
+        Length of the static alignment, s (> 0).
+    configs : list of str, default ["orthogonal", "pyramid"]
+        Geometry specs (each must have a canonical form); the first is the reference.
+    runs : int, default 20
+        Monte Carlo runs, 1 … 1 000 000.
+    first_seed : int, default 1
+        Seed of run 0 (run i has ``first_seed + i``), ≥ 0.
+    series_dt : float, optional
+        Spacing of the stored error series, s.
+    chunk_s : float, default 600
+        Block length of the streaming simulation/navigation, s.
+    outages : OutageSpec, optional
+        GNSS outages; required by ``evaluate.at = "outage_ends"``.
+    evaluate : EvaluateSpec
+        Where the Table-1 figures are taken.
+    faults : list of dict, default []
+        Extra sensor faults, applied to every configuration.
+    """
 
     name: str = ""
     description: str = ""
@@ -213,12 +290,38 @@ class CampaignSpec(_Strict):
 
 
 def campaign_names() -> list[str]:
+    """Names of the campaign presets shipped with the package.
+
+    Returns
+    -------
+    list of str
+        Sorted preset names (file names under ``presets/campaigns`` without ``.toml``).
+    """
     return preset_names("campaigns")
 
 
 def load_campaign(name_or_path: str | Path | CampaignSpec, **overrides) -> CampaignSpec:
     """A shipped campaign (``paper-gnss``, ...) or a TOML file, validated; keyword
-    ``overrides`` replace top-level keys (validated again)."""
+    ``overrides`` replace top-level keys (validated again).
+
+    Parameters
+    ----------
+    name_or_path : str, Path or CampaignSpec
+        A preset name, a TOML path, or a spec (then only the overrides are applied).
+    **overrides
+        Top-level :class:`CampaignSpec` keys; None values are ignored.
+
+    Returns
+    -------
+    CampaignSpec
+        The validated spec (``name`` defaults to the file's stem).
+
+    Raises
+    ------
+    redins.core.errors.ConfigError
+        Unknown preset, missing file, or a spec that does not validate (with or without
+        the overrides; the message names the file, the key and the reason).
+    """
     if isinstance(name_or_path, CampaignSpec):
         spec = name_or_path
         src = "<campaign>"
@@ -244,9 +347,24 @@ def load_campaign(name_or_path: str | Path | CampaignSpec, **overrides) -> Campa
 def canonical_config(spec: str) -> str:
     """A geometry spec with every parameter written out (``cone:4`` → ``cone:4:alpha=35.2644``),
     so that the simulator's shared scenario keys (its ``alpha_deg``) can never change it.
-    The canonical form is the geometry kind's (``redins.geometry.spec``). Raises ConfigError
-    for an invalid spec or unknown geometry; a kind without a canonical form (``matrix``:
-    no axes in a string) is refused."""
+    The canonical form is the geometry kind's (``redins.geometry.spec``).
+
+    Parameters
+    ----------
+    spec : str
+        A geometry spec (``"pyramid"``, ``"cone:5:alpha=30"`` …; angles in deg).
+
+    Returns
+    -------
+    str
+        The canonical spec.
+
+    Raises
+    ------
+    redins.core.errors.ConfigError
+        An invalid spec or unknown geometry, or a kind without a canonical form
+        (``matrix``: no axes in a string).
+    """
     name, params = geometry.parse_spec(spec)
     out = geometry_kind(name).canonical
     if out is None:
@@ -259,7 +377,24 @@ def canonical_config(spec: str) -> str:
 
 def config_key(spec: str) -> str:
     """A file-name-safe key for a configuration (``pyramid:alpha=35.26,beta=45`` →
-    ``pyramid_alpha35.26_beta45``)."""
+    ``pyramid_alpha35.26_beta45``).
+
+    Parameters
+    ----------
+    spec : str
+        A geometry spec.
+
+    Returns
+    -------
+    str
+        The canonical spec with ``:`` and ``,`` as ``_``, ``=`` dropped and any other
+        character outside ``[A-Za-z0-9_.+-]`` as ``-``.
+
+    Raises
+    ------
+    redins.core.errors.ConfigError
+        As :func:`canonical_config`.
+    """
     s = canonical_config(spec)
     s = s.replace(":", "_").replace(",", "_").replace("=", "")
     return re.sub(r"[^A-Za-z0-9_.+-]", "-", s)
@@ -682,6 +817,21 @@ def run_seed(spec_json: str, run_index: int, configs: list[str]) -> dict[str, An
     other workers (2 warm runs in one process on the loaded 2-core VM, 24 Dec: 17.2-17.4
     CPU-s with OpenBLAS's default threads, 10.9 CPU-s with one; ``bench/run.py
     campaign_blas_threads``).
+
+    Parameters
+    ----------
+    spec_json : str
+        The :class:`CampaignSpec` as JSON (``model_dump_json``).
+    run_index : int
+        Index i of the run (seed ``first_seed + i``).
+    configs : list of str
+        Canonical geometry specs to fly.
+
+    Returns
+    -------
+    dict
+        ``{"run", "seed", "timing", "configs": {spec: result}}`` as above; errors in m,
+        m/s and deg (:data:`METRICS`).
     """
     with threadpool_limits(limits=1, user_api="blas"):
         return _run_seed(spec_json, run_index, configs)
@@ -787,7 +937,13 @@ def _run_seed(spec_json: str, run_index: int, configs: list[str]) -> dict[str, A
 
 
 class CampaignDir:
-    """The files of one campaign directory (see the module docstring)."""
+    """The files of one campaign directory (see the module docstring).
+
+    Parameters
+    ----------
+    root : str or Path
+        The campaign directory (``--out`` of ``redins compare``).
+    """
 
     def __init__(self, root: str | Path):
         self.root = Path(root)
@@ -797,36 +953,139 @@ class CampaignDir:
         return self.root / MANIFEST
 
     def run_dir(self, run: int) -> Path:
+        """The directory of one run.
+
+        Parameters
+        ----------
+        run : int
+            Run index (0-based).
+
+        Returns
+        -------
+        Path
+            ``ROOT/runs/run_NNNNN``.
+        """
         return self.root / "runs" / f"run_{run:05d}"
 
     def series_path(self, run: int, key: str) -> Path:
+        """The error-series file of one run and configuration.
+
+        Parameters
+        ----------
+        run : int
+            Run index.
+        key : str
+            The configuration's :func:`config_key`.
+
+        Returns
+        -------
+        Path
+            ``run_dir(run)/KEY.series.parquet``.
+        """
         return self.run_dir(run) / f"{key}.series.parquet"
 
     def eval_path(self, run: int, key: str) -> Path:
+        """The evaluation file of one run and configuration (its presence marks the run
+        as done).
+
+        Parameters
+        ----------
+        run : int
+            Run index.
+        key : str
+            The configuration's :func:`config_key`.
+
+        Returns
+        -------
+        Path
+            ``run_dir(run)/KEY.eval.parquet``.
+        """
         return self.run_dir(run) / f"{key}.eval.parquet"
 
     def manifest(self) -> dict[str, Any]:
+        """The campaign's description, ``campaign.json``.
+
+        Returns
+        -------
+        dict
+            The manifest as written by :meth:`write_manifest`.
+
+        Raises
+        ------
+        redins.core.errors.ConfigError
+            The directory holds no ``campaign.json``.
+        """
         if not self.manifest_path.exists():
             raise ConfigError(f"{self.root}: no {MANIFEST} (not a campaign directory; run `redins compare`)")
         return json.loads(self.manifest_path.read_text())
 
     def write_manifest(self, man: dict[str, Any]) -> None:
+        """Write ``campaign.json`` (temporary name, then rename), creating the directory.
+
+        Parameters
+        ----------
+        man : dict
+            The manifest (JSON-serialisable).
+        """
         self.root.mkdir(parents=True, exist_ok=True)
         tmp = self.manifest_path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(man, indent=1, sort_keys=True))
         os.replace(tmp, self.manifest_path)
 
     def done(self, run: int, keys: Iterable[str]) -> bool:
+        """Whether a run's files exist for every configuration.
+
+        Parameters
+        ----------
+        run : int
+            Run index.
+        keys : iterable of str
+            Configuration keys.
+
+        Returns
+        -------
+        bool
+            True when both the series and the eval file of every key exist.
+        """
         return all(self.eval_path(run, k).exists() and self.series_path(run, k).exists() for k in keys)
 
     def completed_runs(self, man: dict[str, Any] | None = None) -> list[int]:
+        """The runs of the campaign whose files are complete.
+
+        Parameters
+        ----------
+        man : dict, optional
+            The manifest; None: read from the directory.
+
+        Returns
+        -------
+        list of int
+            Indices r < ``man["runs"]`` for which :meth:`done` holds, ascending.
+
+        Raises
+        ------
+        redins.core.errors.ConfigError
+            ``man`` is None and the directory holds no manifest.
+        """
         man = man or self.manifest()
         keys = [c["key"] for c in man["configs"]]
         return [r for r in range(man["runs"]) if self.done(r, keys)]
 
     def write_run(self, res: dict[str, Any], keys: dict[str, str]) -> None:
         """Write one run's files atomically (temporary name, then rename); the eval files,
-        which mark the run as done, go last."""
+        which mark the run as done, go last.
+
+        Series columns are stored as float32 (``t`` and ``height`` float64), eval columns
+        as float64; the run's metadata (seed, mode, maxima, FDI summary, timing) goes in
+        the Parquet schema metadata under ``redins``.
+
+        Parameters
+        ----------
+        res : dict
+            A :func:`run_seed` result.
+        keys : dict of str to str
+            Canonical spec → configuration key.
+        """
         import pyarrow as pa
         import pyarrow.parquet as pq
 
@@ -853,6 +1112,22 @@ class CampaignDir:
                     os.replace(tmp, path)
 
     def read_eval(self, run: int, key: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """The evaluation rows of one run and configuration, with the run's metadata.
+
+        Parameters
+        ----------
+        run : int
+            Run index.
+        key : str
+            Configuration key.
+
+        Returns
+        -------
+        columns : dict of str to ndarray
+            :data:`SERIES_COLUMNS` at the evaluation epochs (m, m/s, deg, s).
+        meta : dict
+            run, seed, config, mode, maxabs, fdi, timing.
+        """
         import pyarrow.parquet as pq
 
         tab = pq.read_table(self.eval_path(run, key))
@@ -860,6 +1135,22 @@ class CampaignDir:
         return {c: tab.column(c).to_numpy() for c in tab.column_names}, meta
 
     def read_series(self, run: int, key: str, columns=None) -> dict[str, np.ndarray]:
+        """The stored error series of one run and configuration.
+
+        Parameters
+        ----------
+        run : int
+            Run index.
+        key : str
+            Configuration key.
+        columns : iterable of str, optional
+            Columns to read; None: all of :data:`SERIES_COLUMNS`.
+
+        Returns
+        -------
+        dict of str to ndarray
+            The columns as float64 (m, m/s, deg, s).
+        """
         import pyarrow.parquet as pq
 
         tab = pq.read_table(self.series_path(run, key), columns=list(columns) if columns else None)
@@ -981,6 +1272,34 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, configs: list[str] | No
     called after every finished run; ``overwrite``: delete a previous campaign in ``out``
     (its ``runs/`` and ``campaign.json``) first. Each run's files are written as soon as
     it finishes.
+
+    Parameters
+    ----------
+    spec : CampaignSpec
+        The campaign.
+    out : str or Path
+        The campaign directory.
+    configs : list of str, optional
+        Geometry specs; None: ``spec.configs``.
+    runs : int, optional
+        Number of runs; None: ``spec.runs``.
+    jobs, scheduler, resume, overwrite, progress
+        As above.
+    precompute_truth : bool, default True
+        With local workers started by fork: generate the shared truth in this process
+        first, so every worker inherits it.
+
+    Returns
+    -------
+    CampaignResult
+        The directory, the manifest, the runs made and skipped, and the wall time (s).
+
+    Raises
+    ------
+    redins.core.errors.ConfigError
+        ``overwrite`` with ``resume``; a campaign in ``out`` that differs (with
+        ``resume``) or holds finished runs (without it); the same geometry named twice;
+        a spec that does not validate with ``configs``/``runs``.
     """
     t0 = time.perf_counter()
     configs = list(configs or spec.configs)
