@@ -117,13 +117,9 @@ def api_problems(modname: str) -> list[str]:
     return out
 
 
-# modules whose docstrings are not yet in numpydoc sections (issue 21, item 3: the rest of
-# the list); strict, so that a module brought in line fails here until it leaves this set
-PENDING = {
-    "redins.io.logio", "redins.sim.scenario", "redins.evaluation.campaign", "redins.evaluation.stats",
-    "redins.io.readers.base", "redins.outputs.mavlink",
-    "redins.outputs.navpacket", "redins.outputs.nmea",
-}
+# modules whose docstrings are not yet in numpydoc sections (none left: issue 21, item 6);
+# strict, so that a module brought in line fails here until it leaves this set
+PENDING: set[str] = set()
 
 
 @pytest.mark.parametrize("modname", [
