@@ -990,10 +990,8 @@ class CampaignDir:
 
         Parameters
         ----------
-        run : int
-            Run index.
-        key : str
-            The configuration's :func:`config_key`.
+        run, key : int, str
+            As :meth:`series_path`.
 
         Returns
         -------
@@ -1139,10 +1137,8 @@ class CampaignDir:
 
         Parameters
         ----------
-        run : int
-            Run index.
-        key : str
-            Configuration key.
+        run, key : int, str
+            As :meth:`read_eval`.
         columns : iterable of str, optional
             Columns to read; None: all of :data:`SERIES_COLUMNS`.
 

@@ -421,7 +421,7 @@ class PooledQuantile:
         Parameters
         ----------
         p : float, default :data:`P2S`
-            Probability of the quantile.
+            As :meth:`quantile`.
 
         Returns
         -------
@@ -560,7 +560,7 @@ def two_sigma_log(a) -> float:
     Parameters
     ----------
     a : array_like, shape (R, k)
-        R runs, k error values per run, any unit.
+        As :func:`sigma_log`.
 
     Returns
     -------
@@ -610,7 +610,7 @@ class LogRatio(Ratio):
         Parameters
         ----------
         digits : int, default 2
-            Decimals of each number.
+            As :meth:`Ratio.fmt`.
 
         Returns
         -------

@@ -446,7 +446,7 @@ def remove_stale_temporaries(path: str | Path) -> int:
     Parameters
     ----------
     path : str or Path
-        The output's final name.
+        The output's final name; its directory is searched.
 
     Returns
     -------
@@ -498,7 +498,7 @@ def check_output(path: str | Path, overwrite: bool, inputs=(), option: str = "--
     Returns
     -------
     Path
-        The output path.
+        ``path`` as a Path, checked.
 
     Raises
     ------
@@ -1026,19 +1026,20 @@ def write_columns(path: str | Path, cols: dict[str, np.ndarray]) -> Path:
     Parameters
     ----------
     path : str or Path
-        Output file ending in ``.csv`` or ``.parquet``.
+        Output file: ``.parquet`` is written by pyarrow, any other suffix goes to
+        :func:`write_table` (``.csv``, or the error below).
     cols : dict of str to ndarray
         Column name → 1-D array, all of one length.
 
     Returns
     -------
     Path
-        The output path.
+        ``path`` as a Path.
 
     Raises
     ------
     redins.core.errors.ConfigError
-        Another suffix.
+        A suffix other than ``.csv`` or ``.parquet`` (from :func:`write_table`).
     """
     p = Path(path)
     if p.suffix.lower() == ".parquet":

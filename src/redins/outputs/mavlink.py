@@ -331,7 +331,7 @@ class MavlinkOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Its position (lat, lon rad; alt m, ellipsoidal) and validity.
 
         Returns
         -------
@@ -363,7 +363,8 @@ class MavlinkOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            The epoch the frames describe; its ``t`` (s) drives the schedule, its
+            status and FDI bits the change events.
 
         Returns
         -------
@@ -382,7 +383,7 @@ class MavlinkOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            The epoch the frames describe (SI units, NED, q_b→n).
 
         Returns
         -------
@@ -408,7 +409,7 @@ class MavlinkOutput:
         name : str
             A message of :data:`DEFAULT_RATES`.
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            The epoch the message describes (SI units, NED, q_b→n).
 
         Returns
         -------
@@ -519,10 +520,8 @@ class MavlinkOutput:
 
         Parameters
         ----------
-        name : str
-            A message of :data:`DEFAULT_RATES`.
-        ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+        name, ep
+            As :meth:`encode`.
 
         Returns
         -------
@@ -616,7 +615,7 @@ class MavlinkOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Its alignment, ``sigma_pos`` (m) and status bits.
 
         Returns
         -------
@@ -640,7 +639,8 @@ class MavlinkOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Its ``sigma_pos`` (m), ``sigma_att`` (rad), ``sigma_vel`` (m/s) and
+            attitude ``q``.
 
         Returns
         -------
@@ -812,7 +812,7 @@ class MavlinkEncoder(OutputEncoder):
         Parameters
         ----------
         epoch : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            The epoch the frames describe (float32 range: see the class).
 
         Returns
         -------

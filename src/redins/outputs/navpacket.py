@@ -308,7 +308,7 @@ class NavPacketEncoder(OutputEncoder):
         Parameters
         ----------
         epoch : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            The epoch to pack (SI units, NED, q_b→n; ``t`` ≥ 0 s).
 
         Returns
         -------

@@ -242,7 +242,7 @@ class NmeaOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            The epoch the sentences describe; its ``t`` (s) drives the schedule.
 
         Returns
         -------
@@ -288,7 +288,7 @@ class NmeaOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Its ``time_unix`` (POSIX s, NaN: unknown) and ``t`` (s).
 
         Returns
         -------
@@ -316,7 +316,7 @@ class NmeaOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Its position validity and GNSS aiding.
 
         Returns
         -------
@@ -334,7 +334,7 @@ class NmeaOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Read: position validity, GNSS aiding.
 
         Returns
         -------
@@ -361,12 +361,12 @@ class NmeaOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Its time, lat/lon (rad), alt (m, ellipsoidal) and validity.
 
         Returns
         -------
         str
-            The sentence, ending CR LF.
+            The ``GGA`` sentence with the position talker, ending CR LF.
         """
         tm, _ = self._time(ep)
         ok = ep.position_valid
@@ -388,12 +388,13 @@ class NmeaOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Its time, position (rad), NED velocity (m/s), alignment and
+            validity.
 
         Returns
         -------
         str
-            The sentence, ending CR LF.
+            The ``RMC`` sentence with the position talker, ending CR LF.
         """
         tm, date = self._time(ep)
         ok = ep.position_valid
@@ -411,12 +412,12 @@ class NmeaOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Its NED velocity (m/s), alignment and position validity.
 
         Returns
         -------
         str
-            The sentence, ending CR LF.
+            The ``VTG`` sentence with the position talker, ending CR LF.
         """
         sog, cog = self._ground(ep)
         kn = _num(sog / KNOT, ".3f", 9999.999)
@@ -431,12 +432,12 @@ class NmeaOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Its time and ``sigma_pos`` (1σ north, east, down, m).
 
         Returns
         -------
         str
-            The sentence, ending CR LF.
+            The ``GST`` sentence with the position talker, ending CR LF.
         """
         tm, _ = self._time(ep)
         sn, se, sd = (float(v) for v in ep.sigma_pos)
@@ -454,12 +455,12 @@ class NmeaOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Its heading (``euler[2]``, rad) and alignment.
 
         Returns
         -------
         str
-            The sentence, ending CR LF.
+            The ``HDT`` sentence with the heading talker, ending CR LF.
         """
         h = _deg360(ep.euler[2], 2) if ep.aligned else ""
         return nmea_sentence(f"{self.heading_talker}HDT,{h},T")
@@ -471,12 +472,12 @@ class NmeaOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Its heading (rad), alignment and SIMULATED status bit.
 
         Returns
         -------
         str
-            The sentence, ending CR LF.
+            The ``THS`` sentence with the heading talker, ending CR LF.
         """
         h = _deg360(ep.euler[2], 2) if ep.aligned else ""
         mode = "V" if not (ep.aligned and h) else ("S" if ep.status & _B.SIMULATED else "A")
@@ -490,7 +491,8 @@ class NmeaOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Its time, Euler angles and ``sigma_att`` (rad), alignment, status bits
+            and GNSS aiding.
 
         Returns
         -------
@@ -518,7 +520,7 @@ class NmeaOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            The epoch both sentences describe.
 
         Returns
         -------
@@ -533,12 +535,13 @@ class NmeaOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Its time, Euler angles and ``sigma_att`` (rad) and alignment.
 
         Returns
         -------
         str
-            The sentence, ending CR LF (angle fields empty before alignment).
+            The ``PRDNS,ATT`` sentence, ending CR LF (angle fields empty before
+            alignment).
         """
         tm, _ = self._time(ep)
         r, p, h = ep.euler
@@ -554,12 +557,13 @@ class NmeaOutput:
         Parameters
         ----------
         ep : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            Its time, ``status``, ``fdi`` and ``sigma_vel`` (1σ north, east, down,
+            m/s).
 
         Returns
         -------
         str
-            The sentence, ending CR LF.
+            The ``PRDNS,STA`` sentence, ending CR LF.
         """
         tm, _ = self._time(ep)
         sv = [_num(float(v), ".3f", 9999.999) for v in ep.sigma_vel]
@@ -611,7 +615,7 @@ class NmeaEncoder(OutputEncoder):
         Parameters
         ----------
         epoch : NavEpoch
-            The navigation epoch (SI units, NED, q_b→n).
+            The epoch the sentences describe (SI units, NED, q_b→n).
 
         Returns
         -------

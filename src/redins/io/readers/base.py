@@ -98,8 +98,9 @@ class RealLog:
     instances : list of Instance
         The IMU instances, in block-column order.
     reference : dict of str to ndarray, pandas.DataFrame, or None
-        The log's own solution as the reader gives it (columns t, roll, pitch, heading [deg], qw..qz, lat, lon
-        [deg], alt [m ellipsoidal], vn, ve, vd [m/s]; NaN where the log has none).
+        The log's own solution as the reader gives it (columns t, roll, pitch, heading
+        [deg], qw..qz, lat, lon [deg], alt [m ellipsoidal], vn, ve, vd [m/s]; NaN where
+        the log has none).
     initial : dict of str to float
         lat/lon (deg), alt (m), vn/ve/vd (m/s), roll/pitch/heading (deg) at t[0]; empty
         until the navigation start fills it.
