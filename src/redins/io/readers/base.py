@@ -96,7 +96,8 @@ class RealLog:
     extra : dict of str to ndarray
         Temperature columns ``temp_gyro_k`` / ``temp_accel_k``, °C.
     instances : list of Instance
-        The IMU instances, in block-column order.
+        The IMU instances, in the order of the reader's streams (each one's ``columns``
+        are its block columns).
     reference : dict of str to ndarray, pandas.DataFrame, or None
         The log's own solution as the reader gives it (columns t, roll, pitch, heading
         [deg], qw..qz, lat, lon [deg], alt [m ellipsoidal], vn, ve, vd [m/s]; NaN where
