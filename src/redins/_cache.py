@@ -8,6 +8,10 @@ before numba is first imported, makes any change of the sources start a fresh ca
 who sets ``NUMBA_CACHE_DIR`` keeps it; ``REDINS_NUMBA_CACHE`` names the parent directory
 (default ``~/.cache/redins``, or the system temporary directory when the home is not
 writable).
+
+The same directory keeps the scalar memo of :mod:`redins.core.memo` (:func:`memo_path`):
+a few χ² quantiles and noncentralities that would otherwise import ``scipy.special`` and
+``scipy.optimize`` on every start of ``redins nav``.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import tempfile
 from pathlib import Path
 
 _KEEP = 3  # cache directories of other source versions kept (the newest first)
+_HASH: dict[str, str] = {}  # the package's source hash, computed once per process
 
 
 def source_hash(root: Path) -> str:
@@ -29,6 +34,21 @@ def source_hash(root: Path) -> str:
         h.update(str(p.relative_to(root)).encode())
         h.update(p.read_bytes())
     return h.hexdigest()[:16]
+
+
+def package_hash() -> str:
+    """:func:`source_hash` of this package's sources (computed once per process)."""
+    if "h" not in _HASH:
+        _HASH["h"] = source_hash(Path(__file__).resolve().parent)
+    return _HASH["h"]
+
+
+def memo_path() -> Path | None:
+    """The JSON file of the scalar memo for this source version, inside ``NUMBA_CACHE_DIR``
+    (named by the source hash, so that a directory the user chose serves every version
+    apart); None when no cache directory is set (then nothing is kept between runs)."""
+    d = os.environ.get("NUMBA_CACHE_DIR")
+    return Path(d) / f"redins-memo-{package_hash()}.json" if d else None
 
 
 def _parent() -> Path:
@@ -58,10 +78,9 @@ def configure() -> None:
     was imported already (then its configuration is fixed and left alone)."""
     if "NUMBA_CACHE_DIR" in os.environ or "numba" in sys.modules:
         return
-    root = Path(__file__).resolve().parent
     try:
         parent = _parent()
-        d = parent / f"numba-{source_hash(root)}"
+        d = parent / f"numba-{package_hash()}"
         d.mkdir(parents=True, exist_ok=True)
         _prune(parent, d)
     except OSError:

@@ -6,21 +6,37 @@ noncentral χ² tail of the minimum detectable bias, without importing ``scipy.s
 ``scipy.stats.chi2.isf`` / ``.ppf`` evaluate (``scipy.special.chdtri`` and
 ``2·gammaincinv(dof/2, q)``, the same special functions ``scipy.stats`` calls), and
 ``ncx2.sf`` the boost ufunc behind ``scipy.stats.ncx2.sf``, so the thresholds are the same
-to the last bit (``tests/test_chi2.py`` checks it)."""
+to the last bit (``tests/test_chi2.py`` checks it).
+
+``scipy.special`` itself (≈ 0.2 s of CPU to import) is imported on the first evaluation
+only, and the quantiles are kept on disk between runs (:func:`redins.core.memo.disk_memo`):
+a ``redins nav`` run whose thresholds were evaluated before never imports it."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
-from scipy import special
 
-try:  # the boost ufunc scipy.stats.ncx2.sf evaluates (scipy ≥ 1.10); else scipy.stats itself
-    from scipy.special._ufuncs import _ncx2_sf
-except ImportError:  # pragma: no cover
-    _ncx2_sf = None
+from redins.core.memo import disk_memo
 
 __all__ = ["chi2", "ncx2"]
+
+
+@disk_memo("scipy")
+def _chdtri(dof, p) -> float:
+    """``scipy.special.chdtri(dof, p)``: the upper χ² quantile."""
+    from scipy import special
+
+    return float(special.chdtri(dof, p))
+
+
+@disk_memo("scipy")
+def _chi2_ppf(dof, q) -> float:
+    """``2·gammaincinv(dof/2, q)``: the lower χ² quantile, as ``scipy.stats.chi2.ppf``."""
+    from scipy import special
+
+    return float(2 * special.gammaincinv(dof / 2, q))
 
 
 class _Chi2:
@@ -31,14 +47,14 @@ class _Chi2:
         """Upper quantile: the x with P(χ²_dof > x) = p (p in [0, 1])."""
         if not (0.0 < p < 1.0):
             return np.float64(math.inf if p == 0.0 else 0.0 if p == 1.0 else math.nan)
-        return np.float64(special.chdtri(dof, p))
+        return np.float64(_chdtri(dof, p))
 
     @staticmethod
     def ppf(q: float, dof: float) -> np.float64:
         """Lower quantile: the x with P(χ²_dof ≤ x) = q (q in [0, 1])."""
         if not (0.0 < q < 1.0):
             return np.float64(0.0 if q == 0.0 else math.inf if q == 1.0 else math.nan)
-        return np.float64(2 * special.gammaincinv(dof / 2, q))
+        return np.float64(_chi2_ppf(dof, q))
 
 
 chi2 = _Chi2()
@@ -50,7 +66,11 @@ class _Ncx2:
     @staticmethod
     def sf(x: float, dof: float, nc: float) -> np.float64:
         """P(ncχ²(dof, nc) > x): ``scipy.stats.ncx2.sf`` to the last bit (x ≥ 0, nc ≥ 0)."""
-        if _ncx2_sf is None:  # pragma: no cover
+        from scipy import special
+
+        try:  # the boost ufunc scipy.stats.ncx2.sf evaluates (scipy ≥ 1.10); else scipy.stats itself
+            from scipy.special._ufuncs import _ncx2_sf
+        except ImportError:  # pragma: no cover
             from scipy.stats import ncx2 as _scipy_ncx2
 
             return _scipy_ncx2.sf(x, dof, nc)

@@ -23,7 +23,6 @@ independent of ``x`` and, under no fault, ``pᵀp/σ² ~ χ²(N−3)``.
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -48,6 +47,7 @@ from redins.geometry.spec import (  # noqa: F401  (the builders and constants, r
     pyramid_axes,
 )
 from redins.core.chi2 import chi2, ncx2
+from redins.core.memo import disk_memo
 
 GEOMETRY_NAMES: tuple[str, ...] = geometry_names()
 """the built-in geometry names (the registry, :func:`redins.geometry.spec.geometry_names`,
@@ -544,7 +544,7 @@ def _check_prob(p: float, name: str) -> None:
         raise ValueError(f"{name} = {p} must be strictly between 0 and 1")
 
 
-@lru_cache(maxsize=256)
+@disk_memo("scipy")  # kept between runs: no scipy.optimize at the start of every nav run
 def noncentrality(dof: int, pfa: float, pmd: float) -> float:
     """λ0 with P(ncχ²(dof, λ0) > T) = 1 − pmd at the threshold T = chi2_threshold(dof, pfa):
     the smallest noncentrality detected with probability 1 − pmd.
