@@ -426,8 +426,6 @@ def register(app: typer.Typer) -> None:
                                       "(longer gaps: the chain restarts after them, with a note)"),
     ) -> None:
         """Navigate a generic sensor log: fuse the N readings, integrate, write the table."""
-        from rich.console import Console
-
         from redins.io.logio import check_output, sidecar_path
 
         # refused before any work: an output that is an input, or one that exists
@@ -452,10 +450,10 @@ def register(app: typer.Typer) -> None:
                                            "unit_checks": unit_checks, "date": date},
                               report=report, mapping=mapping, max_gap_s=max_gap)
         _say_assumptions(lg)
-        con = Console()
-        con.print(f"{lg.path}: {n} epochs, {lg.gyro.shape[1]} gyros + {lg.accel.shape[1]} "
-                  f"accels → {out}  (final lat {last['lat']:.6f}°, lon {last['lon']:.6f}°, "
-                  f"alt {last['alt']:.1f} m)", highlight=False)
+        # plain lines (no rich console: ≈ 30 ms of start-up, and a summary line stays one line)
+        typer.echo(f"{lg.path}: {n} epochs, {lg.gyro.shape[1]} gyros + {lg.accel.shape[1]} "
+                   f"accels → {out}  (final lat {last['lat']:.6f}°, lon {last['lon']:.6f}°, "
+                   f"alt {last['alt']:.1f} m)")
         for line in summary_lines(report):
-            con.print(line, highlight=False, markup=False)
-        con.print(lg.fdi_summary, highlight=False, markup=False)
+            typer.echo(line)
+        typer.echo(lg.fdi_summary)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, ClassVar, Literal
 
@@ -61,14 +62,13 @@ def _gm_avar_shape(x):
     return (2.0 * x - 3.0 + 4.0 * np.exp(-x) - np.exp(-2.0 * x)) / (x * x)
 
 
+@lru_cache(maxsize=1)  # ≈ 12 ms of CPU: evaluated on first use, not at every import
 def gm_adev_peak_factor() -> float:
     """max over τ of ADEV_GM(τ)/σ for a first-order Gauss-Markov process (≈ 0.6178 at
     τ ≈ 1.89 T). Used to give a GM bias the datasheet bias instability as its ADEV peak."""
     x = np.linspace(0.5, 5.0, 200001)
     return float(np.sqrt(_gm_avar_shape(x).max()))
 
-
-_GM_PEAK = gm_adev_peak_factor()
 
 PRESET_ALIASES = {"ma20-tg100": "paper", "ma20-like": "paper", "tg100-like": "paper"}
 """Alternative names of shipped presets (the paper's MA-20 / TG-100-like modules)."""
@@ -146,7 +146,7 @@ class SensorParams:
         if B <= 0.0 or self.bias_instability_model == "none":
             return np.zeros(0), np.zeros(0)
         if self.bias_instability_model == "gauss_markov":
-            return np.array([FLICKER_ADEV_FACTOR * B / _GM_PEAK]), np.array([self.bias_corr_time])
+            return np.array([FLICKER_ADEV_FACTOR * B / gm_adev_peak_factor()]), np.array([self.bias_corr_time])
         decades = math.log10(self.flicker_tau_max / self.flicker_tau_min)
         m = max(1, int(round(decades * self.flicker_per_decade)) + 1)
         if m == 1:
