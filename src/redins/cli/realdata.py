@@ -18,7 +18,6 @@ import math
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 import typer
 
 _READER_HELP = "IMU source of a ULog: auto, combined, instances (raw multi-instance), imu (vehicle_imu)"
@@ -90,6 +89,7 @@ def run_compare(log: Path, out_dir: Path, opts: dict | None = None, aids: tuple[
 def compare_png(real, nav, err, path: Path) -> Path:
     """Attitude (ours vs the log's) and the errors; velocity when the reference has it."""
     import matplotlib
+    import numpy as np
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -222,6 +222,7 @@ def _register_allan(app: typer.Typer) -> None:
         overwrite: bool = typer.Option(False, "--overwrite", help="replace existing outputs (figure, table, preset)"),
     ) -> None:
         """Allan deviation per sensor, fitted noise terms, log-log plot, preset export."""
+        import numpy as np
         from rich.console import Console
 
         from redins.sensors.allan import characterise, plot_allan, to_preset, write_preset
