@@ -189,6 +189,40 @@ def bench_nav_cli_vs_pyins():
            f"({start['a_cpu']:.2f} s CPU; a bare interpreter {start['b_wall']:.3f} s)")
 
 
+_KERNEL_FLOOR = "from redins.core.rotations import euler_to_quat; euler_to_quat(0.0, 0.0, 0.0)"
+"""A process that imports numba and loads one compiled kernel from the warm cache: what any
+command that runs a kernel pays before its own work (numba's import, and on the first cache
+load numba's own registries, including scipy.linalg for its BLAS check)."""
+
+
+@bench
+def bench_nav_startup(runs: int = 7):
+    """Start-up of `redins nav` from a warm cache: the whole CLI process on a 1 s log
+    (100 epochs: reading, fusing and writing cost nothing), against the kernel floor
+    (:data:`_KERNEL_FLOOR`) run in turn, and a bare interpreter. The children write and read
+    .pyc files as an installed package does (PYTHONDONTWRITEBYTECODE unset for them)."""
+    exe = str(Path(sys.executable).parent / "redins")
+    saved = os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            short, _ = _hour_log(Path(d), hours=1.0 / 3600.0)
+            nav = [exe, "nav", str(short), "--out", str(Path(d) / "s.parquet"), "--overwrite"]
+            load0 = os.getloadavg()[0]
+            res = paired_medians(nav, [sys.executable, "-c", _KERNEL_FLOOR], runs=runs, warmup=2)
+            bare = [_child_times([sys.executable, "-c", "pass"]) for _ in range(runs)]
+            load1 = os.getloadavg()[0]
+    finally:
+        if saved is not None:
+            os.environ["PYTHONDONTWRITEBYTECODE"] = saved
+    bare_wall = float(np.median([b[0] for b in bare]))
+    record(f"redins nav start-up from a warm cache: the CLI on a 1 s log (whole process, median of {runs})",
+           res["a_wall"], "s", "≤ 0.5 s", res["a_wall"] <= 0.5,
+           f"({res['a_cpu']:.2f} s CPU; the kernel floor — a process importing numba and loading one cached "
+           f"kernel — {res['b_wall']:.2f} s wall / {res['b_cpu']:.2f} s CPU, nav / floor {res['ratio_wall']:.2f}× "
+           f"wall, {res['ratio_cpu']:.2f}× CPU (medians of {runs} pairs); a bare interpreter {bare_wall:.3f} s; "
+           f"load average {load0:.1f} → {load1:.1f})")
+
+
 def _peak_rss_mb_of(code: str) -> tuple[float, float, float]:
     """Run ``code`` in a fresh interpreter; return (wall time it reports, peak RSS MB,
     process CPU time it reports (0 if none): on this shared machine the CPU time is the
