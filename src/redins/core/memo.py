@@ -3,8 +3,10 @@
 The FDI thresholds, the filter's innovation gates and the minimum detectable bias need a
 handful of χ² quantiles and noncentralities (:mod:`redins.core.chi2`,
 :func:`redins.geometry.axes.noncentrality`). Evaluating them imports ``scipy.special``
-and ``scipy.optimize``, ≈ 0.2-0.4 s of CPU at every start of ``redins nav`` for a few
-numbers that never change. :func:`disk_memo` keeps each result in a small JSON table
+and ``scipy.optimize`` — in a process that has numba already, ≈ 0.19 s of CPU for the
+first and 0.15-0.20 s more for the second on the 2-core development machine (``import
+time, numba`` then ``time.process_time()`` around each import) — at every start of
+``redins nav``, for a few numbers that never change. :func:`disk_memo` keeps each result in a small JSON table
 beside the compiled kernels (:func:`redins._cache.memo_path`: one file per version of the
 sources), keyed by the function, its arguments and the versions of the packages that
 compute it; a later run reads the number back, bit for bit (a float's ``repr``
