@@ -712,7 +712,9 @@ def _pack(groups: list[SourceGroup]):
     rbaro = np.array([g.rbaro for g in groups], float)
     rmag = np.array([g.rmag for g in groups], float)
     aid = np.array([g.aid for g in groups], dtype=np.int64)
-    return Pis, ns, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa, rgp, rgv, rbaro, rmag, aid
+    # bit 0: gyro, bit 1: accelerometer white noise (the kernel skips the others' zero PSD)
+    wflag = np.array([int(np.any(g.Wg)) | 2 * int(np.any(g.Wa)) for g in groups], dtype=np.int64)
+    return Pis, ns, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa, rgp, rgv, rbaro, rmag, aid, wflag
 
 
 def _is_constant(g: SourceGroup) -> bool:

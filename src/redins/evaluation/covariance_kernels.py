@@ -53,10 +53,11 @@ N_ROLE = 20
 #   traj  = (x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0, mag_n): the
 #           Trajectory's arrays (see :class:`Trajectory`), mag_n as a float
 #   groups = (Pis, ns, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa, rgp, rgv,
-#           rbaro, rmag, aid): every group, stacked and padded (:func:`_pack`)
+#           rbaro, rmag, aid, wflag): every group, stacked and padded (:func:`_pack`)
 #   src   = (kind, sidx, ttype, dirv, tau): one group's source states
 #   qn    = (qi, qj, qv, nq): one group's driving-noise entries (row, column, value, count)
-#   pw    = (R, nzc, M, d, Gq, V, Wx, fx, fI, fIx): scratch of the propagation
+#   pw    = (R, nzc, M, d, Gq, V, Wx, cw, Rt, Q9): scratch of the propagation
+#   tf    = (dec, gmf, fx, fI, fIx): one group's factors over the interval (_t_factors)
 #   uw    = (idx, h, ph, k, hi, hv, av, kx): scratch of the scalar updates
 _NNAV = 9
 """Navigation-error states δr, δv, φ at the head of X (and of the filter's state)."""
@@ -149,12 +150,13 @@ def _bias_col(kd):
 
 
 @njit(cache=True, inline="always")
-def _nav_rows(Phi, n, T, sig_row, src, R, nzc):
-    """The nine navigation rows of the augmented transition over T (s): the filter's core
-    Φ on the navigation error, −Φ on its IMU-bias estimates, and the sources' effect
-    Φ_cols·dir·signal (a Gauss-Markov source by its mean over T) into R; their non-zero
-    columns into nzc. Returns the number of non-zero columns."""
+def _nav_rows(Phi, n, sig_row, src, tf, R, nzc):
+    """The nine navigation rows of the augmented transition over the interval: the filter's
+    core Φ on the navigation error, −Φ on its IMU-bias estimates, and the sources' effect
+    Φ_cols·dir·signal (a Gauss-Markov source by its mean over the interval, tf[1]) into R;
+    their non-zero columns into nzc. Returns the number of non-zero columns."""
     kind, sidx, ttype, dirv, tau = src
+    gmf = tf[1]
     ns = n - NY
     for a in range(_NNAV):
         for c in range(n):
@@ -171,9 +173,7 @@ def _nav_rows(Phi, n, T, sig_row, src, R, nzc):
         kd = kind[i]
         if kd > K_ACCEL:
             continue
-        fac = sig_row[sidx[i]]
-        if ttype[i] == T_GM:
-            fac *= tau[i] / T * (1.0 - math.exp(-T / tau[i]))
+        fac = sig_row[sidx[i]] * gmf[i]
         if fac == 0.0:
             continue
         col = _bias_col(kd)
@@ -186,19 +186,16 @@ def _nav_rows(Phi, n, T, sig_row, src, R, nzc):
 
 
 @njit(cache=True, inline="always")
-def _transition_cov(Pi, n, dg, T, src, R, nzc, nnz, M, d, Rt, Q9):
+def _transition_cov(Pi, n, dg, tf, R, nzc, nnz, M, d, Rt, Q9):
     """Π ← ΦΠΦᵀ: the navigation rows R (nnz non-zero columns nzc), a diagonal transition
-    elsewhere (the filter's dg on its aid states ≥ 15, 1 on its IMU-bias estimates, e^(−T/τ)
-    on Gauss-Markov sources, 1 on constants and random walks)."""
-    kind, sidx, ttype, dirv, tau = src
+    elsewhere (the filter's dg on its aid states ≥ 15, 1 on its IMU-bias estimates, the
+    sources' tf[0]: e^(−T/τ) on Gauss-Markov sources, 1 on constants and random walks)."""
+    dec = tf[0]
     ns = n - NY
-    for i in range(n):
-        d[i] = 1.0
     for i in range(_NNAV, NY):
         d[i] = dg[i] if i >= _ekf.NCORE else 1.0
     for i in range(ns):
-        if ttype[i] == T_GM:
-            d[NY + i] = math.exp(-T / tau[i])
+        d[NY + i] = dec[i]
     # ---- M = R Π (9 × n), along the rows of Π (each row of Π read once)
     for a in range(_NNAV):
         Ma = M[a]
@@ -249,47 +246,61 @@ def _transition_cov(Pi, n, dg, T, src, R, nzc, nnz, M, d, Rt, Q9):
 
 
 @njit(cache=True, inline="always")
-def _white_q(Pi, ci, Wg, Wa, T):
-    """White sensor noise on δv and φ over T (s): (∫C dt) W (∫C dt)ᵀ / T with the fused
-    accelerometer (Wa) and gyro (Wg) PSDs, body axes."""
+def _white_q(Pi, ci, W, o, T, cw):
+    """White sensor noise over T (s) on the three states from o (δv: 3, φ: 6):
+    (∫C dt) W (∫C dt)ᵀ / T with the fused PSD W (body axes); cw (3, 3) scratch."""
+    for r_ in range(3):
+        for k2 in range(3):
+            s = 0.0
+            for k1 in range(3):
+                s += ci[3 * r_ + k1] * W[k1, k2]
+            cw[r_, k2] = s
     for r_ in range(3):
         for c_ in range(3):
-            sv = 0.0
-            sa = 0.0
-            for k1 in range(3):
-                for k2 in range(3):
-                    cc = ci[3 * r_ + k1] * ci[3 * c_ + k2]
-                    sv += cc * Wa[k1, k2]
-                    sa += cc * Wg[k1, k2]
-            Pi[3 + r_, 3 + c_] += sv / T
-            Pi[6 + r_, 6 + c_] += sa / T
+            s = 0.0
+            for k2 in range(3):
+                s += cw[r_, k2] * ci[3 * c_ + k2]
+            Pi[o + r_, o + c_] += s / T
+
+
+@njit(cache=True)
+def _t_factors(T, groups, tf):
+    """The sources' factors over an interval of T (s), per group and source (exact GM / RW
+    discretisation, with the integral's noise): tf = (dec: e^(−T/τ) (1 for constants and
+    random walks), gmf: a Gauss-Markov state's mean over T per unit start value (else 1),
+    fx (state), fI (∫x dt), fIx (their covariance) of the driving variance); computed
+    once per distinct T."""
+    ns, ttype, tau = groups[1], groups[4], groups[6]
+    dec, gmf, fx, fI, fIx = tf
+    for g in range(ns.shape[0]):
+        for i in range(ns[g]):
+            ti = ttype[g, i]
+            if ti == T_GM:
+                tu = tau[g, i]
+                ex = math.exp(-T / tu)
+                dec[g, i] = ex
+                gmf[g, i] = tu / T * (1.0 - ex)
+                fx[g, i] = 1.0 - ex * ex
+                fI[g, i] = tu * tu * (2.0 * T / tu - 3.0 + 4.0 * ex - ex * ex)
+                fIx[g, i] = tu * (1.0 - ex) * (1.0 - ex)
+            elif ti == T_RW:
+                dec[g, i], gmf[g, i] = 1.0, 1.0
+                fx[g, i] = T
+                fI[g, i] = T * T * T / 3.0
+                fIx[g, i] = T * T / 2.0
+            else:
+                dec[g, i], gmf[g, i] = 1.0, 1.0
+                fx[g, i], fI[g, i], fIx[g, i] = 0.0, 0.0, 0.0
 
 
 @njit(cache=True, inline="always")
-def _source_factors(Phi, T, sig_row, src, ns, Gq, fx, fI, fIx):
-    """Per source state the factors of its block's driving variance over T (s) (exact GM /
-    RW discretisation, with the integral's noise): fx (state), fI (∫x dt), fIx (their
-    covariance); and Gq = Φ_cols·dir·signal / T, through which the navigation rows see
-    ∫x dt."""
+def _source_gq(Phi, T, sig_row, src, ns, Gq):
+    """Gq = Φ_cols·dir·signal / T per driven source (zero for constants and aid sources),
+    through which the navigation rows see ∫x dt over T (s)."""
     kind, sidx, ttype, dirv, tau = src
     for i in range(ns):
-        ti = ttype[i]
-        if ti == T_GM:
-            tu = tau[i]
-            ex = math.exp(-T / tu)
-            fx[i] = 1.0 - ex * ex
-            fI[i] = tu * tu * (2.0 * T / tu - 3.0 + 4.0 * ex - ex * ex)
-            fIx[i] = tu * (1.0 - ex) * (1.0 - ex)
-        elif ti == T_RW:
-            fx[i] = T
-            fI[i] = T * T * T / 3.0
-            fIx[i] = T * T / 2.0
-        else:
-            fx[i] = 0.0
-            fI[i] = 0.0
-            fIx[i] = 0.0
         kd = kind[i]
-        if kd > K_ACCEL or ti == T_CONST:
+        if kd > K_ACCEL or ttype[i] == T_CONST:
             for a in range(_NNAV):
                 Gq[a, i] = 0.0
             continue
@@ -301,11 +312,13 @@ def _source_factors(Phi, T, sig_row, src, ns, Gq, fx, fI, fIx):
 
 
 @njit(cache=True, inline="always")
-def _source_q(Pi, qn, src, ns, Gq, V, Wx, fx, fI, fIx):
+def _source_q(Pi, qn, src, ns, Gq, V, Wx, tf):
     """The sources' driving noise (entries qn) over the interval: on the source states and,
-    through Gq, on the navigation rows (cross terms Wx, navigation block V·Gqᵀ)."""
+    through Gq, on the navigation rows (cross terms Wx, navigation block V·Gqᵀ); tf the
+    group's factors (:func:`_t_factors`)."""
     qi, qj, qv, nq = qn
     kind, sidx, ttype, dirv, tau = src
+    fx, fI, fIx = tf[2], tf[3], tf[4]
     for j in range(ns):
         for a in range(_NNAV):
             V[a, j] = 0.0
@@ -335,17 +348,23 @@ def _source_q(Pi, qn, src, ns, Gq, V, Wx, fx, fI, fIx):
 
 
 @njit(cache=True)
-def _prop_group(Pi, n, Phi, dg, T, sig_row, ci, src, qn, Wg, Wa, pw):
+def _prop_group(Pi, n, Phi, dg, T, sig_row, ci, src, qn, Wg, Wa, wflag, tf, pw):
     """Π ← ΦΠΦᵀ + Q for one group (n = NY + its sources) over the interval T (s) (Φ: the
     filter's core transition on the navigation rows, the sources' own dynamics
-    elsewhere); sig_row: the interval's signals, ci its ∫C_b→n dt (s, row-major)."""
-    R, nzc, M, d, Gq, V, Wx, fx, fI, fIx, Rt, Q9 = pw
+    elsewhere); sig_row: the interval's signals, ci its ∫C_b→n dt (s, row-major); wflag:
+    bit 0 the group has gyro, bit 1 accelerometer white noise; tf: its factors over T
+    (:func:`_t_factors`)."""
+    R, nzc, M, d, Gq, V, Wx, cw, Rt, Q9 = pw
     ns = n - NY
-    nnz = _nav_rows(Phi, n, T, sig_row, src, R, nzc)
-    _transition_cov(Pi, n, dg, T, src, R, nzc, nnz, M, d, Rt, Q9)
-    _white_q(Pi, ci, Wg, Wa, T)
-    _source_factors(Phi, T, sig_row, src, ns, Gq, fx, fI, fIx)
-    _source_q(Pi, qn, src, ns, Gq, V, Wx, fx, fI, fIx)
+    nnz = _nav_rows(Phi, n, sig_row, src, tf, R, nzc)
+    _transition_cov(Pi, n, dg, tf, R, nzc, nnz, M, d, Rt, Q9)
+    if wflag & 2:
+        _white_q(Pi, ci, Wa, 3, T, cw)
+    if wflag & 1:
+        _white_q(Pi, ci, Wg, 6, T, cw)
+    if ns > 0:
+        _source_gq(Phi, T, sig_row, src, ns, Gq)
+        _source_q(Pi, qn, src, ns, Gq, V, Wx, tf)
 
 
 @njit(cache=True)
@@ -643,11 +662,12 @@ def _run(Pf, filt, traj, groups, out, cg):
     par, model = filt
     x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0, mag_n = traj
     Pis, ns = groups[0], groups[1]
-    Wg, Wa = groups[11], groups[12]
+    Wg, Wa, wflag = groups[11], groups[12], groups[18]
     out_slot = out[0]
     nint = T.shape[0]
     G = Pis.shape[0]
     nmax = Pis.shape[1]
+    nsm = nmax - NY
     acc = np.zeros(_ekf.N_ACC)
     est = np.zeros(NX)
     A = np.empty((_ekf.NCORE, _ekf.NCORE))
@@ -655,8 +675,9 @@ def _run(Pf, filt, traj, groups, out, cg):
     Mw = np.empty((_NNAV, NX))
     dg = np.ones(NX)
     pws = (np.zeros((_NNAV, nmax)), np.zeros(nmax, dtype=np.int64), np.zeros((_NNAV, nmax)), np.ones(nmax),
-           np.zeros((_NNAV, nmax)), np.zeros((_NNAV, nmax)), np.zeros((_NNAV, nmax)), np.zeros(nmax),
-           np.zeros(nmax), np.zeros(nmax), np.zeros((nmax, _NNAV)), np.zeros((_NNAV, _NNAV)))
+           np.zeros((_NNAV, nmax)), np.zeros((_NNAV, nmax)), np.zeros((_NNAV, nmax)), np.zeros((3, 3)),
+           np.zeros((nmax, _NNAV)), np.zeros((_NNAV, _NNAV)))
+    tf = (np.ones((G, nsm)), np.ones((G, nsm)), np.zeros((G, nsm)), np.zeros((G, nsm)), np.zeros((G, nsm)))
     uw = (np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.empty(NX), np.empty(NX),
           np.zeros(_N_HIMAX, dtype=np.int64), np.zeros(_N_HIMAX), np.empty(nmax), np.empty(NY))
     Gc = cg[0].shape[0]
@@ -664,9 +685,13 @@ def _run(Pf, filt, traj, groups, out, cg):
     cw = (np.zeros((_NNAV, nsc)), np.zeros(nsc))
     t_last_gv = -1e30
     tnow = 0.0
+    t_f = -1.0  # the interval length tf was computed for
     for j in range(nint):
         Tj = T[j]
         tnow += Tj
+        if Tj != t_f:
+            _t_factors(Tj, groups, tf)
+            t_f = Tj
         acc[A_T] = Tj
         for c in range(3):
             acc[A_FN + c] = fn[j, c]
@@ -676,7 +701,7 @@ def _run(Pf, filt, traj, groups, out, cg):
         _ekf._propagate(Pf, xr, est, acc, par, model, A, Phi, Mw, dg)
         for g in range(G):
             _prop_group(Pis[g], NY + ns[g], Phi, dg, Tj, sig[j], ci[j], _group_src(groups, g), _group_qn(groups, g),
-                        Wg[g], Wa[g], pws)
+                        Wg[g], Wa[g], wflag[g], (tf[0][g], tf[1][g], tf[2][g], tf[3][g], tf[4][g]), pws)
         for g in range(Gc):
             _prop_const(cg[0][g], cg[1][g], Phi, dg, sig[j], (cg[2][g], cg[3][g], cg[4][g], cg[5][g], cg[6][g]), cw[0])
         if gnss[j] > 0.0:
