@@ -147,3 +147,48 @@ def test_constant_groups_as_sensitivity_equal_the_augmented_pass():
         assert np.max(np.abs(d_s - d_f) / d_tot) < 1e-6
         assert np.max(d_f / d_tot) > 1e-4  # the group is not negligible somewhere
     np.testing.assert_allclose(r_s.vb, r_f.vb, rtol=1e-6, atol=0.0)
+
+
+@pytest.mark.slow
+def test_fused_error_at_rest_is_the_truth_models():
+    """The truth model's covariance of the fused IMU error (L = M(HᵀH)⁻¹Hᵀ of the module
+    errors, body axes) against the simulator's own draws: the mean fused error over the
+    60-s alignment at rest of 60 seeds, pyramid. Predicted: every group's states through
+    their directions and the resting signals, the white noise as W/T. The sample variance
+    over the seeds per axis, divided by the prediction and averaged over the three axes, is
+    1 within its sampling spread (χ² with 3·59 degrees of freedom: σ ≈ 0.11; bound 3.5σ).
+    Its resolution: a gross error of the mapping (a lost factor, a wrong scale) fails it;
+    the geometry's own 1.24 on two axes is below it (docs/evaluation.md: 150 seeds per axis)."""
+    from redins.evaluation.campaign import _make_sims
+    from redins.evaluation.covariance import build_truth_model
+    from redins.evaluation.covariance_kernels import K_ACCEL, K_GYRO
+
+    spec = load_campaign("short-outage")
+    T_al = float(spec.align_s)
+    traj, sim = build_trajectory(spec, "pyramid")
+    tm = build_truth_model(traj, sim, "pyramid")
+    L = {K_GYRO: tm.L_gyro, K_ACCEL: tm.L_accel}
+    Mh = {K_GYRO: sim.h_gyro @ sim.mount.T, K_ACCEL: sim.h_accel @ sim.mount.T}
+    pred = {}
+    for kind in (K_GYRO, K_ACCEL):
+        C = np.zeros((3, 3))
+        for g in tm.groups:
+            sel = np.flatnonzero(g.kind == kind)
+            if sel.size:
+                D = g.dirv[sel].T * traj.sig0[g.sidx[sel]]
+                C += D @ g.P0[np.ix_(sel, sel)] @ D.T
+            C += (g.Wg if kind == K_GYRO else g.Wa) / T_al
+        pred[kind] = np.diag(C)
+    n = 60
+    means = {K_GYRO: [], K_ACCEL: []}
+    for seed in range(1, n + 1):
+        s = _make_sims(spec, seed, ["pyramid"])[0]
+        blk = next(s.blocks(spec.chunk_s, with_adc=False, until=T_al + 1.0))
+        k = (blk.truth.t <= T_al + 1e-9) & (blk.truth.t > blk.truth.t[0])
+        for kind, x, u in ((K_GYRO, blk.imu[0], blk.truth.dtheta), (K_ACCEL, blk.imu[1], blk.truth.dv)):
+            e = (x - (u * s.nav_rate) @ Mh[kind].T)[k] @ L[kind].T
+            means[kind].append(e.mean(axis=0))
+    assert spec.chunk_s >= T_al  # the alignment window inside the first block
+    for kind in (K_GYRO, K_ACCEL):
+        r = np.mean(np.var(np.array(means[kind]), axis=0, ddof=1) / pred[kind])
+        assert abs(r - 1.0) < 3.5 * math.sqrt(2.0 / (3 * (n - 1))), (kind, r)
