@@ -79,7 +79,7 @@ _HOLD_SIZE = 1 + _N_CMD
 """Floats of the steady-window memory ``hold``: a valid flag, then the command state."""
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _window_cmd_states(a, b, xs, fl, hints, hold):
     """The command states at the first and last nodes of the window [a, b] (s) and whether
     the window is steady: every channel in the same hold at both nodes (no transition
@@ -112,7 +112,7 @@ def _window_cmd_states(a, b, xs, fl, hints, hold):
     return cs_first, cs_last, steady
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _window_values(a, b, xs, fl, vals, hints, hold):
     """The value components (layout above) of the exact kinematics at the window's
     Chebyshev nodes t_j = mid + half·xs[j] into the rows of vals (SI units)."""

@@ -138,7 +138,7 @@ def _gust(gco, hs, t):
     return v0, v1, v2, d1 / hs, d2 / hs
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _cmd_state(t, segV, segG, segR, chiR, segW, init, par, hints):
     """The part of the kinematics at t that depends on t only through the command
     channels (V, γ, r, χ, w and their rates): velocity, acceleration, coordinated bank,
@@ -201,7 +201,7 @@ def _cmd_state(t, segV, segG, segR, chiR, segW, init, par, hints):
             crabd)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _node_rest(t, cs, grid, par, gco):
     """_node from the command state cs = _cmd_state(t, ...)."""
     (gam, gamd, r, chi, w, wd, cc, sc, vn, ve, vd, an, ae, ad, tb, phic, phicd, alpha, alphad, crab,
