@@ -3,13 +3,16 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+UV := $(BIN)/python -m uv
 
 .PHONY: run test test-fast docs bench bench-foreign golden install clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[all]'
+	@# uv installs the same packages as pip, downloading and unpacking in parallel (README:
+	@# how long an install takes); pip does it alone where uv cannot be had or fails
+	( $(BIN)/python -m pip install -q 'uv>=0.5' && $(UV) pip install -q --python $(BIN)/python -e '.[all]' ) \
+	  || ( $(BIN)/python -m pip install -q --upgrade pip && $(BIN)/python -m pip install -q -e '.[all]' )
 	touch $(STAMP)
 
 install: $(STAMP)
