@@ -545,14 +545,10 @@ by_file = {os.path.realpath(getattr(m, '__file__', '') or ''): m for m in list(s
            if getattr(m, '__name__', '').startswith('redins')}
 kern = {}
 for (fn, _line, name), (_cc, _nc, tt, _ct, _callers) in pstats.Stats(pr).stats.items():
-    if fn == '~' and name.startswith('<built-in method redins.'):
-        # a kernel called through its compiled entry point (chain.jitcall.Direct)
-        key = name[len('<built-in method '):-1]
-    else:
-        mod = by_file.get(os.path.realpath(fn))
-        if mod is None or not isinstance(getattr(mod, name, None), CPUDispatcher):
-            continue
-        key = mod.__name__ + '.' + name
+    mod = by_file.get(os.path.realpath(fn))
+    if mod is None or not isinstance(getattr(mod, name, None), CPUDispatcher):
+        continue
+    key = mod.__name__ + '.' + name
     kern[key] = kern.get(key, 0.0) + tt
 print('KERNELS', json.dumps({'cpu': min(cpu), 'kernels': kern}))
 """

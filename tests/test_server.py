@@ -923,55 +923,6 @@ def test_one_epoch_values_are_the_array_path_bits(tmp_path, monkeypatch):
     assert seen["n"] == srv.stats.epochs > 300 and seen["baro"] > 0
 
 
-def test_fdi_kernel_direct_call_equals_the_dispatcher():
-    """FaultManager.process calls _fdi_kernel through the compiled overload of its
-    argument types (chain.jitcall.Direct): the same outputs and state updates as calls
-    through the numba dispatcher; anything that is not a compiled dispatcher is called as
-    it is."""
-    import copy
-
-    from redins.nav import fdi as F
-    from redins.nav.jitcall import Direct, entry
-    from redins.geometry.axes import from_sidecar
-
-    h, _, _ = from_sidecar({"gyro": "pyramid", "accel": "pyramid", "mounting": "upright"}, "test")
-    fm = F.FaultManager(h, "gyro", 1e-3, 0.01)
-    rng = np.random.default_rng(1)
-    z = rng.normal(0.0, 1e-3, (400, h.shape[0]))
-    z[200:, 1] += 0.05  # a fault: detection, pending alarm
-    z[50, 2] = np.nan
-    fm.process(z[:10])  # through the dispatcher at least once: compiled or loaded
-    direct = F._FDI_KERNEL.fn
-    assert direct is not None and direct is not F._fdi_kernel  # the entry point
-    a, b = copy.deepcopy(fm), copy.deepcopy(fm)
-    outs = []
-    old = F._FDI_KERNEL
-    for mgr, kern in ((a, F._fdi_kernel), (b, direct)):
-        k = Direct(F._fdi_kernel)
-        k.fn = kern
-        F._FDI_KERNEL = k
-        try:
-            outs.append([mgr.process(z[i:i + 7], t=np.arange(i, i + 7) * 0.01) for i in range(10, 400, 7)])
-        finally:
-            F._FDI_KERNEL = old
-    for x, y in zip(*outs):
-        for f in ("excluded", "latched", "alarm", "stat", "dof", "threshold", "candidate", "var"):
-            assert np.array_equal(getattr(x, f), getattr(y, f), equal_nan=True), f
-    for f in ("latched", "zprev", "run_same", "sp", "sm", "ist", "fst", "sum_r", "rbase", "r_last"):
-        assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True), f
-    assert any(o.alarm.any() for o in outs[0])
-    # the first call resolves the overload of its own argument types
-    k = Direct(F._noise_runs)
-    args = (np.ones((2, 4)), np.ones(4), 5.0, np.zeros(4, bool), np.zeros(4, np.int64), 3, np.zeros(2, np.int64))
-    k.first(args)
-    assert k.fn is entry(F._noise_runs, args) is not None and k.fn is not F._noise_runs
-    k2 = Direct(len)  # not a dispatcher: kept as it is
-    assert k2.first(([1, 2],)) == 2 and k2.fn is len
-
-
-# ---------------------------------------------------------------------------------------
-# the output-encoder protocol: a new output without touching the server
-# ---------------------------------------------------------------------------------------
 def test_registered_toy_encoder_gets_datagrams_and_unknown_kinds_are_refused(tmp_path, monkeypatch):
     """A toy protocol registered in the test (kind ``toy``: the epoch's t, lat, lon, alt as
     four doubles at ``rate_hz``) gets datagrams from the server, configured in the serve

@@ -47,7 +47,6 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from redins.geometry import axes as geo
 from redins.nav.fusion import OnlineNoise, normal_solve, wls_fuse, wls_fuse_static, KalmanFusion
-from redins.nav.jitcall import Direct
 from redins.core.chi2 import chi2
 
 __all__ = [
@@ -313,8 +312,80 @@ def cusum_design(a: float, arl: float, nu_min: float = 0.0, _cache: bool = True)
 # the per-epoch kernel
 # --------------------------------------------------------------------------------------
 
+# The per-epoch kernel is a loop over small compiled steps, in the order of the layers:
+# signal checks (``_signal_runs``, ``_signal_latch``), parity statistic (``_use_set``,
+# ``_static_solve``, ``_residual``, ``_parity_stat``), CUSUM (``_cusum_step``), baseline
+# (``_baseline_step``), pending alarm (``_pending_step``) and isolation (``_glt_snapshot``,
+# ``_glt_accumulated``, ``_isolation_step``); ``_parity_epoch`` runs the statistical
+# layers of one epoch and ``_fdi_kernel`` the epochs of a block.
+#
+# Its inputs are a few plain arrays grouped by role, with named rows and slots (the
+# constants below), so that a call passes a dozen contiguous arrays: the numba dispatcher
+# types each argument on every call (a 1-epoch block per call on the real-time path), and
+# a tuple of arrays costs a reference-count pair per member wherever it is unpacked.
+# Units: u = the unit of the readings (rad/s gyros, m/s² accelerometers), instrument
+# frame, epoch rate; N sensors, m epochs.
+#
+#   z (m, N) f8 u (NaN = no reading); flags (m, N) u1 F_* bits; h (N, 3) unit axes;
+#   M0 (N, N) 1/u² static residual weight of the active set; thr (2, N+1) by dof:
+#   row _T_CHI2 χ² thresholds, row _T_ISO consistency thresholds of the isolation
+#   cs (_NCS, N) f8 per-sensor configuration, rows _CS_*: sig2 u² noise variance of an
+#       epoch value, w0 = 1/sig2, tol u stuck tolerance, full u saturation level,
+#       nu / hc CUSUM reference value and threshold (standardised units)
+#   ks (_NKS, N) i8 per-sensor configuration, rows _KS_*: dead / stuck run lengths
+#       (epochs), noise visible on the lattice (0/1)
+#   cf (_NCF,) f8 scalar configuration, slots _CF_*; ci (_NCI,) i8 slots _CI_*
+#   sb (_NSB, N) bool state, rows _SB_*: latched, have a previous reading
+#   sk (_NSK, N) i8 state, rows _SK_*: the signal-check runs (epochs) and the R_* reason
+#       of a sensor latched in the last epoch processed (0 = none)
+#   sf (_NSF, N) f8 state, rows _SF_*: previous reading u, CUSUM sums S⁺ S⁻, pending
+#       residual sum u, baseline r̄ u, residual of the last full epoch u
+#   ist (9,) i8 slots _I_*; fst (1,) f8 slot _F_BASEV
+#   out (_NOUT, m) i8 per-epoch outputs, rows _O_*: excluded bits, ALARM_* bits, dof,
+#       isolated candidate; stat (m,) f8 χ² statistic (NaN: no test)
+
+_CS_SIG2, _CS_W0, _CS_TOL, _CS_FULL, _CS_NU, _CS_HC = range(6)
+_NCS = 6
+_KS_DEAD, _KS_STUCK, _KS_VISIBLE = range(3)
+_NKS = 3
+#: leakage variance factors (κσ_sf)², (κσ_mis)² rad²; the "quiet" leak ratio; the GLT
+#: margin; the baseline gain per epoch; the baseline variance below which the CUSUM runs;
+#: the slow residual variance (standardised)
+_CF_KSF2, _CF_KMIS2, _CF_QUIET, _CF_MARGIN, _CF_LAM, _CF_GATE, _CF_SLOW2 = range(7)
+_NCF = 7
+#: switches (0/1): leakage inflation, detection, isolation, CUSUM, baseline; epochs:
+#: isolation confirmations, status / missing / saturation latch runs, alarm-free epochs
+#: that clear a pending alarm, accumulated epochs before the accumulated GLT
+(_CI_LEAK, _CI_DETECT, _CI_ISO, _CI_CUSUM, _CI_BASE, _CI_CONFIRM, _CI_STATUS, _CI_MISSING,
+ _CI_SAT, _CI_CLEAR, _CI_ACCUM) = range(11)
+_NCI = 11
+_T_CHI2, _T_ISO = 0, 1
+_SB_LATCHED, _SB_PREV = 0, 1
+_NSB = 2
+_SK_SAME, _SK_ZERO, _SK_STATUS, _SK_MISSING, _SK_SAT, _SK_EVENT = range(6)
+_NSK = 6
+_SF_ZPREV, _SF_SP, _SF_SM, _SF_SUMR, _SF_RBASE, _SF_RLAST = range(6)
+_NSF = 6
+_O_EXCL, _O_ALARM, _O_DOF, _O_CAND = range(4)
+_NOUT = 4
+
+#: smallest M_kk / w_k for which a sensor's residual is testable (not in the null space)
+_MKK_MIN = 1e-14
+#: the CUSUM counts as "moving" (the baseline freezes) above this fraction of its threshold
+_CUSUM_WARN = 0.25
+#: two isolation candidates must not be (nearly) fully correlated
+_RHO_MAX = 1.0 - 1e-6
+#: sensors needed for a 3-axis solution, for a parity test (1 dof), for isolation (2 dof)
+_N_FIX, _N_PARITY, _N_ISOLATE = 3, 4, 5
+
+#: the decorator of the kernel's steps: compiled, cached, and inlined into their caller in
+#: numba's IR (a step's array arguments then cost no reference-count pair per epoch)
+_step = njit(cache=True, inline="always", error_model="numpy")
+
+
 @njit(cache=True)
 def _bits(mask):
+    """Bit field of a (N,) bool mask: bit k set where mask[k]."""
     b = 0
     for k in range(mask.shape[0]):
         if mask[k]:
@@ -347,7 +418,7 @@ def _noise_runs(var, sig2, ratio_max, latched, run, k_noise, alarm):
             if run[k] >= k_noise:
                 hit = True
         if hit:
-            alarm[i] |= 16
+            alarm[i] |= ALARM_NOISE
 
 
 @njit(cache=True)
@@ -369,381 +440,583 @@ def _rank3_without(h, latched, k):
     return det >= 1e-6 * (tr / 3.0) ** 3
 
 
-@njit(cache=True)
-def _fdi_kernel(i0, z, flags, h, sig2, w0, M0,
-                leak, ksf2, kmis2, quiet_leak, thr, thr_c, detect, iso, margin, confirm,
-                k_stuck, k_dead, k_status, k_missing, k_sat, k_clear, accum_min,
-                tol, noise_visible, full_scale, cusum_on, nu, hc, use_base, lam_base, base_gate, slow2,
-                latched, zprev, have_prev, run_same, run_zero, run_status, run_missing, run_sat,
-                sp, sm, ist, fst, sum_r, rbase, r_last,
-                excl, alarm, stat, dof_out, cand_out, ev_mask, ev_reason):
-    """Process epochs i0.. of z until the end or until an exclusion is latched.
-    Returns (index of the next epoch to process, 1 if an exclusion was latched)."""
+# ---------------------------------------------------------------- step: signal checks
+
+@_step
+def _signal_runs(z, flags, i, act, cs, sb, sk, sf, soft):
+    """Advance the signal-check runs of every active sensor over epoch i and mark the
+    readings that cannot be used in it (NaN, status bit, saturated).
+
+    Parameters
+    ----------
+    z, flags : (m, N) float64, (m, N) uint8
+        The block's readings (u, NaN = none) and input flags (``F_*``).
+    i : int
+        The epoch.
+    act : (N,) bool
+        Sensors not latched out.
+    cs : (_NCS, N) float64
+        Per-sensor configuration (``tol``, ``full`` used).
+    sb, sk, sf : state arrays
+        ``have_prev``, the runs and the previous readings, updated in place.
+    soft : (N,) bool
+        Out: True where an active sensor's reading is masked in this epoch.
+
+    Returns
+    -------
+    int
+        The number of masked readings.
+    """
+    n = z.shape[1]
+    # an epoch in which no active sensor has a reading is an input gap (lost packets,
+    # a stalled bus), not a fault of each sensor: it neither extends nor resets the
+    # missing runs
+    n_read = 0
+    for k in range(n):
+        if act[k] and not np.isnan(z[i, k]):
+            n_read += 1
+    nsoft = 0
+    for k in range(n):
+        soft[k] = False
+        if not act[k]:
+            continue
+        zk = z[i, k]
+        f = flags[i, k]
+        isn = np.isnan(zk)
+        st = (f & F_STATUS) != 0
+        sat = (f & F_SAT) != 0 or ((not isn) and abs(zk) >= cs[_CS_FULL, k])
+        s_k = isn or st or sat
+        soft[k] = s_k
+        if s_k:
+            nsoft += 1
+        if not isn:
+            sk[_SK_MISSING, k] = 0
+        elif n_read > 0:
+            sk[_SK_MISSING, k] += 1
+        sk[_SK_STATUS, k] = sk[_SK_STATUS, k] + 1 if st else 0
+        sk[_SK_SAT, k] = sk[_SK_SAT, k] + 1 if sat else 0
+        dflag = (f & F_DEAD) != 0 or ((not isn) and zk == 0.0)
+        sk[_SK_ZERO, k] = sk[_SK_ZERO, k] + 1 if dflag else 0
+        if not isn:
+            # a clipped output is constant because of the saturation, not stuck
+            if sb[_SB_PREV, k] and abs(zk - sf[_SF_ZPREV, k]) <= cs[_CS_TOL, k] and not sat:
+                sk[_SK_SAME, k] += 1
+            else:
+                sk[_SK_SAME, k] = 0
+            sf[_SF_ZPREV, k] = zk
+            sb[_SB_PREV, k] = True
+    return nsoft
+
+
+@_step
+def _stuck_confirmed(z, i, k, act, ks, sk):
+    """An unchanged output of sensor k counts as stuck: at once where its noise is visible
+    on its lattice (``ks[_KS_VISIBLE]``), otherwise only while at least half of the other
+    active sensors with a reading in epoch i (at least one) move."""
+    if ks[_KS_VISIBLE, k] != 0:
+        return True
+    n_oth = 0
+    n_mov = 0
+    for j in range(z.shape[1]):
+        if j == k or not act[j] or np.isnan(z[i, j]):
+            continue
+        n_oth += 1
+        if sk[_SK_SAME, j] < ks[_KS_STUCK, j]:
+            n_mov += 1
+    need = (n_oth + 1) // 2
+    if need < 1:
+        need = 1
+    return n_oth > 0 and n_mov >= need
+
+
+@_step
+def _signal_latch(z, i, h, act, ks, ci, latched, sk):
+    """Latch out every active sensor whose signal-check run reached its length in epoch
+    i — ``R_DEAD``, ``R_STUCK``, ``R_STATUS``, ``R_MISSING``, ``R_SATURATED``, checked in
+    that order — unless the rest could no longer determine the 3-axis vector (the
+    fail-safe floor: the sensor stays in, masked where it has no reading).
+
+    ``z`` (m, N) u the readings; ``h`` (N, 3) axes; ``act`` (N,) bool the sensors active
+    at the start of the epoch; ``ks``, ``ci`` the run lengths; ``latched`` (N,) bool and
+    ``sk[_SK_EVENT]`` (the reason) are written for each sensor latched. Returns
+    (sensors latched, an exclusion refused by the floor)."""
+    nev = 0
+    floor = False
+    for k in range(z.shape[1]):
+        if not act[k]:
+            continue
+        reason = 0
+        if sk[_SK_ZERO, k] >= ks[_KS_DEAD, k]:
+            reason = R_DEAD
+        elif sk[_SK_SAME, k] >= ks[_KS_STUCK, k] and _stuck_confirmed(z, i, k, act, ks, sk):
+            reason = R_STUCK
+        elif sk[_SK_STATUS, k] >= ci[_CI_STATUS]:
+            reason = R_STATUS
+        elif sk[_SK_MISSING, k] >= ci[_CI_MISSING]:
+            reason = R_MISSING
+        elif sk[_SK_SAT, k] >= ci[_CI_SAT]:
+            reason = R_SATURATED
+        if reason != 0:
+            if not _rank3_without(h, latched, k):
+                floor = True
+                continue
+            sk[_SK_EVENT, k] = reason
+            latched[k] = True  # so that a second one in this epoch sees the rest
+            nev += 1
+    return nev, floor
+
+
+# ---------------------------------------------------------------- step: parity statistic
+
+@_step
+def _use_set(z, i, act, soft, sf, use_base, use, zc):
+    """The sensors the parity test uses in epoch i (active, not masked) and their
+    baseline-corrected readings ``zc = z − r̄`` (u; 0 outside the set; r̄ =
+    ``sf[_SF_RBASE]`` when ``use_base``). Writes use (N,) bool and zc (N,). Returns
+    (n_use, use_bits)."""
+    n_use = 0
+    use_bits = np.int64(0)
+    for k in range(z.shape[1]):
+        use[k] = act[k] and not soft[k]
+        if use[k]:
+            n_use += 1
+            use_bits |= np.int64(1) << k
+            zc[k] = z[i, k] - (sf[_SF_RBASE, k] if use_base else 0.0)
+        else:
+            zc[k] = 0.0
+    return n_use, use_bits
+
+
+@_step
+def _static_solve(zc, use, use_bits, h, w0, w0h, last, x0, ninv0):
+    """Static-weight solve x0 = (HᵀW0H)⁻¹HᵀW0·zc over the used sensors (u, instrument
+    frame). The normal matrix depends only on the set, so ninv0 = (HᵀW0H)⁻¹ is kept while
+    ``use_bits`` repeats (``last`` (2,) int64 = [bits of the last set solved, solvable]);
+    the right-hand side uses the same products w0·h (``w0h`` (N, 3)) as
+    :func:`~redins.nav.fusion.normal_solve`, so x0 is bit-identical to a fresh solve.
+    Returns True when the set spans 3-D."""
+    if use_bits != last[0]:
+        last[1] = 1 if normal_solve(zc, h, w0, use, x0, ninv0) else 0
+        last[0] = use_bits
+    elif last[1] != 0:
+        b0 = b1 = b2 = 0.0
+        for k in range(zc.shape[0]):
+            if use[k]:
+                zk = zc[k]
+                b0 += w0h[k, 0] * zk
+                b1 += w0h[k, 1] * zk
+                b2 += w0h[k, 2] * zk
+        x0[0] = ninv0[0, 0] * b0 + ninv0[0, 1] * b1 + ninv0[0, 2] * b2
+        x0[1] = ninv0[1, 0] * b0 + ninv0[1, 1] * b1 + ninv0[1, 2] * b2
+        x0[2] = ninv0[2, 0] * b0 + ninv0[2, 1] * b1 + ninv0[2, 2] * b2
+    return last[1] != 0
+
+
+@_step
+def _residual(zc, use, h, sig2, x0, ninv0, cf, leak, r0, r, d, wd, xe, ninv):
+    """Residual of the static solve and, under motion, its re-weighting by the leakage of
+    the scale-factor and misalignment errors of the current |x|.
+
+    Parameters
+    ----------
+    zc : (N,) float64
+        Baseline-corrected readings, u.
+    use : (N,) bool
+        The sensors used.
+    h, sig2 : (N, 3), (N,)
+        Axes (instrument frame) and noise variances, u².
+    x0, ninv0 : (3,), (3, 3)
+        The static solve (u) and its (HᵀW0H)⁻¹.
+    cf : (_NCF,) float64
+        Scalar configuration (``_CF_KSF2``, ``_CF_KMIS2``, ``_CF_QUIET`` used).
+    leak : bool
+        Inflate the variances by the leakage.
+    r0, r, d, wd, xe, ninv : out
+        r0 (N,) static residual u; r (N,) residual of the inflated-weight solve u; d (N,)
+        inflated variance u²; wd (N,) = 1/d; xe (3,) correction of the inflated solve;
+        ninv (3, 3) its (HᵀWdH)⁻¹. r0, r are zero outside ``use``.
+
+    Returns
+    -------
+    bool
+        ``quiet``: the largest leak variance is ≤ quiet_leak × the noise variance.
+    """
+    ksf2, kmis2 = cf[_CF_KSF2], cf[_CF_KMIS2]
+    n = zc.shape[0]
+    for k in range(n):
+        if use[k]:
+            r0[k] = zc[k] - (h[k, 0] * x0[0] + h[k, 1] * x0[1] + h[k, 2] * x0[2])
+        else:
+            r0[k] = 0.0
+    # leakage-inflated variances
+    x2 = x0[0] * x0[0] + x0[1] * x0[1] + x0[2] * x0[2]
+    lmax = 0.0
+    for k in range(n):
+        d[k] = sig2[k]
+        if use[k] and leak:
+            hx = h[k, 0] * x0[0] + h[k, 1] * x0[1] + h[k, 2] * x0[2]
+            perp = x2 - hx * hx
+            if perp < 0.0:
+                perp = 0.0
+            lk = ksf2 * hx * hx + kmis2 * perp
+            d[k] += lk
+            if lk > lmax * sig2[k]:
+                lmax = lk / sig2[k]
+        wd[k] = 1.0 / d[k]
+    if leak and lmax > 0.0:
+        normal_solve(r0, h, wd, use, xe, ninv)
+        for k in range(n):
+            if use[k]:
+                r[k] = r0[k] - (h[k, 0] * xe[0] + h[k, 1] * xe[1] + h[k, 2] * xe[2])
+            else:
+                r[k] = 0.0
+    else:
+        for a in range(3):
+            for b in range(3):
+                ninv[a, b] = ninv0[a, b]
+        for k in range(n):
+            r[k] = r0[k]
+    return lmax <= cf[_CF_QUIET]
+
+
+@_step
+def _parity_stat(r, wd, use, h, ninv, infl, mkk):
+    """Parity (snapshot χ²) statistic s = rᵀ W r / (1 + v) of the residual and the
+    diagonal of the residual weight M = W − W H (HᵀWH)⁻¹ Hᵀ W.
+
+    r (N,) u residual; wd (N,) 1/u² weights; use (N,) bool; h (N, 3) axes; ninv (3, 3)
+    (HᵀWH)⁻¹ of the used set; infl = 1 + v, the baseline's variance factor. Writes mkk
+    (N,) = M_kk (1/u², 0 outside ``use``). Returns s (dimensionless, χ² with n_use − 3
+    dof for a healthy set)."""
+    s = 0.0
+    for k in range(r.shape[0]):
+        if use[k]:
+            s += r[k] * r[k] * wd[k]
+            hk_n_hk = 0.0
+            for a in range(3):
+                for b in range(3):
+                    hk_n_hk += h[k, a] * ninv[a, b] * h[k, b]
+            mkk[k] = wd[k] - hk_n_hk * wd[k] * wd[k]
+        else:
+            mkk[k] = 0.0
+    return s / infl
+
+
+# ---------------------------------------------------------------- step: CUSUM
+
+@_step
+def _cusum_step(r, wd, mkk, use, infl, cs, sf):
+    """One epoch of the two-sided CUSUM per sensor on the standardised residual
+    y_k = (W r)_k / sqrt(M_kk (1 + v)):  S⁺ ← max(0, S⁺ + y − ν),  S⁻ ← max(0, S⁻ − y − ν).
+
+    r (N,) u residual; wd (N,) 1/u² weights; mkk (N,) 1/u² diagonal of M; use (N,) bool;
+    infl = 1 + v; ``cs[_CS_NU]``, ``cs[_CS_HC]`` reference value and threshold
+    (standardised units); the sums ``sf[_SF_SP]``, ``sf[_SF_SM]`` are updated in place
+    (sensors not used, or untestable, are left as they are). Returns True when a sum is
+    above its threshold."""
+    cus = False
+    for k in range(r.shape[0]):
+        if not use[k] or mkk[k] <= _MKK_MIN * wd[k]:
+            continue
+        y = r[k] * wd[k] / math.sqrt(mkk[k] * infl)
+        nu = cs[_CS_NU, k]
+        sf[_SF_SP, k] = max(0.0, sf[_SF_SP, k] + y - nu)
+        sf[_SF_SM, k] = max(0.0, sf[_SF_SM, k] - y - nu)
+        if sf[_SF_SP, k] > cs[_CS_HC, k] or sf[_SF_SM, k] > cs[_CS_HC, k]:
+            cus = True
+    return cus
+
+
+# ---------------------------------------------------------------- step: baseline
+
+@_step
+def _baseline_step(r0, use, suspicious, cusum_on, use_base, lam_base, cs, sf, ist, fst):
+    """The slow baseline of a full epoch: the healthy mean of the static residual (the
+    turn-on biases as the parity sees them, u), frozen while anything is suspicious.
+
+    Parameters
+    ----------
+    r0 : (N,) float64
+        Static residual of this epoch, u (of the baseline-corrected readings).
+    use : (N,) bool
+        Sensors used.
+    suspicious : bool
+        χ² or CUSUM alarm in this epoch, an alarm pending, or a leak (not quiet).
+    cusum_on, use_base : bool
+        The CUSUM runs (one above ``_CUSUM_WARN``·h, ``cs[_CS_HC]``, also freezes the
+        baseline); the baseline is used.
+    lam_base : float
+        Gain per epoch after the first 1/λ epochs (1/n before).
+    cs, sf, ist, fst : configuration and state
+        ``sf[_SF_RLAST]`` (the residual of the last full epoch, u), ``sf[_SF_RBASE]``,
+        ``fst[_F_BASEV]`` (the baseline's error variance relative to one epoch's
+        residual) and ``ist[_I_NBASE]`` are updated.
+    """
+    n = r0.shape[0]
+    for k in range(n):
+        sf[_SF_RLAST, k] = (r0[k] + (sf[_SF_RBASE, k] if use_base else 0.0)) if use[k] else 0.0
+    if cusum_on and not suspicious:
+        for k in range(n):
+            if use[k] and (sf[_SF_SP, k] > _CUSUM_WARN * cs[_CS_HC, k] or sf[_SF_SM, k] > _CUSUM_WARN * cs[_CS_HC, k]):
+                suspicious = True
+                break
+    if use_base and not suspicious:
+        nb = ist[_I_NBASE] + 1
+        lam = 1.0 / nb
+        if lam < lam_base:
+            lam = lam_base
+        ist[_I_NBASE] = nb
+        for k in range(n):
+            if use[k]:
+                sf[_SF_RBASE, k] += lam * r0[k]
+        fst[_F_BASEV] = (1.0 - lam) * (1.0 - lam) * fst[_F_BASEV] + lam * lam
+
+
+# ---------------------------------------------------------------- step: isolation
+
+@_step
+def _pending_step(chi, cus, full, use, r0, detect, k_clear, sf, ist):
+    """Bookkeeping of the pending alarm (detected, not isolated yet).
+
+    A χ² or CUSUM alarm (``chi``, ``cus``) raises it when ``detect`` (cause ``R_CHI2`` /
+    ``R_CUSUM``, onset = this epoch); while it is pending, each full epoch (``full``: all
+    active sensors used) adds its static residual r0 (N,) u of the used sensors
+    (``use`` (N,) bool) to ``sf[_SF_SUMR]``; ``k_clear`` alarm-free epochs clear it (and
+    the CUSUM sums). ``ist`` slots updated in place."""
+    n = r0.shape[0]
+    if detect and (chi or cus) and ist[_I_PEND] == 0:
+        ist[_I_PEND] = 1
+        ist[_I_ONSET] = ist[_I_EPOCH] - 1
+        ist[_I_COUNT] = 0
+        ist[_I_QUIET] = 0
+        ist[_I_CAUSE] = R_CHI2 if chi else R_CUSUM
+        for k in range(n):
+            sf[_SF_SUMR, k] = 0.0
+    if ist[_I_PEND] == 0:
+        return
+    if full:
+        for k in range(n):
+            if use[k]:
+                sf[_SF_SUMR, k] += r0[k]
+        ist[_I_COUNT] += 1
+    if chi or cus:
+        ist[_I_QUIET] = 0
+    else:
+        ist[_I_QUIET] += 1
+        if ist[_I_QUIET] >= k_clear:
+            ist[_I_PEND] = 0
+            ist[_I_CONFN] = 0
+            for k in range(n):
+                sf[_SF_SP, k] = 0.0
+                sf[_SF_SM, k] = 0.0
+
+
+@_step
+def _glt_snapshot(s, dof, r, wd, mkk, use, h, ninv, infl, thr, margin):
+    """Single-epoch generalised likelihood test: the sensor k maximising
+    t_k = (W r)_k² / (M_kk (1 + v)), accepted when the rest is consistent
+    (s − t_k ≤ thr[_T_ISO, dof − 1]), t_k leads the second best by ``margin`` and the two
+    are not fully correlated. s the χ² statistic, dof its degrees of freedom; r (N,) u,
+    wd (N,) 1/u², mkk (N,) 1/u², use (N,) bool, h (N, 3), ninv (3, 3) as in
+    :func:`_parity_stat`; infl = 1 + v. Returns the candidate (0-based) or −1."""
+    k1 = -1
+    k2 = -1
+    t1 = -1.0
+    t2 = -1.0
+    for k in range(r.shape[0]):
+        if not use[k] or mkk[k] <= _MKK_MIN * wd[k]:
+            continue
+        g = r[k] * wd[k]
+        t = g * g / mkk[k] / infl
+        if t > t1:
+            k2, t2 = k1, t1
+            k1, t1 = k, t
+        elif t > t2:
+            k2, t2 = k, t
+    if k1 < 0 or k2 < 0:
+        return -1
+    hnh = 0.0
+    for a in range(3):
+        for b in range(3):
+            hnh += h[k1, a] * ninv[a, b] * h[k2, b]
+    mjk = -hnh * wd[k1] * wd[k2]
+    rho = abs(mjk) / math.sqrt(mkk[k1] * mkk[k2])
+    if s - t1 <= thr[_T_ISO, dof - 1] and t1 - t2 >= margin and rho < _RHO_MAX:
+        return k1
+    return -1
+
+
+@_step
+def _glt_accumulated(dof, use, w0, M0, sf, cnt, slow2, thr, margin):
+    """Generalised likelihood test on the mean residual r̄ = sum_r/cnt (u, ``sf[_SF_SUMR]``)
+    of the ``cnt`` full epochs of a pending alarm, with the static weights w0 (N,) 1/u² and
+    residual weight M0 (N, N). Slow residual content does not average out: the effective
+    count is n/(1 + n·slow2). Accepted when the mean itself is significant
+    (thr[_T_CHI2, dof]) and, as in :func:`_glt_snapshot`, the rest is consistent, the best
+    leads by ``margin`` and the two best are not fully correlated. Returns the candidate
+    (0-based) or −1."""
+    # slow residual content does not average out: Var(mean) ∝ 1/n + slow²
+    neff = cnt / (1.0 + cnt * slow2)
+    sbar = 0.0
+    k1 = -1
+    k2 = -1
+    t1 = -1.0
+    t2 = -1.0
+    for k in range(use.shape[0]):
+        if not use[k]:
+            continue
+        rb = sf[_SF_SUMR, k] / cnt
+        sbar += rb * rb * w0[k]
+        if M0[k, k] <= _MKK_MIN * w0[k]:
+            continue
+        g = rb * w0[k]
+        t = neff * g * g / M0[k, k]
+        if t > t1:
+            k2, t2 = k1, t1
+            k1, t1 = k, t
+        elif t > t2:
+            k2, t2 = k, t
+    sbar *= neff
+    if k1 < 0 or k2 < 0:
+        return -1
+    rho = abs(M0[k1, k2]) / math.sqrt(M0[k1, k1] * M0[k2, k2])
+    if (sbar > thr[_T_CHI2, dof] and sbar - t1 <= thr[_T_ISO, dof - 1] and t1 - t2 >= margin
+            and rho < _RHO_MAX):
+        return k1
+    return -1
+
+
+@_step
+def _confirm_step(cand, h, latched, confirm, ist):
+    """Confirmation of an isolated candidate (``cand`` ≥ 0, 0-based): isolated ``confirm``
+    epochs in a row, it is to be latched, unless the rest could not determine the 3-axis
+    vector (the floor; ``h`` (N, 3) axes, ``latched`` (N,) bool). ``ist[_I_CONFK]``,
+    ``ist[_I_CONFN]`` (the run) are updated. Returns (latch now, refused by the floor)."""
+    if ist[_I_CONFK] == cand:
+        ist[_I_CONFN] += 1
+    else:
+        ist[_I_CONFK] = cand
+        ist[_I_CONFN] = 1
+    if ist[_I_CONFN] < confirm:
+        return False, False
+    if not _rank3_without(h, latched, cand):
+        return False, True  # the floor: the alarm stays pending, reported
+    return True, False
+
+
+# ---------------------------------------------------------------- the epoch loop
+
+@_step
+def _write_epoch(i, latched, soft, sbit, al, s, dof, cand, out, stat):
+    """Outputs of epoch i: excluded = latched | masked-in-this-epoch bits, ALARM_* bits
+    ``al``, χ² statistic ``s``, ``dof``, candidate ``cand`` (into ``out`` (_NOUT, m) and
+    ``stat`` (m,); ``sbit`` (N,) bool scratch)."""
+    for k in range(latched.shape[0]):
+        sbit[k] = (not latched[k]) and soft[k]
+    out[_O_EXCL, i] = _bits(latched) | _bits(sbit)
+    out[_O_ALARM, i] = al
+    out[_O_DOF, i] = dof
+    out[_O_CAND, i] = cand
+    stat[i] = s
+
+
+@njit(cache=True, error_model="numpy")
+def _fdi_kernel(i0, z, flags, h, M0, thr, cs, ks, cf, ci, sb, sk, sf, ist, fst, out, stat):
+    """The epochs i0.. of a block (:meth:`FaultManager.process`), each through the signal
+    checks and then the statistical layers (parity statistic, CUSUM, baseline, pending
+    alarm, isolation), until the end of the block or until an exclusion is latched (the
+    caller then reconfigures and calls again from the next epoch).
+
+    Seventeen parameters, on purpose: the block, the model and each of configuration,
+    state and outputs as a few contiguous arrays with named rows (layouts above), not
+    tuples of arrays; numba types every argument of every call (a 1-epoch block per call
+    on the real-time path), so fewer, flatter arguments keep that cost low.
+
+    Returns
+    -------
+    (int, int)
+        The index of the next epoch to process, and 1 if an exclusion was latched in the
+        epoch before it (``sk[_SK_EVENT]`` holds the reasons), else 0.
+    """
     m, n = z.shape
-    act = np.empty(n, np.bool_)
-    soft = np.empty(n, np.bool_)
-    use = np.empty(n, np.bool_)
-    zc = np.empty(n)
-    r0 = np.empty(n)
-    r = np.empty(n)
-    d = np.empty(n)
-    wd = np.empty(n)
-    x0 = np.empty(3)
-    xe = np.empty(3)
-    ninv0 = np.empty((3, 3))
-    ninv = np.empty((3, 3))
-    mkk = np.empty(n)
-    sbit = np.empty(n, np.bool_)
-    # static-weight solve: its normal matrix depends only on the set of sensors used, so
-    # (HᵀW0H)⁻¹ is kept while the set repeats; the right-hand side uses the same products
-    # w0·h as normal_solve, so x0 is bit-identical to a fresh solve
+    latched = sb[_SB_LATCHED]
+    sig2, w0 = cs[_CS_SIG2], cs[_CS_W0]
+    leak, detect, iso = ci[_CI_LEAK] != 0, ci[_CI_DETECT] != 0, ci[_CI_ISO] != 0
+    cusum_on, use_base = ci[_CI_CUSUM] != 0, ci[_CI_BASE] != 0
+    act, soft, use, sbit = (np.empty(n, np.bool_), np.empty(n, np.bool_), np.empty(n, np.bool_),
+                            np.empty(n, np.bool_))
+    zc, r0, r, d, wd, mkk = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    x0, xe, ninv0, ninv = np.empty(3), np.empty(3), np.empty((3, 3)), np.empty((3, 3))
     w0h = np.empty((n, 3))
     for k in range(n):
         for a in range(3):
             w0h[k, a] = w0[k] * h[k, a]
-    last_use = np.int64(-1)
-    last_ok = False
+    last = np.array([-1, 0], np.int64)  # _static_solve: no set solved yet
     for i in range(i0, m):
         ist[_I_EPOCH] += 1
-        al = 0
-        cand = -1
         n_act = 0
         for k in range(n):
             act[k] = not latched[k]
             if act[k]:
                 n_act += 1
-            ev_mask[k] = False
-            ev_reason[k] = 0
-        # ---------------- signal checks
-        # an epoch in which no active sensor has a reading is an input gap (lost packets,
-        # a stalled bus), not a fault of each sensor: it neither extends nor resets the
-        # missing runs
-        n_read = 0
-        for k in range(n):
-            if act[k] and not np.isnan(z[i, k]):
-                n_read += 1
-        nsoft = 0
-        for k in range(n):
-            soft[k] = False
-            if not act[k]:
-                continue
-            zk = z[i, k]
-            f = flags[i, k]
-            isn = np.isnan(zk)
-            st = (f & 1) != 0
-            sat = (f & 2) != 0 or ((not isn) and abs(zk) >= full_scale[k])
-            s_k = isn or st or sat
-            soft[k] = s_k
-            if s_k:
-                nsoft += 1
-            if not isn:
-                run_missing[k] = 0
-            elif n_read > 0:
-                run_missing[k] += 1
-            run_status[k] = run_status[k] + 1 if st else 0
-            run_sat[k] = run_sat[k] + 1 if sat else 0
-            dflag = (f & 4) != 0 or ((not isn) and zk == 0.0)
-            run_zero[k] = run_zero[k] + 1 if dflag else 0
-            if not isn:
-                # a clipped output is constant because of the saturation, not stuck
-                if have_prev[k] and abs(zk - zprev[k]) <= tol[k] and not sat:
-                    run_same[k] += 1
-                else:
-                    run_same[k] = 0
-                zprev[k] = zk
-                have_prev[k] = True
-        nev = 0
-        floor = False
-        for k in range(n):
-            if not act[k]:
-                continue
-            reason = 0
-            if run_zero[k] >= k_dead[k]:
-                reason = 4
-            elif run_same[k] >= k_stuck[k]:
-                if noise_visible[k]:
-                    reason = 5
-                else:
-                    n_oth = 0
-                    n_mov = 0
-                    for j in range(n):
-                        if j == k or not act[j] or np.isnan(z[i, j]):
-                            continue
-                        n_oth += 1
-                        if run_same[j] < k_stuck[j]:
-                            n_mov += 1
-                    need = (n_oth + 1) // 2
-                    if need < 1:
-                        need = 1
-                    if n_oth > 0 and n_mov >= need:
-                        reason = 5
-            if reason == 0:
-                if run_status[k] >= k_status:
-                    reason = 2
-                elif run_missing[k] >= k_missing:
-                    reason = 1
-                elif run_sat[k] >= k_sat:
-                    reason = 3
-            if reason != 0:
-                if not _rank3_without(h, latched, k):
-                    # fail-safe floor: never exclude below a 3-axis solution; the sensor
-                    # stays in (masked this epoch where it has no usable reading)
-                    floor = True
-                    continue
-                ev_mask[k] = True
-                ev_reason[k] = reason
-                latched[k] = True  # so that a second one in this epoch sees the rest
-                nev += 1
+            sk[_SK_EVENT, k] = 0
+        # ---- signal checks
+        nsoft = _signal_runs(z, flags, i, act, cs, sb, sk, sf, soft)
+        nev, floor = _signal_latch(z, i, h, act, ks, ci, latched, sk)
+        pend = ALARM_PENDING if ist[_I_PEND] != 0 else 0
         if nev > 0:
             for k in range(n):
-                if ev_mask[k]:
-                    latched[k] = True
+                if sk[_SK_EVENT, k] != 0:
                     soft[k] = False
-            for k in range(n):
-                sbit[k] = (not latched[k]) and soft[k]
-            excl[i] = _bits(latched) | _bits(sbit)
-            alarm[i] = 8 | (4 if ist[_I_PEND] != 0 else 0) | (256 if floor else 0)
-            stat[i] = np.nan
-            dof_out[i] = 0
-            cand_out[i] = -1
+            _write_epoch(i, latched, soft, sbit, ALARM_HARD | pend | (ALARM_FLOOR if floor else 0), np.nan, 0, -1,
+                         out, stat)
             return i + 1, 1
-        # ---------------- parity test
-        n_use = 0
-        use_bits = np.int64(0)
-        for k in range(n):
-            use[k] = act[k] and not soft[k]
-            if use[k]:
-                n_use += 1
-                use_bits |= np.int64(1) << k
-                zc[k] = z[i, k] - (rbase[k] if use_base else 0.0)
-            else:
-                zc[k] = 0.0
-        if nsoft > 0:
-            al |= 64
-        if floor:
-            al |= 256
+        al = (ALARM_SOFT if nsoft > 0 else 0) | (ALARM_FLOOR if floor else 0)
+        # ---- parity statistic
+        n_use, use_bits = _use_set(z, i, act, soft, sf, use_base, use, zc)
         full = n_use == n_act
         s = np.nan
         dof = 0
-        chi = False
-        cus = False
-        solved = False
-        if n_use >= 4:
-            if use_bits != last_use:
-                last_ok = normal_solve(zc, h, w0, use, x0, ninv0)
-                last_use = use_bits
-            elif last_ok:
-                b0 = b1 = b2 = 0.0
-                for k in range(n):
-                    if use[k]:
-                        zk = zc[k]
-                        b0 += w0h[k, 0] * zk
-                        b1 += w0h[k, 1] * zk
-                        b2 += w0h[k, 2] * zk
-                x0[0] = ninv0[0, 0] * b0 + ninv0[0, 1] * b1 + ninv0[0, 2] * b2
-                x0[1] = ninv0[1, 0] * b0 + ninv0[1, 1] * b1 + ninv0[1, 2] * b2
-                x0[2] = ninv0[2, 0] * b0 + ninv0[2, 1] * b1 + ninv0[2, 2] * b2
-            solved = last_ok
-        if n_use < 4:
-            al |= 32
-            if n_use < 3:
-                al |= 128
-        elif not solved:
-            al |= 32 | 128
+        cand = -1
+        if n_use < _N_PARITY:
+            al |= ALARM_NOTEST | (ALARM_NOFIX if n_use < _N_FIX else 0)
+        elif not _static_solve(zc, use, use_bits, h, w0, w0h, last, x0, ninv0):
+            al |= ALARM_NOTEST | ALARM_NOFIX
         else:
-            for k in range(n):
-                if use[k]:
-                    r0[k] = zc[k] - (h[k, 0] * x0[0] + h[k, 1] * x0[1] + h[k, 2] * x0[2])
-                else:
-                    r0[k] = 0.0
-            # leakage-inflated variances
-            x2 = x0[0] * x0[0] + x0[1] * x0[1] + x0[2] * x0[2]
-            lmax = 0.0
-            for k in range(n):
-                d[k] = sig2[k]
-                if use[k] and leak:
-                    hx = h[k, 0] * x0[0] + h[k, 1] * x0[1] + h[k, 2] * x0[2]
-                    perp = x2 - hx * hx
-                    if perp < 0.0:
-                        perp = 0.0
-                    lk = ksf2 * hx * hx + kmis2 * perp
-                    d[k] += lk
-                    if lk > lmax * sig2[k]:
-                        lmax = lk / sig2[k]
-                wd[k] = 1.0 / d[k]
-            quiet = lmax <= quiet_leak
-            if leak and lmax > 0.0:
-                normal_solve(r0, h, wd, use, xe, ninv)
-                for k in range(n):
-                    if use[k]:
-                        r[k] = r0[k] - (h[k, 0] * xe[0] + h[k, 1] * xe[1] + h[k, 2] * xe[2])
-                    else:
-                        r[k] = 0.0
-            else:
-                for a in range(3):
-                    for b in range(3):
-                        ninv[a, b] = ninv0[a, b]
-                for k in range(n):
-                    r[k] = r0[k]
+            quiet = _residual(zc, use, h, sig2, x0, ninv0, cf, leak, r0, r, d, wd, xe, ninv)
             # baseline variance correction: Var(r − r̄) = (1 + v)·Var(r)
             infl = 1.0 + (fst[_F_BASEV] if use_base else 0.0)
-            s = 0.0
-            for k in range(n):
-                if use[k]:
-                    s += r[k] * r[k] * wd[k]
-                    hk_n_hk = 0.0
-                    for a in range(3):
-                        for b in range(3):
-                            hk_n_hk += h[k, a] * ninv[a, b] * h[k, b]
-                    mkk[k] = wd[k] - hk_n_hk * wd[k] * wd[k]
-                else:
-                    mkk[k] = 0.0
-            s /= infl
+            s = _parity_stat(r, wd, use, h, ninv, infl, mkk)
             dof = n_use - 3
-            chi = s > thr[dof]
-            # CUSUM on the standardised residuals
-            base_ok = (not use_base) or fst[_F_BASEV] <= base_gate
-            if full and cusum_on and n_act >= 4 and quiet and base_ok:
-                for k in range(n):
-                    if not use[k] or mkk[k] <= 1e-14 * wd[k]:
-                        continue
-                    y = r[k] * wd[k] / math.sqrt(mkk[k] * infl)
-                    sp[k] = max(0.0, sp[k] + y - nu[k])
-                    sm[k] = max(0.0, sm[k] - y - nu[k])
-                    if sp[k] > hc[k] or sm[k] > hc[k]:
-                        cus = True
-            if chi:
-                al |= 1
-            if cus:
-                al |= 2
-            # baseline (healthy mean residual, static weights), frozen while suspicious
+            chi = s > thr[_T_CHI2, dof]
+            # ---- CUSUM, once the baseline's own error is small
+            cus = False
+            if (full and cusum_on and n_act >= _N_PARITY and quiet
+                    and ((not use_base) or fst[_F_BASEV] <= cf[_CF_GATE])):
+                cus = _cusum_step(r, wd, mkk, use, infl, cs, sf)
+            al |= (ALARM_CHI2 if chi else 0) | (ALARM_CUSUM if cus else 0)
+            # ---- baseline, pending alarm
             if full:
-                for k in range(n):
-                    r_last[k] = (r0[k] + (rbase[k] if use_base else 0.0)) if use[k] else 0.0
-                suspicious = chi or cus or ist[_I_PEND] != 0 or not quiet
-                if cusum_on and not suspicious:
-                    for k in range(n):
-                        if use[k] and (sp[k] > 0.25 * hc[k] or sm[k] > 0.25 * hc[k]):
-                            suspicious = True
-                            break
-                if use_base and not suspicious:
-                    nb = ist[_I_NBASE] + 1
-                    lam = 1.0 / nb
-                    if lam < lam_base:
-                        lam = lam_base
-                    ist[_I_NBASE] = nb
-                    for k in range(n):
-                        if use[k]:
-                            rbase[k] += lam * r0[k]
-                    fst[_F_BASEV] = (1.0 - lam) * (1.0 - lam) * fst[_F_BASEV] + lam * lam
-            # pending alarm bookkeeping
-            if detect and (chi or cus) and ist[_I_PEND] == 0:
-                ist[_I_PEND] = 1
-                ist[_I_ONSET] = ist[_I_EPOCH] - 1
-                ist[_I_COUNT] = 0
-                ist[_I_QUIET] = 0
-                ist[_I_CAUSE] = 6 if chi else 7
-                for k in range(n):
-                    sum_r[k] = 0.0
-            if ist[_I_PEND] != 0:
-                if full:
-                    for k in range(n):
-                        if use[k]:
-                            sum_r[k] += r0[k]
-                    ist[_I_COUNT] += 1
-                if chi or cus:
-                    ist[_I_QUIET] = 0
-                else:
-                    ist[_I_QUIET] += 1
-                    if ist[_I_QUIET] >= k_clear:
-                        ist[_I_PEND] = 0
-                        ist[_I_CONFN] = 0
-                        for k in range(n):
-                            sp[k] = 0.0
-                            sm[k] = 0.0
-            # isolation
-            if iso and full and n_act >= 5 and ist[_I_PEND] != 0:
+                _baseline_step(r0, use, chi or cus or ist[_I_PEND] != 0 or not quiet, cusum_on, use_base,
+                               cf[_CF_LAM], cs, sf, ist, fst)
+            _pending_step(chi, cus, full, use, r0, detect, ci[_CI_CLEAR], sf, ist)
+            # ---- isolation
+            if iso and full and n_act >= _N_ISOLATE and ist[_I_PEND] != 0:
                 if chi:
-                    k1 = -1
-                    k2 = -1
-                    t1 = -1.0
-                    t2 = -1.0
-                    for k in range(n):
-                        if not use[k] or mkk[k] <= 1e-14 * wd[k]:
-                            continue
-                        g = r[k] * wd[k]
-                        t = g * g / mkk[k] / infl
-                        if t > t1:
-                            k2, t2 = k1, t1
-                            k1, t1 = k, t
-                        elif t > t2:
-                            k2, t2 = k, t
-                    if k1 >= 0 and k2 >= 0:
-                        hnh = 0.0
-                        for a in range(3):
-                            for b in range(3):
-                                hnh += h[k1, a] * ninv[a, b] * h[k2, b]
-                        mjk = -hnh * wd[k1] * wd[k2]
-                        rho = abs(mjk) / math.sqrt(mkk[k1] * mkk[k2])
-                        if s - t1 <= thr_c[dof - 1] and t1 - t2 >= margin and rho < 1.0 - 1e-6:
-                            cand = k1
-                if cand < 0 and ist[_I_COUNT] >= accum_min:
-                    cnt = ist[_I_COUNT]
-                    # slow residual content does not average out: Var(mean) ∝ 1/n + slow²
-                    neff = cnt / (1.0 + cnt * slow2)
-                    sbar = 0.0
-                    k1 = -1
-                    k2 = -1
-                    t1 = -1.0
-                    t2 = -1.0
-                    for k in range(n):
-                        if not use[k]:
-                            continue
-                        rb = sum_r[k] / cnt
-                        sbar += rb * rb * w0[k]
-                        if M0[k, k] <= 1e-14 * w0[k]:
-                            continue
-                        g = rb * w0[k]
-                        t = neff * g * g / M0[k, k]
-                        if t > t1:
-                            k2, t2 = k1, t1
-                            k1, t1 = k, t
-                        elif t > t2:
-                            k2, t2 = k, t
-                    sbar *= neff
-                    if k1 >= 0 and k2 >= 0:
-                        rho = abs(M0[k1, k2]) / math.sqrt(M0[k1, k1] * M0[k2, k2])
-                        if (sbar > thr[dof] and sbar - t1 <= thr_c[dof - 1] and t1 - t2 >= margin
-                                and rho < 1.0 - 1e-6):
-                            cand = k1
+                    cand = _glt_snapshot(s, dof, r, wd, mkk, use, h, ninv, infl, thr, cf[_CF_MARGIN])
+                if cand < 0 and ist[_I_COUNT] >= ci[_CI_ACCUM]:
+                    cand = _glt_accumulated(dof, use, w0, M0, sf, ist[_I_COUNT], cf[_CF_SLOW2], thr, cf[_CF_MARGIN])
                 if cand >= 0:
-                    if ist[_I_CONFK] == cand:
-                        ist[_I_CONFN] += 1
-                    else:
-                        ist[_I_CONFK] = cand
-                        ist[_I_CONFN] = 1
-                    if ist[_I_CONFN] >= confirm and not _rank3_without(h, latched, cand):
-                        al |= 256  # the floor: the alarm stays pending, reported
-                    elif ist[_I_CONFN] >= confirm:
+                    latch, refused = _confirm_step(cand, h, latched, ci[_CI_CONFIRM], ist)
+                    if refused:
+                        al |= ALARM_FLOOR
+                    if latch:
                         latched[cand] = True
-                        ev_mask[cand] = True
-                        ev_reason[cand] = ist[_I_CAUSE]
-                        for k in range(n):
-                            sbit[k] = (not latched[k]) and soft[k]
-                        excl[i] = _bits(latched) | _bits(sbit)
-                        alarm[i] = al | 4
-                        stat[i] = s
-                        dof_out[i] = dof
-                        cand_out[i] = cand
+                        sk[_SK_EVENT, cand] = ist[_I_CAUSE]
+                        _write_epoch(i, latched, soft, sbit, al | ALARM_PENDING, s, dof, cand, out, stat)
                         return i + 1, 1
-        # ---------------- outputs of a normal epoch
-        for k in range(n):
-            sbit[k] = act[k] and soft[k]
-        excl[i] = _bits(latched) | _bits(sbit)
-        alarm[i] = al | (4 if ist[_I_PEND] != 0 else 0)
-        stat[i] = s
-        dof_out[i] = dof
-        cand_out[i] = cand
+        _write_epoch(i, latched, soft, sbit, al | (ALARM_PENDING if ist[_I_PEND] != 0 else 0), s, dof, cand,
+                     out, stat)
     return m, 0
 
 
@@ -851,11 +1124,6 @@ def _mask_of(latched) -> int:
     return b
 
 
-_FDI_KERNEL = Direct(_fdi_kernel)
-"""_fdi_kernel called through its compiled entry point once loaded (FaultManager.process
-passes the same argument types on every call)."""
-
-
 def _static_mats(h, sig2, active):
     """Static WLS (W0 = 1/σ²) on the active set: A0 (3, N) estimator, M0 (N, N)
     residual weight W0 − W0 H (HᵀW0H)⁻¹ Hᵀ W0, zero outside the active set."""
@@ -871,6 +1139,19 @@ def _static_mats(h, sig2, active):
         Ms = np.diag(w) - (w[:, None] * Hs) @ Ninv @ (Hs.T * w[None, :])
         M[np.ix_(idx, idx)] = Ms
     return A, M
+
+
+def _state_row(group: str, row: int, doc: str) -> property:
+    """A FaultManager attribute that is row ``row`` of its kernel state array ``group``
+    (a view: in-place writes reach the kernel; assignment copies the values in)."""
+
+    def get(self):
+        return getattr(self, group)[row]
+
+    def put(self, value):
+        getattr(self, group)[row] = value
+
+    return property(get, put, doc=doc)
 
 
 class FaultManager:
@@ -955,29 +1236,36 @@ class FaultManager:
             self.thr[dof] = chi2.isf(c.pfa, dof)
             self.thr_c[dof] = chi2.isf(c.iso_pfa, dof)
         self.lam_base = min(1.0, self.dt / c.baseline_tau_s)
-        # state
-        self.latched = np.zeros(n, bool)
-        self.zprev = np.zeros(n)
-        self.have_prev = np.zeros(n, bool)
-        self.run_same = np.zeros(n, np.int64)
-        self.run_zero = np.zeros(n, np.int64)
-        self.run_status = np.zeros(n, np.int64)
-        self.run_missing = np.zeros(n, np.int64)
-        self.run_sat = np.zeros(n, np.int64)
-        self.sp = np.zeros(n)
-        self.sm = np.zeros(n)
+        self._thr = np.stack([self.thr, self.thr_c])  # the kernel's (2, N+1) rows _T_*
+        # state: the kernel's arrays (layouts above _fdi_kernel), read and written through
+        # the named row views below (latched, zprev, run_same, sp, rbase, ...)
+        self._sb = np.zeros((_NSB, n), bool)
+        self._sk = np.zeros((_NSK, n), np.int64)
+        self._sf = np.zeros((_NSF, n))
         self.ist = np.zeros(9, np.int64)
         self.ist[_I_CONFK] = -1
         self.fst = np.zeros(1)
-        self.sum_r = np.zeros(n)
-        self.rbase = np.zeros(n)
-        self.r_last = np.zeros(n)
         self.noise = OnlineNoise(self.h, self.sig2, self.dt, tau=c.noise_tau_s)
         self.noise_run = np.zeros(n, np.int64)
         self.events: list[FdiEvent] = []
         self._t_last = math.nan
         self._onset_t = math.nan
         self._reconfigure()
+
+    # ------------------------------------------------------------------ state (kernel rows)
+    latched = _state_row("_sb", _SB_LATCHED, "(N,) bool: sensors latched out.")
+    have_prev = _state_row("_sb", _SB_PREV, "(N,) bool: a previous reading is known (stuck check).")
+    run_same = _state_row("_sk", _SK_SAME, "(N,) int64: epochs of unchanged output.")
+    run_zero = _state_row("_sk", _SK_ZERO, "(N,) int64: epochs of exactly zero output / dead code.")
+    run_status = _state_row("_sk", _SK_STATUS, "(N,) int64: epochs with the status bit set.")
+    run_missing = _state_row("_sk", _SK_MISSING, "(N,) int64: epochs without a reading.")
+    run_sat = _state_row("_sk", _SK_SAT, "(N,) int64: epochs saturated.")
+    zprev = _state_row("_sf", _SF_ZPREV, "(N,) float: the previous reading, u.")
+    sp = _state_row("_sf", _SF_SP, "(N,) float: upper CUSUM sums (standardised).")
+    sm = _state_row("_sf", _SF_SM, "(N,) float: lower CUSUM sums (standardised).")
+    sum_r = _state_row("_sf", _SF_SUMR, "(N,) float: residual sum of the pending alarm's full epochs, u.")
+    rbase = _state_row("_sf", _SF_RBASE, "(N,) float: the residual baseline r̄, u.")
+    r_last = _state_row("_sf", _SF_RLAST, "(N,) float: the residual of the last full epoch, u.")
 
     # ------------------------------------------------------------------ signal statistics
     def p_exact_value(self) -> np.ndarray:
@@ -1083,6 +1371,29 @@ class FaultManager:
         self.sum_r[:] = 0.0
         if self.noise.active.tolist() != act.tolist():
             self.noise.reconfigure(act)
+        self._pack_config()
+
+    def _pack_config(self) -> None:
+        """The kernel's configuration arrays (``_cs``, ``_ks``, ``_cf``, ``_ci``; layouts
+        above _fdi_kernel) from the configuration in force (σ, checks, CUSUM design)."""
+        c = self.cfg
+        n = self.n
+        cs = np.empty((_NCS, n))
+        cs[_CS_SIG2], cs[_CS_W0], cs[_CS_TOL] = self.sig2, self.w0, self.tol
+        cs[_CS_FULL], cs[_CS_NU], cs[_CS_HC] = self.full_scale, self.nu, self.hc
+        ks = np.empty((_NKS, n), np.int64)
+        ks[_KS_DEAD], ks[_KS_STUCK], ks[_KS_VISIBLE] = self.k_dead, self.k_stuck, self.noise_visible
+        cf = np.empty(_NCF)
+        cf[_CF_KSF2] = (c.leak_sigmas * c.sf_sigma) ** 2
+        cf[_CF_KMIS2] = (c.leak_sigmas * c.misalignment_sigma) ** 2
+        cf[_CF_QUIET], cf[_CF_MARGIN], cf[_CF_LAM] = c.quiet_leak, c.iso_margin, self.lam_base
+        cf[_CF_GATE], cf[_CF_SLOW2] = self.base_gate, c.slow_sigma ** 2
+        ci = np.empty(_NCI, np.int64)
+        ci[_CI_LEAK] = c.sf_sigma > 0.0 or c.misalignment_sigma > 0.0
+        ci[_CI_DETECT], ci[_CI_ISO], ci[_CI_CUSUM], ci[_CI_BASE] = True, c.isolate, c.cusum, c.baseline
+        ci[_CI_CONFIRM], ci[_CI_STATUS], ci[_CI_MISSING] = c.confirm_epochs, self.k_status, self.k_missing
+        ci[_CI_SAT], ci[_CI_CLEAR], ci[_CI_ACCUM] = self.k_sat, self.k_clear, c.accum_min_epochs
+        self._cs, self._ks, self._cf, self._ci = cs, ks, cf, ci
 
     # ------------------------------------------------------------------ figures
     def figures(self) -> dict:
@@ -1149,44 +1460,20 @@ class FaultManager:
                     np.bitwise_or(flags, np.uint8(bit), out=flags, where=a if a.dtype == np.bool_ else a != 0)
         tt = None if t is None else np.asarray(t, dtype=float)
         # every epoch's excluded/alarm/stat/dof/candidate is written by the kernel
-        excl = np.empty(m, np.int64)
-        alarm = np.empty(m, np.int64)
+        out = np.empty((_NOUT, m), np.int64)
+        excl, alarm, dof, cand = out[_O_EXCL], out[_O_ALARM], out[_O_DOF], out[_O_CAND]
         stat = np.empty(m)
-        dof = np.empty(m, np.int64)
-        cand = np.empty(m, np.int64)
-        ev_mask = np.zeros(n, np.bool_)
-        ev_reason = np.zeros(n, np.int64)
         events: list[FdiEvent] = []
-        c = self.cfg
-        leak = (c.sf_sigma > 0.0 or c.misalignment_sigma > 0.0)
-        ksf2 = (c.leak_sigmas * c.sf_sigma) ** 2
-        kmis2 = (c.leak_sigmas * c.misalignment_sigma) ** 2
+        sb, sk = self._sb, self._sk
+        latched, ev_reason = sb[_SB_LATCHED], sk[_SK_EVENT]
         i = 0
         e0 = int(self.ist[_I_EPOCH])  # absolute epoch number of z[0]
         var = latched_out = None
         while i < m:
-            old_latched = self.latched.copy()
+            old_latched = latched.copy()
             old_mask = _mask_of(old_latched)
-            args = (
-                i, z, flags, self.h, self.sig2, self.w0, self.M0,
-                leak, ksf2, kmis2, c.quiet_leak, self.thr, self.thr_c, True, c.isolate,
-                c.iso_margin, c.confirm_epochs,
-                self.k_stuck, self.k_dead, self.k_status, self.k_missing, self.k_sat, self.k_clear,
-                c.accum_min_epochs, self.tol, self.noise_visible, self.full_scale, c.cusum, self.nu,
-                self.hc, c.baseline, self.lam_base, self.base_gate, c.slow_sigma ** 2,
-                self.latched, self.zprev, self.have_prev, self.run_same, self.run_zero, self.run_status,
-                self.run_missing, self.run_sat, self.sp, self.sm, self.ist, self.fst, self.sum_r,
-                self.rbase, self.r_last, excl, alarm, stat, dof, cand, ev_mask, ev_reason)
-            # every argument has a fixed type: after the first call, the compiled overload
-            # is called directly (chain.jitcall)
-            kernel = _FDI_KERNEL.fn
-            if kernel is None:
-                i_next, ev = _FDI_KERNEL.first(args)
-            else:
-                try:
-                    i_next, ev = kernel(*args)
-                except TypeError:  # a scalar of another type (not unboxed): the dispatcher
-                    i_next, ev = _fdi_kernel(*args)
+            i_next, ev = _fdi_kernel(i, z, flags, self.h, self.M0, self._thr, self._cs, self._ks, self._cf,
+                                     self._ci, sb, sk, self._sf, self.ist, self.fst, out, stat)
             on = int(self.ist[_I_ONSET]) - e0
             if on >= 0 and self.ist[_I_PEND]:
                 self._onset_t = float(tt[on]) if tt is not None else math.nan
@@ -1203,7 +1490,7 @@ class FaultManager:
             if ev:
                 j = i_next - 1
                 latched_out[j] = self.mask_bits
-                for k in np.flatnonzero(ev_mask):
+                for k in np.flatnonzero(ev_reason):
                     events.append(self._exclusion_event(int(k), REASONS[int(ev_reason[k])], j,
                                                         tt[j] if tt is not None else math.nan,
                                                         old_latched))
