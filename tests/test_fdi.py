@@ -593,3 +593,207 @@ def test_block1_ls_output_is_the_wls_of_the_masked_readings():
             assert np.array_equal(f, wls_fuse(zm, H, fm.sig2)[0], equal_nan=True)
             n_ev += len(o.events)
     assert n_ev >= 1 and b1.fm_g.latched[4]
+
+
+# ---------------------------------------------------------------- the kernel's steps, one by one
+
+def _cf(ksf2=0.0, kmis2=0.0, quiet=0.1, lam=0.01):
+    """The kernel's scalar float configuration (slots fdi._CF_*)."""
+    cf = np.zeros(fdi._NCF)
+    cf[fdi._CF_KSF2], cf[fdi._CF_KMIS2], cf[fdi._CF_QUIET], cf[fdi._CF_LAM] = ksf2, kmis2, quiet, lam
+    return cf
+
+
+def _parity_of(z, H, sig2, use, leak=False, ksf2=0.0, kmis2=0.0):
+    """z through the kernel's parity steps alone: static solve, residual, statistic."""
+    n = H.shape[0]
+    w0 = 1.0 / sig2
+    x0, ninv0, mkk = np.empty(3), np.empty((3, 3)), np.empty(n)
+    last = np.array([-1, 0], np.int64)
+    bits = int(sum(1 << k for k in range(n) if use[k]))
+    assert fdi._static_solve(z, use, bits, H, w0, w0[:, None] * H, last, x0, ninv0)
+    r0, r, d, wd, xe, ninv = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(3), np.empty((3, 3))
+    fdi._residual(z, use, H, sig2, x0, ninv0, _cf(ksf2, kmis2), leak, r0, r, d, wd, xe, ninv)
+    s = fdi._parity_stat(r, wd, use, H, ninv, 1.0, mkk)
+    return s, mkk, d, x0
+
+
+def test_parity_step_equals_closed_form():
+    """The parity χ² of a reading vector, from the kernel's step functions alone, equals
+    the closed forms: z'(I − H(H'H)⁻¹H')z/σ² for equal σ, p'(V'DV)⁻¹p with p = V'z for a
+    parity basis V (SVD null space of H') and unequal σ, on a subset of the sensors, and
+    with the leakage inflation D = σ² + κ²σ_sf²(h·x̂)² + κ²σ_mis²(|x̂|² − (h·x̂)²); the
+    diagonal M_kk of the residual weight matches too."""
+    from scipy.linalg import null_space
+
+    rng = np.random.default_rng(21)
+    n = 6
+    H = _random_H(rng, n)
+    use = np.ones(n, bool)
+    for _ in range(5):
+        z = rng.normal(size=n)
+        sig = 0.3  # equal σ: the projector form
+        s, mkk, _, _ = _parity_of(z, H, np.full(n, sig ** 2), use)
+        P = np.eye(n) - H @ np.linalg.inv(H.T @ H) @ H.T
+        assert s == pytest.approx(z @ P @ z / sig ** 2, rel=1e-11)
+        assert np.allclose(mkk, np.diag(P) / sig ** 2, rtol=1e-11)
+        sig2 = rng.uniform(0.5, 2.0, n) ** 2  # unequal σ, and a subset (sensor 2 masked)
+        for u in (use, np.array([True, True, False, True, True, True])):
+            s, mkk, _, _ = _parity_of(z, H, sig2, u)
+            V = null_space(H[u].T)  # (n_use, n_use − 3), orthonormal
+            p = V.T @ z[u]
+            assert s == pytest.approx(p @ np.linalg.solve(V.T @ np.diag(sig2[u]) @ V, p), rel=1e-10)
+            W = np.diag(1 / sig2[u])
+            M = W - W @ H[u] @ np.linalg.inv(H[u].T @ W @ H[u]) @ H[u].T @ W
+            assert np.allclose(mkk[u], np.diag(M), rtol=1e-10) and np.all(mkk[~u] == 0.0)
+        # leakage: D from the static estimate x̂ (large readings, so the leak dominates)
+        zl = 50.0 * z + H @ np.array([30.0, -20.0, 10.0])
+        ksf2, kmis2 = (3 * 2e-3) ** 2, (3 * 1e-3) ** 2
+        s, _, d, x0 = _parity_of(zl, H, sig2, use, True, ksf2, kmis2)
+        x_ref = np.linalg.solve(H.T @ (H / sig2[:, None]), H.T @ (zl / sig2))
+        assert np.allclose(x0, x_ref, rtol=1e-12)
+        hx = H @ x_ref
+        D = sig2 + ksf2 * hx ** 2 + kmis2 * (x_ref @ x_ref - hx ** 2)
+        assert np.allclose(d, D, rtol=1e-12)
+        W = np.diag(1 / D)
+        M = W - W @ H @ np.linalg.inv(H.T @ W @ H) @ H.T @ W
+        assert s == pytest.approx(zl @ M @ zl, rel=1e-8)
+    print(f"parity step: last s = {s:.6g} (closed form {zl @ M @ zl:.6g})")
+
+
+def test_cusum_step_equals_hand_recursion():
+    """The CUSUM step on a known sequence gives the values of the recursion
+    S⁺ ← max(0, S⁺ + y − ν), S⁻ ← max(0, S⁻ − y − ν) worked out by hand (ν = 0.5, h = 2),
+    with y = (W r)_k/sqrt(M_kk) = 4r/2; an unused sensor and one without a testable
+    residual (M_kk ≈ 0) are left untouched."""
+    y = [1.0, 1.0, 1.0, -2.0, 0.0, 2.0, 2.0]
+    sp_hand = [0.5, 1.0, 1.5, 0.0, 0.0, 1.5, 3.0]
+    sm_hand = [0.0, 0.0, 0.0, 1.5, 1.0, 0.0, 0.0]
+    alarm_hand = [False] * 6 + [True]  # 3.0 > h = 2 at the last epoch only
+    n = 3
+    wd = np.full(n, 4.0)
+    mkk = np.array([4.0, 4.0, 1e-15])  # sensor 2: no testable residual
+    use = np.array([True, False, True])
+    cs = np.zeros((fdi._NCS, n))
+    cs[fdi._CS_NU], cs[fdi._CS_HC] = 0.5, 2.0
+    sf = np.zeros((fdi._NSF, n))
+    sp, sm = sf[fdi._SF_SP], sf[fdi._SF_SM]
+    sp[1] = sm[1] = sp[2] = 7.0  # must stay as they are
+    for yk, a, b, al in zip(y, sp_hand, sm_hand, alarm_hand):
+        r = np.full(n, yk / 2.0)  # y = r·w/sqrt(M_kk) = 2r
+        assert fdi._cusum_step(r, wd, mkk, use, 1.0, cs, sf) is al
+        assert sp[0] == a and sm[0] == b
+        assert sp[1] == sm[1] == sp[2] == 7.0 and sm[2] == 0.0
+    # the baseline's variance factor standardises too: y = 2r/sqrt(1 + v)
+    sp[:] = sm[:] = 0.0
+    fdi._cusum_step(np.full(n, 1.5), wd, mkk, use, 4.0, cs, sf)  # y = 3/2
+    assert sp[0] == 1.0 and sm[0] == 0.0
+
+
+def test_baseline_step_is_the_running_mean_then_exponential():
+    """The baseline step on its own: fed the residual of the baseline-corrected readings
+    (r0 = r − r̄, as the kernel does), it is the running mean of the raw residuals r over
+    the first epochs (gain 1/n, variance factor v = 1/n), then the fixed gain λ
+    (r̄ += λ·r0, v → (1 − λ)²v + λ²); frozen by an alarm, a leak or a moving CUSUM."""
+    n = 4
+    lam = 0.2
+    cs = np.zeros((fdi._NCS, n))
+    cs[fdi._CS_HC] = 10.0
+    sf = np.zeros((fdi._NSF, n))
+    rbase, r_last, sp = sf[fdi._SF_RBASE], sf[fdi._SF_RLAST], sf[fdi._SF_SP]
+    ist, fst = np.zeros(9, np.int64), np.zeros(1)
+    use = np.array([True, True, True, False])
+    vals = [np.array([1.0, -2.0, 4.0, 9.0]), np.array([3.0, 0.0, 1.0, 9.0]), np.array([2.0, 5.0, -4.0, 9.0])]
+
+    def step(r0, suspicious=False):
+        fdi._baseline_step(r0, use, suspicious, True, True, lam, cs, sf, ist, fst)
+
+    for j, v in enumerate(vals, 1):
+        step(np.where(use, v - rbase, 0.0))
+        mean = np.mean(vals[:j], axis=0)
+        assert np.allclose(rbase[:3], mean[:3], rtol=1e-15) and rbase[3] == 0.0
+        assert fst[0] == pytest.approx(1.0 / j, rel=1e-15) and ist[fdi._I_NBASE] == j
+    step(np.where(use, vals[0] - rbase, 0.0))  # 1/4 > 1/5: still the running mean
+    assert np.allclose(rbase[:3], np.mean(vals + [vals[0]], axis=0)[:3], rtol=1e-15)
+    b4, v4 = rbase.copy(), fst[0]
+    assert v4 == pytest.approx(0.25, rel=1e-15)
+    r0 = np.where(use, vals[1] - rbase, 0.0)  # fifth epoch: λ = max(1/5, 0.2)
+    step(r0)
+    assert np.allclose(rbase[:3], b4[:3] + lam * r0[:3], rtol=1e-15)
+    assert np.allclose(rbase[:3], (1 - lam) * b4[:3] + lam * vals[1][:3], rtol=1e-14)
+    assert fst[0] == pytest.approx((1 - lam) ** 2 * v4 + lam ** 2, rel=1e-15)
+    # frozen: suspicious (an alarm, a leak), or a CUSUM above a quarter of its threshold
+    frozen = rbase.copy()
+    r0 = np.where(use, vals[2] - rbase, 0.0)
+    step(r0, suspicious=True)
+    sp[1] = 3.0  # > 0.25 · 10
+    step(r0)
+    assert np.array_equal(rbase, frozen)
+    assert np.allclose(r_last[:3], vals[2][:3]) and r_last[3] == 0.0  # r_last still kept
+
+
+def test_signal_check_steps_latch_a_dead_sensor_after_its_run():
+    """The signal-check steps on their own: a sensor reading exactly zero is latched out
+    (R_DEAD) at the k_dead-th epoch, not before; an epoch without any reading neither
+    extends nor resets the missing runs; the latch is refused (floor) when the rest could
+    not determine the 3-axis vector."""
+    n = 5
+    H = _random_H(np.random.default_rng(5), n)
+    k_dead = 5
+    cs = np.zeros((fdi._NCS, n))
+    cs[fdi._CS_FULL] = np.inf
+    ks = np.zeros((fdi._NKS, n), np.int64)
+    ks[fdi._KS_DEAD], ks[fdi._KS_STUCK] = k_dead, fdi.K_NEVER
+    ci = np.zeros(fdi._NCI, np.int64)
+    ci[fdi._CI_STATUS], ci[fdi._CI_MISSING], ci[fdi._CI_SAT] = 10**6, 3, 10**6
+    sb = np.zeros((fdi._NSB, n), bool)
+    sk = np.zeros((fdi._NSK, n), np.int64)
+    sf = np.zeros((fdi._NSF, n))
+    latched, ev = sb[fdi._SB_LATCHED], sk[fdi._SK_EVENT]
+    soft = np.zeros(n, bool)
+    flags = np.zeros((1, n), np.uint8)
+
+    def epoch(z):
+        act = ~latched
+        ev[:] = 0
+        z = np.asarray(z, float)[None, :]
+        nsoft = fdi._signal_runs(z, flags, 0, act, cs, sb, sk, sf, soft)
+        nev, floor = fdi._signal_latch(z, 0, H, act, ks, ci, latched, sk)
+        return nsoft, nev, floor
+
+    rng = np.random.default_rng(3)
+    for i in range(k_dead):
+        z = rng.normal(size=n)
+        z[2] = 0.0
+        nsoft, nev, floor = epoch(z)
+        assert nsoft == 0 and not floor and nev == (1 if i == k_dead - 1 else 0)
+    assert latched.tolist() == [False, False, True, False, False] and ev[2] == fdi.R_DEAD
+    # an input gap (no reading at all) twice: the missing runs stay at 0; then sensor 0 alone
+    # missing for k_missing = 3 epochs: latched R_MISSING
+    for z0 in ([np.nan] * 5, [np.nan] * 5):
+        epoch(z0)
+        assert sk[fdi._SK_MISSING, 0] == 0
+    for z0 in ([np.nan, 1.0, 0.5, 2.0, 3.0], [np.nan, 1.1, 0.5, 2.1, 3.1], [np.nan, 1.2, 0.5, 2.2, 3.2]):
+        nsoft, nev, floor = epoch(z0)
+        assert nsoft == 1
+    assert nev == 1 and ev[0] == fdi.R_MISSING and sk[fdi._SK_MISSING, 0] == 3
+    # three sensors left of five: excluding another would lose the 3-axis vector
+    for _ in range(k_dead):
+        nsoft, nev, floor = epoch([0.3, 0.0, 0.1, 0.2, 0.4])
+    assert nev == 0 and floor and not latched[1]
+
+
+def test_state_rows_are_the_kernel_arrays_and_survive_a_deepcopy():
+    """FaultManager's state attributes are rows of the kernel's arrays: a write through
+    the attribute reaches the kernel's array, an assignment copies in, and a deep copy
+    (the chain's solution separation copies managers) keeps the link in the copy."""
+    import copy
+
+    fm = FaultManager(_random_H(np.random.default_rng(2), 5), "gyro", 1e-3, 0.01)
+    fm.latched[3] = True
+    assert fm._sb[fdi._SB_LATCHED, 3]
+    fm.rbase = np.arange(5.0)
+    assert np.array_equal(fm._sf[fdi._SF_RBASE], np.arange(5.0))
+    g = copy.deepcopy(fm)
+    g.sp[1] = 2.5
+    assert g._sf[fdi._SF_SP, 1] == 2.5 and fm.sp[1] == 0.0
