@@ -15,7 +15,7 @@ from scipy.stats import binom, chi2, ncx2
 from redins.geometry import axes as geo
 from redins.nav import fdi
 from redins.nav.fdi import FaultManager, FdiConfig
-from redins.nav.fusion import ls_fuse
+from redins.nav.fusion import ls_fuse, normal_solve
 from redins.core.errors import ConfigError
 
 DT = 0.01  # 100 Hz epochs
@@ -597,23 +597,24 @@ def test_block1_ls_output_is_the_wls_of_the_masked_readings():
 
 # ---------------------------------------------------------------- the kernel's steps, one by one
 
-def _cf(ksf2=0.0, kmis2=0.0, quiet=0.1, lam=0.01):
-    """The kernel's scalar float configuration (slots fdi._CF_*)."""
-    cf = np.zeros(fdi._NCF)
-    cf[fdi._CF_KSF2], cf[fdi._CF_KMIS2], cf[fdi._CF_QUIET], cf[fdi._CF_LAM] = ksf2, kmis2, quiet, lam
-    return cf
-
-
 def _parity_of(z, H, sig2, use, leak=False, ksf2=0.0, kmis2=0.0):
-    """z through the kernel's parity steps alone: static solve, residual, statistic."""
+    """z through the kernel's parity steps alone: static solve (a fresh normal_solve, then
+    the kept-inverse step on the same set, which must give the same bits), residual with
+    the leakage re-weighting, statistic."""
     n = H.shape[0]
     w0 = 1.0 / sig2
     x0, ninv0, mkk = np.empty(3), np.empty((3, 3)), np.empty(n)
-    last = np.array([-1, 0], np.int64)
-    bits = int(sum(1 << k for k in range(n) if use[k]))
-    assert fdi._static_solve(z, use, bits, H, w0, w0[:, None] * H, last, x0, ninv0)
+    assert normal_solve(z, H, w0, use, x0, ninv0)
+    x_fresh = x0.copy()
+    x0[:] = np.nan
+    fdi._static_solve(z, use, w0[:, None] * H, ninv0, x0)
+    assert np.array_equal(x0, x_fresh)
     r0, r, d, wd, xe, ninv = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(3), np.empty((3, 3))
-    fdi._residual(z, use, H, sig2, x0, ninv0, _cf(ksf2, kmis2), leak, r0, r, d, wd, xe, ninv)
+    lmax = fdi._inflated_residual(z, use, H, sig2, x0, leak, ksf2, kmis2, r0, d, wd)
+    refit = leak and lmax > 0.0
+    if refit:
+        normal_solve(r0, H, wd, use, xe, ninv)
+    fdi._fit_residual(r0, use, H, refit, xe, ninv0, r, ninv)
     s = fdi._parity_stat(r, wd, use, H, ninv, 1.0, mkk)
     return s, mkk, d, x0
 
@@ -705,8 +706,10 @@ def test_baseline_step_is_the_running_mean_then_exponential():
     use = np.array([True, True, True, False])
     vals = [np.array([1.0, -2.0, 4.0, 9.0]), np.array([3.0, 0.0, 1.0, 9.0]), np.array([2.0, 5.0, -4.0, 9.0])]
 
-    def step(r0, suspicious=False):
-        fdi._baseline_step(r0, use, suspicious, True, True, lam, cs, sf, ist, fst)
+    def step(r0, suspicious=False):  # as the kernel calls the two steps (baseline used, CUSUM on)
+        moving = fdi._baseline_watch(r0, use, True, cs, sf)
+        if not (suspicious or moving):
+            fdi._baseline_update(r0, use, lam, sf, ist, fst)
 
     for j, v in enumerate(vals, 1):
         step(np.where(use, v - rbase, 0.0))
@@ -797,3 +800,32 @@ def test_state_rows_are_the_kernel_arrays_and_survive_a_deepcopy():
     g = copy.deepcopy(fm)
     g.sp[1] = 2.5
     assert g._sf[fdi._SF_SP, 1] == 2.5 and fm.sp[1] == 0.0
+
+
+def test_fdi_kernel_epoch_loop_has_no_reference_counting():
+    """The kernel's steps are inlined into its epoch loop without reference counting: in
+    the optimised LLVM IR of a fresh compile every NRT_incref of ``_fdi_kernel`` is in its
+    entry block (the arguments and the scratch arrays, once per call), none inside the
+    loop. A step that breaks the rules above ``fdi._step`` (an array touched on one path
+    only, an early return, a call that can raise) leaves an atomic incref/decref pair per
+    array per epoch, which made the first split of the kernel ≈ 1.8× slower."""
+    import re
+
+    from numba import njit
+
+    kernel = njit(error_model="numpy")(fdi._fdi_kernel.py_func)  # not cached: IR available
+    fm = FaultManager(_random_H(np.random.default_rng(1), 5), "gyro", 1e-3, 0.01, FdiConfig(sf_sigma=1e-4))
+    z = np.random.default_rng(0).normal(0.0, 1e-3, (5, 5))
+    args = (0, z, np.zeros(z.shape, np.uint8), fm.h, fm.M0, fm._thr, fm._cs, fm._ks, fm._cf, fm._ci,
+            fm._sb.copy(), fm._sk.copy(), fm._sf.copy(), fm.ist.copy(), fm.fst.copy(),
+            np.empty((fdi._NOUT, 5), np.int64), np.empty(5))
+    assert kernel(*args) == (5, 0)
+    ir = next(iter(kernel.inspect_llvm().values()))
+    bodies = [f for f in ir.split("\ndefine ")[1:] if "_fdi_kernel" in f.split("(", 1)[0]
+              and "cpython" not in f.split("(", 1)[0] and "cfunc" not in f.split("(", 1)[0]]
+    assert len(bodies) == 1
+    blocks = re.split(r"\n(?=[\w.$-]+:)", bodies[0].split("\n}", 1)[0])
+    n_entry = blocks[0].count("@NRT_incref(")
+    n_loop = sum(b.count("@NRT_incref(") for b in blocks[1:])
+    print(f"NRT_incref: {n_entry} in the entry block, {n_loop} elsewhere")
+    assert n_entry > 0 and n_loop == 0

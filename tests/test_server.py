@@ -923,6 +923,9 @@ def test_one_epoch_values_are_the_array_path_bits(tmp_path, monkeypatch):
     assert seen["n"] == srv.stats.epochs > 300 and seen["baro"] > 0
 
 
+# ---------------------------------------------------------------------------------------
+# the output-encoder protocol: a new output without touching the server
+# ---------------------------------------------------------------------------------------
 def test_registered_toy_encoder_gets_datagrams_and_unknown_kinds_are_refused(tmp_path, monkeypatch):
     """A toy protocol registered in the test (kind ``toy``: the epoch's t, lat, lon, alt as
     four doubles at ``rate_hz``) gets datagrams from the server, configured in the serve

@@ -314,10 +314,10 @@ def cusum_design(a: float, arl: float, nu_min: float = 0.0, _cache: bool = True)
 
 # The per-epoch kernel is a loop over small compiled steps, in the order of the layers:
 # signal checks (``_signal_runs``, ``_signal_latch``), parity statistic (``_use_set``,
-# ``_static_solve``, ``_residual``, ``_parity_stat``), CUSUM (``_cusum_step``), baseline
-# (``_baseline_step``), pending alarm (``_pending_step``) and isolation (``_glt_snapshot``,
-# ``_glt_accumulated``, ``_isolation_step``); ``_parity_epoch`` runs the statistical
-# layers of one epoch and ``_fdi_kernel`` the epochs of a block.
+# ``_static_solve``, ``_inflated_residual``, ``_fit_residual``, ``_parity_stat``), CUSUM
+# (``_cusum_step``), baseline (``_baseline_watch``, ``_baseline_update``), pending alarm
+# (``_pending_step``) and isolation (``_glt_snapshot``, ``_glt_accumulated``,
+# ``_confirm_step``); ``_fdi_kernel`` runs them over the epochs of a block.
 #
 # Its inputs are a few plain arrays grouped by role, with named rows and slots (the
 # constants below), so that a call passes a dozen contiguous arrays: the numba dispatcher
@@ -378,8 +378,18 @@ _RHO_MAX = 1.0 - 1e-6
 #: sensors needed for a 3-axis solution, for a parity test (1 dof), for isolation (2 dof)
 _N_FIX, _N_PARITY, _N_ISOLATE = 3, 4, 5
 
-#: the decorator of the kernel's steps: compiled, cached, and inlined into their caller in
-#: numba's IR (a step's array arguments then cost no reference-count pair per epoch)
+#: The decorator of the kernel's steps: compiled, cached, and inlined into their caller in
+#: numba's IR. Inlined, each array argument of a step becomes a new name of the caller's
+#: array: numba increfs it where the step starts and decrefs it after its last use, and
+#: its reference-count pruning removes that pair only when the decref follows on every
+#: path with no other decref and no raising call in between. Three rules keep every pair
+#: pruned, so that the epoch loop holds no reference counting at all, as one long
+#: function would: (1) a step touches each of its arrays on every path: a branch inside
+#: chooses values, and a branch that decides whether a piece runs at all sits in the
+#: kernel around the call; (2) no early return; (3) no allocation and no call of a
+#: compiled function that can raise (``normal_solve`` is called by the kernel). A step that
+#: breaks one costs an atomic incref/decref per array per epoch: the first split of this
+#: kernel left 36 increfs in its epoch loop and ran ≈ 1.8× slower per epoch.
 _step = njit(cache=True, inline="always", error_model="numpy")
 
 
@@ -421,23 +431,26 @@ def _noise_runs(var, sig2, ratio_max, latched, run, k_noise, alarm):
             alarm[i] |= ALARM_NOISE
 
 
-@njit(cache=True)
+@_step
 def _rank3_without(h, latched, k):
     """The active sensors other than k still determine the 3-axis vector (HᵀH of the rest
-    well conditioned: det ≥ 1e-6·(trace/3)³, i.e. no axis lost to rounding)."""
-    a = np.zeros((3, 3))
+    well conditioned: det ≥ 1e-6·(trace/3)³, i.e. no axis lost to rounding). HᵀH is summed
+    in six scalars, not a (3, 3) array: a step that allocates can raise (MemoryError), and
+    that path keeps its caller's reference counts (see ``_step``)."""
+    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
     for j in range(h.shape[0]):
         if latched[j] or j == k:
             continue
-        for r in range(3):
-            for c in range(3):
-                a[r, c] += h[j, r] * h[j, c]
-    tr = a[0, 0] + a[1, 1] + a[2, 2]
-    if tr <= 0.0:
-        return False
-    det = (a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]) - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
-           + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]))
-    return det >= 1e-6 * (tr / 3.0) ** 3
+        h0, h1, h2 = h[j, 0], h[j, 1], h[j, 2]
+        a00 += h0 * h0
+        a01 += h0 * h1
+        a02 += h0 * h2
+        a11 += h1 * h1
+        a12 += h1 * h2
+        a22 += h2 * h2
+    tr = a00 + a11 + a22
+    det = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02) + a02 * (a01 * a12 - a11 * a02)
+    return tr > 0.0 and det >= 1e-6 * (tr / 3.0) ** 3
 
 
 # ---------------------------------------------------------------- step: signal checks
@@ -513,8 +526,7 @@ def _stuck_confirmed(z, i, k, act, ks, sk):
     """An unchanged output of sensor k counts as stuck: at once where its noise is visible
     on its lattice (``ks[_KS_VISIBLE]``), otherwise only while at least half of the other
     active sensors with a reading in epoch i (at least one) move."""
-    if ks[_KS_VISIBLE, k] != 0:
-        return True
+    visible = ks[_KS_VISIBLE, k] != 0
     n_oth = 0
     n_mov = 0
     for j in range(z.shape[1]):
@@ -526,7 +538,7 @@ def _stuck_confirmed(z, i, k, act, ks, sk):
     need = (n_oth + 1) // 2
     if need < 1:
         need = 1
-    return n_oth > 0 and n_mov >= need
+    return visible or (n_oth > 0 and n_mov >= need)
 
 
 @_step
@@ -588,34 +600,28 @@ def _use_set(z, i, act, soft, sf, use_base, use, zc):
 
 
 @_step
-def _static_solve(zc, use, use_bits, h, w0, w0h, last, x0, ninv0):
-    """Static-weight solve x0 = (HᵀW0H)⁻¹HᵀW0·zc over the used sensors (u, instrument
-    frame). The normal matrix depends only on the set, so ninv0 = (HᵀW0H)⁻¹ is kept while
-    ``use_bits`` repeats (``last`` (2,) int64 = [bits of the last set solved, solvable]);
-    the right-hand side uses the same products w0·h (``w0h`` (N, 3)) as
-    :func:`~redins.nav.fusion.normal_solve`, so x0 is bit-identical to a fresh solve.
-    Returns True when the set spans 3-D."""
-    if use_bits != last[0]:
-        last[1] = 1 if normal_solve(zc, h, w0, use, x0, ninv0) else 0
-        last[0] = use_bits
-    elif last[1] != 0:
-        b0 = b1 = b2 = 0.0
-        for k in range(zc.shape[0]):
-            if use[k]:
-                zk = zc[k]
-                b0 += w0h[k, 0] * zk
-                b1 += w0h[k, 1] * zk
-                b2 += w0h[k, 2] * zk
-        x0[0] = ninv0[0, 0] * b0 + ninv0[0, 1] * b1 + ninv0[0, 2] * b2
-        x0[1] = ninv0[1, 0] * b0 + ninv0[1, 1] * b1 + ninv0[1, 2] * b2
-        x0[2] = ninv0[2, 0] * b0 + ninv0[2, 1] * b1 + ninv0[2, 2] * b2
-    return last[1] != 0
+def _static_solve(zc, use, w0h, ninv0, x0):
+    """Static-weight solve x0 = (HᵀW0H)⁻¹HᵀW0·zc (u, instrument frame) over the used
+    sensors ``use`` (N,) bool of a set solved before: its ninv0 = (HᵀW0H)⁻¹ (3, 3) is
+    kept while the set repeats (the kernel calls :func:`~redins.nav.fusion.normal_solve`
+    for a new set). The right-hand side uses the same products w0·h (``w0h`` (N, 3)) as
+    ``normal_solve``, so x0 (3,) is bit-identical to a fresh solve."""
+    b0 = b1 = b2 = 0.0
+    for k in range(zc.shape[0]):
+        if use[k]:
+            zk = zc[k]
+            b0 += w0h[k, 0] * zk
+            b1 += w0h[k, 1] * zk
+            b2 += w0h[k, 2] * zk
+    x0[0] = ninv0[0, 0] * b0 + ninv0[0, 1] * b1 + ninv0[0, 2] * b2
+    x0[1] = ninv0[1, 0] * b0 + ninv0[1, 1] * b1 + ninv0[1, 2] * b2
+    x0[2] = ninv0[2, 0] * b0 + ninv0[2, 1] * b1 + ninv0[2, 2] * b2
 
 
 @_step
-def _residual(zc, use, h, sig2, x0, ninv0, cf, leak, r0, r, d, wd, xe, ninv):
-    """Residual of the static solve and, under motion, its re-weighting by the leakage of
-    the scale-factor and misalignment errors of the current |x|.
+def _inflated_residual(zc, use, h, sig2, x0, leak, ksf2, kmis2, r0, d, wd):
+    """Residual of the static solve and, under motion, the variances inflated by the
+    leakage of the scale-factor and misalignment errors of the current |x|.
 
     Parameters
     ----------
@@ -625,30 +631,26 @@ def _residual(zc, use, h, sig2, x0, ninv0, cf, leak, r0, r, d, wd, xe, ninv):
         The sensors used.
     h, sig2 : (N, 3), (N,)
         Axes (instrument frame) and noise variances, u².
-    x0, ninv0 : (3,), (3, 3)
-        The static solve (u) and its (HᵀW0H)⁻¹.
-    cf : (_NCF,) float64
-        Scalar configuration (``_CF_KSF2``, ``_CF_KMIS2``, ``_CF_QUIET`` used).
+    x0 : (3,) float64
+        The static solve, u.
     leak : bool
         Inflate the variances by the leakage.
-    r0, r, d, wd, xe, ninv : out
-        r0 (N,) static residual u; r (N,) residual of the inflated-weight solve u; d (N,)
-        inflated variance u²; wd (N,) = 1/d; xe (3,) correction of the inflated solve;
-        ninv (3, 3) its (HᵀWdH)⁻¹. r0, r are zero outside ``use``.
+    ksf2, kmis2 : float
+        Leakage variance factors (κσ_sf)² and (κσ_mis)² (rad²).
+    r0, d, wd : (N,) float64, out
+        Static residual u (zero outside ``use``); inflated variance u²; wd = 1/d.
 
     Returns
     -------
-    bool
-        ``quiet``: the largest leak variance is ≤ quiet_leak × the noise variance.
+    float
+        The largest leak variance relative to the noise variance (0: no leak).
     """
-    ksf2, kmis2 = cf[_CF_KSF2], cf[_CF_KMIS2]
     n = zc.shape[0]
     for k in range(n):
         if use[k]:
             r0[k] = zc[k] - (h[k, 0] * x0[0] + h[k, 1] * x0[1] + h[k, 2] * x0[2])
         else:
             r0[k] = 0.0
-    # leakage-inflated variances
     x2 = x0[0] * x0[0] + x0[1] * x0[1] + x0[2] * x0[2]
     lmax = 0.0
     for k in range(n):
@@ -663,20 +665,24 @@ def _residual(zc, use, h, sig2, x0, ninv0, cf, leak, r0, r, d, wd, xe, ninv):
             if lk > lmax * sig2[k]:
                 lmax = lk / sig2[k]
         wd[k] = 1.0 / d[k]
-    if leak and lmax > 0.0:
-        normal_solve(r0, h, wd, use, xe, ninv)
-        for k in range(n):
-            if use[k]:
-                r[k] = r0[k] - (h[k, 0] * xe[0] + h[k, 1] * xe[1] + h[k, 2] * xe[2])
-            else:
-                r[k] = 0.0
-    else:
-        for a in range(3):
-            for b in range(3):
+    return lmax
+
+
+@_step
+def _fit_residual(r0, use, h, refit, xe, ninv0, r, ninv):
+    """The residual r (N,) u that the statistic tests and the (HᵀWH)⁻¹ ninv (3, 3) that
+    goes with it: with ``refit`` (leakage inflated the weights, and the kernel solved
+    again: correction xe (3,) u) r = r0 − H·xe over the used sensors; otherwise the static
+    solve stands, r = r0 and ninv = ninv0. r0 (N,) u is zero outside ``use``, so r is."""
+    for a in range(3):
+        for b in range(3):
+            if not refit:
                 ninv[a, b] = ninv0[a, b]
-        for k in range(n):
+    for k in range(r0.shape[0]):
+        if refit and use[k]:
+            r[k] = r0[k] - (h[k, 0] * xe[0] + h[k, 1] * xe[1] + h[k, 2] * xe[2])
+        else:
             r[k] = r0[k]
-    return lmax <= cf[_CF_QUIET]
 
 
 @_step
@@ -730,46 +736,41 @@ def _cusum_step(r, wd, mkk, use, infl, cs, sf):
 # ---------------------------------------------------------------- step: baseline
 
 @_step
-def _baseline_step(r0, use, suspicious, cusum_on, use_base, lam_base, cs, sf, ist, fst):
-    """The slow baseline of a full epoch: the healthy mean of the static residual (the
-    turn-on biases as the parity sees them, u), frozen while anything is suspicious.
+def _baseline_watch(r0, use, use_base, cs, sf):
+    """Before the baseline of a full epoch moves: keep the residual of the epoch, and tell
+    whether a CUSUM is moving.
 
-    Parameters
-    ----------
-    r0 : (N,) float64
-        Static residual of this epoch, u (of the baseline-corrected readings).
-    use : (N,) bool
-        Sensors used.
-    suspicious : bool
-        χ² or CUSUM alarm in this epoch, an alarm pending, or a leak (not quiet).
-    cusum_on, use_base : bool
-        The CUSUM runs (one above ``_CUSUM_WARN``·h, ``cs[_CS_HC]``, also freezes the
-        baseline); the baseline is used.
-    lam_base : float
-        Gain per epoch after the first 1/λ epochs (1/n before).
-    cs, sf, ist, fst : configuration and state
-        ``sf[_SF_RLAST]`` (the residual of the last full epoch, u), ``sf[_SF_RBASE]``,
-        ``fst[_F_BASEV]`` (the baseline's error variance relative to one epoch's
-        residual) and ``ist[_I_NBASE]`` are updated.
-    """
-    n = r0.shape[0]
-    for k in range(n):
+    r0 (N,) u the static residual of this epoch (of the baseline-corrected readings);
+    use (N,) bool the sensors used; ``use_base`` the baseline is used. Writes
+    ``sf[_SF_RLAST]`` = r0 + r̄ (u, zero outside ``use``). Returns True when a CUSUM sum
+    of a used sensor is above ``_CUSUM_WARN``·h (``cs[_CS_HC]``): that freezes the
+    baseline too."""
+    moving = False
+    for k in range(r0.shape[0]):
         sf[_SF_RLAST, k] = (r0[k] + (sf[_SF_RBASE, k] if use_base else 0.0)) if use[k] else 0.0
-    if cusum_on and not suspicious:
-        for k in range(n):
-            if use[k] and (sf[_SF_SP, k] > _CUSUM_WARN * cs[_CS_HC, k] or sf[_SF_SM, k] > _CUSUM_WARN * cs[_CS_HC, k]):
-                suspicious = True
-                break
-    if use_base and not suspicious:
-        nb = ist[_I_NBASE] + 1
-        lam = 1.0 / nb
-        if lam < lam_base:
-            lam = lam_base
-        ist[_I_NBASE] = nb
-        for k in range(n):
-            if use[k]:
-                sf[_SF_RBASE, k] += lam * r0[k]
-        fst[_F_BASEV] = (1.0 - lam) * (1.0 - lam) * fst[_F_BASEV] + lam * lam
+        if use[k] and (sf[_SF_SP, k] > _CUSUM_WARN * cs[_CS_HC, k] or sf[_SF_SM, k] > _CUSUM_WARN * cs[_CS_HC, k]):
+            moving = True
+    return moving
+
+
+@_step
+def _baseline_update(r0, use, lam_base, sf, ist, fst):
+    """One healthy epoch into the slow baseline r̄ = ``sf[_SF_RBASE]`` (u), the mean of
+    the static residual (the turn-on biases as the parity sees them): gain 1/n over the
+    first epochs, then ``lam_base`` per epoch (r̄ += λ·r0 over the used sensors, r0 (N,)
+    u of the baseline-corrected readings, use (N,) bool). Updates the count
+    ``ist[_I_NBASE]`` and the baseline's error variance ``fst[_F_BASEV]`` relative to
+    one epoch's residual, v ← (1 − λ)²v + λ². The kernel calls it for full, quiet,
+    alarm-free epochs only (:func:`_baseline_watch`)."""
+    nb = ist[_I_NBASE] + 1
+    lam = 1.0 / nb
+    if lam < lam_base:
+        lam = lam_base
+    ist[_I_NBASE] = nb
+    for k in range(r0.shape[0]):
+        if use[k]:
+            sf[_SF_RBASE, k] += lam * r0[k]
+    fst[_F_BASEV] = (1.0 - lam) * (1.0 - lam) * fst[_F_BASEV] + lam * lam
 
 
 # ---------------------------------------------------------------- step: isolation
@@ -782,33 +783,37 @@ def _pending_step(chi, cus, full, use, r0, detect, k_clear, sf, ist):
     ``R_CUSUM``, onset = this epoch); while it is pending, each full epoch (``full``: all
     active sensors used) adds its static residual r0 (N,) u of the used sensors
     (``use`` (N,) bool) to ``sf[_SF_SUMR]``; ``k_clear`` alarm-free epochs clear it (and
-    the CUSUM sums). ``ist`` slots updated in place."""
-    n = r0.shape[0]
-    if detect and (chi or cus) and ist[_I_PEND] == 0:
+    the CUSUM sums). ``ist`` slots updated in place. Returns True while it is pending."""
+    alarm = chi or cus
+    start = detect and alarm and ist[_I_PEND] == 0
+    if start:
         ist[_I_PEND] = 1
         ist[_I_ONSET] = ist[_I_EPOCH] - 1
         ist[_I_COUNT] = 0
         ist[_I_QUIET] = 0
         ist[_I_CAUSE] = R_CHI2 if chi else R_CUSUM
-        for k in range(n):
+    pend = ist[_I_PEND] != 0
+    clear = False
+    if pend:
+        if full:
+            ist[_I_COUNT] += 1
+        if alarm:
+            ist[_I_QUIET] = 0
+        else:
+            ist[_I_QUIET] += 1
+            if ist[_I_QUIET] >= k_clear:
+                clear = True
+                ist[_I_PEND] = 0
+                ist[_I_CONFN] = 0
+    for k in range(r0.shape[0]):
+        if start:
             sf[_SF_SUMR, k] = 0.0
-    if ist[_I_PEND] == 0:
-        return
-    if full:
-        for k in range(n):
-            if use[k]:
-                sf[_SF_SUMR, k] += r0[k]
-        ist[_I_COUNT] += 1
-    if chi or cus:
-        ist[_I_QUIET] = 0
-    else:
-        ist[_I_QUIET] += 1
-        if ist[_I_QUIET] >= k_clear:
-            ist[_I_PEND] = 0
-            ist[_I_CONFN] = 0
-            for k in range(n):
-                sf[_SF_SP, k] = 0.0
-                sf[_SF_SM, k] = 0.0
+        if pend and full and use[k]:
+            sf[_SF_SUMR, k] += r0[k]
+        if clear:
+            sf[_SF_SP, k] = 0.0
+            sf[_SF_SM, k] = 0.0
+    return ist[_I_PEND] != 0
 
 
 @_step
@@ -833,15 +838,18 @@ def _glt_snapshot(s, dof, r, wd, mkk, use, h, ninv, infl, thr, margin):
             k1, t1 = k, t
         elif t > t2:
             k2, t2 = k, t
-    if k1 < 0 or k2 < 0:
-        return -1
+    ok = k1 >= 0 and k2 >= 0
+    j1 = k1 if ok else 0  # (without two candidates the figures below are not used)
+    j2 = k2 if ok else 0
     hnh = 0.0
     for a in range(3):
         for b in range(3):
-            hnh += h[k1, a] * ninv[a, b] * h[k2, b]
-    mjk = -hnh * wd[k1] * wd[k2]
-    rho = abs(mjk) / math.sqrt(mkk[k1] * mkk[k2])
-    if s - t1 <= thr[_T_ISO, dof - 1] and t1 - t2 >= margin and rho < _RHO_MAX:
+            hnh += h[j1, a] * ninv[a, b] * h[j2, b]
+    mjk = -hnh * wd[j1] * wd[j2]
+    den = mkk[j1] * mkk[j2]
+    thr_iso = thr[_T_ISO, dof - 1]
+    rho = abs(mjk) / math.sqrt(den) if den > 0.0 else 1.0
+    if ok and s - t1 <= thr_iso and t1 - t2 >= margin and rho < _RHO_MAX:
         return k1
     return -1
 
@@ -877,11 +885,13 @@ def _glt_accumulated(dof, use, w0, M0, sf, cnt, slow2, thr, margin):
         elif t > t2:
             k2, t2 = k, t
     sbar *= neff
-    if k1 < 0 or k2 < 0:
-        return -1
-    rho = abs(M0[k1, k2]) / math.sqrt(M0[k1, k1] * M0[k2, k2])
-    if (sbar > thr[_T_CHI2, dof] and sbar - t1 <= thr[_T_ISO, dof - 1] and t1 - t2 >= margin
-            and rho < _RHO_MAX):
+    ok = k1 >= 0 and k2 >= 0
+    j1 = k1 if ok else 0  # (without two candidates the figures below are not used)
+    j2 = k2 if ok else 0
+    den = M0[j1, j1] * M0[j2, j2]
+    rho = abs(M0[j1, j2]) / math.sqrt(den) if den > 0.0 else 1.0
+    thr_chi, thr_iso = thr[_T_CHI2, dof], thr[_T_ISO, dof - 1]
+    if ok and sbar > thr_chi and sbar - t1 <= thr_iso and t1 - t2 >= margin and rho < _RHO_MAX:
         return k1
     return -1
 
@@ -892,16 +902,15 @@ def _confirm_step(cand, h, latched, confirm, ist):
     epochs in a row, it is to be latched, unless the rest could not determine the 3-axis
     vector (the floor; ``h`` (N, 3) axes, ``latched`` (N,) bool). ``ist[_I_CONFK]``,
     ``ist[_I_CONFN]`` (the run) are updated. Returns (latch now, refused by the floor)."""
+    rest_ok = _rank3_without(h, latched, cand)
     if ist[_I_CONFK] == cand:
         ist[_I_CONFN] += 1
     else:
         ist[_I_CONFK] = cand
         ist[_I_CONFN] = 1
-    if ist[_I_CONFN] < confirm:
-        return False, False
-    if not _rank3_without(h, latched, cand):
-        return False, True  # the floor: the alarm stays pending, reported
-    return True, False
+    done = ist[_I_CONFN] >= confirm
+    # the floor: refused, the alarm stays pending, reported
+    return done and rest_ok, done and not rest_ok
 
 
 # ---------------------------------------------------------------- the epoch loop
@@ -943,6 +952,10 @@ def _fdi_kernel(i0, z, flags, h, M0, thr, cs, ks, cf, ci, sb, sk, sf, ist, fst, 
     sig2, w0 = cs[_CS_SIG2], cs[_CS_W0]
     leak, detect, iso = ci[_CI_LEAK] != 0, ci[_CI_DETECT] != 0, ci[_CI_ISO] != 0
     cusum_on, use_base = ci[_CI_CUSUM] != 0, ci[_CI_BASE] != 0
+    # the scalar configuration as locals, read once per call
+    ksf2, kmis2, quiet_leak, margin = cf[_CF_KSF2], cf[_CF_KMIS2], cf[_CF_QUIET], cf[_CF_MARGIN]
+    lam_base, gate, slow2 = cf[_CF_LAM], cf[_CF_GATE], cf[_CF_SLOW2]
+    k_clear, k_accum, confirm = ci[_CI_CLEAR], ci[_CI_ACCUM], ci[_CI_CONFIRM]
     act, soft, use, sbit = (np.empty(n, np.bool_), np.empty(n, np.bool_), np.empty(n, np.bool_),
                             np.empty(n, np.bool_))
     zc, r0, r, d, wd, mkk = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
@@ -951,7 +964,8 @@ def _fdi_kernel(i0, z, flags, h, M0, thr, cs, ks, cf, ci, sb, sk, sf, ist, fst, 
     for k in range(n):
         for a in range(3):
             w0h[k, a] = w0[k] * h[k, a]
-    last = np.array([-1, 0], np.int64)  # _static_solve: no set solved yet
+    last_use = np.int64(-1)  # the set of the last normal_solve (none yet), and whether it spanned 3-D
+    last_ok = False
     for i in range(i0, m):
         ist[_I_EPOCH] += 1
         n_act = 0
@@ -978,12 +992,23 @@ def _fdi_kernel(i0, z, flags, h, M0, thr, cs, ks, cf, ci, sb, sk, sf, ist, fst, 
         s = np.nan
         dof = 0
         cand = -1
+        if n_use >= _N_PARITY:
+            if use_bits != last_use:  # a new set: (HᵀW0H)⁻¹ afresh, kept while the set repeats
+                last_ok = normal_solve(zc, h, w0, use, x0, ninv0)
+                last_use = use_bits
+            elif last_ok:
+                _static_solve(zc, use, w0h, ninv0, x0)
         if n_use < _N_PARITY:
             al |= ALARM_NOTEST | (ALARM_NOFIX if n_use < _N_FIX else 0)
-        elif not _static_solve(zc, use, use_bits, h, w0, w0h, last, x0, ninv0):
+        elif not last_ok:
             al |= ALARM_NOTEST | ALARM_NOFIX
         else:
-            quiet = _residual(zc, use, h, sig2, x0, ninv0, cf, leak, r0, r, d, wd, xe, ninv)
+            lmax = _inflated_residual(zc, use, h, sig2, x0, leak, ksf2, kmis2, r0, d, wd)
+            refit = leak and lmax > 0.0  # the weights moved: solve again
+            if refit:
+                normal_solve(r0, h, wd, use, xe, ninv)
+            _fit_residual(r0, use, h, refit, xe, ninv0, r, ninv)
+            quiet = lmax <= quiet_leak
             # baseline variance correction: Var(r − r̄) = (1 + v)·Var(r)
             infl = 1.0 + (fst[_F_BASEV] if use_base else 0.0)
             s = _parity_stat(r, wd, use, h, ninv, infl, mkk)
@@ -992,22 +1017,26 @@ def _fdi_kernel(i0, z, flags, h, M0, thr, cs, ks, cf, ci, sb, sk, sf, ist, fst, 
             # ---- CUSUM, once the baseline's own error is small
             cus = False
             if (full and cusum_on and n_act >= _N_PARITY and quiet
-                    and ((not use_base) or fst[_F_BASEV] <= cf[_CF_GATE])):
+                    and ((not use_base) or fst[_F_BASEV] <= gate)):
                 cus = _cusum_step(r, wd, mkk, use, infl, cs, sf)
             al |= (ALARM_CHI2 if chi else 0) | (ALARM_CUSUM if cus else 0)
             # ---- baseline, pending alarm
             if full:
-                _baseline_step(r0, use, chi or cus or ist[_I_PEND] != 0 or not quiet, cusum_on, use_base,
-                               cf[_CF_LAM], cs, sf, ist, fst)
-            _pending_step(chi, cus, full, use, r0, detect, ci[_CI_CLEAR], sf, ist)
+                suspicious = chi or cus or ist[_I_PEND] != 0 or not quiet
+                moving = _baseline_watch(r0, use, use_base, cs, sf)
+                if use_base and not (suspicious or (cusum_on and moving)):
+                    _baseline_update(r0, use, lam_base, sf, ist, fst)
+            pending = ist[_I_PEND] != 0
+            if pending or (detect and (chi or cus)):
+                pending = _pending_step(chi, cus, full, use, r0, detect, k_clear, sf, ist)
             # ---- isolation
-            if iso and full and n_act >= _N_ISOLATE and ist[_I_PEND] != 0:
+            if iso and full and n_act >= _N_ISOLATE and pending:
                 if chi:
-                    cand = _glt_snapshot(s, dof, r, wd, mkk, use, h, ninv, infl, thr, cf[_CF_MARGIN])
-                if cand < 0 and ist[_I_COUNT] >= ci[_CI_ACCUM]:
-                    cand = _glt_accumulated(dof, use, w0, M0, sf, ist[_I_COUNT], cf[_CF_SLOW2], thr, cf[_CF_MARGIN])
+                    cand = _glt_snapshot(s, dof, r, wd, mkk, use, h, ninv, infl, thr, margin)
+                if cand < 0 and ist[_I_COUNT] >= k_accum:
+                    cand = _glt_accumulated(dof, use, w0, M0, sf, ist[_I_COUNT], slow2, thr, margin)
                 if cand >= 0:
-                    latch, refused = _confirm_step(cand, h, latched, ci[_CI_CONFIRM], ist)
+                    latch, refused = _confirm_step(cand, h, latched, confirm, ist)
                     if refused:
                         al |= ALARM_FLOOR
                     if latch:
