@@ -807,8 +807,10 @@ def test_fdi_kernel_epoch_loop_has_no_reference_counting():
     the optimised LLVM IR of a fresh compile every NRT_incref of ``_fdi_kernel`` is in its
     entry block (the arguments and the scratch arrays, once per call), none inside the
     loop. A step that breaks the rules above ``fdi._step`` (an array touched on one path
-    only, an early return, a call that can raise) leaves an atomic incref/decref pair per
-    array per epoch, which made the first split of the kernel ≈ 1.8× slower."""
+    only, e.g. after an early return; a call that can raise) leaves an atomic
+    incref/decref pair per array per epoch, which made the first split of the kernel
+    ≈ 1.8× slower. (An early ``return False`` in ``_pending_step`` before its loop over
+    the sensors leaves 4 increfs in the loop: this test fails on it.)"""
     import re
 
     from numba import njit
@@ -821,10 +823,10 @@ def test_fdi_kernel_epoch_loop_has_no_reference_counting():
             np.empty((fdi._NOUT, 5), np.int64), np.empty(5))
     assert kernel(*args) == (5, 0)
     ir = next(iter(kernel.inspect_llvm().values()))
-    bodies = [f for f in ir.split("\ndefine ")[1:] if "_fdi_kernel" in f.split("(", 1)[0]
-              and "cpython" not in f.split("(", 1)[0] and "cfunc" not in f.split("(", 1)[0]]
+    defs = [(re.match(r"[^@]*@([\w.$]+)\(", f).group(1), f) for f in ir.split("\ndefine ")[1:]]
+    bodies = [f for name, f in defs if "_fdi_kernel" in name and "cpython" not in name and "cfunc" not in name]
     assert len(bodies) == 1
-    blocks = re.split(r"\n(?=[\w.$-]+:)", bodies[0].split("\n}", 1)[0])
+    blocks = re.split(r"\n(?=[\w.$-]+:)", bodies[0].split("\n}", 1)[0])[1:]  # [0]: the signature
     n_entry = blocks[0].count("@NRT_incref(")
     n_loop = sum(b.count("@NRT_incref(") for b in blocks[1:])
     print(f"NRT_incref: {n_entry} in the entry block, {n_loop} elsewhere")

@@ -382,14 +382,16 @@ _N_FIX, _N_PARITY, _N_ISOLATE = 3, 4, 5
 #: numba's IR. Inlined, each array argument of a step becomes a new name of the caller's
 #: array: numba increfs it where the step starts and decrefs it after its last use, and
 #: its reference-count pruning removes that pair only when the decref follows on every
-#: path with no other decref and no raising call in between. Three rules keep every pair
+#: path with no other decref and no raising call in between. Two rules keep every pair
 #: pruned, so that the epoch loop holds no reference counting at all, as one long
-#: function would: (1) a step touches each of its arrays on every path: a branch inside
-#: chooses values, and a branch that decides whether a piece runs at all sits in the
-#: kernel around the call; (2) no early return; (3) no allocation and no call of a
-#: compiled function that can raise (``normal_solve`` is called by the kernel). A step that
-#: breaks one costs an atomic incref/decref per array per epoch: the first split of this
-#: kernel left 36 increfs in its epoch loop and ran ≈ 1.8× slower per epoch.
+#: function would: (1) a step touches each of its arrays on every path (an early return
+#: or an array used in one branch only breaks it): a branch inside a step chooses values,
+#: and a branch that decides whether a piece runs at all sits in the kernel around the
+#: call; (2) no allocation and no call of a compiled function that can raise inside a
+#: step (``normal_solve`` is called by the kernel). A step that breaks one costs an atomic
+#: incref/decref per array per epoch: the first split of this kernel left 36 increfs in
+#: its epoch loop and ran ≈ 1.8× slower per epoch.
+#: ``tests/test_fdi.py::test_fdi_kernel_epoch_loop_has_no_reference_counting`` checks it.
 _step = njit(cache=True, inline="always", error_model="numpy")
 
 
