@@ -938,10 +938,15 @@ def _fdi_kernel(i0, z, flags, h, M0, thr, cs, ks, cf, ci, sb, sk, sf, ist, fst, 
     alarm, isolation), until the end of the block or until an exclusion is latched (the
     caller then reconfigures and calls again from the next epoch).
 
-    Seventeen parameters, on purpose: the block, the model and each of configuration,
-    state and outputs as a few contiguous arrays with named rows (layouts above), not
-    tuples of arrays; numba types every argument of every call (a 1-epoch block per call
-    on the real-time path), so fewer, flatter arguments keep that cost low.
+    Why 17 parameters (over the ≈ 15 of the style rule): the block, the model and each of
+    configuration, state and outputs as a few contiguous arrays with named rows (layouts
+    above), not tuples of arrays; numba types every argument of every call (a 1-epoch
+    block per call on the real-time path), so fewer, flatter arguments keep that cost
+    low, and a tuple would cost a reference-count pair per member where it is unpacked.
+    Packing further (state of other dtypes into one array) would only hide the groups.
+
+    The steps are inlined (``_step``): the epoch loop itself holds no reference
+    counting, so the split costs no time against one long function.
 
     Returns
     -------
