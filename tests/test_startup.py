@@ -120,9 +120,6 @@ def test_nav_run_without_fdi_loads_only_what_it_uses(tmp_path):
     assert _loaded(mods) == []
 
 
-@pytest.mark.xfail(strict=True, reason="nav/fdi.py cusum_design designs the CUSUM with scipy.optimize "
-                   "(brentq, minimize_scalar) at every start; memoising it (redins.core.memo.disk_memo on "
-                   "_cusum_design_cached) takes scipy.optimize and scipy.special off the path")
 def test_nav_run_with_fdi_loads_only_what_it_uses(tmp_path):
     """`redins nav` with fault management on, after a first run has kept its thresholds
     (χ² quantiles, noncentralities) in the memo."""

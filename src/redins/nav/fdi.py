@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -48,6 +47,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from redins.geometry import axes as geo
 from redins.nav.fusion import OnlineNoise, normal_solve, wls_fuse, wls_fuse_static, KalmanFusion
 from redins.core.chi2 import chi2
+from redins.core.memo import disk_memo
 
 __all__ = [
     "FdiConfig",
@@ -275,7 +275,7 @@ def _h_for_arl(nu: float, arl: float) -> float:
     return max(u / (2.0 * nu) - _SIEGMUND, 1e-6)
 
 
-@lru_cache(maxsize=1024)
+@disk_memo("scipy")
 def _cusum_design_cached(a: float, arl: float, nu_min: float) -> tuple[float, float, float]:
     return cusum_design(a, arl, nu_min, _cache=False)
 
@@ -287,12 +287,12 @@ def cusum_design(a: float, arl: float, nu_min: float = 0.0, _cache: bool = True)
     from Siegmund's ARL, and the delay (epochs) ν/a + sqrt(2(h + 1.166)/a): the mean
     crosses ν after ν/a epochs, then the expected statistic a·n²/2 reaches h + 1.166
     (threshold plus mean overshoot)."""
-    from scipy.optimize import minimize_scalar
-
     if not (a > 0 and arl > 1):
         raise ValueError("need a > 0 and arl > 1")
     if _cache:
+        # kept on disk beside the kernels: a start-up that finds it never imports scipy.optimize
         return _cusum_design_cached(float(f"{a:.12g}"), float(f"{arl:.12g}"), float(f"{nu_min:.12g}"))
+    from scipy.optimize import minimize_scalar
 
     def delay(lnu: float) -> float:
         nu = math.exp(lnu)
