@@ -37,3 +37,18 @@ def test_numba_cache_dir_is_set_per_source_version_unless_the_user_set_it(tmp_pa
     env["NUMBA_CACHE_DIR"] = str(tmp_path / "mine")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == str(tmp_path / "mine")
+
+
+def test_a_script_that_imports_numba_first_still_gets_this_versions_cache(tmp_path):
+    """numba reads NUMBA_CACHE_DIR when it is imported: a script importing numba before
+    redins must still cache redins's kernels in the directory of this source version."""
+    src = Path(_cache.__file__).resolve().parents[1]
+    code = ("import numba, numpy as np, numba.core.config as c, redins; "
+            "from redins.core.rotations import quat_mul; "
+            "q = np.array([1.0, 0.0, 0.0, 0.0]); quat_mul(q, q); print(c.CACHE_DIR)")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(PYTHONPATH=str(src), REDINS_NUMBA_CACHE=str(tmp_path))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    expect = tmp_path / f"numba-{_cache.source_hash(src / 'redins')}"
+    assert out.stdout.strip() == str(expect)
+    assert any("quat_mul" in p.name for p in expect.rglob("*.nbi")), "the kernel was not cached there"

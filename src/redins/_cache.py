@@ -74,9 +74,13 @@ def _prune(parent: Path, keep: Path) -> None:
 
 
 def configure() -> None:
-    """Set ``NUMBA_CACHE_DIR`` for this source version unless the user set it, or numba
-    was imported already (then its configuration is fixed and left alone)."""
-    if "NUMBA_CACHE_DIR" in os.environ or "numba" in sys.modules:
+    """Set ``NUMBA_CACHE_DIR`` for this source version unless the user set it.
+
+    When numba was imported first (a script that imports numba before redins), its
+    configuration was read already: ``numba.config.CACHE_DIR`` is set too, which every
+    kernel decorated afterwards (all of redins's) reads when it enables its cache, so
+    such a script still gets this version's cache, not stale kernels of an older one."""
+    if "NUMBA_CACHE_DIR" in os.environ:
         return
     try:
         parent = _parent()
@@ -86,3 +90,6 @@ def configure() -> None:
     except OSError:
         return  # numba's default (``__pycache__`` beside the sources)
     os.environ["NUMBA_CACHE_DIR"] = str(d)
+    cfg = sys.modules.get("numba.core.config")
+    if cfg is not None:
+        cfg.CACHE_DIR = str(d)
