@@ -542,12 +542,15 @@ def bench_make_run():
         subprocess.run(["git", "clone", "-q", str(ROOT), str(tmp / "c")], check=True)
         l0 = _loadavg()
         t0 = time.perf_counter()
-        p = subprocess.run(["make", "run"], cwd=tmp / "c", capture_output=True, text=True)
+        # a wide console: the checkpoint lines must not wrap (the parser reads one per line)
+        p = subprocess.run(["make", "run"], cwd=tmp / "c", capture_output=True, text=True,
+                           env={**os.environ, "COLUMNS": "400"})
         wall = time.perf_counter() - t0
         l1 = _loadavg()
         if p.returncode != 0:
             raise RuntimeError(p.stderr[-2000:])
-        cps = re.findall(r"^(\d+) runs: half-widths (.*?) →", p.stdout, re.M)
+        cps = [(n, " ".join(h.split())) for n, h in
+               re.findall(r"^(\d+) runs: half-widths (.*?) →", p.stdout, re.M | re.S)]
         last = cps[-1] if cps else ("?", "?")
         record("make run from a fresh clone (install + compile + compare --target-ci 0.10)", wall, "s",
                "≈ 300 s", wall <= 330.0,
