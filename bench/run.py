@@ -542,7 +542,7 @@ def bench_make_run():
         subprocess.run(["git", "clone", "-q", str(ROOT), str(tmp / "c")], check=True)
         l0 = _loadavg()
         t0 = time.perf_counter()
-        # a wide console: the checkpoint lines must not wrap (the parser reads one per line)
+        # a wide console keeps each checkpoint on one line; the parser also joins wrapped ones (re.S)
         p = subprocess.run(["make", "run"], cwd=tmp / "c", capture_output=True, text=True,
                            env={**os.environ, "COLUMNS": "400"})
         wall = time.perf_counter() - t0
