@@ -13,6 +13,9 @@ $(STAMP): pyproject.toml
 	@# how long an install takes); pip does it alone where uv cannot be had or fails
 	( $(BIN)/python -m pip install -q 'uv>=0.5' && $(UV) pip install -q --python $(BIN)/python -e '.[all]' ) \
 	  || ( $(BIN)/python -m pip install -q --upgrade pip && $(BIN)/python -m pip install -q -e '.[all]' )
+	@# the editable install leaves src/ without bytecode: compile it now, so that start-up does not
+	@# depend on the first run being allowed to write .pyc (PYTHONDONTWRITEBYTECODE)
+	$(BIN)/python -m compileall -q src
 	touch $(STAMP)
 
 install: $(STAMP)

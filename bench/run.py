@@ -7,6 +7,7 @@ numba kernels) and the goal it is measured against. Run a subset with
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import math
 import os
@@ -156,19 +157,35 @@ def paired_medians(a: list[str], b: list[str], runs: int = 5, warmup: int = 1) -
             "ratio_cpu": med([x[1] / y[1] for x, y in zip(ra, rb)])}
 
 
+@contextlib.contextmanager
+def _bytecode_as_installed():
+    """Let the child processes write and read .pyc files, as an installed package and the
+    site-packages of pyins do: PYTHONDONTWRITEBYTECODE (set in some environments, e.g. this
+    bench's own) is unset for them and restored afterwards. A fairness fix of the
+    measurement — with it set, every redins module is compiled from source on each start
+    while pyins's come from .pyc — not a speed-up of redins."""
+    saved = os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+    try:
+        yield
+    finally:
+        if saved is not None:
+            os.environ["PYTHONDONTWRITEBYTECODE"] = saved
+
+
 @bench
 def bench_nav_cli_vs_pyins():
     """`redins nav` as a user runs it (a fresh process: interpreter, imports, compiled
     kernels from the warm numba cache, read, fuse 4+4, integrate, FDI, write) against
     pyins's script for the same job (bench/pyins_nav.py) on the same 1 h @ 100 Hz log,
-    run in turn; and the start-up alone: `redins nav` on a 1 s log of the same kind."""
+    run in turn; and the start-up alone: `redins nav` on a 1 s log of the same kind. Both
+    children get the same treatment of bytecode (:func:`_bytecode_as_installed`)."""
     try:
         import pyins  # noqa: F401
     except ImportError:
         print("nav_cli_vs_pyins: pyins not installed (pip install python-ins): skipped", flush=True)
         return
     exe = str(Path(sys.executable).parent / "redins")
-    with tempfile.TemporaryDirectory() as d:
+    with tempfile.TemporaryDirectory() as d, _bytecode_as_installed():
         tmp = Path(d)
         (tmp / "h").mkdir()
         (tmp / "s").mkdir()
@@ -183,7 +200,8 @@ def bench_nav_cli_vs_pyins():
     record("redins nav CLI vs pyins's script, 1 h @ 100 Hz (whole process, medians of 5 pairs)", speedup, "×",
            "≥ 3×", speedup >= 3.0,
            f"(redins {res['a_wall']:.2f} s wall / {res['a_cpu']:.2f} s CPU, pyins {res['b_wall']:.2f} s wall / "
-           f"{res['b_cpu']:.2f} s CPU; CPU ratio {1.0 / res['ratio_cpu']:.2f}×)")
+           f"{res['b_cpu']:.2f} s CPU; CPU ratio {1.0 / res['ratio_cpu']:.2f}×; both read and write .pyc, as "
+           "installed packages do)")
     record("redins nav start-up: the CLI on a 1 s log (whole process, median of 5)", start["a_wall"], "s",
            "≤ 0.5 s", start["a_wall"] <= 0.5,
            f"({start['a_cpu']:.2f} s CPU; a bare interpreter {start['b_wall']:.3f} s)")
@@ -202,18 +220,13 @@ def bench_nav_startup(runs: int = 7):
     (:data:`_KERNEL_FLOOR`) run in turn, and a bare interpreter. The children write and read
     .pyc files as an installed package does (PYTHONDONTWRITEBYTECODE unset for them)."""
     exe = str(Path(sys.executable).parent / "redins")
-    saved = os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
-    try:
-        with tempfile.TemporaryDirectory() as d:
-            short, _ = _hour_log(Path(d), hours=1.0 / 3600.0)
-            nav = [exe, "nav", str(short), "--out", str(Path(d) / "s.parquet"), "--overwrite"]
-            load0 = os.getloadavg()[0]
-            res = paired_medians(nav, [sys.executable, "-c", _KERNEL_FLOOR], runs=runs, warmup=2)
-            bare = [_child_times([sys.executable, "-c", "pass"]) for _ in range(runs)]
-            load1 = os.getloadavg()[0]
-    finally:
-        if saved is not None:
-            os.environ["PYTHONDONTWRITEBYTECODE"] = saved
+    with tempfile.TemporaryDirectory() as d, _bytecode_as_installed():
+        short, _ = _hour_log(Path(d), hours=1.0 / 3600.0)
+        nav = [exe, "nav", str(short), "--out", str(Path(d) / "s.parquet"), "--overwrite"]
+        load0 = os.getloadavg()[0]
+        res = paired_medians(nav, [sys.executable, "-c", _KERNEL_FLOOR], runs=runs, warmup=2)
+        bare = [_child_times([sys.executable, "-c", "pass"]) for _ in range(runs)]
+        load1 = os.getloadavg()[0]
     bare_wall = float(np.median([b[0] for b in bare]))
     record(f"redins nav start-up from a warm cache: the CLI on a 1 s log (whole process, median of {runs})",
            res["a_wall"], "s", "≤ 0.5 s", res["a_wall"] <= 0.5,

@@ -16,6 +16,7 @@ a few χ² quantiles and noncentralities that would otherwise import ``scipy.spe
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import shutil
@@ -24,7 +25,6 @@ import tempfile
 from pathlib import Path
 
 _KEEP = 3  # cache directories of other source versions kept (the newest first)
-_HASH: dict[str, str] = {}  # the package's source hash, computed once per process
 
 
 def source_hash(root: Path) -> str:
@@ -36,11 +36,10 @@ def source_hash(root: Path) -> str:
     return h.hexdigest()[:16]
 
 
+@functools.cache
 def package_hash() -> str:
     """:func:`source_hash` of this package's sources (computed once per process)."""
-    if "h" not in _HASH:
-        _HASH["h"] = source_hash(Path(__file__).resolve().parent)
-    return _HASH["h"]
+    return source_hash(Path(__file__).resolve().parent)
 
 
 def memo_path() -> Path | None:

@@ -37,6 +37,7 @@ bit 15+k (:meth:`FdiBlock.fdi_bits`).
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -415,7 +416,7 @@ def _masked_copy(z, excl, out):
             out[i, k] = np.nan if ((e >> k) & 1) != 0 else z[i, k]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _noise_runs(var, sig2, ratio_max, latched, run, k_noise, alarm):
     """Run lengths of out-of-family noise (var/σ² > ratio_max, sensor not latched), carried
     across blocks in ``run`` (N,); sets ALARM_NOISE in alarm[i] where a run reaches k_noise."""
@@ -931,7 +932,7 @@ def _write_epoch(i, latched, soft, sbit, al, s, dof, cand, out, stat):
     stat[i] = s
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)  # nogil: Block1 runs gyro and accel in two threads
 def _fdi_kernel(i0, z, flags, h, M0, thr, cs, ks, cf, ci, sb, sk, sf, ist, fst, out, stat):
     """The epochs i0.. of a block (:meth:`FaultManager.process`), each through the signal
     checks and then the statistical layers (parity statistic, CUSUM, baseline, pending
@@ -1674,6 +1675,37 @@ class FaultManager:
 # Block 1 for both kinds: FDI + fusion, one call per block
 # --------------------------------------------------------------------------------------
 
+PARALLEL_MIN_EPOCHS = 4096
+"""Blocks of at least this many epochs run the gyro and accelerometer fault managers in two
+threads (their kernels release the GIL); shorter ones (a real-time server's blocks) run in
+turn, where starting a thread would cost more than it saves. Either way the numbers are
+the same: the two kinds share no state."""
+
+
+def _in_two_threads(fn, a: tuple, b: tuple):
+    """(fn(*a), fn(*b)), the first in this thread and the second in a new one at the same
+    time. An exception of either is raised here once both have finished (the first kind's
+    first, as in turn). A thread per call, not a pool: a pool's idle thread would not
+    survive a fork (multiprocessing workers) and a block costs far more than its start."""
+    box: dict = {}
+
+    def second():
+        try:
+            box["out"] = fn(*b)
+        except BaseException as exc:  # noqa: BLE001 (re-raised in the calling thread)
+            box["exc"] = exc
+
+    th = threading.Thread(target=second, name="redins-block1", daemon=True)
+    th.start()
+    try:
+        first = fn(*a)
+    finally:
+        th.join()
+    if "exc" in box:
+        raise box["exc"]
+    return first, box["out"]
+
+
 @dataclass
 class Block1Output:
     """w (m, 3) rad/s and f (m, 3) m/s² fused (instrument frame; NaN where < 3 sensors);
@@ -1728,11 +1760,19 @@ class Block1:
         """One block of m epochs: readings (m, N) of each kind (u, epoch means) and the
         optional per-epoch flags of the pre-processing (``Epochs.status_*``, ``sat_*``,
         ``dead_*``)."""
-        og = self.fm_g.process(gyro, t, status_gyro, sat_gyro, dead_gyro)
-        oa = self.fm_a.process(accel, t, status_accel, sat_accel, dead_accel)
-        w = self._fuse(self.fm_g, og, gyro, getattr(self, "kf_g", None))
-        f = self._fuse(self.fm_a, oa, accel, getattr(self, "kf_a", None))
+        jobs = ((self.fm_g, gyro, t, status_gyro, sat_gyro, dead_gyro, getattr(self, "kf_g", None)),
+                (self.fm_a, accel, t, status_accel, sat_accel, dead_accel, getattr(self, "kf_a", None)))
+        if np.shape(gyro)[0] >= PARALLEL_MIN_EPOCHS:
+            (og, w), (oa, f) = _in_two_threads(self._one_kind, *jobs)
+        else:
+            (og, w), (oa, f) = self._one_kind(*jobs[0]), self._one_kind(*jobs[1])
         return Block1Output(w, f, og.fdi_bits() | oa.fdi_bits(), og, oa)
+
+    def _one_kind(self, fm, z, t, status, sat, dead, kf):
+        """Fault management and fusion of one kind: (FdiBlock, fused (m, 3)). The two kinds
+        share no state (one FaultManager, one fusion filter each), so they may run at once."""
+        out = fm.process(z, t, status, sat, dead)
+        return out, self._fuse(fm, out, z, kf)
 
     def process_epochs(self, ep) -> Block1Output:
         """The same from a pre-processing ``Epochs`` block."""

@@ -207,7 +207,7 @@ def _wls_kernel(z, h, var, min_sensors, x, used):
         x[i, 2] = xi[2]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # nogil: called by both threads of fdi.Block1
 def _wls_static_kernel(z, excl, h, w, ok_w, min_sensors, x, used):
     """``_wls_kernel`` for fixed weights w = 1/var (ok_w: var usable) with the sensors whose
     bit is set in ``excl[i]`` removed, as if they were NaN — without a masked copy of z.
@@ -386,7 +386,7 @@ def wls_fuse(z: np.ndarray, h: np.ndarray, var: np.ndarray | None = None, *,
 # online per-sensor noise estimation from the parity residuals
 # --------------------------------------------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # nogil: called by both threads of fdi.Block1
 def _noise_kernel(z, excl, V, act, pm, S, G, c, d0, floor, lam, corr, d_cur, out):
     """EW estimate of the parity covariance and its inversion into sensor variances.
 
