@@ -599,12 +599,13 @@ class NavChain:
         return g, a
 
     def _block1(self, block: EpochBlock, gyro, accel, flags=None, out=None):
-        """Fusion with fault management: (w_i, f_i, fdi bits, events, masked gyro, masked
-        accel) — the masked readings have NaN where a sensor is excluded."""
+        """Fusion with fault management: (w_i, f_i, fdi bits, events, masked) — ``masked()``
+        returns (gyro, accel) with NaN where a sensor is excluded: a copy made only when
+        asked for (solution separation keeps them; a strapdown run never needs them)."""
         if self.block1 is None:
             w_i, _ = ls_fuse(gyro, self.h_gyro)
             f_i, _ = ls_fuse(accel, self.h_accel)
-            return w_i, f_i, missing_bits(gyro, accel), [], gyro, accel
+            return w_i, f_i, missing_bits(gyro, accel), [], lambda: (gyro, accel)
         if out is not None:
             pass
         elif flags is not None:
@@ -622,7 +623,7 @@ class NavChain:
                         self.first_alarm_t[kind] = float(block.t[idx[0]])
         self.chi2_alarms += int(np.count_nonzero(out.gyro.alarm & 1)) + int(np.count_nonzero(out.accel.alarm & 1))
         return (out.w, out.f, out.fdi | missing_bits(gyro, accel), events,
-                out.gyro.masked(gyro), out.accel.masked(accel))
+                lambda: (out.gyro.masked(gyro), out.accel.masked(accel)))
 
     def _reconfigure(self, events, ekf=None) -> None:
         """Keep the filter's fused-bias states consistent with a changed sensor set: the
@@ -961,7 +962,7 @@ class NavChain:
             gyro, accel = self._calibrated(block)
         else:
             gyro, accel = block.gyro, block.accel
-        w_i, f_i, fdi, events, zg, za = self._block1(block, gyro, accel, flags, block1_out)
+        w_i, f_i, fdi, events, masked = self._block1(block, gyro, accel, flags, block1_out)
         dth, dv = body_increments(w_i, f_i, self.mount, np.ascontiguousarray(block.dt, dtype=float))
         h_baro = self._baro_altitude(block)
         extra: dict[str, np.ndarray] = {}
@@ -980,7 +981,7 @@ class NavChain:
             aids = self._filter_aids(block, h_baro)
             res = self.ekf.process(block.dt, dth, dv, aids)
             if separation:
-                self._window.append((block.t, np.asarray(block.dt, dtype=float), zg, za, aids))
+                self._window.append((block.t, np.asarray(block.dt, dtype=float), *masked(), aids))
                 end = self._t_end = float(block.t[-1])
                 if self._window_end and end < self._window_end[-1]:
                     self._window_sorted = False
