@@ -60,7 +60,7 @@ class InitialSection(BaseModel):
         1σ of the initial attitude angles, deg (> 0); None: not given.
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)  # validator built on first use (start-up)
     lat: float = Field(ge=-90.0, le=90.0)
     lon: float = Field(ge=-180.0, le=360.0)
     alt: float = 0.0
@@ -120,7 +120,7 @@ class NavSection(BaseModel):
 
 
 class _Noise(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)  # validator built on first use (start-up)
 
 
 class GnssNoise(_Noise):

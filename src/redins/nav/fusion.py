@@ -650,7 +650,7 @@ class KalmanConfig(BaseModel):
         Initial 1σ, u.
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)  # validator built on first use (start-up)
     rate_model: Literal["random_walk", "gauss_markov"] = "random_walk"
     rate_psd: float = Field(1.0, gt=0.0, allow_inf_nan=False)
     rate_tau: float = Field(1.0, gt=0.0, allow_inf_nan=False)

@@ -523,7 +523,7 @@ class ModuleCalibration(BaseModel):
         Offset, counts.
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)  # validator built on first use (start-up)
     index: Annotated[int, Field(ge=1, le=16)]
     bias: Finite = 0.0
     scale_factor: Annotated[float, Field(gt=-0.5, lt=0.5, allow_inf_nan=False)] = 0.0
@@ -569,7 +569,7 @@ class CalibrationFile(BaseModel):
         The module tables.
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)  # validator built on first use (start-up)
     version: int = 1
     meta: dict[str, Any] = {}
     gyro: list[ModuleCalibration] = []

@@ -44,7 +44,7 @@ class EKFConfig(BaseModel):
     where each number comes from.
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)  # validator built on first use (start-up)
 
     earth: str = "wgs84"
     coning: bool = True
