@@ -144,3 +144,44 @@ def test_sanity_at_rest_is_the_per_axis_std_rule(spread):
     truth = bool(np.all(np.std(f[ok], axis=0) < 0.1))
     assert sanity._at_rest(f) == truth
     assert truth == (np.std(f[ok, 1]) < 0.1)
+
+
+# ------------------------------------------------------------------ validators built on first use
+
+_DEFERRED = ("redins.io.logio:InitialSection", "redins.nav.ekf.config:EKFConfig", "redins.nav.fusion:KalmanConfig",
+             "redins.nav.preprocess:CalibrationFile", "redins.nav.preprocess:ModuleCalibration",
+             "redins.sensors.presets:GyroSpec", "redins.sensors.presets:AccelSpec")
+"""Models a plain `redins nav` run imports but never validates on its own."""
+
+
+def test_nav_run_builds_no_validator_it_does_not_use(tmp_path):
+    """A `redins nav` run (1 s log, FDI on, strapdown) in a fresh interpreter: the models
+    above are still unbuilt at its end, while the sidecar and the chain configuration it
+    validated are built; not vacuous — a deferred model builds as soon as it validates and
+    refuses an unknown key as before."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from test_startup import SRC, _nav_code, _one_second_log
+
+    log = _one_second_log(tmp_path)
+    probe = ("import importlib, json\n"
+             f"names = {list(_DEFERRED) + ['redins.io.logio:Sidecar', 'redins.nav.chain:ChainConfig']!r}\n"
+             "done = {n: getattr(importlib.import_module(n.split(':')[0]), n.split(':')[1]).__pydantic_complete__ "
+             "for n in names}\n"
+             "from redins.nav.ekf.config import EKFConfig\n"
+             "import pydantic\n"
+             "try:\n    EKFConfig(no_such_key=1.0)\n    refused = False\n"
+             "except pydantic.ValidationError:\n    refused = True\n"
+             "print('BUILT ' + json.dumps([done, EKFConfig.__pydantic_complete__, refused]))\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")]))
+    out = subprocess.run([sys.executable, "-c", _nav_code(log, tmp_path / "nav.parquet") + probe], env=env,
+                         capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    done, ekf_after, refused = json.loads(
+        [s for s in out.stdout.splitlines() if s.startswith("BUILT ")][-1].removeprefix("BUILT "))
+    assert [n for n in _DEFERRED if done[n]] == []
+    assert done["redins.io.logio:Sidecar"] and done["redins.nav.chain:ChainConfig"]
+    assert ekf_after and refused
