@@ -94,11 +94,11 @@ def _columns3(x, y, z) -> np.ndarray:
 CHAIN_AIDS = aid_registry.CHAIN_AIDS
 """Aid names of the chain (``ChainConfig.aids``, ``redins nav --aid``, a campaign's
 ``aids``), from :mod:`redins.core.aids`; ``level`` is the accelerometer levelling of an
-attitude reference without GNSS, ``zupt``/``zaru`` the zero-velocity/-rate updates at rest."""
+attitude reference without GNSS; the registry describes the others."""
 AID_COLUMNS = aid_registry.presence_columns()
-"""The log column whose presence makes an aid available (``level``, ``zupt``, ``zaru`` need none)."""
+"""The log column whose presence makes an aid available (the sensorless aids need none)."""
 _BY_NAME_ONLY = tuple(a for a in CHAIN_AIDS if a not in AID_COLUMNS and a != "level")
-"""Sensorless aids used only when named (``zupt``, ``zaru``); ``level`` has its own default."""
+"""Sensorless aids used only when named (``AidSpec.default`` False); ``level`` has its own default."""
 
 
 _P_MIN, _P_MAX = pressure_range()  # Pa: the pressures the ISA model covers
@@ -123,9 +123,9 @@ class ChainConfig(BaseModel):
     coning: bool = True
     baro_tau: float | None = Field(30.0, description="baro-inertial loop time constant, s (strapdown "
                                    "mode only); None = free vertical channel")
-    aids: tuple[str, ...] | None = Field(None, description="aids to use (baro, mag, gnss, airspeed, level, zupt, "
-                                         "zaru); None = every aid present, plus levelling when there is no "
-                                         "GNSS (zupt, zaru: only when named)")
+    aids: tuple[str, ...] | None = Field(None, description=f"aids to use ({', '.join(CHAIN_AIDS)}); None = every "
+                                         "aid present, plus levelling when there is no GNSS (the other "
+                                         f"sensorless aids, {', '.join(_BY_NAME_ONLY)}: only when named)")
     filter: Literal["auto", "ekf", "strapdown"] = Field(
         "auto", description="ekf: aided error-state filter; strapdown: free inertial (+ baro loop); "
         "auto: the filter when an aid is present, else strapdown")

@@ -10,10 +10,9 @@ zero. ``docs/ekf.md`` has the equations. The package, one step per module:
 - :mod:`~redins.nav.ekf.propagate`: Φ and Q over a covariance interval;
 - :mod:`~redins.nav.ekf.core`: the generic update ``_ekf_update(z, H, R)``, gating,
   noise adaptation, feedback, output;
-- one module per aid, each building its z, H, R: :mod:`~redins.nav.ekf.gnss`
-  (``gnss_pos``, ``gnss_vel``), :mod:`~redins.nav.ekf.baro`, :mod:`~redins.nav.ekf.mag`,
-  :mod:`~redins.nav.ekf.airspeed`, :mod:`~redins.nav.ekf.level`, :mod:`~redins.nav.ekf.rest`
-  (``zupt``, ``zaru``); the aids themselves are registered in :mod:`redins.core.aids`;
+- one module per aid, each building its z, H, R (``gnss``, ``baro``, ...): the aid registry
+  :mod:`redins.core.aids` names each aid's update function (``AidSpec.measurement``), and
+  :mod:`~redins.nav.ekf.kernel` calls it;
 - :mod:`~redins.nav.ekf.kernel`: the per-epoch loop (mechanise → accumulate → at filter
   epochs propagate → updates → feedback → emit);
 - :mod:`~redins.nav.ekf.config` (:class:`EKFConfig`) and :mod:`~redins.nav.ekf.filter`

@@ -11,13 +11,14 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from redins.core.aids import AIDS as AID_SPECS
 from redins.core.aids import FILTER_AIDS, check_filter_aids
+from redins.nav.ekf.kernel import MODULES
 
 __all__ = ["AIDS", "DEFAULT_AIDS", "EKFConfig"]
 
 AIDS = FILTER_AIDS
 """Filter aid names in the filter's order (NIS columns, status bits): ``redins.core.aids``."""
 DEFAULT_AIDS = tuple(a.name for a in AID_SPECS if a.default)
-"""Aids used unless told otherwise; levelling and ZUPT/ZARU are asked for by name."""
+"""Aids used unless told otherwise; those registered with ``default=False`` are asked for by name."""
 
 Vec3 = tuple[float, float, float]
 NonNegF = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
@@ -34,14 +35,15 @@ def _vec3(v):
     return v
 
 
-class EKFConfig(BaseModel):
+class EKFConfig(*(m.Options for m in MODULES), BaseModel):
     """Options of the aided filter, all SI (rad, rad/s, m, m/s, m/s², s, tesla).
 
     IMU figures are those of the FUSED 3-axis output (body axes x, y, z): the chain
     derives them from the sensor preset and the geometry's noise factors. Defaults are
     the ``paper`` preset's single-sensor figures (an industrial MEMS class) and the
     default auxiliary sensors (``presets/aiding/default.toml``); ``docs/ekf.md`` lists
-    where each number comes from.
+    where each number comes from. The options of the aid modules that own their arrays
+    (``kernel.MODULES``) come from each module's ``Options`` model.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -176,23 +178,6 @@ class EKFConfig(BaseModel):
     adapt_prior: PosF = 100.0
     """Starting scale of an adapted R (100: σ 10× the configured, e.g. 5 m for a 0.5 m
     GNSS figure), weighted as one sample."""
-
-    # --- at rest: zero-velocity / zero-angular-rate updates (aids "zupt", "zaru")
-    rest_window: PosF = 1.0
-    """s: the rest detector judges consecutive windows of this length; one ZUPT/ZARU per
-    window at rest."""
-    rest_k: PosF = 3.0
-    """Rest: the spread of each axis's rate and specific force within a window, and the
-    mean specific force's deviation from gravity, stay within this many 1σ of the
-    filter's own noise figures (white noise of one epoch from ``gyro_arw``/``accel_vrw``;
-    the bias and tilt 1σ of the filter)."""
-    rest_max_speed: PosF = 1.0
-    """m/s: no rest while the filter's speed exceeds this. Without GNSS the velocity
-    covariance grows until the χ² test cannot tell a smooth cruise (which an IMU sees as
-    still) from rest; a missed ZUPT is harmless, a false one is not."""
-    zupt_sigma: PosF = 0.02
-    """m/s per axis: residual velocity of a vehicle at rest (rocking on its gear, wind) —
-    the ZUPT's R."""
 
     _v3 = field_validator(
         "gyro_arw", "accel_vrw", "gyro_bias_sigma0", "accel_bias_sigma0", "gyro_bias_instability",

@@ -15,8 +15,10 @@ from redins.core import earth
 from redins.core.rotations import quat_to_dcm_into
 from redins.nav.ekf.config import AIDS, EKFConfig
 from redins.nav.ekf.core import _sigmas
-from redins.nav.ekf.kernel import _run
+from redins.nav.ekf.kernel import MODULES, _run
 from redins.nav.ekf.layout import (
+    offsets,
+    pack,
     _SCO,
     A_LGV,
     A_LVA,
@@ -67,15 +69,11 @@ from redins.nav.ekf.layout import (
     K_QHI,
     K_QW,
     K_REJT,
-    K_RESTK,
-    K_RESTVMAX,
-    K_RESTWIN,
     K_TAS,
     K_TASMIN,
     K_TCOV,
     K_USE,
     K_VRW,
-    K_ZUPTSIG,
     N_ACC,
     N_AIDS,
     N_BIAS,
@@ -211,6 +209,8 @@ class NavFilter:
         self.acc[A_RJ0:A_RJ0 + N_AIDS] = np.nan
         self.cnt = np.zeros(N_CNT, dtype=np.int64)
         self.par = self._params()
+        # the (state, par) arrays of the aid modules that own theirs (kernel.MODULES)
+        self.aux = tuple((np.zeros(offsets(m.STATE_LAYOUT)[1]), pack(m.PAR_LAYOUT, cfg)) for m in MODULES)
         self.P = self._initial_covariance(cfg.init_att_sigma if att_sigma is None else att_sigma)
         self.sig = np.zeros(N_SIG)
         self._update_sig()
@@ -258,10 +258,6 @@ class NavFilter:
         p[K_LVLSIG] = cfg.level_sigma
         p[K_LVLDEV] = cfg.level_max_dev
         p[K_LVLRATE] = cfg.level_max_rate
-        p[K_RESTWIN] = cfg.rest_window
-        p[K_RESTK] = cfg.rest_k
-        p[K_ZUPTSIG] = cfg.zupt_sigma
-        p[K_RESTVMAX] = cfg.rest_max_speed
         for i, a in enumerate(AIDS):
             p[K_USE + i] = 1.0 if a in cfg.aids else 0.0
             p[K_ADAPT + i] = 1.0 if a in cfg.adapt_noise else 0.0
@@ -354,7 +350,7 @@ class NavFilter:
         stat = np.empty(m, dtype=np.int64)
         rest = np.empty(m)
         c0 = self.cnt.copy()
-        _run((self.x, self.prev, self.est, self.P, self.acc, self.cnt, self.sig), self.par, bn,
+        _run((self.x, self.prev, self.est, self.P, self.acc, self.cnt, self.sig, self.aux), self.par, bn,
              self.model, self.coning, (dt, dth, dvv, baro, mag, gpos, gvel, tas, gacc),
              (nav, sig, bias, bsig, nis, stat, rest))
         d = self.cnt - c0

@@ -22,7 +22,6 @@ from redins.nav.ekf.layout import (
     A_LNE,
     A_LT,
     A_MT,
-    A_REST,
     A_STAT,
     A_T,
     A_TIME,
@@ -32,8 +31,6 @@ from redins.nav.ekf.layout import (
     AID_LVL,
     AID_MAG,
     AID_TAS,
-    AID_ZARU,
-    AID_ZUPT,
     EPOCH_TOL,
     IBA,
     IBG,
@@ -46,7 +43,14 @@ from redins.nav.ekf.layout import (
     NX,
 )
 from redins.nav.ekf.propagate import N_KIN, _propagate
+from redins.nav.ekf.rest import AID_ZARU, AID_ZUPT
 from redins.nav.strapdown import step
+
+MODULES = (rest,)
+"""Aid modules that own their arrays (``STATE_LAYOUT``, ``PAR_LAYOUT``, ``Options``;
+``layout`` module docstring): :class:`~redins.nav.ekf.filter.NavFilter` builds one
+(state, par) pair per module, in this order, and :func:`_run` hands each its own."""
+_REST = MODULES.index(rest)
 
 
 @njit(cache=True)
@@ -70,10 +74,11 @@ def _flags(par):
 
 
 @njit(cache=True, inline="always")
-def _filter_epoch(f, x, est, sig, model, k, inp, out, ws, use, fld, has):
+def _filter_epoch(f, x, est, sig, model, k, inp, out, ws, use, fld, has, aux):
     """Filter epoch k: propagate the covariance over the interval, apply every aid's pending
     measurement (GNSS at its own epoch; the slow aids' latest or averaged samples), feed
-    the estimate back and emit. ``has = (has_gnss_pos, has_gnss_vel)`` at this epoch."""
+    the estimate back and emit. ``has = (has_gnss_pos, has_gnss_vel)`` at this epoch;
+    ``aux`` the (state, par) pairs of :data:`MODULES`."""
     P, dx, cnt, acc, par = f
     C, A, Phi, Mw, dg, _dx, ph, ph2, idx, h, idx2, h2, S, nu3, z3, r3, J, _nb = ws
     gpos, gvel, gacc = inp[5], inp[6], inp[8]
@@ -93,7 +98,7 @@ def _filter_epoch(f, x, est, sig, model, k, inp, out, ws, use, fld, has):
     airspeed.update(f, k, out_nis, row, ph)
     if use[AID_ZUPT] or use[AID_ZARU]:
         rest.update(f, x, est, model, k, out_nis, (S, nu3, z3, r3, idx, h, ph, C),
-                    (use[AID_ZUPT], use[AID_ZARU]))
+                    (use[AID_ZUPT], use[AID_ZARU]), aux[_REST])
     rows = (idx, h, idx2, h2)
     if use[AID_LVL] and acc[A_LT] >= par[K_LVLINT] - EPOCH_TOL:
         level.update(f, x, model, k, out_nis, rows, (ph, ph2))
@@ -109,10 +114,11 @@ def _filter_epoch(f, x, est, sig, model, k, inp, out, ws, use, fld, has):
 def _run(st, par, bn, model, coning, inp, out):
     """Filter m epochs in place.
 
-    st = (x, prev, est, P, acc, cnt, sig): strapdown state and previous increments, bias-type
-    estimates (NX,), covariance (NX,NX), accumulator, counters, 1σ — carried over between
-    blocks. par the parameters (``layout.PAR_LAYOUT``); bn (3,) the reference field in NED,
-    nT; model the Earth model id; coning bool.
+    st = (x, prev, est, P, acc, cnt, sig, aux): strapdown state and previous increments,
+    bias-type estimates (NX,), covariance (NX,NX), accumulator, counters, 1σ, and the
+    (state, par) array pairs of :data:`MODULES` — carried over between blocks. par the
+    parameters (``layout.PAR_LAYOUT``); bn (3,) the reference field in NED, nT; model the
+    Earth model id; coning bool.
 
     inp = (dt, dth, dv, baro, mag, gpos, gvel, tas, gacc): dt (m,) s; dth, dv (m,3) body
     increments (rad, m/s); baro (m,) m; mag (m,3) any unit (par[K_MAGSC] nT per unit); gpos
@@ -123,7 +129,8 @@ def _run(st, par, bn, model, coning, inp, out):
     out = (nav (m,10), sigma (m,9), bias (m,6), bias_sigma (m,6), nis (m,N_AIDS), status
     (m,) int64 aid status bits, rest (m,) float 1 while detected at rest).
     """
-    x, prev, est, P, acc, cnt, sig = st
+    x, prev, est, P, acc, cnt, sig, aux = st
+    rs = aux[_REST][0]
     dt, dth, dv, baro_h, mag_m, gpos, gvel, tas, _gacc = inp
     out_nis, out_stat, out_rest = out[4], out[5], out[6]
     m = dt.shape[0]
@@ -172,12 +179,12 @@ def _run(st, par, bn, model, coning, inp, out):
         if use_a:
             airspeed.accumulate(acc, par, x, est, tas[k])
         if use_rest:
-            rest.accumulate(acc, dth, dv, k, dtk)
+            rest.accumulate(rs, dth, dv, k, dtk)
         has_gp = use_gp and not (math.isnan(gpos[k, 0]) or math.isnan(gpos[k, 1]) or math.isnan(gpos[k, 2]))
         has_gv = use_gv and not (math.isnan(gvel[k, 0]) or math.isnan(gvel[k, 1]) or math.isnan(gvel[k, 2]))
         if has_gp or has_gv or acc[A_T] >= t_cov - EPOCH_TOL:
-            _filter_epoch(f, x, est, sig, model, k, inp, out, ws, use, fld, (has_gp, has_gv))
+            _filter_epoch(f, x, est, sig, model, k, inp, out, ws, use, fld, (has_gp, has_gv), aux)
         else:
             _emit(k, x, est, sig, out)
         out_stat[k] = int(acc[A_STAT])
-        out_rest[k] = acc[A_REST]
+        out_rest[k] = rs[rest.R_REST]

@@ -6,13 +6,23 @@ counters ``cnt`` (``N_CNT``). Each layout below is the one place where a block's
 written (in the spirit of KF-GINS's ``StateID``); the module-level ``I*``/``A_*``/``K_*``/
 ``C_*`` integers are the derived offsets, which numba freezes as compile-time constants.
 To add a block: append a (name, size) entry and one offset name.
+
+An aid module may instead own its arrays: it declares its own ``STATE_LAYOUT`` (carried
+between blocks, zeros at the start) and ``PAR_LAYOUT`` (name, size, meaning, the
+:class:`~redins.nav.ekf.config.EKFConfig` field it is packed from, see :func:`pack`) and
+an ``Options`` model of those fields; the kernel lists it in ``kernel.MODULES`` and hands
+it ``(state, par)``. Adding such an aid touches its record in :mod:`redins.core.aids`,
+its module and its call in :mod:`~redins.nav.ekf.kernel`, nothing here
+(``docs/architecture.md``, "Adding an aid").
 """
 
 from __future__ import annotations
 
+import numpy as np
+
 from redins.core.aids import FILTER_AIDS
 
-__all__ = ["STATE_LAYOUT", "ACC_LAYOUT", "PAR_LAYOUT", "CNT_LAYOUT", "STATE_NAMES", "offsets"]
+__all__ = ["STATE_LAYOUT", "ACC_LAYOUT", "PAR_LAYOUT", "CNT_LAYOUT", "STATE_NAMES", "offsets", "pack"]
 
 
 def offsets(layout) -> tuple[dict[str, int], int]:
@@ -28,9 +38,20 @@ def offsets(layout) -> tuple[dict[str, int], int]:
     return off, n
 
 
+def pack(layout, cfg) -> np.ndarray:
+    """A parameter array from a module's ``PAR_LAYOUT`` ((name, size, meaning, field), ...):
+    each entry's ``size`` slots filled from ``cfg.<field>`` (a number, or a sequence of
+    ``size`` numbers), float64."""
+    out = np.empty(offsets(layout)[1])
+    off, _n = offsets(layout)
+    for name, size, _doc, field in layout:
+        out[off[name]:off[name] + size] = np.broadcast_to(np.asarray(getattr(cfg, field), dtype=float), (size,))
+    return out
+
+
 # ---- aids: order of FILTER_AIDS (NIS columns, status bits, counters) ---------------------
-AID_GPOS, AID_GVEL, AID_BARO, AID_MAG, AID_TAS, AID_LVL, AID_ZUPT, AID_ZARU = (
-    FILTER_AIDS.index(a) for a in ("gnss_pos", "gnss_vel", "baro", "mag", "airspeed", "level", "zupt", "zaru"))
+AID_GPOS, AID_GVEL, AID_BARO, AID_MAG, AID_TAS, AID_LVL = (
+    FILTER_AIDS.index(a) for a in ("gnss_pos", "gnss_vel", "baro", "mag", "airspeed", "level"))
 N_AIDS = len(FILTER_AIDS)
 
 # ---- error state: (name, axis suffixes, unit, meaning) -------------------------------------
@@ -54,7 +75,7 @@ STATE_NAMES = tuple(f"{name}_{ax}" if ax else name for name, _n, axes, _u, _d in
                     for ax in (axes or ("",)))
 
 # ---- accumulator (per covariance interval, per aid window) ---------------------------------
-# blocks reset together are contiguous: FN..C, AS..AN, LF..LCMP, REST_T..REST_F2
+# blocks reset together are contiguous: FN..C, AS..AN, LF..LCMP
 ACC_LAYOUT = (
     ("T", 1, "s: time accumulated since the last propagation"),
     ("FN", 3, "m/s: Σ C·Δv (∫ f^n dt)"),
@@ -83,17 +104,6 @@ ACC_LAYOUT = (
     ("SCN", 9, "number of innovations each scale has seen"),
     ("RJ0", N_AIDS, "s: time the current run of rejects of each aid began (NaN: none)"),
     ("STAT", 1, "aid status bits: bit i = aid i rejected for longer than K_REJT"),
-    ("REST_T", 1, "s: time accumulated in the current rest-detection window"),
-    ("REST_N", 1, "epochs in that window"),
-    ("REST_W", 3, "rad: Σ Δθ (raw, body) over the window"),
-    ("REST_W2", 3, "(rad/s)²: Σ (Δθ/dt)² per axis"),
-    ("REST_WM", 3, "rad/s: Σ Δθ/dt per axis"),
-    ("REST_F", 3, "m/s²: Σ Δv/dt per axis (raw, body)"),
-    ("REST_F2", 3, "(m/s²)²: Σ (Δv/dt)² per axis"),
-    ("REST", 1, "1 while the last window was detected at rest"),
-    ("REST_FREF", 3, "m/s²: mean specific force of the previous window (body, raw)"),
-    ("REST_WREF", 3, "rad/s: mean rate of the previous window (body, raw)"),
-    ("REST_REFOK", 1, "1 if the previous window was still (its means are a reference)"),
 )
 _A, N_ACC = offsets(ACC_LAYOUT)
 A_T, A_FN, A_C, A_BS, A_BN, A_MS, A_MH, A_MN = (_A[k] for k in ("T", "FN", "C", "BS", "BN", "MS", "MH", "MN"))
@@ -101,9 +111,6 @@ A_AS, A_AU, A_AN, A_TIME, A_LGV, A_MT, A_BAGE = (_A[k] for k in ("AS", "AU", "AN
 A_LF, A_LC, A_LA, A_LT, A_LW, A_LNE, A_LCMP, A_LVA = (
     _A[k] for k in ("LF", "LC", "LA", "LT", "LW", "LNE", "LCMP", "LVA"))
 A_SC, A_SCN, A_RJ0, A_STAT = _A["SC"], _A["SCN"], _A["RJ0"], _A["STAT"]
-A_REST_T, A_REST_N, A_REST_W, A_REST_W2, A_REST_WM, A_REST_F, A_REST_F2, A_REST = (
-    _A[k] for k in ("REST_T", "REST_N", "REST_W", "REST_W2", "REST_WM", "REST_F", "REST_F2", "REST"))
-A_REST_FREF, A_REST_WREF, A_REST_REFOK = _A["REST_FREF"], _A["REST_WREF"], _A["REST_REFOK"]
 
 # ---- slots of the adapted noise scales (A_SC + slot) ---------------------------------------
 SC_LAYOUT = (("gnss_pos", 3), ("gnss_vel", 3), ("baro", 1), ("mag", 1), ("airspeed", 1))
@@ -149,21 +156,17 @@ PAR_LAYOUT = (
     ("ADA", 1, "smallest weight of the exponential innovation average"),
     ("ADFL", 1, "floor of an adapted scale (R ≥ floor·R_nominal)"),
     ("REJT", 1, "s: an aid rejected for longer than this sets its status bit"),
-    ("RESTWIN", 1, "s: rest-detection window"),
-    ("RESTK", 1, "rest: spread bound, in multiples of the per-epoch white-noise σ"),
-    ("ZUPTSIG", 1, "m/s: residual velocity 1σ of a vehicle at rest (ZUPT R)"),
-    ("RESTVMAX", 1, "m/s: no rest while the estimated speed exceeds this"),
 )
 _K, N_PAR = offsets(PAR_LAYOUT)
 (K_TCOV, K_ARW, K_VRW, K_QBG, K_QBA, K_QBB, K_QHI, K_QDD, K_QW, K_GP_TAU, K_GP_SIG, K_GP_W, K_GV_W,
  K_GV_GM, K_GV_TAU, K_BARO, K_MAG, K_MAGSC, K_MAGINT, K_TAS, K_TASMIN, K_GATE3, K_GATE1, K_MAXREJ,
  K_USE, K_LVLINT, K_LVLSIG, K_LVLDEV, K_LVLRATE, K_GATE2, K_DD_TAU, K_DD_SIG, K_ADAPT, K_ADA, K_ADFL,
- K_REJT, K_RESTWIN, K_RESTK, K_ZUPTSIG, K_RESTVMAX) = (_K[e[0]] for e in PAR_LAYOUT)
+ K_REJT) = (_K[e[0]] for e in PAR_LAYOUT)
 
 # ---- counters (int64) --------------------------------------------------------------------------
 CNT_LAYOUT = (
     ("UPD", N_AIDS, "updates per aid"),
-    ("REJ", N_AIDS, "rejects per aid (levelling, zupt, zaru: also the windows found moving)"),
+    ("REJ", N_AIDS, "rejects per aid (sensorless aids: also the windows found moving)"),
     ("CONS", N_AIDS, "consecutive rejects per aid"),
     ("RST", N_AIDS, "widenings after a run of rejects per aid (state re-examined)"),
 )

@@ -38,98 +38,129 @@ import math
 
 from numba import njit
 
+from typing import Annotated
+
+from numba import njit
+from pydantic import BaseModel, Field
+
 from redins.core import earth
+from redins.core.aids import FILTER_AIDS
 from redins.nav.ekf.core import _ekf_update, _nis3
-from redins.nav.ekf.layout import (
-    A_REST,
-    A_REST_F,
-    A_REST_F2,
-    A_REST_FREF,
-    A_REST_N,
-    A_REST_REFOK,
-    A_REST_T,
-    A_REST_W,
-    A_REST_W2,
-    A_REST_WM,
-    A_REST_WREF,
-    AID_ZARU,
-    AID_ZUPT,
-    C_REJ,
-    C_UPD,
-    EPOCH_TOL,
-    IA,
-    IBA,
-    IBG,
-    IV,
-    K_ARW,
-    K_GATE3,
-    K_RESTK,
-    K_RESTVMAX,
-    K_RESTWIN,
-    K_VRW,
-    K_ZUPTSIG,
+from redins.nav.ekf.layout import C_REJ, C_UPD, EPOCH_TOL, IA, IBA, IBG, IV, K_ARW, K_GATE3, K_VRW, offsets
+
+AID_ZUPT, AID_ZARU = FILTER_AIDS.index("zupt"), FILTER_AIDS.index("zaru")
+
+_PosF = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+
+
+class Options(BaseModel):
+    """The rest detector's and the ZUPT's options (fields of :class:`~redins.nav.ekf.config.EKFConfig`)."""
+
+    rest_window: _PosF = 1.0
+    """s: the rest detector judges consecutive windows of this length; one ZUPT/ZARU per
+    window at rest."""
+    rest_k: _PosF = 3.0
+    """Rest: the spread of each axis's rate and specific force within a window, and the
+    mean specific force's deviation from gravity, stay within this many 1σ of the
+    filter's own noise figures (white noise of one epoch from ``gyro_arw``/``accel_vrw``;
+    the bias and tilt 1σ of the filter)."""
+    rest_max_speed: _PosF = 1.0
+    """m/s: no rest while the filter's speed exceeds this. Without GNSS the velocity
+    covariance grows until the χ² test cannot tell a smooth cruise (which an IMU sees as
+    still) from rest; a missed ZUPT is harmless, a false one is not."""
+    zupt_sigma: _PosF = 0.02
+    """m/s per axis: residual velocity of a vehicle at rest (rocking on its gear, wind) —
+    the ZUPT's R."""
+
+
+# ---- this module's own arrays (the kernel hands them over as ``aux = (rs, rp)``) ----------
+STATE_LAYOUT = (
+    # the window's sums (cleared together at its end: keep T..F2 contiguous)
+    ("T", 1, "s: time accumulated in the current rest-detection window"),
+    ("N", 1, "epochs in that window"),
+    ("W", 3, "rad: Σ Δθ (raw, body) over the window"),
+    ("W2", 3, "(rad/s)²: Σ (Δθ/dt)² per axis"),
+    ("WM", 3, "rad/s: Σ Δθ/dt per axis"),
+    ("F", 3, "m/s²: Σ Δv/dt per axis (raw, body)"),
+    ("F2", 3, "(m/s²)²: Σ (Δv/dt)² per axis"),
+    ("REST", 1, "1 while the last window was detected at rest"),
+    ("FREF", 3, "m/s²: mean specific force of the previous window (body, raw)"),
+    ("WREF", 3, "rad/s: mean rate of the previous window (body, raw)"),
+    ("REFOK", 1, "1 if the previous window was still (its means are a reference)"),
 )
+"""(name, size, meaning) of the state array ``rs`` carried between blocks (zeros at the start)."""
+PAR_LAYOUT = (
+    ("WIN", 1, "s: rest-detection window", "rest_window"),
+    ("K", 1, "rest: spread bound, in multiples of the per-epoch white-noise σ", "rest_k"),
+    ("ZSIG", 1, "m/s: residual velocity 1σ of a vehicle at rest (ZUPT R)", "zupt_sigma"),
+    ("VMAX", 1, "m/s: no rest while the estimated speed exceeds this", "rest_max_speed"),
+)
+"""(name, size, meaning, :class:`Options` field) of the parameter array ``rp``."""
+_R, N_STATE = offsets(STATE_LAYOUT)
+R_T, R_N, R_W, R_W2, R_WM, R_F, R_F2, R_REST, R_FREF, R_WREF, R_REFOK = (_R[e[0]] for e in STATE_LAYOUT)
+_P, N_PAR = offsets(PAR_LAYOUT)
+P_WIN, P_K, P_ZSIG, P_VMAX = (_P[e[0]] for e in PAR_LAYOUT)
 
 MIN_EPOCHS = 2  # a window needs two epochs for a spread
 TWO_WINDOWS = 2.0  # variance of the difference of two windows' means: 2σ²/n
 
 
 @njit(cache=True, inline="always")
-def accumulate(acc, dth, dv, k, dtk):
+def accumulate(rs, dth, dv, k, dtk):
     """Add epoch k's raw increments dth, dv (m,3) (rad, m/s, body, not bias-corrected) over
-    dtk (s) to the window's sums."""
-    acc[A_REST_T] += dtk
-    acc[A_REST_N] += 1.0
+    dtk (s) to the window's sums in ``rs`` (:data:`STATE_LAYOUT`)."""
+    rs[R_T] += dtk
+    rs[R_N] += 1.0
     for a in range(3):
         w = dth[k, a] / dtk
         fa = dv[k, a] / dtk
-        acc[A_REST_W + a] += dth[k, a]
-        acc[A_REST_WM + a] += w
-        acc[A_REST_W2 + a] += w * w
-        acc[A_REST_F + a] += fa
-        acc[A_REST_F2 + a] += fa * fa
+        rs[R_W + a] += dth[k, a]
+        rs[R_WM + a] += w
+        rs[R_W2 + a] += w * w
+        rs[R_F + a] += fa
+        rs[R_F2 + a] += fa * fa
 
 
 @njit(cache=True)
-def _still(acc, par, r3):
+def _still(rs, par, rp, r3):
     """Test 1: every axis's rate and specific-force spread below k²σ², and the means steady
     against the previous still window's (whose means this window's replace). r3 ← the
     variance of the window's mean rate per axis, max(s², σ²)/n ((rad/s)²)."""
-    n = acc[A_REST_N]
-    dtm = acc[A_REST_T] / n
-    kk = par[K_RESTK] ** 2
+    n = rs[R_N]
+    dtm = rs[R_T] / n
+    kk = rp[P_K] ** 2
     still = True
     for a in range(3):
         sw2 = par[K_ARW + a] ** 2 / dtm  # white rate noise of one epoch, (rad/s)²
         sf2 = par[K_VRW + a] ** 2 / dtm  # white specific-force noise of one epoch, (m/s²)²
-        mw = acc[A_REST_WM + a] / n
-        mf = acc[A_REST_F + a] / n
-        vw = acc[A_REST_W2 + a] / n - mw * mw
-        vf = acc[A_REST_F2 + a] / n - mf * mf
+        mw = rs[R_WM + a] / n
+        mf = rs[R_F + a] / n
+        vw = rs[R_W2 + a] / n - mw * mw
+        vf = rs[R_F2 + a] / n - mf * mf
         if vw > kk * sw2 or vf > kk * sf2:
             still = False
         r3[a] = max(vw, sw2) / n
     # the means against the previous still window's (a constant bias cancels)
-    steady = acc[A_REST_REFOK] > 0.0
+    steady = rs[R_REFOK] > 0.0
     for a in range(3):
-        mw = acc[A_REST_WM + a] / n
-        mf = acc[A_REST_F + a] / n
-        if (mw - acc[A_REST_WREF + a]) ** 2 > kk * TWO_WINDOWS * par[K_ARW + a] ** 2 / dtm / n:
+        mw = rs[R_WM + a] / n
+        mf = rs[R_F + a] / n
+        if (mw - rs[R_WREF + a]) ** 2 > kk * TWO_WINDOWS * par[K_ARW + a] ** 2 / dtm / n:
             steady = False
-        if (mf - acc[A_REST_FREF + a]) ** 2 > kk * TWO_WINDOWS * par[K_VRW + a] ** 2 / dtm / n:
+        if (mf - rs[R_FREF + a]) ** 2 > kk * TWO_WINDOWS * par[K_VRW + a] ** 2 / dtm / n:
             steady = False
-        acc[A_REST_WREF + a] = mw
-        acc[A_REST_FREF + a] = mf
-    acc[A_REST_REFOK] = 1.0 if still else 0.0
+        rs[R_WREF + a] = mw
+        rs[R_FREF + a] = mf
+    rs[R_REFOK] = 1.0 if still else 0.0
     return still and steady
 
 
 @njit(cache=True)
-def _level_and_unaccelerated(P, x, est, acc, par, model, C):
+def _level_and_unaccelerated(P, x, est, rs, par, rp, model, C):
     """Test 2: the bias-corrected mean specific force in NED is (0, 0, −g) within k·σ."""
-    n = acc[A_REST_N]
-    dtm = acc[A_REST_T] / n
-    kk = par[K_RESTK] ** 2
+    n = rs[R_N]
+    dtm = rs[R_T] / n
+    kk = rp[P_K] ** 2
     g = earth.gravity(x[0], x[2], model)
     var_w = 0.0
     var_b = 0.0
@@ -138,9 +169,9 @@ def _level_and_unaccelerated(P, x, est, acc, par, model, C):
         var_b = max(var_b, P[IBA + a, IBA + a])
     var_t = g * g * max(P[IA, IA], P[IA + 1, IA + 1])
     bound2 = kk * (var_w + var_b + var_t)
-    f0 = acc[A_REST_F] / n - est[IBA]
-    f1 = acc[A_REST_F + 1] / n - est[IBA + 1]
-    f2 = acc[A_REST_F + 2] / n - est[IBA + 2]
+    f0 = rs[R_F] / n - est[IBA]
+    f1 = rs[R_F + 1] / n - est[IBA + 1]
+    f2 = rs[R_F + 2] / n - est[IBA + 2]
     ok = True
     for r in range(3):
         fr = C[r, 0] * f0 + C[r, 1] * f1 + C[r, 2] * f2
@@ -152,14 +183,14 @@ def _level_and_unaccelerated(P, x, est, acc, par, model, C):
 
 
 @njit(cache=True)
-def _rate_residual(x, est, acc, model, C, z3):
+def _rate_residual(x, est, rs, model, C, z3):
     """z3 ← ω̄ − b̂_g − C_b→nᵀ ω_ieⁿ (body, rad/s): the ZARU measurement."""
     lat = x[0]
     wn, wd = earth.OMEGA_E * math.cos(lat), -earth.OMEGA_E * math.sin(lat)
-    T = acc[A_REST_T]
+    T = rs[R_T]
     for a in range(3):
         wie_b = C[0, a] * wn + C[2, a] * wd  # (Cᵀ ω_ie)_a, ω_ie = (Ω cos L, 0, −Ω sin L)
-        z3[a] = acc[A_REST_W + a] / T - est[IBG + a] - wie_b
+        z3[a] = rs[R_W + a] / T - est[IBG + a] - wie_b
 
 
 @njit(cache=True)
@@ -184,29 +215,31 @@ def _apply3(f, aid, i0, z3, r3, idx, h, ph):
 
 
 @njit(cache=True)
-def update(f, x, est, model, k, out_nis, ws, use):
+def update(f, x, est, model, k, out_nis, ws, use, aux):
     """At the end of each rest window (epoch k): detect rest, apply the enabled ZUPT/ZARU,
-    record their NIS, set acc[A_REST] (1 at rest, else 0) and clear the window."""
-    P, dx, cnt, acc, par = f
+    record their NIS, set rs[R_REST] (1 at rest, else 0) and clear the window. ``aux = (rs,
+    rp)``: this module's state (:data:`STATE_LAYOUT`) and parameters (:data:`PAR_LAYOUT`)."""
+    P, dx, cnt, _acc, par = f
+    rs, rp = aux
     S, nu3, z3, r3, idx, h, ph, C = ws
     use_zupt, use_zaru = use
-    if acc[A_REST_T] < par[K_RESTWIN] - EPOCH_TOL:
+    if rs[R_T] < rp[P_WIN] - EPOCH_TOL:
         return
     at_rest = False
-    if acc[A_REST_N] >= MIN_EPOCHS:
+    if rs[R_N] >= MIN_EPOCHS:
         rw = r3.copy()
-        still = _still(acc, par, rw)
-        calm = still and _level_and_unaccelerated(P, x, est, acc, par, model, C)
+        still = _still(rs, par, rp, rw)
+        calm = still and _level_and_unaccelerated(P, x, est, rs, par, rp, model, C)
         # test 3: the filter's velocity and bias-corrected rate, each χ²(3)
-        zs = par[K_ZUPTSIG] ** 2
+        zs = rp[P_ZSIG] ** 2
         for a in range(3):
             z3[a] = x[IV + a]
             r3[a] = zs
         d_v = _chi2(P, dx, IV, z3, r3, S, nu3)
         zv = z3.copy()
-        _rate_residual(x, est, acc, model, C, z3)
+        _rate_residual(x, est, rs, model, C, z3)
         d_w = _chi2(P, dx, IBG, z3, rw, S, nu3)
-        slow = (zv[0] - dx[IV]) ** 2 + (zv[1] - dx[IV + 1]) ** 2 + (zv[2] - dx[IV + 2]) ** 2 <= par[K_RESTVMAX] ** 2
+        slow = (zv[0] - dx[IV]) ** 2 + (zv[1] - dx[IV + 1]) ** 2 + (zv[2] - dx[IV + 2]) ** 2 <= rp[P_VMAX] ** 2
         at_rest = calm and slow and d_v <= par[K_GATE3] and d_w <= par[K_GATE3]
         if use_zupt:
             out_nis[k, AID_ZUPT] = d_v
@@ -223,6 +256,6 @@ def update(f, x, est, model, k, out_nis, ws, use):
                 cnt[C_REJ + AID_ZUPT] += 1
             if use_zaru:
                 cnt[C_REJ + AID_ZARU] += 1
-    acc[A_REST] = 1.0 if at_rest else 0.0
-    for i in range(A_REST_T, A_REST_F2 + 3):
-        acc[i] = 0.0
+    rs[R_REST] = 1.0 if at_rest else 0.0
+    for i in range(R_T, R_F2 + 3):
+        rs[i] = 0.0
