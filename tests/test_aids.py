@@ -64,3 +64,39 @@ def test_chain_config_refuses_unknown_aid():
     with pytest.raises(ValidationError, match="known: .*zupt"):
         ChainConfig(aids=("gnss", "odometer"))
     assert ChainConfig(aids=("gnss", "zupt", "zaru")).aids == ("gnss", "zupt", "zaru")
+
+
+def test_an_aid_module_owns_its_arrays_and_options():
+    """The rest detector (zupt, zaru) as the seam's example (docs/architecture.md, "Adding an
+    aid"): its options are EKFConfig fields from its own Options model, packed into its own
+    parameter array; its state array starts at zero; its names appear in no source file
+    but the registry, the module, the kernel that calls it and the filter that returns its
+    output column."""
+    import re
+    from pathlib import Path
+
+    import numpy as np
+    from pydantic import ValidationError
+
+    from redins.nav.ekf import EKFConfig, kernel, layout, rest
+    from redins.nav.ekf.filter import NavFilter
+    from redins.nav.types import InitialState
+
+    assert rest in kernel.MODULES and issubclass(EKFConfig, rest.Options)
+    cfg = EKFConfig(rest_window=2.5, rest_k=4.0, zupt_sigma=0.05, rest_max_speed=0.5)
+    rp = layout.pack(rest.PAR_LAYOUT, cfg)
+    assert rp.tolist() == [2.5, 4.0, 0.05, 0.5]
+    assert rp[rest.P_WIN] == 2.5 and rp[rest.P_ZSIG] == 0.05
+    with pytest.raises(ValidationError, match="rest_window"):
+        EKFConfig(rest_window=-1.0)
+    # the filter builds the module's (state, par) pair from the config it was given
+    init = InitialState(t=0.0, lat=0.8, lon=0.2, alt=100.0, vel=np.zeros(3), q=np.array([1.0, 0.0, 0.0, 0.0]))
+    nf = NavFilter(init, cfg)
+    (rs, rpf), = [nf.aux[kernel.MODULES.index(rest)]]
+    assert rs.shape == (layout.offsets(rest.STATE_LAYOUT)[1],) and not rs.any()
+    np.testing.assert_array_equal(rpf, rp)
+    # the rest detector's names live in these files only
+    src = Path(rest.__file__).resolve().parents[2]
+    names = re.compile(r"(?i:zupt|zaru)|\brest_window\b|\brest_k\b|\brest_max_speed\b|\bR_REST\b")
+    holders = sorted(str(p.relative_to(src)) for p in src.rglob("*.py") if names.search(p.read_text()))
+    assert holders == ["core/aids.py", "nav/ekf/filter.py", "nav/ekf/kernel.py", "nav/ekf/rest.py"], holders
