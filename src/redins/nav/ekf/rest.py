@@ -41,7 +41,7 @@ from numba import njit
 from typing import Annotated
 
 from numba import njit
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from redins.core import earth
 from redins.core.aids import FILTER_AIDS
@@ -55,6 +55,8 @@ _PosF = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 
 class Options(BaseModel):
     """The rest detector's and the ZUPT's options (fields of :class:`~redins.nav.ekf.config.EKFConfig`)."""
+
+    model_config = ConfigDict(defer_build=True)  # validated only as part of EKFConfig
 
     rest_window: _PosF = 1.0
     """s: the rest detector judges consecutive windows of this length; one ZUPT/ZARU per
