@@ -23,6 +23,13 @@ def time_gaps(t, max_gap_s: float):
     return (np.flatnonzero(dt > lim) + 1).tolist()
 
 
+class _Discard:
+    """A table writer that keeps nothing (the first of two passes)."""
+
+    def write(self, cols) -> None:
+        pass
+
+
 def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
             overrides: dict | None = None, aids: tuple[str, ...] | None = None,
             block: int = 60_000, nav_options: dict | None = None, report: dict | None = None,
@@ -35,8 +42,11 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     The table is streamed block by block (memory stays flat for long logs). A step of the
     time column beyond ``max_gap_s`` (:func:`time_gaps`) is never integrated over: the
     chain is restarted after it from the last solution (the row after the gap is the new
-    initial epoch, no output row), and the SensorLog's ``time_gaps`` says so. Returns
-    (number of epochs written, the last epoch's values by column, the SensorLog)."""
+    initial epoch, no output row), and the SensorLog's ``time_gaps`` says so. Where an
+    aid's noise is estimated from the innovations (nobody gave it) the log is navigated
+    twice (``ChainConfig.noise_passes``): the second pass, the one written, starts the
+    estimator at the first pass's final estimate. Returns (number of epochs written, the
+    last epoch's values by column, the SensorLog)."""
     import numpy as np
 
     from redins.nav.chain import ChainConfig, EpochBlock, NavChain, initial_from_degrees
@@ -80,10 +90,10 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     ends = [g - 1 for g in gaps] + [log.t.shape[0] - 1]
     log.time_gaps = [f"time gap of {log.t[g] - log.t[g - 1]:.6g} s at t = {log.t[g - 1]:.6g} s (row {g}): not "
                      f"integrated across; the chain restarted after it from the last solution" for g in gaps]
-    n_out = 0
-    chains: list = []
-    last = {}
-    with TableWriter(out) as writer:
+    def navigate(cfg, writer):
+        """Every segment through its own chain; (epochs written, last row, chains)."""
+        n_out, chains, last = 0, [], {}
+        init = init0
         for s0, e0 in zip(starts, ends):
             if s0 > 0:
                 if not last:  # a segment of one row before: nothing integrated yet
@@ -107,6 +117,20 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
                 writer.write(cols)
                 n_out += len(cols["t"])
                 last = {k: v[-1] for k, v in cols.items()}
+        return n_out, last, chains
+
+    init0 = init
+    if cfg.noise_passes >= 2 and cfg.adapt_start is None:
+        # noise nobody gave is estimated from the innovations; the estimator starts wide
+        # (adapt_prior) and the first minutes, where a heading is found, trust the aids
+        # too little: a first pass finds the noise, the second starts from it
+        _n1, _l1, chains1 = navigate(cfg, _Discard())
+        est = [c.noise_estimate() for c in chains1]
+        est = [e for e in est if e is not None and e[0]]
+        if est:
+            cfg = cfg.model_copy(update={"adapt_start": tuple(float(v) for v in est[-1][1])})
+    with TableWriter(out) as writer:
+        n_out, last, chains = navigate(cfg, writer)
     if not n_out:
         from redins.core.errors import LogFormatError
 

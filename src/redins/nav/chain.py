@@ -179,6 +179,13 @@ class ChainConfig(BaseModel):
     adapt_noise: bool = Field(True, description="estimate the noise of aids nobody gave from their "
                               "innovations; False: the preset's aiding defaults (the simulator's "
                               "models: campaigns)")
+    noise_passes: int = Field(2, ge=1, le=2, description="redins nav on a log whose aid noise is estimated: "
+                              "2 = navigate it twice, the second pass starting the estimator at the "
+                              "first's final estimate (the output is the second's); 1 = one pass (the "
+                              "real-time server always runs one)")
+    adapt_start: tuple[float, ...] | None = Field(None, description="starting scales of the estimated aid "
+                                                  "noise (EKFConfig.adapt_start, 9 slots): the final "
+                                                  "estimate of a first pass over the same log")
     noise_source: dict[str, str] = Field(default_factory=dict, description="where each given noise "
                                          "figure came from (key → 'sidecar [gnss]', 'option', …), "
                                          "for the summary")
@@ -463,7 +470,20 @@ class NavChain:
             else:
                 ns[aid] = f"preset '{c.preset}' aiding default (not adapted)"
         out["adapt_noise"] = tuple(adapt)
+        if adapt and c.adapt_start is not None:
+            out["adapt_start"] = tuple(c.adapt_start)
+            for a in adapt:
+                ns[a] = ns[a].replace("estimated from the innovations",
+                                      "estimated from the innovations (second pass, started at the first's estimate)")
         return out
+
+    def noise_estimate(self) -> tuple[tuple[str, ...], np.ndarray] | None:
+        """(aids whose noise the filter estimates, the (9,) current scales of their R) — what
+        a second pass over the same log starts from (``ChainConfig.adapt_start``); None
+        without the filter."""
+        if self.ekf is None:
+            return None
+        return tuple(self.ekf.cfg.adapt_noise), self.ekf.noise_scales()
 
     def aid_report(self) -> list[dict]:
         """Per filter aid: updates, rejects, widenings after a run of rejects, the noise

@@ -176,6 +176,11 @@ class EKFConfig(BaseModel):
     adapt_prior: PosF = 100.0
     """Starting scale of an adapted R (100: σ 10× the configured, e.g. 5 m for a 0.5 m
     GNSS figure), weighted as one sample."""
+    adapt_start: tuple[PosF, ...] | None = None
+    """Starting scales of the adapted aids' R instead of ``adapt_prior``, one per noise slot
+    (``layout.SC_LAYOUT`` order, 9 values; slots of aids not adapted are ignored): the
+    final estimates of a first pass over the same log (``redins nav``'s second pass).
+    Weighted as ``1/adapt_weight`` samples: the estimator starts converged."""
 
     # --- at rest: zero-velocity / zero-angular-rate updates (aids "zupt", "zaru")
     rest_window: PosF = 1.0
@@ -199,6 +204,13 @@ class EKFConfig(BaseModel):
         "accel_bias_instability", "gyro_bias_rrw", "accel_bias_rrw", "init_pos_sigma",
         "init_vel_sigma", "init_att_sigma", "gnss_pos_white", "gnss_pos_gm_sigma",
         "gnss_vel_white", "gnss_vel_gm_sigma", mode="before")(_vec3)
+
+    @field_validator("adapt_start")
+    @classmethod
+    def _nine_scales(cls, v):
+        if v is not None and len(v) != 9:
+            raise ValueError(f"adapt_start: 9 scales (one per noise slot), got {len(v)}")
+        return v
 
     @field_validator("aids", "adapt_noise")
     @classmethod

@@ -22,6 +22,7 @@ from redins.nav.ekf.layout import (
     A_LVA,
     A_RJ0,
     A_SC,
+    A_SCN,
     A_TIME,
     C_REJ,
     C_RST,
@@ -207,7 +208,11 @@ class NavFilter:
         for a in cfg.adapt_noise:
             if a in _SCO:  # aids with a noise figure to adapt
                 i0 = A_SC + _SCO[a]
-                self.acc[i0:i0 + sizes[a]] = cfg.adapt_prior
+                if cfg.adapt_start is None:
+                    self.acc[i0:i0 + sizes[a]] = cfg.adapt_prior
+                else:  # a converged start: the estimate of an earlier pass, weight 1/adapt_weight
+                    self.acc[i0:i0 + sizes[a]] = cfg.adapt_start[_SCO[a]:_SCO[a] + sizes[a]]
+                    self.acc[A_SCN + _SCO[a]:A_SCN + _SCO[a] + sizes[a]] = 1.0 / cfg.adapt_weight
         self.acc[A_RJ0:A_RJ0 + N_AIDS] = np.nan
         self.cnt = np.zeros(N_CNT, dtype=np.int64)
         self.par = self._params()
@@ -439,6 +444,11 @@ class NavFilter:
     def resets(self) -> dict[str, int]:
         """Totals since the start: aid → widenings after a run of rejects."""
         return {a: int(self.cnt[C_RST + i]) for i, a in enumerate(AIDS)}
+
+    def noise_scales(self) -> np.ndarray:
+        """(9,) the current scales of the adapted aids' R (``layout.SC_LAYOUT`` order; 1 for
+        an aid not adapted): what ``EKFConfig.adapt_start`` takes."""
+        return self.acc[A_SC:A_SC + N_SC].copy()
 
     def noise_sigma(self) -> dict[str, np.ndarray]:
         """The white measurement noise 1σ in use per aid (current adapted value where
