@@ -185,16 +185,58 @@ def score(traj: pd.DataFrame, d, *, vel_cols, gap: bool) -> dict:
     return out
 
 
-def run_part(part: str, key: str) -> dict:
+def pyins_scores(d, key: str, gap: bool, cache: Path | None = None) -> dict:
+    """pyins's scores on this IMU (with or without the gap): {score, wall, cpu, when,
+    load, version}, from ``cache`` (JSON) when it holds them for this pyins version and
+    this data file, else run (and stored there). pyins does not change between redins
+    commits, so its minutes need not be spent on every run of the benchmark; the table
+    says when its figures were measured."""
+    import hashlib
+    import json
+    import os
+    from importlib.metadata import version
+
+    ident = f"{key}:{'gap' if gap else 'full'}:python-ins {version('python-ins')}:" \
+            f"{hashlib.sha256(DATA.read_bytes()).hexdigest()[:16]}"
+    store = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
+    if ident in store:
+        return store[ident]
+    load0 = os.getloadavg()[0]
+    tr, wall = run_pyins(d, key, gap=gap)
+    res = {"score": score(tr, d, vel_cols=("VN", "VE", "VD"), gap=gap), "wall": wall, "cpu": run_pyins.cpu_s,
+           "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load": [load0, os.getloadavg()[0]],
+           "version": version("python-ins")}
+    if cache is not None:
+        import fcntl
+
+        with open(cache.with_suffix(".lock"), "w") as lock:  # the pieces may run in parallel
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            store = json.loads(cache.read_text()) if cache.exists() else {}
+            store[ident] = res
+            cache.write_text(json.dumps(store, indent=1))
+    return res
+
+
+def _cache_note(cache: Path | None) -> str:
+    """A sentence saying when the pyins figures of ``cache`` were measured."""
+    import json
+
+    if cache is None or not cache.exists():
+        return ""
+    runs = json.loads(cache.read_text()).values()
+    when = sorted({r["when"] for r in runs})
+    loads = [x for r in runs for x in r["load"]]
+    return (f"\npyins's figures (scores, wall and CPU time) are from its runs of {', '.join(when)} (`--pyins-cache`, "
+            f"load average {min(loads):.1f}-{max(loads):.1f} then); redins was run now.\n")
+
+
+def run_part(part: str, key: str, cache: Path | None = None) -> dict:
     """One piece of the benchmark (for running the pieces in parallel processes):
     ``pyins`` / ``pyins-gap`` (scores, wall s) or ``redins`` (both cases, with and without
     the gap)."""
     d = dict(np.load(DATA))
     if part.startswith("pyins"):
-        gap = part.endswith("gap")
-        tr, wall = run_pyins(d, key, gap=gap)
-        return {"score": score(tr, d, vel_cols=("VN", "VE", "VD"), gap=gap), "wall": wall,
-                "cpu": run_pyins.cpu_s}
+        return pyins_scores(d, key, part.endswith("gap"), cache)
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -225,14 +267,17 @@ def main(argv=None) -> str:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=None, help="BENCHMARKS.md to update (section replaced)")
     ap.add_argument("--jobs", type=int, default=1, help="run the pieces in this many processes")
+    ap.add_argument("--pyins-cache", type=Path, default=None,
+                    help="JSON file of pyins's scores (per IMU, pyins version and data file): reused when "
+                         "present, written after a run (pyins takes minutes; redins is always re-run)")
     args = ap.parse_args(argv)
     if args.jobs > 1:
         from concurrent.futures import ProcessPoolExecutor
 
         jobs = [(p, k) for k in IMUS for p in ("pyins", "pyins-gap", "redins")]
         with ProcessPoolExecutor(args.jobs) as ex:
-            res = dict(zip(jobs, ex.map(run_part, *zip(*jobs))))
-        text = _report(combine(res))
+            res = dict(zip(jobs, ex.map(run_part, *zip(*jobs), [args.pyins_cache] * len(jobs))))
+        text = _report(combine(res)) + _cache_note(args.pyins_cache)
         print(text)
         if args.out is not None:
             _write_section(args.out, text)
@@ -250,11 +295,10 @@ def main(argv=None) -> str:
 
         for key in IMUS:
             note(f"{IMUS[key]}: pyins")
-            py, w_py = run_pyins(d, key, gap=False)
-            note(f"{IMUS[key]}: pyins took {w_py:.1f} s; with the gap")
-            s_py = score(py, d, vel_cols=("VN", "VE", "VD"), gap=False)
-            pyg, _ = run_pyins(d, key, gap=True)
-            s_pyg = score(pyg, d, vel_cols=("VN", "VE", "VD"), gap=True)
+            py = pyins_scores(d, key, False, args.pyins_cache)
+            s_py, w_py, c_py = py["score"], py["wall"], py["cpu"]
+            note(f"{IMUS[key]}: pyins took {w_py:.1f} s ({py['when']}); with the gap")
+            s_pyg = pyins_scores(d, key, True, args.pyins_cache)["score"]
             for case, given in (("noise given", True), ("nothing given", False)):
                 note(f"{IMUS[key]}: redins, {case}")
                 nav, w_r, rep = run_redins(d, key, work, given=given, gap=False)
@@ -263,9 +307,8 @@ def main(argv=None) -> str:
                 navg, _, _ = run_redins(d, key, work, given=given, gap=True)
                 s_rg = score(navg, d, vel_cols=("vn", "ve", "vd"), gap=True)
                 aid = {r["aid"]: r for r in rep["aids"]}["gnss_pos"]
-                rows.append((IMUS[key], case, s_r, s_rg, w_r, s_py, s_pyg, w_py, aid, rep.get("cpu_s"),
-                             getattr(run_pyins, "cpu_s", None)))
-    text = _report(rows)
+                rows.append((IMUS[key], case, s_r, s_rg, w_r, s_py, s_pyg, w_py, aid, rep.get("cpu_s"), c_py))
+    text = _report(rows) + _cache_note(args.pyins_cache)
     print(text)
     if args.out is not None:
         _write_section(args.out, text)
