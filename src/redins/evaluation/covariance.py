@@ -717,6 +717,66 @@ def _pack(groups: list[SourceGroup]):
     return Pis, ns, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa, rgp, rgv, rbaro, rmag, aid, wflag
 
 
+def _pack_empty():
+    """The kernel's groups tuple with no group (every group batched or a sensitivity)."""
+    z = np.zeros(0, dtype=np.int64)
+    n1 = NY + 1
+    return (np.zeros((0, n1, n1)), z, np.zeros((0, 1), dtype=np.int64), np.zeros((0, 1), dtype=np.int64),
+            np.zeros((0, 1), dtype=np.int64), np.zeros((0, 1, 3)), np.ones((0, 1)), np.zeros((0, 1), dtype=np.int64),
+            np.zeros((0, 1), dtype=np.int64), np.zeros((0, 1)), z.copy(), np.zeros((0, 3, 3)), np.zeros((0, 3, 3)),
+            np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros((0, N_ROLE), dtype=np.int64),
+            z.copy())
+
+
+def _pack_batch(groups: list[SourceGroup]):
+    """The groups with driven sources or white parts as the kernel's batched tuple bt
+    (``covariance_kernels._prop_b``): Y (NY, F·NY) with group g's y-block in the columns
+    g·NY.., X (NY, NC) their sources' columns side by side, S (NC, NC) block-diagonal;
+    per group its column count and first column, per column the source description, the
+    driving-noise entries in global columns, the white parts, the aid table in global
+    columns, and whether the group has inertial sources."""
+    F = len(groups)
+    ns = np.array([g.n for g in groups], dtype=np.int64)
+    off = np.concatenate([[0], np.cumsum(ns)[:-1]]).astype(np.int64) if F else np.zeros(0, dtype=np.int64)
+    nc = int(ns.sum())
+    Y = np.zeros((NY, F * NY))
+    X = np.zeros((NY, nc))
+    S = np.zeros((nc, nc))
+    kind = np.full(nc, 3, dtype=np.int64)
+    sidx = np.zeros(nc, dtype=np.int64)
+    ttype = np.zeros(nc, dtype=np.int64)
+    dirv = np.zeros((nc, 3))
+    tau = np.ones(nc)
+    qi, qj, qv = [], [], []
+    aid = np.full((F, N_ROLE), -1, dtype=np.int64)
+    for gi, g in enumerate(groups):
+        o, n = int(off[gi]), g.n
+        s = slice(o, o + n)
+        b = slice(gi * NY, gi * NY + NY)
+        Y[:9, b][:, :9] = g.J0 @ g.P0 @ g.J0.T + g.E0
+        X[:9, s] = g.J0 @ g.P0
+        S[s, s] = g.P0
+        kind[s], sidx[s], ttype[s], dirv[s] = g.kind, g.sidx, g.ttype, g.dirv
+        tau[s] = np.where(g.tau > 0, g.tau, 1.0)
+        ii, jj = np.nonzero(g.Qv) if n else (np.zeros(0, int), np.zeros(0, int))
+        qi.append(ii + o)
+        qj.append(jj + o)
+        qv.append(g.Qv[ii, jj] if n else np.zeros(0))
+        on = g.aid >= 0
+        aid[gi, on] = g.aid[on] + o
+    cat = (lambda v, dt: np.concatenate(v).astype(dt) if v else np.zeros(0, dtype=dt))
+    Wg = np.array([g.Wg for g in groups]).reshape(F, 3, 3)
+    Wa = np.array([g.Wa for g in groups]).reshape(F, 3, 3)
+    rgp = np.array([g.rgp for g in groups], float).reshape(F, 3)
+    rgv = np.array([g.rgv for g in groups], float).reshape(F, 3)
+    rbaro = np.array([g.rbaro for g in groups], float)
+    rmag = np.array([g.rmag for g in groups], float)
+    wflag = np.array([int(np.any(g.Wg)) | 2 * int(np.any(g.Wa)) for g in groups], dtype=np.int64)
+    gimu = np.array([int(np.any(g.kind <= K_ACCEL)) for g in groups], dtype=np.int64)
+    return (Y, X, S, ns, off, kind, sidx, ttype, dirv, tau, cat(qi, np.int64), cat(qj, np.int64), cat(qv, float),
+            Wg, Wa, wflag, rgp, rgv, rbaro, rmag, aid, gimu)
+
+
 def _is_constant(g: SourceGroup) -> bool:
     """A group of constant sources only (turn-on biases, scale factors, misalignments,
     g-sensitivities, temperature coefficients, magnetometer iron): carried as a sensitivity."""
@@ -892,20 +952,25 @@ def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool =
     slot[on] = np.arange(int(on.sum()))
     m = int(on.sum())
     full, const, parts = _split(gl, factor)
-    packed = _pack(full) if full else _pack([_empty_group("none")])
+    # the batched form (one layout for every group with driven sources) where the constant
+    # groups are sensitivities; the full augmented Π per group otherwise (factor=False,
+    # the reference form) and for one merged pass (a single large group: nothing to batch)
+    batch = factor and not merged
+    bat, full = (full, []) if batch else ([], full)
+    packed = _pack(full) if full else _pack_empty()
+    bt = _pack_batch(bat)
     cg = _pack_const(const)
-    G = packed[0].shape[0] + len(const)
+    G = len(full) + len(bat) + len(const)
     out_P = np.zeros((G, m, 9, 9))
     out_Pf = np.zeros((m, 9, 9))
     out_vb = np.zeros((G, m))
     Pf = np.ascontiguousarray(P0f)
     ta = (traj.x, traj.T, traj.fn, traj.ci, traj.sig, traj.gnss, traj.mag, traj.baro, traj.kh, traj.pw, traj.bb,
           traj.bn, traj.kh0, float(traj.mag_n))
-    _run(Pf, (par, model), ta, packed, (slot, out_P, out_Pf, out_vb), cg)
-    if full or const:
-        off = 0 if full else 1
-        out_P = np.stack([sum(out_P[i + off] for i in p) for p in parts])
-        out_vb = np.stack([sum(out_vb[i + off] for i in p) for p in parts])
+    _run(Pf, (par, model), ta, packed, (slot, out_P, out_Pf, out_vb), cg, bt)
+    if G:
+        out_P = np.stack([sum(out_P[i] for i in p) for p in parts])
+        out_vb = np.stack([sum(out_vb[i] for i in p) for p in parts])
     t_c = time.perf_counter()
     eval_idx = slot[ev_i]
     return CovResult(config, tt[on], out_P, out_Pf, out_vb, traj.x[on], [g.name for g in gl], eval_idx,

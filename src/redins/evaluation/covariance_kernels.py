@@ -485,7 +485,7 @@ def _gv_row(aidg, a, hi, hv):
 
 
 @njit(cache=True)
-def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw):
+def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw, bt, bw):
     """A GNSS fix: 3 position and 3 velocity scalar updates of the filter (the velocity's
     Gauss-Markov variance inflated for the time dt_gv s since the last fix), of every
     group's Π and of every constant group's sensitivity S (cg, scratch cw)."""
@@ -502,6 +502,13 @@ def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw):
         for g in range(cg[0].shape[0]):
             nh = _gp_row(cg[8][g], a, hi, hv)
             _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
+        if bt[3].shape[0] > 0:
+            hyi, hyv, hri, hrv, rr = bw[19], bw[20], bw[21], bw[22], bw[18]
+            hyi[0], hyv[0], hyi[1], hyv[1] = a, 1.0, IGP + a, 1.0
+            hri[0], hrv[0] = R_GP + a, -1.0
+            for g in range(bt[3].shape[0]):
+                rr[g] = bt[16][g, a]
+            _upd_b(bt, bw, k, hyi, hyv, 2, hri, hrv, 1)
     infl = 1.0
     if par[K_GV_TAU] > 0.0 and dt_gv > 0.0:
         infl = max(1.0, 2.0 * par[K_GV_TAU] / dt_gv)
@@ -514,6 +521,13 @@ def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw):
         for g in range(cg[0].shape[0]):
             nh = _gv_row(cg[8][g], a, hi, hv)
             _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
+        if bt[3].shape[0] > 0:
+            hyi, hyv, hri, hrv, rr = bw[19], bw[20], bw[21], bw[22], bw[18]
+            hyi[0], hyv[0] = 3 + a, 1.0
+            hri[0], hrv[0] = R_GV + a, -1.0
+            for g in range(bt[3].shape[0]):
+                rr[g] = bt[17][g, a]
+            _upd_b(bt, bw, k, hyi, hyv, 1, hri, hrv, 1)
 
 
 @njit(cache=True, inline="always")
@@ -532,7 +546,7 @@ def _baro_row(aidg, khj, kh0, pwj, hi, hv):
 
 
 @njit(cache=True)
-def _baro_update(Pf, par, groups, uw, khj, kh0, pwj, cg, cw):
+def _baro_update(Pf, par, groups, uw, khj, kh0, pwj, cg, cw, bt, bw):
     """The barometer's scalar update (the latest sample of the interval, at its end) of the
     filter, of every group's Π and of every constant group's S; khj, kh0: dh/dp (m/Pa) now
     and at the alignment, pwj: p(h)/p0."""
@@ -547,6 +561,13 @@ def _baro_update(Pf, par, groups, uw, khj, kh0, pwj, cg, cw):
     for g in range(cg[0].shape[0]):
         nh = _baro_row(cg[8][g], khj, kh0, pwj, hi, hv)
         _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
+    if bt[3].shape[0] > 0:
+        hyi, hyv, hri, hrv, rr = bw[19], bw[20], bw[21], bw[22], bw[18]
+        hyi[0], hyv[0], hyi[1], hyv[1] = 2, -1.0, IBB, 1.0
+        hri[0], hrv[0], hri[1], hrv[1] = R_BB, -(khj - kh0), R_BW, -khj * pwj
+        for g in range(bt[3].shape[0]):
+            rr[g] = bt[18][g] * khj * khj
+        _upd_b(bt, bw, k, hyi, hyv, 2, hri, hrv, 2)
 
 
 @njit(cache=True, inline="always")
@@ -574,7 +595,7 @@ def _mag_row(aidg, hm0, hm1, hm2, h0, h1, bbj, hi, hv):
 
 
 @njit(cache=True)
-def _mag_update(Pf, par, groups, uw, xr, bn, bbj, mag_n, cg, cw):
+def _mag_update(Pf, par, groups, uw, xr, bn, bbj, mag_n, cg, cw, bt, bw):
     """The magnetometer's heading update (mag_n samples averaged) of the filter, of every
     group's Π and of every constant group's S at the truth state xr (q_b→n in xr[6:10]);
     bn (3,) the reference field NED nT, bbj (3,) the field in body axes nT."""
@@ -608,6 +629,22 @@ def _mag_update(Pf, par, groups, uw, xr, bn, bbj, mag_n, cg, cw):
     for g in range(cg[0].shape[0]):
         nh = _mag_row(cg[8][g], hm0, hm1, hm2, h0, h1, bbj, hi, hv)
         _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
+    if bt[3].shape[0] > 0:
+        hyi, hyv, hri, hrv, rr = bw[19], bw[20], bw[21], bw[22], bw[18]
+        hyi[0], hyv[0], hyi[1], hyv[1], hyi[2], hyv[2] = 6, h0, 7, h1, 8, -1.0
+        hyi[3], hyv[3], hyi[4], hyv[4], hyi[5], hyv[5] = IHI, -hm0, IHI + 1, -hm1, IHI + 2, -hm2
+        hyi[6], hyv[6] = IDD, -1.0
+        hm = (hm0, hm1, hm2)
+        nr = 0
+        for a in range(3):
+            hri[nr], hrv[nr] = R_HI + a, hm[a]
+            nr += 1
+            for b_ in range(3):
+                hri[nr], hrv[nr] = R_SI + 3 * a + b_, hm[a] * bbj[b_]
+                nr += 1
+        for g in range(bt[3].shape[0]):
+            rr[g] = bt[19][g] / bH2 / mag_n
+        _upd_b(bt, bw, k, hyi, hyv, 7, hri, hrv, nr)
 
 
 @njit(cache=True)
@@ -647,7 +684,7 @@ soft iron: 7 + 3 + 9)."""
 
 
 @njit(cache=True)
-def _run(Pf, filt, traj, groups, out, cg):
+def _run(Pf, filt, traj, groups, out, cg, bt):
     """Every interval: the filter's propagation (``ekf._propagate`` on the truth), then
     each group's Π; at GNSS epochs position and velocity (3 + 3 scalar updates), the
     barometer every epoch, the magnetometer at its epochs; outputs at out_slot ≥ 0.
@@ -658,7 +695,8 @@ def _run(Pf, filt, traj, groups, out, cg):
     (B, N_ROLE), gb, go, gn (Gc,), gaid (Gc, N_ROLE)): the groups of constant sources in B
     blocks of side-by-side columns (a column's sensitivity does not depend on the others),
     carried as their sensitivity S (updated); group g is columns go..go+gn of block gb,
-    gaid its aid indices from go; its outputs after the G groups."""
+    gaid its aid indices from go; its outputs after the G groups and the F batched ones;
+    bt: the batched groups (see above, _prop_b), outputs after the G groups."""
     par, model = filt
     x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0, mag_n = traj
     Pis, ns = groups[0], groups[1]
@@ -683,6 +721,14 @@ def _run(Pf, filt, traj, groups, out, cg):
     Gc = cg[0].shape[0]
     nsc = cg[0].shape[2]
     cw = (np.zeros((_NNAV, nsc)), np.zeros(nsc))
+    F = bt[3].shape[0]
+    ncb = bt[1].shape[1]
+    tfb = (np.ones(ncb), np.ones(ncb), np.zeros(ncb), np.zeros(ncb), np.zeros(ncb))
+    bw = tfb + (np.zeros((_NNAV, ncb)), np.zeros((_NNAV, ncb)), np.zeros((_NNAV, ncb)), np.zeros((_NNAV, ncb)),
+                np.zeros((_NNAV, ncb)), np.zeros((NY, ncb)), np.zeros((_NNAV, F * NY)), np.zeros((F, NY)),
+                np.zeros((F, NY)), np.zeros(ncb), np.zeros(NY), np.zeros((_NNAV, _ekf.NCORE)), np.zeros((3, 3)),
+                np.zeros(F), np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.zeros(_N_HIMAX, dtype=np.int64),
+                np.zeros(_N_HIMAX))
     t_last_gv = -1e30
     tnow = 0.0
     t_f = -1.0  # the interval length tf was computed for
@@ -691,6 +737,7 @@ def _run(Pf, filt, traj, groups, out, cg):
         tnow += Tj
         if Tj != t_f:
             _t_factors(Tj, groups, tf)
+            _t_factors_b(Tj, bt[7], bt[9], tfb)
             t_f = Tj
         acc[A_T] = Tj
         for c in range(3):
@@ -702,19 +749,350 @@ def _run(Pf, filt, traj, groups, out, cg):
         for g in range(G):
             _prop_group(Pis[g], NY + ns[g], Phi, dg, Tj, sig[j], ci[j], _group_src(groups, g), _group_qn(groups, g),
                         Wg[g], Wa[g], wflag[g], (tf[0][g], tf[1][g], tf[2][g], tf[3][g], tf[4][g]), pws)
+        if F > 0:
+            _prop_b(bt, bw, Phi, dg, Tj, sig[j], ci[j])
         for g in range(Gc):
             _prop_const(cg[0][g], cg[1][g], Phi, dg, sig[j], (cg[2][g], cg[3][g], cg[4][g], cg[5][g], cg[6][g]), cw[0])
         if gnss[j] > 0.0:
             gap = tnow - t_last_gv
             t_last_gv = tnow
-            _gnss_updates(Pf, par, groups, uw, gap, cg, cw)
+            _gnss_updates(Pf, par, groups, uw, gap, cg, cw, bt, bw)
         if baro[j] > 0.0:
-            _baro_update(Pf, par, groups, uw, kh[j], kh0, pw[j], cg, cw)
+            _baro_update(Pf, par, groups, uw, kh[j], kh0, pw[j], cg, cw, bt, bw)
         if mag[j] > 0.0:
-            _mag_update(Pf, par, groups, uw, xr, bn, bb[j], mag_n, cg, cw)
+            _mag_update(Pf, par, groups, uw, xr, bn, bb[j], mag_n, cg, cw, bt, bw)
+        if F > 0:
+            _mirror_b(bt[0], F)
         sl = out_slot[j]
         if sl >= 0:
             _store(out, sl, Pf, groups, kh[j], kh0, pw[j])
-            _store_const(out, sl, G, cg, kh[j], kh0, pw[j], cw[0])
+            _store_b(out, sl, G, bt, kh[j], kh0, pw[j])
+            _store_const(out, sl, G + F, cg, kh[j], kh0, pw[j], cw[0])
 
 
+
+
+# =========================================================================================
+# the batched form of the groups with driven sources (factor=True)
+# =========================================================================================
+# Every such group g splits its augmented Π into Y_g (NY × NY: navigation error and the
+# filter's estimates), X_g (NY × n_g: their covariance with the group's sources) and S_g
+# (n_g × n_g). The transition and the gains on y are the same for every group, so the
+# groups are stacked: Y as one (NY, F·NY) array (row i of every group side by side: the
+# products with the filter's Φ run along one long row for all groups at once), X as the
+# columns of all groups side by side (NY, NC), S (NC, NC) block-diagonal. The scalar
+# updates touch only the upper triangle of each Y_g (i ≤ j: half the products of the full
+# form); the lower triangle of the rows the next propagation reads (the NCORE rows Φ
+# mixes) is restored once per epoch (_mirror_b).
+#   bt = (Y, X, S, ns, off, kind, sidx, ttype, dirv, tau, qi, qj, qv, Wg, Wa, wflag, rgp,
+#         rgv, rbaro, rmag, aid, gimu): groups' counts and first columns (F,), per column
+#         kind, sidx, ttype, dirv (NC, 3), tau; driving-noise entries (global columns); the
+#         white parts per group; aid (F, N_ROLE) global column of each aid role (−1: none);
+#         gimu (F,) 1 where the group has inertial sources
+#   bw = (dec, gmf, fx, fI, fIx (NC,), B, Gq, Wn, V, Wx (9, NC), Z (NY, NC), M (9, F·NY),
+#         a, u (F, NY), asv (NC,), kx (NY,), Ab (9, NCORE), cw (3, 3), rr (F,), and the
+#         update's rows: hyi, hyv (on y), hri, hrv (aid roles and values))
+
+
+@njit(cache=True)
+def _t_factors_b(T, ttype, tau, tfb):
+    """:func:`_t_factors` per column of the batched groups (T in s)."""
+    dec, gmf, fx, fI, fIx = tfb
+    for i in range(ttype.shape[0]):
+        ti = ttype[i]
+        if ti == T_GM:
+            tu = tau[i]
+            ex = math.exp(-T / tu)
+            dec[i] = ex
+            gmf[i] = tu / T * (1.0 - ex)
+            fx[i] = 1.0 - ex * ex
+            fI[i] = tu * tu * (2.0 * T / tu - 3.0 + 4.0 * ex - ex * ex)
+            fIx[i] = tu * (1.0 - ex) * (1.0 - ex)
+        elif ti == T_RW:
+            dec[i], gmf[i] = 1.0, 1.0
+            fx[i] = T
+            fI[i] = T * T * T / 3.0
+            fIx[i] = T * T / 2.0
+        else:
+            dec[i], gmf[i] = 1.0, 1.0
+            fx[i], fI[i], fIx[i] = 0.0, 0.0, 0.0
+
+
+@njit(cache=True)
+def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
+    """Π_g ← ΦΠ_gΦᵀ + Q_g of every batched group over the interval T (s): the same
+    transition and noise as :func:`_prop_group`, on (Y, X, S). Reads the full rows < NCORE
+    of Y, writes the upper triangle."""
+    Y, X, S, ns, off = bt[0], bt[1], bt[2], bt[3], bt[4]
+    kind, sidx, ttype, dirv = bt[5], bt[6], bt[7], bt[8]
+    qi, qj, qv = bt[10], bt[11], bt[12]
+    Wg, Wa, wflag, gimu = bt[13], bt[14], bt[15], bt[21]
+    dec, gmf, fx, fI, fIx, B, Gq, Wn, V, Wx, Z, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
+                                                      bw[8], bw[9], bw[10], bw[11])
+    Ab, cw = bw[16], bw[17]
+    F = ns.shape[0]
+    nc = X.shape[1]
+    fny = F * NY
+    nco = _ekf.NCORE
+    # the navigation rows of the filter's transition on y: Φ on e, −Φ on the IMU-bias estimates
+    for a in range(_NNAV):
+        for c in range(_NNAV):
+            Ab[a, c] = Phi[a, c]
+        for c in range(_NNAV, nco):
+            Ab[a, c] = -Phi[a, c]
+    # the sources' columns of the navigation rows (B: by the mean over T; Gq: of ∫x dt / T)
+    for c in range(nc):
+        kd = kind[c]
+        if kd > K_ACCEL:
+            for a in range(_NNAV):
+                B[a, c] = 0.0
+                Gq[a, c] = 0.0
+            continue
+        col = _bias_col(kd)
+        sg = sig_row[sidx[c]]
+        d0, d1, d2 = dirv[c, 0] * sg, dirv[c, 1] * sg, dirv[c, 2] * sg
+        gm = gmf[c]
+        gq = 0.0 if ttype[c] == T_CONST else 1.0 / T
+        for a in range(_NNAV):
+            v = Phi[a, col] * d0 + Phi[a, col + 1] * d1 + Phi[a, col + 2] * d2
+            B[a, c] = v * gm
+            Gq[a, c] = v * gq
+    # M = Ā Y on the navigation rows, all groups along one row
+    for a in range(_NNAV):
+        Ma = M[a]
+        for q in range(fny):
+            Ma[q] = 0.0
+        for k in range(nco):
+            p = Ab[a, k]
+            if p != 0.0:
+                Yk = Y[k]
+                for q in range(fny):
+                    Ma[q] += p * Yk[q]
+    # Wn = Ā X (navigation rows); Z = Ā X + B̃ S
+    for a in range(_NNAV):
+        Wa_ = Wn[a]
+        for c in range(nc):
+            Wa_[c] = 0.0
+        for k in range(nco):
+            p = Ab[a, k]
+            if p != 0.0:
+                Xk = X[k]
+                for c in range(nc):
+                    Wa_[c] += p * Xk[c]
+        for c in range(nc):
+            Z[a, c] = Wa_[c]
+    for i in range(_NNAV, NY):
+        di = dg[i] if i >= nco else 1.0
+        for c in range(nc):
+            Z[i, c] = di * X[i, c]
+    for g in range(F):
+        if gimu[g] == 0:
+            continue
+        o, n = off[g], ns[g]
+        for a in range(_NNAV):
+            for c in range(o, o + n):
+                s = 0.0
+                for c2 in range(o, o + n):
+                    s += B[a, c2] * S[c2, c]
+                Z[a, c] += s
+    # Y ← Ā Y Āᵀ (upper triangle)
+    for g in range(F):
+        base = g * NY
+        for a in range(_NNAV):
+            for b_ in range(a, _NNAV):
+                s = 0.0
+                for k in range(nco):
+                    s += M[a, base + k] * Ab[b_, k]
+                Y[a, base + b_] = s
+            for j in range(_NNAV, NY):
+                Y[a, base + j] = M[a, base + j] * (dg[j] if j >= nco else 1.0)
+        for i in range(_NNAV, NY):
+            di = dg[i] if i >= nco else 1.0
+            row = Y[i]
+            for j in range(max(i, nco), NY):
+                row[base + j] *= di * dg[j]
+    # the sources through the navigation rows: + W B̃ᵀ + B̃ Zᵀ (upper triangle)
+    for g in range(F):
+        if gimu[g] == 0:
+            continue
+        base = g * NY
+        o, n = off[g], ns[g]
+        for i in range(_NNAV):
+            row = Y[i]
+            for j in range(i, NY):
+                s = 0.0
+                for c in range(o, o + n):
+                    s += B[i, c] * Z[j, c]
+                if j < _NNAV:
+                    for c in range(o, o + n):
+                        s += Wn[i, c] * B[j, c]
+                row[base + j] += s
+    # X ← Z D, S ← D S D
+    for i in range(NY):
+        for c in range(nc):
+            X[i, c] = Z[i, c] * dec[c]
+    for g in range(F):
+        o, n = off[g], ns[g]
+        for c in range(o, o + n):
+            for c2 in range(o, o + n):
+                S[c, c2] *= dec[c] * dec[c2]
+    # white sensor noise
+    for g in range(F):
+        base = g * NY
+        if wflag[g] & 2:
+            _white_qb(Y, base, ci, Wa[g], 3, T, cw)
+        if wflag[g] & 1:
+            _white_qb(Y, base, ci, Wg[g], 6, T, cw)
+    # the sources' driving noise (as _source_q)
+    for c in range(nc):
+        for a in range(_NNAV):
+            V[a, c] = 0.0
+            Wx[a, c] = 0.0
+    for e in range(qi.shape[0]):
+        i, j, v = qi[e], qj[e], qv[e]
+        if ttype[i] == T_CONST:
+            continue
+        S[i, j] += v * fx[i]
+        vi = v * fI[i]
+        vx = v * fIx[i]
+        for a in range(_NNAV):
+            gq = Gq[a, i]
+            V[a, j] += gq * vi
+            Wx[a, j] += gq * vx
+    for g in range(F):
+        if gimu[g] == 0:
+            continue
+        base = g * NY
+        o, n = off[g], ns[g]
+        for j in range(o, o + n):
+            if ttype[j] == T_CONST or kind[j] > K_ACCEL:
+                continue
+            for a in range(_NNAV):
+                X[a, j] += Wx[a, j]
+                va = V[a, j]
+                if va != 0.0:
+                    row = Y[a]
+                    for b_ in range(a, _NNAV):
+                        row[base + b_] += va * Gq[b_, j]
+
+
+@njit(cache=True, inline="always")
+def _white_qb(Y, base, ci, W, o, T, cw):
+    """:func:`_white_q` on the batched Y of the group at column base (upper triangle)."""
+    for r_ in range(3):
+        for k2 in range(3):
+            s = 0.0
+            for k1 in range(3):
+                s += ci[3 * r_ + k1] * W[k1, k2]
+            cw[r_, k2] = s
+    for r_ in range(3):
+        for c_ in range(r_, 3):
+            s = 0.0
+            for k2 in range(3):
+                s += cw[r_, k2] * ci[3 * c_ + k2]
+            Y[o + r_, base + o + c_] += s / T
+
+
+@njit(cache=True)
+def _upd_b(bt, bw, k, hyi, hyv, nhy, hri, hrv, nr):
+    """The closed-loop scalar update (filter gain k, NX) of every batched group: the row
+    h on y (hyi, hyv: nhy entries, the same for every group) and on the aid sources (roles
+    hri, values hrv: nr entries, through each group's aid table), the true noise variance
+    rr[g] (bw[18]). Π + k_X aᵀ + a k_Xᵀ + s k_X k_Xᵀ as in :func:`_upd`, with the Y block
+    on its upper triangle."""
+    Y, X, S, ns, off, aid = bt[0], bt[1], bt[2], bt[3], bt[4], bt[20]
+    av, u, asv, kx, rr = bw[12], bw[13], bw[14], bw[15], bw[18]
+    F = ns.shape[0]
+    for i in range(NY):
+        kx[i] = -k[i] if i < _NNAV else k[i]
+    for g in range(F):
+        base = g * NY
+        o, n = off[g], ns[g]
+        ag = av[g]
+        for i in range(NY):
+            s = 0.0
+            for l in range(nhy):
+                h = hyi[l]
+                if i <= h:
+                    s += Y[i, base + h] * hyv[l]
+                else:
+                    s += Y[h, base + i] * hyv[l]
+            ag[i] = s
+        for c in range(o, o + n):
+            s = 0.0
+            for l in range(nhy):
+                s += X[hyi[l], c] * hyv[l]
+            asv[c] = s
+        for l in range(nr):
+            col = aid[g, hri[l]]
+            if col < 0:
+                continue
+            v = hrv[l]
+            for i in range(NY):
+                ag[i] += X[i, col] * v
+            for c in range(o, o + n):
+                asv[c] += S[c, col] * v
+        s = rr[g]
+        for l in range(nhy):
+            s += hyv[l] * ag[hyi[l]]
+        for l in range(nr):
+            col = aid[g, hri[l]]
+            if col >= 0:
+                s += hrv[l] * asv[col]
+        hs = 0.5 * s
+        ug = u[g]
+        for i in range(NY):
+            ug[i] = ag[i] + hs * kx[i]
+        for i in range(NY):
+            ki = kx[i]
+            ui = ug[i]
+            if ki == 0.0 and ui == 0.0:
+                continue
+            row = Y[i]
+            for j in range(i, NY):
+                row[base + j] += ki * ug[j] + ui * kx[j]
+        for i in range(NY):
+            ki = kx[i]
+            if ki != 0.0:
+                row = X[i]
+                for c in range(o, o + n):
+                    row[c] += ki * asv[c]
+
+
+@njit(cache=True)
+def _mirror_b(Y, F):
+    """The lower triangle of Y's rows < NCORE (the rows the next propagation reads whole)
+    from the upper."""
+    for i in range(1, _ekf.NCORE):
+        row = Y[i]
+        for g in range(F):
+            base = g * NY
+            for j in range(i):
+                row[base + j] = Y[j, base + i]
+
+
+@njit(cache=True)
+def _store_b(out, sl, g0, bt, khj, kh0, pwj):
+    """Output slot sl of the batched groups (out index g0 + g): the navigation block of Y_g
+    and the barometric altitude error variance (as :func:`_store`)."""
+    out_P, out_vb = out[1], out[3]
+    Y, S, rbaro, aid = bt[0], bt[2], bt[18], bt[20]
+    for g in range(bt[3].shape[0]):
+        base = g * NY
+        for a in range(_NNAV):
+            for b_ in range(a, _NNAV):
+                v = Y[a, base + b_]
+                out_P[g0 + g, sl, a, b_] = v
+                out_P[g0 + g, sl, b_, a] = v
+        v = rbaro[g] * khj * khj
+        ib = aid[g, R_BB]
+        iw = aid[g, R_BW]
+        cb = khj - kh0
+        cw = khj * pwj
+        if ib >= 0:
+            v += cb * cb * S[ib, ib]
+        if iw >= 0:
+            v += cw * cw * S[iw, iw]
+        if ib >= 0 and iw >= 0:
+            v += 2.0 * cb * cw * S[ib, iw]
+        out_vb[g0 + g, sl] = v
