@@ -192,3 +192,27 @@ def test_fused_error_at_rest_is_the_truth_models():
     for kind in (K_GYRO, K_ACCEL):
         r = np.mean(np.var(np.array(means[kind]), axis=0, ddof=1) / pred[kind])
         assert abs(r - 1.0) < 3.5 * math.sqrt(2.0 / (3 * (n - 1))), (kind, r)
+
+
+def test_batched_groups_equal_the_augmented_pass():
+    """Every group of the default form (the groups with driven sources or white parts
+    batched: their y-blocks side by side, updated on the upper triangle; the constant ones
+    as sensitivities) against the straightforward form (factor=False: each group its own
+    full augmented Π, propagated and updated whole): the same recursion reordered, so equal
+    to rounding. Bound 1e-9 of each parameter's total variance (seen: ≈ 1e-13 here, 1.6e-12
+    on paper-outage with bench/covariance_agree.py); the barometric variance likewise."""
+    spec = load_campaign("short-outage")
+    r_b = analyse(spec, "pyramid", out_dt=30.0)
+    r_f = analyse(spec, "pyramid", out_dt=30.0, factor=False)
+    assert r_b.groups == r_f.groups and len(r_b.groups) == 18
+    P_tot, vb_tot = r_f.total()
+    d = np.sqrt(np.diagonal(P_tot, axis1=1, axis2=2))
+    scale = d[:, :, None] * d[:, None, :]
+    for g, name in enumerate(r_b.groups):
+        assert np.max(np.abs(r_b.P[g] - r_f.P[g]) / scale) < 1e-9, name
+        assert np.max(np.abs(r_b.vb[g] - r_f.vb[g]) / vb_tot) < 1e-9, name
+    # the stochastic groups are not negligible (the comparison has something to compare)
+    for name in ("gyro bias instability", "accel white noise", "GNSS", "barometer"):
+        g = r_b.groups.index(name)
+        assert np.max(np.diagonal(r_f.P[g], axis1=1, axis2=2) / d ** 2) > 1e-3, name
+    np.testing.assert_array_equal(r_b.Pf, r_f.Pf)
