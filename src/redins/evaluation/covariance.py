@@ -912,8 +912,10 @@ def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool =
     (the "what it would take" scan); traj_sim: a (Trajectory, Simulator) already built;
     merged: only the one augmented pass with every source (no budget; its group is named
     'all sources'); factor: carry the groups of constant sources as their sensitivity
-    (:func:`_split`; the same covariance, O(NY·n_s) per step instead of O((NY + n_s)²)),
-    False: every group as its full augmented Π."""
+    (:func:`_split`; the same covariance, O(NY·n_s) per step instead of O((NY + n_s)²))
+    and the others batched (:func:`_pack_batch`: their y-blocks side by side, updated on
+    the upper triangle; not with merged, one group), False: every group as its full
+    augmented Π (the reference form)."""
 
     t_a = time.perf_counter()
     if spec.filter == "strapdown":

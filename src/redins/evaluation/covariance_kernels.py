@@ -728,7 +728,8 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
                 np.zeros((_NNAV, ncb)), np.zeros((NY, ncb)), np.zeros((_NNAV, F * NY)), np.zeros((F, NY)),
                 np.zeros((F, NY)), np.zeros(ncb), np.zeros(NY), np.zeros((_NNAV, _ekf.NCORE)), np.zeros((3, 3)),
                 np.zeros(F), np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.zeros(_N_HIMAX, dtype=np.int64),
-                np.zeros(_N_HIMAX))
+                np.zeros(_N_HIMAX), np.zeros((_ekf.NCORE, _NNAV)), np.zeros((ncb, _NNAV)), np.zeros((ncb, NY)),
+                np.zeros(_NNAV))
     t_last_gv = -1e30
     tnow = 0.0
     t_f = -1.0  # the interval length tf was computed for
@@ -791,7 +792,9 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
 #         gimu (F,) 1 where the group has inertial sources
 #   bw = (dec, gmf, fx, fI, fIx (NC,), B, Gq, Wn, V, Wx (9, NC), Z (NY, NC), M (9, F·NY),
 #         a, u (F, NY), asv (NC,), kx (NY,), Ab (9, NCORE), cw (3, 3), rr (F,), and the
-#         update's rows: hyi, hyv (on y), hri, hrv (aid roles and values))
+#         update's rows: hyi, hyv (on y), hri, hrv (aid roles and values), Āᵀ (NCORE, 9), Bᵀ
+#         (NC, 9), Zᵀ (NC, NY), t9 (9,)); the products are written as sums of contiguous rows
+#         (independent accumulators), not as dot products (one serial dependency chain each)
 
 
 @njit(cache=True)
@@ -818,7 +821,7 @@ def _t_factors_b(T, ttype, tau, tfb):
             fx[i], fI[i], fIx[i] = 0.0, 0.0, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
     """Π_g ← ΦΠ_gΦᵀ + Q_g of every batched group over the interval T (s): the same
     transition and noise as :func:`_prop_group`, on (Y, X, S). Reads the full rows < NCORE
@@ -829,7 +832,7 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
     Wg, Wa, wflag, gimu = bt[13], bt[14], bt[15], bt[21]
     dec, gmf, fx, fI, fIx, B, Gq, Wn, V, Wx, Z, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
                                                       bw[8], bw[9], bw[10], bw[11])
-    Ab, cw = bw[16], bw[17]
+    Ab, cw, AbT, BT, ZT, t9 = bw[16], bw[17], bw[23], bw[24], bw[25], bw[26]
     F = ns.shape[0]
     nc = X.shape[1]
     fny = F * NY
@@ -840,12 +843,15 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
             Ab[a, c] = Phi[a, c]
         for c in range(_NNAV, nco):
             Ab[a, c] = -Phi[a, c]
+        for c in range(nco):
+            AbT[c, a] = Ab[a, c]
     # the sources' columns of the navigation rows (B: by the mean over T; Gq: of ∫x dt / T)
     for c in range(nc):
         kd = kind[c]
         if kd > K_ACCEL:
             for a in range(_NNAV):
                 B[a, c] = 0.0
+                BT[c, a] = 0.0
                 Gq[a, c] = 0.0
             continue
         col = _bias_col(kd)
@@ -856,6 +862,7 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
         for a in range(_NNAV):
             v = Phi[a, col] * d0 + Phi[a, col + 1] * d1 + Phi[a, col + 2] * d2
             B[a, c] = v * gm
+            BT[c, a] = v * gm
             Gq[a, c] = v * gq
     # M = Ā Y on the navigation rows, all groups along one row
     for a in range(_NNAV):
@@ -890,20 +897,32 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
             continue
         o, n = off[g], ns[g]
         for a in range(_NNAV):
-            for c in range(o, o + n):
-                s = 0.0
-                for c2 in range(o, o + n):
-                    s += B[a, c2] * S[c2, c]
-                Z[a, c] += s
+            Za = Z[a]
+            for c2 in range(o, o + n):
+                b = B[a, c2]
+                if b != 0.0:
+                    Sr = S[c2]
+                    for c in range(o, o + n):
+                        Za[c] += b * Sr[c]
+    # Zᵀ: the rows the sources' terms below run along
+    for i in range(NY):
+        for c in range(nc):
+            ZT[c, i] = Z[i, c]
     # Y ← Ā Y Āᵀ (upper triangle)
     for g in range(F):
         base = g * NY
         for a in range(_NNAV):
+            # (M Āᵀ)[a, :] as a sum of rows of Āᵀ (independent accumulators)
+            for b_ in range(_NNAV):
+                t9[b_] = 0.0
+            for k in range(nco):
+                m = M[a, base + k]
+                if m != 0.0:
+                    Ak = AbT[k]
+                    for b_ in range(_NNAV):
+                        t9[b_] += m * Ak[b_]
             for b_ in range(a, _NNAV):
-                s = 0.0
-                for k in range(nco):
-                    s += M[a, base + k] * Ab[b_, k]
-                Y[a, base + b_] = s
+                Y[a, base + b_] = t9[b_]
             for j in range(_NNAV, NY):
                 Y[a, base + j] = M[a, base + j] * (dg[j] if j >= nco else 1.0)
         for i in range(_NNAV, NY):
@@ -919,14 +938,17 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
         o, n = off[g], ns[g]
         for i in range(_NNAV):
             row = Y[i]
-            for j in range(i, NY):
-                s = 0.0
-                for c in range(o, o + n):
-                    s += B[i, c] * Z[j, c]
-                if j < _NNAV:
-                    for c in range(o, o + n):
-                        s += Wn[i, c] * B[j, c]
-                row[base + j] += s
+            for c in range(o, o + n):
+                bic = B[i, c]
+                if bic != 0.0:
+                    zc = ZT[c]
+                    for j in range(i, NY):
+                        row[base + j] += bic * zc[j]
+                w = Wn[i, c]
+                if w != 0.0:
+                    bc = BT[c]
+                    for j in range(i, _NNAV):
+                        row[base + j] += w * bc[j]
     # X ← Z D, S ← D S D
     for i in range(NY):
         for c in range(nc):
@@ -993,7 +1015,7 @@ def _white_qb(Y, base, ci, W, o, T, cw):
             Y[o + r_, base + o + c_] += s / T
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _upd_b(bt, bw, k, hyi, hyv, nhy, hri, hrv, nr):
     """The closed-loop scalar update (filter gain k, NX) of every batched group: the row
     h on y (hyi, hyv: nhy entries, the same for every group) and on the aid sources (roles
@@ -1019,10 +1041,12 @@ def _upd_b(bt, bw, k, hyi, hyv, nhy, hri, hrv, nr):
                     s += Y[h, base + i] * hyv[l]
             ag[i] = s
         for c in range(o, o + n):
-            s = 0.0
-            for l in range(nhy):
-                s += X[hyi[l], c] * hyv[l]
-            asv[c] = s
+            asv[c] = 0.0
+        for l in range(nhy):
+            Xh = X[hyi[l]]
+            v = hyv[l]
+            for c in range(o, o + n):
+                asv[c] += v * Xh[c]
         for l in range(nr):
             col = aid[g, hri[l]]
             if col < 0:
@@ -1059,7 +1083,7 @@ def _upd_b(bt, bw, k, hyi, hyv, nhy, hri, hrv, nr):
                     row[c] += ki * asv[c]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _mirror_b(Y, F):
     """The lower triangle of Y's rows < NCORE (the rows the next propagation reads whole)
     from the upper."""
@@ -1071,7 +1095,7 @@ def _mirror_b(Y, F):
                 row[base + j] = Y[j, base + i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _store_b(out, sl, g0, bt, khj, kh0, pwj):
     """Output slot sl of the batched groups (out index g0 + g): the navigation block of Y_g
     and the barometric altitude error variance (as :func:`_store`)."""
