@@ -304,3 +304,33 @@ def test_an_input_gap_is_not_a_missing_sensor():
     out = fm.process(z[200:])
     assert [(e.sensor, e.reason) for e in out.events] == [(1, "missing")]
     assert out.events[0].epoch == 50 + 49  # the 50th epoch without it
+
+
+def test_an_exclusion_keeps_the_noise_floor_measured_from_the_data():
+    """The chain measured the data's white-noise floor on the first block and, that being far
+    above the preset's, gave it to the filter; after one pyramid gyro and one accelerometer
+    are excluded the filter's figures are that floor times the growth of the LS noise
+    factors (0.806/0.806/1.041 → 1.140/1.140/1.4725, α = 28.7°) — not the preset's figures
+    again. Truth: the injected per-sensor noise σ·√dt times the three-sensor factors."""
+    from redins.geometry import axes as geo
+    from redins.nav.chain import ChainConfig, NavChain, initial_from_degrees, EpochBlock
+
+    H = geo.axes("pyramid")
+    mount = geo.mounting_matrix("upright")
+    init = initial_from_degrees(0.0, 48.0, 47.9, 100.0, [0, 0, 0], 0.0, 0.0, 0.0)
+    # fault management on without isolation (wls fusion): the manual exclusions below only;
+    # snapshots 50 s apart: the chain steps the filter in pieces of snapshot_s, and the
+    # floor needs imu_noise_min_epochs (500) in the first one
+    ch = NavChain(H, H, mount, init, ChainConfig(fdi=False, fusion="wls", filter="ekf", snapshot_s=50.0))
+    m, dt, sg, sa = 4000, 0.01, 0.01, 0.1  # rad/s and m/s² per epoch: ≫ the 'paper' preset
+    rng = np.random.default_rng(3)
+    g = rng.normal(0, sg, (m, 4))
+    a = np.tile(H @ np.array([0.0, 0.0, 9.80]), (m, 1)) + rng.normal(0, sa, (m, 4))
+    blk = EpochBlock(np.arange(1, m + 1) * dt, np.full(m, dt), g, a, {"baro_p": np.full(m, 100000.0)})
+    ch.process(blk)
+    assert ch.imu_noise["used"]
+    f3 = np.array([1.140, 1.140, 1.4725])
+    ch._reconfigure([("gyro", ch.block1.fm_g.exclude(1, "manual")),
+                     ("accel", ch.block1.fm_a.exclude(1, "manual"))])
+    np.testing.assert_allclose(ch.ekf.imu_noise()["gyro_arw"], sg * math.sqrt(dt) * f3, rtol=0.1)
+    np.testing.assert_allclose(ch.ekf.imu_noise()["accel_vrw"], sa * math.sqrt(dt) * f3, rtol=0.1)

@@ -668,7 +668,27 @@ class NavChain:
         pg, pa = self._filter_params
         cfg = EKFConfig.for_fused_imu(pg, pa, self.h_gyro[act_g], self.h_accel[act_a], self.mount)
         qg, qa = cfg.bias_rw_psd()
-        ekf.set_imu_noise(cfg.gyro_arw, cfg.accel_vrw, qg, qa)
+        arw, vrw = self._with_data_floor(np.asarray(cfg.gyro_arw, float), np.asarray(cfg.accel_vrw, float))
+        ekf.set_imu_noise(arw, vrw, qg, qa)
+
+    def _with_data_floor(self, arw, vrw):
+        """The fused white-noise figures (rad/√s, m/s/√s, body axes) of a new sensor set
+        with the data's measured floor kept (:meth:`_noise_from_data`): the floor measured
+        on the first block, scaled by how much the preset's fused figure of each axis grew
+        from that block's set to the new one, replaces the new figure where it is more than
+        ``imu_noise_ratio`` × larger — the same rule as at the start. Without it an
+        exclusion would fall back to the preset's figures and drop the measured floor."""
+        nz = self.imu_noise or {}
+        if not nz.get("used"):
+            return arw, vrw
+        k = self.cfg.imu_noise_ratio
+        out = []
+        for new, data, pre in ((arw, nz["gyro_arw_data"], nz["gyro_arw_preset"]),
+                               (vrw, nz["accel_vrw_data"], nz["accel_vrw_preset"])):
+            new = np.broadcast_to(np.asarray(new, float), (3,))
+            scaled = np.asarray(data, float) * new / np.asarray(pre, float)
+            out.append(np.where(scaled > k * new, scaled, new))
+        return out[0], out[1]
 
     def _unisolated_bits(self, block: EpochBlock, w_i, f_i) -> np.ndarray:
         """Per epoch, the fdi bits 32 (gyro) / 33 (accel) of an unisolated fault: the
