@@ -167,14 +167,10 @@ class EKFConfig(BaseModel):
     # --- noise estimated from the data (aids whose noise nobody gave)
     adapt_noise: tuple[str, ...] = ()
     """Aids whose measurement noise is estimated online from their innovations (R =
-    s·R_configured, s from the differences of consecutive innovations, E[½(ν − ν₋₁)²] =
-    HPHᵀ + R for a consistent filter, robust to outliers); per-fix accuracies (``gnss_acc``)
-    are used as they are."""
-    adapt_weight: Annotated[float, Field(gt=0.0, le=1.0)] = 0.0133
-    """Smallest weight of the exponential innovation average (≈ 1/number of samples): 0.02/1.5,
-    since consecutive samples ½(ν − ν₋₁)² share an innovation (correlation 1/4: their mean
-    has 1.5× the variance of a mean of independent ν²), the window of 0.02 made 1.5× longer
-    for the same precision."""
+    s·R_configured, s from E[ν²] = HPHᵀ + R, robust to outliers); per-fix accuracies
+    (``gnss_acc``) are used as they are."""
+    adapt_weight: Annotated[float, Field(gt=0.0, le=1.0)] = 0.02
+    """Smallest weight of the exponential innovation average (≈ 1/number of samples)."""
     adapt_floor: PosF = 0.01
     """An adapted R stays ≥ this × the configured one."""
     adapt_prior: PosF = 100.0

@@ -27,8 +27,6 @@ from redins.nav.ekf.layout import (
     A_RJ0,
     A_SC,
     A_SCN,
-    A_SCH,
-    A_SCV,
     A_STAT,
     A_TIME,
     C_CONS,
@@ -271,47 +269,24 @@ def _regate(cnt, acc, aid, nis, gate):
 
 
 @njit(cache=True)
-def _adapt(acc, par, slot, nu, hph, rnom):
-    """Innovation-based estimate of an aid's noise: scale s with R = s·rnom, fitted to the
-    spread of the innovations ν (hph = H P Hᵀ of this one).
-
-    The sample is half the squared difference of this innovation and the slot's previous
-    one, e = ½(ν − ν₋₁)², against S̄ = ½(HPHᵀ + HPHᵀ₋₁) + R. For a consistent filter the
-    innovations are white and E[e] = S̄, as E[ν²] = S; but a persistent error of the state
-    (a position offset the filter is slow to remove) is common to consecutive innovations
-    and cancels in the difference, where in ν² it would be taken for measurement noise —
-    and, since a larger R keeps the filter from removing the offset, hold R far above the
-    truth (rtklibexplorer's car: 1 cm RTK fixes estimated at 0.4-0.7 m, position offsets
-    of 1-2 m lasting tens of seconds). The first innovation of a slot uses ν² (no previous).
-
-    Each sample moves s by the scoring step of the likelihood: s ← s + a·w·(min(e, 9·S̄) −
-    S̄)/rnom, w = (R/S̄)² the sample's information on R relative to one with HPHᵀ = 0
-    (var(e) ∝ S̄²: a fix that follows an outage, whose HPHᵀ dwarfs R, says next to nothing
-    about R). a = max(1/(n + 1), K_ADA), n the summed weights: the conservative prior
-    ``adapt_prior`` counts as one sample, then exponential forgetting. The sample is not
-    truncated at HPHᵀ (max(ν² − HPHᵀ, 0) has a mean above R wherever HPHᵀ is not small
-    against R). A prior above the truth only slows the start (the filter is
-    under-confident); one below would let the first fixes collapse the covariance.
-    Clipping at 9 S̄ keeps single outliers from inflating R (E[min(χ²₁, 9)] = 0.995) while
-    a persistent mismatch still raises s by up to 8·a·w per sample; the floor keeps R
-    positive."""
-    s = acc[A_SC + slot]
-    r = s * rnom
-    pv = acc[A_SCV + slot]
-    if math.isnan(pv):
-        e = nu * nu
-        S = hph + r
-    else:
-        d = nu - pv
-        e = 0.5 * d * d
-        S = 0.5 * (hph + acc[A_SCH + slot]) + r
-    acc[A_SCV + slot] = nu
-    acc[A_SCH + slot] = hph
-    w = (r / S) ** 2 if S > 0.0 else 1.0
-    n = acc[A_SCN + slot] + w
+def _adapt(acc, par, slot, nu2, hph, rnom):
+    """Innovation-based estimate of an aid's noise: scale s with R = s·rnom from
+    E[ν²] = HPHᵀ + R, an average (weight max(1/(n+1), K_ADA): the conservative prior
+    ``adapt_prior`` counts as one sample, then exponential forgetting) of
+    (min(ν², 9·S) − HPHᵀ)/rnom. A prior above the truth only slows the start (the filter
+    is under-confident); one below would let the first fixes collapse the covariance.
+    Clipping ν² at 9 S (3σ) keeps single outliers from inflating R (E[min(χ²₁, 9)] =
+    0.995) while a persistent mismatch still raises s by up to 9× the weight per sample;
+    the floor keeps R positive."""
+    n = acc[A_SCN + slot] + 1.0
     acc[A_SCN + slot] = n
-    a = max(par[K_ADA], 1.0 / (n + 1.0)) * w
-    s = s + a * (min(e, ADAPT_CLIP * S) - S) / rnom
+    a = max(par[K_ADA], 1.0 / (n + 1.0))
+    s = acc[A_SC + slot]
+    S = hph + s * rnom
+    # a sample whose ν² is below HPHᵀ says only "R is small": counted as 0, not negative
+    # (negative samples let a large prior covariance drive R to the floor at the start)
+    e = max(min(nu2, ADAPT_CLIP * S) - hph, 0.0) / rnom
+    s = (1.0 - a) * s + a * e
     acc[A_SC + slot] = max(s, par[K_ADFL])
 
 
@@ -327,7 +302,7 @@ def _scalar_update(f, k, out_nis, aid, row, z, rnom, rfix, slot, iw, gate, ph):
     hph, nu = _innov(P, dx, idx, h, nnz, z, ph)
     sc = 1.0
     if par[K_ADAPT + aid] > 0.0:
-        _adapt(acc, par, slot, nu, hph + rfix, rnom)
+        _adapt(acc, par, slot, nu * nu, hph + rfix, rnom)
         sc = acc[A_SC + slot]
     r = sc * rnom + rfix
     # NIS = ν² / (H P Hᵀ + R)

@@ -22,7 +22,6 @@ from redins.nav.ekf.layout import (
     A_LVA,
     A_RJ0,
     A_SC,
-    A_SCV,
     A_TIME,
     C_REJ,
     C_RST,
@@ -204,7 +203,6 @@ class NavFilter:
         self.acc[A_LGV] = -np.inf
         self.acc[A_LVA] = np.nan
         self.acc[A_SC:A_SC + N_SC] = 1.0
-        self.acc[A_SCV:A_SCV + N_SC] = np.nan
         sizes = dict(SC_LAYOUT)
         for a in cfg.adapt_noise:
             if a in _SCO:  # aids with a noise figure to adapt

@@ -59,7 +59,7 @@ def _r_axis(acc, par, ra, rn0, adapt, slot, nu, s_aa):
     the configured variance rn0 times its adapted scale (the scale updated with this ν)."""
     if math.isnan(ra) or ra <= 0.0:
         if adapt:
-            _adapt(acc, par, slot, nu, s_aa, rn0)
+            _adapt(acc, par, slot, nu * nu, s_aa, rn0)
             rn0 *= acc[A_SC + slot]
         return rn0
     return ra * ra

@@ -80,9 +80,7 @@ ACC_LAYOUT = (
     ("LCMP", 1, "of which with the centripetal term known"),
     ("LVA", 1, "m/s: latest true airspeed (NaN: none yet)"),
     ("SC", 9, "noise scales of the adapted aids (R = scale·R_nominal), slots S_*"),
-    ("SCN", 9, "number of innovations each scale has seen (summed weights)"),
-    ("SCV", 9, "the previous innovation of each noise slot (NaN: none yet)"),
-    ("SCH", 9, "its H P Hᵀ (with any per-fix variance)"),
+    ("SCN", 9, "number of innovations each scale has seen"),
     ("RJ0", N_AIDS, "s: time the current run of rejects of each aid began (NaN: none)"),
     ("STAT", 1, "aid status bits: bit i = aid i rejected for longer than K_REJT"),
     ("REST_T", 1, "s: time accumulated in the current rest-detection window"),
@@ -103,7 +101,6 @@ A_AS, A_AU, A_AN, A_TIME, A_LGV, A_MT, A_BAGE = (_A[k] for k in ("AS", "AU", "AN
 A_LF, A_LC, A_LA, A_LT, A_LW, A_LNE, A_LCMP, A_LVA = (
     _A[k] for k in ("LF", "LC", "LA", "LT", "LW", "LNE", "LCMP", "LVA"))
 A_SC, A_SCN, A_RJ0, A_STAT = _A["SC"], _A["SCN"], _A["RJ0"], _A["STAT"]
-A_SCV, A_SCH = _A["SCV"], _A["SCH"]
 A_REST_T, A_REST_N, A_REST_W, A_REST_W2, A_REST_WM, A_REST_F, A_REST_F2, A_REST = (
     _A[k] for k in ("REST_T", "REST_N", "REST_W", "REST_W2", "REST_WM", "REST_F", "REST_F2", "REST"))
 A_REST_FREF, A_REST_WREF, A_REST_REFOK = _A["REST_FREF"], _A["REST_WREF"], _A["REST_REFOK"]
