@@ -16,6 +16,7 @@ import numpy as np
 from numba import njit
 
 from redins.nav import ekf as _ekf
+from redins.nav.ekf.core import _downdate, _ph
 from redins.nav.ekf import (
     A_C,
     A_FN,
@@ -65,25 +66,12 @@ _NNAV = 9
 
 @njit(cache=True)
 def _gain(Pf, idx, h, nnz, r, ph, k):
-    """Filter gain k = P h/(hᵀPh + r) of a sparse scalar row; applies the update to Pf."""
-    n = Pf.shape[0]
-    for i in range(n):
-        s = 0.0
-        for j in range(nnz):
-            s += Pf[i, idx[j]] * h[j]
-        ph[i] = s
-    s = r
-    for j in range(nnz):
-        s += h[j] * ph[idx[j]]
-    inv = 1.0 / s
-    for i in range(n):
+    """Filter gain k = P h/(hᵀPh + r) of a sparse scalar row; applies the update to Pf
+    (the filter's own ``_ph`` and ``_downdate``: the same covariance recursion)."""
+    inv = 1.0 / (_ph(Pf, idx, h, nnz, ph) + r)
+    for i in range(Pf.shape[0]):
         k[i] = ph[i] * inv
-    for i in range(n):
-        for j in range(n):
-            Pf[i, j] -= ph[i] * ph[j] * inv
-    for i in range(n):
-        if Pf[i, i] < 0.0:
-            Pf[i, i] = 0.0
+    _downdate(Pf, ph, inv)
 
 
 @njit(cache=True)

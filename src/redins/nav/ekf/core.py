@@ -100,21 +100,46 @@ def _sigmas(P, x, sig, j):
         sig[N_SIG_NAV + i] = math.sqrt(max(P[IBG + i, IBG + i], 0.0))
 
 
-@njit(cache=True)
-def _innov(P, dx, idx, h, nnz, z, ph):
-    """P·Hᵀ into ph, and (H·P·Hᵀ, z − H·dx) of a sparse scalar measurement row."""
+@njit(cache=True, inline="always")
+def _ph(P, idx, h, nnz, ph):
+    """ph ← P·Hᵀ of the sparse row (idx, h, nnz); returns H·P·Hᵀ."""
     n = P.shape[0]
-    # ph = P Hᵀ
     for i in range(n):
         s = 0.0
         for j in range(nnz):
             s += P[i, idx[j]] * h[j]
         ph[i] = s
-    # H P Hᵀ and the prediction H dx
     hph = 0.0
-    hx = 0.0
     for j in range(nnz):
         hph += h[j] * ph[idx[j]]
+    return hph
+
+
+@njit(cache=True, inline="always")
+def _downdate(P, ph, inv):
+    """P ← P − K·H·P = P − (P Hᵀ)(P Hᵀ)ᵀ·inv (inv = 1/(H P Hᵀ + R)), every element along
+    contiguous rows (vectorises); (ph_i·ph_j)·inv is the same number for (i, j) and
+    (j, i), so P stays exactly symmetric; a diagonal driven below 0 by rounding is set to 0.
+    Shared with the covariance analysis's recursion of this filter
+    (``evaluation/covariance_kernels._gain``)."""
+    n = P.shape[0]
+    for i in range(n):
+        pi = ph[i]
+        for j in range(n):
+            P[i, j] -= pi * ph[j] * inv
+    for i in range(n):
+        if P[i, i] < 0.0:
+            P[i, i] = 0.0
+
+
+@njit(cache=True)
+def _innov(P, dx, idx, h, nnz, z, ph):
+    """P·Hᵀ into ph, and (H·P·Hᵀ, z − H·dx) of a sparse scalar measurement row."""
+    # ph = P Hᵀ, and H P Hᵀ
+    hph = _ph(P, idx, h, nnz, ph)
+    # the prediction H dx
+    hx = 0.0
+    for j in range(nnz):
         hx += h[j] * dx[idx[j]]
     return hph, z - hx
 
@@ -127,16 +152,8 @@ def _apply(P, dx, ph, nu, s):
     # K = P Hᵀ / s;  dx ← dx + K ν
     for i in range(n):
         dx[i] += ph[i] * inv * nu
-    # P ← P − K H P = P − (P Hᵀ)(P Hᵀ)ᵀ / s, every element along contiguous rows
-    # (vectorises); (ph_i·ph_j)·inv is the same number for (i, j) and (j, i), so P stays
-    # exactly symmetric
-    for i in range(n):
-        pi = ph[i]
-        for j in range(n):
-            P[i, j] -= pi * ph[j] * inv
-    for i in range(n):
-        if P[i, i] < 0.0:
-            P[i, i] = 0.0
+    # P ← P − K H P
+    _downdate(P, ph, inv)
 
 
 @njit(cache=True)
