@@ -810,22 +810,9 @@ def _t_factors_b(T, ttype, tau, tfb):
 
 
 @njit(cache=True, inline="always")
-def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
-    """Π_g ← ΦΠ_gΦᵀ + Q_g of every batched group over the interval T (s): the same
-    transition and noise as :func:`_prop_group`, on (Y, X, S). Reads the full rows < NCORE
-    of Y, writes the upper triangle."""
-    Y, X, S, ns, off = bt[0], bt[1], bt[2], bt[3], bt[4]
-    kind, sidx, ttype, dirv = bt[5], bt[6], bt[7], bt[8]
-    qi, qj, qv = bt[10], bt[11], bt[12]
-    Wg, Wa, wflag, gimu = bt[13], bt[14], bt[15], bt[21]
-    dec, gmf, fx, fI, fIx, B, Gq, Wn, V, Wx, Z, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
-                                                      bw[8], bw[9], bw[10], bw[11])
-    Ab, cw, AbT, BT, ZT, t9 = bw[16], bw[17], bw[23], bw[24], bw[25], bw[26]
-    F = ns.shape[0]
-    nc = X.shape[1]
-    fny = F * NY
-    nco = _ekf.NCORE
-    # the navigation rows of the filter's transition on y: Φ on e, −Φ on the IMU-bias estimates
+def _nav_rows_b(Ab, AbT, Phi, nco):
+    """Ā (and Āᵀ): the navigation rows of the filter's transition on y, Φ on e, −Φ on the
+    IMU-bias estimates."""
     for a in range(_NNAV):
         for c in range(_NNAV):
             Ab[a, c] = Phi[a, c]
@@ -833,8 +820,14 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
             Ab[a, c] = -Phi[a, c]
         for c in range(nco):
             AbT[c, a] = Ab[a, c]
-    # the sources' columns of the navigation rows (B: by the mean over T; Gq: of ∫x dt / T)
-    for c in range(nc):
+
+
+@njit(cache=True, inline="always")
+def _source_cols_b(bt, B, BT, Gq, Phi, gmf, T, sig_row):
+    """The sources' columns of the navigation rows: B (and Bᵀ) by the mean over T, Gq of
+    ∫x dt / T."""
+    kind, sidx, ttype, dirv = bt[5], bt[6], bt[7], bt[8]
+    for c in range(bt[1].shape[1]):
         kd = kind[c]
         if kd > K_ACCEL:
             for a in range(_NNAV):
@@ -852,35 +845,37 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
             B[a, c] = v * gm
             BT[c, a] = v * gm
             Gq[a, c] = v * gq
-    # M = Ā Y on the navigation rows, all groups along one row
+
+
+@njit(cache=True, inline="always")
+def _rows_times(out, Ab, A, nco, n):
+    """out[a, :n] = Σ_k Ā[a, k] A[k, :n] for the navigation rows a (rows of A summed along
+    contiguous memory; zero entries of Ā skipped)."""
     for a in range(_NNAV):
-        Ma = M[a]
-        for q in range(fny):
-            Ma[q] = 0.0
+        oa = out[a]
+        for q in range(n):
+            oa[q] = 0.0
         for k in range(nco):
             p = Ab[a, k]
             if p != 0.0:
-                Yk = Y[k]
-                for q in range(fny):
-                    Ma[q] += p * Yk[q]
-    # Wn = Ā X (navigation rows); Z = Ā X + B̃ S
+                Ak = A[k]
+                for q in range(n):
+                    oa[q] += p * Ak[q]
+
+
+@njit(cache=True, inline="always")
+def _cross_b(bt, Z, Wn, B, dg, nco):
+    """Z = Ā X + B̃ S (X's rows below the navigation ones: decayed by dg); Wn = Ā X."""
+    X, S, ns, off, gimu = bt[1], bt[2], bt[3], bt[4], bt[21]
+    nc = X.shape[1]
     for a in range(_NNAV):
-        Wa_ = Wn[a]
         for c in range(nc):
-            Wa_[c] = 0.0
-        for k in range(nco):
-            p = Ab[a, k]
-            if p != 0.0:
-                Xk = X[k]
-                for c in range(nc):
-                    Wa_[c] += p * Xk[c]
-        for c in range(nc):
-            Z[a, c] = Wa_[c]
+            Z[a, c] = Wn[a, c]
     for i in range(_NNAV, NY):
         di = dg[i] if i >= nco else 1.0
         for c in range(nc):
             Z[i, c] = di * X[i, c]
-    for g in range(F):
+    for g in range(ns.shape[0]):
         if gimu[g] == 0:
             continue
         o, n = off[g], ns[g]
@@ -892,11 +887,11 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
                     Sr = S[c2]
                     for c in range(o, o + n):
                         Za[c] += b * Sr[c]
-    # Zᵀ: the rows the sources' terms below run along
-    for i in range(NY):
-        for c in range(nc):
-            ZT[c, i] = Z[i, c]
-    # Y ← Ā Y Āᵀ (upper triangle)
+
+
+@njit(cache=True, inline="always")
+def _ayat_b(Y, M, AbT, dg, t9, F, nco):
+    """Y ← Ā Y Āᵀ of every group (upper triangle), M = Ā Y given."""
     for g in range(F):
         base = g * NY
         for a in range(_NNAV):
@@ -918,8 +913,13 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
             row = Y[i]
             for j in range(max(i, nco), NY):
                 row[base + j] *= di * dg[j]
-    # the sources through the navigation rows: + W B̃ᵀ + B̃ Zᵀ (upper triangle)
-    for g in range(F):
+
+
+@njit(cache=True, inline="always")
+def _source_terms_b(bt, B, BT, ZT, Wn):
+    """The sources through the navigation rows: Y += W B̃ᵀ + B̃ Zᵀ (upper triangle)."""
+    Y, ns, off, gimu = bt[0], bt[3], bt[4], bt[21]
+    for g in range(ns.shape[0]):
         if gimu[g] == 0:
             continue
         base = g * NY
@@ -937,24 +937,29 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
                     bc = BT[c]
                     for j in range(i, _NNAV):
                         row[base + j] += w * bc[j]
-    # X ← Z D, S ← D S D
+
+
+@njit(cache=True, inline="always")
+def _decay_b(bt, Z, dec):
+    """X ← Z D, S ← D S D (D the sources' decay over the interval)."""
+    X, S, ns, off = bt[1], bt[2], bt[3], bt[4]
     for i in range(NY):
-        for c in range(nc):
+        for c in range(X.shape[1]):
             X[i, c] = Z[i, c] * dec[c]
-    for g in range(F):
+    for g in range(ns.shape[0]):
         o, n = off[g], ns[g]
         for c in range(o, o + n):
             for c2 in range(o, o + n):
                 S[c, c2] *= dec[c] * dec[c2]
-    # white sensor noise
-    for g in range(F):
-        base = g * NY
-        if wflag[g] & 2:
-            _white_qb(Y, base, ci, Wa[g], 3, T, cw)
-        if wflag[g] & 1:
-            _white_qb(Y, base, ci, Wg[g], 6, T, cw)
-    # the sources' driving noise (as _source_q)
-    for c in range(nc):
+
+
+@njit(cache=True, inline="always")
+def _driving_b(bt, V, Wx, Gq, fx, fI, fIx):
+    """The sources' driving noise (as :func:`_source_q`): into S, X and Y."""
+    Y, X, S, ns, off = bt[0], bt[1], bt[2], bt[3], bt[4]
+    kind, ttype = bt[5], bt[7]
+    qi, qj, qv, gimu = bt[10], bt[11], bt[12], bt[21]
+    for c in range(X.shape[1]):
         for a in range(_NNAV):
             V[a, c] = 0.0
             Wx[a, c] = 0.0
@@ -969,7 +974,7 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
             gq = Gq[a, i]
             V[a, j] += gq * vi
             Wx[a, j] += gq * vx
-    for g in range(F):
+    for g in range(ns.shape[0]):
         if gimu[g] == 0:
             continue
         base = g * NY
@@ -984,6 +989,39 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
                     row = Y[a]
                     for b_ in range(a, _NNAV):
                         row[base + b_] += va * Gq[b_, j]
+
+
+@njit(cache=True, inline="always")
+def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
+    """Π_g ← ΦΠ_gΦᵀ + Q_g of every batched group over the interval T (s): the same
+    transition and noise as :func:`_prop_group`, on (Y, X, S). Reads the full rows < NCORE
+    of Y, writes the upper triangle."""
+    Y, X, ns, off = bt[0], bt[1], bt[3], bt[4]
+    Wg, Wa, wflag = bt[13], bt[14], bt[15]
+    dec, gmf, fx, fI, fIx, B, Gq, Wn, V, Wx, Z, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
+                                                      bw[8], bw[9], bw[10], bw[11])
+    Ab, cw, AbT, BT, ZT, t9 = bw[16], bw[17], bw[23], bw[24], bw[25], bw[26]
+    F = ns.shape[0]
+    nco = _ekf.NCORE
+    _nav_rows_b(Ab, AbT, Phi, nco)
+    _source_cols_b(bt, B, BT, Gq, Phi, gmf, T, sig_row)
+    _rows_times(M, Ab, Y, nco, F * NY)  # M = Ā Y on the navigation rows, all groups along one row
+    _rows_times(Wn, Ab, X, nco, X.shape[1])  # Wn = Ā X
+    _cross_b(bt, Z, Wn, B, dg, nco)
+    for i in range(NY):  # Zᵀ: the rows the sources' terms below run along
+        for c in range(X.shape[1]):
+            ZT[c, i] = Z[i, c]
+    _ayat_b(Y, M, AbT, dg, t9, F, nco)
+    _source_terms_b(bt, B, BT, ZT, Wn)
+    _decay_b(bt, Z, dec)
+    # white sensor noise
+    for g in range(F):
+        base = g * NY
+        if wflag[g] & 2:
+            _white_qb(Y, base, ci, Wa[g], 3, T, cw)
+        if wflag[g] & 1:
+            _white_qb(Y, base, ci, Wg[g], 6, T, cw)
+    _driving_b(bt, V, Wx, Gq, fx, fI, fIx)
 
 
 @njit(cache=True, inline="always")
