@@ -235,6 +235,9 @@ def score(traj: pd.DataFrame, d, gaps, *, vel_cols) -> dict:
 def main(argv=None) -> str:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=None, help="BENCHMARKS.md to update (section replaced)")
+    ap.add_argument("--pyins-cache", type=Path, default=None,
+                    help="JSON file of pyins's scores on this log (pyins version, data file): reused when "
+                         "present, written after a run (as bench/foreign.py's)")
     args = ap.parse_args(argv)
     d = load()
     gaps = outages(d)
@@ -246,15 +249,36 @@ def main(argv=None) -> str:
             nav, wall, rep = run_redins(d, work, gaps, given=given)
             rows[case] = (score(nav, d, gaps, vel_cols=("vn", "ve", "vd")), wall,
                           {r["aid"]: r for r in rep["aids"]}.get("gnss_pos"))
-    py, w_py = run_pyins(d, gaps)
-    s_py = score(py, d, gaps, vel_cols=("VN", "VE", "VD"))
-    text = _report(rows, s_py, w_py, len(gaps))
+    s_py, w_py, note = _pyins_scores(d, gaps, args.pyins_cache)
+    text = _report(rows, s_py, w_py, len(gaps)) + note
     print(text)
     if args.out is not None:
         from foreign import _write_section_named
 
         _write_section_named(args.out, "## Foreign real data: redins against pyins on a car", text)
     return text
+
+
+def _pyins_scores(d, gaps, cache: Path | None):
+    """pyins's (scores, wall s, a note saying when they were measured) on this log: from
+    ``cache`` when it holds them for this pyins version and data file, else run (and
+    stored there)."""
+    import hashlib
+    import json
+    from importlib.metadata import version
+
+    ident = f"drive:python-ins {version('python-ins')}:{hashlib.sha256(DATA.read_bytes()).hexdigest()[:16]}"
+    store = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
+    if ident not in store:
+        py, wall = run_pyins(d, gaps)
+        store[ident] = {"score": score(py, d, gaps, vel_cols=("VN", "VE", "VD")), "wall": wall,
+                        "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+        if cache is not None:
+            cache.write_text(json.dumps(store, indent=1))
+        return store[ident]["score"], wall, ""
+    r = store[ident]
+    return r["score"], r["wall"], (f"\npyins's figures are from its run of {r['when']} (`--pyins-cache`); redins was "
+                                   "run now.\n")
 
 
 def _report(rows, s_py, w_py, n_gaps) -> str:
