@@ -166,7 +166,7 @@ def bus_resolution(df, mount):
 
 
 def reference_nav(tmp: Path, scenario: Path, seed: int, until: float):
-    """`redins nav` on the same flight written as a generic log (+ truth)."""
+    """`redins nav` (one pass) on the same flight written as a generic log (+ truth)."""
     import pandas as pd
 
     from redins.cli.nav import run_nav
@@ -176,7 +176,9 @@ def reference_nav(tmp: Path, scenario: Path, seed: int, until: float):
     paths = write_simulation(sim, tmp / "log", fmt="parquet", write_adc=False, until=until)
     df = bus_resolution(pd.read_parquet(paths["sensors"]), sim.mount)
     df.to_parquet(paths["sensors"])
-    run_nav(paths["sensors"], tmp / "nav.parquet")
+    # one pass, as the server runs (redins nav's second pass over a log whose aid noise is
+    # estimated has no real-time counterpart: ChainConfig.noise_passes)
+    run_nav(paths["sensors"], tmp / "nav.parquet", nav_options={"noise_passes": 1})
     return pd.read_parquet(tmp / "nav.parquet"), pd.read_parquet(paths["truth"])
 
 

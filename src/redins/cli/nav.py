@@ -120,16 +120,16 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
         return n_out, last, chains
 
     init0 = init
-    if cfg.noise_passes >= 2 and cfg.adapt_start is None:
-        # noise nobody gave is estimated from the innovations; the estimator starts wide
-        # (adapt_prior) and the first minutes, where a heading is found, trust the aids
-        # too little: a first pass finds the noise, the second starts from it
-        _n1, _l1, chains1 = navigate(cfg, _Discard())
-        est = [c.noise_estimate() for c in chains1]
-        est = [e for e in est if e is not None and e[0]]
-        if est:
-            cfg = cfg.model_copy(update={"adapt_start": tuple(float(v) for v in est[-1][1])})
-    with TableWriter(out) as writer:
+    with TableWriter(out) as writer:  # opened first: an interrupt in either pass leaves `out` as it was
+        if cfg.noise_passes >= 2 and cfg.adapt_start is None:
+            # noise nobody gave is estimated from the innovations; the estimator starts wide
+            # (adapt_prior) and the first minutes, where a heading is found, trust the aids
+            # too little: a first pass finds the noise, the second starts from it
+            _n1, _l1, chains1 = navigate(cfg, _Discard())
+            est = [c.noise_estimate() for c in chains1]
+            est = [e for e in est if e is not None and e[0]]
+            if est:
+                cfg = cfg.model_copy(update={"adapt_start": tuple(float(v) for v in est[-1][1])})
         n_out, last, chains = navigate(cfg, writer)
     if not n_out:
         from redins.core.errors import LogFormatError

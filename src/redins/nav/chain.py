@@ -478,9 +478,15 @@ class NavChain:
         return out
 
     def noise_estimate(self) -> tuple[tuple[str, ...], np.ndarray] | None:
-        """(aids whose noise the filter estimates, the (9,) current scales of their R) — what
-        a second pass over the same log starts from (``ChainConfig.adapt_start``); None
-        without the filter."""
+        """What a second pass over the same log starts its noise estimator from
+        (``ChainConfig.adapt_start``).
+
+        Returns
+        -------
+        tuple or None
+            (the filter aids whose noise is estimated, the (9,) current scales of their R,
+            ``layout.SC_LAYOUT`` order: R = scale · R_configured); None without the filter.
+        """
         if self.ekf is None:
             return None
         return tuple(self.ekf.cfg.adapt_noise), self.ekf.noise_scales()
