@@ -90,9 +90,13 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     ends = [g - 1 for g in gaps] + [log.t.shape[0] - 1]
     log.time_gaps = [f"time gap of {log.t[g] - log.t[g - 1]:.6g} s at t = {log.t[g - 1]:.6g} s (row {g}): not "
                      f"integrated across; the chain restarted after it from the last solution" for g in gaps]
-    def navigate(cfg, writer):
-        """Every segment through its own chain; (epochs written, last row, chains)."""
+    def navigate(cfg, writer, probe=False):
+        """Every segment through its own chain; (epochs written, last row, chains, whether
+        the filter estimates some aid's noise). ``probe``: a possible first pass, decided at
+        the first block: when the filter estimates no aid's noise this is the only pass
+        (written to ``writer``), else a first pass written nowhere."""
         n_out, chains, last = 0, [], {}
+        estimating = False
         init = init0
         for s0, e0 in zip(starts, ends):
             if s0 > 0:
@@ -113,24 +117,29 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
                 blk = EpochBlock(log.t[rows], dt_all[a:b], log.gyro[rows], log.accel[rows],
                                  {k: v[rows] for k, v in log.aux.items()})
                 res = chain.process(blk)
+                if probe and len(chains) == 1 and a == s0:
+                    est = chain.noise_estimate()
+                    estimating = est is not None and bool(est[0])
+                    if estimating:
+                        writer = _Discard()
                 cols = nav_columns(res.t, res.nav, res.extra)
                 writer.write(cols)
                 n_out += len(cols["t"])
                 last = {k: v[-1] for k, v in cols.items()}
-        return n_out, last, chains
+        return n_out, last, chains, estimating
 
     init0 = init
     with TableWriter(out) as writer:  # opened first: an interrupt in either pass leaves `out` as it was
-        if cfg.noise_passes >= 2 and cfg.adapt_start is None:
-            # noise nobody gave is estimated from the innovations; the estimator starts wide
-            # (adapt_prior) and the first minutes, where a heading is found, trust the aids
-            # too little: a first pass finds the noise, the second starts from it
-            _n1, _l1, chains1 = navigate(cfg, _Discard())
-            est = [c.noise_estimate() for c in chains1]
-            est = [e for e in est if e is not None and e[0]]
-            if est:
-                cfg = cfg.model_copy(update={"adapt_start": tuple(float(v) for v in est[-1][1])})
-        n_out, last, chains = navigate(cfg, writer)
+        two = cfg.noise_passes >= 2 and cfg.adapt_start is None
+        # noise nobody gave is estimated from the innovations; the estimator starts wide
+        # (adapt_prior) and the first minutes, where a heading is found, trust the aids too
+        # little: a first pass finds the noise, the second starts from it. Whether there is
+        # such an aid is known after the first block; without one the first pass is the only
+        n_out, last, chains, estimating = navigate(cfg, writer, probe=two)
+        if two and estimating:
+            est = [e for e in (c.noise_estimate() for c in chains) if e is not None and e[0]]
+            cfg = cfg.model_copy(update={"adapt_start": tuple(float(v) for v in est[-1][1])})
+            n_out, last, chains, _e = navigate(cfg, writer)
     if not n_out:
         from redins.core.errors import LogFormatError
 
