@@ -244,7 +244,9 @@ def test_fault_free_through_emulate_and_serve(tmp_path):
     from redins.outputs import NavStatus
 
     T, seed = 600.0, 5
-    emu = SensorUnitEmulator("paper", seed=seed, until=T, speed=3.0)
+    # as fast as the server keeps up (speed 0, paced by acknowledgement below): the test is
+    # about content, not real time, and 10 min at 3x real time had cost 200 s of the suite
+    emu = SensorUnitEmulator("paper", seed=seed, until=T, speed=0.0)
     nav_s, nav_port = udp_socket()
     rx = Collector(nav_s)
     # a start-up that compiles the kernels on a loaded host can take minutes
