@@ -336,3 +336,35 @@ def test_an_exclusion_keeps_the_noise_floor_measured_from_the_data():
                      ("accel", ch.block1.fm_a.exclude(1, "manual"))])
     np.testing.assert_allclose(ch.ekf.imu_noise()["gyro_arw"], sg * math.sqrt(dt) * f3, rtol=0.1)
     np.testing.assert_allclose(ch.ekf.imu_noise()["accel_vrw"], sa * math.sqrt(dt) * f3, rtol=0.1)
+
+
+def test_one_epoch_blocks_measure_the_noise_floor_too():
+    """The real-time server steps the chain one epoch at a time: the chain gathers the first
+    imu_noise_min_epochs (500) epochs, measures the floor over them and the filter uses it
+    from the next epoch on — the injected per-sensor σ·√dt times the pyramid's LS noise
+    factors (0.806/0.806/1.041, α = 28.7°); until then the preset's figures."""
+    from redins.geometry import axes as geo
+    from redins.nav.chain import ChainConfig, NavChain, initial_from_degrees, EpochBlock
+
+    H = geo.axes("pyramid")
+    mount = geo.mounting_matrix("upright")
+    init = initial_from_degrees(0.0, 48.0, 47.9, 100.0, [0, 0, 0], 0.0, 0.0, 0.0)
+    ch = NavChain(H, H, mount, init, ChainConfig(fdi=False, fusion="wls", filter="ekf"))
+    m, dt, sg, sa = 520, 0.01, 0.01, 0.1  # rad/s and m/s² per epoch: ≫ the 'paper' preset
+    rng = np.random.default_rng(4)
+    g = rng.normal(0, sg, (m, 4))
+    a = np.tile(H @ np.array([0.0, 0.0, 9.80]), (m, 1)) + rng.normal(0, sa, (m, 4))
+    preset = None
+    for k in range(m):
+        ch.process(EpochBlock(np.array([(k + 1) * dt]), np.array([dt]), g[k:k + 1], a[k:k + 1],
+                              {"baro_p": np.array([100000.0])}))
+        if k == 0:
+            preset = ch.ekf.imu_noise()["gyro_arw"].copy()
+        if k == 498:  # 499 epochs: not yet measured
+            assert ch.imu_noise is None
+            np.testing.assert_array_equal(ch.ekf.imu_noise()["gyro_arw"], preset)
+    assert ch.imu_noise["used"]
+    f4 = np.array([0.806, 0.806, 1.041])
+    np.testing.assert_allclose(ch.ekf.imu_noise()["gyro_arw"], sg * math.sqrt(dt) * f4, rtol=0.1)
+    np.testing.assert_allclose(ch.ekf.imu_noise()["accel_vrw"], sa * math.sqrt(dt) * f4, rtol=0.1)
+    assert (preset < 0.5 * sg * math.sqrt(dt) * f4).all()

@@ -203,8 +203,10 @@ class ChainConfig(BaseModel):
                                       "more than imu_noise_ratio × the preset's (a preset that does not fit "
                                       "the data, e.g. vibration on a car)")
     imu_noise_ratio: float = Field(2.0, ge=1.0, description="see imu_noise_from_data")
-    imu_noise_min_epochs: int = Field(500, ge=10, description="the first block must have this many epochs "
-                                      "for imu_noise_from_data (the real-time server's one-epoch blocks never do)")
+    imu_noise_min_epochs: int = Field(500, ge=10, description="epochs imu_noise_from_data measures over: "
+                                      "a first block this long from its start; shorter first blocks (the "
+                                      "real-time server's one-epoch blocks) are gathered until there are this "
+                                      "many, and the filter uses the floor from the next block on")
 
     @field_validator("aids")
     @classmethod
@@ -258,6 +260,7 @@ class NavChain:
         self.sd: Strapdown | None = None
         self.ekf = None
         self.imu_noise: dict | None = None  # the data's noise floor (_noise_from_data)
+        self._noise_epochs: list = []  # (dθ, Δv, dt) of the first blocks while they are short
         self.block1 = None
         self.pre = None  # Preprocessor, created by the first process_packets
         self.mode: str | None = None  # "ekf" | "strapdown", decided at the first block
@@ -340,6 +343,7 @@ class NavChain:
                                          {"decimal_year": self.cfg.decimal_year}))
         self.ekf = NavFilter(self.init, cfg, att_sigma=self.att_sigma)
         self.imu_noise = None  # set by _noise_from_data on the first block
+        self._noise_epochs = []
         if self.cfg.start_imu:
             self._start_from_static(self.cfg.start_imu)
 
@@ -354,6 +358,7 @@ class NavChain:
         consistent fixes (rtklibexplorer's car: 3-160× the datasheet in motion).
         ``self.imu_noise`` records what was measured and used (for the summary)."""
         self.imu_noise = {"used": False}
+        self._noise_epochs = []
         m = dth.shape[0]
         if not self.cfg.imu_noise_from_data or m < self.cfg.imu_noise_min_epochs:
             return
@@ -383,6 +388,20 @@ class NavChain:
                           "gyro_arw_preset": cur["gyro_arw"].tolist(), "accel_vrw_preset": cur["accel_vrw"].tolist()}
         if used:
             self.ekf.set_imu_noise(arw, vrw)
+
+    def _collect_noise_epochs(self, dth, dv, dt) -> None:
+        """Short first blocks (the real-time server's one-epoch blocks, the pieces of
+        ``snapshot_s`` while solution separation waits): their epochs are kept until
+        ``imu_noise_min_epochs`` are there, then :meth:`_noise_from_data` measures the floor
+        over them and the filter uses it from the next block on (a long first block uses
+        it from its own start)."""
+        if not self.cfg.imu_noise_from_data:
+            self.imu_noise = {"used": False}
+            return
+        self._noise_epochs.append((np.array(dth, float), np.array(dv, float), np.array(dt, float)))
+        if sum(len(e[2]) for e in self._noise_epochs) >= self.cfg.imu_noise_min_epochs:
+            parts = self._noise_epochs
+            self._noise_from_data(*(np.concatenate([e[i] for e in parts]) for i in range(3)))
 
     def _start_from_static(self, s: dict) -> None:
         """Start the filter from the IMU figures measured over a static start: the bias
@@ -1022,10 +1041,13 @@ class NavChain:
             # filter's bias states and noise figures follow before it integrates them
             self._reconfigure(events)
             events = []
-            if self.imu_noise is None:
-                self._noise_from_data(dth, dv, block.dt)
+            first = self.imu_noise is None and not self._noise_epochs
+            if first and len(block) >= self.cfg.imu_noise_min_epochs:
+                self._noise_from_data(dth, dv, block.dt)  # the first block: from its start
             aids = self._filter_aids(block, h_baro)
             res = self.ekf.process(block.dt, dth, dv, aids)
+            if self.imu_noise is None:
+                self._collect_noise_epochs(dth, dv, block.dt)
             if separation:
                 self._window.append((block.t, np.asarray(block.dt, dtype=float), *masked(), aids))
                 end = self._t_end = float(block.t[-1])

@@ -42,8 +42,8 @@ def pack(layout, cfg) -> np.ndarray:
     """A parameter array from a module's ``PAR_LAYOUT`` ((name, size, meaning, field), ...):
     each entry's ``size`` slots filled from ``cfg.<field>`` (a number, or a sequence of
     ``size`` numbers), float64."""
-    out = np.empty(offsets(layout)[1])
-    off, _n = offsets(layout)
+    off, n = offsets(layout)
+    out = np.empty(n)
     for name, size, _doc, field in layout:
         out[off[name]:off[name] + size] = np.broadcast_to(np.asarray(getattr(cfg, field), dtype=float), (size,))
     return out
