@@ -97,7 +97,9 @@ class Server:
     """`redins serve` in a subprocess on 127.0.0.1:<ephemeral>; the port is read from its
     'listening on' log line."""
 
-    def __init__(self, tmp: Path, config: dict, *args: str, timeout: float = 60.0):
+    # timeout: the server starts by loading its kernels, which on a cold cache (a fresh
+    # clone, a changed source) means compiling them: minutes on a loaded 2-core host
+    def __init__(self, tmp: Path, config: dict, *args: str, timeout: float = 600.0):
         import tomli_w
 
         self.toml = tmp / "serve.toml"
@@ -243,6 +245,10 @@ def test_end_to_end_loopback_equals_redins_nav(tmp_path):
     # clean shutdown wrote the counters; the per-second log line was there
     assert stats["server"]["chain_errors"] == 0 and stats["server"]["handler_errors"] == 0
     assert any("loss 0.00%" in ln and "health ok" in ln and "latency" in ln for ln in srv.lines)
+    # the simulated modules' white noise is the preset's: measured over the first 500
+    # epochs (one-epoch steps), it stays within the noise ratio, and the log says so once
+    said = [ln for ln in srv.lines if "IMU noise floor of the data (first 500 epochs)" in ln]
+    assert len(said) == 1 and "the preset's kept" in said[0], said
     assert stats["bus"]["gaps"] == 0 and stats["bus"]["bad_crc"] == 0
     assert stats["bus"]["packets_ok"] == est.frames
 

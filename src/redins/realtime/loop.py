@@ -145,6 +145,29 @@ class LoopMixin:
         parts = [f"{a} {r}/{u + r}" for a, (u, r) in ekf.counts.items() if u + r]
         return (" | rejected " + " ".join(parts)) if parts else ""
 
+    def _say_noise_floor(self) -> None:
+        """Log once what the chain measured of the IMU's white-noise floor (its first
+        ``imu_noise_min_epochs`` epochs) and whether the filter took it."""
+        nz = getattr(getattr(self, "chain", None), "imu_noise", None)
+        if nz is None or getattr(self, "_noise_said", False):
+            return
+        self._noise_said = True
+        if "gyro_arw_data" not in nz:
+            log.info("serve: IMU noise floor of the data not measured (imu_noise_from_data off or too few steady epochs)")
+            return
+
+        def deg_h(key):
+            return "/".join(f"{math.degrees(v) * 60.0:.3f}" for v in nz[key])
+
+        def ug_hz(key):
+            return "/".join(f"{v / 9.80665e-6:.0f}" for v in nz[key])
+
+        log.info("serve: IMU noise floor of the data (first %d epochs): ARW %s °/√h, VRW %s µg/√Hz against the "
+                 "preset's %s °/√h, %s µg/√Hz; %s", self.chain.cfg.imu_noise_min_epochs, deg_h("gyro_arw_data"),
+                 ug_hz("accel_vrw_data"), deg_h("gyro_arw_preset"), ug_hz("accel_vrw_preset"),
+                 "the filter takes it on the axes where it exceeds the preset's by the noise ratio" if nz["used"]
+                 else "within the noise ratio of the preset's: the preset's kept")
+
     def snapshot(self) -> dict[str, Any]:
         """All counters as one JSON-able dict (server, bus, latency)."""
         p50, p99, pmax = self.latency.percentiles()
@@ -448,6 +471,7 @@ class LoopMixin:
                 f"{self._rejects_text()}"
                 f"{' | errors ' + str(self.stats.chain_errors + self.stats.handler_errors) if self.stats.chain_errors + self.stats.handler_errors else ''}")
         hlog.info("%s", line)
+        self._say_noise_floor()
         return line
 
 
