@@ -459,6 +459,10 @@ def register(app: typer.Typer) -> None:
                                       "(longer gaps: the chain restarts after them, with a note)"),
     ) -> None:
         """Navigate a generic sensor log: fuse the N readings, integrate, write the table."""
+        from redins.io import prefetch
+
+        if log.suffix.lower() == ".parquet" and mapping is None and not log.with_suffix(".mapping.toml").exists():
+            prefetch.start(log)  # read on the second core while the imports below run
         from redins.io.logio import check_output, sidecar_path
 
         # refused before any work: an output that is an input, or one that exists

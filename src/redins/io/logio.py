@@ -26,6 +26,7 @@ from redins.core.config import load_toml, validate
 from redins.core.errors import ConfigError, LogFormatError
 from redins.core.rotations import quat_to_euler_array
 from redins.geometry import axes as geometry
+from redins.io import prefetch
 
 if TYPE_CHECKING:  # pandas is imported where a CSV or a DataFrame is handled (≈ 0.4 s)
     import pandas as pd
@@ -654,6 +655,9 @@ def _read_parquet_columns(p: Path) -> _ArrowColumns:
     """A Parquet log's columns (errors name the file)."""
     import pyarrow.parquet as pq
 
+    table = prefetch.take(p)  # read in the background while the command imported its kernels
+    if table is not None:
+        return _ArrowColumns(table)
     try:  # ParquetFile, not pq.read_table: the latter goes through pyarrow.dataset, which imports pandas
         with pq.ParquetFile(p) as f:
             return _ArrowColumns(f.read())
