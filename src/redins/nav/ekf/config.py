@@ -75,6 +75,12 @@ class EKFConfig(*(m.Options for m in MODULES), BaseModel):
     bias_time: PosF = 300.0
     """s: the bias random walk equals the flicker ADEV floor 0.664·B at this averaging time."""
 
+    velocity_reset: bool = True
+    """Carry the covariance through each velocity feedback as the modified φ-angle error
+    model does (``docs/ekf.md``, "The velocity reset"): the attitude-velocity coupling then
+    follows the aided velocity, not the integral of the bias-corrupted specific force.
+    False: the plain additive reset of the standard φ-angle model (before Dec 2026)."""
+
     # --- initial uncertainty (alignment quality)
     init_pos_sigma: Vec3 = (5.0, 5.0, 10.0)
     """m, NED."""

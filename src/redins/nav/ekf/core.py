@@ -35,6 +35,7 @@ from redins.nav.ekf.layout import (
     C_UPD,
     COS_PITCH_MIN,
     IA,
+    IV,
     IBG,
     IGP,
     K_ADA,
@@ -334,6 +335,44 @@ def _scalar_update(f, k, out_nis, aid, row, z, rnom, rfix, slot, iw, gate, ph):
     if g == GATE_USE:
         cnt[C_UPD + aid] += 1
         _apply(P, dx, ph, nu, hph + r)
+
+
+@njit(cache=True)
+def _velocity_reset(P, dx):
+    """Carry the covariance through the velocity feedback v ← v − δv̂ (``docs/ekf.md``,
+    "The velocity reset").
+
+    The filter's velocity error δv = δV + v×φ splits into the attitude-induced part v×φ
+    (the velocity vector turned by the attitude error) and the platform-frame error δV of
+    the modified φ-angle model (Scherzinger & Reid), whose dynamics hold no specific force
+    — the measured one, which carries the accelerometer-bias error not yet estimated.
+    Holding the covariance of (δr, δV, φ, ...) across the feedback, as that model does,
+    while v jumps by −δv̂ makes the covariance of δv follow: δv⁺ = δv − δv̂ × φ, i.e.
+    P ← J P Jᵀ with J = I − [δv̂×] in the (velocity, attitude) block. Without it the
+    coupling of attitude into velocity is the integral of the estimated specific force,
+    wrong by the unestimated accelerometer bias times the time (NaveGo's ADIS16405: 50 mg).
+    dx (NX,) the error estimate about to be fed back (velocity part dx[IV:IV+3], m/s)."""
+    a0, a1, a2 = dx[IV], dx[IV + 1], dx[IV + 2]
+    if a0 == 0.0 and a1 == 0.0 and a2 == 0.0:
+        return
+    n = P.shape[0]
+    # rows: P[v, :] −= [a×] P[φ, :]   ([a×] = [[0, −a2, a1], [a2, 0, −a0], [−a1, a0, 0]])
+    for j in range(n):
+        p0, p1, p2 = P[IA, j], P[IA + 1, j], P[IA + 2, j]
+        P[IV, j] -= -a2 * p1 + a1 * p2
+        P[IV + 1, j] -= a2 * p0 - a0 * p2
+        P[IV + 2, j] -= -a1 * p0 + a0 * p1
+    # columns: P[:, v] −= P[:, φ] [a×]ᵀ
+    for i in range(n):
+        p0, p1, p2 = P[i, IA], P[i, IA + 1], P[i, IA + 2]
+        P[i, IV] -= -a2 * p1 + a1 * p2
+        P[i, IV + 1] -= a2 * p0 - a0 * p2
+        P[i, IV + 2] -= -a1 * p0 + a0 * p1
+    # the velocity block was changed from both sides in different orders: keep it exactly
+    # symmetric (the rest is: each off-block element was written once per side)
+    for r in range(3):
+        for c in range(r + 1, 3):
+            P[IV + c, IV + r] = P[IV + r, IV + c]
 
 
 @njit(cache=True)

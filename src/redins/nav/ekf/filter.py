@@ -70,6 +70,7 @@ from redins.nav.ekf.layout import (
     K_QHI,
     K_QW,
     K_REJT,
+    K_VRST,
     K_TAS,
     K_TASMIN,
     K_TCOV,
@@ -259,6 +260,7 @@ class NavFilter:
         p[K_ADA] = cfg.adapt_weight
         p[K_ADFL] = cfg.adapt_floor
         p[K_REJT] = cfg.reject_alarm_s
+        p[K_VRST] = 1.0 if cfg.velocity_reset else 0.0
         p[K_LVLINT] = cfg.level_interval
         p[K_LVLSIG] = cfg.level_sigma
         p[K_LVLDEV] = cfg.level_max_dev

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from redins.nav.ekf import airspeed, baro, gnss, level, mag, rest
-from redins.nav.ekf.core import _dcm, _emit, _feedback, _sigmas
+from redins.nav.ekf.core import _dcm, _emit, _feedback, _sigmas, _velocity_reset
 from redins.nav.ekf.layout import (
     A_BAGE,
     A_C,
@@ -36,6 +36,7 @@ from redins.nav.ekf.layout import (
     IBG,
     K_LVLINT,
     K_TCOV,
+    K_VRST,
     K_USE,
     N_AIDS,
     N_SPARSE,
@@ -105,6 +106,8 @@ def _filter_epoch(f, x, est, sig, model, k, inp, out, ws, use, fld, has, aux):
     elif use[AID_LVL] and acc[A_LNE] > 0.0:
         level.correct_pending(acc, dx, rows)
     mag.correct_pending(acc, dx, fld)
+    if par[K_VRST] > 0.0:
+        _velocity_reset(P, dx)
     _feedback(x, est, dx, model)
     _sigmas(P, x, sig, J)
     _emit(k, x, est, sig, out)

@@ -156,12 +156,13 @@ PAR_LAYOUT = (
     ("ADA", 1, "smallest weight of the exponential innovation average"),
     ("ADFL", 1, "floor of an adapted scale (R ≥ floor·R_nominal)"),
     ("REJT", 1, "s: an aid rejected for longer than this sets its status bit"),
+    ("VRST", 1, "1 = velocity reset of the covariance at each feedback (core._velocity_reset)"),
 )
 _K, N_PAR = offsets(PAR_LAYOUT)
 (K_TCOV, K_ARW, K_VRW, K_QBG, K_QBA, K_QBB, K_QHI, K_QDD, K_QW, K_GP_TAU, K_GP_SIG, K_GP_W, K_GV_W,
  K_GV_GM, K_GV_TAU, K_BARO, K_MAG, K_MAGSC, K_MAGINT, K_TAS, K_TASMIN, K_GATE3, K_GATE1, K_MAXREJ,
  K_USE, K_LVLINT, K_LVLSIG, K_LVLDEV, K_LVLRATE, K_GATE2, K_DD_TAU, K_DD_SIG, K_ADAPT, K_ADA, K_ADFL,
- K_REJT) = (_K[e[0]] for e in PAR_LAYOUT)
+ K_REJT, K_VRST) = (_K[e[0]] for e in PAR_LAYOUT)
 
 # ---- counters (int64) --------------------------------------------------------------------------
 CNT_LAYOUT = (
