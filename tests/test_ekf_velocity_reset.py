@@ -22,7 +22,7 @@ import pytest
 from scipy.linalg import expm
 
 from redins.core import rotations as rot
-from redins.nav.ekf import EKFConfig, NavFilter
+from redins.nav.ekf import AIDS, EKFConfig, NavFilter
 from redins.nav.ekf.core import _velocity_reset
 from redins.nav.ekf.layout import IA, IBA, IBG, IR, IV, NX
 from redins.nav.types import InitialState
@@ -187,3 +187,28 @@ def test_filter_covariance_follows_the_modified_model(reset):
         assert dev_b < 0.003
     else:  # the specific-force coupling carries the unestimated accelerometer bias
         assert dev_b > 0.01
+
+
+def test_no_reset_without_gnss():
+    """Without GNSS the velocity is not re-referenced to anything: the specific-force
+    linearisation stands and the option changes nothing (a barometer-aided coast, its
+    feedbacks carry velocity corrections through the correlations)."""
+    psi = 30.0 * D2R
+    c_bn = rot.euler_to_dcm(0.0, 0.0, psi)
+    dt, m = 0.01, 1000
+    rng = np.random.default_rng(5)
+    f_b = np.array([0.5, 0.2, -9.8])
+    dth = np.tile(np.array([1e-3, -2e-3, 5e-3]) * dt, (m, 1)) + rng.normal(0, 1e-5, (m, 3))
+    dvv = np.tile(f_b * dt, (m, 1)) + rng.normal(0, 1e-3, (m, 3))
+    baro = 700.0 + rng.normal(0, 0.3, m)
+    runs = []
+    for reset in (True, False):
+        cfg = EKFConfig(aids=("baro",), velocity_reset=reset)
+        init = InitialState(t=0.0, lat=0.8, lon=0.2, alt=700.0, vel=c_bn @ np.array([15.0, 0.0, 0.0]),
+                            q=np.asarray(rot.euler_to_quat(0.0, 0.0, psi)))
+        nf = NavFilter(init, cfg)
+        out = nf.process(np.full(m, dt), dth, dvv, {"baro_alt": baro})
+        assert out.n_updates[AIDS.index("baro")] > 0
+        runs.append((nf.P.copy(), out.nav.copy()))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])

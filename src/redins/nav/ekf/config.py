@@ -76,10 +76,11 @@ class EKFConfig(*(m.Options for m in MODULES), BaseModel):
     """s: the bias random walk equals the flicker ADEV floor 0.664·B at this averaging time."""
 
     velocity_reset: bool = True
-    """Carry the covariance through each velocity feedback as the modified φ-angle error
-    model does (``docs/ekf.md``, "The velocity reset"): the attitude-velocity coupling then
-    follows the aided velocity, not the integral of the bias-corrupted specific force.
-    False: the plain additive reset of the standard φ-angle model (before Dec 2026)."""
+    """At filter epochs with a GNSS fix, carry the covariance through the velocity feedback
+    as the modified φ-angle error model does (``docs/ekf.md``, "The velocity reset"): the
+    attitude-velocity coupling then follows the GNSS-aided velocity, not the integral of
+    the bias-corrupted specific force. Without GNSS (an outage) the standard model's plain
+    additive reset stands. False: that everywhere (the filter before 24 Dec 2026)."""
 
     # --- initial uncertainty (alignment quality)
     init_pos_sigma: Vec3 = (5.0, 5.0, 10.0)

@@ -351,7 +351,10 @@ def _velocity_reset(P, dx):
     P ← J P Jᵀ with J = I − [δv̂×] in the (velocity, attitude) block. Without it the
     coupling of attitude into velocity is the integral of the estimated specific force,
     wrong by the unestimated accelerometer bias times the time (NaveGo's ADIS16405: 50 mg).
-    dx (NX,) the error estimate about to be fed back (velocity part dx[IV:IV+3], m/s)."""
+    The kernel applies it only at epochs with a GNSS fix: the modified model is the better
+    linearisation while GNSS holds the velocity; in an outage the velocity estimate drifts
+    and the specific force is the better-known quantity. dx (NX,) the error estimate about
+    to be fed back (velocity part dx[IV:IV+3], m/s)."""
     a0, a1, a2 = dx[IV], dx[IV + 1], dx[IV + 2]
     if a0 == 0.0 and a1 == 0.0 and a2 == 0.0:
         return

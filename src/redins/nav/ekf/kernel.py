@@ -106,7 +106,8 @@ def _filter_epoch(f, x, est, sig, model, k, inp, out, ws, use, fld, has, aux):
     elif use[AID_LVL] and acc[A_LNE] > 0.0:
         level.correct_pending(acc, dx, rows)
     mag.correct_pending(acc, dx, fld)
-    if par[K_VRST] > 0.0:
+    if par[K_VRST] > 0.0 and (has[0] or has[1]):
+        # while GNSS holds the velocity (docs/ekf.md, "The velocity reset")
         _velocity_reset(P, dx)
     _feedback(x, est, dx, model)
     _sigmas(P, x, sig, J)
