@@ -24,7 +24,7 @@ from scipy.linalg import expm
 from redins.core import rotations as rot
 from redins.nav.ekf import AIDS, EKFConfig, NavFilter
 from redins.nav.ekf.core import _velocity_reset
-from redins.nav.ekf.layout import IA, IBA, IBG, IR, IV, NX
+from redins.nav.ekf.layout import IA, IV, NX
 from redins.nav.types import InitialState
 
 D2R = math.pi / 180.0
