@@ -53,6 +53,7 @@ from redins.evaluation.covariance_kernels import (
     K_GYRO,
     N_ROLE,
     NY,
+    NYB,
     R_BB,
     R_BW,
     R_GP,
@@ -730,8 +731,9 @@ def _pack_empty():
 
 def _pack_batch(groups: list[SourceGroup]):
     """The groups with driven sources or white parts as the kernel's batched tuple bt
-    (``covariance_kernels._prop_b``): Y (NY, F·NY) with group g's y-block in the columns
-    g·NY.., X (NY, NC) their sources' columns side by side, S (NC, NC) block-diagonal;
+    (``covariance_kernels._prop_b``): Y (NYB, F·NYB) with group g's y-block in the columns
+    g·NYB.. (y without the wind states: ``covariance_kernels.NYB``), X (NYB, NC) their
+    sources' columns side by side, S (NC, NC) block-diagonal;
     per group its column count and first column, per column the source description, the
     driving-noise entries in global columns, the white parts, the aid table in global
     columns, and whether the group has inertial sources."""
@@ -739,8 +741,8 @@ def _pack_batch(groups: list[SourceGroup]):
     ns = np.array([g.n for g in groups], dtype=np.int64)
     off = np.concatenate([[0], np.cumsum(ns)[:-1]]).astype(np.int64) if F else np.zeros(0, dtype=np.int64)
     nc = int(ns.sum())
-    Y = np.zeros((NY, F * NY))
-    X = np.zeros((NY, nc))
+    Y = np.zeros((NYB, F * NYB))
+    X = np.zeros((NYB, nc))
     S = np.zeros((nc, nc))
     kind = np.full(nc, 3, dtype=np.int64)
     sidx = np.zeros(nc, dtype=np.int64)
@@ -752,7 +754,7 @@ def _pack_batch(groups: list[SourceGroup]):
     for gi, g in enumerate(groups):
         o, n = int(off[gi]), g.n
         s = slice(o, o + n)
-        b = slice(gi * NY, gi * NY + NY)
+        b = slice(gi * NYB, gi * NYB + NYB)
         Y[:9, b][:, :9] = g.J0 @ g.P0 @ g.J0.T + g.E0
         X[:9, s] = g.J0 @ g.P0
         S[s, s] = g.P0

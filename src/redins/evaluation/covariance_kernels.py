@@ -30,6 +30,7 @@ from redins.nav.ekf import (
     IHI,
     IR,
     IV,
+    IW,
     K_BARO,
     K_GP_W,
     K_GV_GM,
@@ -40,6 +41,14 @@ from redins.nav.ekf import (
 )
 
 NY = NX  # navigation error (9) + the filter's 16 bias-type estimates
+NYB = NY - 2
+"""Rows of a batched group's y-block (:func:`_prop_b`): y without the filter's two wind
+states. The analysis has no airspeed aid (``analyse`` rejects it), so the filter's P has no
+covariance between the wind and any other state, its gains on the wind are exactly zero
+and a group's wind rows and columns of Π stay exactly zero: leaving them out drops only
+additions of zero (the other entries are the same sums)."""
+_YGP = IGP - 2
+"""The GNSS position error's first row in a y-block (after the dropped wind states)."""
 # state types
 T_CONST, T_GM, T_RW = 0, 1, 2
 # kinds: how a source enters (gyro / accelerometer fused error, or an aid's measurement only)
@@ -492,7 +501,7 @@ def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw, bt, bw):
             _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
         if bt[3].shape[0] > 0:
             hyi, hyv, hri, hrv, rr = bw[19], bw[20], bw[21], bw[22], bw[18]
-            hyi[0], hyv[0], hyi[1], hyv[1] = a, 1.0, IGP + a, 1.0
+            hyi[0], hyv[0], hyi[1], hyv[1] = a, 1.0, _YGP + a, 1.0
             hri[0], hrv[0] = R_GP + a, -1.0
             for g in range(bt[3].shape[0]):
                 rr[g] = bt[16][g, a]
@@ -713,11 +722,11 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
     ncb = bt[1].shape[1]
     tfb = (np.ones(ncb), np.ones(ncb), np.zeros(ncb), np.zeros(ncb), np.zeros(ncb))
     bw = tfb + (np.zeros((_NNAV, ncb)), np.zeros((_NNAV, ncb)), np.zeros((_NNAV, ncb)), np.zeros((_NNAV, ncb)),
-                np.zeros((_NNAV, ncb)), np.zeros((NY, ncb)), np.zeros((_NNAV, F * NY)), np.zeros((F, NY)),
-                np.zeros((F, NY)), np.zeros(ncb), np.zeros(NY), np.zeros((_NNAV, _ekf.NCORE)), np.zeros((3, 3)),
+                np.zeros((_NNAV, ncb)), np.zeros((NYB, ncb)), np.zeros((_NNAV, F * NYB)), np.zeros((F, NYB)),
+                np.zeros((F, NYB)), np.zeros(ncb), np.zeros(NYB), np.zeros((_NNAV, _ekf.NCORE)), np.zeros((3, 3)),
                 np.zeros(F), np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.zeros(_N_HIMAX, dtype=np.int64),
-                np.zeros(_N_HIMAX), np.zeros((_ekf.NCORE, _NNAV)), np.zeros((ncb, _NNAV)), np.zeros((ncb, NY)),
-                np.zeros(_NNAV))
+                np.zeros(_N_HIMAX), np.zeros((_ekf.NCORE, _NNAV)), np.zeros((ncb, _NNAV)), np.zeros((ncb, NYB)),
+                np.zeros(_NNAV), np.ones(NYB), np.zeros((_ekf.NCORE, F * _NNAV)), np.zeros((_NNAV, F * _NNAV)))
     t_last_gv = -1e30
     tnow = 0.0
     t_f = -1.0  # the interval length tf was computed for
@@ -764,12 +773,12 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
 # =========================================================================================
 # the batched form of the groups with driven sources (factor=True)
 # =========================================================================================
-# Every such group g splits its augmented Π into Y_g (NY × NY: navigation error and the
-# filter's estimates), X_g (NY × n_g: their covariance with the group's sources) and S_g
+# Every such group g splits its augmented Π into Y_g (NYB × NYB: navigation error and the
+# filter's estimates but the wind's two, always zero here: see NYB), X_g (NYB × n_g: their covariance with the group's sources) and S_g
 # (n_g × n_g). The transition and the gains on y are the same for every group, so the
-# groups are stacked: Y as one (NY, F·NY) array (row i of every group side by side: the
+# groups are stacked: Y as one (NYB, F·NYB) array (row i of every group side by side: the
 # products with the filter's Φ run along one long row for all groups at once), X as the
-# columns of all groups side by side (NY, NC), S (NC, NC) block-diagonal. The scalar
+# columns of all groups side by side (NYB, NC), S (NC, NC) block-diagonal. The scalar
 # updates touch only the upper triangle of each Y_g (i ≤ j: half the products of the full
 # form); the lower triangle of the rows the next propagation reads (the NCORE rows Φ
 # mixes) is restored once per epoch (_mirror_b).
@@ -778,11 +787,18 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
 #         kind, sidx, ttype, dirv (NC, 3), tau; driving-noise entries (global columns); the
 #         white parts per group; aid (F, N_ROLE) global column of each aid role (−1: none);
 #         gimu (F,) 1 where the group has inertial sources
-#   bw = (dec, gmf, fx, fI, fIx (NC,), B, Gq, Wn, V, Wx (9, NC), Z (NY, NC), M (9, F·NY),
-#         a, u (F, NY), asv (NC,), kx (NY,), Ab (9, NCORE), cw (3, 3), rr (F,), and the
+#   bw = (dec, gmf, fx, fI, fIx (NC,), B, Gq, Wn, V, Wx (9, NC), Z (NYB, NC), M (9, F·NYB),
+#         a, u (F, NYB), asv (NC,), kx (NYB,), Ab (9, NCORE), cw (3, 3), rr (F,), and the
 #         update's rows: hyi, hyv (on y), hri, hrv (aid roles and values), Āᵀ (NCORE, 9), Bᵀ
-#         (NC, 9), Zᵀ (NC, NY), t9 (9,)); the products are written as sums of contiguous rows
+#         (NC, 9), Zᵀ (NC, NYB), t9 (9,), dgy (NYB,): y's diagonal transition, MT (NCORE, F·9),
+#         R9 (9, F·9)); the products are written as sums of contiguous rows
 #         (independent accumulators), not as dot products (one serial dependency chain each)
+
+
+@njit(cache=True, inline="always")
+def _yx(i):
+    """The filter's state index of y-block row i (:data:`NYB`: the wind states skipped)."""
+    return i if i < IW else i + 2
 
 
 @njit(cache=True)
@@ -864,15 +880,15 @@ def _rows_times(out, Ab, A, nco, n):
 
 
 @njit(cache=True, inline="always")
-def _cross_b(bt, Z, Wn, B, dg, nco):
-    """Z = Ā X + B̃ S (X's rows below the navigation ones: decayed by dg); Wn = Ā X."""
+def _cross_b(bt, Z, Wn, B, dgy, nco):
+    """Z = Ā X + B̃ S (X's rows below the navigation ones: decayed by dgy); Wn = Ā X."""
     X, S, ns, off, gimu = bt[1], bt[2], bt[3], bt[4], bt[21]
     nc = X.shape[1]
     for a in range(_NNAV):
         for c in range(nc):
             Z[a, c] = Wn[a, c]
-    for i in range(_NNAV, NY):
-        di = dg[i] if i >= nco else 1.0
+    for i in range(_NNAV, NYB):
+        di = dgy[i]
         for c in range(nc):
             Z[i, c] = di * X[i, c]
     for g in range(ns.shape[0]):
@@ -890,29 +906,30 @@ def _cross_b(bt, Z, Wn, B, dg, nco):
 
 
 @njit(cache=True, inline="always")
-def _ayat_b(Y, M, AbT, dg, t9, F, nco):
-    """Y ← Ā Y Āᵀ of every group (upper triangle), M = Ā Y given."""
+def _ayat_b(Y, M, Ab, dgy, MT, R9, F, nco):
+    """Y ← Ā Y Āᵀ of every group (upper triangle), M = Ā Y given. The navigation block as
+    R9 = Ā (M's navigation columns)ᵀ: one sum of rows of F·9 entries for all groups at once
+    (R9[b, 9g + a] = Σ_k Ā[b, k] M[a, k] = (Ā Y_g Āᵀ)[a, b], the same sum in the same order
+    as the row-by-row product); MT (NCORE, F·9), R9 (9, F·9) scratch."""
     for g in range(F):
-        base = g * NY
+        base = g * NYB
         for a in range(_NNAV):
-            # (M Āᵀ)[a, :] as a sum of rows of Āᵀ (independent accumulators)
-            for b_ in range(_NNAV):
-                t9[b_] = 0.0
+            Ma = M[a]
             for k in range(nco):
-                m = M[a, base + k]
-                if m != 0.0:
-                    Ak = AbT[k]
-                    for b_ in range(_NNAV):
-                        t9[b_] += m * Ak[b_]
+                MT[k, g * _NNAV + a] = Ma[base + k]
+    _rows_times(R9, Ab, MT, nco, F * _NNAV)
+    for g in range(F):
+        base = g * NYB
+        for a in range(_NNAV):
             for b_ in range(a, _NNAV):
-                Y[a, base + b_] = t9[b_]
-            for j in range(_NNAV, NY):
-                Y[a, base + j] = M[a, base + j] * (dg[j] if j >= nco else 1.0)
-        for i in range(_NNAV, NY):
-            di = dg[i] if i >= nco else 1.0
+                Y[a, base + b_] = R9[b_, g * _NNAV + a]
+            for j in range(_NNAV, NYB):
+                Y[a, base + j] = M[a, base + j] * dgy[j]
+        for i in range(_NNAV, NYB):
+            di = dgy[i]
             row = Y[i]
-            for j in range(max(i, nco), NY):
-                row[base + j] *= di * dg[j]
+            for j in range(max(i, nco), NYB):
+                row[base + j] *= di * dgy[j]
 
 
 @njit(cache=True, inline="always")
@@ -922,7 +939,7 @@ def _source_terms_b(bt, B, BT, ZT, Wn):
     for g in range(ns.shape[0]):
         if gimu[g] == 0:
             continue
-        base = g * NY
+        base = g * NYB
         o, n = off[g], ns[g]
         for i in range(_NNAV):
             row = Y[i]
@@ -930,7 +947,7 @@ def _source_terms_b(bt, B, BT, ZT, Wn):
                 bic = B[i, c]
                 if bic != 0.0:
                     zc = ZT[c]
-                    for j in range(i, NY):
+                    for j in range(i, NYB):
                         row[base + j] += bic * zc[j]
                 w = Wn[i, c]
                 if w != 0.0:
@@ -943,7 +960,7 @@ def _source_terms_b(bt, B, BT, ZT, Wn):
 def _decay_b(bt, Z, dec):
     """X ← Z D, S ← D S D (D the sources' decay over the interval)."""
     X, S, ns, off = bt[1], bt[2], bt[3], bt[4]
-    for i in range(NY):
+    for i in range(NYB):
         for c in range(X.shape[1]):
             X[i, c] = Z[i, c] * dec[c]
     for g in range(ns.shape[0]):
@@ -977,7 +994,7 @@ def _driving_b(bt, V, Wx, Gq, fx, fI, fIx):
     for g in range(ns.shape[0]):
         if gimu[g] == 0:
             continue
-        base = g * NY
+        base = g * NYB
         o, n = off[g], ns[g]
         for j in range(o, o + n):
             if ttype[j] == T_CONST or kind[j] > K_ACCEL:
@@ -1000,23 +1017,25 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
     Wg, Wa, wflag = bt[13], bt[14], bt[15]
     dec, gmf, fx, fI, fIx, B, Gq, Wn, V, Wx, Z, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
                                                       bw[8], bw[9], bw[10], bw[11])
-    Ab, cw, AbT, BT, ZT, t9 = bw[16], bw[17], bw[23], bw[24], bw[25], bw[26]
+    Ab, cw, AbT, BT, ZT, dgy, MT, R9 = bw[16], bw[17], bw[23], bw[24], bw[25], bw[27], bw[28], bw[29]
     F = ns.shape[0]
     nco = _ekf.NCORE
+    for i in range(NYB):  # the y-block's diagonal transition (1 on the dense NCORE rows)
+        dgy[i] = dg[_yx(i)] if i >= nco else 1.0
     _nav_rows_b(Ab, AbT, Phi, nco)
     _source_cols_b(bt, B, BT, Gq, Phi, gmf, T, sig_row)
-    _rows_times(M, Ab, Y, nco, F * NY)  # M = Ā Y on the navigation rows, all groups along one row
+    _rows_times(M, Ab, Y, nco, F * NYB)  # M = Ā Y on the navigation rows, all groups along one row
     _rows_times(Wn, Ab, X, nco, X.shape[1])  # Wn = Ā X
-    _cross_b(bt, Z, Wn, B, dg, nco)
-    for i in range(NY):  # Zᵀ: the rows the sources' terms below run along
+    _cross_b(bt, Z, Wn, B, dgy, nco)
+    for i in range(NYB):  # Zᵀ: the rows the sources' terms below run along
         for c in range(X.shape[1]):
             ZT[c, i] = Z[i, c]
-    _ayat_b(Y, M, AbT, dg, t9, F, nco)
+    _ayat_b(Y, M, Ab, dgy, MT, R9, F, nco)
     _source_terms_b(bt, B, BT, ZT, Wn)
     _decay_b(bt, Z, dec)
     # white sensor noise
     for g in range(F):
-        base = g * NY
+        base = g * NYB
         if wflag[g] & 2:
             _white_qb(Y, base, ci, Wa[g], 3, T, cw)
         if wflag[g] & 1:
@@ -1051,34 +1070,38 @@ def _upd_b(bt, bw, k, hyi, hyv, nhy, hri, hrv, nr):
     Y, X, S, ns, off, aid = bt[0], bt[1], bt[2], bt[3], bt[4], bt[20]
     av, u, asv, kx, rr = bw[12], bw[13], bw[14], bw[15], bw[18]
     F = ns.shape[0]
-    for i in range(NY):
-        kx[i] = -k[i] if i < _NNAV else k[i]
+    nc = X.shape[1]
+    for i in range(NYB):
+        kx[i] = -k[i] if i < _NNAV else k[_yx(i)]
+    # a_s = X_yᵀ h_y of every group's sources in one pass along X's rows (h_y is common)
+    for c in range(nc):
+        asv[c] = 0.0
+    for l in range(nhy):
+        Xh = X[hyi[l]]
+        v = hyv[l]
+        for c in range(nc):
+            asv[c] += v * Xh[c]
     for g in range(F):
-        base = g * NY
+        base = g * NYB
         o, n = off[g], ns[g]
         ag = av[g]
-        for i in range(NY):
-            s = 0.0
-            for l in range(nhy):
-                h = hyi[l]
-                if i <= h:
-                    s += Y[i, base + h] * hyv[l]
-                else:
-                    s += Y[h, base + i] * hyv[l]
-            ag[i] = s
-        for c in range(o, o + n):
-            asv[c] = 0.0
+        # a_y = Y h_y from the upper triangle: column h above the diagonal, row h beyond
+        for i in range(NYB):
+            ag[i] = 0.0
         for l in range(nhy):
-            Xh = X[hyi[l]]
+            h = hyi[l]
             v = hyv[l]
-            for c in range(o, o + n):
-                asv[c] += v * Xh[c]
+            for i in range(h + 1):
+                ag[i] += Y[i, base + h] * v
+            Yh = Y[h]
+            for i in range(h + 1, NYB):
+                ag[i] += Yh[base + i] * v
         for l in range(nr):
             col = aid[g, hri[l]]
             if col < 0:
                 continue
             v = hrv[l]
-            for i in range(NY):
+            for i in range(NYB):
                 ag[i] += X[i, col] * v
             for c in range(o, o + n):
                 asv[c] += S[c, col] * v
@@ -1091,22 +1114,23 @@ def _upd_b(bt, bw, k, hyi, hyv, nhy, hri, hrv, nr):
                 s += hrv[l] * asv[col]
         hs = 0.5 * s
         ug = u[g]
-        for i in range(NY):
+        for i in range(NYB):
             ug[i] = ag[i] + hs * kx[i]
-        for i in range(NY):
+        for i in range(NYB):
             ki = kx[i]
             ui = ug[i]
             if ki == 0.0 and ui == 0.0:
                 continue
             row = Y[i]
-            for j in range(i, NY):
+            for j in range(i, NYB):
                 row[base + j] += ki * ug[j] + ui * kx[j]
-        for i in range(NY):
-            ki = kx[i]
-            if ki != 0.0:
-                row = X[i]
-                for c in range(o, o + n):
-                    row[c] += ki * asv[c]
+    # X + k_X a_sᵀ of every group in one pass along each row (the sources get no gain)
+    for i in range(NYB):
+        ki = kx[i]
+        if ki != 0.0:
+            row = X[i]
+            for c in range(nc):
+                row[c] += ki * asv[c]
 
 
 @njit(cache=True, inline="always")
@@ -1116,7 +1140,7 @@ def _mirror_b(Y, F):
     for i in range(1, _ekf.NCORE):
         row = Y[i]
         for g in range(F):
-            base = g * NY
+            base = g * NYB
             for j in range(i):
                 row[base + j] = Y[j, base + i]
 
@@ -1128,7 +1152,7 @@ def _store_b(out, sl, g0, bt, khj, kh0, pwj):
     out_P, out_vb = out[1], out[3]
     Y, S, rbaro, aid = bt[0], bt[2], bt[18], bt[20]
     for g in range(bt[3].shape[0]):
-        base = g * NY
+        base = g * NYB
         for a in range(_NNAV):
             for b_ in range(a, _NNAV):
                 v = Y[a, base + b_]
