@@ -775,8 +775,18 @@ def _pack_batch(groups: list[SourceGroup]):
     rmag = np.array([g.rmag for g in groups], float)
     wflag = np.array([int(np.any(g.Wg)) | 2 * int(np.any(g.Wa)) for g in groups], dtype=np.int64)
     gimu = np.array([int(np.any(g.kind <= K_ACCEL)) for g in groups], dtype=np.int64)
+    # S's non-zero pattern (P0's and the driving noise's: it stays so, covariance_kernels._decay_b)
+    spr, spc = np.nonzero((S != 0.0) | _dense_q(nc, qi, qj))
     return (Y, X, S, ns, off, kind, sidx, ttype, dirv, tau, cat(qi, np.int64), cat(qj, np.int64), cat(qv, float),
-            Wg, Wa, wflag, rgp, rgv, rbaro, rmag, aid, gimu)
+            Wg, Wa, wflag, rgp, rgv, rbaro, rmag, aid, gimu, spr.astype(np.int64), spc.astype(np.int64))
+
+
+def _dense_q(nc: int, qi: list[np.ndarray], qj: list[np.ndarray]) -> np.ndarray:
+    """(nc, nc) bool: where the batched groups' driving noise has entries."""
+    m = np.zeros((nc, nc), bool)
+    if qi:
+        m[np.concatenate(qi).astype(np.int64), np.concatenate(qj).astype(np.int64)] = True
+    return m
 
 
 def _is_constant(g: SourceGroup) -> bool:

@@ -786,7 +786,8 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
 #         rgv, rbaro, rmag, aid, gimu): groups' counts and first columns (F,), per column
 #         kind, sidx, ttype, dirv (NC, 3), tau; driving-noise entries (global columns); the
 #         white parts per group; aid (F, N_ROLE) global column of each aid role (−1: none);
-#         gimu (F,) 1 where the group has inertial sources
+#         gimu (F,) 1 where the group has inertial sources; spr, spc: S's non-zero pattern
+#         (rows and columns, in row order)
 #   bw = (dec, gmf, fx, fI, fIx (NC,), B, Gq, Wn, V, Wx (9, NC), Z (NYB, NC), M (9, F·NYB),
 #         a, u (F, NYB), asv (NC,), kx (NYB,), Ab (9, NCORE), cw (3, 3), rr (F,), and the
 #         update's rows: hyi, hyv (on y), hri, hrv (aid roles and values), Āᵀ (NCORE, 9), Bᵀ
@@ -881,8 +882,10 @@ def _rows_times(out, Ab, A, nco, n):
 
 @njit(cache=True, inline="always")
 def _cross_b(bt, Z, Wn, B, dgy, nco):
-    """Z = Ā X + B̃ S (X's rows below the navigation ones: decayed by dgy); Wn = Ā X."""
-    X, S, ns, off, gimu = bt[1], bt[2], bt[3], bt[4], bt[21]
+    """Z = Ā X + B̃ S (X's rows below the navigation ones: decayed by dgy); Wn = Ā X. B̃ S
+    over S's non-zero pattern only (bt[22], bt[23]: fixed, see :func:`_decay_b`), the
+    entries in the order of the dense loop (row, then column)."""
+    X, S, spr, spc = bt[1], bt[2], bt[22], bt[23]
     nc = X.shape[1]
     for a in range(_NNAV):
         for c in range(nc):
@@ -891,18 +894,11 @@ def _cross_b(bt, Z, Wn, B, dgy, nco):
         di = dgy[i]
         for c in range(nc):
             Z[i, c] = di * X[i, c]
-    for g in range(ns.shape[0]):
-        if gimu[g] == 0:
-            continue
-        o, n = off[g], ns[g]
+    for e in range(spr.shape[0]):
+        r, c = spr[e], spc[e]
+        s = S[r, c]
         for a in range(_NNAV):
-            Za = Z[a]
-            for c2 in range(o, o + n):
-                b = B[a, c2]
-                if b != 0.0:
-                    Sr = S[c2]
-                    for c in range(o, o + n):
-                        Za[c] += b * Sr[c]
+            Z[a, c] += B[a, r] * s
 
 
 @njit(cache=True, inline="always")
@@ -958,16 +954,16 @@ def _source_terms_b(bt, B, BT, ZT, Wn):
 
 @njit(cache=True, inline="always")
 def _decay_b(bt, Z, dec):
-    """X ← Z D, S ← D S D (D the sources' decay over the interval)."""
-    X, S, ns, off = bt[1], bt[2], bt[3], bt[4]
+    """X ← Z D, S ← D S D (D the sources' decay over the interval). S keeps its pattern:
+    zeros decay to zero, the driving noise adds on its own entries and the updates leave S
+    alone, so its non-zeros (bt[22], bt[23]: the union of P0's and Q's) are all there is."""
+    X, S, spr, spc = bt[1], bt[2], bt[22], bt[23]
     for i in range(NYB):
         for c in range(X.shape[1]):
             X[i, c] = Z[i, c] * dec[c]
-    for g in range(ns.shape[0]):
-        o, n = off[g], ns[g]
-        for c in range(o, o + n):
-            for c2 in range(o, o + n):
-                S[c, c2] *= dec[c] * dec[c2]
+    for e in range(spr.shape[0]):
+        r, c = spr[e], spc[e]
+        S[r, c] *= dec[r] * dec[c]
 
 
 @njit(cache=True, inline="always")
