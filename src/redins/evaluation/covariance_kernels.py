@@ -726,7 +726,8 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
                 np.zeros((F, NYB)), np.zeros(ncb), np.zeros(NYB), np.zeros((_NNAV, _ekf.NCORE)), np.zeros((3, 3)),
                 np.zeros(F), np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.zeros(_N_HIMAX, dtype=np.int64),
                 np.zeros(_N_HIMAX), np.zeros((_ekf.NCORE, _NNAV)), np.zeros((ncb, _NNAV)), np.zeros((ncb, NYB)),
-                np.zeros(_NNAV), np.ones(NYB), np.zeros((_ekf.NCORE, F * _NNAV)), np.zeros((_NNAV, F * _NNAV)))
+                np.zeros(_NNAV), np.ones(NYB), np.zeros((_ekf.NCORE, F * _NNAV)), np.zeros((_NNAV, F * _NNAV)),
+                np.zeros((ncb, _NNAV)))
     t_last_gv = -1e30
     tnow = 0.0
     t_f = -1.0  # the interval length tf was computed for
@@ -792,7 +793,7 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
 #         a, u (F, NYB), asv (NC,), kx (NYB,), Ab (9, NCORE), cw (3, 3), rr (F,), and the
 #         update's rows: hyi, hyv (on y), hri, hrv (aid roles and values), Āᵀ (NCORE, 9), Bᵀ
 #         (NC, 9), Zᵀ (NC, NYB), t9 (9,), dgy (NYB,): y's diagonal transition, MT (NCORE, F·9),
-#         R9 (9, F·9)); the products are written as sums of contiguous rows
+#         R9 (9, F·9), Gqᵀ (NC, 9)); the products are written as sums of contiguous rows
 #         (independent accumulators), not as dot products (one serial dependency chain each)
 
 
@@ -840,9 +841,9 @@ def _nav_rows_b(Ab, AbT, Phi, nco):
 
 
 @njit(cache=True, inline="always")
-def _source_cols_b(bt, B, BT, Gq, Phi, gmf, T, sig_row):
-    """The sources' columns of the navigation rows: B (and Bᵀ) by the mean over T, Gq of
-    ∫x dt / T."""
+def _source_cols_b(bt, B, BT, Gq, GqT, Phi, gmf, T, sig_row):
+    """The sources' columns of the navigation rows: B (and Bᵀ) by the mean over T, Gq (and
+    Gqᵀ) of ∫x dt / T."""
     kind, sidx, ttype, dirv = bt[5], bt[6], bt[7], bt[8]
     for c in range(bt[1].shape[1]):
         kd = kind[c]
@@ -851,6 +852,7 @@ def _source_cols_b(bt, B, BT, Gq, Phi, gmf, T, sig_row):
                 B[a, c] = 0.0
                 BT[c, a] = 0.0
                 Gq[a, c] = 0.0
+                GqT[c, a] = 0.0
             continue
         col = _bias_col(kd)
         sg = sig_row[sidx[c]]
@@ -862,6 +864,7 @@ def _source_cols_b(bt, B, BT, Gq, Phi, gmf, T, sig_row):
             B[a, c] = v * gm
             BT[c, a] = v * gm
             Gq[a, c] = v * gq
+            GqT[c, a] = v * gq
 
 
 @njit(cache=True, inline="always")
@@ -930,7 +933,9 @@ def _ayat_b(Y, M, Ab, dgy, MT, R9, F, nco):
 
 @njit(cache=True, inline="always")
 def _source_terms_b(bt, B, BT, ZT, Wn):
-    """The sources through the navigation rows: Y += W B̃ᵀ + B̃ Zᵀ (upper triangle)."""
+    """The sources through the navigation rows: Y += W B̃ᵀ + B̃ Zᵀ on the upper triangle,
+    the rows whole (a fixed length the compiler vectorises; below the diagonal of the
+    navigation block only scratch, restored by :func:`_mirror_b`)."""
     Y, ns, off, gimu = bt[0], bt[3], bt[4], bt[21]
     for g in range(ns.shape[0]):
         if gimu[g] == 0:
@@ -943,12 +948,12 @@ def _source_terms_b(bt, B, BT, ZT, Wn):
                 bic = B[i, c]
                 if bic != 0.0:
                     zc = ZT[c]
-                    for j in range(i, NYB):
+                    for j in range(NYB):
                         row[base + j] += bic * zc[j]
                 w = Wn[i, c]
                 if w != 0.0:
                     bc = BT[c]
-                    for j in range(i, _NNAV):
+                    for j in range(_NNAV):
                         row[base + j] += w * bc[j]
 
 
@@ -967,8 +972,9 @@ def _decay_b(bt, Z, dec):
 
 
 @njit(cache=True, inline="always")
-def _driving_b(bt, V, Wx, Gq, fx, fI, fIx):
-    """The sources' driving noise (as :func:`_source_q`): into S, X and Y."""
+def _driving_b(bt, V, Wx, Gq, GqT, fx, fI, fIx):
+    """The sources' driving noise (as :func:`_source_q`): into S, X and Y (the navigation
+    block's rows whole, as in :func:`_source_terms_b`)."""
     Y, X, S, ns, off = bt[0], bt[1], bt[2], bt[3], bt[4]
     kind, ttype = bt[5], bt[7]
     qi, qj, qv, gimu = bt[10], bt[11], bt[12], bt[21]
@@ -1000,26 +1006,28 @@ def _driving_b(bt, V, Wx, Gq, fx, fI, fIx):
                 va = V[a, j]
                 if va != 0.0:
                     row = Y[a]
-                    for b_ in range(a, _NNAV):
-                        row[base + b_] += va * Gq[b_, j]
+                    gt = GqT[j]
+                    for b_ in range(_NNAV):
+                        row[base + b_] += va * gt[b_]
 
 
 @njit(cache=True, inline="always")
 def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
     """Π_g ← ΦΠ_gΦᵀ + Q_g of every batched group over the interval T (s): the same
     transition and noise as :func:`_prop_group`, on (Y, X, S). Reads the full rows < NCORE
-    of Y, writes the upper triangle."""
+    of Y, writes the upper triangle (the navigation block's lower one is left as scratch:
+    the epoch ends with :func:`_mirror_b`)."""
     Y, X, ns, off = bt[0], bt[1], bt[3], bt[4]
     Wg, Wa, wflag = bt[13], bt[14], bt[15]
     dec, gmf, fx, fI, fIx, B, Gq, Wn, V, Wx, Z, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
                                                       bw[8], bw[9], bw[10], bw[11])
-    Ab, cw, AbT, BT, ZT, dgy, MT, R9 = bw[16], bw[17], bw[23], bw[24], bw[25], bw[27], bw[28], bw[29]
+    Ab, cw, AbT, BT, ZT, dgy, MT, R9, GqT = bw[16], bw[17], bw[23], bw[24], bw[25], bw[27], bw[28], bw[29], bw[30]
     F = ns.shape[0]
     nco = _ekf.NCORE
     for i in range(NYB):  # the y-block's diagonal transition (1 on the dense NCORE rows)
         dgy[i] = dg[_yx(i)] if i >= nco else 1.0
     _nav_rows_b(Ab, AbT, Phi, nco)
-    _source_cols_b(bt, B, BT, Gq, Phi, gmf, T, sig_row)
+    _source_cols_b(bt, B, BT, Gq, GqT, Phi, gmf, T, sig_row)
     _rows_times(M, Ab, Y, nco, F * NYB)  # M = Ā Y on the navigation rows, all groups along one row
     _rows_times(Wn, Ab, X, nco, X.shape[1])  # Wn = Ā X
     _cross_b(bt, Z, Wn, B, dgy, nco)
@@ -1036,7 +1044,7 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
             _white_qb(Y, base, ci, Wa[g], 3, T, cw)
         if wflag[g] & 1:
             _white_qb(Y, base, ci, Wg[g], 6, T, cw)
-    _driving_b(bt, V, Wx, Gq, fx, fI, fIx)
+    _driving_b(bt, V, Wx, Gq, GqT, fx, fI, fIx)
 
 
 @njit(cache=True, inline="always")
