@@ -872,15 +872,13 @@ def _rows_times(out, Ab, A, nco, n):
     """out[a, :n] = Σ_k Ā[a, k] A[k, :n] for the navigation rows a (rows of A summed along
     contiguous memory; zero entries of Ā skipped)."""
     for a in range(_NNAV):
-        oa = out[a]
         for q in range(n):
-            oa[q] = 0.0
+            out[a, q] = 0.0
         for k in range(nco):
             p = Ab[a, k]
             if p != 0.0:
-                Ak = A[k]
                 for q in range(n):
-                    oa[q] += p * Ak[q]
+                    out[a, q] += p * A[k, q]
 
 
 @njit(cache=True, inline="always")
@@ -943,18 +941,15 @@ def _source_terms_b(bt, B, BT, ZT, Wn):
         base = g * NYB
         o, n = off[g], ns[g]
         for i in range(_NNAV):
-            row = Y[i]
             for c in range(o, o + n):
                 bic = B[i, c]
                 if bic != 0.0:
-                    zc = ZT[c]
                     for j in range(NYB):
-                        row[base + j] += bic * zc[j]
+                        Y[i, base + j] += bic * ZT[c, j]
                 w = Wn[i, c]
                 if w != 0.0:
-                    bc = BT[c]
                     for j in range(_NNAV):
-                        row[base + j] += w * bc[j]
+                        Y[i, base + j] += w * BT[c, j]
 
 
 @njit(cache=True, inline="always")
@@ -1081,60 +1076,55 @@ def _upd_b(bt, bw, k, hyi, hyv, nhy, hri, hrv, nr):
     for c in range(nc):
         asv[c] = 0.0
     for l in range(nhy):
-        Xh = X[hyi[l]]
+        h = hyi[l]
         v = hyv[l]
         for c in range(nc):
-            asv[c] += v * Xh[c]
+            asv[c] += v * X[h, c]
     for g in range(F):
         base = g * NYB
         o, n = off[g], ns[g]
-        ag = av[g]
         # a_y = Y h_y from the upper triangle: column h above the diagonal, row h beyond
         for i in range(NYB):
-            ag[i] = 0.0
+            av[g, i] = 0.0
         for l in range(nhy):
             h = hyi[l]
             v = hyv[l]
             for i in range(h + 1):
-                ag[i] += Y[i, base + h] * v
-            Yh = Y[h]
+                av[g, i] += Y[i, base + h] * v
             for i in range(h + 1, NYB):
-                ag[i] += Yh[base + i] * v
+                av[g, i] += Y[h, base + i] * v
         for l in range(nr):
             col = aid[g, hri[l]]
             if col < 0:
                 continue
             v = hrv[l]
             for i in range(NYB):
-                ag[i] += X[i, col] * v
+                av[g, i] += X[i, col] * v
             for c in range(o, o + n):
                 asv[c] += S[c, col] * v
         s = rr[g]
         for l in range(nhy):
-            s += hyv[l] * ag[hyi[l]]
+            s += hyv[l] * av[g, hyi[l]]
         for l in range(nr):
             col = aid[g, hri[l]]
             if col >= 0:
                 s += hrv[l] * asv[col]
         hs = 0.5 * s
-        ug = u[g]
         for i in range(NYB):
-            ug[i] = ag[i] + hs * kx[i]
+            u[g, i] = av[g, i] + hs * kx[i]
         for i in range(NYB):
             ki = kx[i]
-            ui = ug[i]
+            ui = u[g, i]
             if ki == 0.0 and ui == 0.0:
                 continue
-            row = Y[i]
             for j in range(i, NYB):
-                row[base + j] += ki * ug[j] + ui * kx[j]
+                Y[i, base + j] += ki * u[g, j] + ui * kx[j]
     # X + k_X a_sᵀ of every group in one pass along each row (the sources get no gain)
     for i in range(NYB):
         ki = kx[i]
         if ki != 0.0:
-            row = X[i]
             for c in range(nc):
-                row[c] += ki * asv[c]
+                X[i, c] += ki * asv[c]
 
 
 @njit(cache=True, inline="always")
