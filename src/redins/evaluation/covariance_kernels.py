@@ -128,16 +128,15 @@ def _upd_s(S, ns, k, hi, hv, nh, c):
         ix = hi[l]
         v = hv[l]
         if ix < NY:
-            row = S[ix]
             for j in range(ns):
-                c[j] += v * row[j]
+                c[j] += v * S[ix, j]
         else:
             c[ix - NY] += v
     for i in range(NY):
         ki = -k[i] if i < _NNAV else k[i]
-        row = S[i]
-        for j in range(ns):
-            row[j] += ki * c[j]
+        if ki != 0.0:  # (the wind's rows: no gain without an airspeed aid)
+            for j in range(ns):
+                S[i, j] += ki * c[j]
 
 
 @njit(cache=True, inline="always")
@@ -373,21 +372,18 @@ def _prop_const(S, ns, Phi, dg, sig_row, src, C):
     decay nor are driven), at O(NY·ns) instead of O(n²)."""
     kind, sidx, ttype, dirv, tau = src
     for a in range(_NNAV):
-        Ca = C[a]
         for j in range(ns):
-            Ca[j] = 0.0
+            C[a, j] = 0.0
         for c in range(_NNAV):
             p = Phi[a, c]
             if p != 0.0:
-                row = S[c]
                 for j in range(ns):
-                    Ca[j] += p * row[j]
+                    C[a, j] += p * S[c, j]
         for c in range(IBG, _ekf.NCORE):
             p = Phi[a, c]
             if p != 0.0:
-                row = S[c]
                 for j in range(ns):
-                    Ca[j] -= p * row[j]
+                    C[a, j] -= p * S[c, j]
     for j in range(ns):
         kd = kind[j]
         if kd > K_ACCEL:
@@ -405,9 +401,8 @@ def _prop_const(S, ns, Phi, dg, sig_row, src, C):
     for i in range(_ekf.NCORE, NY):
         di = dg[i]
         if di != 1.0:
-            row = S[i]
             for j in range(ns):
-                row[j] *= di
+                S[i, j] *= di
 
 
 @njit(cache=True)
@@ -727,7 +722,7 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
                 np.zeros(F), np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.zeros(_N_HIMAX, dtype=np.int64),
                 np.zeros(_N_HIMAX), np.zeros((_ekf.NCORE, _NNAV)), np.zeros((ncb, _NNAV)), np.zeros((ncb, NYB)),
                 np.zeros(_NNAV), np.ones(NYB), np.zeros((_ekf.NCORE, F * _NNAV)), np.zeros((_NNAV, F * _NNAV)),
-                np.zeros((ncb, _NNAV)))
+                np.zeros((ncb, _NNAV)), np.zeros((ncb, _NNAV)), np.zeros((ncb, _NNAV)))
     t_last_gv = -1e30
     tnow = 0.0
     t_f = -1.0  # the interval length tf was computed for
@@ -793,7 +788,7 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
 #         a, u (F, NYB), asv (NC,), kx (NYB,), Ab (9, NCORE), cw (3, 3), rr (F,), and the
 #         update's rows: hyi, hyv (on y), hri, hrv (aid roles and values), Āᵀ (NCORE, 9), Bᵀ
 #         (NC, 9), Zᵀ (NC, NYB), t9 (9,), dgy (NYB,): y's diagonal transition, MT (NCORE, F·9),
-#         R9 (9, F·9), Gqᵀ (NC, 9)); the products are written as sums of contiguous rows
+#         R9 (9, F·9), Gqᵀ, Vᵀ, Wxᵀ (NC, 9)); the products are written as sums of contiguous rows
 #         (independent accumulators), not as dot products (one serial dependency chain each)
 
 
@@ -967,16 +962,17 @@ def _decay_b(bt, Z, dec):
 
 
 @njit(cache=True, inline="always")
-def _driving_b(bt, V, Wx, Gq, GqT, fx, fI, fIx):
+def _driving_b(bt, V, Wx, GqT, fx, fI, fIx):
     """The sources' driving noise (as :func:`_source_q`): into S, X and Y (the navigation
-    block's rows whole, as in :func:`_source_terms_b`)."""
+    block's rows whole, as in :func:`_source_terms_b`). V, Wx (NC, 9) transposed scratch:
+    each entry's nine navigation terms along one contiguous row."""
     Y, X, S, ns, off = bt[0], bt[1], bt[2], bt[3], bt[4]
     kind, ttype = bt[5], bt[7]
     qi, qj, qv, gimu = bt[10], bt[11], bt[12], bt[21]
     for c in range(X.shape[1]):
         for a in range(_NNAV):
-            V[a, c] = 0.0
-            Wx[a, c] = 0.0
+            V[c, a] = 0.0
+            Wx[c, a] = 0.0
     for e in range(qi.shape[0]):
         i, j, v = qi[e], qj[e], qv[e]
         if ttype[i] == T_CONST:
@@ -985,9 +981,9 @@ def _driving_b(bt, V, Wx, Gq, GqT, fx, fI, fIx):
         vi = v * fI[i]
         vx = v * fIx[i]
         for a in range(_NNAV):
-            gq = Gq[a, i]
-            V[a, j] += gq * vi
-            Wx[a, j] += gq * vx
+            gq = GqT[i, a]
+            V[j, a] += gq * vi
+            Wx[j, a] += gq * vx
     for g in range(ns.shape[0]):
         if gimu[g] == 0:
             continue
@@ -997,13 +993,11 @@ def _driving_b(bt, V, Wx, Gq, GqT, fx, fI, fIx):
             if ttype[j] == T_CONST or kind[j] > K_ACCEL:
                 continue
             for a in range(_NNAV):
-                X[a, j] += Wx[a, j]
-                va = V[a, j]
+                X[a, j] += Wx[j, a]
+                va = V[j, a]
                 if va != 0.0:
-                    row = Y[a]
-                    gt = GqT[j]
                     for b_ in range(_NNAV):
-                        row[base + b_] += va * gt[b_]
+                        Y[a, base + b_] += va * GqT[j, b_]
 
 
 @njit(cache=True, inline="always")
@@ -1017,6 +1011,7 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
     dec, gmf, fx, fI, fIx, B, Gq, Wn, V, Wx, Z, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
                                                       bw[8], bw[9], bw[10], bw[11])
     Ab, cw, AbT, BT, ZT, dgy, MT, R9, GqT = bw[16], bw[17], bw[23], bw[24], bw[25], bw[27], bw[28], bw[29], bw[30]
+    VT, WxT = bw[31], bw[32]
     F = ns.shape[0]
     nco = _ekf.NCORE
     for i in range(NYB):  # the y-block's diagonal transition (1 on the dense NCORE rows)
@@ -1039,7 +1034,7 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
             _white_qb(Y, base, ci, Wa[g], 3, T, cw)
         if wflag[g] & 1:
             _white_qb(Y, base, ci, Wg[g], 6, T, cw)
-    _driving_b(bt, V, Wx, Gq, GqT, fx, fI, fIx)
+    _driving_b(bt, VT, WxT, GqT, fx, fI, fIx)
 
 
 @njit(cache=True, inline="always")
