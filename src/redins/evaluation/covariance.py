@@ -280,13 +280,28 @@ def _truth_arrays(scn, gen, truth_rate: float, dur: float) -> dict[str, np.ndarr
     return a
 
 
+_GEN_CACHE: dict[str, TrajectoryGenerator] = {}
+
+
+def _generator(scn) -> TrajectoryGenerator:
+    """The scenario's trajectory generator (its flight plan), built once per scenario and
+    shared by every configuration's simulator (which only reads it; the last few kept)."""
+    key = scn.model_dump_json()
+    gen = _GEN_CACHE.get(key)
+    if gen is None:
+        if len(_GEN_CACHE) >= 4:
+            _GEN_CACHE.pop(next(iter(_GEN_CACHE)))
+        gen = _GEN_CACHE[key] = TrajectoryGenerator(scn, workers=1)
+    return gen
+
+
 def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 10.0) -> tuple[Trajectory, Any]:
     """Truth of a campaign (:class:`~redins.evaluation.campaign.CampaignSpec`) along the filter's
     covariance epochs (every ``t_cov`` s from the end of the alignment), and the
     simulator built for ``config`` (its axes, mounting, preset, temperature profile and
     aiding configuration; no sensor data are simulated)."""
     scn = cp.campaign_scenario(spec)
-    gen = TrajectoryGenerator(scn, workers=1)
+    gen = _generator(scn)
     sim = Simulator(scn, seed=1, config=cp.canonical_config(config), preset=spec.preset, fast=True,
                     aiding=spec.aiding, truth_generator=gen, threads=False)
     dur = cp.flight_duration(spec, scn)
