@@ -216,3 +216,29 @@ def test_batched_groups_equal_the_augmented_pass():
         g = r_b.groups.index(name)
         assert np.max(np.diagonal(r_f.P[g], axis1=1, axis2=2) / d ** 2) > 1e-3, name
     np.testing.assert_array_equal(r_b.Pf, r_f.Pf)
+
+
+def test_wind_states_stay_zero_in_the_augmented_pass(monkeypatch):
+    """The batched form leaves the filter's two wind states out of every y-block
+    (``covariance_kernels.NYB``): without an airspeed aid the filter's gains on them are
+    zero, so a group's wind rows and columns of Π never leave zero. Checked on the
+    straightforward form (factor=False: every group's full augmented Π, wind included,
+    propagated and updated whole): at the end of short-outage every group's wind rows and
+    columns are exactly zero, while its other rows are not."""
+    from redins.evaluation import covariance as cv
+    from redins.nav.ekf import IW
+
+    seen = []
+    pack = cv._pack
+
+    def keep(groups):
+        out = pack(groups)
+        seen.append(out[0])  # the groups' Π, updated in place by the kernel
+        return out
+
+    monkeypatch.setattr(cv, "_pack", keep)
+    analyse(load_campaign("short-outage"), "pyramid", out_dt=60.0, factor=False)
+    (Pis,) = seen
+    assert Pis.shape[0] == 18
+    assert np.all(Pis[:, IW:IW + 2, :] == 0.0) and np.all(Pis[:, :, IW:IW + 2] == 0.0)
+    assert np.all(np.abs(Pis[:, :9, :9]).max(axis=(1, 2)) > 0.0)

@@ -716,13 +716,12 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
     F = bt[3].shape[0]
     ncb = bt[1].shape[1]
     tfb = (np.ones(ncb), np.ones(ncb), np.zeros(ncb), np.zeros(ncb), np.zeros(ncb))
-    bw = tfb + (np.zeros((_NNAV, ncb)), np.zeros((_NNAV, ncb)), np.zeros((_NNAV, ncb)), np.zeros((_NNAV, ncb)),
-                np.zeros((_NNAV, ncb)), np.zeros((NYB, ncb)), np.zeros((_NNAV, F * NYB)), np.zeros((F, NYB)),
+    bw = tfb + (np.zeros((_NNAV, ncb)), np.zeros((ncb, _NNAV)), np.zeros((_NNAV, ncb)), np.zeros((ncb, _NNAV)),
+                np.zeros((ncb, _NNAV)), np.zeros((NYB, ncb)), np.zeros((_NNAV, F * NYB)), np.zeros((F, NYB)),
                 np.zeros((F, NYB)), np.zeros(ncb), np.zeros(NYB), np.zeros((_NNAV, _ekf.NCORE)), np.zeros((3, 3)),
                 np.zeros(F), np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.zeros(_N_HIMAX, dtype=np.int64),
-                np.zeros(_N_HIMAX), np.zeros((_ekf.NCORE, _NNAV)), np.zeros((ncb, _NNAV)), np.zeros((ncb, NYB)),
-                np.zeros(_NNAV), np.ones(NYB), np.zeros((_ekf.NCORE, F * _NNAV)), np.zeros((_NNAV, F * _NNAV)),
-                np.zeros((ncb, _NNAV)), np.zeros((ncb, _NNAV)), np.zeros((ncb, _NNAV)))
+                np.zeros(_N_HIMAX), np.zeros((_ekf.NCORE, F * _NNAV)), np.zeros((ncb, _NNAV)), np.zeros((ncb, NYB)),
+                np.zeros((_NNAV, F * _NNAV)), np.ones(NYB))
     t_last_gv = -1e30
     tnow = 0.0
     t_f = -1.0  # the interval length tf was computed for
@@ -784,12 +783,13 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
 #         white parts per group; aid (F, N_ROLE) global column of each aid role (−1: none);
 #         gimu (F,) 1 where the group has inertial sources; spr, spc: S's non-zero pattern
 #         (rows and columns, in row order)
-#   bw = (dec, gmf, fx, fI, fIx (NC,), B, Gq, Wn, V, Wx (9, NC), Z (NYB, NC), M (9, F·NYB),
-#         a, u (F, NYB), asv (NC,), kx (NYB,), Ab (9, NCORE), cw (3, 3), rr (F,), and the
-#         update's rows: hyi, hyv (on y), hri, hrv (aid roles and values), Āᵀ (NCORE, 9), Bᵀ
-#         (NC, 9), Zᵀ (NC, NYB), t9 (9,), dgy (NYB,): y's diagonal transition, MT (NCORE, F·9),
-#         R9 (9, F·9), Gqᵀ, Vᵀ, Wxᵀ (NC, 9)); the products are written as sums of contiguous rows
-#         (independent accumulators), not as dot products (one serial dependency chain each)
+#   bw = (dec, gmf, fx, fI, fIx (NC,), B (9, NC), Gqᵀ (NC, 9), Wn (9, NC), Vᵀ, Wxᵀ (NC, 9),
+#         Z (NYB, NC), M (9, F·NYB), a, u (F, NYB), asv (NC,), kx (NYB,), Ab (9, NCORE), cw
+#         (3, 3), rr (F,), and the update's rows: hyi, hyv (on y), hri, hrv (aid roles and
+#         values); MT (NCORE, F·9): M's navigation columns transposed, Bᵀ (NC, 9), Zᵀ (NC, NYB),
+#         R9 (9, F·9), dgy (NYB,): y's diagonal transition); the products are written as sums
+#         of contiguous rows (independent accumulators), not as dot products (one serial
+#         dependency chain each)
 
 
 @njit(cache=True, inline="always")
@@ -823,22 +823,20 @@ def _t_factors_b(T, ttype, tau, tfb):
 
 
 @njit(cache=True, inline="always")
-def _nav_rows_b(Ab, AbT, Phi, nco):
-    """Ā (and Āᵀ): the navigation rows of the filter's transition on y, Φ on e, −Φ on the
-    IMU-bias estimates."""
+def _nav_rows_b(Ab, Phi, nco):
+    """Ā: the navigation rows of the filter's transition on y, Φ on e, −Φ on the IMU-bias
+    estimates."""
     for a in range(_NNAV):
         for c in range(_NNAV):
             Ab[a, c] = Phi[a, c]
         for c in range(_NNAV, nco):
             Ab[a, c] = -Phi[a, c]
-        for c in range(nco):
-            AbT[c, a] = Ab[a, c]
 
 
 @njit(cache=True, inline="always")
-def _source_cols_b(bt, B, BT, Gq, GqT, Phi, gmf, T, sig_row):
-    """The sources' columns of the navigation rows: B (and Bᵀ) by the mean over T, Gq (and
-    Gqᵀ) of ∫x dt / T."""
+def _source_cols_b(bt, B, BT, GqT, Phi, gmf, T, sig_row):
+    """The sources' columns of the navigation rows: B (and Bᵀ) by the mean over T, Gqᵀ of
+    ∫x dt / T."""
     kind, sidx, ttype, dirv = bt[5], bt[6], bt[7], bt[8]
     for c in range(bt[1].shape[1]):
         kd = kind[c]
@@ -846,7 +844,6 @@ def _source_cols_b(bt, B, BT, Gq, GqT, Phi, gmf, T, sig_row):
             for a in range(_NNAV):
                 B[a, c] = 0.0
                 BT[c, a] = 0.0
-                Gq[a, c] = 0.0
                 GqT[c, a] = 0.0
             continue
         col = _bias_col(kd)
@@ -858,7 +855,6 @@ def _source_cols_b(bt, B, BT, Gq, GqT, Phi, gmf, T, sig_row):
             v = Phi[a, col] * d0 + Phi[a, col + 1] * d1 + Phi[a, col + 2] * d2
             B[a, c] = v * gm
             BT[c, a] = v * gm
-            Gq[a, c] = v * gq
             GqT[c, a] = v * gq
 
 
@@ -1008,16 +1004,15 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
     the epoch ends with :func:`_mirror_b`)."""
     Y, X, ns, off = bt[0], bt[1], bt[3], bt[4]
     Wg, Wa, wflag = bt[13], bt[14], bt[15]
-    dec, gmf, fx, fI, fIx, B, Gq, Wn, V, Wx, Z, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
-                                                      bw[8], bw[9], bw[10], bw[11])
-    Ab, cw, AbT, BT, ZT, dgy, MT, R9, GqT = bw[16], bw[17], bw[23], bw[24], bw[25], bw[27], bw[28], bw[29], bw[30]
-    VT, WxT = bw[31], bw[32]
+    dec, gmf, fx, fI, fIx, B, GqT, Wn, VT, WxT, Z, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
+                                                         bw[8], bw[9], bw[10], bw[11])
+    Ab, cw, MT, BT, ZT, R9, dgy = bw[16], bw[17], bw[23], bw[24], bw[25], bw[26], bw[27]
     F = ns.shape[0]
     nco = _ekf.NCORE
     for i in range(NYB):  # the y-block's diagonal transition (1 on the dense NCORE rows)
         dgy[i] = dg[_yx(i)] if i >= nco else 1.0
-    _nav_rows_b(Ab, AbT, Phi, nco)
-    _source_cols_b(bt, B, BT, Gq, GqT, Phi, gmf, T, sig_row)
+    _nav_rows_b(Ab, Phi, nco)
+    _source_cols_b(bt, B, BT, GqT, Phi, gmf, T, sig_row)
     _rows_times(M, Ab, Y, nco, F * NYB)  # M = Ā Y on the navigation rows, all groups along one row
     _rows_times(Wn, Ab, X, nco, X.shape[1])  # Wn = Ā X
     _cross_b(bt, Z, Wn, B, dgy, nco)
