@@ -769,8 +769,8 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
 # the batched form of the groups with driven sources (factor=True)
 # =========================================================================================
 # Every such group g splits its augmented Π into Y_g (NYB × NYB: navigation error and the
-# filter's estimates but the wind's two, always zero here: see NYB), X_g (NYB × n_g: their covariance with the group's sources) and S_g
-# (n_g × n_g). The transition and the gains on y are the same for every group, so the
+# filter's estimates but the wind's two, always zero here: see NYB), X_g (NYB × n_g: their
+# covariance with the group's sources) and S_g (n_g × n_g). The transition and the gains on y are the same for every group, so the
 # groups are stacked: Y as one (NYB, F·NYB) array (row i of every group side by side: the
 # products with the filter's Φ run along one long row for all groups at once), X as the
 # columns of all groups side by side (NYB, NC), S (NC, NC) block-diagonal. The scalar
