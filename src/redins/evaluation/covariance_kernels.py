@@ -770,13 +770,13 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
 # =========================================================================================
 # Every such group g splits its augmented Π into Y_g (NYB × NYB: navigation error and the
 # filter's estimates but the wind's two, always zero here: see NYB), X_g (NYB × n_g: their
-# covariance with the group's sources) and S_g (n_g × n_g). The transition and the gains on y are the same for every group, so the
-# groups are stacked: Y as one (NYB, F·NYB) array (row i of every group side by side: the
-# products with the filter's Φ run along one long row for all groups at once), X as the
-# columns of all groups side by side (NYB, NC), S (NC, NC) block-diagonal. The scalar
-# updates touch only the upper triangle of each Y_g (i ≤ j: half the products of the full
-# form); the lower triangle of the rows the next propagation reads (the NCORE rows Φ
-# mixes) is restored once per epoch (_mirror_b).
+# covariance with the group's sources) and S_g (n_g × n_g). The transition and the gains
+# on y are the same for every group, so the groups are stacked: Y as one (NYB, F·NYB)
+# array (row i of every group side by side: the products with the filter's Φ run along one
+# long row for all groups at once), X as the columns of all groups side by side (NYB, NC),
+# S (NC, NC) block-diagonal. The scalar updates touch only the upper triangle of each Y_g
+# (i ≤ j: half the products of the full form); the lower triangle of the rows the next
+# propagation reads (the NCORE rows Φ mixes) is restored once per epoch (_mirror_b).
 #   bt = (Y, X, S, ns, off, kind, sidx, ttype, dirv, tau, qi, qj, qv, Wg, Wa, wflag, rgp,
 #         rgv, rbaro, rmag, aid, gimu): groups' counts and first columns (F,), per column
 #         kind, sidx, ttype, dirv (NC, 3), tau; driving-noise entries (global columns); the
