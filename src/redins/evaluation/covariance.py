@@ -53,6 +53,7 @@ from redins.evaluation.covariance_kernels import (
     K_GYRO,
     N_ROLE,
     NY,
+    NYB,
     R_BB,
     R_BW,
     R_GP,
@@ -279,13 +280,28 @@ def _truth_arrays(scn, gen, truth_rate: float, dur: float) -> dict[str, np.ndarr
     return a
 
 
+_GEN_CACHE: dict[str, TrajectoryGenerator] = {}
+
+
+def _generator(scn) -> TrajectoryGenerator:
+    """The scenario's trajectory generator (its flight plan), built once per scenario and
+    shared by every configuration's simulator (which only reads it; the last few kept)."""
+    key = scn.model_dump_json()
+    gen = _GEN_CACHE.get(key)
+    if gen is None:
+        if len(_GEN_CACHE) >= 4:
+            _GEN_CACHE.pop(next(iter(_GEN_CACHE)))
+        gen = _GEN_CACHE[key] = TrajectoryGenerator(scn, workers=1)
+    return gen
+
+
 def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 10.0) -> tuple[Trajectory, Any]:
     """Truth of a campaign (:class:`~redins.evaluation.campaign.CampaignSpec`) along the filter's
     covariance epochs (every ``t_cov`` s from the end of the alignment), and the
     simulator built for ``config`` (its axes, mounting, preset, temperature profile and
     aiding configuration; no sensor data are simulated)."""
     scn = cp.campaign_scenario(spec)
-    gen = TrajectoryGenerator(scn, workers=1)
+    gen = _generator(scn)
     sim = Simulator(scn, seed=1, config=cp.canonical_config(config), preset=spec.preset, fast=True,
                     aiding=spec.aiding, truth_generator=gen, threads=False)
     dur = cp.flight_duration(spec, scn)
@@ -730,8 +746,9 @@ def _pack_empty():
 
 def _pack_batch(groups: list[SourceGroup]):
     """The groups with driven sources or white parts as the kernel's batched tuple bt
-    (``covariance_kernels._prop_b``): Y (NY, F·NY) with group g's y-block in the columns
-    g·NY.., X (NY, NC) their sources' columns side by side, S (NC, NC) block-diagonal;
+    (``covariance_kernels._prop_b``): Y (NYB, F·NYB) with group g's y-block in the columns
+    g·NYB.. (y without the wind states: ``covariance_kernels.NYB``), X (NYB, NC) their
+    sources' columns side by side, S (NC, NC) block-diagonal;
     per group its column count and first column, per column the source description, the
     driving-noise entries in global columns, the white parts, the aid table in global
     columns, and whether the group has inertial sources."""
@@ -739,8 +756,8 @@ def _pack_batch(groups: list[SourceGroup]):
     ns = np.array([g.n for g in groups], dtype=np.int64)
     off = np.concatenate([[0], np.cumsum(ns)[:-1]]).astype(np.int64) if F else np.zeros(0, dtype=np.int64)
     nc = int(ns.sum())
-    Y = np.zeros((NY, F * NY))
-    X = np.zeros((NY, nc))
+    Y = np.zeros((NYB, F * NYB))
+    X = np.zeros((NYB, nc))
     S = np.zeros((nc, nc))
     kind = np.full(nc, 3, dtype=np.int64)
     sidx = np.zeros(nc, dtype=np.int64)
@@ -752,7 +769,7 @@ def _pack_batch(groups: list[SourceGroup]):
     for gi, g in enumerate(groups):
         o, n = int(off[gi]), g.n
         s = slice(o, o + n)
-        b = slice(gi * NY, gi * NY + NY)
+        b = slice(gi * NYB, gi * NYB + NYB)
         Y[:9, b][:, :9] = g.J0 @ g.P0 @ g.J0.T + g.E0
         X[:9, s] = g.J0 @ g.P0
         S[s, s] = g.P0
@@ -773,8 +790,18 @@ def _pack_batch(groups: list[SourceGroup]):
     rmag = np.array([g.rmag for g in groups], float)
     wflag = np.array([int(np.any(g.Wg)) | 2 * int(np.any(g.Wa)) for g in groups], dtype=np.int64)
     gimu = np.array([int(np.any(g.kind <= K_ACCEL)) for g in groups], dtype=np.int64)
+    # S's non-zero pattern (P0's and the driving noise's: it stays so, covariance_kernels._decay_b)
+    spr, spc = np.nonzero((S != 0.0) | _dense_q(nc, qi, qj))
     return (Y, X, S, ns, off, kind, sidx, ttype, dirv, tau, cat(qi, np.int64), cat(qj, np.int64), cat(qv, float),
-            Wg, Wa, wflag, rgp, rgv, rbaro, rmag, aid, gimu)
+            Wg, Wa, wflag, rgp, rgv, rbaro, rmag, aid, gimu, spr.astype(np.int64), spc.astype(np.int64))
+
+
+def _dense_q(nc: int, qi: list[np.ndarray], qj: list[np.ndarray]) -> np.ndarray:
+    """(nc, nc) bool: where the batched groups' driving noise has entries."""
+    m = np.zeros((nc, nc), bool)
+    if qi:
+        m[np.concatenate(qi).astype(np.int64), np.concatenate(qj).astype(np.int64)] = True
+    return m
 
 
 def _is_constant(g: SourceGroup) -> bool:
