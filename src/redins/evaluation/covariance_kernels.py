@@ -364,26 +364,14 @@ def _prop_group(Pi, n, Phi, dg, T, sig_row, ci, src, qn, Wg, Wa, wflag, tf, pw):
 
 
 @njit(cache=True)
-def _prop_const(S, ns, Phi, dg, sig_row, src, C):
+def _prop_const(S, ns, Ab, Phi, dg, sig_row, src, C):
     """S ← A S + B over one interval for a group of constant sources: the navigation rows
-    by the filter's core Φ (−Φ on its IMU-bias estimates) plus the sources' effect
-    Φ_cols·dir·signal, the aid-state rows by the filter's diagonal dg. The same transition
-    as :func:`_prop_group`'s on Π = [[S P0 Sᵀ, S P0], [P0 Sᵀ, P0]] (constants neither
-    decay nor are driven), at O(NY·ns) instead of O(n²)."""
+    by Ā (``Ab``, :func:`_nav_rows_b`: the filter's core Φ, −Φ on its IMU-bias estimates)
+    plus the sources' effect Φ_cols·dir·signal, the aid-state rows by the filter's
+    diagonal dg. The same transition as :func:`_prop_group`'s on Π = [[S P0 Sᵀ, S P0],
+    [P0 Sᵀ, P0]] (constants neither decay nor are driven), at O(NY·ns) instead of O(n²)."""
     kind, sidx, ttype, dirv, tau = src
-    for a in range(_NNAV):
-        for j in range(ns):
-            C[a, j] = 0.0
-        for c in range(_NNAV):
-            p = Phi[a, c]
-            if p != 0.0:
-                for j in range(ns):
-                    C[a, j] += p * S[c, j]
-        for c in range(IBG, _ekf.NCORE):
-            p = Phi[a, c]
-            if p != 0.0:
-                for j in range(ns):
-                    C[a, j] -= p * S[c, j]
+    _rows_times(C, Ab, S, _ekf.NCORE, ns)
     for j in range(ns):
         kd = kind[j]
         if kd > K_ACCEL:
@@ -739,13 +727,15 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
             acc[A_C + c] = ci[j, c]
         xr = x[j]
         _ekf._propagate(Pf, xr, est, acc, par, model, A, Phi, Mw, dg)
+        _nav_rows_b(bw[16], Phi, _ekf.NCORE)  # Ā of this interval, for the batched and the constant groups
         for g in range(G):
             _prop_group(Pis[g], NY + ns[g], Phi, dg, Tj, sig[j], ci[j], _group_src(groups, g), _group_qn(groups, g),
                         Wg[g], Wa[g], wflag[g], (tf[0][g], tf[1][g], tf[2][g], tf[3][g], tf[4][g]), pws)
         if F > 0:
             _prop_b(bt, bw, Phi, dg, Tj, sig[j], ci[j])
         for g in range(Gc):
-            _prop_const(cg[0][g], cg[1][g], Phi, dg, sig[j], (cg[2][g], cg[3][g], cg[4][g], cg[5][g], cg[6][g]), cw[0])
+            _prop_const(cg[0][g], cg[1][g], bw[16], Phi, dg, sig[j], (cg[2][g], cg[3][g], cg[4][g], cg[5][g], cg[6][g]),
+                        cw[0])
         if gnss[j] > 0.0:
             gap = tnow - t_last_gv
             t_last_gv = tnow
@@ -1001,7 +991,7 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
     """Π_g ← ΦΠ_gΦᵀ + Q_g of every batched group over the interval T (s): the same
     transition and noise as :func:`_prop_group`, on (Y, X, S). Reads the full rows < NCORE
     of Y, writes the upper triangle (the navigation block's lower one is left as scratch:
-    the epoch ends with :func:`_mirror_b`)."""
+    the epoch ends with :func:`_mirror_b`). Ā (bw[16]) is the caller's, of this interval's Φ."""
     Y, X, ns, off = bt[0], bt[1], bt[3], bt[4]
     Wg, Wa, wflag = bt[13], bt[14], bt[15]
     dec, gmf, fx, fI, fIx, B, GqT, Wn, VT, WxT, Z, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
@@ -1011,7 +1001,6 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
     nco = _ekf.NCORE
     for i in range(NYB):  # the y-block's diagonal transition (1 on the dense NCORE rows)
         dgy[i] = dg[_yx(i)] if i >= nco else 1.0
-    _nav_rows_b(Ab, Phi, nco)
     _source_cols_b(bt, B, BT, GqT, Phi, gmf, T, sig_row)
     _rows_times(M, Ab, Y, nco, F * NYB)  # M = Ā Y on the navigation rows, all groups along one row
     _rows_times(Wn, Ab, X, nco, X.shape[1])  # Wn = Ā X
