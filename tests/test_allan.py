@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
-from typer.testing import CliRunner
+from click.testing import CliRunner
 
 from redins.sensors.allan import FLICKER, characterise, to_preset, write_preset
 from redins.sim.modules import ModuleBank

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from scipy.spatial.transform import Rotation
-from typer.testing import CliRunner
+from click.testing import CliRunner
 
 from redins.core import earth
 from redins.geometry import axes as geometry

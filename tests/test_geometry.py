@@ -424,7 +424,7 @@ def test_sidecar_bad(section, key):
 
 @pytest.fixture(scope="module")
 def cli():
-    from typer.testing import CliRunner
+    from click.testing import CliRunner
 
     from redins.cli.app import app
 

@@ -169,7 +169,7 @@ def test_real_static_log_zupt_reduces_velocity_error(tmp_path):
     import pandas as pd
 
     from redins.cli.app import app
-    from typer.testing import CliRunner
+    from click.testing import CliRunner
 
     runner = CliRunner()
     speeds = {}

@@ -1,5 +1,5 @@
-"""The ``redins`` command line. Each command lives in a ``redins.cli.*`` module that
-registers itself on a Typer app (``register(app)``). The modules are imported lazily:
+"""The ``redins`` command line (click). Each command lives in a ``redins.cli.*`` module that
+registers itself on a click group (``register(group)``). The modules are imported lazily:
 a command pays for its own module only (``redins nav`` never imports the simulator's or
 the campaign's command code), and heavy imports stay inside the command functions so
 that ``redins --help`` is fast."""
@@ -20,17 +20,11 @@ import sys
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import typer
-from typer.core import TyperGroup
+import click
+from click import exceptions as click_exc
+from click.exceptions import Abort, Exit
 
 from redins.core.errors import RedinsError
-
-try:  # newer typer vendors click as typer._click; older typer uses click itself
-    from typer._click import exceptions as click_exc
-    from typer.exceptions import Abort, Exit
-except ImportError:  # pragma: no cover
-    from click import exceptions as click_exc
-    from click.exceptions import Abort, Exit
 
 COMMANDS = {
     "geometry": "redins.cli.geometry",
@@ -52,20 +46,20 @@ COMMANDS = {
 """Command name → the module that registers it, in pipeline order (``redins --help``
 lists them in this order)."""
 
-_LOADED: dict[str, typer.Typer] = {}
+_LOADED: dict[str, click.Group] = {}
 
 
-def _module_group(module: str):
+def _module_group(module: str) -> click.Group:
     """The click group of one command module (imported and registered on first use)."""
     sub = _LOADED.get(module)
     if sub is None:
-        sub = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+        sub = click.Group()
         importlib.import_module(module).register(sub)
         _LOADED[module] = sub
-    return typer.main.get_group(sub)
+    return sub
 
 
-class LazyGroup(TyperGroup):
+class LazyGroup(click.Group):
     """The root group: lists :data:`COMMANDS` and imports a command's module only when
     that command is looked up."""
 
@@ -79,19 +73,17 @@ class LazyGroup(TyperGroup):
         return _module_group(module).get_command(ctx, cmd_name)
 
 
-app = typer.Typer(
+# click, not typer: typer (0.2x) builds a pydantic validator for every option of a command
+# on each call, ≈ 0.1 s of `redins nav`'s start-up for its 32 options (BENCHMARKS.md,
+# nav_startup); click parses the same options in milliseconds.
+
+
+
+app = LazyGroup(
     name="redins",
-    cls=LazyGroup,
     help="Redundant skewed-axis MEMS inertial navigation: geometry, simulation, navigation.",
     no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
 )
-
-
-@app.callback()
-def _root() -> None:
-    """Redundant skewed-axis MEMS inertial navigation: geometry, simulation, navigation."""
 
 
 def _one_line(text: str) -> str:
@@ -143,7 +135,7 @@ def main() -> None:
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
         sys.stderr.write(f"error: {where}{_one_line(exc.strerror or exc)}\n")
         sys.exit(2)
-    if rv == 130:  # typer turns Ctrl-C into Exit(130)
+    if rv == 130:  # a command that caught Ctrl-C itself and returned 130
         sys.stderr.write(f"error: {_interrupted_message()}\n")
     if isinstance(rv, int) and rv:
         sys.exit(rv)

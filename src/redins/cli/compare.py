@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
-import typer
+import click
 
 DEFAULT_CAMPAIGN = "paper-outage"
 
@@ -194,7 +193,7 @@ def do_compare(campaign: str, runs, configs, out: Path, preset=None, aiding=None
     return res, rep
 
 
-def register(app: typer.Typer) -> None:
+def register(app: click.Group) -> None:
     """Register the campaign commands on ``app`` (in this order in ``redins --help``)."""
     register_paper_fit(app)
     _register_compare(app)
@@ -202,38 +201,39 @@ def register(app: typer.Typer) -> None:
     _register_sweep(app)
 
 
-def _register_compare(app: typer.Typer) -> None:
+def _register_compare(app: click.Group) -> None:
     """``redins compare``: run (and render) a Monte Carlo campaign."""
 
     @app.command("compare")
+    @click.argument('scenario', required=False, default=DEFAULT_CAMPAIGN)
+    @click.option('--runs', '-n', 'runs', type=int, default=None, help="Monte Carlo runs (seeds)")
+    @click.option('--configs', default=None, help="comma list of geometries, the first is the reference: "
+                                              "orthogonal,pyramid,cone:5,dodecahedron,pyramid:alpha=35.26")
+    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="campaign directory (runs, report)")
+    @click.option('--preset', default=None, help="sensor preset (paper, tactical, consumer or a path)")
+    @click.option('--aiding', default=None, help="aiding-sensor preset (default, low-cost or a path)")
+    @click.option('--jobs', '-j', 'jobs', type=int, default=None, help="local worker processes (default: all cores)")
+    @click.option('--scheduler', default=None, help="Dask scheduler address tcp://HOST:PORT")
+    @click.option('--resume', 'resume', is_flag=True, default=False, help="keep the runs already in --out and compute the rest")
+    @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace a previous campaign in --out")
+    @click.option('--first-seed', type=int, default=None, help="seed of run 0 (run i uses first_seed + i)")
+    @click.option('--duration', type=float, default=None, help="navigate only the first DURATION seconds")
+    @click.option('--series-dt', type=float, default=None, help="spacing of the stored error series, s")
+    @click.option('--no-report', 'no_report', is_flag=True, default=False, help="only run (render later with `redins report`)")
+    @click.option('--target-ci', 'target_ci', type=float, default=None, help="add runs in batches until every headline ratio's interval half-width is "
+            "≤ this (--runs: the first batch); resumable with --resume")
+    @click.option('--max-runs', 'max_runs', type=int, default=None, help="run limit of --target-ci (default 400)")
+    @click.option('--summary', 'summary', type=click.Path(path_type=Path), default=None, help="also write the Markdown summary fragment "
+                                               "(see `redins report --summary`)")
+    @click.option('--target-rows', 'target_rows', default=None, help="rows --target-ci must resolve (default geographic,horizontal,rollpitch,"
+            "ground_speed; also heading, altitude, baro)")
     def compare(
-        scenario: str = typer.Argument(DEFAULT_CAMPAIGN, help="campaign (paper-outage, paper-gnss, paper-ahrs, "
-                                       "free-inertial, short-outage) or a campaign TOML path"),
-        runs: Optional[int] = typer.Option(None, "--runs", "-n", help="Monte Carlo runs (seeds)"),
-        configs: Optional[str] = typer.Option(None, help="comma list of geometries, the first is the reference: "
-                                              "orthogonal,pyramid,cone:5,dodecahedron,pyramid:alpha=35.26"),
-        out: Path = typer.Option(..., "--out", "-o", help="campaign directory (runs, report)"),
-        preset: Optional[str] = typer.Option(None, help="sensor preset (paper, tactical, consumer or a path)"),
-        aiding: Optional[str] = typer.Option(None, help="aiding-sensor preset (default, low-cost or a path)"),
-        jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="local worker processes (default: all cores)"),
-        scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address tcp://HOST:PORT"),
-        resume: bool = typer.Option(False, "--resume", help="keep the runs already in --out and compute the rest"),
-        overwrite: bool = typer.Option(False, "--overwrite", help="replace a previous campaign in --out"),
-        first_seed: Optional[int] = typer.Option(None, help="seed of run 0 (run i uses first_seed + i)"),
-        duration: Optional[float] = typer.Option(None, help="navigate only the first DURATION seconds"),
-        series_dt: Optional[float] = typer.Option(None, help="spacing of the stored error series, s"),
-        no_report: bool = typer.Option(False, "--no-report", help="only run (render later with `redins report`)"),
-        target_ci: Optional[float] = typer.Option(
-            None, "--target-ci", help="add runs in batches until every headline ratio's interval half-width is "
-            "≤ this (--runs: the first batch); resumable with --resume"),
-        max_runs: Optional[int] = typer.Option(None, "--max-runs", help="run limit of --target-ci (default 400)"),
-        summary: Optional[Path] = typer.Option(None, "--summary", help="also write the Markdown summary fragment "
-                                               "(see `redins report --summary`)"),
-        target_rows: Optional[str] = typer.Option(
-            None, "--target-rows", help="rows --target-ci must resolve (default geographic,horizontal,rollpitch,"
-            "ground_speed; also heading, altitude, baro)"),
+        scenario, runs, configs, out, preset, aiding, jobs, scheduler, resume, overwrite,
+        first_seed, duration, series_dt, no_report, target_ci, max_runs, summary, target_rows,
     ) -> None:
-        """Monte Carlo comparison of sensor configurations: Table 1 and Figures 6-8."""
+        """Monte Carlo comparison of sensor configurations: Table 1 and Figures 6-8.
+
+        SCENARIO: campaign (paper-outage, paper-gnss, paper-ahrs, free-inertial, short-outage) or a campaign TOML path"""
         from redins.core.errors import ConfigError
         from redins.evaluation.report import PARAMETERS
 
@@ -252,18 +252,19 @@ def _register_compare(app: typer.Typer) -> None:
                    max_runs=max_runs, target_rows=rows, summary=summary)
 
 
-def _register_report(app: typer.Typer) -> None:
+def _register_report(app: click.Group) -> None:
     """``redins report``: re-render a campaign's report from its run files."""
 
     @app.command("report")
-    def report(
-        directory: Path = typer.Argument(..., help="a `redins compare` directory"),
-        summary: Optional[Path] = typer.Option(None, "--summary", help="also write the Markdown fragment README "
-                                               "and docs/evaluation.md quote to this file"),
-        into: Optional[list[Path]] = typer.Option(None, "--into", help="put the fragment between the "
-                                                  "redins-summary markers of this file (repeatable)"),
-    ) -> None:
-        """Re-render a campaign's report (index.html, table1.md, figures) from its run files."""
+    @click.argument('directory', type=click.Path(path_type=Path))
+    @click.option('--summary', 'summary', type=click.Path(path_type=Path), default=None, help="also write the Markdown fragment README "
+                                               "and docs/evaluation.md quote to this file")
+    @click.option('--into', 'into', type=click.Path(path_type=Path), multiple=True, help="put the fragment between the "
+                                                  "redins-summary markers of this file (repeatable)")
+    def report(directory, summary, into) -> None:
+        """Re-render a campaign's report (index.html, table1.md, figures) from its run files.
+
+        DIRECTORY: a `redins compare` directory"""
         from redins.evaluation.report import render, splice_summary, summary_markdown
 
         if into and summary is None:
@@ -294,25 +295,26 @@ def _register_report(app: typer.Typer) -> None:
         con.print(f"report: {rep['paths']['index'].resolve()}", highlight=False)
 
 
-def _register_sweep(app: typer.Typer) -> None:
+def _register_sweep(app: click.Group) -> None:
     """``redins sweep``: the metrics across α, N and sensor grade."""
 
     @app.command("sweep")
-    def sweep(
-        scenario: str = typer.Argument("short-outage", help="campaign to sweep (name or TOML path)"),
-        runs: int = typer.Option(30, "--runs", "-n", help="Monte Carlo runs per sensor grade"),
-        out: Path = typer.Option(..., "--out", "-o", help="sweep directory"),
-        alphas: str = typer.Option("20,25,28.7,30,35.26,40,45,50", help="pyramid elevations α, deg"),
-        ns: str = typer.Option("3,4,5,6,7,8", help="cone sizes N (at the isotropic α = 35.26°)"),
-        presets: str = typer.Option("paper,tactical,consumer", help="sensor grades (presets)"),
-        jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="local worker processes"),
-        scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address tcp://HOST:PORT"),
-        resume: bool = typer.Option(False, "--resume", help="keep finished runs"),
-        overwrite: bool = typer.Option(False, "--overwrite", help="replace previous sweep campaigns in --out"),
-        method: str = typer.Option("montecarlo", "--method", help="montecarlo (the chain's runs) or covariance "
-                                   "(the linear covariance analysis, docs/covariance.md)"),
-    ) -> None:
-        """The same metrics across α (pyramid), N (cone) and sensor grade, drawn as curves."""
+    @click.argument('scenario', required=False, default="short-outage")
+    @click.option('--runs', '-n', 'runs', type=int, default=30, show_default=True, help="Monte Carlo runs per sensor grade")
+    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="sweep directory")
+    @click.option('--alphas', default="20,25,28.7,30,35.26,40,45,50", show_default=True, help="pyramid elevations α, deg")
+    @click.option('--ns', default="3,4,5,6,7,8", show_default=True, help="cone sizes N (at the isotropic α = 35.26°)")
+    @click.option('--presets', default="paper,tactical,consumer", show_default=True, help="sensor grades (presets)")
+    @click.option('--jobs', '-j', 'jobs', type=int, default=None, help="local worker processes")
+    @click.option('--scheduler', default=None, help="Dask scheduler address tcp://HOST:PORT")
+    @click.option('--resume', 'resume', is_flag=True, default=False, help="keep finished runs")
+    @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace previous sweep campaigns in --out")
+    @click.option('--method', 'method', default="montecarlo", show_default=True, help="montecarlo (the chain's runs) or covariance "
+                                   "(the linear covariance analysis, docs/covariance.md)")
+    def sweep(scenario, runs, out, alphas, ns, presets, jobs, scheduler, resume, overwrite, method) -> None:
+        """The same metrics across α (pyramid), N (cone) and sensor grade, drawn as curves.
+
+        SCENARIO: campaign to sweep (name or TOML path)"""
         from redins.evaluation.report import render_sweep
 
         con = _console()
@@ -352,19 +354,18 @@ def _register_sweep(app: typer.Typer) -> None:
         con.print(f"sweep report: {res['paths']['index'].resolve()}", highlight=False)
 
 
-def register_paper_fit(app: typer.Typer) -> None:
+def register_paper_fit(app: click.Group) -> None:
     @app.command("paper-fit")
-    def paper_fit(
-        out: Path = typer.Option(..., "--out", "-o", help="directory: one campaign per scale, the fit, paper-fit.md"),
-        scales: str = typer.Option("0.25,0.5,1", help="sensor-grade scales of the grid (error figures × s)"),
-        runs: int = typer.Option(12, "--runs", "-n", help="Monte Carlo runs per scale"),
-        confirm_runs: Optional[int] = typer.Option(None, help="runs of the confirmation campaign at the fitted "
-                                                   "knobs (default --runs; 0: none)"),
-        preset: str = typer.Option("paper", help="sensor preset to scale"),
-        jobs: Optional[int] = typer.Option(None, "--jobs", "-j", help="local worker processes"),
-        resume: bool = typer.Option(False, "--resume", help="keep finished runs"),
-        overwrite: bool = typer.Option(False, "--overwrite", help="replace previous campaigns in --out"),
-    ) -> None:
+    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="directory: one campaign per scale, the fit, paper-fit.md")
+    @click.option('--scales', default="0.25,0.5,1", show_default=True, help="sensor-grade scales of the grid (error figures × s)")
+    @click.option('--runs', '-n', 'runs', type=int, default=12, show_default=True, help="Monte Carlo runs per scale")
+    @click.option('--confirm-runs', type=int, default=None, help="runs of the confirmation campaign at the fitted "
+                                                   "knobs (default --runs; 0: none)")
+    @click.option('--preset', default="paper", show_default=True, help="sensor preset to scale")
+    @click.option('--jobs', '-j', 'jobs', type=int, default=None, help="local worker processes")
+    @click.option('--resume', 'resume', is_flag=True, default=False, help="keep finished runs")
+    @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace previous campaigns in --out")
+    def paper_fit(out, scales, runs, confirm_runs, preset, jobs, resume, overwrite) -> None:
         """Fit the sensor grade and the outage length so the orthogonal column matches the paper's, then
         set the pyramid's column at the same knobs beside the paper's redundant column."""
         from redins.core.errors import ConfigError

@@ -5,9 +5,8 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Optional
 
-import typer
+import click
 
 from redins.cli.compare import DEFAULT_CAMPAIGN, _split
 
@@ -172,26 +171,30 @@ def _plots(res, classes, bud, cfgs, labels, groups, out: Path) -> None:
         plt.close(fig)
 
 
-def register(app: typer.Typer) -> None:
+def register(app: click.Group) -> None:
     @app.command("covariance")
+    @click.argument('scenario', required=False, default=DEFAULT_CAMPAIGN)
+    @click.option('--configs', default=None, help="comma list of geometries, the first is the reference")
+    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="output directory")
+    @click.option('--preset', default=None, help="sensor preset")
+    @click.option('--aiding', default=None, help="aiding-sensor preset")
+    @click.option('--mc', 'mc', type=click.Path(path_type=Path), default=None, help="a `redins compare` directory of the same campaign: "
+                                          "compare with its Monte Carlo (mc_compare.md)")
+    @click.option('--common-mode-dph', type=float, default=0.0, show_default=True, help="what-if: a gyro drift shared by all modules, 1σ °/h")
+    @click.option('--common-mode-ug', type=float, default=0.0, show_default=True, help="what-if: an accelerometer bias shared by all modules, 1σ µg")
+    @click.option('--common-mode-tau', type=float, default=1800.0, show_default=True, help="its correlation time, s")
+    @click.option('--total', 'total', is_flag=True, default=False, help="also run every source in one augmented pass "
+                                   "(checks the superposition)")
+    @click.option('--flicker-per-decade', type=int, default=1, show_default=True, help="Gauss-Markov components per decade of the flicker bias "
+                                               "instability (the simulator: 3)")
+    @click.option('--no-plots', 'no_plots', is_flag=True, default=False, help="tables only")
     def covariance(
-        scenario: str = typer.Argument(DEFAULT_CAMPAIGN, help="campaign name or TOML path (aids gnss/baro/mag, ekf)"),
-        configs: Optional[str] = typer.Option(None, help="comma list of geometries, the first is the reference"),
-        out: Path = typer.Option(..., "--out", "-o", help="output directory"),
-        preset: Optional[str] = typer.Option(None, help="sensor preset"),
-        aiding: Optional[str] = typer.Option(None, help="aiding-sensor preset"),
-        mc: Optional[Path] = typer.Option(None, "--mc", help="a `redins compare` directory of the same campaign: "
-                                          "compare with its Monte Carlo (mc_compare.md)"),
-        common_mode_dph: float = typer.Option(0.0, help="what-if: a gyro drift shared by all modules, 1σ °/h"),
-        common_mode_ug: float = typer.Option(0.0, help="what-if: an accelerometer bias shared by all modules, 1σ µg"),
-        common_mode_tau: float = typer.Option(1800.0, help="its correlation time, s"),
-        total: bool = typer.Option(False, "--total", help="also run every source in one augmented pass "
-                                   "(checks the superposition)"),
-        flicker_per_decade: int = typer.Option(1, help="Gauss-Markov components per decade of the flicker bias "
-                                               "instability (the simulator: 3)"),
-        no_plots: bool = typer.Option(False, "--no-plots", help="tables only"),
+        scenario, configs, out, preset, aiding, mc, common_mode_dph, common_mode_ug,
+        common_mode_tau, total, flicker_per_decade, no_plots,
     ) -> None:
-        """Linear covariance analysis: Table 1 without sampling noise, the error budget, what it would take."""
+        """Linear covariance analysis: Table 1 without sampling noise, the error budget, what it would take.
+
+        SCENARIO: campaign name or TOML path (aids gnss/baro/mag, ekf)"""
         cm = None
         if common_mode_dph > 0 or common_mode_ug > 0:
             cm = {"gyro_dph": common_mode_dph, "accel_ug": common_mode_ug, "tau_s": common_mode_tau}

@@ -3,26 +3,27 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
-import typer
+import click
 
 
-def register(app: typer.Typer) -> None:
+def register(app: click.Group) -> None:
     @app.command("fdi-campaign")
+    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="output directory (runs.csv, summary.md, fdi-campaign.png)")
+    @click.option('--configs', default="pyramid,orthogonal,cone:5,cone:6", show_default=True, help="geometries, comma list")
+    @click.option('--paths', default="adc", show_default=True, help="input paths: adc (epochs, as redins nav), bus (sensor-bus packets)")
+    @click.option('--bus-configs', default="pyramid", show_default=True, help="geometries also run on the bus path")
+    @click.option('--phases', default=None, help="phases (default all: parked,takeoff,climb,turn,cruise,landing)")
+    @click.option('--faults', default=None, help="fault names (default all of redins.evaluation.fdi_campaign.FAULTS)")
+    @click.option('--seeds', type=click.IntRange(min=1, max=None), default=1, show_default=True, help="seeds per fault case")
+    @click.option('--every-phase/--no-every-phase', 'every_phase', default=False, help="each fault at every phase (default: every other phase, "
+                                         "alternating gyro/accel: half the runs)")
+    @click.option('--clean-seeds', type=click.IntRange(min=0, max=None), default=3, show_default=True, help="fault-free runs per geometry and path")
+    @click.option('--jobs', type=click.IntRange(min=1, max=None), default=2, show_default=True, help="worker processes")
+    @click.option('--overwrite/--no-overwrite', 'overwrite', default=False, help="replace an existing summary in OUT")
     def fdi_campaign(
-        out: Path = typer.Option(..., "--out", "-o", help="output directory (runs.csv, summary.md, fdi-campaign.png)"),
-        configs: str = typer.Option("pyramid,orthogonal,cone:5,cone:6", help="geometries, comma list"),
-        paths: str = typer.Option("adc", help="input paths: adc (epochs, as redins nav), bus (sensor-bus packets)"),
-        bus_configs: str = typer.Option("pyramid", help="geometries also run on the bus path"),
-        phases: Optional[str] = typer.Option(None, help="phases (default all: parked,takeoff,climb,turn,cruise,landing)"),
-        faults: Optional[str] = typer.Option(None, help="fault names (default all of redins.evaluation.fdi_campaign.FAULTS)"),
-        seeds: int = typer.Option(1, min=1, help="seeds per fault case"),
-        every_phase: bool = typer.Option(False, help="each fault at every phase (default: every other phase, "
-                                         "alternating gyro/accel: half the runs)"),
-        clean_seeds: int = typer.Option(3, min=0, help="fault-free runs per geometry and path"),
-        jobs: int = typer.Option(2, min=1, help="worker processes"),
-        overwrite: bool = typer.Option(False, help="replace an existing summary in OUT"),
+        out, configs, paths, bus_configs, phases, faults, seeds, every_phase, clean_seeds, jobs,
+        overwrite,
     ) -> None:
         """Inject every simulator fault type into gyros and accelerometers at every phase of
         the fdi-phases flight and measure detection, isolation and the navigation error."""

@@ -14,8 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Optional
 
-import typer
-from typer.core import TyperGroup
+import click
 
 from redins.core.errors import ConfigError
 
@@ -26,7 +25,7 @@ Shorthands: `redins geometry SPEC...` = `show SPEC...`;
 SPEC: orthogonal | pyramid[:alpha=A,beta=B] | cone[:N][:alpha=A] | dodecahedron (degrees)."""
 
 
-class _GeometryGroup(TyperGroup):
+class _GeometryGroup(click.Group):
     """Lets a geometry spec or ``--compare`` stand where a subcommand name is expected."""
 
     def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
@@ -40,13 +39,7 @@ class _GeometryGroup(TyperGroup):
         return super().parse_args(ctx, args)
 
 
-geometry_app = typer.Typer(
-    cls=_GeometryGroup,
-    help=_HELP,
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
+geometry_app = _GeometryGroup(name="geometry", help=_HELP, no_args_is_help=True)
 
 
 def _console():
@@ -128,18 +121,19 @@ def _print_figures(con: Any, title: str, H: Any, sigma: float, pfa: float, pmd: 
 
 
 @geometry_app.command("show")
-def show(
-    specs: Optional[list[str]] = typer.Argument(None, help="geometry specs, e.g. pyramid, cone:5:alpha=30"),
-    alpha: Optional[float] = typer.Option(None, "--alpha", help="elevation α [deg] (pyramid, cone)"),
-    beta: Optional[float] = typer.Option(None, "--beta", help="azimuth β [deg] (pyramid)"),
-    n: Optional[int] = typer.Option(None, "--n", help="number of axes (cone)"),
-    sidecar: Optional[Path] = typer.Option(None, "--sidecar", help="TOML sidecar: show its [geometry] gyro and accel axes"),
-    sigma: float = typer.Option(1.0, "--sigma", help="per-sensor noise σ for the MDB (any unit; MDB in the same unit)"),
-    pfa: float = typer.Option(1e-3, "--pfa", help="false-alarm probability of the χ² parity test"),
-    pmd: float = typer.Option(1e-3, "--pmd", help="missed-detection probability defining the MDB"),
-    failures: bool = typer.Option(True, "--failures/--no-failures", help="print the after-failure table"),
-) -> None:
-    """Axes and figures of merit of one or more geometries (and of a sidecar's)."""
+@click.argument('specs', nargs=-1, required=False)
+@click.option('--alpha', 'alpha', type=float, default=None, help="elevation α [deg] (pyramid, cone)")
+@click.option('--beta', 'beta', type=float, default=None, help="azimuth β [deg] (pyramid)")
+@click.option('--n', 'n', type=int, default=None, help="number of axes (cone)")
+@click.option('--sidecar', 'sidecar', type=click.Path(path_type=Path), default=None, help="TOML sidecar: show its [geometry] gyro and accel axes")
+@click.option('--sigma', 'sigma', type=float, default=1.0, show_default=True, help="per-sensor noise σ for the MDB (any unit; MDB in the same unit)")
+@click.option('--pfa', 'pfa', type=float, default=1e-3, show_default=True, help="false-alarm probability of the χ² parity test")
+@click.option('--pmd', 'pmd', type=float, default=1e-3, show_default=True, help="missed-detection probability defining the MDB")
+@click.option('--failures/--no-failures', 'failures', default=True, help="print the after-failure table")
+def show(specs, alpha, beta, n, sidecar, sigma, pfa, pmd, failures) -> None:
+    """Axes and figures of merit of one or more geometries (and of a sidecar's).
+
+    SPECS: geometry specs, e.g. pyramid, cone:5:alpha=30"""
     from redins.geometry import axes as geo
 
     _check_test(sigma, pfa, pmd)
@@ -169,13 +163,14 @@ def show(
 
 
 @geometry_app.command("compare")
-def compare(
-    specs: list[str] = typer.Argument(..., help="geometry specs to compare"),
-    sigma: float = typer.Option(1.0, "--sigma", help="per-sensor noise σ for the MDB"),
-    pfa: float = typer.Option(1e-3, "--pfa", help="false-alarm probability"),
-    pmd: float = typer.Option(1e-3, "--pmd", help="missed-detection probability"),
-) -> None:
-    """One row per geometry: N, noise factors, GDOP, max MDB, worst GDOP after a failure."""
+@click.argument('specs', nargs=-1, required=True)
+@click.option('--sigma', 'sigma', type=float, default=1.0, show_default=True, help="per-sensor noise σ for the MDB")
+@click.option('--pfa', 'pfa', type=float, default=1e-3, show_default=True, help="false-alarm probability")
+@click.option('--pmd', 'pmd', type=float, default=1e-3, show_default=True, help="missed-detection probability")
+def compare(specs, sigma, pfa, pmd) -> None:
+    """One row per geometry: N, noise factors, GDOP, max MDB, worst GDOP after a failure.
+
+    SPECS: geometry specs to compare"""
     from rich.table import Table
 
     from redins.geometry import axes as geo
@@ -196,18 +191,16 @@ def compare(
 
 
 @geometry_app.command("optimize")
-def optimize_cmd(
-    n: int = typer.Option(4, "--n", help="number of axes"),
-    criterion: str = typer.Option("isotropy", "--criterion",
-                                  help="isotropy | horizontal | detectability | failsafe"),
-    family: str = typer.Option("cone", "--family", help="pyramid | cone | free"),
-    weights: str = typer.Option("1,1,0.25", "--weights", help="x,y,z weights of 'horizontal'"),
-    beta: Optional[float] = typer.Option(None, "--beta", help="fix the pyramid's β [deg]"),
-    pfa: float = typer.Option(1e-3, "--pfa", help="false-alarm probability ('detectability')"),
-    pmd: float = typer.Option(1e-3, "--pmd", help="missed-detection probability ('detectability')"),
-    starts: int = typer.Option(8, "--starts", help="random starts (family 'free')"),
-    seed: int = typer.Option(0, "--seed", help="seed of the random starts"),
-) -> None:
+@click.option('--n', 'n', type=int, default=4, show_default=True, help="number of axes")
+@click.option('--criterion', 'criterion', default="isotropy", show_default=True, help="isotropy | horizontal | detectability | failsafe")
+@click.option('--family', 'family', default="cone", show_default=True, help="pyramid | cone | free")
+@click.option('--weights', 'weights', default="1,1,0.25", show_default=True, help="x,y,z weights of 'horizontal'")
+@click.option('--beta', 'beta', type=float, default=None, help="fix the pyramid's β [deg]")
+@click.option('--pfa', 'pfa', type=float, default=1e-3, show_default=True, help="false-alarm probability ('detectability')")
+@click.option('--pmd', 'pmd', type=float, default=1e-3, show_default=True, help="missed-detection probability ('detectability')")
+@click.option('--starts', 'starts', type=int, default=8, show_default=True, help="random starts (family 'free')")
+@click.option('--seed', 'seed', type=int, default=0, show_default=True, help="seed of the random starts")
+def optimize_cmd(n, criterion, family, weights, beta, pfa, pmd, starts, seed) -> None:
     """Optimal axes of a family under a criterion; prints the parameters and the figures."""
     from redins.geometry import design
 
@@ -227,6 +220,6 @@ def optimize_cmd(
     _print_figures(con, f"{r.family} optimum", r.H, 1.0, pfa, pmd, True)
 
 
-def register(app: typer.Typer) -> None:
+def register(app: click.Group) -> None:
     """Add the ``geometry`` command group to the main ``redins`` app."""
-    app.add_typer(geometry_app, name="geometry")
+    app.add_command(geometry_app, "geometry")

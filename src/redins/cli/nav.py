@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Optional
 
-import typer
+import click
 
 
 MAX_GAP_S = 1.0
@@ -413,52 +412,56 @@ def _parse_aids(aid: str | None) -> tuple[str, ...] | None:
     return items
 
 
-def register(app: typer.Typer) -> None:
+def register(app: click.Group) -> None:
     @app.command("nav")
-    def nav(
-        log: Path = typer.Argument(..., help="generic sensor log (.csv or .parquet), PX4 ULog (.ulg) or "
-                                   "ArduPilot DataFlash (.bin)"),
-        out: Path = typer.Option(..., "--out", "-o", help="output table (.csv or .parquet)"),
-        sidecar: Optional[Path] = typer.Option(None, help="sidecar TOML (default: LOG.toml)"),
-        geometry: Optional[str] = typer.Option(None, help="geometry of gyros and accels, e.g. pyramid, orthogonal"),
-        gyro_geometry: Optional[str] = typer.Option(None, help="gyro geometry (overrides --geometry)"),
-        accel_geometry: Optional[str] = typer.Option(None, help="accelerometer geometry"),
-        alpha: Optional[float] = typer.Option(None, help="pyramid/cone elevation α, deg"),
-        beta: Optional[float] = typer.Option(None, help="pyramid azimuth β, deg"),
-        mounting: Optional[str] = typer.Option(None, help="'upright' or 'identity'"),
-        lat: Optional[float] = typer.Option(None, help="initial latitude, deg"),
-        lon: Optional[float] = typer.Option(None, help="initial longitude, deg"),
-        alt: Optional[float] = typer.Option(None, help="initial altitude, m"),
-        roll: Optional[float] = typer.Option(None, help="initial roll, deg"),
-        pitch: Optional[float] = typer.Option(None, help="initial pitch, deg"),
-        heading: Optional[float] = typer.Option(None, help="initial heading, deg"),
-        align: bool = typer.Option(False, help="align attitude from the first seconds of data"),
-        aid: Optional[str] = typer.Option(None, help="aids to use: comma list of baro,mag,gnss,airspeed,level (accelerometer levelling) or 'none' (default: all present; levelling when there is no GNSS)"),
-        fdi: Optional[bool] = typer.Option(None, "--fdi/--no-fdi", help="fault detection, isolation and "
-                                           "reconfiguration (default: on, or the sidecar's [nav] fdi)"),
-        fusion: Optional[str] = typer.Option(None, help="Block 1 fusion: ls, wls or kalman"),
-        preset: Optional[str] = typer.Option(None, help="sensor preset whose figures tune the filter and FDI"),
-        filter: Optional[str] = typer.Option(None, "--filter", help="auto, ekf or strapdown"),
-        mapping: Optional[Path] = typer.Option(None, help="column-mapping TOML of a CSV/Parquet of another "
-                                               "layout (default: LOG.mapping.toml next to the log)"),
-        gnss_sigma_h: Optional[float] = typer.Option(None, help="GNSS horizontal position noise 1σ, m "
+    @click.argument('log', type=click.Path(path_type=Path))
+    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="output table (.csv or .parquet)")
+    @click.option('--sidecar', type=click.Path(path_type=Path), default=None, help="sidecar TOML (default: LOG.toml)")
+    @click.option('--geometry', default=None, help="geometry of gyros and accels, e.g. pyramid, orthogonal")
+    @click.option('--gyro-geometry', default=None, help="gyro geometry (overrides --geometry)")
+    @click.option('--accel-geometry', default=None, help="accelerometer geometry")
+    @click.option('--alpha', type=float, default=None, help="pyramid/cone elevation α, deg")
+    @click.option('--beta', type=float, default=None, help="pyramid azimuth β, deg")
+    @click.option('--mounting', default=None, help="'upright' or 'identity'")
+    @click.option('--lat', type=float, default=None, help="initial latitude, deg")
+    @click.option('--lon', type=float, default=None, help="initial longitude, deg")
+    @click.option('--alt', type=float, default=None, help="initial altitude, m")
+    @click.option('--roll', type=float, default=None, help="initial roll, deg")
+    @click.option('--pitch', type=float, default=None, help="initial pitch, deg")
+    @click.option('--heading', type=float, default=None, help="initial heading, deg")
+    @click.option('--align/--no-align', 'align', default=False, help="align attitude from the first seconds of data")
+    @click.option('--aid', default=None, help="aids to use: comma list of baro,mag,gnss,airspeed,level (accelerometer levelling) or 'none' (default: all present; levelling when there is no GNSS)")
+    @click.option('--fdi/--no-fdi', 'fdi', default=None, help="fault detection, isolation and "
+                                           "reconfiguration (default: on, or the sidecar's [nav] fdi)")
+    @click.option('--fusion', default=None, help="Block 1 fusion: ls, wls or kalman")
+    @click.option('--preset', default=None, help="sensor preset whose figures tune the filter and FDI")
+    @click.option('--filter', 'filter', default=None, help="auto, ekf or strapdown")
+    @click.option('--mapping', type=click.Path(path_type=Path), default=None, help="column-mapping TOML of a CSV/Parquet of another "
+                                               "layout (default: LOG.mapping.toml next to the log)")
+    @click.option('--gnss-sigma-h', type=float, default=None, help="GNSS horizontal position noise 1σ, m "
                                                      "(default: the gnss_hacc column, the sidecar's [gnss], "
-                                                     "else estimated from the data)"),
-        gnss_sigma_v: Optional[float] = typer.Option(None, help="GNSS vertical position noise 1σ, m"),
-        gnss_sigma_vel: Optional[float] = typer.Option(None, help="GNSS velocity noise 1σ per axis, m/s"),
-        baro_sigma: Optional[float] = typer.Option(None, help="barometric altitude noise 1σ, m"),
-        mag_sigma: Optional[float] = typer.Option(None, help="magnetometer noise 1σ per axis, µT"),
-        airspeed_sigma: Optional[float] = typer.Option(None, help="airspeed noise 1σ, m/s"),
-        date: Optional[str] = typer.Option(None, help="date of the log for the magnetic model (ISO date or "
-                                           "decimal year; default: the log's UTC time where it has one)"),
-        unit_checks: bool = typer.Option(True, "--unit-checks/--no-unit-checks",
-                                         help="refuse numbers that look like a wrong unit (ms/µs time, deg/s, "
-                                         "g, lat/lon in radians, gauss, hPa)"),
-        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --out file"),
-        max_gap: float = typer.Option(MAX_GAP_S, "--max-gap", help="largest time step integrated over, s "
-                                      "(longer gaps: the chain restarts after them, with a note)"),
+                                                     "else estimated from the data)")
+    @click.option('--gnss-sigma-v', type=float, default=None, help="GNSS vertical position noise 1σ, m")
+    @click.option('--gnss-sigma-vel', type=float, default=None, help="GNSS velocity noise 1σ per axis, m/s")
+    @click.option('--baro-sigma', type=float, default=None, help="barometric altitude noise 1σ, m")
+    @click.option('--mag-sigma', type=float, default=None, help="magnetometer noise 1σ per axis, µT")
+    @click.option('--airspeed-sigma', type=float, default=None, help="airspeed noise 1σ, m/s")
+    @click.option('--date', default=None, help="date of the log for the magnetic model (ISO date or "
+                                           "decimal year; default: the log's UTC time where it has one)")
+    @click.option('--unit-checks/--no-unit-checks', 'unit_checks', default=True, help="refuse numbers that look like a wrong unit (ms/µs time, deg/s, "
+                                         "g, lat/lon in radians, gauss, hPa)")
+    @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace an existing --out file")
+    @click.option('--max-gap', 'max_gap', type=float, default=MAX_GAP_S, show_default=True, help="largest time step integrated over, s "
+                                      "(longer gaps: the chain restarts after them, with a note)")
+    def nav(
+        log, out, sidecar, geometry, gyro_geometry, accel_geometry, alpha, beta, mounting, lat, lon,
+        alt, roll, pitch, heading, align, aid, fdi, fusion, preset, filter, mapping, gnss_sigma_h,
+        gnss_sigma_v, gnss_sigma_vel, baro_sigma, mag_sigma, airspeed_sigma, date, unit_checks,
+        overwrite, max_gap,
     ) -> None:
-        """Navigate a generic sensor log: fuse the N readings, integrate, write the table."""
+        """Navigate a generic sensor log: fuse the N readings, integrate, write the table.
+
+        LOG: generic sensor log (.csv or .parquet), PX4 ULog (.ulg) or ArduPilot DataFlash (.bin)"""
         from redins.io import prefetch
 
         if log.suffix.lower() == ".parquet" and mapping is None and not log.with_suffix(".mapping.toml").exists():
@@ -488,9 +491,9 @@ def register(app: typer.Typer) -> None:
                               report=report, mapping=mapping, max_gap_s=max_gap)
         _say_assumptions(lg)
         # plain lines (no rich console: ≈ 30 ms of start-up, and a summary line stays one line)
-        typer.echo(f"{lg.path}: {n} epochs, {lg.gyro.shape[1]} gyros + {lg.accel.shape[1]} "
+        click.echo(f"{lg.path}: {n} epochs, {lg.gyro.shape[1]} gyros + {lg.accel.shape[1]} "
                    f"accels → {out}  (final lat {last['lat']:.6f}°, lon {last['lon']:.6f}°, "
                    f"alt {last['alt']:.1f} m)")
         for line in summary_lines(report):
-            typer.echo(line)
-        typer.echo(lg.fdi_summary)
+            click.echo(line)
+        click.echo(lg.fdi_summary)

@@ -16,9 +16,8 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Optional
 
-import typer
+import click
 
 _READER_HELP = "IMU source of a ULog: auto, combined, instances (raw multi-instance), imu (vehicle_imu)"
 
@@ -147,40 +146,42 @@ def _stats_table(stats: dict):
     return tab
 
 
-def register(app: typer.Typer) -> None:
+def register(app: click.Group) -> None:
     """Register the real-log commands on ``app`` (in this order in ``redins --help``)."""
     _register_compare_ref(app)
     _register_allan(app)
     _register_calibrate(app)
 
 
-def _register_compare_ref(app: typer.Typer) -> None:
+def _register_compare_ref(app: click.Group) -> None:
     """``redins compare-ref``: the chain on a real log against the log's own solution."""
 
     @app.command("compare-ref")
-    def compare_ref(
-        log: Path = typer.Argument(..., help="autopilot log (.ulg, .bin) or CSV/Parquet with LOG.mapping.toml"),
-        out_dir: Path = typer.Option(Path("compare"), "--out-dir", "-o", help="directory for the outputs"),
-        source: Optional[str] = typer.Option(None, help=_READER_HELP),
-        lat: Optional[float] = typer.Option(None, help="position when the log has none, deg"),
-        lon: Optional[float] = typer.Option(None, help="longitude, deg"),
-        alt: Optional[float] = typer.Option(None, help="altitude, m"),
-        initial: Optional[str] = typer.Option(None, help="initial attitude: level (static levelling + magnetic "
-                                              "heading, default) or reference (the log's first sample)"),
-        stationary_aid: Optional[bool] = typer.Option(None, "--stationary-aid/--no-stationary-aid",
-                                                      help="without GNSS: pseudo-position fixes at the start point, "
+    @click.argument('log', type=click.Path(path_type=Path))
+    @click.option('--out-dir', '-o', 'out_dir', type=click.Path(path_type=Path), default=Path("compare"), show_default=True, help="directory for the outputs")
+    @click.option('--source', default=None, help=_READER_HELP)
+    @click.option('--lat', type=float, default=None, help="position when the log has none, deg")
+    @click.option('--lon', type=float, default=None, help="longitude, deg")
+    @click.option('--alt', type=float, default=None, help="altitude, m")
+    @click.option('--initial', default=None, help="initial attitude: level (static levelling + magnetic "
+                                              "heading, default) or reference (the log's first sample)")
+    @click.option('--stationary-aid/--no-stationary-aid', 'stationary_aid', default=None, help="without GNSS: pseudo-position fixes at the start point, "
                                                       "for a log known to be static (default off: attitude and "
-                                                      "heading reference with accelerometer levelling)"),
-        rate: Optional[float] = typer.Option(None, help="epoch rate of the resampled log, Hz"),
-        preset: Optional[str] = typer.Option(None, help="sensor preset tuning the filter (default consumer)"),
-        px4_calibration: Optional[bool] = typer.Option(None, "--px4-cal/--no-px4-cal",
-                                                       help="apply PX4's CAL_* to raw instances (default on)"),
-        aid: Optional[str] = typer.Option(None, help="aids: comma list of baro,mag,gnss,airspeed,level or 'none'"),
-        t_from: Optional[float] = typer.Option(None, help="compare from this time on, s"),
-        sidecar: Optional[Path] = typer.Option(None, help="sidecar TOML overriding the derived one"),
-        overwrite: bool = typer.Option(False, "--overwrite", help="replace the outputs of an earlier run in --out-dir"),
+                                                      "heading reference with accelerometer levelling)")
+    @click.option('--rate', type=float, default=None, help="epoch rate of the resampled log, Hz")
+    @click.option('--preset', default=None, help="sensor preset tuning the filter (default consumer)")
+    @click.option('--px4-cal/--no-px4-cal', 'px4_calibration', default=None, help="apply PX4's CAL_* to raw instances (default on)")
+    @click.option('--aid', default=None, help="aids: comma list of baro,mag,gnss,airspeed,level or 'none'")
+    @click.option('--t-from', type=float, default=None, help="compare from this time on, s")
+    @click.option('--sidecar', type=click.Path(path_type=Path), default=None, help="sidecar TOML overriding the derived one")
+    @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace the outputs of an earlier run in --out-dir")
+    def compare_ref(
+        log, out_dir, source, lat, lon, alt, initial, stationary_aid, rate, preset, px4_calibration,
+        aid, t_from, sidecar, overwrite,
     ) -> None:
-        """Run the chain on a real log and compare with the log's own solution (figures, JSON)."""
+        """Run the chain on a real log and compare with the log's own solution (figures, JSON).
+
+        LOG: autopilot log (.ulg, .bin) or CSV/Parquet with LOG.mapping.toml"""
         from rich.console import Console
 
         from redins.cli.nav import _parse_aids
@@ -205,23 +206,24 @@ def _register_compare_ref(app: typer.Typer) -> None:
             con.print(f"  {k:8s} {p}", highlight=False)
 
 
-def _register_allan(app: typer.Typer) -> None:
+def _register_allan(app: click.Group) -> None:
     """``redins allan``: Allan deviation and noise terms of a static log."""
 
     @app.command("allan")
-    def allan(
-        log: Path = typer.Argument(..., help="static log: generic CSV/Parquet (+ sidecar), .ulg, .bin"),
-        out_dir: Path = typer.Option(Path("allan"), "--out-dir", "-o", help="directory for the outputs"),
-        t_start: Optional[float] = typer.Option(None, help="use data from this time, s"),
-        t_end: Optional[float] = typer.Option(None, help="use data up to this time, s"),
-        preset_out: Optional[Path] = typer.Option(None, help="write a sensor preset TOML with the measured noise"),
-        base: str = typer.Option("consumer", help="preset supplying the fields the Allan fit does not measure"),
-        source: Optional[str] = typer.Option(None, help=_READER_HELP),
-        tau_min: Optional[float] = typer.Option(None, help="fit from this τ, s (default 5 epochs)"),
-        tau_max: Optional[float] = typer.Option(None, help="fit up to this τ, s (default T/10)"),
-        overwrite: bool = typer.Option(False, "--overwrite", help="replace existing outputs (figure, table, preset)"),
-    ) -> None:
-        """Allan deviation per sensor, fitted noise terms, log-log plot, preset export."""
+    @click.argument('log', type=click.Path(path_type=Path))
+    @click.option('--out-dir', '-o', 'out_dir', type=click.Path(path_type=Path), default=Path("allan"), show_default=True, help="directory for the outputs")
+    @click.option('--t-start', type=float, default=None, help="use data from this time, s")
+    @click.option('--t-end', type=float, default=None, help="use data up to this time, s")
+    @click.option('--preset-out', type=click.Path(path_type=Path), default=None, help="write a sensor preset TOML with the measured noise")
+    @click.option('--base', default="consumer", show_default=True, help="preset supplying the fields the Allan fit does not measure")
+    @click.option('--source', default=None, help=_READER_HELP)
+    @click.option('--tau-min', type=float, default=None, help="fit from this τ, s (default 5 epochs)")
+    @click.option('--tau-max', type=float, default=None, help="fit up to this τ, s (default T/10)")
+    @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace existing outputs (figure, table, preset)")
+    def allan(log, out_dir, t_start, t_end, preset_out, base, source, tau_min, tau_max, overwrite) -> None:
+        """Allan deviation per sensor, fitted noise terms, log-log plot, preset export.
+
+        LOG: static log: generic CSV/Parquet (+ sidecar), .ulg, .bin"""
         import numpy as np
         from rich.console import Console
 
@@ -282,27 +284,30 @@ def _register_allan(app: typer.Typer) -> None:
             con.print(f"  preset  {write_preset(preset_out, pre)}", highlight=False)
 
 
-def _register_calibrate(app: typer.Typer) -> None:
+def _register_calibrate(app: click.Group) -> None:
     """``redins calibrate``: multi-position calibration of a block."""
 
     @app.command("calibrate")
+    @click.argument('log', type=click.Path(path_type=Path))
+    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="calibration TOML to write (the schema of nav/preprocess.py)")
+    @click.option('--lat', type=float, default=None, help="latitude, deg (default: the log's initial state)")
+    @click.option('--alt', type=float, default=None, help="altitude, m")
+    @click.option('--gravity', type=float, default=None, help="local gravity, m/s² (default: WGS84 normal gravity)")
+    @click.option('--rotation-deg', type=float, default=360.0, show_default=True, help="known angle of the turns about the vertical, deg")
+    @click.option('--gauge', default="nominal", show_default=True, help="attitude gauge: nominal (no net rotation of the axis set) or "
+                                  "triad (axis 1 nominal, axis 2 in its nominal plane)")
+    @click.option('--min-static', type=float, default=5.0, show_default=True, help="minimum static window, s")
+    @click.option('--still-rate', type=float, default=0.01, show_default=True, help="rate below which the block is at rest, rad/s")
+    @click.option('--no-gyros/--no-no-gyros', 'no_gyros', default=False, help="calibrate the accelerometers only")
+    @click.option('--source', default=None, help=_READER_HELP)
+    @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace an existing --out file")
     def calibrate_cmd(
-        log: Path = typer.Argument(..., help="log of a multi-position calibration (generic CSV/Parquet + sidecar, "
-                                   ".ulg, .bin)"),
-        out: Path = typer.Option(..., "--out", "-o", help="calibration TOML to write (the schema of nav/preprocess.py)"),
-        lat: Optional[float] = typer.Option(None, help="latitude, deg (default: the log's initial state)"),
-        alt: Optional[float] = typer.Option(None, help="altitude, m"),
-        gravity: Optional[float] = typer.Option(None, help="local gravity, m/s² (default: WGS84 normal gravity)"),
-        rotation_deg: float = typer.Option(360.0, help="known angle of the turns about the vertical, deg"),
-        gauge: str = typer.Option("nominal", help="attitude gauge: nominal (no net rotation of the axis set) or "
-                                  "triad (axis 1 nominal, axis 2 in its nominal plane)"),
-        min_static: float = typer.Option(5.0, help="minimum static window, s"),
-        still_rate: float = typer.Option(0.01, help="rate below which the block is at rest, rad/s"),
-        no_gyros: bool = typer.Option(False, help="calibrate the accelerometers only"),
-        source: Optional[str] = typer.Option(None, help=_READER_HELP),
-        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --out file"),
+        log, out, lat, alt, gravity, rotation_deg, gauge, min_static, still_rate, no_gyros, source,
+        overwrite,
     ) -> None:
-        """Multi-position calibration: biases, scale factors, actual axes (+ their 1σ)."""
+        """Multi-position calibration: biases, scale factors, actual axes (+ their 1σ).
+
+        LOG: log of a multi-position calibration (generic CSV/Parquet + sidecar, .ulg, .bin)"""
         from rich.console import Console
 
         from redins.io.logio import atomic_output, check_output, sidecar_path

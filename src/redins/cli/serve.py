@@ -8,9 +8,9 @@ import logging
 import signal
 import sys
 from pathlib import Path
-from typing import List, Optional
+from typing import Optional
 
-import typer
+import click
 
 
 def _rates(items: list[str] | None, what: str) -> dict[str, float]:
@@ -85,51 +85,54 @@ def _setup_logging(quiet: bool) -> None:
     logging.getLogger("redins.serve.health").setLevel(logging.WARNING if quiet else logging.INFO)
 
 
-def serve(
-    config: Optional[Path] = typer.Option(None, "--config", "-c", help="serve TOML with the tables server, "
-                                          "outputs, geometry, initial, nav (docs/server.md)"),
-    listen: Optional[str] = typer.Option(None, help="sensor-bus input udp:HOST:PORT (default 127.0.0.1:14660)"),
-    nav: Optional[List[str]] = typer.Option(None, "--nav", help="binary navigation packets to udp:HOST:PORT "
-                                            "(repeatable)"),
-    mavlink: Optional[List[str]] = typer.Option(None, "--mavlink", help="MAVLink 2 to udp:HOST:PORT (repeatable)"),
-    nmea: Optional[List[str]] = typer.Option(None, "--nmea", help="NMEA 0183 to udp:HOST:PORT (repeatable)"),
-    output: Optional[List[str]] = typer.Option(None, "--output", help="KIND=udp:HOST:PORT: a destination of any "
-                                               "registered output kind at its default rates (repeatable)"),
-    nav_rate: Optional[float] = typer.Option(None, help="binary packet rate of --nav destinations, Hz "
-                                             "(default every epoch)"),
-    mavlink_rate: Optional[List[str]] = typer.Option(None, help="MAVLink rate NAME=HZ for --mavlink "
-                                                     "destinations (repeatable, 0 disables)"),
-    nmea_rate: Optional[List[str]] = typer.Option(None, help="NMEA rate NAME=HZ for --nmea destinations "
-                                                  "(repeatable, 0 disables)"),
-    system_id: int = typer.Option(1, help="MAVLink system id of --mavlink destinations"),
-    component_id: Optional[int] = typer.Option(None, help="MAVLink component id (default 197)"),
-    geometry: Optional[str] = typer.Option(None, help="geometry of gyros and accels, e.g. pyramid"),
-    alpha: Optional[float] = typer.Option(None, help="pyramid/cone elevation α, deg"),
-    beta: Optional[float] = typer.Option(None, help="pyramid azimuth β, deg"),
-    mounting: Optional[str] = typer.Option(None, help="'upright' or 'identity'"),
-    lat: Optional[float] = typer.Option(None, help="initial latitude, deg"),
-    lon: Optional[float] = typer.Option(None, help="initial longitude, deg"),
-    alt: Optional[float] = typer.Option(None, help="initial altitude, m (WGS84)"),
-    roll: Optional[float] = typer.Option(None, help="initial roll, deg"),
-    pitch: Optional[float] = typer.Option(None, help="initial pitch, deg"),
-    heading: Optional[float] = typer.Option(None, help="initial heading, deg"),
-    preset: Optional[str] = typer.Option(None, help="sensor preset of the block (ADC scale, filter tuning)"),
-    aid: Optional[str] = typer.Option(None, help="aids: comma list of baro,mag,gnss,airspeed or 'none' "
-                                      "(default all)"),
-    simulated: bool = typer.Option(False, help="set the SIMULATED status bit"),
-    nice: Optional[int] = typer.Option(None, help="nice value of the service (lower = higher CPU "
-                                       "priority; negative needs CAP_SYS_NICE)"),
-    realtime: Optional[int] = typer.Option(None, "--realtime", help="run under SCHED_FIFO at this "
-                                           "priority (1-99; needs CAP_SYS_NICE or RLIMIT_RTPRIO)"),
-    cpu_latency_us: Optional[int] = typer.Option(None, "--cpu-latency-us", help="hold a CPU wake-up "
+@click.option('--config', '-c', 'config', type=click.Path(path_type=Path), default=None, help="serve TOML with the tables server, "
+                                          "outputs, geometry, initial, nav (docs/server.md)")
+@click.option('--listen', default=None, help="sensor-bus input udp:HOST:PORT (default 127.0.0.1:14660)")
+@click.option('--nav', 'nav', multiple=True, help="binary navigation packets to udp:HOST:PORT "
+                                            "(repeatable)")
+@click.option('--mavlink', 'mavlink', multiple=True, help="MAVLink 2 to udp:HOST:PORT (repeatable)")
+@click.option('--nmea', 'nmea', multiple=True, help="NMEA 0183 to udp:HOST:PORT (repeatable)")
+@click.option('--output', 'output', multiple=True, help="KIND=udp:HOST:PORT: a destination of any "
+                                               "registered output kind at its default rates (repeatable)")
+@click.option('--nav-rate', type=float, default=None, help="binary packet rate of --nav destinations, Hz "
+                                             "(default every epoch)")
+@click.option('--mavlink-rate', multiple=True, help="MAVLink rate NAME=HZ for --mavlink "
+                                                     "destinations (repeatable, 0 disables)")
+@click.option('--nmea-rate', multiple=True, help="NMEA rate NAME=HZ for --nmea destinations "
+                                                  "(repeatable, 0 disables)")
+@click.option('--system-id', type=int, default=1, show_default=True, help="MAVLink system id of --mavlink destinations")
+@click.option('--component-id', type=int, default=None, help="MAVLink component id (default 197)")
+@click.option('--geometry', default=None, help="geometry of gyros and accels, e.g. pyramid")
+@click.option('--alpha', type=float, default=None, help="pyramid/cone elevation α, deg")
+@click.option('--beta', type=float, default=None, help="pyramid azimuth β, deg")
+@click.option('--mounting', default=None, help="'upright' or 'identity'")
+@click.option('--lat', type=float, default=None, help="initial latitude, deg")
+@click.option('--lon', type=float, default=None, help="initial longitude, deg")
+@click.option('--alt', type=float, default=None, help="initial altitude, m (WGS84)")
+@click.option('--roll', type=float, default=None, help="initial roll, deg")
+@click.option('--pitch', type=float, default=None, help="initial pitch, deg")
+@click.option('--heading', type=float, default=None, help="initial heading, deg")
+@click.option('--preset', default=None, help="sensor preset of the block (ADC scale, filter tuning)")
+@click.option('--aid', default=None, help="aids: comma list of baro,mag,gnss,airspeed or 'none' "
+                                      "(default all)")
+@click.option('--simulated/--no-simulated', 'simulated', default=False, help="set the SIMULATED status bit")
+@click.option('--nice', type=int, default=None, help="nice value of the service (lower = higher CPU "
+                                       "priority; negative needs CAP_SYS_NICE)")
+@click.option('--realtime', 'realtime', type=int, default=None, help="run under SCHED_FIFO at this "
+                                           "priority (1-99; needs CAP_SYS_NICE or RLIMIT_RTPRIO)")
+@click.option('--cpu-latency-us', 'cpu_latency_us', type=int, default=None, help="hold a CPU wake-up "
                                                  "latency request (µs, Linux PM QoS) while serving; 0 = "
-                                                 "idle CPUs poll instead of halting (needs root)"),
-    exit_after: Optional[float] = typer.Option(None, help="stop after this many seconds"),
-    idle_exit: Optional[float] = typer.Option(None, help="stop after this many seconds without input "
-                                              "(once input has started)"),
-    stats_json: Optional[Path] = typer.Option(None, help="write the final counters as JSON here"),
-    quiet: bool = typer.Option(False, help="no per-second health line (start, stop and errors only)"),
-    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --stats-json file"),
+                                                 "idle CPUs poll instead of halting (needs root)")
+@click.option('--exit-after', type=float, default=None, help="stop after this many seconds")
+@click.option('--idle-exit', type=float, default=None, help="stop after this many seconds without input "
+                                              "(once input has started)")
+@click.option('--stats-json', type=click.Path(path_type=Path), default=None, help="write the final counters as JSON here")
+@click.option('--quiet/--no-quiet', 'quiet', default=False, help="no per-second health line (start, stop and errors only)")
+@click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace an existing --stats-json file")
+def serve(
+    config, listen, nav, mavlink, nmea, output, nav_rate, mavlink_rate, nmea_rate, system_id,
+    component_id, geometry, alpha, beta, mounting, lat, lon, alt, roll, pitch, heading, preset, aid,
+    simulated, nice, realtime, cpu_latency_us, exit_after, idle_exit, stats_json, quiet, overwrite,
 ) -> None:
     """Real-time navigation computer: sensor-bus packets over UDP in; binary, MAVLink 2
     and NMEA 0183 navigation out. Stops cleanly on SIGINT/SIGTERM."""
@@ -171,39 +174,44 @@ def serve(
     signal.signal(signal.SIGTERM, on_signal)
     srv.serve_forever(exit_after=exit_after, idle_exit=idle_exit, stats_path=stats_json)
 
-def emulate(
-    scenario: str = typer.Argument("short", help="scenario name (shipped) or TOML path"),
-    to: str = typer.Option("127.0.0.1:14660", "--to", help="navigation computer udp:HOST:PORT"),
-    speed: float = typer.Option(1.0, help="1 = real time, X = X times faster, 0 = as fast as possible"),
-    seed: int = typer.Option(0, help="seed of the simulation"),
-    duration: Optional[float] = typer.Option(None, help="emulate only the first DURATION seconds of flight"),
-    preset: Optional[str] = typer.Option(None, help="sensor preset (default: the scenario's)"),
-    geometry: Optional[str] = typer.Option(None, "--geometry", help="geometry of gyros and accels"),
-    fault: Optional[List[str]] = typer.Option(None, help="extra sensor fault kind:index:type:t_start"
-                                              "[:magnitude[:t_end]] or JSON (repeatable)"),
-    loss: float = typer.Option(0.0, help="probability that a packet is lost"),
-    corrupt: float = typer.Option(0.0, help="probability that a packet has one bit flipped"),
-    duplicate: float = typer.Option(0.0, help="probability that a packet is sent twice"),
-    reorder: float = typer.Option(0.0, help="probability that a packet comes after the next of its type"),
-    restart_at: Optional[float] = typer.Option(None, help="sensor-unit restart at this flight time, s"),
-    impair_seed: int = typer.Option(0, help="seed of the impairments"),
-    batch: int = typer.Option(1, help="IMU samples per datagram, aligned on the ADC counter (1 = one "
-                              "datagram per sample; 10 = one per 10 ms epoch at 1 kHz)"),
-    max_datagram: int = typer.Option(1472, help="datagram size limit, bytes"),
-    write_config: Optional[Path] = typer.Option(None, help="write the serve TOML (tables geometry, "
-                                                "initial, nav) of this block and exit"),
-    stats_json: Optional[Path] = typer.Option(None, help="write what was sent and injected as JSON here"),
-    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --write-config or "
-                                   "--stats-json file"),
-    auth: bool = typer.Option(False, "--auth", help="with --write-config: authenticated frames, a new "
-                              "random key written into the config ([server] auth_key)"),
-    auth_key_file: Optional[Path] = typer.Option(None, "--auth-key-file", help="send authenticated frames "
+@click.argument('scenario', required=False, default="short")
+@click.option('--to', 'to', default="127.0.0.1:14660", show_default=True, help="navigation computer udp:HOST:PORT")
+@click.option('--speed', type=float, default=1.0, show_default=True, help="1 = real time, X = X times faster, 0 = as fast as possible")
+@click.option('--seed', type=int, default=0, show_default=True, help="seed of the simulation")
+@click.option('--duration', type=float, default=None, help="emulate only the first DURATION seconds of flight")
+@click.option('--preset', default=None, help="sensor preset (default: the scenario's)")
+@click.option('--geometry', 'geometry', default=None, help="geometry of gyros and accels")
+@click.option('--fault', multiple=True, help="extra sensor fault kind:index:type:t_start"
+                                              "[:magnitude[:t_end]] or JSON (repeatable)")
+@click.option('--loss', type=float, default=0.0, show_default=True, help="probability that a packet is lost")
+@click.option('--corrupt', type=float, default=0.0, show_default=True, help="probability that a packet has one bit flipped")
+@click.option('--duplicate', type=float, default=0.0, show_default=True, help="probability that a packet is sent twice")
+@click.option('--reorder', type=float, default=0.0, show_default=True, help="probability that a packet comes after the next of its type")
+@click.option('--restart-at', type=float, default=None, help="sensor-unit restart at this flight time, s")
+@click.option('--impair-seed', type=int, default=0, show_default=True, help="seed of the impairments")
+@click.option('--batch', type=int, default=1, show_default=True, help="IMU samples per datagram, aligned on the ADC counter (1 = one "
+                              "datagram per sample; 10 = one per 10 ms epoch at 1 kHz)")
+@click.option('--max-datagram', type=int, default=1472, show_default=True, help="datagram size limit, bytes")
+@click.option('--write-config', type=click.Path(path_type=Path), default=None, help="write the serve TOML (tables geometry, "
+                                                "initial, nav) of this block and exit")
+@click.option('--stats-json', type=click.Path(path_type=Path), default=None, help="write what was sent and injected as JSON here")
+@click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace an existing --write-config or "
+                                   "--stats-json file")
+@click.option('--auth', 'auth', is_flag=True, default=False, help="with --write-config: authenticated frames, a new "
+                              "random key written into the config ([server] auth_key)")
+@click.option('--auth-key-file', 'auth_key_file', type=click.Path(path_type=Path), default=None, help="send authenticated frames "
                                                  "with the key of this serve TOML ([server] auth_key) or "
-                                                 "file of hex digits"),
+                                                 "file of hex digits")
+def emulate(
+    scenario, to, speed, seed, duration, preset, geometry, fault, loss, corrupt, duplicate, reorder,
+    restart_at, impair_seed, batch, max_datagram, write_config, stats_json, overwrite, auth,
+    auth_key_file,
 ) -> None:
     """The sensor block: simulate SCENARIO on the ADC path and send its sensor-bus
     packets over UDP at real-time pace, optionally with loss, corruption,
-    duplication, reordering and a restart."""
+    duplication, reordering and a restart.
+
+    SCENARIO: scenario name (shipped) or TOML path"""
     from rich.console import Console
 
     from redins.realtime.emulator import Impairments, SensorUnitEmulator
@@ -309,7 +317,7 @@ def _output(spec: str) -> dict:
     return {"kind": kind.strip(), "to": to.strip()}
 
 
-def register(app: typer.Typer) -> None:
+def register(app: click.Group) -> None:
     """Register ``redins serve`` and ``redins emulate`` on the application."""
     app.command("serve")(serve)
     app.command("emulate")(emulate)

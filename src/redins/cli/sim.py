@@ -3,28 +3,28 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
-import typer
+import click
 
 
-def register(app: typer.Typer) -> None:
+def register(app: click.Group) -> None:
     @app.command("simulate")
-    def simulate(
-        scenario: str = typer.Argument("paper", help="scenario name (shipped) or TOML path"),
-        out: Path = typer.Option(..., "--out", "-o", help="output directory"),
-        seed: int = typer.Option(0, help="seed of every random draw"),
-        config: Optional[str] = typer.Option(None, help="sensor geometry for gyros and accels: pyramid (default "
-                                             "of the scenario), orthogonal, cone:5, dodecahedron, pyramid:alpha=35.26"),
-        preset: Optional[str] = typer.Option(None, help="sensor preset (paper, tactical, consumer or a path)"),
-        fast: bool = typer.Option(False, help="averaged fast path (no ADC samples; statistically equivalent epochs)"),
-        ideal: bool = typer.Option(False, help="perfect inertial sensors (no errors, no quantisation)"),
-        csv: bool = typer.Option(False, help="write CSV instead of Parquet"),
-        no_adc: bool = typer.Option(False, help="do not write the raw ADC samples"),
-        duration: Optional[float] = typer.Option(None, help="simulate only the first DURATION seconds"),
-        overwrite: bool = typer.Option(False, "--overwrite", help="replace the files of an earlier simulation in --out"),
-    ) -> None:
-        """Simulate a scenario: truth, sensor log (generic schema + sidecar) and raw ADC counts."""
+    @click.argument('scenario', required=False, default="paper")
+    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="output directory")
+    @click.option('--seed', type=int, default=0, show_default=True, help="seed of every random draw")
+    @click.option('--config', default=None, help="sensor geometry for gyros and accels: pyramid (default "
+                                             "of the scenario), orthogonal, cone:5, dodecahedron, pyramid:alpha=35.26")
+    @click.option('--preset', default=None, help="sensor preset (paper, tactical, consumer or a path)")
+    @click.option('--fast/--no-fast', 'fast', default=False, help="averaged fast path (no ADC samples; statistically equivalent epochs)")
+    @click.option('--ideal/--no-ideal', 'ideal', default=False, help="perfect inertial sensors (no errors, no quantisation)")
+    @click.option('--csv/--no-csv', 'csv', default=False, help="write CSV instead of Parquet")
+    @click.option('--no-adc/--no-no-adc', 'no_adc', default=False, help="do not write the raw ADC samples")
+    @click.option('--duration', type=float, default=None, help="simulate only the first DURATION seconds")
+    @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace the files of an earlier simulation in --out")
+    def simulate(scenario, out, seed, config, preset, fast, ideal, csv, no_adc, duration, overwrite) -> None:
+        """Simulate a scenario: truth, sensor log (generic schema + sidecar) and raw ADC counts.
+
+        SCENARIO: scenario name (shipped) or TOML path"""
         from rich.console import Console
         from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -61,19 +61,20 @@ def register(app: typer.Typer) -> None:
         for k, p in paths.items():
             con.print(f"  {k:8s} {p}", highlight=False)
 
-    plot_app = typer.Typer(help="Figures of simulated or navigated flights.", no_args_is_help=True)
-    app.add_typer(plot_app, name="plot")
+    plot_app = click.Group("plot", help="Figures of simulated or navigated flights.", no_args_is_help=True)
+    app.add_command(plot_app)
 
     @plot_app.command("track")
-    def plot_track(
-        run_dir: Path = typer.Argument(..., help="a `redins simulate` output directory"),
-        out: Optional[Path] = typer.Option(None, help="PNG path (default RUN_DIR/track.png)"),
-        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing PNG"),
-    ) -> None:
-        """Draw the ground track like the paper's Figure 6."""
+    @click.argument('run_dir', type=click.Path(path_type=Path))
+    @click.option('--out', type=click.Path(path_type=Path), default=None, help="PNG path (default RUN_DIR/track.png)")
+    @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace an existing PNG")
+    def plot_track(run_dir, out, overwrite) -> None:
+        """Draw the ground track like the paper's Figure 6.
+
+        RUN_DIR: a `redins simulate` output directory"""
         from redins.io.logio import check_output
         from redins.evaluation.plots import ground_track_png
 
         check_output(out or Path(run_dir) / "track.png", overwrite, option="--out")
         png = ground_track_png(run_dir, out)
-        typer.echo(f"wrote {png}")
+        click.echo(f"wrote {png}")
