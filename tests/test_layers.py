@@ -7,9 +7,10 @@ rules:
 
 (a) a module never imports a module of a higher layer (``LAYERS``, lowest first);
 (b) the module-level imports among ``redins`` modules form no cycle;
-(c) outside ``redins/cli/`` no import sits inside a function, except the third-party
-    packages of ``LAZY_ALLOWED`` (optional extras, or heavy and used by a rare path),
-    each with its reason.
+(c) outside ``redins/cli/`` no import sits inside a function: a third-party module that
+    a command may not need (an optional extra, or a heavy one used by a rare path) is
+    declared at the module's top with :func:`redins.core.lazy.module` and imported at its
+    first use.
 
 ``PENDING`` lists known violations still to be mended, one (module, imported module, rule)
 triple each; it is empty, and an entry that no longer occurs fails the test, so that the
@@ -30,20 +31,9 @@ LAYERS = ("core", "geometry", "io", "sensors", "sim", "nav", "outputs", "realtim
 """The pipeline order of the sub-packages, lowest first: a module may import its own
 layer and the layers before it."""
 
-LAZY_ALLOWED = {
-    "matplotlib": "plotting only (≈ 0.3 s to import): loaded by the commands that draw",
-    "scipy": "heavy (scipy.stats ≈ 0.5 s, scipy.optimize ≈ 0.3 s) and used by rare paths: design "
-             "optimisation, calibration fits, CUSUM design, Allan fits, statistics of a report",
-    "pandas": "≈ 0.4 s to import; only the CSV and DataFrame paths need it (redins nav on Parquet does not)",
-    "pyarrow": "only where Parquet is read or written",
-    "pyulog": "optional extra [logs]: PX4 ULog reader",
-    "pymavlink": "optional extra [logs]/[protocols]: DataFlash reader, MAVLink output",
-    "pynmeagps": "optional extra [protocols]",
-    "dask": "optional extra [cluster]: campaign on a dask scheduler",
-    "allantools": "only `redins allan` (a cross-check of the Allan deviation)",
-    "pymap3d": "only the MAVLink output's geodetic conversions",
-}
-"""Third-party packages that may stay imported inside functions (outside the CLI), and why."""
+LAZY_ALLOWED: dict[str, str] = {}
+"""Third-party packages that may stay imported inside functions (outside the CLI), and why:
+none (they are declared with ``redins.core.lazy`` instead)."""
 
 PENDING: set[tuple[str, str, str]] = set()
 
@@ -197,8 +187,8 @@ def test_the_rules_catch_what_they_should():
 
 @pytest.mark.parametrize("rule", ["up", "local"])
 def test_no_layer_violation(rule):
-    """(a) no import of a higher layer; (c) no function-local import outside the CLI
-    (except LAZY_ALLOWED) — beyond the PENDING entries."""
+    """(a) no import of a higher layer; (c) no function-local import outside the CLI —
+    beyond the PENDING entries."""
     found = {k: v for k, v in _violations().items() if k[2] == rule}
     new = {k: v for k, v in found.items() if k not in PENDING}
     assert not new, "layering violations:\n" + "\n".join(f"  {k[0]} → {k[1]} ({k[2]}): {', '.join(v)}"

@@ -18,7 +18,12 @@ import math
 
 import numpy as np
 
+from redins.core import lazy
 from redins.core.memo import disk_memo
+
+special = lazy.module("scipy.special")
+_ufuncs = lazy.module("scipy.special._ufuncs")
+stats = lazy.module("scipy.stats")
 
 __all__ = ["chi2", "ncx2"]
 
@@ -26,16 +31,12 @@ __all__ = ["chi2", "ncx2"]
 @disk_memo("scipy")
 def _chdtri(dof, p) -> float:
     """``scipy.special.chdtri(dof, p)``: the upper χ² quantile."""
-    from scipy import special
-
     return float(special.chdtri(dof, p))
 
 
 @disk_memo("scipy")
 def _chi2_ppf(dof, q) -> float:
     """``2·gammaincinv(dof/2, q)``: the lower χ² quantile, as ``scipy.stats.chi2.ppf``."""
-    from scipy import special
-
     return float(2 * special.gammaincinv(dof / 2, q))
 
 
@@ -66,14 +67,10 @@ class _Ncx2:
     @staticmethod
     def sf(x: float, dof: float, nc: float) -> np.float64:
         """P(ncχ²(dof, nc) > x): ``scipy.stats.ncx2.sf`` to the last bit (x ≥ 0, nc ≥ 0)."""
-        from scipy import special
-
         try:  # the boost ufunc scipy.stats.ncx2.sf evaluates (scipy ≥ 1.10); else scipy.stats itself
-            from scipy.special._ufuncs import _ncx2_sf
-        except ImportError:  # pragma: no cover
-            from scipy.stats import ncx2 as _scipy_ncx2
-
-            return _scipy_ncx2.sf(x, dof, nc)
+            _ncx2_sf = _ufuncs._ncx2_sf
+        except (ImportError, AttributeError):  # pragma: no cover
+            return stats.ncx2.sf(x, dof, nc)
         if not (nc >= 0.0 and dof > 0.0) or math.isnan(x):
             return np.float64(math.nan)
         if x <= 0.0:  # the whole distribution lies above (scipy: 1 at and below the support's edge)

@@ -10,7 +10,6 @@ chain (:class:`redins.nav.chain.NavChain`) with the same aids, in lock-step bloc
 block, so nothing of a 5 h flight at 100 Hz is ever held in memory.
 
 What a campaign keeps, per run and configuration (written as the run finishes, Parquet):
-
 * ``runs/run_NNNNN/<config>.series.parquet``: the navigation errors decimated to
   ``series_dt`` (north, east, down, 3-D, horizontal, velocity, ground speed, roll, pitch,
   heading, attitude angle, barometric altitude error, the filter's 1σ);
@@ -62,6 +61,11 @@ from redins.nav.fusion import ls_fuse
 from redins.sim.run import Simulator, truth_columns
 from redins.sim.scenario import load_scenario
 from redins.sim.trajectory import TrajectoryGenerator, TruthChunk
+from redins.core import lazy
+
+distributed = lazy.module("dask.distributed", extra="cluster")
+pa = lazy.module("pyarrow")
+pq = lazy.module("pyarrow.parquet")
 
 __all__ = [
     "AIDS",
@@ -1084,8 +1088,6 @@ class CampaignDir:
         keys : dict of str to str
             Canonical spec → configuration key.
         """
-        import pyarrow as pa
-        import pyarrow.parquet as pq
 
         run = res["run"]
         d = self.run_dir(run)
@@ -1126,7 +1128,6 @@ class CampaignDir:
         meta : dict
             run, seed, config, mode, maxabs, fdi, timing.
         """
-        import pyarrow.parquet as pq
 
         tab = pq.read_table(self.eval_path(run, key))
         meta = json.loads(tab.schema.metadata[b"redins"])
@@ -1147,7 +1148,6 @@ class CampaignDir:
         dict of str to ndarray
             The columns as float64 (m, m/s, deg, s).
         """
-        import pyarrow.parquet as pq
 
         tab = pq.read_table(self.series_path(run, key), columns=list(columns) if columns else None)
         return {c: tab.column(c).to_numpy().astype(np.float64) for c in tab.column_names}
@@ -1379,7 +1379,7 @@ def _windowed(submit, todo, window, finished):
 
 def _run_dask(scheduler, spec_json, canon, todo, finished):
     try:
-        from dask.distributed import Client, as_completed
+        Client, as_completed = distributed.Client, distributed.as_completed
     except ImportError as exc:  # pragma: no cover - dask is a declared extra
         raise ConfigError(f"--scheduler needs dask.distributed ({exc})") from None
     own = not hasattr(scheduler, "submit")

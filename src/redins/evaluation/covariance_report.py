@@ -22,6 +22,10 @@ from redins.evaluation.campaign import CampaignDir, canonical_config, config_key
 from redins.evaluation.covariance import CovResult, analyse
 from redins.evaluation.report import PARAMETERS, predicted_ratio
 from redins.evaluation.stats import quantile_ci
+from redins.core import lazy
+
+matplotlib = lazy.module("matplotlib")
+plt = lazy.module("matplotlib.pyplot")
 
 __all__ = ["param_cov", "pooled_p95", "table1", "budget", "grade_needed", "mc_compare", "eval_classes"]
 
@@ -241,10 +245,8 @@ def sweep_covariance(campaign: str, presets: list[str], alphas: list[float], ns:
     analysis: no sampling noise, so no interval; DIR/sweep_alpha.png, sweep_n.png,
     sweep_grade.png, sweep.md. ``merged``: one augmented pass per configuration (every
     source at once) instead of the per-group budget."""
-    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

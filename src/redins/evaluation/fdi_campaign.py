@@ -5,7 +5,6 @@ One run = one seeded flight of the ``fdi-phases`` scenario (the ``paper`` flight
 circuit: parked, take-off, climb, turns, cruise, glide-path landing) with one fault injected
 at one phase, or none, navigated by the chain with its defaults (GNSS + baro + magnetometer,
 FDI on) on one of two input paths:
-
 * ``adc``: the simulator's ADC path (the paper's modules: filter, 12-bit ADC, 10 samples
   averaged per epoch), fed as engineering-unit epochs (what ``redins nav`` reads);
 * ``bus``: the same ADC samples encoded as 1 kHz sensor-bus packets, decoded, decimated and
@@ -37,6 +36,11 @@ from redins.sensors.presets import load_sensor_preset
 from redins.sim.run import Simulator
 from redins.sim.scenario import load_scenario
 from redins.sim.trajectory import TrajectoryGenerator
+from redins.core import lazy
+
+matplotlib = lazy.module("matplotlib")
+pd = lazy.module("pandas")
+plt = lazy.module("matplotlib.pyplot")
 
 __all__ = ["PHASES", "FAULTS", "Case", "run_case", "cases", "run_campaign", "summarise", "theory"]
 
@@ -266,7 +270,6 @@ def summarise(rows: list[dict]):
     """Aggregate over phases and seeds per (config, path, kind, fault): detection
     probability, median delay, exclusion and correct-isolation probability, wrong
     exclusions, worst attitude error; plus one line per (config, path) of fault-free runs."""
-    import pandas as pd
 
     df = pd.DataFrame(rows)
     faulty = df[df["fault"] != ""]
@@ -320,10 +323,8 @@ def markdown(tab, clean, command: str) -> str:
 def figure(tab, path: Path) -> Path:
     """Detection and correct-isolation probability per fault, one panel per configuration
     and path (PNG)."""
-    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     groups = list(tab.groupby(["config", "path"], sort=False))
     fig, axes = plt.subplots(len(groups), 1, figsize=(9, 2.2 * len(groups)), squeeze=False)

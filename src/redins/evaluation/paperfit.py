@@ -42,6 +42,10 @@ from redins.core.errors import ConfigError
 from redins.evaluation.campaign import flight_duration, load_campaign, run_campaign
 from redins.evaluation.report import PARAMETERS, _fmt, aggregate, ratio_text, table_rows
 from redins.sensors.presets import load_sensor_preset
+from redins.core import lazy
+
+interpolate = lazy.module("scipy.interpolate")
+optimize = lazy.module("scipy.optimize")
 
 __all__ = ["TAUS", "SCALES", "ERROR_KEYS", "scaled_preset", "fit_spec", "grid_from_dirs", "fit_knobs",
            "paper_targets", "row_value", "FitResult"]
@@ -162,9 +166,8 @@ def grid_from_dirs(dirs: dict[float, str | Path]) -> dict[str, Any]:
 
 def _interp(grid_vals: np.ndarray, ls: np.ndarray, lt: np.ndarray, x: float, y: float) -> np.ndarray:
     """Bilinear interpolation of ln values (S, T, rows) at (ln s = x, ln τ = y)."""
-    from scipy.interpolate import RegularGridInterpolator
 
-    f = RegularGridInterpolator((ls, lt), np.log(grid_vals), method="linear", bounds_error=False, fill_value=None)
+    f = interpolate.RegularGridInterpolator((ls, lt), np.log(grid_vals), method="linear", bounds_error=False, fill_value=None)
     return f([[x, y]])[0]
 
 
@@ -206,7 +209,6 @@ def fit_knobs(grid: dict[str, Any], targets: dict[str, tuple[float, float]] | No
     targets : dict, optional
         Row → (orthogonal, redundant) target in the paper's form; default :func:`paper_targets`.
     """
-    from scipy.optimize import minimize
 
     targets = targets or paper_targets()
     names = grid["rows"]
@@ -222,7 +224,7 @@ def fit_knobs(grid: dict[str, Any], targets: dict[str, tuple[float, float]] | No
     # start: the best grid node, then a bounded refinement
     best = min(((cost([a, b]), a, b) for a in ls for b in lt))
     bounds = [(ls[0], ls[-1]), (lt[0], lt[-1])]
-    opt = minimize(cost, x0=[best[1], best[2]], method="Nelder-Mead", bounds=bounds,
+    opt = optimize.minimize(cost, x0=[best[1], best[2]], method="Nelder-Mead", bounds=bounds,
                    options={"xatol": 1e-4, "fatol": 1e-8, "maxiter": 2000})
     x, y = (opt.x if opt.fun <= best[0] else (best[1], best[2]))
     lo = _interp(orth, ls, lt, x, y)
@@ -237,9 +239,8 @@ def fit_knobs(grid: dict[str, Any], targets: dict[str, tuple[float, float]] | No
     resid = lo - lp_all
     # what each row could reach on its own: a fine sweep of the interpolant over the grid
     xx, yy = np.meshgrid(np.linspace(ls[0], ls[-1], 41), np.linspace(lt[0], lt[-1], 41), indexing="ij")
-    from scipy.interpolate import RegularGridInterpolator
 
-    f = RegularGridInterpolator((ls, lt), np.log(orth), method="linear")
+    f = interpolate.RegularGridInterpolator((ls, lt), np.log(orth), method="linear")
     dev = np.abs(f(np.column_stack([xx.ravel(), yy.ravel()])) - lp_all[None, :])
     edge = []
     for v, ax, name in ((x, ls, "s"), (y, lt, "τ")):

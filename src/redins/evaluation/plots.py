@@ -8,6 +8,10 @@ import numpy as np
 
 from redins.core.errors import LogFormatError
 from redins.io.logio import atomic_output, read_table
+from redins.core import lazy
+
+matplotlib = lazy.module("matplotlib")
+plt = lazy.module("matplotlib.pyplot")
 
 
 def _truth_table(run_dir: Path):
@@ -21,10 +25,8 @@ def _truth_table(run_dir: Path):
 def ground_track_png(run_dir: str | Path, out: str | Path | None = None, nav: str | Path | None = None) -> Path:
     """Ground track (longitude, latitude in degrees) of a simulated flight, optionally
     with a navigation solution over it. Returns the PNG path."""
-    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     run_dir = Path(run_dir)
     df = _truth_table(run_dir)

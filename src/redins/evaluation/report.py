@@ -28,6 +28,12 @@ from redins.evaluation.plots import ground_track_png
 from redins.geometry import axes as geometry
 from redins.io.logio import atomic_output, write_text_atomic
 from redins.geometry.spec import draw_arrows, geometry_kind
+from redins.core import lazy
+
+matplotlib = lazy.module("matplotlib")
+pa = lazy.module("pyarrow")
+plt = lazy.module("matplotlib.pyplot")
+pq = lazy.module("pyarrow.parquet")
 
 __all__ = ["PARAMETERS", "Aggregate", "aggregate", "render", "table_rows"]
 
@@ -553,10 +559,7 @@ def _scenario_text(agg: Aggregate) -> str:
 
 
 def _plt():
-    import matplotlib
-
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     return plt
 
@@ -916,8 +919,6 @@ def render(root: str | Path, quiet: bool = True) -> dict[str, Any]:
 
 def write_truth_track(root: str | Path, spec) -> Path:
     """The flight's truth track (t, lat, lon deg, alt m) for Figure 6, once per campaign."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
 
     tr = shared_truth(spec)
     dur = flight_duration(spec)

@@ -25,6 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import stats as _st
+from redins.core import lazy
+
+special = lazy.module("scipy.special")
 
 __all__ = [
     "P2S",
@@ -526,11 +529,10 @@ def normal_log_rms_bias(k) -> np.ndarray:
     ndarray
         The bias, dimensionless (ln of a ratio), shape of ``k``; NaN for k ≤ 0.
     """
-    from scipy.special import digamma
 
     k = np.asarray(k, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return 0.5 * (digamma(k / 2.0) - np.log(k / 2.0))
+        return 0.5 * (special.digamma(k / 2.0) - np.log(k / 2.0))
 
 
 def sigma_log(a) -> float:

@@ -48,6 +48,9 @@ from redins.geometry.spec import (  # noqa: F401  (the builders and constants, r
 )
 from redins.core.chi2 import chi2, ncx2
 from redins.core.memo import disk_memo
+from redins.core import lazy
+
+optimize = lazy.module("scipy.optimize")
 
 GEOMETRY_NAMES: tuple[str, ...] = geometry_names()
 """the built-in geometry names (the registry, :func:`redins.geometry.spec.geometry_names`,
@@ -561,7 +564,6 @@ def noncentrality(dof: int, pfa: float, pmd: float) -> float:
     float
         λ0.
     """
-    from scipy.optimize import brentq
 
     _check_prob(pmd, "pmd")
     T = chi2_threshold(dof, pfa)
@@ -575,7 +577,7 @@ def noncentrality(dof: int, pfa: float, pmd: float) -> float:
     hi = 1.0
     while f(hi) < 0.0:
         hi *= 2.0
-    return float(brentq(f, 1e-12, hi, xtol=1e-12, rtol=1e-12))
+    return float(optimize.brentq(f, 1e-12, hi, xtol=1e-12, rtol=1e-12))
 
 
 def parity_norms(H: Any) -> np.ndarray:

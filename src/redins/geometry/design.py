@@ -38,6 +38,9 @@ import numpy as np
 from redins.geometry import axes as geo
 from redins.geometry.spec import GEOMETRIES, GeometryKind, geometry_kind
 from redins.core.errors import ConfigError
+from redins.core import lazy
+
+sciopt = lazy.module("scipy.optimize")
 
 CRITERIA: tuple[str, ...] = ("isotropy", "horizontal", "detectability", "failsafe")
 
@@ -187,13 +190,12 @@ def _free_axes(x: np.ndarray, n: int) -> np.ndarray:
 
 def _local(obj: Callable[[np.ndarray], float], x0: np.ndarray, bounds: list[tuple[float, float]] | None,
            smooth: bool) -> tuple[np.ndarray, float]:
-    from scipy.optimize import minimize
 
     if smooth:
-        r = minimize(obj, x0, method="L-BFGS-B", bounds=bounds,
+        r = sciopt.minimize(obj, x0, method="L-BFGS-B", bounds=bounds,
                      options={"ftol": 1e-15, "gtol": 1e-10, "maxiter": 2000})
     else:
-        r = minimize(obj, x0, method="Nelder-Mead", bounds=bounds,
+        r = sciopt.minimize(obj, x0, method="Nelder-Mead", bounds=bounds,
                      options={"xatol": 1e-10, "fatol": 1e-14, "maxiter": 4000 * len(x0)})
     return np.asarray(r.x, dtype=float), float(r.fun)
 
@@ -202,7 +204,6 @@ def _epigraph(H_of: Callable[[np.ndarray], np.ndarray], criterion: str, x0: np.n
               lam0: float) -> np.ndarray:
     """min t + ε·trace(P) s.t. t ≥ f_k(x) for every sensor k: a smooth (SLSQP) form of the
     max-type criteria for the many-parameter free family."""
-    from scipy.optimize import minimize
 
     n = len(x0) // 2
 
@@ -224,7 +225,7 @@ def _epigraph(H_of: Callable[[np.ndarray], np.ndarray], criterion: str, x0: np.n
     f0, _ = parts(x0)
     y0 = np.append(x0, f0.max())
     cons = {"type": "ineq", "fun": lambda y: y[-1] - parts(y[:-1])[0]}
-    r = minimize(lambda y: y[-1] + _TIE * parts(y[:-1])[1], y0, method="SLSQP",
+    r = sciopt.minimize(lambda y: y[-1] + _TIE * parts(y[:-1])[1], y0, method="SLSQP",
                  constraints=[cons], options={"ftol": 1e-12, "maxiter": 500})
     return np.asarray(r.x[:-1], dtype=float)
 

@@ -27,8 +27,13 @@ from redins.core.errors import ConfigError, LogFormatError
 from redins.core.rotations import quat_to_euler_array
 from redins.geometry import axes as geometry
 from redins.io import prefetch
+from redins.core import lazy
 
-if TYPE_CHECKING:  # pandas is imported where a CSV or a DataFrame is handled (≈ 0.4 s)
+pa = lazy.module("pyarrow")
+pd = lazy.module("pandas")
+pq = lazy.module("pyarrow.parquet")
+
+if TYPE_CHECKING:  # for type checkers; at run time pd is the lazy module above (≈ 0.4 s to import, CSV and DataFrame paths only)
     import pandas as pd
 
 AUX_COLUMNS = log_columns()
@@ -326,13 +331,9 @@ def read_table(path: str | Path) -> pd.DataFrame:
     suffix = p.suffix.lower()
     try:
         if suffix == ".parquet":
-            import pyarrow.parquet as pq
-
             # one block per column: no consolidation copy (every column is read separately)
             return pq.read_table(p).to_pandas(split_blocks=True, self_destruct=True)
         if suffix == ".csv":
-            import pandas as pd
-
             return pd.read_csv(p)
     except Exception as exc:  # the parsers raise many types; the message names the file
         raise LogFormatError(f"{p}: cannot be read as {suffix[1:]}: {exc}") from None
@@ -628,7 +629,6 @@ class _ArrowColumns:
     def numeric(self, name: str) -> np.ndarray | None:
         """A numeric (float, integer, boolean) column as float64, nulls as NaN; None for
         another type (converted the DataFrame way by :func:`_column`)."""
-        import pyarrow as pa
 
         col = self.table.column(name)
         if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_boolean(col.type)):
@@ -653,7 +653,6 @@ class _ArrowColumns:
 
 def _read_parquet_columns(p: Path) -> _ArrowColumns:
     """A Parquet log's columns (errors name the file)."""
-    import pyarrow.parquet as pq
 
     table = prefetch.take(p)  # read in the background while the command imported its kernels
     if table is not None:
@@ -669,7 +668,6 @@ def _column(df: pd.DataFrame | _ArrowColumns, name: str, path: Path) -> np.ndarr
     arr = df.numeric(name) if isinstance(df, _ArrowColumns) else None
     if arr is not None:
         return _finite_or_nan(arr, name, path)
-    import pandas as pd
 
     col = df[name]
     try:
@@ -866,7 +864,6 @@ def nav_frame(t, nav, extra: dict[str, np.ndarray] | None = None) -> pd.DataFram
     pandas.DataFrame
         The columns of :func:`nav_columns`.
     """
-    import pandas as pd
 
     return pd.DataFrame(nav_columns(t, nav, extra))
 
@@ -904,7 +901,6 @@ def arrow_table(cols: dict[str, np.ndarray]):
     pyarrow.Table
         One column per key, in the dict's order (names as str).
     """
-    import pyarrow as pa
 
     kinds = {np.dtype(np.float64): pa.float64(), np.dtype(np.float32): pa.float32(),
              np.dtype(np.int64): pa.int64(), np.dtype(np.int32): pa.int32(), np.dtype(np.int16): pa.int16(),
@@ -954,16 +950,12 @@ class TableWriter:
 
     def _write(self, cols):
         if self.parquet:
-            import pyarrow.parquet as pq
-
             table = arrow_table(cols)
             if self._writer is None:
                 self._writer = pq.ParquetWriter(self.tmp, table.schema, compression="snappy",
                                                 use_dictionary=False)
             self._writer.write_table(table)
         else:
-            import pandas as pd
-
             pd.DataFrame(cols).to_csv(self.tmp, mode="w" if self._first else "a", header=self._first,
                                       index=False, float_format="%.17g")
         self._first = False
@@ -1047,12 +1039,9 @@ def write_columns(path: str | Path, cols: dict[str, np.ndarray]) -> Path:
     """
     p = Path(path)
     if p.suffix.lower() == ".parquet":
-        import pyarrow.parquet as pq
-
         with atomic_output(p) as tmp:
             pq.write_table(arrow_table(cols), tmp, compression="snappy", use_dictionary=False)
         return p
-    import pandas as pd
 
     return write_table(p, pd.DataFrame(cols))
 

@@ -13,6 +13,10 @@ from __future__ import annotations
 import os
 import threading
 
+from redins.core import lazy
+
+pq = lazy.module("pyarrow.parquet")
+
 _pending: dict[str, tuple[threading.Thread, list]] = {}
 
 
@@ -22,8 +26,6 @@ def _key(path) -> str:
 
 def _read(path: str, box: list) -> None:
     try:
-        import pyarrow.parquet as pq
-
         # ParquetFile, not pq.read_table: the latter goes through pyarrow.dataset, which imports pandas
         with pq.ParquetFile(path) as f:
             box.append((os.stat(path).st_mtime_ns, f.read()))

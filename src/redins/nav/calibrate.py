@@ -60,6 +60,9 @@ from redins.core.config import validate
 from redins.core.errors import RedinsError
 from redins.nav.fusion import ls_fuse
 from redins.nav.preprocess import CalibrationFile
+from redins.core import lazy
+
+optimize = lazy.module("scipy.optimize")
 
 __all__ = [
     "CalibrationError",
@@ -292,7 +295,6 @@ def solve_accels(zbar, sigma, h_nominal, g_local: float, *, gauge: str = "nomina
                  max_cond: float = 1e7, max_iter: int = 50) -> AccelSolution:
     """Joint NLS of biases, scale factors, axes and position directions (module docstring).
     zbar, sigma (P, N) m/s²; h_nominal (N, 3); g_local m/s²."""
-    from scipy.optimize import least_squares
 
     Z = np.asarray(zbar, float)
     S = np.asarray(sigma, float)
@@ -382,7 +384,7 @@ def solve_accels(zbar, sigma, h_nominal, g_local: float, *, gauge: str = "nomina
                                f"(4·N − 3 + 2·P); at least {math.ceil((4 * N - 3) / (N - 2)) if N > 2 else '∞'} "
                                f"orientations are needed (recommended 12-24)")
     check(x0, "accelerometers")
-    sol = least_squares(resid, x0, jac=jac, method="lm", max_nfev=max_iter * nx, xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    sol = optimize.least_squares(resid, x0, jac=jac, method="lm", max_nfev=max_iter * nx, xtol=1e-14, ftol=1e-14, gtol=1e-14)
     if not sol.success and sol.status <= 0:
         raise CalibrationError(f"accelerometers: the least-squares solution did not converge ({sol.message})")
     cond = check(sol.x, "accelerometers")

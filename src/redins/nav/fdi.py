@@ -49,6 +49,9 @@ from redins.geometry import axes as geo
 from redins.nav.fusion import OnlineNoise, normal_solve, wls_fuse, wls_fuse_static, KalmanFusion
 from redins.core.chi2 import chi2
 from redins.core.memo import disk_memo
+from redins.core import lazy
+
+optimize = lazy.module("scipy.optimize")
 
 __all__ = [
     "FdiConfig",
@@ -266,13 +269,12 @@ def siegmund_arl(nu: float, h: float, mu: float = 0.0) -> float:
 
 def _h_for_arl(nu: float, arl: float) -> float:
     """Threshold h with siegmund_arl(ν, h, 0) = arl: e^u − u − 1 = 2ν²·arl, u = 2νb."""
-    from scipy.optimize import brentq
 
     target = 2.0 * nu * nu * arl
     hi = max(1.0, math.log(target + 1.0) + 2.0)
     while math.expm1(hi) - hi < target:
         hi *= 2.0
-    u = brentq(lambda u: math.expm1(u) - u - target, 1e-12, hi, xtol=1e-12)
+    u = optimize.brentq(lambda u: math.expm1(u) - u - target, 1e-12, hi, xtol=1e-12)
     return max(u / (2.0 * nu) - _SIEGMUND, 1e-6)
 
 
@@ -293,14 +295,13 @@ def cusum_design(a: float, arl: float, nu_min: float = 0.0, _cache: bool = True)
     if _cache:
         # kept on disk beside the kernels: a start-up that finds it never imports scipy.optimize
         return _cusum_design_cached(float(f"{a:.12g}"), float(f"{arl:.12g}"), float(f"{nu_min:.12g}"))
-    from scipy.optimize import minimize_scalar
 
     def delay(lnu: float) -> float:
         nu = math.exp(lnu)
         return nu / a + math.sqrt(2.0 * (_h_for_arl(nu, arl) + _SIEGMUND) / a)
 
     lo = math.log(max(1e-4, nu_min))
-    res = minimize_scalar(delay, bounds=(lo, max(lo + 1e-9, math.log(20.0))), method="bounded",
+    res = optimize.minimize_scalar(delay, bounds=(lo, max(lo + 1e-9, math.log(20.0))), method="bounded",
                           options={"xatol": 1e-6})
     lnu = res.x
     if nu_min > 0.0 and delay(lo) <= delay(lnu):

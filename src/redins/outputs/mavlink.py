@@ -1,7 +1,6 @@
 """MAVLink 2 output of the navigation computer (pymavlink, dialect ``common``).
 
 The navigation computer appears on a MAVLink network as a non-autopilot component:
-
 * component id ``MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY`` (197) by default — the component
   class of an external navigation source that feeds an autopilot's estimator through
   ODOMETRY; ``MAV_COMP_ID_ONBOARD_COMPUTER`` (191) or any other id can be configured;
@@ -30,6 +29,10 @@ from redins.core.rotations import quat_conj, quat_mul, quat_to_dcm
 from redins.outputs import HEALTH_KEYS, NavEpoch, RateScheduler, StatusBits as _B, fdi_excluded, geoid_height
 from redins.outputs.encoders import OutputEncoder
 import inspect
+
+from redins.core import lazy
+
+pymap3d = lazy.module("pymap3d")
 
 __all__ = [
     "mavlink2",
@@ -341,7 +344,6 @@ class MavlinkOutput:
         """
         if self._origin is None or not ep.position_valid:
             return np.full(3, np.nan)
-        import pymap3d
 
         n, e, d = pymap3d.geodetic2ned(ep.lat, ep.lon, ep.alt, *self._origin, deg=False)
         p = np.array([n, e, d], dtype=np.float64)

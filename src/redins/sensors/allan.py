@@ -2,7 +2,6 @@
 
 Input: a static record of one single-axis sensor, its epoch means (rad/s or m/s²) at a
 fixed rate (the generic log, or a simulator output). Method:
-
 1. overlapping Allan deviation σ(τ) at log-spaced τ = m·τ0 (``allantools.oadev``,
    "frequency" data: the epoch means are rate samples; NaN epochs are filled by linear
    interpolation before, and counted);
@@ -38,6 +37,13 @@ import tomli_w
 from redins.core.config import validate
 from redins.io.logio import atomic_output, write_text_atomic
 from redins.sensors.presets import SensorPreset, load_sensor_preset
+from redins.core import lazy
+
+optimize = lazy.module("scipy.optimize")
+
+allantools = lazy.module("allantools")
+matplotlib = lazy.module("matplotlib")
+plt = lazy.module("matplotlib.pyplot")
 
 __all__ = ["FLICKER", "AllanResult", "allan_deviation", "fit_noise", "characterise", "plot_allan",
            "to_preset", "write_preset"]
@@ -163,7 +169,6 @@ def _fill_nan(x) -> tuple[np.ndarray, int]:
 def allan_deviation(x, rate_hz: float, taus=None, points_per_decade: int = 10):
     """Overlapping Allan deviation of rate samples ``x`` at ``rate_hz``: (tau, adev, n_eff).
     ``taus`` default: log-spaced from 1/rate to T/4 with ``points_per_decade``."""
-    import allantools
 
     x, _ = _fill_nan(x)
     T = x.size / rate_hz
@@ -183,7 +188,6 @@ def allan_deviation(x, rate_hz: float, taus=None, points_per_decade: int = 10):
 def fit_noise(tau, adev, n_eff, tau_min=None, tau_max=None, iterations: int = 4):
     """Weighted NNLS fit of σ²(τ) = N²/τ + FLICKER·B² + K²τ/3 (module docstring).
     Returns ({white, bias_instability, rate_random_walk}, {…_rel 1σ}, (τ_lo, τ_hi), log-rms)."""
-    from scipy.optimize import nnls
 
     tau = np.asarray(tau, float)
     av = np.asarray(adev, float) ** 2
@@ -201,7 +205,7 @@ def fit_noise(tau, adev, n_eff, tau_min=None, tau_max=None, iterations: int = 4)
     c = np.zeros(3)
     for _ in range(iterations):
         w = np.sqrt(ne / 2.0) / model  # 1/σ(σ̂²), σ(σ̂²) = σ²·√(2/n_eff)
-        c, _ = nnls(A * w[:, None], a * w)
+        c, _ = optimize.nnls(A * w[:, None], a * w)
         model = np.maximum(A @ c, 1e-300)
     Aw = A * (np.sqrt(ne / 2.0) / model)[:, None]
     # neighbouring τ points share most of their data: treating them as independent
@@ -240,10 +244,8 @@ def characterise(x, rate_hz: float, kind: str, name: str = "", tau_min=None, tau
 
 def plot_allan(results: list[AllanResult], path: str | Path, title: str = "") -> Path:
     """Log-log plot of the Allan deviations with the fitted model and its three slopes."""
-    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     kinds = sorted({r.kind for r in results})
     fig, axs = plt.subplots(1, len(kinds), figsize=(6.5 * len(kinds), 5), squeeze=False)

@@ -12,6 +12,9 @@ import numpy as np
 
 from redins.core import rotations as rot
 from redins.sim.module_model import strictly_increasing
+from redins.core import lazy
+
+pd = lazy.module("pandas")
 
 
 _VECTORS = ("euler", "omega_b", "f_b", "dtheta", "dv")
@@ -146,7 +149,6 @@ class TruthChunk:
             t s; lat, lon deg; alt m; vn, ve, vd m/s; roll, pitch deg, heading deg in
             [0, 360); qw … qz (q_b→n); airspeed m/s (where known).
         """
-        import pandas as pd
 
         if self.euler is None:
             raise ValueError("TruthChunk.to_frame: the chunk has no euler angles")

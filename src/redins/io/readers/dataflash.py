@@ -1,7 +1,6 @@
 """ArduPilot DataFlash (``.bin``, pymavlink ``DFReader``) → :class:`redins.io.readers.RealLog`.
 
 Units and frames (ArduPilot log definitions), converted here once:
-
 ==================  ==========================================  ================================
 message.field       ArduPilot unit, frame                       generic log
 ==================  ==========================================  ================================
@@ -43,6 +42,10 @@ from redins.core.errors import LogFormatError
 from redins.core.magfield import decimal_year
 from redins.core.rotations import euler_to_dcm, euler_to_quat_array
 from redins.io.readers.base import RealLog, build_log
+from redins.core import lazy
+
+DFReader = lazy.module("pymavlink.DFReader", extra="logs")
+pd = lazy.module("pandas")
 
 __all__ = ["read_dataflash"]
 
@@ -98,11 +101,11 @@ def _collect(path: Path):
 
 def _collect_records(path: Path):
     try:
-        from pymavlink import DFReader
+        reader = DFReader.DFReader_binary
     except ImportError as exc:  # pragma: no cover
         raise LogFormatError(f"{path}: reading DataFlash needs pymavlink ({exc})") from None
     try:
-        f = DFReader.DFReader_binary(str(path), zero_time_base=False)
+        f = reader(str(path), zero_time_base=False)
     except Exception as exc:
         raise LogFormatError(f"{path}: cannot be read as an ArduPilot DataFlash log: {exc}") from None
     rows: dict[str, list[dict]] = {}
@@ -262,8 +265,6 @@ def read_dataflash(path, *, rate_hz: float | None = None, undulation_m: float = 
 
 
 def _reference(rows, t0, undulation_m):
-    import pandas as pd
-
     if not rows.get("ATT"):
         return None
     t, a = _arr(rows, "ATT", ["Roll", "Pitch", "Yaw"], t0)

@@ -3,7 +3,6 @@
 The mapping names the columns, their units and the frame of each IMU triad (or the axis of
 each single-axis channel); everything is converted here, once, to the generic log's SI
 units and body frame FRD. Example (``docs/real-data.md`` has the full key list)::
-
     [time]
     column = "timestamp"       # sample time
     unit = "us"                # s | ms | us | ns
@@ -52,6 +51,9 @@ from redins.core.rotations import euler_to_quat_array
 from redins.geometry.axes import mounting_matrix
 from redins.io.logio import read_table
 from redins.io.readers.base import RealLog, build_log
+from redins.core import lazy
+
+pd = lazy.module("pandas")
 
 __all__ = ["read_mapped", "UNITS"]
 
@@ -211,8 +213,6 @@ def read_mapped(path, mapping, *, rate_hz: float | None = None, **build_opts) ->
         aux[key] = (t, _col(df, src, f"aux.{key}.column", spec["column"]) * f)
     ref = None
     if m.get("reference"):
-        import pandas as pd
-
         cols = {"t": t}
         for key, spec in m["reference"].items():
             if key not in _REF_KIND:

@@ -1,7 +1,6 @@
 """PX4 ULog (``.ulg``, read with pyulog) → :class:`redins.io.readers.RealLog`.
 
 Units and frames, converted here once (PX4 uORB definitions):
-
 =============================  ===========================  ==============================
 topic / field                  PX4 unit, frame               generic log
 =============================  ===========================  ==============================
@@ -53,6 +52,10 @@ from redins.core.magfield import decimal_year
 from redins.core.rotations import euler_to_dcm, quat_to_euler_array
 from redins.io.readers.base import RealLog, build_log
 from redins.io.readers.resample import clean_times, timing_report
+from redins.core import lazy
+
+pd = lazy.module("pandas")
+pyulog = lazy.module("pyulog", extra="logs")
 
 __all__ = ["read_ulog", "px4_rotation", "PX4_ROTATIONS"]
 
@@ -112,7 +115,7 @@ class _U:
 
     def __init__(self, path: Path):
         try:
-            from pyulog import ULog
+            ULog = pyulog.ULog
         except ImportError as exc:  # pragma: no cover
             raise LogFormatError(f"{path}: reading ULog needs pyulog ({exc})") from None
         try:
@@ -400,7 +403,6 @@ def _estimator_accel_bias(U: _U) -> dict:
 
 def _reference(U: _U, undulation: float | None):
     """PX4's own solution as reference columns (deg, m, m/s) at the vehicle_attitude times."""
-    import pandas as pd
 
     if not U.has("vehicle_attitude"):
         return None
