@@ -49,7 +49,7 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     last epoch's values by column, the SensorLog)."""
     import numpy as np
 
-    from redins.nav.chain import ChainConfig, EpochBlock, NavChain, initial_from_degrees
+    from redins.nav.chain import ChainConfig, EpochBlock, NavChain, initial_from_degrees, second_pass_noise
     from redins.io.logio import TableWriter, initial_from_sidecar, nav_columns, read_log
 
     mapped = mapping is not None or Path(log_path).with_suffix(".mapping.toml").exists()
@@ -138,7 +138,15 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
         n_out, last, chains, estimating = navigate(cfg, writer, probe=two)
         if two and estimating:
             est = [e for e in (c.noise_estimate() for c in chains) if e is not None and e[0]]
-            cfg = cfg.model_copy(update={"adapt_start": tuple(float(v) for v in est[-1][1])})
+            sc0, median = second_pass_noise(est[-1][1], est[-1][2], cfg.adapt_median_ratio)
+            cfg = cfg.model_copy(update={"adapt_start": sc0, "adapt_median": median})
+            if any(median):
+                # the median-matched estimate was found under the first pass's larger R,
+                # with the state errors that R let persist: it falls further once applied; a
+                # pass written nowhere lets it settle, the third starts from where it ends
+                _n, _l, chains, _e = navigate(cfg, _Discard())
+                est = [e for e in (c.noise_estimate() for c in chains) if e is not None and e[0]]
+                cfg = cfg.model_copy(update={"adapt_start": tuple(float(v) for v in est[-1][1])})
             n_out, last, chains, _e = navigate(cfg, writer)
     if not n_out:
         from redins.core.errors import LogFormatError

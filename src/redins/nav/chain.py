@@ -30,6 +30,7 @@ from redins.geometry.axes import rank as geometry_rank
 from redins.nav.fusion import ls_fuse
 from redins.nav.types import EpochBlock, InitialState, NavBlock  # noqa: F401 (re-exported)
 from redins.nav.ekf import AIDS, EKFConfig, NavFilter, IBA, IBG, K_ARW, K_VRW
+from redins.nav.ekf.layout import SC_LAYOUT, offsets
 from redins.core.rotations import euler_to_quat
 from redins.sensors.presets import load_sensor_preset
 from redins.nav.preprocess import load_calibration, Preprocessor
@@ -186,6 +187,13 @@ class ChainConfig(BaseModel):
     adapt_start: tuple[float, ...] | None = Field(None, description="starting scales of the estimated aid "
                                                   "noise (EKFConfig.adapt_start, 9 slots): the final "
                                                   "estimate of a first pass over the same log")
+    adapt_median: tuple[bool, ...] | None = Field(None, description="per noise slot (9): the second pass "
+                                                  "applies the median-matched estimate (EKFConfig."
+                                                  "adapt_median); set by redins nav from the first pass "
+                                                  "(second_pass_noise)")
+    adapt_median_ratio: float = Field(2.0, gt=1.0, description="the second pass estimates a GNSS axis's "
+                                      "noise by median matching where the first pass's mean estimate of R "
+                                      "exceeds its median-matched one by more than this factor (variance)")
     noise_source: dict[str, str] = Field(default_factory=dict, description="where each given noise "
                                          "figure came from (key → 'sidecar [gnss]', 'option', …), "
                                          "for the summary")
@@ -491,9 +499,19 @@ class NavChain:
         out["adapt_noise"] = tuple(adapt)
         if adapt and c.adapt_start is not None:
             out["adapt_start"] = tuple(c.adapt_start)
+            med = c.adapt_median or (False,) * len(c.adapt_start)
+            if any(med):
+                out["adapt_median"] = tuple(bool(m) for m in med)
+            sizes = dict(SC_LAYOUT)
             for a in adapt:
+                o = _SCO.get(a)
+                how = ("median-matched" if o is not None and all(med[o:o + sizes[a]]) else
+                       "median-matched on some axes" if o is not None and any(med[o:o + sizes[a]]) else "")
+                how = (f"; {how}: the first pass's mean estimate was over {c.adapt_median_ratio:g}× its median-"
+                       "matched one, a state error read as noise") if how else ""
                 ns[a] = ns[a].replace("estimated from the innovations",
-                                      "estimated from the innovations (second pass, started at the first's estimate)")
+                                      f"estimated from the innovations (second pass, started at the first's "
+                                      f"estimate{how})")
         return out
 
     def noise_estimate(self) -> tuple[tuple[str, ...], np.ndarray] | None:
@@ -504,11 +522,13 @@ class NavChain:
         -------
         tuple or None
             (the filter aids whose noise is estimated, the (9,) current scales of their R,
-            ``layout.SC_LAYOUT`` order: R = scale · R_configured); None without the filter.
+            ``layout.SC_LAYOUT`` order: R = scale · R_configured, the (9,) median-matched
+            scales kept alongside); None without the filter. :func:`second_pass_noise`
+            turns them into the second pass's start.
         """
         if self.ekf is None:
             return None
-        return tuple(self.ekf.cfg.adapt_noise), self.ekf.noise_scales()
+        return tuple(self.ekf.cfg.adapt_noise), self.ekf.noise_scales(), self.ekf.noise_scales(median=True)
 
     def aid_report(self) -> list[dict]:
         """Per filter aid: updates, rejects, widenings after a run of rejects, the noise
@@ -1122,6 +1142,43 @@ def epoch_sigma(params, dt: float, n_avg: int) -> float:
     white2 = params.white_density**2 / dt
     q2 = params.lsb**2 / (12.0 * max(1, n_avg))
     return math.sqrt(white2 + q2)
+
+
+_SCO = offsets(SC_LAYOUT)[0]  # first noise slot of each adapted aid
+_GNSS_SLOTS = np.isin(np.arange(offsets(SC_LAYOUT)[1]), [_SCO[a] + i for a, n in SC_LAYOUT if a.startswith("gnss")
+                                                         for i in range(n)])
+
+
+def second_pass_noise(mean, median, ratio: float) -> tuple[tuple[float, ...], tuple[bool, ...]]:
+    """The second pass's noise start from a first pass's two estimates of each slot.
+
+    The mean estimate (covariance matching of ν²) reads an error of the state that lasts
+    for many fixes — a car's position after a GNSS outage, corrected slowly when R is large
+    — as measurement noise, and the larger R keeps it from being corrected; the median of
+    ν² is not moved by such a minority of fixes. Where the mean estimate exceeds the
+    median-matched one by more than ``ratio`` the second pass applies (and keeps adapting)
+    the median-matched estimate; elsewhere the mean, as in the first pass. Only the GNSS
+    position and velocity axes are chosen so: on the simulated flights the magnetometer's
+    two estimates differ by up to 21× (its innovations are not Gaussian: turns, hard
+    iron), and what the median does there has not been measured.
+
+    Parameters
+    ----------
+    mean, median : array_like, shape (9,)
+        The scales of R (``layout.SC_LAYOUT`` order) at the end of the first pass
+        (:meth:`NavChain.noise_estimate`).
+    ratio : float
+        ``ChainConfig.adapt_median_ratio`` (> 1).
+
+    Returns
+    -------
+    tuple
+        (``adapt_start``: 9 starting scales, ``adapt_median``: 9 flags).
+    """
+    mean = np.asarray(mean, dtype=float)
+    median = np.asarray(median, dtype=float)
+    use = (mean > ratio * median) & _GNSS_SLOTS
+    return tuple(float(v) for v in np.where(use, median, mean)), tuple(bool(u) for u in use)
 
 
 def _slice_block(block: EpochBlock, i: int, j: int) -> EpochBlock:

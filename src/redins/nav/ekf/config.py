@@ -190,6 +190,11 @@ class EKFConfig(*(m.Options for m in MODULES), BaseModel):
     (``layout.SC_LAYOUT`` order, 9 values; slots of aids not adapted are ignored): the
     final estimates of a first pass over the same log (``redins nav``'s second pass).
     Weighted as ``1/adapt_weight`` samples: the estimator starts converged."""
+    adapt_median: tuple[bool, ...] | None = None
+    """Per noise slot (``layout.SC_LAYOUT`` order, 9 values): True = the R applied is the
+    median-matched estimate (the median of ν² that of a consistent filter) instead of the
+    mean one; ``redins nav``'s second pass sets it where the first pass's two estimates
+    disagree (``docs/ekf.md``, "Measurement noise"). None: the mean everywhere."""
 
     _v3 = field_validator(
         "gyro_arw", "accel_vrw", "gyro_bias_sigma0", "accel_bias_sigma0", "gyro_bias_instability",
@@ -197,11 +202,11 @@ class EKFConfig(*(m.Options for m in MODULES), BaseModel):
         "init_vel_sigma", "init_att_sigma", "gnss_pos_white", "gnss_pos_gm_sigma",
         "gnss_vel_white", "gnss_vel_gm_sigma", mode="before")(_vec3)
 
-    @field_validator("adapt_start")
+    @field_validator("adapt_start", "adapt_median")
     @classmethod
-    def _nine_scales(cls, v):
+    def _nine_scales(cls, v, info):
         if v is not None and len(v) != 9:
-            raise ValueError(f"adapt_start: 9 scales (one per noise slot), got {len(v)}")
+            raise ValueError(f"{info.field_name}: 9 values (one per noise slot), got {len(v)}")
         return v
 
     @field_validator("aids", "adapt_noise")

@@ -26,6 +26,7 @@ from redins.core.rotations import quat_to_dcm_into
 from redins.nav.ekf.layout import (
     A_RJ0,
     A_SC,
+    A_SCM,
     A_SCN,
     A_STAT,
     A_TIME,
@@ -41,6 +42,7 @@ from redins.nav.ekf.layout import (
     K_ADA,
     K_ADAPT,
     K_ADFL,
+    K_ADMED,
     K_MAXREJ,
     K_REJT,
     N_BIAS,
@@ -53,6 +55,10 @@ from redins.nav.strapdown import NAV_LEN
 TWO_PI = 2.0 * math.pi
 ADAPT_CLIP = 9.0  # ν² of an adapted aid is clipped at 9 S (3σ) before it enters the average
 GATE_USE, GATE_REJECT, GATE_REEXAMINE = 1, 0, 2  # decisions of _gate
+CHI2_1_MEDIAN = 0.454936423119572  # median of χ²₁ (scipy.stats.chi2.ppf(0.5, 1))
+# Robbins-Monro gain of the median-matched scale: 1/(q·f(q)), f the χ²₁ density at its
+# median q: the step that makes log m converge at the rate of an average of weight a
+MEDIAN_GAIN = 4.6655
 
 
 @njit(cache=True)
@@ -295,10 +301,17 @@ def _adapt(acc, par, slot, nu2, hph, rnom):
     is under-confident); one below would let the first fixes collapse the covariance.
     Clipping ν² at 9 S (3σ) keeps single outliers from inflating R (E[min(χ²₁, 9)] =
     0.995) while a persistent mismatch still raises s by up to 9× the weight per sample;
-    the floor keeps R positive."""
+    the floor keeps R positive.
+
+    Alongside, always: the median-matched scale (:func:`_adapt_median`); where
+    K_ADMED of the slot is set, that one is the scale applied (and the mean is not kept)."""
     n = acc[A_SCN + slot] + 1.0
     acc[A_SCN + slot] = n
     a = max(par[K_ADA], 1.0 / (n + 1.0))
+    _adapt_median(acc, par, slot, nu2, hph, rnom, a)
+    if par[K_ADMED + slot] > 0.0:
+        acc[A_SC + slot] = acc[A_SCM + slot]
+        return
     s = acc[A_SC + slot]
     S = hph + s * rnom
     # a sample whose ν² is below HPHᵀ says only "R is small": counted as 0, not negative
@@ -306,6 +319,22 @@ def _adapt(acc, par, slot, nu2, hph, rnom):
     e = max(min(nu2, ADAPT_CLIP * S) - hph, 0.0) / rnom
     s = (1.0 - a) * s + a * e
     acc[A_SC + slot] = max(s, par[K_ADFL])
+
+
+@njit(cache=True)
+def _adapt_median(acc, par, slot, nu2, hph, rnom, a):
+    """The scale m (R = m·rnom) at which the innovation's median is that of a consistent
+    filter: P(ν² > q·S) = ½ with S = HPHᵀ + m·rnom and q = 0.4549 the median of χ²₁ — a
+    Robbins-Monro step on log m of ±½·a·MEDIAN_GAIN per sample (a the weight of
+    :func:`_adapt`). Unlike the mean, a minority of large innovations does not move it:
+    the minutes after a GNSS outage, where a state error the filter does remove makes
+    the innovations large, count as much as any other sample (docs/ekf.md, "Measurement
+    noise")."""
+    m = acc[A_SCM + slot]
+    up = nu2 > CHI2_1_MEDIAN * (hph + m * rnom)
+    step = 0.5 * a * MEDIAN_GAIN
+    m *= math.exp(step if up else -step)
+    acc[A_SCM + slot] = max(m, par[K_ADFL])
 
 
 @njit(cache=True)

@@ -24,6 +24,7 @@ from redins.nav.ekf.layout import (
     A_LVA,
     A_RJ0,
     A_SC,
+    A_SCM,
     A_SCN,
     A_TIME,
     C_REJ,
@@ -42,6 +43,7 @@ from redins.nav.ekf.layout import (
     K_ADA,
     K_ADAPT,
     K_ADFL,
+    K_ADMED,
     K_ARW,
     K_BARO,
     K_DD_SIG,
@@ -212,6 +214,7 @@ class NavFilter:
                 else:  # a converged start: the estimate of an earlier pass, weight 1/adapt_weight
                     self.acc[i0:i0 + sizes[a]] = cfg.adapt_start[_SCO[a]:_SCO[a] + sizes[a]]
                     self.acc[A_SCN + _SCO[a]:A_SCN + _SCO[a] + sizes[a]] = 1.0 / cfg.adapt_weight
+        self.acc[A_SCM:A_SCM + N_SC] = self.acc[A_SC:A_SC + N_SC]  # the median-matched scales start alike
         self.acc[A_RJ0:A_RJ0 + N_AIDS] = np.nan
         self.cnt = np.zeros(N_CNT, dtype=np.int64)
         self.par = self._params()
@@ -261,6 +264,8 @@ class NavFilter:
         p[K_ADFL] = cfg.adapt_floor
         p[K_REJT] = cfg.reject_alarm_s
         p[K_VRST] = 1.0 if cfg.velocity_reset else 0.0
+        if cfg.adapt_median is not None:
+            p[K_ADMED:K_ADMED + N_SC] = np.asarray(cfg.adapt_median, dtype=float)
         p[K_LVLINT] = cfg.level_interval
         p[K_LVLSIG] = cfg.level_sigma
         p[K_LVLDEV] = cfg.level_max_dev
@@ -443,10 +448,12 @@ class NavFilter:
         """Totals since the start: aid → widenings after a run of rejects."""
         return {a: int(self.cnt[C_RST + i]) for i, a in enumerate(AIDS)}
 
-    def noise_scales(self) -> np.ndarray:
+    def noise_scales(self, median: bool = False) -> np.ndarray:
         """(9,) the current scales of the adapted aids' R (``layout.SC_LAYOUT`` order; 1 for
-        an aid not adapted): what ``EKFConfig.adapt_start`` takes."""
-        return self.acc[A_SC:A_SC + N_SC].copy()
+        an aid not adapted): what ``EKFConfig.adapt_start`` takes. ``median``: the
+        median-matched estimates kept alongside (``core._adapt_median``) instead of the
+        scales applied."""
+        return self.acc[(A_SCM if median else A_SC):(A_SCM if median else A_SC) + N_SC].copy()
 
     def noise_sigma(self) -> dict[str, np.ndarray]:
         """The white measurement noise 1σ in use per aid (current adapted value where
