@@ -1,0 +1,103 @@
+"""The median-matched noise estimate (nav/ekf/core._adapt_median) and the second pass's
+choice between it and the mean (nav/chain.second_pass_noise), against known truths:
+innovations drawn with a known R and HPHᵀ, alone and with runs of a persistent offset
+(a state error lasting many fixes, as after a GNSS outage on a car)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from redins.nav.chain import second_pass_noise
+from redins.nav.ekf.core import _adapt
+from redins.nav.ekf.layout import A_SC, A_SCM, A_SCN, K_ADA, K_ADFL, K_ADMED, N_ACC, N_PAR, S_GP
+
+RNOM = 0.25  # m²: the configured R of the slot (0.5 m)
+
+
+def _series(nu, hph, r_start, median=False, weight=0.02):
+    """Feed innovations nu (m) with prediction variance hph (m²) through _adapt, from a
+    converged start (as redins nav's second pass); returns the R (m²) of the mean and of
+    the median-matched estimate after each sample."""
+    acc, par = np.zeros(N_ACC), np.zeros(N_PAR)
+    par[K_ADA], par[K_ADFL] = weight, 1e-4
+    par[K_ADMED + S_GP] = 1.0 if median else 0.0
+    acc[A_SC + S_GP] = acc[A_SCM + S_GP] = r_start / RNOM
+    acc[A_SCN + S_GP] = 1.0 / weight
+    out = np.empty((len(nu), 2))
+    for k, v in enumerate(nu):
+        _adapt(acc, par, S_GP, v * v, hph, RNOM)
+        out[k] = acc[A_SC + S_GP] * RNOM, acc[A_SCM + S_GP] * RNOM
+    return out[:, 0], out[:, 1]
+
+
+def test_median_matched_estimate_of_white_noise_is_the_truth():
+    """Gaussian innovations of variance HPHᵀ + R, R = 0.04 m²: averaged over the last
+    10000 of 20000 samples both estimates are within 5 % of R, applied or kept alongside
+    (weight 0.02: ≈ 50 samples of memory each)."""
+    rng = np.random.default_rng(1)
+    r_true, hph = 0.04, 0.01
+    nu = rng.normal(0.0, np.sqrt(hph + r_true), 20000)
+    mean, med_kept = _series(nu, hph, 4.0 * r_true)
+    _m, med = _series(nu, hph, 4.0 * r_true, median=True)
+    for est in (mean, med_kept, med):
+        assert abs(np.mean(est[10000:]) / r_true - 1.0) < 0.05, np.mean(est[10000:])
+
+
+def _scalar_filter(r_true, median, n=20000, every=180, offset=2.0, p_out=0.01, q=1e-4, seed=2):
+    """A scalar position filter on fixes z = v, v ~ N(0, r_true) (the truth is 0), its R
+    estimated through _adapt (mean or median-matched applied). Every ``every`` fixes an
+    outage leaves a state error of ±``offset`` m that its covariance covers only in part
+    (P = ``p_out``): the filter removes it at the rate its R allows, as a car's after an
+    outage. Returns (time-averaged R estimate m², RMS state error m)."""
+    rng = np.random.default_rng(seed)
+    acc, par = np.zeros(N_ACC), np.zeros(N_PAR)
+    par[K_ADA], par[K_ADFL] = 0.02, 1e-4
+    par[K_ADMED + S_GP] = 1.0 if median else 0.0
+    acc[A_SC + S_GP] = acc[A_SCM + S_GP] = 0.04 / RNOM
+    acc[A_SCN + S_GP] = 50.0
+    x, P = 0.0, q
+    r_sum = e2 = 0.0
+    for k in range(n):
+        if k % every == 0:
+            x += offset * rng.choice([-1.0, 1.0])
+            P = p_out
+        P += q
+        nu = x - rng.normal(0.0, np.sqrt(r_true))
+        _adapt(acc, par, S_GP, nu * nu, P, RNOM)
+        r = acc[A_SC + S_GP] * RNOM
+        K = P / (P + r)
+        x -= K * nu
+        P *= 1.0 - K
+        r_sum += r
+        e2 += x * x
+    return r_sum / n, np.sqrt(e2 / n)
+
+
+def test_a_persistent_state_error_inflates_the_mean_not_the_median():
+    """R = 0.01 m² white, and state errors of 2 m after each "outage" (every 45 s at 4 Hz)
+    that the covariance covers only to 0.1 m: applied, the mean estimate reads them as
+    noise (time-averaged R ≥ 3× the truth) and the larger R keeps them longer; the
+    median-matched one stays within 2× of the truth and the state error's RMS is
+    smaller. second_pass_noise chooses the median for that slot only (a GNSS slot)."""
+    r_true = 0.01
+    r_mean, e_mean = _scalar_filter(r_true, median=False)
+    r_med, e_med = _scalar_filter(r_true, median=True)
+    print(f"time-averaged R: mean {r_mean:.4f}, median {r_med:.4f} m² (truth {r_true}); RMS error "
+          f"{e_mean:.3f} / {e_med:.3f} m")
+    assert r_mean > 3.0 * r_true
+    assert r_med < 2.0 * r_true
+    assert e_med < e_mean
+    means, meds = np.ones(9), np.ones(9)
+    means[S_GP], meds[S_GP] = r_mean / RNOM, r_med / RNOM
+    start, use = second_pass_noise(means, meds, 2.0)
+    assert use[S_GP] and not any(u for i, u in enumerate(use) if i != S_GP)
+    assert start[S_GP] == meds[S_GP]
+
+
+def test_non_gnss_slots_keep_the_mean():
+    """A magnetometer slot (its innovations are not Gaussian on a flight: turns, hard
+    iron) whose two estimates differ by 20× is left to the mean."""
+    means, meds = np.ones(9), np.ones(9)
+    means[7], meds[7] = 20.0, 1.0
+    start, use = second_pass_noise(means, meds, 2.0)
+    assert not any(use) and start[7] == 20.0
