@@ -59,6 +59,7 @@ CHI2_1_MEDIAN = 0.454936423119572  # median of χ²₁ (scipy.stats.chi2.ppf(0.5
 # Robbins-Monro gain of the median-matched scale: 1/(q·f(q)), f the χ²₁ density at its
 # median q: the step that makes log m converge at the rate of an average of weight a
 MEDIAN_GAIN = 4.6655
+MEDIAN_WEIGHT = 0.25  # the applied median-matched scale's weight, × K_ADA (see _adapt)
 
 
 @njit(cache=True)
@@ -304,14 +305,20 @@ def _adapt(acc, par, slot, nu2, hph, rnom):
     the floor keeps R positive.
 
     Alongside, always: the median-matched scale (:func:`_adapt_median`); where
-    K_ADMED of the slot is set, that one is the scale applied (and the mean is not kept)."""
+    K_ADMED of the slot is set, that one is the scale applied (and the mean is not kept),
+    with the weight MEDIAN_WEIGHT × K_ADA: a median ignores a minority of large
+    innovations only within its memory, and the runs of them after a GNSS outage last
+    40-120 fixes at 4 Hz, so the applied median remembers ≈ 200 (measured on
+    rtklibexplorer's car, RMS horizontal error with GNSS: weight ×0.1 0.120 m, ×0.25
+    0.127 m, ×0.5 0.142 m, ×1 0.187 m; docs/ekf.md)."""
     n = acc[A_SCN + slot] + 1.0
     acc[A_SCN + slot] = n
     a = max(par[K_ADA], 1.0 / (n + 1.0))
-    _adapt_median(acc, par, slot, nu2, hph, rnom, a)
     if par[K_ADMED + slot] > 0.0:
+        _adapt_median(acc, par, slot, nu2, hph, rnom, max(MEDIAN_WEIGHT * par[K_ADA], 1.0 / (n + 1.0)))
         acc[A_SC + slot] = acc[A_SCM + slot]
         return
+    _adapt_median(acc, par, slot, nu2, hph, rnom, a)
     s = acc[A_SC + slot]
     S = hph + s * rnom
     # a sample whose ν² is below HPHᵀ says only "R is small": counted as 0, not negative
