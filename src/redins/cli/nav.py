@@ -45,7 +45,10 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     initial epoch, no output row), and the SensorLog's ``time_gaps`` says so. Where an
     aid's noise is estimated from the innovations (nobody gave it) the log is navigated
     twice (``ChainConfig.noise_passes``): the second pass, the one written, starts the
-    estimator at the first pass's final estimate. Returns (number of epochs written, the
+    estimator at the first pass's final estimate; where a GNSS axis's mean estimate exceeds
+    its median-matched one by ``adapt_median_ratio`` (a lasting state error read as noise,
+    :func:`~redins.nav.chain.second_pass_noise`) that axis is median-matched from then on,
+    in a second pass written nowhere and a third written. Returns (number of epochs written, the
     last epoch's values by column, the SensorLog)."""
     import numpy as np
 

@@ -182,7 +182,8 @@ class ChainConfig(BaseModel):
                               "models: campaigns)")
     noise_passes: int = Field(2, ge=1, le=2, description="redins nav on a log whose aid noise is estimated: "
                               "2 = navigate it twice, the second pass starting the estimator at the "
-                              "first's final estimate (the output is the second's); 1 = one pass (the "
+                              "first's final estimate (the output is the second's; three passes where a "
+                              "GNSS axis is median-matched, see adapt_median_ratio); 1 = one pass (the "
                               "real-time server always runs one)")
     adapt_start: tuple[float, ...] | None = Field(None, description="starting scales of the estimated aid "
                                                   "noise (EKFConfig.adapt_start, 9 slots): the final "
@@ -191,9 +192,10 @@ class ChainConfig(BaseModel):
                                                   "applies the median-matched estimate (EKFConfig."
                                                   "adapt_median); set by redins nav from the first pass "
                                                   "(second_pass_noise)")
-    adapt_median_ratio: float = Field(2.0, gt=1.0, description="the second pass estimates a GNSS axis's "
-                                      "noise by median matching where the first pass's mean estimate of R "
-                                      "exceeds its median-matched one by more than this factor (variance)")
+    adapt_median_ratio: float = Field(2.0, gt=1.0, description="redins nav estimates a GNSS axis's noise by "
+                                      "median matching where the first pass's mean estimate of R exceeds its "
+                                      "median-matched one by more than this factor (variance): a second pass "
+                                      "written nowhere lets the median settle, the third is written")
     noise_source: dict[str, str] = Field(default_factory=dict, description="where each given noise "
                                          "figure came from (key → 'sidecar [gnss]', 'option', …), "
                                          "for the summary")
@@ -505,13 +507,14 @@ class NavChain:
             sizes = dict(SC_LAYOUT)
             for a in adapt:
                 o = _SCO.get(a)
-                how = ("median-matched" if o is not None and all(med[o:o + sizes[a]]) else
-                       "median-matched on some axes" if o is not None and any(med[o:o + sizes[a]]) else "")
-                how = (f"; {how}: the first pass's mean estimate was over {c.adapt_median_ratio:g}× its median-"
-                       "matched one, a state error read as noise") if how else ""
-                ns[a] = ns[a].replace("estimated from the innovations",
-                                      f"estimated from the innovations (second pass, started at the first's "
-                                      f"estimate{how})")
+                on = med[o:o + sizes[a]] if o is not None else ()
+                if any(on):
+                    axes = "" if all(on) else " on axes " + "/".join(str(i + 1) for i, m in enumerate(on) if m)
+                    how = (f"third pass, median-matched{axes}: the first pass's mean estimate was over "
+                           f"{c.adapt_median_ratio:g}× its median-matched one, a lasting state error read as noise")
+                else:
+                    how = "second pass, started at the first's estimate"
+                ns[a] = ns[a].replace("estimated from the innovations", f"estimated from the innovations ({how})")
         return out
 
     def noise_estimate(self) -> tuple[tuple[str, ...], np.ndarray] | None:
