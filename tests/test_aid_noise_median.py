@@ -101,3 +101,66 @@ def test_non_gnss_slots_keep_the_mean():
     means[7], meds[7] = 20.0, 1.0
     start, use = second_pass_noise(means, meds, 2.0)
     assert not any(use) and start[7] == 20.0
+
+
+def _car(tmp_path, given, **nav_options):
+    """rtklibexplorer's car through redins nav (bench/foreign_drive.py's inputs): (RMS
+    horizontal error with GNSS against the RTK reference m, the gnss_pos report row)."""
+    import importlib.util
+    from pathlib import Path
+
+    import pytest
+
+    import redins.cli.nav as cli_nav
+
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    if not (bench / "data" / "rtklib_drive.npz").exists():
+        pytest.skip("bench/data/rtklib_drive.npz absent")
+    spec = importlib.util.spec_from_file_location("bench_foreign_drive_m", bench / "foreign_drive.py")
+    fd = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fd)
+    d = fd.load()
+    gaps = fd.outages(d)
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    orig = cli_nav.run_nav
+    cli_nav.run_nav = lambda log, out, report=None, **k: orig(log, out, report=report,
+                                                               nav_options=nav_options or None)
+    try:
+        nav, _wall, rep = fd.run_redins(d, tmp_path, gaps, given=given)
+    finally:
+        cli_nav.run_nav = orig
+    s = fd.score(nav, d, gaps, vel_cols=("vn", "ve", "vd"))
+    return s["h_rms_aided"], {r["aid"]: r for r in rep["aids"]}["gnss_pos"]
+
+
+def test_the_car_nothing_given_navigates_as_with_its_per_fix_sigma(tmp_path):
+    """rtklibexplorer's car (RTK fixes of 1 cm, 9 outages of 15 s), scored against the RTK
+    solution: told nothing about the GNSS noise, the RMS horizontal error with GNSS is
+    within 1.25× of the run given the fixes' own σ (measured 0.127 against 0.115 m),
+    north and east median-matched, down not; with the mean estimate alone (the ratio set
+    out of reach) it is over 3× (0.463 m: the lasting state errors read as noise)."""
+    rms_given, _row = _car(tmp_path / "given", True)
+    rms, row = _car(tmp_path / "none", False)
+    rms_mean, row_mean = _car(tmp_path / "mean", False, adapt_median_ratio=1e9)
+    print(f"RMS with GNSS: per-fix σ {rms_given:.3f}, nothing given {rms:.3f}, mean only {rms_mean:.3f} m; "
+          f"{row['sigma']} ({row['source']})")
+    assert "median-matched on axes 1/2:" in row["source"], row["source"]
+    assert "median" not in row_mean["source"]
+    assert rms <= 1.25 * rms_given
+    assert rms_mean > 3.0 * rms_given
+
+
+def test_a_gauss_markov_receiver_is_not_median_matched(tmp_path):
+    """The simulator's receiver (0.5/0.5/1 m white + 2/2/4 m Gauss-Markov, τ 120 s, 5 Hz;
+    the paper flight, 600 s): its correlated error is in every fix, the mean and median
+    estimates agree (within 1.32× on seeds 1-4 of the 30 min flights), so redins nav keeps
+    the mean estimate — two passes, the source says so."""
+    from redins.cli.nav import run_nav
+    from redins.sim.run import Simulator, write_simulation
+
+    write_simulation(Simulator("paper", seed=3, threads=False), tmp_path, write_adc=False, until=600.0)
+    rep: dict = {}
+    run_nav(tmp_path / "sensors.parquet", tmp_path / "nav.parquet", report=rep)
+    src = {r["aid"]: r["source"] for r in rep["aids"]}
+    assert "second pass, started at the first's estimate" in src["gnss_pos"], src["gnss_pos"]
+    assert "median" not in src["gnss_pos"] and "median" not in src.get("gnss_vel", "")

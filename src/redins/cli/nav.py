@@ -24,7 +24,7 @@ def time_gaps(t, max_gap_s: float):
 
 
 class _Discard:
-    """A table writer that keeps nothing (the first of two passes)."""
+    """A table writer that keeps nothing (the passes before the one written)."""
 
     def write(self, cols) -> None:
         pass
