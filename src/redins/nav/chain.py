@@ -188,8 +188,8 @@ class ChainConfig(BaseModel):
     adapt_start: tuple[float, ...] | None = Field(None, description="starting scales of the estimated aid "
                                                   "noise (EKFConfig.adapt_start, 9 slots): the final "
                                                   "estimate of a first pass over the same log")
-    adapt_median: tuple[bool, ...] | None = Field(None, description="per noise slot (9): the second pass "
-                                                  "applies the median-matched estimate (EKFConfig."
+    adapt_median: tuple[bool, ...] | None = Field(None, description="per noise slot (9): the passes after "
+                                                  "the first apply the median-matched estimate (EKFConfig."
                                                   "adapt_median); set by redins nav from the first pass "
                                                   "(second_pass_noise)")
     adapt_median_ratio: float = Field(2.0, gt=1.0, description="redins nav estimates a GNSS axis's noise by "
@@ -517,7 +517,7 @@ class NavChain:
                 ns[a] = ns[a].replace("estimated from the innovations", f"estimated from the innovations ({how})")
         return out
 
-    def noise_estimate(self) -> tuple[tuple[str, ...], np.ndarray] | None:
+    def noise_estimate(self) -> tuple[tuple[str, ...], np.ndarray, np.ndarray] | None:
         """What a second pass over the same log starts its noise estimator from
         (``ChainConfig.adapt_start``).
 

@@ -194,7 +194,8 @@ class EKFConfig(*(m.Options for m in MODULES), BaseModel):
     """Per noise slot (``layout.SC_LAYOUT`` order, 9 values): True = the R applied is the
     median-matched estimate (the median of ν² that of a consistent filter) instead of the
     mean one; ``redins nav``'s second pass sets it where the first pass's two estimates
-    disagree (``docs/ekf.md``, "Measurement noise"). None: the mean everywhere."""
+    disagree (``docs/ekf.md``, "A lasting state error is not noise"). None: the mean
+    everywhere."""
 
     _v3 = field_validator(
         "gyro_arw", "accel_vrw", "gyro_bias_sigma0", "accel_bias_sigma0", "gyro_bias_instability",

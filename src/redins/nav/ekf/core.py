@@ -310,7 +310,7 @@ def _adapt(acc, par, slot, nu2, hph, rnom):
     innovations only within its memory, and the runs of them after a GNSS outage last
     40-120 fixes at 4 Hz, so the applied median remembers ≈ 200 (measured on
     rtklibexplorer's car, RMS horizontal error with GNSS: weight ×0.1 0.120 m, ×0.25
-    0.127 m, ×0.5 0.142 m, ×1 0.187 m; docs/ekf.md)."""
+    0.127 m, ×0.5 0.142 m, ×1 0.187 m; docs/ekf.md, "A lasting state error is not noise")."""
     n = acc[A_SCN + slot] + 1.0
     acc[A_SCN + slot] = n
     a = max(par[K_ADA], 1.0 / (n + 1.0))
@@ -333,10 +333,10 @@ def _adapt_median(acc, par, slot, nu2, hph, rnom, a):
     """The scale m (R = m·rnom) at which the innovation's median is that of a consistent
     filter: P(ν² > q·S) = ½ with S = HPHᵀ + m·rnom and q = 0.4549 the median of χ²₁ — a
     Robbins-Monro step on log m of ±½·a·MEDIAN_GAIN per sample (a the weight of
-    :func:`_adapt`). Unlike the mean, a minority of large innovations does not move it:
-    the minutes after a GNSS outage, where a state error the filter does remove makes
-    the innovations large, count as much as any other sample (docs/ekf.md, "Measurement
-    noise")."""
+    :func:`_adapt`). Each sample moves it by one step whatever its size, so unlike the
+    mean a minority of large innovations hardly moves it: the fixes after a GNSS outage,
+    where a state error the filter does remove makes the innovations large, weigh no
+    more than any other (docs/ekf.md, "A lasting state error is not noise")."""
     m = acc[A_SCM + slot]
     up = nu2 > CHI2_1_MEDIAN * (hph + m * rnom)
     step = 0.5 * a * MEDIAN_GAIN
