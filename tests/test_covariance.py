@@ -242,3 +242,36 @@ def test_wind_states_stay_zero_in_the_augmented_pass(monkeypatch):
     assert Pis.shape[0] == 18
     assert np.all(Pis[:, IW:IW + 2, :] == 0.0) and np.all(Pis[:, :, IW:IW + 2] == 0.0)
     assert np.all(np.abs(Pis[:, :9, :9]).max(axis=(1, 2)) > 0.0)
+
+
+def test_magnetometer_row_is_the_mean_over_the_update():
+    """The chain's heading update uses the mean of its per-sample rows over the 1-s interval
+    (``ekf.mag``), so the analysis's row (``Trajectory.hmag``) is that mean along the truth.
+    A level turn at a constant yaw rate ω: C = R_z(ψ), ψ = ωt, so dψ/d hard iron
+    h = (B_N sin ψ − B_E cos ψ, B_N cos ψ + B_E sin ψ, 0)/B_H², whose mean over
+    (t − 1, t] is closed-form; the soft-iron entries against B_D (constant in body z) are
+    h_a·B_D. Not the row at the interval's end: in this turn that differs by > 10 %."""
+    from redins.core.rotations import euler_to_quat
+    from redins.evaluation.covariance import _mag_rows
+
+    w, rate = 0.3, 10.0  # rad/s (17 °/s), truth samples per s
+    t = np.arange(0.0, 20.0 + 1e-9, 1.0 / rate)
+    q = np.array([euler_to_quat(0.0, 0.0, w * tk) for tk in t])
+    bn = np.array([19000.0, -2500.0, 45000.0])
+    bH2 = bn[0] ** 2 + bn[1] ** 2
+    ends = np.arange(10, t.size, 10)
+    got = _mag_rows(q, ends, 10, bn)
+    te = t[ends]
+    s_mean = (np.cos(w * (te - 1.0)) - np.cos(w * te)) / w  # mean of sin ψ over the second
+    c_mean = (np.sin(w * te) - np.sin(w * (te - 1.0))) / w
+    h0 = (bn[0] * s_mean - bn[1] * c_mean) / bH2
+    h1 = (bn[0] * c_mean + bn[1] * s_mean) / bH2
+    scale = math.hypot(bn[0], bn[1]) / bH2
+    # trapezoid over 10 samples: relative error ≈ (ω/rate)²/12 ≈ 8e-5
+    np.testing.assert_allclose(got[:, 0], h0, atol=3e-4 * scale)
+    np.testing.assert_allclose(got[:, 1], h1, atol=3e-4 * scale)
+    np.testing.assert_allclose(got[:, 2], 0.0, atol=1e-12 * scale)
+    np.testing.assert_allclose(got[:, 3 + 2], h0 * bn[2], atol=3e-4 * scale * bn[2])  # (a=0, b=z)
+    np.testing.assert_allclose(got[:, 3 + 5], h1 * bn[2], atol=3e-4 * scale * bn[2])  # (a=1, b=z)
+    h_end = (bn[0] * np.sin(w * te) - bn[1] * np.cos(w * te)) / bH2
+    assert np.max(np.abs(h_end - h0)) > 0.1 * scale

@@ -102,8 +102,9 @@ class Trajectory:
     ΔT_a f, per-module p²); gnss (n,) 1 where a GNSS fix arrives at the end; mag (n,) 1
     where a magnetometer update is made; baro (n,) 1 where a barometer update is made;
     kh (n,) dh/dp m/Pa at the truth altitude; pw (n,)
-    p(h)/p0 (the weather drift's factor); bb (n,3) the field in body axes, nT; bn (3,) the
-    reference field NED nT."""
+    p(h)/p0 (the weather drift's factor); bb (n,3) the field in body axes at the end, nT;
+    hmag (n,12) the magnetometer row's hard- and soft-iron entries averaged over the
+    update's interval (:func:`_mag_rows`); bn (3,) the reference field NED nT."""
 
     t: np.ndarray
     T: np.ndarray
@@ -117,6 +118,7 @@ class Trajectory:
     kh: np.ndarray
     pw: np.ndarray
     bb: np.ndarray
+    hmag: np.ndarray
     bn: np.ndarray
     t0: float
     x0: np.ndarray
@@ -295,6 +297,33 @@ def _generator(scn) -> TrajectoryGenerator:
     return gen
 
 
+def _mag_rows(q: np.ndarray, ends: np.ndarray, w: int, bn: np.ndarray) -> np.ndarray:
+    """The magnetometer row's attitude-dependent entries averaged over the update's window
+    (n, 12): dψ/d hard iron h_c = (B_N C_Ec − B_E C_Nc)/B_H² (3), then dψ/d soft-iron element
+    (a, b) h_a·(Cᵀ B)_b (9), each the trapezoid mean over the truth samples ends − w … ends
+    (q (m, 4) q_b→n of the truth at its rate, w samples = the update's interval; bn NED nT).
+
+    The chain's update uses the mean of its per-sample rows over the interval
+    (``ekf.mag``); in a turn the heading moves by several degrees in that second, and the
+    row at the interval's end alone differs from that mean by as much."""
+    lo = int(max(0, ends.min() - w))
+    hi = int(ends.max()) + 1
+    C = quat_to_dcm_array(q[lo:hi])
+    bH2 = bn[0] ** 2 + bn[1] ** 2
+    hm = (bn[0] * C[:, 1, :] - bn[1] * C[:, 0, :]) / bH2  # (m, 3)
+    bb = np.einsum("kji,j->ki", C, bn)  # Cᵀ bn
+    rows = np.concatenate([hm, (hm[:, :, None] * bb[:, None, :]).reshape(-1, 9)], axis=1)
+    cs = np.concatenate([np.zeros((1, 12)), np.cumsum(rows, axis=0)])
+    e = ends - lo
+    b = np.maximum(e - w, 0)
+    n = (e - b).astype(float)
+    # trapezoid over samples b..e: (sum b..e − (first + last)/2) / n
+    tot = cs[e + 1] - cs[b]
+    out = (tot - 0.5 * (rows[b] + rows[e])) / np.maximum(n, 1.0)[:, None]
+    out[n == 0] = rows[e[n == 0]]
+    return np.ascontiguousarray(out)
+
+
 def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 10.0) -> tuple[Trajectory, Any]:
     """Truth of a campaign (:class:`~redins.evaluation.campaign.CampaignSpec`) along the filter's
     covariance epochs (every ``t_cov`` s from the end of the alignment), and the
@@ -355,6 +384,7 @@ def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 
     bn = np.asarray(field_ned(math.degrees(lat0), math.degrees(lon0), alt0, 2026.0,
                               allow_outside_lifespan=True), float) * 1e9
     bb = np.einsum("kji,j->ki", C[last], bn)  # Cᵀ bn
+    hmag = _mag_rows(a["q"], i0 + last, int(round(mag_int * truth_rate)), bn)
     kh0 = float(_isa_dhdp(np.array([alt0 - und]), T0k, p0)[0][0])
     x0 = np.concatenate([[lat0, lon0, alt0], a["vel"][ia], a["q"][ia]])
     c0 = quat_to_dcm_array(a["q"][ia][None, :])[0]
@@ -371,7 +401,8 @@ def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 
         mg[:] = 0.0
     br = np.full(n_int, 1.0 if "baro" in spec.aids else 0.0)
     traj = Trajectory(t=tt, T=np.full(n_int, t_cov), x=x, fn=fn, ci=ci, sig=np.ascontiguousarray(sig),
-                      gnss=gn, mag=mg, baro=br, kh=kh, pw=pw, bb=np.ascontiguousarray(bb), bn=bn, t0=t0, x0=x0, kh0=kh0,
+                      gnss=gn, mag=mg, baro=br, kh=kh, pw=pw, bb=np.ascontiguousarray(bb), hmag=hmag, bn=bn, t0=t0, x0=x0,
+                      kh0=kh0,
                       c0=c0, sig0=sig0, align_s=t0, mag_n=int(round(rate_mag * mag_int)),
                       mag_align_n=int(round(rate_mag * t0)))
     return traj, sim
@@ -994,7 +1025,7 @@ def analyse(spec, config: str, *, groups: list[str] | None = None, total: bool =
     out_Pf = np.zeros((m, 9, 9))
     out_vb = np.zeros((G, m))
     Pf = np.ascontiguousarray(P0f)
-    ta = (traj.x, traj.T, traj.fn, traj.ci, traj.sig, traj.gnss, traj.mag, traj.baro, traj.kh, traj.pw, traj.bb,
+    ta = (traj.x, traj.T, traj.fn, traj.ci, traj.sig, traj.gnss, traj.mag, traj.baro, traj.kh, traj.pw, traj.hmag,
           traj.bn, traj.kh0, float(traj.mag_n))
     _run(Pf, (par, model), ta, packed, (slot, out_P, out_Pf, out_vb), cg, bt)
     if G:

@@ -60,7 +60,7 @@ N_ROLE = 20
 
 # The kernels take grouped parameters (tuples of plain arrays):
 #   filt  = (par, model): the chain filter's parameter vector and model (ekf._propagate)
-#   traj  = (x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0, mag_n): the
+#   traj  = (x, T, fn, ci, sig, gnss, mag, baro, kh, pw, hmag, bn, kh0, mag_n): the
 #           Trajectory's arrays (see :class:`Trajectory`), mag_n as a float
 #   groups = (Pis, ns, kind, sidx, ttype, dirv, tau, qi, qj, qv, nq, Wg, Wa, rgp, rgv,
 #           rbaro, rmag, aid, wflag): every group, stacked and padded (:func:`_pack`)
@@ -551,9 +551,10 @@ def _baro_update(Pf, par, groups, uw, khj, kh0, pwj, cg, cw, bt, bw):
 
 
 @njit(cache=True, inline="always")
-def _mag_row(aidg, hm0, hm1, hm2, h0, h1, bbj, hi, hv):
+def _mag_row(aidg, hm0, hm1, hm2, h0, h1, hmj, hi, hv):
     """The augmented row of the magnetometer's heading update (hm: dψ/d hard iron, h0, h1:
-    dψ/dφ_N, φ_E); returns its length."""
+    dψ/dφ_N, φ_E; hmj[3 + 3a + b]: dψ/d soft-iron element (a, b), all interval means);
+    returns its length."""
     hi[0], hv[0] = 6, h0
     hi[1], hv[1] = 7, h1
     hi[2], hv[2] = 8, -1.0
@@ -569,31 +570,23 @@ def _mag_row(aidg, hm0, hm1, hm2, h0, h1, bbj, hi, hv):
             nh += 1
         for b_ in range(3):
             if aidg[R_SI + 3 * a + b_] >= 0:
-                hi[nh], hv[nh] = NY + aidg[R_SI + 3 * a + b_], hm[a] * bbj[b_]
+                hi[nh], hv[nh] = NY + aidg[R_SI + 3 * a + b_], hmj[3 + 3 * a + b_]
                 nh += 1
     return nh
 
 
 @njit(cache=True)
-def _mag_update(Pf, par, groups, uw, xr, bn, bbj, mag_n, cg, cw, bt, bw):
+def _mag_update(Pf, par, groups, uw, hmj, bn, mag_n, cg, cw, bt, bw):
     """The magnetometer's heading update (mag_n samples averaged) of the filter, of every
-    group's Π and of every constant group's S at the truth state xr (q_b→n in xr[6:10]);
-    bn (3,) the reference field NED nT, bbj (3,) the field in body axes nT."""
+    group's Π and of every constant group's S; bn (3,) the reference field NED nT, hmj
+    (12,) the row's attitude-dependent entries averaged over the update's samples along
+    the truth (``Trajectory.hmag``: dψ/d hard iron, then dψ/d soft iron), as the chain's
+    mean residual has them (``ekf.mag``: the mean of its per-sample rows)."""
     Pis, ns, aid, rmag = groups[0], groups[1], groups[17], groups[16]
     idx, h, ph, k, hi, hv, av, kx = uw
     bN, bE, bD = bn[0], bn[1], bn[2]
     bH2 = bN * bN + bE * bE
-    # C_b→n of the truth
-    qw, qx, qy, qz = xr[6], xr[7], xr[8], xr[9]
-    c00 = 1 - 2 * (qy * qy + qz * qz)
-    c01 = 2 * (qx * qy - qw * qz)
-    c02 = 2 * (qx * qz + qw * qy)
-    c10 = 2 * (qx * qy + qw * qz)
-    c11 = 1 - 2 * (qx * qx + qz * qz)
-    c12 = 2 * (qy * qz - qw * qx)
-    hm0 = (bN * c10 - bE * c00) / bH2
-    hm1 = (bN * c11 - bE * c01) / bH2
-    hm2 = (bN * c12 - bE * c02) / bH2
+    hm0, hm1, hm2 = hmj[0], hmj[1], hmj[2]
     idx[0], h[0] = IA, bN * bD / bH2
     idx[1], h[1] = IA + 1, bE * bD / bH2
     idx[2], h[2] = IA + 2, -1.0
@@ -604,10 +597,10 @@ def _mag_update(Pf, par, groups, uw, xr, bn, bbj, mag_n, cg, cw, bt, bw):
     _gain(Pf, idx, h, 7, par[K_MAG] ** 2 / bH2 / mag_n, ph, k)
     h0, h1 = bN * bD / bH2, bE * bD / bH2
     for g in range(Pis.shape[0]):
-        nh = _mag_row(aid[g], hm0, hm1, hm2, h0, h1, bbj, hi, hv)
+        nh = _mag_row(aid[g], hm0, hm1, hm2, h0, h1, hmj, hi, hv)
         _upd(Pis[g], NY + ns[g], k, hi, hv, nh, rmag[g] / bH2 / mag_n, av, kx)
     for g in range(cg[0].shape[0]):
-        nh = _mag_row(cg[8][g], hm0, hm1, hm2, h0, h1, bbj, hi, hv)
+        nh = _mag_row(cg[8][g], hm0, hm1, hm2, h0, h1, hmj, hi, hv)
         _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
     if bt[3].shape[0] > 0:
         hyi, hyv, hri, hrv, rr = bw[19], bw[20], bw[21], bw[22], bw[18]
@@ -620,7 +613,7 @@ def _mag_update(Pf, par, groups, uw, xr, bn, bbj, mag_n, cg, cw, bt, bw):
             hri[nr], hrv[nr] = R_HI + a, hm[a]
             nr += 1
             for b_ in range(3):
-                hri[nr], hrv[nr] = R_SI + 3 * a + b_, hm[a] * bbj[b_]
+                hri[nr], hrv[nr] = R_SI + 3 * a + b_, hmj[3 + 3 * a + b_]
                 nr += 1
         for g in range(bt[3].shape[0]):
             rr[g] = bt[19][g] / bH2 / mag_n
@@ -678,7 +671,7 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
     gaid its aid indices from go; its outputs after the G groups and the F batched ones;
     bt: the batched groups (see above, _prop_b), outputs after the G groups."""
     par, model = filt
-    x, T, fn, ci, sig, gnss, mag, baro, kh, pw, bb, bn, kh0, mag_n = traj
+    x, T, fn, ci, sig, gnss, mag, baro, kh, pw, hmag, bn, kh0, mag_n = traj
     Pis, ns = groups[0], groups[1]
     Wg, Wa, wflag = groups[11], groups[12], groups[18]
     out_slot = out[0]
@@ -743,7 +736,7 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
         if baro[j] > 0.0:
             _baro_update(Pf, par, groups, uw, kh[j], kh0, pw[j], cg, cw, bt, bw)
         if mag[j] > 0.0:
-            _mag_update(Pf, par, groups, uw, xr, bn, bb[j], mag_n, cg, cw, bt, bw)
+            _mag_update(Pf, par, groups, uw, hmag[j], bn, mag_n, cg, cw, bt, bw)
         if F > 0:
             _mirror_b(bt[0], F)
         sl = out_slot[j]
