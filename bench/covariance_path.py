@@ -309,7 +309,8 @@ def main() -> None:
                     "every IMU error figure 0)")
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--show", default="", help="times (s) at which to print the first seed's errors")
-    ap.add_argument("--save", default=None, help="directory for per-seed end-of-run rows (.npy)")
+    ap.add_argument("--at", type=float, default=None, help="time (s) of the RMS summary (default: the last epoch)")
+    ap.add_argument("--save", default=None, help="directory for per-seed rows at that time (.npy)")
     a = ap.parse_args()
     variants = a.variants.split(",")
     spec = cp.load_campaign(a.campaign)
@@ -327,11 +328,12 @@ def main() -> None:
         yc = chain_error(rec)
         eps = aid_errors(rec, traj.bn)
         ys = {v: recursion(rec, traj, par, model, yc[0], eps, v, outages) for v in variants}
-        ends["chain"].append(yc[-1])
+        je = -1 if a.at is None else int(np.argmin(np.abs(rec["t"] - a.at)))
+        ends["chain"].append(yc[je])
         for v in variants:
-            ends[v].append(ys[v][-1])
-        print(f"seed {s}: north error at {rec['t'][-1]:.1f} s: chain {yc[-1, 0]:.1f} m, "
-              + ", ".join(f"{v} {ys[v][-1, 0]:.1f}" for v in variants), flush=True)
+            ends[v].append(ys[v][je])
+        print(f"seed {s}: north error at {rec['t'][je]:.1f} s: chain {yc[je, 0]:.1f} m, "
+              + ", ".join(f"{v} {ys[v][je, 0]:.1f}" for v in variants), flush=True)
         if si == 0 and a.show:
             for tq in (float(x) for x in a.show.split(",")):
                 j = int(np.argmin(np.abs(rec["t"] - tq)))
@@ -343,13 +345,21 @@ def main() -> None:
             Path(a.save).mkdir(parents=True, exist_ok=True)
             np.save(Path(a.save) / f"{config}_{s}.npy", np.array([ends[v][-1] for v in ends]))
     E_ = {v: np.array(x) for v, x in ends.items()}
-    print(f"\n{config}, {len(E_['chain'])} seeds, at the last epoch: RMS of the north / east error, horizontal, "
-          "and of the difference from the chain (north)")
+    when = "the last epoch" if a.at is None else f"t = {a.at:g} s"
+    print(f"\n{config}, {len(E_['chain'])} seeds, at {when}: RMS of the error (north, east, horizontal m; tilt N/E, "
+          "heading mrad; b̂_g x/y/z °/h) and of each variant's difference from the chain")
+
+    def rms(x):
+        return np.sqrt(np.mean(x ** 2, axis=0))
+
     for v, e in E_.items():
-        d = e[:, 0] - E_["chain"][:, 0]
-        print(f"  {v:16s} N {np.sqrt(np.mean(e[:, 0] ** 2)):7.1f}  E {np.sqrt(np.mean(e[:, 1] ** 2)):7.1f}  "
-              f"horizontal {np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2)):7.1f} m   variant − chain (N) "
-              f"{np.sqrt(np.mean(d ** 2)):7.1f} m")
+        d = e - E_["chain"]
+        for lab, z in (("error", e), ("− chain", d)):
+            if v == "chain" and lab != "error":
+                continue
+            print(f"  {v:16s} {lab:8s} N {rms(z[:, 0]):7.1f} E {rms(z[:, 1]):7.1f} H {rms(np.hypot(z[:, 0], z[:, 1])):7.1f}"
+                  f"  φ {rms(z[:, 6]) * 1e3:6.2f} {rms(z[:, 7]) * 1e3:6.2f} {rms(z[:, 8]) * 1e3:6.2f}  b̂_g "
+                  + " ".join(f"{b:6.2f}" for b in np.degrees(rms(z[:, 9:12])) * 3600.0))
 
 
 if __name__ == "__main__":
