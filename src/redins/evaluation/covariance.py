@@ -297,31 +297,34 @@ def _generator(scn) -> TrajectoryGenerator:
     return gen
 
 
-def _mag_rows(q: np.ndarray, ends: np.ndarray, w: int, bn: np.ndarray) -> np.ndarray:
+def _mag_rows(q: np.ndarray, ends: np.ndarray, w: int, bn: np.ndarray, chunk: int = 4096) -> np.ndarray:
     """The magnetometer row's attitude-dependent entries averaged over the update's window
     (n, 12): dψ/d hard iron h_c = (B_N C_Ec − B_E C_Nc)/B_H² (3), then dψ/d soft-iron element
     (a, b) h_a·(Cᵀ B)_b (9), each the trapezoid mean over the truth samples ends − w … ends
-    (q (m, 4) q_b→n of the truth at its rate, w samples = the update's interval; bn NED nT).
+    (q (m, 4) q_b→n of the truth at its rate, w samples = the update's interval; bn NED nT),
+    ``chunk`` windows at a time (bounded scratch on a 5-h flight).
 
     The chain's update uses the mean of its per-sample rows over the interval
     (``ekf.mag``); in a turn the heading moves by several degrees in that second, and the
     row at the interval's end alone differs from that mean by as much."""
-    lo = int(max(0, ends.min() - w))
-    hi = int(ends.max()) + 1
-    C = quat_to_dcm_array(q[lo:hi])
     bH2 = bn[0] ** 2 + bn[1] ** 2
-    hm = (bn[0] * C[:, 1, :] - bn[1] * C[:, 0, :]) / bH2  # (m, 3)
-    bb = np.einsum("kji,j->ki", C, bn)  # Cᵀ bn
-    rows = np.concatenate([hm, (hm[:, :, None] * bb[:, None, :]).reshape(-1, 9)], axis=1)
-    cs = np.concatenate([np.zeros((1, 12)), np.cumsum(rows, axis=0)])
-    e = ends - lo
-    b = np.maximum(e - w, 0)
-    n = (e - b).astype(float)
-    # trapezoid over samples b..e: (sum b..e − (first + last)/2) / n
-    tot = cs[e + 1] - cs[b]
-    out = (tot - 0.5 * (rows[b] + rows[e])) / np.maximum(n, 1.0)[:, None]
-    out[n == 0] = rows[e[n == 0]]
-    return np.ascontiguousarray(out)
+    out = np.empty((ends.size, 12))
+    for s0 in range(0, ends.size, chunk):
+        en = ends[s0:s0 + chunk]
+        lo = int(max(0, en.min() - w))
+        C = quat_to_dcm_array(q[lo:int(en.max()) + 1])
+        hm = (bn[0] * C[:, 1, :] - bn[1] * C[:, 0, :]) / bH2  # (m, 3)
+        bb = np.einsum("kji,j->ki", C, bn)  # Cᵀ bn
+        rows = np.concatenate([hm, (hm[:, :, None] * bb[:, None, :]).reshape(-1, 9)], axis=1)
+        cs = np.concatenate([np.zeros((1, 12)), np.cumsum(rows, axis=0)])
+        e = en - lo
+        b = np.maximum(e - w, 0)
+        n = (e - b).astype(float)
+        # trapezoid over samples b..e: (sum b..e − (first + last)/2) / n
+        o = (cs[e + 1] - cs[b] - 0.5 * (rows[b] + rows[e])) / np.maximum(n, 1.0)[:, None]
+        o[n == 0] = rows[e[n == 0]]
+        out[s0:s0 + chunk] = o
+    return out
 
 
 def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 10.0) -> tuple[Trajectory, Any]:
