@@ -275,3 +275,45 @@ def test_magnetometer_row_is_the_mean_over_the_update():
     np.testing.assert_allclose(got[:, 3 + 5], h1 * bn[2], atol=3e-4 * scale * bn[2])  # (a=1, b=z)
     h_end = (bn[0] * np.sin(w * te) - bn[1] * np.cos(w * te)) / bH2
     assert np.max(np.abs(h_end - h0)) > 0.1 * scale
+
+
+@pytest.mark.slow
+def test_recursion_reproduces_the_chain_on_a_sample_path():
+    """With no IMU error the chain's error is, to first order, linear in the aids' error
+    sample paths: the analysis's recursion (the filter's transition and gains along the
+    truth, its rows, R and schedule) driven by a seed's recorded aid errors must give the
+    chain's own error, independently computed by the chain's strapdown and filter. Through
+    the aided phase of short-outage it does (docs/evaluation.md, "The cause"); at the end of
+    the outage it does only with the filter's covariance propagated with the chain's own
+    ∫fⁿ dt — the chain's gains follow its specific-force error (the non-linearity the
+    analysis cannot hold)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "covariance_path.py"
+    spec_m = importlib.util.spec_from_file_location("bench_covariance_path", path)
+    cp_mod = importlib.util.module_from_spec(spec_m)
+    spec_m.loader.exec_module(cp_mod)
+    from redins.evaluation import campaign as cpg
+    from redins.evaluation.covariance import chain_filter
+
+    import tempfile
+
+    spec = load_campaign("short-outage")
+    traj, tuned = build_trajectory(spec, "pyramid")
+    par, model, _, _ = chain_filter(spec, tuned, traj)
+    with tempfile.TemporaryDirectory() as d:
+        pre = cp_mod.no_imu_error_preset(str(tuned.preset_name), Path(d) / "zero.toml")
+        rec = cp_mod.record(load_campaign("short-outage", preset=str(pre)), tuned, cpg.canonical_config("pyramid"), 0)
+    yc = cp_mod.chain_error(rec)
+    eps = cp_mod.aid_errors(rec, traj.bn)
+    outages = [(480.0, 600.0)]
+    y_t = cp_mod.recursion(rec, traj, par, model, yc[0], eps, "truth", outages)
+    y_e = cp_mod.recursion(rec, traj, par, model, yc[0], eps, "estimate-outage", outages)
+    j = int(np.argmin(np.abs(rec["t"] - 479.8)))  # the outage's start
+    assert np.max(np.abs(y_t[j, :3] - yc[j, :3])) < 0.2  # m (errors of ~1 m)
+    assert np.max(np.abs(y_t[j, 6:8] - yc[j, 6:8])) < 0.3e-3  # tilt, rad
+    assert abs(y_t[j, 8] - yc[j, 8]) < 1.5e-3  # heading (4.7e-3 with the row at the interval's end)
+    # the outage's end: the chain's own gains reproduce it, the gains along the truth do not
+    assert abs(y_e[-1, 0] - yc[-1, 0]) < 5.0
+    assert abs(y_t[-1, 0] - yc[-1, 0]) > 30.0
