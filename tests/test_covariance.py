@@ -242,3 +242,78 @@ def test_wind_states_stay_zero_in_the_augmented_pass(monkeypatch):
     assert Pis.shape[0] == 18
     assert np.all(Pis[:, IW:IW + 2, :] == 0.0) and np.all(Pis[:, :, IW:IW + 2] == 0.0)
     assert np.all(np.abs(Pis[:, :9, :9]).max(axis=(1, 2)) > 0.0)
+
+
+def test_magnetometer_row_is_the_mean_over_the_update():
+    """The chain's heading update uses the mean of its per-sample rows over the 1-s interval
+    (``ekf.mag``), so the analysis's row (``Trajectory.hmag``) is that mean along the truth.
+    A level turn at a constant yaw rate ω: C = R_z(ψ), ψ = ωt, so dψ/d hard iron
+    h = (B_N sin ψ − B_E cos ψ, B_N cos ψ + B_E sin ψ, 0)/B_H², whose mean over
+    (t − 1, t] is closed-form; the soft-iron entries against B_D (constant in body z) are
+    h_a·B_D. Not the row at the interval's end: in this turn that differs by > 10 %."""
+    from redins.core.rotations import euler_to_quat
+    from redins.evaluation.covariance import _mag_rows
+
+    w, rate = 0.3, 10.0  # rad/s (17 °/s), truth samples per s
+    t = np.arange(0.0, 20.0 + 1e-9, 1.0 / rate)
+    q = np.array([euler_to_quat(0.0, 0.0, w * tk) for tk in t])
+    bn = np.array([19000.0, -2500.0, 45000.0])
+    bH2 = bn[0] ** 2 + bn[1] ** 2
+    ends = np.arange(10, t.size, 10)
+    got = _mag_rows(q, ends, 10, bn)
+    te = t[ends]
+    s_mean = (np.cos(w * (te - 1.0)) - np.cos(w * te)) / w  # mean of sin ψ over the second
+    c_mean = (np.sin(w * te) - np.sin(w * (te - 1.0))) / w
+    h0 = (bn[0] * s_mean - bn[1] * c_mean) / bH2
+    h1 = (bn[0] * c_mean + bn[1] * s_mean) / bH2
+    scale = math.hypot(bn[0], bn[1]) / bH2
+    # trapezoid over 10 samples: relative error ≈ (ω/rate)²/12 ≈ 8e-5
+    np.testing.assert_allclose(got[:, 0], h0, atol=3e-4 * scale)
+    np.testing.assert_allclose(got[:, 1], h1, atol=3e-4 * scale)
+    np.testing.assert_allclose(got[:, 2], 0.0, atol=1e-12 * scale)
+    np.testing.assert_allclose(got[:, 3 + 2], h0 * bn[2], atol=3e-4 * scale * bn[2])  # (a=0, b=z)
+    np.testing.assert_allclose(got[:, 3 + 5], h1 * bn[2], atol=3e-4 * scale * bn[2])  # (a=1, b=z)
+    h_end = (bn[0] * np.sin(w * te) - bn[1] * np.cos(w * te)) / bH2
+    assert np.max(np.abs(h_end - h0)) > 0.1 * scale
+
+
+@pytest.mark.slow
+def test_recursion_reproduces_the_chain_on_a_sample_path():
+    """With no IMU error the chain's error is, to first order, linear in the aids' error
+    sample paths: the analysis's recursion (the filter's transition and gains along the
+    truth, its rows, R and schedule) driven by a seed's recorded aid errors must give the
+    chain's own error, independently computed by the chain's strapdown and filter. Through
+    the aided phase of short-outage it does (docs/evaluation.md, "The cause"); at the end of
+    the outage it does only with the filter's covariance propagated with the chain's own
+    ∫fⁿ dt — the chain's gains follow its specific-force error (the non-linearity the
+    analysis cannot hold)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "covariance_path.py"
+    spec_m = importlib.util.spec_from_file_location("bench_covariance_path", path)
+    cp_mod = importlib.util.module_from_spec(spec_m)
+    spec_m.loader.exec_module(cp_mod)
+    from redins.evaluation import campaign as cpg
+    from redins.evaluation.covariance import chain_filter
+
+    import tempfile
+
+    spec = load_campaign("short-outage")
+    traj, tuned = build_trajectory(spec, "pyramid")
+    par, model, _, _ = chain_filter(spec, tuned, traj)
+    with tempfile.TemporaryDirectory() as d:
+        pre = cp_mod.no_imu_error_preset(str(tuned.preset_name), Path(d) / "zero.toml")
+        rec = cp_mod.record(load_campaign("short-outage", preset=str(pre)), tuned, cpg.canonical_config("pyramid"), 0)
+    yc = cp_mod.chain_error(rec)
+    eps = cp_mod.aid_errors(rec, traj.bn)
+    outages = [(480.0, 600.0)]
+    y_t = cp_mod.recursion(rec, traj, par, model, yc[0], eps, "truth", outages)
+    y_e = cp_mod.recursion(rec, traj, par, model, yc[0], eps, "estimate-outage", outages)
+    j = int(np.argmin(np.abs(rec["t"] - 479.8)))  # the outage's start
+    assert np.max(np.abs(y_t[j, :3] - yc[j, :3])) < 0.2  # m (errors of ~1 m)
+    assert np.max(np.abs(y_t[j, 6:8] - yc[j, 6:8])) < 0.3e-3  # tilt, rad
+    assert abs(y_t[j, 8] - yc[j, 8]) < 1.5e-3  # heading (4.7e-3 with the row at the interval's end)
+    # the outage's end: the chain's own gains reproduce it, the gains along the truth do not
+    assert abs(y_e[-1, 0] - yc[-1, 0]) < 5.0
+    assert abs(y_t[-1, 0] - yc[-1, 0]) > 30.0
