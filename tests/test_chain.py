@@ -84,6 +84,28 @@ def test_n4_isolation_by_solution_separation_with_gnss():
     assert inside / total >= 0.99
 
 
+def test_detection_only_never_isolates_by_solution_separation():
+    """FDI off (``fdi = false``: detection only, ``FdiConfig.isolate`` False) with a
+    Block 1 that still detects (``fusion = "wls"``): a 5×MDB gyro bias step that the full
+    FDI isolates by solution separation (N = 4, GNSS aiding) is reported as an alarm and
+    never excluded — and no filter snapshot is kept for a separation that cannot run."""
+    fault = {"kind": "gyro", "index": 2, "type": "bias_step", "t_start": 60.0, "magnitude": 5.0 * _mdb("gyro")}
+    got = {}
+    for name, cfg in (("full", ChainConfig()), ("detect", ChainConfig(fdi=False, fusion="wls"))):
+        sim = Simulator("short", seed=101, fast=True, faults=[fault])
+        chain = NavChain(sim.h_gyro, sim.h_accel, sim.mount, _init(sim), cfg)
+        t_prev, alarmed = 0.0, False
+        for b in sim.blocks(0.5, with_adc=False, until=100.0):
+            blk = _epoch_block(sim, b, t_prev)
+            t_prev = float(blk.t[-1])
+            chain.process(blk)
+            alarmed |= bool(chain.block1.fm_g.pending)
+        got[name] = ([(k, ev.sensor, ev.reason) for k, ev in chain.events], alarmed, len(chain._snaps))
+    assert got["full"][0] == [("gyro", 1, "solution separation")]  # the fault is isolable
+    events, alarmed, n_snaps = got["detect"]
+    assert events == [] and alarmed and n_snaps == 0
+
+
 def test_prepare_between_blocks_changes_nothing():
     """NavChain.prepare() (the real-time server's: the next block's solution-separation
     snapshot taken between blocks) gives the same solution, the same FDI events and the

@@ -208,32 +208,39 @@ def _register_compare(app: click.Group) -> None:
     @click.argument('scenario', required=False, default=DEFAULT_CAMPAIGN)
     @click.option('--runs', '-n', 'runs', type=int, default=None, help="Monte Carlo runs (seeds)")
     @click.option('--configs', default=None, help="comma list of geometries, the first is the reference: "
-                                              "orthogonal,pyramid,cone:5,dodecahedron,pyramid:alpha=35.26")
-    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="campaign directory (runs, report)")
+                                                  "orthogonal,pyramid,cone:5,dodecahedron,pyramid:alpha=35.26")
+    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True,
+                  help="campaign directory (runs, report)")
     @click.option('--preset', default=None, help="sensor preset (paper, tactical, consumer or a path)")
     @click.option('--aiding', default=None, help="aiding-sensor preset (default, low-cost or a path)")
     @click.option('--jobs', '-j', 'jobs', type=int, default=None, help="local worker processes (default: all cores)")
     @click.option('--scheduler', default=None, help="Dask scheduler address tcp://HOST:PORT")
-    @click.option('--resume', 'resume', is_flag=True, default=False, help="keep the runs already in --out and compute the rest")
+    @click.option('--resume', 'resume', is_flag=True, default=False,
+                  help="keep the runs already in --out and compute the rest")
     @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace a previous campaign in --out")
     @click.option('--first-seed', type=int, default=None, help="seed of run 0 (run i uses first_seed + i)")
     @click.option('--duration', type=float, default=None, help="navigate only the first DURATION seconds")
     @click.option('--series-dt', type=float, default=None, help="spacing of the stored error series, s")
-    @click.option('--no-report', 'no_report', is_flag=True, default=False, help="only run (render later with `redins report`)")
-    @click.option('--target-ci', 'target_ci', type=float, default=None, help="add runs in batches until every headline ratio's interval half-width is "
-            "≤ this (--runs: the first batch); resumable with --resume")
+    @click.option('--no-report', 'no_report', is_flag=True, default=False,
+                  help="only run (render later with `redins report`)")
+    @click.option('--target-ci', 'target_ci', type=float, default=None,
+                  help="add runs in batches until every headline ratio's interval half-width is "
+                       "≤ this (--runs: the first batch); resumable with --resume")
     @click.option('--max-runs', 'max_runs', type=int, default=None, help="run limit of --target-ci (default 400)")
-    @click.option('--summary', 'summary', type=click.Path(path_type=Path), default=None, help="also write the Markdown summary fragment "
-                                               "(see `redins report --summary`)")
-    @click.option('--target-rows', 'target_rows', default=None, help="rows --target-ci must resolve (default geographic,horizontal,rollpitch,"
-            "ground_speed; also heading, altitude, baro)")
+    @click.option('--summary', 'summary', type=click.Path(path_type=Path), default=None,
+                  help="also write the Markdown summary fragment "
+                       "(see `redins report --summary`)")
+    @click.option('--target-rows', 'target_rows', default=None,
+                  help="rows --target-ci must resolve (default geographic,horizontal,rollpitch,"
+                       "ground_speed; also heading, altitude, baro)")
     def compare(
         scenario, runs, configs, out, preset, aiding, jobs, scheduler, resume, overwrite,
         first_seed, duration, series_dt, no_report, target_ci, max_runs, summary, target_rows,
     ) -> None:
         """Monte Carlo comparison of sensor configurations: Table 1 and Figures 6-8.
 
-        SCENARIO: campaign (paper-outage, paper-gnss, paper-ahrs, free-inertial, short-outage) or a campaign TOML path"""
+        SCENARIO: campaign (paper-outage, paper-gnss, paper-ahrs, free-inertial, short-outage) or a
+        campaign TOML path"""
         from redins.core.errors import ConfigError
         from redins.evaluation.report import PARAMETERS
 
@@ -257,10 +264,12 @@ def _register_report(app: click.Group) -> None:
 
     @app.command("report")
     @click.argument('directory', type=click.Path(path_type=Path))
-    @click.option('--summary', 'summary', type=click.Path(path_type=Path), default=None, help="also write the Markdown fragment README "
-                                               "and docs/evaluation.md quote to this file")
-    @click.option('--into', 'into', type=click.Path(path_type=Path), multiple=True, help="put the fragment between the "
-                                                  "redins-summary markers of this file (repeatable)")
+    @click.option('--summary', 'summary', type=click.Path(path_type=Path), default=None,
+                  help="also write the Markdown fragment README "
+                       "and docs/evaluation.md quote to this file")
+    @click.option('--into', 'into', type=click.Path(path_type=Path), multiple=True,
+                  help="put the fragment between the "
+                       "redins-summary markers of this file (repeatable)")
     def report(directory, summary, into) -> None:
         """Re-render a campaign's report (index.html, table1.md, figures) from its run files.
 
@@ -300,17 +309,21 @@ def _register_sweep(app: click.Group) -> None:
 
     @app.command("sweep")
     @click.argument('scenario', required=False, default="short-outage")
-    @click.option('--runs', '-n', 'runs', type=int, default=30, show_default=True, help="Monte Carlo runs per sensor grade")
+    @click.option('--runs', '-n', 'runs', type=int, default=30, show_default=True,
+                  help="Monte Carlo runs per sensor grade")
     @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="sweep directory")
-    @click.option('--alphas', default="20,25,28.7,30,35.26,40,45,50", show_default=True, help="pyramid elevations α, deg")
+    @click.option('--alphas', default="20,25,28.7,30,35.26,40,45,50", show_default=True,
+                  help="pyramid elevations α, deg")
     @click.option('--ns', default="3,4,5,6,7,8", show_default=True, help="cone sizes N (at the isotropic α = 35.26°)")
     @click.option('--presets', default="paper,tactical,consumer", show_default=True, help="sensor grades (presets)")
     @click.option('--jobs', '-j', 'jobs', type=int, default=None, help="local worker processes")
     @click.option('--scheduler', default=None, help="Dask scheduler address tcp://HOST:PORT")
     @click.option('--resume', 'resume', is_flag=True, default=False, help="keep finished runs")
-    @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace previous sweep campaigns in --out")
-    @click.option('--method', 'method', default="montecarlo", show_default=True, help="montecarlo (the chain's runs) or covariance "
-                                   "(the linear covariance analysis, docs/covariance.md)")
+    @click.option('--overwrite', 'overwrite', is_flag=True, default=False,
+                  help="replace previous sweep campaigns in --out")
+    @click.option('--method', 'method', default="montecarlo", show_default=True,
+                  help="montecarlo (the chain's runs) or covariance "
+                       "(the linear covariance analysis, docs/covariance.md)")
     def sweep(scenario, runs, out, alphas, ns, presets, jobs, scheduler, resume, overwrite, method) -> None:
         """The same metrics across α (pyramid), N (cone) and sensor grade, drawn as curves.
 
@@ -356,11 +369,13 @@ def _register_sweep(app: click.Group) -> None:
 
 def register_paper_fit(app: click.Group) -> None:
     @app.command("paper-fit")
-    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="directory: one campaign per scale, the fit, paper-fit.md")
-    @click.option('--scales', default="0.25,0.5,1", show_default=True, help="sensor-grade scales of the grid (error figures × s)")
+    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True,
+                  help="directory: one campaign per scale, the fit, paper-fit.md")
+    @click.option('--scales', default="0.25,0.5,1", show_default=True,
+                  help="sensor-grade scales of the grid (error figures × s)")
     @click.option('--runs', '-n', 'runs', type=int, default=12, show_default=True, help="Monte Carlo runs per scale")
     @click.option('--confirm-runs', type=int, default=None, help="runs of the confirmation campaign at the fitted "
-                                                   "knobs (default --runs; 0: none)")
+                                                                 "knobs (default --runs; 0: none)")
     @click.option('--preset', default="paper", show_default=True, help="sensor preset to scale")
     @click.option('--jobs', '-j', 'jobs', type=int, default=None, help="local worker processes")
     @click.option('--resume', 'resume', is_flag=True, default=False, help="keep finished runs")

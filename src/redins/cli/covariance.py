@@ -178,15 +178,19 @@ def register(app: click.Group) -> None:
     @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="output directory")
     @click.option('--preset', default=None, help="sensor preset")
     @click.option('--aiding', default=None, help="aiding-sensor preset")
-    @click.option('--mc', 'mc', type=click.Path(path_type=Path), default=None, help="a `redins compare` directory of the same campaign: "
-                                          "compare with its Monte Carlo (mc_compare.md)")
-    @click.option('--common-mode-dph', type=float, default=0.0, show_default=True, help="what-if: a gyro drift shared by all modules, 1σ °/h")
-    @click.option('--common-mode-ug', type=float, default=0.0, show_default=True, help="what-if: an accelerometer bias shared by all modules, 1σ µg")
+    @click.option('--mc', 'mc', type=click.Path(path_type=Path), default=None,
+                  help="a `redins compare` directory of the same campaign: "
+                       "compare with its Monte Carlo (mc_compare.md)")
+    @click.option('--common-mode-dph', type=float, default=0.0, show_default=True,
+                  help="what-if: a gyro drift shared by all modules, 1σ °/h")
+    @click.option('--common-mode-ug', type=float, default=0.0, show_default=True,
+                  help="what-if: an accelerometer bias shared by all modules, 1σ µg")
     @click.option('--common-mode-tau', type=float, default=1800.0, show_default=True, help="its correlation time, s")
     @click.option('--total', 'total', is_flag=True, default=False, help="also run every source in one augmented pass "
-                                   "(checks the superposition)")
-    @click.option('--flicker-per-decade', type=int, default=1, show_default=True, help="Gauss-Markov components per decade of the flicker bias "
-                                               "instability (the simulator: 3)")
+                                                                        "(checks the superposition)")
+    @click.option('--flicker-per-decade', type=int, default=1, show_default=True,
+                  help="Gauss-Markov components per decade of the flicker bias "
+                       "instability (the simulator: 3)")
     @click.option('--no-plots', 'no_plots', is_flag=True, default=False, help="tables only")
     def covariance(
         scenario, configs, out, preset, aiding, mc, common_mode_dph, common_mode_ug,

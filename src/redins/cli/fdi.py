@@ -9,16 +9,22 @@ import click
 
 def register(app: click.Group) -> None:
     @app.command("fdi-campaign")
-    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="output directory (runs.csv, summary.md, fdi-campaign.png)")
-    @click.option('--configs', default="pyramid,orthogonal,cone:5,cone:6", show_default=True, help="geometries, comma list")
-    @click.option('--paths', default="adc", show_default=True, help="input paths: adc (epochs, as redins nav), bus (sensor-bus packets)")
+    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True,
+                  help="output directory (runs.csv, summary.md, fdi-campaign.png)")
+    @click.option('--configs', default="pyramid,orthogonal,cone:5,cone:6", show_default=True,
+                  help="geometries, comma list")
+    @click.option('--paths', default="adc", show_default=True,
+                  help="input paths: adc (epochs, as redins nav), bus (sensor-bus packets)")
     @click.option('--bus-configs', default="pyramid", show_default=True, help="geometries also run on the bus path")
     @click.option('--phases', default=None, help="phases (default all: parked,takeoff,climb,turn,cruise,landing)")
     @click.option('--faults', default=None, help="fault names (default all of redins.evaluation.fdi_campaign.FAULTS)")
-    @click.option('--seeds', type=click.IntRange(min=1, max=None), default=1, show_default=True, help="seeds per fault case")
-    @click.option('--every-phase/--no-every-phase', 'every_phase', default=False, help="each fault at every phase (default: every other phase, "
-                                         "alternating gyro/accel: half the runs)")
-    @click.option('--clean-seeds', type=click.IntRange(min=0, max=None), default=3, show_default=True, help="fault-free runs per geometry and path")
+    @click.option('--seeds', type=click.IntRange(min=1, max=None), default=1, show_default=True,
+                  help="seeds per fault case")
+    @click.option('--every-phase/--no-every-phase', 'every_phase', default=False,
+                  help="each fault at every phase (default: every other phase, "
+                       "alternating gyro/accel: half the runs)")
+    @click.option('--clean-seeds', type=click.IntRange(min=0, max=None), default=3, show_default=True,
+                  help="fault-free runs per geometry and path")
     @click.option('--jobs', type=click.IntRange(min=1, max=None), default=2, show_default=True, help="worker processes")
     @click.option('--overwrite/--no-overwrite', 'overwrite', default=False, help="replace an existing summary in OUT")
     def fdi_campaign(

@@ -125,10 +125,14 @@ def _print_figures(con: Any, title: str, H: Any, sigma: float, pfa: float, pmd: 
 @click.option('--alpha', 'alpha', type=float, default=None, help="elevation α [deg] (pyramid, cone)")
 @click.option('--beta', 'beta', type=float, default=None, help="azimuth β [deg] (pyramid)")
 @click.option('--n', 'n', type=int, default=None, help="number of axes (cone)")
-@click.option('--sidecar', 'sidecar', type=click.Path(path_type=Path), default=None, help="TOML sidecar: show its [geometry] gyro and accel axes")
-@click.option('--sigma', 'sigma', type=float, default=1.0, show_default=True, help="per-sensor noise σ for the MDB (any unit; MDB in the same unit)")
-@click.option('--pfa', 'pfa', type=float, default=1e-3, show_default=True, help="false-alarm probability of the χ² parity test")
-@click.option('--pmd', 'pmd', type=float, default=1e-3, show_default=True, help="missed-detection probability defining the MDB")
+@click.option('--sidecar', 'sidecar', type=click.Path(path_type=Path), default=None,
+              help="TOML sidecar: show its [geometry] gyro and accel axes")
+@click.option('--sigma', 'sigma', type=float, default=1.0, show_default=True,
+              help="per-sensor noise σ for the MDB (any unit; MDB in the same unit)")
+@click.option('--pfa', 'pfa', type=float, default=1e-3, show_default=True,
+              help="false-alarm probability of the χ² parity test")
+@click.option('--pmd', 'pmd', type=float, default=1e-3, show_default=True,
+              help="missed-detection probability defining the MDB")
 @click.option('--failures/--no-failures', 'failures', default=True, help="print the after-failure table")
 def show(specs, alpha, beta, n, sidecar, sigma, pfa, pmd, failures) -> None:
     """Axes and figures of merit of one or more geometries (and of a sidecar's).
@@ -192,12 +196,15 @@ def compare(specs, sigma, pfa, pmd) -> None:
 
 @geometry_app.command("optimize")
 @click.option('--n', 'n', type=int, default=4, show_default=True, help="number of axes")
-@click.option('--criterion', 'criterion', default="isotropy", show_default=True, help="isotropy | horizontal | detectability | failsafe")
+@click.option('--criterion', 'criterion', default="isotropy", show_default=True,
+              help="isotropy | horizontal | detectability | failsafe")
 @click.option('--family', 'family', default="cone", show_default=True, help="pyramid | cone | free")
 @click.option('--weights', 'weights', default="1,1,0.25", show_default=True, help="x,y,z weights of 'horizontal'")
 @click.option('--beta', 'beta', type=float, default=None, help="fix the pyramid's β [deg]")
-@click.option('--pfa', 'pfa', type=float, default=1e-3, show_default=True, help="false-alarm probability ('detectability')")
-@click.option('--pmd', 'pmd', type=float, default=1e-3, show_default=True, help="missed-detection probability ('detectability')")
+@click.option('--pfa', 'pfa', type=float, default=1e-3, show_default=True,
+              help="false-alarm probability ('detectability')")
+@click.option('--pmd', 'pmd', type=float, default=1e-3, show_default=True,
+              help="missed-detection probability ('detectability')")
 @click.option('--starts', 'starts', type=int, default=8, show_default=True, help="random starts (family 'free')")
 @click.option('--seed', 'seed', type=int, default=0, show_default=True, help="seed of the random starts")
 def optimize_cmd(n, criterion, family, weights, beta, pfa, pmd, starts, seed) -> None:

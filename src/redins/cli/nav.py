@@ -426,7 +426,8 @@ def _parse_aids(aid: str | None) -> tuple[str, ...] | None:
 def register(app: click.Group) -> None:
     @app.command("nav")
     @click.argument('log', type=click.Path(path_type=Path))
-    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="output table (.csv or .parquet)")
+    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True,
+                  help="output table (.csv or .parquet)")
     @click.option('--sidecar', type=click.Path(path_type=Path), default=None, help="sidecar TOML (default: LOG.toml)")
     @click.option('--geometry', default=None, help="geometry of gyros and accels, e.g. pyramid, orthogonal")
     @click.option('--gyro-geometry', default=None, help="gyro geometry (overrides --geometry)")
@@ -441,29 +442,36 @@ def register(app: click.Group) -> None:
     @click.option('--pitch', type=float, default=None, help="initial pitch, deg")
     @click.option('--heading', type=float, default=None, help="initial heading, deg")
     @click.option('--align/--no-align', 'align', default=False, help="align attitude from the first seconds of data")
-    @click.option('--aid', default=None, help="aids to use: comma list of baro,mag,gnss,airspeed,level (accelerometer levelling) or 'none' (default: all present; levelling when there is no GNSS)")
-    @click.option('--fdi/--no-fdi', 'fdi', default=None, help="fault detection, isolation and "
-                                           "reconfiguration (default: on, or the sidecar's [nav] fdi)")
+    @click.option('--aid', default=None,
+                  help="aids to use: comma list of baro,mag,gnss,airspeed,level (accelerometer levelling) "
+                       "or 'none' (default: all present; levelling when there is no GNSS)")
+    @click.option('--fdi/--no-fdi', 'fdi', default=None,
+                  help="fault detection, isolation and "
+                       "reconfiguration (default: on, or the sidecar's [nav] fdi)")
     @click.option('--fusion', default=None, help="Block 1 fusion: ls, wls or kalman")
     @click.option('--preset', default=None, help="sensor preset whose figures tune the filter and FDI")
     @click.option('--filter', 'filter', default=None, help="auto, ekf or strapdown")
-    @click.option('--mapping', type=click.Path(path_type=Path), default=None, help="column-mapping TOML of a CSV/Parquet of another "
-                                               "layout (default: LOG.mapping.toml next to the log)")
-    @click.option('--gnss-sigma-h', type=float, default=None, help="GNSS horizontal position noise 1σ, m "
-                                                     "(default: the gnss_hacc column, the sidecar's [gnss], "
-                                                     "else estimated from the data)")
+    @click.option('--mapping', type=click.Path(path_type=Path), default=None,
+                  help="column-mapping TOML of a CSV/Parquet of another "
+                       "layout (default: LOG.mapping.toml next to the log)")
+    @click.option('--gnss-sigma-h', type=float, default=None,
+                  help="GNSS horizontal position noise 1σ, m "
+                       "(default: the gnss_hacc column, the sidecar's [gnss], "
+                       "else estimated from the data)")
     @click.option('--gnss-sigma-v', type=float, default=None, help="GNSS vertical position noise 1σ, m")
     @click.option('--gnss-sigma-vel', type=float, default=None, help="GNSS velocity noise 1σ per axis, m/s")
     @click.option('--baro-sigma', type=float, default=None, help="barometric altitude noise 1σ, m")
     @click.option('--mag-sigma', type=float, default=None, help="magnetometer noise 1σ per axis, µT")
     @click.option('--airspeed-sigma', type=float, default=None, help="airspeed noise 1σ, m/s")
     @click.option('--date', default=None, help="date of the log for the magnetic model (ISO date or "
-                                           "decimal year; default: the log's UTC time where it has one)")
-    @click.option('--unit-checks/--no-unit-checks', 'unit_checks', default=True, help="refuse numbers that look like a wrong unit (ms/µs time, deg/s, "
-                                         "g, lat/lon in radians, gauss, hPa)")
+                                               "decimal year; default: the log's UTC time where it has one)")
+    @click.option('--unit-checks/--no-unit-checks', 'unit_checks', default=True,
+                  help="refuse numbers that look like a wrong unit (ms/µs time, deg/s, "
+                       "g, lat/lon in radians, gauss, hPa)")
     @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace an existing --out file")
-    @click.option('--max-gap', 'max_gap', type=float, default=MAX_GAP_S, show_default=True, help="largest time step integrated over, s "
-                                      "(longer gaps: the chain restarts after them, with a note)")
+    @click.option('--max-gap', 'max_gap', type=float, default=MAX_GAP_S, show_default=True,
+                  help="largest time step integrated over, s "
+                       "(longer gaps: the chain restarts after them, with a note)")
     def nav(
         log, out, sidecar, geometry, gyro_geometry, accel_geometry, alpha, beta, mounting, lat, lon,
         alt, roll, pitch, heading, align, aid, fdi, fusion, preset, filter, mapping, gnss_sigma_h,

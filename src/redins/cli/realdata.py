@@ -158,23 +158,29 @@ def _register_compare_ref(app: click.Group) -> None:
 
     @app.command("compare-ref")
     @click.argument('log', type=click.Path(path_type=Path))
-    @click.option('--out-dir', '-o', 'out_dir', type=click.Path(path_type=Path), default=Path("compare"), show_default=True, help="directory for the outputs")
+    @click.option('--out-dir', '-o', 'out_dir', type=click.Path(path_type=Path), default=Path("compare"),
+                  show_default=True,
+                  help="directory for the outputs")
     @click.option('--source', default=None, help=_READER_HELP)
     @click.option('--lat', type=float, default=None, help="position when the log has none, deg")
     @click.option('--lon', type=float, default=None, help="longitude, deg")
     @click.option('--alt', type=float, default=None, help="altitude, m")
     @click.option('--initial', default=None, help="initial attitude: level (static levelling + magnetic "
-                                              "heading, default) or reference (the log's first sample)")
-    @click.option('--stationary-aid/--no-stationary-aid', 'stationary_aid', default=None, help="without GNSS: pseudo-position fixes at the start point, "
-                                                      "for a log known to be static (default off: attitude and "
-                                                      "heading reference with accelerometer levelling)")
+                                                  "heading, default) or reference (the log's first sample)")
+    @click.option('--stationary-aid/--no-stationary-aid', 'stationary_aid', default=None,
+                  help="without GNSS: pseudo-position fixes at the start point, "
+                       "for a log known to be static (default off: attitude and "
+                       "heading reference with accelerometer levelling)")
     @click.option('--rate', type=float, default=None, help="epoch rate of the resampled log, Hz")
     @click.option('--preset', default=None, help="sensor preset tuning the filter (default consumer)")
-    @click.option('--px4-cal/--no-px4-cal', 'px4_calibration', default=None, help="apply PX4's CAL_* to raw instances (default on)")
+    @click.option('--px4-cal/--no-px4-cal', 'px4_calibration', default=None,
+                  help="apply PX4's CAL_* to raw instances (default on)")
     @click.option('--aid', default=None, help="aids: comma list of baro,mag,gnss,airspeed,level or 'none'")
     @click.option('--t-from', type=float, default=None, help="compare from this time on, s")
-    @click.option('--sidecar', type=click.Path(path_type=Path), default=None, help="sidecar TOML overriding the derived one")
-    @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace the outputs of an earlier run in --out-dir")
+    @click.option('--sidecar', type=click.Path(path_type=Path), default=None,
+                  help="sidecar TOML overriding the derived one")
+    @click.option('--overwrite', 'overwrite', is_flag=True, default=False,
+                  help="replace the outputs of an earlier run in --out-dir")
     def compare_ref(
         log, out_dir, source, lat, lon, alt, initial, stationary_aid, rate, preset, px4_calibration,
         aid, t_from, sidecar, overwrite,
@@ -211,15 +217,20 @@ def _register_allan(app: click.Group) -> None:
 
     @app.command("allan")
     @click.argument('log', type=click.Path(path_type=Path))
-    @click.option('--out-dir', '-o', 'out_dir', type=click.Path(path_type=Path), default=Path("allan"), show_default=True, help="directory for the outputs")
+    @click.option('--out-dir', '-o', 'out_dir', type=click.Path(path_type=Path), default=Path("allan"),
+                  show_default=True,
+                  help="directory for the outputs")
     @click.option('--t-start', type=float, default=None, help="use data from this time, s")
     @click.option('--t-end', type=float, default=None, help="use data up to this time, s")
-    @click.option('--preset-out', type=click.Path(path_type=Path), default=None, help="write a sensor preset TOML with the measured noise")
-    @click.option('--base', default="consumer", show_default=True, help="preset supplying the fields the Allan fit does not measure")
+    @click.option('--preset-out', type=click.Path(path_type=Path), default=None,
+                  help="write a sensor preset TOML with the measured noise")
+    @click.option('--base', default="consumer", show_default=True,
+                  help="preset supplying the fields the Allan fit does not measure")
     @click.option('--source', default=None, help=_READER_HELP)
     @click.option('--tau-min', type=float, default=None, help="fit from this τ, s (default 5 epochs)")
     @click.option('--tau-max', type=float, default=None, help="fit up to this τ, s (default T/10)")
-    @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace existing outputs (figure, table, preset)")
+    @click.option('--overwrite', 'overwrite', is_flag=True, default=False,
+                  help="replace existing outputs (figure, table, preset)")
     def allan(log, out_dir, t_start, t_end, preset_out, base, source, tau_min, tau_max, overwrite) -> None:
         """Allan deviation per sensor, fitted noise terms, log-log plot, preset export.
 
@@ -289,15 +300,19 @@ def _register_calibrate(app: click.Group) -> None:
 
     @app.command("calibrate")
     @click.argument('log', type=click.Path(path_type=Path))
-    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="calibration TOML to write (the schema of nav/preprocess.py)")
+    @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True,
+                  help="calibration TOML to write (the schema of nav/preprocess.py)")
     @click.option('--lat', type=float, default=None, help="latitude, deg (default: the log's initial state)")
     @click.option('--alt', type=float, default=None, help="altitude, m")
     @click.option('--gravity', type=float, default=None, help="local gravity, m/s² (default: WGS84 normal gravity)")
-    @click.option('--rotation-deg', type=float, default=360.0, show_default=True, help="known angle of the turns about the vertical, deg")
-    @click.option('--gauge', default="nominal", show_default=True, help="attitude gauge: nominal (no net rotation of the axis set) or "
-                                  "triad (axis 1 nominal, axis 2 in its nominal plane)")
+    @click.option('--rotation-deg', type=float, default=360.0, show_default=True,
+                  help="known angle of the turns about the vertical, deg")
+    @click.option('--gauge', default="nominal", show_default=True,
+                  help="attitude gauge: nominal (no net rotation of the axis set) or "
+                       "triad (axis 1 nominal, axis 2 in its nominal plane)")
     @click.option('--min-static', type=float, default=5.0, show_default=True, help="minimum static window, s")
-    @click.option('--still-rate', type=float, default=0.01, show_default=True, help="rate below which the block is at rest, rad/s")
+    @click.option('--still-rate', type=float, default=0.01, show_default=True,
+                  help="rate below which the block is at rest, rad/s")
     @click.option('--no-gyros/--no-no-gyros', 'no_gyros', default=False, help="calibrate the accelerometers only")
     @click.option('--source', default=None, help=_READER_HELP)
     @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace an existing --out file")

@@ -85,21 +85,22 @@ def _setup_logging(quiet: bool) -> None:
     logging.getLogger("redins.serve.health").setLevel(logging.WARNING if quiet else logging.INFO)
 
 
-@click.option('--config', '-c', 'config', type=click.Path(path_type=Path), default=None, help="serve TOML with the tables server, "
-                                          "outputs, geometry, initial, nav (docs/server.md)")
+@click.option('--config', '-c', 'config', type=click.Path(path_type=Path), default=None,
+              help="serve TOML with the tables server, "
+                   "outputs, geometry, initial, nav (docs/server.md)")
 @click.option('--listen', default=None, help="sensor-bus input udp:HOST:PORT (default 127.0.0.1:14660)")
 @click.option('--nav', 'nav', multiple=True, help="binary navigation packets to udp:HOST:PORT "
-                                            "(repeatable)")
+                                                  "(repeatable)")
 @click.option('--mavlink', 'mavlink', multiple=True, help="MAVLink 2 to udp:HOST:PORT (repeatable)")
 @click.option('--nmea', 'nmea', multiple=True, help="NMEA 0183 to udp:HOST:PORT (repeatable)")
 @click.option('--output', 'output', multiple=True, help="KIND=udp:HOST:PORT: a destination of any "
-                                               "registered output kind at its default rates (repeatable)")
+                                                        "registered output kind at its default rates (repeatable)")
 @click.option('--nav-rate', type=float, default=None, help="binary packet rate of --nav destinations, Hz "
-                                             "(default every epoch)")
+                                                           "(default every epoch)")
 @click.option('--mavlink-rate', multiple=True, help="MAVLink rate NAME=HZ for --mavlink "
-                                                     "destinations (repeatable, 0 disables)")
+                                                    "destinations (repeatable, 0 disables)")
 @click.option('--nmea-rate', multiple=True, help="NMEA rate NAME=HZ for --nmea destinations "
-                                                  "(repeatable, 0 disables)")
+                                                 "(repeatable, 0 disables)")
 @click.option('--system-id', type=int, default=1, show_default=True, help="MAVLink system id of --mavlink destinations")
 @click.option('--component-id', type=int, default=None, help="MAVLink component id (default 197)")
 @click.option('--geometry', default=None, help="geometry of gyros and accels, e.g. pyramid")
@@ -114,20 +115,24 @@ def _setup_logging(quiet: bool) -> None:
 @click.option('--heading', type=float, default=None, help="initial heading, deg")
 @click.option('--preset', default=None, help="sensor preset of the block (ADC scale, filter tuning)")
 @click.option('--aid', default=None, help="aids: comma list of baro,mag,gnss,airspeed or 'none' "
-                                      "(default all)")
+                                          "(default all)")
 @click.option('--simulated/--no-simulated', 'simulated', default=False, help="set the SIMULATED status bit")
 @click.option('--nice', type=int, default=None, help="nice value of the service (lower = higher CPU "
-                                       "priority; negative needs CAP_SYS_NICE)")
-@click.option('--realtime', 'realtime', type=int, default=None, help="run under SCHED_FIFO at this "
-                                           "priority (1-99; needs CAP_SYS_NICE or RLIMIT_RTPRIO)")
-@click.option('--cpu-latency-us', 'cpu_latency_us', type=int, default=None, help="hold a CPU wake-up "
-                                                 "latency request (µs, Linux PM QoS) while serving; 0 = "
-                                                 "idle CPUs poll instead of halting (needs root)")
+                                                     "priority; negative needs CAP_SYS_NICE)")
+@click.option('--realtime', 'realtime', type=int, default=None,
+              help="run under SCHED_FIFO at this "
+                   "priority (1-99; needs CAP_SYS_NICE or RLIMIT_RTPRIO)")
+@click.option('--cpu-latency-us', 'cpu_latency_us', type=int, default=None,
+              help="hold a CPU wake-up "
+                   "latency request (µs, Linux PM QoS) while serving; 0 = "
+                   "idle CPUs poll instead of halting (needs root)")
 @click.option('--exit-after', type=float, default=None, help="stop after this many seconds")
 @click.option('--idle-exit', type=float, default=None, help="stop after this many seconds without input "
-                                              "(once input has started)")
-@click.option('--stats-json', type=click.Path(path_type=Path), default=None, help="write the final counters as JSON here")
-@click.option('--quiet/--no-quiet', 'quiet', default=False, help="no per-second health line (start, stop and errors only)")
+                                                            "(once input has started)")
+@click.option('--stats-json', type=click.Path(path_type=Path), default=None,
+              help="write the final counters as JSON here")
+@click.option('--quiet/--no-quiet', 'quiet', default=False,
+              help="no per-second health line (start, stop and errors only)")
 @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace an existing --stats-json file")
 def serve(
     config, listen, nav, mavlink, nmea, output, nav_rate, mavlink_rate, nmea_rate, system_id,
@@ -176,32 +181,40 @@ def serve(
 
 @click.argument('scenario', required=False, default="short")
 @click.option('--to', 'to', default="127.0.0.1:14660", show_default=True, help="navigation computer udp:HOST:PORT")
-@click.option('--speed', type=float, default=1.0, show_default=True, help="1 = real time, X = X times faster, 0 = as fast as possible")
+@click.option('--speed', type=float, default=1.0, show_default=True,
+              help="1 = real time, X = X times faster, 0 = as fast as possible")
 @click.option('--seed', type=int, default=0, show_default=True, help="seed of the simulation")
 @click.option('--duration', type=float, default=None, help="emulate only the first DURATION seconds of flight")
 @click.option('--preset', default=None, help="sensor preset (default: the scenario's)")
 @click.option('--geometry', 'geometry', default=None, help="geometry of gyros and accels")
 @click.option('--fault', multiple=True, help="extra sensor fault kind:index:type:t_start"
-                                              "[:magnitude[:t_end]] or JSON (repeatable)")
+                                             "[:magnitude[:t_end]] or JSON (repeatable)")
 @click.option('--loss', type=float, default=0.0, show_default=True, help="probability that a packet is lost")
-@click.option('--corrupt', type=float, default=0.0, show_default=True, help="probability that a packet has one bit flipped")
+@click.option('--corrupt', type=float, default=0.0, show_default=True,
+              help="probability that a packet has one bit flipped")
 @click.option('--duplicate', type=float, default=0.0, show_default=True, help="probability that a packet is sent twice")
-@click.option('--reorder', type=float, default=0.0, show_default=True, help="probability that a packet comes after the next of its type")
+@click.option('--reorder', type=float, default=0.0, show_default=True,
+              help="probability that a packet comes after the next of its type")
 @click.option('--restart-at', type=float, default=None, help="sensor-unit restart at this flight time, s")
 @click.option('--impair-seed', type=int, default=0, show_default=True, help="seed of the impairments")
-@click.option('--batch', type=int, default=1, show_default=True, help="IMU samples per datagram, aligned on the ADC counter (1 = one "
-                              "datagram per sample; 10 = one per 10 ms epoch at 1 kHz)")
+@click.option('--batch', type=int, default=1, show_default=True,
+              help="IMU samples per datagram, aligned on the ADC counter (1 = one "
+                   "datagram per sample; 10 = one per 10 ms epoch at 1 kHz)")
 @click.option('--max-datagram', type=int, default=1472, show_default=True, help="datagram size limit, bytes")
-@click.option('--write-config', type=click.Path(path_type=Path), default=None, help="write the serve TOML (tables geometry, "
-                                                "initial, nav) of this block and exit")
-@click.option('--stats-json', type=click.Path(path_type=Path), default=None, help="write what was sent and injected as JSON here")
+@click.option('--write-config', type=click.Path(path_type=Path), default=None,
+              help="write the serve TOML (tables geometry, "
+                   "initial, nav) of this block and exit")
+@click.option('--stats-json', type=click.Path(path_type=Path), default=None,
+              help="write what was sent and injected as JSON here")
 @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace an existing --write-config or "
-                                   "--stats-json file")
-@click.option('--auth', 'auth', is_flag=True, default=False, help="with --write-config: authenticated frames, a new "
-                              "random key written into the config ([server] auth_key)")
-@click.option('--auth-key-file', 'auth_key_file', type=click.Path(path_type=Path), default=None, help="send authenticated frames "
-                                                 "with the key of this serve TOML ([server] auth_key) or "
-                                                 "file of hex digits")
+                                                                            "--stats-json file")
+@click.option('--auth', 'auth', is_flag=True, default=False,
+              help="with --write-config: authenticated frames, a new "
+                   "random key written into the config ([server] auth_key)")
+@click.option('--auth-key-file', 'auth_key_file', type=click.Path(path_type=Path), default=None,
+              help="send authenticated frames "
+                   "with the key of this serve TOML ([server] auth_key) or "
+                   "file of hex digits")
 def emulate(
     scenario, to, speed, seed, duration, preset, geometry, fault, loss, corrupt, duplicate, reorder,
     restart_at, impair_seed, batch, max_datagram, write_config, stats_json, overwrite, auth,

@@ -12,15 +12,19 @@ def register(app: click.Group) -> None:
     @click.argument('scenario', required=False, default="paper")
     @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True, help="output directory")
     @click.option('--seed', type=int, default=0, show_default=True, help="seed of every random draw")
-    @click.option('--config', default=None, help="sensor geometry for gyros and accels: pyramid (default "
-                                             "of the scenario), orthogonal, cone:5, dodecahedron, pyramid:alpha=35.26")
+    @click.option('--config', default=None,
+                  help="sensor geometry for gyros and accels: pyramid (default "
+                       "of the scenario), orthogonal, cone:5, dodecahedron, pyramid:alpha=35.26")
     @click.option('--preset', default=None, help="sensor preset (paper, tactical, consumer or a path)")
-    @click.option('--fast/--no-fast', 'fast', default=False, help="averaged fast path (no ADC samples; statistically equivalent epochs)")
-    @click.option('--ideal/--no-ideal', 'ideal', default=False, help="perfect inertial sensors (no errors, no quantisation)")
+    @click.option('--fast/--no-fast', 'fast', default=False,
+                  help="averaged fast path (no ADC samples; statistically equivalent epochs)")
+    @click.option('--ideal/--no-ideal', 'ideal', default=False,
+                  help="perfect inertial sensors (no errors, no quantisation)")
     @click.option('--csv/--no-csv', 'csv', default=False, help="write CSV instead of Parquet")
     @click.option('--no-adc/--no-no-adc', 'no_adc', default=False, help="do not write the raw ADC samples")
     @click.option('--duration', type=float, default=None, help="simulate only the first DURATION seconds")
-    @click.option('--overwrite', 'overwrite', is_flag=True, default=False, help="replace the files of an earlier simulation in --out")
+    @click.option('--overwrite', 'overwrite', is_flag=True, default=False,
+                  help="replace the files of an earlier simulation in --out")
     def simulate(scenario, out, seed, config, preset, fast, ideal, csv, no_adc, duration, overwrite) -> None:
         """Simulate a scenario: truth, sensor log (generic schema + sidecar) and raw ADC counts.
 

@@ -905,8 +905,8 @@ class NavChain:
         if self.ekf is None or self.block1 is None or not self._snaps:
             return
         for kind, fm in (("gyro", self.block1.fm_g), ("accel", self.block1.fm_a)):
-            if not fm.pending or fm.n_active != 4:
-                continue
+            if not fm.cfg.isolate or not fm.pending or fm.n_active != 4:
+                continue  # (detection only: an alarm is reported, never isolated)
             onset = fm.pending_onset_t
             if not math.isfinite(onset):
                 continue
@@ -945,7 +945,12 @@ class NavChain:
     # ---- the chain -------------------------------------------------------------------
 
     def _separating(self) -> bool:
-        return self.block1 is not None and min(self.h_gyro.shape[0], self.h_accel.shape[0]) <= 4
+        """Solution separation is on: a kind with 4 sensors or fewer whose fault manager
+        isolates (``FdiConfig.isolate``; off with ``fdi = false``: detection only, and
+        then no snapshots and no re-runs either)."""
+        b = self.block1
+        return b is not None and any(fm.cfg.isolate and h.shape[0] <= 4 for fm, h in
+                                     ((b.fm_g, self.h_gyro), (b.fm_a, self.h_accel)))
 
     def prepare(self) -> None:
         """Do now the work due at the start of the next block — the solution-separation
