@@ -30,7 +30,7 @@ from redins.geometry.axes import rank as geometry_rank
 from redins.nav.fusion import ls_fuse
 from redins.nav.types import EpochBlock, InitialState, NavBlock  # noqa: F401 (re-exported)
 from redins.nav.ekf import AIDS, EKFConfig, NavFilter, IBA, IBG, K_ARW, K_VRW
-from redins.nav.ekf.layout import SC_LAYOUT, offsets
+from redins.nav.ekf.layout import _SCO, N_SC, SC_LAYOUT
 from redins.core.rotations import euler_to_quat
 from redins.sensors.presets import load_sensor_preset
 from redins.nav.preprocess import load_calibration, Preprocessor
@@ -1152,9 +1152,10 @@ def epoch_sigma(params, dt: float, n_avg: int) -> float:
     return math.sqrt(white2 + q2)
 
 
-_SCO = offsets(SC_LAYOUT)[0]  # first noise slot of each adapted aid
-_GNSS_SLOTS = np.isin(np.arange(offsets(SC_LAYOUT)[1]), [_SCO[a] + i for a, n in SC_LAYOUT if a.startswith("gnss")
-                                                         for i in range(n)])
+_GNSS_SLOTS = np.zeros(N_SC, dtype=bool)  # the noise slots (layout.SC_LAYOUT order) of the GNSS aids
+for _a, _n in SC_LAYOUT:
+    if _a.startswith("gnss"):
+        _GNSS_SLOTS[_SCO[_a]:_SCO[_a] + _n] = True
 
 
 def second_pass_noise(mean, median, ratio: float) -> tuple[tuple[float, ...], tuple[bool, ...]]:
