@@ -27,8 +27,14 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 NOT_FOR_NAV = ("scipy.special", "scipy.optimize", "scipy.stats", "scipy.interpolate", "pandas", "matplotlib",
                "rich", "pymap3d", "redins.sim", "redins.evaluation", "redins.realtime", "redins.outputs",
                "redins.nav.reallog", "redins.io.readers")
-"""Modules `redins nav` on a generic Parquet log must not load (scipy.linalg is not among
-them: numba imports it itself on loading any compiled kernel, to check its BLAS)."""
+"""Modules `redins nav` on a generic Parquet log must not load. ``scipy.linalg``'s package is
+checked apart (:func:`_linalg_package`): numba's BLAS check needs two of its extension
+modules, which ``redins/_blas.py`` loads without the package."""
+
+
+def _linalg_package(mods: set[str]) -> bool:
+    """Whether ``scipy.linalg``'s package itself (its ``__init__``) was imported."""
+    return "scipy.linalg" in mods
 
 _REPORT = ("import json, sys\n"
            "print('MODULES ' + json.dumps(sorted(sys.modules)))\n")
@@ -118,6 +124,7 @@ def test_nav_run_without_fdi_loads_only_what_it_uses(tmp_path):
     mods = _modules_of(_nav_code(log, tmp_path / "nav.parquet", "--no-fdi"))
     assert "redins.nav.strapdown" in mods and (tmp_path / "nav.parquet").is_file()
     assert _loaded(mods) == []
+    assert "scipy.linalg.cython_blas" in mods and not _linalg_package(mods)
 
 
 def test_nav_run_with_fdi_loads_only_what_it_uses(tmp_path):
@@ -128,6 +135,7 @@ def test_nav_run_with_fdi_loads_only_what_it_uses(tmp_path):
     mods = _modules_of(_nav_code(log, tmp_path / "nav.parquet"))
     assert "redins.nav.fdi" in mods
     assert _loaded(mods) == []
+    assert "scipy.linalg.cython_blas" in mods and not _linalg_package(mods)
 
 
 # ------------------------------------------------------------------ the scalar memo

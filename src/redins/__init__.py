@@ -8,6 +8,7 @@ frame, quaternions scalar-first rotating body → NED, SI units inside the code.
 
 __version__ = "0.1.0"
 
-from redins import _cache
+from redins import _blas, _cache
 
 _cache.configure()  # before any numba import: one kernel cache per version of the sources
+_blas.install()  # numba's BLAS check without scipy.linalg's package import (0.16 s of a start)
