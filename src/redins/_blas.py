@@ -56,8 +56,8 @@ def _preload() -> bool:
         paths = [_extension_path(directory, c) for c in _CHILDREN]
         if None in paths:
             return False
-        import scipy  # noqa: F401  (the parent package: cheap, its submodules are lazy)
-
+        # scipy's own package is not needed to load them (numba's ``import scipy.linalg.cython_blas``
+        # then imports it, cheaply: its submodules are lazy)
         for name, path in zip(names, paths):
             loader = importlib.machinery.ExtensionFileLoader(name, path)
             mod = importlib.util.module_from_spec(importlib.util.spec_from_file_location(name, path, loader=loader))

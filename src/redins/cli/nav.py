@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from redins.cli.options import geometry_options, initial_state_options
+
 
 MAX_GAP_S = 1.0
 """Default largest step of a log's time column integrated over, s (``redins nav --max-gap``)."""
@@ -429,18 +431,10 @@ def register(app: click.Group) -> None:
     @click.option('--out', '-o', 'out', type=click.Path(path_type=Path), required=True,
                   help="output table (.csv or .parquet)")
     @click.option('--sidecar', type=click.Path(path_type=Path), default=None, help="sidecar TOML (default: LOG.toml)")
-    @click.option('--geometry', default=None, help="geometry of gyros and accels, e.g. pyramid, orthogonal")
+    @geometry_options
     @click.option('--gyro-geometry', default=None, help="gyro geometry (overrides --geometry)")
     @click.option('--accel-geometry', default=None, help="accelerometer geometry")
-    @click.option('--alpha', type=float, default=None, help="pyramid/cone elevation α, deg")
-    @click.option('--beta', type=float, default=None, help="pyramid azimuth β, deg")
-    @click.option('--mounting', default=None, help="'upright' or 'identity'")
-    @click.option('--lat', type=float, default=None, help="initial latitude, deg")
-    @click.option('--lon', type=float, default=None, help="initial longitude, deg")
-    @click.option('--alt', type=float, default=None, help="initial altitude, m")
-    @click.option('--roll', type=float, default=None, help="initial roll, deg")
-    @click.option('--pitch', type=float, default=None, help="initial pitch, deg")
-    @click.option('--heading', type=float, default=None, help="initial heading, deg")
+    @initial_state_options
     @click.option('--align/--no-align', 'align', default=False, help="align attitude from the first seconds of data")
     @click.option('--aid', default=None,
                   help="aids to use: comma list of baro,mag,gnss,airspeed,level (accelerometer levelling) "

@@ -12,6 +12,8 @@ from typing import Optional
 
 import click
 
+from redins.cli.options import geometry_options, initial_state_options
+
 
 def _rates(items: list[str] | None, what: str) -> dict[str, float]:
     from redins.core.errors import ConfigError
@@ -103,16 +105,8 @@ def _setup_logging(quiet: bool) -> None:
                                                  "(repeatable, 0 disables)")
 @click.option('--system-id', type=int, default=1, show_default=True, help="MAVLink system id of --mavlink destinations")
 @click.option('--component-id', type=int, default=None, help="MAVLink component id (default 197)")
-@click.option('--geometry', default=None, help="geometry of gyros and accels, e.g. pyramid")
-@click.option('--alpha', type=float, default=None, help="pyramid/cone elevation α, deg")
-@click.option('--beta', type=float, default=None, help="pyramid azimuth β, deg")
-@click.option('--mounting', default=None, help="'upright' or 'identity'")
-@click.option('--lat', type=float, default=None, help="initial latitude, deg")
-@click.option('--lon', type=float, default=None, help="initial longitude, deg")
-@click.option('--alt', type=float, default=None, help="initial altitude, m (WGS84)")
-@click.option('--roll', type=float, default=None, help="initial roll, deg")
-@click.option('--pitch', type=float, default=None, help="initial pitch, deg")
-@click.option('--heading', type=float, default=None, help="initial heading, deg")
+@geometry_options
+@initial_state_options
 @click.option('--preset', default=None, help="sensor preset of the block (ADC scale, filter tuning)")
 @click.option('--aid', default=None, help="aids: comma list of baro,mag,gnss,airspeed or 'none' "
                                           "(default all)")
