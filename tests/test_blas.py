@@ -77,3 +77,22 @@ def test_package_imported_first_is_left_alone():
     pytest.importorskip("scipy")
     r = _run("import scipy.linalg\nimport redins\n")
     assert r["ok"] and r["solve_ok"] and r["attached"] and r["package_before"]
+
+
+def test_package_loaded_later_keeps_its_loader_services():
+    """The wrapped loader of ``scipy.linalg`` still answers what its own loader answers
+    (e.g. its resource reader and source), so tools reading the package see no difference."""
+    pytest.importorskip("scipy")
+    code = ("import redins, numba, numpy as np, importlib.resources, json, sys\n"
+            "numba.njit(cache=False)(lambda a: a @ a)(np.eye(2))\n"
+            "import scipy.linalg\n"
+            "files = importlib.resources.files('scipy.linalg')\n"
+            "src = scipy.linalg.__loader__.get_source('scipy.linalg')\n"
+            "print('RESULT ' + json.dumps(dict(init=(files / '__init__.py').is_file(), src='def ' in src or 'import' in src,\n"
+            "                                 wrapped=type(scipy.linalg.__loader__).__name__)))\n")
+    e = {k: v for k, v in os.environ.items() if k != "REDINS_SCIPY_LINALG"}
+    e.update(PYTHONPATH=os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")]))
+    out = subprocess.run([sys.executable, "-c", code], env=e, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    r = json.loads([s for s in out.stdout.splitlines() if s.startswith("RESULT ")][-1][7:])
+    assert r == {"init": True, "src": True, "wrapped": "_AttachLoader"}

@@ -77,6 +77,9 @@ class _AttachLoader:
     def __init__(self, loader):
         self._loader = loader
 
+    def __getattr__(self, name):  # everything else (resource readers, get_code, ...) is the real loader's
+        return getattr(self._loader, name)
+
     def create_module(self, spec):
         return self._loader.create_module(spec)
 
