@@ -16,7 +16,9 @@ Same inputs for both filters:
 * every RTK epoch as a GNSS fix (position and velocity, with the solution's own σ) except in
   the simulated outages: the author's pattern (15 s of outage, then 30 s of GNSS), started at
   100 s instead of the author's 40 s so that both filters have had a minute of motion to
-  align heading (the car starts moving at ≈ 40 s);
+  align heading (the car starts moving at ≈ 40 s); in the generic log each epoch is on
+  the first IMU row at or after its time (0-10 ms later), its position moved along its
+  velocity to that row's time (pyins takes the epochs at their own times);
 * the same start: at rest at the first IMU epoch, position and velocity of the first RTK
   epoch, roll/pitch levelled from the mean specific force of the first 10 s (both filters
   are given the same numbers), heading = the RTK course over the first 2 s above 2 m/s, 1σ
@@ -133,6 +135,21 @@ def _preset_toml(path: Path) -> Path:
     return path
 
 
+def _at_rows(d, keep, t_row):
+    """The kept fixes' positions (lat, lon deg, h m) moved along their own velocity to the
+    time of the log row they are put on (the first IMU sample at or after the fix, 0-10 ms
+    later): a row's fix is the position at that row's time, and 10 ms at 14 m/s is 14 σ of
+    these 1 cm fixes (pyins takes each fix at its own time). The velocity is RTKLIB's,
+    0.125 s late (docs/ekf.md): ≤ 5 mm of error at 4 m/s²."""
+    from redins.core import earth
+
+    dt = t_row - d["gnss_t"][keep]
+    lat, h, v = np.radians(d["gnss_lat"][keep]), d["gnss_h"][keep], d["gnss_vel_ned"][keep]
+    rm, rn = earth.radii_array(lat)
+    return (d["gnss_lat"][keep] + np.degrees(v[:, 0] * dt / (rm + h)),
+            d["gnss_lon"][keep] + np.degrees(v[:, 1] * dt / ((rn + h) * np.cos(lat))), h - v[:, 2] * dt)
+
+
 def run_redins(d, work: Path, gaps, *, given: bool = True):
     """redins nav on the generic log; (nav indexed by t, wall s, report)."""
     import tomli_w
@@ -147,7 +164,8 @@ def run_redins(d, work: Path, gaps, *, given: bool = True):
     keep = _fixes(d, gaps)
     k = np.searchsorted(t, d["gnss_t"][keep] - 1e-6)
     sd, sdv = d["gnss_sd_neu"][keep], d["gnss_sdv_neu"][keep]
-    per_fix = {"gnss_lat": d["gnss_lat"][keep], "gnss_lon": d["gnss_lon"][keep], "gnss_alt": d["gnss_h"][keep],
+    lat, lon, alt = _at_rows(d, keep, t[k])
+    per_fix = {"gnss_lat": lat, "gnss_lon": lon, "gnss_alt": alt,
                "gnss_vn": d["gnss_vel_ned"][keep, 0], "gnss_ve": d["gnss_vel_ned"][keep, 1],
                "gnss_vd": d["gnss_vel_ned"][keep, 2]}
     if given:  # the solution's own per-fix accuracies (CONVENTIONS: hacc/vacc/sacc, 1σ)

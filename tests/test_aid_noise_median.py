@@ -136,10 +136,12 @@ def _car(tmp_path, given, **nav_options):
 def test_the_car_nothing_given_navigates_as_with_its_per_fix_sigma(tmp_path):
     """rtklibexplorer's car (RTK fixes of 1 cm, 9 outages of 15 s), scored against the RTK
     solution: told nothing about the GNSS noise, the RMS horizontal error with GNSS is
-    within 1.25× of the run given the fixes' own σ (measured 0.127 against 0.115 m),
-    north and east median-matched, down not; with the mean estimate alone (the ratio set
-    out of reach) it is over 3× (0.463 m: the lasting state errors read as noise)."""
-    rms_given, _row = _car(tmp_path / "given", True)
+    within 1.25× of the run given the fixes' own σ used as they are (measured 0.127 against
+    0.115 m; ``check_fix_accuracy`` off: with the σ checked against the innovations that
+    run is at 0.05 m, tests/test_gnss_fix_check.py), north and east median-matched, down
+    not; with the mean estimate alone (the ratio set out of reach) it is over 3× (0.463 m:
+    the lasting state errors read as noise)."""
+    rms_given, _row = _car(tmp_path / "given", True, check_fix_accuracy=False)
     rms, row = _car(tmp_path / "none", False)
     rms_mean, row_mean = _car(tmp_path / "mean", False, adapt_median_ratio=1e9)
     print(f"RMS with GNSS: per-fix σ {rms_given:.3f}, nothing given {rms:.3f}, mean only {rms_mean:.3f} m; "

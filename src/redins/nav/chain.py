@@ -205,6 +205,10 @@ class ChainConfig(BaseModel):
                                    "(redins nav --align at rest): gyro_bias, gyro_bias_sigma (rad/s), "
                                    "accel_bias, accel_bias_cov (m/s², body), gyro_arw, accel_vrw; the filter "
                                    "starts from them")
+    check_fix_accuracy: bool = Field(True, description="where the GNSS noise is estimated (no figure "
+                                     "given), check the fixes' own accuracies (gnss_hacc/vacc/sacc) against "
+                                     "the innovations and apply them × max(1, what the data say): never "
+                                     "below the receiver's claim; False: used as they are")
     reject_alarm_s: float = Field(30.0, ge=0.0, description="an aid rejected without a break for longer "
                                   "than this sets its bit in the output's aid_status column, s")
     imu_noise_from_data: bool = Field(True, description="measure the white-noise floor of the fused rates "
@@ -348,7 +352,8 @@ class NavChain:
                                       earth=self.cfg.earth, coning=self.cfg.coning, aids=aids,
                                       declination_sigma0=math.hypot(base.declination_sigma0, dev),
                                       declination_tau=self.cfg.mag_deviation_time_s if dev > 0 else 0.0,
-                                      reject_alarm_s=self.cfg.reject_alarm_s, **noise,
+                                      reject_alarm_s=self.cfg.reject_alarm_s,
+                                      check_fix_accuracy=self.cfg.check_fix_accuracy, **noise,
                                       **({} if self.cfg.decimal_year is None else
                                          {"decimal_year": self.cfg.decimal_year}))
         self.ekf = NavFilter(self.init, cfg, att_sigma=self.att_sigma)
@@ -559,7 +564,12 @@ class NavChain:
                 row["sigma"] = "/".join(f"{v * f:.3g}" for v in sig[aid]) + f" {u}"
                 med = getattr(self, "_per_fix", {}).get(aid)
                 if med is not None:
-                    row["sigma"] = ("per fix, median " + "/".join(f"{v:.3g}" for v in med) + f" {u}; fixes "
+                    fs = self.ekf.fix_scales()[aid]
+                    chk = ""
+                    if aid in self.ekf.cfg.adapt_noise and self.ekf.cfg.check_fix_accuracy:  # the fixes' own σ checked against the innovations
+                        chk = (" × " + "/".join(f"{v:.3g}" for v in fs) + " (checked against the innovations)"
+                               if np.any(fs > 1.0) else " (checked against the innovations: consistent)")
+                    row["sigma"] = ("per fix, median " + "/".join(f"{v:.3g}" for v in med) + f" {u}{chk}; fixes "
                                     f"without: {row['sigma']}")
             rows.append(row)
         return rows

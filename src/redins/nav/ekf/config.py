@@ -172,6 +172,11 @@ class EKFConfig(*(m.Options for m in MODULES), BaseModel):
     reject_alarm_s: NonNegF = 30.0
     """s: an aid rejected without a break for longer than this sets its bit in the status
     output (``FilterBlock.aid_status``, bit i = ``AIDS[i]``)."""
+    check_fix_accuracy: bool = True
+    """Where an aid's noise is estimated (``adapt_noise``), check the fixes' own accuracies
+    (``gnss_acc``) against the innovations of the accepted fixes and apply max(1, s) times
+    them (``core._adapt_fix``: never below the receiver's claim). False: they are used as
+    they are, as where a noise figure was given."""
 
     # --- noise estimated from the data (aids whose noise nobody gave)
     adapt_noise: tuple[str, ...] = ()

@@ -26,6 +26,8 @@ from redins.core.rotations import quat_to_dcm_into
 from redins.nav.ekf.layout import (
     A_RJ0,
     A_SC,
+    A_SCF,
+    A_SCFN,
     A_SCM,
     A_SCN,
     A_STAT,
@@ -326,6 +328,31 @@ def _adapt(acc, par, slot, nu2, hph, rnom):
     e = max(min(nu2, ADAPT_CLIP * S) - hph, 0.0) / rnom
     s = (1.0 - a) * s + a * e
     acc[A_SC + slot] = max(s, par[K_ADFL])
+
+
+@njit(cache=True)
+def _adapt_fix(acc, par, slot, nu2, hph, rfix):
+    """The receiver's own accuracy of a fix checked against the innovations: the scale
+    s of R = max(1, s)·σ_fix² (``rfix`` = σ_fix², m² or (m/s)²) from E[ν²] = HPHᵀ + R —
+    the mean estimate of :func:`_adapt` (ν² clipped at 9 S, the same weights, starting at
+    s = 1 as one sample), each sample weighted further by (R/S)², the share of R in its
+    innovation variance: a fix whose innovation is mostly the state's uncertainty (the first
+    fixes after an outage) says little about its R. Applied never below 1: the receiver's
+    claim is the floor, the data can only say that it is optimistic (RTKLIB's velocity on
+    rtklibexplorer's car, the backward difference of its positions, 0.125 s late: off by
+    the acceleration × 0.125 s in turns, against its σ of 4 cm/s; docs/ekf.md). Fed with
+    the fixes the gate accepted as they stood (``gnss._check_fix``); the next fixes' R is
+    max(1, s)·σ_fix²."""
+    n = acc[A_SCFN + slot] + 1.0
+    acc[A_SCFN + slot] = n
+    a = max(par[K_ADA], 1.0 / (n + 1.0))
+    s = acc[A_SCF + slot]
+    r = max(1.0, s) * rfix
+    S = hph + r
+    w = a * (r / S) ** 2
+    e = max(min(nu2, ADAPT_CLIP * S) - hph, 0.0) / rfix
+    s = (1.0 - w) * s + w * e
+    acc[A_SCF + slot] = max(s, par[K_ADFL])
 
 
 @njit(cache=True)

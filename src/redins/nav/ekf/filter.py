@@ -20,10 +20,13 @@ from redins.nav.ekf.layout import (
     offsets,
     pack,
     _SCO,
+    A_GLI,
+    A_GLS,
     A_LGV,
     A_LVA,
     A_RJ0,
     A_SC,
+    A_SCF,
     A_SCM,
     A_SCN,
     A_TIME,
@@ -48,6 +51,7 @@ from redins.nav.ekf.layout import (
     K_BARO,
     K_DD_SIG,
     K_DD_TAU,
+    K_FIXCHK,
     K_GATE1,
     K_GATE2,
     K_GATE3,
@@ -215,6 +219,9 @@ class NavFilter:
                     self.acc[i0:i0 + sizes[a]] = cfg.adapt_start[_SCO[a]:_SCO[a] + sizes[a]]
                     self.acc[A_SCN + _SCO[a]:A_SCN + _SCO[a] + sizes[a]] = 1.0 / cfg.adapt_weight
         self.acc[A_SCM:A_SCM + N_SC] = self.acc[A_SC:A_SC + N_SC]  # the median-matched scales start alike
+        self.acc[A_SCF:A_SCF + 6] = 1.0  # per-fix accuracies: the receiver's claim first (core._adapt_fix)
+        self.acc[A_GLS:A_GLS + 2] = np.nan
+        self.acc[A_GLI:A_GLI + 2] = np.nan
         self.acc[A_RJ0:A_RJ0 + N_AIDS] = np.nan
         self.cnt = np.zeros(N_CNT, dtype=np.int64)
         self.par = self._params()
@@ -264,6 +271,7 @@ class NavFilter:
         p[K_ADFL] = cfg.adapt_floor
         p[K_REJT] = cfg.reject_alarm_s
         p[K_VRST] = 1.0 if cfg.velocity_reset else 0.0
+        p[K_FIXCHK] = 1.0 if cfg.check_fix_accuracy else 0.0
         if cfg.adapt_median is not None:
             p[K_ADMED:K_ADMED + N_SC] = np.asarray(cfg.adapt_median, dtype=float)
         p[K_LVLINT] = cfg.level_interval
@@ -454,6 +462,14 @@ class NavFilter:
         median-matched estimates kept alongside (``core._adapt_median``) instead of the
         scales applied."""
         return self.acc[(A_SCM if median else A_SC):(A_SCM if median else A_SC) + N_SC].copy()
+
+    def fix_scales(self) -> dict[str, np.ndarray]:
+        """The factors (3,) N/E/D on the GNSS fixes' own 1σ in use (``gnss_acc``; √max(1, s)
+        of :func:`~redins.nav.ekf.core._adapt_fix`): 1 where the receiver's accuracy is
+        taken as it is (the aid's noise given, or the innovations consistent with it), more
+        where the innovations say it is optimistic. Keys ``gnss_pos``, ``gnss_vel``."""
+        s = np.sqrt(np.maximum(1.0, self.acc[A_SCF:A_SCF + 6]))
+        return {"gnss_pos": s[:3].copy(), "gnss_vel": s[3:].copy()}
 
     def noise_sigma(self) -> dict[str, np.ndarray]:
         """The white measurement noise 1σ in use per aid (current adapted value where

@@ -4,7 +4,8 @@ epoch of each fix.
 Both are 3-vector measurements: a χ²(3) gate on the vector innovation (with its full 3×3
 innovation covariance), then three sequential scalar updates through
 :func:`~redins.nav.ekf.core._ekf_update`. R per axis: the receiver's own accuracy of the fix
-where given, else the configured white noise (times its innovation-adapted scale).
+where given (where the aid's noise is estimated, checked against the innovations: never
+below it), else the configured white noise (times its innovation-adapted scale).
 
 Workspace ``ws = (S (3,3), nu3 (3,), z3 (3,), r3 (3,), idx, h, ph)``; ``f = (P, dx, cnt,
 acc, par)`` as in :mod:`redins.nav.ekf.core`.
@@ -19,8 +20,10 @@ from numba import njit
 from redins.core import earth
 from redins.nav.ekf.core import (
     GATE_REEXAMINE,
+    GATE_REJECT,
     GATE_USE,
     _adapt,
+    _adapt_fix,
     _ekf_update,
     _fading_factor,
     _gate,
@@ -30,12 +33,19 @@ from redins.nav.ekf.core import (
     _wrap,
 )
 from redins.nav.ekf.layout import (
+    A_GLI,
+    A_GLS,
     A_LGV,
     A_SC,
+    A_SCF,
     A_TIME,
     AID_GPOS,
     AID_GVEL,
+    C_CONS,
+    C_RST,
     C_UPD,
+    F_GP,
+    F_GV,
     IGP,
     IR,
     IV,
@@ -44,7 +54,9 @@ from redins.nav.ekf.layout import (
     K_GP_W,
     K_GV_GM,
     K_GV_TAU,
+    K_FIXCHK,
     K_GV_W,
+    K_MAXREJ,
     S_GP,
     S_GV,
 )
@@ -54,40 +66,85 @@ ACC_H, ACC_V, ACC_SPEED = 0, 1, 2
 
 
 @njit(cache=True)
-def _r_axis(acc, par, ra, rn0, adapt, slot, nu, s_aa):
+def _r_axis(acc, par, ra, rn0, adapt, chk, slot, fslot, nu, s_aa):
     """R of one axis (m² or (m/s)²): the fix's own 1σ ``ra`` where finite and positive, else
-    the configured variance rn0 times its adapted scale (the scale updated with this ν)."""
+    the configured variance rn0 times its adapted scale (noise slot ``slot``, updated with
+    this ν). With ``chk`` (the aid's noise estimated, ``check_fix_accuracy``) the fix's own
+    σ is scaled by what the innovations of the accepted fixes said of the earlier ones
+    (per-fix slot ``fslot``, :func:`~redins.nav.ekf.core._adapt_fix`): never below ra²."""
     if math.isnan(ra) or ra <= 0.0:
         if adapt:
             _adapt(acc, par, slot, nu * nu, s_aa, rn0)
             rn0 *= acc[A_SC + slot]
         return rn0
+    if chk:
+        return ra * ra * max(1.0, acc[A_SCF + fslot])
     return ra * ra
+
+
+@njit(cache=True)
+def _check_fix(acc, par, ra, fslot, nu, hph):
+    """After a fix the gate accepted as it stood (no re-examination): its innovation on one
+    axis enters the check of the receiver's own σ ``ra`` (skipped where the fix had none).
+    The rejected and re-examined fixes do not: their innovations are a state error or an
+    outlier, and counted as noise they inflate R during the very runs of lasting state
+    error that R then prolongs (on rtklibexplorer's car one axis went to 21× the receiver's
+    σ so; docs/ekf.md)."""
+    if not (math.isnan(ra) or ra <= 0.0):
+        _adapt_fix(acc, par, fslot, nu * nu, hph, ra * ra)
+
+
+@njit(cache=True)
+def _missed_fixes(acc, j):
+    """Fix intervals that passed without a sample of GNSS aid j (0 position, 1 velocity)
+    before this one: the gap since the last sample over the regular interval, less one
+    (0 on a regular stream). The regular interval follows the gaps up to twice it and
+    doubles on a longer one (an outage leaves it, a lower rate is caught up with)."""
+    t = acc[A_TIME]
+    last, li = acc[A_GLS + j], acc[A_GLI + j]
+    acc[A_GLS + j] = t
+    if math.isnan(last):
+        return 0.0
+    gap = t - last
+    if math.isnan(li) or li <= 0.0:
+        acc[A_GLI + j] = gap
+        return 0.0
+    acc[A_GLI + j] = gap if gap <= 2.0 * li else 2.0 * li
+    return max(gap / li - 1.0, 0.0)
 
 
 @njit(cache=True)
 def _gate_vector(f, aid, k, out_nis, ws):
     """χ²(3) gate of the innovation nu3 with covariance S (ws). On a run of rejects
-    (``max_rejects`` net of the accepted fixes in between) the state is re-examined: the
+    (``max_rejects`` net of the accepted fixes in between; the fix intervals of an outage,
+    in which the filter coasted without the aid, count as such: :func:`_missed_fixes`, so
+    the first fixes after an outage that the drifted state fails are not rejected for
+    another ``max_rejects``) the state is re-examined: the
     covariance of position, velocity, attitude and the GNSS error states (not the IMU
     biases: :func:`_widen`) is scaled by the fading factor λ at which this innovation is
     typical (NIS ≤ 3, :func:`_fading_factor`) — the
     data say the filter is more confident than it may be (a heading or bias error it does
     not cover, a drift after an outage) — and the fix gated again. Correlations are kept,
     so the fixes that follow correct heading and biases too; nothing is forced through.
-    Returns True if the fix is to be used."""
+    Returns GATE_USE (used as it stood), GATE_REEXAMINE (used after the re-examination)
+    or GATE_REJECT."""
     P, dx, cnt, acc, par = f
     S, nu3, r3 = ws[0], ws[1], ws[3]
     gate3 = par[K_GATE3]
     nis = _nis3(S, nu3)
     out_nis[k, aid] = nis
+    missed = _missed_fixes(acc, 0 if aid == AID_GPOS else 1)
     g = _gate(cnt, acc, aid, nis, gate3, par)
+    if g == GATE_REJECT and missed + cnt[C_CONS + aid] > par[K_MAXREJ]:
+        cnt[C_CONS + aid] = 0
+        cnt[C_RST + aid] += 1
+        g = GATE_REEXAMINE
     if g == GATE_REEXAMINE:
         lam = _fading_factor(S, nu3, r3, 3.0)
         _widen(P, lam)
-        if _regate(cnt, acc, aid, _nis3(S, nu3), gate3):
-            g = GATE_USE
-    return g == GATE_USE
+        if not _regate(cnt, acc, aid, _nis3(S, nu3), gate3):
+            g = GATE_REJECT
+    return g
 
 
 @njit(cache=True)
@@ -105,6 +162,7 @@ def update_position(f, x, est, model, gpos, gacc, k, out_nis, ws):
     z3[1] = _wrap(x[1] - gpos[k, 1]) * (rn + alt) * math.cos(lat) + est[IGP + 1]
     z3[2] = -(alt - gpos[k, 2]) + est[IGP + 2]
     adapt = par[K_ADAPT + AID_GPOS] > 0.0
+    chk = adapt and par[K_FIXCHK] > 0.0  # the fixes' own σ checked against the innovations
     for a in range(3):
         # ν = z − H dx;  S = H P Hᵀ + R
         nu3[a] = z3[a] - (dx[IR + a] - dx[IGP + a])
@@ -112,10 +170,15 @@ def update_position(f, x, est, model, gpos, gacc, k, out_nis, ws):
             S[a, b] = (P[IR + a, IR + b] - P[IR + a, IGP + b] - P[IGP + a, IR + b]
                        + P[IGP + a, IGP + b])
         ra = gacc[k, ACC_H] if a < 2 else gacc[k, ACC_V]
-        r3[a] = _r_axis(acc, par, ra, par[K_GP_W + a] ** 2, adapt, S_GP + a, nu3[a], S[a, a])
+        r3[a] = _r_axis(acc, par, ra, par[K_GP_W + a] ** 2, adapt, chk, S_GP + a, F_GP + a, nu3[a], S[a, a])
         S[a, a] += r3[a]
-    if _gate_vector(f, AID_GPOS, k, out_nis, ws):
+    g = _gate_vector(f, AID_GPOS, k, out_nis, ws)
+    if g != GATE_REJECT:
         cnt[C_UPD + AID_GPOS] += 1
+        if chk and g == GATE_USE:  # P as it was for this ν (neither widened nor updated yet)
+            for a in range(3):
+                hph = P[IR + a, IR + a] - 2.0 * P[IR + a, IGP + a] + P[IGP + a, IGP + a]
+                _check_fix(acc, par, gacc[k, ACC_H] if a < 2 else gacc[k, ACC_V], F_GP + a, nu3[a], hph)
         for a in range(3):
             idx[0], h[0] = IR + a, 1.0
             idx[1], h[1] = IGP + a, -1.0
@@ -137,16 +200,21 @@ def update_velocity(f, x, gvel, gacc, k, out_nis, ws):
     if par[K_GV_TAU] > 0.0 and gap > 0.0:
         infl = max(1.0, 2.0 * par[K_GV_TAU] / gap)
     adapt = par[K_ADAPT + AID_GVEL] > 0.0
+    chk = adapt and par[K_FIXCHK] > 0.0  # the fixes' own σ checked against the innovations
     for a in range(3):
         z3[a] = x[IV + a] - gvel[k, a]
         nu3[a] = z3[a] - dx[IV + a]
         for b in range(3):
             S[a, b] = P[IV + a, IV + b]
         rn0 = par[K_GV_W + a] ** 2 + par[K_GV_GM + a] ** 2 * infl
-        r3[a] = _r_axis(acc, par, gacc[k, ACC_SPEED], rn0, adapt, S_GV + a, nu3[a], S[a, a])
+        r3[a] = _r_axis(acc, par, gacc[k, ACC_SPEED], rn0, adapt, chk, S_GV + a, F_GV + a, nu3[a], S[a, a])
         S[a, a] += r3[a]
-    if _gate_vector(f, AID_GVEL, k, out_nis, ws):
+    g = _gate_vector(f, AID_GVEL, k, out_nis, ws)
+    if g != GATE_REJECT:
         cnt[C_UPD + AID_GVEL] += 1
+        if chk and g == GATE_USE:
+            for a in range(3):
+                _check_fix(acc, par, gacc[k, ACC_SPEED], F_GV + a, nu3[a], P[IV + a, IV + a])
         for a in range(3):
             idx[0], h[0] = IV + a, 1.0
             _ekf_update(P, dx, idx, h, 1, z3[a], r3[a], ph)

@@ -105,6 +105,11 @@ ACC_LAYOUT = (
     ("RJ0", N_AIDS, "s: time the current run of rejects of each aid began (NaN: none)"),
     ("STAT", 1, "aid status bits: bit i = aid i rejected for longer than K_REJT"),
     ("SCM", 9, "median-matched noise scales of the adapted aids, slots S_* (core._adapt)"),
+    ("SCF", 6, "scales of the per-fix accuracies of an adapted GNSS aid (R = max(1, scale)·σ_fix²), "
+               "position N/E/D then velocity N/E/D (core._adapt_fix)"),
+    ("SCFN", 6, "number of innovations each per-fix scale has seen"),
+    ("GLS", 2, "s: time of the last GNSS position / velocity sample (NaN: none yet)"),
+    ("GLI", 2, "s: their regular interval (NaN: not known yet)"),
 )
 _A, N_ACC = offsets(ACC_LAYOUT)
 A_T, A_FN, A_C, A_BS, A_BN, A_MS, A_MH, A_MN = (_A[k] for k in ("T", "FN", "C", "BS", "BN", "MS", "MH", "MN"))
@@ -112,6 +117,8 @@ A_AS, A_AU, A_AN, A_TIME, A_LGV, A_MT, A_BAGE = (_A[k] for k in ("AS", "AU", "AN
 A_LF, A_LC, A_LA, A_LT, A_LW, A_LNE, A_LCMP, A_LVA = (
     _A[k] for k in ("LF", "LC", "LA", "LT", "LW", "LNE", "LCMP", "LVA"))
 A_SC, A_SCN, A_RJ0, A_STAT, A_SCM = _A["SC"], _A["SCN"], _A["RJ0"], _A["STAT"], _A["SCM"]
+A_SCF, A_SCFN, A_GLS, A_GLI = _A["SCF"], _A["SCFN"], _A["GLS"], _A["GLI"]
+F_GP, F_GV = 0, 3  # per-fix scale slots (A_SCF + slot): GNSS position N/E/D, velocity N/E/D
 
 # ---- slots of the adapted noise scales (A_SC + slot) ---------------------------------------
 SC_LAYOUT = (("gnss_pos", 3), ("gnss_vel", 3), ("baro", 1), ("mag", 1), ("airspeed", 1))
@@ -159,12 +166,13 @@ PAR_LAYOUT = (
     ("REJT", 1, "s: an aid rejected for longer than this sets its status bit"),
     ("VRST", 1, "1 = velocity reset of the covariance at each feedback (core._velocity_reset)"),
     ("ADMED", 9, "per noise slot S_*: 1 = the applied scale is the median-matched one (core._adapt)"),
+    ("FIXCHK", 1, "1 = the per-fix accuracies of an adapted aid are checked against the innovations"),
 )
 _K, N_PAR = offsets(PAR_LAYOUT)
 (K_TCOV, K_ARW, K_VRW, K_QBG, K_QBA, K_QBB, K_QHI, K_QDD, K_QW, K_GP_TAU, K_GP_SIG, K_GP_W, K_GV_W,
  K_GV_GM, K_GV_TAU, K_BARO, K_MAG, K_MAGSC, K_MAGINT, K_TAS, K_TASMIN, K_GATE3, K_GATE1, K_MAXREJ,
  K_USE, K_LVLINT, K_LVLSIG, K_LVLDEV, K_LVLRATE, K_GATE2, K_DD_TAU, K_DD_SIG, K_ADAPT, K_ADA, K_ADFL,
- K_REJT, K_VRST, K_ADMED) = (_K[e[0]] for e in PAR_LAYOUT)
+ K_REJT, K_VRST, K_ADMED, K_FIXCHK) = (_K[e[0]] for e in PAR_LAYOUT)
 
 # ---- counters (int64) --------------------------------------------------------------------------
 CNT_LAYOUT = (
