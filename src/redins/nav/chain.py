@@ -566,7 +566,8 @@ class NavChain:
                 if med is not None:
                     fs = self.ekf.fix_scales()[aid]
                     chk = ""
-                    if aid in self.ekf.cfg.adapt_noise and self.ekf.cfg.check_fix_accuracy:  # the fixes' own σ checked against the innovations
+                    # the fixes' own σ checked against the innovations (core._adapt_fix)
+                    if aid in self.ekf.cfg.adapt_noise and self.ekf.cfg.check_fix_accuracy:
                         chk = (" × " + "/".join(f"{v:.3g}" for v in fs) + " (checked against the innovations)"
                                if np.any(fs > 1.0) else " (checked against the innovations: consistent)")
                     row["sigma"] = ("per fix, median " + "/".join(f"{v:.3g}" for v in med) + f" {u}{chk}; fixes "
