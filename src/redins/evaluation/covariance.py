@@ -327,20 +327,20 @@ def _mag_rows(q: np.ndarray, ends: np.ndarray, w: int, bn: np.ndarray, chunk: in
     return out
 
 
-def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 10.0) -> tuple[Trajectory, Any]:
-    """Truth of a campaign (:class:`~redins.evaluation.campaign.CampaignSpec`) along the filter's
-    covariance epochs (every ``t_cov`` s from the end of the alignment), and the
-    simulator built for ``config`` (its axes, mounting, preset, temperature profile and
-    aiding configuration; no sensor data are simulated)."""
-    scn = cp.campaign_scenario(spec)
-    gen = _generator(scn)
-    sim = Simulator(scn, seed=1, config=cp.canonical_config(config), preset=spec.preset, fast=True,
-                    aiding=spec.aiding, truth_generator=gen, threads=False)
-    dur = cp.flight_duration(spec, scn)
-    t0 = cp.nav_start(spec)
+_INTERVAL_CACHE: dict[tuple, dict[str, Any]] = {}
+
+
+def _interval_truth(scn, gen, truth_rate: float, dur: float, t0: float, t_cov: float) -> dict[str, Any]:
+    """The configuration-independent part of :func:`build_trajectory`: the truth over the
+    covariance intervals (∫C dt, ∫fⁿ dt, the mean body rate and specific force, the state at
+    each end), the magnetometer's rows, the reference field and the alignment's values;
+    computed once per scenario and interval and shared by every configuration (the last
+    few are kept)."""
+    key = (scn.model_dump_json(), float(truth_rate), float(dur), float(t0), float(t_cov))
+    hit = _INTERVAL_CACHE.get(key)
+    if hit is not None:
+        return hit
     sub = int(round(t_cov * truth_rate))
-    if abs(sub / truth_rate - t_cov) > 1e-9 or sub < 1:
-        raise ValueError("t_cov must be a multiple of 1/truth_rate")
     a = _truth_arrays(scn, gen, truth_rate, dur)
     keep = (a["t"] > t0 + 1e-9) & (a["t"] <= dur + 1e-9)
     i0 = int(np.flatnonzero(keep)[0])
@@ -360,16 +360,6 @@ def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 
     last = np.arange(n_int) * sub + sub - 1
     x = np.column_stack([a["lat"][sl][last], a["lon"][sl][last], a["alt"][sl][last], a["vel"][sl][last],
                          a["q"][sl][last]])
-    # module temperature: the common part (ambient + self-heating) of the banks' profile
-    pg, pa = sim.preset.params("gyro"), sim.preset.params("accel")
-    base = per(sim.temp_gyro.base(t, a["alt"][sl])).mean(axis=1)
-    dtg, dta = base - pg.t_ref_c, base - pa.t_ref_c
-    M = sim.mount
-    hg_b, ha_b = sim.h_gyro @ M.T, sim.h_accel @ M.T  # module axes in body
-    p2g = (w @ hg_b.T) ** 2
-    p2a = (f @ ha_b.T) ** 2
-    sig = np.column_stack([np.ones(n_int), w, f, dtg, dta, dtg[:, None] * w, dta[:, None] * f, p2g, p2a])
-    # aids
     tt = np.arange(1, n_int + 1) * t_cov + t0
     outs = np.asarray(scn.gnss.get("outages", []) if isinstance(scn.gnss, dict) else [], float).reshape(-1, 2)
     gn = np.ones(n_int)
@@ -378,21 +368,62 @@ def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 
     mag_int = 1.0
     k_mag = max(1, int(round(mag_int / t_cov)))
     mg = ((np.arange(n_int) + 1) % k_mag == 0).astype(float)
-    und = float(sim.aiding_cfg.atmosphere.geoid_undulation_m)
-    T0k = float(sim.aiding_cfg.atmosphere.sea_level_temperature_c) + 273.15
-    p0 = float(sim.aiding_cfg.atmosphere.sea_level_pressure_hpa) * 100.0
-    kh, pw = _isa_dhdp(x[:, 2] - und, T0k, p0)
     ia = int(round(t0 * truth_rate)) - 1  # the last alignment sample
     lat0, lon0, alt0 = float(a["lat"][ia]), float(a["lon"][ia]), float(a["alt"][ia])
     bn = np.asarray(field_ned(math.degrees(lat0), math.degrees(lon0), alt0, 2026.0,
                               allow_outside_lifespan=True), float) * 1e9
     bb = np.einsum("kji,j->ki", C[last], bn)  # Cᵀ bn
     hmag = _mag_rows(a["q"], i0 + last, int(round(mag_int * truth_rate)), bn)
+    out = dict(n_int=n_int, sub=sub, t=t, alt=a["alt"][sl], ci=ci, fn=fn, w=w, f=f, x=x, tt=tt, gn=gn, mg=mg,
+               mag_int=mag_int, lat0=lat0, lon0=lon0, alt0=alt0, bn=bn, bb=np.ascontiguousarray(bb), hmag=hmag,
+               x0=np.concatenate([[lat0, lon0, alt0], a["vel"][ia], a["q"][ia]]),
+               c0=quat_to_dcm_array(a["q"][ia][None, :])[0], wa=a["w"][:ia + 1].mean(axis=0),
+               fa=a["f"][:ia + 1].mean(axis=0))
+    if len(_INTERVAL_CACHE) >= 4:
+        _INTERVAL_CACHE.pop(next(iter(_INTERVAL_CACHE)))
+    _INTERVAL_CACHE[key] = out
+    return out
+
+
+def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 10.0) -> tuple[Trajectory, Any]:
+    """Truth of a campaign (:class:`~redins.evaluation.campaign.CampaignSpec`) along the filter's
+    covariance epochs (every ``t_cov`` s from the end of the alignment), and the
+    simulator built for ``config`` (its axes, mounting, preset, temperature profile and
+    aiding configuration; no sensor data are simulated). The configuration-independent
+    part comes from :func:`_interval_truth` (shared by the configurations)."""
+    scn = cp.campaign_scenario(spec)
+    gen = _generator(scn)
+    sim = Simulator(scn, seed=1, config=cp.canonical_config(config), preset=spec.preset, fast=True,
+                    aiding=spec.aiding, truth_generator=gen, threads=False)
+    dur = cp.flight_duration(spec, scn)
+    t0 = cp.nav_start(spec)
+    sub = int(round(t_cov * truth_rate))
+    if abs(sub / truth_rate - t_cov) > 1e-9 or sub < 1:
+        raise ValueError("t_cov must be a multiple of 1/truth_rate")
+    it = _interval_truth(scn, gen, truth_rate, dur, t0, t_cov)
+    n_int, t, w, f, x = it["n_int"], it["t"], it["w"], it["f"], it["x"]
+
+    def per(v):
+        return v.reshape(n_int, sub, *v.shape[1:])
+
+    # module temperature: the common part (ambient + self-heating) of the banks' profile
+    pg, pa = sim.preset.params("gyro"), sim.preset.params("accel")
+    base = per(sim.temp_gyro.base(t, it["alt"])).mean(axis=1)
+    dtg, dta = base - pg.t_ref_c, base - pa.t_ref_c
+    M = sim.mount
+    hg_b, ha_b = sim.h_gyro @ M.T, sim.h_accel @ M.T  # module axes in body
+    p2g = (w @ hg_b.T) ** 2
+    p2a = (f @ ha_b.T) ** 2
+    sig = np.column_stack([np.ones(n_int), w, f, dtg, dta, dtg[:, None] * w, dta[:, None] * f, p2g, p2a])
+    # aids
+    gn, mg = it["gn"].copy(), it["mg"].copy()
+    und = float(sim.aiding_cfg.atmosphere.geoid_undulation_m)
+    T0k = float(sim.aiding_cfg.atmosphere.sea_level_temperature_c) + 273.15
+    p0 = float(sim.aiding_cfg.atmosphere.sea_level_pressure_hpa) * 100.0
+    kh, pw = _isa_dhdp(x[:, 2] - und, T0k, p0)
+    alt0 = it["alt0"]
     kh0 = float(_isa_dhdp(np.array([alt0 - und]), T0k, p0)[0][0])
-    x0 = np.concatenate([[lat0, lon0, alt0], a["vel"][ia], a["q"][ia]])
-    c0 = quat_to_dcm_array(a["q"][ia][None, :])[0]
-    wa = a["w"][:ia + 1].mean(axis=0)
-    fa = a["f"][:ia + 1].mean(axis=0)
+    wa, fa = it["wa"], it["fa"]
     base0 = float(sim.temp_gyro.base(np.array([t0]), np.array([alt0]))[0])
     sig0 = np.concatenate([[1.0], wa, fa, [base0 - pg.t_ref_c, base0 - pa.t_ref_c],
                            (base0 - pg.t_ref_c) * wa, (base0 - pa.t_ref_c) * fa, (hg_b @ wa) ** 2,
@@ -403,11 +434,11 @@ def build_trajectory(spec, config: str, t_cov: float = 0.2, truth_rate: float = 
     if "mag" not in spec.aids:
         mg[:] = 0.0
     br = np.full(n_int, 1.0 if "baro" in spec.aids else 0.0)
-    traj = Trajectory(t=tt, T=np.full(n_int, t_cov), x=x, fn=fn, ci=ci, sig=np.ascontiguousarray(sig),
-                      gnss=gn, mag=mg, baro=br, kh=kh, pw=pw, bb=np.ascontiguousarray(bb), hmag=hmag, bn=bn, t0=t0, x0=x0,
-                      kh0=kh0,
-                      c0=c0, sig0=sig0, align_s=t0, mag_n=int(round(rate_mag * mag_int)),
-                      mag_align_n=int(round(rate_mag * t0)))
+    mag_int = it["mag_int"]
+    traj = Trajectory(t=it["tt"], T=np.full(n_int, t_cov), x=x, fn=it["fn"], ci=it["ci"],
+                      sig=np.ascontiguousarray(sig), gnss=gn, mag=mg, baro=br, kh=kh, pw=pw, bb=it["bb"],
+                      hmag=it["hmag"], bn=it["bn"], t0=t0, x0=it["x0"], kh0=kh0, c0=it["c0"], sig0=sig0,
+                      align_s=t0, mag_n=int(round(rate_mag * mag_int)), mag_align_n=int(round(rate_mag * t0)))
     return traj, sim
 
 
@@ -881,11 +912,25 @@ def _split(groups: list[SourceGroup], factor: bool):
     return full, const, parts
 
 
+def _const_key(g: SourceGroup, j: int):
+    """What defines the sensitivity column of source j of a constant group: an inertial
+    source's kind, signal, direction and initial navigation error (two sources equal in all
+    of them, e.g. a turn-on bias and the temperature offset, or a scale-factor and a
+    misalignment entry, have the same column at every step); None for an aid source (its
+    own column: it enters through its measurement row)."""
+    if g.kind[j] > K_ACCEL:
+        return None
+    return (int(g.kind[j]), int(g.sidx[j]), int(g.ttype[j]), g.dirv[j].tobytes(), g.J0[:, j].tobytes())
+
+
 def _pack_const(groups: list[SourceGroup]):
     """The constant groups as the kernel's cg tuple: side by side as the columns of blocks
-    (a new block only where two groups would share an aid role), S = [J0; 0] (B, NY, nsc),
-    ns, kind, sidx, ttype, dirv, tau, P0 (B, nsc, nsc) block-diagonal, aid (B, N_ROLE);
-    per group its block, first column, count and aid indices (gb, go, gn, gaid)."""
+    (a new block only where two groups would share an aid role), S = [J0; 0] (B, NY, nsc)
+    with one column per distinct source (:func:`_const_key`: the same column is carried once
+    for every group that has it), ns, kind, sidx, ttype, dirv, tau of those columns, P0 (B,
+    nsl, nsl) block-diagonal over the groups' own (logical) columns, aid (B, N_ROLE) in
+    S's columns; per group its block, first logical column, count and aid indices (gb, go,
+    gn, gaid); cmap (B, nsl): S's column of each logical column."""
     blocks: list[list[int]] = []
     for gi, g in enumerate(groups):
         roles = set(np.nonzero(g.aid >= 0)[0])
@@ -896,7 +941,28 @@ def _pack_const(groups: list[SourceGroup]):
         else:
             blocks.append([gi])
     B = len(blocks)
-    nsm = max([1] + [sum(groups[i].n for i in b) for b in blocks])
+    nsl = max([1] + [sum(groups[i].n for i in b) for b in blocks])
+    # the distinct columns of each block
+    cmap = np.zeros((B, nsl), dtype=np.int64)
+    firsts: list[list[tuple[int, int]]] = []  # per block, per S column: (group, source) it comes from
+    for bi, b in enumerate(blocks):
+        seen: dict = {}
+        cols: list[tuple[int, int]] = []
+        o = 0
+        for gi in b:
+            g = groups[gi]
+            for j in range(g.n):
+                key = _const_key(g, j)
+                c = seen.get(key) if key is not None else None
+                if c is None:
+                    c = len(cols)
+                    cols.append((gi, j))
+                    if key is not None:
+                        seen[key] = c
+                cmap[bi, o + j] = c
+            o += g.n
+        firsts.append(cols)
+    nsm = max([1] + [len(c) for c in firsts])
     S = np.zeros((B, NY, nsm))
     ns = np.zeros(B, dtype=np.int64)
     kind = np.full((B, nsm), 3, dtype=np.int64)
@@ -904,27 +970,29 @@ def _pack_const(groups: list[SourceGroup]):
     ttype = np.zeros((B, nsm), dtype=np.int64)
     dirv = np.zeros((B, nsm, 3))
     tau = np.ones((B, nsm))
-    P0 = np.zeros((B, nsm, nsm))
+    P0 = np.zeros((B, nsl, nsl))
     aid = np.full((B, N_ROLE), -1, dtype=np.int64)
     Gc = len(groups)
     gb, go, gn = (np.zeros(Gc, dtype=np.int64) for _ in range(3))
     gaid = np.full((Gc, N_ROLE), -1, dtype=np.int64)
     for bi, b in enumerate(blocks):
+        for c, (gi, j) in enumerate(firsts[bi]):
+            g = groups[gi]
+            S[bi, :9, c] = g.J0[:, j]
+            kind[bi, c], sidx[bi, c], ttype[bi, c], dirv[bi, c] = g.kind[j], g.sidx[j], g.ttype[j], g.dirv[j]
+        ns[bi] = len(firsts[bi])
         o = 0
         for gi in b:
             g = groups[gi]
             n = g.n
             s = slice(o, o + n)
-            S[bi, :9, s] = g.J0
-            kind[bi, s], sidx[bi, s], ttype[bi, s], dirv[bi, s] = g.kind, g.sidx, g.ttype, g.dirv
             P0[bi, s, s] = g.P0
             on = g.aid >= 0
-            aid[bi, on] = g.aid[on] + o
+            aid[bi, on] = cmap[bi, g.aid[on] + o]
             gb[gi], go[gi], gn[gi] = bi, o, n
             gaid[gi] = g.aid
             o += n
-        ns[bi] = o
-    return S, ns, kind, sidx, ttype, dirv, tau, P0, aid, gb, go, gn, gaid
+    return S, ns, kind, sidx, ttype, dirv, tau, P0, aid, gb, go, gn, gaid, cmap
 
 
 def chain_filter(spec, sim, traj: Trajectory):

@@ -397,22 +397,23 @@ def _prop_const(S, ns, Ab, Phi, dg, sig_row, src, C):
 def _store_const(out, sl, g0, cg, khj, kh0, pwj, C):
     """Output slot sl of the constant groups (out_P index g0 + g): S_nav P0 S_navᵀ over the
     group's columns of its block, and the barometric altitude error variance of its
-    barometer sources (the white parts are in their companion groups)."""
+    barometer sources (the white parts are in their companion groups); the group's logical
+    columns read from S's shared ones through cg[13]."""
     out_P, out_vb = out[1], out[3]
-    Ss, P0s, gb, go, gn, gaid = cg[0], cg[7], cg[9], cg[10], cg[11], cg[12]
+    Ss, P0s, gb, go, gn, gaid, cmap = cg[0], cg[7], cg[9], cg[10], cg[11], cg[12], cg[13]
     for g in range(gb.shape[0]):
-        S, P0, o, ns = Ss[gb[g]], P0s[gb[g]], go[g], gn[g]
+        S, P0, o, ns, cm = Ss[gb[g]], P0s[gb[g]], go[g], gn[g], cmap[gb[g]]
         for a in range(_NNAV):
             for j in range(ns):
                 v = 0.0
                 for l in range(ns):
-                    v += S[a, o + l] * P0[o + l, o + j]
+                    v += S[a, cm[o + l]] * P0[o + l, o + j]
                 C[a, j] = v
         for a in range(_NNAV):
             for b_ in range(a, _NNAV):
                 v = 0.0
                 for j in range(ns):
-                    v += C[a, j] * S[b_, o + j]
+                    v += C[a, j] * S[b_, cm[o + j]]
                 out_P[g0 + g, sl, a, b_] = v
                 out_P[g0 + g, sl, b_, a] = v
         ib = gaid[g, R_BB]
@@ -664,11 +665,13 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
 
     Pf: the filter's covariance (NX, NX), updated; filt, traj, groups: see above; out =
     (out_slot (n,) int, out_P (G + Gc, m, 9, 9), out_Pf (m, 9, 9), out_vb (G + Gc, m)),
-    written; cg = (S (B, NY, nsc), ns, kind, sidx, ttype, dirv, tau, P0 (B, nsc, nsc), aid
-    (B, N_ROLE), gb, go, gn (Gc,), gaid (Gc, N_ROLE)): the groups of constant sources in B
-    blocks of side-by-side columns (a column's sensitivity does not depend on the others),
-    carried as their sensitivity S (updated); group g is columns go..go+gn of block gb,
-    gaid its aid indices from go; its outputs after the G groups and the F batched ones;
+    written; cg = (S (B, NY, nsc), ns, kind, sidx, ttype, dirv, tau, P0 (B, nsl, nsl), aid
+    (B, N_ROLE), gb, go, gn (Gc,), gaid (Gc, N_ROLE), cmap (B, nsl)): the groups of constant
+    sources in B blocks of side-by-side columns (a column's sensitivity does not depend on
+    the others; a column shared by several sources carried once), carried as their
+    sensitivity S (updated); group g is logical columns go..go+gn of block gb (S's columns
+    cmap[gb, go..]), gaid its aid indices from go; its outputs after the G groups and the F
+    batched ones;
     bt: the batched groups (see above, _prop_b), outputs after the G groups."""
     par, model = filt
     x, T, fn, ci, sig, gnss, mag, baro, kh, pw, hmag, bn, kh0, mag_n = traj
@@ -692,7 +695,7 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
     uw = (np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.empty(NX), np.empty(NX),
           np.zeros(_N_HIMAX, dtype=np.int64), np.zeros(_N_HIMAX), np.empty(nmax), np.empty(NY))
     Gc = cg[0].shape[0]
-    nsc = cg[0].shape[2]
+    nsc = max(cg[0].shape[2], cg[7].shape[1])  # S's columns, the groups' logical ones
     cw = (np.zeros((_NNAV, nsc)), np.zeros(nsc))
     F = bt[3].shape[0]
     ncb = bt[1].shape[1]
@@ -843,16 +846,17 @@ def _source_cols_b(bt, B, BT, GqT, Phi, gmf, T, sig_row):
 
 @njit(cache=True, inline="always")
 def _rows_times(out, Ab, A, nco, n):
-    """out[a, :n] = Σ_k Ā[a, k] A[k, :n] for the navigation rows a (rows of A summed along
-    contiguous memory; zero entries of Ā skipped)."""
+    """out[a, :n] = Σ_k Ā[a, k] A[k, :n] for the navigation rows a (nco = NCORE columns of
+    Ā). Each entry's sum runs over k in order with the count a compile-time constant, so
+    the k loop unrolls and the q loop vectorises: NCORE products per store of out instead of
+    a load and a store of out per product (the same sum, in the same order, as adding the
+    rows of A one by one; the zeros of Ā add exact zeros)."""
     for a in range(_NNAV):
         for q in range(n):
-            out[a, q] = 0.0
-        for k in range(nco):
-            p = Ab[a, k]
-            if p != 0.0:
-                for q in range(n):
-                    out[a, q] += p * A[k, q]
+            s = 0.0
+            for k in range(_ekf.NCORE):
+                s += Ab[a, k] * A[k, q]
+            out[a, q] = s
 
 
 @njit(cache=True, inline="always")
@@ -985,7 +989,7 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
     transition and noise as :func:`_prop_group`, on (Y, X, S). Reads the full rows < NCORE
     of Y, writes the upper triangle (the navigation block's lower one is left as scratch:
     the epoch ends with :func:`_mirror_b`). Ā (bw[16]) is the caller's, of this interval's Φ."""
-    Y, X, ns, off = bt[0], bt[1], bt[3], bt[4]
+    Y, X, ns = bt[0], bt[1], bt[3]
     Wg, Wa, wflag = bt[13], bt[14], bt[15]
     dec, gmf, fx, fI, fIx, B, GqT, Wn, VT, WxT, Z, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
                                                          bw[8], bw[9], bw[10], bw[11])
