@@ -484,7 +484,7 @@ def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw, bt, bw):
             nh = _gp_row(cg[8][g], a, hi, hv)
             _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
         if bt[3].shape[0] > 0:
-            hyi, hyv, hri, hrv, rr = bw[19], bw[20], bw[21], bw[22], bw[18]
+            hyi, hyv, hri, hrv, rr = bw[18], bw[19], bw[20], bw[21], bw[17]
             hyi[0], hyv[0], hyi[1], hyv[1] = a, 1.0, _YGP + a, 1.0
             hri[0], hrv[0] = R_GP + a, -1.0
             for g in range(bt[3].shape[0]):
@@ -503,7 +503,7 @@ def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw, bt, bw):
             nh = _gv_row(cg[8][g], a, hi, hv)
             _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
         if bt[3].shape[0] > 0:
-            hyi, hyv, hri, hrv, rr = bw[19], bw[20], bw[21], bw[22], bw[18]
+            hyi, hyv, hri, hrv, rr = bw[18], bw[19], bw[20], bw[21], bw[17]
             hyi[0], hyv[0] = 3 + a, 1.0
             hri[0], hrv[0] = R_GV + a, -1.0
             for g in range(bt[3].shape[0]):
@@ -543,7 +543,7 @@ def _baro_update(Pf, par, groups, uw, khj, kh0, pwj, cg, cw, bt, bw):
         nh = _baro_row(cg[8][g], khj, kh0, pwj, hi, hv)
         _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
     if bt[3].shape[0] > 0:
-        hyi, hyv, hri, hrv, rr = bw[19], bw[20], bw[21], bw[22], bw[18]
+        hyi, hyv, hri, hrv, rr = bw[18], bw[19], bw[20], bw[21], bw[17]
         hyi[0], hyv[0], hyi[1], hyv[1] = 2, -1.0, IBB, 1.0
         hri[0], hrv[0], hri[1], hrv[1] = R_BB, -(khj - kh0), R_BW, -khj * pwj
         for g in range(bt[3].shape[0]):
@@ -604,7 +604,7 @@ def _mag_update(Pf, par, groups, uw, hmj, bn, mag_n, cg, cw, bt, bw):
         nh = _mag_row(cg[8][g], hm0, hm1, hm2, h0, h1, hmj, hi, hv)
         _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
     if bt[3].shape[0] > 0:
-        hyi, hyv, hri, hrv, rr = bw[19], bw[20], bw[21], bw[22], bw[18]
+        hyi, hyv, hri, hrv, rr = bw[18], bw[19], bw[20], bw[21], bw[17]
         hyi[0], hyv[0], hyi[1], hyv[1], hyi[2], hyv[2] = 6, h0, 7, h1, 8, -1.0
         hyi[3], hyv[3], hyi[4], hyv[4], hyi[5], hyv[5] = IHI, -hm0, IHI + 1, -hm1, IHI + 2, -hm2
         hyi[6], hyv[6] = IDD, -1.0
@@ -701,7 +701,7 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
     ncb = bt[1].shape[1]
     tfb = (np.ones(ncb), np.ones(ncb), np.zeros(ncb), np.zeros(ncb), np.zeros(ncb))
     bw = tfb + (np.zeros((_NNAV, ncb)), np.zeros((ncb, _NNAV)), np.zeros((_NNAV, ncb)), np.zeros((ncb, _NNAV)),
-                np.zeros((ncb, _NNAV)), np.zeros((NYB, ncb)), np.zeros((_NNAV, F * NYB)), np.zeros((F, NYB)),
+                np.zeros((ncb, _NNAV)), np.zeros((_NNAV, F * NYB)), np.zeros((F, NYB)),
                 np.zeros((F, NYB)), np.zeros(ncb), np.zeros(NYB), np.zeros((_NNAV, _ekf.NCORE)), np.zeros((3, 3)),
                 np.zeros(F), np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.zeros(_N_HIMAX, dtype=np.int64),
                 np.zeros(_N_HIMAX), np.zeros((_ekf.NCORE, F * _NNAV)), np.zeros((ncb, _NNAV)), np.zeros((ncb, NYB)),
@@ -723,14 +723,14 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
             acc[A_C + c] = ci[j, c]
         xr = x[j]
         _ekf._propagate(Pf, xr, est, acc, par, model, A, Phi, Mw, dg)
-        _nav_rows_b(bw[16], Phi, _ekf.NCORE)  # Ā of this interval, for the batched and the constant groups
+        _nav_rows_b(bw[15], Phi, _ekf.NCORE)  # Ā of this interval, for the batched and the constant groups
         for g in range(G):
             _prop_group(Pis[g], NY + ns[g], Phi, dg, Tj, sig[j], ci[j], _group_src(groups, g), _group_qn(groups, g),
                         Wg[g], Wa[g], wflag[g], (tf[0][g], tf[1][g], tf[2][g], tf[3][g], tf[4][g]), pws)
         if F > 0:
             _prop_b(bt, bw, Phi, dg, Tj, sig[j], ci[j])
         for g in range(Gc):
-            _prop_const(cg[0][g], cg[1][g], bw[16], Phi, dg, sig[j], (cg[2][g], cg[3][g], cg[4][g], cg[5][g], cg[6][g]),
+            _prop_const(cg[0][g], cg[1][g], bw[15], Phi, dg, sig[j], (cg[2][g], cg[3][g], cg[4][g], cg[5][g], cg[6][g]),
                         cw[0])
         if gnss[j] > 0.0:
             gap = tnow - t_last_gv
@@ -770,7 +770,7 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
 #         gimu (F,) 1 where the group has inertial sources; spr, spc: S's non-zero pattern
 #         (rows and columns, in row order)
 #   bw = (dec, gmf, fx, fI, fIx (NC,), B (9, NC), Gqᵀ (NC, 9), Wn (9, NC), Vᵀ, Wxᵀ (NC, 9),
-#         Z (NYB, NC), M (9, F·NYB), a, u (F, NYB), asv (NC,), kx (NYB,), Ab (9, NCORE), cw
+#         M (9, F·NYB), a, u (F, NYB), asv (NC,), kx (NYB,), Ab (9, NCORE), cw
 #         (3, 3), rr (F,), and the update's rows: hyi, hyv (on y), hri, hrv (aid roles and
 #         values); MT (NCORE, F·9): M's navigation columns transposed, Bᵀ (NC, 9), Zᵀ (NC, NYB),
 #         R9 (9, F·9), dgy (NYB,): y's diagonal transition); the products are written as sums
@@ -860,24 +860,24 @@ def _rows_times(out, Ab, A, nco, n):
 
 
 @njit(cache=True, inline="always")
-def _cross_b(bt, Z, Wn, B, dgy, nco):
-    """Z = Ā X + B̃ S (X's rows below the navigation ones: decayed by dgy); Wn = Ā X. B̃ S
-    over S's non-zero pattern only (bt[22], bt[23]: fixed, see :func:`_decay_b`), the
-    entries in the order of the dense loop (row, then column)."""
+def _cross_b(bt, ZT, Wn, BT, dgy):
+    """Zᵀ of Z = Ā X + B̃ S (X's rows below the navigation ones: decayed by dgy); Wn = Ā X.
+    Written transposed (NC, NYB), the rows the sources' terms run along
+    (:func:`_source_terms_b`), so B̃ S adds contiguous nine-entry rows of B̃ᵀ; over S's
+    non-zero pattern only (bt[22], bt[23]: fixed, see :func:`_decay_b`), the entries in the
+    order of the dense loop (row, then column)."""
     X, S, spr, spc = bt[1], bt[2], bt[22], bt[23]
     nc = X.shape[1]
-    for a in range(_NNAV):
-        for c in range(nc):
-            Z[a, c] = Wn[a, c]
-    for i in range(_NNAV, NYB):
-        di = dgy[i]
-        for c in range(nc):
-            Z[i, c] = di * X[i, c]
+    for c in range(nc):
+        for a in range(_NNAV):
+            ZT[c, a] = Wn[a, c]
+        for i in range(_NNAV, NYB):
+            ZT[c, i] = dgy[i] * X[i, c]
     for e in range(spr.shape[0]):
         r, c = spr[e], spc[e]
         s = S[r, c]
         for a in range(_NNAV):
-            Z[a, c] += B[a, r] * s
+            ZT[c, a] += BT[r, a] * s
 
 
 @njit(cache=True, inline="always")
@@ -931,14 +931,15 @@ def _source_terms_b(bt, B, BT, ZT, Wn):
 
 
 @njit(cache=True, inline="always")
-def _decay_b(bt, Z, dec):
-    """X ← Z D, S ← D S D (D the sources' decay over the interval). S keeps its pattern:
-    zeros decay to zero, the driving noise adds on its own entries and the updates leave S
-    alone, so its non-zeros (bt[22], bt[23]: the union of P0's and Q's) are all there is."""
+def _decay_b(bt, ZT, dec):
+    """X ← Z D (Z given as ZT = Zᵀ), S ← D S D (D the sources' decay over the interval). S
+    keeps its pattern: zeros decay to zero, the driving noise adds on its own entries and
+    the updates leave S alone, so its non-zeros (bt[22], bt[23]: the union of P0's and Q's)
+    are all there is."""
     X, S, spr, spc = bt[1], bt[2], bt[22], bt[23]
     for i in range(NYB):
         for c in range(X.shape[1]):
-            X[i, c] = Z[i, c] * dec[c]
+            X[i, c] = ZT[c, i] * dec[c]
     for e in range(spr.shape[0]):
         r, c = spr[e], spc[e]
         S[r, c] *= dec[r] * dec[c]
@@ -988,12 +989,12 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
     """Π_g ← ΦΠ_gΦᵀ + Q_g of every batched group over the interval T (s): the same
     transition and noise as :func:`_prop_group`, on (Y, X, S). Reads the full rows < NCORE
     of Y, writes the upper triangle (the navigation block's lower one is left as scratch:
-    the epoch ends with :func:`_mirror_b`). Ā (bw[16]) is the caller's, of this interval's Φ."""
+    the epoch ends with :func:`_mirror_b`). Ā (bw[15]) is the caller's, of this interval's Φ."""
     Y, X, ns = bt[0], bt[1], bt[3]
     Wg, Wa, wflag = bt[13], bt[14], bt[15]
-    dec, gmf, fx, fI, fIx, B, GqT, Wn, VT, WxT, Z, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
-                                                         bw[8], bw[9], bw[10], bw[11])
-    Ab, cw, MT, BT, ZT, R9, dgy = bw[16], bw[17], bw[23], bw[24], bw[25], bw[26], bw[27]
+    dec, gmf, fx, fI, fIx, B, GqT, Wn, VT, WxT, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
+                                                      bw[8], bw[9], bw[10])
+    Ab, cw, MT, BT, ZT, R9, dgy = bw[15], bw[16], bw[22], bw[23], bw[24], bw[25], bw[26]
     F = ns.shape[0]
     nco = _ekf.NCORE
     for i in range(NYB):  # the y-block's diagonal transition (1 on the dense NCORE rows)
@@ -1001,13 +1002,10 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
     _source_cols_b(bt, B, BT, GqT, Phi, gmf, T, sig_row)
     _rows_times(M, Ab, Y, nco, F * NYB)  # M = Ā Y on the navigation rows, all groups along one row
     _rows_times(Wn, Ab, X, nco, X.shape[1])  # Wn = Ā X
-    _cross_b(bt, Z, Wn, B, dgy, nco)
-    for i in range(NYB):  # Zᵀ: the rows the sources' terms below run along
-        for c in range(X.shape[1]):
-            ZT[c, i] = Z[i, c]
+    _cross_b(bt, ZT, Wn, BT, dgy)
     _ayat_b(Y, M, Ab, dgy, MT, R9, F, nco)
     _source_terms_b(bt, B, BT, ZT, Wn)
-    _decay_b(bt, Z, dec)
+    _decay_b(bt, ZT, dec)
     # white sensor noise
     for g in range(F):
         base = g * NYB
@@ -1040,10 +1038,10 @@ def _upd_b(bt, bw, k, hyi, hyv, nhy, hri, hrv, nr):
     """The closed-loop scalar update (filter gain k, NX) of every batched group: the row
     h on y (hyi, hyv: nhy entries, the same for every group) and on the aid sources (roles
     hri, values hrv: nr entries, through each group's aid table), the true noise variance
-    rr[g] (bw[18]). Π + k_X aᵀ + a k_Xᵀ + s k_X k_Xᵀ as in :func:`_upd`, with the Y block
+    rr[g] (bw[17]). Π + k_X aᵀ + a k_Xᵀ + s k_X k_Xᵀ as in :func:`_upd`, with the Y block
     on its upper triangle."""
     Y, X, S, ns, off, aid = bt[0], bt[1], bt[2], bt[3], bt[4], bt[20]
-    av, u, asv, kx, rr = bw[12], bw[13], bw[14], bw[15], bw[18]
+    av, u, asv, kx, rr = bw[11], bw[12], bw[13], bw[14], bw[17]
     F = ns.shape[0]
     nc = X.shape[1]
     for i in range(NYB):
