@@ -466,13 +466,16 @@ def _gv_row(aidg, a, hi, hv):
 
 
 @njit(cache=True)
-def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw, bt, bw):
+def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw, bt, bw, gc):
     """A GNSS fix: 3 position and 3 velocity scalar updates of the filter (the velocity's
     Gauss-Markov variance inflated for the time dt_gv s since the last fix), of every
-    group's Π and of every constant group's sensitivity S (cg, scratch cw)."""
+    group's Π and of every constant group's sensitivity S (cg, scratch cw), one after the
+    other; the batched groups get the fix's six updates at once (:func:`_fix_b`, the
+    filter's gains kept in gc[0])."""
     Pis, ns, aid, rgp, rgv = groups[0], groups[1], groups[17], groups[13], groups[14]
     idx, h, ph, k, hi, hv, av, kx = uw
     G = Pis.shape[0]
+    KX = gc[0]
     for a in range(3):
         idx[0], h[0] = IR + a, 1.0
         idx[1], h[1] = IGP + a, -1.0
@@ -483,13 +486,8 @@ def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw, bt, bw):
         for g in range(cg[0].shape[0]):
             nh = _gp_row(cg[8][g], a, hi, hv)
             _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
-        if bt[3].shape[0] > 0:
-            hyi, hyv, hri, hrv, rr = bw[18], bw[19], bw[20], bw[21], bw[17]
-            hyi[0], hyv[0], hyi[1], hyv[1] = a, 1.0, _YGP + a, 1.0
-            hri[0], hrv[0] = R_GP + a, -1.0
-            for g in range(bt[3].shape[0]):
-                rr[g] = bt[16][g, a]
-            _upd_b(bt, bw, k, hyi, hyv, 2, hri, hrv, 1)
+        for i in range(NYB):
+            KX[a, i] = -k[i] if i < _NNAV else k[_yx(i)]
     infl = 1.0
     if par[K_GV_TAU] > 0.0 and dt_gv > 0.0:
         infl = max(1.0, 2.0 * par[K_GV_TAU] / dt_gv)
@@ -502,13 +500,10 @@ def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw, bt, bw):
         for g in range(cg[0].shape[0]):
             nh = _gv_row(cg[8][g], a, hi, hv)
             _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
-        if bt[3].shape[0] > 0:
-            hyi, hyv, hri, hrv, rr = bw[18], bw[19], bw[20], bw[21], bw[17]
-            hyi[0], hyv[0] = 3 + a, 1.0
-            hri[0], hrv[0] = R_GV + a, -1.0
-            for g in range(bt[3].shape[0]):
-                rr[g] = bt[17][g, a]
-            _upd_b(bt, bw, k, hyi, hyv, 1, hri, hrv, 1)
+        for i in range(NYB):
+            KX[3 + a, i] = -k[i] if i < _NNAV else k[_yx(i)]
+    if bt[3].shape[0] > 0:
+        _fix_b(bt, gc)
 
 
 @njit(cache=True, inline="always")
@@ -706,6 +701,8 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
                 np.zeros(F), np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.zeros(_N_HIMAX, dtype=np.int64),
                 np.zeros(_N_HIMAX), np.zeros((_ekf.NCORE, F * _NNAV)), np.zeros((ncb, _NNAV)), np.zeros((ncb, NYB)),
                 np.zeros((_NNAV, F * _NNAV)), np.ones(NYB))
+    gc = (np.zeros((_NFIX, NYB)), np.zeros((_NFIX, NYB)), np.zeros((_NFIX, NYB)), np.zeros((_NFIX, ncb)),
+          np.zeros((_NFIX, F * NYB)), np.zeros((_NFIX, _NFIX)))  # the GNSS fix of the batched groups
     t_last_gv = -1e30
     tnow = 0.0
     t_f = -1.0  # the interval length tf was computed for
@@ -735,7 +732,7 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
         if gnss[j] > 0.0:
             gap = tnow - t_last_gv
             t_last_gv = tnow
-            _gnss_updates(Pf, par, groups, uw, gap, cg, cw, bt, bw)
+            _gnss_updates(Pf, par, groups, uw, gap, cg, cw, bt, bw, gc)
         if baro[j] > 0.0:
             _baro_update(Pf, par, groups, uw, kh[j], kh0, pw[j], cg, cw, bt, bw)
         if mag[j] > 0.0:
@@ -1099,6 +1096,104 @@ def _upd_b(bt, bw, k, hyi, hyv, nhy, hri, hrv, nr):
         if ki != 0.0:
             for c in range(nc):
                 X[i, c] += ki * asv[c]
+
+
+_NFIX = 6
+"""Scalar rows of a GNSS fix: position north, east, down, then velocity north, east, down."""
+
+
+@njit(cache=True, inline="always")
+def _fix_col(Y, base, h, i):
+    """Entry (i, h) of the y-block at column base from its upper triangle."""
+    return Y[i, base + h] if i <= h else Y[h, base + i]
+
+
+@njit(cache=True)
+def _fix_b(bt, gc):
+    """A GNSS fix's six scalar updates of every batched group at once. The six closed-loop
+    steps Π ← T_m Π T_mᵀ + r_m k_X,m k_X,mᵀ (T_m = I + k_X,m h_mᵀ, the filter's gains in order,
+    gc[0]) compose to T = I + K̃H̃ with k̃_m = T_6···T_(m+1) k_X,m — no gain on the sources, so
+    K̃ is every group's — and Π ← TΠTᵀ + K̃RK̃ᵀ, i.e. with A = ΠH̃ᵀ, S = H̃A + R and
+    V = A_y + ½K̃S: Y += K̃Vᵀ + VK̃ᵀ, X += K̃A_sᵀ (S of the sources unchanged). The same
+    covariance as the six rank-2 updates in turn (rounding apart), as products with six
+    terms an entry along whole rows of Y and X for all groups (vectorised), instead of
+    six passes of one term each. Writes Y's rows whole (below the diagonal the same values
+    up to rounding; :func:`_mirror_b` restores the rows the propagation reads)."""
+    Y, X, S, ns, off, aid = bt[0], bt[1], bt[2], bt[3], bt[4], bt[20]
+    rgp, rgv = bt[16], bt[17]
+    KX, KT, AyT, AsT, VT, S6 = gc
+    F = ns.shape[0]
+    nc = X.shape[1]
+    # K̃ (as K̃ᵀ, one row per update): k̃_m = T_6 ··· T_(m+1) k_m; h_l on y: e_l (+ e_GP,l)
+    for m in range(_NFIX):
+        for i in range(NYB):
+            KT[m, i] = KX[m, i]
+        for l_ in range(m + 1, _NFIX):
+            c = KT[m, l_]
+            if l_ < 3:
+                c += KT[m, _YGP + l_]
+            for i in range(NYB):
+                KT[m, i] += KX[l_, i] * c
+    # A_s = (ΠH̃ᵀ) on the sources, every column: X's rows h (+ the group's aid source below)
+    for m in range(_NFIX):
+        for c in range(nc):
+            v = X[m, c]
+            if m < 3:
+                v += X[_YGP + m, c]
+            AsT[m, c] = v
+    for g in range(F):
+        base = g * NYB
+        o, n = off[g], ns[g]
+        for m in range(_NFIX):
+            col = aid[g, R_GP + m] if m < 3 else aid[g, R_GV + m - 3]
+            if col >= 0:
+                for c in range(o, o + n):
+                    AsT[m, c] -= S[c, col]
+        # A_y = Y h_y + X h_s
+        for m in range(_NFIX):
+            col = aid[g, R_GP + m] if m < 3 else aid[g, R_GV + m - 3]
+            for i in range(NYB):
+                v = _fix_col(Y, base, m, i)
+                if m < 3:
+                    v += _fix_col(Y, base, _YGP + m, i)
+                if col >= 0:
+                    v -= X[i, col]
+                AyT[m, i] = v
+        # S = H̃ A + R (6 × 6)
+        for m in range(_NFIX):
+            col = aid[g, R_GP + m] if m < 3 else aid[g, R_GV + m - 3]
+            for l_ in range(_NFIX):
+                v = AyT[l_, m]
+                if m < 3:
+                    v += AyT[l_, _YGP + m]
+                if col >= 0:
+                    v -= AsT[l_, col]
+                S6[m, l_] = v
+            S6[m, m] += rgp[g, m] if m < 3 else rgv[g, m - 3]
+        # V = A_y + ½ K̃ S, as Vᵀ for all groups side by side
+        for l_ in range(_NFIX):
+            s0, s1, s2 = 0.5 * S6[0, l_], 0.5 * S6[1, l_], 0.5 * S6[2, l_]
+            s3, s4, s5 = 0.5 * S6[3, l_], 0.5 * S6[4, l_], 0.5 * S6[5, l_]
+            for i in range(NYB):
+                VT[l_, base + i] = AyT[l_, i] + (s0 * KT[0, i] + s1 * KT[1, i] + s2 * KT[2, i] + s3 * KT[3, i]
+                                                 + s4 * KT[4, i] + s5 * KT[5, i])
+    # Y += K̃ Vᵀ + V K̃ᵀ, X += K̃ A_sᵀ
+    nq = F * NYB
+    for i in range(NYB):
+        k0, k1, k2, k3, k4, k5 = KT[0, i], KT[1, i], KT[2, i], KT[3, i], KT[4, i], KT[5, i]
+        for q in range(nq):
+            Y[i, q] += (k0 * VT[0, q] + k1 * VT[1, q] + k2 * VT[2, q] + k3 * VT[3, q] + k4 * VT[4, q]
+                        + k5 * VT[5, q])
+        for g in range(F):
+            base = g * NYB
+            v0, v1, v2 = VT[0, base + i], VT[1, base + i], VT[2, base + i]
+            v3, v4, v5 = VT[3, base + i], VT[4, base + i], VT[5, base + i]
+            for j in range(NYB):
+                Y[i, base + j] += (v0 * KT[0, j] + v1 * KT[1, j] + v2 * KT[2, j] + v3 * KT[3, j] + v4 * KT[4, j]
+                                   + v5 * KT[5, j])
+        for c in range(nc):
+            X[i, c] += (k0 * AsT[0, c] + k1 * AsT[1, c] + k2 * AsT[2, c] + k3 * AsT[3, c] + k4 * AsT[4, c]
+                        + k5 * AsT[5, c])
 
 
 @njit(cache=True, inline="always")
