@@ -397,22 +397,23 @@ def _prop_const(S, ns, Ab, Phi, dg, sig_row, src, C):
 def _store_const(out, sl, g0, cg, khj, kh0, pwj, C):
     """Output slot sl of the constant groups (out_P index g0 + g): S_nav P0 S_navᵀ over the
     group's columns of its block, and the barometric altitude error variance of its
-    barometer sources (the white parts are in their companion groups)."""
+    barometer sources (the white parts are in their companion groups); the group's logical
+    columns read from S's shared ones through cg[13]."""
     out_P, out_vb = out[1], out[3]
-    Ss, P0s, gb, go, gn, gaid = cg[0], cg[7], cg[9], cg[10], cg[11], cg[12]
+    Ss, P0s, gb, go, gn, gaid, cmap = cg[0], cg[7], cg[9], cg[10], cg[11], cg[12], cg[13]
     for g in range(gb.shape[0]):
-        S, P0, o, ns = Ss[gb[g]], P0s[gb[g]], go[g], gn[g]
+        S, P0, o, ns, cm = Ss[gb[g]], P0s[gb[g]], go[g], gn[g], cmap[gb[g]]
         for a in range(_NNAV):
             for j in range(ns):
                 v = 0.0
                 for l in range(ns):
-                    v += S[a, o + l] * P0[o + l, o + j]
+                    v += S[a, cm[o + l]] * P0[o + l, o + j]
                 C[a, j] = v
         for a in range(_NNAV):
             for b_ in range(a, _NNAV):
                 v = 0.0
                 for j in range(ns):
-                    v += C[a, j] * S[b_, o + j]
+                    v += C[a, j] * S[b_, cm[o + j]]
                 out_P[g0 + g, sl, a, b_] = v
                 out_P[g0 + g, sl, b_, a] = v
         ib = gaid[g, R_BB]
@@ -465,13 +466,16 @@ def _gv_row(aidg, a, hi, hv):
 
 
 @njit(cache=True)
-def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw, bt, bw):
+def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw, bt, bw, gc):
     """A GNSS fix: 3 position and 3 velocity scalar updates of the filter (the velocity's
     Gauss-Markov variance inflated for the time dt_gv s since the last fix), of every
-    group's Π and of every constant group's sensitivity S (cg, scratch cw)."""
+    group's Π and of every constant group's sensitivity S (cg, scratch cw), one after the
+    other; the batched groups get the fix's six updates at once (:func:`_fix_b`, the
+    filter's gains kept in gc[0])."""
     Pis, ns, aid, rgp, rgv = groups[0], groups[1], groups[17], groups[13], groups[14]
     idx, h, ph, k, hi, hv, av, kx = uw
     G = Pis.shape[0]
+    KX = gc[0]
     for a in range(3):
         idx[0], h[0] = IR + a, 1.0
         idx[1], h[1] = IGP + a, -1.0
@@ -482,13 +486,8 @@ def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw, bt, bw):
         for g in range(cg[0].shape[0]):
             nh = _gp_row(cg[8][g], a, hi, hv)
             _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
-        if bt[3].shape[0] > 0:
-            hyi, hyv, hri, hrv, rr = bw[19], bw[20], bw[21], bw[22], bw[18]
-            hyi[0], hyv[0], hyi[1], hyv[1] = a, 1.0, _YGP + a, 1.0
-            hri[0], hrv[0] = R_GP + a, -1.0
-            for g in range(bt[3].shape[0]):
-                rr[g] = bt[16][g, a]
-            _upd_b(bt, bw, k, hyi, hyv, 2, hri, hrv, 1)
+        for i in range(NYB):
+            KX[a, i] = -k[i] if i < _NNAV else k[_yx(i)]
     infl = 1.0
     if par[K_GV_TAU] > 0.0 and dt_gv > 0.0:
         infl = max(1.0, 2.0 * par[K_GV_TAU] / dt_gv)
@@ -501,13 +500,10 @@ def _gnss_updates(Pf, par, groups, uw, dt_gv, cg, cw, bt, bw):
         for g in range(cg[0].shape[0]):
             nh = _gv_row(cg[8][g], a, hi, hv)
             _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
-        if bt[3].shape[0] > 0:
-            hyi, hyv, hri, hrv, rr = bw[19], bw[20], bw[21], bw[22], bw[18]
-            hyi[0], hyv[0] = 3 + a, 1.0
-            hri[0], hrv[0] = R_GV + a, -1.0
-            for g in range(bt[3].shape[0]):
-                rr[g] = bt[17][g, a]
-            _upd_b(bt, bw, k, hyi, hyv, 1, hri, hrv, 1)
+        for i in range(NYB):
+            KX[3 + a, i] = -k[i] if i < _NNAV else k[_yx(i)]
+    if bt[3].shape[0] > 0:
+        _fix_b(bt, gc)
 
 
 @njit(cache=True, inline="always")
@@ -542,7 +538,7 @@ def _baro_update(Pf, par, groups, uw, khj, kh0, pwj, cg, cw, bt, bw):
         nh = _baro_row(cg[8][g], khj, kh0, pwj, hi, hv)
         _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
     if bt[3].shape[0] > 0:
-        hyi, hyv, hri, hrv, rr = bw[19], bw[20], bw[21], bw[22], bw[18]
+        hyi, hyv, hri, hrv, rr = bw[18], bw[19], bw[20], bw[21], bw[17]
         hyi[0], hyv[0], hyi[1], hyv[1] = 2, -1.0, IBB, 1.0
         hri[0], hrv[0], hri[1], hrv[1] = R_BB, -(khj - kh0), R_BW, -khj * pwj
         for g in range(bt[3].shape[0]):
@@ -603,7 +599,7 @@ def _mag_update(Pf, par, groups, uw, hmj, bn, mag_n, cg, cw, bt, bw):
         nh = _mag_row(cg[8][g], hm0, hm1, hm2, h0, h1, hmj, hi, hv)
         _upd_s(cg[0][g], cg[1][g], k, hi, hv, nh, cw[1])
     if bt[3].shape[0] > 0:
-        hyi, hyv, hri, hrv, rr = bw[19], bw[20], bw[21], bw[22], bw[18]
+        hyi, hyv, hri, hrv, rr = bw[18], bw[19], bw[20], bw[21], bw[17]
         hyi[0], hyv[0], hyi[1], hyv[1], hyi[2], hyv[2] = 6, h0, 7, h1, 8, -1.0
         hyi[3], hyv[3], hyi[4], hyv[4], hyi[5], hyv[5] = IHI, -hm0, IHI + 1, -hm1, IHI + 2, -hm2
         hyi[6], hyv[6] = IDD, -1.0
@@ -664,11 +660,13 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
 
     Pf: the filter's covariance (NX, NX), updated; filt, traj, groups: see above; out =
     (out_slot (n,) int, out_P (G + Gc, m, 9, 9), out_Pf (m, 9, 9), out_vb (G + Gc, m)),
-    written; cg = (S (B, NY, nsc), ns, kind, sidx, ttype, dirv, tau, P0 (B, nsc, nsc), aid
-    (B, N_ROLE), gb, go, gn (Gc,), gaid (Gc, N_ROLE)): the groups of constant sources in B
-    blocks of side-by-side columns (a column's sensitivity does not depend on the others),
-    carried as their sensitivity S (updated); group g is columns go..go+gn of block gb,
-    gaid its aid indices from go; its outputs after the G groups and the F batched ones;
+    written; cg = (S (B, NY, nsc), ns, kind, sidx, ttype, dirv, tau, P0 (B, nsl, nsl), aid
+    (B, N_ROLE), gb, go, gn (Gc,), gaid (Gc, N_ROLE), cmap (B, nsl)): the groups of constant
+    sources in B blocks of side-by-side columns (a column's sensitivity does not depend on
+    the others; a column shared by several sources carried once), carried as their
+    sensitivity S (updated); group g is logical columns go..go+gn of block gb (S's columns
+    cmap[gb, go..]), gaid its aid indices from go; its outputs after the G groups and the F
+    batched ones;
     bt: the batched groups (see above, _prop_b), outputs after the G groups."""
     par, model = filt
     x, T, fn, ci, sig, gnss, mag, baro, kh, pw, hmag, bn, kh0, mag_n = traj
@@ -692,17 +690,19 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
     uw = (np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.empty(NX), np.empty(NX),
           np.zeros(_N_HIMAX, dtype=np.int64), np.zeros(_N_HIMAX), np.empty(nmax), np.empty(NY))
     Gc = cg[0].shape[0]
-    nsc = cg[0].shape[2]
+    nsc = max(cg[0].shape[2], cg[7].shape[1])  # S's columns, the groups' logical ones
     cw = (np.zeros((_NNAV, nsc)), np.zeros(nsc))
     F = bt[3].shape[0]
     ncb = bt[1].shape[1]
     tfb = (np.ones(ncb), np.ones(ncb), np.zeros(ncb), np.zeros(ncb), np.zeros(ncb))
     bw = tfb + (np.zeros((_NNAV, ncb)), np.zeros((ncb, _NNAV)), np.zeros((_NNAV, ncb)), np.zeros((ncb, _NNAV)),
-                np.zeros((ncb, _NNAV)), np.zeros((NYB, ncb)), np.zeros((_NNAV, F * NYB)), np.zeros((F, NYB)),
+                np.zeros((ncb, _NNAV)), np.zeros((_NNAV, F * NYB)), np.zeros((F, NYB)),
                 np.zeros((F, NYB)), np.zeros(ncb), np.zeros(NYB), np.zeros((_NNAV, _ekf.NCORE)), np.zeros((3, 3)),
                 np.zeros(F), np.zeros(_N_HMAX, dtype=np.int64), np.zeros(_N_HMAX), np.zeros(_N_HIMAX, dtype=np.int64),
                 np.zeros(_N_HIMAX), np.zeros((_ekf.NCORE, F * _NNAV)), np.zeros((ncb, _NNAV)), np.zeros((ncb, NYB)),
                 np.zeros((_NNAV, F * _NNAV)), np.ones(NYB))
+    gc = (np.zeros((_NFIX, NYB)), np.zeros((_NFIX, NYB)), np.zeros((_NFIX, NYB)), np.zeros((_NFIX, ncb)),
+          np.zeros((_NFIX, F * NYB)), np.zeros((_NFIX, _NFIX)))  # the GNSS fix of the batched groups
     t_last_gv = -1e30
     tnow = 0.0
     t_f = -1.0  # the interval length tf was computed for
@@ -720,19 +720,19 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
             acc[A_C + c] = ci[j, c]
         xr = x[j]
         _ekf._propagate(Pf, xr, est, acc, par, model, A, Phi, Mw, dg)
-        _nav_rows_b(bw[16], Phi, _ekf.NCORE)  # Ā of this interval, for the batched and the constant groups
+        _nav_rows_b(bw[15], Phi, _ekf.NCORE)  # Ā of this interval, for the batched and the constant groups
         for g in range(G):
             _prop_group(Pis[g], NY + ns[g], Phi, dg, Tj, sig[j], ci[j], _group_src(groups, g), _group_qn(groups, g),
                         Wg[g], Wa[g], wflag[g], (tf[0][g], tf[1][g], tf[2][g], tf[3][g], tf[4][g]), pws)
         if F > 0:
             _prop_b(bt, bw, Phi, dg, Tj, sig[j], ci[j])
         for g in range(Gc):
-            _prop_const(cg[0][g], cg[1][g], bw[16], Phi, dg, sig[j], (cg[2][g], cg[3][g], cg[4][g], cg[5][g], cg[6][g]),
+            _prop_const(cg[0][g], cg[1][g], bw[15], Phi, dg, sig[j], (cg[2][g], cg[3][g], cg[4][g], cg[5][g], cg[6][g]),
                         cw[0])
         if gnss[j] > 0.0:
             gap = tnow - t_last_gv
             t_last_gv = tnow
-            _gnss_updates(Pf, par, groups, uw, gap, cg, cw, bt, bw)
+            _gnss_updates(Pf, par, groups, uw, gap, cg, cw, bt, bw, gc)
         if baro[j] > 0.0:
             _baro_update(Pf, par, groups, uw, kh[j], kh0, pw[j], cg, cw, bt, bw)
         if mag[j] > 0.0:
@@ -767,7 +767,7 @@ def _run(Pf, filt, traj, groups, out, cg, bt):
 #         gimu (F,) 1 where the group has inertial sources; spr, spc: S's non-zero pattern
 #         (rows and columns, in row order)
 #   bw = (dec, gmf, fx, fI, fIx (NC,), B (9, NC), Gqᵀ (NC, 9), Wn (9, NC), Vᵀ, Wxᵀ (NC, 9),
-#         Z (NYB, NC), M (9, F·NYB), a, u (F, NYB), asv (NC,), kx (NYB,), Ab (9, NCORE), cw
+#         M (9, F·NYB), a, u (F, NYB), asv (NC,), kx (NYB,), Ab (9, NCORE), cw
 #         (3, 3), rr (F,), and the update's rows: hyi, hyv (on y), hri, hrv (aid roles and
 #         values); MT (NCORE, F·9): M's navigation columns transposed, Bᵀ (NC, 9), Zᵀ (NC, NYB),
 #         R9 (9, F·9), dgy (NYB,): y's diagonal transition); the products are written as sums
@@ -843,37 +843,38 @@ def _source_cols_b(bt, B, BT, GqT, Phi, gmf, T, sig_row):
 
 @njit(cache=True, inline="always")
 def _rows_times(out, Ab, A, nco, n):
-    """out[a, :n] = Σ_k Ā[a, k] A[k, :n] for the navigation rows a (rows of A summed along
-    contiguous memory; zero entries of Ā skipped)."""
+    """out[a, :n] = Σ_k Ā[a, k] A[k, :n] for the navigation rows a (nco = NCORE columns of
+    Ā). Each entry's sum runs over k in order with the count a compile-time constant, so
+    the k loop unrolls and the q loop vectorises: NCORE products per store of out instead of
+    a load and a store of out per product (the same sum, in the same order, as adding the
+    rows of A one by one; the zeros of Ā add exact zeros)."""
     for a in range(_NNAV):
         for q in range(n):
-            out[a, q] = 0.0
-        for k in range(nco):
-            p = Ab[a, k]
-            if p != 0.0:
-                for q in range(n):
-                    out[a, q] += p * A[k, q]
+            s = 0.0
+            for k in range(_ekf.NCORE):
+                s += Ab[a, k] * A[k, q]
+            out[a, q] = s
 
 
 @njit(cache=True, inline="always")
-def _cross_b(bt, Z, Wn, B, dgy, nco):
-    """Z = Ā X + B̃ S (X's rows below the navigation ones: decayed by dgy); Wn = Ā X. B̃ S
-    over S's non-zero pattern only (bt[22], bt[23]: fixed, see :func:`_decay_b`), the
-    entries in the order of the dense loop (row, then column)."""
+def _cross_b(bt, ZT, Wn, BT, dgy):
+    """Zᵀ of Z = Ā X + B̃ S (X's rows below the navigation ones: decayed by dgy); Wn = Ā X.
+    Written transposed (NC, NYB), the rows the sources' terms run along
+    (:func:`_source_terms_b`), so B̃ S adds contiguous nine-entry rows of B̃ᵀ; over S's
+    non-zero pattern only (bt[22], bt[23]: fixed, see :func:`_decay_b`), the entries in the
+    order of the dense loop (row, then column)."""
     X, S, spr, spc = bt[1], bt[2], bt[22], bt[23]
     nc = X.shape[1]
-    for a in range(_NNAV):
-        for c in range(nc):
-            Z[a, c] = Wn[a, c]
-    for i in range(_NNAV, NYB):
-        di = dgy[i]
-        for c in range(nc):
-            Z[i, c] = di * X[i, c]
+    for c in range(nc):
+        for a in range(_NNAV):
+            ZT[c, a] = Wn[a, c]
+        for i in range(_NNAV, NYB):
+            ZT[c, i] = dgy[i] * X[i, c]
     for e in range(spr.shape[0]):
         r, c = spr[e], spc[e]
         s = S[r, c]
         for a in range(_NNAV):
-            Z[a, c] += B[a, r] * s
+            ZT[c, a] += BT[r, a] * s
 
 
 @njit(cache=True, inline="always")
@@ -927,14 +928,15 @@ def _source_terms_b(bt, B, BT, ZT, Wn):
 
 
 @njit(cache=True, inline="always")
-def _decay_b(bt, Z, dec):
-    """X ← Z D, S ← D S D (D the sources' decay over the interval). S keeps its pattern:
-    zeros decay to zero, the driving noise adds on its own entries and the updates leave S
-    alone, so its non-zeros (bt[22], bt[23]: the union of P0's and Q's) are all there is."""
+def _decay_b(bt, ZT, dec):
+    """X ← Z D (Z given as ZT = Zᵀ), S ← D S D (D the sources' decay over the interval). S
+    keeps its pattern: zeros decay to zero, the driving noise adds on its own entries and
+    the updates leave S alone, so its non-zeros (bt[22], bt[23]: the union of P0's and Q's)
+    are all there is."""
     X, S, spr, spc = bt[1], bt[2], bt[22], bt[23]
     for i in range(NYB):
         for c in range(X.shape[1]):
-            X[i, c] = Z[i, c] * dec[c]
+            X[i, c] = ZT[c, i] * dec[c]
     for e in range(spr.shape[0]):
         r, c = spr[e], spc[e]
         S[r, c] *= dec[r] * dec[c]
@@ -984,12 +986,12 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
     """Π_g ← ΦΠ_gΦᵀ + Q_g of every batched group over the interval T (s): the same
     transition and noise as :func:`_prop_group`, on (Y, X, S). Reads the full rows < NCORE
     of Y, writes the upper triangle (the navigation block's lower one is left as scratch:
-    the epoch ends with :func:`_mirror_b`). Ā (bw[16]) is the caller's, of this interval's Φ."""
-    Y, X, ns, off = bt[0], bt[1], bt[3], bt[4]
+    the epoch ends with :func:`_mirror_b`). Ā (bw[15]) is the caller's, of this interval's Φ."""
+    Y, X, ns = bt[0], bt[1], bt[3]
     Wg, Wa, wflag = bt[13], bt[14], bt[15]
-    dec, gmf, fx, fI, fIx, B, GqT, Wn, VT, WxT, Z, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
-                                                         bw[8], bw[9], bw[10], bw[11])
-    Ab, cw, MT, BT, ZT, R9, dgy = bw[16], bw[17], bw[23], bw[24], bw[25], bw[26], bw[27]
+    dec, gmf, fx, fI, fIx, B, GqT, Wn, VT, WxT, M = (bw[0], bw[1], bw[2], bw[3], bw[4], bw[5], bw[6], bw[7],
+                                                      bw[8], bw[9], bw[10])
+    Ab, cw, MT, BT, ZT, R9, dgy = bw[15], bw[16], bw[22], bw[23], bw[24], bw[25], bw[26]
     F = ns.shape[0]
     nco = _ekf.NCORE
     for i in range(NYB):  # the y-block's diagonal transition (1 on the dense NCORE rows)
@@ -997,13 +999,10 @@ def _prop_b(bt, bw, Phi, dg, T, sig_row, ci):
     _source_cols_b(bt, B, BT, GqT, Phi, gmf, T, sig_row)
     _rows_times(M, Ab, Y, nco, F * NYB)  # M = Ā Y on the navigation rows, all groups along one row
     _rows_times(Wn, Ab, X, nco, X.shape[1])  # Wn = Ā X
-    _cross_b(bt, Z, Wn, B, dgy, nco)
-    for i in range(NYB):  # Zᵀ: the rows the sources' terms below run along
-        for c in range(X.shape[1]):
-            ZT[c, i] = Z[i, c]
+    _cross_b(bt, ZT, Wn, BT, dgy)
     _ayat_b(Y, M, Ab, dgy, MT, R9, F, nco)
     _source_terms_b(bt, B, BT, ZT, Wn)
-    _decay_b(bt, Z, dec)
+    _decay_b(bt, ZT, dec)
     # white sensor noise
     for g in range(F):
         base = g * NYB
@@ -1036,10 +1035,10 @@ def _upd_b(bt, bw, k, hyi, hyv, nhy, hri, hrv, nr):
     """The closed-loop scalar update (filter gain k, NX) of every batched group: the row
     h on y (hyi, hyv: nhy entries, the same for every group) and on the aid sources (roles
     hri, values hrv: nr entries, through each group's aid table), the true noise variance
-    rr[g] (bw[18]). Π + k_X aᵀ + a k_Xᵀ + s k_X k_Xᵀ as in :func:`_upd`, with the Y block
+    rr[g] (bw[17]). Π + k_X aᵀ + a k_Xᵀ + s k_X k_Xᵀ as in :func:`_upd`, with the Y block
     on its upper triangle."""
     Y, X, S, ns, off, aid = bt[0], bt[1], bt[2], bt[3], bt[4], bt[20]
-    av, u, asv, kx, rr = bw[12], bw[13], bw[14], bw[15], bw[18]
+    av, u, asv, kx, rr = bw[11], bw[12], bw[13], bw[14], bw[17]
     F = ns.shape[0]
     nc = X.shape[1]
     for i in range(NYB):
@@ -1097,6 +1096,104 @@ def _upd_b(bt, bw, k, hyi, hyv, nhy, hri, hrv, nr):
         if ki != 0.0:
             for c in range(nc):
                 X[i, c] += ki * asv[c]
+
+
+_NFIX = 6
+"""Scalar rows of a GNSS fix: position north, east, down, then velocity north, east, down."""
+
+
+@njit(cache=True, inline="always")
+def _fix_col(Y, base, h, i):
+    """Entry (i, h) of the y-block at column base from its upper triangle."""
+    return Y[i, base + h] if i <= h else Y[h, base + i]
+
+
+@njit(cache=True)
+def _fix_b(bt, gc):
+    """A GNSS fix's six scalar updates of every batched group at once. The six closed-loop
+    steps Π ← T_m Π T_mᵀ + r_m k_X,m k_X,mᵀ (T_m = I + k_X,m h_mᵀ, the filter's gains in order,
+    gc[0]) compose to T = I + K̃H̃ with k̃_m = T_6···T_(m+1) k_X,m — no gain on the sources, so
+    K̃ is every group's — and Π ← TΠTᵀ + K̃RK̃ᵀ, i.e. with A = ΠH̃ᵀ, S = H̃A + R and
+    V = A_y + ½K̃S: Y += K̃Vᵀ + VK̃ᵀ, X += K̃A_sᵀ (S of the sources unchanged). The same
+    covariance as the six rank-2 updates in turn (rounding apart), as products with six
+    terms an entry along whole rows of Y and X for all groups (vectorised), instead of
+    six passes of one term each. Writes Y's rows whole (below the diagonal the same values
+    up to rounding; :func:`_mirror_b` restores the rows the propagation reads)."""
+    Y, X, S, ns, off, aid = bt[0], bt[1], bt[2], bt[3], bt[4], bt[20]
+    rgp, rgv = bt[16], bt[17]
+    KX, KT, AyT, AsT, VT, S6 = gc
+    F = ns.shape[0]
+    nc = X.shape[1]
+    # K̃ (as K̃ᵀ, one row per update): k̃_m = T_6 ··· T_(m+1) k_m; h_l on y: e_l (+ e_GP,l)
+    for m in range(_NFIX):
+        for i in range(NYB):
+            KT[m, i] = KX[m, i]
+        for l_ in range(m + 1, _NFIX):
+            c = KT[m, l_]
+            if l_ < 3:
+                c += KT[m, _YGP + l_]
+            for i in range(NYB):
+                KT[m, i] += KX[l_, i] * c
+    # A_s = (ΠH̃ᵀ) on the sources, every column: X's rows h (+ the group's aid source below)
+    for m in range(_NFIX):
+        for c in range(nc):
+            v = X[m, c]
+            if m < 3:
+                v += X[_YGP + m, c]
+            AsT[m, c] = v
+    for g in range(F):
+        base = g * NYB
+        o, n = off[g], ns[g]
+        for m in range(_NFIX):
+            col = aid[g, R_GP + m] if m < 3 else aid[g, R_GV + m - 3]
+            if col >= 0:
+                for c in range(o, o + n):
+                    AsT[m, c] -= S[c, col]
+        # A_y = Y h_y + X h_s
+        for m in range(_NFIX):
+            col = aid[g, R_GP + m] if m < 3 else aid[g, R_GV + m - 3]
+            for i in range(NYB):
+                v = _fix_col(Y, base, m, i)
+                if m < 3:
+                    v += _fix_col(Y, base, _YGP + m, i)
+                if col >= 0:
+                    v -= X[i, col]
+                AyT[m, i] = v
+        # S = H̃ A + R (6 × 6)
+        for m in range(_NFIX):
+            col = aid[g, R_GP + m] if m < 3 else aid[g, R_GV + m - 3]
+            for l_ in range(_NFIX):
+                v = AyT[l_, m]
+                if m < 3:
+                    v += AyT[l_, _YGP + m]
+                if col >= 0:
+                    v -= AsT[l_, col]
+                S6[m, l_] = v
+            S6[m, m] += rgp[g, m] if m < 3 else rgv[g, m - 3]
+        # V = A_y + ½ K̃ S, as Vᵀ for all groups side by side
+        for l_ in range(_NFIX):
+            s0, s1, s2 = 0.5 * S6[0, l_], 0.5 * S6[1, l_], 0.5 * S6[2, l_]
+            s3, s4, s5 = 0.5 * S6[3, l_], 0.5 * S6[4, l_], 0.5 * S6[5, l_]
+            for i in range(NYB):
+                VT[l_, base + i] = AyT[l_, i] + (s0 * KT[0, i] + s1 * KT[1, i] + s2 * KT[2, i] + s3 * KT[3, i]
+                                                 + s4 * KT[4, i] + s5 * KT[5, i])
+    # Y += K̃ Vᵀ + V K̃ᵀ, X += K̃ A_sᵀ
+    nq = F * NYB
+    for i in range(NYB):
+        k0, k1, k2, k3, k4, k5 = KT[0, i], KT[1, i], KT[2, i], KT[3, i], KT[4, i], KT[5, i]
+        for q in range(nq):
+            Y[i, q] += (k0 * VT[0, q] + k1 * VT[1, q] + k2 * VT[2, q] + k3 * VT[3, q] + k4 * VT[4, q]
+                        + k5 * VT[5, q])
+        for g in range(F):
+            base = g * NYB
+            v0, v1, v2 = VT[0, base + i], VT[1, base + i], VT[2, base + i]
+            v3, v4, v5 = VT[3, base + i], VT[4, base + i], VT[5, base + i]
+            for j in range(NYB):
+                Y[i, base + j] += (v0 * KT[0, j] + v1 * KT[1, j] + v2 * KT[2, j] + v3 * KT[3, j] + v4 * KT[4, j]
+                                   + v5 * KT[5, j])
+        for c in range(nc):
+            X[i, c] += (k0 * AsT[0, c] + k1 * AsT[1, c] + k2 * AsT[2, c] + k3 * AsT[3, c] + k4 * AsT[4, c]
+                        + k5 * AsT[5, c])
 
 
 @njit(cache=True, inline="always")
