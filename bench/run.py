@@ -398,6 +398,14 @@ def bench_chain_paper_packets():
     from redins.sim.run import Simulator
 
     sim = Simulator("paper", seed=4)
+    # warm-up on a throw-away decoder and chain: the decode and packet-preprocessing kernels
+    # are loaded (or, after a change of the sources, compiled) outside the timed part
+    wsim = Simulator("paper", seed=5)
+    wb = next(iter(wsim.blocks(1.0, with_adc=True)))
+    wdata, _ = bus.encode_adc_chunk(wb.adc, 0)
+    _new_chain(wsim).process_packets(bus.BusDecoder().feed(wdata).imu,
+                                     {k: v for k, v in wb.log.items()
+                                      if not k.startswith(("gyro_", "accel_", "temp_")) and k != "t"})
     ch = _new_chain(sim)
     dec = bus.BusDecoder()
     timed, n_pk, seq = 0.0, 0, 0
