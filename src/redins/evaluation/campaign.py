@@ -656,7 +656,7 @@ def _initial(spec, sim, leader_cols, first_block, i_start):
         return init, np.radians([0.05, 0.05, 0.2])
     k = i_start  # index of the last alignment epoch inside the first block
     lg = first_block.log
-    ng, na = sim.h_gyro.shape[0], sim.h_accel.shape[0]
+    na = sim.h_accel.shape[0]
     acc = np.column_stack([lg[f"accel_{j + 1}"][:k + 1] for j in range(na)])
     f_i, _ = ls_fuse(acc, sim.h_accel)
     f_b = f_i @ sim.mount.T

@@ -508,8 +508,6 @@ def table1_markdown(agg: Aggregate, tables) -> str:
 
 def _definitions(agg: Aggregate) -> list[str]:
     man = agg.manifest
-    spec = man["spec"]
-    et = agg.eval_t
     classes = "; ".join(c.label for c in agg.classes)
     return [
         f"Evaluation classes (each its own row group, never pooled with another): {classes}. Table 1's "
