@@ -203,9 +203,11 @@ def _set_status(acc, aid, on):
 
 
 @njit(cache=True)
-def _gate(cnt, acc, aid, nis, gate, par):
+def _gate(cnt, acc, aid, nis, gate, par, missed=0.0):
     """Gate decision: GATE_USE, GATE_REJECT (counted), or GATE_REEXAMINE: a reject ending a
-    run of more than ``max_rejects`` rejects (net of the accepted samples in between) — the caller re-examines the state
+    run of more than ``max_rejects`` rejects (net of the accepted samples in between; plus
+    ``missed``, samples the aid did not deliver before this one, e.g. the fix intervals of
+    a GNSS outage: ``gnss._missed_fixes``) — the caller re-examines the state
     (widens the covariance of what the aid observes) and gates again; no fix is forced
     through. Tracks how long the aid has been rejected and sets its status bit beyond K_REJT."""
     if nis <= gate:
@@ -223,7 +225,7 @@ def _gate(cnt, acc, aid, nis, gate, par):
         acc[A_RJ0 + aid] = acc[A_TIME]
     elif acc[A_TIME] - acc[A_RJ0 + aid] > par[K_REJT]:
         _set_status(acc, aid, True)
-    if cnt[C_CONS + aid] > par[K_MAXREJ]:
+    if cnt[C_CONS + aid] + missed > par[K_MAXREJ]:
         cnt[C_CONS + aid] = 0
         cnt[C_RST + aid] += 1
         return GATE_REEXAMINE

@@ -41,8 +41,6 @@ from redins.nav.ekf.layout import (
     A_TIME,
     AID_GPOS,
     AID_GVEL,
-    C_CONS,
-    C_RST,
     C_UPD,
     F_GP,
     F_GV,
@@ -56,7 +54,6 @@ from redins.nav.ekf.layout import (
     K_GV_GM,
     K_GV_TAU,
     K_GV_W,
-    K_MAXREJ,
     S_GP,
     S_GV,
 )
@@ -134,11 +131,7 @@ def _gate_vector(f, aid, k, out_nis, ws):
     nis = _nis3(S, nu3)
     out_nis[k, aid] = nis
     missed = _missed_fixes(acc, 0 if aid == AID_GPOS else 1)
-    g = _gate(cnt, acc, aid, nis, gate3, par)
-    if g == GATE_REJECT and missed + cnt[C_CONS + aid] > par[K_MAXREJ]:
-        cnt[C_CONS + aid] = 0
-        cnt[C_RST + aid] += 1
-        g = GATE_REEXAMINE
+    g = _gate(cnt, acc, aid, nis, gate3, par, missed)
     if g == GATE_REEXAMINE:
         lam = _fading_factor(S, nu3, r3, 3.0)
         _widen(P, lam)
