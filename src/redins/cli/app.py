@@ -42,6 +42,7 @@ COMMANDS = {
     "calibrate": "redins.cli.realdata",
     "serve": "redins.cli.serve",
     "emulate": "redins.cli.serve",
+    "warm": "redins.cli.warm",
 }
 """Command name → the module that registers it, in pipeline order (``redins --help``
 lists them in this order)."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from redins._jit import njit
 
 WGS84 = 0
 SPHERE = 1

@@ -35,7 +35,7 @@ import datetime as _dt
 import math
 from functools import lru_cache
 
-import numba
+from redins._jit import njit
 import numpy as np
 from numpy.typing import ArrayLike
 from pygeomag import GeoMag
@@ -177,7 +177,7 @@ def declination_inclination(
 _R_KNOT = 6371000.0  # sphere radius used only to measure the knot spacing, m
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _select_knots(lat, lon, alt, k_lat, k_lon, k_alt, has_knot, spacing_m):
     """Boolean mask of samples that become new knots (causal, sequential)."""
     n = lat.size
@@ -204,7 +204,7 @@ def _select_knots(lat, lon, alt, k_lat, k_lon, k_alt, has_knot, spacing_m):
     return mask
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _expand(lat, lon, alt, yr, mask, owner0, k_arr, b_arr, j_arr, out):
     """out[i] = (B_k + J_k·d_i)·NT for every valid sample i, k its knot (the running count
     of knots selected up to i, + owner0), d_i = (lat, lon wrapped to ±180°, alt, year)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from redins._jit import njit
 
 from redins.nav import ekf as _ekf
 from redins.nav.ekf.core import _downdate, _ph

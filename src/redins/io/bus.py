@@ -27,7 +27,7 @@ import struct
 import zlib
 from dataclasses import dataclass, fields
 
-import numba
+from redins._jit import njit
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -202,7 +202,7 @@ def _make_crc_table() -> np.ndarray:
 _CRC_TABLE = _make_crc_table()
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _crc32_range(table, buf, start, stop):
     """CRC-32/ISO-HDLC of buf[start:stop]; 8 bytes per step (slicing-by-8), then bytewise.
     int64 arithmetic throughout: numba promotes uint64/int64 mixes to float."""
@@ -227,7 +227,7 @@ def _crc32_range(table, buf, start, stop):
     return c ^ 0xFFFFFFFF
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _crc_rows(table, rows):
     """Compute the CRC of each row's first L-4 bytes and store it in its last 4 bytes."""
     m, L = rows.shape
@@ -360,13 +360,13 @@ def _finish(arr: np.ndarray) -> np.ndarray:
     return rows.reshape(-1)
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _put(out, o, value, nbytes):
     for b in range(nbytes):
         out[o + b] = (value >> (8 * b)) & 0xFF
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _temp_code(x):
     """°C → (int16 code in 0.01 °C, error flag); NaN → TEMP_NA; out of range → flag 1."""
     if np.isnan(x):
@@ -377,13 +377,13 @@ def _temp_code(x):
     return np.int64(q), 0
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _at(x, j, c):
     """x[j, c] of a compact 2-D parameter with 1 or m rows and 1 or N columns."""
     return x[j if x.shape[0] > 1 else 0, c if x.shape[1] > 1 else 0]
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _encode_imu(table, seq0, t_us, counter, status_g, status_a, gyro, accel, temp_g, temp_a, out):
     """Write m IMU packets into ``out``; returns the index of the first packet with a
     temperature out of range, or -1. Per-packet parameters are compact 2-D arrays."""
@@ -580,17 +580,17 @@ def encode_airspeed_block(
 # --------------------------------------------------------------------------------------
 # Decoding kernel
 # --------------------------------------------------------------------------------------
-@numba.njit(cache=True)
+@njit(cache=True)
 def _rd16(buf, i):
     return np.int64(buf[i]) | (np.int64(buf[i + 1]) << 8)
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _rd32(buf, i):
     return _rd16(buf, i) | (_rd16(buf, i + 2) << 16)
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _plen_ok(ptype, plen):
     """Is ``plen`` a payload length the type can have (IMU: some N_g + N_a in range)?"""
     if ptype == PT_IMU:
@@ -605,7 +605,7 @@ def _plen_ok(ptype, plen):
     return False
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _counts_ok(buf, i, n_g, n_a, lo, hi):
     """Are the IMU frame's raw counts at ``i`` inside the ADC's code range [lo, hi]?"""
     p = i + HEADER_SIZE + _IMU_FIXED
@@ -618,7 +618,7 @@ def _counts_ok(buf, i, n_g, n_a, lo, hi):
     return True
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _scan(buf, final, table, state, stats, out, cfg, now):
     """Scan ``buf`` for packets; validate, sequence and record the delivered ones.
 
@@ -816,7 +816,7 @@ def _scan(buf, final, table, state, stats, out, cfg, now):
     return k, i
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _scan_datagrams(buf, starts, stops, table, state, stats, out, out_count, cfg, now):
     """:func:`_scan` over several datagrams held back to back in ``buf`` (datagram d is
     ``buf[starts[d]:stops[d]]``), each as a whole (``final``): the same counters and
@@ -835,7 +835,7 @@ def _scan_datagrams(buf, starts, stops, table, state, stats, out, out_count, cfg
     return k
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _gather(buf, offs, L):
     out = np.empty((offs.shape[0], L), dtype=np.uint8)
     for j in range(offs.shape[0]):
@@ -845,13 +845,13 @@ def _gather(buf, offs, L):
     return out
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _s16(buf, i):
     v = _rd16(buf, i)
     return v - 65536 if v >= 32768 else v
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _extract_imu(buf, offs, n_g, n_a, seq, t_us, counter, status_g, status_a, gyro, accel, temp_g, temp_a):
     """Fill the IMU columns from validated frames at ``offs`` (one pass over the bytes)."""
     for j in range(offs.shape[0]):

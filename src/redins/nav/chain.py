@@ -18,7 +18,7 @@ import dataclasses
 import math
 
 import numpy as np
-from numba import njit
+from redins._jit import njit
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator

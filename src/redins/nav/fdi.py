@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from numba import njit
+from redins._jit import njit
 from pydantic import BaseModel, ConfigDict, Field
 
 from redins.geometry import axes as geo

@@ -26,7 +26,7 @@ import math
 from typing import Literal
 
 import numpy as np
-from numba import njit
+from redins._jit import njit
 from pydantic import BaseModel, ConfigDict, Field
 
 from redins.core.errors import LogFormatError

@@ -33,7 +33,7 @@ from typing import Annotated, Any
 
 import numpy as np
 import tomli_w
-from numba import njit
+from redins._jit import njit
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from redins.core.config import load_toml, validate

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 
-import numba
+from redins._jit import njit
 import numpy as np
 
 from redins.sim.module_model import (
@@ -26,7 +26,7 @@ from redins.sim.module_model import (
 )
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _adc_kernel(inp, z, em, slow, tsens, st, adc, flt, ev, out):
     """m ADC samples of N modules.
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 
-import numba
+from redins._jit import njit
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -240,7 +240,7 @@ class _Schedule:
         return idx, ks
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _schedule_kernel(t, t0, period, n0, k_max, tol):
     """_Schedule.select in one merge pass: for k = n0..k_max the first index i with
     t[i] ≥ t0 + k·period − tol (np.searchsorted, side="left", of the sorted due times),
@@ -263,7 +263,7 @@ def _schedule_kernel(t, t0, period, n0, k_max, tol):
     return idx[:c], ks[:c], _even_step(idx[:c])
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _log_positions(t_log, ts):
     """np.searchsorted(t_log, ts) (side="left") for sorted ts in one merge pass, and
     whether every ts is a log epoch (within 1e-9·max(1, |ts|))."""
@@ -285,7 +285,7 @@ def _log_positions(t_log, ts):
     return pos, ok
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _gm_run(x, dt, tau, sigma, w):
     """First-order Gauss-Markov, exact discretisation; x (k,) updated in place.
 
@@ -364,7 +364,7 @@ def _empty(columns) -> dict[str, np.ndarray]:
 # --------------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _mag_body(q, b_ned, soft, hard, noise, sig, range_t, lsb, unit, out):
     """m = S·(C_n→b·B_ned) + b_hard + σ·n per sample, C_b→n from the normalised q_b→n (the
     arithmetic of rotations.quat_to_dcm_array, without the (k, 3, 3) array), then held at
@@ -591,7 +591,7 @@ class GnssReceiver:
         return out
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _airspeed_kernel(v, wind, has_wind, noise, sf1, bias, sig, res, out):
     """out = |v − wind|·sf1 + bias + sig·noise, quantised to res (res ≤ 0: none): the
     arithmetic of np.linalg.norm (√ of the squares summed in order) and _quantise."""
@@ -684,7 +684,7 @@ def to_log_columns(t_log: np.ndarray, samples: dict[str, np.ndarray]) -> dict[st
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _even_step(pos):
     """The common difference of the increasing positions ``pos`` if they are evenly
     spaced (1 for a single one), else −1 (also for none)."""

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 
-import numba
+from redins._jit import njit
 import numpy as np
 
 from redins.sim.module_model import (
@@ -43,7 +43,7 @@ _NO_END = 1e300
 """A fault end time at or above this: the fault never ends."""
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _fault_window(t0, t1, ts, dt, n, eps):
     """Sample indices [ilo, ihi) of an epoch of n samples (first at ts, spacing dt) that a
     fault active over [t0, t1) covers (t1 ≥ 1e300: no end)."""
@@ -52,7 +52,7 @@ def _fault_window(t0, t1, ts, dt, n, eps):
     return min(max(ilo, 0), n), min(max(ihi, 0), n)
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _avg_setup(tau_s, n, tc, aux, code_lo, code_hi, q):
     """Constants of an averaged-path kernel call: the filter's delay in epochs, whether
     temperatures vary by epoch / by module and the g-sensitivity input by epoch, and the
@@ -60,7 +60,7 @@ def _avg_setup(tau_s, n, tc, aux, code_lo, code_hi, q):
     return tau_s / n, tc.shape[0] > 1, tc.shape[1] > 1, aux.shape[0] > 1, code_lo * q, code_hi * q
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _saturate(v, lo, hi):
     """An epoch mean held at the ADC's end codes (values lo, hi): (value, 1 if saturated
     else 0)."""
@@ -71,7 +71,7 @@ def _saturate(v, lo, hi):
     return v, 0
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _slow_node(ts, tj, node_dt, node_j0):
     """The slow bias over an epoch [ts, tj] (s) inside one node interval of the grid
     (node_dt s, first row node_j0) is linear: its mean is the value at the mid-time, row r
@@ -85,7 +85,7 @@ def _slow_node(ts, tj, node_dt, node_j0):
     return True, r - node_j0, sm - r
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _analog_faults_avg(ftype, fmod, ft0, ft1, fmag, k, ts, ep, eps, sfe):
     """Analog faults of module k over the epoch starting at ts (s) (ep = (n, dt)), each
     weighted by the fraction of the epoch's samples it covers: (scale factor sfe with the
@@ -114,7 +114,7 @@ def _analog_faults_avg(ftype, fmod, ft0, ft1, fmag, k, ts, ep, eps, sfe):
     return sfe, add, nvar
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _noise_ma1(bma, g01, sq2, k, nvar, sig_w_k, zz, sst):
     """Module k's epoch noise (u) as MA(1), e_j = c0·u_j + c1·u_(j−1) (lag-2+ covariances
     negligible; zz the epoch's unit normal, sst[k, 0] the previous one), with the
@@ -137,7 +137,7 @@ def _noise_ma1(bma, g01, sq2, k, nvar, sig_w_k, zz, sst):
     return mn
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _noise_state(Phi, Psi, Qn, Lk, sq2, d, k, nvar, sig_w_k, zk, sst, w, Qe, Le, sn):
     """Module k's epoch noise (u) from the filter's state-space form: the mean's noise and
     the next noise state from the joint draw w = L·zk (L the Cholesky factor Lk[k] of the
@@ -176,7 +176,7 @@ def _noise_state(Phi, Psi, Qn, Lk, sq2, d, k, nvar, sig_w_k, zk, sst, w, Qe, Le,
     return mn
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _spikes_avg(ev_idx, ev_mod, ev_amp, e, j, k, v, q, n, lo_v, hi_v):
     """The spike events of epoch j, module k (from event e on), each one code (q u) over
     n samples, added to the epoch mean v (u), clipped to the end values: (value, next
@@ -192,7 +192,7 @@ def _spikes_avg(ev_idx, ev_mod, ev_amp, e, j, k, v, q, n, lo_v, hi_v):
     return v, e
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _digital_faults_avg(ftype, fmod, ft0, ft1, fmag, frozen, k, ts, ep, eps, v, s, adc, quantize_noise):
     """Digital faults of module k over the epoch starting at ts (s) (ep = (n, dt)),
     weighted by the fraction of its samples they cover: stuck (the value when it struck),
@@ -221,7 +221,7 @@ def _digital_faults_avg(ftype, fmod, ft0, ft1, fmag, frozen, k, ts, ep, eps, v, 
     return v, s
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _slow_mean(nodes, node_j0, node_dt, single, r, fr, ts, tj, k):
     """Mean slow bias of module k over the epoch [ts, tj] (s): linear inside one node
     interval (row r, fraction fr), else piecewise linear."""
@@ -230,7 +230,7 @@ def _slow_mean(nodes, node_j0, node_dt, single, r, fr, ts, tj, k):
     return _pl_mean(nodes, node_j0, node_dt, ts, tj, k)
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _avg_kernel(inp, z, ep, em, slow, tsens, am, ast, adc, flt, ev, out):
     """m epochs of N modules, the general case (faults, spikes, any epoch-noise model).
 
@@ -306,7 +306,7 @@ def _avg_kernel(inp, z, ep, em, slow, tsens, am, ast, adc, flt, ev, out):
             tmeas[j, k] = tm
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _avg_kernel_ma1(inp, z, ep, em, slow, tsens, bma, tau_s, ast, adc, out):
     """_avg_kernel for its common case, a bank without faults or spike events whose
     epoch noise is MA(1) (coefficients bma (N,2), u): the same arithmetic for every module

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from redins._jit import njit
 
 from redins.sim.kinematics import N_EUL, N_F, N_Q, N_V, N_W, P_GRIDH, _air_at, _cmd_state, _node_rest
 from redins.sim.profile import _hermite, _hermite3, _seek

@@ -16,7 +16,7 @@ import math
 from math import comb, factorial
 
 import numpy as np
-from numba import njit
+from redins._jit import njit
 
 from redins.core import earth
 from redins.core import rotations as rot

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 
-import numba
+from redins._jit import njit
 
 from redins.sim.faults import FAULT_CODES
 
@@ -49,7 +49,7 @@ _CHOL_TINY = 1e-13
 """A Cholesky pivot at or below this fraction of its diagonal entry counts as zero."""
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def strictly_increasing(t) -> bool:
     """Whether every value of the 1-D array t is greater than the one before (NaN: no):
     np.all(np.diff(t) > 0) without the temporary arrays."""
@@ -59,7 +59,7 @@ def strictly_increasing(t) -> bool:
     return True
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _chol_psd(Q, L):
     """Cholesky factor L of a small symmetric positive semi-definite matrix Q (zero
     columns where a pivot vanishes)."""

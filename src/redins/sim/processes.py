@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-import numba
+from redins._jit import njit
 import numpy as np
 
 from redins.sim.rng import normals
@@ -22,7 +22,7 @@ _TEMP_BLOCK = 1024
 """Rows per block of the temperature-sensor noise grid."""
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _slow_block(state, rw, phi, qd, steps, rw_step, rw_q, z, out):
     """One block of base nodes of the slow bias: the sum of Gauss-Markov components and a
     random walk, each drawn on its own coarse grid (steps base nodes) and linearly
@@ -56,7 +56,7 @@ def _slow_block(state, rw, phi, qd, steps, rw_step, rw_q, z, out):
             rw[k] = v0
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _pl_at(nodes, j0, dtn, tt, k):
     """Piecewise-linear slow value of module k at time tt (nodes at (j0 + r)·dtn)."""
     s = tt / dtn
@@ -66,7 +66,7 @@ def _pl_at(nodes, j0, dtn, tt, k):
     return nodes[r, k] + (nodes[r + 1, k] - nodes[r, k]) * fr
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _pl_mean(nodes, j0, dtn, a, b, k):
     """Mean of the piecewise-linear slow value of module k over [a, b]."""
     if b - a <= _PL_TINY * dtn:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from redins._jit import njit
 
 from redins.sim.kinematics import N_ALT, N_EUL, N_F, N_LAT, N_V, N_W, P_GRIDH, _air_at, _node
 from redins.sim.profile import _chan, _hermite, _smooth, _smooth_int

@@ -13,7 +13,7 @@ The Generator must not be used from two threads at once (numba does not take its
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from redins._jit import njit
 
 
 # passing the Generator into numba costs ~8 µs a call: below this many normals numpy's own

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 
-import numba
+from redins._jit import njit
 import numpy as np
 
 __all__ = ["ISA_LAPSE_K_PER_M", "TROPOPAUSE_M", "isa_ambient_c", "TemperatureProfile"]
@@ -44,7 +44,7 @@ def isa_ambient_c(
     return ground_temp_c - lapse_k_per_m * (h - ground_alt_m)
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _lag(t, x, y0, t0, tau, out):
     """First-order lag y' = (x − y)/τ, x held piecewise linear between samples (exact)."""
     y = y0
@@ -63,7 +63,7 @@ def _lag(t, x, y0, t0, tau, out):
     return y, tp, xp
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _base(t, alt, alt_scalar, ground_c, ground_alt, lapse, trop, rise, t_on, tau, out):
     """out[i] = ambient(alt_i) + warm-up(t_i) (no housing lag, no module offset): the
     arithmetic of :func:`isa_ambient_c` and :meth:`TemperatureProfile.warmup` in one pass."""
@@ -74,7 +74,7 @@ def _base(t, alt, alt_scalar, ground_c, ground_alt, lapse, trop, rise, t_on, tau
         out[i] = amb + w
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _add_offsets(base, off, out):
     """out[i, k] = base[i] + off[k] (a numpy broadcast add, without its per-row overhead
     for a handful of modules)."""

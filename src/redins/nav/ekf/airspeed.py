@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from redins._jit import njit
 
 from redins.nav.ekf.core import _scalar_update
 from redins.nav.ekf.layout import A_AN, A_AS, A_AU, AID_TAS, IV, IW, K_GATE1, K_TAS, K_TASMIN, S_TAS

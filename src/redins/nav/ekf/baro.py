@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from redins._jit import njit
 
 from redins.nav.ekf.core import _scalar_update
 from redins.nav.ekf.layout import A_BAGE, A_BN, A_BS, AID_BARO, IBB, IR, K_BARO, K_GATE1, K_QBB, S_BARO

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from redins._jit import njit
 
 from redins.core import earth
 from redins.core.rotations import quat_to_dcm_into

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from redins._jit import njit
 
 from redins.core import earth
 from redins.nav.ekf.core import (

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from redins._jit import njit
 
 from redins.nav.ekf import airspeed, baro, gnss, level, mag, rest
 from redins.nav.ekf.core import _dcm, _emit, _feedback, _sigmas, _velocity_reset

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from redins._jit import njit
 
 from redins.core import earth
 from redins.nav.ekf.core import GATE_REEXAMINE, GATE_USE, _apply, _gate, _innov, _regate

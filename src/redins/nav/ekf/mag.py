@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from redins._jit import njit
 
 from redins.nav.ekf.core import _scalar_update, _wrap
 from redins.nav.ekf.layout import (

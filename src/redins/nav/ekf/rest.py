@@ -36,11 +36,11 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from redins._jit import njit
 
 from typing import Annotated
 
-from numba import njit
+from redins._jit import njit
 from pydantic import BaseModel, ConfigDict, Field
 
 from redins.core import earth
