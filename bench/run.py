@@ -45,33 +45,16 @@ def record(name, value, unit, goal, ok, note=""):
 
 
 def _hour_log(tmp: Path, rate=100.0, hours=1.0):
-    """A 4+4 pyramid log of a resting block with noise, written as Parquet."""
-    import pandas as pd
+    """A 4+4 pyramid log of a resting block with noise, written as Parquet (``sim.restlog``)."""
+    from redins.sim.restlog import rest_log
 
-    from redins.core import earth, rotations as rot
-    from redins.geometry import axes as geometry
-    from redins.io.logio import write_sidecar
+    return rest_log(tmp / "hour.parquet", 3600.0 * hours, rate), int(round(rate * 3600 * hours))
 
-    m = int(rate * 3600 * hours)
-    h = geometry.axes("pyramid")
-    mount = geometry.mounting_matrix("upright")
-    lat = math.radians(48.0)
-    q = rot.euler_to_quat(0.01, -0.02, 0.5)
-    c = rot.quat_to_dcm(q)
-    w_i = mount.T @ c.T @ earth.earth_rate_ned(lat)
-    f_i = mount.T @ c.T @ np.array([0, 0, -earth.gravity(lat, 500.0)])
-    rng = np.random.default_rng(1)
-    cols = {"t": np.arange(m + 1) / rate}
-    for k in range(4):
-        cols[f"gyro_{k + 1}"] = h[k] @ w_i + rng.normal(0, 1e-3, m + 1)
-        cols[f"accel_{k + 1}"] = h[k] @ f_i + rng.normal(0, 1e-2, m + 1)
-    path = tmp / "hour.parquet"
-    pd.DataFrame(cols).to_parquet(path)
-    write_sidecar(path, {"geometry": {"gyro": "pyramid", "accel": "pyramid", "mounting": "upright"},
-                         "initial": {"lat": 48.0, "lon": 47.9, "alt": 500.0, "roll": math.degrees(0.01),
-                                     "pitch": math.degrees(-0.02), "heading": math.degrees(0.5)},
-                         "nav": {"baro_tau": 30.0}})
-    return path, m
+
+def _warm(exe: str, log: Path) -> None:
+    """``redins warm LOG``: the kernels `redins nav` calls on logs of this kind compiled
+    ahead of time (what "from a warm cache" means for the start-up figures)."""
+    subprocess.run([exe, "warm", str(log)], check=True, capture_output=True)
 
 
 @bench
@@ -174,8 +157,9 @@ def _bytecode_as_installed():
 
 @bench
 def bench_nav_cli_vs_pyins():
-    """`redins nav` as a user runs it (a fresh process: interpreter, imports, compiled
-    kernels from the warm numba cache, read, fuse 4+4, integrate, FDI, write) against
+    """`redins nav` as a user runs it (a fresh process: interpreter, imports, the kernels
+    compiled ahead of time by `redins warm` on a log of this kind, read, fuse 4+4,
+    integrate, FDI, write) against
     pyins's script for the same job (bench/pyins_nav.py) on the same 1 h @ 100 Hz log,
     run in turn; and the start-up alone: `redins nav` on a 1 s log of the same kind. Both
     children get the same treatment of bytecode (:func:`_bytecode_as_installed`)."""
@@ -191,6 +175,7 @@ def bench_nav_cli_vs_pyins():
         (tmp / "s").mkdir()
         path, m = _hour_log(tmp / "h")
         short, _ = _hour_log(tmp / "s", hours=1.0 / 3600.0)
+        _warm(exe, short)
         nav = [exe, "nav", str(path), "--out", str(tmp / "nav.parquet"), "--overwrite"]
         ref = [sys.executable, str(Path(__file__).parent / "pyins_nav.py"), str(path), str(tmp / "pyins.parquet")]
         res = paired_medians(nav, ref, runs=5)
@@ -213,27 +198,48 @@ command that runs a kernel pays before its own work (numba's import, and on the 
 load numba's own registries, including scipy.linalg for its BLAS check)."""
 
 
+@contextlib.contextmanager
+def _env(**values):
+    """Environment variables set for the child processes started inside the block."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 @bench
 def bench_nav_startup(runs: int = 7):
     """Start-up of `redins nav` from a warm cache: the whole CLI process on a 1 s log
-    (100 epochs: reading, fusing and writing cost nothing), against the kernel floor
-    (:data:`_KERNEL_FLOOR`) run in turn, and a bare interpreter. The children write and read
-    .pyc files as an installed package does (PYTHONDONTWRITEBYTECODE unset for them)."""
+    (100 epochs: reading, fusing and writing cost nothing) after `redins warm` on a log of
+    that kind, against ``python -c "import numpy"`` run in turn, and a bare interpreter; then
+    the same with the compiled module off (``REDINS_AOT=0``: numba's JIT from its cache)
+    against the kernel floor (:data:`_KERNEL_FLOOR`). The children write and read .pyc files
+    as an installed package does (PYTHONDONTWRITEBYTECODE unset for them)."""
     exe = str(Path(sys.executable).parent / "redins")
     with tempfile.TemporaryDirectory() as d, _bytecode_as_installed():
         short, _ = _hour_log(Path(d), hours=1.0 / 3600.0)
+        _warm(exe, short)
         nav = [exe, "nav", str(short), "--out", str(Path(d) / "s.parquet"), "--overwrite"]
         load0 = os.getloadavg()[0]
-        res = paired_medians(nav, [sys.executable, "-c", _KERNEL_FLOOR], runs=runs, warmup=2)
+        res = paired_medians(nav, [sys.executable, "-c", "import numpy"], runs=runs, warmup=2)
+        with _env(REDINS_AOT="0"):
+            jit = paired_medians(nav, [sys.executable, "-c", _KERNEL_FLOOR], runs=runs, warmup=1)
         bare = [_child_times([sys.executable, "-c", "pass"]) for _ in range(runs)]
         load1 = os.getloadavg()[0]
     bare_wall = float(np.median([b[0] for b in bare]))
     record(f"redins nav start-up from a warm cache: the CLI on a 1 s log (whole process, median of {runs})",
            res["a_wall"], "s", "≤ 0.5 s", res["a_wall"] <= 0.5,
-           f"({res['a_cpu']:.2f} s CPU; the kernel floor — a process importing numba and loading one cached "
-           f"kernel — {res['b_wall']:.2f} s wall / {res['b_cpu']:.2f} s CPU, nav / floor {res['ratio_wall']:.2f}× "
-           f"wall, {res['ratio_cpu']:.2f}× CPU (medians of {runs} pairs); a bare interpreter {bare_wall:.3f} s; "
-           f"load average {load0:.1f} → {load1:.1f})")
+           f"({res['a_cpu']:.2f} s CPU, after `redins warm`; a process importing numpy only "
+           f"{res['b_wall']:.2f} s wall, nav / numpy {res['ratio_wall']:.2f}× (medians of {runs} pairs); with "
+           f"numba's JIT instead (REDINS_AOT=0) {jit['a_wall']:.2f} s wall / {jit['a_cpu']:.2f} s CPU against the "
+           f"kernel floor — numba imported, one cached kernel loaded — {jit['b_wall']:.2f} s; a bare interpreter "
+           f"{bare_wall:.3f} s; load average {load0:.1f} → {load1:.1f})")
 
 
 def _peak_rss_mb_of(code: str) -> tuple[float, float, float]:

@@ -217,3 +217,10 @@ def test_memo_key_holds_the_versions_of_the_packages_it_names(memo_dir, monkeypa
     assert h(1.0) == 2.0 and calls == [1.0, 1.0]  # another numpy: computed afresh
     keys = list(json.loads(_cache.memo_path().read_text()))
     assert len(keys) == 2 and any("numpy 0.0-other" in k for k in keys)
+
+
+def test_memo_reads_a_package_version_without_importing_it():
+    code = ("import sys\nfrom redins.core import memo\nv = memo._version('scipy')\n"
+            "before = 'scipy' in sys.modules\nimport scipy\nprint(before, v == scipy.__version__)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "True"]

@@ -1,11 +1,8 @@
-"""``redins warm``: compile the kernels a command calls ahead of time (see :mod:`redins._jit`).
+"""The kernels a command called, compiled ahead of time into one extension module
+(``redins warm``, :mod:`redins.cli.warm`; the calls are recorded by :mod:`redins._jit`).
 
-Run as ``python -m redins._aot LOG [LOG ...]`` with ``REDINS_AOT_RECORD=1`` (the ``redins
-warm`` command does both): it navigates each log with ``redins nav``'s own function
-(:func:`redins.cli.nav.run_nav`), numba compiling and caching as usual, while every call of a
-kernel from Python is recorded with numba's types of its arguments. Then it compiles each
-recorded (kernel, argument types) pair, from the same Python function, into one extension
-module with ``numba.pycc`` for the host's CPU, and writes the manifest that
+:func:`build` compiles each recorded (kernel, argument types) pair, from the same Python
+function, with ``numba.pycc`` for the host's CPU; :func:`write_manifest` writes what
 :func:`redins._jit._table` reads: the module's file, numba's and numpy's stamp, and kernel
 → {argument fingerprint: exported symbol}. The module and the manifest are written to a
 temporary name and renamed into place, the manifest last, so a process never sees half.
@@ -19,10 +16,15 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
+
+from redins import _jit
+from redins.core import lazy
+
+pycc = lazy.module("numba.pycc")
+llvm = lazy.module("llvmlite.binding")
 
 
 def _trampoline(dispatcher, nargs: int):
@@ -40,11 +42,8 @@ def build(records: dict, kernels: dict, out_dir: Path, stem: str) -> tuple[Path,
     """Compile ``records`` (kernel key → {fingerprint: numba argument types}) of ``kernels``
     (key → :class:`redins._jit.Kernel`, materialised) into an extension in ``out_dir``.
     Returns (the module's path, the manifest's ``kernels`` entry)."""
-    import llvmlite.binding as llvm
-    from numba.pycc import CC
-
     name = f"{stem}_{os.getpid()}_{int(time.time())}"
-    cc = CC(name, source_module=__name__)
+    cc = pycc.CC(name, source_module=__name__)
     cc.target_cpu = llvm.get_host_cpu_name()  # the JIT's target: the same machine code
     cc.verbose = False
     table: dict[str, dict[str, str]] = {}
@@ -73,45 +72,15 @@ def build(records: dict, kernels: dict, out_dir: Path, stem: str) -> tuple[Path,
     return dest, table
 
 
-def record_and_build(logs: list[Path]) -> dict:
-    """Navigate ``logs`` recording the kernels' calls, then :func:`build` them; write the
-    manifest. Returns a summary (kernels, signatures, module, seconds)."""
-    from redins import _cache, _jit
-    from redins.cli.nav import run_nav
-
-    if _jit._RECORD is None:
-        raise RuntimeError("redins._aot must run with REDINS_AOT_RECORD=1 (use `redins warm`)")
-    t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory() as d:
-        for i, log in enumerate(logs):
-            run_nav(Path(log), Path(d) / f"nav{i}.parquet")
-    t1 = time.perf_counter()
+def write_manifest(so: Path, table: dict, logs: list[Path]) -> None:
+    """Point this source version's manifest at ``so`` (atomically) and remove the module
+    of the previous build, if any."""
     man_path = _jit.manifest_path()
-    if man_path is None:
-        raise RuntimeError("no numba cache directory (NUMBA_CACHE_DIR) to keep the compiled module in")
-    records = _jit.recorded()
-    kernels = {k.key: k for k in _jit.kernels()}
-    stem = f"redins_aot_{_cache.package_hash()}"
     old = json.loads(man_path.read_text()) if man_path.is_file() else None
-    so, table = build(records, kernels, man_path.parent, stem)
     manifest = {"module": so.name.split(".")[0], "module_file": so.name, "stamp": _jit._numba_stamp(),
                 "kernels": table, "logs": [str(p) for p in logs]}
     tmp = man_path.with_suffix(".part")
     tmp.write_text(json.dumps(manifest, indent=1))
     os.replace(tmp, man_path)
     if old and old.get("module_file") and old["module_file"] != so.name:
-        (man_path.parent / old["module_file"]).unlink(missing_ok=True)  # the previous build
-    return {"kernels": len(table), "signatures": sum(len(v) for v in table.values()), "module": str(so),
-            "navigate_s": t1 - t0, "compile_s": time.perf_counter() - t1}
-
-
-def main(argv: list[str]) -> int:
-    if not argv:
-        print("usage: REDINS_AOT_RECORD=1 python -m redins._aot LOG [LOG ...]", file=sys.stderr)
-        return 2
-    print(json.dumps(record_and_build([Path(a) for a in argv])))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+        (man_path.parent / old["module_file"]).unlink(missing_ok=True)

@@ -30,7 +30,13 @@ import os
 import sys
 from pathlib import Path
 
-import numpy as np
+from redins._cache import package_hash
+from redins.core import lazy
+
+np = lazy.module("numpy")  # (`redins --help` imports neither)
+numba = lazy.module("numba")
+nb_types = lazy.module("numba.core.types")
+nb_extending = lazy.module("numba.extending")
 
 _LAZY = False  # set by configure(): kernels are Kernel objects, numba not imported yet
 _RECORD: str | None = None  # REDINS_AOT_RECORD=1: the Python-side calls' types are kept
@@ -90,8 +96,6 @@ def _cache_dir() -> Path | None:
 def manifest_path() -> Path | None:
     """The manifest of this source version's extension (in the numba cache directory;
     named by the source hash so that a directory the user chose serves every version apart)."""
-    from redins._cache import package_hash
-
     d = _cache_dir()
     return d / f"{package_hash()}-{MANIFEST}" if d else None
 
@@ -164,8 +168,6 @@ def njit(*args, **options):
 
 def _declare(f, options: dict):
     if not _LAZY or _NUMBA:
-        import numba
-
         return numba.njit(**options)(f)
     k = Kernel(f, options)
     _KERNELS.append(k)
@@ -215,14 +217,12 @@ class Kernel:
 def _register_with_numba() -> None:
     """Let numba type a :class:`Kernel` as its dispatcher: a kernel that calls another one
     finds a Kernel among its globals (the module's name is bound to it)."""
-    from numba.core import types
-    from numba.extending import typeof_impl
 
-    @typeof_impl.register(Kernel)
+    @nb_extending.typeof_impl.register(Kernel)
     def _typeof_kernel(val, c):
         if val.dispatcher is None:
             materialise()
-        return types.Dispatcher(val.dispatcher)
+        return nb_types.Dispatcher(val.dispatcher)
 
 
 def materialise() -> None:
@@ -233,8 +233,6 @@ def materialise() -> None:
     if _NUMBA:
         return
     _NUMBA = True  # before the import: the import hook calls this again
-    import numba
-
     _register_with_numba()
     for k in _KERNELS:
         k.dispatcher = numba.njit(**k.options)(k.py_func)
@@ -271,8 +269,6 @@ def _record(k: Kernel, args: tuple) -> None:
         return
     seen = _SEEN.setdefault(k.key, {})
     if fp not in seen:
-        import numba
-
         seen[fp] = tuple(numba.typeof(a) for a in args)
 
 

@@ -17,9 +17,34 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import click
+
+
+def record_and_build(logs: list[Path]) -> dict:
+    """In a process started with ``REDINS_AOT_RECORD=1``: navigate ``logs`` with
+    :func:`redins.cli.nav.run_nav` recording the kernels' calls, compile them
+    (:func:`redins._aot.build`) and write the manifest. Returns a summary."""
+    from redins import _aot, _cache, _jit
+    from redins.cli.nav import run_nav
+
+    if _jit._RECORD is None:
+        raise RuntimeError("run with REDINS_AOT_RECORD=1 (use `redins warm`)")
+    man_path = _jit.manifest_path()
+    if man_path is None:
+        raise RuntimeError("no numba cache directory (NUMBA_CACHE_DIR) to keep the compiled module in")
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as d:
+        for i, log in enumerate(logs):
+            run_nav(Path(log), Path(d) / f"nav{i}.parquet")
+    t1 = time.perf_counter()
+    kernels = {k.key: k for k in _jit.kernels()}
+    so, table = _aot.build(_jit.recorded(), kernels, man_path.parent, f"redins_aot_{_cache.package_hash()}")
+    _aot.write_manifest(so, table, logs)
+    return {"kernels": len(table), "signatures": sum(len(v) for v in table.values()), "module": str(so),
+            "navigate_s": t1 - t0, "compile_s": time.perf_counter() - t1}
 
 
 def warm_logs(logs: list[Path]) -> dict:
@@ -27,7 +52,7 @@ def warm_logs(logs: list[Path]) -> dict:
     before the first kernel is declared); returns the child's summary. Raises
     ``click.ClickException`` with the child's last line when it fails."""
     env = dict(os.environ, REDINS_AOT_RECORD="1")
-    cmd = [sys.executable, "-m", "redins._aot", *[str(p) for p in logs]]
+    cmd = [sys.executable, "-m", "redins.cli.warm", *[str(p) for p in logs]]
     res = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if res.returncode != 0:
         lines = [ln for ln in (res.stderr or res.stdout).strip().splitlines() if ln.strip()]
@@ -56,3 +81,7 @@ def register(app: click.Group) -> None:
         click.echo(f"compiled {info['signatures']} kernel signatures of {info['kernels']} kernels ahead of "
                    f"time ({info['navigate_s']:.0f} s navigating, {info['compile_s']:.0f} s compiling) → "
                    f"{info['module']}")
+
+
+if __name__ == "__main__":  # the child of warm_logs
+    print(json.dumps(record_and_build([Path(a) for a in sys.argv[1:]])))

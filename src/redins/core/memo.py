@@ -23,8 +23,10 @@ from __future__ import annotations
 import contextlib
 import functools
 import importlib
+import importlib.util
 import json
 import os
+import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -111,8 +113,27 @@ def _write(key: str, value: Value) -> None:
                 os.unlink(tmp)
 
 
+def _version(package: str) -> str:
+    """``package.__version__``, read from its installed distribution's directory name
+    (``<package>-<version>.dist-info`` beside it) when the package is not imported yet:
+    importing ``scipy`` only to read its version costs ≈ 15 ms of every start."""
+    mod = sys.modules.get(package)
+    if mod is None:
+        try:
+            spec = importlib.util.find_spec(package)
+            if spec is not None and spec.origin:
+                site = os.path.dirname(os.path.dirname(spec.origin))
+                found = [n for n in os.listdir(site) if n.startswith(package + "-") and n.endswith(".dist-info")]
+                if len(found) == 1:
+                    return found[0][len(package) + 1:-len(".dist-info")]
+        except (ImportError, OSError, ValueError):
+            pass
+        mod = importlib.import_module(package)
+    return str(getattr(mod, "__version__", "?"))
+
+
 def _versions(packages: tuple[str, ...]) -> str:
-    return ",".join(f"{p} {getattr(importlib.import_module(p), '__version__', '?')}" for p in packages)
+    return ",".join(f"{p} {_version(p)}" for p in packages)
 
 
 def _as_value(r) -> Value:

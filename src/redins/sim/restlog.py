@@ -15,6 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
+from redins.core import baro, earth, lazy, magfield, rotations as rot
+from redins.geometry import axes as geometry
+from redins.io.logio import write_sidecar
+
+pd = lazy.module("pandas")
+
 LAT, LON, ALT = 48.0, 47.9, 500.0
 """Position of the resting block: deg, deg, m (ellipsoidal)."""
 
@@ -41,12 +47,6 @@ def rest_log(path: Path, seconds: float, rate: float = 100.0, aids: bool = False
     Path
         ``path``.
     """
-    import pandas as pd
-
-    from redins.core import baro, earth, magfield, rotations as rot
-    from redins.geometry import axes as geometry
-    from redins.io.logio import write_sidecar
-
     m = int(round(rate * seconds))
     h = geometry.axes("pyramid")
     mount = geometry.mounting_matrix("upright")
@@ -61,7 +61,7 @@ def rest_log(path: Path, seconds: float, rate: float = 100.0, aids: bool = False
         cols[f"gyro_{k + 1}"] = h[k] @ w_i + rng.normal(0, 1e-3, m + 1)
         cols[f"accel_{k + 1}"] = h[k] @ f_i + rng.normal(0, 1e-2, m + 1)
     if aids:
-        _add_aids(cols, t, rate, c, rng, baro, magfield)
+        _add_aids(cols, t, rate, c, rng)
     pd.DataFrame(cols).to_parquet(path)
     write_sidecar(path, {"geometry": {"gyro": "pyramid", "accel": "pyramid", "mounting": "upright"},
                          "initial": {"lat": LAT, "lon": LON, "alt": ALT, "roll": math.degrees(ATTITUDE[0]),
@@ -70,7 +70,7 @@ def rest_log(path: Path, seconds: float, rate: float = 100.0, aids: bool = False
     return path
 
 
-def _add_aids(cols: dict, t: np.ndarray, rate: float, c: np.ndarray, rng, baro, magfield) -> None:
+def _add_aids(cols: dict, t: np.ndarray, rate: float, c: np.ndarray, rng) -> None:
     """GNSS at 1 Hz, barometer and magnetometer at 10 Hz (NaN between samples)."""
     n = t.size
     every = lambda hz: (np.arange(n) % max(1, int(round(rate / hz)))) == 0  # noqa: E731
