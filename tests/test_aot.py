@@ -53,6 +53,11 @@ def test_arguments_it_does_not_know_go_to_numba():
 
 
 def _compiler() -> str | None:
+    """A C compiler, when the Python headers numba.pycc compiles against exist too."""
+    import sysconfig
+
+    if not (Path(sysconfig.get_paths()["include"]) / "Python.h").is_file():
+        return None
     return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
 
 
@@ -61,7 +66,7 @@ def warmed(tmp_path_factory):
     """A copy of this source version's numba cache with `redins warm` run on two rest logs
     (IMU only; with GNSS, baro and magnetometer): (environment, logs)."""
     if _compiler() is None:
-        pytest.skip("no C compiler: numba.pycc cannot build the ahead-of-time module here")
+        pytest.skip("no C compiler or Python headers: numba.pycc cannot build the ahead-of-time module here")
     from redins.sim.restlog import rest_log
 
     root = tmp_path_factory.mktemp("aot")
@@ -87,24 +92,30 @@ _NAV_IN_PROCESS = (
     "sys.argv = ['redins', 'nav', sys.argv[1], '--out', sys.argv[2], '--overwrite']\n"
     "try:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
     "print('NUMBA', 'numba' in sys.modules, file=sys.stderr)\n"
+    "print('SCIPY', 'scipy' in sys.modules, file=sys.stderr)\n"
 )
 
 
-def _nav(env, log: Path, out: Path) -> bool:
-    """`redins nav LOG` in a child; True when the child imported numba."""
+def _nav(env, log: Path, out: Path, scipy: bool | None = None) -> bool:
+    """`redins nav LOG` in a child; True when the child imported numba (``scipy``: whether
+    it must have imported scipy, when not None)."""
     res = subprocess.run([sys.executable, "-c", _NAV_IN_PROCESS, str(log), str(out)], env=env,
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-2000:]
+    if scipy is not None:
+        assert (f"SCIPY {scipy}") in res.stderr
     return "NUMBA True" in res.stderr
 
 
+@pytest.mark.slow  # builds the module: compiles the nav kernels (≈ 1 min on a cold cache)
 def test_nav_runs_the_compiled_module_without_numba_and_equals_the_jit(warmed, tmp_path):
     import pandas as pd
 
     env, logs = warmed
     for log in logs:
         aot, jit = tmp_path / f"{log.stem}-aot.parquet", tmp_path / f"{log.stem}-jit.parquet"
-        assert _nav(env, log, aot) is False  # every kernel call went to the compiled module
+        # every kernel call went to the compiled module; the χ² thresholds came from the memo
+        assert _nav(env, log, aot, scipy=False) is False
         assert _nav(dict(env, REDINS_AOT="0"), log, jit) is True
         a, b = pd.read_parquet(aot), pd.read_parquet(jit)
         assert list(a.columns) == list(b.columns) and len(a) == len(b) > 0
@@ -113,6 +124,7 @@ def test_nav_runs_the_compiled_module_without_numba_and_equals_the_jit(warmed, t
             assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), c  # bit for bit
 
 
+@pytest.mark.slow  # builds the module: compiles the nav kernels (≈ 1 min on a cold cache)
 def test_a_call_with_other_types_falls_back_to_numba_with_the_same_result(warmed):
     env, _ = warmed
     code = ("import sys, numpy as np\n"
@@ -128,6 +140,7 @@ def test_a_call_with_other_types_falls_back_to_numba_with_the_same_result(warmed
     assert res.stdout.split() == ["False", "True", "True", "True"]
 
 
+@pytest.mark.slow  # builds the module: compiles the nav kernels (≈ 1 min on a cold cache)
 def test_a_module_built_against_another_numba_is_not_used(warmed, tmp_path):
     env, logs = warmed
     cache = Path(env["NUMBA_CACHE_DIR"])
@@ -142,9 +155,12 @@ def test_a_module_built_against_another_numba_is_not_used(warmed, tmp_path):
         man.write_text(saved)
 
 
+@pytest.mark.slow  # builds the module: compiles the nav kernels (≈ 1 min on a cold cache)
 def test_warm_says_why_when_the_compiler_fails(tmp_path):
     from redins.sim.restlog import rest_log
 
+    if _compiler() is None:
+        pytest.skip("no C compiler or Python headers: nothing to fail here")
     log = rest_log(tmp_path / "imu.parquet", 2.0)
     env = dict(os.environ, CC="/bin/false", NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     if os.environ.get("NUMBA_CACHE_DIR") and Path(os.environ["NUMBA_CACHE_DIR"]).is_dir():

@@ -42,8 +42,11 @@ _REPORT = ("import json, sys\n"
 
 def _modules_of(code: str) -> set[str]:
     """The ``sys.modules`` names at the end of ``code`` run in a fresh interpreter with
-    this checkout's sources first on the path (a failure of the code fails the test)."""
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")]))
+    this checkout's sources first on the path (a failure of the code fails the test). The
+    kernels are numba's (``REDINS_AOT=0``) even where ``redins warm`` has run: these tests
+    are about the JIT path; ``tests/test_aot.py`` checks the compiled module's."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")]),
+               REDINS_AOT="0")
     out = subprocess.run([sys.executable, "-c", code + "\n" + _REPORT], env=env, capture_output=True, text=True,
                          timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
