@@ -50,13 +50,14 @@ def build(records: dict, kernels: dict, out_dir: Path, stem: str) -> tuple[Path,
     n = 0
     for key, calls in sorted(records.items()):
         disp = kernels[key].dispatcher
+        compiled = {sig.args: sig for sig in disp.nopython_signatures}  # argument types → signature
         for fp, argtypes in sorted(calls.items()):
-            cres = disp.overloads.get(tuple(argtypes))
-            if cres is None:  # not compiled for these types (cannot happen after a call)
+            sig = compiled.get(tuple(argtypes))
+            if sig is None:  # not compiled for these types (cannot happen after a call)
                 continue
             sym = f"k{n}"
             n += 1
-            cc.export(sym, cres.signature)(_trampoline(disp, len(argtypes)))
+            cc.export(sym, sig)(_trampoline(disp, len(argtypes)))
             table.setdefault(key, {})[fp] = sym
     build_dir = Path(tempfile.mkdtemp(prefix="redins-aot-"))
     try:
