@@ -52,3 +52,28 @@ def test_a_script_that_imports_numba_first_still_gets_this_versions_cache(tmp_pa
     expect = tmp_path / f"numba-{_cache.source_hash(src / 'redins')}"
     assert out.stdout.strip() == str(expect)
     assert any("quat_mul" in p.name for p in expect.rglob("*.nbi")), "the kernel was not cached there"
+
+
+def test_stored_source_hash_reads_back_and_rehashes_on_any_change(tmp_path, monkeypatch):
+    import os
+
+    src = tmp_path / "pkg"
+    (src / "sub").mkdir(parents=True)
+    (src / "a.py").write_text("x = 1\n")
+    (src / "sub" / "b.py").write_text("y = 2\n")
+    store = tmp_path / "hashes.json"
+    h0 = _cache.stored_source_hash(src, store)
+    assert h0 == _cache.source_hash(src) and store.is_file()
+    real = _cache.source_hash
+    monkeypatch.setattr(_cache, "source_hash", lambda root: (_ for _ in ()).throw(AssertionError("hashed")))
+    assert _cache.stored_source_hash(src, store) == h0  # unchanged files: read back, not hashed
+    monkeypatch.setattr(_cache, "source_hash", real)
+    st = (src / "sub" / "b.py").stat()
+    (src / "sub" / "b.py").write_text("y = 3\n")  # same size
+    os.utime(src / "sub" / "b.py", ns=(st.st_atime_ns, st.st_mtime_ns + 1))
+    h1 = _cache.stored_source_hash(src, store)
+    assert h1 == _cache.source_hash(src) != h0
+    (src / "c.py").write_text("")  # a new file
+    assert _cache.stored_source_hash(src, store) == _cache.source_hash(src) not in (h0, h1)
+    store.write_text("{damaged")
+    assert _cache.stored_source_hash(src, store) == _cache.source_hash(src)  # a damaged store: hashed

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import json
 import os
 import shutil
 import sys
@@ -36,10 +37,61 @@ def source_hash(root: Path) -> str:
     return h.hexdigest()[:16]
 
 
+def _stat_key(root: Path) -> str:
+    """SHA-256 of the relative path, size and modification time of every ``*.py`` file under
+    ``root``: what numba itself trusts to tell a changed source file (no file is read)."""
+    h = hashlib.sha256()
+    stack = [str(root)]
+    files = []
+    while stack:
+        for e in os.scandir(stack.pop()):
+            if e.is_dir(follow_symlinks=False):
+                if e.name != "__pycache__":
+                    stack.append(e.path)
+            elif e.name.endswith(".py"):
+                st = e.stat()
+                files.append((os.path.relpath(e.path, root), st.st_size, st.st_mtime_ns))
+    for rel, size, mtime in sorted(files):
+        h.update(f"{rel}\0{size}\0{mtime}\n".encode())
+    return h.hexdigest()[:32]
+
+
+_HASHES = "source-hashes.json"
+"""File in the cache parent: :func:`_stat_key` → :func:`source_hash` of the last versions."""
+
+
+def stored_source_hash(root: Path, store: Path) -> str:
+    """:func:`source_hash` of ``root``, kept in the JSON file ``store`` under the files'
+    :func:`_stat_key`: unchanged files are not read again; any change of a file's size or
+    modification time hashes the contents afresh. Falls back to hashing when ``store``
+    cannot be read or written."""
+    try:
+        key = _stat_key(root)
+        known = json.loads(store.read_text()) if store.is_file() else {}
+        known = {k: v for k, v in known.items() if isinstance(v, str)} if isinstance(known, dict) else {}
+    except (OSError, ValueError):
+        return source_hash(root)
+    if key in known:
+        return known[key]
+    h = source_hash(root)
+    known = dict(list(known.items())[-15:])  # the last versions only
+    known[key] = h
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=store.name, suffix=".tmp", dir=store.parent)
+        with os.fdopen(fd, "w") as f:
+            json.dump(known, f)
+        os.replace(tmp, store)
+    except OSError:
+        pass
+    return h
+
+
 @functools.cache
 def package_hash() -> str:
-    """:func:`source_hash` of this package's sources (computed once per process)."""
-    return source_hash(Path(__file__).resolve().parent)
+    """:func:`source_hash` of this package's sources (once per process). Reading and hashing
+    every source costs ≈ 12 ms of each start; :func:`stored_source_hash` keeps it in the
+    cache's parent directory, so a start whose files are unchanged reads it back (≈ 1 ms)."""
+    return stored_source_hash(Path(__file__).resolve().parent, _parent() / _HASHES)
 
 
 def memo_path() -> Path | None:
