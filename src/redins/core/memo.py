@@ -113,11 +113,17 @@ def _write(key: str, value: Value) -> None:
                 os.unlink(tmp)
 
 
+_DIST_VERSIONS: dict[str, str] = {}
+"""Versions read from the dist-info directories in this process (one directory listing each)."""
+
+
 def _version(package: str) -> str:
     """``package.__version__``, read from its installed distribution's directory name
     (``<package>-<version>.dist-info`` beside it) when the package is not imported yet:
     importing ``scipy`` only to read its version costs ≈ 15 ms of every start."""
     mod = sys.modules.get(package)
+    if mod is None and package in _DIST_VERSIONS:
+        return _DIST_VERSIONS[package]
     if mod is None:
         try:
             spec = importlib.util.find_spec(package)
@@ -125,7 +131,8 @@ def _version(package: str) -> str:
                 site = os.path.dirname(os.path.dirname(spec.origin))
                 found = [n for n in os.listdir(site) if n.startswith(package + "-") and n.endswith(".dist-info")]
                 if len(found) == 1:
-                    return found[0][len(package) + 1:-len(".dist-info")]
+                    v = _DIST_VERSIONS[package] = found[0][len(package) + 1:-len(".dist-info")]
+                    return v
         except (ImportError, OSError, ValueError):
             pass
         mod = importlib.import_module(package)

@@ -1,8 +1,9 @@
 """A Parquet log read in a background thread while the command imports its modules.
 
-``redins nav`` spends its first half second importing numba and loading compiled kernels,
-on one core; Arrow reads a Parquet file in C++ without the GIL. :func:`start` begins the
-read before those imports, :func:`take` hands the table to the reader (``io/logio.py``).
+``redins nav`` spends its first few hundred milliseconds importing its modules (and, without
+the kernels compiled ahead of time, numba and its cached kernels) on one core; Arrow reads a
+Parquet file in C++ without the GIL. :func:`start` imports pyarrow and begins the read before
+the other imports, :func:`take` hands the table to the reader (``io/logio.py``).
 Nothing is decided here: a failed read is simply not handed over, and the reader then
 reads the file itself and reports the error in its own words. Imports nothing heavy at
 module level (the point is to start before the heavy imports).
@@ -39,6 +40,10 @@ def start(path) -> None:
     if key in _pending or not os.path.isfile(key):
         return
     box: list = []
+    # pyarrow is imported here, in the calling thread: an import runs Python code under the
+    # GIL, and a second thread importing while this one imports (and makes system calls)
+    # only makes each wait for the other; the read itself runs in C++ without the GIL
+    pq.ParquetFile  # noqa: B018 (the lazy module's first attribute access imports it)
     th = threading.Thread(target=_read, args=(key, box), name="redins-prefetch", daemon=True)
     _pending[key] = (th, box)
     th.start()
