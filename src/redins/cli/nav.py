@@ -19,8 +19,10 @@ def time_gaps(t, max_gap_s: float):
     the chain is not integrated across them."""
     import numpy as np
 
+    from redins.core.median import median
+
     dt = np.diff(t)
-    lim = max(float(max_gap_s), 50.0 * float(np.median(dt))) if dt.size else float(max_gap_s)
+    lim = max(float(max_gap_s), 50.0 * float(median(dt))) if dt.size else float(max_gap_s)
     return (np.flatnonzero(dt > lim) + 1).tolist()
 
 
@@ -142,9 +144,9 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
         n_out, last, chains, estimating = navigate(cfg, writer, probe=two)
         if two and estimating:
             est = [e for e in (c.noise_estimate() for c in chains) if e is not None and e[0]]
-            sc0, median = second_pass_noise(est[-1][1], est[-1][2], cfg.adapt_median_ratio)
-            cfg = cfg.model_copy(update={"adapt_start": sc0, "adapt_median": median})
-            if any(median):
+            sc0, use_median = second_pass_noise(est[-1][1], est[-1][2], cfg.adapt_median_ratio)
+            cfg = cfg.model_copy(update={"adapt_start": sc0, "adapt_median": use_median})
+            if any(use_median):
                 # the median-matched estimate was found under the first pass's larger R,
                 # with the state errors that R let persist: it falls further once applied; a
                 # pass written nowhere lets it settle, the third starts from where it ends
@@ -232,6 +234,7 @@ def _initial_attitude(log, ini, year: float) -> dict:
 
     from redins.nav.align import motion_alignment, rest_epochs, static_alignment
     from redins.nav.fusion import ls_fuse
+    from redins.core.median import median
     from redins.core.errors import ConfigError
 
     has_mag = all(c in log.aux for c in ("mag_x", "mag_y", "mag_z"))
@@ -245,7 +248,7 @@ def _initial_attitude(log, ini, year: float) -> dict:
                    getattr(ini, f"sigma_{a}", None) is None]
         how = "attitude from [initial]" + (f"; {', '.join(unknown)} not given: 0° with a large σ" if unknown else "")
         return {"roll": ini.roll, "pitch": ini.pitch, "heading": ini.heading, "sigma": np.array(sig), "method": how}
-    dt = float(np.median(np.diff(log.t)))
+    dt = float(median(np.diff(log.t)))
     w_i, _ = ls_fuse(log.gyro[1:], log.h_gyro)
     f_i, _ = ls_fuse(log.accel[1:], log.h_accel)
     w_b, f_b = w_i @ log.mount.T, f_i @ log.mount.T

@@ -18,6 +18,7 @@ import dataclasses
 import math
 
 import numpy as np
+from redins.core.median import median
 from redins._jit import njit
 from typing import Literal
 
@@ -317,7 +318,7 @@ class NavChain:
             mode = "ekf" if present else "strapdown"
         self.mode = mode
         self._level = mode == "ekf" and "level" in present
-        dt = float(np.median(block.dt)) if len(block) else 0.01
+        dt = float(median(block.dt)) if len(block) else 0.01
         pg, pa = self.preset.params("gyro"), self.preset.params("accel")
         n_avg = max(1, int(round(pg.adc_rate_hz * dt)))
         ng, na = self.h_gyro.shape[0], self.h_accel.shape[0]
@@ -378,7 +379,7 @@ class NavChain:
         if not self.cfg.imu_noise_from_data or m < self.cfg.imu_noise_min_epochs:
             return
         dt = np.asarray(dt, float)
-        h = float(np.median(dt))
+        h = float(median(dt))
         if not h > 0.0:
             return
         ok = np.abs(dt - h) < 0.5 * h  # steady epochs only (no gaps)
@@ -389,7 +390,7 @@ class NavChain:
             d = d[np.isfinite(d).all(axis=1)]
             if d.shape[0] < self.cfg.imu_noise_min_epochs // 2:
                 return None
-            return 1.4826 * np.median(np.abs(d - np.median(d, axis=0)), axis=0) / math.sqrt(2.0) * math.sqrt(h)
+            return 1.4826 * median(np.abs(d - median(d, axis=0)), axis=0) / math.sqrt(2.0) * math.sqrt(h)
 
         ng, na = density(dth), density(dv)
         if ng is None or na is None:
@@ -807,7 +808,7 @@ class NavChain:
                 # error follows the signal it misses
                 first = not self._unisolated[kind]
                 self.unisolated_episodes += first
-                span = float(t[uni][-1] - t[uni][0]) + float(np.median(block.dt))
+                span = float(t[uni][-1] - t[uni][0]) + float(median(block.dt))
                 if first or floor[uni].any():
                     self._widen(kind, fm, x, (float(np.nanmax(age[uni])) if first and pend[uni].any() else 0.0)
                                 + span)
@@ -1026,7 +1027,7 @@ class NavChain:
         filter between blocks (0: no fault management with a filter)."""
         if self.mode != "ekf" or self.block1 is None or len(block) == 0:
             return 0
-        dt = float(np.median(block.dt))
+        dt = float(median(block.dt))
         return max(1, int(round(self.cfg.snapshot_s / dt))) if dt > 0 else 0
 
     def _awaiting_separation(self) -> bool:

@@ -138,7 +138,8 @@ def estimate_resolution(z, max_rows: int = 20000) -> np.ndarray:
     z = np.asarray(z, dtype=float)[:max_rows]
     out = np.zeros(z.shape[1])
     for k in range(z.shape[1]):
-        v = np.unique(z[np.isfinite(z[:, k]), k])
+        v = np.sort(z[np.isfinite(z[:, k]), k])
+        v = v[np.concatenate(([True], v[1:] != v[:-1]))]  # np.unique's values (it would import numpy.ma)
         if v.size < 3:
             out[k] = np.nan  # a constant (noise-free) reading: nothing to tell
             continue

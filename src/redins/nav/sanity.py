@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from redins.core.median import median
 from redins.core.errors import LogFormatError
 from redins.nav.fusion import ls_fuse
 
@@ -49,7 +50,7 @@ def _finite_rows(x: np.ndarray) -> np.ndarray:
 def _median_norm(x: np.ndarray) -> float:
     n = _row_norms(x)
     n = n[np.isfinite(n)]
-    return float(np.median(n)) if n.size else math.nan
+    return float(median(n)) if n.size else math.nan
 
 
 def _fused(readings: np.ndarray, h: np.ndarray) -> np.ndarray:
@@ -63,7 +64,7 @@ def _time_problem(t: np.ndarray) -> str | None:
     dt = dt[np.isfinite(dt) & (dt > 0)]
     if dt.size < 10:
         return None
-    med = float(np.median(dt))
+    med = float(median(dt))
     span = float(t[-1] - t[0])
     # an IMU log sampled slower than 2 Hz over more than two days is a log in ms or µs
     if med >= 0.5 and (span > 2 * 86400.0 or t.size >= 1000):
@@ -122,7 +123,7 @@ def _latlon_problem(lat: np.ndarray, lon: np.ndarray, lat0: float | None) -> str
     small = np.abs(la).max() <= math.pi / 2 and np.abs(lo).max() <= math.pi
     if not small:
         return None
-    mla, mlo = float(np.median(la)), float(np.median(lo))
+    mla, mlo = float(median(la)), float(median(lo))
     if lat0 is not None and abs(lat0 - float(la[0])) < 1e-9:
         lat0 = None  # the initial latitude was taken from these very fixes: no second opinion
     as_deg = f"{math.degrees(mla):.4f}°, {math.degrees(mlo):.4f}°"
@@ -153,7 +154,7 @@ def _baro_problem(p: np.ndarray) -> str | None:
     v = p[np.isfinite(p)]
     if not v.size:
         return None
-    med = float(np.median(v))
+    med = float(median(v))
     if 100.0 < med < 1200.0:
         return (f"column baro_p: median {med:.5g} — that is hPa, not Pa; multiply by 100, or give "
                 f"unit = \"hPa\" in a mapping")
