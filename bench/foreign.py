@@ -17,8 +17,14 @@ roll/pitch/heading; horizontal drift at the end of the gap; wall time of each fi
 (redins: the whole ``run_nav``, reading and writing its files included; pyins:
 ``run_feedback_filter`` plus its increment computation).
 
-Usage: ``python bench/foreign.py [--out BENCHMARKS.md] [--jobs N]`` (``--jobs``: the pieces
-in N processes; each filter's wall time is still measured inside its own process).
+With ``--placements`` the ADIS16488's 60 s gap is also moved over several starts
+(:data:`PLACEMENTS`: 80, 140, 200, 260, 320 s) and both filters' drift at each, their means
+and the ratio of the means are added: one placement is one sample of a drift whose spread
+over placements is larger than the two filters' difference at one.
+
+Usage: ``python bench/foreign.py [--out BENCHMARKS.md] [--jobs N] [--pyins-cache C.json]
+[--placements [S1,S2,...]]`` (``--jobs``: the pieces in N processes; each filter's wall time
+is still measured inside its own process).
 """
 
 from __future__ import annotations
@@ -35,6 +41,10 @@ import pandas as pd
 
 DATA = Path(__file__).parent / "data" / "navego_synth.npz"
 GAP = (200.0, 260.0)
+# starts (s) of the 60 s gap for the multi-placement figures (``--placements``): 80-380 s in
+# five adjacent windows, the default (200-260 s) among them; GNSS is there before (the car
+# accelerates at ≈ 60 s) and ≥ 57 s after each (the run ends at 437 s)
+PLACEMENTS = (80.0, 140.0, 200.0, 260.0, 320.0)
 T_SCORE = 5.0
 D2R = math.pi / 180.0
 IMUS = {"imu1": "ADIS16405", "imu2": "ADIS16488"}
@@ -70,16 +80,29 @@ def _preset_toml(d, key: str, path: Path) -> Path:
     return path
 
 
-def _gnss_rows(d, t_imu, gap: bool):
-    """Indices of the epochs of the GNSS fixes (fix time = epoch end time) and the fixes."""
+def _gap(gap) -> tuple[float, float] | None:
+    """The GNSS gap (start, end) s of ``gap``: False → none, True → :data:`GAP`, or a
+    (start, end) pair as given."""
+    if gap is True:
+        return GAP
+    if gap is False or gap is None:
+        return None
+    a, b = gap
+    return float(a), float(b)
+
+
+def _gnss_rows(d, t_imu, gap):
+    """Indices of the epochs of the GNSS fixes (fix time = epoch end time) and the fixes;
+    ``gap`` as :func:`_gap` takes it (the fixes in it are left out)."""
     tg = d["gnss_t"]
-    keep = ~((tg >= GAP[0]) & (tg < GAP[1])) if gap else np.ones(tg.size, bool)
+    g = _gap(gap)
+    keep = ~((tg >= g[0]) & (tg < g[1])) if g else np.ones(tg.size, bool)
     keep &= (tg > 0.0) & (tg <= t_imu[-1] + 1e-6)
     k = np.searchsorted(t_imu, tg[keep] - 1e-6)
     return k, keep
 
 
-def run_redins(d, key: str, work: Path, *, given: bool, gap: bool):
+def run_redins(d, key: str, work: Path, *, given: bool, gap):
     """redins nav on the generic log of this IMU; returns (nav DataFrame, wall s, report)."""
     import tomli_w
 
@@ -121,7 +144,7 @@ def run_redins(d, key: str, work: Path, *, given: bool, gap: bool):
     return nav.set_index("t"), wall, rep
 
 
-def run_pyins(d, key: str, *, gap: bool):
+def run_pyins(d, key: str, *, gap):
     """pyins run_feedback_filter on the same IMU epochs and fixes; (trajectory, wall s)."""
     from pyins import filters, inertial_sensor, measurements, strapdown
 
@@ -157,8 +180,10 @@ def run_pyins(d, key: str, *, gap: bool):
     return res.trajectory, wall
 
 
-def score(traj: pd.DataFrame, d, *, vel_cols, gap: bool) -> dict:
-    """Errors against the reference at its 10 Hz times (t ≥ T_SCORE)."""
+def score(traj: pd.DataFrame, d, *, vel_cols, gap) -> dict:
+    """Errors against the reference at its 10 Hz times (t ≥ T_SCORE); with a gap
+    (:func:`_gap`), ``gap_drift``: the horizontal error (m) at the reference time nearest
+    its end."""
     from redins.core import earth
 
     tr = d["ref_t"]
@@ -179,24 +204,27 @@ def score(traj: pd.DataFrame, d, *, vel_cols, gap: bool) -> dict:
     rms = lambda x: float(np.sqrt(np.mean(np.square(x))))  # noqa: E731
     out = {"pos": [rms(e_n), rms(e_e), rms(e_d)], "vel": [rms(ev[:, i]) for i in range(3)],
            "att": [rms(att[:, i]) for i in range(3)]}
-    if gap:
-        k = int(np.argmin(np.abs(tr - GAP[1])))
+    if _gap(gap):
+        k = int(np.argmin(np.abs(tr - _gap(gap)[1])))
         out["gap_drift"] = float(math.hypot(e_n[k], e_e[k]))
     return out
 
 
-def pyins_scores(d, key: str, gap: bool, cache: Path | None = None) -> dict:
-    """pyins's scores on this IMU (with or without the gap): {score, wall, cpu, when,
-    load, version}, from ``cache`` (JSON) when it holds them for this pyins version and
-    this data file, else run (and stored there). pyins does not change between redins
-    commits, so its minutes need not be spent on every run of the benchmark; the table
-    says when its figures were measured."""
+def pyins_scores(d, key: str, gap, cache: Path | None = None) -> dict:
+    """pyins's scores on this IMU (with or without a gap, :func:`_gap`): {score, wall, cpu,
+    when, load, version}, from ``cache`` (JSON) when it holds them for this pyins version,
+    this data file and this gap, else run (and stored there). pyins does not change between
+    redins commits, so its minutes need not be spent on every run of the benchmark; the
+    table says when its figures were measured. The key of the default gap is ``gap`` (as
+    before the placements), of another ``gap@START-END``."""
     import hashlib
     import json
     import os
     from importlib.metadata import version
 
-    ident = f"{key}:{'gap' if gap else 'full'}:python-ins {version('python-ins')}:" \
+    g = _gap(gap)
+    tag = "full" if g is None else "gap" if g == GAP else f"gap@{g[0]:g}-{g[1]:g}"
+    ident = f"{key}:{tag}:python-ins {version('python-ins')}:" \
             f"{hashlib.sha256(DATA.read_bytes()).hexdigest()[:16]}"
     store = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
     if ident in store:
@@ -263,6 +291,49 @@ def combine(parts: dict) -> list:
     return rows
 
 
+def placement_rows(d, key: str, starts, cache: Path | None, gap_len: float = GAP[1] - GAP[0]) -> list:
+    """The gap's drift (m) of both filters with the gap at each start of ``starts`` (s):
+    [(start, redins noise given, redins nothing given, pyins)], same inputs and scoring as
+    the default rows (pyins through ``cache``: one run of minutes per placement not in it)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        for a in starts:
+            g = (float(a), float(a) + gap_len)
+            r = [score(run_redins(d, key, work, given=given, gap=g)[0], d, vel_cols=("vn", "ve", "vd"),
+                       gap=g)["gap_drift"] for given in (True, False)]
+            rows.append((g[0], r[0], r[1], pyins_scores(d, key, g, cache)["score"]["gap_drift"]))
+    return rows
+
+
+def _placement_report(key: str, rows, gap_len: float = GAP[1] - GAP[0]) -> str:
+    """The per-placement table of :func:`placement_rows` with the means and their ratio."""
+    m = np.mean([r[1:] for r in rows], axis=0)
+    sd = np.std([r[1:] for r in rows], axis=0, ddof=1) if len(rows) > 1 else np.zeros(3)
+    lines = ["", f"{IMUS[key]}: the {gap_len:.0f} s gap at {len(rows)} placements (`--placements`; noise given "
+             "to pyins always, to redins or not as above), horizontal error at the gap's end, m:", "",
+             "| gap s | redins noise given | redins nothing given | pyins | redins / pyins (given / nothing given) |",
+             "|---|---|---|---|---|"]
+    for a, rg, rn, py in rows:
+        lines.append(f"| {a:.0f}-{a + gap_len:.0f} | {rg:.2f} | {rn:.2f} | {py:.2f} | {rg / py:.2f}× / "
+                     f"{rn / py:.2f}× |")
+    lines.append(f"| mean over the {len(rows)} placements (sd) | {m[0]:.2f} ({sd[0]:.2f}) | {m[1]:.2f} ({sd[1]:.2f}) "
+                 f"| {m[2]:.2f} ({sd[2]:.2f}) | ratio of means {m[0] / m[2]:.2f}× / {m[1] / m[2]:.2f}× |")
+    return "\n".join(lines) + "\n"
+
+
+def _starts(text: str | None, default) -> tuple | None:
+    """``--placements`` as given: None (not given), the default list, or a comma list (s)."""
+    if text is None:
+        return None
+    if text == "default":
+        return tuple(default)
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise SystemExit(f"error: --placements takes comma-separated start times in s, not {text!r}") from None
+
+
 def main(argv=None) -> str:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=None, help="BENCHMARKS.md to update (section replaced)")
@@ -270,14 +341,19 @@ def main(argv=None) -> str:
     ap.add_argument("--pyins-cache", type=Path, default=None,
                     help="JSON file of pyins's scores (per IMU, pyins version and data file): reused when "
                          "present, written after a run (pyins takes minutes; redins is always re-run)")
+    ap.add_argument("--placements", nargs="?", const="default", default=None,
+                    help="also move the 60 s gap over these starts (s, comma-separated; alone: "
+                         f"{', '.join(f'{x:g}' for x in PLACEMENTS)}) for the ADIS16488 and add the per-placement "
+                         "drift of both filters (a pyins run of minutes per placement not in --pyins-cache)")
     args = ap.parse_args(argv)
+    starts = _starts(args.placements, PLACEMENTS)
     if args.jobs > 1:
         from concurrent.futures import ProcessPoolExecutor
 
         jobs = [(p, k) for k in IMUS for p in ("pyins", "pyins-gap", "redins")]
         with ProcessPoolExecutor(args.jobs) as ex:
             res = dict(zip(jobs, ex.map(run_part, *zip(*jobs), [args.pyins_cache] * len(jobs))))
-        text = _report(combine(res)) + _cache_note(args.pyins_cache)
+        text = _report(combine(res)) + _placements_text(starts, args.pyins_cache) + _cache_note(args.pyins_cache)
         print(text)
         if args.out is not None:
             _write_section(args.out, text)
@@ -308,11 +384,18 @@ def main(argv=None) -> str:
                 s_rg = score(navg, d, vel_cols=("vn", "ve", "vd"), gap=True)
                 aid = {r["aid"]: r for r in rep["aids"]}["gnss_pos"]
                 rows.append((IMUS[key], case, s_r, s_rg, w_r, s_py, s_pyg, w_py, aid, rep.get("cpu_s"), c_py))
-    text = _report(rows) + _cache_note(args.pyins_cache)
+    text = _report(rows) + _placements_text(starts, args.pyins_cache) + _cache_note(args.pyins_cache)
     print(text)
     if args.out is not None:
         _write_section(args.out, text)
     return text
+
+
+def _placements_text(starts, cache: Path | None, key: str = "imu2") -> str:
+    """The placements' table (empty without ``--placements``)."""
+    if not starts:
+        return ""
+    return _placement_report(key, placement_rows(dict(np.load(DATA)), key, starts, cache))
 
 
 def _fmt(v, n=2):

@@ -28,7 +28,13 @@ Scores against the RTK solution (fixed epochs, Q = 1): horizontal error at the e
 outage (mean and max), RMS horizontal / vertical position error and RMS velocity error over
 all outage epochs, RMS horizontal error with GNSS, wall time of each filter run.
 
-Usage: ``python bench/foreign_drive.py [--out BENCHMARKS.md]``.
+With ``--placements`` the outage pattern is also started at several times
+(:data:`PLACEMENTS`: 100, 110, 120, 135 s, over one 45 s period of the pattern) and both
+filters' drift at each, the means over the placements and the ratio of the means are
+added.
+
+Usage: ``python bench/foreign_drive.py [--out BENCHMARKS.md] [--pyins-cache C.json]
+[--placements [S1,S2,...]]``.
 """
 
 from __future__ import annotations
@@ -51,6 +57,9 @@ ACC_VRW = 70e-6 * G0  # m/s²/√Hz
 GYRO_WALK = 3.8e-5 * D2R  # rad/s/√s
 ACC_WALK = 7e-6 * G0  # m/s²/√s
 GYRO_B0, ACC_B0 = 0.2 * D2R, 0.2  # rad/s, m/s²
+# starts (s) of the outage pattern for the multi-placement figures (``--placements``): the
+# default and the 120-s one among them, spread over one period of the pattern (45 s)
+PLACEMENTS = (100.0, 110.0, 120.0, 135.0)
 MISALIGN_DEG = (180.0, -6.79, 185.35)  # the author's imu_misalign, roll/pitch/yaw
 
 
@@ -74,9 +83,9 @@ def load(path: Path = DATA) -> dict:
     return d
 
 
-def outages(d) -> list[tuple[float, float]]:
-    """(start, end) of the simulated GNSS outages, s."""
-    out, s = [], OUTAGE_START
+def outages(d, start: float = OUTAGE_START) -> list[tuple[float, float]]:
+    """(start, end) of the simulated GNSS outages, s: the pattern from ``start`` s on."""
+    out, s = [], float(start)
     while s + OUTAGE_LEN <= d["gnss_t"][-1] - END_MARGIN:
         out.append((s, s + OUTAGE_LEN))
         s += OUTAGE_EVERY
@@ -256,7 +265,14 @@ def main(argv=None) -> str:
     ap.add_argument("--pyins-cache", type=Path, default=None,
                     help="JSON file of pyins's scores on this log (pyins version, data file): reused when "
                          "present, written after a run (as bench/foreign.py's)")
+    ap.add_argument("--placements", nargs="?", const="default", default=None,
+                    help="also start the outage pattern at these times (s, comma-separated; alone: "
+                         f"{', '.join(f'{x:g}' for x in PLACEMENTS)}) and add both filters' drift at each "
+                         "(a pyins run of minutes per placement not in --pyins-cache)")
     args = ap.parse_args(argv)
+    from foreign import _starts
+
+    starts = _starts(args.placements, PLACEMENTS)
     d = load()
     gaps = outages(d)
     rows = {}
@@ -268,7 +284,10 @@ def main(argv=None) -> str:
             rows[case] = (score(nav, d, gaps, vel_cols=("vn", "ve", "vd")), wall,
                           {r["aid"]: r for r in rep["aids"]}.get("gnss_pos"))
     s_py, w_py, note = _pyins_scores(d, gaps, args.pyins_cache)
-    text = _report(rows, s_py, w_py, len(gaps)) + note
+    text = _report(rows, s_py, w_py, len(gaps))
+    if starts:
+        text += _placement_report(placement_rows(d, starts, args.pyins_cache))
+    text += note
     print(text)
     if args.out is not None:
         from foreign import _write_section_named
@@ -277,26 +296,71 @@ def main(argv=None) -> str:
     return text
 
 
-def _pyins_scores(d, gaps, cache: Path | None):
-    """pyins's (scores, wall s, a note saying when they were measured) on this log: from
-    ``cache`` when it holds them for this pyins version and data file, else run (and
-    stored there)."""
+def _pyins_scores(d, gaps, cache: Path | None, start: float = OUTAGE_START):
+    """pyins's (scores, wall s, a note saying when they were measured) on this log with the
+    outages ``gaps`` (the pattern from ``start`` s): from ``cache`` when it holds them for
+    this pyins version, data file and start, else run (and stored there). The key of the
+    default start is ``drive`` (as before the placements), of another ``drive@START``."""
     import hashlib
     import json
     from importlib.metadata import version
 
-    ident = f"drive:python-ins {version('python-ins')}:{hashlib.sha256(DATA.read_bytes()).hexdigest()[:16]}"
+    tag = "drive" if float(start) == OUTAGE_START else f"drive@{float(start):g}"
+    ident = f"{tag}:python-ins {version('python-ins')}:{hashlib.sha256(DATA.read_bytes()).hexdigest()[:16]}"
     store = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
     if ident not in store:
         py, wall = run_pyins(d, gaps)
         store[ident] = {"score": score(py, d, gaps, vel_cols=("VN", "VE", "VD")), "wall": wall,
                         "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
-        if cache is not None:
-            cache.write_text(json.dumps(store, indent=1))
+        if cache is not None:  # re-read: another run may have stored a placement meanwhile
+            fresh = json.loads(cache.read_text()) if cache.exists() else {}
+            fresh[ident] = store[ident]
+            cache.write_text(json.dumps(fresh, indent=1))
         return store[ident]["score"], wall, ""
     r = store[ident]
     return r["score"], r["wall"], (f"\npyins's figures are from its run of {r['when']} (`--pyins-cache`); redins was "
                                    "run now.\n")
+
+
+def placement_rows(d, starts, cache: Path | None) -> list:
+    """Both filters' outage-end drift (mean over the outages, m) and RMS with GNSS (m) with
+    the outage pattern started at each of ``starts`` (s): [(start, number of outages,
+    {case: (drift mean, RMS with GNSS)})], cases "per-fix σ given", "nothing given",
+    "pyins"; same inputs and scoring as the default rows (pyins through ``cache``)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        for a in starts:
+            gaps = outages(d, a)
+            res = {}
+            for case, given in (("per-fix σ given", True), ("nothing given", False)):
+                s = score(run_redins(d, work, gaps, given=given)[0], d, gaps, vel_cols=("vn", "ve", "vd"))
+                res[case] = (s["end_mean"], s["h_rms_aided"])
+            s = _pyins_scores(d, gaps, cache, a)[0]
+            res["pyins"] = (s["end_mean"], s["h_rms_aided"])
+            rows.append((float(a), len(gaps), res))
+    return rows
+
+
+def _placement_report(rows) -> str:
+    """The per-placement table of :func:`placement_rows`, the means over the placements and
+    the ratio of the means."""
+    cases = ("per-fix σ given", "nothing given", "pyins")
+    lines = ["", f"The outage pattern at {len(rows)} placements (`--placements`): outage-end horizontal error "
+             "(mean over the placement's outages) / RMS horizontal error with GNSS, m:", "",
+             "| outages from | outages | redins per-fix σ given | redins nothing given | pyins (median σ) "
+             "| drift redins / pyins (per-fix / nothing given) |", "|---|---|---|---|---|---|"]
+    for a, n, res in rows:
+        py = res["pyins"][0]
+        lines.append(f"| {a:.0f} s | {n} | " + " | ".join(f"{res[c][0]:.2f} / {res[c][1]:.3f}" for c in cases)
+                     + f" | {res[cases[0]][0] / py:.2f}× / {res[cases[1]][0] / py:.2f}× |")
+    m = {c: np.mean([r[2][c] for r in rows], axis=0) for c in cases}
+    sd = {c: np.std([r[2][c][0] for r in rows], ddof=1) if len(rows) > 1 else 0.0 for c in cases}
+    lines.append(f"| mean over the {len(rows)} placements (drift sd) | {sum(r[1] for r in rows)} | "
+                 + " | ".join(f"{m[c][0]:.2f} ({sd[c]:.2f}) / {m[c][1]:.3f}" for c in cases)
+                 + f" | ratio of means {m[cases[0]][0] / m['pyins'][0]:.2f}× / "
+                   f"{m[cases[1]][0] / m['pyins'][0]:.2f}× |")
+    return "\n".join(lines) + "\n"
 
 
 def _report(rows, s_py, w_py, n_gaps) -> str:
