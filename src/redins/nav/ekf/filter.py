@@ -206,7 +206,13 @@ class NavFilter:
         self.est = np.zeros(NX)
         self.acc = np.zeros(N_ACC)
         self.acc[A_TIME] = float(init.t)
-        self.acc[A_LGV] = -np.inf
+        # the previous GNSS velocity fix, whose spacing Δt sets the white equivalent
+        # σ_gm²·max(1, 2τ/Δt) of the receiver's correlated velocity error. Where that noise
+        # is estimated the adapted scale is learnt on (in a second pass: starts at) the
+        # regular fixes' nominal; the first fix must meet the same one, so the filter's start
+        # stands for the fix before it (with none, −inf: Δt = ∞ gave it a nominal 54× smaller
+        # at 5 Hz and NaveGo's first velocity fix a σ of 8 mm/s against its 51; docs/ekf.md)
+        self.acc[A_LGV] = float(init.t) if "gnss_vel" in cfg.adapt_noise else -np.inf
         self.acc[A_LVA] = np.nan
         self.acc[A_SC:A_SC + N_SC] = 1.0
         sizes = dict(SC_LAYOUT)
