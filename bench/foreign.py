@@ -183,7 +183,9 @@ def run_pyins(d, key: str, *, gap):
 def score(traj: pd.DataFrame, d, *, vel_cols, gap) -> dict:
     """Errors against the reference at its 10 Hz times (t ≥ T_SCORE); with a gap
     (:func:`_gap`), ``gap_drift``: the horizontal error (m) at the reference time nearest
-    its end."""
+    its end -- the epoch of the first fix back, after that fix's update (what one fix leaves
+    of the drift) -- and ``gap_drift_before_fix``: at the last reference time before the
+    end, before any fix back (the drift itself; docs/ekf.md)."""
     from redins.core import earth
 
     tr = d["ref_t"]
@@ -207,6 +209,8 @@ def score(traj: pd.DataFrame, d, *, vel_cols, gap) -> dict:
     if _gap(gap):
         k = int(np.argmin(np.abs(tr - _gap(gap)[1])))
         out["gap_drift"] = float(math.hypot(e_n[k], e_e[k]))
+        k = int(np.flatnonzero(tr < _gap(gap)[1] - 1e-6)[-1])
+        out["gap_drift_before_fix"] = float(math.hypot(e_n[k], e_e[k]))
     return out
 
 
@@ -293,32 +297,45 @@ def combine(parts: dict) -> list:
 
 def placement_rows(d, key: str, starts, cache: Path | None, gap_len: float = GAP[1] - GAP[0]) -> list:
     """The gap's drift (m) of both filters with the gap at each start of ``starts`` (s):
-    [(start, redins noise given, redins nothing given, pyins)], same inputs and scoring as
-    the default rows (pyins through ``cache``: one run of minutes per placement not in it)."""
+    [(start, redins noise given, redins nothing given, pyins)], each a pair (at the gap's
+    end after the first fix back, before it: ``gap_drift``, ``gap_drift_before_fix`` of
+    :func:`score`; pyins's second NaN where its cached score predates it), same inputs and
+    scoring as the default rows (pyins through ``cache``: one run of minutes per placement
+    not in it)."""
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         for a in starts:
             g = (float(a), float(a) + gap_len)
-            r = [score(run_redins(d, key, work, given=given, gap=g)[0], d, vel_cols=("vn", "ve", "vd"),
-                       gap=g)["gap_drift"] for given in (True, False)]
-            rows.append((g[0], r[0], r[1], pyins_scores(d, key, g, cache)["score"]["gap_drift"]))
+            r = [score(run_redins(d, key, work, given=given, gap=g)[0], d, vel_cols=("vn", "ve", "vd"), gap=g)
+                 for given in (True, False)]
+            p = pyins_scores(d, key, g, cache)["score"]
+            rows.append((g[0], *((x["gap_drift"], x.get("gap_drift_before_fix", math.nan)) for x in (*r, p))))
     return rows
 
 
 def _placement_report(key: str, rows, gap_len: float = GAP[1] - GAP[0]) -> str:
     """The per-placement table of :func:`placement_rows` with the means and their ratio."""
-    m = np.mean([r[1:] for r in rows], axis=0)
-    sd = np.std([r[1:] for r in rows], axis=0, ddof=1) if len(rows) > 1 else np.zeros(3)
+    v = np.array([[x for pair in r[1:] for x in pair] for r in rows])  # (n, 6): given, nothing, pyins × 2
+    m = v.mean(axis=0)
+    sd = v.std(axis=0, ddof=1) if len(rows) > 1 else np.zeros(6)
+
+    def f(x):
+        return "-" if math.isnan(x) else f"{x:.2f}"
+
     lines = ["", f"{IMUS[key]}: the {gap_len:.0f} s gap at {len(rows)} placements (`--placements`; noise given "
-             "to pyins always, to redins or not as above), horizontal error at the gap's end, m:", "",
-             "| gap s | redins noise given | redins nothing given | pyins | redins / pyins (given / nothing given) |",
-             "|---|---|---|---|---|"]
-    for a, rg, rn, py in rows:
-        lines.append(f"| {a:.0f}-{a + gap_len:.0f} | {rg:.2f} | {rn:.2f} | {py:.2f} | {rg / py:.2f}× / "
-                     f"{rn / py:.2f}× |")
-    lines.append(f"| mean over the {len(rows)} placements (sd) | {m[0]:.2f} ({sd[0]:.2f}) | {m[1]:.2f} ({sd[1]:.2f}) "
-                 f"| {m[2]:.2f} ({sd[2]:.2f}) | ratio of means {m[0] / m[2]:.2f}× / {m[1] / m[2]:.2f}× |")
+             "to pyins always, to redins or not as above), horizontal error, m, at the gap's end after the first "
+             "fix back (the default rows' \"gap drift\") and, in brackets, at the last reference time before it "
+             "(the drift before any fix; '-': pyins's cached score predates it):", "",
+             "| gap s | redins noise given | redins nothing given | pyins | redins / pyins after the fix (given / "
+             "nothing given) |", "|---|---|---|---|---|"]
+    for a, *pairs in rows:
+        py = pairs[2][0]
+        lines.append(f"| {a:.0f}-{a + gap_len:.0f} | " + " | ".join(f"{f(x)} ({f(y)})" for x, y in pairs)
+                     + f" | {pairs[0][0] / py:.2f}× / {pairs[1][0] / py:.2f}× |")
+    lines.append(f"| mean over the {len(rows)} placements (before the fix); sd after | "
+                 + " | ".join(f"{f(m[i])} ({f(m[i + 1])}); sd {f(sd[i])}" for i in (0, 2, 4))
+                 + f" | ratio of means {m[0] / m[4]:.2f}× / {m[2] / m[4]:.2f}× |")
     return "\n".join(lines) + "\n"
 
 
@@ -414,7 +431,7 @@ def _report(rows) -> str:
         f"`python bench/foreign.py --out BENCHMARKS.md`, {time.strftime('%d %b %Y %H:%M UTC', time.gmtime())}, "
         f"{cpu}, {platform.python_version()}. Data: NaveGo's synthetic set (`bench/data/SOURCE.md`), "
         "scored against NaveGo's reference at 10 Hz from 5 s on; gap = GNSS removed 200-260 s, horizontal "
-        "error at its end. pyins (python-ins 1.0.1, `run_feedback_filter`, default 0.1 s covariance step) is "
+        "error at its end (the epoch of the first fix back, after its update). pyins (python-ins 1.0.1, `run_feedback_filter`, default 0.1 s covariance step) is "
         "always given the true GNSS noise; redins is given it (sidecar `[gnss]`) or not (estimated from the "
         "innovations). Both use the generator's IMU figures and start from the reference with the same 1σ.",
         "",
