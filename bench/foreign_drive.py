@@ -287,6 +287,7 @@ def main(argv=None) -> str:
     text = _report(rows, s_py, w_py, len(gaps))
     if starts:
         text += _placement_report(placement_rows(d, starts, args.pyins_cache))
+        note += _placements_note(args.pyins_cache, starts)
     text += note
     print(text)
     if args.out is not None:
@@ -340,6 +341,18 @@ def placement_rows(d, starts, cache: Path | None) -> list:
             res["pyins"] = (s["end_mean"], s["h_rms_aided"])
             rows.append((float(a), len(gaps), res))
     return rows
+
+
+def _placements_note(cache: Path | None, starts) -> str:
+    """When pyins's figures of the other placements were measured (from ``cache``)."""
+    import json
+
+    if cache is None or not cache.exists():
+        return ""
+    store = json.loads(cache.read_text())
+    when = sorted({v["when"] for k, v in store.items()
+                   if any(k.startswith(f"drive@{float(a):g}:") for a in starts if float(a) != OUTAGE_START)})
+    return f"pyins's figures of the other placements: its runs of {', '.join(when)} (`--pyins-cache`).\n" if when else ""
 
 
 def _placement_report(rows) -> str:
