@@ -1,0 +1,112 @@
+"""The foreign-data benchmarks' placements (issue 18): the gap moved where asked, its drift
+scored before and after the first fix back, pyins's cached runs found under their keys (the
+default placement's key as before the placements). No filter runs: synthetic trajectories
+with known errors against the shipped reference."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(f"bench_{name}_pl", BENCH / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def fo():
+    mod = _load("foreign")
+    if not mod.DATA.exists():
+        pytest.skip(f"{mod.DATA} absent")
+    return mod
+
+
+def _reference_traj(d, north_m):
+    """The reference at its own times, moved north by north_m(t) metres."""
+    from redins.core import earth
+
+    t = d["ref_t"]
+    rm, _ = earth.radii_array(d["ref_lat"])
+    lat = d["ref_lat"] + north_m(t) / (rm + d["ref_h"])
+    v = d["ref_vel"]
+    return pd.DataFrame({"lat": np.degrees(lat), "lon": np.degrees(d["ref_lon"]), "alt": d["ref_h"],
+                         "vn": v[:, 0], "ve": v[:, 1], "vd": v[:, 2], "roll": np.degrees(d["ref_roll"]),
+                         "pitch": np.degrees(d["ref_pitch"]), "heading": np.degrees(d["ref_yaw"])}, index=t)
+
+
+def test_gap_drift_is_scored_at_the_first_fix_back_and_before_it(fo):
+    d = dict(np.load(fo.DATA))
+    gap = (140.0, 200.0)
+    # 10 m north until the gap's end, 1 m from the first fix back on
+    traj = _reference_traj(d, lambda t: np.where(t < gap[1] - 1e-6, 10.0, 1.0))
+    s = fo.score(traj, d, vel_cols=("vn", "ve", "vd"), gap=gap)
+    assert s["gap_drift"] == pytest.approx(1.0, abs=1e-6)
+    assert s["gap_drift_before_fix"] == pytest.approx(10.0, abs=1e-6)
+    assert max(s["vel"]) < 1e-9 and max(s["att"]) < 1e-9
+    # gap=True is the default gap, False none
+    assert fo._gap(True) == fo.GAP and fo._gap(False) is None
+    assert "gap_drift" not in fo.score(traj, d, vel_cols=("vn", "ve", "vd"), gap=False)
+
+
+def test_the_gap_removes_exactly_its_fixes(fo):
+    d = dict(np.load(fo.DATA))
+    for a in fo.PLACEMENTS:
+        g = (a, a + 60.0)
+        k, keep = fo._gnss_rows(d, d["imu_t"], g)
+        tg = d["gnss_t"]
+        inside = (tg >= g[0]) & (tg < g[1])
+        assert not keep[inside].any()
+        assert keep[~inside & (tg > 0.0) & (tg <= d["imu_t"][-1] + 1e-6)].all()
+        # the kept fixes' rows are the IMU epochs at their times
+        assert np.allclose(d["imu_t"][k], tg[keep], atol=1e-6)
+    # the placements leave GNSS before and ≥ 50 s after every gap
+    assert min(fo.PLACEMENTS) > 60.0 and max(fo.PLACEMENTS) + 60.0 < d["gnss_t"][-1] - 50.0
+    assert 200.0 in fo.PLACEMENTS
+
+
+def test_pyins_cache_keys_keep_the_default_placement(fo, tmp_path, monkeypatch):
+    """Scores stored under the pre-placement key (default gap) and a placement's key are
+    returned without running pyins (run_pyins would raise)."""
+    import hashlib
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        ver = version("python-ins")
+    except PackageNotFoundError:
+        pytest.skip("python-ins not installed")
+    h = hashlib.sha256(fo.DATA.read_bytes()).hexdigest()[:16]
+    cache = tmp_path / "c.json"
+    cache.write_text(json.dumps({f"imu2:gap:python-ins {ver}:{h}": {"score": {"gap_drift": 1.5}},
+                                 f"imu2:gap@80-140:python-ins {ver}:{h}": {"score": {"gap_drift": 2.5}}}))
+
+    def no_run(*a, **k):
+        raise AssertionError("pyins was run although its score is cached")
+
+    monkeypatch.setattr(fo, "run_pyins", no_run)
+    assert fo.pyins_scores({}, "imu2", True, cache)["score"]["gap_drift"] == 1.5
+    assert fo.pyins_scores({}, "imu2", (200.0, 260.0), cache)["score"]["gap_drift"] == 1.5
+    assert fo.pyins_scores({}, "imu2", (80.0, 140.0), cache)["score"]["gap_drift"] == 2.5
+
+
+def test_the_car_outage_pattern_starts_where_asked():
+    fd = _load("foreign_drive")
+    t_end = 550.0
+    d = {"gnss_t": np.array([0.0, t_end])}
+    for a in fd.PLACEMENTS:
+        gaps = fd.outages(d, a)
+        assert gaps[0] == (a, a + fd.OUTAGE_LEN)
+        assert all(math.isclose(b0 - a0, fd.OUTAGE_EVERY) for (a0, _), (b0, _) in zip(gaps, gaps[1:]))
+        assert gaps[-1][1] <= t_end - fd.END_MARGIN < gaps[-1][0] + fd.OUTAGE_EVERY + fd.OUTAGE_LEN
+    assert fd.outages(d) == fd.outages(d, fd.OUTAGE_START)
+    assert {fd.OUTAGE_START, 120.0} <= set(fd.PLACEMENTS)
