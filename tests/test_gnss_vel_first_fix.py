@@ -56,3 +56,44 @@ def test_first_velocity_fix_meets_the_regular_nominal(adapted):
         # configured noise (nothing adapted): the first fix stays an isolated sample
         r = w**2 + gm**2
     assert p_post == pytest.approx(p_prior * r / (p_prior + r), rel=1e-4)
+
+
+def test_navego_first_minute_heading_estimated_noise_as_given(tmp_path):
+    """NaveGo's ADIS16488 set (issue 18 item 2), first 120 s, scored against NaveGo's
+    reference (the independent truth) over 5-60 s, before the car's first turn makes
+    heading observable: told nothing about the GNSS noise, the heading RMS is within 1.05×
+    of the run given the noise (measured 1.225° against 1.249°; with the first velocity
+    fix at the isolated sample's nominal, 1.447°: 1.16×). The ADIS16405 is not asserted:
+    1.15× now, 0.63× before — there the over-confident fix happened to help; docs/ekf.md)."""
+    import importlib.util
+    from pathlib import Path
+
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    spec = importlib.util.spec_from_file_location("bench_foreign_ff", bench / "foreign.py")
+    fo = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fo)
+    if not fo.DATA.exists():
+        pytest.skip(f"{fo.DATA} absent")
+    data = dict(np.load(fo.DATA))
+    t_end = 120.0
+    cut = dict(data)
+    n = int(np.searchsorted(data["imu_t"], t_end + 1e-6))
+    for k in ("imu_t", "imu2_wb", "imu2_fb", "imu1_wb", "imu1_fb"):
+        cut[k] = data[k][:n]
+    g = data["gnss_t"] <= t_end
+    for k in ("gnss_t", "gnss_lat", "gnss_lon", "gnss_h", "gnss_vel"):
+        cut[k] = data[k][g]
+    r = data["ref_t"] <= t_end
+    for k in ("ref_t", "ref_lat", "ref_lon", "ref_h", "ref_roll", "ref_pitch", "ref_yaw", "ref_vel"):
+        cut[k] = data[k][r]
+    tr = cut["ref_t"]
+    sel = (tr >= 5.0) & (tr < 60.0)
+    rms = {}
+    for given in (True, False):
+        nav = fo.run_redins(cut, "imu2", tmp_path, given=given, gap=False)[0]
+        idx = nav.index.to_numpy()
+        j = np.clip(np.searchsorted(idx, tr - 1e-6), 0, idx.size - 1)
+        e = (nav["heading"].to_numpy()[j] - np.degrees(cut["ref_yaw"]) + 180.0) % 360.0 - 180.0
+        rms[given] = float(np.sqrt(np.mean(e[sel] ** 2)))
+    print(f"\nheading RMS 5-60 s: noise given {rms[True]:.3f}°, estimated {rms[False]:.3f}°")
+    assert rms[False] <= 1.05 * rms[True]
