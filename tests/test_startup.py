@@ -227,3 +227,20 @@ def test_memo_reads_a_package_version_without_importing_it():
             "before = 'scipy' in sys.modules\nimport scipy\nprint(before, v == scipy.__version__)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["False", "True"]
+
+
+def test_the_executable_skips_the_teardown_but_keeps_outputs_and_exit_codes(tmp_path):
+    """`redins` (cli.app.run) ends with os._exit after flushing: the output and the table are
+    complete, and the exit codes are main()'s (0; 2 for a user error)."""
+    exe = str(Path(sys.executable).parent / "redins")
+    log = _one_second_log(tmp_path)
+    out = tmp_path / "nav.parquet"
+    ok = subprocess.run([exe, "nav", str(log), "--out", str(out)], capture_output=True, text=True)
+    assert ok.returncode == 0 and "100 epochs" in ok.stdout and out.is_file()
+    import pyarrow.parquet as pq
+
+    assert pq.read_table(out).num_rows == 100
+    again = subprocess.run([exe, "nav", str(log), "--out", str(out)], capture_output=True, text=True)
+    assert again.returncode == 2 and again.stderr.startswith("error: ") and "exists" in again.stderr
+    helptext = subprocess.run([exe, "--help"], capture_output=True, text=True)
+    assert helptext.returncode == 0 and "warm" in helptext.stdout and helptext.stdout.endswith("\n")

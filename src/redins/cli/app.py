@@ -140,3 +140,40 @@ def main() -> None:
         sys.stderr.write(f"error: {_interrupted_message()}\n")
     if isinstance(rv, int) and rv:
         sys.exit(rv)
+
+
+def _teardown_can_be_skipped() -> bool:
+    """Nothing the interpreter's teardown would still wait for: no live non-daemon thread
+    besides this one, no live child process of ``multiprocessing``."""
+    import threading
+
+    if any(t is not threading.current_thread() and not t.daemon and t.is_alive() for t in threading.enumerate()):
+        return False
+    mp = sys.modules.get("multiprocessing")
+    return mp is None or not mp.active_children()
+
+
+def run() -> None:
+    """The ``redins`` executable: :func:`main`, then the process ends without the
+    interpreter's teardown (freeing every module and object one by one: ≈ 0.1 s of a
+    `redins nav` on a short log, for memory the system frees at once), after flushing the
+    output streams and the logging handlers. Every file a command writes is closed by the
+    command itself, so nothing is lost; when a thread or a child process is still running,
+    the normal exit waits for it as before."""
+    try:
+        main()
+        code = 0
+    except SystemExit as exc:
+        if exc.code is not None and not isinstance(exc.code, int):
+            raise  # a message to print: Python's own exit does that
+        code = exc.code or 0
+    if not _teardown_can_be_skipped():
+        sys.exit(code)
+    if "logging" in sys.modules:
+        sys.modules["logging"].shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: what the normal exit would meet too
+            pass
+    os._exit(code)
