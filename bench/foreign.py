@@ -80,6 +80,22 @@ def _preset_toml(d, key: str, path: Path) -> Path:
     return path
 
 
+def first_seconds(data: dict, t_end: float) -> dict:
+    """The data set cut to its first ``t_end`` s: IMU rows, GNSS fixes and reference."""
+    cut = dict(data)
+    n = int(np.searchsorted(data["imu_t"], t_end + 1e-6))
+    for k in list(cut):
+        if k.startswith(("imu1_wb", "imu1_fb", "imu2_wb", "imu2_fb")) or k == "imu_t":
+            cut[k] = data[k][:n]
+    g = data["gnss_t"] <= t_end
+    for k in ("gnss_t", "gnss_lat", "gnss_lon", "gnss_h", "gnss_vel"):
+        cut[k] = data[k][g]
+    r = data["ref_t"] <= t_end
+    for k in ("ref_t", "ref_lat", "ref_lon", "ref_h", "ref_roll", "ref_pitch", "ref_yaw", "ref_vel"):
+        cut[k] = data[k][r]
+    return cut
+
+
 def _gap(gap) -> tuple[float, float] | None:
     """The GNSS gap (start, end) s of ``gap``: False → none, True → :data:`GAP`, or a
     (start, end) pair as given."""

@@ -71,7 +71,7 @@ def test_estimated_noise_navigates_as_the_given_noise(data, tmp_path):
     as with the noise given: within 1.3× in heading and 1.1× in position against NaveGo's
     reference, ADIS16488, first 120 s. (One pass from the wide prior: 3.8× and 1.55×.)"""
     fo = _foreign()
-    cut = _first(data, 120.0)
+    cut = fo.first_seconds(data, 120.0)
     runs = {}
     for given in (True, False):
         nav, _w, rep = fo.run_redins(cut, "imu2", tmp_path, given=given, gap=False)
@@ -83,22 +83,6 @@ def test_estimated_noise_navigates_as_the_given_noise(data, tmp_path):
           f"{np.round(e['pos'], 3)} m")
     assert e["att"][2] <= 1.3 * g["att"][2]
     assert np.all(np.asarray(e["pos"]) <= 1.1 * np.asarray(g["pos"]))
-
-
-def _first(data, t_end):
-    """The data set cut to its first ``t_end`` s (IMU, fixes and reference)."""
-    cut = dict(data)
-    n = int(np.searchsorted(data["imu_t"], t_end + 1e-6))
-    for k in list(cut):
-        if k.startswith(("imu1_wb", "imu1_fb", "imu2_wb", "imu2_fb")) or k == "imu_t":
-            cut[k] = data[k][:n]
-    g = data["gnss_t"] <= t_end
-    for k in ("gnss_t", "gnss_lat", "gnss_lon", "gnss_h", "gnss_vel"):
-        cut[k] = data[k][g]
-    r = data["ref_t"] <= t_end
-    for k in ("ref_t", "ref_lat", "ref_lon", "ref_h", "ref_roll", "ref_pitch", "ref_yaw", "ref_vel"):
-        cut[k] = data[k][r]
-    return cut
 
 
 def _drive():

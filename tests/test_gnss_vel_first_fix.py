@@ -76,16 +76,7 @@ def test_navego_first_minute_heading_estimated_noise_as_given(tmp_path):
         pytest.skip(f"{fo.DATA} absent")
     data = dict(np.load(fo.DATA))
     t_end = 120.0
-    cut = dict(data)
-    n = int(np.searchsorted(data["imu_t"], t_end + 1e-6))
-    for k in ("imu_t", "imu2_wb", "imu2_fb", "imu1_wb", "imu1_fb"):
-        cut[k] = data[k][:n]
-    g = data["gnss_t"] <= t_end
-    for k in ("gnss_t", "gnss_lat", "gnss_lon", "gnss_h", "gnss_vel"):
-        cut[k] = data[k][g]
-    r = data["ref_t"] <= t_end
-    for k in ("ref_t", "ref_lat", "ref_lon", "ref_h", "ref_roll", "ref_pitch", "ref_yaw", "ref_vel"):
-        cut[k] = data[k][r]
+    cut = fo.first_seconds(data, t_end)
     tr = cut["ref_t"]
     sel = (tr >= 5.0) & (tr < 60.0)
     rms = {}

@@ -139,7 +139,7 @@ def estimate_resolution(z, max_rows: int = 20000) -> np.ndarray:
     out = np.zeros(z.shape[1])
     for k in range(z.shape[1]):
         v = np.sort(z[np.isfinite(z[:, k]), k])
-        v = v[np.concatenate(([True], v[1:] != v[:-1]))]  # np.unique's values (it would import numpy.ma)
+        v = v[np.concatenate((v[:1] == v[:1], v[1:] != v[:-1]))]  # np.unique's values (it imports numpy.ma)
         if v.size < 3:
             out[k] = np.nan  # a constant (noise-free) reading: nothing to tell
             continue
