@@ -171,3 +171,22 @@ def test_warm_says_why_when_the_compiler_fails(tmp_path):
     assert res.returncode != 0
     assert res.stderr.startswith("error: ahead-of-time compilation failed") and "Traceback" not in res.stderr
     assert not list((tmp_path / "cache").glob("*-redins-aot.json"))
+
+
+@pytest.mark.slow  # builds the module: compiles the nav kernels (≈ 1 min on a cold cache)
+def test_once_numba_is_needed_the_modules_hold_its_dispatchers(warmed):
+    env, _ = warmed
+    code = ("import sys, numpy as np\n"
+            "import redins.core.rotations as r\n"
+            "from redins.core.rotations import euler_to_quat as imported\n"
+            "holder = [imported]\n"
+            "before = type(r.euler_to_quat).__name__\n"
+            "a = r.euler_to_quat(np.float32(0.1), np.float32(0.2), np.float32(0.3))\n"  # not recorded: numba
+            "from numba.core.registry import CPUDispatcher\n"
+            "b = holder[0](np.float32(0.1), np.float32(0.2), np.float32(0.3))\n"
+            "print(before, isinstance(r.euler_to_quat, CPUDispatcher), isinstance(imported, CPUDispatcher),\n"
+            "      type(holder[0]).__name__, np.array_equal(a, b))\n")
+    res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-2000:]
+    # every module's name now holds the dispatcher; a Kernel kept in a list still forwards to it
+    assert res.stdout.split() == ["Kernel", "True", "True", "Kernel", "True"]

@@ -236,6 +236,21 @@ def materialise() -> None:
     _register_with_numba()
     for k in _KERNELS:
         k.dispatcher = numba.njit(**k.options)(k.py_func)
+    if _RECORD is None:  # (recording needs the calls to pass through the Kernel objects)
+        _rebind()
+
+
+def _rebind() -> None:
+    """Bind every module-level name that holds a :class:`Kernel` to its dispatcher, in every
+    loaded module: from here on the process calls numba's dispatchers directly, as when
+    numba declared the kernels (a Kernel kept elsewhere, e.g. in a registry, still forwards)."""
+    for mod in list(sys.modules.values()):
+        d = getattr(mod, "__dict__", None)
+        if not isinstance(d, dict):
+            continue
+        for name, v in list(d.items()):
+            if type(v) is Kernel:
+                d[name] = v.dispatcher
 
 
 def _table() -> dict:
