@@ -61,6 +61,17 @@ def _compiler() -> str | None:
     return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
 
 
+def _cache_copy(dest: Path) -> Path:
+    """``dest``: a copy of this source version's numba cache (its compiled kernels: nothing
+    recompiled) without any ahead-of-time module, or an empty directory."""
+    src = os.environ.get("NUMBA_CACHE_DIR")
+    if src and Path(src).is_dir():
+        shutil.copytree(src, dest, ignore=shutil.ignore_patterns("*-redins-aot.json", "redins_aot_*"))
+    else:
+        dest.mkdir(parents=True)
+    return dest
+
+
 @pytest.fixture(scope="module")
 def warmed(tmp_path_factory):
     """A copy of this source version's numba cache with `redins warm` run on two rest logs
@@ -70,12 +81,7 @@ def warmed(tmp_path_factory):
     from redins.sim.restlog import rest_log
 
     root = tmp_path_factory.mktemp("aot")
-    cache = root / "cache"
-    src = os.environ.get("NUMBA_CACHE_DIR")
-    if src and Path(src).is_dir():  # this version's compiled kernels: no recompilation
-        shutil.copytree(src, cache, ignore=shutil.ignore_patterns("*-redins-aot.json", "redins_aot_*"))
-    else:
-        cache.mkdir()
+    cache = _cache_copy(root / "cache")
     env = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
     env.pop("REDINS_AOT", None)
     logs = [rest_log(root / "imu.parquet", 5.0), rest_log(root / "aided.parquet", 20.0, aids=True)]
@@ -162,15 +168,22 @@ def test_warm_says_why_when_the_compiler_fails(tmp_path):
     if _compiler() is None:
         pytest.skip("no C compiler or Python headers: nothing to fail here")
     log = rest_log(tmp_path / "imu.parquet", 2.0)
-    env = dict(os.environ, CC="/bin/false", NUMBA_CACHE_DIR=str(tmp_path / "cache"))
-    if os.environ.get("NUMBA_CACHE_DIR") and Path(os.environ["NUMBA_CACHE_DIR"]).is_dir():
-        shutil.copytree(os.environ["NUMBA_CACHE_DIR"], tmp_path / "cache",
-                        ignore=shutil.ignore_patterns("*-redins-aot.json", "redins_aot_*"))
+    env = dict(os.environ, CC="/bin/false", NUMBA_CACHE_DIR=str(_cache_copy(tmp_path / "cache")))
     exe = str(Path(sys.executable).parent / "redins")
     res = subprocess.run([exe, "warm", str(log)], env=env, capture_output=True, text=True)
     assert res.returncode != 0
     assert res.stderr.startswith("error: ahead-of-time compilation failed") and "Traceback" not in res.stderr
     assert not list((tmp_path / "cache").glob("*-redins-aot.json"))
+
+
+def test_warm_names_a_log_it_cannot_navigate(tmp_path):
+    bad = tmp_path / "bad.parquet"
+    bad.write_bytes(b"not a parquet file")
+    exe = str(Path(sys.executable).parent / "redins")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    res = subprocess.run([exe, "warm", str(bad)], env=env, capture_output=True, text=True)
+    assert res.returncode == 2 and res.stderr.startswith("error: ") and "bad.parquet" in res.stderr
+    assert "compiler" not in res.stderr and "Traceback" not in res.stderr
 
 
 @pytest.mark.slow  # builds the module: compiles the nav kernels (≈ 1 min on a cold cache)

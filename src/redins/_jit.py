@@ -43,7 +43,7 @@ _RECORD: str | None = None  # REDINS_AOT_RECORD=1: the Python-side calls' types 
 _KERNELS: list["Kernel"] = []  # every Kernel made, in order of declaration
 _NUMBA = False  # materialise() ran: numba is imported and every Kernel has a dispatcher
 _TABLE: dict | None = None  # kernel key → {fingerprint: compiled function}, once loaded
-_SEEN: dict[str, dict[str, list]] = {}  # record mode: kernel key → {fingerprint: numba types}
+_SEEN: dict[str, dict[str, tuple]] = {}  # record mode: kernel key → {fingerprint: numba types}
 
 MANIFEST = "redins-aot.json"
 """The file, inside the numba cache directory, naming the extension and its functions."""

@@ -54,8 +54,10 @@ def warm_logs(logs: list[Path]) -> dict:
     env = dict(os.environ, REDINS_AOT_RECORD="1")
     cmd = [sys.executable, "-m", "redins.cli.warm", *[str(p) for p in logs]]
     res = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    lines = [ln for ln in (res.stderr or res.stdout).strip().splitlines() if ln.strip()]
+    if res.returncode == 2 and lines and lines[-1].startswith("error: "):  # a log it could not navigate
+        raise click.ClickException(lines[-1].removeprefix("error: "))
     if res.returncode != 0:
-        lines = [ln for ln in (res.stderr or res.stdout).strip().splitlines() if ln.strip()]
         raise click.ClickException("ahead-of-time compilation failed (numba.pycc needs a C compiler and "
                                    f"the Python headers): {lines[-1] if lines else 'no message'}")
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -84,4 +86,11 @@ def register(app: click.Group) -> None:
 
 
 if __name__ == "__main__":  # the child of warm_logs
-    print(json.dumps(record_and_build([Path(a) for a in sys.argv[1:]])))
+    from redins.core.errors import RedinsError
+
+    try:
+        summary = record_and_build([Path(a) for a in sys.argv[1:]])
+    except RedinsError as exc:  # a log redins nav refuses: its own one-line message
+        sys.stderr.write(f"error: {' '.join(str(exc).split())}\n")
+        sys.exit(2)
+    print(json.dumps(summary))
