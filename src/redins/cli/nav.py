@@ -82,6 +82,9 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
     given.pop("date", None)
     opts = {**_source_resolutions(log.sidecar), **log.sidecar.nav.model_dump(), **noise, **given,
             "noise_source": noise_src, "decimal_year": year}
+    latency = _gnss_vel_latency(log, opts, noise_src)
+    if latency is not None:
+        opts["gnss_vel_latency_s"] = latency["s"]
     if start.get("imu"):
         opts["start_imu"] = _start_imu_option(start["imu"], opts.get("preset"))
     from redins.core.config import validate
@@ -161,12 +164,39 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
                              f"--max-gap {max_gap_s:g} s)")
     chain = chains[-1]
     if report is not None:
+        report.update(gnss_vel_latency=latency)
         report.update(start=start["method"], date=f"{year:.3f} ({year_src})", imu=start.get("imu"),
                       preset=cfg.preset, preset_source=_preset_source(log, sidecar, nav_options), mode=chain.mode,
                       aids=chain.aid_report(), aid_status_any=int(last.get("aid_status", 0) or 0),
                       alarm_s=cfg.reject_alarm_s, imu_noise=chains[0].imu_noise)
     log.fdi_summary = "\n".join(c.fdi_summary() for c in chains)
     return n_out, last, log
+
+
+def _gnss_vel_latency(log, opts, noise_src) -> dict | None:
+    """The GNSS velocity's latency for the chain: given (``--gnss-vel-latency``, the sidecar's
+    ``[gnss] vel_latency_s``) or measured from the log's fixes (:mod:`redins.nav.latency`:
+    the velocity against the central difference of the positions; applied where
+    significant). None when the log has no GNSS velocity with positions. Returns {"s":
+    latency applied (0: none), "source": words} and records the words in ``noise_source``."""
+    import numpy as np
+
+    cols = ("gnss_lat", "gnss_lon", "gnss_alt", "gnss_vn", "gnss_ve", "gnss_vd")
+    if opts.get("gnss_vel_latency_s") is not None:
+        src = noise_src.get("gnss_vel_latency_s", "given")
+        return {"s": float(opts["gnss_vel_latency_s"]), "source": src}
+    if not all(c in log.aux for c in cols):
+        return None
+    from redins.nav.latency import gnss_velocity_latency
+
+    v = np.column_stack([log.aux[c] for c in cols])
+    k = np.flatnonzero(np.isfinite(v).all(axis=1))
+    if k.size == 0:
+        return None
+    est = gnss_velocity_latency(log.t[k], np.radians(v[k, 0]), np.radians(v[k, 1]), v[k, 2], v[k, 3:6])  # deg → rad
+    src = "measured from the fixes: " + est.why
+    noise_src["gnss_vel_latency_s"] = src
+    return {"s": est.latency_s if est.applied else 0.0, "source": src}
 
 
 def _say_assumptions(lg) -> None:
@@ -359,7 +389,7 @@ def _preset_source(log, sidecar, nav_options) -> str:
 
 
 _NOISE_OPTIONS = ("gnss_sigma_h_m", "gnss_sigma_v_m", "gnss_sigma_vel_mps", "baro_sigma_m", "mag_sigma_ut",
-                  "airspeed_sigma_mps")
+                  "airspeed_sigma_mps", "gnss_vel_latency_s")
 
 
 def summary_lines(report: dict) -> list[str]:
@@ -388,6 +418,9 @@ def summary_lines(report: dict) -> list[str]:
     lines += [
              f"  preset '{report.get('preset')}' ({report.get('preset_source', '')}): the sensor figures "
              f"tuning the filter and FDI; mode {report.get('mode')}"]
+    lat = report.get("gnss_vel_latency")
+    if lat is not None:
+        lines.append(f"  GNSS velocity latency: {lat['s']:.4g} s ({lat['source']})")
     for r in report.get("aids", []):
         tot = r["updates"] + r["rejects"]
         pct = f" ({100.0 * r['rejects'] / tot:.1f} %)" if tot else ""
@@ -457,6 +490,9 @@ def register(app: click.Group) -> None:
                        "else estimated from the data)")
     @click.option('--gnss-sigma-v', type=float, default=None, help="GNSS vertical position noise 1σ, m")
     @click.option('--gnss-sigma-vel', type=float, default=None, help="GNSS velocity noise 1σ per axis, m/s")
+    @click.option('--gnss-vel-latency', type=float, default=None,
+                  help="latency of the GNSS velocity, s: each fix is the velocity this long before its "
+                       "time tag (default: the sidecar's [gnss] vel_latency_s, else measured from the fixes)")
     @click.option('--baro-sigma', type=float, default=None, help="barometric altitude noise 1σ, m")
     @click.option('--mag-sigma', type=float, default=None, help="magnetometer noise 1σ per axis, µT")
     @click.option('--airspeed-sigma', type=float, default=None, help="airspeed noise 1σ, m/s")
@@ -472,8 +508,8 @@ def register(app: click.Group) -> None:
     def nav(
         log, out, sidecar, geometry, gyro_geometry, accel_geometry, alpha, beta, mounting, lat, lon,
         alt, roll, pitch, heading, align, aid, fdi, fusion, preset, filter, mapping, gnss_sigma_h,
-        gnss_sigma_v, gnss_sigma_vel, baro_sigma, mag_sigma, airspeed_sigma, date, unit_checks,
-        overwrite, max_gap,
+        gnss_sigma_v, gnss_sigma_vel, gnss_vel_latency, baro_sigma, mag_sigma, airspeed_sigma, date,
+        unit_checks, overwrite, max_gap,
     ) -> None:
         """Navigate a generic sensor log: fuse the N readings, integrate, write the table.
 
@@ -501,7 +537,8 @@ def register(app: click.Group) -> None:
         n, last, lg = run_nav(log, out, sidecar, overrides, _parse_aids(aid),
                               nav_options={"fdi": fdi, "fusion": fusion, "preset": preset, "filter": filter,
                                            "gnss_sigma_h_m": gnss_sigma_h, "gnss_sigma_v_m": gnss_sigma_v,
-                                           "gnss_sigma_vel_mps": gnss_sigma_vel, "baro_sigma_m": baro_sigma,
+                                           "gnss_sigma_vel_mps": gnss_sigma_vel,
+                                           "gnss_vel_latency_s": gnss_vel_latency, "baro_sigma_m": baro_sigma,
                                            "mag_sigma_ut": mag_sigma, "airspeed_sigma_mps": airspeed_sigma,
                                            "unit_checks": unit_checks, "date": date},
                               report=report, mapping=mapping, max_gap_s=max_gap)

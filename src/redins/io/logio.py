@@ -140,11 +140,16 @@ class GnssNoise(_Noise):
         Vertical position noise, m (> 0).
     sigma_vel_mps : float, optional
         Velocity noise per axis, m/s (> 0).
+    vel_latency_s : float, optional
+        Latency of the velocity fixes, s (0-2): each is the velocity this long before its
+        time tag (given, it replaces ``redins nav``'s measurement from the fixes).
     """
 
     sigma_h_m: float | None = Field(None, gt=0.0, description="horizontal position, m")
     sigma_v_m: float | None = Field(None, gt=0.0, description="vertical position, m")
     sigma_vel_mps: float | None = Field(None, gt=0.0, description="velocity per axis, m/s")
+    vel_latency_s: float | None = Field(None, ge=0.0, le=2.0, description="latency of the velocity, s: "
+                                        "each velocity fix is the velocity this long before its time tag")
 
 
 class BaroNoise(_Noise):
@@ -185,7 +190,8 @@ class AirspeedNoise(_Noise):
 
 #: sidecar table, key → ChainConfig field
 NOISE_KEYS = {("gnss", "sigma_h_m"): "gnss_sigma_h_m", ("gnss", "sigma_v_m"): "gnss_sigma_v_m",
-              ("gnss", "sigma_vel_mps"): "gnss_sigma_vel_mps", ("baro", "sigma_m"): "baro_sigma_m",
+              ("gnss", "sigma_vel_mps"): "gnss_sigma_vel_mps",
+              ("gnss", "vel_latency_s"): "gnss_vel_latency_s", ("baro", "sigma_m"): "baro_sigma_m",
               ("mag", "sigma_ut"): "mag_sigma_ut", ("airspeed", "sigma_mps"): "airspeed_sigma_mps"}
 SIDECAR_TABLES = ("geometry", "initial", "nav", "source", "gnss", "baro", "mag", "airspeed")
 """Top-level tables a sidecar may hold (``shared/CONVENTIONS.md``); any other is refused,

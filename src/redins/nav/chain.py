@@ -175,6 +175,10 @@ class ChainConfig(BaseModel):
     gnss_sigma_h_m: float | None = Field(None, gt=0.0, description="GNSS horizontal position 1σ, m")
     gnss_sigma_v_m: float | None = Field(None, gt=0.0, description="GNSS vertical position 1σ, m")
     gnss_sigma_vel_mps: float | None = Field(None, gt=0.0, description="GNSS velocity 1σ per axis, m/s")
+    gnss_vel_latency_s: float | None = Field(None, ge=0.0, le=2.0, description="latency of the GNSS velocity, "
+                                             "s: each velocity fix is the velocity this long before its time "
+                                             "tag (EKFConfig.gnss_vel_latency); None = none (redins nav "
+                                             "measures it from the log's fixes, redins.nav.latency)")
     baro_sigma_m: float | None = Field(None, gt=0.0, description="barometric altitude noise 1σ, m")
     mag_sigma_ut: float | None = Field(None, gt=0.0, description="magnetometer noise 1σ per axis, µT")
     airspeed_sigma_mps: float | None = Field(None, gt=0.0, description="true airspeed noise 1σ, m/s")
@@ -478,6 +482,8 @@ class NavChain:
                                              np.isfinite(block.aux[k]).any() else math.nan
                                              for k in ("gnss_hacc", "gnss_hacc", "gnss_vacc")]
         if "gnss_vel" in aids:
+            if c.gnss_vel_latency_s:
+                out["gnss_vel_latency"] = c.gnss_vel_latency_s
             per_fix = "gnss_sacc" in block.aux and np.isfinite(block.aux["gnss_sacc"]).any()
             if c.gnss_sigma_vel_mps is not None:
                 out.update(gnss_vel_white=c.gnss_sigma_vel_mps, gnss_vel_gm_sigma=0.0)

@@ -103,6 +103,12 @@ class EKFConfig(*(m.Options for m in MODULES), BaseModel):
     """Correlated velocity error 1σ, m/s (handled by inflating R, no state)."""
     gnss_vel_gm_tau: NonNegF = 20.0
     """Its correlation time, s."""
+    gnss_vel_latency: Annotated[float, Field(ge=0.0, le=2.0, allow_inf_nan=False)] = 0.0
+    """s: each GNSS velocity fix is the velocity this long before its time tag (a receiver
+    whose velocity is the backward difference of its positions lags by half the fix
+    interval); the fix is compared with the estimate's velocity that long before,
+    v̂(t − τ) = v̂(t) − Σ of the mechanisation's velocity increments over the last τ
+    (``gnss._velocity_back``, at most ``layout.N_VRING`` epochs). 0 = none."""
 
     # --- barometer (altitude already ellipsoidal, from the chain)
     baro_sigma: PosF = 0.3

@@ -60,6 +60,7 @@ from redins.nav.ekf.layout import (
     K_GP_W,
     K_GV_GM,
     K_GV_TAU,
+    K_GVLAT,
     K_GV_W,
     K_LVLDEV,
     K_LVLINT,
@@ -263,6 +264,7 @@ class NavFilter:
         p[K_GV_W:K_GV_W + 3] = cfg.gnss_vel_white
         p[K_GV_GM:K_GV_GM + 3] = cfg.gnss_vel_gm_sigma
         p[K_GV_TAU] = cfg.gnss_vel_gm_tau
+        p[K_GVLAT] = cfg.gnss_vel_latency
         p[K_BARO] = cfg.baro_sigma
         p[K_MAG] = cfg.mag_sigma * NT_PER_T
         p[K_MAGSC] = cfg.mag_unit * NT_PER_T

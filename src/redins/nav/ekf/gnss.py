@@ -39,6 +39,10 @@ from redins.nav.ekf.layout import (
     A_SC,
     A_SCF,
     A_TIME,
+    A_VRH,
+    A_VRN,
+    A_VRT,
+    A_VRV,
     AID_GPOS,
     AID_GVEL,
     C_UPD,
@@ -54,6 +58,8 @@ from redins.nav.ekf.layout import (
     K_GV_GM,
     K_GV_TAU,
     K_GV_W,
+    K_GVLAT,
+    N_VRING,
     S_GP,
     S_GV,
 )
@@ -179,11 +185,51 @@ def update_position(f, x, est, model, gpos, gacc, k, out_nis, ws):
 
 
 @njit(cache=True)
+def record_velocity_increment(acc, d0, d1, d2, dt):
+    """Keep one epoch's NED velocity increment of the mechanisation (m/s) and its length
+    dt (s) in the ring of the last ``N_VRING`` epochs (for :func:`_velocity_back`)."""
+    h = int(acc[A_VRH])
+    acc[A_VRT + h] = dt
+    acc[A_VRV + 3 * h] = d0
+    acc[A_VRV + 3 * h + 1] = d1
+    acc[A_VRV + 3 * h + 2] = d2
+    acc[A_VRH] = float((h + 1) % N_VRING)
+    if acc[A_VRN] < N_VRING:
+        acc[A_VRN] += 1.0
+
+
+@njit(cache=True)
+def _velocity_back(acc, tau, a):
+    """v̂(t) − v̂(t − τ) on NED axis ``a``, m/s: the mechanisation's velocity increments of
+    the epochs in (t − τ, t] (the last one in part), from the ring. The feedback's jumps
+    are not in it: they correct the past velocity as much as the present. Where the ring
+    holds less than τ (the first epochs; τ beyond ``N_VRING`` epochs) it sums what it
+    holds."""
+    n = int(acc[A_VRN])
+    h = int(acc[A_VRH])
+    rem = tau
+    out = 0.0
+    for i in range(n):
+        j = (h - 1 - i) % N_VRING
+        dt = acc[A_VRT + j]
+        if dt >= rem:
+            if dt > 0.0:
+                out += acc[A_VRV + 3 * j + a] * rem / dt
+            break
+        out += acc[A_VRV + 3 * j + a]
+        rem -= dt
+    return out
+
+
+@njit(cache=True)
 def update_velocity(f, x, gvel, gacc, k, out_nis, ws):
     """GNSS velocity fix of epoch k: gvel (m,3) NED m/s; gacc as for the position.
 
     z = v̂ − v_gnss = δv + v:  H = I (δv). The correlated part of the receiver's velocity
-    error (σ_gm, τ) enters R as σ_gm²·max(1, 2τ/Δt), Δt the time since the previous fix."""
+    error (σ_gm, τ) enters R as σ_gm²·max(1, 2τ/Δt), Δt the time since the previous fix.
+    With a latency L (``gnss_vel_latency``) the fix is the velocity at t − L:
+    z = v̂(t − L) − v_gnss, v̂(t − L) = v̂(t) − :func:`_velocity_back`, with H = I on δv(t)
+    (the error changes little over L: δv̇ is the attitude error times f, the bias)."""
     P, dx, cnt, acc, par = f
     S, nu3, z3, r3, idx, h, ph = ws
     tnow = acc[A_TIME]
@@ -194,8 +240,11 @@ def update_velocity(f, x, gvel, gacc, k, out_nis, ws):
         infl = max(1.0, 2.0 * par[K_GV_TAU] / gap)
     adapt = par[K_ADAPT + AID_GVEL] > 0.0
     chk = adapt and par[K_FIXCHK] > 0.0  # the fixes' own σ checked against the innovations
+    lat = par[K_GVLAT]
     for a in range(3):
         z3[a] = x[IV + a] - gvel[k, a]
+        if lat > 0.0:
+            z3[a] -= _velocity_back(acc, lat, a)
         nu3[a] = z3[a] - dx[IV + a]
         for b in range(3):
             S[a, b] = P[IV + a, IV + b]

@@ -35,6 +35,7 @@ from redins.nav.ekf.layout import (
     IBA,
     IBG,
     K_LVLINT,
+    K_GVLAT,
     K_TCOV,
     K_VRST,
     K_USE,
@@ -148,6 +149,7 @@ def _run(st, par, bn, model, coning, inp, out):
     fld = (bN, bE, bD, bH2, math.atan2(bE, bN))
     t_cov = par[K_TCOV]
     f = (P, dx, cnt, acc, par)
+    ring = par[K_GVLAT] > 0.0  # the velocity increments kept for the GNSS velocity's latency
 
     for k in range(m):
         dtk = dt[k]
@@ -160,7 +162,10 @@ def _run(st, par, bn, model, coning, inp, out):
         ax = dv[k, 0] - est[IBA] * dtk
         ay = dv[k, 1] - est[IBA + 1] * dtk
         az = dv[k, 2] - est[IBA + 2] * dtk
+        v0, v1, v2 = x[3], x[4], x[5]
         step(x, prev, gx, gy, gz, ax, ay, az, dtk, model, coning, np.nan, nobaro)
+        if ring:
+            gnss.record_velocity_increment(acc, x[3] - v0, x[4] - v1, x[5] - v2, dtk)
         inc = (gx, gy, gz, ax, ay, az)
         # ---- what the transition needs over the interval: T, ∫fⁿdt = Σ C·Δv, ∫C dt
         _dcm(x, C)

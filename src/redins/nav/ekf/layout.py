@@ -75,6 +75,7 @@ STATE_NAMES = tuple(f"{name}_{ax}" if ax else name for name, _n, axes, _u, _d in
                     for ax in (axes or ("",)))
 
 # ---- accumulator (per covariance interval, per aid window) ---------------------------------
+N_VRING = 256  # epochs of velocity increments kept for a GNSS velocity latency (2.56 s at 100 Hz)
 # blocks reset together are contiguous: FN..C, AS..AN, LF..LCMP
 ACC_LAYOUT = (
     ("T", 1, "s: time accumulated since the last propagation"),
@@ -110,6 +111,10 @@ ACC_LAYOUT = (
     ("SCFN", 6, "number of innovations each per-fix scale has seen"),
     ("GLS", 2, "s: time of the last GNSS position / velocity sample (NaN: none yet)"),
     ("GLI", 2, "s: their regular interval (NaN: not known yet)"),
+    ("VRH", 1, "next slot of the velocity-increment ring (GNSS velocity latency, gnss._velocity_back)"),
+    ("VRN", 1, "epochs recorded in the ring (≤ N_VRING)"),
+    ("VRT", N_VRING, "s: the ring's epoch lengths"),
+    ("VRV", 3 * N_VRING, "m/s: the ring's NED velocity increments of the mechanisation (3 per slot)"),
 )
 _A, N_ACC = offsets(ACC_LAYOUT)
 A_T, A_FN, A_C, A_BS, A_BN, A_MS, A_MH, A_MN = (_A[k] for k in ("T", "FN", "C", "BS", "BN", "MS", "MH", "MN"))
@@ -118,6 +123,7 @@ A_LF, A_LC, A_LA, A_LT, A_LW, A_LNE, A_LCMP, A_LVA = (
     _A[k] for k in ("LF", "LC", "LA", "LT", "LW", "LNE", "LCMP", "LVA"))
 A_SC, A_SCN, A_RJ0, A_STAT, A_SCM = _A["SC"], _A["SCN"], _A["RJ0"], _A["STAT"], _A["SCM"]
 A_SCF, A_SCFN, A_GLS, A_GLI = _A["SCF"], _A["SCFN"], _A["GLS"], _A["GLI"]
+A_VRH, A_VRN, A_VRT, A_VRV = _A["VRH"], _A["VRN"], _A["VRT"], _A["VRV"]
 F_GP, F_GV = 0, 3  # per-fix scale slots (A_SCF + slot): GNSS position N/E/D, velocity N/E/D
 
 # ---- slots of the adapted noise scales (A_SC + slot) ---------------------------------------
@@ -167,12 +173,13 @@ PAR_LAYOUT = (
     ("VRST", 1, "1 = velocity reset of the covariance at each feedback (core._velocity_reset)"),
     ("ADMED", 9, "per noise slot S_*: 1 = the applied scale is the median-matched one (core._adapt)"),
     ("FIXCHK", 1, "1 = the per-fix accuracies of an adapted aid are checked against the innovations"),
+    ("GVLAT", 1, "s: latency of the GNSS velocity (0: none; gnss.update_velocity)"),
 )
 _K, N_PAR = offsets(PAR_LAYOUT)
 (K_TCOV, K_ARW, K_VRW, K_QBG, K_QBA, K_QBB, K_QHI, K_QDD, K_QW, K_GP_TAU, K_GP_SIG, K_GP_W, K_GV_W,
  K_GV_GM, K_GV_TAU, K_BARO, K_MAG, K_MAGSC, K_MAGINT, K_TAS, K_TASMIN, K_GATE3, K_GATE1, K_MAXREJ,
  K_USE, K_LVLINT, K_LVLSIG, K_LVLDEV, K_LVLRATE, K_GATE2, K_DD_TAU, K_DD_SIG, K_ADAPT, K_ADA, K_ADFL,
- K_REJT, K_VRST, K_ADMED, K_FIXCHK) = (_K[e[0]] for e in PAR_LAYOUT)
+ K_REJT, K_VRST, K_ADMED, K_FIXCHK, K_GVLAT) = (_K[e[0]] for e in PAR_LAYOUT)
 
 # ---- counters (int64) --------------------------------------------------------------------------
 CNT_LAYOUT = (
