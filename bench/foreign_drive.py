@@ -282,7 +282,7 @@ def main(argv=None) -> str:
         for case, given in (("per-fix σ given", True), ("nothing given", False)):
             nav, wall, rep = run_redins(d, work, gaps, given=given)
             rows[case] = (score(nav, d, gaps, vel_cols=("vn", "ve", "vd")), wall,
-                          {r["aid"]: r for r in rep["aids"]}.get("gnss_pos"))
+                          {r["aid"]: r for r in rep["aids"]}.get("gnss_pos"), rep.get("gnss_vel_latency"))
     s_py, w_py, note = _pyins_scores(d, gaps, args.pyins_cache)
     text = _report(rows, s_py, w_py, len(gaps))
     if starts:
@@ -373,6 +373,12 @@ def _placement_report(rows) -> str:
                  + " | ".join(f"{m[c][0]:.2f} ({sd[c]:.2f}) / {m[c][1]:.3f}" for c in cases)
                  + f" | ratio of means {m[cases[0]][0] / m['pyins'][0]:.2f}× / "
                    f"{m[cases[1]][0] / m['pyins'][0]:.2f}× |")
+    lines += ["", f"Ratios of the means over the {len(rows)} placements, redins / pyins (goals of issue 18: "
+              "position RMS ≤ 1.1× with the noise given, ≤ 1.5× without; gap drift ≤ 1×):", "",
+              f"* per-fix σ given: RMS horizontal with GNSS {m[cases[0]][1] / m['pyins'][1]:.2f}×, outage-end "
+              f"drift {m[cases[0]][0] / m['pyins'][0]:.2f}×",
+              f"* nothing given: RMS horizontal with GNSS {m[cases[1]][1] / m['pyins'][1]:.2f}×, outage-end "
+              f"drift {m[cases[1]][0] / m['pyins'][0]:.2f}×"]
     return "\n".join(lines) + "\n"
 
 
@@ -388,18 +394,21 @@ def _report(rows, s_py, w_py, n_gaps) -> str:
         "solution's σ. No attitude reference: attitude is not scored.",
         "",
         "| filter | case | outage-end horizontal error mean / max, m | RMS over outages: horizontal / down, m "
-        "| RMS velocity over outages, m/s | RMS horizontal with GNSS, m | wall s | GNSS noise used |",
+        "| RMS velocity over outages, m/s | RMS horizontal with GNSS, m | wall s | GNSS noise and velocity latency used |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for case, (s, wall, aid) in rows.items():
+    for case, (s, wall, aid, lat) in rows.items():
         used = f"{aid['sigma']} ({aid['source']})" if aid else "-"
+        if lat is not None:  # the velocity's latency: the summary's words, cut at the first parenthesis
+            how = lat["source"].split(" (")[0]
+            used += f"; velocity latency {lat['s']:.3g} s ({how})"
         lines.append(f"| redins | {case} | {s['end_mean']:.2f} / {s['end_max']:.2f} | {s['h_rms_out']:.2f} / "
                      f"{s['d_rms_out']:.2f} | {s['v_rms_out']:.3f} | {s['h_rms_aided']:.3f} | {wall:.2f} | {used} |")
     lines.append(f"| pyins | median σ given | {s_py['end_mean']:.2f} / {s_py['end_max']:.2f} | "
                  f"{s_py['h_rms_out']:.2f} / {s_py['d_rms_out']:.2f} | {s_py['v_rms_out']:.3f} | "
                  f"{s_py['h_rms_aided']:.3f} | {w_py:.2f} | - |")
     lines += ["", "Ratios redins / pyins (goal of issue 18: gap drift ≤ pyins's, ≥ 10× faster):", ""]
-    for case, (s, wall, _) in rows.items():
+    for case, (s, wall, _a, _l) in rows.items():
         lines.append(f"* {case}: outage-end drift mean {s['end_mean'] / s_py['end_mean']:.2f}×, max "
                      f"{s['end_max'] / s_py['end_max']:.2f}×; speed {w_py / wall:.1f}× faster (wall)")
     return "\n".join(lines) + "\n"
