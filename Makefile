@@ -45,8 +45,8 @@ bench: $(STAMP)
 # redins against pyins on data made by others (bench/data/SOURCE.md); needs the bench extra
 bench-foreign: $(STAMP)
 	$(BIN)/python -m pip install -q -e '.[bench]'
-	$(BIN)/python bench/foreign.py --out BENCHMARKS.md
-	cd bench && ../$(BIN)/python foreign_drive.py --out ../BENCHMARKS.md
+	$(BIN)/python bench/foreign.py --out BENCHMARKS.md --placements
+	cd bench && ../$(BIN)/python foreign_drive.py --out ../BENCHMARKS.md --placements
 
 clean:
 	rm -rf $(VENV) build site src/*.egg-info .pytest_cache
