@@ -295,7 +295,8 @@ def run_part(part: str, key: str, cache: Path | None = None) -> dict:
             out[case] = {"score": score(nav, d, vel_cols=("vn", "ve", "vd"), gap=False),
                          "gap": score(navg, d, vel_cols=("vn", "ve", "vd"), gap=True), "wall": w_r,
                          "cpu": rep["cpu_s"],
-                         "aid": {r["aid"]: r for r in rep["aids"]}["gnss_pos"]}
+                         "aid": dict({r["aid"]: r for r in rep["aids"]}["gnss_pos"],
+                                     latency=rep.get("gnss_vel_latency"))}
     return out
 
 
@@ -415,7 +416,7 @@ def main(argv=None) -> str:
                 s_r = score(nav, d, vel_cols=("vn", "ve", "vd"), gap=False)
                 navg, _, _ = run_redins(d, key, work, given=given, gap=True)
                 s_rg = score(navg, d, vel_cols=("vn", "ve", "vd"), gap=True)
-                aid = {r["aid"]: r for r in rep["aids"]}["gnss_pos"]
+                aid = dict({r["aid"]: r for r in rep["aids"]}["gnss_pos"], latency=rep.get("gnss_vel_latency"))
                 rows.append((IMUS[key], case, s_r, s_rg, w_r, s_py, s_pyg, w_py, aid, rep.get("cpu_s"), c_py))
     text = _report(rows) + _placements_text(starts, args.pyins_cache) + _cache_note(args.pyins_cache)
     print(text)
@@ -453,7 +454,7 @@ def _report(rows) -> str:
         "",
         "| IMU | redins case | pos RMS N/E/D m (redins / pyins) | vel RMS N/E/D m/s (redins / pyins) | "
         "roll/pitch/heading RMS ° (redins / pyins) | gap drift m (redins / pyins) | wall (CPU) s (redins / pyins) | "
-        "redins GNSS noise used |",
+        "redins GNSS noise (and velocity latency) used |",
         "|---|---|---|---|---|---|---|---|",
     ]
     def t(w, c):
@@ -464,7 +465,7 @@ def _report(rows) -> str:
                      f"{_fmt(s_py['vel'], 3)} | {_fmt(s_r['att'])} / {_fmt(s_py['att'])} | "
                      f"{s_rg['gap_drift']:.1f} / {s_pyg['gap_drift']:.1f} | {t(w_r, c_r)} / {t(w_py, c_py)} | "
                      f"{aid['sigma']} ({aid['source']}; {aid['rejects']} of {aid['updates'] + aid['rejects']} "
-                     f"rejected) |")
+                     f"rejected){_latency_words(aid.get('latency'))} |")
     lines += ["", "Goals (issue 18): position RMS ≤ 1.1× pyins's with the noise given, ≤ 1.5× without; heading "
               "RMS and gap drift ≤ pyins's; ≥ 10× faster. Ratios (redins / pyins, per axis max):", ""]
     for imu, case, s_r, s_rg, w_r, s_py, s_pyg, w_py, _, c_r, c_py in rows:
@@ -473,6 +474,13 @@ def _report(rows) -> str:
                      f"gap drift {s_rg['gap_drift'] / s_pyg['gap_drift']:.2f}×, speed {w_py / w_r:.1f}× faster (wall)"
                      + (f", {c_py / c_r:.1f}× (CPU)" if c_r and c_py else ""))
     return "\n".join(lines) + "\n"
+
+
+def _latency_words(lat) -> str:
+    """``redins nav``'s GNSS velocity latency for the noise column ('' without one)."""
+    if not lat:
+        return ""
+    return f"; velocity latency {lat['s']:.3g} s ({lat['source']})"
 
 
 def _write_section(path: Path, text: str) -> None:
