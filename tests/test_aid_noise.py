@@ -23,7 +23,7 @@ from conftest import require
 
 from redins.core import earth
 from redins.nav.chain import ChainConfig, EpochBlock, InitialState, NavChain
-from redins.nav.ekf import AIDS, EKFConfig, NavFilter
+from redins.nav.ekf import AIDS, EKFConfig
 from redins.sim import aiding
 from redins.sim.scenario import Airframe, Route, Scenario, Start, Waypoint, Wind
 from redins.sim.trajectory import TrajectoryGenerator, TruthChunk
@@ -93,7 +93,7 @@ def _chain_run(s0, tr, seed, cfg: ChainConfig, extra_aux=None):
     eye = np.eye(3)
     chain = NavChain(eye, eye, eye, init, cfg)
     m = len(tr)
-    navs, nis, stat = [], [], []
+    navs, stat = [], []
     for a in range(0, m, 6000):
         sl = slice(a, min(m, a + 6000))
         res = chain.process(EpochBlock(tr.t[sl], np.full(sl.stop - sl.start, DT), gyro[sl], accel[sl],

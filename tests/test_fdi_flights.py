@@ -11,7 +11,6 @@ that remain.
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,7 @@ import pytest
 from scipy.stats import poisson
 
 from redins.nav import chain as chain_mod
-from redins.nav.fdi import ALARM_CHI2, FDI_UNISOLATED_GYRO
+from redins.nav.fdi import FDI_UNISOLATED_GYRO
 from redins.cli.nav import run_nav
 from redins.sim.run import Simulator, write_simulation
 

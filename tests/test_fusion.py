@@ -278,7 +278,6 @@ def test_kalman_observes_only_the_parity_part_of_the_biases():
 
 
 def test_kalman_skips_missing_readings():
-    rng = np.random.default_rng(9)
     H = geo.axes("cone:5")
     x = np.tile([0.1, 0.2, 0.3], (100, 1))
     z = x @ H.T

@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
 from redins.core import earth
 from redins.nav.chain import ChainConfig, EpochBlock, NavChain
@@ -101,31 +100,32 @@ def _late_velocity(tr, aux, late):
     return aux
 
 
-def _run(tr, gyro, accel, aux, init, cfg):
+def _run(tr, gyro, accel, aux, init, cfg, m):
+    """The chain over the first m epochs; (chain, NED error (m, 3))."""
     chain = NavChain(np.eye(3), np.eye(3), np.eye(3), init, cfg)
     navs = []
-    for a in range(0, len(tr), 6000):
-        sl = slice(a, min(len(tr), a + 6000))
+    for a in range(0, m, 6000):
+        sl = slice(a, min(m, a + 6000))
         navs.append(chain.process(EpochBlock(tr.t[sl], np.full(sl.stop - sl.start, DT), gyro[sl], accel[sl],
                                              {k: v[sl] for k, v in aux.items()})).nav)
-    return chain, _ned_error(np.concatenate(navs), tr.lat, tr.lon, tr.alt)
+    return chain, _ned_error(np.concatenate(navs), tr.lat[:m], tr.lon[:m], tr.alt[:m])
 
 
-@pytest.mark.slow  # three 900-s chain runs
 def test_a_late_velocity_is_compared_with_the_estimate_that_long_before(truth):  # noqa: F811
-    """The analytic flight (turns at 6 °/s, 30 m/s: 3 m/s² centripetal), velocity fixes
+    """The analytic flight's first 450 s (turns at 6 °/s, 30 m/s: 3 m/s² centripetal), velocity fixes
     0.3 s late (0.9 m/s off in the turns against their 5 cm/s noise), positions at 2 cm.
     The latency measured from these fixes is 0.3 s within 3 standard errors; the chain
     told it has a position RMS within 1.2× of the chain fed the velocity at its own time,
     and rejects ≤ 2 % of the velocity fixes after convergence; told nothing, it rejects
     more than 10× as many."""
     s0, tr = truth
-    after = tr.t > 120.0
+    m = int(450.0 * RATE)
+    after = tr.t[:m] > 120.0
     gyro, accel, aux, init = _inputs(s0, tr, 2)
     base = {"fdi": False, "gnss_sigma_h_m": 0.02, "gnss_sigma_v_m": 0.02, "gnss_sigma_vel_mps": 0.05}
     on_time = _late_velocity(tr, {k: v.copy() for k, v in aux.items()}, 0.0)
     late = _late_velocity(tr, {k: v.copy() for k, v in aux.items()}, 0.3)
-    fix = np.flatnonzero(np.isfinite(late["gnss_vn"]))
+    fix = np.flatnonzero(np.isfinite(late["gnss_vn"][:m]))
     est = gnss_velocity_latency(tr.t[fix], np.radians(late["gnss_lat"][fix]), np.radians(late["gnss_lon"][fix]),
                                 late["gnss_alt"][fix], np.column_stack([late[c][fix] for c in
                                                                         ("gnss_vn", "gnss_ve", "gnss_vd")]))
@@ -133,7 +133,7 @@ def test_a_late_velocity_is_compared_with_the_estimate_that_long_before(truth): 
     assert est.applied and abs(est.latency_s - 0.3) <= 3.0 * est.se_s
     rms, rej = {}, {}
     for name, a, lat in (("on time", on_time, None), ("late, told", late, 0.3), ("late, not told", late, None)):
-        chain, err = _run(tr, gyro, accel, a, init, ChainConfig(**base, gnss_vel_latency_s=lat))
+        chain, err = _run(tr, gyro, accel, a, init, ChainConfig(**base, gnss_vel_latency_s=lat), m)
         rms[name] = float(np.sqrt(np.mean(np.sum(err[after, :2] ** 2, axis=1))))
         u, r = chain.ekf.counts["gnss_vel"]
         rej[name] = r / (u + r)

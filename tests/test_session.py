@@ -9,7 +9,6 @@ a genuine restart is confirmed and the aids come back (the time it takes is meas
 
 from __future__ import annotations
 
-import math
 import tomllib
 from importlib import resources
 from pathlib import Path

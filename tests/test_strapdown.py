@@ -9,7 +9,6 @@ docs/strapdown.md states (position, altitude and attitude in every case).
 import math
 
 import numpy as np
-import pytest
 from scipy.integrate import solve_ivp
 
 from redins.core import earth, rotations as rot

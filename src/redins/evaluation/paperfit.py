@@ -257,7 +257,6 @@ def fit_markdown(fit: FitResult, confirm: tuple[list[dict[str, Any]], str, str] 
     the residual, whether a knob can move the row; then the pyramid column beside the
     paper's redundant column (from the confirmation campaign when given)."""
     by = {p.key: p for p in PARAMETERS}
-    unit = {"heading": "°·cos φ", "altitude": "% of flight height"}
 
     def val(k, v):
         if k == "heading":

@@ -325,7 +325,6 @@ class NavChain:
         dt = float(median(block.dt)) if len(block) else 0.01
         pg, pa = self.preset.params("gyro"), self.preset.params("accel")
         n_avg = max(1, int(round(pg.adc_rate_hz * dt)))
-        ng, na = self.h_gyro.shape[0], self.h_accel.shape[0]
         # with 3 sensors there is no parity, but the signal checks still find dead, stuck,
         # saturated and flagged sensors (the floor then reports them as unisolated)
         if self.cfg.fdi or self.cfg.fusion != "ls":
@@ -951,7 +950,7 @@ class NavChain:
             if not trials or min(n for _, n, _, _ in trials) < self.cfg.separation_min_updates:
                 continue
             trials.sort(key=lambda x: x[0])
-            (j0, n0, k0, ekf0), (j1, *_rest) = trials[0], trials[1]
+            (j0, _n0, k0, ekf0), (j1, *_rest) = trials[0], trials[1]
             # −2 log-likelihood ratio of the best against the next hypothesis
             if j1 - j0 < self.cfg.separation_margin:
                 continue

@@ -28,7 +28,6 @@ See ``docs/aiding-sensors.md`` for the models, parameters and provenance.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 

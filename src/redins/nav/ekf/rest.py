@@ -40,7 +40,6 @@ from redins._jit import njit
 
 from typing import Annotated
 
-from redins._jit import njit
 from pydantic import BaseModel, ConfigDict, Field
 
 from redins.core import earth
