@@ -192,16 +192,13 @@ def test_given_noise_and_per_fix_accuracy_are_used_exactly():
     assert s < _posterior(5.0) * 1.01 and s > _posterior(0.5) * 2
 
 
-def test_sidecar_noise_reaches_the_filter_through_redins_nav(tmp_path):
-    """[gnss]/[baro] of a sidecar: the summary names them and the first fix uses them."""
+def resting_gnss_csv(path, m, lat, alt):
+    """A generic CSV log of a block at rest at (lat deg, 8° E, alt m): m + 1 rows at 100 Hz
+    of zero rates and −g along z, a GNSS fix (the true position, zero velocity) every 20th
+    row from row 1. Returns the path."""
     import pandas as pd
-    import tomli_w
 
-    from redins.cli.nav import run_nav, summary_lines
-
-    lat, alt = 47.0, 500.0
     g = earth.gravity(math.radians(lat), alt)
-    m = 200
     t = np.arange(m + 1) * 0.01
     df = pd.DataFrame({"t": t, "gyro_1": 0.0, "gyro_2": 0.0, "gyro_3": 0.0, "accel_1": 0.0, "accel_2": 0.0,
                        "accel_3": -g})
@@ -210,8 +207,19 @@ def test_sidecar_noise_reaches_the_filter_through_redins_nav(tmp_path):
         col = np.full(m + 1, np.nan)
         col[1::20] = v
         df[c] = col
-    log = tmp_path / "s.csv"
-    df.to_csv(log, index=False)
+    df.to_csv(path, index=False)
+    return path
+
+
+def test_sidecar_noise_reaches_the_filter_through_redins_nav(tmp_path):
+    """[gnss]/[baro] of a sidecar: the summary names them and the first fix uses them."""
+    import pandas as pd
+    import tomli_w
+
+    from redins.cli.nav import run_nav, summary_lines
+
+    lat, alt = 47.0, 500.0
+    log = resting_gnss_csv(tmp_path / "s.csv", 200, lat, alt)
     (tmp_path / "s.toml").write_bytes(tomli_w.dumps({
         "initial": {"lat": lat, "lon": 8.0, "alt": alt},
         "gnss": {"sigma_h_m": 2.5, "sigma_v_m": 5.0, "sigma_vel_mps": 0.2}}).encode())

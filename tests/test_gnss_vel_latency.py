@@ -22,7 +22,7 @@ from redins.core import earth
 from redins.nav.chain import ChainConfig, EpochBlock, NavChain
 from redins.nav.latency import gnss_velocity_latency
 
-from test_aid_noise import DT, RATE, _inputs, _ned_error, truth  # noqa: F401 (fixture)
+from test_aid_noise import DT, RATE, _inputs, _ned_error, resting_gnss_csv, truth  # noqa: F401 (fixture)
 
 LAT0, LON0, H0 = math.radians(47.0), math.radians(8.0), 400.0
 
@@ -177,24 +177,12 @@ def test_redins_nav_takes_the_latency_given_or_measures_it(tmp_path):
     """Through ``run_nav``: the sidecar's ``[gnss] vel_latency_s`` (and an option over it)
     is used and named in the summary; told nothing, the fixes of a resting log show no
     acceleration, so none is applied and the summary says why."""
-    import pandas as pd
     import tomli_w
 
     from redins.cli.nav import run_nav, summary_lines
 
     lat, alt = 47.0, 500.0
-    g = earth.gravity(math.radians(lat), alt)
-    m = 3000
-    t = np.arange(m + 1) * 0.01
-    df = pd.DataFrame({"t": t, "gyro_1": 0.0, "gyro_2": 0.0, "gyro_3": 0.0, "accel_1": 0.0, "accel_2": 0.0,
-                       "accel_3": -g})
-    for c, v in (("gnss_lat", lat), ("gnss_lon", 8.0), ("gnss_alt", alt), ("gnss_vn", 0.0), ("gnss_ve", 0.0),
-                 ("gnss_vd", 0.0)):
-        col = np.full(m + 1, np.nan)
-        col[1::20] = v
-        df[c] = col
-    log = tmp_path / "s.csv"
-    df.to_csv(log, index=False)
+    log = resting_gnss_csv(tmp_path / "s.csv", 3000, lat, alt)
     side = {"initial": {"lat": lat, "lon": 8.0, "alt": alt}, "gnss": {"vel_latency_s": 0.1}}
     (tmp_path / "s.toml").write_bytes(tomli_w.dumps(side).encode())
     rep: dict = {}
