@@ -30,6 +30,8 @@ from redins.nav.ekf.layout import (
     A_SCFN,
     A_SCM,
     A_SCN,
+    A_SCV,
+    A_SCVN,
     A_STAT,
     A_TIME,
     C_CONS,
@@ -355,6 +357,24 @@ def _adapt_fix(acc, par, slot, nu2, hph, rfix):
     e = max(min(nu2, ADAPT_CLIP * S) - hph, 0.0) / rfix
     s = (1.0 - w) * s + w * e
     acc[A_SCF + slot] = max(s, par[K_ADFL])
+
+
+@njit(cache=True)
+def _adapt_white(acc, par, a, nu2, hph, rw):
+    """The per-sample variance of an estimated-noise GNSS velocity, axis a: the mean
+    estimate of :func:`_adapt` (ν² clipped at 9 S, the same weights, the prior
+    ``adapt_prior`` as one sample, the floor) of the scale v of R = v·σ_w² (``rw``, the
+    white nominal), the fixes taken as white, whatever the interval between them. The
+    scale of :func:`_adapt` is learnt on the nominal σ_w² + σ_gm²·2τ/Δt of the regular
+    fixes; the fixes' own variance, which a fix long after the previous one (the first
+    after an outage) has as its R, is this one (``gnss.update_velocity``)."""
+    n = acc[A_SCVN + a] + 1.0
+    acc[A_SCVN + a] = n
+    w = max(par[K_ADA], 1.0 / (n + 1.0))
+    v = acc[A_SCV + a]
+    S = hph + v * rw
+    e = max(min(nu2, ADAPT_CLIP * S) - hph, 0.0) / rw
+    acc[A_SCV + a] = max((1.0 - w) * v + w * e, par[K_ADFL])
 
 
 @njit(cache=True)

@@ -29,6 +29,7 @@ from redins.nav.ekf.layout import (
     A_SCF,
     A_SCM,
     A_SCN,
+    A_SCV,
     A_TIME,
     C_REJ,
     C_RST,
@@ -228,6 +229,8 @@ class NavFilter:
         self.acc[A_SCF:A_SCF + 6] = 1.0  # per-fix accuracies: the receiver's claim first (core._adapt_fix)
         self.acc[A_GLS:A_GLS + 2] = np.nan
         self.acc[A_GLI:A_GLI + 2] = np.nan
+        # the velocity's per-sample variance (core._adapt_white): from the prior in every pass
+        self.acc[A_SCV:A_SCV + 3] = cfg.adapt_prior if "gnss_vel" in cfg.adapt_noise else 1.0
         self.acc[A_RJ0:A_RJ0 + N_AIDS] = np.nan
         self.cnt = np.zeros(N_CNT, dtype=np.int64)
         self.par = self._params()

@@ -24,6 +24,7 @@ from redins.nav.ekf.core import (
     GATE_USE,
     _adapt,
     _adapt_fix,
+    _adapt_white,
     _ekf_update,
     _fading_factor,
     _gate,
@@ -38,6 +39,7 @@ from redins.nav.ekf.layout import (
     A_LGV,
     A_SC,
     A_SCF,
+    A_SCV,
     A_TIME,
     AID_GPOS,
     AID_GVEL,
@@ -179,11 +181,40 @@ def update_position(f, x, est, model, gpos, gacc, k, out_nis, ws):
 
 
 @njit(cache=True)
+def _r_after_gap(acc, par, a, r, nu, hph, gap):
+    """R of an estimated-noise GNSS velocity fix, axis a, ``gap`` s after the previous
+    one; ``r`` the adapted scale times the configured nominal σ_w² + σ_gm²·max(1, 2τ/Δt)
+    at this Δt (:func:`_r_axis`). The scale is learnt on the regular fixes, where the
+    nominal's correlated part is inflated by 2τ/Δt; the innovations measure the fixes'
+    variance, not their correlation, so scaling the nominal of a fix long after the
+    previous one (σ_w² + σ_gm², up to 54× smaller at 5 Hz) by that scale gives it a σ
+    below the fixes' own when they are white (NaveGo: 7 mm/s against 51 after a 60 s gap).
+    Here the GNSS error model's own form: the fixes' variance V (:func:`~redins.nav.ekf.
+    core._adapt_white`) plus the excess of the regular fixes' R over it (the correlated
+    part's inflation; negative where the estimates say the fixes are white), in the share
+    (2τ/Δt − 1)/(2τ/Δt_reg − 1) the model gives it at this Δt (1 on the regular stream, 0
+    after 2τ and more): R goes from the regular fixes' to V as Δt grows. At Δt ≤ Δt_reg
+    (the regular interval of :func:`_missed_fixes`, not yet known at the first two fixes)
+    ``r`` as it is; V is updated with every fix."""
+    w2 = par[K_GV_W + a] ** 2
+    _adapt_white(acc, par, a, nu * nu, hph, w2)
+    li = acc[A_GLI + 1]
+    if not (li > 0.0 and gap > li):
+        return r
+    tau2 = 2.0 * par[K_GV_TAU]
+    v = acc[A_SCV + a] * w2
+    r_reg = acc[A_SC + S_GV + a] * (w2 + par[K_GV_GM + a] ** 2 * max(1.0, tau2 / li))
+    share = max(tau2 / gap - 1.0, 0.0) / max(tau2 / li - 1.0, 1e-12)
+    return v + (r_reg - v) * min(share, 1.0)
+
+
+@njit(cache=True)
 def update_velocity(f, x, gvel, gacc, k, out_nis, ws):
     """GNSS velocity fix of epoch k: gvel (m,3) NED m/s; gacc as for the position.
 
     z = v̂ − v_gnss = δv + v:  H = I (δv). The correlated part of the receiver's velocity
-    error (σ_gm, τ) enters R as σ_gm²·max(1, 2τ/Δt), Δt the time since the previous fix."""
+    error (σ_gm, τ) enters R as σ_gm²·max(1, 2τ/Δt), Δt the time since the previous fix;
+    where the noise is estimated, beyond the regular interval: :func:`_r_after_gap`."""
     P, dx, cnt, acc, par = f
     S, nu3, z3, r3, idx, h, ph = ws
     tnow = acc[A_TIME]
@@ -194,13 +225,16 @@ def update_velocity(f, x, gvel, gacc, k, out_nis, ws):
         infl = max(1.0, 2.0 * par[K_GV_TAU] / gap)
     adapt = par[K_ADAPT + AID_GVEL] > 0.0
     chk = adapt and par[K_FIXCHK] > 0.0  # the fixes' own σ checked against the innovations
+    ra = gacc[k, ACC_SPEED]
     for a in range(3):
         z3[a] = x[IV + a] - gvel[k, a]
         nu3[a] = z3[a] - dx[IV + a]
         for b in range(3):
             S[a, b] = P[IV + a, IV + b]
         rn0 = par[K_GV_W + a] ** 2 + par[K_GV_GM + a] ** 2 * infl
-        r3[a] = _r_axis(acc, par, gacc[k, ACC_SPEED], rn0, adapt, chk, S_GV + a, F_GV + a, nu3[a], S[a, a])
+        r3[a] = _r_axis(acc, par, ra, rn0, adapt, chk, S_GV + a, F_GV + a, nu3[a], S[a, a])
+        if adapt and (math.isnan(ra) or ra <= 0.0) and par[K_GV_GM + a] > 0.0 and par[K_GV_TAU] > 0.0:
+            r3[a] = _r_after_gap(acc, par, a, r3[a], nu3[a], S[a, a], gap)
         S[a, a] += r3[a]
     g = _gate_vector(f, AID_GVEL, k, out_nis, ws)
     if g != GATE_REJECT:

@@ -110,6 +110,9 @@ ACC_LAYOUT = (
     ("SCFN", 6, "number of innovations each per-fix scale has seen"),
     ("GLS", 2, "s: time of the last GNSS position / velocity sample (NaN: none yet)"),
     ("GLI", 2, "s: their regular interval (NaN: not known yet)"),
+    ("SCV", 3, "scales of an adapted GNSS velocity's per-sample variance (R = scale·σ_w², the fixes "
+               "taken as white; core._adapt_white), N/E/D: the R of a fix long after the previous one"),
+    ("SCVN", 3, "number of innovations each has seen"),
 )
 _A, N_ACC = offsets(ACC_LAYOUT)
 A_T, A_FN, A_C, A_BS, A_BN, A_MS, A_MH, A_MN = (_A[k] for k in ("T", "FN", "C", "BS", "BN", "MS", "MH", "MN"))
@@ -118,6 +121,7 @@ A_LF, A_LC, A_LA, A_LT, A_LW, A_LNE, A_LCMP, A_LVA = (
     _A[k] for k in ("LF", "LC", "LA", "LT", "LW", "LNE", "LCMP", "LVA"))
 A_SC, A_SCN, A_RJ0, A_STAT, A_SCM = _A["SC"], _A["SCN"], _A["RJ0"], _A["STAT"], _A["SCM"]
 A_SCF, A_SCFN, A_GLS, A_GLI = _A["SCF"], _A["SCFN"], _A["GLS"], _A["GLI"]
+A_SCV, A_SCVN = _A["SCV"], _A["SCVN"]
 F_GP, F_GV = 0, 3  # per-fix scale slots (A_SCF + slot): GNSS position N/E/D, velocity N/E/D
 
 # ---- slots of the adapted noise scales (A_SC + slot) ---------------------------------------
