@@ -140,10 +140,14 @@ def test_the_car_nothing_given_navigates_as_with_its_per_fix_sigma(tmp_path):
     0.115 m; ``check_fix_accuracy`` off: with the σ checked against the innovations that
     run is at 0.05 m, tests/test_gnss_fix_check.py), north and east median-matched, down
     not; with the mean estimate alone (the ratio set out of reach) it is over 3× (0.463 m:
-    the lasting state errors read as noise)."""
-    rms_given, _row = _car(tmp_path / "given", True, check_fix_accuracy=False)
-    rms, row = _car(tmp_path / "none", False)
-    rms_mean, row_mean = _car(tmp_path / "mean", False, adapt_median_ratio=1e9)
+    the lasting state errors read as noise). The velocity is taken at its time tag, as it was
+    before the latency model: the late velocity is what made those lasting errors."""
+    # the velocity at its time tag (gnss_vel_latency_s 0; redins nav's default measures its
+    # 0.13 s and removes the lasting state errors this test is about: tests/test_gnss_vel_latency.py)
+    on_tag = {"gnss_vel_latency_s": 0.0}
+    rms_given, _row = _car(tmp_path / "given", True, check_fix_accuracy=False, **on_tag)
+    rms, row = _car(tmp_path / "none", False, **on_tag)
+    rms_mean, row_mean = _car(tmp_path / "mean", False, adapt_median_ratio=1e9, **on_tag)
     print(f"RMS with GNSS: per-fix σ {rms_given:.3f}, nothing given {rms:.3f}, mean only {rms_mean:.3f} m; "
           f"{row['sigma']} ({row['source']})")
     assert "median-matched on axes 1/2:" in row["source"], row["source"]

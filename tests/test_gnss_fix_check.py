@@ -133,11 +133,16 @@ def test_the_cars_rtk_sigma_checked_against_the_innovations(tmp_path):
     positions, whose runs of rejects (11 fixes, up to 0.8 m) make the RMS horizontal error
     with GNSS (measured 0.119 m, 8.2 % of the position fixes rejected); checked against the
     innovations (the default) it is ≤ 0.6× that (measured 0.062 m) with ≤ 3 % rejected
-    (measured 1.6 %)."""
+    (measured 1.6 %). Both with the velocity taken at its time tag (``gnss_vel_latency_s``
+    0: what the check is for); with the latency measured from the fixes (redins nav's
+    default, tests/test_gnss_vel_latency.py) the σ as given is ≤ 0.6× too (measured 0.070
+    m): the velocity no longer disagrees with the positions."""
     from test_aid_noise_median import _car
 
-    rms_chk, row_chk = _car(tmp_path / "chk", True)
-    rms_raw, row_raw = _car(tmp_path / "raw", True, check_fix_accuracy=False)
+    rms_chk, row_chk = _car(tmp_path / "chk", True, gnss_vel_latency_s=0.0)
+    rms_raw, row_raw = _car(tmp_path / "raw", True, check_fix_accuracy=False, gnss_vel_latency_s=0.0)
+    rms_lat, _row = _car(tmp_path / "lat", True, check_fix_accuracy=False)
+    assert rms_lat <= 0.6 * rms_raw
     frac = {k: r["rejects"] / (r["updates"] + r["rejects"]) for k, r in (("chk", row_chk), ("raw", row_raw))}
     print(f"\nRMS with GNSS: checked {rms_chk:.3f} m ({100 * frac['chk']:.1f} % rejected; {row_chk['sigma']}), "
           f"as given {rms_raw:.3f} m ({100 * frac['raw']:.1f} % rejected)")
