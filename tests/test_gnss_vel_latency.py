@@ -163,6 +163,7 @@ def test_velocity_back_sums_the_mechanisations_increments(truth):  # noqa: F811
                      ChainConfig(fdi=False, filter="ekf", aids=("gnss",), gnss_vel_latency_s=0.3))
     empty = {c: np.full(k, np.nan) for c in ("gnss_lat", "gnss_lon", "gnss_alt", "gnss_vn", "gnss_ve", "gnss_vd")}
     chain.process(EpochBlock(tr.t[1:k + 1], np.full(k, DT), gyro, accel, {c: v for c, v in empty.items()}))
+    assert chain.ekf.cfg.gnss_vel_latency == 0.3  # ChainConfig → EKFConfig (the server's [nav] path too)
     acc = chain.ekf.acc
     t_end = tr.t[k]
     for lag in (0.3, 0.305):
