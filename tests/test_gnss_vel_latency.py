@@ -199,3 +199,14 @@ def test_redins_nav_takes_the_latency_given_or_measures_it(tmp_path):
     run_nav(log, tmp_path / "o3.csv", report=rep, nav_options={"fdi": False})
     assert rep["gnss_vel_latency"]["s"] == 0.0
     assert "no acceleration" in rep["gnss_vel_latency"]["source"]
+    # a log without GNSS: nothing to apply a latency to, and the summary says nothing of it
+    import pandas as pd
+
+    pd.read_csv(log)[["t", "gyro_1", "gyro_2", "gyro_3", "accel_1", "accel_2", "accel_3"]].to_csv(
+        tmp_path / "imu.csv", index=False)
+    side["gnss"] = {"vel_latency_s": 0.1}
+    (tmp_path / "imu.toml").write_bytes(tomli_w.dumps(side).encode())
+    rep = {}
+    run_nav(tmp_path / "imu.csv", tmp_path / "o4.csv", report=rep, nav_options={"fdi": False})
+    assert rep["gnss_vel_latency"] is None
+    assert "GNSS velocity latency" not in "\n".join(summary_lines(rep))

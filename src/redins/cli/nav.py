@@ -177,16 +177,17 @@ def _gnss_vel_latency(log, opts, noise_src) -> dict | None:
     """The GNSS velocity's latency for the chain: given (``--gnss-vel-latency``, the sidecar's
     ``[gnss] vel_latency_s``) or measured from the log's fixes (:mod:`redins.nav.latency`:
     the velocity against the central difference of the positions; applied where
-    significant). None when the log has no GNSS velocity with positions. Returns {"s":
+    significant). None when the log has no GNSS velocity with positions (a given figure
+    still reaches the chain through ``opts``). Returns {"s":
     latency applied (0: none), "source": words} and records the words in ``noise_source``."""
     import numpy as np
 
     cols = ("gnss_lat", "gnss_lon", "gnss_alt", "gnss_vn", "gnss_ve", "gnss_vd")
+    if not all(c in log.aux for c in cols):
+        return None  # nothing to apply it to (a given figure still reaches the chain)
     if opts.get("gnss_vel_latency_s") is not None:
         src = noise_src.get("gnss_vel_latency_s", "given")
         return {"s": float(opts["gnss_vel_latency_s"]), "source": src}
-    if not all(c in log.aux for c in cols):
-        return None
     from redins.nav.latency import gnss_velocity_latency
 
     v = np.column_stack([log.aux[c] for c in cols])
