@@ -164,8 +164,7 @@ def run_nav(log_path: Path, out: Path, sidecar: Path | None = None,
                              f"--max-gap {max_gap_s:g} s)")
     chain = chains[-1]
     if report is not None:
-        report.update(gnss_vel_latency=latency)
-        report.update(start=start["method"], date=f"{year:.3f} ({year_src})", imu=start.get("imu"),
+        report.update(gnss_vel_latency=latency, start=start["method"], date=f"{year:.3f} ({year_src})", imu=start.get("imu"),
                       preset=cfg.preset, preset_source=_preset_source(log, sidecar, nav_options), mode=chain.mode,
                       aids=chain.aid_report(), aid_status_any=int(last.get("aid_status", 0) or 0),
                       alarm_s=cfg.reject_alarm_s, imu_noise=chains[0].imu_noise)

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from redins.core import earth
+from redins.core.median import median  # np.median imports numpy.ma: ≈ 12 ms of redins nav's start
 
 MIN_TRIPLETS = 50
 """Fix triplets needed for an estimate."""
@@ -101,7 +102,7 @@ def gnss_velocity_latency(t, lat, lon, alt, vel) -> LatencyEstimate:
         return LatencyEstimate(math.nan, math.nan, 0, False, f"{n} fixes with position and velocity: too few "
                                f"to measure (≥ {MIN_TRIPLETS + 2})")
     dt = np.diff(t)
-    step = float(np.median(dt))
+    step = float(median(dt))
     d = _ned_steps(np.asarray(lat, float), np.asarray(lon, float), np.asarray(alt, float))
     # triplets k−1, k, k+1 of regular intervals (within 10 % of the median, ≤ 1 s): the
     # central differences are then centred on t_k
@@ -130,7 +131,7 @@ def gnss_velocity_latency(t, lat, lon, alt, vel) -> LatencyEstimate:
                                    "the fixes show no acceleration: the latency is not measurable")
         lat_s = -float(rr @ aa) / saa
         res = r + lat_s * a
-        sig = 1.4826 * float(np.median(np.abs(res[keep] - np.median(res[keep]))))
+        sig = 1.4826 * float(median(np.abs(res[keep] - median(res[keep]))))
         se = sig / math.sqrt(saa)
         used = int(keep.sum()) // 3
         keep = np.isfinite(res) & (np.abs(res) <= 5.0 * max(sig, 1e-12))
