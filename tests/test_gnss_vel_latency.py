@@ -22,7 +22,7 @@ from redins.core import earth
 from redins.nav.chain import ChainConfig, EpochBlock, NavChain
 from redins.nav.latency import gnss_velocity_latency
 
-from test_aid_noise import DT, RATE, _inputs, _ned_error, resting_gnss_csv, truth  # noqa: F401 (fixture)
+from test_aid_noise import DT, RATE, _chain_run, _inputs, resting_gnss_csv, truth  # noqa: F401 (fixture)
 
 LAT0, LON0, H0 = math.radians(47.0), math.radians(8.0), 400.0
 
@@ -100,32 +100,20 @@ def _late_velocity(tr, aux, late):
     return aux
 
 
-def _run(tr, gyro, accel, aux, init, cfg, m):
-    """The chain over the first m epochs; (chain, NED error (m, 3))."""
-    chain = NavChain(np.eye(3), np.eye(3), np.eye(3), init, cfg)
-    navs = []
-    for a in range(0, m, 6000):
-        sl = slice(a, min(m, a + 6000))
-        navs.append(chain.process(EpochBlock(tr.t[sl], np.full(sl.stop - sl.start, DT), gyro[sl], accel[sl],
-                                             {k: v[sl] for k, v in aux.items()})).nav)
-    return chain, _ned_error(np.concatenate(navs), tr.lat[:m], tr.lon[:m], tr.alt[:m])
-
-
 def test_a_late_velocity_is_compared_with_the_estimate_that_long_before(truth):  # noqa: F811
-    """The analytic flight's first 450 s (turns at 6 °/s, 30 m/s: 3 m/s² centripetal), velocity fixes
+    """The analytic flight (turns at 6 °/s, 30 m/s: 3 m/s² centripetal), velocity fixes
     0.3 s late (0.9 m/s off in the turns against their 5 cm/s noise), positions at 2 cm.
     The latency measured from these fixes is 0.3 s within 3 standard errors; the chain
     told it has a position RMS within 1.2× of the chain fed the velocity at its own time,
     and rejects ≤ 2 % of the velocity fixes after convergence; told nothing, it rejects
     more than 10× as many."""
     s0, tr = truth
-    m = int(450.0 * RATE)
-    after = tr.t[:m] > 120.0
-    gyro, accel, aux, init = _inputs(s0, tr, 2)
+    after = tr.t > 120.0
+    aux = _inputs(s0, tr, 2)[2]  # the seed _chain_run below draws its IMU and receiver with
     base = {"fdi": False, "gnss_sigma_h_m": 0.02, "gnss_sigma_v_m": 0.02, "gnss_sigma_vel_mps": 0.05}
     on_time = _late_velocity(tr, {k: v.copy() for k, v in aux.items()}, 0.0)
     late = _late_velocity(tr, {k: v.copy() for k, v in aux.items()}, 0.3)
-    fix = np.flatnonzero(np.isfinite(late["gnss_vn"][:m]))
+    fix = np.flatnonzero(np.isfinite(late["gnss_vn"]))
     est = gnss_velocity_latency(tr.t[fix], np.radians(late["gnss_lat"][fix]), np.radians(late["gnss_lon"][fix]),
                                 late["gnss_alt"][fix], np.column_stack([late[c][fix] for c in
                                                                         ("gnss_vn", "gnss_ve", "gnss_vd")]))
@@ -133,7 +121,7 @@ def test_a_late_velocity_is_compared_with_the_estimate_that_long_before(truth): 
     assert est.applied and abs(est.latency_s - 0.3) <= 3.0 * est.se_s
     rms, rej = {}, {}
     for name, a, lat in (("on time", on_time, None), ("late, told", late, 0.3), ("late, not told", late, None)):
-        chain, err = _run(tr, gyro, accel, a, init, ChainConfig(**base, gnss_vel_latency_s=lat), m)
+        chain, err, _stat = _chain_run(s0, tr, 2, ChainConfig(**base, gnss_vel_latency_s=lat), extra_aux=a)
         rms[name] = float(np.sqrt(np.mean(np.sum(err[after, :2] ** 2, axis=1))))
         u, r = chain.ekf.counts["gnss_vel"]
         rej[name] = r / (u + r)
