@@ -45,7 +45,7 @@ bench: $(STAMP)
 # redins against pyins on data made by others (bench/data/SOURCE.md); needs the bench extra
 bench-foreign: $(STAMP)
 	$(BIN)/python -m pip install -q -e '.[bench]'
-	$(BIN)/python bench/foreign.py --out BENCHMARKS.md --placements
+	$(BIN)/python bench/foreign.py --out BENCHMARKS.md --placements --realizations 8
 	cd bench && ../$(BIN)/python foreign_drive.py --out ../BENCHMARKS.md --placements
 
 clean:

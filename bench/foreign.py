@@ -22,9 +22,17 @@ With ``--placements`` the ADIS16488's 60 s gap is also moved over several starts
 and the ratio of the means are added: one placement is one sample of a drift whose spread
 over placements is larger than the two filters' difference at one.
 
+With ``--realizations N`` both IMUs are also run on N realizations of the GNSS noise
+(:func:`realization`: the data's own errors shifted along the fixes; 0 the data as they
+are), full and with the default gap, and each filter's mean heading RMS, gap drift and
+position RMS over them are added with their standard errors and the paired differences:
+the data as they are are one draw of the GNSS noise, and the ADIS16405's heading RMS is
+made in a 6-58 s stretch of straight, constant-speed driving where the heading is not
+observable (the filter's 1σ there 3-4°; docs/ekf.md), a draw's luck.
+
 Usage: ``python bench/foreign.py [--out BENCHMARKS.md] [--jobs N] [--pyins-cache C.json]
-[--placements [S1,S2,...]]`` (``--jobs``: the pieces in N processes; each filter's wall time
-is still measured inside its own process).
+[--placements [S1,S2,...]] [--realizations N]`` (``--jobs``: the pieces in N processes; each
+filter's wall time is still measured inside its own process).
 """
 
 from __future__ import annotations
@@ -94,6 +102,26 @@ def first_seconds(data: dict, t_end: float) -> dict:
     for k in ("ref_t", "ref_lat", "ref_lon", "ref_h", "ref_roll", "ref_pitch", "ref_yaw", "ref_vel"):
         cut[k] = data[k][r]
     return cut
+
+
+def realization(d: dict, r: int, n: int) -> dict:
+    """The data set with its GNSS noise re-drawn: realization ``r`` of ``n`` (0: the data as
+    they are). NaveGo's GNSS errors (fix − reference at the fix times, position in lat/lon
+    radians and metres, velocity in m/s) are white (lag-1..20 correlations within ±0.07);
+    realization r adds to the reference the same errors shifted circularly by r·m/n of the m
+    fixes: the data's own noise, met by other parts of the trajectory. The IMU's errors stay
+    as they are (the set has no error-free IMU to draw them anew)."""
+    if r == 0:
+        return d
+    out = dict(d)
+    tg, tr = d["gnss_t"], d["ref_t"]
+    shift = int(round(r * tg.size / n))
+    for k, ref in (("gnss_lat", "ref_lat"), ("gnss_lon", "ref_lon"), ("gnss_h", "ref_h")):
+        base = np.interp(tg, tr, d[ref])
+        out[k] = base + np.roll(d[k] - base, shift)
+    base = np.column_stack([np.interp(tg, tr, d["ref_vel"][:, j]) for j in range(3)])
+    out["gnss_vel"] = base + np.roll(d["gnss_vel"] - base, shift, axis=0)
+    return out
 
 
 def _gap(gap) -> tuple[float, float] | None:
@@ -230,13 +258,14 @@ def score(traj: pd.DataFrame, d, *, vel_cols, gap) -> dict:
     return out
 
 
-def pyins_scores(d, key: str, gap, cache: Path | None = None) -> dict:
+def pyins_scores(d, key: str, gap, cache: Path | None = None, real: tuple[int, int] = (0, 1)) -> dict:
     """pyins's scores on this IMU (with or without a gap, :func:`_gap`): {score, wall, cpu,
     when, load, version}, from ``cache`` (JSON) when it holds them for this pyins version,
     this data file and this gap, else run (and stored there). pyins does not change between
     redins commits, so its minutes need not be spent on every run of the benchmark; the
     table says when its figures were measured. The key of the default gap is ``gap`` (as
-    before the placements), of another ``gap@START-END``."""
+    before the placements), of another ``gap@START-END``; ``real`` = (r, n): the data are
+    :func:`realization` r of n (key suffix ``~r/n`` where r > 0)."""
     import hashlib
     import json
     import os
@@ -244,6 +273,8 @@ def pyins_scores(d, key: str, gap, cache: Path | None = None) -> dict:
 
     g = _gap(gap)
     tag = "full" if g is None else "gap" if g == GAP else f"gap@{g[0]:g}-{g[1]:g}"
+    if real[0] > 0:
+        tag += f"~{real[0]}/{real[1]}"
     ident = f"{key}:{tag}:python-ins {version('python-ins')}:" \
             f"{hashlib.sha256(DATA.read_bytes()).hexdigest()[:16]}"
     store = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
@@ -356,6 +387,70 @@ def _placement_report(key: str, rows, gap_len: float = GAP[1] - GAP[0]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def realization_rows(d0, n: int, cache: Path | None, keys=tuple(IMUS)) -> dict:
+    """Both filters on ``n`` GNSS-noise realizations (:func:`realization`; 0 = the data as
+    they are): {key: [(heading RMS °, gap drift m after the first fix back and before it,
+    max-axis position RMS m) of redins noise given, redins nothing given, pyins] per
+    realization}, full runs and the default gap,
+    scored as the default rows (pyins through ``cache``: two runs of minutes per realization
+    not in it)."""
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        for key in keys:
+            out[key] = []
+            for r in range(n):
+                d = realization(d0, r, n)
+                row = []
+                for given in (True, False):
+                    s = score(run_redins(d, key, work, given=given, gap=False)[0], d, vel_cols=("vn", "ve", "vd"),
+                              gap=False)
+                    sg = score(run_redins(d, key, work, given=given, gap=True)[0], d, vel_cols=("vn", "ve", "vd"),
+                               gap=True)
+                    row.append((s["att"][2], sg["gap_drift"], sg["gap_drift_before_fix"], max(s["pos"])))
+                p = pyins_scores(d, key, False, cache, (r, n))["score"]
+                pg = pyins_scores(d, key, True, cache, (r, n))["score"]
+                row.append((p["att"][2], pg["gap_drift"], pg.get("gap_drift_before_fix", math.nan), max(p["pos"])))
+                out[key].append(row)
+    return out
+
+
+def _realization_report(rows: dict) -> str:
+    """The realizations' table of :func:`realization_rows`: per IMU and figure each filter's
+    mean (standard error) and median over the realizations, the ratios of the means and of
+    the medians, the mean of the paired differences redins − pyins (standard error) and in
+    how many realizations redins's figure is the smaller or equal one."""
+    lines = []
+    for key, rs in rows.items():
+        v = np.array(rs)  # (n, 3 filters, 4 figures)
+        n = v.shape[0]
+        lines += ["", f"{IMUS[key]}: {n} GNSS-noise realizations (`--realizations {n}`: the data's own GNSS "
+                  "errors shifted circularly along the fixes, realization 0 the data as they are; the IMU's "
+                  "errors as they are). Mean (standard error) and median over them; redins given / nothing given "
+                  "against pyins:", "",
+                  "| figure | redins noise given | redins nothing given | pyins | ratio of means | ratio of medians "
+                  "| paired difference redins − pyins, mean (s.e.) | redins ≤ pyins in |", "|---|---|---|---|---|---|---|---|"]
+        for j, (name, unit) in enumerate((("heading RMS", "°"), ("gap drift after the first fix back", "m"),
+                                          ("gap drift before it", "m"), ("position RMS, max axis", "m"))):
+            x = v[:, :, j]
+            if np.isnan(x).any():
+                continue
+            m, med = x.mean(axis=0), np.median(x, axis=0)
+            se = x.std(axis=0, ddof=1) / math.sqrt(n)
+            dif = x[:, :2] - x[:, 2:3]
+            dm, dse = dif.mean(axis=0), dif.std(axis=0, ddof=1) / math.sqrt(n)
+            wins = (dif <= 0.0).sum(axis=0)
+            lines.append(f"| {name}, {unit} | " + " | ".join(f"{m[i]:.3f} ({se[i]:.3f}); median {med[i]:.3f}"
+                                                               for i in range(3))
+                         + f" | {m[0] / m[2]:.3f}× / {m[1] / m[2]:.3f}× | {med[0] / med[2]:.3f}× / {med[1] / med[2]:.3f}× | "
+                         + " / ".join(f"{dm[i]:+.3f} ({dse[i]:.3f})" for i in range(2))
+                         + f" | {wins[0]} / {wins[1]} of {n} |")
+        lines.append("")
+        lines.append("Per realization (heading ° / gap drift after the fix m; redins given, nothing given, pyins): "
+                     + "; ".join(f"{r}: " + ", ".join(f"{x[0]:.3f}/{x[1]:.2f}" for x in rs[r]) for r in range(n)) + ".")
+    return "\n".join(lines) + "\n"
+
+
 def _starts(text: str | None, default) -> tuple | None:
     """``--placements`` as given: None (not given), the default list, or a comma list (s)."""
     if text is None:
@@ -379,15 +474,22 @@ def main(argv=None) -> str:
                     help="also move the 60 s gap over these starts (s, comma-separated; alone: "
                          f"{', '.join(f'{x:g}' for x in PLACEMENTS)}) for the ADIS16488 and add the per-placement "
                          "drift of both filters (a pyins run of minutes per placement not in --pyins-cache)")
+    ap.add_argument("--realizations", type=int, default=0,
+                    help="also run both IMUs, both filters, full and with the default gap, on this many GNSS-noise "
+                         "realizations (the data's own errors shifted along the fixes; 0 = the data as they are) "
+                         "and add their means (two pyins runs of minutes per realization not in --pyins-cache)")
     args = ap.parse_args(argv)
     starts = _starts(args.placements, PLACEMENTS)
+    if args.realizations < 0 or args.realizations == 1:
+        raise SystemExit(f"error: --realizations takes 0 (none) or at least 2, not {args.realizations}")
     if args.jobs > 1:
         from concurrent.futures import ProcessPoolExecutor
 
         jobs = [(p, k) for k in IMUS for p in ("pyins", "pyins-gap", "redins")]
         with ProcessPoolExecutor(args.jobs) as ex:
             res = dict(zip(jobs, ex.map(run_part, *zip(*jobs), [args.pyins_cache] * len(jobs))))
-        text = _report(combine(res)) + _placements_text(starts, args.pyins_cache) + _cache_note(args.pyins_cache)
+        text = (_report(combine(res)) + _placements_text(starts, args.pyins_cache)
+                + _realizations_text(args.realizations, args.pyins_cache) + _cache_note(args.pyins_cache))
         print(text)
         if args.out is not None:
             _write_section(args.out, text)
@@ -418,7 +520,8 @@ def main(argv=None) -> str:
                 s_rg = score(navg, d, vel_cols=("vn", "ve", "vd"), gap=True)
                 aid = dict({r["aid"]: r for r in rep["aids"]}["gnss_pos"], latency=rep.get("gnss_vel_latency"))
                 rows.append((IMUS[key], case, s_r, s_rg, w_r, s_py, s_pyg, w_py, aid, rep.get("cpu_s"), c_py))
-    text = _report(rows) + _placements_text(starts, args.pyins_cache) + _cache_note(args.pyins_cache)
+    text = (_report(rows) + _placements_text(starts, args.pyins_cache)
+            + _realizations_text(args.realizations, args.pyins_cache) + _cache_note(args.pyins_cache))
     print(text)
     if args.out is not None:
         _write_section(args.out, text)
@@ -430,6 +533,13 @@ def _placements_text(starts, cache: Path | None, key: str = "imu2") -> str:
     if not starts:
         return ""
     return _placement_report(key, placement_rows(dict(np.load(DATA)), key, starts, cache))
+
+
+def _realizations_text(n: int, cache: Path | None) -> str:
+    """The realizations' table (empty without ``--realizations``)."""
+    if n < 2:
+        return ""
+    return _realization_report(realization_rows(dict(np.load(DATA)), n, cache))
 
 
 def _fmt(v, n=2):

@@ -110,3 +110,50 @@ def test_the_car_outage_pattern_starts_where_asked():
         assert gaps[-1][1] <= t_end - fd.END_MARGIN < gaps[-1][0] + fd.OUTAGE_EVERY + fd.OUTAGE_LEN
     assert fd.outages(d) == fd.outages(d, fd.OUTAGE_START)
     assert {fd.OUTAGE_START, 120.0} <= set(fd.PLACEMENTS)
+
+
+def test_a_realization_is_the_datas_own_gnss_errors_moved_along_the_fixes(fo):
+    """``realization(d, r, n)``: r = 0 is the data; else each fix is the reference at its
+    time plus the error of the fix r·m/n places earlier (circularly), so the errors' set,
+    and with it each axis's mean and spread, is the data's own, and a fix's error is
+    another fix's; the IMU and the reference are untouched. The pyins cache keys differ
+    per realization (and not for r = 0)."""
+    d = dict(np.load(fo.DATA))
+    assert fo.realization(d, 0, 8) is d
+    n = 8
+    d3 = fo.realization(d, 3, n)
+    tg, tr = d["gnss_t"], d["ref_t"]
+    m, shift = tg.size, int(round(3 * tg.size / n))
+    for k, ref in (("gnss_lat", "ref_lat"), ("gnss_lon", "ref_lon"), ("gnss_h", "ref_h")):
+        base = np.interp(tg, tr, d[ref])
+        e0, e3 = d[k] - base, d3[k] - base
+        np.testing.assert_allclose(np.sort(e3), np.sort(e0), rtol=0, atol=1e-9 * max(1.0, np.abs(e0).max()))
+        np.testing.assert_allclose(e3[shift:], e0[:m - shift], rtol=0, atol=1e-9 * max(1.0, np.abs(e0).max()))
+        assert not np.allclose(e3, e0)  # another draw, not the same
+    v0 = d["gnss_vel"] - np.column_stack([np.interp(tg, tr, d["ref_vel"][:, j]) for j in range(3)])
+    v3 = d3["gnss_vel"] - np.column_stack([np.interp(tg, tr, d["ref_vel"][:, j]) for j in range(3)])
+    np.testing.assert_allclose(v3.std(axis=0), v0.std(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(v3[shift:], v0[:m - shift], atol=1e-12)
+    for k in ("imu_t", "imu1_wb", "imu2_fb", "ref_lat", "ref_yaw", "gnss_t"):
+        assert d3[k] is d[k]
+    seen = {}
+
+    def fake(dd, key, gap):
+        seen[key, gap] = dd
+        return pd.DataFrame(), 1.0
+
+    fake.cpu_s = 1.0
+    orig_run, orig_score = fo.run_pyins, fo.score
+    fo.run_pyins, fo.score = fake, lambda *a, **k: {}
+    try:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            cache = Path(tmp) / "c.json"
+            fo.pyins_scores(d, "imu1", False, cache, (0, n))
+            fo.pyins_scores(d3, "imu1", False, cache, (3, n))
+            keys = sorted(json.loads(cache.read_text()))
+    finally:
+        fo.run_pyins, fo.score = orig_run, orig_score
+    assert len(keys) == 2 and any(k.startswith("imu1:full~3/8:") for k in keys) and any(
+        k.startswith("imu1:full:") for k in keys)
