@@ -28,7 +28,7 @@ are), full and with the default gap, and each filter's mean heading RMS, gap dri
 position RMS over them are added with their standard errors and the paired differences:
 the data as they are are one draw of the GNSS noise, and the ADIS16405's heading RMS is
 made in a 6-58 s stretch of straight, constant-speed driving where the heading is not
-observable (the filter's 1σ there 3-4°; docs/ekf.md), a draw's luck.
+observable (the filter's 1σ there grows from 1.2° to 4.2°; docs/ekf.md), a draw's luck.
 
 Usage: ``python bench/foreign.py [--out BENCHMARKS.md] [--jobs N] [--pyins-cache C.json]
 [--placements [S1,S2,...]] [--realizations N]`` (``--jobs``: the pieces in N processes; each
