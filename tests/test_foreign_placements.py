@@ -112,7 +112,7 @@ def test_the_car_outage_pattern_starts_where_asked():
     assert {fd.OUTAGE_START, 120.0} <= set(fd.PLACEMENTS)
 
 
-def test_a_realization_is_the_datas_own_gnss_errors_moved_along_the_fixes(fo):
+def test_a_realization_is_the_datas_own_gnss_errors_moved_along_the_fixes(fo, monkeypatch):
     """``realization(d, r, n)``: r = 0 is the data; else each fix is the reference at its
     time plus the error of the fix r·m/n places earlier (circularly), so the errors' set,
     and with it each axis's mean and spread, is the data's own, and a fix's error is
@@ -143,6 +143,10 @@ def test_a_realization_is_the_datas_own_gnss_errors_moved_along_the_fixes(fo):
         return pd.DataFrame(), 1.0
 
     fake.cpu_s = 1.0
+    import importlib.metadata
+
+    # the cache key names pyins's version; pyins itself (the bench extra) need not be installed
+    monkeypatch.setattr(importlib.metadata, "version", lambda name: "0.0-test")
     orig_run, orig_score = fo.run_pyins, fo.score
     fo.run_pyins, fo.score = fake, lambda *a, **k: {}
     try:
