@@ -59,7 +59,13 @@ IMUS = {"imu1": "ADIS16405", "imu2": "ADIS16488"}
 
 
 def _preset_toml(d, key: str, path: Path) -> Path:
-    """A redins sensor preset with the generator's own figures of this IMU."""
+    """A redins sensor preset with the generator's own figures of this IMU. NaveGo's
+    ``gyro_gen.m``/``acc_gen.m`` draw white noise, a static bias and a Gauss-Markov bias of
+    σ over τ, nothing else: no scale-factor or misalignment error (the chain would widen the
+    bias walk for them) and no flicker floor besides the Gauss-Markov one. That bias enters
+    as its walk σ·√(2/τ), as pyins is given it: both filters then carry the same bias
+    process (their horizontal σ at the end of the 200-260 s gap agree within 0.4 %,
+    docs/ekf.md)."""
     import tomli_w
 
     g0 = 9.80665
@@ -69,18 +75,18 @@ def _preset_toml(d, key: str, path: Path) -> Path:
     tau_g, tau_a = float(d[f"{key}_gb_corr"][0]), float(d[f"{key}_ab_corr"][0])
     # a Gauss-Markov bias of σ over τ walks at σ·√(2/τ) per √s on short time scales
     k_g, k_a = gd * math.sqrt(2.0 / tau_g), ad * math.sqrt(2.0 / tau_a)
-    common = dict(scale_factor_ppm=100.0, nonlinearity_ppm_fs=0.0, misalignment_mrad=0.1,
+    common = dict(scale_factor_ppm=0.0, nonlinearity_ppm_fs=0.0, misalignment_mrad=0.0,
                   scale_factor_tempco_ppm_per_k=0.0, t_ref_c=25.0, filter_order=1, filter_cutoff_hz=100.0,
                   adc_bits=16, adc_rate_hz=1000.0, temp_noise_c=0.2, temp_resolution_c=0.1, temp_offset_c=1.0,
                   temp_rate_hz=10.0, bias_instability_model="flicker")
     pre = {"description": f"NaveGo {IMUS[key]} synthetic IMU (the generator's figures)",
            "gyro": {"model": IMUS[key], "source": "NaveGo synthetic-data imu struct", "range_dps": 450.0,
-                    "bias_turn_on_dps": math.degrees(gb), "bias_instability_dph": math.degrees(gd) * 3600.0,
+                    "bias_turn_on_dps": math.degrees(gb), "bias_instability_dph": 0.0,
                     "noise_density_dps_rthz": math.degrees(arw),
                     "rate_random_walk_dph_rth": math.degrees(k_g) * 3600.0 * 60.0,
                     "g_sensitivity_dps_per_g": 0.0, "bias_tempco_dps_per_k": 0.0, **common},
            "accel": {"model": IMUS[key], "source": "NaveGo synthetic-data imu struct", "range_g": 18.0,
-                     "bias_turn_on_mg": ab / g0 * 1e3, "bias_instability_ug": ad / g0 * 1e6,
+                     "bias_turn_on_mg": ab / g0 * 1e3, "bias_instability_ug": 0.0,
                      "vrw_ug_rthz": vrw / g0 * 1e6, "accel_random_walk_ug_rth": k_a / g0 * 1e6 * 60.0,
                      "bias_tempco_ug_per_k": 0.0, **common},
            "thermal": {"warmup_rise_k": 0.0, "warmup_tau_s": 300.0, "module_offset_k": 0.0}}
