@@ -11,7 +11,8 @@ Each IMU is run (a) with the GNSS noise given (sidecar ``[gnss]``), (b) with not
 about it (redins estimates it; pyins is always given the true figures: it has no
 estimator), (c) with a 60 s GNSS gap (200-260 s, noise given). Both filters start from the
 reference's first state with the same 1σ (NaveGo's initial alignment error of that IMU)
-and use the generator's own IMU figures (turn-on bias, bias instability, white noise).
+and use the generator's own IMU figures (turn-on bias, its Gauss-Markov bias as the walk
+pyins is given, white noise).
 Scores against NaveGo's reference at 10 Hz (t ≥ 5 s): RMS north/east/down, velocity,
 roll/pitch/heading; horizontal drift at the end of the gap; wall time of each filter run
 (redins: the whole ``run_nav``, reading and writing its files included; pyins:
