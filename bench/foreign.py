@@ -398,9 +398,8 @@ def realization_rows(d0, n: int, cache: Path | None, keys=tuple(IMUS)) -> dict:
     """Both filters on ``n`` GNSS-noise realizations (:func:`realization`; 0 = the data as
     they are): {key: [(heading RMS °, gap drift m after the first fix back and before it,
     max-axis position RMS m) of redins noise given, redins nothing given, pyins] per
-    realization}, full runs and the default gap,
-    scored as the default rows (pyins through ``cache``: two runs of minutes per realization
-    not in it)."""
+    realization}, full runs and the default gap, scored as the default rows (pyins through
+    ``cache``: two runs of minutes per realization not in it)."""
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)

@@ -112,7 +112,7 @@ def test_the_car_outage_pattern_starts_where_asked():
     assert {fd.OUTAGE_START, 120.0} <= set(fd.PLACEMENTS)
 
 
-def test_a_realization_is_the_datas_own_gnss_errors_moved_along_the_fixes(fo, monkeypatch):
+def test_a_realization_is_the_datas_own_gnss_errors_moved_along_the_fixes(fo, monkeypatch, tmp_path):
     """``realization(d, r, n)``: r = 0 is the data; else each fix is the reference at its
     time plus the error of the fix r·m/n places earlier (circularly), so the errors' set,
     and with it each axis's mean and spread, is the data's own, and a fix's error is
@@ -136,10 +136,10 @@ def test_a_realization_is_the_datas_own_gnss_errors_moved_along_the_fixes(fo, mo
     np.testing.assert_allclose(v3[shift:], v0[:m - shift], atol=1e-12)
     for k in ("imu_t", "imu1_wb", "imu2_fb", "ref_lat", "ref_yaw", "gnss_t"):
         assert d3[k] is d[k]
-    seen = {}
+    seen = []
 
     def fake(dd, key, gap):
-        seen[key, gap] = dd
+        seen.append(dd)
         return pd.DataFrame(), 1.0
 
     fake.cpu_s = 1.0
@@ -147,17 +147,12 @@ def test_a_realization_is_the_datas_own_gnss_errors_moved_along_the_fixes(fo, mo
 
     # the cache key names pyins's version; pyins itself (the bench extra) need not be installed
     monkeypatch.setattr(importlib.metadata, "version", lambda name: "0.0-test")
-    orig_run, orig_score = fo.run_pyins, fo.score
-    fo.run_pyins, fo.score = fake, lambda *a, **k: {}
-    try:
-        import tempfile
-
-        with tempfile.TemporaryDirectory() as tmp:
-            cache = Path(tmp) / "c.json"
-            fo.pyins_scores(d, "imu1", False, cache, (0, n))
-            fo.pyins_scores(d3, "imu1", False, cache, (3, n))
-            keys = sorted(json.loads(cache.read_text()))
-    finally:
-        fo.run_pyins, fo.score = orig_run, orig_score
+    monkeypatch.setattr(fo, "run_pyins", fake)
+    monkeypatch.setattr(fo, "score", lambda *a, **k: {})
+    cache = tmp_path / "c.json"
+    fo.pyins_scores(d, "imu1", False, cache, (0, n))
+    fo.pyins_scores(d3, "imu1", False, cache, (3, n))
+    keys = sorted(json.loads(cache.read_text()))
+    assert seen[0] is d and seen[1] is d3  # pyins ran on the realization, not on the data
     assert len(keys) == 2 and any(k.startswith("imu1:full~3/8:") for k in keys) and any(
         k.startswith("imu1:full:") for k in keys)
