@@ -16,7 +16,8 @@ pyins is given, white noise).
 Scores against NaveGo's reference at 10 Hz (t ≥ 5 s): RMS north/east/down, velocity,
 roll/pitch/heading; horizontal drift at the end of the gap; wall time of each filter run
 (redins: the whole ``run_nav``, reading and writing its files included; pyins:
-``run_feedback_filter`` plus its increment computation).
+``run_feedback_filter`` plus its increment computation). Both read a sample as NaveGo makes
+it, the mean over the interval that ends at its time (:data:`PYINS_SAMPLES`).
 
 With ``--placements`` the ADIS16488's 60 s gap is also moved over several starts
 (:data:`PLACEMENTS`: 80, 140, 200, 260, 320 s) and both filters' drift at each, their means
@@ -195,15 +196,47 @@ def run_redins(d, key: str, work: Path, *, given: bool, gap):
     return nav.set_index("t"), wall, rep
 
 
+PYINS_SAMPLES = "increments"
+"""How pyins is given the IMU (part of its cache key). NaveGo's samples are the mean rate and
+specific force over the interval that ends at their time tag: ``gyro_gen_delta.m`` differences
+the reference's DCMs backwards (sample k from k−1 to k) and ``acc_gen.m`` its velocities
+(``diff(ref.vel)`` with a leading zero row). redins's chain takes a sample that way. pyins's
+``"rate"`` type takes samples as instantaneous values, linear in between: on these data that
+is half a sample (5 ms) late, which in the car's turns costs pyins heading and drift
+(docs/ekf.md, "How the samples are meant"). So pyins gets them as its ``"increment"`` type:
+sample × interval."""
+
+
+def increment_frame(t, w, f) -> pd.DataFrame:
+    """IMU samples at times ``t`` (s), rates ``w`` (rad/s) and specific forces ``f`` (m/s²),
+    each the mean over the interval that ends at its time, as pyins ``"increment"`` readings
+    (rad, m/s): row k ≥ 1 is sample k × (t_k − t_{k−1}). Row 0 is the "before" sample pyins
+    asks of increment sensors (it enters only the first coning and sculling terms): sample 0
+    × the first interval."""
+    dt = np.diff(t)
+    dt = np.concatenate((dt[:1], dt))[:, None]
+    cols = {}
+    for name, x in (("gyro", w), ("accel", f)):
+        x = np.asarray(x, float) * dt
+        cols.update({f"{name}_{a}": x[:, i] for i, a in enumerate("xyz")})
+    return pd.DataFrame(cols, index=np.asarray(t, float))
+
+
+def pyins_increments(d, key: str) -> pd.DataFrame:
+    """The IMU of ``key`` as pyins ``"increment"`` readings (:func:`increment_frame`): row k
+    (time ``imu_t[k]``) is sample k × its 10 ms epoch (:data:`PYINS_SAMPLES`), after a first
+    row at t = 0, the initial epoch, repeating the first."""
+    t = np.concatenate(([0.0], d["imu_t"]))
+    w = np.vstack([d[f"{key}_wb"][:1], d[f"{key}_wb"]])
+    f = np.vstack([d[f"{key}_fb"][:1], d[f"{key}_fb"]])
+    return increment_frame(t, w, f)
+
+
 def run_pyins(d, key: str, *, gap):
     """pyins run_feedback_filter on the same IMU epochs and fixes; (trajectory, wall s)."""
     from pyins import filters, inertial_sensor, measurements, strapdown
 
-    t = np.concatenate(([0.0], d["imu_t"]))
-    w = np.vstack([d[f"{key}_wb"][:1], d[f"{key}_wb"]]).astype(float)
-    f = np.vstack([d[f"{key}_fb"][:1], d[f"{key}_fb"]]).astype(float)
-    imu = pd.DataFrame({"gyro_x": w[:, 0], "gyro_y": w[:, 1], "gyro_z": w[:, 2],
-                        "accel_x": f[:, 0], "accel_y": f[:, 1], "accel_z": f[:, 2]}, index=t)
+    imu = pyins_increments(d, key)
     k, keep = _gnss_rows(d, d["imu_t"], gap)
     tg = d["gnss_t"][keep]
     pos = pd.DataFrame({"lat": np.degrees(d["gnss_lat"][keep]), "lon": np.degrees(d["gnss_lon"][keep]),
@@ -221,7 +254,7 @@ def run_pyins(d, key: str, *, gap):
                                             bias_walk=d[f"{key}_ab_dyn"] * math.sqrt(2.0 / tau_a))
     err = np.degrees(d[f"{key}_ini_align_err"])
     t0, c0 = time.perf_counter(), time.process_time()
-    inc = strapdown.compute_increments_from_imu(imu, "rate")
+    inc = strapdown.compute_increments_from_imu(imu, "increment")
     res = filters.run_feedback_filter(
         init, 5.0, 0.1, float(err[0]), float(err[2]), inc, gyro, accel,
         measurements=[measurements.Position(pos, d["gnss_stdm"].astype(float)),
@@ -282,7 +315,7 @@ def pyins_scores(d, key: str, gap, cache: Path | None = None, real: tuple[int, i
     tag = "full" if g is None else "gap" if g == GAP else f"gap@{g[0]:g}-{g[1]:g}"
     if real[0] > 0:
         tag += f"~{real[0]}/{real[1]}"
-    ident = f"{key}:{tag}:python-ins {version('python-ins')}:" \
+    ident = f"{key}:{tag}:python-ins {version('python-ins')}:{PYINS_SAMPLES}:" \
             f"{hashlib.sha256(DATA.read_bytes()).hexdigest()[:16]}"
     store = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
     if ident in store:
@@ -564,7 +597,8 @@ def _report(rows) -> str:
         f"`python bench/foreign.py --out BENCHMARKS.md`, {time.strftime('%d %b %Y %H:%M UTC', time.gmtime())}, "
         f"{cpu}, {platform.python_version()}. Data: NaveGo's synthetic set (`bench/data/SOURCE.md`), "
         "scored against NaveGo's reference at 10 Hz from 5 s on; gap = GNSS removed 200-260 s, horizontal "
-        "error at its end (the epoch of the first fix back, after its update). pyins (python-ins 1.0.1, `run_feedback_filter`, default 0.1 s covariance step) is "
+        "error at its end (the epoch of the first fix back, after its update). pyins (python-ins 1.0.1, `run_feedback_filter`, default 0.1 s covariance step; each IMU sample given as "
+        "its increment over the interval that ends at its time, as NaveGo makes it and redins reads it) is "
         "always given the true GNSS noise; redins is given it (sidecar `[gnss]`) or not (estimated from the "
         "innovations). Both use the generator's IMU figures and start from the reference with the same 1σ.",
         "",

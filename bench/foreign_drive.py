@@ -19,6 +19,9 @@ Same inputs for both filters:
   align heading (the car starts moving at ≈ 40 s); in the generic log each epoch is on
   the first IMU row at or after its time (0-10 ms later), its position moved along its
   velocity to that row's time (pyins takes the epochs at their own times);
+* each IMU sample read the same way: as the generic log defines it and redins reads it, the
+  mean over the 10 ms that end at its time (pyins is given it as that interval's increment,
+  its ``"increment"`` type; the IMU's own convention is not documented);
 * the same start: at rest at the first IMU epoch, position and velocity of the first RTK
   epoch, roll/pitch levelled from the mean specific force of the first 10 s (both filters
   are given the same numbers), heading = the RTK course over the first 2 s above 2 m/s, 1σ
@@ -203,13 +206,25 @@ def run_redins(d, work: Path, gaps, *, given: bool = True):
     return nav.set_index("t"), wall, rep
 
 
+def _foreign():
+    """bench/foreign.py (its pyins input helpers), loaded from beside this file."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_foreign", Path(__file__).with_name("foreign.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def run_pyins(d, gaps):
     """pyins run_feedback_filter on the same IMU samples and fixes; (trajectory, wall s)."""
     from pyins import filters, inertial_sensor, measurements, strapdown
 
     t = d["imu_t"]
-    imu = pd.DataFrame({"gyro_x": d["w_b"][:, 0], "gyro_y": d["w_b"][:, 1], "gyro_z": d["w_b"][:, 2],
-                        "accel_x": d["f_b"][:, 0], "accel_y": d["f_b"][:, 1], "accel_z": d["f_b"][:, 2]}, index=t)
+    # each sample read as redins reads the generic log (CONVENTIONS: the mean over the epoch
+    # that ends at t), given to pyins as that epoch's increment; the IMU's own convention is
+    # not documented, and read the same way the two filters see the same motion
+    imu = _foreign().increment_frame(t, d["w_b"], d["f_b"])
     keep = _fixes(d, gaps)
     tg = d["gnss_t"][keep]
     pos = pd.DataFrame({"lat": d["gnss_lat"][keep], "lon": d["gnss_lon"][keep], "alt": d["gnss_h"][keep]}, index=tg)
@@ -223,7 +238,7 @@ def run_pyins(d, gaps):
     gyro = inertial_sensor.EstimationModel(bias_sd=GYRO_B0, noise=GYRO_ARW, bias_walk=GYRO_WALK)
     accel = inertial_sensor.EstimationModel(bias_sd=ACC_B0, noise=ACC_VRW, bias_walk=ACC_WALK)
     t0 = time.perf_counter()
-    inc = strapdown.compute_increments_from_imu(imu, "rate")
+    inc = strapdown.compute_increments_from_imu(imu, "increment")
     res = filters.run_feedback_filter(
         init, 0.1, 0.1, i0["sigma_level"], i0["sigma_heading"], inc, gyro, accel,
         measurements=[measurements.Position(pos, sd.astype(float)), measurements.NedVelocity(vel, sdv)])
@@ -307,7 +322,8 @@ def _pyins_scores(d, gaps, cache: Path | None, start: float = OUTAGE_START):
     from importlib.metadata import version
 
     tag = "drive" if float(start) == OUTAGE_START else f"drive@{float(start):g}"
-    ident = f"{tag}:python-ins {version('python-ins')}:{hashlib.sha256(DATA.read_bytes()).hexdigest()[:16]}"
+    ident = (f"{tag}:python-ins {version('python-ins')}:{_foreign().PYINS_SAMPLES}:"
+             f"{hashlib.sha256(DATA.read_bytes()).hexdigest()[:16]}")
     store = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
     if ident not in store:
         py, wall = run_pyins(d, gaps)
@@ -389,7 +405,8 @@ def _report(rows, s_py, w_py, n_gaps) -> str:
         f"`python bench/foreign_drive.py --out BENCHMARKS.md`, {time.strftime('%d %b %Y %H:%M UTC', time.gmtime())}. "
         "Data: rtklibexplorer GNSS_IMU `drive_0708` (`bench/data/SOURCE.md`): a low-cost IMU at 100 Hz on a car, "
         f"RTK at 4 Hz as the reference; {n_gaps} simulated GNSS outages of {OUTAGE_LEN:.0f} s (every "
-        f"{OUTAGE_EVERY:.0f} s from {OUTAGE_START:.0f} s). Both filters: the same IMU samples, the author's IMU "
+        f"{OUTAGE_EVERY:.0f} s from {OUTAGE_START:.0f} s). Both filters: the same IMU samples, each read as the mean "
+        "over the 10 ms that end at its time (pyins: as that interval's increment), the author's IMU "
         "figures, the same start. pyins (`run_feedback_filter`) takes one σ per axis: the median of the "
         "solution's σ. No attitude reference: attitude is not scored.",
         "",

@@ -87,8 +87,11 @@ def test_pyins_cache_keys_keep_the_default_placement(fo, tmp_path, monkeypatch):
         pytest.skip("python-ins not installed")
     h = hashlib.sha256(fo.DATA.read_bytes()).hexdigest()[:16]
     cache = tmp_path / "c.json"
-    cache.write_text(json.dumps({f"imu2:gap:python-ins {ver}:{h}": {"score": {"gap_drift": 1.5}},
-                                 f"imu2:gap@80-140:python-ins {ver}:{h}": {"score": {"gap_drift": 2.5}}}))
+    s = fo.PYINS_SAMPLES
+    cache.write_text(json.dumps({f"imu2:gap:python-ins {ver}:{s}:{h}": {"score": {"gap_drift": 1.5}},
+                                 f"imu2:gap@80-140:python-ins {ver}:{s}:{h}": {"score": {"gap_drift": 2.5}},
+                                 # a run from before pyins was given the samples as increments
+                                 f"imu2:full:python-ins {ver}:{h}": {"score": {"gap_drift": 9.9}}}))
 
     def no_run(*a, **k):
         raise AssertionError("pyins was run although its score is cached")
@@ -97,6 +100,31 @@ def test_pyins_cache_keys_keep_the_default_placement(fo, tmp_path, monkeypatch):
     assert fo.pyins_scores({}, "imu2", True, cache)["score"]["gap_drift"] == 1.5
     assert fo.pyins_scores({}, "imu2", (200.0, 260.0), cache)["score"]["gap_drift"] == 1.5
     assert fo.pyins_scores({}, "imu2", (80.0, 140.0), cache)["score"]["gap_drift"] == 2.5
+    with pytest.raises(AssertionError, match="was run"):  # the old key is not taken for the new runs
+        fo.pyins_scores({}, "imu2", False, cache)
+
+
+def test_pyins_gets_each_sample_as_the_integral_over_the_interval_that_ends_at_it(fo):
+    """NaveGo's samples are interval means (docs/ekf.md): for a rate and a specific force
+    linear in time, a + b·t, sample k is a + b·(t_k − dt_k/2). pyins's increments must then
+    sum to the exact integral ∫₀^t (a + b·s) ds at every epoch, with uneven steps too;
+    taking the samples as instantaneous (pyins's "rate") would be b·dt/2 per step off."""
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.005, 0.015, 400))
+    dt = np.diff(np.concatenate(([0.0], t)))
+    a, b = np.array([0.1, -0.2, 0.3]), np.array([0.05, 0.02, -0.04])
+    mean = a + b * (t - dt / 2)[:, None]
+    d = {"imu_t": t, "imu9_wb": mean.astype(np.float32).astype(float), "imu9_fb": 10.0 * mean}
+    inc = fo.pyins_increments(d, "imu9")
+    assert list(inc.columns) == ["gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"]
+    np.testing.assert_array_equal(inc.index.to_numpy(), np.concatenate(([0.0], t)))
+    exact = a * t[:, None] + b * (t**2 / 2)[:, None]
+    g = np.cumsum(inc[["gyro_x", "gyro_y", "gyro_z"]].to_numpy()[1:], axis=0)
+    f = np.cumsum(inc[["accel_x", "accel_y", "accel_z"]].to_numpy()[1:], axis=0)
+    np.testing.assert_allclose(g, exact, rtol=0, atol=1e-6)  # float32 samples: 1e-8 per step
+    np.testing.assert_allclose(f, 10.0 * exact, rtol=0, atol=1e-12)
+    # the "before" row pyins asks for is the first sample over the first interval
+    np.testing.assert_array_equal(inc.iloc[0].to_numpy(), inc.iloc[1].to_numpy())
 
 
 def test_the_car_outage_pattern_starts_where_asked():
