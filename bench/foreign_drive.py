@@ -43,6 +43,7 @@ Usage: ``python bench/foreign_drive.py [--out BENCHMARKS.md] [--pyins-cache C.js
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import tempfile
 import time
@@ -206,8 +207,9 @@ def run_redins(d, work: Path, gaps, *, given: bool = True):
     return nav.set_index("t"), wall, rep
 
 
+@functools.cache
 def _foreign():
-    """bench/foreign.py (its pyins input helpers), loaded from beside this file."""
+    """bench/foreign.py (its pyins input helpers), loaded once from beside this file."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("bench_foreign", Path(__file__).with_name("foreign.py"))
